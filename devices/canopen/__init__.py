@@ -1,0 +1,1 @@
+"""CANopen device base: object store, SDO server, PDO engine, NMT node."""

@@ -1,0 +1,275 @@
+"""The CANopen device base: NMT slave, heartbeat, SDO server, PDOs, EMCY (CiA 301).
+
+A device kind subclasses :class:`CanopenDevice`, names its EDS (``kind``) and
+implements its profile and physics in three hooks:
+
+- ``firmware_reset()``: application state back to power-on (reset node);
+- ``step(now_us)``: advance the firmware and the plant to ``now_us``;
+- ``on_sync_latched()``: called at SYNC after synchronous RPDO data took
+  effect and before the firmware steps and TPDOs are sampled.
+
+What the base does, per CiA 301:
+
+- boot-up (0x700+ID, one byte 0x00) at power-on and after each reset, then
+  pre-operational; NMT start / stop / enter pre-operational / reset node /
+  reset communication for its ID and for broadcast 0; other command bytes and
+  frames not 2 bytes long are ignored (NMT has no error reply);
+- heartbeat producer (0x1017, ms; 0 disables) on the device clock from boot;
+- heartbeat consumer (0x1016: node ID in bits 16-23, time in ms in bits 0-15):
+  monitoring of a node starts with its first heartbeat; a miss sends EMCY
+  0x8130 and calls ``on_heartbeat_lost(node)``;
+- SDO server in pre-operational and operational; PDOs in operational; EMCY
+  (COB-ID 0x1014) in pre-operational and operational;
+- reset communication reloads the EDS defaults of 0x1000-0x1FFF, reset node
+  those of the whole dictionary.
+"""
+
+from __future__ import annotations
+
+from devices.base import BusPort, VirtualDevice
+from devices.canopen.objects import ObjectStore
+from devices.canopen.pdo import PdoChannel, PdoEngine
+from devices.canopen.sdo_server import SdoServer
+from hil.clock import DeviceClock
+from hil.protocols import cia301 as c
+from hil.protocols.cia301 import EmcyCode, ErrorRegisterBit, NmtCommand, NmtState, SdoAbort
+from hil.protocols.cia301 import SdoAbortError
+from hil.protocols.eds import eds_path, load_od
+
+COMMUNICATION_AREA = range(0x1000, 0x2000)
+
+
+class CanopenDevice(VirtualDevice):
+    """Base of the virtual CANopen devices."""
+
+    protocol = "CANopen"
+
+    def __init__(self, node_id: int, clock: DeviceClock, serial_number: int | None = None):
+        if not 1 <= node_id <= 127:
+            raise ValueError(f"CANopen node ID must be 1..127, got {node_id}")
+        super().__init__(node_id, clock)
+        self.store = ObjectStore(load_od(self.kind, node_id))
+        self.serial_number = node_id if serial_number is None else serial_number
+        self.nmt_state = NmtState.BOOTUP
+        self.sdo = SdoServer(self.store, self._send_sdo, lambda: self.clock.now_us,
+                             lambda: self.nmt_state != NmtState.STOPPED)
+        info = self.store.od.device_information
+        self.pdo = PdoEngine(self.store, info.nr_of_RXPDO or 0, info.nr_of_TXPDO or 0,
+                             self._send, self.emcy,
+                             lambda: self.nmt_state == NmtState.OPERATIONAL)
+        self._rpdo_handlers: dict[int, object] = {}
+        self._heartbeat_due_us: int | None = None
+        self._consumed: dict[int, int] = {}  # node -> last heartbeat time (us)
+        self._lost: set[int] = set()
+        self.errors: list[int] = []
+        self._install_communication_rules()
+
+    # --- hooks for device kinds ------------------------------------------------------
+    def firmware_reset(self) -> None:
+        """Application state back to power-on (NMT reset node)."""
+
+    def step(self, now_us: int) -> None:
+        """Advance firmware and plant to ``now_us``."""
+
+    def on_sync_latched(self) -> None:
+        """SYNC: synchronous RPDO data took effect; the firmware steps next."""
+
+    def on_heartbeat_lost(self, node: int) -> None:
+        """A consumed heartbeat was missed (after the EMCY was sent)."""
+
+    def on_nmt_change(self, old: NmtState, new: NmtState) -> None:
+        """The NMT state changed."""
+
+    # --- device lifecycle ------------------------------------------------------------
+    def describe_file(self):
+        return eds_path(self.kind)
+
+    def attach(self, port: BusPort) -> None:
+        super().attach(port)
+        port.subscribe(c.NMT_ID, self._on_nmt)
+        port.subscribe(c.SDO_RX_BASE + self.node_id, self._on_sdo)
+        self._refresh_subscriptions()
+
+    def start(self) -> None:
+        self._boot()
+
+    def on_sync(self, counter: int | None) -> None:
+        now = self.clock.now_us
+        self.pdo.on_sync(now)
+        self.on_sync_latched()
+        self.advance_to(now)
+        self.pdo.send_sync_tpdos(now)
+
+    def advance_to(self, now_us: int) -> None:
+        self.step(now_us)
+        self._run_timers(now_us)
+        self.pdo.poll_events(now_us)
+
+    # --- EMCY ---------------------------------------------------------------------------
+    def emcy(self, code: int, register: int = ErrorRegisterBit.GENERIC,
+             info: bytes = b"") -> None:
+        """Record an error (0x1001, 0x1003) and send the EMCY frame."""
+        value = int(register) | ErrorRegisterBit.GENERIC
+        self.store.set(0x1001, 0, self.store.get(0x1001, 0) | value)
+        depth = max(sub for (index, sub) in self.store.entries if index == 0x1003)
+        history = [self.store.get(0x1003, i) for i in range(1, depth)]
+        self.store.set(0x1003, 1, (int.from_bytes(info[:2].ljust(2, b"\0"), "little") << 16)
+                       | int(code))
+        for i, word in enumerate(history, start=2):
+            self.store.set(0x1003, i, word)
+        self.store.set(0x1003, 0, min(self.store.get(0x1003, 0) + 1, depth))
+        self.errors.append(int(code))
+        self._send_emcy(int(code), info)
+
+    def emcy_reset(self) -> None:
+        """All errors are gone: clear 0x1001 and send EMCY 0x0000 (error reset)."""
+        if not self.errors and not self.store.get(0x1001, 0):
+            return
+        self.errors.clear()
+        self.store.set(0x1001, 0, 0)
+        self._send_emcy(EmcyCode.NO_ERROR, b"")
+
+    def _send_emcy(self, code: int, info: bytes) -> None:
+        cob = self.store.get(0x1014, 0)
+        if cob & c.COB_ID_INVALID or self.nmt_state not in (
+                NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL):
+            return
+        self._send(cob & 0x7FF, c.emcy_frame(code, self.store.get(0x1001, 0), info))
+
+    # --- internals ------------------------------------------------------------------------
+    def _send(self, can_id: int, data: bytes) -> None:
+        self.port.send(can_id, data)
+
+    def _send_sdo(self, data: bytes) -> None:
+        self._send(c.SDO_TX_BASE + self.node_id, data)
+
+    def _boot(self) -> None:
+        old = self.nmt_state
+        self.nmt_state = NmtState.BOOTUP
+        self._send(c.HEARTBEAT_BASE + self.node_id, c.heartbeat_frame(NmtState.BOOTUP))
+        self._set_state(NmtState.PRE_OPERATIONAL, old)
+        self._restart_heartbeat()
+
+    def _set_state(self, new: NmtState, old: NmtState | None = None) -> None:
+        old = self.nmt_state if old is None else old
+        self.nmt_state = new
+        if new != old:
+            self.on_nmt_change(old, new)
+
+    def _reset(self, whole_dictionary: bool) -> None:
+        selects = (lambda index: True) if whole_dictionary else (
+            lambda index: index in COMMUNICATION_AREA)
+        self.store.reset(selects)
+        self.store.set(0x1018, 4, self.serial_number)
+        self.sdo.reset()
+        self.pdo.reset()
+        self.errors.clear()
+        self._consumed.clear()
+        self._lost.clear()
+        if whole_dictionary:
+            self.firmware_reset()
+        self._refresh_subscriptions()
+        self._boot()
+
+    def _on_nmt(self, can_id: int, data: bytes) -> None:
+        if len(data) != 2 or data[1] not in (0, self.node_id):
+            return
+        command = data[0]
+        if command == NmtCommand.START:
+            self._set_state(NmtState.OPERATIONAL)
+        elif command == NmtCommand.STOP:
+            self._set_state(NmtState.STOPPED)
+        elif command == NmtCommand.ENTER_PRE_OPERATIONAL:
+            self._set_state(NmtState.PRE_OPERATIONAL)
+        elif command == NmtCommand.RESET_NODE:
+            self._reset(whole_dictionary=True)
+        elif command == NmtCommand.RESET_COMMUNICATION:
+            self._reset(whole_dictionary=False)
+
+    def _on_sdo(self, can_id: int, data: bytes) -> None:
+        self.sdo.on_request(data)
+
+    def _restart_heartbeat(self) -> None:
+        period_ms = self.store.get(0x1017, 0)
+        self._heartbeat_due_us = self.clock.now_us + period_ms * 1000 if period_ms else None
+
+    def _run_timers(self, now_us: int) -> None:
+        due = self._heartbeat_due_us
+        if due is not None and now_us >= due:
+            self._send(c.HEARTBEAT_BASE + self.node_id, c.heartbeat_frame(self.nmt_state))
+            period_us = self.store.get(0x1017, 0) * 1000
+            # exact period on a stepped clock; no burst of catch-up frames in real time
+            self._heartbeat_due_us = due + period_us if now_us - due < period_us else (
+                now_us + period_us)
+        for node, last_us in self._consumed.items():
+            limit_us = self._consumer_time_ms(node) * 1000
+            if limit_us and node not in self._lost and now_us - last_us > limit_us:
+                self._lost.add(node)
+                self.emcy(EmcyCode.HEARTBEAT_ERROR, ErrorRegisterBit.COMMUNICATION,
+                          bytes((node,)))
+                self.on_heartbeat_lost(node)
+        self.sdo.check_timeout(now_us)
+
+    def _consumer_time_ms(self, node: int) -> int:
+        for sub in range(1, self._consumer_slots() + 1):
+            word = self.store.get(0x1016, sub)
+            if (word >> 16) & 0x7F == node and word & 0xFFFF:
+                return word & 0xFFFF
+        return 0
+
+    def _consumer_slots(self) -> int:
+        return self.store.get(0x1016, 0) if (0x1016, 0) in self.store.entries else 0
+
+    def _on_heartbeat(self, can_id: int, data: bytes) -> None:
+        node = can_id - c.HEARTBEAT_BASE
+        self._consumed[node] = self.clock.now_us
+        self._lost.discard(node)
+
+    def _refresh_subscriptions(self) -> None:
+        """(Re)subscribe RPDO and consumed-heartbeat CAN-IDs after a configuration change."""
+        port = self.port
+        if port is None:
+            return
+        for can_id, handler in self._rpdo_handlers.items():
+            port.unsubscribe(can_id, handler)
+        self._rpdo_handlers = {}
+        for channel in self.pdo.rpdos:
+            if channel.valid:
+                handler = self._rpdo_handler(channel)
+                self._rpdo_handlers[channel.can_id] = handler
+                port.subscribe(channel.can_id, handler)
+        for sub in range(1, self._consumer_slots() + 1):
+            word = self.store.get(0x1016, sub)
+            node = (word >> 16) & 0x7F
+            if node and word & 0xFFFF:
+                handler = self._on_heartbeat
+                self._rpdo_handlers[c.HEARTBEAT_BASE + node] = handler
+                port.subscribe(c.HEARTBEAT_BASE + node, handler)
+
+    def _rpdo_handler(self, channel: PdoChannel):
+        def handle(can_id: int, data: bytes) -> None:
+            self.pdo.on_rpdo(channel, data)
+        return handle
+
+    def _install_communication_rules(self) -> None:
+        store = self.store
+        store.set(0x1018, 4, self.serial_number)
+
+        def clear_history(value: int) -> None:
+            if value != 0:
+                raise SdoAbortError(SdoAbort.INVALID_VALUE, "only 0 clears the error history")
+
+        def sync_cob(value: int) -> None:
+            if value != c.SYNC_ID:
+                raise SdoAbortError(SdoAbort.INVALID_VALUE,
+                                    "the device consumes SYNC on 0x080 only")
+
+        store.validate(0x1003, 0, clear_history)
+        store.on_write(0x1003, 0, lambda v: [store.set(0x1003, i, 0) for i in range(1, 9)
+                                             if (0x1003, i) in store.entries])
+        store.validate(0x1005, 0, sync_cob)
+        store.on_write(0x1017, 0, lambda v: self._restart_heartbeat())
+        for channel in self.pdo.rpdos:
+            store.on_write(channel.comm_index, 1, lambda v: self._refresh_subscriptions())
+        for sub in range(1, self._consumer_slots() + 1):
+            store.on_write(0x1016, sub, lambda v: self._refresh_subscriptions())

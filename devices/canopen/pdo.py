@@ -1,0 +1,280 @@
+"""PDOs linked to the live object dictionary (CiA 301 §7.2.2, §7.5.2.35-.38).
+
+Each PDO channel reads its communication (0x1400+/0x1800+) and mapping
+(0x1600+/0x1A00+) parameters from the :class:`ObjectStore`, so a remap by SDO
+is the configuration, and compiles them into one ``struct`` for the per-cycle
+path. The CiA 301 remap procedure is enforced by validators:
+
+- COB-ID (sub 1): the CAN-ID may change only while the PDO is invalid (bit 31
+  set); an extended (bit 29) or restricted CAN-ID is refused with 0x06090030;
+- transmission type (sub 2): TPDO 0-240, 254, 255 (RTR types 252/253 are not
+  supported); RPDO 0-240, 254, 255; anything else 0x06090030;
+- inhibit time and SYNC start value: only while the PDO is invalid;
+- mapping entries: only while the PDO is invalid and the count (sub 0) is 0;
+  an entry must name an existing (0x06020000 / 0x06090011), mappable object
+  of matching length whose access suits the direction (0x06040041); the count
+  may be set only if the mapped entries fit in 64 bits (0x06040042).
+
+A write that the PDO's present state forbids is answered with 0x08000022.
+
+Transmission: TPDO type 0 is sent on SYNC when its data changed since the
+last transmission; types 1-240 on every n-th SYNC; 254/255 when their data
+changes (checked after every device step, no faster than the inhibit time)
+and when the event timer expires. Synchronous RPDO data (types 0-240) takes
+effect at the next SYNC; event RPDOs (254/255) at once. PDOs only move in
+NMT operational.
+"""
+
+from __future__ import annotations
+
+import struct
+from operator import itemgetter
+from typing import Callable
+
+from devices.canopen.objects import ObjectStore
+from hil.protocols import cia301 as c
+from hil.protocols.cia301 import SdoAbort, SdoAbortError
+
+MAX_PDO_BITS = 64
+
+
+def _restricted(can_id: int) -> bool:
+    """CiA 301 §7.3.5 restricted CAN-IDs, which a PDO may not use."""
+    return (
+        can_id <= 0x7F
+        or 0x101 <= can_id <= 0x180
+        or 0x581 <= can_id <= 0x5FF
+        or 0x601 <= can_id <= 0x67F
+        or 0x6E0 <= can_id <= 0x6FF
+        or can_id >= 0x701
+    )
+
+
+class PdoChannel:
+    """One RPDO or TPDO and its compiled layout."""
+
+    def __init__(self, store: ObjectStore, number: int, transmit: bool):
+        self.store = store
+        self.transmit = transmit
+        self.number = number
+        self.comm_index = (0x1800 if transmit else 0x1400) + number
+        self.map_index = (0x1A00 if transmit else 0x1600) + number
+        self.keys: tuple[tuple[int, int], ...] = ()
+        self.codec = struct.Struct("<")
+        self._getter: Callable = lambda values: ()
+        self.last_sent: bytes | None = None
+        self.last_sent_us: int | None = None
+        self.sync_count = 0
+        self.pending: bytes | None = None  # synchronous RPDO data awaiting SYNC
+        self.compile()
+
+    # --- configuration --------------------------------------------------------
+    @property
+    def cob_word(self) -> int:
+        return self.store.get(self.comm_index, 1)
+
+    @property
+    def valid(self) -> bool:
+        return not self.cob_word & c.COB_ID_INVALID
+
+    @property
+    def can_id(self) -> int:
+        return self.cob_word & 0x7FF
+
+    @property
+    def transmission_type(self) -> int:
+        return self.store.get(self.comm_index, 2)
+
+    @property
+    def inhibit_us(self) -> int:
+        return self.store.get(self.comm_index, 3) * 100 if self.transmit else 0
+
+    @property
+    def event_timer_us(self) -> int:
+        return self.store.get(self.comm_index, 5) * 1000
+
+    def mapped(self) -> list[tuple[int, int, int]]:
+        count = self.store.get(self.map_index, 0)
+        words = [self.store.get(self.map_index, i) for i in range(1, count + 1)]
+        return [(w >> 16, (w >> 8) & 0xFF, w & 0xFF) for w in words]
+
+    def compile(self) -> None:
+        """Build the struct and value getter of the current mapping."""
+        mapping = self.mapped()
+        self.keys = tuple((index, sub) for index, sub, _ in mapping)
+        codes = "".join(self.store.structs[key].format[1:] for key in self.keys)
+        self.codec = struct.Struct("<" + codes)
+        if len(self.keys) == 1:
+            key = self.keys[0]
+            self._getter = lambda values: (values[key],)
+        elif self.keys:
+            self._getter = itemgetter(*self.keys)
+        else:
+            self._getter = lambda values: ()
+        self.last_sent = None
+
+    def install_validators(self, operational: Callable[[], bool]) -> None:
+        store, comm, mapi = self.store, self.comm_index, self.map_index
+
+        def must_be_invalid() -> None:
+            if self.valid:
+                raise SdoAbortError(SdoAbort.CANNOT_STORE_DEVICE_STATE, "PDO is valid")
+
+        def check_cob(value: int) -> None:
+            if value & c.COB_ID_EXTENDED:
+                raise SdoAbortError(SdoAbort.INVALID_VALUE, "29-bit CAN-IDs not supported")
+            new_id = value & 0x7FF
+            if self.valid and new_id != self.can_id:
+                raise SdoAbortError(SdoAbort.CANNOT_STORE_DEVICE_STATE,
+                                    "set bit 31 before changing the CAN-ID")
+            if not value & c.COB_ID_INVALID and _restricted(new_id):
+                raise SdoAbortError(SdoAbort.INVALID_VALUE, f"restricted CAN-ID 0x{new_id:03X}")
+
+        def check_type(value: int) -> None:
+            if not (value <= 240 or value in (254, 255)):
+                raise SdoAbortError(SdoAbort.INVALID_VALUE, f"transmission type {value}")
+
+        def check_count(value: int) -> None:
+            must_be_invalid()
+            words = [store.get(mapi, i) for i in range(1, value + 1)]
+            bits = 0
+            for word in words:
+                self._check_entry(word)
+                bits += word & 0xFF
+            if bits > MAX_PDO_BITS:
+                raise SdoAbortError(SdoAbort.PDO_LENGTH_EXCEEDED, f"{bits} bits")
+
+        def check_entry(value: int) -> None:
+            must_be_invalid()
+            if store.get(mapi, 0) != 0:
+                raise SdoAbortError(SdoAbort.CANNOT_STORE_DEVICE_STATE,
+                                    "set the number of mapped objects to 0 first")
+            if value:
+                self._check_entry(value)
+
+        store.validate(comm, 1, check_cob)
+        store.validate(comm, 2, check_type)
+        if self.transmit:
+            store.validate(comm, 3, lambda v: must_be_invalid())
+            store.validate(comm, 6, lambda v: must_be_invalid())
+        store.validate(mapi, 0, check_count)
+        for sub in range(1, 9):
+            store.validate(mapi, sub, check_entry)
+        store.on_write(mapi, 0, lambda v: self.compile())
+        store.on_write(comm, 1, lambda v: self._reset_timing())
+
+    def _check_entry(self, word: int) -> None:
+        index, sub, bits = word >> 16, (word >> 8) & 0xFF, word & 0xFF
+        entry = self.store.lookup(index, sub)
+        size = self.store.size_bits(index, sub)
+        if not entry.pdo_mappable or size != bits:
+            raise SdoAbortError(SdoAbort.OBJECT_CANNOT_BE_MAPPED, f"0x{index:04X}:{sub}")
+        if self.transmit and entry.access_type == "wo":
+            raise SdoAbortError(SdoAbort.OBJECT_CANNOT_BE_MAPPED, "write-only in a TPDO")
+        if not self.transmit and entry.access_type in ("ro", "const"):
+            raise SdoAbortError(SdoAbort.OBJECT_CANNOT_BE_MAPPED, "read-only in an RPDO")
+
+    def _reset_timing(self) -> None:
+        self.last_sent = None
+        self.last_sent_us = None
+        self.sync_count = 0
+        self.pending = None
+
+    # --- data -----------------------------------------------------------------
+    def pack(self) -> bytes:
+        return self.codec.pack(*self._getter(self.store.values))
+
+    def apply(self, data: bytes) -> None:
+        """Write received RPDO data into the dictionary (validators and hooks run)."""
+        values = self.codec.unpack_from(data)
+        store = self.store
+        for key, value in zip(self.keys, values):
+            try:
+                store.write_value(key[0], key[1], value)
+            except SdoAbortError:
+                pass  # the device refuses this value, as an SDO write would be refused
+
+
+class PdoEngine:
+    """All PDO channels of one device, driven by SYNC, device steps and RPDO frames."""
+
+    def __init__(self, store: ObjectStore, n_rpdo: int, n_tpdo: int,
+                 send: Callable[[int, bytes], None], emcy: Callable[[int], None],
+                 operational: Callable[[], bool]):
+        self.rpdos = [PdoChannel(store, n, False) for n in range(n_rpdo)]
+        self.tpdos = [PdoChannel(store, n, True) for n in range(n_tpdo)]
+        self._send = send
+        self._emcy = emcy
+        self._operational = operational
+        for channel in self.rpdos + self.tpdos:
+            channel.install_validators(operational)
+
+    def rpdo_ids(self) -> dict[int, PdoChannel]:
+        return {ch.can_id: ch for ch in self.rpdos if ch.valid}
+
+    def reset(self) -> None:
+        for channel in self.rpdos + self.tpdos:
+            channel.compile()
+            channel._reset_timing()
+
+    def on_rpdo(self, channel: PdoChannel, data: bytes) -> None:
+        if not (self._operational() and channel.valid):
+            return
+        if len(data) < channel.codec.size:
+            self._emcy(c.EmcyCode.PDO_LENGTH_ERROR)
+            return
+        if channel.transmission_type <= 240:
+            channel.pending = bytes(data)
+        else:
+            channel.apply(data)
+
+    def on_sync(self, now_us: int) -> None:
+        """Latch synchronous RPDOs. Call before the device samples."""
+        if not self._operational():
+            return
+        for channel in self.rpdos:
+            if channel.pending is not None:
+                data, channel.pending = channel.pending, None
+                channel.apply(data)
+
+    def send_sync_tpdos(self, now_us: int) -> None:
+        """Send the synchronous TPDOs due at this SYNC. Call after the device sampled."""
+        if not self._operational():
+            return
+        for channel in self.tpdos:
+            if not channel.valid:
+                continue
+            ttype = channel.transmission_type
+            if ttype > 240:
+                continue
+            data = channel.pack()
+            if ttype == 0:
+                if data == channel.last_sent:
+                    continue
+            else:
+                channel.sync_count += 1
+                if channel.sync_count < ttype:
+                    continue
+                channel.sync_count = 0
+            self._transmit(channel, data, now_us)
+
+    def poll_events(self, now_us: int) -> None:
+        """Send event-driven TPDOs whose data changed or whose event timer expired."""
+        if not self._operational():
+            return
+        for channel in self.tpdos:
+            if not channel.valid or channel.transmission_type < 254:
+                continue
+            last_us = channel.last_sent_us
+            if last_us is not None and now_us - last_us < channel.inhibit_us:
+                continue
+            data = channel.pack()
+            timer = channel.event_timer_us
+            expired = timer and (last_us is None or now_us - last_us >= timer)
+            if data != channel.last_sent or expired:
+                self._transmit(channel, data, now_us)
+
+    def _transmit(self, channel: PdoChannel, data: bytes, now_us: int) -> None:
+        channel.last_sent = data
+        channel.last_sent_us = now_us
+        self._send(channel.can_id, data)

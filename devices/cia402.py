@@ -1,0 +1,138 @@
+"""The CiA 402 power drive system state machine of one axis (CiA 402-2 §8.1.3).
+
+Pure logic shared by every CiA 402 device kind: it decodes controlwords into
+the transitions 2-16, keeps the state, and tells the motion layer what to do
+through :class:`Reaction` values (stop with a ramp, stop at once, enable).
+The motion layer reports back when a ramp has ended (``motion_stopped``), which
+completes quick stop (transition 12 for option codes 1, 2) and fault reaction
+(transition 14).
+
+Option codes handled: quick stop 0x605A (0, 1, 2, 5, 6), halt 0x605D (1, 2),
+fault reaction 0x605E (0, 1, 2). Shutdown and disable operation (transitions
+5, 8, 9) disable the drive function at once (option code 0 of 0x605B/0x605C):
+a stepper's pulses simply stop.
+"""
+
+from __future__ import annotations
+
+import enum
+
+from hil.protocols.cia402 import Controlword as CW
+from hil.protocols.cia402 import State
+
+
+class Reaction(enum.Enum):
+    NONE = enum.auto()
+    DISABLE = enum.auto()  # drive function off now (pulses stop, no ramp)
+    SLOW_DOWN_RAMP = enum.auto()  # ramp with the profile deceleration
+    QUICK_STOP_RAMP = enum.auto()  # ramp with the quick stop deceleration
+    ENABLED = enum.auto()  # operation enabled: the mode's motion may run
+
+
+_RAMP_OF_OPTION = {0: Reaction.DISABLE, 1: Reaction.SLOW_DOWN_RAMP,
+                   2: Reaction.QUICK_STOP_RAMP, 5: Reaction.SLOW_DOWN_RAMP,
+                   6: Reaction.QUICK_STOP_RAMP}
+QUICK_STOP_OPTIONS = frozenset(_RAMP_OF_OPTION)
+FAULT_REACTION_OPTIONS = frozenset({0, 1, 2})
+HALT_OPTIONS = frozenset({1, 2})
+
+
+class DriveStateMachine:
+    """State, transitions and the reactions they ask of the motion layer."""
+
+    def __init__(self):
+        self.state = State.SWITCH_ON_DISABLED  # transitions 0 and 1 are immediate
+        self.controlword = 0
+        self.quick_stop_option = 2
+        self.fault_reaction_option = 2
+        self.fault_present = False  # the cause of the fault still exists
+
+    @property
+    def enabled(self) -> bool:
+        return self.state is State.OPERATION_ENABLED
+
+    def state_bits(self) -> int:
+        return self.state.bits
+
+    def on_controlword(self, cw: int) -> Reaction:
+        """Apply a controlword; returns what the motion layer must do now."""
+        rising = cw & ~self.controlword
+        self.controlword = cw
+        state = self.state
+        if state is State.FAULT:
+            if rising & CW.FAULT_RESET and not self.fault_present:
+                self.state = State.SWITCH_ON_DISABLED  # 15
+            return Reaction.NONE
+        if state is State.FAULT_REACTION_ACTIVE:
+            return Reaction.NONE
+        command = cw & 0x8F
+        disable_voltage = not cw & CW.ENABLE_VOLTAGE
+        quick_stop = (cw & 0x06) == 0x02
+        shutdown = (cw & 0x87) == 0x06
+        switch_on = command == 0x07
+        enable = command == 0x0F
+        if state is State.SWITCH_ON_DISABLED:
+            if shutdown:
+                self.state = State.READY_TO_SWITCH_ON  # 2
+        elif state is State.READY_TO_SWITCH_ON:
+            if disable_voltage or quick_stop:
+                self.state = State.SWITCH_ON_DISABLED  # 7
+            elif switch_on:
+                self.state = State.SWITCHED_ON  # 3
+            elif enable:
+                self.state = State.OPERATION_ENABLED  # 3 + 4
+                return Reaction.ENABLED
+        elif state is State.SWITCHED_ON:
+            if disable_voltage or quick_stop:
+                self.state = State.SWITCH_ON_DISABLED  # 10
+            elif shutdown:
+                self.state = State.READY_TO_SWITCH_ON  # 6
+            elif enable:
+                self.state = State.OPERATION_ENABLED  # 4
+                return Reaction.ENABLED
+        elif state is State.OPERATION_ENABLED:
+            if disable_voltage:
+                self.state = State.SWITCH_ON_DISABLED  # 9
+                return Reaction.DISABLE
+            if quick_stop:
+                self.state = State.QUICK_STOP_ACTIVE  # 11
+                reaction = _RAMP_OF_OPTION[self.quick_stop_option]
+                if reaction is Reaction.DISABLE:
+                    self.state = State.SWITCH_ON_DISABLED  # 11 + 12 at once
+                return reaction
+            if shutdown:
+                self.state = State.READY_TO_SWITCH_ON  # 8
+                return Reaction.DISABLE
+            if switch_on:
+                self.state = State.SWITCHED_ON  # 5
+                return Reaction.DISABLE
+        elif state is State.QUICK_STOP_ACTIVE:
+            if disable_voltage:
+                self.state = State.SWITCH_ON_DISABLED  # 12
+                return Reaction.DISABLE
+            if enable and self.quick_stop_option in (5, 6):
+                self.state = State.OPERATION_ENABLED  # 16
+                return Reaction.ENABLED
+        return Reaction.NONE
+
+    def fault(self) -> Reaction:
+        """A fault occurred (transition 13); returns the fault reaction's ramp."""
+        self.fault_present = True
+        if self.state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+            return Reaction.NONE
+        was_moving = self.state in (State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE)
+        self.state = State.FAULT_REACTION_ACTIVE
+        reaction = _RAMP_OF_OPTION[self.fault_reaction_option] if was_moving else Reaction.DISABLE
+        if reaction is Reaction.DISABLE:
+            self.state = State.FAULT  # 14 at once: nothing to ramp down
+        return reaction
+
+    def clear_fault_cause(self) -> None:
+        self.fault_present = False
+
+    def motion_stopped(self) -> None:
+        """The ramp the state machine asked for has ended at standstill."""
+        if self.state is State.FAULT_REACTION_ACTIVE:
+            self.state = State.FAULT  # 14
+        elif self.state is State.QUICK_STOP_ACTIVE and self.quick_stop_option in (1, 2):
+            self.state = State.SWITCH_ON_DISABLED  # 12

@@ -1,0 +1,164 @@
+"""Cable-driven tentacle arm (the source paper's 3 segments x 3 cables) as a plant.
+
+Input: the REAL shaft angles of the cable motors [rad], shape (S, n)
+(segment-major, motor index s*n + i).  Output: the load torque on each shaft
+[N*m], plus the cable tensions, the real bends and the cable lengths.  The
+plant only does statics; tip position and backbone shape are left to
+`controllers.tentacle_kinematics` applied to `bends` (this module imports
+nothing of the project, so the small linear cable map is implemented here).
+
+Model (quasi-static, per update):
+  * Spool: a positive shaft angle pays cable out, payout = spool_radius*angle.
+  * Each segment is a constant-curvature arc with bend vector
+    u_s = theta_s*(cos phi_s, sin phi_s); cable paths change length by
+    path = G u, dl[s, i] = -r*theta*cos(phi - beta_i) (beta_i = 2*pi*i/n),
+    summed over the proximal segments too if `coupled_routing` (same routing
+    conventions as the controllers' kinematics).
+  * Cable elongation e = path - payout; tension T = preload + k*e, or 0 if
+    that is negative (a cable can't push: it goes slack).
+  * Backbone: an elastic rod, bending moment = (EI/L)*u per segment, balanced
+    by the cables crossing the segment (moment r*T towards each cable, i.e.
+    -G^T T) and by a tip payload's weight.  The payload moment uses the
+    straight-arm lever (mid-segment to tip) along `gravity_direction_xy`
+    (base axis horizontal), a small-deflection approximation.
+  Equilibrium is the minimum of the convex elastic energy; it is solved
+  exactly with an active set over the taut cables.  With stiff cables
+  (k*r^2 >> EI/L) the bends tend to the least-squares kinematic inverse of
+  the payouts; the backbone stiffness makes the cables carry a tension that
+  grows with the bend, so large bends load the motors.
+  * Shaft load torque = T * spool_radius, >= 0, acting in the pay-out (+angle)
+    direction.
+
+Defaults: preload 30 N (0.3 N*m), EI/L = 2 N*m/rad, k = 1e5 N/m (real bends
+about 3 % below the kinematic command).  Bends up to 60 deg per segment stay
+at about 1.1 N*m or less, well under the 2 N*m pull-out torque; a bend beyond
+about 120 deg (less at speed, where the pull-out torque is lower), or a
+payload above about 0.7 kg on the straight horizontal arm, exceeds it.
+
+Units: m, rad, N, N*m, kg.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+GRAVITY_M_S2 = 9.81
+
+
+@dataclass(frozen=True)
+class TentacleArmParameters:
+    """Physical arm: geometry [m], cable stiffness [N/m] and preload [N],
+    backbone bending stiffness EI per segment [N*m^2], tip payload [kg]."""
+
+    segment_length_m: tuple[float, ...] = (0.25, 0.25, 0.25)
+    cable_radius_m: float = 0.02
+    n_cables: int = 3
+    spool_radius_m: float = 0.01
+    coupled_routing: bool = False
+    cable_stiffness_n_per_m: float = 1.0e5
+    cable_preload_n: float = 30.0
+    bending_stiffness_nm2: tuple[float, ...] = (0.5, 0.5, 0.5)
+    payload_kg: float = 0.0
+    gravity_direction_xy: tuple[float, float] = (-1.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if len(self.bending_stiffness_nm2) != len(self.segment_length_m):
+            raise ValueError("one bending stiffness per segment")
+        if min(self.segment_length_m) <= 0.0 or min(self.bending_stiffness_nm2) <= 0.0:
+            raise ValueError("segment lengths and bending stiffnesses must be > 0")
+        if self.n_cables < 3 or self.cable_stiffness_n_per_m <= 0.0 or self.cable_preload_n < 0.0:
+            raise ValueError("need >= 3 cables, stiffness > 0, preload >= 0")
+
+
+class TentaclePlant:
+    """Quasi-static cable/backbone equilibrium of the arm (see module docstring)."""
+
+    def __init__(self, params: TentacleArmParameters = TentacleArmParameters()) -> None:
+        self.params = params
+        n_seg, n_cab = len(params.segment_length_m), params.n_cables
+        self._shape = (n_seg, n_cab)
+        beta = 2.0 * np.pi * np.arange(n_cab) / n_cab
+        directions = np.stack([np.cos(beta), np.sin(beta)], axis=1)
+        matrix = np.zeros((n_seg, n_cab, n_seg, 2))
+        for s in range(n_seg):
+            first = 0 if params.coupled_routing else s
+            matrix[s, :, first : s + 1, :] = -params.cable_radius_m * directions[:, None, :]
+        self._path_matrix = matrix.reshape(n_seg * n_cab, n_seg * 2)
+        self._backbone_stiffness = np.repeat(
+            np.asarray(params.bending_stiffness_nm2) / np.asarray(params.segment_length_m), 2
+        )
+        lengths = np.asarray(params.segment_length_m)
+        lever_m = lengths[::-1].cumsum()[::-1] - lengths / 2.0
+        gravity = np.asarray(params.gravity_direction_xy, dtype=float)
+        gravity = gravity / np.linalg.norm(gravity)
+        weight_n = params.payload_kg * GRAVITY_M_S2
+        self._payload_moment = (weight_n * lever_m[:, None] * gravity[None, :]).ravel()
+        self._inverse_by_active_set: dict[bytes, np.ndarray] = {}
+        self._active = np.ones(n_seg * n_cab, dtype=bool)
+        self.update(np.zeros(self._shape))
+
+    def _inverse(self, active: np.ndarray) -> np.ndarray:
+        key = active.tobytes()
+        inverse = self._inverse_by_active_set.get(key)
+        if inverse is None:
+            g = self._path_matrix[active]
+            stiffness = np.diag(self._backbone_stiffness) + self.params.cable_stiffness_n_per_m * g.T @ g
+            inverse = np.linalg.inv(stiffness)
+            self._inverse_by_active_set[key] = inverse
+        return inverse
+
+    def update(self, shaft_angles_rad: np.ndarray) -> np.ndarray:
+        """Equilibrium for the real shaft angles [rad], shape (S, n) or flat;
+        returns the shaft load torques [N*m], shape (S, n)."""
+        p = self.params
+        payout = p.spool_radius_m * np.asarray(shaft_angles_rad, dtype=float).reshape(-1)
+        g, k = self._path_matrix, p.cable_stiffness_n_per_m
+        # taut cables: K_b u = -G_a^T (preload + k (G_a u - payout_a)) + M_payload
+        drive = -g.T * (p.cable_preload_n - k * payout)
+        active = self._active
+        for _ in range(4 * active.size):
+            u = self._inverse(active) @ (drive[:, active].sum(axis=1) + self._payload_moment)
+            taut = p.cable_preload_n + k * (g @ u - payout) > 0.0
+            if np.array_equal(taut, active):
+                break
+            active = taut
+        else:
+            raise RuntimeError("cable active set did not converge")
+        self._active = active
+        self._bend_vectors = u.reshape(-1, 2)
+        self._path_change_m = (g @ u).reshape(self._shape)
+        self._payout_m = payout.reshape(self._shape)
+        tension = p.cable_preload_n + k * (self._path_change_m - self._payout_m)
+        self._tension_n = np.where(active.reshape(self._shape), tension, 0.0)
+        return self.load_torques_nm
+
+    @property
+    def load_torques_nm(self) -> np.ndarray:
+        """Torque of each cable on its shaft [N*m], shape (S, n), >= 0, in the +angle (pay-out) direction."""
+        return self._tension_n * self.params.spool_radius_m
+
+    @property
+    def cable_tensions_n(self) -> np.ndarray:
+        """Cable tensions [N], shape (S, n), 0 for slack cables."""
+        return self._tension_n.copy()
+
+    @property
+    def cable_payout_m(self) -> np.ndarray:
+        """Cable paid out by each spool [m] (= spool_radius * real shaft angle), shape (S, n)."""
+        return self._payout_m.copy()
+
+    @property
+    def cable_path_change_m(self) -> np.ndarray:
+        """Geometric length change of each cable path for the real shape [m], shape (S, n)."""
+        return self._path_change_m.copy()
+
+    @property
+    def bends(self) -> np.ndarray:
+        """Real bends (theta >= 0, phi in (-pi, pi]; phi = 0 below 1e-12 rad) [rad], shape (S, 2)."""
+        u = self._bend_vectors
+        theta = np.hypot(u[:, 0], u[:, 1])
+        phi = np.where(theta > 1e-12, np.arctan2(u[:, 1], u[:, 0]), 0.0)
+        phi = np.where(phi <= -np.pi, np.pi, phi)
+        return np.stack([theta, phi], axis=1)

@@ -1,0 +1,471 @@
+"""Virtual 4-axis stepper motion controller card: CiA 402 multi-axis node (pulse/direction).
+
+The card of the tentacle-arm source: four pulse/direction outputs with T- and
+S-curve profiles, on-the-fly speed change, non-symmetric acceleration and
+deceleration, and simultaneous start/stop of axes on one card or across cards.
+Open loop: position actual (0x6064) is the issued pulse count; the motor shaft
+(``devices.plants.stepper_motor``) may lose steps under load, which only the
+world (telemetry, metrics) sees. Units and manufacturer objects: see
+``hil.protocols.stepper_card_od``.
+
+Per axis the CiA 402 state machine (``devices.cia402``) runs on controlword
+writes; modes 1 (profile position), 3 (profile velocity), 6 (homing on the
+current position, methods 35/37) and 8 (cyclic synchronous position).
+Statusword bit 14 (manufacturer-specific) is set while a set-point waits for
+the SYNC that releases it (start-on-SYNC, 0x2100).
+"""
+
+from __future__ import annotations
+
+import math
+
+from devices.canopen.node import CanopenDevice
+from devices.cia402 import FAULT_REACTION_OPTIONS, HALT_OPTIONS, QUICK_STOP_OPTIONS
+from devices.cia402 import DriveStateMachine, Reaction
+from devices.plants.stepper_motor import StepperShaft
+from devices.stepper.profile import AxisProfile, RampLimits, RampShape
+from hil.clock import DeviceClock
+from hil.protocols import cia402 as p
+from hil.protocols import stepper_card_od as card_od
+from hil.protocols.cia301 import ErrorRegisterBit, SdoAbort, SdoAbortError
+from hil.protocols.cia402 import Controlword as CW
+from hil.protocols.cia402 import DigitalInput, Mode, State
+from hil.protocols.cia402 import Statusword as SW
+
+WAITING_FOR_SYNC = 1 << 14  # statusword bit 14: set-point armed, released at next SYNC
+VELOCITY_UNIT = 0.1  # step/s per velocity count (0x608B = -1)
+POWER_STAGE_ALARM = 0x2310
+
+
+class StepperAxis:
+    """One axis: its objects, state machine, profile generator and motor."""
+
+    def __init__(self, card: "StepperCard", n: int, pull_out_torque_nm: float):
+        self.card, self.n = card, n
+        self.ix = {name: p.axis_index(index, n) for name, index in vars(p).items()
+                   if isinstance(index, int) and 0x6000 <= index < 0x6800}
+        self.pull_out_torque_nm = pull_out_torque_nm
+        self.load_torque_nm = 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        """Power-on state of the axis firmware; the motor shaft keeps its real angle."""
+        self.drive = DriveStateMachine()
+        self.profile = AxisProfile()
+        real = self.motor.real_steps if hasattr(self, "motor") else 0.0
+        self.motor = StepperShaft(steps_per_rev=self.card.store.get(
+            card_od.steps_per_rev_index(self.n), 1),
+            pull_out_torque_nm=self.pull_out_torque_nm, initial_steps=real)
+        self.motor_shift = real  # issued pulse 0 is wherever the shaft stands now
+        self.csp_velocity = 0.0
+        self.pending_move: tuple | None = None  # (target, limits) waiting for SYNC
+        self.buffered_move: tuple | None = None  # next pp set-point after this one
+        self.set_point_ack = False
+        self.internal_limit = False
+        self.following_error = False
+        self.homing_attained = False
+        self.halted = False
+        self.ramping_to_stop = False  # a stop the state machine asked for
+        self.move_target: float | None = None
+        self.last_target = 0
+        self.csp_start = 0.0
+        self.csp_target = 0.0
+        self.fault_code = 0
+
+    # --- dictionary access ---------------------------------------------------
+    def get(self, name: str, sub: int = 0):
+        return self.card.store.get(self.ix[name], sub)
+
+    def set(self, name: str, value, sub: int = 0) -> None:
+        self.card.store.set(self.ix[name], sub, value)
+
+    def mode(self) -> int:
+        return self.get("MODES_OF_OPERATION")
+
+    def limits(self) -> RampLimits:
+        shape = RampShape(self.get("MOTION_PROFILE_TYPE"))
+        return RampLimits(
+            v_max=min(self.get("PROFILE_VELOCITY"), self.get("MAX_PROFILE_VELOCITY"))
+            * VELOCITY_UNIT,
+            accel=float(self.get("PROFILE_ACCELERATION")),
+            decel=float(self.get("PROFILE_DECELERATION")),
+            jerk=float(self.get("PROFILE_JERK", 1)) if shape is RampShape.S_CURVE else None,
+            shape=shape,
+        )
+
+    def _jerk(self) -> float | None:
+        if self.get("MOTION_PROFILE_TYPE") == RampShape.S_CURVE:
+            return float(self.get("PROFILE_JERK", 1))
+        return None
+
+    # --- controlword ----------------------------------------------------------
+    def on_controlword(self, cw: int) -> None:
+        previous = self.drive.controlword
+        self.drive.quick_stop_option = self.get("QUICK_STOP_OPTION")
+        self.drive.fault_reaction_option = self.get("FAULT_REACTION_OPTION")
+        was_fault = self.drive.state is State.FAULT
+        self._react(self.drive.on_controlword(cw))
+        if was_fault and self.drive.state is not State.FAULT:
+            self.fault_code = 0
+            self.set("ERROR_CODE", 0)
+            self.card.fault_cleared()
+        rising = cw & ~previous
+        if not self.drive.enabled:
+            self.set_point_ack = False
+            return
+        self._on_halt(bool(cw & CW.HALT))
+        mode = self.mode()
+        if mode == Mode.PROFILE_POSITION:
+            if rising & CW.NEW_SET_POINT:
+                self._new_set_point(cw)
+            elif not cw & CW.NEW_SET_POINT and self.buffered_move is None:
+                self.set_point_ack = False
+        elif mode == Mode.HOMING:
+            if rising & CW.NEW_SET_POINT:
+                self._home()
+
+    def _react(self, reaction: Reaction) -> None:
+        if reaction is Reaction.DISABLE:
+            self.profile.hold()
+            self._forget_moves()
+        elif reaction is Reaction.SLOW_DOWN_RAMP:
+            self._ramp_stop(float(self.get("PROFILE_DECELERATION")))
+        elif reaction is Reaction.QUICK_STOP_RAMP:
+            self._ramp_stop(float(self.get("QUICK_STOP_DECELERATION")))
+        elif reaction is Reaction.ENABLED:
+            self.halted = False
+            self.csp_start = self.csp_target = self.profile.position
+            if self.mode() == Mode.PROFILE_VELOCITY:
+                self._run_velocity()
+
+    def _ramp_stop(self, decel: float) -> None:
+        self._forget_moves()
+        self.profile.stop(decel, self._jerk())
+        self.ramping_to_stop = True
+
+    def _forget_moves(self) -> None:
+        self.pending_move = None
+        self.buffered_move = None
+        self.move_target = None
+
+    def _on_halt(self, halt: bool) -> None:
+        if halt == self.halted:
+            return
+        self.halted = halt
+        if halt:
+            option = self.get("HALT_OPTION")
+            decel = self.get("QUICK_STOP_DECELERATION") if option == 2 else self.get(
+                "PROFILE_DECELERATION")
+            self.profile.stop(float(decel), self._jerk())
+        elif self.mode() == Mode.PROFILE_POSITION and self.move_target is not None:
+            self.profile.move_to(self.move_target, self.limits())  # resume positioning
+        elif self.mode() == Mode.PROFILE_VELOCITY:
+            self._run_velocity()
+
+    # --- profile position -------------------------------------------------------
+    def _new_set_point(self, cw: int) -> None:
+        target = self.get("TARGET_POSITION")
+        if cw & CW.RELATIVE:
+            target += self.last_target
+        target = self._clamp(target)
+        self.last_target = target
+        move = (float(target), self.limits())
+        self.set_point_ack = True
+        immediate = bool(cw & CW.CHANGE_SET_IMMEDIATELY)
+        if self.card.start_on_sync_mask & (1 << self.n):
+            self.pending_move = move
+        elif immediate or self.profile.target_reached or self.move_target is None:
+            self._start_move(move)
+        else:
+            self.buffered_move = move
+
+    def _clamp(self, target: int) -> int:
+        low = self.get("SOFTWARE_POSITION_LIMIT", 1)
+        high = self.get("SOFTWARE_POSITION_LIMIT", 2)
+        self.internal_limit = False
+        if low < high:
+            if target < low or target > high:
+                self.internal_limit = True
+            target = min(max(target, low), high)
+        return target
+
+    def _start_move(self, move: tuple) -> None:
+        target, limits = move
+        self.move_target = target
+        if not self.halted:
+            self.profile.move_to(target, limits)
+
+    def release_on_sync(self) -> None:
+        if self.pending_move is not None and self.drive.enabled:
+            move, self.pending_move = self.pending_move, None
+            self._start_move(move)
+        if self.card.stop_on_sync_pending & (1 << self.n) and self.drive.enabled:
+            self._forget_moves()
+            self.profile.stop(float(self.get("PROFILE_DECELERATION")), self._jerk())
+
+    # --- other modes ------------------------------------------------------------------
+    def _run_velocity(self) -> None:
+        if self.drive.enabled and not self.halted:
+            limits = self.limits()
+            target = self.get("TARGET_VELOCITY") * VELOCITY_UNIT
+            self.profile.run_at(target, limits)
+
+    def on_target_velocity(self, value: int) -> None:
+        if self.mode() == Mode.PROFILE_VELOCITY:
+            self._run_velocity()
+
+    def on_mode(self, mode: int) -> None:
+        self.set("MODES_DISPLAY", mode)
+        self._forget_moves()
+        if not self.profile.at_rest:
+            self.profile.stop(float(self.get("QUICK_STOP_DECELERATION")), self._jerk())
+        self.csp_start = self.csp_target = self.profile.position
+        if mode == Mode.PROFILE_VELOCITY:
+            self._run_velocity()
+
+    def _home(self) -> None:
+        self.homing_attained = False
+        if not self.profile.at_rest:
+            return
+        offset = self.get("HOME_OFFSET")
+        shift = offset - self.profile.position
+        self.profile.set_position(float(offset))
+        self.motor_offset(shift)
+        self.last_target = offset
+        self.homing_attained = True
+
+    def motor_offset(self, shift: float) -> None:
+        """Homing renumbers the issued pulses; the shaft does not move."""
+        self.motor_shift -= shift
+
+    def reset_motor(self) -> None:
+        """A new steps-per-revolution setting: the shaft keeps its angle, pulses get finer."""
+        steps_per_rev = self.card.store.get(card_od.steps_per_rev_index(self.n), 1)
+        real_steps = self.motor.real_angle_rad / (2 * math.pi) * steps_per_rev
+        self.motor = StepperShaft(steps_per_rev=steps_per_rev,
+                                  pull_out_torque_nm=self.pull_out_torque_nm,
+                                  initial_steps=real_steps)
+        self.motor_shift = real_steps - self.profile.position
+
+    def on_csp_target(self) -> None:
+        self.csp_start = self.profile.position
+        self.csp_target = float(self._clamp(self.get("TARGET_POSITION")))
+
+    # --- time -------------------------------------------------------------------
+    def advance(self, dt_s: float, period_s: float) -> None:
+        if self.mode() == Mode.CYCLIC_SYNC_POSITION and self.drive.enabled:
+            self._advance_csp(dt_s, period_s)
+        else:
+            self.profile.advance(dt_s)
+        if self.buffered_move is not None and self.profile.target_reached:
+            move, self.buffered_move = self.buffered_move, None
+            self._start_move(move)
+        if self.ramping_to_stop and self.profile.at_rest:
+            self.ramping_to_stop = False
+            self.drive.motion_stopped()
+        issued = self.profile.position + self.motor_shift
+        self.motor.update(issued, self.load_torque_nm, dt_s)
+
+    def _advance_csp(self, dt_s: float, period_s: float) -> None:
+        """Cyclic synchronous position: reach each SYNC's target within one cycle."""
+        v_max = self.get("MAX_PROFILE_VELOCITY") * VELOCITY_UNIT
+        step = self.csp_target - self.profile.position
+        allowed = v_max * dt_s
+        self.following_error = abs(step) > allowed + 1e-9
+        if self.following_error:
+            step = allowed if step > 0 else -allowed
+        self.profile.set_position(self.profile.position + step)
+        self.csp_velocity = step / dt_s if dt_s > 0 else 0.0
+
+    def sample(self) -> None:
+        """Refresh the axis's readable objects from the firmware state."""
+        position = round(self.profile.position)
+        self.set("POSITION_ACTUAL", position)
+        self.set("POSITION_DEMAND", position)
+        csp = self.mode() == Mode.CYCLIC_SYNC_POSITION and self.drive.enabled
+        velocity = self.csp_velocity if csp else self.profile.velocity
+        self.set("VELOCITY_ACTUAL", round(velocity / VELOCITY_UNIT))
+        self.set("STATUSWORD", self.statusword())
+        inputs = 0 if self.card.alarm_axes & (1 << self.n) else DigitalInput.READY_RELAY
+        if self.card.alarm_axes & (1 << self.n):
+            inputs |= DigitalInput.DRIVER_ALARM
+        self.set("DIGITAL_INPUTS", int(inputs))
+
+    def statusword(self) -> int:
+        drive = self.drive
+        sw = drive.state_bits() | SW.REMOTE
+        if drive.state is not State.SWITCH_ON_DISABLED and not self.card.alarm_axes & (
+                1 << self.n):
+            sw |= SW.VOLTAGE_ENABLED
+        if drive.enabled:
+            mode = self.mode()
+            if mode == Mode.PROFILE_POSITION:
+                if self.profile.target_reached and self.pending_move is None and (
+                        self.buffered_move is None):
+                    sw |= SW.TARGET_REACHED
+                if self.set_point_ack:
+                    sw |= SW.SET_POINT_ACKNOWLEDGE
+            elif mode == Mode.PROFILE_VELOCITY:
+                target = self.get("TARGET_VELOCITY") * VELOCITY_UNIT
+                if abs(self.profile.velocity - (0.0 if self.halted else target)) < 1e-6:
+                    sw |= SW.TARGET_REACHED
+                if self.profile.velocity == 0.0:
+                    sw |= SW.SET_POINT_ACKNOWLEDGE  # pv: bit 12 = speed is zero
+            elif mode == Mode.HOMING:
+                if self.homing_attained:
+                    sw |= SW.SET_POINT_ACKNOWLEDGE | SW.TARGET_REACHED
+            elif mode == Mode.CYCLIC_SYNC_POSITION:
+                sw |= SW.SET_POINT_ACKNOWLEDGE  # csp: target position followed
+                if self.following_error:
+                    sw |= SW.FOLLOWING_ERROR
+            if self.halted and self.profile.at_rest:
+                sw |= SW.TARGET_REACHED
+        elif self.profile.at_rest:
+            sw |= SW.TARGET_REACHED
+        if self.internal_limit:
+            sw |= SW.INTERNAL_LIMIT_ACTIVE
+        if self.pending_move is not None:
+            sw |= WAITING_FOR_SYNC
+        return int(sw)
+
+    def fault(self, code: int) -> None:
+        self.fault_code = code
+        self.set("ERROR_CODE", code)
+        self._react(self.drive.fault())
+        self.ramping_to_stop = self.drive.state is State.FAULT_REACTION_ACTIVE
+
+
+class StepperCard(CanopenDevice):
+    """The 4-axis card as a CANopen node."""
+
+    kind = "stepper_card"
+    protocol = "CANopen CiA 402 (4-axis stepper)"
+
+    def __init__(self, node_id: int, clock: DeviceClock, *, pull_out_torque_nm=2.0,
+                 serial_number: int | None = None):
+        super().__init__(node_id, clock, serial_number)
+        self.start_on_sync_mask = 0
+        self.stop_on_sync_pending = 0
+        self.alarm_axes = 0
+        self._last_step_us = 0
+        torques = (pull_out_torque_nm if isinstance(pull_out_torque_nm, (list, tuple))
+                   else [pull_out_torque_nm] * card_od.N_AXES)
+        self.axes = [StepperAxis(self, n, float(torques[n])) for n in range(card_od.N_AXES)]
+        self.firmware_reset()
+        self._install_profile_rules()
+
+    # --- firmware hooks -----------------------------------------------------------
+    def firmware_reset(self) -> None:
+        self.start_on_sync_mask = 0
+        self.stop_on_sync_pending = 0
+        self._last_step_us = self.clock.now_us
+        for axis in getattr(self, "axes", ()):
+            axis.reset()
+            axis.sample()
+
+    def on_sync_latched(self) -> None:
+        for axis in self.axes:
+            axis.release_on_sync()
+        if self.stop_on_sync_pending:
+            self.stop_on_sync_pending = 0
+            self.store.set(card_od.SYNC_MOTION, 2, 0)
+
+    def step(self, now_us: int) -> None:
+        dt_us = now_us - self._last_step_us
+        if dt_us <= 0:
+            return
+        self._last_step_us = now_us
+        dt_s = dt_us * 1e-6
+        period_s = self.store.get(0x1006, 0) * 1e-6 or dt_s
+        for axis in self.axes:
+            axis.advance(dt_s, period_s)
+            axis.sample()
+
+    # --- faults -------------------------------------------------------------------
+    def inject(self, fault: str, axis: int = 0, **params) -> None:
+        if not 0 <= axis < card_od.N_AXES:
+            raise ValueError(f"axis {axis} outside 0..{card_od.N_AXES - 1}")
+        if fault == "driver_alarm":
+            self.alarm_axes |= 1 << axis
+            self.axes[axis].fault(POWER_STAGE_ALARM)
+            self.emcy(POWER_STAGE_ALARM, ErrorRegisterBit.CURRENT, bytes((axis,)))
+        elif fault == "clear_driver_alarm":
+            self.alarm_axes &= ~(1 << axis)
+            self.axes[axis].drive.clear_fault_cause()
+        elif fault == "load_torque":
+            self.axes[axis].load_torque_nm = float(params.get("torque_nm", 0.0))
+        else:
+            super().inject(fault, **params)
+        self.axes[axis].sample()
+
+    def fault_cleared(self) -> None:
+        if not any(axis.fault_code for axis in self.axes):
+            self.emcy_reset()
+
+    def world_state(self) -> dict[str, float]:
+        state = {}
+        for axis in self.axes:
+            state[f"axis{axis.n}.real_steps"] = axis.motor.real_steps
+            state[f"axis{axis.n}.issued_steps"] = axis.profile.position
+            state[f"axis{axis.n}.lost_steps"] = float(axis.motor.lost_steps)
+        return state
+
+    # --- dictionary rules -----------------------------------------------------------
+    def _install_profile_rules(self) -> None:
+        store = self.store
+        for axis in self.axes:
+            ix = axis.ix
+
+            def after(hook):
+                def run(value, hook=hook):
+                    hook(value)
+                    for a in self.axes:
+                        a.sample()
+                return run
+
+            store.on_write(ix["CONTROLWORD"], 0, after(axis.on_controlword))
+            store.validate(ix["MODES_OF_OPERATION"], 0, _one_of(card_od.SUPPORTED_MODES,
+                                                                 "modes of operation"))
+            store.on_write(ix["MODES_OF_OPERATION"], 0, after(axis.on_mode))
+            store.on_write(ix["TARGET_VELOCITY"], 0, after(axis.on_target_velocity))
+            store.on_write(ix["TARGET_POSITION"], 0, after(
+                lambda v, axis=axis: axis.on_csp_target()
+                if axis.mode() == Mode.CYCLIC_SYNC_POSITION else None))
+            store.validate(ix["QUICK_STOP_OPTION"], 0, _one_of(QUICK_STOP_OPTIONS,
+                                                                "quick stop option code"))
+            store.validate(ix["HALT_OPTION"], 0, _one_of(HALT_OPTIONS, "halt option code"))
+            store.validate(ix["FAULT_REACTION_OPTION"], 0, _one_of(
+                FAULT_REACTION_OPTIONS, "fault reaction option code"))
+            store.validate(ix["MOTION_PROFILE_TYPE"], 0, _one_of(
+                (RampShape.TRAPEZOID, RampShape.S_CURVE), "motion profile type"))
+            store.validate(ix["HOMING_METHOD"], 0, _one_of(
+                tuple(p.HomingMethod), "homing method"))
+            index = card_od.steps_per_rev_index(axis.n)
+            store.validate(index, 1, self._steps_per_rev_rule(axis))
+            store.on_write(index, 1, lambda v, axis=axis: axis.reset_motor())
+        store.on_write(card_od.SYNC_MOTION, 1, self._set_start_mask)
+        store.on_write(card_od.SYNC_MOTION, 2, self._set_stop_mask)
+
+    def _steps_per_rev_rule(self, axis: StepperAxis):
+        def check(value: int) -> None:
+            if not axis.profile.at_rest:
+                raise SdoAbortError(SdoAbort.CANNOT_STORE_DEVICE_STATE,
+                                    "steps per revolution change while moving")
+        return check
+
+    def _set_start_mask(self, value: int) -> None:
+        self.start_on_sync_mask = value
+
+    def _set_stop_mask(self, value: int) -> None:
+        self.stop_on_sync_pending |= value
+
+
+def _one_of(accepted, what: str):
+    accepted = frozenset(int(a) for a in accepted)
+
+    def check(value: int) -> None:
+        if value not in accepted:
+            raise SdoAbortError(SdoAbort.INVALID_VALUE,
+                                f"{what} {value} not in {sorted(accepted)}")
+    return check
+

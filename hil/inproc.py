@@ -1,0 +1,82 @@
+"""A lean, synchronous in-process CAN bus for python-can (interface ``hil_inproc``).
+
+python-can's ``virtual`` interface copies every frame into a queue per
+attached bus and needs a receive thread per side; at ~20 µs a frame that alone
+caps stepped simulation speed. Here ``send`` hands the same immutable
+:class:`can.Message` to every other bus on the channel, and a bus that set
+``on_frame`` handles it synchronously, in the sender's thread, before ``send``
+returns. A bus without ``on_frame`` queues frames for ``recv`` like any
+python-can bus, so python-can tools (Notifier, loggers) work unchanged.
+
+Rules that make the synchronous path safe: receivers treat messages as
+read-only, and a frame callback that sends re-enters the other side (the
+device-side dispatcher queues re-entrant frames, see ``hil.dispatch``).
+Registered as a python-can entry point, so ``can.Bus(interface="hil_inproc",
+channel="cell")`` works too.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from typing import Callable
+
+import can
+
+_channels: dict[str, list["InprocBus"]] = {}
+_channels_lock = threading.Lock()
+
+
+class InprocBus(can.BusABC):
+    """One attachment to an in-process channel."""
+
+    def __init__(self, channel: str = "cell", **kwargs):
+        super().__init__(channel=channel, **kwargs)
+        self.channel = str(channel)
+        self.channel_info = f"hil in-process channel {self.channel!r}"
+        self.on_frame: Callable[[can.Message], None] | None = None
+        self._queue: collections.deque[can.Message] = collections.deque()
+        self._ready = threading.Condition()
+        with _channels_lock:
+            members = _channels.setdefault(self.channel, [])
+            members.append(self)
+            self._peers_view = members
+        self._open = True
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if not self._open:
+            raise can.CanOperationError("bus is shut down")
+        msg.timestamp = time.time()
+        msg.channel = self.channel
+        for peer in tuple(self._peers_view):
+            if peer is not self:
+                peer._deliver(msg)
+
+    def _deliver(self, msg: can.Message) -> None:
+        handler = self.on_frame
+        if handler is not None:
+            handler(msg)
+            return
+        with self._ready:
+            self._queue.append(msg)
+            self._ready.notify()
+
+    def _recv_internal(self, timeout: float | None):
+        with self._ready:
+            if not self._queue:
+                self._ready.wait(timeout)
+            if self._queue:
+                return self._queue.popleft(), False
+        return None, False
+
+    def shutdown(self) -> None:
+        if self._open:
+            self._open = False
+            with _channels_lock:
+                members = _channels.get(self.channel, [])
+                if self in members:
+                    members.remove(self)
+                if not members:
+                    _channels.pop(self.channel, None)
+        super().shutdown()
