@@ -195,14 +195,14 @@ def test_asymmetric_ramps_decel_four_times_accel_gives_quarter_ramp_down():
 
 @pytest.mark.parametrize("distance", [1.0, -3.0, 0.25, 1e-6])
 def test_trapezoid_short_move_reduces_peak_velocity(distance):
-    watch = Watch(AxisProfile(position=10.0))
-    watch.move_to(10.0 + distance, trapezoid(v_max=10_000, accel=1_000, decel=4_000))
-    watch.run_until_reached()
     # triangle: v_p^2 (1/2A + 1/2D) = |d|
     v_peak = math.sqrt(abs(distance) / (1 / 2_000 + 1 / 8_000))
-    assert max(abs(v) for v in watch.v) <= v_peak * (1 + REL)
-    assert max(abs(v) for v in watch.v) >= v_peak * 0.9
-    assert watch.time <= v_peak / 1_000 + v_peak / 4_000 + watch.dt
+    duration = v_peak / 1_000 + v_peak / 4_000
+    watch = Watch(AxisProfile(position=10.0), dt=duration / 500)
+    watch.move_to(10.0 + distance, trapezoid(v_max=10_000, accel=1_000, decel=4_000))
+    assert watch.axis.remaining_time == pytest.approx(duration, rel=1e-12)
+    watch.run_until_reached()
+    assert max(abs(v) for v in watch.v) == pytest.approx(v_peak, rel=1e-2)
 
 
 # --- S-curve -----------------------------------------------------------------
@@ -276,13 +276,13 @@ def test_new_target_behind_decelerates_reverses_and_ends_there(limits):
     assert watch.axis.velocity == pytest.approx(10_000)
     reversal_from = len(watch.v)
     stop_at = watch.axis.position + watch.axis.stopping_distance(limits.decel, limits.jerk)
-    watch.move_to(50_000, limits)
+    watch.move_to(0, limits)
     watch.run_until_reached()
     after = watch.v[reversal_from:]
     assert min(watch.a[reversal_from:]) == pytest.approx(-4_000)  # braking with decel
     assert min(after) == pytest.approx(-10_000, rel=REL)  # back at full speed
     assert max(watch.p) == pytest.approx(stop_at, rel=1e-9)  # turned at the braking point
-    assert watch.axis.position == 50_000.0
+    assert watch.axis.position == 0.0
 
 
 @pytest.mark.parametrize("limits", [trapezoid(), s_curve()])
@@ -348,16 +348,18 @@ def test_stop_brakes_with_given_decel_and_holds(jerk):
     watch.move_to(1e6, limits)
     watch.run(7.0)
     assert watch.axis.velocity == 6_000
-    predicted = watch.axis.position + watch.axis.stopping_distance(3_000, jerk)
+    braking = watch.axis.stopping_distance(3_000, jerk)
+    predicted = watch.axis.position + braking
     watch.stop(3_000, jerk)  # Watch asserts |a| <= 3000 (and the jerk bound)
     assert not watch.axis.target_reached
     watch.run_until_reached()
     assert watch.axis.at_rest and watch.axis.velocity == 0.0 and watch.axis.acceleration == 0.0
     assert watch.axis.position == pytest.approx(predicted, rel=1e-12)
     if jerk is None:
-        assert watch.axis.position == pytest.approx(predicted - 6_000**2 / (2 * 3_000), abs=1)
-        assert predicted - watch.p[-1] == pytest.approx(0, abs=1e-6)
+        assert braking == 6_000**2 / (2 * 3_000)
         assert watch.time - 7.0 == pytest.approx(2.0, abs=watch.dt)
+    else:  # a ramps from 0 to -3000 in 0.06 s: 90 steps more than the T-curve's 6000
+        assert braking == pytest.approx(6_000 + 0.5 * 6_000 * 0.06, rel=1e-12)
     resting = watch.axis.position
     watch.run(0.1)
     assert watch.axis.position == resting

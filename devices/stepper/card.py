@@ -35,6 +35,29 @@ from hil.protocols.cia402 import Statusword as SW
 WAITING_FOR_SYNC = 1 << 14  # statusword bit 14: set-point armed, released at next SYNC
 VELOCITY_UNIT = 0.1  # step/s per velocity count (0x608B = -1)
 POWER_STAGE_ALARM = 0x2310
+# plain ints for the per-cycle path (IntFlag arithmetic costs microseconds)
+_REMOTE, _VOLTAGE_ENABLED = int(SW.REMOTE), int(SW.VOLTAGE_ENABLED)
+_TARGET_REACHED, _SET_POINT_ACK = int(SW.TARGET_REACHED), int(SW.SET_POINT_ACKNOWLEDGE)
+_FOLLOWING_ERROR, _INTERNAL_LIMIT = int(SW.FOLLOWING_ERROR), int(SW.INTERNAL_LIMIT_ACTIVE)
+_READY_RELAY = int(DigitalInput.READY_RELAY)
+_DRIVER_ALARM = int(DigitalInput.DRIVER_ALARM)
+_PP, _PV, _HOMING, _CSP = (int(m) for m in (Mode.PROFILE_POSITION, Mode.PROFILE_VELOCITY,
+                                            Mode.HOMING, Mode.CYCLIC_SYNC_POSITION))
+
+
+class _AxisKeys:
+    """Dictionary keys of one axis's per-cycle objects."""
+
+    def __init__(self, n: int):
+        def key(index: int) -> tuple[int, int]:
+            return (p.axis_index(index, n), 0)
+
+        self.position_actual = key(p.POSITION_ACTUAL)
+        self.position_demand = key(p.POSITION_DEMAND)
+        self.velocity_actual = key(p.VELOCITY_ACTUAL)
+        self.statusword = key(p.STATUSWORD)
+        self.digital_inputs = key(p.DIGITAL_INPUTS)
+        self.mode = key(p.MODES_OF_OPERATION)
 
 
 class StepperAxis:
@@ -44,6 +67,7 @@ class StepperAxis:
         self.card, self.n = card, n
         self.ix = {name: p.axis_index(index, n) for name, index in vars(p).items()
                    if isinstance(index, int) and 0x6000 <= index < 0x6800}
+        self.keys = _AxisKeys(n)
         self.pull_out_torque_nm = pull_out_torque_nm
         self.load_torque_nm = 0.0
         self.reset()
@@ -253,7 +277,7 @@ class StepperAxis:
 
     # --- time -------------------------------------------------------------------
     def advance(self, dt_s: float, period_s: float) -> None:
-        if self.mode() == Mode.CYCLIC_SYNC_POSITION and self.drive.enabled:
+        if self.card.store.values[self.keys.mode] == _CSP and self.drive.enabled:
             self._advance_csp(dt_s, period_s)
         else:
             self.profile.advance(dt_s)
@@ -278,55 +302,55 @@ class StepperAxis:
         self.csp_velocity = step / dt_s if dt_s > 0 else 0.0
 
     def sample(self) -> None:
-        """Refresh the axis's readable objects from the firmware state."""
+        """Refresh the axis's readable objects from the firmware state (per cycle: lean)."""
+        values, keys = self.card.store.values, self.keys
         position = round(self.profile.position)
-        self.set("POSITION_ACTUAL", position)
-        self.set("POSITION_DEMAND", position)
-        csp = self.mode() == Mode.CYCLIC_SYNC_POSITION and self.drive.enabled
+        values[keys.position_actual] = position
+        values[keys.position_demand] = position
+        csp = values[keys.mode] == _CSP and self.drive.enabled
         velocity = self.csp_velocity if csp else self.profile.velocity
-        self.set("VELOCITY_ACTUAL", round(velocity / VELOCITY_UNIT))
-        self.set("STATUSWORD", self.statusword())
-        inputs = 0 if self.card.alarm_axes & (1 << self.n) else DigitalInput.READY_RELAY
-        if self.card.alarm_axes & (1 << self.n):
-            inputs |= DigitalInput.DRIVER_ALARM
-        self.set("DIGITAL_INPUTS", int(inputs))
+        values[keys.velocity_actual] = round(velocity * 10)  # 0.1 step/s units
+        values[keys.statusword] = self.statusword()
+        alarm = self.card.alarm_axes >> self.n & 1
+        values[keys.digital_inputs] = _DRIVER_ALARM if alarm else _READY_RELAY
 
     def statusword(self) -> int:
         drive = self.drive
-        sw = drive.state_bits() | SW.REMOTE
-        if drive.state is not State.SWITCH_ON_DISABLED and not self.card.alarm_axes & (
-                1 << self.n):
-            sw |= SW.VOLTAGE_ENABLED
-        if drive.enabled:
-            mode = self.mode()
-            if mode == Mode.PROFILE_POSITION:
-                if self.profile.target_reached and self.pending_move is None and (
+        state = drive.state
+        sw = state.value[1] | _REMOTE
+        if state is not State.SWITCH_ON_DISABLED and not self.card.alarm_axes >> self.n & 1:
+            sw |= _VOLTAGE_ENABLED
+        profile = self.profile
+        if state is State.OPERATION_ENABLED:
+            mode = self.card.store.values[self.keys.mode]
+            if mode == _PP:
+                if profile.target_reached and self.pending_move is None and (
                         self.buffered_move is None):
-                    sw |= SW.TARGET_REACHED
+                    sw |= _TARGET_REACHED
                 if self.set_point_ack:
-                    sw |= SW.SET_POINT_ACKNOWLEDGE
-            elif mode == Mode.PROFILE_VELOCITY:
+                    sw |= _SET_POINT_ACK
+            elif mode == _PV:
                 target = self.get("TARGET_VELOCITY") * VELOCITY_UNIT
-                if abs(self.profile.velocity - (0.0 if self.halted else target)) < 1e-6:
-                    sw |= SW.TARGET_REACHED
-                if self.profile.velocity == 0.0:
-                    sw |= SW.SET_POINT_ACKNOWLEDGE  # pv: bit 12 = speed is zero
-            elif mode == Mode.HOMING:
+                if abs(profile.velocity - (0.0 if self.halted else target)) < 1e-6:
+                    sw |= _TARGET_REACHED
+                if profile.velocity == 0.0:
+                    sw |= _SET_POINT_ACK  # pv: bit 12 = speed is zero
+            elif mode == _HOMING:
                 if self.homing_attained:
-                    sw |= SW.SET_POINT_ACKNOWLEDGE | SW.TARGET_REACHED
-            elif mode == Mode.CYCLIC_SYNC_POSITION:
-                sw |= SW.SET_POINT_ACKNOWLEDGE  # csp: target position followed
+                    sw |= _SET_POINT_ACK | _TARGET_REACHED
+            elif mode == _CSP:
+                sw |= _SET_POINT_ACK  # csp: target position followed
                 if self.following_error:
-                    sw |= SW.FOLLOWING_ERROR
-            if self.halted and self.profile.at_rest:
-                sw |= SW.TARGET_REACHED
-        elif self.profile.at_rest:
-            sw |= SW.TARGET_REACHED
+                    sw |= _FOLLOWING_ERROR
+            if self.halted and profile.at_rest:
+                sw |= _TARGET_REACHED
+        elif profile.at_rest:
+            sw |= _TARGET_REACHED
         if self.internal_limit:
-            sw |= SW.INTERNAL_LIMIT_ACTIVE
+            sw |= _INTERNAL_LIMIT
         if self.pending_move is not None:
             sw |= WAITING_FOR_SYNC
-        return int(sw)
+        return sw
 
     def fault(self, code: int) -> None:
         self.fault_code = code

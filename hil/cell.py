@@ -1,0 +1,93 @@
+"""Cells: which virtual devices, at which node IDs, with which parameters and plants.
+
+A cell file (TOML) looks like::
+
+    [cell]
+    name = "tentacle"
+    cycle_us = 1000          # communication cycle period (0x1006), the stepped-time step
+    world = "tentacle"       # optional plant coupling shared by several devices
+
+    [[device]]
+    kind = "stepper_card"    # see DEVICE_KINDS
+    node_id = 4
+    pull_out_torque_nm = 2.0 # kind-specific parameters
+
+Without a cell file the daemon hosts every device kind that exists, at the
+default node IDs of ARCHITECTURE.md. A scenario file embeds the same tables.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from devices.base import VirtualDevice
+from devices.stepper.card import StepperCard
+from hil.clock import DeviceClock
+from hil.config import REQUIRED, ConfigError, check_choice, check_range, check_table
+
+#: kind -> (class, default node IDs, parameter schema)
+DEVICE_KINDS: dict[str, tuple[type, tuple[int, ...], dict]] = {
+    "stepper_card": (StepperCard, (4, 5, 6), {"pull_out_torque_nm": (float, 2.0)}),
+}
+WORLDS = ("none", "tentacle")
+
+CELL_SCHEMA = {"name": (str, "cell"), "cycle_us": (int, 1000), "world": (str, "none")}
+
+
+@dataclass
+class DeviceSpec:
+    kind: str
+    node_id: int
+    params: dict = field(default_factory=dict)
+
+    @property
+    def protocol(self) -> str:
+        return DEVICE_KINDS[self.kind][0].protocol
+
+
+@dataclass
+class CellSpec:
+    name: str = "cell"
+    cycle_us: int = 1000
+    world: str = "none"
+    devices: list[DeviceSpec] = field(default_factory=list)
+
+    def build(self, clock: DeviceClock) -> list[VirtualDevice]:
+        return [DEVICE_KINDS[d.kind][0](d.node_id, clock, **d.params) for d in self.devices]
+
+
+def default_cell() -> CellSpec:
+    devices = [DeviceSpec(kind, node_id) for kind, (_cls, ids, _s) in DEVICE_KINDS.items()
+               for node_id in ids]
+    return CellSpec(name="default", devices=devices)
+
+
+def parse_cell(data: dict, file: str | Path) -> CellSpec:
+    """Validate the [cell] and [[device]] tables of a cell or scenario file."""
+    table = check_table(file, "cell", data.get("cell", {}), CELL_SCHEMA)
+    check_range(file, "cell.cycle_us", table["cycle_us"], 100, 1_000_000)
+    check_choice(file, "cell.world", table["world"], WORLDS)
+    raw_devices = data.get("device", [])
+    if not isinstance(raw_devices, list) or not raw_devices:
+        raise ConfigError(file, "device", "needs at least one [[device]] table")
+    devices, seen = [], {}
+    for i, raw in enumerate(raw_devices):
+        where = f"device[{i}]"
+        if not isinstance(raw, dict):
+            raise ConfigError(file, where, "must be a table")
+        kind = raw.get("kind")
+        if kind not in DEVICE_KINDS:
+            raise ConfigError(file, f"{where}.kind", f"unknown device kind {kind!r}; accepted "
+                                                     f"values: {', '.join(DEVICE_KINDS)}")
+        cls, _ids, param_schema = DEVICE_KINDS[kind]
+        schema = {"kind": (str, REQUIRED), "node_id": (int, REQUIRED), **param_schema}
+        spec = check_table(file, where, raw, schema)
+        check_range(file, f"{where}.node_id", spec["node_id"], 1, 127)
+        if spec["node_id"] in seen:
+            raise ConfigError(file, f"{where}.node_id", f"duplicate node ID {spec['node_id']} "
+                                                        f"(also {seen[spec['node_id']]})")
+        seen[spec["node_id"]] = where
+        params = {k: v for k, v in spec.items() if k not in ("kind", "node_id")}
+        devices.append(DeviceSpec(kind, spec["node_id"], params))
+    return CellSpec(table["name"], table["cycle_us"], table["world"], devices)

@@ -1,0 +1,102 @@
+"""The host loop: the ros2_control cycle on a bus (read → update → write), and the SYNC producer.
+
+Each cycle the loop sends SYNC, waits until every TPDO the drivers expect for
+that SYNC has arrived (a barrier: in stepped time this is what lets the device
+side run as fast as the CPU allows and stay deterministic; in real time it
+waits at most until the cycle's deadline), lets each driver decode its state,
+calls the host program's ``update(t_s)`` and lets drivers write. In real time
+it then sleeps until the next period; in stepped time it goes straight on.
+
+The loop knows nothing about devices beyond what drivers expose: a driver
+gives ``read()`` and the COB-IDs of its cyclic TPDOs.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Callable, Protocol
+
+import canopen
+
+from hil.protocols import cia301 as c
+
+
+class CyclicDriver(Protocol):
+    def read(self) -> None: ...
+
+
+class BarrierTimeout(RuntimeError):
+    """A device did not answer a SYNC with the TPDOs it was configured to send."""
+
+
+class HostLoop:
+    def __init__(self, network: canopen.Network, period_us: int, stepped: bool,
+                 barrier_timeout_s: float = 2.0):
+        self.network = network
+        self.period_us = period_us
+        self.stepped = stepped
+        self.cycle = 0
+        self.barrier_timeout_s = barrier_timeout_s
+        self.drivers: list[CyclicDriver] = []
+        self._expected: set[int] = set()
+        self._seen: dict[int, int] = {}
+        self._cv = threading.Condition()
+        self._next_deadline: float | None = None
+
+    @property
+    def t_s(self) -> float:
+        return self.cycle * self.period_us * 1e-6
+
+    def add_driver(self, driver: CyclicDriver, tpdo_ids: list[int]) -> None:
+        self.drivers.append(driver)
+        for cob_id in tpdo_ids:
+            if cob_id not in self._expected:
+                self._expected.add(cob_id)
+                self.network.subscribe(cob_id, self._on_tpdo)
+
+    def _on_tpdo(self, can_id: int, data: bytes, timestamp: float) -> None:
+        with self._cv:
+            self._seen[can_id] = self.cycle
+            self._cv.notify_all()
+
+    def _barrier(self) -> None:
+        cycle = self.cycle
+        missing = lambda: [i for i in self._expected if self._seen.get(i) != cycle]  # noqa: E731
+        if self.stepped:
+            deadline = time.monotonic() + self.barrier_timeout_s
+        else:
+            deadline = self._next_deadline
+        with self._cv:
+            while missing():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    if self.stepped:
+                        ids = ", ".join(f"0x{i:03X}" for i in sorted(missing()))
+                        raise BarrierTimeout(f"SYNC {cycle}: no TPDO {ids} within "
+                                             f"{self.barrier_timeout_s} s")
+                    return  # real time: late TPDOs are the device's problem, not the cycle's
+                self._cv.wait(remaining)
+
+    def step(self, update: Callable[[float], None] | None = None) -> None:
+        """One cycle: SYNC, barrier, read, update, (drivers write inside update)."""
+        if not self.stepped:
+            now = time.monotonic()
+            if self._next_deadline is None:
+                self._next_deadline = now
+            delay = self._next_deadline - now
+            if delay > 0:
+                time.sleep(delay)
+            self._next_deadline += self.period_us * 1e-6
+        with self._cv:
+            self.cycle += 1
+        self.network.send_message(c.SYNC_ID, b"")
+        self._barrier()
+        for driver in self.drivers:
+            driver.read()
+        if update is not None:
+            update(self.t_s)
+
+    def run_cycles(self, n: int, update: Callable[[float], None] | None = None) -> None:
+        for _ in range(n):
+            self.step(update)

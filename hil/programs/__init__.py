@@ -1,0 +1,1 @@
+"""Host programs of the scenarios (they use drivers and controllers only)."""

@@ -1,0 +1,248 @@
+"""Host program of the tentacle scenario: 3 cards × 3 axes bend a 3-segment cable-driven arm.
+
+Control path (bus only): for each scheduled shape the program computes each
+cable's length change with the constant-curvature model
+(``controllers.tentacle_kinematics``), turns it into motor steps, scales each
+axis's speed, acceleration, deceleration (and jerk) by its share of the
+longest move so all nine axes arrive together, arms start-on-SYNC on every
+card and sends the nine set-points by SDO: the next SYNC releases them at once.
+Axis state comes back in TPDOs every cycle.
+
+Metrics (``metrics.json``; names are this scenario's interface):
+
+- ``start_skew_max_cycles``: over all shape changes, the largest spread of the
+  cycle in which the moving axes' set-points were released and they left
+  standstill (statusword bits 14 and 10 in the host's TPDOs);
+- ``arrival_skew_max_cycles``: the same for the cycle they reported target reached;
+- ``tip_error_mm_max`` / ``tip_error_mm_mean``: distance between the tip of the
+  real arm (world truth: real shaft angles through the elastic plant) and the
+  kinematic target tip, at the end of each shape's hold;
+- ``position_error_steps_max``: final issued position vs commanded target;
+- ``lost_steps_total``: steps the motors lost (world truth);
+- ``peak_load_torque_nm``: the largest cable load torque on any motor;
+- ``move_time_s_max``: longest time from command to all axes at target;
+- ``shapes``: number of shapes commanded.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from controllers import tentacle_kinematics as tk
+from drivers.stepper_card import StepperCardDriver, velocity_units
+from hil.config import REQUIRED, ConfigError, check_choice, check_table
+from hil.protocols.cia402 import Mode
+
+PROGRAM_SCHEMA = {
+    "nodes": (list, [4, 5, 6]),
+    "steps_per_rev": (int, 1000),
+    "max_speed_sps": (float, 4000.0),
+    "acceleration_sps2": (float, 20000.0),
+    "deceleration_sps2": (float, 40000.0),
+    "jerk_sps3": (float, 400000.0),
+}
+SHAPE_SCHEMA = {"t_s": (float, REQUIRED), "bend_deg": (list, REQUIRED), "profile": (str, "T")}
+MIN_SPEED_SPS = 0.5
+WAITING_FOR_SYNC = 1 << 14  # the card's statusword bit 14 (see its EDS)
+
+
+class TentacleProgram:
+    TABLES = ("program", "shape")
+
+    @classmethod
+    def parse(cls, file, data: dict, cell) -> dict:
+        config = check_table(file, "program", data.get("program", {}), PROGRAM_SCHEMA)
+        shapes = []
+        for i, raw in enumerate(data.get("shape", [])):
+            where = f"shape[{i}]"
+            shape = check_table(file, where, raw, SHAPE_SCHEMA)
+            check_choice(file, f"{where}.profile", shape["profile"], ("T", "S"))
+            bends = shape["bend_deg"]
+            if len(bends) != 3 or any(not isinstance(b, list) or len(b) != 2 for b in bends):
+                raise ConfigError(file, f"{where}.bend_deg",
+                                  "expected 3 pairs [theta_deg, phi_deg], one per segment")
+            if shapes and shape["t_s"] <= shapes[-1]["t_s"]:
+                raise ConfigError(file, f"{where}.t_s", "shapes must be in increasing time")
+            shapes.append(shape)
+        if not shapes:
+            raise ConfigError(file, "shape", "needs at least one [[shape]] table")
+        config["shapes"] = shapes
+        ids = {d.node_id for d in cell.devices if d.kind == "stepper_card"}
+        for node in config["nodes"]:
+            if node not in ids:
+                raise ConfigError(file, "program.nodes", f"node {node} is not a stepper_card "
+                                                         f"of the cell ({sorted(ids)})")
+        return config
+
+    def __init__(self, config: dict, network, loop, *, devices, world, seed: int):
+        self.config = config
+        self.loop = loop
+        self.world = world  # truth, for metrics only: the control path never reads it
+        self.geometry = tk.TentacleGeometry()
+        self.drivers = [StepperCardDriver(network, node, n_axes=3) for node in config["nodes"]]
+        self.rng = np.random.default_rng(seed)
+        self.shapes = config["shapes"]
+        self.next_shape = 0
+        self.targets = np.zeros(9)
+        self.moves: list[dict] = []
+        self.t: list[float] = []
+        self.positions: list[np.ndarray] = []
+        self.real_tips: list[np.ndarray] = []
+        self.peak_torque = 0.0
+        self.tip_errors_mm: list[float] = []
+
+    @property
+    def axes(self):
+        return [axis for driver in self.drivers for axis in driver.axes]
+
+    def setup(self) -> None:
+        c = self.config
+        for driver in self.drivers:
+            tpdo_ids = driver.configure_cyclic_state()
+            for axis in driver.axes:
+                driver.set_steps_per_rev(axis.axis, c["steps_per_rev"])
+                axis.set_mode(Mode.PROFILE_POSITION)
+            driver.start()
+            for axis in driver.axes:
+                axis.enable()
+            driver.arm_start_on_sync(0b111)
+            self.loop.add_driver(driver, tpdo_ids)
+
+    def _command(self, shape: dict) -> None:
+        bends = np.radians(np.asarray(shape["bend_deg"], dtype=float))
+        dl = tk.cable_displacements_m(self.geometry, bends)
+        steps = np.rint(tk.cable_steps(self.geometry, dl, self.config["steps_per_rev"])).ravel()
+        now = np.array([axis.position for axis in self.axes], dtype=float)
+        distance = np.abs(steps - now)
+        longest = max(distance.max(), 1.0)
+        c = self.config
+        s_curve = shape["profile"] == "S"
+        for axis, target, d in zip(self.axes, steps, distance):
+            share = max(d / longest, 1e-3)
+            axis.configure_profile(
+                velocity=max(velocity_units(c["max_speed_sps"] * share), velocity_units(
+                    MIN_SPEED_SPS)),
+                acceleration=max(1, round(c["acceleration_sps2"] * share)),
+                deceleration=max(1, round(c["deceleration_sps2"] * share)),
+                s_curve=s_curve, jerk=max(1, round(c["jerk_sps3"] * share)) if s_curve else None)
+        for axis, target in zip(self.axes, steps):
+            axis.move_to(int(target))
+        self.targets = steps
+        self.moves.append({"cycle": self.loop.cycle, "bends": bends, "start": now,
+                           "targets": steps, "moving": distance > 0, "left": {}, "arrived": {}})
+
+    def update(self, t_s: float) -> None:
+        positions = np.array([axis.position for axis in self.axes], dtype=float)
+        self.t.append(t_s)
+        self.positions.append(positions)
+        if self.moves:
+            self._track(self.moves[-1], positions)
+        if self.world is not None:
+            self.peak_torque = max(self.peak_torque, float(self.world.plant.load_torques_nm.max()))
+            self.real_tips.append(tk.tip_pose(self.geometry, self.world.bends)[:3, 3].copy()
+                                  if self.loop.cycle % 20 == 0 else self.real_tips[-1]
+                                  if self.real_tips else np.zeros(3))
+        if self.next_shape < len(self.shapes) and t_s >= self.shapes[self.next_shape]["t_s"]:
+            if self.moves:
+                self._close(self.moves[-1])
+            self._command(self.shapes[self.next_shape])
+            self.next_shape += 1
+
+    def _track(self, move: dict, positions: np.ndarray) -> None:
+        """Release cycle (statusword: no longer waiting for SYNC, target not reached) and
+        arrival cycle (target reached at the commanded position) of each moving axis."""
+        cycle = self.loop.cycle
+        for i, axis in enumerate(self.axes):
+            if not move["moving"][i]:
+                continue
+            released = not axis.statusword & WAITING_FOR_SYNC and not axis.target_reached
+            if i not in move["left"] and released:
+                move["left"][i] = cycle
+            if i in move["left"] and i not in move["arrived"] and axis.target_reached and (
+                    positions[i] == move["targets"][i]):
+                move["arrived"][i] = cycle
+
+    def _close(self, move: dict) -> None:
+        """End of a shape's hold: compare the real tip with the kinematic target."""
+        if self.world is None or "tip_error_mm" in move:
+            return
+        target_tip = tk.tip_pose(self.geometry, move["bends"])[:3, 3]
+        real_tip = tk.tip_pose(self.geometry, self.world.bends)[:3, 3]
+        move["tip_error_mm"] = float(np.linalg.norm(real_tip - target_tip) * 1000)
+        move["target_tip"], move["real_tip"] = target_tip, real_tip
+
+    def metrics(self) -> dict:
+        if self.moves:
+            self._close(self.moves[-1])
+        period_s = self.loop.period_us * 1e-6
+        start_skew = [max(m["left"].values()) - min(m["left"].values())
+                      for m in self.moves if m["left"]]
+        arrival_skew = [max(m["arrived"].values()) - min(m["arrived"].values())
+                        for m in self.moves if m["arrived"]]
+        move_times = [(max(m["arrived"].values()) - m["cycle"]) * period_s
+                      for m in self.moves if m["arrived"] and len(m["arrived"]) == int(
+                          m["moving"].sum())]
+        tip_errors = [m["tip_error_mm"] for m in self.moves if "tip_error_mm" in m]
+        final = self.positions[-1] if self.positions else np.zeros(9)
+        lost = sum(abs(axis.motor.lost_steps) for axis in self.world.axes) if self.world else 0
+        return {
+            "shapes": len(self.moves),
+            "start_skew_max_cycles": int(max(start_skew, default=0)),
+            "arrival_skew_max_cycles": int(max(arrival_skew, default=0)),
+            "tip_error_mm_max": round(max(tip_errors, default=0.0), 4),
+            "tip_error_mm_mean": round(float(np.mean(tip_errors)) if tip_errors else 0.0, 4),
+            "position_error_steps_max": float(np.max(np.abs(final - self.targets))),
+            "lost_steps_total": int(lost),
+            "peak_load_torque_nm": round(self.peak_torque, 4),
+            "move_time_s_max": round(max(move_times, default=0.0), 4),
+        }
+
+    def plots(self, report_dir: Path) -> list[Path]:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        t = np.asarray(self.t)
+        pos = np.asarray(self.positions)
+        files = []
+        fig, (ax_p, ax_v) = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
+        for i in range(pos.shape[1]):
+            label = f"node {self.config['nodes'][i // 3]} axis {i % 3}"
+            ax_p.plot(t, pos[:, i], label=label, lw=1)
+            ax_v.plot(t[1:], np.diff(pos[:, i]) / np.diff(t), lw=1)
+        for m in self.moves:
+            ax_p.axvline(m["cycle"] * self.loop.period_us * 1e-6, color="grey", lw=0.5, ls=":")
+        ax_p.set_ylabel("position actual 0x6064 [steps]")
+        ax_v.set_ylabel("velocity [steps/s]")
+        ax_v.set_xlabel("time [s]")
+        ax_p.legend(fontsize=7, ncol=3)
+        ax_p.set_title("Tentacle: per-axis profiles as the host saw them (TPDOs)")
+        fig.tight_layout()
+        files.append(report_dir / "tentacle_profiles.png")
+        fig.savefig(files[-1], dpi=110)
+        plt.close(fig)
+        if self.world is not None and self.real_tips:
+            tips = np.asarray(self.real_tips) * 1000
+            fig, axes = plt.subplots(1, 2, figsize=(11, 5))
+            for ax, (a, b, na, nb) in zip(axes, [(0, 2, "x", "z"), (0, 1, "x", "y")]):
+                ax.plot(tips[:, a], tips[:, b], lw=1, label="real tip (world)")
+                for k, m in enumerate(self.moves):
+                    target = tk.tip_pose(self.geometry, m["bends"])[:3, 3] * 1000
+                    ax.plot(target[a], target[b], "x", color="C3",
+                            label="kinematic target" if k == 0 else None)
+                    backbone = tk.backbone_points(self.geometry, m["bends"]) * 1000
+                    ax.plot(backbone[:, a], backbone[:, b], color="C3", lw=0.4, alpha=0.5)
+                ax.set_xlabel(f"{na} [mm]")
+                ax.set_ylabel(f"{nb} [mm]")
+                ax.set_aspect("equal", adjustable="datalim")
+                ax.grid(alpha=0.3)
+            axes[0].legend(fontsize=8)
+            fig.suptitle("Tentacle tip path: real arm vs constant-curvature targets")
+            fig.tight_layout()
+            files.append(report_dir / "tentacle_tip_path.png")
+            fig.savefig(files[-1], dpi=110)
+            plt.close(fig)
+        return files

@@ -1,0 +1,142 @@
+"""Scenarios: a cell, a host program and a schedule, run in one process; and their reports.
+
+A scenario file has ``[scenario]`` (name, program, duration_s, seed), the cell
+tables of ``hil.cell`` (``[cell]``, ``[[device]]``) and the program's own
+tables (validated by the program). Everything is checked before anything
+starts. :func:`run_scenario` builds the device side and the host side on one
+bus (the lean in-process bus by default), runs the host loop for the
+duration, and returns the metrics the program computed from the run.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hil.bus import open_bus, open_network, parse_bus_spec
+from hil.cell import CellSpec, parse_cell
+from hil.clock import RealTimeClock, SteppedClock
+from hil.config import REQUIRED, check_range, check_table, load_toml
+from hil.device_side import DeviceSide
+from hil.hostloop import HostLoop
+from hil.worlds import build_world
+
+SCENARIO_SCHEMA = {
+    "name": (str, REQUIRED),
+    "description": (str, ""),
+    "program": (str, REQUIRED),
+    "duration_s": (float, REQUIRED),
+    "seed": (int, 0),
+}
+
+
+@dataclass
+class Scenario:
+    path: Path
+    name: str
+    description: str
+    program: str
+    duration_s: float
+    seed: int
+    cell: CellSpec
+    program_config: dict = field(default_factory=dict)
+
+
+def programs() -> dict:
+    from hil.programs import tentacle
+
+    return {"tentacle": tentacle.TentacleProgram}
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    path = Path(path)
+    data = load_toml(path)
+    table = check_table(path, "scenario", data.get("scenario", {}), SCENARIO_SCHEMA)
+    check_range(path, "scenario.duration_s", table["duration_s"], 0.001, 86_400)
+    registry = programs()
+    if table["program"] not in registry:
+        from hil.config import ConfigError
+
+        raise ConfigError(path, "scenario.program", f"unknown program {table['program']!r}; "
+                                                    f"accepted values: {', '.join(registry)}")
+    program_cls = registry[table["program"]]
+    known = {"scenario", "cell", "device", *program_cls.TABLES}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        from hil.config import ConfigError
+
+        raise ConfigError(path, unknown[0], f"unknown table; accepted: {', '.join(sorted(known))}")
+    cell = parse_cell(data, path)
+    program_config = program_cls.parse(path, data, cell)
+    return Scenario(path, table["name"], table["description"], table["program"],
+                    table["duration_s"], table["seed"], cell, program_config)
+
+
+@dataclass
+class RunResult:
+    metrics: dict
+    cycles: int
+    wall_s: float
+    frames: list[str] | None
+    report_files: list[Path]
+
+    @property
+    def realtime_factor(self) -> float:
+        return 0.0 if self.wall_s <= 0 else self.simulated_s / self.wall_s
+
+    simulated_s: float = 0.0
+
+
+def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float | None = None,
+                 seed: int | None = None, bus: str | None = None,
+                 report_dir: str | Path | None = None, keep_frames: bool = False,
+                 progress=None) -> RunResult:
+    """Run devices and host in one process; returns metrics computed from the run."""
+    spec = parse_bus_spec(bus or f"inproc:run-{uuid.uuid4().hex[:8]}")
+    cell = scenario.cell
+    clock = SteppedClock(cell.cycle_us) if stepped else RealTimeClock(cell.cycle_us)
+    devices = cell.build(clock)
+    world = build_world(cell.world, devices)
+    side = DeviceSide(open_bus(spec), clock, devices, world.step if world else None)
+    frames: list[str] | None = [] if keep_frames else None
+    if frames is not None:
+        side.dispatcher.taps.append(
+            lambda t_us, d, can_id, data: frames.append(f"{t_us} {d} {can_id:03X}#{data.hex()}"))
+    network = open_network(spec)
+    program = None
+    try:
+        side.start()
+        loop = HostLoop(network, cell.cycle_us, stepped)
+        program = programs()[scenario.program](
+            scenario.program_config, network, loop, devices=devices, world=world,
+            seed=scenario.seed if seed is None else seed)
+        program.setup()
+        duration = scenario.duration_s if duration_s is None else duration_s
+        n_cycles = max(1, round(duration * 1e6 / cell.cycle_us))
+        t0 = time.perf_counter()
+        for k in range(n_cycles):
+            loop.step(program.update)
+            if progress is not None and k % 500 == 0:
+                progress(k, n_cycles)
+        wall = time.perf_counter() - t0
+        if progress is not None:
+            progress(n_cycles, n_cycles)
+        errors = side.dispatcher.handler_errors
+        if errors:
+            raise RuntimeError(f"device side raised {len(errors)} handler errors:\n{errors[0]}")
+        metrics = program.metrics()
+        files: list[Path] = []
+        if report_dir is not None:
+            report = Path(report_dir)
+            report.mkdir(parents=True, exist_ok=True)
+            (report / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True))
+            files = [report / "metrics.json", *program.plots(report)]
+        result = RunResult(metrics, n_cycles, wall, frames, files)
+        result.simulated_s = n_cycles * cell.cycle_us * 1e-6
+        return result
+    finally:
+        side.stop()
+        network.disconnect()

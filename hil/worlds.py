@@ -1,0 +1,51 @@
+"""World couplings: plants that several devices share, stepped after the devices each cycle.
+
+``tentacle``: the cable-driven arm of the tentacle source. Segment s's three
+cables hang on axes 0-2 of the s-th stepper card (node IDs in ascending
+order); the plant turns the motors' real shaft angles into cable tensions and
+gives each motor its load torque for the next step (one cycle of lag, far
+below the arm's dynamics). The real bends are what a camera would see.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from devices.plants.tentacle import TentacleArmParameters, TentaclePlant
+from devices.stepper.card import StepperCard
+
+
+class TentacleWorld:
+    CABLES_PER_SEGMENT = 3
+
+    def __init__(self, devices, params: TentacleArmParameters = TentacleArmParameters()):
+        cards = sorted((d for d in devices if isinstance(d, StepperCard)), key=lambda d: d.node_id)
+        n_segments = len(params.segment_length_m)
+        if len(cards) < n_segments:
+            raise ValueError(f"tentacle world needs {n_segments} stepper cards, cell has "
+                             f"{len(cards)}")
+        self.params = params
+        self.plant = TentaclePlant(params)
+        self.axes = [card.axes[i] for card in cards[:n_segments]
+                     for i in range(self.CABLES_PER_SEGMENT)]
+        self._angles = np.zeros(len(self.axes))
+
+    def step(self, now_us: int) -> None:
+        angles = self._angles
+        for i, axis in enumerate(self.axes):
+            angles[i] = axis.motor.real_angle_rad
+        torques = self.plant.update(angles).ravel()
+        for axis, torque in zip(self.axes, torques):
+            axis.load_torque_nm = float(torque)
+
+    @property
+    def bends(self) -> np.ndarray:
+        return self.plant.bends
+
+
+def build_world(name: str, devices):
+    if name == "none":
+        return None
+    if name == "tentacle":
+        return TentacleWorld(devices)
+    raise ValueError(f"unknown world {name!r}")
