@@ -19,7 +19,7 @@ from pathlib import Path
 from hil.bus import open_bus, open_network, parse_bus_spec
 from hil.cell import CellSpec, parse_cell
 from hil.clock import RealTimeClock, SteppedClock
-from hil.config import REQUIRED, check_range, check_table, load_toml
+from hil.config import REQUIRED, ConfigError, check_range, check_table, load_toml
 from hil.device_side import DeviceSide
 from hil.hostloop import HostLoop
 from hil.worlds import build_world
@@ -58,16 +58,12 @@ def load_scenario(path: str | Path) -> Scenario:
     check_range(path, "scenario.duration_s", table["duration_s"], 0.001, 86_400)
     registry = programs()
     if table["program"] not in registry:
-        from hil.config import ConfigError
-
         raise ConfigError(path, "scenario.program", f"unknown program {table['program']!r}; "
                                                     f"accepted values: {', '.join(registry)}")
     program_cls = registry[table["program"]]
     known = {"scenario", "cell", "device", *program_cls.TABLES}
     unknown = sorted(set(data) - known)
     if unknown:
-        from hil.config import ConfigError
-
         raise ConfigError(path, unknown[0], f"unknown table; accepted: {', '.join(sorted(known))}")
     cell = parse_cell(data, path)
     program_config = program_cls.parse(path, data, cell)
@@ -99,7 +95,8 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
     cell = scenario.cell
     clock = SteppedClock(cell.cycle_us) if stepped else RealTimeClock(cell.cycle_us)
     devices = cell.build(clock)
-    world = build_world(cell.world, devices)
+    seed = scenario.seed if seed is None else seed
+    world = build_world(cell.world, devices, seed)
     side = DeviceSide(open_bus(spec), clock, devices, world.step if world else None)
     frames: list[str] | None = [] if keep_frames else None
     if frames is not None:
@@ -111,8 +108,7 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
         side.start()
         loop = HostLoop(network, cell.cycle_us, stepped)
         program = programs()[scenario.program](
-            scenario.program_config, network, loop, devices=devices, world=world,
-            seed=scenario.seed if seed is None else seed)
+            scenario.program_config, network, loop, world=world)
         program.setup()
         duration = scenario.duration_s if duration_s is None else duration_s
         n_cycles = max(1, round(duration * 1e6 / cell.cycle_us))

@@ -4,7 +4,9 @@
 cables hang on axes 0-2 of the s-th stepper card (node IDs in ascending
 order); the plant turns the motors' real shaft angles into cable tensions and
 gives each motor its load torque for the next step (one cycle of lag, far
-below the arm's dynamics). The real bends are what a camera would see.
+below the arm's dynamics). The real bends are what a camera would see. The
+seed draws each motor's pull-out torque within ±5 % of its nominal value
+(manufacturing spread), which matters only near the limit.
 """
 
 from __future__ import annotations
@@ -18,7 +20,10 @@ from devices.stepper.card import StepperCard
 class TentacleWorld:
     CABLES_PER_SEGMENT = 3
 
-    def __init__(self, devices, params: TentacleArmParameters = TentacleArmParameters()):
+    PULL_OUT_SPREAD = 0.05
+
+    def __init__(self, devices, seed: int = 0,
+                 params: TentacleArmParameters = TentacleArmParameters()):
         cards = sorted((d for d in devices if isinstance(d, StepperCard)), key=lambda d: d.node_id)
         n_segments = len(params.segment_length_m)
         if len(cards) < n_segments:
@@ -29,6 +34,10 @@ class TentacleWorld:
         self.axes = [card.axes[i] for card in cards[:n_segments]
                      for i in range(self.CABLES_PER_SEGMENT)]
         self._angles = np.zeros(len(self.axes))
+        rng = np.random.default_rng(seed)
+        for axis in self.axes:
+            axis.pull_out_torque_nm *= 1 + rng.uniform(-self.PULL_OUT_SPREAD, self.PULL_OUT_SPREAD)
+            axis.reset_motor()
 
     def step(self, now_us: int) -> None:
         angles = self._angles
@@ -43,9 +52,9 @@ class TentacleWorld:
         return self.plant.bends
 
 
-def build_world(name: str, devices):
+def build_world(name: str, devices, seed: int = 0):
     if name == "none":
         return None
     if name == "tentacle":
-        return TentacleWorld(devices)
+        return TentacleWorld(devices, seed)
     raise ValueError(f"unknown world {name!r}")

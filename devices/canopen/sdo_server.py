@@ -2,9 +2,10 @@
 
 One server channel per device on the default COB-IDs (0x600+ID requests,
 0x580+ID responses). Every request ends in a response or an abort, never in
-silence or an exception: a frame with no command byte, an unknown command
-specifier, a segment without a transfer or a wrong toggle bit each get the
-abort code CiA 301 assigns. A transfer left open longer than
+silence or an exception: a frame shorter than the 8 bytes every SDO frame
+has (0x05040001, also for one with no command byte at all), an unknown
+command specifier, a segment without a transfer or a wrong toggle bit each
+get the abort code CiA 301 assigns. A transfer left open longer than
 ``SDO_TIMEOUT_US`` of device time is aborted with 0x05040000 (the spec leaves
 the value to the device; 1 s is what common stacks use). Block upload is not
 supported and answered with 0x05040001 (the spec makes it optional).
@@ -57,11 +58,11 @@ class SdoServer:
     def on_request(self, data: bytes) -> None:
         if not self._allowed():
             return
-        if not data:
-            self._abort(0, 0, SdoAbort.INVALID_COMMAND_SPECIFIER)
-            return
         frame = bytes(data).ljust(8, b"\0")
         transfer = self.transfer
+        if len(data) < 8:
+            self._malformed(bytes(data), frame)
+            return
         if transfer is not None and transfer.kind == "block" and not transfer.done:
             self._block_segment(transfer, frame)
             return
@@ -89,6 +90,25 @@ class SdoServer:
                 where = _Transfer("", index, sub, None, 0)
             self.transfer = None
             self._abort(where.index, where.sub, err.code)
+
+    def _malformed(self, data: bytes, frame: bytes) -> None:
+        """An SDO frame is 8 bytes (DLC 8); a shorter one is answered with 0x05040001.
+
+        A short client abort (outside a block download, where byte 0 is a
+        sequence number) still just ends the transfer: aborts are never answered.
+        """
+        transfer = self.transfer
+        in_block = transfer is not None and transfer.kind == "block" and not transfer.done
+        self.transfer = None
+        if data and data[0] >> 5 == SdoCcs.ABORT and not in_block:
+            return
+        if transfer is not None:
+            index, sub = transfer.index, transfer.sub
+        elif len(data) >= 4:
+            _, index, sub = _HEADER.unpack_from(frame)
+        else:
+            index = sub = 0
+        self._abort(index, sub, SdoAbort.INVALID_COMMAND_SPECIFIER)
 
     def check_timeout(self, now_us: int) -> None:
         transfer = self.transfer

@@ -76,13 +76,12 @@ class TentacleProgram:
                                                          f"of the cell ({sorted(ids)})")
         return config
 
-    def __init__(self, config: dict, network, loop, *, devices, world, seed: int):
+    def __init__(self, config: dict, network, loop, *, world):
         self.config = config
         self.loop = loop
         self.world = world  # truth, for metrics only: the control path never reads it
         self.geometry = tk.TentacleGeometry()
         self.drivers = [StepperCardDriver(network, node, n_axes=3) for node in config["nodes"]]
-        self.rng = np.random.default_rng(seed)
         self.shapes = config["shapes"]
         self.next_shape = 0
         self.targets = np.zeros(9)
@@ -209,14 +208,16 @@ class TentacleProgram:
         pos = np.asarray(self.positions)
         files = []
         fig, (ax_p, ax_v) = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
+        window = max(1, round(0.01 / (self.loop.period_us * 1e-6)))  # 10 ms
         for i in range(pos.shape[1]):
             label = f"node {self.config['nodes'][i // 3]} axis {i % 3}"
             ax_p.plot(t, pos[:, i], label=label, lw=1)
-            ax_v.plot(t[1:], np.diff(pos[:, i]) / np.diff(t), lw=1)
+            speed = (pos[window:, i] - pos[:-window, i]) / (t[window:] - t[:-window])
+            ax_v.plot(t[window:] - 0.5 * (t[window] - t[0]), speed, lw=1)
         for m in self.moves:
             ax_p.axvline(m["cycle"] * self.loop.period_us * 1e-6, color="grey", lw=0.5, ls=":")
         ax_p.set_ylabel("position actual 0x6064 [steps]")
-        ax_v.set_ylabel("velocity [steps/s]")
+        ax_v.set_ylabel("velocity [steps/s], 10 ms window")
         ax_v.set_xlabel("time [s]")
         ax_p.legend(fontsize=7, ncol=3)
         ax_p.set_title("Tentacle: per-axis profiles as the host saw them (TPDOs)")

@@ -1,0 +1,57 @@
+"""The HIL daemon: hosts a cell's virtual devices on a bus until told to stop.
+
+Hosts run elsewhere (another process on ``socketcan:vcan0``, or the same
+process on an in-process bus). In stepped time the devices wait for the
+host's SYNCs; in real time they run on the wall clock like real hardware.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+from hil.bus import BusSpec, open_bus
+from hil.cell import CellSpec
+from hil.clock import RealTimeClock, SteppedClock
+from hil.device_side import DeviceSide
+from hil.worlds import build_world
+
+
+@dataclass
+class NodeInfo:
+    node_id: int
+    kind: str
+    protocol: str
+    description_file: str
+
+
+class Daemon:
+    def __init__(self, bus: BusSpec, cell: CellSpec, stepped: bool):
+        self.spec = bus
+        self.cell = cell
+        self.clock = SteppedClock(cell.cycle_us) if stepped else RealTimeClock(cell.cycle_us)
+        self.devices = cell.build(self.clock)
+        self.world = build_world(cell.world, self.devices)
+        self.side = DeviceSide(open_bus(bus), self.clock, self.devices,
+                               self.world.step if self.world else None)
+        self.stopped = threading.Event()
+
+    def nodes(self) -> list[NodeInfo]:
+        return [NodeInfo(d.node_id, d.kind, d.protocol, str(d.describe_file() or "-"))
+                for d in self.side.devices]
+
+    def start(self) -> None:
+        self.side.start()
+
+    def stop(self) -> None:
+        if not self.stopped.is_set():
+            self.stopped.set()
+            self.side.stop()
+
+    def serve_forever(self, stop: threading.Event) -> None:
+        self.start()
+        try:
+            while not stop.wait(0.2):
+                pass
+        finally:
+            self.stop()
