@@ -3,7 +3,11 @@
     hil up    [--bus SPEC] [--cell FILE] [--stepped|--realtime]
     hil run   SCENARIO [--stepped|--realtime] [--duration S] [--seed N] [--report DIR]
               [--bus SPEC] [--frame-log FILE]
+    hil host  SCENARIO --bus SPEC [--stepped|--realtime] [--duration S] [--report DIR]
     hil nodes [--cell FILE]
+
+``hil host`` runs only a scenario's host program, against a daemon started with
+``hil up --cell SCENARIO`` (a scenario file is also a cell file).
 
 Usage errors (bad flags, unknown bus spec, bad cell or scenario file) exit
 with code 2 and a message naming the file, key and accepted values.
@@ -62,8 +66,16 @@ def cmd_up(args) -> int:
     print(f"hil daemon: cell {cell.name!r} on {spec}, "
           f"{'stepped' if stepped else 'real'} time, cycle {cell.cycle_us} us")
     _print_nodes(daemon.nodes())
+    frames: list[str] | None = None
+    if args.frame_log is not None:
+        from hil.scenario import frame_line
+
+        frames = []
+        daemon.side.dispatcher.taps.append(lambda *frame: frames.append(frame_line(*frame)))
     print("ready (SIGINT or SIGTERM to stop)", flush=True)
     daemon.serve_forever(stop)
+    if frames is not None:
+        Path(args.frame_log).write_text("".join(line + "\n" for line in frames))
     errors = daemon.side.dispatcher.handler_errors
     print(f"hil daemon: stopped after {daemon.side.sync_count} SYNCs, "
           f"{daemon.side.dispatcher.frames_rx} frames in, {daemon.side.dispatcher.frames_tx} out, "
@@ -79,6 +91,29 @@ def _progress_bar(done: int, total: int) -> None:
     if done >= total:
         sys.stderr.write("\n")
     sys.stderr.flush()
+
+
+def _print_result(name: str, result, mode: str) -> None:
+    print(f"scenario {name}: {result.cycles} cycles, {result.simulated_s:.3f} s simulated "
+          f"in {result.wall_s:.3f} s wall ({result.realtime_factor:.1f}x real time, "
+          f"{mode} time)")
+    width = max((len(k) for k in result.metrics), default=0)
+    for key, value in result.metrics.items():
+        print(f"  {key:<{width}}  {value}")
+    for path in result.report_files:
+        print(f"wrote {path}")
+
+
+def cmd_host(args) -> int:
+    from hil.scenario import load_scenario, run_host
+
+    scenario = load_scenario(args.scenario)
+    spec = parse_bus_spec(args.bus)
+    result = run_host(scenario, spec, stepped=args.mode == "stepped", duration_s=args.duration,
+                      report_dir=args.report,
+                      progress=_progress_bar if sys.stderr.isatty() else None)
+    _print_result(scenario.name, result, args.mode)
+    return 0
 
 
 def cmd_run(args) -> int:
@@ -97,15 +132,8 @@ def cmd_run(args) -> int:
         bus=args.bus, report_dir=args.report, keep_frames=args.frame_log is not None,
         progress=_progress_bar if sys.stderr.isatty() else None)
     if args.frame_log is not None:
-        Path(args.frame_log).write_text("\n".join(result.frames) + "\n")
-    print(f"scenario {scenario.name}: {result.cycles} cycles, {result.simulated_s:.3f} s simulated "
-          f"in {result.wall_s:.3f} s wall ({result.realtime_factor:.1f}x real time, "
-          f"{'real' if args.mode == 'realtime' else 'stepped'} time)")
-    width = max(len(k) for k in result.metrics) if result.metrics else 0
-    for key, value in result.metrics.items():
-        print(f"  {key:<{width}}  {value}")
-    for path in result.report_files:
-        print(f"wrote {path}")
+        Path(args.frame_log).write_text("".join(line + "\n" for line in result.frames))
+    _print_result(scenario.name, result, args.mode)
     if args.frame_log is not None:
         print(f"wrote {args.frame_log} ({len(result.frames)} frames)")
     return 0
@@ -121,13 +149,15 @@ def build_parser() -> argparse.ArgumentParser:
     up = sub.add_parser("up", help="host the cell's virtual devices on a bus (the daemon)",
                         description="Host the cell's virtual devices until SIGINT/SIGTERM.")
     up.add_argument("--bus", default=DEFAULT_BUS, help=f"{bus_help} (default {DEFAULT_BUS})")
-    up.add_argument("--cell", help="cell file (TOML); default: every device kind at its "
-                                   "default node IDs")
+    up.add_argument("--cell", help="cell or scenario file (TOML); default: every device kind "
+                                   "at its default node IDs")
     mode = up.add_mutually_exclusive_group()
     mode.add_argument("--stepped", dest="mode", action="store_const", const="stepped",
                       help="devices advance one cycle per SYNC received")
     mode.add_argument("--realtime", dest="mode", action="store_const", const="realtime",
                       help="devices run on the wall clock (default)")
+    up.add_argument("--frame-log", metavar="FILE",
+                    help="on shutdown, write every frame the device side saw (device time)")
     up.set_defaults(mode="realtime", func=cmd_up)
 
     run = sub.add_parser("run", help="run a scenario (devices and host in one process)",
@@ -145,6 +175,21 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--frame-log", metavar="FILE",
                      help="write every frame (device time, direction, id#data) to FILE")
     run.set_defaults(mode="stepped", func=cmd_run)
+
+    host = sub.add_parser("host", help="run only a scenario's host program against a daemon",
+                          description="Run a scenario's host program against devices served "
+                                      "by `hil up --cell SCENARIO` elsewhere.")
+    host.add_argument("scenario", help="scenario file (TOML)")
+    host.add_argument("--bus", required=True, help=bus_help)
+    mode = host.add_mutually_exclusive_group()
+    mode.add_argument("--stepped", dest="mode", action="store_const", const="stepped",
+                      help="send SYNC as soon as the cycle's TPDOs are in (default; start the "
+                           "daemon with --stepped too)")
+    mode.add_argument("--realtime", dest="mode", action="store_const", const="realtime",
+                      help="SYNC every cycle period of wall time")
+    host.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    host.add_argument("--report", metavar="DIR", help="write DIR/metrics.json and PNG plots")
+    host.set_defaults(mode="stepped", func=cmd_host)
 
     nodes = sub.add_parser("nodes", help="list the cell's nodes and their EDS files",
                            description="List node ID, kind, protocol and EDS file of each node.")

@@ -75,6 +75,7 @@ def load_scenario(path: str | Path) -> Scenario:
 class RunResult:
     metrics: dict
     cycles: int
+    simulated_s: float
     wall_s: float
     frames: list[str] | None
     report_files: list[Path]
@@ -83,7 +84,10 @@ class RunResult:
     def realtime_factor(self) -> float:
         return 0.0 if self.wall_s <= 0 else self.simulated_s / self.wall_s
 
-    simulated_s: float = 0.0
+
+def frame_line(t_us: int, direction: str, can_id: int, data: bytes) -> str:
+    """One line of a frame log: device time (µs), rx/tx as the device side sees it, id#data."""
+    return f"{t_us} {direction} {can_id:03X}#{data.hex()}"
 
 
 def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float | None = None,
@@ -95,20 +99,35 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
     cell = scenario.cell
     clock = SteppedClock(cell.cycle_us) if stepped else RealTimeClock(cell.cycle_us)
     devices = cell.build(clock)
-    seed = scenario.seed if seed is None else seed
-    world = build_world(cell.world, devices, seed)
+    world = build_world(cell.world, devices, scenario.seed if seed is None else seed)
     side = DeviceSide(open_bus(spec), clock, devices, world.step if world else None)
     frames: list[str] | None = [] if keep_frames else None
     if frames is not None:
-        side.dispatcher.taps.append(
-            lambda t_us, d, can_id, data: frames.append(f"{t_us} {d} {can_id:03X}#{data.hex()}"))
-    network = open_network(spec)
-    program = None
+        side.dispatcher.taps.append(lambda *frame: frames.append(frame_line(*frame)))
     try:
         side.start()
+        result = run_host(scenario, spec, stepped=stepped, duration_s=duration_s,
+                          report_dir=report_dir, progress=progress, world=world)
+        errors = side.dispatcher.handler_errors
+        if errors:
+            raise RuntimeError(f"device side raised {len(errors)} handler errors:\n{errors[0]}")
+        result.frames = frames
+        return result
+    finally:
+        side.stop()
+
+
+def run_host(scenario: Scenario, bus, *, stepped: bool = True, duration_s: float | None = None,
+             report_dir: str | Path | None = None, progress=None, world=None) -> RunResult:
+    """Run only the scenario's host program against devices on ``bus`` (in-process or a
+    daemon elsewhere). Without the world (a remote daemon) the metrics that need the
+    physical truth are left out."""
+    cell = scenario.cell
+    network = open_network(bus)
+    try:
         loop = HostLoop(network, cell.cycle_us, stepped)
-        program = programs()[scenario.program](
-            scenario.program_config, network, loop, world=world)
+        program = programs()[scenario.program](scenario.program_config, network, loop,
+                                               world=world)
         program.setup()
         duration = scenario.duration_s if duration_s is None else duration_s
         n_cycles = max(1, round(duration * 1e6 / cell.cycle_us))
@@ -120,9 +139,6 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
         wall = time.perf_counter() - t0
         if progress is not None:
             progress(n_cycles, n_cycles)
-        errors = side.dispatcher.handler_errors
-        if errors:
-            raise RuntimeError(f"device side raised {len(errors)} handler errors:\n{errors[0]}")
         metrics = program.metrics()
         files: list[Path] = []
         if report_dir is not None:
@@ -130,9 +146,6 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
             report.mkdir(parents=True, exist_ok=True)
             (report / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True))
             files = [report / "metrics.json", *program.plots(report)]
-        result = RunResult(metrics, n_cycles, wall, frames, files)
-        result.simulated_s = n_cycles * cell.cycle_us * 1e-6
-        return result
+        return RunResult(metrics, n_cycles, n_cycles * cell.cycle_us * 1e-6, wall, None, files)
     finally:
-        side.stop()
         network.disconnect()

@@ -14,6 +14,7 @@ by someone else; nothing here depends on it.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import os
 import struct
@@ -104,10 +105,11 @@ class Cell:
 
 
 def make_cell(node_ids: Iterable[int] = (4,), factory=StepperCard, period_us: int = 1000,
-              od_for_host=None) -> Cell:
+              od_for_host=None, host_nodes: bool = True) -> Cell:
     """A started cell: ``factory(node_id, clock)`` devices and one host RemoteNode per device.
 
-    ``od_for_host(node_id)`` gives the dictionary the host loads (default: the EDS file).
+    ``od_for_host(node_id)`` gives the dictionary the host loads (default: the EDS file);
+    ``host_nodes=False`` adds no RemoteNodes (raw frames only, faster).
     """
     channel = fresh_channel()
     clock = SteppedClock(period_us)
@@ -119,7 +121,7 @@ def make_cell(node_ids: Iterable[int] = (4,), factory=StepperCard, period_us: in
         lambda t_us, direction, can_id, data: cell.frames.append(
             Frame(t_us, direction, can_id, bytes(data))))
     side.start()
-    for device in devices:
+    for device in devices if host_nodes else ():
         od = od_for_host(device.node_id) if od_for_host else str(eds_path(device.kind))
         cell.nodes[device.node_id] = net.add_node(device.node_id, od)
     return cell
@@ -139,6 +141,18 @@ def cell3():
     made = make_cell(CARD_IDS)
     yield made
     made.close()
+
+
+@functools.lru_cache(maxsize=None)
+def cached_od(kind: str, node_id: int) -> canopen.ObjectDictionary:
+    """A device kind's dictionary, parsed once per node ID (devices never mutate it)."""
+    return load_od(kind, node_id)
+
+
+def card_with_cached_od(node_id: int, clock) -> StepperCard:
+    """A StepperCard whose EDS is parsed once per process (for tests building many cells)."""
+    with mock.patch.object(node_module, "load_od", cached_od):
+        return StepperCard(node_id, clock)
 
 
 # --- raw SDO frames ---------------------------------------------------------------------

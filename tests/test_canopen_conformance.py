@@ -28,7 +28,7 @@ NODE = 4
 SDO_TX = 0x580 + NODE
 EMCY = 0x080 + NODE
 HEARTBEAT = 0x700 + NODE
-TPDO_IDS = [0x180 + NODE, 0x280 + NODE, 0x380 + NODE, 0x480 + NODE]
+TPDOS = TPDO_IDS = [0x180 + NODE, 0x280 + NODE, 0x380 + NODE, 0x480 + NODE]
 AX0_PROFILE_VELOCITY = p.PROFILE_VELOCITY
 AX0_STATUSWORD = p.STATUSWORD
 
@@ -325,6 +325,13 @@ def test_duplicate_heartbeat_consumer_for_one_node_aborts_0x06040043(cell):
     assert read(cell.node, 0x1016, 2) == 0
     write(cell.node, 0x1016, 2, (6 << 16) | 300)  # another node is fine
     write(cell.node, 0x1016, 1, (5 << 16) | 250)  # re-writing the same slot is fine
+    write(cell.node, 0x1016, 3, (5 << 16) | 0)  # time 0: an unused entry
+
+
+@pytest.mark.parametrize("word", [(0x85 << 16) | 100, (1 << 24) | (5 << 16) | 100])
+def test_heartbeat_consumer_entry_with_bad_node_id_aborts_0x06090030(cell, word):
+    assert aborted(lambda: write(cell.node, 0x1016, 1, word)) == SdoAbort.INVALID_VALUE
+    assert read(cell.node, 0x1016, 1) == 0
 
 
 # =========================================================================================
@@ -616,7 +623,8 @@ def test_heartbeat_period_written_by_sdo_counts_from_the_write(cell):
     write(cell.node, 0x1017, 0, 25)
     start = cell.mark()
     cell.sync(100)
-    assert [f.t_us for f in cell.sent(HEARTBEAT, since=start)] == [55_000, 80_000, 105_000]
+    assert [f.t_us for f in cell.sent(HEARTBEAT, since=start)] == [
+        55_000, 80_000, 105_000, 130_000]
     write(cell.node, 0x1017, 0, 0)
     start = cell.mark()
     cell.sync(300)
@@ -676,3 +684,165 @@ def test_emcy_history_keeps_the_newest_error_first(cell):
     assert read(cell.node, 0x1003, 0) == 2
     assert read(cell.node, 0x1003, 1) >> 16 == 1, "newest: axis 1"
     assert read(cell.node, 0x1003, 2) >> 16 == 0
+
+
+def test_heartbeat_consumer_waits_for_the_first_heartbeat_of_an_absent_node(cell3):
+    write(cell3.nodes[4], 0x1016, 1, (9 << 16) | 150)  # node 9 is not on the bus
+    start = cell3.mark()
+    cell3.sync(1000)
+    assert cell3.sent(EMCY, since=start) == []
+
+
+# =========================================================================================
+# More SDO and PDO behaviour
+# =========================================================================================
+def test_expedited_download_without_size_takes_the_object_size(cell):
+    response = cell.sdo_raw(struct.pack("<BHB", 0x22, 0x1017, 0) + b"\x32\x00\xAA\xBB")
+    assert response[0] == 0x60 and response[1:4] == b"\x17\x10\x00"
+    assert cell.card.store.get(0x1017, 0) == 50
+
+
+def test_upload_of_a_word_is_expedited_with_its_size(cell):
+    response = cell.sdo_raw(upload_request(0x1017, 0))
+    assert response[0] == 0x4B, "expedited, size indicated, 2 bytes"
+    assert response[1:6] == b"\x17\x10\x00\x64\x00"
+
+
+def enable_tpdo4(node, transmission_type: int, event_ms: int = 0, inhibit_100us: int = 0):
+    """TPDO4 (modes of operation display of the 4 axes) starts invalid: configure, validate."""
+    cob = read(node, 0x1803, 1)
+    assert cob & 0x8000_0000
+    write(node, 0x1803, 2, transmission_type)
+    write(node, 0x1803, 3, inhibit_100us)
+    write(node, 0x1803, 5, event_ms)
+    write(node, 0x1803, 1, cob & ~0x8000_0000)
+
+
+def test_event_driven_tpdo_is_sent_on_change_and_by_its_event_timer(cell):
+    enable_tpdo4(cell.node, 254, event_ms=10)
+    cell.nmt(NmtCommand.START, NODE)
+    start = cell.mark()
+    cell.sync(30)
+    assert [f.t_us for f in cell.sent(TPDOS[3], since=start)] == [1000, 11000, 21000]
+    write(cell.node, p.MODES_OF_OPERATION, 0, 3)
+    cell.sync(15)
+    frames = cell.sent(TPDOS[3], since=start)[3:]
+    assert [(f.t_us, f.data) for f in frames] == [(31000, b"\x03\x00\x00\x00"),
+                                                  (41000, b"\x03\x00\x00\x00")]
+
+
+def test_event_driven_tpdo_respects_its_inhibit_time(cell):
+    enable_tpdo4(cell.node, 255, inhibit_100us=50)  # 5 ms
+    cell.nmt(NmtCommand.START, NODE)
+    start = cell.mark()
+    for k in range(20):
+        write(cell.node, p.MODES_OF_OPERATION, 0, (1, 3)[k % 2])
+        cell.sync()
+    times = [f.t_us for f in cell.sent(TPDOS[3], since=start)]
+    assert len(times) >= 3
+    assert all(b - a >= 5000 for a, b in zip(times, times[1:])), times
+
+
+def test_acyclic_synchronous_tpdo_is_sent_at_sync_only_after_a_change(cell):
+    enable_tpdo4(cell.node, 0)
+    cell.nmt(NmtCommand.START, NODE)
+    start = cell.mark()
+    cell.sync(10)
+    assert [f.t_us for f in cell.sent(TPDOS[3], since=start)] == [1000]
+    write(cell.node, p.axis_index(p.MODES_OF_OPERATION, 1), 0, 6)
+    assert [f.t_us for f in cell.sent(TPDOS[3], since=start)] == [1000], "not before SYNC"
+    cell.sync(10)
+    frames = cell.sent(TPDOS[3], since=start)
+    assert [(f.t_us, f.data) for f in frames] == [(1000, bytes(4)), (11000, b"\x00\x06\x00\x00")]
+
+
+def test_pdos_stop_when_the_node_leaves_operational(cell):
+    cell.nmt(NmtCommand.START, NODE)
+    start = cell.mark()
+    cell.sync()
+    assert {f.can_id for f in cell.sent(since=start)} >= set(TPDOS[:3])
+    cell.nmt(NmtCommand.ENTER_PRE_OPERATIONAL, NODE)
+    start = cell.mark()
+    cell.sync(50)
+    assert [f for f in cell.sent(since=start) if f.can_id in TPDOS] == []
+
+
+# --- EMCY COB-ID (0x1014) -------------------------------------------------------------------
+def test_emcy_cob_id_with_bit_31_disables_emcy_and_a_new_id_is_used(cell):
+    write(cell.node, 0x1014, 0, 0x8000_0000 | EMCY)
+    start = cell.mark()
+    cell.card.inject("driver_alarm", axis=0)
+    assert cell.sent(since=start) == []
+    write(cell.node, 0x1014, 0, 0x8000_00C0)  # the CAN-ID may change while invalid
+    write(cell.node, 0x1014, 0, 0x0000_00C0)
+    cell.card.inject("driver_alarm", axis=1)
+    assert [emcy_fields(f.data)[0] for f in cell.sent(0x0C0, since=start)] == [0x2310]
+
+
+@pytest.mark.parametrize("word, code", [
+    (0x2000_0084, SdoAbort.INVALID_VALUE),  # 29-bit CAN-ID
+    (0x0000_0000 | 0x0C0, SdoAbort.CANNOT_STORE_DEVICE_STATE),  # CAN-ID change while valid
+])
+def test_bad_emcy_cob_id_is_refused(cell, word, code):
+    assert aborted(lambda: write(cell.node, 0x1014, 0, word)) == code
+    assert read(cell.node, 0x1014) == EMCY
+
+
+def test_restricted_emcy_cob_id_is_refused_0x06090030(cell):
+    write(cell.node, 0x1014, 0, 0x8000_0000 | EMCY)
+    for can_id in (0x704, 0x584, 0x604, 0x7F, 0x6E5):
+        assert aborted(lambda: write(cell.node, 0x1014, 0, can_id)) == SdoAbort.INVALID_VALUE
+    assert read(cell.node, 0x1014) == 0x8000_0000 | EMCY
+
+
+def test_resumed_heartbeat_resets_the_error_with_emcy_0x0000(cell3):
+    consumer, producer = cell3.nodes[4], cell3.nodes[5]
+    write(consumer, 0x1016, 1, (5 << 16) | 150)
+    cell3.sync(250)
+    write(producer, 0x1017, 0, 0)
+    start = cell3.mark()
+    cell3.sync(200)
+    assert [emcy_fields(f.data)[0] for f in cell3.sent(EMCY, since=start)] == [0x8130]
+    write(producer, 0x1017, 0, 100)  # node 5 beats again 100 ms later
+    start = cell3.mark()
+    cell3.sync(150)
+    (reset,) = cell3.sent(EMCY, since=start)
+    assert emcy_fields(reset.data) == (0x0000, 0x00, bytes(5))
+    assert reset.t_us == cell3.sent(0x705, since=start)[0].t_us
+    assert read(consumer, 0x1001) == 0
+    assert read(consumer, 0x1003, 1) & 0xFFFF == 0x8130, "the history keeps the error"
+    write(producer, 0x1017, 0, 0)  # and monitoring goes on: a second loss is reported again
+    start = cell3.mark()
+    cell3.sync(200)
+    assert [emcy_fields(f.data)[0] for f in cell3.sent(EMCY, since=start)] == [0x8130]
+
+
+def test_cleared_driver_alarm_and_fault_reset_send_emcy_0x0000(cell):
+    cell.card.inject("driver_alarm", axis=0)
+    cell.sync(10)
+    cell.card.inject("clear_driver_alarm", axis=0)
+    start = cell.mark()
+    write(cell.node, p.CONTROLWORD, 0, 0x80)  # fault reset
+    assert State.from_statusword(read(cell.node, AX0_STATUSWORD)) is State.SWITCH_ON_DISABLED
+    assert [emcy_fields(f.data) for f in cell.sent(EMCY, since=start)] == [
+        (0x0000, 0x00, bytes(5))]
+    assert read(cell.node, 0x1001) == 0
+
+
+def test_fault_reset_keeps_an_active_heartbeat_error(cell3):
+    consumer, producer = cell3.nodes[4], cell3.nodes[5]
+    write(consumer, 0x1016, 1, (5 << 16) | 150)
+    cell3.sync(250)
+    write(producer, 0x1017, 0, 0)
+    cell3.sync(200)  # node 5 lost
+    cell3.cards[4].inject("driver_alarm", axis=0)
+    cell3.sync(10)
+    cell3.cards[4].inject("clear_driver_alarm", axis=0)
+    start = cell3.mark()
+    write(consumer, p.CONTROLWORD, 0, 0x80)
+    assert cell3.sent(EMCY, since=start) == [], "not error-free: node 5 is still lost"
+    assert read(consumer, 0x1001) & 0x11 == 0x11
+    write(producer, 0x1017, 0, 100)
+    cell3.sync(150)
+    assert emcy_fields(cell3.sent(EMCY, since=start)[-1].data)[0] == 0x0000
+    assert read(consumer, 0x1001) == 0

@@ -90,6 +90,7 @@ TXQUEUELEN = 1000
 EXIT_TIMEOUT = 124
 EXIT_TOOL_ERROR = 125
 POLL_INTERVAL_S = 0.05
+TERMINATE_GRACE_S = 3.0
 
 # SSE-only settings for guests that run with FXSAVE register handling (AMX hosts).
 FXSAVE_GLIBC_TUNABLES = (
@@ -313,13 +314,23 @@ def _supervise(process, out_path, err_path, out_stream, err_stream, timeout_s, r
                 break
             time.sleep(POLL_INTERVAL_S)
     finally:
-        _kill_process_group(process)
+        _stop_process_tree(process)
     out, err = (follower.finish() for follower in followers)
     return out, err, timed_out, boot_seconds
 
 
-def _kill_process_group(process) -> None:
-    """SIGKILL the session the process leads (UML forks helpers and one host process per guest process)."""
+def _stop_process_tree(process) -> None:
+    """End the process and everything in the process group it leads.
+
+    UML answers SIGTERM by killing and reaping its helpers and its host
+    process per guest process; SIGKILL for the whole group is the fallback.
+    """
+    if process.poll() is None:
+        process.terminate()
+        try:
+            process.wait(TERMINATE_GRACE_S)
+        except subprocess.TimeoutExpired:
+            pass
     try:
         os.killpg(process.pid, signal.SIGKILL)
     except ProcessLookupError:

@@ -17,9 +17,15 @@ What the base does, per CiA 301:
 - heartbeat producer (0x1017, ms; 0 disables) on the device clock from boot;
 - heartbeat consumer (0x1016: node ID in bits 16-23, time in ms in bits 0-15):
   monitoring of a node starts with its first heartbeat; a miss sends EMCY
-  0x8130 and calls ``on_heartbeat_lost(node)``;
+  0x8130 and calls ``on_heartbeat_lost(node)``; when every lost node beats
+  again the error is gone (EMCY 0x0000 if no other error remains, CiA 301
+  §7.2.7.1 error-free transition); a second entry with a time
+  for an already monitored node is refused with 0x06040043 (CiA 301
+  §7.5.2.20), a node ID above 127 or reserved bits 24-31 with 0x06090030;
 - SDO server in pre-operational and operational; PDOs in operational; EMCY
-  (COB-ID 0x1014) in pre-operational and operational;
+  (COB-ID 0x1014) in pre-operational and operational; like a PDO COB-ID, the
+  EMCY COB-ID refuses 29-bit and restricted CAN-IDs (0x06090030) and a CAN-ID
+  change while valid (0x08000022);
 - reset communication reloads the EDS defaults of 0x1000-0x1FFF, reset node
   those of the whole dictionary.
 """
@@ -28,7 +34,7 @@ from __future__ import annotations
 
 from devices.base import BusPort, VirtualDevice
 from devices.canopen.objects import ObjectStore
-from devices.canopen.pdo import PdoChannel, PdoEngine
+from devices.canopen.pdo import PdoChannel, PdoEngine, _restricted
 from devices.canopen.sdo_server import SdoServer
 from hil.clock import DeviceClock
 from hil.protocols import cia301 as c
@@ -61,7 +67,8 @@ class CanopenDevice(VirtualDevice):
         self._heartbeat_due_us: int | None = None
         self._consumed: dict[int, int] = {}  # node -> last heartbeat time (us)
         self._lost: set[int] = set()
-        self.errors: list[int] = []
+        self.errors: list[int] = []  # active errors (EMCY codes), oldest first
+        self._error_bits: list[int] = []  # the 0x1001 bits of each active error
         self._install_communication_rules()
 
     # --- hooks for device kinds ------------------------------------------------------
@@ -119,15 +126,33 @@ class CanopenDevice(VirtualDevice):
             self.store.set(0x1003, i, word)
         self.store.set(0x1003, 0, min(self.store.get(0x1003, 0) + 1, depth))
         self.errors.append(int(code))
+        self._error_bits.append(value)
         self._send_emcy(int(code), info)
 
     def emcy_reset(self) -> None:
-        """All errors are gone: clear 0x1001 and send EMCY 0x0000 (error reset)."""
+        """The device kind's errors are gone: clear 0x1001 and send EMCY 0x0000 (error reset).
+
+        Heartbeat errors of nodes that are still lost stay active (0x1001 keeps
+        their bits, no EMCY 0x0000 yet); the base clears them when the heartbeat
+        returns.
+        """
         if not self.errors and not self.store.get(0x1001, 0):
             return
-        self.errors.clear()
-        self.store.set(0x1001, 0, 0)
-        self._send_emcy(EmcyCode.NO_ERROR, b"")
+        keep_heartbeat = bool(self._lost)
+        self._drop_errors(lambda code: not (keep_heartbeat and code == EmcyCode.HEARTBEAT_ERROR))
+
+    def _drop_errors(self, drops) -> None:
+        """Forget the active errors ``drops`` selects; EMCY 0x0000 once none is left."""
+        kept = [(code, bits) for code, bits in zip(self.errors, self._error_bits)
+                if not drops(code)]
+        self.errors[:] = [code for code, _ in kept]
+        self._error_bits[:] = [bits for _, bits in kept]
+        register = 0
+        for _, bits in kept:
+            register |= bits
+        self.store.set(0x1001, 0, register)
+        if not kept:
+            self._send_emcy(EmcyCode.NO_ERROR, b"")
 
     def _send_emcy(self, code: int, info: bytes) -> None:
         cob = self.store.get(0x1014, 0)
@@ -164,6 +189,7 @@ class CanopenDevice(VirtualDevice):
         self.sdo.reset()
         self.pdo.reset()
         self.errors.clear()
+        self._error_bits.clear()
         self._consumed.clear()
         self._lost.clear()
         if whole_dictionary:
@@ -223,7 +249,10 @@ class CanopenDevice(VirtualDevice):
     def _on_heartbeat(self, can_id: int, data: bytes) -> None:
         node = can_id - c.HEARTBEAT_BASE
         self._consumed[node] = self.clock.now_us
-        self._lost.discard(node)
+        if node in self._lost:
+            self._lost.discard(node)
+            if not self._lost and EmcyCode.HEARTBEAT_ERROR in self.errors:
+                self._drop_errors(lambda code: code == EmcyCode.HEARTBEAT_ERROR)
 
     def _refresh_subscriptions(self) -> None:
         """(Re)subscribe RPDO and consumed-heartbeat CAN-IDs after a configuration change."""
@@ -264,7 +293,35 @@ class CanopenDevice(VirtualDevice):
                 raise SdoAbortError(SdoAbort.INVALID_VALUE,
                                     "the device consumes SYNC on 0x080 only")
 
+        def consumer_rule(sub: int):
+            def check(value: int) -> None:
+                node, time_ms = (value >> 16) & 0xFF, value & 0xFFFF
+                if value >> 24 or node > 127:
+                    raise SdoAbortError(SdoAbort.INVALID_VALUE,
+                                        "bits 24-31 are reserved, node IDs are 1..127")
+                if not node or not time_ms:
+                    return  # an unused entry
+                for other in range(1, self._consumer_slots() + 1):
+                    word = store.get(0x1016, other)
+                    if other != sub and (word >> 16) & 0xFF == node and word & 0xFFFF:
+                        raise SdoAbortError(SdoAbort.PARAMETER_INCOMPATIBILITY,
+                                            f"node {node} is already monitored (sub {other})")
+            return check
+
+        def emcy_cob(value: int) -> None:
+            if value & c.COB_ID_EXTENDED:
+                raise SdoAbortError(SdoAbort.INVALID_VALUE, "29-bit CAN-IDs not supported")
+            current = store.get(0x1014, 0)
+            valid = not value & c.COB_ID_INVALID
+            if valid and not current & c.COB_ID_INVALID and (value ^ current) & 0x7FF:
+                raise SdoAbortError(SdoAbort.CANNOT_STORE_DEVICE_STATE,
+                                    "set bit 31 before changing the CAN-ID")
+            if valid and _restricted(value & 0x7FF):
+                raise SdoAbortError(SdoAbort.INVALID_VALUE,
+                                    f"restricted CAN-ID 0x{value & 0x7FF:03X}")
+
         store.validate(0x1003, 0, clear_history)
+        store.validate(0x1014, 0, emcy_cob)
         store.on_write(0x1003, 0, lambda v: [store.set(0x1003, i, 0) for i in range(1, 9)
                                              if (0x1003, i) in store.entries])
         store.validate(0x1005, 0, sync_cob)
@@ -272,4 +329,5 @@ class CanopenDevice(VirtualDevice):
         for channel in self.pdo.rpdos:
             store.on_write(channel.comm_index, 1, lambda v: self._refresh_subscriptions())
         for sub in range(1, self._consumer_slots() + 1):
+            store.validate(0x1016, sub, consumer_rule(sub))
             store.on_write(0x1016, sub, lambda v: self._refresh_subscriptions())

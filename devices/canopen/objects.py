@@ -121,11 +121,16 @@ class ObjectStore:
         if len(data) < codec.size:
             raise SdoAbortError(SdoAbort.LENGTH_TOO_LOW, f"{len(data)} < {codec.size} bytes")
         (value,) = codec.unpack(data)
+        self.check_range(index, sub, value)
+        return value
+
+    def check_range(self, index: int, sub: int, value: Any) -> None:
+        """The EDS LowLimit/HighLimit of an entry (0x06090032 / 0x06090031 outside)."""
+        entry = self.entries[(index, sub)]
         if entry.min is not None and value < entry.min:
             raise SdoAbortError(SdoAbort.VALUE_TOO_LOW, f"{value} < {entry.min}")
         if entry.max is not None and value > entry.max:
             raise SdoAbortError(SdoAbort.VALUE_TOO_HIGH, f"{value} > {entry.max}")
-        return value
 
     def write_bytes(self, index: int, sub: int, data: bytes) -> None:
         """SDO download: access, length, range, device validation; then store and act."""
@@ -135,7 +140,7 @@ class ObjectStore:
         self.write_value(index, sub, self.decode(index, sub, data))
 
     def write_value(self, index: int, sub: int, value: Any) -> None:
-        """A remote write of an already decoded value (RPDO data, or after decode)."""
+        """A remote write of an already decoded, range-checked value (RPDO data, or after decode)."""
         key = (index, sub)
         validator = self.validators.get(key)
         if validator is not None:

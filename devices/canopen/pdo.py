@@ -21,8 +21,10 @@ Transmission: TPDO type 0 is sent on SYNC when its data changed since the
 last transmission; types 1-240 on every n-th SYNC; 254/255 when their data
 changes (checked after every device step, no faster than the inhibit time)
 and when the event timer expires. Synchronous RPDO data (types 0-240) takes
-effect at the next SYNC; event RPDOs (254/255) at once. PDOs only move in
-NMT operational.
+effect at the next SYNC; event RPDOs (254/255) at once. A received value
+outside its object's EDS limits (or refused by the device's validator) is not
+applied, as an SDO write of it would be refused; the other objects of that
+RPDO are. PDOs only move in NMT operational.
 """
 
 from __future__ import annotations
@@ -190,6 +192,7 @@ class PdoChannel:
         store = self.store
         for key, value in zip(self.keys, values):
             try:
+                store.check_range(key[0], key[1], value)  # EDS limits hold for PDOs too
                 store.write_value(key[0], key[1], value)
             except SdoAbortError:
                 pass  # the device refuses this value, as an SDO write would be refused

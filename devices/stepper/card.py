@@ -17,6 +17,7 @@ the SYNC that releases it (start-on-SYNC, 0x2100).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 from devices.canopen.node import CanopenDevice
@@ -230,7 +231,10 @@ class StepperAxis:
     # --- other modes ------------------------------------------------------------------
     def _run_velocity(self) -> None:
         if self.drive.enabled and not self.halted:
-            limits = self.limits()
+            # pv: 0x60FF is bounded by max profile velocity 0x607F only; profile
+            # velocity 0x6081 is a profile position parameter (CiA 402-2, pv mode)
+            limits = dataclasses.replace(
+                self.limits(), v_max=self.get("MAX_PROFILE_VELOCITY") * VELOCITY_UNIT)
             target = self.get("TARGET_VELOCITY") * VELOCITY_UNIT
             self.profile.run_at(target, limits)
 
@@ -284,6 +288,8 @@ class StepperAxis:
         if self.buffered_move is not None and self.profile.target_reached:
             move, self.buffered_move = self.buffered_move, None
             self._start_move(move)
+            if not self.drive.controlword & CW.NEW_SET_POINT:
+                self.set_point_ack = False  # buffer free again (CiA 402-2 set-point handling)
         if self.ramping_to_stop and self.profile.at_rest:
             self.ramping_to_stop = False
             self.drive.motion_stopped()
@@ -475,6 +481,11 @@ class StepperCard(CanopenDevice):
             if not axis.profile.at_rest:
                 raise SdoAbortError(SdoAbort.CANNOT_STORE_DEVICE_STATE,
                                     "steps per revolution change while moving")
+            try:  # the motor model takes whole steps per rotor tooth pitch only
+                StepperShaft(steps_per_rev=value, pull_out_torque_nm=axis.pull_out_torque_nm)
+            except ValueError as err:
+                raise SdoAbortError(SdoAbort.INVALID_VALUE,
+                                    f"steps per revolution {value}: {err}") from None
         return check
 
     def _set_start_mask(self, value: int) -> None:

@@ -10,18 +10,22 @@ Axis state comes back in TPDOs every cycle.
 
 Metrics (``metrics.json``; names are this scenario's interface):
 
+- ``shapes``: number of shapes commanded;
 - ``start_skew_max_cycles``: over all shape changes, the largest spread of the
   cycle in which the moving axes' set-points were released and they left
   standstill (statusword bits 14 and 10 in the host's TPDOs);
 - ``arrival_skew_max_cycles``: the same for the cycle they reported target reached;
+- ``position_error_steps_max``: final issued position vs commanded target;
+- ``move_time_s_max``: longest time from command to all axes at target;
+
+and, when the world runs in the same process (``hil run``, not ``hil host``
+against a daemon):
+
 - ``tip_error_mm_max`` / ``tip_error_mm_mean``: distance between the tip of the
   real arm (world truth: real shaft angles through the elastic plant) and the
   kinematic target tip, at the end of each shape's hold;
-- ``position_error_steps_max``: final issued position vs commanded target;
 - ``lost_steps_total``: steps the motors lost (world truth);
-- ``peak_load_torque_nm``: the largest cable load torque on any motor;
-- ``move_time_s_max``: longest time from command to all axes at target;
-- ``shapes``: number of shapes commanded.
+- ``peak_load_torque_nm``: the largest cable load torque on any motor.
 """
 
 from __future__ import annotations
@@ -185,18 +189,21 @@ class TentacleProgram:
                           m["moving"].sum())]
         tip_errors = [m["tip_error_mm"] for m in self.moves if "tip_error_mm" in m]
         final = self.positions[-1] if self.positions else np.zeros(9)
-        lost = sum(abs(axis.motor.lost_steps) for axis in self.world.axes) if self.world else 0
-        return {
+        metrics = {
             "shapes": len(self.moves),
             "start_skew_max_cycles": int(max(start_skew, default=0)),
             "arrival_skew_max_cycles": int(max(arrival_skew, default=0)),
-            "tip_error_mm_max": round(max(tip_errors, default=0.0), 4),
-            "tip_error_mm_mean": round(float(np.mean(tip_errors)) if tip_errors else 0.0, 4),
             "position_error_steps_max": float(np.max(np.abs(final - self.targets))),
-            "lost_steps_total": int(lost),
-            "peak_load_torque_nm": round(self.peak_torque, 4),
             "move_time_s_max": round(max(move_times, default=0.0), 4),
         }
+        if self.world is not None:  # physical truth: only when the world runs in this process
+            metrics.update({
+                "tip_error_mm_max": round(max(tip_errors, default=0.0), 4),
+                "tip_error_mm_mean": round(float(np.mean(tip_errors)) if tip_errors else 0.0, 4),
+                "lost_steps_total": int(sum(abs(a.motor.lost_steps) for a in self.world.axes)),
+                "peak_load_torque_nm": round(self.peak_torque, 4),
+            })
+        return metrics
 
     def plots(self, report_dir: Path) -> list[Path]:
         import matplotlib
