@@ -1,0 +1,78 @@
+"""The daemon on real SocketCAN: a host in another process, and can-utils as a third-party peer."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.vcan
+
+REPO = Path(__file__).resolve().parents[2]
+SCENARIO = REPO / "scenarios" / "tentacle.toml"
+HIL = [sys.executable, "-m", "hil.cli"]
+
+
+def start_daemon(*args: str, log: Path) -> subprocess.Popen:
+    out = log.open("w")
+    daemon = subprocess.Popen([*HIL, "up", "--bus", "socketcan:vcan0", *args], cwd=REPO,
+                              stdout=out, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 60
+    while "ready" not in log.read_text():
+        if daemon.poll() is not None or time.monotonic() > deadline:
+            raise AssertionError(f"daemon did not get ready:\n{log.read_text()}")
+        time.sleep(0.05)
+    return daemon
+
+
+def stop_daemon(daemon: subprocess.Popen, sig=signal.SIGTERM) -> int:
+    daemon.send_signal(sig)
+    return daemon.wait(timeout=30)
+
+
+def test_tentacle_host_in_another_process_gives_the_in_process_frame_log(vcan_iface, tmp_path):
+    daemon_log = tmp_path / "daemon-frames.log"
+    daemon = start_daemon("--cell", str(SCENARIO), "--stepped", "--frame-log", str(daemon_log),
+                          log=tmp_path / "up.out")
+    try:
+        host = subprocess.run([*HIL, "host", str(SCENARIO), "--bus", "socketcan:vcan0",
+                               "--duration", "1.0"], cwd=REPO, capture_output=True, text=True,
+                              timeout=300)
+    finally:
+        assert stop_daemon(daemon) == 0
+    assert host.returncode == 0, host.stderr
+    assert "start_skew_max_cycles     0" in host.stdout
+    assert "0 handler errors" in (tmp_path / "up.out").read_text()
+    in_process_log = tmp_path / "inproc-frames.log"
+    subprocess.run([*HIL, "run", str(SCENARIO), "--duration", "1.0", "--frame-log",
+                    str(in_process_log)], cwd=REPO, check=True, capture_output=True, timeout=300)
+    across = daemon_log.read_text().splitlines()
+    assert len(across) > 10_000
+    assert across == in_process_log.read_text().splitlines()
+
+
+def test_can_utils_read_device_type_by_raw_sdo_and_see_bootup_and_heartbeats(vcan_iface,
+                                                                             tmp_path):
+    dump = subprocess.Popen(["candump", "-L", vcan_iface], stdout=subprocess.PIPE, text=True)
+    time.sleep(0.3)
+    daemon = start_daemon(log=tmp_path / "up.out")
+    try:
+        for node in (4, 5, 6):
+            subprocess.run(["cansend", vcan_iface, f"{0x600 + node:03X}#4000100000000000"],
+                           check=True)
+        time.sleep(0.5)  # a few 100 ms heartbeats
+    finally:
+        assert stop_daemon(daemon, signal.SIGINT) == 0
+        time.sleep(0.2)
+        dump.terminate()
+    frames = [line.split()[2] for line in dump.communicate(timeout=10)[0].splitlines()]
+    for node in (4, 5, 6):
+        assert f"{0x700 + node:03X}#00" in frames  # boot-up: one byte 0x00
+        # device type 0x00FF0192 (multiple device module, CiA 402), expedited 4-byte upload
+        assert f"{0x580 + node:03X}#4300100092 01FF00".replace(" ", "") in frames
+        heartbeats = [f for f in frames if f == f"{0x700 + node:03X}#7F"]  # pre-operational
+        assert len(heartbeats) >= 3
