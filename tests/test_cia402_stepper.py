@@ -304,6 +304,23 @@ def test_transition_15_fault_reset_returns_to_switch_on_disabled(pp):
     pp.enable()  # and the axis can be enabled again
 
 
+def test_each_axis_has_its_own_state_machine_at_its_0x800_offset(drive):
+    axes = [Drive(drive.cell, axis=n) for n in range(4)]
+    axes[3].write(MODES, 1)
+    axes[3].enable()  # 0x7840 / 0x7841
+    axes[1].cw(SHUTDOWN)  # 0x6840
+    assert [a.state for a in axes] == ["switch on disabled", "ready to switch on",
+                                       "switch on disabled", "operation enabled"]
+    axes[3].set_point(-250)
+    mark = drive.cell.mark()
+    axes[3].run_until(at_target(-250))
+    tpdo1 = drive.cell.sent(0x180 + NODE, since=mark)[-1]  # four statuswords
+    assert list(struct.unpack("<4H", tpdo1.data)) == [a.sw for a in axes]
+    tpdo3 = drive.cell.sent(0x380 + NODE, since=mark)[-1]  # positions of axes 2 and 3
+    assert struct.unpack("<2i", tpdo3.data) == (0, -250)
+    assert axes[0].position == 0 and axes[0].world.profile.at_rest
+
+
 # =========================================================================================
 # Fault reset, EMCY, error code, readiness relay
 # =========================================================================================
@@ -388,6 +405,18 @@ def test_halt_decelerates_to_standstill_and_release_resumes_the_move(pp):
     samples = pp.run_until(at_target(target))
     assert max(s.velocity for s in samples) == 20_000
     assert pp.trace(20)[-1].position == target
+
+
+def test_halt_option_2_stops_with_the_quick_stop_deceleration(pp):
+    pp.write(HALT_OPTION, 2)
+    pp.profile(velocity=20_000, accel=100_000, decel=20_000, quick_stop_decel=100_000)
+    pp.set_point(1_000_000)
+    pp.trace(100)
+    pp.cw(ENABLE_OPERATION | HALT)
+    samples = pp.run_until(lambda s: s.velocity == 0)
+    assert 19 <= len(samples) <= 21  # 2000 step/s at 0x6085 = 100000 step/s², not 0x6084
+    assert pp.state == "operation enabled"
+    assert pp.abort_of(HALT_OPTION, 3) == 0x0609_0030
 
 
 QUICK_STOP_CASES = [

@@ -22,18 +22,18 @@ import struct
 
 import pytest
 
+from devices.stepper.card import StepperCard
 from drivers.stepper_card import StepperCardDriver
 from hil.bus import open_bus, open_network
 from hil.clock import SteppedClock
 from hil.device_side import DeviceSide
 from hil.hostloop import HostLoop
 from hil.protocols.cia402 import Mode
-from devices.stepper.card import StepperCard
 from tests.helpers import CARD_IDS, Cell, fresh_channel, make_cell
 
 SYNC_MOTION = 0x2100
 CONTROLWORD, STATUSWORD, MODES = 0x6040, 0x6041, 0x6060
-VELOCITY_ACTUAL, TARGET_POSITION = 0x606C, 0x607A
+POSITION_ACTUAL, VELOCITY_ACTUAL, TARGET_POSITION = 0x6064, 0x606C, 0x607A
 PROFILE_VELOCITY, PROFILE_ACCELERATION, PROFILE_DECELERATION = 0x6081, 0x6083, 0x6084
 ENABLE_OPERATION, NEW_SET_POINT, CHANGE_SET_IMMEDIATELY = 0x0F, 0x10, 0x20
 TARGET_REACHED, SET_POINT_ACK = 1 << 10, 1 << 12
@@ -181,6 +181,22 @@ def test_armed_on_the_fly_speed_change_is_released_on_the_same_sync(cards):
             if cards.nodes[node_id].sdo[VELOCITY_ACTUAL].raw > VELOCITY:
                 changed.setdefault(node_id, current_cycle(cards))
     assert changed == dict.fromkeys(CARD_IDS, release)
+
+
+def test_armed_buffered_set_point_still_completes_the_running_move_first(cards):
+    """Bit 5 clear: the set-point the SYNC releases queues behind the running one
+    (CiA 402 buffered set-point), it does not replace it."""
+    arm(cards)
+    node = cards.nodes[4]
+    set_point(cards, 4, 40)
+    cards.sync(5)
+    assert set_point(cards, 4, 80) & WAITING_FOR_SYNC  # bit 5 clear
+    samples = []
+    for _ in range(60):
+        cards.sync()
+        samples.append((node.sdo[POSITION_ACTUAL].raw, node.sdo[VELOCITY_ACTUAL].raw))
+    assert samples[-1] == (80, 0)
+    assert (40, 0) in samples, "standstill at the first target before the buffered one starts"
 
 
 # =========================================================================================
@@ -333,7 +349,8 @@ def test_driver_synchronised_stop_across_three_cards(bench):
     stop = bench.loop.cycle + 1
     bench.step(20)
     positions = {cycle: {n: p for n, (p, _) in values.items()} for cycle, values in bench.history}
-    increments = {n: [(c, positions[c][n] - positions[c - 1][n]) for c in range(stop - 3, stop + 20)]
+    window = range(stop - 3, stop + 20)
+    increments = {n: [(c, positions[c][n] - positions[c - 1][n]) for c in window]
                   for n in CARD_IDS}
     assert all(d == cruise_step for inc in increments.values() for c, d in inc if c < stop)
     slowing = {n: next(c for c, d in inc if d < cruise_step) for n, inc in increments.items()}
@@ -342,4 +359,4 @@ def test_driver_synchronised_stop_across_three_cards(bench):
     assert len(set(halted.values())) == 1
     arrived = bench.first(lambda p, s: s & TARGET_REACHED, since=stop - 1)
     assert len(set(arrived.values())) == 1 and stop < min(arrived.values()) <= stop + 10
-    assert len({values[1] for values in positions[bench.loop.cycle].items()}) == 1
+    assert len(set(positions[bench.loop.cycle].values())) == 1

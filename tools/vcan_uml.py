@@ -119,7 +119,13 @@ class UmlUnavailable(UmlError):
 
 
 class UmlResult(subprocess.CompletedProcess):
-    """A CompletedProcess with text output plus how the run went."""
+    """A CompletedProcess with text output plus how the run went.
+
+    timed_out: the time limit stopped the run (returncode is then 124);
+    in_uml: the command ran in the UML guest rather than on the host;
+    boot_seconds: from starting the kernel until the guest was ready to run
+    the command (None on the host or when the guest never got there).
+    """
 
     def __init__(self, args, returncode, stdout, stderr, *, timed_out, in_uml, boot_seconds):
         super().__init__(args, returncode, stdout, stderr)
@@ -170,7 +176,7 @@ def find_uml_kernel() -> UmlKernel:
 
 @functools.cache
 def _find_uml_kernel(path: Path, modules_override: str | None) -> UmlKernel:
-    install_hint = "install it with: apt-get install user-mode-linux kmod can-utils iproute2"
+    install_hint = "install the packages with: apt-get install user-mode-linux kmod can-utils iproute2"
     if not (path.is_file() and os.access(path, os.X_OK)):
         raise UmlUnavailable(f"user-mode-linux kernel {path} not found or not executable; {install_hint}")
     try:
@@ -189,9 +195,10 @@ def _find_uml_kernel(path: Path, modules_override: str | None) -> UmlKernel:
         )
     missing_tools = [tool for tool in GUEST_HOST_TOOLS if shutil.which(tool, path=SYSTEM_PATH) is None]
     if missing_tools:
-        raise UmlUnavailable(f"tools the guest needs are missing on this host: {', '.join(missing_tools)}; {install_hint}")
+        raise UmlUnavailable(
+            f"tools the guest needs are missing on this host: {', '.join(missing_tools)}; {install_hint}"
+        )
     return UmlKernel(path, version, modules_dir)
-
 
 
 def uml_available() -> tuple[bool, str]:
@@ -251,14 +258,15 @@ def run_in_uml(argv, timeout_s=DEFAULT_TIMEOUT_S, ifaces=("vcan0",), cwd=None, e
         ]
         if fxsave_mode:
             command.append(f"GLIBC_TUNABLES={guest_env['GLIBC_TUNABLES']}")  # for init and the setup tools
+        started_at = time.time()
         with open(files["console.log"], "wb") as console:
             process = subprocess.Popen(
                 command, stdin=subprocess.DEVNULL, stdout=console, stderr=subprocess.STDOUT,
                 start_new_session=True, preexec_fn=XstateRegsetBlocker() if fxsave_mode else None,
             )
-            out, err, timed_out, boot_seconds = _supervise(
-                process, files["stdout"], files["stderr"], stdout, stderr, timeout_s, run_dir / "ready"
-            )
+            out, err, timed_out = _supervise(process, files["stdout"], files["stderr"], stdout, stderr, timeout_s)
+        ready = run_dir / "ready"  # written by the guest, stamped by the host clock, when setup is done
+        boot_seconds = ready.stat().st_mtime - started_at if ready.exists() else None
         exit_code = files["exit_code"].read_text().strip()
         if timed_out:
             return UmlResult(argv, EXIT_TIMEOUT, out, err, timed_out=True, in_uml=True, boot_seconds=boot_seconds)
@@ -283,7 +291,7 @@ def _run_on_host(argv, timeout_s, cwd, env, stdout, stderr) -> UmlResult:
                 argv, cwd=cwd, env=env, stdin=subprocess.DEVNULL, stdout=out_file, stderr=err_file,
                 start_new_session=True,
             )
-        out, err, timed_out, _ = _supervise(process, out_path, err_path, stdout, stderr, timeout_s, None)
+        out, err, timed_out = _supervise(process, out_path, err_path, stdout, stderr, timeout_s)
     returncode = EXIT_TIMEOUT if timed_out else _shell_style_status(process.returncode)
     return UmlResult(argv, returncode, out, err, timed_out=timed_out, in_uml=False, boot_seconds=None)
 
@@ -293,22 +301,18 @@ def _shell_style_status(returncode: int) -> int:
     return 128 - returncode if returncode < 0 else returncode
 
 
-def _supervise(process, out_path, err_path, out_stream, err_stream, timeout_s, ready_path):
-    """Follow the output files until the process ends or the time limit kills its process group.
+def _supervise(process, out_path, err_path, out_stream, err_stream, timeout_s):
+    """Follow the output files until the process ends or the time limit is up, then stop its processes.
 
-    Returns (stdout text, stderr text, timed out?, seconds until ready_path appeared).
+    Returns (stdout text, stderr text, timed out?).
     """
-    started = time.monotonic()
-    deadline = started + timeout_s
+    deadline = time.monotonic() + timeout_s
     followers = [_FileFollower(out_path, out_stream), _FileFollower(err_path, err_stream)]
-    boot_seconds = None
     timed_out = False
     try:
         while process.poll() is None:
             for follower in followers:
                 follower.poll()
-            if boot_seconds is None and ready_path is not None and ready_path.exists():
-                boot_seconds = time.monotonic() - started
             if time.monotonic() >= deadline:
                 timed_out = True
                 break
@@ -316,7 +320,7 @@ def _supervise(process, out_path, err_path, out_stream, err_stream, timeout_s, r
     finally:
         _stop_process_tree(process)
     out, err = (follower.finish() for follower in followers)
-    return out, err, timed_out, boot_seconds
+    return out, err, timed_out
 
 
 def _stop_process_tree(process) -> None:
@@ -435,10 +439,12 @@ def _add_sse_only_settings(env: dict) -> None:
 
 @functools.cache
 def _numpy_dispatched_features(python: str) -> str:
-    """NumPy's run-time dispatched CPU features for this interpreter ('' without NumPy).
+    """The run-time dispatched CPU features of the NumPy this interpreter imports ('' without NumPy).
 
-    Disabling exactly these leaves NumPy on its baseline (SSE) code; names
-    differ between NumPy versions and unknown names make NumPy warn.
+    Disabling exactly these leaves NumPy on its baseline (SSE) code; the names
+    differ between NumPy versions and unknown names make NumPy warn.  The
+    interpreter running this tool stands in for the guest command's: in the
+    intended use both are the project's virtualenv Python.
     """
     try:
         probe = subprocess.run([python, "-c", NUMPY_DISPATCH_PROBE], capture_output=True, text=True, timeout=60)
@@ -517,8 +523,8 @@ def main(argv=None) -> int:
     if result.timed_out:
         where = "in user-mode-linux" if result.in_uml else "on the host"
         phase = "while booting" if result.in_uml and result.boot_seconds is None else "while the command ran"
-        print(f"vcan_uml: timed out after {args.timeout:g} s {phase} ({where}); killed its process group",
-              file=sys.stderr)
+        print(f"vcan_uml: timed out after {args.timeout:g} s {phase} ({where}); "
+              "stopped it and every process it started", file=sys.stderr)
     return result.returncode
 
 

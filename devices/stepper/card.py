@@ -12,7 +12,14 @@ Per axis the CiA 402 state machine (``devices.cia402``) runs on controlword
 writes; modes 1 (profile position), 3 (profile velocity), 6 (homing on the
 current position, methods 35/37) and 8 (cyclic synchronous position).
 Statusword bit 14 (manufacturer-specific) is set while a set-point waits for
-the SYNC that releases it (start-on-SYNC, 0x2100).
+the SYNC that releases it (start-on-SYNC, 0x2100); once released, controlword
+bit 5 decides as for any set-point: replace the running move, or wait in the
+one-set-point buffer (bit 12 stays set while the buffer is full).
+
+Decisions where CiA 402 leaves room: profile velocity mode is bounded by max
+profile velocity 0x607F only (0x6081 is a profile position parameter); steps
+per revolution (0x2000+n sub 1) must also be a whole number of steps per
+rotor tooth pitch of the 50-tooth motor (a multiple of 50), else 0x06090030.
 """
 
 from __future__ import annotations
@@ -83,7 +90,7 @@ class StepperAxis:
             pull_out_torque_nm=self.pull_out_torque_nm, initial_steps=real)
         self.motor_shift = real  # issued pulse 0 is wherever the shaft stands now
         self.csp_velocity = 0.0
-        self.pending_move: tuple | None = None  # (target, limits) waiting for SYNC
+        self.pending_move: tuple | None = None  # ((target, limits), bit 5) waiting for SYNC
         self.buffered_move: tuple | None = None  # next pp set-point after this one
         self.set_point_ack = False
         self.internal_limit = False
@@ -198,11 +205,17 @@ class StepperAxis:
         self.set_point_ack = True
         immediate = bool(cw & CW.CHANGE_SET_IMMEDIATELY)
         if self.card.start_on_sync_mask & (1 << self.n):
-            self.pending_move = move
-        elif immediate or self.profile.target_reached or self.move_target is None:
+            self.pending_move = (move, immediate)
+        else:
+            self._take_set_point(move, immediate)
+
+    def _take_set_point(self, move: tuple, immediate: bool) -> None:
+        """Bit 5 set, or nothing running: start now; else buffer behind the running move."""
+        if immediate or self.profile.target_reached or self.move_target is None:
             self._start_move(move)
         else:
             self.buffered_move = move
+            self.set_point_ack = True  # the one-set-point buffer is full
 
     def _clamp(self, target: int) -> int:
         low = self.get("SOFTWARE_POSITION_LIMIT", 1)
@@ -222,8 +235,8 @@ class StepperAxis:
 
     def release_on_sync(self) -> None:
         if self.pending_move is not None and self.drive.enabled:
-            move, self.pending_move = self.pending_move, None
-            self._start_move(move)
+            (move, immediate), self.pending_move = self.pending_move, None
+            self._take_set_point(move, immediate)  # bit 5 still decides: replace or buffer
         if self.card.stop_on_sync_pending & (1 << self.n) and self.drive.enabled:
             self._forget_moves()
             self.profile.stop(float(self.get("PROFILE_DECELERATION")), self._jerk())
