@@ -246,10 +246,11 @@ class StepperAxis:
         if self.drive.enabled and not self.halted:
             # pv: 0x60FF is bounded by max profile velocity 0x607F only; profile
             # velocity 0x6081 is a profile position parameter (CiA 402-2, pv mode)
-            limits = dataclasses.replace(
-                self.limits(), v_max=self.get("MAX_PROFILE_VELOCITY") * VELOCITY_UNIT)
+            v_max = self.get("MAX_PROFILE_VELOCITY") * VELOCITY_UNIT
+            limits = dataclasses.replace(self.limits(), v_max=v_max)
             target = self.get("TARGET_VELOCITY") * VELOCITY_UNIT
-            self.profile.run_at(target, limits)
+            self.internal_limit = abs(target) > v_max  # statusword bit 11
+            self.profile.run_at(max(-v_max, min(v_max, target)), limits)
 
     def on_target_velocity(self, value: int) -> None:
         if self.mode() == Mode.PROFILE_VELOCITY:
@@ -349,7 +350,8 @@ class StepperAxis:
                 if self.set_point_ack:
                     sw |= _SET_POINT_ACK
             elif mode == _PV:
-                target = self.get("TARGET_VELOCITY") * VELOCITY_UNIT
+                v_max = self.get("MAX_PROFILE_VELOCITY") * VELOCITY_UNIT
+                target = max(-v_max, min(v_max, self.get("TARGET_VELOCITY") * VELOCITY_UNIT))
                 if abs(profile.velocity - (0.0 if self.halted else target)) < 1e-6:
                     sw |= _TARGET_REACHED
                 if profile.velocity == 0.0:

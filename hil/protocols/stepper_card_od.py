@@ -15,7 +15,8 @@ CiA 402 leaves them to the device:
 Manufacturer objects (0x2000-0x5FFF):
 
 - 0x2000 + n, sub 1: steps per revolution of axis n's motor, 200..10000
-  (1.8° .. 0.036°); sub 2: motor nominal torque in mN·m (informative).
+  (1.8° .. 0.036°), a multiple of 50, changed only at standstill
+  (0x08000022 while moving); sub 2: motor nominal torque in mN·m (informative).
 - 0x2100 "Synchronised motion": sub 1 start-on-SYNC mask (bit n = axis n): a
   new set-point (controlword bit 4 edge, or a change of profile velocity with
   bit 5) on an armed axis is acknowledged at once but released at the next
@@ -125,14 +126,17 @@ def _axis_objects(n: int) -> list[Obj]:
         v(p.DIGITAL_INPUTS, "Digital inputs", c.UNSIGNED32, "ro", pdo=True,
           desc="bit 16 readiness relay closed, bit 17 power stage alarm"),
         v(p.TARGET_VELOCITY, "Target velocity", c.INTEGER32, pdo=True,
-          low=-VELOCITY_MAX, high=VELOCITY_MAX, desc="0.1 step/s (profile velocity mode)"),
+          low=-VELOCITY_MAX, high=VELOCITY_MAX,
+          desc="0.1 step/s (profile velocity mode); clamped to 0x607F with statusword bit 11"),
         v(p.SUPPORTED_DRIVE_MODES, "Supported drive modes", c.UNSIGNED32, "ro",
           p.supported_modes_mask(SUPPORTED_MODES)),
         v(p.SINGLE_DEVICE_TYPE, "Single device type", c.UNSIGNED32, "const",
           p.DEVICE_TYPE_STEPPER),
         record(steps_per_rev_index(n), f"Axis {n} motor", {
             1: Entry("Steps per revolution", c.UNSIGNED16, "rw", 200,
-                     STEPS_PER_REV_MIN, STEPS_PER_REV_MAX),
+                     STEPS_PER_REV_MIN, STEPS_PER_REV_MAX,
+                     description="a multiple of 50 (whole steps per rotor tooth of the "
+                                 "50-tooth motor), else abort 0x06090030; only at standstill"),
             2: Entry("Nominal torque", c.UNSIGNED16, "ro", 2000, description="mN.m"),
         }),
     ]
