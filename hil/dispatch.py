@@ -6,7 +6,8 @@ arrival order: a frame a handler sends while another is being handled (a
 device's own frames, which the other devices on this side must see as on a
 real wire) is queued and handled after it. That order is what makes stepped
 runs deterministic. A handler that raises is counted and logged, never allowed
-to stop the dispatcher ("nothing crashes the daemon").
+to stop the dispatcher ("nothing crashes the daemon"); so is a frame tap
+that raises (the frame is still sent and dispatched).
 
 Remote (RTR), error and 29-bit frames are not dispatched: no device here
 consumes them (they still reach the frame taps).
@@ -61,8 +62,7 @@ class Dispatcher:
         """Send a device frame to the wire and to the other devices of this side."""
         with self.lock:
             self.frames_tx += 1
-            for tap in self.taps:
-                tap(self.clock.now_us, "tx", can_id, data)
+            self._tap("tx", can_id, data)
             self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
             if can_id in self.handlers:
                 self._pending.append((can_id, data))
@@ -74,12 +74,20 @@ class Dispatcher:
         with self.lock:
             self.frames_rx += 1
             data = bytes(msg.data)
-            for tap in self.taps:
-                tap(self.clock.now_us, "rx", msg.arbitration_id, data)
+            self._tap("rx", msg.arbitration_id, data)
             if msg.is_remote_frame or msg.is_error_frame or msg.is_extended_id:
                 return
             self._pending.append((msg.arbitration_id, data))
             self._drain()
+
+    def _tap(self, direction: str, can_id: int, data: bytes) -> None:
+        """Show a frame to every tap; a failing tap is recorded like a failing handler."""
+        now_us = self.clock.now_us
+        for tap in self.taps:
+            try:
+                tap(now_us, direction, can_id, data)
+            except Exception:  # noqa: BLE001 - a broken recorder must not stop the bus
+                self._record_error(can_id, data)
 
     def _drain(self) -> None:
         if self._busy:

@@ -17,7 +17,7 @@ from canopen.sdo.exceptions import SdoAbortedError
 from devices.canopen.objects import ObjectStore
 from devices.canopen.sdo_server import SDO_TIMEOUT_US, SdoServer
 from hil.protocols import cia402 as p
-from hil.protocols.cia301 import NmtCommand, NmtState, SdoAbort
+from hil.protocols.cia301 import NmtCommand, NmtState, SdoAbort, SdoAbortError
 from hil.protocols.cia402 import State
 from tests.helpers import (LONG_DOMAIN_INDEX, LONG_STRING_DEFAULT, LONG_STRING_INDEX,  # noqa: F401
                            WRITE_ONLY_INDEX, abort_code, cell, cell3, download_segment,
@@ -88,9 +88,9 @@ def test_write_to_read_only_object_aborts_0x06010002(cell, index, sub):
 
 def test_read_of_write_only_object_aborts_0x06010001_in_the_store():
     store = ObjectStore(small_od())
-    with pytest.raises(Exception) as info:
+    with pytest.raises(SdoAbortError) as info:
         store.read_bytes(WRITE_ONLY_INDEX, 0)
-    assert getattr(info.value, "code", None) == SdoAbort.READ_OF_WRITE_ONLY
+    assert info.value.code == SdoAbort.READ_OF_WRITE_ONLY
     store.write_bytes(WRITE_ONLY_INDEX, 0, b"\x78\x56\x34\x12")  # writing it is fine
     assert store.get(WRITE_ONLY_INDEX, 0) == 0x12345678
 
@@ -846,3 +846,41 @@ def test_fault_reset_keeps_an_active_heartbeat_error(cell3):
     cell3.sync(150)
     assert emcy_fields(cell3.sent(EMCY, since=start)[-1].data)[0] == 0x0000
     assert read(consumer, 0x1001) == 0
+
+
+def test_sdo_transfer_open_when_the_node_is_stopped_ends_without_a_frame(cell):
+    assert cell.sdo_raw(initiate_segmented_download(0x1006, 0, 4))[0] == 0x60
+    cell.nmt(NmtCommand.STOP, NODE)
+    start = cell.mark()
+    cell.sync(1100)  # longer than the SDO timeout
+    assert cell.sent(SDO_TX, since=start) == [], "no SDO frame in stopped, not even an abort"
+    cell.nmt(NmtCommand.ENTER_PRE_OPERATIONAL, NODE)
+    assert abort_code(cell.sdo_raw(download_segment(0, b"\x10\x27\0\0", last=True))) == (
+        SdoAbort.INVALID_COMMAND_SPECIFIER), "the transfer did not survive the stop"
+    assert cell.card.store.get(0x1006, 0) == 1000
+
+
+def test_synchronous_rpdo_received_before_leaving_operational_is_discarded(cell):
+    cell.nmt(NmtCommand.START, NODE)
+    cell.send(0x200 + NODE, struct.pack("<4H", 0x06, 0x06, 0x06, 0x06))
+    cell.nmt(NmtCommand.ENTER_PRE_OPERATIONAL, NODE)
+    cell.sync()
+    cell.nmt(NmtCommand.START, NODE)
+    cell.sync()
+    assert read(cell.node, p.CONTROLWORD) == 0, "stale RPDO data must not act later"
+    assert State.from_statusword(read(cell.node, AX0_STATUSWORD)) is State.SWITCH_ON_DISABLED
+    cell.send(0x200 + NODE, struct.pack("<4H", 0x06, 0x06, 0x06, 0x06))
+    cell.sync()
+    assert State.from_statusword(read(cell.node, AX0_STATUSWORD)) is State.READY_TO_SWITCH_ON
+
+
+def test_pdo_with_no_mapped_objects_is_not_active(cell):
+    remap(cell.node, 0x1800, 0x1A00, [])  # valid COB-ID, 0 objects: "PDO is not active"
+    remap(cell.node, 0x1400, 0x1600, [])
+    cell.nmt(NmtCommand.START, NODE)
+    start = cell.mark()
+    cell.send(0x200 + NODE, b"\x06\x00")
+    cell.sync(3)
+    assert cell.sent(TPDOS[0], since=start) == []
+    assert len(cell.sent(TPDOS[1], since=start)) == 3, "the other TPDOs keep going"
+    assert cell.sent(EMCY, since=start) == [], "a frame for an inactive RPDO is no length error"

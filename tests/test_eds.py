@@ -200,11 +200,6 @@ def test_every_readable_entry_uploads_its_eds_default_with_its_type_size(device_
     assert problems == []
 
 
-#: Writable entries that refuse their own EDS default (known; see the report of this change):
-#: modes of operation 0 ("no mode") is the power-on value but the card accepts only 1, 3, 6, 8.
-KNOWN_DEFAULTS_REFUSED = {(0x6060 + 0x800 * n, 0): c.SdoAbort.INVALID_VALUE for n in range(4)}
-
-
 def test_every_writable_parameter_accepts_its_eds_default_back():
     made = make_cell((NODE,))
     try:
@@ -222,8 +217,7 @@ def test_every_writable_parameter_accepts_its_eds_default_back():
                 refused[key] = err.code
                 continue
             assert store.get(*key) == entry.default, label(key)
-        assert {label(k): hex(v) for k, v in refused.items()} == {
-            label(k): hex(v) for k, v in KNOWN_DEFAULTS_REFUSED.items()}
+        assert {label(k): hex(v) for k, v in refused.items()} == {}
         assert made.side.dispatcher.handler_errors == []
     finally:
         made.close()

@@ -14,7 +14,8 @@ axes). Properties:
 - every stored value still encodes as its data type (an upload cannot fail)
   and lies within its EDS limits;
 - an SDO request outside a block download is answered exactly once (never
-  for a client abort), and an aborted download changes nothing.
+  for a client abort), and an aborted download changes nothing;
+- a frame tap (recorder) that raises is recorded, never raised to the sender.
 
 Example counts are moderate (the file runs in a few seconds); the hypothesis
 database is off so runs never write into the work tree.
@@ -197,5 +198,25 @@ def test_aborted_sdo_download_changes_nothing(key, command, payload):
                 assert changed <= {key}, f"write of 0x{key[0]:04X}:{key[1]} changed {changed}"
         assert cell.side.dispatcher.handler_errors == []
         check_store(cell)
+    finally:
+        cell.close()
+
+
+def test_a_failing_frame_tap_never_raises_out_of_the_dispatcher():
+    cell = make_cell((4,), factory=card_with_cached_od, host_nodes=False)
+    try:
+        def broken_tap(t_us, direction, can_id, data):
+            if can_id in (0x080, 0x584):
+                raise OSError("recorder disk full")
+
+        cell.side.dispatcher.taps.insert(0, broken_tap)
+        cell.sync(100)  # the host's send must not raise; the devices still step
+        assert cell.clock.now_us == 100_000
+        beats = [f.t_us for f in cell.sent(0x704) if f.data == b"\x7f"]
+        assert beats == [100_000], "the heartbeat is still produced"
+        response = cell.sdo_raw(struct.pack("<BHB", 0x40, 0x1000, 0) + bytes(4))
+        assert response is not None and response[0] == 0x43, "the device still answers"
+        assert len(cell.side.dispatcher.handler_errors) == 101, "each failure is recorded"
+        assert "recorder disk full" in cell.side.dispatcher.handler_errors[0]
     finally:
         cell.close()

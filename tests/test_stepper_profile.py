@@ -321,6 +321,35 @@ def test_lowering_v_max_mid_cruise_brakes_with_decel_to_new_cruise():
     assert watch.axis.position == 100_000.0
 
 
+def test_trapezoid_target_change_while_moving_is_time_optimal():
+    axis = AxisProfile()
+    axis.move_to(100_000, trapezoid())
+    for _ in range(3_000):  # 3 s: v = 3000 while accelerating at 1000
+        axis.advance(1e-3)
+    v0, here = axis.velocity, axis.position
+    axis.move_to(here + 20_000, trapezoid())
+    # accelerate from v0 to v_p, brake to 0: (v_p^2 - v0^2)/2A + v_p^2/2D = d
+    v_peak = math.sqrt((2 * 1_000 * 4_000 * 20_000 + 4_000 * v0**2) / (1_000 + 4_000))
+    assert v_peak < 10_000
+    optimal = (v_peak - v0) / 1_000 + v_peak / 4_000
+    assert axis.remaining_time == pytest.approx(optimal, rel=1e-12)
+
+
+@pytest.mark.parametrize("limits", [trapezoid(v_max=3_000), s_curve(v_max=3_000, jerk=5_000)])
+def test_reissuing_the_same_move_every_cycle_follows_the_single_command(limits):
+    single, reissued = AxisProfile(), AxisProfile()
+    single.move_to(2_000, limits)
+    for _ in range(5_000):
+        reissued.move_to(2_000, limits)  # re-plans from every intermediate state
+        single.advance(1e-3)
+        reissued.advance(1e-3)
+        assert reissued.position == pytest.approx(single.position, abs=1e-6)
+        if reissued.target_reached:
+            break
+    assert reissued.position == 2_000.0
+    assert single.remaining_time < 1e-3  # both arrive within the same call, up to round-off
+
+
 def test_dt_spanning_several_segments_lands_on_the_same_curve():
     limits = s_curve(v_max=3_000, accel=5_000, decel=9_000, jerk=200_000)
     fine, coarse = AxisProfile(), AxisProfile()
@@ -482,3 +511,19 @@ def test_random_command_sequences_keep_invariants_and_end_exactly(scenario):
     watch.move_to(final_target, final_limits)
     watch.run_until_reached(timeout=watch.axis.remaining_time + 1.0)
     assert watch.axis.position == final_target
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.one_of(st.none(), st.floats(1e3, 1e9)), ramp_limits(None), st.floats(-1e5, 1e5),
+       positions, st.integers(50, 3_000))
+def test_position_never_passes_the_target_even_by_round_off(jerk, limits, start, distance, calls):
+    limits = RampLimits(v_max=limits.v_max, accel=limits.accel, decel=limits.decel, jerk=jerk,
+                        shape=RampShape.TRAPEZOID if jerk is None else RampShape.S_CURVE)
+    axis = AxisProfile(position=start)
+    target = round(start) + distance
+    axis.move_to(target, limits)
+    sign = 1.0 if target >= start else -1.0
+    dt = axis.remaining_time / calls
+    while not axis.target_reached:
+        assert sign * (axis.advance(dt) - target) <= 0.0  # exactly, no tolerance
+    assert axis.position == target

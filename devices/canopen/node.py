@@ -22,7 +22,9 @@ What the base does, per CiA 301:
   §7.2.7.1 error-free transition); a second entry with a time
   for an already monitored node is refused with 0x06040043 (CiA 301
   §7.5.2.20), a node ID above 127 or reserved bits 24-31 with 0x06090030;
-- SDO server in pre-operational and operational; PDOs in operational; EMCY
+- SDO server in pre-operational and operational (entering stopped drops an
+  open transfer silently); PDOs in operational (leaving it discards
+  synchronous RPDO data not yet latched); EMCY
   (COB-ID 0x1014) in pre-operational and operational; like a PDO COB-ID, the
   EMCY COB-ID refuses 29-bit and restricted CAN-IDs (0x06090030) and a CAN-ID
   change while valid (0x08000022);
@@ -178,6 +180,11 @@ class CanopenDevice(VirtualDevice):
     def _set_state(self, new: NmtState, old: NmtState | None = None) -> None:
         old = self.nmt_state if old is None else old
         self.nmt_state = new
+        if new != NmtState.OPERATIONAL:
+            for channel in self.pdo.rpdos:
+                channel.pending = None  # synchronous RPDO data never acts outside operational
+        if new == NmtState.STOPPED:
+            self.sdo.reset()  # no SDO in stopped: an open transfer ends without a frame
         if new != old:
             self.on_nmt_change(old, new)
 

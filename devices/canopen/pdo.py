@@ -21,7 +21,8 @@ Transmission: TPDO type 0 is sent on SYNC when its data changed since the
 last transmission; types 1-240 on every n-th SYNC; 254/255 when their data
 changes (checked after every device step, no faster than the inhibit time)
 and when the event timer expires. Synchronous RPDO data (types 0-240) takes
-effect at the next SYNC; event RPDOs (254/255) at once. A received value
+effect at the next SYNC; event RPDOs (254/255) at once. A PDO with 0 mapped
+objects is not active (neither sent nor processed). A received value
 outside its object's EDS limits (or refused by the device's validator) is not
 applied, as an SDO write of it would be refused; the other objects of that
 RPDO are. PDOs only move in NMT operational.
@@ -78,6 +79,11 @@ class PdoChannel:
     @property
     def valid(self) -> bool:
         return not self.cob_word & c.COB_ID_INVALID
+
+    @property
+    def active(self) -> bool:
+        """Valid and with mapped objects (CiA 301: 0 mapped objects = PDO not active)."""
+        return self.valid and bool(self.keys)
 
     @property
     def can_id(self) -> int:
@@ -221,7 +227,7 @@ class PdoEngine:
             channel._reset_timing()
 
     def on_rpdo(self, channel: PdoChannel, data: bytes) -> None:
-        if not (self._operational() and channel.valid):
+        if not (self._operational() and channel.active):
             return
         if len(data) < channel.codec.size:
             self._emcy(c.EmcyCode.PDO_LENGTH_ERROR)
@@ -245,7 +251,7 @@ class PdoEngine:
         if not self._operational():
             return
         for channel in self.tpdos:
-            if not channel.valid:
+            if not channel.active:
                 continue
             ttype = channel.transmission_type
             if ttype > 240:
@@ -266,7 +272,7 @@ class PdoEngine:
         if not self._operational():
             return
         for channel in self.tpdos:
-            if not channel.valid or channel.transmission_type < 254:
+            if not channel.active or channel.transmission_type < 254:
                 continue
             last_us = channel.last_sent_us
             if last_us is not None and now_us - last_us < channel.inhibit_us:

@@ -469,8 +469,8 @@ class StepperCard(CanopenDevice):
                 return run
 
             store.on_write(ix["CONTROLWORD"], 0, after(axis.on_controlword))
-            store.validate(ix["MODES_OF_OPERATION"], 0, _one_of(card_od.SUPPORTED_MODES,
-                                                                 "modes of operation"))
+            store.validate(ix["MODES_OF_OPERATION"], 0, _one_of(
+                (Mode.NO_MODE, *card_od.SUPPORTED_MODES), "modes of operation"))
             store.on_write(ix["MODES_OF_OPERATION"], 0, after(axis.on_mode))
             store.on_write(ix["TARGET_VELOCITY"], 0, after(axis.on_target_velocity))
             store.on_write(ix["TARGET_POSITION"], 0, after(
