@@ -112,7 +112,7 @@ def cmd_host(args) -> int:
     result = run_host(scenario, spec, stepped=args.mode == "stepped", duration_s=args.duration,
                       report_dir=args.report,
                       progress=_progress_bar if sys.stderr.isatty() else None)
-    _print_result(scenario.name, result, args.mode)
+    _print_result(scenario.name, result, "real" if args.mode == "realtime" else "stepped")
     return 0
 
 
@@ -133,7 +133,7 @@ def cmd_run(args) -> int:
         progress=_progress_bar if sys.stderr.isatty() else None)
     if args.frame_log is not None:
         Path(args.frame_log).write_text("".join(line + "\n" for line in result.frames))
-    _print_result(scenario.name, result, args.mode)
+    _print_result(scenario.name, result, "real" if args.mode == "realtime" else "stepped")
     if args.frame_log is not None:
         print(f"wrote {args.frame_log} ({len(result.frames)} frames)")
     return 0

@@ -769,3 +769,17 @@ def test_without_overload_no_steps_are_lost(pp):
     pp.set_point(2000)
     pp.run_until(at_target(2000))
     assert pp.world.motor.lost_steps == 0
+
+
+def test_pulse_rate_has_16_bit_resolution_with_power_of_two_range():
+    from devices.stepper.card import pulse_rate_register
+
+    assert pulse_rate_register(0.5) == 0.5
+    assert pulse_rate_register(1234.25) == 1234.0  # 0.5 pps quantum below 32767.5 pps
+    assert pulse_rate_register(32767.5) == 32767.5
+    assert pulse_rate_register(40001.4) == 40001.0  # 1 pps quantum
+    assert pulse_rate_register(2_400_000) == 2_400_000  # 64 pps quantum: 37500 x 64
+    assert pulse_rate_register(2_399_990) == 2_400_000
+    for rate in (0.7, 999.9, 65_000.3, 1_234_567.0):
+        quantum = pulse_rate_register(rate)
+        assert abs(quantum - rate) <= max(0.5, rate / 65535)

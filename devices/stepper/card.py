@@ -53,6 +53,24 @@ _PP, _PV, _HOMING, _CSP = (int(m) for m in (Mode.PROFILE_POSITION, Mode.PROFILE_
                                             Mode.HOMING, Mode.CYCLIC_SYNC_POSITION))
 
 
+SPEED_REGISTER_STEPS = 65535  # 16-bit speed resolution
+SPEED_QUANTUM_MIN = 0.5  # pps, the card's slowest rate
+
+
+def pulse_rate_register(rate_sps: float) -> float:
+    """The pulse rate the card really issues for a commanded rate.
+
+    The pulse generator has a 16-bit speed register and a power-of-two range
+    multiplier: the quantum is 0.5 pps · 2^k with the smallest k for which
+    65535 quanta reach the rate, so rates up to 32 767.5 pps are exact to
+    0.5 pps and 2.4 Mpps is issued in 64 pps steps.
+    """
+    quantum = SPEED_QUANTUM_MIN
+    while SPEED_REGISTER_STEPS * quantum < rate_sps:
+        quantum *= 2
+    return max(SPEED_QUANTUM_MIN, round(rate_sps / quantum) * quantum)
+
+
 class _AxisKeys:
     """Dictionary keys of one axis's per-cycle objects."""
 
@@ -117,8 +135,8 @@ class StepperAxis:
     def limits(self) -> RampLimits:
         shape = RampShape(self.get("MOTION_PROFILE_TYPE"))
         return RampLimits(
-            v_max=min(self.get("PROFILE_VELOCITY"), self.get("MAX_PROFILE_VELOCITY"))
-            * VELOCITY_UNIT,
+            v_max=pulse_rate_register(min(self.get("PROFILE_VELOCITY"),
+                                          self.get("MAX_PROFILE_VELOCITY")) * VELOCITY_UNIT),
             accel=float(self.get("PROFILE_ACCELERATION")),
             decel=float(self.get("PROFILE_DECELERATION")),
             jerk=float(self.get("PROFILE_JERK", 1)) if shape is RampShape.S_CURVE else None,

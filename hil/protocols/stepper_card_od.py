@@ -9,6 +9,9 @@ CiA 402 leaves them to the device:
   notation index 0x608B = -1 states, so the card's 0.5 pps minimum rate is
   representable; the accepted range 5 .. 24,000,000 (0.5 pps .. 2.4 Mpps) is
   the EDS LowLimit/HighLimit, answered with 0x06090032 / 0x06090031 outside;
+  the pulse generator issues a profile velocity through a 16-bit speed
+  register with a power-of-two range: exact to 0.5 pps up to 32,767.5 pps,
+  then in 1, 2, 4 ... 64 pps steps up to 2.4 Mpps;
 - accelerations (0x6083, 0x6084, 0x6085) in step/s², 1 .. 737,000,000;
 - jerk (0x60A4 sub 1) in step/s³, used by motion profile type 3 (S-curve).
 
