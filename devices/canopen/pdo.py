@@ -217,6 +217,23 @@ class PdoEngine:
         self._operational = operational
         for channel in self.rpdos + self.tpdos:
             channel.install_validators(operational)
+        # TPDOs by trigger, rebuilt only after a configuration write (per-cycle path)
+        self._sync_tpdos: list[PdoChannel] = []
+        self._event_tpdos: list[PdoChannel] = []
+        self._stale = True
+        for channel in self.tpdos:
+            for sub in (1, 2, 3, 5, 6):
+                store.on_write(channel.comm_index, sub, self._configuration_changed)
+            store.on_write(channel.map_index, 0, self._configuration_changed)
+
+    def _configuration_changed(self, value=None) -> None:
+        self._stale = True
+
+    def _sort_tpdos(self) -> None:
+        active = [ch for ch in self.tpdos if ch.active]
+        self._sync_tpdos = [ch for ch in active if ch.transmission_type <= 240]
+        self._event_tpdos = [ch for ch in active if ch.transmission_type >= 254]
+        self._stale = False
 
     def rpdo_ids(self) -> dict[int, PdoChannel]:
         return {ch.can_id: ch for ch in self.rpdos if ch.valid}
@@ -225,6 +242,7 @@ class PdoEngine:
         for channel in self.rpdos + self.tpdos:
             channel.compile()
             channel._reset_timing()
+        self._stale = True
 
     def on_rpdo(self, channel: PdoChannel, data: bytes) -> None:
         if not (self._operational() and channel.active):
@@ -250,12 +268,10 @@ class PdoEngine:
         """Send the synchronous TPDOs due at this SYNC. Call after the device sampled."""
         if not self._operational():
             return
-        for channel in self.tpdos:
-            if not channel.active:
-                continue
+        if self._stale:
+            self._sort_tpdos()
+        for channel in self._sync_tpdos:
             ttype = channel.transmission_type
-            if ttype > 240:
-                continue
             data = channel.pack()
             if ttype == 0:
                 if data == channel.last_sent:
@@ -271,9 +287,9 @@ class PdoEngine:
         """Send event-driven TPDOs whose data changed or whose event timer expired."""
         if not self._operational():
             return
-        for channel in self.tpdos:
-            if not channel.active or channel.transmission_type < 254:
-                continue
+        if self._stale:
+            self._sort_tpdos()
+        for channel in self._event_tpdos:
             last_us = channel.last_sent_us
             if last_us is not None and now_us - last_us < channel.inhibit_us:
                 continue

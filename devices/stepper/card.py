@@ -96,17 +96,18 @@ class StepperAxis:
         self.keys = _AxisKeys(n)
         self.pull_out_torque_nm = pull_out_torque_nm
         self.load_torque_nm = 0.0
+        self.motor = StepperShaft(steps_per_rev=self._steps_per_rev(),
+                                  pull_out_torque_nm=pull_out_torque_nm)
         self.reset()
+
+    def _steps_per_rev(self) -> int:
+        return self.card.store.get(card_od.steps_per_rev_index(self.n), 1)
 
     def reset(self) -> None:
         """Power-on state of the axis firmware; the motor shaft keeps its real angle."""
         self.drive = DriveStateMachine()
         self.profile = AxisProfile()
-        real = self.motor.real_steps if hasattr(self, "motor") else 0.0
-        self.motor = StepperShaft(steps_per_rev=self.card.store.get(
-            card_od.steps_per_rev_index(self.n), 1),
-            pull_out_torque_nm=self.pull_out_torque_nm, initial_steps=real)
-        self.motor_shift = real  # issued pulse 0 is wherever the shaft stands now
+        self.reset_motor()  # issued pulse 0 is wherever the shaft stands now
         self.csp_velocity = 0.0
         self.pending_move: tuple | None = None  # ((target, limits), bit 5) waiting for SYNC
         self.buffered_move: tuple | None = None  # next pp set-point after this one
@@ -118,7 +119,6 @@ class StepperAxis:
         self.ramping_to_stop = False  # a stop the state machine asked for
         self.move_target: float | None = None
         self.last_target = 0
-        self.csp_start = 0.0
         self.csp_target = 0.0
         self.fault_code = 0
 
@@ -184,7 +184,7 @@ class StepperAxis:
             self._ramp_stop(float(self.get("QUICK_STOP_DECELERATION")))
         elif reaction is Reaction.ENABLED:
             self.halted = False
-            self.csp_start = self.csp_target = self.profile.position
+            self.csp_target = self.profile.position
             if self.mode() == Mode.PROFILE_VELOCITY:
                 self._run_velocity()
 
@@ -279,7 +279,7 @@ class StepperAxis:
         self._forget_moves()
         if not self.profile.at_rest:
             self.profile.stop(float(self.get("QUICK_STOP_DECELERATION")), self._jerk())
-        self.csp_start = self.csp_target = self.profile.position
+        self.csp_target = self.profile.position
         if mode == Mode.PROFILE_VELOCITY:
             self._run_velocity()
 
@@ -290,17 +290,13 @@ class StepperAxis:
         offset = self.get("HOME_OFFSET")
         shift = offset - self.profile.position
         self.profile.set_position(float(offset))
-        self.motor_offset(shift)
+        self.motor_shift -= shift  # homing renumbers the pulses; the shaft does not move
         self.last_target = offset
         self.homing_attained = True
 
-    def motor_offset(self, shift: float) -> None:
-        """Homing renumbers the issued pulses; the shaft does not move."""
-        self.motor_shift -= shift
-
     def reset_motor(self) -> None:
-        """A new steps-per-revolution setting: the shaft keeps its angle, pulses get finer."""
-        steps_per_rev = self.card.store.get(card_od.steps_per_rev_index(self.n), 1)
+        """New motor model (reset, new steps per revolution): the shaft keeps its real angle."""
+        steps_per_rev = self._steps_per_rev()
         real_steps = self.motor.real_angle_rad / (2 * math.pi) * steps_per_rev
         self.motor = StepperShaft(steps_per_rev=steps_per_rev,
                                   pull_out_torque_nm=self.pull_out_torque_nm,
@@ -308,7 +304,6 @@ class StepperAxis:
         self.motor_shift = real_steps - self.profile.position
 
     def on_csp_target(self) -> None:
-        self.csp_start = self.profile.position
         self.csp_target = float(self._clamp(self.get("TARGET_POSITION")))
 
     # --- time -------------------------------------------------------------------

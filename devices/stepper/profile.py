@@ -13,8 +13,8 @@ Method.  Every command plans the whole remaining motion analytically from the
 current state (position, velocity, acceleration) as a list of polynomial
 segments (duration, acceleration at start, jerk); `advance` then only
 evaluates the segment containing the new time with Horner's rule, so a call
-costs about a microsecond and any dt (also one spanning several segments)
-lands exactly on the planned curve.  The plan is the double-S trajectory of
+costs well under a microsecond and any dt (also one spanning several
+segments) lands exactly on the planned curve.  The plan is the double-S trajectory of
 Biagiotti & Melchiorri, "Trajectory Planning for Automatic Machines and
 Robots" (Springer 2008), ch. 3.4, generalised to a non-zero initial velocity
 and acceleration and to different acceleration and deceleration limits (the
@@ -28,12 +28,11 @@ T-curve is its infinite-jerk limit, ch. 3.2):
 
 v_p = v_max when the move is long enough; otherwise the largest v_p that
 fits the distance (closed form for the T-curve; for the S-curve a bracketed
-root search, Illinois regula falsi, on the distance-versus-v_p function),
-so short moves get a reduced peak velocity and, for the S-curve, a reduced
-peak acceleration.  The end of
-a position move is snapped to the target, and while approaching it the
-position is clamped to it, so the axis ends exactly at (target, 0, 0) and
-never passes the target through float round-off.
+root search, Illinois regula falsi, on the distance-versus-v_p function), so
+short moves get a reduced peak velocity and, for the S-curve, a reduced peak
+acceleration.  The end of a position move is snapped to the target, and on
+the final approach the position is clamped to it, so the axis ends exactly
+at (target, 0, 0) and never passes the target through float round-off.
 
 On-the-fly changes (a new `move_to`, `run_at` or `stop` while moving):
 
@@ -43,16 +42,18 @@ On-the-fly changes (a new `move_to`, `run_at` or `stop` while moving):
     v_max while accelerating therefore accelerates on without a dip.
   * A target behind the axis, or closer than the stopping distance: the axis
     brakes to standstill (passing a target inside the stopping distance by
-    at most stopping distance - remaining distance, the unavoidable minimum),
-    then makes a rest-to-rest move back to it.
+    stopping distance - remaining distance, the unavoidable minimum), then
+    makes a rest-to-rest move back to it (so an S-curve dwells at a = 0 for
+    an instant at the turning point instead of reversing with a != 0).
   * Limits lowered below the current state: a T-curve obeys them at once.
     An S-curve cannot cut the acceleration instantly: an acceleration above
     the new bound is ramped down at the jerk limit, and a velocity still
     rising when v_max is lowered overshoots the new v_max by at most
     a^2 / (2 jerk) before it is brought down.
-  * Between the braking distance and the distance needed to brake to a
-    lowered v_max and cruise, an S-curve brakes in two phases (to some v_p
-    below v_max, then to standstill) so that it still stops on the target.
+  * A target beyond the stopping distance but too close to first let the
+    acceleration die out (or to first brake to a lowered v_max) and cruise:
+    an S-curve brakes in two phases, to some v_p, then to standstill, so
+    that it still stops on the target without passing it.
 
 Units: steps (position, float), steps/s, steps/s^2, steps/s^3, seconds.
 Plain floats only, no I/O.
@@ -67,7 +68,7 @@ from dataclasses import dataclass
 __all__ = ["AxisProfile", "RampLimits", "RampShape"]
 
 # A segment before integration: (duration, acceleration at its start, jerk).
-Segment = tuple[float, float, float]
+_Segment = tuple[float, float, float]
 
 #: Distances below this (steps) are float round-off: a move that far off is snapped.
 SNAP_DISTANCE = 1e-9
@@ -123,7 +124,7 @@ class _Ramp:
         """Velocity reached by bringing the acceleration to zero as fast as allowed."""
         return v if self.jerk is None else v + a * abs(a) / (2.0 * self.jerk)
 
-    def phase(self, v: float, a: float, v_end: float) -> list[Segment]:
+    def phase(self, v: float, a: float, v_end: float) -> list[_Segment]:
         """Fastest segments from (v, a) to (v_end, 0); v and v_end must not differ in sign."""
         jerk = self.jerk
         if jerk is None:
@@ -148,7 +149,7 @@ class _Ramp:
         ]
 
 
-def _travel(segments: list[Segment], v: float) -> float:
+def _travel(segments: list[_Segment], v: float) -> float:
     """Displacement over the segments, starting at velocity v."""
     p = 0.0
     for duration, a, jerk in segments:
@@ -202,14 +203,14 @@ def _peak_velocity(ramp: _Ramp, v: float, a: float, distance: float, v_max: floa
     return _solve(reach, 0.0, min(heading, v_max), distance)
 
 
-def _signed(segments: list[Segment], sign: float) -> list[Segment]:
+def _signed(segments: list[_Segment], sign: float) -> list[_Segment]:
     return [(duration, sign * a, sign * jerk) for duration, a, jerk in segments]
 
 
 def _plan_move(
     position: float, velocity: float, acceleration: float, target: float, limits: RampLimits
-) -> tuple[list[Segment], int]:
-    """Segments of a move from the given state to rest at target, and where its final leg starts."""
+) -> tuple[list[_Segment], int]:
+    """Segments from the given state to rest at target, and the index of the final leg."""
     ramp = _Ramp.of(limits)
     sign = 1.0 if target >= position else -1.0
     v, distance = sign * velocity, sign * (target - position)
@@ -264,7 +265,7 @@ class AxisProfile:
         self._start(segments, end_velocity=v_end)
 
     def stop(self, decel: float, jerk: float | None = None) -> None:
-        """Halt / quick stop: brake to standstill with decel (S-curve if jerk is given), then hold."""
+        """Halt / quick stop: brake to standstill with decel (and jerk, if given), then hold."""
         self._start(self._braking(decel, jerk))
 
     def hold(self) -> None:
@@ -281,10 +282,10 @@ class AxisProfile:
 
     def advance(self, dt: float) -> float:
         """Advance time by dt seconds and return the new position."""
-        if self._idle:
-            return self.position
         if dt < 0.0:
             raise ValueError(f"dt must not be negative, got {dt!r}")
+        if self._idle:
+            return self.position
         t = self._time + dt
         self._time = t
         if t >= self._segment_end:
@@ -306,7 +307,7 @@ class AxisProfile:
 
     @property
     def target_reached(self) -> bool:
-        """Planned motion finished (statusword bit 10): at the target, stopped, or at the velocity."""
+        """Statusword bit 10: at the target (move_to), stopped (stop/hold), at speed (run_at)."""
         return self._segment_end == math.inf
 
     @property
@@ -320,14 +321,14 @@ class AxisProfile:
 
     # -- internals --------------------------------------------------------
 
-    def _braking(self, decel: float, jerk: float | None) -> list[Segment]:
+    def _braking(self, decel: float, jerk: float | None) -> list[_Segment]:
         _require_positive("decel", decel)
         if jerk is not None:
             _require_positive("jerk", jerk)
         a = self.acceleration if jerk is not None else 0.0
         return _Ramp(decel, decel, jerk).phase(self.velocity, a, 0.0)
 
-    def _start(self, segments: list[Segment], end_velocity: float = 0.0,
+    def _start(self, segments: list[_Segment], end_velocity: float = 0.0,
                target: float | None = None, final_leg: int = 0) -> None:
         """Integrate segments from the current state into the plan, then hold end_velocity.
 
