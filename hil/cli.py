@@ -1,21 +1,29 @@
 """The ``hil`` command line (ARCHITECTURE.md, "Cells, scenarios, host loop").
 
-    hil up    [--bus SPEC] [--cell FILE] [--stepped|--realtime]
-    hil run   SCENARIO [--stepped|--realtime] [--duration S] [--seed N] [--report DIR]
-              [--bus SPEC] [--frame-log FILE]
-    hil host  SCENARIO --bus SPEC [--stepped|--realtime] [--duration S] [--report DIR]
-    hil nodes [--cell FILE]
+    hil up     [--bus SPEC] [--cell FILE] [--stepped|--realtime] [--frame-log FILE]
+               [--record FILE.mcap [--record-compression zstd|none]]
+    hil run    SCENARIO [--stepped|--realtime] [--duration S] [--seed N] [--report DIR]
+               [--bus SPEC] [--frame-log FILE] [--record FILE.mcap [--record-compression ...]]
+    hil host   SCENARIO --bus SPEC [--stepped|--realtime] [--duration S] [--report DIR]
+    hil nodes  [--cell FILE]
+    hil replay FILE [--against devices|host] [--timing fast|original] [--scenario FILE]
+               [--window-us N]
+    hil dump   FILE [--cell FILE] [--limit N]
 
 ``hil host`` runs only a scenario's host program, against a daemon started with
 ``hil up --cell SCENARIO`` (a scenario file is also a cell file).
 
-Usage errors (bad flags, unknown bus spec, bad cell or scenario file) exit
-with code 2 and a message naming the file, key and accepted values.
+Usage errors (bad flags, unknown bus spec, bad cell or scenario file, a
+recording that is missing or in no known format) exit with code 2 and a
+message naming the file, key and accepted values. ``hil replay`` exits 1 at
+the first divergence, 0 when the replay is clean. ``hil run --record`` and
+``hil up --record`` finalise the MCAP file on SIGINT and SIGTERM.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -24,8 +32,16 @@ from pathlib import Path
 from hil.bus import ACCEPTED_FORMS, DEFAULT_BUS, BusSpecError, parse_bus_spec
 from hil.cell import CellSpec, default_cell, parse_cell
 from hil.config import ConfigError, load_toml
+from hil.services import add_telemetry_flags, telemetry_config
+from hil.telemetry.cli import add_cli as add_telemetry_cli
 
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+
+class _Terminated(BaseException):
+    """SIGTERM during ``hil run``: unwinds like Ctrl-C (not caught as an Exception by device
+    handlers), so recordings are finalised."""
 
 
 def _cell(path: str | None) -> CellSpec:
@@ -59,7 +75,15 @@ def cmd_up(args) -> int:
     spec = parse_bus_spec(args.bus)
     cell = _cell(args.cell)
     stepped = args.mode == "stepped"
-    daemon = Daemon(spec, cell, stepped)
+    record_metadata = None
+    if args.record is not None:
+        from hil.record import base_metadata
+
+        record_metadata = base_metadata(cell=cell, stepped=stepped, bus=str(spec),
+                                        cell_file=args.cell, command_line=args.command_line)
+    daemon = Daemon(spec, cell, stepped, record=args.record,
+                    record_compression=args.record_compression, record_metadata=record_metadata,
+                    telemetry=telemetry_config(args))
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -72,6 +96,8 @@ def cmd_up(args) -> int:
 
         frames = []
         daemon.side.dispatcher.taps.append(lambda *frame: frames.append(frame_line(*frame)))
+    if args.record is not None:
+        print(f"recording every frame to {args.record}", flush=True)
     print("ready (SIGINT or SIGTERM to stop)", flush=True)
     daemon.serve_forever(stop)
     if frames is not None:
@@ -80,14 +106,20 @@ def cmd_up(args) -> int:
     print(f"hil daemon: stopped after {daemon.side.sync_count} SYNCs, "
           f"{daemon.side.dispatcher.frames_rx} frames in, {daemon.side.dispatcher.frames_tx} out, "
           f"{len(errors)} handler errors", flush=True)
+    if daemon.recorder is not None:
+        print(f"wrote {args.record} ({daemon.recorder.stats['frames']} frames)", flush=True)
     return 0
 
 
-def _progress_bar(done: int, total: int) -> None:
+def _progress_bar(done: int, total: int, unit: str = "cycles") -> None:
     width = 40
-    filled = width * done // max(total, 1)
-    sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {100 * done // max(total, 1):3d}%"
-                     f" {done}/{total} cycles")
+    if total <= 0:  # unknown total
+        sys.stderr.write(f"\r{done} {unit}")
+        sys.stderr.flush()
+        return
+    filled = min(width, width * done // total)
+    sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {100 * done // total:3d}%"
+                     f" {done}/{total} {unit}")
     if done >= total:
         sys.stderr.write("\n")
     sys.stderr.flush()
@@ -109,9 +141,20 @@ def cmd_host(args) -> int:
 
     scenario = load_scenario(args.scenario)
     spec = parse_bus_spec(args.bus)
-    result = run_host(scenario, spec, stepped=args.mode == "stepped", duration_s=args.duration,
-                      report_dir=args.report,
-                      progress=_progress_bar if sys.stderr.isatty() else None)
+    config = telemetry_config(args)
+    telemetry = None
+    if config is not None:
+        from hil.telemetry import Telemetry
+
+        telemetry = Telemetry(config, scenario.cell.name)
+    try:
+        result = run_host(scenario, spec, stepped=args.mode == "stepped",
+                          duration_s=args.duration, report_dir=args.report,
+                          progress=_progress_bar if sys.stderr.isatty() else None,
+                          telemetry=telemetry)
+    finally:
+        if telemetry is not None:
+            telemetry.close()
     _print_result(scenario.name, result, "real" if args.mode == "realtime" else "stepped")
     return 0
 
@@ -127,16 +170,64 @@ def cmd_run(args) -> int:
                                "virtual:<channel>, inproc:<channel> (use hil up for SocketCAN)")
     if args.duration is not None and args.duration <= 0:
         raise ConfigError("--duration", "--duration", f"must be positive, got {args.duration}")
-    result = run_scenario(
-        scenario, stepped=args.mode != "realtime", duration_s=args.duration, seed=args.seed,
-        bus=args.bus, report_dir=args.report, keep_frames=args.frame_log is not None,
-        progress=_progress_bar if sys.stderr.isatty() else None)
+    previous = None
+    if args.record is not None and threading.current_thread() is threading.main_thread():
+        def terminate(*_):
+            raise _Terminated()
+
+        previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        result = run_scenario(
+            scenario, stepped=args.mode != "realtime", duration_s=args.duration, seed=args.seed,
+            bus=args.bus, report_dir=args.report, keep_frames=args.frame_log is not None,
+            progress=_progress_bar if sys.stderr.isatty() else None, record=args.record,
+            record_compression=args.record_compression, command_line=args.command_line,
+            telemetry=telemetry_config(args))
+    except (KeyboardInterrupt, _Terminated) as err:
+        what = "SIGTERM" if isinstance(err, _Terminated) else "SIGINT"
+        print(f"hil run: interrupted ({what})" + (f"; {args.record} finalised"
+                                                  if args.record else ""), file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     if args.frame_log is not None:
         Path(args.frame_log).write_text("".join(line + "\n" for line in result.frames))
     _print_result(scenario.name, result, "real" if args.mode == "realtime" else "stepped")
     if args.frame_log is not None:
         print(f"wrote {args.frame_log} ({len(result.frames)} frames)")
+    if args.record is not None:
+        print(f"wrote {args.record}")
     return 0
+
+
+def cmd_replay(args) -> int:
+    from hil.replay import main_replay
+
+    if args.window_us is not None and args.window_us < 0:
+        raise ConfigError("--window-us", "--window-us", f"must be >= 0, got {args.window_us}")
+    return main_replay(args)
+
+
+def cmd_dump(args) -> int:
+    from hil.dump import dump
+
+    if args.limit is not None and args.limit < 0:
+        raise ConfigError("--limit", "--limit", f"must be >= 0, got {args.limit}")
+    try:
+        dump(args.file, cell_file=args.cell, limit=args.limit)
+    except BrokenPipeError:  # hil dump FILE | head: stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 0
+
+
+def _add_record_flags(parser) -> None:
+    parser.add_argument("--record", metavar="FILE.mcap",
+                        help="record every frame (both directions, device and wall time), "
+                             "host values and run metadata to an MCAP file (see README, "
+                             "'Recording and replay')")
+    parser.add_argument("--record-compression", choices=("zstd", "none"), default="zstd",
+                        help="chunk compression of the recording (default zstd)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -158,6 +249,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help="devices run on the wall clock (default)")
     up.add_argument("--frame-log", metavar="FILE",
                     help="on shutdown, write every frame the device side saw (device time)")
+    _add_record_flags(up)
+    add_telemetry_flags(up)
     up.set_defaults(mode="realtime", func=cmd_up)
 
     run = sub.add_parser("run", help="run a scenario (devices and host in one process)",
@@ -174,6 +267,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--bus", help="in-process bus spec (default: a private inproc: channel)")
     run.add_argument("--frame-log", metavar="FILE",
                      help="write every frame (device time, direction, id#data) to FILE")
+    _add_record_flags(run)
+    add_telemetry_flags(run)
     run.set_defaults(mode="stepped", func=cmd_run)
 
     host = sub.add_parser("host", help="run only a scenario's host program against a daemon",
@@ -189,22 +284,70 @@ def build_parser() -> argparse.ArgumentParser:
                       help="SYNC every cycle period of wall time")
     host.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     host.add_argument("--report", metavar="DIR", help="write DIR/metrics.json and PNG plots")
+    add_telemetry_flags(host)
     host.set_defaults(mode="stepped", func=cmd_host)
+    add_telemetry_cli(sub)
 
     nodes = sub.add_parser("nodes", help="list the cell's nodes and their EDS files",
                            description="List node ID, kind, protocol and EDS file of each node.")
     nodes.add_argument("--cell", help="cell file (TOML)")
     nodes.set_defaults(func=cmd_nodes)
+
+    replay = sub.add_parser(
+        "replay", help="replay a recording against the devices or the host program",
+        description="Re-inject one side of a recording and compare the other side frame by "
+                    "frame. --against devices: the recorded host frames drive the virtual "
+                    "devices, their frames are compared with the recorded ones. --against "
+                    "host: the recorded device frames drive the scenario's host program, its "
+                    "frames are compared with the recorded ones. Stepped recordings compare "
+                    "exactly (frames, order, virtual time); real-time ones by content and "
+                    "order within a window. Exit 0: clean; 1: divergence (the first is "
+                    "reported); 2: usage error.",
+        epilog="FILE: .mcap (hil run/up --record) or a python-can log: .log (candump), .asc, "
+               ".blf, .csv, .trc, .mf4, .db")
+    replay.add_argument("file", metavar="FILE", help="recording to replay")
+    replay.add_argument("--against", choices=("devices", "host"), default="devices",
+                        help="the side that runs again (default devices)")
+    replay.add_argument("--timing", choices=("fast", "original"), default="fast",
+                        help="fast: as fast as the CPU allows (default); original: at the "
+                             "recorded pace")
+    replay.add_argument("--scenario", metavar="FILE",
+                        help="scenario to rebuild (default: the one the recording names; "
+                             "needed for python-can logs)")
+    replay.add_argument("--window-us", type=int, metavar="N",
+                        help="real-time recordings: tolerance window in us (default: 20 ms "
+                             "or two cycle periods, whichever is longer)")
+    replay.set_defaults(func=cmd_replay)
+
+    dump = sub.add_parser(
+        "dump", help="print a recording decoded (like candump, with CANopen meaning)",
+        description="Print every frame of a recording with its meaning: NMT, SYNC, EMCY, "
+                    "PDOs by EDS mapping, SDO, heartbeat.",
+        epilog="FILE: .mcap or a python-can log (.log, .asc, .blf, ...)")
+    dump.add_argument("file", metavar="FILE", help="recording to print")
+    dump.add_argument("--cell", "--scenario", dest="cell", metavar="FILE",
+                      help="cell or scenario file giving the nodes' device kinds (default: "
+                           "the recording's metadata)")
+    dump.add_argument("--limit", type=int, metavar="N", help="print at most N frames")
+    dump.set_defaults(func=cmd_dump)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    from hil.record import RecordError, RecordingFormatError
+    from hil.replay import ReplayUsageError
+
     args = build_parser().parse_args(argv)
+    args.command_line = ["hil", *(sys.argv[1:] if argv is None else argv)]
     try:
         return args.func(args)
-    except (ConfigError, BusSpecError) as err:
+    except (ConfigError, BusSpecError, ReplayUsageError, RecordError,
+            RecordingFormatError) as err:
         print(f"hil: error: {err}", file=sys.stderr)
         return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("hil: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -47,6 +47,9 @@ class Dispatcher:
         self._reader: threading.Thread | None = None
         self._stop = threading.Event()
         self.frames_rx = 0
+        #: the python-can Message being fed while the taps see it (its flags: RTR,
+        #: extended, error, FD); None while taps see a frame a device sent
+        self.current_rx: can.Message | None = None
         self.frames_tx = 0
 
     # --- BusPort ------------------------------------------------------------------
@@ -74,7 +77,9 @@ class Dispatcher:
         with self.lock:
             self.frames_rx += 1
             data = bytes(msg.data)
+            self.current_rx = msg
             self._tap("rx", msg.arbitration_id, data)
+            self.current_rx = None
             if msg.is_remote_frame or msg.is_error_frame or msg.is_extended_id:
                 return
             self._pending.append((msg.arbitration_id, data))

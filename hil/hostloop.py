@@ -9,6 +9,10 @@ it then sleeps until the next period; in stepped time it goes straight on.
 
 The loop knows nothing about devices beyond what drivers expose: a driver
 gives ``read()`` and the COB-IDs of its cyclic TPDOs.
+
+``observers``: callables ``observer(cycle, t_s)`` called at the end of every
+cycle, after the host program's update (recorders, telemetry publishers). An
+observer that raises stops the loop: it is part of the run, not a tap.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ class HostLoop:
         self.cycle = 0
         self.barrier_timeout_s = barrier_timeout_s
         self.drivers: list[CyclicDriver] = []
+        self.observers: list[Callable[[int, float], None]] = []
         self._expected: set[int] = set()
         self._seen: dict[int, int] = {}
         self._cv = threading.Condition()
@@ -96,6 +101,8 @@ class HostLoop:
             driver.read()
         if update is not None:
             update(self.t_s)
+        for observer in self.observers:
+            observer(self.cycle, self.t_s)
 
     def run_cycles(self, n: int, update: Callable[[float], None] | None = None) -> None:
         for _ in range(n):

@@ -93,21 +93,46 @@ def frame_line(t_us: int, direction: str, can_id: int, data: bytes) -> str:
 def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float | None = None,
                  seed: int | None = None, bus: str | None = None,
                  report_dir: str | Path | None = None, keep_frames: bool = False,
-                 progress=None) -> RunResult:
-    """Run devices and host in one process; returns metrics computed from the run."""
+                 progress=None, record: str | Path | None = None,
+                 record_compression: str = "zstd",
+                 command_line: list[str] | None = None, telemetry=None) -> RunResult:
+    """Run devices and host in one process; returns metrics computed from the run.
+
+    ``record``: write every frame (both directions, device and wall time), the
+    host program's values and a metadata record to this MCAP file
+    (:mod:`hil.record`); the file is finalised even when the run is
+    interrupted (KeyboardInterrupt, SystemExit). Frames are recorded on bus
+    ``inproc:<cell name>`` unless ``bus`` names one. ``telemetry``: a
+    :class:`hil.telemetry.TelemetryConfig` to publish the run over Zenoh.
+    """
     spec = parse_bus_spec(bus or f"inproc:run-{uuid.uuid4().hex[:8]}")
     cell = scenario.cell
+    seed = scenario.seed if seed is None else seed
     clock = SteppedClock(cell.cycle_us) if stepped else RealTimeClock(cell.cycle_us)
     devices = cell.build(clock)
-    world = build_world(cell.world, devices, scenario.seed if seed is None else seed)
+    world = build_world(cell.world, devices, seed)
     side = DeviceSide(open_bus(spec), clock, devices, world.step if world else None)
     frames: list[str] | None = [] if keep_frames else None
     if frames is not None:
         side.dispatcher.taps.append(lambda *frame: frames.append(frame_line(*frame)))
+    recorder = tel = None
     try:
+        if telemetry is not None:
+            from hil.services import start_device_telemetry
+
+            tel = start_device_telemetry(telemetry, cell.name, side)
+        if record is not None:
+            from hil.record import Recorder, base_metadata
+
+            label = str(spec) if bus else f"inproc:{cell.name}"
+            recorder = Recorder(record, compression=record_compression, metadata=base_metadata(
+                cell=cell, stepped=stepped, bus=label, command_line=command_line,
+                scenario=scenario, seed=seed, duration_s=duration_s))
+            recorder.attach(side, label)
         side.start()
         result = run_host(scenario, spec, stepped=stepped, duration_s=duration_s,
-                          report_dir=report_dir, progress=progress, world=world)
+                          report_dir=report_dir, progress=progress, world=world,
+                          recorder=recorder, telemetry=tel)
         errors = side.dispatcher.handler_errors
         if errors:
             raise RuntimeError(f"device side raised {len(errors)} handler errors:\n{errors[0]}")
@@ -115,22 +140,44 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
         return result
     finally:
         side.stop()
+        if recorder is not None:
+            recorder.close()
+        if tel is not None:
+            tel.close()
+
+
+def build_host(scenario: Scenario, network, *, stepped: bool, world=None):
+    """The scenario's host loop and program on a host-side ``canopen.Network`` (not set up)."""
+    loop = HostLoop(network, scenario.cell.cycle_us, stepped)
+    program = programs()[scenario.program](scenario.program_config, network, loop, world=world)
+    return loop, program
+
+
+def host_cycles(scenario: Scenario, duration_s: float | None) -> int:
+    duration = scenario.duration_s if duration_s is None else duration_s
+    return max(1, round(duration * 1e6 / scenario.cell.cycle_us))
 
 
 def run_host(scenario: Scenario, bus, *, stepped: bool = True, duration_s: float | None = None,
-             report_dir: str | Path | None = None, progress=None, world=None) -> RunResult:
+             report_dir: str | Path | None = None, progress=None, world=None,
+             recorder=None, telemetry=None) -> RunResult:
     """Run only the scenario's host program against devices on ``bus`` (in-process or a
     daemon elsewhere). Without the world (a remote daemon) the metrics that need the
-    physical truth are left out."""
-    cell = scenario.cell
+    physical truth are left out. ``recorder`` (a :class:`hil.record.Recorder`) gets the
+    program's ``host_values()`` every cycle, if it has them; ``telemetry`` (an open
+    :class:`hil.telemetry.Telemetry`) publishes them."""
     network = open_network(bus)
     try:
-        loop = HostLoop(network, cell.cycle_us, stepped)
-        program = programs()[scenario.program](scenario.program_config, network, loop,
-                                               world=world)
+        loop, program = build_host(scenario, network, stepped=stepped, world=world)
+        if telemetry is not None:
+            from hil.services import publish_host_values
+
+            publish_host_values(telemetry, loop, program)
+        if recorder is not None and hasattr(program, "host_values"):
+            write = recorder.host_values_writer()
+            loop.observers.append(lambda cycle, t_s: write(cycle, t_s, program.host_values()))
         program.setup()
-        duration = scenario.duration_s if duration_s is None else duration_s
-        n_cycles = max(1, round(duration * 1e6 / cell.cycle_us))
+        n_cycles = host_cycles(scenario, duration_s)
         t0 = time.perf_counter()
         for k in range(n_cycles):
             loop.step(program.update)
@@ -146,6 +193,7 @@ def run_host(scenario: Scenario, bus, *, stepped: bool = True, duration_s: float
             report.mkdir(parents=True, exist_ok=True)
             (report / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True))
             files = [report / "metrics.json", *program.plots(report)]
-        return RunResult(metrics, n_cycles, n_cycles * cell.cycle_us * 1e-6, wall, None, files)
+        return RunResult(metrics, n_cycles, n_cycles * scenario.cell.cycle_us * 1e-6, wall, None,
+                         files)
     finally:
         network.disconnect()

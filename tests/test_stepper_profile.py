@@ -42,7 +42,7 @@ class Watch:
         self.axis = axis or AxisProfile()
         self.dt = dt
         self.time = 0.0
-        self.t, self.p, self.v, self.a = [0.0], [self.axis.position], [0.0], [0.0]
+        self.p, self.v, self.a = [self.axis.position], [0.0], [0.0]
         self._bounds(accel=1.0, decel=1.0, jerk=None, v_max=None)
         self.target = None
 
@@ -103,7 +103,7 @@ class Watch:
         p1 = ax.advance(dt)
         v1, a1 = ax.velocity, ax.acceleration
         self.time += dt
-        for series, value in zip((self.t, self.p, self.v, self.a), (self.time, p1, v1, a1)):
+        for series, value in zip((self.p, self.v, self.a), (p1, v1, a1)):
             series.append(value)
         assert p1 == ax.position
         assert all(math.isfinite(x) for x in (p1, v1, a1))
@@ -135,7 +135,8 @@ class Watch:
         scale = REL * (1.0 + abs(p1) + abs(v1) * dt)
         assert trapezoid_error <= (self.up + self.down) * dt * dt / 8 + jerk_term + scale
         if self.jerk is not None:
-            assert abs(v1 - v0 - 0.5 * (a0 + a1) * dt) <= self.jerk * dt * dt / 4 + REL * (1 + abs(v1))
+            slope_error = abs(v1 - v0 - 0.5 * (a0 + a1) * dt)
+            assert slope_error <= self.jerk * dt * dt / 4 + REL * (1 + abs(v1))
 
     def _check_target(self, p1, v1, a1):
         if self.target is None:
@@ -351,19 +352,18 @@ def test_reissuing_the_same_move_every_cycle_follows_the_single_command(limits):
 
 
 def test_dt_spanning_several_segments_lands_on_the_same_curve():
-    limits = s_curve(v_max=3_000, accel=5_000, decel=9_000, jerk=200_000)
+    limits = s_curve(v_max=3_000, accel=5_000, decel=9_000, jerk=1e6)  # 5 ms and 9 ms jerk ramps
     fine, coarse = AxisProfile(), AxisProfile()
     fine.move_to(4_321, limits)
     coarse.move_to(4_321, limits)
-    time = 0.0
     for k in range(200):
-        dt = 0.0137 + 0.003 * (k % 5)  # spans the 0.025 s jerk ramps
+        dt = 0.0137 + 0.003 * (k % 5)  # a call spans whole ramps and their junctions
         for _ in range(100):
             fine.advance(dt / 100)
         coarse.advance(dt)
-        time += dt
         assert coarse.position == pytest.approx(fine.position, rel=1e-12, abs=1e-9)
         assert coarse.velocity == pytest.approx(fine.velocity, rel=1e-9, abs=1e-6)
+        assert coarse.acceleration == pytest.approx(fine.acceleration, rel=1e-9, abs=1e-6)
     assert coarse.position == fine.position == 4_321.0
 
 
@@ -456,7 +456,8 @@ def test_invalid_commands_are_rejected():
         RampLimits(v_max=1.0, accel=1.0, decel=1.0, shape=RampShape.S_CURVE)  # no jerk
     with pytest.raises(ValueError):
         RampLimits(v_max=1.0, accel=1.0, decel=1.0, shape=2)
-    assert RampLimits(v_max=1.0, accel=1.0, decel=1.0, jerk=1.0, shape=3).shape is RampShape.S_CURVE
+    cia402_code = RampLimits(v_max=1.0, accel=1.0, decel=1.0, jerk=1.0, shape=3)
+    assert cia402_code.shape is RampShape.S_CURVE
     axis = AxisProfile()
     with pytest.raises(ValueError):
         axis.stop(0.0)
@@ -467,7 +468,7 @@ def test_invalid_commands_are_rejected():
 # --- random command sequences ------------------------------------------------------
 
 positions = st.floats(-3_000, 3_000).map(round)
-delays = st.floats(0.0, 0.4)
+delays = st.one_of(st.floats(0.0, 0.03), st.floats(0.0, 0.4))  # short ones hit the ramps
 
 
 @st.composite
@@ -513,14 +514,18 @@ def test_random_command_sequences_keep_invariants_and_end_exactly(scenario):
     assert watch.axis.position == final_target
 
 
+@st.composite
+def single_moves(draw):
+    jerk = draw(st.one_of(st.none(), st.floats(1e3, 1e9)))
+    start = draw(st.floats(-1e5, 1e5))
+    return draw(ramp_limits(jerk)), start, round(start) + draw(positions), draw(st.integers(50, 3_000))
+
+
 @settings(max_examples=300, deadline=None)
-@given(st.one_of(st.none(), st.floats(1e3, 1e9)), ramp_limits(None), st.floats(-1e5, 1e5),
-       positions, st.integers(50, 3_000))
-def test_position_never_passes_the_target_even_by_round_off(jerk, limits, start, distance, calls):
-    limits = RampLimits(v_max=limits.v_max, accel=limits.accel, decel=limits.decel, jerk=jerk,
-                        shape=RampShape.TRAPEZOID if jerk is None else RampShape.S_CURVE)
+@given(single_moves())
+def test_position_never_passes_the_target_even_by_round_off(move):
+    limits, start, target, calls = move
     axis = AxisProfile(position=start)
-    target = round(start) + distance
     axis.move_to(target, limits)
     sign = 1.0 if target >= start else -1.0
     dt = axis.remaining_time / calls

@@ -270,8 +270,7 @@ class AxisProfile:
 
     def hold(self) -> None:
         """Immediate stop without a ramp (disable voltage, emergency)."""
-        self.velocity = self.acceleration = 0.0
-        self._start([])
+        self._start([])  # a plan of only the final hold: v = a = 0 from now on
 
     def set_position(self, position: float) -> None:
         """Homing: redefine the current position; any motion is dropped (use it at standstill)."""

@@ -153,6 +153,18 @@ class TentacleProgram:
             self._command(self.shapes[self.next_shape])
             self.next_shape += 1
 
+    def host_values(self) -> dict[str, float]:
+        """What the host sees this cycle (recorded on ``/host/values``): each axis's position
+        (0x6064, steps, from its TPDO) and target, by ``node<N>.axis<n>``."""
+        names = self.__dict__.get("_value_names")
+        if names is None:
+            axes = [f"node{self.config['nodes'][i // 3]}.axis{i % 3}" for i in range(9)]
+            names = self._value_names = ([f"{a}.position_steps" for a in axes],
+                                         [f"{a}.target_steps" for a in axes])
+        values = dict(zip(names[0], [axis.position for axis in self.axes]))
+        values.update(zip(names[1], self.targets.tolist()))
+        return values
+
     def _track(self, move: dict, positions: np.ndarray) -> None:
         """Release cycle (statusword: no longer waiting for SYNC, target not reached) and
         arrival cycle (target reached at the commanded position) of each moving axis."""

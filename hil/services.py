@@ -1,0 +1,58 @@
+"""Optional services around a run or a daemon: Zenoh telemetry (and its control queryables).
+
+One place that wires :mod:`hil.telemetry` to a device side and a host loop, so
+``hil up``, ``hil run`` and ``hil host`` behave alike: devices' physical truth
+and NMT states, bus load and ``@status`` from the device side; host values
+from the host program's ``host_values()``; fault injection (``@control/inject``)
+only when the config enables control.
+"""
+
+from __future__ import annotations
+
+
+def start_device_telemetry(config, cell_name: str, side):
+    """A telemetry session publishing a device side (returns it; close it when done)."""
+    from hil.telemetry import Telemetry, device_injector
+
+    telemetry = Telemetry(config, cell_name)
+    telemetry.attach_device_side(side)
+    telemetry.serve_control(inject=device_injector(side.devices, side.dispatcher.run_locked))
+    return telemetry
+
+
+def publish_host_values(telemetry, loop, program) -> None:
+    """Publish the host program's values each cycle (only when a signal is due)."""
+    if hasattr(program, "host_values"):
+        loop.observers.append(telemetry.host_observer(program.host_values))
+
+
+def add_telemetry_flags(parser) -> None:
+    group = parser.add_argument_group("telemetry (Zenoh; off unless one of these is given)")
+    group.add_argument("--telemetry", action="store_true",
+                       help="publish telemetry, listening on tcp/127.0.0.1:7447 (peer mode, "
+                            "multicast scouting off)")
+    group.add_argument("--telemetry-listen", action="append", metavar="ENDPOINT", default=[],
+                       help="listen on this Zenoh endpoint instead (repeatable), e.g. "
+                            "tcp/127.0.0.1:7448")
+    group.add_argument("--telemetry-connect", action="append", metavar="ENDPOINT", default=[],
+                       help="also connect to this Zenoh router or peer (repeatable)")
+    group.add_argument("--telemetry-control", action="store_true",
+                       help="serve the control queryables (fault injection), limited to "
+                            "--telemetry-allow subjects by Zenoh access control")
+    group.add_argument("--telemetry-allow", action="append", metavar="SUBJECT", default=[],
+                       help="who may use control: zid:HEX, interface:lo, link_protocol:tcp, "
+                            "cert_common_name:CN, username:NAME (repeatable)")
+
+
+def telemetry_config(args):
+    """The TelemetryConfig the flags ask for, or None when telemetry is off."""
+    wanted = (args.telemetry or args.telemetry_listen or args.telemetry_connect
+              or args.telemetry_control)
+    if not wanted:
+        return None
+    from hil.telemetry import DEFAULT_ENDPOINT, TelemetryConfig
+
+    return TelemetryConfig(listen=tuple(args.telemetry_listen) or (DEFAULT_ENDPOINT,),
+                           connect=tuple(args.telemetry_connect),
+                           control=args.telemetry_control,
+                           allow=tuple(args.telemetry_allow))

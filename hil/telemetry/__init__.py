@@ -1,0 +1,89 @@
+"""Telemetry of a cell over Zenoh: signals out, status and (opt-in) control in.
+
+Key space (stable: tools and recordings depend on it)
+-----------------------------------------------------
+
+==================================  ===============================================
+``hil/<cell>/<node>/<signal>``       a device's physical truth (``world_state()``),
+                                     ``<node>`` the node ID in decimal, e.g.
+                                     ``hil/tentacle/4/axis0.real_steps``
+``hil/<cell>/<node>/nmt``            the node's NMT state (value: the heartbeat
+                                     code 0/4/5/127; JSON adds ``"state"``)
+``hil/<cell>/host/<signal>``         host-loop values (``publish_host``)
+``hil/<cell>/telemetry/published``   samples this session handed to Zenoh, once a
+``hil/<cell>/telemetry/dropped``     second of wall time; dropped = queue full or
+                                     refused (never blocks, always counted)
+``hil/<cell>/@status``               queryable: JSON status (below)
+``hil/<cell>/@control/<action>``     queryables, only with ``control=True``:
+                                     ``inject``, ``pause``, ``step``, ``input``
+==================================  ===============================================
+
+``<cell>`` is the cell's name (``[cell] name``); ``<signal>`` is the name the
+device or host program gives, with ``/ * $ ? #`` and blanks replaced by ``_``.
+Chunks starting with ``@`` are verbatim in Zenoh: ``hil/**`` never matches
+``@status`` or ``@control``, so subscribing to everything never sees them
+and access control can separate them (see :mod:`hil.telemetry.config`).
+
+Payloads (:mod:`hil.telemetry.codec`): ``application/json``
+``{"t_s": 0.0124, "value": 1536.0}`` per sample, or ``application/x-hil-f64``
+for high-rate signals: little-endian header ``uint16 version=1, uint16
+columns=2, uint32 rows`` then ``rows x (t_s, value)`` float64, several
+samples per message. Each signal gets its rate and encoding from the first
+matching :class:`SignalRule` (else ``default_rate_hz``, 50 Hz, and
+``default_encoding``, JSON).
+
+Status reply (JSON)::
+
+    {"cell": "tentacle", "mode": "stepped", "cycle": 1200, "t_s": 1.2, "syncs": 1200,
+     "nodes": [{"node_id": 4, "kind": "stepper_card", "protocol": "CANopen CiA 402 ...",
+                "nmt": "OPERATIONAL"}, ...],
+     "bus": {"frames_per_s": 4000.0, "bits_per_s": 398000.0, "load_percent": 39.8,
+             "bitrate_bps": 1000000, "window_s": 1.0, "frames_total": ..., ...},
+     "telemetry": {"zid": "...", "published": ..., "dropped": 0, "queued": 0,
+                   "queue_size": 4096, "dropped_by_signal": {}, "control": []}}
+
+Bus load counts each frame's worst-case bits on a classic CAN bus (see
+:mod:`hil.telemetry.busload`) over the last second of device time.
+
+Control requests (JSON query payload -> JSON reply ``{"ok": true, "action": ...}``
+or an error reply ``{"error": "..."}``): ``inject`` ``{"node": 4, "fault":
+"driver_alarm", "params": {"axis": 0}}`` (``VirtualDevice.inject(fault,
+**params)``), ``pause`` ``{"paused": true}``, ``step`` ``{"cycles": 10}``,
+``input`` ``{"name": "set_point", "value": 1.5}``.
+
+Safety: peer mode, multicast scouting and gossip off, listening only on
+explicit endpoints (default ``tcp/127.0.0.1:7447``), control off unless
+enabled and then limited by Zenoh access control to ``allow``. Close the
+session explicitly (``with Telemetry(...)``); never use it across ``fork``.
+
+API (what the daemon, ``hil run`` and the CLI call)::
+
+    config = TelemetryConfig(listen=["tcp/127.0.0.1:7447"], connect=[], control=False,
+                             allow=[], signals=[SignalRule("host/**", 100.0, "f64")])
+    with Telemetry(config, cell.name) as tel:
+        tel.attach_device_side(side)              # devices, bus load, @status
+        loop.observers.append(tel.host_observer(program.host_values))  # only called when due
+        tel.serve_control(inject=device_injector(side.devices, side.dispatcher.run_locked),
+                          pause=..., step=..., set_input=...)
+        ...
+    status(TelemetryConfig.client(), "tentacle") -> dict
+    watch("hil/tentacle/**", TelemetryConfig.client(), plain=True, out=sys.stdout)
+    add_cli(subparsers)                           # hil watch, hil status
+"""
+
+from hil.telemetry.busload import BusLoadMeter, frame_bits
+from hil.telemetry.cli import add_cli
+from hil.telemetry.client import control, key_pattern, status, statuses, watch
+from hil.telemetry.codec import F64_ENCODING, JSON_ENCODING, decode, decode_f64, encode_f64
+from hil.telemetry.config import (DEFAULT_ENDPOINT, SignalRule, TelemetryConfig, acl_config,
+                                  make_zenoh_config, zenoh_config_dict)
+from hil.telemetry.session import (ControlError, Telemetry, TelemetryError, device_injector,
+                                   device_status)
+
+__all__ = [
+    "BusLoadMeter", "ControlError", "DEFAULT_ENDPOINT", "F64_ENCODING", "JSON_ENCODING",
+    "SignalRule", "Telemetry", "TelemetryConfig", "TelemetryError", "acl_config", "add_cli",
+    "control", "decode", "decode_f64", "device_injector", "device_status", "encode_f64",
+    "frame_bits", "key_pattern", "make_zenoh_config", "status", "statuses", "watch",
+    "zenoh_config_dict",
+]
