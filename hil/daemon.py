@@ -49,6 +49,7 @@ class Daemon:
             meta.update(record_metadata or {})
             self.recorder = Recorder(record, compression=record_compression, metadata=meta)
             self.recorder.attach(self.side, str(bus))
+            self.recorder.record_world(self.side)
         self.telemetry = None
         if telemetry is not None:
             from hil.services import start_device_telemetry

@@ -3,7 +3,8 @@
 It owns the time model of ARCHITECTURE.md. On every SYNC (0x080) it steps
 the clock (stepped time: exactly one cycle period; real time: the wall clock
 just counts the cycle) and calls each device's ``on_sync`` in node-ID order,
-then the world coupling (plants shared by several devices). In real time a
+then the world coupling (plants shared by several devices), then the
+observers (telemetry, recorders: they see the state after the step). In real time a
 ticker also advances devices between SYNCs so heartbeats, event timers and
 physics run on the wall clock.
 """
@@ -35,6 +36,8 @@ class DeviceSide:
         self.clock = clock
         self.devices = sorted(devices, key=lambda d: d.node_id)
         self.world_step = world_step
+        #: ``observer(now_us)`` after every step of devices and world (telemetry, recorders)
+        self.observers: list[Callable[[int], None]] = []
         self.dispatcher = Dispatcher(bus, clock)
         self.dispatcher.subscribe(c.SYNC_ID, self._on_sync)
         for device in self.devices:
@@ -60,6 +63,8 @@ class DeviceSide:
             device.on_sync(counter)
         if self.world_step is not None:
             self.world_step(self.clock.now_us)
+        for observer in self.observers:
+            observer(self.clock.now_us)
 
     def _advance(self) -> None:
         now = self.clock.now_us
@@ -67,6 +72,8 @@ class DeviceSide:
             device.advance_to(now)
         if self.world_step is not None:
             self.world_step(now)
+        for observer in self.observers:
+            observer(now)
 
     def _tick_loop(self) -> None:
         while not self._stop.wait(TICK_S):

@@ -81,10 +81,29 @@ HOST_VALUES_TOPIC = "/host/values"
 METADATA_NAME = "hil.recording"
 COMPRESSIONS = ("zstd", "none")
 
+WORLD_SCHEMA_NAME = "hil.WorldState"
+WORLD_RATE_HZ = 50.0  # device-time rate of the /world/<node> channels
+
 CHUNK_SIZE = 1 << 20  # uncompressed bytes of records per chunk
 CHUNK_MAX_AGE_S = 0.25  # wall time after which a non-empty chunk is closed
 POLL_S = 0.01  # writer thread wake-up period
 MAX_QUEUE = 50_000  # frames the writer may fall behind before the tap waits
+
+WORLD_SCHEMA: dict = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": WORLD_SCHEMA_NAME,
+    "description": "A device's physical truth, which the bus does not carry (the same values "
+                   "telemetry publishes under hil/<cell>/<node>/<signal>); MCAP log_time: "
+                   "device time in ns.",
+    "type": "object",
+    "properties": {
+        "node": {"type": "integer", "description": "node ID"},
+        "kind": {"type": "string", "description": "device kind"},
+        "values": {"type": "object", "additionalProperties": {"type": "number"},
+                   "description": "signal name -> value"},
+    },
+    "required": ["node", "kind", "values"],
+}
 
 CAN_FRAME_SCHEMA: dict = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -410,6 +429,25 @@ class Recorder:
         self._thread.start()
 
     # --- channels --------------------------------------------------------------------------
+    def record_world(self, side, rate_hz: float = WORLD_RATE_HZ) -> None:
+        """Record each device's physical truth (``world_state()``, what telemetry
+        publishes) on ``/world/<node>`` at ``rate_hz`` of device time, after each step."""
+        writers = [(device, self.channel(f"/world/{device.node_id}", WORLD_SCHEMA_NAME,
+                                         WORLD_SCHEMA)) for device in side.devices]
+        period_us = round(1e6 / rate_hz)
+        due = [0]
+
+        def record(now_us: int) -> None:
+            if now_us < due[0]:
+                return
+            due[0] = now_us + period_us
+            for device, write in writers:
+                write(now_us * 1000, {"node": device.node_id, "kind": device.kind,
+                                      "values": device.world_state()})
+
+        side.observers.append(record)
+
+
     def _add_schema(self, name: str, schema: dict, in_chunk: bool) -> int:
         if name not in self._schemas:
             self._schemas[name] = len(self._schemas) + 1

@@ -129,6 +129,7 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
                 cell=cell, stepped=stepped, bus=label, command_line=command_line,
                 scenario=scenario, seed=seed, duration_s=duration_s))
             recorder.attach(side, label)
+            recorder.record_world(side)
         side.start()
         result = run_host(scenario, spec, stepped=stepped, duration_s=duration_s,
                           report_dir=report_dir, progress=progress, world=world,
@@ -169,10 +170,12 @@ def run_host(scenario: Scenario, bus, *, stepped: bool = True, duration_s: float
     network = open_network(bus)
     try:
         loop, program = build_host(scenario, network, stepped=stepped, world=world)
+        control = None
         if telemetry is not None:
-            from hil.services import publish_host_values
+            from hil.services import publish_host_values, serve_host_control
 
             publish_host_values(telemetry, loop, program)
+            control = serve_host_control(telemetry, program)
         if recorder is not None and hasattr(program, "host_values"):
             write = recorder.host_values_writer()
             loop.observers.append(lambda cycle, t_s: write(cycle, t_s, program.host_values()))
@@ -180,6 +183,8 @@ def run_host(scenario: Scenario, bus, *, stepped: bool = True, duration_s: float
         n_cycles = host_cycles(scenario, duration_s)
         t0 = time.perf_counter()
         for k in range(n_cycles):
+            if control is not None:
+                control.wait_turn()
             loop.step(program.update)
             if progress is not None and k % 500 == 0:
                 progress(k, n_cycles)

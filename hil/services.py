@@ -4,10 +4,13 @@ One place that wires :mod:`hil.telemetry` to a device side and a host loop, so
 ``hil up``, ``hil run`` and ``hil host`` behave alike: devices' physical truth
 and NMT states, bus load and ``@status`` from the device side; host values
 from the host program's ``host_values()``; fault injection (``@control/inject``)
-only when the config enables control.
+only when the config enables control, and pause / step / scenario inputs of
+the host loop (:class:`RunControl`) likewise.
 """
 
 from __future__ import annotations
+
+import threading
 
 
 def start_device_telemetry(config, cell_name: str, side):
@@ -56,3 +59,45 @@ def telemetry_config(args):
                            connect=tuple(args.telemetry_connect),
                            control=args.telemetry_control,
                            allow=tuple(args.telemetry_allow))
+
+
+class RunControl:
+    """Pause, single-step and inputs of a running host loop (the ``@control`` queryables).
+
+    ``hil run`` and ``hil host`` call :meth:`wait_turn` before each cycle: while
+    paused it blocks until a ``step`` grants cycles. In stepped time the devices
+    wait with the host; in real time they run on, as real devices do when their
+    master stops sending SYNC.
+    """
+
+    def __init__(self):
+        self._cv = threading.Condition()
+        self.paused = False
+        self._credits = 0
+
+    def pause(self, paused: bool) -> dict:
+        with self._cv:
+            self.paused = paused
+            self._cv.notify_all()
+        return {"paused": paused}
+
+    def step(self, cycles: int) -> dict:
+        with self._cv:
+            self._credits += cycles
+            self._cv.notify_all()
+        return {"granted": cycles}
+
+    def wait_turn(self) -> None:
+        with self._cv:
+            while self.paused and self._credits == 0:
+                self._cv.wait(0.1)
+            if self.paused:
+                self._credits -= 1
+
+
+def serve_host_control(telemetry, program) -> RunControl:
+    """Declare pause/step (and ``input`` when the program has ``set_input``) if control is on."""
+    control = RunControl()
+    telemetry.serve_control(pause=control.pause, step=control.step,
+                            set_input=getattr(program, "set_input", None))
+    return control

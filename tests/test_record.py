@@ -101,8 +101,8 @@ def test_recording_has_host_values_metadata_and_json_schemas(recorded_run):
     assert {s.encoding for s in schemas.values()} == {"jsonschema"}
     assert json.loads(schemas["hil.CanFrame"].data) == CAN_FRAME_SCHEMA
     assert {c.message_encoding for c in summary.channels.values()} == {"json"}
-    assert sorted(c.topic for c in summary.channels.values()) == ["/can/inproc:tentacle",
-                                                                  "/host/values"]
+    assert sorted(c.topic for c in summary.channels.values()) == [
+        "/can/inproc:tentacle", "/host/values", "/world/4", "/world/5", "/world/6"]
     assert summary.statistics.message_count == sum(summary.statistics.channel_message_counts
                                                    .values())
     meta = metadata["hil.recording"]
@@ -373,3 +373,24 @@ def test_after_sigkill_the_file_is_readable_up_to_its_last_complete_chunk(tmp_pa
     print(f"\n  SIGKILL: {len(chunks)} complete chunks, {len(frames)} frames kept, lost the last "
           f"{lost_s * 1000:.0f} ms (bound {bound_s * 1000:.0f} ms)")
     assert 0 <= lost_s < bound_s + 0.25, f"lost the last {lost_s:.3f} s (bound {bound_s} s)"
+
+
+def test_recording_holds_each_devices_world_state_at_50_hz_of_device_time(tmp_path):
+    import mcap.reader
+
+    from hil.scenario import load_scenario, run_scenario
+
+    path = tmp_path / "world.mcap"
+    scenario = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "tentacle.toml")
+    run_scenario(scenario, duration_s=0.5, record=path)
+    with path.open("rb") as f:
+        messages = [(ch.topic, msg.log_time, json.loads(msg.data))
+                    for _s, ch, msg in mcap.reader.make_reader(f).iter_messages()
+                    if ch.topic.startswith("/world/")]
+    topics = sorted({topic for topic, _t, _m in messages})
+    assert topics == ["/world/4", "/world/5", "/world/6"]
+    node4 = [(t, m) for topic, t, m in messages if topic == "/world/4"]
+    # from the first SYNC (1 ms) on, every 20 ms of device time
+    assert [t for t, _m in node4][:3] == [1_000_000, 21_000_000, 41_000_000]
+    assert len(node4) == 25
+    assert node4[-1][1]["values"]["axis0.issued_steps"] != 0  # the arm moved

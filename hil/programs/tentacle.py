@@ -113,6 +113,18 @@ class TentacleProgram:
             driver.arm_start_on_sync(0b111)
             self.loop.add_driver(driver, tpdo_ids)
 
+    #: scenario inputs settable while running (telemetry ``@control/input``)
+    INPUTS = ("max_speed_sps", "acceleration_sps2", "deceleration_sps2", "jerk_sps3")
+
+    def set_input(self, name: str, value: float) -> dict:
+        """Change a ramp parameter for the shapes still to come."""
+        if name not in self.INPUTS:
+            raise ValueError(f"unknown input {name!r}; accepted: {', '.join(self.INPUTS)}")
+        if not value > 0:
+            raise ValueError(f"input {name} must be positive, got {value}")
+        self.config[name] = float(value)
+        return {"name": name, "value": float(value)}
+
     def _command(self, shape: dict) -> None:
         bends = np.radians(np.asarray(shape["bend_deg"], dtype=float))
         dl = tk.cable_displacements_m(self.geometry, bends)

@@ -1,6 +1,6 @@
 """The telemetry publisher: one Zenoh session per process side, fed without blocking the cycle.
 
-Producers (the device side's ``world_step``, the host loop's observers) call
+Producers (the device side's ``observers``, the host loop's observers) call
 :meth:`Telemetry.publish_devices` / :meth:`Telemetry.publish_host`. Each call
 first compares the sample time with one precomputed "next due" time (the
 earliest due time of the signals it feeds): when no signal is due that is all
@@ -260,7 +260,7 @@ class Telemetry:
         self._publish_devices(devices, t_s)
 
     def device_observer(self, devices: Iterable):
-        """A ``world_step``-shaped callable ``(now_us)`` publishing ``devices``."""
+        """A device-side observer ``(now_us)`` publishing ``devices``."""
         devices = list(devices)
 
         def observe(now_us: int) -> None:
@@ -571,20 +571,12 @@ class Telemetry:
     # --- wiring helpers ----------------------------------------------------------------
     def attach_device_side(self, side) -> None:
         """Wire a ``hil.device_side.DeviceSide``: publish its devices after each
-        ``world_step`` (chained after the world's own), meter its frames for the bus
+        step (a ``side.observers`` entry), meter its frames for the bus
         load (a dispatcher tap, on the device clock), and serve ``@status`` with its
         nodes, NMT states, cycle and mode."""
         self.bus_load.clock = side.clock
         side.dispatcher.taps.append(self.bus_load.tap)
-        observe = self.device_observer(side.devices)
-        previous = side.world_step
-        if previous is None:
-            side.world_step = observe
-        else:
-            def world_step(now_us: int) -> None:
-                previous(now_us)
-                observe(now_us)
-            side.world_step = world_step
+        side.observers.append(self.device_observer(side.devices))
         self.serve_status(lambda: device_status(side.devices, side.clock,
                                                 syncs=side.sync_count))
 

@@ -1,0 +1,69 @@
+"""Pause, step, inputs and fault injection of a running scenario through the telemetry control queryables."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from hil.scenario import load_scenario, run_scenario
+from hil.telemetry import ControlError, TelemetryConfig, control, status
+
+SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "tentacle.toml"
+
+
+def free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def wait_until(predicate, timeout_s=20.0):
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, "condition not met"
+        time.sleep(0.05)
+
+
+def test_paused_run_advances_exactly_the_granted_cycles_and_takes_inputs_and_faults():
+    endpoint = free_endpoint()
+    config = TelemetryConfig(listen=(endpoint,), control=True, allow=("interface:lo",))
+    client = TelemetryConfig.client(connect=(endpoint,))
+    scenario = load_scenario(SCENARIO)
+    result = {}
+    run = threading.Thread(target=lambda: result.update(
+        metrics=run_scenario(scenario, duration_s=3.0, telemetry=config).metrics))
+    run.start()
+    try:
+        wait_until(lambda: _cycle(client) is not None)
+        assert control(client, "tentacle", "pause", paused=True)["paused"] is True
+        time.sleep(0.3)
+        before = _cycle(client)
+        time.sleep(0.3)
+        assert _cycle(client) == before  # paused: no SYNC, stepped devices stand still
+        control(client, "tentacle", "step", cycles=7)
+        wait_until(lambda: _cycle(client) == before + 7)
+        time.sleep(0.3)
+        assert _cycle(client) == before + 7
+        assert control(client, "tentacle", "input", name="max_speed_sps", value=8000.0)[
+            "value"] == 8000.0
+        with pytest.raises(ControlError, match="unknown input"):
+            control(client, "tentacle", "input", name="gain", value=1.0)
+        assert control(client, "tentacle", "inject", node=6, fault="driver_alarm",
+                       params={"axis": 3})["ok"]  # the spare axis: the arm goes on
+        control(client, "tentacle", "pause", paused=False)
+    finally:
+        control(client, "tentacle", "pause", paused=False)
+        run.join(timeout=120)
+    assert not run.is_alive()
+    assert result["metrics"]["shapes"] == 2  # the run went on to its end
+
+
+def _cycle(client):
+    try:
+        return status(client, "tentacle", timeout_s=1.0)["syncs"]
+    except Exception:  # noqa: BLE001 - not up yet
+        return None
