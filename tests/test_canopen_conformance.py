@@ -884,3 +884,25 @@ def test_pdo_with_no_mapped_objects_is_not_active(cell):
     assert cell.sent(TPDOS[0], since=start) == []
     assert len(cell.sent(TPDOS[1], since=start)) == 3, "the other TPDOs keep going"
     assert cell.sent(EMCY, since=start) == [], "a frame for an inactive RPDO is no length error"
+
+
+def test_rpdo_deadline_miss_sends_emcy_8250_once_per_gap_and_resets_when_rpdos_return(cell):
+    cell.node.sdo[0x1400][5].raw = 10  # RPDO1 deadline 10 ms
+    cell.nmt(NmtCommand.START, 4)
+    cell.sync(30)
+    assert cell.sent(0x084) == []  # monitoring starts with the first reception
+    mark = cell.mark()
+    cell.send(0x204, bytes(8))  # RPDO1: four controlwords
+    cell.sync(10)
+    assert cell.sent(0x084, since=mark) == []  # a 10 ms gap is within the deadline
+    cell.sync(10)
+    emcys = cell.sent(0x084, since=mark)
+    assert [struct.unpack_from("<HB", f.data) for f in emcys] == [(0x8250, 0x11)]
+    assert emcys[0].data[3] == 1  # RPDO number
+    assert emcys[0].t_us == cell.clock.now_us - 9_000  # the first cycle past 10 ms
+    cell.sync(50)
+    assert len(cell.sent(0x084, since=mark)) == 1  # once per gap
+    cell.send(0x204, bytes(8))
+    reset = cell.sent(0x084, since=mark)[-1]
+    assert struct.unpack_from("<HB", reset.data) == (0x0000, 0x00)
+    assert cell.node.sdo[0x1001].raw == 0

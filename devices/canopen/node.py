@@ -64,7 +64,9 @@ class CanopenDevice(VirtualDevice):
         info = self.store.od.device_information
         self.pdo = PdoEngine(self.store, info.nr_of_RXPDO or 0, info.nr_of_TXPDO or 0,
                              self._send, self.emcy,
-                             lambda: self.nmt_state == NmtState.OPERATIONAL)
+                             lambda: self.nmt_state == NmtState.OPERATIONAL,
+                             lambda: self.clock.now_us,
+                             lambda code: self._drop_errors(lambda active: active == code))
         self._rpdo_handlers: dict[int, object] = {}
         self._heartbeat_due_us: int | None = None
         self._consumed: dict[int, int] = {}  # node -> last heartbeat time (us)

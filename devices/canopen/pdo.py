@@ -20,7 +20,10 @@ A write that the PDO's present state forbids is answered with 0x08000022.
 Transmission: TPDO type 0 is sent on SYNC when its data changed since the
 last transmission; types 1-240 on every n-th SYNC; 254/255 when their data
 changes (checked after every device step, no faster than the inhibit time)
-and when the event timer expires. Synchronous RPDO data (types 0-240) takes
+and when the event timer expires. An RPDO's event timer is its deadline:
+after its first reception, a longer gap sends EMCY 0x8250 (RPDO timeout,
+manufacturer byte 0 = RPDO number), once per gap; when every RPDO is
+back, the error is reset (EMCY 0x0000 once no error is left). Synchronous RPDO data (types 0-240) takes
 effect at the next SYNC; event RPDOs (254/255) at once. A PDO with 0 mapped
 objects is not active (neither sent nor processed). A received value
 outside its object's EDS limits (or refused by the device's validator) is not
@@ -65,10 +68,7 @@ class PdoChannel:
         self.keys: tuple[tuple[int, int], ...] = ()
         self.codec = struct.Struct("<")
         self._getter: Callable = lambda values: ()
-        self.last_sent: bytes | None = None
-        self.last_sent_us: int | None = None
-        self.sync_count = 0
-        self.pending: bytes | None = None  # synchronous RPDO data awaiting SYNC
+        self._reset_timing()
         self.compile()
 
     # --- configuration --------------------------------------------------------
@@ -183,10 +183,12 @@ class PdoChannel:
             raise SdoAbortError(SdoAbort.OBJECT_CANNOT_BE_MAPPED, "read-only in an RPDO")
 
     def _reset_timing(self) -> None:
-        self.last_sent = None
-        self.last_sent_us = None
+        self.last_sent: bytes | None = None
+        self.last_sent_us: int | None = None
         self.sync_count = 0
-        self.pending = None
+        self.pending: bytes | None = None  # synchronous RPDO data awaiting SYNC
+        self.last_received_us: int | None = None  # RPDO deadline monitoring
+        self.deadline_missed = False
 
     # --- data -----------------------------------------------------------------
     def pack(self) -> bytes:
@@ -208,13 +210,16 @@ class PdoEngine:
     """All PDO channels of one device, driven by SYNC, device steps and RPDO frames."""
 
     def __init__(self, store: ObjectStore, n_rpdo: int, n_tpdo: int,
-                 send: Callable[[int, bytes], None], emcy: Callable[[int], None],
-                 operational: Callable[[], bool]):
+                 send: Callable[[int, bytes], None], emcy: Callable[..., None],
+                 operational: Callable[[], bool], now_us: Callable[[], int] = lambda: 0,
+                 error_gone: Callable[[int], None] = lambda code: None):
         self.rpdos = [PdoChannel(store, n, False) for n in range(n_rpdo)]
         self.tpdos = [PdoChannel(store, n, True) for n in range(n_tpdo)]
         self._send = send
         self._emcy = emcy
         self._operational = operational
+        self._now_us = now_us
+        self._error_gone = error_gone
         for channel in self.rpdos + self.tpdos:
             channel.install_validators(operational)
         # TPDOs by trigger, rebuilt only after a configuration write (per-cycle path)
@@ -250,6 +255,11 @@ class PdoEngine:
         if len(data) < channel.codec.size:
             self._emcy(c.EmcyCode.PDO_LENGTH_ERROR)
             return
+        channel.last_received_us = self._now_us()
+        if channel.deadline_missed:
+            channel.deadline_missed = False
+            if not any(ch.deadline_missed for ch in self.rpdos):
+                self._error_gone(c.EmcyCode.RPDO_TIMEOUT)
         if channel.transmission_type <= 240:
             channel.pending = bytes(data)
         else:
@@ -284,9 +294,20 @@ class PdoEngine:
             self._transmit(channel, data, now_us)
 
     def poll_events(self, now_us: int) -> None:
-        """Send event-driven TPDOs whose data changed or whose event timer expired."""
+        """Send event-driven TPDOs whose data changed or whose event timer expired;
+        watch RPDO deadlines (sub 5 of 0x1400+: from the first reception on, a
+        gap longer than the event timer sends EMCY 0x8250 once per gap)."""
         if not self._operational():
             return
+        for channel in self.rpdos:
+            last_us = channel.last_received_us
+            if last_us is None or channel.deadline_missed or not channel.active:
+                continue
+            timer = channel.event_timer_us
+            if timer and now_us - last_us > timer:
+                channel.deadline_missed = True
+                self._emcy(c.EmcyCode.RPDO_TIMEOUT, c.ErrorRegisterBit.COMMUNICATION,
+                           bytes((channel.number + 1,)))
         if self._stale:
             self._sort_tpdos()
         for channel in self._event_tpdos:
