@@ -32,7 +32,7 @@ from pathlib import Path
 from hil.bus import ACCEPTED_FORMS, DEFAULT_BUS, BusSpecError, parse_bus_spec
 from hil.cell import CellSpec, default_cell, parse_cell
 from hil.config import ConfigError, load_toml
-from hil.services import add_telemetry_flags, telemetry_config
+from hil.services import add_pause_flag, add_telemetry_flags, telemetry_config
 from hil.telemetry.cli import add_cli as add_telemetry_cli
 
 EXIT_USAGE = 2
@@ -83,7 +83,7 @@ def cmd_up(args) -> int:
                                         cell_file=args.cell, command_line=args.command_line)
     daemon = Daemon(spec, cell, stepped, record=args.record,
                     record_compression=args.record_compression, record_metadata=record_metadata,
-                    telemetry=telemetry_config(args))
+                    telemetry=telemetry_config(args), start_paused=args.paused)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -151,7 +151,7 @@ def cmd_host(args) -> int:
         result = run_host(scenario, spec, stepped=args.mode == "stepped",
                           duration_s=args.duration, report_dir=args.report,
                           progress=_progress_bar if sys.stderr.isatty() else None,
-                          telemetry=telemetry)
+                          telemetry=telemetry, start_paused=args.paused)
     finally:
         if telemetry is not None:
             telemetry.close()
@@ -182,7 +182,7 @@ def cmd_run(args) -> int:
             bus=args.bus, report_dir=args.report, keep_frames=args.frame_log is not None,
             progress=_progress_bar if sys.stderr.isatty() else None, record=args.record,
             record_compression=args.record_compression, command_line=args.command_line,
-            telemetry=telemetry_config(args))
+            telemetry=telemetry_config(args), start_paused=args.paused)
     except (KeyboardInterrupt, _Terminated) as err:
         what = "SIGTERM" if isinstance(err, _Terminated) else "SIGINT"
         print(f"hil run: interrupted ({what})" + (f"; {args.record} finalised"
@@ -269,6 +269,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="write every frame (device time, direction, id#data) to FILE")
     _add_record_flags(run)
     add_telemetry_flags(run)
+    add_pause_flag(run)
     run.set_defaults(mode="stepped", func=cmd_run)
 
     host = sub.add_parser("host", help="run only a scenario's host program against a daemon",
@@ -285,6 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
     host.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     host.add_argument("--report", metavar="DIR", help="write DIR/metrics.json and PNG plots")
     add_telemetry_flags(host)
+    add_pause_flag(host)
     host.set_defaults(mode="stepped", func=cmd_host)
     add_telemetry_cli(sub)
 

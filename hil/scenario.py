@@ -95,7 +95,8 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
                  report_dir: str | Path | None = None, keep_frames: bool = False,
                  progress=None, record: str | Path | None = None,
                  record_compression: str = "zstd",
-                 command_line: list[str] | None = None, telemetry=None) -> RunResult:
+                 command_line: list[str] | None = None, telemetry=None,
+                 start_paused: bool = False) -> RunResult:
     """Run devices and host in one process; returns metrics computed from the run.
 
     ``record``: write every frame (both directions, device and wall time), the
@@ -103,7 +104,9 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
     (:mod:`hil.record`); the file is finalised even when the run is
     interrupted (KeyboardInterrupt, SystemExit). Frames are recorded on bus
     ``inproc:<cell name>`` unless ``bus`` names one. ``telemetry``: a
-    :class:`hil.telemetry.TelemetryConfig` to publish the run over Zenoh.
+    :class:`hil.telemetry.TelemetryConfig` to publish the run over Zenoh;
+    ``start_paused`` (with telemetry control on): wait for ``@control/pause`` or
+    ``@control/step`` before the first cycle.
     """
     spec = parse_bus_spec(bus or f"inproc:run-{uuid.uuid4().hex[:8]}")
     cell = scenario.cell
@@ -133,7 +136,7 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
         side.start()
         result = run_host(scenario, spec, stepped=stepped, duration_s=duration_s,
                           report_dir=report_dir, progress=progress, world=world,
-                          recorder=recorder, telemetry=tel)
+                          recorder=recorder, telemetry=tel, start_paused=start_paused)
         errors = side.dispatcher.handler_errors
         if errors:
             raise RuntimeError(f"device side raised {len(errors)} handler errors:\n{errors[0]}")
@@ -161,7 +164,7 @@ def host_cycles(scenario: Scenario, duration_s: float | None) -> int:
 
 def run_host(scenario: Scenario, bus, *, stepped: bool = True, duration_s: float | None = None,
              report_dir: str | Path | None = None, progress=None, world=None,
-             recorder=None, telemetry=None) -> RunResult:
+             recorder=None, telemetry=None, start_paused: bool = False) -> RunResult:
     """Run only the scenario's host program against devices on ``bus`` (in-process or a
     daemon elsewhere). Without the world (a remote daemon) the metrics that need the
     physical truth are left out. ``recorder`` (a :class:`hil.record.Recorder`) gets the
@@ -175,7 +178,7 @@ def run_host(scenario: Scenario, bus, *, stepped: bool = True, duration_s: float
             from hil.services import publish_host_values, serve_host_control
 
             publish_host_values(telemetry, loop, program)
-            control = serve_host_control(telemetry, program)
+            control = serve_host_control(telemetry, program, start_paused)
         if recorder is not None and hasattr(program, "host_values"):
             write = recorder.host_values_writer()
             loop.observers.append(lambda cycle, t_s: write(cycle, t_s, program.host_values()))

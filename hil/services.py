@@ -47,6 +47,12 @@ def add_telemetry_flags(parser) -> None:
                             "cert_common_name:CN, username:NAME (repeatable)")
 
 
+def add_pause_flag(parser) -> None:
+    parser.add_argument("--paused", action="store_true",
+                        help="start paused (needs --telemetry-control): the host loop waits "
+                             "for @control/pause {\"paused\": false} or @control/step")
+
+
 def telemetry_config(args):
     """The TelemetryConfig the flags ask for, or None when telemetry is off."""
     wanted = (args.telemetry or args.telemetry_listen or args.telemetry_connect
@@ -70,9 +76,9 @@ class RunControl:
     master stops sending SYNC.
     """
 
-    def __init__(self):
+    def __init__(self, paused: bool = False):
         self._cv = threading.Condition()
-        self.paused = False
+        self.paused = paused
         self._credits = 0
 
     def pause(self, paused: bool) -> dict:
@@ -95,9 +101,10 @@ class RunControl:
                 self._credits -= 1
 
 
-def serve_host_control(telemetry, program) -> RunControl:
-    """Declare pause/step (and ``input`` when the program has ``set_input``) if control is on."""
-    control = RunControl()
+def serve_host_control(telemetry, program, paused: bool = False) -> RunControl:
+    """Declare pause/step (and ``input`` when the program has ``set_input``) if control is on;
+    ``paused``: start paused (only with control on: nobody could resume it otherwise)."""
+    control = RunControl(paused and telemetry.config.control)
     telemetry.serve_control(pause=control.pause, step=control.step,
                             set_input=getattr(program, "set_input", None))
     return control

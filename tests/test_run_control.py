@@ -35,15 +35,16 @@ def test_paused_run_advances_exactly_the_granted_cycles_and_takes_inputs_and_fau
     scenario = load_scenario(SCENARIO)
     result = {}
     run = threading.Thread(target=lambda: result.update(
-        metrics=run_scenario(scenario, duration_s=3.0, telemetry=config).metrics))
+        metrics=run_scenario(scenario, duration_s=3.0, telemetry=config,
+                             start_paused=True).metrics))
     run.start()
     try:
         wait_until(lambda: _cycle(client) is not None)
-        assert control(client, "tentacle", "pause", paused=True)["paused"] is True
-        time.sleep(0.3)
         before = _cycle(client)
+        assert before == 0
         time.sleep(0.3)
         assert _cycle(client) == before  # paused: no SYNC, stepped devices stand still
+        assert control(client, "tentacle", "pause", paused=True)["paused"] is True
         control(client, "tentacle", "step", cycles=7)
         wait_until(lambda: _cycle(client) == before + 7)
         time.sleep(0.3)
