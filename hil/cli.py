@@ -83,7 +83,7 @@ def cmd_up(args) -> int:
                                         cell_file=args.cell, command_line=args.command_line)
     daemon = Daemon(spec, cell, stepped, record=args.record,
                     record_compression=args.record_compression, record_metadata=record_metadata,
-                    telemetry=telemetry_config(args), start_paused=args.paused)
+                    telemetry=telemetry_config(args))
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

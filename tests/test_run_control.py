@@ -39,7 +39,7 @@ def test_paused_run_advances_exactly_the_granted_cycles_and_takes_inputs_and_fau
                              start_paused=True).metrics))
     run.start()
     try:
-        wait_until(lambda: _cycle(client) is not None)
+        wait_until(lambda: _cycle(client, attempts=1) is not None)
         before = _cycle(client)
         assert before == 0
         time.sleep(0.3)
@@ -57,14 +57,18 @@ def test_paused_run_advances_exactly_the_granted_cycles_and_takes_inputs_and_fau
                        params={"axis": 3})["ok"]  # the spare axis: the arm goes on
         control(client, "tentacle", "pause", paused=False)
     finally:
-        control(client, "tentacle", "pause", paused=False)
+        if run.is_alive() and _cycle(client, attempts=1) is not None:
+            control(client, "tentacle", "pause", paused=False)  # let a failed test's run end
         run.join(timeout=120)
     assert not run.is_alive()
     assert result["metrics"]["shapes"] == 2  # the run went on to its end
 
 
-def _cycle(client):
-    try:
-        return status(client, "tentacle", timeout_s=1.0)["syncs"]
-    except Exception:  # noqa: BLE001 - not up yet
-        return None
+def _cycle(client, attempts: int = 5):
+    """The run's SYNC count from @status (None if it does not answer: not up yet)."""
+    for _ in range(attempts):
+        try:
+            return status(client, "tentacle", timeout_s=2.0)["syncs"]
+        except Exception:  # noqa: BLE001 - not up yet, or a slow reply on a loaded machine
+            continue
+    return None
