@@ -12,6 +12,7 @@ import pytest
 from hil.scenario import load_scenario, run_scenario
 from hil.telemetry import ControlError, TelemetryConfig, control, status
 
+TIMEOUT_S = 10.0  # replies are fast; a loaded CI machine can still take seconds
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "tentacle.toml"
 
 
@@ -44,21 +45,24 @@ def test_paused_run_advances_exactly_the_granted_cycles_and_takes_inputs_and_fau
         assert before == 0
         time.sleep(0.3)
         assert _cycle(client) == before  # paused: no SYNC, stepped devices stand still
-        assert control(client, "tentacle", "pause", paused=True)["paused"] is True
-        control(client, "tentacle", "step", cycles=7)
+        assert control(client, "tentacle", "pause", paused=True, timeout_s=TIMEOUT_S)["paused"] is True
+        control(client, "tentacle", "step", cycles=7, timeout_s=TIMEOUT_S)
         wait_until(lambda: _cycle(client) == before + 7)
         time.sleep(0.3)
         assert _cycle(client) == before + 7
-        assert control(client, "tentacle", "input", name="max_speed_sps", value=8000.0)[
-            "value"] == 8000.0
+        assert control(client, "tentacle", "input", name="max_speed_sps", value=8000.0,
+                       timeout_s=TIMEOUT_S)["value"] == 8000.0
         with pytest.raises(ControlError, match="unknown input"):
-            control(client, "tentacle", "input", name="gain", value=1.0)
+            control(client, "tentacle", "input", name="gain", value=1.0, timeout_s=TIMEOUT_S)
         assert control(client, "tentacle", "inject", node=6, fault="driver_alarm",
-                       params={"axis": 3})["ok"]  # the spare axis: the arm goes on
-        control(client, "tentacle", "pause", paused=False)
+                       params={"axis": 3}, timeout_s=TIMEOUT_S)["ok"]  # the spare axis: the arm goes on
+        control(client, "tentacle", "pause", paused=False, timeout_s=TIMEOUT_S)
     finally:
-        if run.is_alive() and _cycle(client, attempts=1) is not None:
-            control(client, "tentacle", "pause", paused=False)  # let a failed test's run end
+        if run.is_alive():  # a failed test: let its run end, without masking the failure
+            try:
+                control(client, "tentacle", "pause", paused=False)
+            except Exception:  # noqa: BLE001
+                pass
         run.join(timeout=120)
     assert not run.is_alive()
     assert result["metrics"]["shapes"] == 2  # the run went on to its end
@@ -68,7 +72,7 @@ def _cycle(client, attempts: int = 5):
     """The run's SYNC count from @status (None if it does not answer: not up yet)."""
     for _ in range(attempts):
         try:
-            return status(client, "tentacle", timeout_s=2.0)["syncs"]
+            return status(client, "tentacle", timeout_s=TIMEOUT_S / 2)["syncs"]
         except Exception:  # noqa: BLE001 - not up yet, or a slow reply on a loaded machine
             continue
     return None
