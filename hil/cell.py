@@ -41,10 +41,6 @@ class DeviceSpec:
     node_id: int
     params: dict = field(default_factory=dict)
 
-    @property
-    def protocol(self) -> str:
-        return DEVICE_KINDS[self.kind][0].protocol
-
 
 @dataclass
 class CellSpec:

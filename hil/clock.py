@@ -6,7 +6,8 @@ every 100th SYNC) and deterministic (no float drift, no wall clock).
 
 - :class:`SteppedClock`: advances by exactly one communication cycle period
   per SYNC received, and only then (the daemon calls :meth:`step`).
-- :class:`RealTimeClock`: the monotonic wall clock since start.
+- :class:`RealTimeClock`: the monotonic wall clock since start;
+- :class:`ReplayClock`: a real-time recording's time stamps, during replay.
 """
 
 from __future__ import annotations
@@ -28,8 +29,8 @@ class DeviceClock:
         return self.now_us * 1e-6
 
 
-class SteppedClock(DeviceClock):
-    stepped = True
+class _HeldClock(DeviceClock):
+    """A clock whose time only moves when told (stepped and replayed time)."""
 
     def __init__(self, period_us: int):
         if period_us <= 0:
@@ -42,10 +43,27 @@ class SteppedClock(DeviceClock):
     def now_us(self) -> int:
         return self._now_us
 
+
+class SteppedClock(_HeldClock):
+    stepped = True
+
     def step(self) -> int:
         """One SYNC: advance by one cycle period; returns the new time."""
         self.cycle += 1
         self._now_us = self.cycle * self.period_us
+        return self._now_us
+
+
+class ReplayClock(_HeldClock):
+    """Real-time recordings replayed: the time is set from the recording's time stamps."""
+
+    def set(self, t_us: int) -> None:
+        if t_us > self._now_us:
+            self._now_us = t_us
+
+    def step(self) -> int:
+        """A replayed SYNC: count it; the time is the recording's."""
+        self.cycle += 1
         return self._now_us
 
 

@@ -70,7 +70,7 @@ from typing import Callable, Iterator, NamedTuple
 
 import can
 
-from hil.clock import DeviceClock
+from hil.clock import ReplayClock
 from hil.protocols import cia301 as c
 from hil.protocols.canopen_decode import CanopenDecoder, nodes_from_metadata
 from hil.record import (CAN_SCHEMA_NAME, METADATA_NAME, REPO_ROOT, McapFile,
@@ -400,29 +400,6 @@ class _NullBus(can.BusABC):
 
     def _recv_internal(self, timeout):
         return None, False
-
-
-class ReplayClock(DeviceClock):
-    """A device clock set from the recording's time stamps (real-time recordings)."""
-
-    stepped = False
-
-    def __init__(self, period_us: int):
-        self.period_us = period_us
-        self.cycle = 0
-        self._now_us = 0
-
-    @property
-    def now_us(self) -> int:
-        return self._now_us
-
-    def set(self, t_us: int) -> None:
-        if t_us > self._now_us:
-            self._now_us = t_us
-
-    def step(self) -> int:
-        self.cycle += 1
-        return self._now_us
 
 
 def replay_devices(rec: Recording, scenario, *, stepped: bool, timing: str = "fast",

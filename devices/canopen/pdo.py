@@ -121,7 +121,7 @@ class PdoChannel:
             self._getter = lambda values: ()
         self.last_sent = None
 
-    def install_validators(self, operational: Callable[[], bool]) -> None:
+    def install_validators(self) -> None:
         store, comm, mapi = self.store, self.comm_index, self.map_index
 
         def must_be_invalid() -> None:
@@ -221,7 +221,7 @@ class PdoEngine:
         self._now_us = now_us
         self._error_gone = error_gone
         for channel in self.rpdos + self.tpdos:
-            channel.install_validators(operational)
+            channel.install_validators()
         # TPDOs by trigger, rebuilt only after a configuration write (per-cycle path)
         self._sync_tpdos: list[PdoChannel] = []
         self._event_tpdos: list[PdoChannel] = []
@@ -239,9 +239,6 @@ class PdoEngine:
         self._sync_tpdos = [ch for ch in active if ch.transmission_type <= 240]
         self._event_tpdos = [ch for ch in active if ch.transmission_type >= 254]
         self._stale = False
-
-    def rpdo_ids(self) -> dict[int, PdoChannel]:
-        return {ch.can_id: ch for ch in self.rpdos if ch.valid}
 
     def reset(self) -> None:
         for channel in self.rpdos + self.tpdos:

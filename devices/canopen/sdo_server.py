@@ -146,12 +146,7 @@ class SdoServer:
         self._respond(0x60, index, sub)
 
     def _download_segment(self, cmd: int, frame: bytes) -> None:
-        transfer = self.transfer
-        if transfer is None or transfer.kind != "download":
-            raise SdoAbortError(SdoAbort.INVALID_COMMAND_SPECIFIER)
-        toggle = (cmd >> 4) & 1
-        if toggle != transfer.toggle:
-            raise SdoAbortError(SdoAbort.TOGGLE_BIT_NOT_ALTERNATED)
+        transfer, toggle = self._segment_of("download", cmd)
         transfer.buffer += frame[1:8 - ((cmd >> 1) & 0x7)]
         transfer.last_us = self._now_us()
         if transfer.size is not None and len(transfer.buffer) > transfer.size:
@@ -164,6 +159,16 @@ class SdoServer:
         else:
             transfer.toggle ^= 1
         self._send(bytes((0x20 | (toggle << 4),)) + bytes(7))
+
+    def _segment_of(self, kind: str, cmd: int) -> tuple[_Transfer, int]:
+        """The open transfer a segment request belongs to, and its toggle bit (checked)."""
+        transfer = self.transfer
+        if transfer is None or transfer.kind != kind:
+            raise SdoAbortError(SdoAbort.INVALID_COMMAND_SPECIFIER)
+        toggle = (cmd >> 4) & 1
+        if toggle != transfer.toggle:
+            raise SdoAbortError(SdoAbort.TOGGLE_BIT_NOT_ALTERNATED)
+        return transfer, toggle
 
     # --- upload -----------------------------------------------------------------
     def _initiate_upload(self, index: int, sub: int) -> None:
@@ -179,12 +184,7 @@ class SdoServer:
         self._send(_HEADER.pack(0x41, index, sub) + struct.pack("<I", len(payload)))
 
     def _upload_segment(self, cmd: int) -> None:
-        transfer = self.transfer
-        if transfer is None or transfer.kind != "upload":
-            raise SdoAbortError(SdoAbort.INVALID_COMMAND_SPECIFIER)
-        toggle = (cmd >> 4) & 1
-        if toggle != transfer.toggle:
-            raise SdoAbortError(SdoAbort.TOGGLE_BIT_NOT_ALTERNATED)
+        transfer, toggle = self._segment_of("upload", cmd)
         chunk = bytes(transfer.buffer[:7])
         del transfer.buffer[:7]
         last = not transfer.buffer

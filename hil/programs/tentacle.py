@@ -49,6 +49,7 @@ PROGRAM_SCHEMA = {
 }
 SHAPE_SCHEMA = {"t_s": (float, REQUIRED), "bend_deg": (list, REQUIRED), "profile": (str, "T")}
 MIN_SPEED_SPS = 0.5
+TIP_SAMPLE_CYCLES = 20  # the real tip is computed every 20 cycles (46 us each)
 WAITING_FOR_SYNC = 1 << 14  # the card's statusword bit 14 (see its EDS)
 
 
@@ -156,9 +157,8 @@ class TentacleProgram:
             self._track(self.moves[-1], positions)
         if self.world is not None:
             self.peak_torque = max(self.peak_torque, float(self.world.plant.load_torques_nm.max()))
-            self.real_tips.append(tk.tip_pose(self.geometry, self.world.bends)[:3, 3].copy()
-                                  if self.loop.cycle % 20 == 0 else self.real_tips[-1]
-                                  if self.real_tips else np.zeros(3))
+            if self.loop.cycle % TIP_SAMPLE_CYCLES == 0:  # for the tip-path plot
+                self.real_tips.append(tk.tip_pose(self.geometry, self.world.bends)[:3, 3])
         if self.next_shape < len(self.shapes) and t_s >= self.shapes[self.next_shape]["t_s"]:
             if self.moves:
                 self._close(self.moves[-1])

@@ -9,7 +9,7 @@ what the tests assert on) and :func:`make_zenoh_config` (a ``zenoh.Config``).
 Safe by default (ARCHITECTURE.md, "Telemetry"):
 
 - peer mode; multicast scouting **off** and gossip **off** in every config
-  generated here (no datagram ever leaves for 224.0.0.224, no peer learns
+  generated here (no scouting datagram ever leaves this host, no peer learns
   locators it was not given);
 - listening only on the explicit endpoints of ``listen`` (default
   ``tcp/127.0.0.1:7447``; an empty list listens nowhere, which is what the
