@@ -6,6 +6,7 @@ A cell file (TOML) looks like::
     name = "tentacle"
     cycle_us = 1000          # communication cycle period (0x1006), the stepped-time step
     world = "tentacle"       # optional plant coupling shared by several devices
+                             # (hil.worlds; configured in an optional [world] table)
 
     [[device]]
     kind = "stepper_card"    # see DEVICE_KINDS
@@ -22,15 +23,31 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from devices.base import VirtualDevice
+from devices.bldc.drive import BldcDrive
 from devices.stepper.card import StepperCard
 from hil.clock import DeviceClock
 from hil.config import REQUIRED, ConfigError, check_choice, check_range, check_table
+from hil.worlds import WORLD_SCHEMAS, parse_world
+
+BLDC_DRIVE_PARAMS = {
+    "drive_gain": (float, 3.075),  # motor V per D/A V (P-gain limit 9.5, see the EDS)
+    "moving_mass_kg": (float, 5.8),  # 19.7 for the x axis, which carries the y motor
+    "damping_ns_m": (float, 20.0),
+    "stiffness_n_m": (float, 0.0),
+    "inductance_h": (float, 0.010),
+    "resistance_ohm": (float, 8.0),
+    "back_emf_v_s_m": (float, 19.0),
+    "force_constant_n_a": (float, 0.0),  # 0: equal to the back-EMF constant (ideal motor)
+    "start_position_m": (float, 0.0),
+    "bandwidth_hz": (float, 2500.0),
+}
 
 #: kind -> (class, default node IDs, parameter schema)
 DEVICE_KINDS: dict[str, tuple[type, tuple[int, ...], dict]] = {
+    "bldc_drive": (BldcDrive, (2, 3), BLDC_DRIVE_PARAMS),
     "stepper_card": (StepperCard, (4, 5, 6), {"pull_out_torque_nm": (float, 2.0)}),
 }
-WORLDS = ("none", "tentacle")
+WORLDS = tuple(WORLD_SCHEMAS)
 
 CELL_SCHEMA = {"name": (str, "cell"), "cycle_us": (int, 1000), "world": (str, "none")}
 
@@ -48,6 +65,7 @@ class CellSpec:
     cycle_us: int = 1000
     world: str = "none"
     devices: list[DeviceSpec] = field(default_factory=list)
+    world_params: dict = field(default_factory=dict)
 
     def build(self, clock: DeviceClock) -> list[VirtualDevice]:
         return [DEVICE_KINDS[d.kind][0](d.node_id, clock, **d.params) for d in self.devices]
@@ -86,4 +104,5 @@ def parse_cell(data: dict, file: str | Path) -> CellSpec:
         seen[spec["node_id"]] = where
         params = {k: v for k, v in spec.items() if k not in ("kind", "node_id")}
         devices.append(DeviceSpec(kind, spec["node_id"], params))
-    return CellSpec(table["name"], table["cycle_us"], table["world"], devices)
+    world_params = parse_world(file, table["world"], data.get("world", {}))
+    return CellSpec(table["name"], table["cycle_us"], table["world"], devices, world_params)

@@ -37,7 +37,7 @@ class Daemon:
         self.cell = cell
         self.clock = SteppedClock(cell.cycle_us) if stepped else RealTimeClock(cell.cycle_us)
         self.devices = cell.build(self.clock)
-        self.world = build_world(cell.world, self.devices)
+        self.world = build_world(cell.world, self.devices, params=cell.world_params)
         self.side = DeviceSide(open_bus(bus), self.clock, self.devices,
                                self.world.step if self.world else None)
         self.stopped = threading.Event()

@@ -415,7 +415,8 @@ def replay_devices(rec: Recording, scenario, *, stepped: bool, timing: str = "fa
     result = ReplayResult("devices", stepped, 0 if stepped else window)
     clock = SteppedClock(cell.cycle_us) if stepped else ReplayClock(cell.cycle_us)
     devices = cell.build(clock)
-    world = build_world(cell.world, devices, scenario.seed if seed is None else seed)
+    world = build_world(cell.world, devices, scenario.seed if seed is None else seed,
+                        cell.world_params)
     side = DeviceSide(_NullBus(), clock, devices, world.step if world else None)
     if patch_devices is not None:
         patch_devices(side)

@@ -46,9 +46,11 @@ class Scenario:
 
 
 def programs() -> dict:
-    from hil.programs import tentacle
+    from hil.programs import current_loop, impedance, tentacle
 
-    return {"tentacle": tentacle.TentacleProgram}
+    return {"current_loop": current_loop.CurrentLoopProgram,
+            "impedance": impedance.ImpedanceProgram,
+            "tentacle": tentacle.TentacleProgram}
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -61,7 +63,7 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ConfigError(path, "scenario.program", f"unknown program {table['program']!r}; "
                                                     f"accepted values: {', '.join(registry)}")
     program_cls = registry[table["program"]]
-    known = {"scenario", "cell", "device", *program_cls.TABLES}
+    known = {"scenario", "cell", "device", "world", *program_cls.TABLES}
     unknown = sorted(set(data) - known)
     if unknown:
         raise ConfigError(path, unknown[0], f"unknown table; accepted: {', '.join(sorted(known))}")
@@ -113,7 +115,7 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
     seed = scenario.seed if seed is None else seed
     clock = SteppedClock(cell.cycle_us) if stepped else RealTimeClock(cell.cycle_us)
     devices = cell.build(clock)
-    world = build_world(cell.world, devices, seed)
+    world = build_world(cell.world, devices, seed, cell.world_params)
     side = DeviceSide(open_bus(spec), clock, devices, world.step if world else None)
     frames: list[str] | None = [] if keep_frames else None
     if frames is not None:

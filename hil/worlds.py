@@ -1,4 +1,8 @@
-"""World couplings: plants that several devices share, stepped after the devices each cycle.
+"""World couplings: plants that several devices share, and what acts on them from outside.
+
+A cell names its world (``[cell] world``) and may configure it in a
+``[world]`` table, validated against the world's schema below (a bad key or
+value fails before anything starts, naming file, key and accepted values).
 
 ``tentacle``: the cable-driven arm of the tentacle source. Segment s's three
 cables hang on axes 0-2 of the s-th stepper card (node IDs in ascending
@@ -13,8 +17,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from devices.bldc.drive import BldcDrive
+from devices.plants.linear_motor import FlexibleRod
+from devices.plants.operator_hand import Grab, OperatorHand
 from devices.plants.tentacle import TentacleArmParameters, TentaclePlant
 from devices.stepper.card import StepperCard
+from hil.config import REQUIRED, ConfigError, check_range, check_table
 
 
 class TentacleWorld:
@@ -52,9 +60,120 @@ class TentacleWorld:
         return self.plant.bends
 
 
-def build_world(name: str, devices, seed: int = 0):
+class LinearAxisWorld:
+    """``linear_axis``: an operator's hand on one BLDC drive's lever.
+
+    ``[world]``: ``node`` (the drive; 0 = the cell's first BLDC drive), any
+    number of ``[[world.grab]]`` tables (``t_s``, ``position_m``,
+    ``release_s``, optional ``approach_s``, ``stiffness_n_m``,
+    ``damping_ns_m``: see ``devices.plants.operator_hand``) and ``push``, a
+    list of ``[t_s, force_n]`` breakpoints. The hand acts at the drive's PWM
+    rate through the drive's load input, so ``step`` has nothing left to do.
+    """
+
+    def __init__(self, devices, params: dict):
+        self.drive = _drive(devices, params["node"], "linear_axis world")
+        self.hand = OperatorHand([Grab(**g) for g in params["grab"]],
+                                 [tuple(p) for p in params["push"]])
+        self.drive.load = self.hand.force_n
+
+    def step(self, now_us: int) -> None:
+        pass
+
+
+class XyRodWorld:
+    """``xy_rod``: the two-axis lever (x drive carries the y motor) pulled by a flexible rod
+    whose far end a slow rotary motor drives around a circle (the source's test rig).
+
+    ``[world]``: ``x_node``/``y_node`` (0 = the cell's first/second BLDC drive by
+    node ID), ``rod_radius_m``, ``rod_frequency_hz``, ``rod_stiffness_n_m``,
+    ``rod_damping_ns_m``, ``center_x_m``, ``center_y_m``. The rod's force is
+    separable per axis (k·(p_end − p_tip) − c·(v_tip − v_end) componentwise), so
+    each drive takes its own component at its PWM rate.
+    """
+
+    def __init__(self, devices, params: dict):
+        drives = sorted((d for d in devices if isinstance(d, BldcDrive)), key=lambda d: d.node_id)
+        self.x = _drive(devices, params["x_node"] or (drives[0].node_id if drives else 0),
+                        "xy_rod world (x)")
+        self.y = _drive(devices, params["y_node"] or (drives[1].node_id if len(drives) > 1
+                                                      else 0), "xy_rod world (y)")
+        self.rod = FlexibleRod((params["center_x_m"], params["center_y_m"]),
+                               params["rod_radius_m"], params["rod_frequency_hz"],
+                               params["rod_stiffness_n_m"], params["rod_damping_ns_m"])
+        rod = self.rod
+        self.x.load = lambda t, x, v: rod.force_xy_n(t, x, 0.0, v, 0.0)[0]
+        self.y.load = lambda t, y, v: rod.force_xy_n(t, 0.0, y, 0.0, v)[1]
+
+    @property
+    def tip_xy_m(self) -> tuple[float, float]:
+        return self.x.motor.position_m, self.y.motor.position_m
+
+    def step(self, now_us: int) -> None:
+        pass
+
+
+def _drive(devices, node: int, what: str) -> BldcDrive:
+    drives = sorted((d for d in devices if isinstance(d, BldcDrive)), key=lambda d: d.node_id)
+    if not drives:
+        raise ValueError(f"{what} needs a bldc_drive in the cell")
+    if not node:
+        return drives[0]
+    for drive in drives:
+        if drive.node_id == node:
+            return drive
+    raise ValueError(f"{what}: node {node} is not a bldc_drive of the cell "
+                     f"({[d.node_id for d in drives]})")
+
+
+GRAB_SCHEMA = {"t_s": (float, REQUIRED), "position_m": (float, REQUIRED),
+               "release_s": (float, REQUIRED), "approach_s": (float, 0.3),
+               "stiffness_n_m": (float, 20_000.0), "damping_ns_m": (float, 400.0)}
+
+#: world -> schema of its [world] table
+WORLD_SCHEMAS: dict[str, dict] = {
+    "none": {},
+    "tentacle": {},
+    "linear_axis": {"node": (int, 0), "grab": (list, []), "push": (list, [])},
+    "xy_rod": {"x_node": (int, 0), "y_node": (int, 0), "rod_radius_m": (float, 0.05),
+               "rod_frequency_hz": (float, 0.5), "rod_stiffness_n_m": (float, 20.0),
+               "rod_damping_ns_m": (float, 0.0), "center_x_m": (float, 0.0),
+               "center_y_m": (float, 0.0)},
+}
+
+
+def parse_world(file, name: str, table) -> dict:
+    """Validate a cell's ``[world]`` table for world ``name``; returns it with defaults."""
+    params = check_table(file, "world", table, WORLD_SCHEMAS[name])
+    if name == "linear_axis":
+        grabs = []
+        for i, raw in enumerate(params["grab"]):
+            grab = check_table(file, f"world.grab[{i}]", raw, GRAB_SCHEMA)
+            if grab["release_s"] <= grab["t_s"]:
+                raise ConfigError(file, f"world.grab[{i}].release_s",
+                                  f"must be after t_s ({grab['t_s']})")
+            check_range(file, f"world.grab[{i}].approach_s", grab["approach_s"], 0.0)
+            grabs.append(grab)
+        params["grab"] = grabs
+        for i, push in enumerate(params["push"]):
+            if not (isinstance(push, list) and len(push) == 2
+                    and all(isinstance(v, (int, float)) for v in push)):
+                raise ConfigError(file, f"world.push[{i}]", "expected [t_s, force_n]")
+    if name == "xy_rod":
+        check_range(file, "world.rod_frequency_hz", params["rod_frequency_hz"], 0.0, 50.0)
+        check_range(file, "world.rod_stiffness_n_m", params["rod_stiffness_n_m"], 0.0)
+    return params
+
+
+def build_world(name: str, devices, seed: int = 0, params: dict | None = None):
+    if params is None:
+        params = parse_world("-", name, {}) if name in WORLD_SCHEMAS else {}
     if name == "none":
         return None
     if name == "tentacle":
         return TentacleWorld(devices, seed)
+    if name == "linear_axis":
+        return LinearAxisWorld(devices, params)
+    if name == "xy_rod":
+        return XyRodWorld(devices, params)
     raise ValueError(f"unknown world {name!r}")

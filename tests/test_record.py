@@ -17,6 +17,8 @@ from pathlib import Path
 
 import can
 import pytest
+
+from hil.cell import default_cell
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.records import Chunk, Message
@@ -280,8 +282,8 @@ def test_hil_up_finalises_the_recording_on_sigterm(tmp_path):
     assert mcap.has_footer
     mcap.close()
     frames = [f for m, f in iter_frames(path)]
-    assert [(f["id"], f["data"]) for f in frames[:3]] == [(0x704, b"\0"), (0x705, b"\0"),
-                                                         (0x706, b"\0")]
+    boot_ups = [(0x700 + d.node_id, b"\0") for d in default_cell().devices]
+    assert [(f["id"], f["data"]) for f in frames[:len(boot_ups)]] == boot_ups
     with open(path, "rb") as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     assert meta["hil.recording"]["time_mode"] == "realtime"

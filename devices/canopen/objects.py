@@ -152,3 +152,14 @@ class ObjectStore:
     def size_bits(self, index: int, sub: int) -> int | None:
         codec = self.structs.get((index, sub))
         return None if codec is None else codec.size * 8
+
+
+def one_of(accepted, what: str) -> Validator:
+    """A validator accepting only the listed values (else 0x06090030, naming them)."""
+    accepted = frozenset(int(a) for a in accepted)
+
+    def check(value: int) -> None:
+        if value not in accepted:
+            raise SdoAbortError(SdoAbort.INVALID_VALUE,
+                                f"{what} {value} not in {sorted(accepted)}")
+    return check

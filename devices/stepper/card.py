@@ -28,6 +28,7 @@ import dataclasses
 import math
 
 from devices.canopen.node import CanopenDevice
+from devices.canopen.objects import one_of
 from devices.cia402 import FAULT_REACTION_OPTIONS, HALT_OPTIONS, QUICK_STOP_OPTIONS
 from devices.cia402 import DriveStateMachine, Reaction
 from devices.plants.stepper_motor import StepperShaft
@@ -482,21 +483,21 @@ class StepperCard(CanopenDevice):
                 return run
 
             store.on_write(ix["CONTROLWORD"], 0, after(axis.on_controlword))
-            store.validate(ix["MODES_OF_OPERATION"], 0, _one_of(
+            store.validate(ix["MODES_OF_OPERATION"], 0, one_of(
                 (Mode.NO_MODE, *card_od.SUPPORTED_MODES), "modes of operation"))
             store.on_write(ix["MODES_OF_OPERATION"], 0, after(axis.on_mode))
             store.on_write(ix["TARGET_VELOCITY"], 0, after(axis.on_target_velocity))
             store.on_write(ix["TARGET_POSITION"], 0, after(
                 lambda v, axis=axis: axis.on_csp_target()
                 if axis.mode() == Mode.CYCLIC_SYNC_POSITION else None))
-            store.validate(ix["QUICK_STOP_OPTION"], 0, _one_of(QUICK_STOP_OPTIONS,
+            store.validate(ix["QUICK_STOP_OPTION"], 0, one_of(QUICK_STOP_OPTIONS,
                                                                 "quick stop option code"))
-            store.validate(ix["HALT_OPTION"], 0, _one_of(HALT_OPTIONS, "halt option code"))
-            store.validate(ix["FAULT_REACTION_OPTION"], 0, _one_of(
+            store.validate(ix["HALT_OPTION"], 0, one_of(HALT_OPTIONS, "halt option code"))
+            store.validate(ix["FAULT_REACTION_OPTION"], 0, one_of(
                 FAULT_REACTION_OPTIONS, "fault reaction option code"))
-            store.validate(ix["MOTION_PROFILE_TYPE"], 0, _one_of(
+            store.validate(ix["MOTION_PROFILE_TYPE"], 0, one_of(
                 (RampShape.TRAPEZOID, RampShape.S_CURVE), "motion profile type"))
-            store.validate(ix["HOMING_METHOD"], 0, _one_of(
+            store.validate(ix["HOMING_METHOD"], 0, one_of(
                 tuple(p.HomingMethod), "homing method"))
             index = card_od.steps_per_rev_index(axis.n)
             store.validate(index, 1, self._steps_per_rev_rule(axis))
@@ -521,14 +522,4 @@ class StepperCard(CanopenDevice):
 
     def _set_stop_mask(self, value: int) -> None:
         self.stop_on_sync_pending |= value
-
-
-def _one_of(accepted, what: str):
-    accepted = frozenset(int(a) for a in accepted)
-
-    def check(value: int) -> None:
-        if value not in accepted:
-            raise SdoAbortError(SdoAbort.INVALID_VALUE,
-                                f"{what} {value} not in {sorted(accepted)}")
-    return check
 

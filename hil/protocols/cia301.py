@@ -121,6 +121,7 @@ class EmcyCode(enum.IntEnum):
     NO_ERROR = 0x0000
     GENERIC = 0x1000
     CURRENT = 0x2000
+    CONTINUOUS_OVER_CURRENT = 0x2310  # device output side (drive power stage)
     VOLTAGE = 0x3000
     TEMPERATURE = 0x4000
     DEVICE_HARDWARE = 0x5000

@@ -4,9 +4,8 @@ CiA 301 §7.5.2: device type, error register, pre-defined error field, SYNC and
 EMCY COB-IDs, communication cycle period, names and versions, heartbeat
 consumer/producer, identity, SDO server parameter, and the PDO communication
 and mapping parameters. A PDO's default is given as (COB-ID base, transmission
-type, event timer ms, mapping as (index, sub, bits) tuples); an RPDO or TPDO
-with base None starts invalid (COB-ID bit 31 set) on the first free pre-defined
-COB-ID.
+type, event timer ms, mapping as (index, sub, bits) tuples); ``valid=False``
+starts the PDO invalid (COB-ID bit 31 set) on its pre-defined COB-ID.
 """
 
 from __future__ import annotations

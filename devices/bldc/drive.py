@@ -1,0 +1,442 @@
+"""Virtual PWM BLDC linear-motor drive: CiA 402 servo drive with A/D current feedback.
+
+One node per axis of the two-axis arm motion generator (node 2 = X, 3 = Y).
+Objects, units and modes: ``hil.protocols.bldc_drive_od`` (the EDS says the
+same). The motor and its mechanics are ``devices.plants.linear_motor``.
+
+Time inside the drive, on the device clock (integer µs):
+
+- the PWM period (50 µs, 20 kHz) is the sub-step: at each period boundary
+  the drive decides the duty (from the D/A value in voltage mode, from its
+  current PI otherwise) and the plant is integrated exactly over the period
+  with the period's mean voltage;
+- the velocity and position loops run every 1000 µs of device time;
+- at each SYNC the drive latches the encoder (0x6064, and 0x606C from the
+  count difference since the previous SYNC), publishes the A/D conversion
+  triggered at the previous SYNC (0x6078, 0x6077, 0x2001:2) and triggers the
+  next one.
+
+A new target voltage or controlword first brings the plant up to the
+present (so in real time the old duty held until the frame arrived), then
+acts from the next PWM boundary; in stepped time SYNC instants are PWM
+boundaries when the cycle is a multiple of 50 µs.
+
+The power stage is on in operation enabled and while a quick-stop or fault
+ramp runs; off, the motor terminals are open (no current, no back-EMF
+braking) and the mover coasts. Ramps (quick stop, fault reaction) use the
+drive's own velocity loop down to standstill, in every mode, with 0x6084 or
+0x6085 as the deceleration. In cyclic synchronous modes statusword bit 12
+says the drive follows the target; bit 11 (internal limit) is set while the
+D/A or the current reference is clamped; bit 13 is the csp following error.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+from devices.bldc.electronics import LSB_V, PowerStage, code_volts, converter_code
+from devices.canopen.node import CanopenDevice
+from devices.canopen.objects import one_of
+from devices.cia402 import FAULT_REACTION_OPTIONS, QUICK_STOP_OPTIONS
+from devices.cia402 import DriveStateMachine, Reaction
+from devices.plants.linear_motor import LinearMotorAxis, LinearMotorParameters
+from hil.clock import DeviceClock
+from hil.protocols import bldc_drive_od as od
+from hil.protocols import cia402 as p
+from hil.protocols.cia301 import EmcyCode, ErrorRegisterBit, SdoAbort, SdoAbortError
+from hil.protocols.cia402 import Mode, State
+from hil.protocols.cia402 import Statusword as SW
+
+PWM_US = 1_000_000 // od.PWM_FREQUENCY_HZ
+VELOCITY_LOOP_US = 1000
+LIMIT_SWITCH_M = 0.001  # limit switches close this far from the end stops
+STANDSTILL_COUNTS_PER_MS = 1  # a ramp has ended when the mover moves less than this
+
+_VOLTAGE, _CSP, _CSV, _CST = od.VOLTAGE_MODE, int(Mode.CYCLIC_SYNC_POSITION), int(
+    Mode.CYCLIC_SYNC_VELOCITY), int(Mode.CYCLIC_SYNC_TORQUE)
+_REMOTE, _VOLTAGE_ENABLED = int(SW.REMOTE), int(SW.VOLTAGE_ENABLED)
+_FOLLOWS, _LIMIT, _FOLLOWING_ERROR = (int(SW.SET_POINT_ACKNOWLEDGE), int(
+    SW.INTERNAL_LIMIT_ACTIVE), int(SW.FOLLOWING_ERROR))
+_RAMP_STATES = (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE)
+
+#: external force on the mover, N: f(t_s, position_m, velocity_m_s)
+LoadForce = Callable[[float, float, float], float]
+
+
+class BldcDrive(CanopenDevice):
+    kind = "bldc_drive"
+    protocol = "CANopen CiA 402 (BLDC servo drive)"
+
+    def __init__(self, node_id: int, clock: DeviceClock, *, drive_gain=od.DEFAULT_DRIVE_GAIN,
+                 moving_mass_kg=5.8, damping_ns_m=20.0, stiffness_n_m=0.0,
+                 inductance_h=0.010, resistance_ohm=8.0, back_emf_v_s_m=19.0,
+                 force_constant_n_a=0.0, start_position_m=0.0, bandwidth_hz=2500.0,
+                 serial_number: int | None = None):
+        super().__init__(node_id, clock, serial_number)
+        self.params = LinearMotorParameters(
+            inductance_h=inductance_h, resistance_ohm=resistance_ohm,
+            back_emf_v_s_m=back_emf_v_s_m, force_constant_n_a=force_constant_n_a or None,
+            moving_mass_kg=moving_mass_kg, damping_ns_m=damping_ns_m,
+            stiffness_n_m=stiffness_n_m)
+        self.drive_gain = float(drive_gain)
+        self.bandwidth_hz = float(bandwidth_hz)
+        self.motor = LinearMotorAxis(self.params, start_position_m)
+        self.load: LoadForce | None = None  # the world's force on the mover
+        self._plant_us = clock.now_us
+        self.firmware_reset()
+        self._install_profile_rules()
+
+    # --- firmware state -----------------------------------------------------------
+    def firmware_reset(self) -> None:
+        """Power-on state of the firmware; the mover stays where it is."""
+        self.store.set(od.POWER_STAGE, 1, self.drive_gain)
+        self.stage = PowerStage(od.DC_LINK_MV / 1000, self.bandwidth_hz, PWM_US * 1e-6)
+        self.drive = DriveStateMachine()
+        self.power_on = False
+        self.motor.current_a = 0.0
+        self.dac_code = 0
+        self.adc_pending_code = converter_code(0.0)
+        self.fault_code = 0
+        self.limit_active = False
+        self.following_error = False
+        self.loop_velocity_m_s = 0.0
+        self._following_since_us: int | None = None
+        self._last_sync_us: int | None = None
+        self._last_sync_counts = self.motor.encoder_counts(od.COUNTS_PER_M)
+        self._reset_loops()
+        self._sample_encoder(self._last_sync_counts, 0)
+        self._publish_current(self.adc_pending_code)
+        self._refresh_status()
+
+    def _reset_loops(self) -> None:
+        self.current_reference_a = 0.0
+        self._current_integral_v = 0.0
+        self._current_sample_a = 0.0  # the A/D sample of the previous PWM period
+        self._velocity_integral_a = 0.0
+        self._loop_counts = self.motor.encoder_counts(od.COUNTS_PER_M)
+        self._ramp: tuple[float, float] | None = None  # (velocity reference, deceleration)
+        self._holding = False  # a ramp ended in quick stop active (option 5/6)
+        self._csp_previous_target: int | None = None
+        self._csp_feedforward_m_s = 0.0
+
+    @property
+    def mode(self) -> int:
+        return self.store.values[(p.MODES_OF_OPERATION, 0)]
+
+    @property
+    def rated_current_a(self) -> float:
+        return self.store.values[(p.MOTOR_RATED_CURRENT, 0)] * 1e-3
+
+    def _per_mille_a(self, index: int, sub: int = 0) -> float:
+        return self.store.values[(index, sub)] * 1e-3 * self.rated_current_a
+
+    # --- device hooks ---------------------------------------------------------------
+    def step(self, now_us: int) -> None:
+        self._integrate_to(now_us)
+        self._refresh_status()
+
+    def on_sync_latched(self) -> None:
+        now = self.clock.now_us
+        self._integrate_to(now)
+        counts = self.motor.encoder_counts(od.COUNTS_PER_M)
+        if self._last_sync_us is None or now <= self._last_sync_us:
+            velocity = 0
+        else:
+            velocity = round((counts - self._last_sync_counts) * 1e6 / (now - self._last_sync_us))
+        self._last_sync_us, self._last_sync_counts = now, counts
+        self._sample_encoder(counts, velocity)
+        self._publish_current(self.adc_pending_code)
+        self.adc_pending_code = converter_code(self.motor.current_a * self._sensor_v_per_a())
+        if self.power_on and self.mode == _CSP:
+            self._check_following_error(now)
+
+    def world_state(self) -> dict[str, float]:
+        m = self.motor
+        return {"position_m": m.position_m, "velocity_m_s": m.velocity_m_s,
+                "current_a": m.current_a, "force_n": m.force_n,
+                "voltage_v": self.stage.applied_v}
+
+    def inject(self, fault: str, **params) -> None:
+        if fault == "over_current":
+            self._trip(EmcyCode.CONTINUOUS_OVER_CURRENT)
+        else:
+            super().inject(fault, **params)
+
+    # --- plant and PWM ------------------------------------------------------------
+    def _integrate_to(self, t_us: int) -> None:
+        """Run PWM periods (and the loops due in them) from the plant's time up to ``t_us``."""
+        t = self._plant_us
+        motor, stage = self.motor, self.stage
+        while t < t_us:
+            if t % PWM_US == 0:
+                self._pwm_boundary(t)
+            end = min((t // PWM_US + 1) * PWM_US, t_us)
+            dt_s = (end - t) * 1e-6
+            load = self.load
+            force = load(t * 1e-6, motor.position_m, motor.velocity_m_s) if load else 0.0
+            if self.power_on:
+                motor.advance(stage.mean_over(dt_s), force, dt_s)
+            else:
+                motor.advance_mechanics(0.0, force, dt_s)
+            t = end
+        self._plant_us = t
+
+    def _pwm_boundary(self, t_us: int) -> None:
+        """Start of a PWM period: protection sample, loops, new duty."""
+        if not self.power_on:
+            return
+        sample_a = code_volts(converter_code(self.motor.current_a * self._sensor_v_per_a())) / (
+            self._sensor_v_per_a())
+        trip_a = self._per_mille_a(od.CURRENT_SENSE, 5)
+        if abs(sample_a) > trip_a:
+            self._trip(EmcyCode.CONTINUOUS_OVER_CURRENT)
+            return
+        mode = self.mode
+        if t_us % VELOCITY_LOOP_US == 0:
+            self._velocity_loop(control=self._ramp is not None or mode in (_CSV, _CSP))
+            if not self.power_on:
+                return
+        ramping = self._ramp is not None
+        if mode == _VOLTAGE and not ramping:
+            volts = code_volts(self.dac_code)
+            self.limit_active = self.dac_code in (-2048, 2047)
+            self.stage.command(self.drive_gain * volts)
+        else:
+            if mode == _CST and not ramping:
+                self.current_reference_a = self._torque_reference_a()
+            elif mode not in (_CSV, _CSP) and not ramping:
+                self.current_reference_a = 0.0  # no mode: hold zero current
+            self.stage.command(self._current_loop(sample_a))
+
+    def _current_loop(self, sample_a: float) -> float:
+        """The in-drive current PI on the previous period's A/D sample (one period of delay)."""
+        error = self.current_reference_a - self._current_sample_a
+        self._current_sample_a = sample_a
+        kp, ki = self.store.get(od.CURRENT_LOOP, 1), self.store.get(od.CURRENT_LOOP, 2)
+        limit = self.stage.dc_link_v
+        command = kp * error + self._current_integral_v
+        if -limit < command < limit or command * error < 0:
+            self._current_integral_v += ki * error * PWM_US * 1e-6  # no wind-up at the limit
+        return max(-limit, min(limit, command))
+
+    def _torque_reference_a(self) -> float:
+        limit = min(self._per_mille_a(p.MAX_CURRENT), self._per_mille_a(p.MAX_TORQUE))
+        reference = self._per_mille_a(p.TARGET_TORQUE)
+        self.limit_active = abs(reference) > limit
+        return max(-limit, min(limit, reference))
+
+    def _velocity_loop(self, control: bool) -> None:
+        """1 kHz: velocity from the count difference; if ``control``: position loop (csp),
+        ramp (quick stop, fault reaction) and velocity PI."""
+        counts = self.motor.encoder_counts(od.COUNTS_PER_M)
+        moved = counts - self._loop_counts
+        self._loop_counts = counts
+        dt_s = VELOCITY_LOOP_US * 1e-6
+        velocity = moved / od.COUNTS_PER_M / dt_s
+        self.loop_velocity_m_s = velocity
+        if not control:
+            return
+        if self._ramp is not None:
+            reference, decel = self._ramp
+            step = decel * dt_s
+            reference = 0.0 if abs(reference) <= step else reference - math.copysign(
+                step, reference)
+            self._ramp = (reference, decel)
+            if (reference == 0.0 and abs(moved) <= STANDSTILL_COUNTS_PER_MS
+                    and not self._holding):
+                self._ramp_ended()
+                if not self.power_on:
+                    return
+        elif self.mode == _CSP:
+            target = self.store.values[(p.POSITION_DEMAND, 0)]
+            reference = (self.store.get(od.POSITION_LOOP, 1) * (target - counts)
+                         / od.COUNTS_PER_M + self._csp_feedforward_m_s)
+        else:
+            reference = self.store.values[(p.TARGET_VELOCITY, 0)] / od.COUNTS_PER_M
+        error = reference - velocity
+        kp, ki = self.store.get(od.VELOCITY_LOOP, 1), self.store.get(od.VELOCITY_LOOP, 2)
+        limit = self._per_mille_a(p.MAX_CURRENT)
+        command = kp * error + self._velocity_integral_a
+        if -limit < command < limit or command * error < 0:
+            self._velocity_integral_a += ki * error * dt_s
+        self.limit_active = abs(command) >= limit
+        self.current_reference_a = max(-limit, min(limit, command))
+
+    def _sensor_v_per_a(self) -> float:
+        return self.store.values[(od.CURRENT_SENSE, 1)]
+
+    # --- measurements -----------------------------------------------------------------
+    def _sample_encoder(self, counts: int, velocity: int) -> None:
+        values = self.store.values
+        values[(p.POSITION_ACTUAL, 0)] = counts
+        values[(p.VELOCITY_ACTUAL, 0)] = velocity
+        if self.mode != _CSP or not self.power_on:
+            values[(p.POSITION_DEMAND, 0)] = counts
+        values[(p.FOLLOWING_ERROR_ACTUAL, 0)] = values[(p.POSITION_DEMAND, 0)] - counts
+        low, high = self.params.travel_m
+        x = self.motor.position_m
+        values[(p.DIGITAL_INPUTS, 0)] = (int(x <= low + LIMIT_SWITCH_M)
+                                         | int(x >= high - LIMIT_SWITCH_M) << 1)
+
+    def _publish_current(self, code: int) -> None:
+        values = self.store.values
+        values[(od.CURRENT_SENSE, 2)] = code
+        current_a = code * LSB_V / self._sensor_v_per_a()
+        per_mille = round(current_a / self.rated_current_a * 1000)
+        values[(p.CURRENT_ACTUAL, 0)] = per_mille
+        values[(p.TORQUE_ACTUAL, 0)] = per_mille  # force = K_F i: the same fraction of rated
+        values[(od.VOLTAGE_ACTUAL, 0)] = round(
+            self.stage.applied_v / self.drive_gain * 1000) if self.power_on else 0
+
+    def _refresh_status(self) -> None:
+        state = self.drive.state
+        sw = state.value[1] | _REMOTE
+        if state not in (State.SWITCH_ON_DISABLED, State.NOT_READY_TO_SWITCH_ON):
+            sw |= _VOLTAGE_ENABLED
+        if state is State.OPERATION_ENABLED:
+            mode = self.mode
+            if mode in (_CSP, _CSV, _CST):
+                sw |= _FOLLOWS
+            if mode == _CSP and self.following_error:
+                sw |= _FOLLOWING_ERROR
+            if self.limit_active:
+                sw |= _LIMIT
+        self.store.values[(p.STATUSWORD, 0)] = sw
+
+    # --- state machine and faults -------------------------------------------------------
+    def _on_controlword(self, cw: int) -> None:
+        self._integrate_to(self.clock.now_us)
+        drive = self.drive
+        drive.quick_stop_option = self.store.get(p.QUICK_STOP_OPTION, 0)
+        drive.fault_reaction_option = self.store.get(p.FAULT_REACTION_OPTION, 0)
+        was_fault = drive.state is State.FAULT
+        self._react(drive.on_controlword(cw))
+        if was_fault and drive.state is not State.FAULT:
+            self.fault_code = 0
+            self.store.set(p.ERROR_CODE, 0, 0)
+            self.emcy_reset()
+        self._refresh_status()
+
+    def _react(self, reaction: Reaction) -> None:
+        if reaction is Reaction.ENABLED:
+            if self._ramp is not None:  # transition 16: quick stop active -> enabled
+                self._reset_loops()
+            self._power(True)
+        elif reaction is Reaction.DISABLE:
+            self._power(False)
+        elif reaction in (Reaction.SLOW_DOWN_RAMP, Reaction.QUICK_STOP_RAMP):
+            index = (p.PROFILE_DECELERATION if reaction is Reaction.SLOW_DOWN_RAMP
+                     else p.QUICK_STOP_DECELERATION)
+            decel = self.store.get(index, 0) / od.COUNTS_PER_M
+            self._ramp = (self.loop_velocity_m_s, decel)
+            self._holding = False
+            self._velocity_integral_a = 0.0
+
+    def _ramp_ended(self) -> None:
+        """Standstill: the state machine completes the stop; quick stop option 5/6
+        stays in quick stop active, holding standstill with the velocity loop."""
+        self.drive.motion_stopped()
+        if self.drive.state in _RAMP_STATES:
+            self._holding = True
+        else:
+            self._power(False)
+
+    def _power(self, on: bool) -> None:
+        if on and not self.power_on:
+            self._reset_loops()
+        self.power_on = on
+        if not on:
+            self.stage.off()
+            self.motor.current_a = 0.0  # open terminals: the winding current collapses
+            self._ramp = None
+            self.limit_active = False
+
+    def _trip(self, code: int) -> None:
+        """Over-current: power stage off at once, then the fault (no ramp is possible)."""
+        self._power(False)
+        self.drive.fault_reaction_option = 0
+        self._fault(code, ErrorRegisterBit.CURRENT)
+
+    def _fault(self, code: int, register: int) -> None:
+        if self.drive.state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+            return
+        self.fault_code = code
+        self.store.set(p.ERROR_CODE, 0, code)
+        self._react(self.drive.fault())
+        self.drive.clear_fault_cause()  # the cause is gone once the reaction ran
+        self.emcy(code, register)
+        if self.drive.state is State.FAULT:
+            self._power(False)
+        self._refresh_status()
+
+    def _check_following_error(self, now_us: int) -> None:
+        error = abs(self.store.values[(p.FOLLOWING_ERROR_ACTUAL, 0)])
+        window = self.store.get(p.FOLLOWING_ERROR_WINDOW, 0)
+        self.following_error = error > window
+        if not self.following_error:
+            self._following_since_us = None
+            return
+        if self._following_since_us is None:
+            self._following_since_us = now_us
+        timeout_us = self.store.get(p.FOLLOWING_ERROR_TIMEOUT, 0) * 1000
+        if now_us - self._following_since_us >= timeout_us:
+            self.drive.fault_reaction_option = self.store.get(p.FAULT_REACTION_OPTION, 0)
+            self._fault(EmcyCode.FOLLOWING_ERROR, ErrorRegisterBit.DEVICE_PROFILE)
+
+    # --- dictionary rules ------------------------------------------------------------------
+    def _on_target_voltage(self, millivolts: int) -> None:
+        self._integrate_to(self.clock.now_us)
+        self.dac_code = converter_code(millivolts * 1e-3)
+
+    def _on_target_position(self, counts: int) -> None:
+        low = self.store.get(p.SOFTWARE_POSITION_LIMIT, 1)
+        high = self.store.get(p.SOFTWARE_POSITION_LIMIT, 2)
+        demand = min(max(counts, low), high)
+        previous = self._csp_previous_target
+        period_us = self.store.get(0x1006, 0)
+        if previous is not None and period_us:
+            self._csp_feedforward_m_s = (demand - previous) / od.COUNTS_PER_M / (period_us * 1e-6)
+        self._csp_previous_target = demand
+        if self.mode == _CSP and self.power_on:
+            self.store.values[(p.POSITION_DEMAND, 0)] = demand
+
+    def _on_mode(self, mode: int) -> None:
+        self._integrate_to(self.clock.now_us)
+        self.store.set(p.MODES_DISPLAY, 0, mode)
+        if self.power_on:
+            ramp, holding = self._ramp, self._holding
+            self._reset_loops()  # integrators restart from zero
+            self._ramp, self._holding = ramp, holding
+        self._refresh_status()
+
+    def _install_profile_rules(self) -> None:
+        store = self.store
+        store.on_write(p.CONTROLWORD, 0, self._on_controlword)
+        store.validate(p.MODES_OF_OPERATION, 0, one_of((0, *od.MODES), "modes of operation"))
+        store.on_write(p.MODES_OF_OPERATION, 0, self._on_mode)
+        store.on_write(od.TARGET_VOLTAGE, 0, self._on_target_voltage)
+        store.on_write(p.TARGET_POSITION, 0, self._on_target_position)
+        store.validate(p.QUICK_STOP_OPTION, 0, one_of(QUICK_STOP_OPTIONS,
+                                                     "quick stop option code"))
+        store.validate(p.FAULT_REACTION_OPTION, 0, one_of(FAULT_REACTION_OPTIONS,
+                                                         "fault reaction option code"))
+
+        def only_when_disabled(value) -> None:
+            if self.power_on:
+                raise SdoAbortError(SdoAbort.CANNOT_STORE_DEVICE_STATE,
+                                    "motor rated current changes only with the power stage off")
+
+        store.validate(p.MOTOR_RATED_CURRENT, 0, only_when_disabled)
+        store.on_write(p.MOTOR_RATED_CURRENT, 0, lambda ma: store.set(
+            p.MOTOR_RATED_TORQUE, 0, round(self.params.force_constant * ma)))
+
+        def gain(value: float) -> None:
+            if not math.isfinite(value):
+                raise SdoAbortError(SdoAbort.INVALID_VALUE, f"gain {value} is not finite")
+            if value < 0:
+                raise SdoAbortError(SdoAbort.VALUE_TOO_LOW, f"gain {value} < 0")
+
+        for index, sub in ((od.CURRENT_LOOP, 1), (od.CURRENT_LOOP, 2), (od.VELOCITY_LOOP, 1),
+                           (od.VELOCITY_LOOP, 2), (od.POSITION_LOOP, 1)):
+            store.validate(index, sub, gain)

@@ -1,0 +1,60 @@
+"""An operator's hand on the lever: grab, move it to a position, hold, let go; push.
+
+The source's experiments start with the operator holding the lever away from
+rest (about 8 cm) and releasing it. A grab is a stiff spring-damper from the
+lever to the hand; from the grab time the hand moves from wherever the lever
+is to the hold position in ``approach_s`` (a smooth cosine move, so a grab
+does not kick the lever), holds there, and at ``release_s`` lets go (force 0).
+Several grabs may follow one another (a second release with other impedance
+settings). A push is a scheduled force (breakpoints, linearly interpolated).
+
+Units: s, m, N, N/m, N·s/m. Forces are sampled by the drive at the start of
+each 50 µs PWM period (explicit coupling: √(k/m)·dt = 0.003 for the default
+20 kN/m on 5.8 kg).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Grab:
+    t_s: float
+    position_m: float
+    release_s: float
+    approach_s: float = 0.3
+    stiffness_n_m: float = 20_000.0
+    damping_ns_m: float = 400.0
+
+
+class OperatorHand:
+    """The hand's force on the lever at time t (see module docstring)."""
+
+    def __init__(self, grabs: list[Grab] = (), pushes: list[tuple[float, float]] = ()):
+        self.grabs = sorted(grabs, key=lambda g: g.t_s)
+        self.pushes = sorted(pushes)
+        self._start_m: dict[int, float] = {}  # where the lever was when grab i began
+
+    def force_n(self, t_s: float, position_m: float, velocity_m_s: float) -> float:
+        force = self._push_n(t_s)
+        for i, grab in enumerate(self.grabs):
+            if grab.t_s <= t_s < grab.release_s:
+                start = self._start_m.setdefault(i, position_m)
+                progress = min(1.0, (t_s - grab.t_s) / grab.approach_s) if grab.approach_s else 1.0
+                blend = 0.5 - 0.5 * math.cos(math.pi * progress)
+                hand_m = start + (grab.position_m - start) * blend
+                force += -grab.stiffness_n_m * (position_m - hand_m) - (
+                    grab.damping_ns_m * velocity_m_s)
+                break
+        return force
+
+    def _push_n(self, t_s: float) -> float:
+        pushes = self.pushes
+        if not pushes or t_s < pushes[0][0] or t_s > pushes[-1][0]:
+            return 0.0
+        for (t0, f0), (t1, f1) in zip(pushes, pushes[1:]):
+            if t0 <= t_s <= t1:
+                return f0 if t1 == t0 else f0 + (f1 - f0) * (t_s - t0) / (t1 - t0)
+        return pushes[-1][1]

@@ -1,0 +1,362 @@
+"""Host program ``current_loop``: the source's current-control experiments over the bus.
+
+One BLDC drive in voltage mode (-1); the host closes the current loop every
+cycle (the source's 400 µs): it reads current actual 0x6078 from TPDO 1 (the
+A/D value of the previous SYNC) and writes the D/A voltage 0x2010 in RPDO 1.
+The schedule is a list of ``[[phase]]`` tables run one after the other, each
+with its own controller and reference; between phases the host commands 0 V
+for ``settle_s`` so the current starts from zero, and resets the drive if a
+phase tripped it.
+
+``[[phase]]``: ``name``, ``controller`` (``p``, ``pi``, ``two_dof``), ``kp`` (D/A V
+per A), ``ki_per_s`` (PI: u = kp (e + ki ∫e dt)), ``reference`` (``step``,
+``sine``, ``square``), ``amplitude_a``, ``offset_a``, ``frequency_hz``,
+``duration_s``. Hold the lever (``[world] grab``) so back-EMF stays out of
+the way, as on the source's bench.
+
+Metrics (``metrics.json``), computed from the currents the host received:
+
+- ``p_gain_limit_analytic``, ``p_gain_limit_root_locus``: the P-gain limit of
+  the host's model (L, R from ``[program]``; drive gain and sensor scale
+  read from the drive) with the one-sample A/D delay, closed form and from
+  the root locus; ``drive_gain``;
+- ``p_gain_limit_measured`` (when two or more ``p`` phases ran): the gain at
+  which the measured per-cycle growth factor |z| of the oscillation reaches 1,
+  from a fit of |z|² = α·K (the pole pair's |z|² is K·g·b·s);
+- per phase ``<name>.``: ``rms_error_a`` (over the phase), ``oscillation_a``
+  (RMS of the current about its mean over the last quarter), ``stable`` (1/0:
+  the oscillation is below 5 % of the amplitude and the drive did not trip),
+  ``tripped`` (1/0), ``saturated_pct`` (cycles with the D/A at ±10 V); step
+  phases add ``rise_time_ms`` (10-90 %), ``overshoot_pct``; sine phases add
+  ``gain`` and ``lag_deg`` of the fundamental; ``p`` phases add
+  ``growth_per_cycle``;
+- ``two_dof_gamma`` when a ``two_dof`` phase ran: the achieved γ of the
+  H-infinity design in the form ‖[(1/γ) W_S S; W_T T]‖∞ < 1;
+- ``bus_frames_per_cycle``, ``bus_bits_per_cycle``, ``bus_load_pct`` (worst-case
+  stuffing at 1 Mbit/s).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from controllers import current_control as cc
+from drivers.bldc_drive import BldcDriveDriver
+from hil.config import REQUIRED, ConfigError, check_choice, check_range, check_table
+from hil.programs import drive_loops
+from hil.protocols import bldc_drive_od as od
+
+PROGRAM_SCHEMA = {
+    "node": (int, 3),
+    "motor_inductance_h": (float, 0.010),
+    "motor_resistance_ohm": (float, 8.0),
+    "settle_s": (float, 0.03),
+    "lq_step_a": (float, 2.0),
+}
+PHASE_SCHEMA = {
+    "name": (str, REQUIRED),
+    "controller": (str, REQUIRED),
+    "kp": (float, 0.0),
+    "ki_per_s": (float, 0.0),
+    "reference": (str, "step"),
+    "amplitude_a": (float, 1.0),
+    "offset_a": (float, 0.0),
+    "frequency_hz": (float, 0.0),
+    "duration_s": (float, REQUIRED),
+}
+REFERENCES = ("step", "sine", "square")
+SATURATION_V = 9.99
+GROWTH_WINDOW_CYCLES = (3, 40)  # cycles after the step used to measure |z|
+
+
+class CurrentLoopProgram:
+    TABLES = ("program", "phase")
+
+    @classmethod
+    def parse(cls, file, data: dict, cell) -> dict:
+        config = check_table(file, "program", data.get("program", {}), PROGRAM_SCHEMA)
+        drives = {d.node_id for d in cell.devices if d.kind == "bldc_drive"}
+        if config["node"] not in drives:
+            raise ConfigError(file, "program.node", f"node {config['node']} is not a "
+                                                    f"bldc_drive of the cell ({sorted(drives)})")
+        phases, names = [], set()
+        for i, raw in enumerate(data.get("phase", [])):
+            where = f"phase[{i}]"
+            phase = check_table(file, where, raw, PHASE_SCHEMA)
+            check_choice(file, f"{where}.controller", phase["controller"],
+                         drive_loops.CURRENT_CONTROLLERS)
+            check_choice(file, f"{where}.reference", phase["reference"], REFERENCES)
+            check_range(file, f"{where}.duration_s", phase["duration_s"], 0.001)
+            check_range(file, f"{where}.amplitude_a", abs(phase["amplitude_a"]), 0.0, 10.0)
+            if phase["controller"] in ("p", "pi") and not phase["kp"] > 0:
+                raise ConfigError(file, f"{where}.kp", "a p or pi phase needs kp > 0")
+            if phase["reference"] != "step" and not phase["frequency_hz"] > 0:
+                raise ConfigError(file, f"{where}.frequency_hz",
+                                  f"a {phase['reference']} reference needs frequency_hz > 0")
+            if phase["name"] in names:
+                raise ConfigError(file, f"{where}.name", f"duplicate phase {phase['name']!r}")
+            names.add(phase["name"])
+            phases.append(phase)
+        if not phases:
+            raise ConfigError(file, "phase", "needs at least one [[phase]] table")
+        config["phases"] = phases
+        return config
+
+    def __init__(self, config: dict, network, loop, *, world):
+        self.config = config
+        self.loop = loop
+        self.world = world
+        self.driver = BldcDriveDriver(network, config["node"])
+        self.phases = config["phases"]
+        self.samples: list[tuple[float, int, float, float, float]] = []  # t, phase, r, y, u
+        self._phase = -1
+        self._phase_start = 0.0
+        self._running = False
+        self._tripped: set[int] = set()
+        self.controller = None
+        self.reference_a = self.command_v = 0.0
+
+    # --- set-up -------------------------------------------------------------------------
+    def setup(self) -> None:
+        d = self.driver
+        tpdo_ids = d.configure(od.VOLTAGE_MODE)
+        d.start()
+        d.enable()
+        self.loop.add_driver(d, tpdo_ids)
+        c = self.config
+        self.model = drive_loops.host_model(d, self.loop.period_us, c["motor_inductance_h"],
+                                            c["motor_resistance_ohm"])
+        self.budget = drive_loops.cycle_budget([d], self.loop.period_us)
+        drive_loops.warn_if_over_budget(self.budget, "current_loop",
+                                        "the host-closed loop needs a longer cycle")
+        self._next_phase(0.0)
+
+    def _next_phase(self, t_s: float) -> None:
+        self._phase += 1
+        self._running = False
+        self._phase_start = t_s
+        self.controller = None
+        if self._phase < len(self.phases) and self.driver.fault:
+            self.driver.fault_reset()
+            self.driver.enable()
+
+    # --- cycle -------------------------------------------------------------------------
+    def update(self, t_s: float) -> None:
+        d = self.driver
+        if self._phase >= len(self.phases):
+            d.command_voltage(0.0)
+            return
+        phase = self.phases[self._phase]
+        elapsed = t_s - self._phase_start
+        if not self._running:
+            d.command_voltage(0.0)
+            if elapsed >= self.config["settle_s"]:
+                self._running = True
+                self._phase_start = t_s
+                self.controller = drive_loops.current_controller(
+                    phase["controller"], self.model, kp=phase["kp"],
+                    ki_per_s=phase["ki_per_s"], step_a=self.config["lq_step_a"])
+            return
+        if elapsed >= phase["duration_s"]:
+            self._next_phase(t_s)
+            self.update(t_s)
+            return
+        measured = d.current_a
+        if d.fault:
+            self._tripped.add(self._phase)
+            self.reference_a = self.command_v = 0.0
+        else:
+            self.reference_a = reference_a(phase, elapsed)
+            self.command_v = self.controller.step(self.reference_a, measured)
+            d.command_voltage(self.command_v)
+        self.samples.append((elapsed, self._phase, self.reference_a, measured, self.command_v))
+
+    def host_values(self) -> dict[str, float]:
+        return {"reference_a": self.reference_a, "current_a": self.driver.current_a,
+                "command_v": self.command_v, "phase": float(self._phase)}
+
+    # --- metrics -------------------------------------------------------------------------
+    def _phase_arrays(self, i: int):
+        rows = [s for s in self.samples if s[1] == i]
+        if not rows:
+            return None
+        arr = np.asarray(rows)
+        return arr[:, 0], arr[:, 2], arr[:, 3], arr[:, 4]
+
+    def metrics(self) -> dict:
+        model = getattr(self, "model", cc.ElectricalModel())
+        metrics = {
+            "drive_gain": round(model.drive_gain, 4),
+            "p_gain_limit_analytic": round(cc.p_gain_limit_analytic(model), 4),
+            "p_gain_limit_root_locus": round(cc.p_gain_limit(model), 4),
+        }
+        if hasattr(self, "budget"):
+            metrics.update(drive_loops.budget_metrics(self.budget))
+        growth = []
+        for i, phase in enumerate(self.phases):
+            arrays = self._phase_arrays(i)
+            if arrays is None:
+                continue
+            name = phase["name"]
+            for key, value in phase_metrics(phase, *arrays, self.loop.period_us * 1e-6,
+                                            i in self._tripped).items():
+                metrics[f"{name}.{key}"] = value
+            if phase["controller"] == "p" and f"{name}.growth_per_cycle" in metrics:
+                growth.append((phase["kp"], metrics[f"{name}.growth_per_cycle"]))
+        if len(growth) >= 2:
+            gains, z = np.array(growth).T
+            alpha = float(np.dot(gains, z ** 2) / np.dot(gains, gains))  # |z|^2 = alpha K
+            metrics["p_gain_limit_measured"] = round(1 / alpha, 3)
+        if any(p["controller"] == "two_dof" for p in self.phases):
+            design = drive_loops.two_dof_design(model, self.config["lq_step_a"])
+            metrics["two_dof_gamma"] = round(float(design.gamma), 4)
+        return metrics
+
+    def plots(self, report_dir: Path) -> list[Path]:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        files = []
+        ran = [i for i in range(len(self.phases)) if self._phase_arrays(i) is not None]
+        if ran:
+            cols = min(3, len(ran))
+            rows = math.ceil(len(ran) / cols)
+            fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), squeeze=False)
+            for ax, i in zip(axes.ravel(), ran):
+                t, r, y, u = self._phase_arrays(i)
+                phase = self.phases[i]
+                ax.plot(t * 1e3, r, color="k", lw=1, ls="--", label="reference")
+                ax.step(t * 1e3, y, where="post", lw=1, label="current actual (A/D)")
+                ax.set_title(f"{phase['name']}: {phase['controller']}"
+                             + (f" kp={phase['kp']:g}" if phase["kp"] else ""), fontsize=9)
+                ax.set_xlabel("time in phase [ms]")
+                ax.set_ylabel("current [A]")
+                ax.grid(alpha=0.3)
+                twin = ax.twinx()
+                twin.plot(t * 1e3, u, color="C3", lw=0.6, alpha=0.5)
+                twin.set_ylim(-11, 11)
+                twin.set_ylabel("D/A [V]", color="C3", fontsize=8)
+            for ax in axes.ravel()[len(ran):]:
+                ax.axis("off")
+            axes[0, 0].legend(fontsize=7, loc="lower right")
+            fig.suptitle("Current loop over the bus (TPDO 0x6078, RPDO 0x2010)")
+            fig.tight_layout()
+            files.append(report_dir / "current_loop_phases.png")
+            fig.savefig(files[-1], dpi=110)
+            plt.close(fig)
+        files.append(plot_root_locus(report_dir / "root_locus.png",
+                                     getattr(self, "model", cc.ElectricalModel()),
+                                     [(p["kp"], self.metrics().get(f"{p['name']}.growth_per_cycle"))
+                                      for p in self.phases if p["controller"] == "p"]))
+        return files
+
+
+def reference_a(phase: dict, elapsed_s: float) -> float:
+    amplitude, offset = phase["amplitude_a"], phase["offset_a"]
+    kind = phase["reference"]
+    if kind == "step":
+        return offset + amplitude
+    wave = math.sin(2 * math.pi * phase["frequency_hz"] * elapsed_s)
+    if kind == "square":
+        wave = 1.0 if wave >= 0 else -1.0
+    return offset + amplitude * wave
+
+
+def phase_metrics(phase: dict, t, r, y, u, sample_s: float, tripped: bool) -> dict:
+    """The figures of one phase, from what the host received (see module docstring)."""
+    amplitude = abs(phase["amplitude_a"]) or 1.0
+    quarter = y[len(y) * 3 // 4:]
+    oscillation = float(np.sqrt(np.mean((quarter - quarter.mean()) ** 2))) if len(quarter) else 0.0
+    out = {
+        "rms_error_a": round(float(np.sqrt(np.mean((r - y) ** 2))), 5),
+        "oscillation_a": round(oscillation, 5),
+        "tripped": int(tripped),
+        "saturated_pct": round(float(np.mean(np.abs(u) >= SATURATION_V)) * 100, 2),
+    }
+    out["stable"] = int(not tripped and oscillation < 0.05 * amplitude)
+    kind = phase["reference"]
+    if kind == "step":
+        step = cc.step_response_metrics(y - y[0], r[-1] - y[0], sample_s)
+        rise = step["rise_time_s"]
+        out["rise_time_ms"] = round(rise * 1e3, 3) if math.isfinite(rise) else -1.0
+        out["overshoot_pct"] = round(step["overshoot"] * 100, 2)
+    elif kind == "sine":
+        half = len(t) // 2
+        basis = np.exp(-2j * math.pi * phase["frequency_hz"] * t[half:])
+        ref_c, y_c = np.dot(r[half:] - phase["offset_a"], basis), np.dot(
+            y[half:] - phase["offset_a"], basis)
+        out["gain"] = round(float(abs(y_c) / abs(ref_c)), 4)
+        out["lag_deg"] = round(float(np.degrees(np.angle(ref_c / y_c))), 2)
+    if phase["controller"] == "p" and kind == "step":
+        z = growth_per_cycle(y, u)
+        if z is not None:
+            out["growth_per_cycle"] = round(z, 5)
+    return out
+
+
+def growth_per_cycle(y, u) -> float | None:
+    """|z| of the dominant pole pair, identified from the current after a step.
+
+    Δy_k = y_k − y_(k−1) removes the steady part and obeys the loop's own
+    recursion Δy_k = c1·Δy_(k−1) + c2·Δy_(k−2) (the pair z² − c1 z − c2), so a
+    least-squares fit of c1, c2 gives |z|² = −c2. The fit stops before the D/A
+    first saturates (an unstable loop is linear only until then); large
+    samples dominate it, so the A/D's quantisation noise at the tail of a
+    well-damped response hardly matters."""
+    first, last = GROWTH_WINDOW_CYCLES
+    saturated = np.nonzero(np.abs(np.asarray(u)) >= SATURATION_V)[0]
+    if saturated.size:
+        last = min(last, int(saturated[0]))
+    dy = np.diff(np.asarray(y, dtype=float))[first:last]
+    if len(dy) < 8:
+        return None
+    regressors = np.column_stack([dy[1:-1], dy[:-2]])
+    (c1, c2), *_ = np.linalg.lstsq(regressors, dy[2:], rcond=None)
+    return float(math.sqrt(-c2)) if c2 < 0 else None
+
+
+def plot_root_locus(path: Path, model: cc.ElectricalModel, measured) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    limit = cc.p_gain_limit(model)
+    gains = np.linspace(0, 1.3 * limit, 400)
+    roots = cc.root_locus(model, gains)
+    fig, (ax, ax_z) = plt.subplots(1, 2, figsize=(11, 5))
+    theta = np.linspace(0, 2 * np.pi, 400)
+    ax.plot(np.cos(theta), np.sin(theta), color="grey", lw=0.8)
+    for k in range(roots.shape[1]):
+        ax.scatter(roots[:, k].real, roots[:, k].imag, c=gains, s=3, cmap="viridis")
+    at_limit = cc.root_locus(model, [limit])[0]
+    ax.plot(at_limit.real, at_limit.imag, "rx", ms=9, label=f"K = {limit:.2f} (limit)")
+    ax.plot([model.a], [0], "ko", mfc="none", label="open-loop pole a")
+    ax.plot([0], [0], "ks", mfc="none", label="A/D delay pole")
+    ax.set_aspect("equal")
+    ax.set_xlabel("Re z")
+    ax.set_ylabel("Im z")
+    ax.legend(fontsize=8)
+    ax.set_title(f"Root locus, P control with one-sample A/D delay (g = {model.drive_gain:g})",
+                 fontsize=9)
+    ax.grid(alpha=0.3)
+    ax_z.plot(gains, np.abs(roots).max(axis=1), label="model: max |z|")
+    points = [(k, z) for k, z in measured if z is not None]
+    if points:
+        ks, zs = zip(*points)
+        ax_z.plot(ks, zs, "o", color="C3", label="measured over the bus")
+    ax_z.axhline(1.0, color="grey", lw=0.8)
+    ax_z.axvline(limit, color="r", lw=0.8, ls="--")
+    ax_z.set_xlabel("P gain K [D/A V per A]")
+    ax_z.set_ylabel("pole magnitude |z|")
+    ax_z.legend(fontsize=8)
+    ax_z.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

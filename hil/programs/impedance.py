@@ -1,0 +1,316 @@
+"""Host program ``impedance``: active impedance on one or two BLDC axes, over the bus.
+
+Each cycle, per axis, the host reads position actual 0x6064 (0.5 µm counts)
+and current actual 0x6078 from TPDO 1 and runs the active impedance law of
+the source, F = −(Δm·a + Δc·v + Δk·(x − x_rest)), i = F / K_F, with velocity
+as counts per cycle and acceleration by differencing
+(``controllers.impedance``). The current reference then goes either to the
+host's own current loop (``current_loop = "two_dof"`` or ``"pi"``: voltage mode,
+the D/A voltage in RPDO 1) or to the drive's (``"drive"``: cyclic synchronous
+torque, 0x6071 in RPDO 2). A host-closed loop on two axes does not fit a
+400 µs cycle at 1 Mbit/s: the program says so at start-up and names the
+configuration that fits (the in-drive loop at a longer cycle).
+
+``[[setpoint]]`` tables change the impedance while running (``t_s``, ``node``:
+0 = all axes, ``delta_mass_kg``, ``delta_damping_ns_m``,
+``delta_stiffness_n_m``, ``rest_position_m``); the telemetry control input
+``<node>.<name>`` does the same live. ``[[window]]`` tables (``name``,
+``from_s``, ``to_s``) say where to measure.
+
+Metrics (``metrics.json``), from the positions the host received:
+
+- one axis, per window ``<name>.``: ``frequency_hz`` and ``decay_ratio`` (ratio of
+  successive peaks) of the oscillation, ``theory_frequency_hz`` and
+  ``theory_decay_ratio`` for m + Δm, c + Δc, Δk (m, c from ``plant_mass_kg``,
+  ``plant_damping_ns_m``: what the experimenter knows of the rig),
+  ``frequency_error_pct``;
+- two axes (x then y), per window: ``axis_ratio`` (major/minor of the traced
+  ellipse), ``major_axis_deg`` (from the x axis), ``delta_mass_y_kg``;
+- ``bus_frames_per_cycle``, ``bus_bits_per_cycle``, ``bus_load_pct``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from controllers import impedance as imp
+from drivers.bldc_drive import BldcDriveDriver
+from hil.config import REQUIRED, ConfigError, check_choice, check_table
+from hil.programs import drive_loops
+from hil.protocols import bldc_drive_od as od
+from hil.protocols import cia402 as p
+
+CURRENT_LOOPS = ("two_dof", "pi", "drive")
+PROGRAM_SCHEMA = {
+    "nodes": (list, [3]),
+    "current_loop": (str, "two_dof"),
+    "pi_kp": (float, 3.0),
+    "pi_ki_per_s": (float, 800.0),
+    "force_constant_n_a": (float, 19.0),
+    "accel_cutoff_hz": (float, 0.0),
+    "current_limit_a": (float, 3.0),
+    "motor_inductance_h": (float, 0.010),
+    "motor_resistance_ohm": (float, 8.0),
+    "lq_step_a": (float, 2.0),
+    "plant_mass_kg": (list, [5.8]),
+    "plant_damping_ns_m": (float, 20.0),
+}
+IMPEDANCE_KEYS = ("delta_mass_kg", "delta_damping_ns_m", "delta_stiffness_n_m",
+                  "rest_position_m")
+SETPOINT_SCHEMA = {"t_s": (float, REQUIRED), "node": (int, 0),
+                   **{key: (float, None) for key in IMPEDANCE_KEYS}}
+WINDOW_SCHEMA = {"name": (str, REQUIRED), "from_s": (float, REQUIRED), "to_s": (float, REQUIRED)}
+
+
+class ImpedanceProgram:
+    TABLES = ("program", "setpoint", "window")
+
+    @classmethod
+    def parse(cls, file, data: dict, cell) -> dict:
+        config = check_table(file, "program", data.get("program", {}), PROGRAM_SCHEMA)
+        check_choice(file, "program.current_loop", config["current_loop"], CURRENT_LOOPS)
+        drives = {d.node_id for d in cell.devices if d.kind == "bldc_drive"}
+        nodes = config["nodes"]
+        if not 1 <= len(nodes) <= 2 or any(n not in drives for n in nodes):
+            raise ConfigError(file, "program.nodes", f"one or two bldc_drive nodes of the cell "
+                                                     f"({sorted(drives)}), got {nodes}")
+        if len(config["plant_mass_kg"]) != len(nodes):
+            raise ConfigError(file, "program.plant_mass_kg", "one mass per node")
+        setpoints = []
+        for i, raw in enumerate(data.get("setpoint", [])):
+            setpoint = check_table(file, f"setpoint[{i}]", raw, SETPOINT_SCHEMA)
+            if setpoint["node"] and setpoint["node"] not in nodes:
+                raise ConfigError(file, f"setpoint[{i}].node", f"not one of {nodes} (0 = all)")
+            setpoints.append(setpoint)
+        config["setpoints"] = sorted(setpoints, key=lambda s: s["t_s"])
+        windows = []
+        for i, raw in enumerate(data.get("window", [])):
+            window = check_table(file, f"window[{i}]", raw, WINDOW_SCHEMA)
+            if window["to_s"] <= window["from_s"]:
+                raise ConfigError(file, f"window[{i}].to_s", "must be after from_s")
+            windows.append(window)
+        config["windows"] = windows
+        return config
+
+    def __init__(self, config: dict, network, loop, *, world):
+        self.config = config
+        self.loop = loop
+        self.world = world
+        self.nodes = list(config["nodes"])
+        self.drivers = [BldcDriveDriver(network, node) for node in self.nodes]
+        sample_s = loop.period_us * 1e-6
+        self.laws = [imp.ActiveImpedance(
+            force_constant_n_a=config["force_constant_n_a"], sample_s=sample_s,
+            counts_per_m=od.COUNTS_PER_M,
+            accel_cutoff_hz=config["accel_cutoff_hz"] or None,
+            current_limit_a=config["current_limit_a"]) for _ in self.nodes]
+        self.history: list[tuple[dict, float]] = []  # (impedance of each axis, from t_s)
+        self._next_setpoint = 0
+        self.t: list[float] = []
+        self.positions: list[list[float]] = []
+        self.references: list[list[float]] = []
+        self.controllers = []
+
+    # --- set-up -------------------------------------------------------------------------
+    def setup(self) -> None:
+        c = self.config
+        host_loop = c["current_loop"] != "drive"
+        mode = od.VOLTAGE_MODE if host_loop else int(p.Mode.CYCLIC_SYNC_TORQUE)
+        for driver in self.drivers:
+            tpdo_ids = driver.configure(mode)
+            driver.start()
+            driver.enable()
+            self.loop.add_driver(driver, tpdo_ids)
+            if host_loop:
+                model = drive_loops.host_model(driver, self.loop.period_us,
+                                               c["motor_inductance_h"], c["motor_resistance_ohm"])
+                self.controllers.append(drive_loops.current_controller(
+                    "two_dof" if c["current_loop"] == "two_dof" else "pi", model,
+                    kp=c["pi_kp"], ki_per_s=c["pi_ki_per_s"], step_a=c["lq_step_a"]))
+        self.budget = drive_loops.cycle_budget(self.drivers, self.loop.period_us)
+        hint = ("fits: current_loop = \"drive\" (cyclic synchronous torque) at cycle_us = "
+                f"{fitting_cycle_us(self.drivers)}" if host_loop else "use a longer cycle_us")
+        drive_loops.warn_if_over_budget(self.budget, "impedance", hint)
+        self._apply_setpoints(0.0)
+
+    # --- impedance set-points ---------------------------------------------------------------
+    def _apply_setpoints(self, t_s: float) -> None:
+        setpoints = self.config["setpoints"]
+        changed = False
+        while self._next_setpoint < len(setpoints) and setpoints[self._next_setpoint]["t_s"] <= t_s:
+            s = setpoints[self._next_setpoint]
+            self._next_setpoint += 1
+            values = {k: s[k] for k in IMPEDANCE_KEYS if s[k] is not None}
+            for node, law in zip(self.nodes, self.laws):
+                if s["node"] in (0, node):
+                    law.set_impedance(**values)
+            changed = True
+        if changed or not self.history:
+            self.history.append(([self._impedance(law) for law in self.laws], t_s))
+
+    @staticmethod
+    def _impedance(law) -> dict:
+        return {"delta_mass_kg": law.delta_mass_kg, "delta_damping_ns_m": law.delta_damping_ns_m,
+                "delta_stiffness_n_m": law.delta_stiffness_n_m}
+
+    #: live inputs (telemetry ``@control/input``): ``<node>.<key>``
+    @property
+    def INPUTS(self):
+        return tuple(f"{n}.{k}" for n in self.nodes for k in IMPEDANCE_KEYS)
+
+    def set_input(self, name: str, value: float) -> dict:
+        node, _, key = name.partition(".")
+        if key not in IMPEDANCE_KEYS or not node.isdigit() or int(node) not in self.nodes:
+            raise ValueError(f"unknown input {name!r}; accepted: {', '.join(self.INPUTS)}")
+        self.laws[self.nodes.index(int(node))].set_impedance(**{key: float(value)})
+        self.history.append(([self._impedance(law) for law in self.laws], self.loop.t_s))
+        return {"name": name, "value": float(value)}
+
+    # --- cycle -------------------------------------------------------------------------
+    def update(self, t_s: float) -> None:
+        self._apply_setpoints(t_s)
+        host_loop = bool(self.controllers)
+        references = []
+        for i, (driver, law) in enumerate(zip(self.drivers, self.laws)):
+            reference = law.step(driver.position_counts)
+            references.append(reference)
+            if driver.fault:
+                continue
+            if host_loop:
+                driver.command_voltage(self.controllers[i].step(reference, driver.current_a))
+            else:
+                driver.command_current(reference)
+        self.t.append(t_s)
+        self.positions.append([d.position_m for d in self.drivers])
+        self.references.append(references)
+
+    def host_values(self) -> dict[str, float]:
+        values = {}
+        for node, driver, law in zip(self.nodes, self.drivers, self.laws):
+            values[f"node{node}.position_m"] = driver.position_m
+            values[f"node{node}.current_a"] = driver.current_a
+            values[f"node{node}.force_n"] = law.force_n
+        return values
+
+    # --- metrics ---------------------------------------------------------------------------
+    def _impedance_at(self, t_s: float) -> list[dict]:
+        current = self.history[0][0] if self.history else []
+        for impedance, since in self.history:
+            if since <= t_s:
+                current = impedance
+        return current
+
+    def _window(self, window: dict):
+        t = np.asarray(self.t)
+        keep = (t >= window["from_s"]) & (t < window["to_s"])
+        return t[keep], np.asarray(self.positions)[keep]
+
+    def metrics(self) -> dict:
+        metrics = drive_loops.budget_metrics(self.budget) if hasattr(self, "budget") else {}
+        masses = self.config["plant_mass_kg"]
+        for window in self.config["windows"]:
+            t, x = self._window(window)
+            name = window["name"]
+            if len(t) < 10:
+                continue
+            impedance = self._impedance_at(window["from_s"])
+            if len(self.nodes) == 1:
+                z = impedance[0]
+                theory = imp.second_order_response(
+                    masses[0] + z["delta_mass_kg"],
+                    self.config["plant_damping_ns_m"] + z["delta_damping_ns_m"],
+                    z["delta_stiffness_n_m"])
+                measured = imp.measured_oscillation(t, x[:, 0])
+                f_meas, f_theory = measured["frequency_hz"], theory["damped_frequency_hz"]
+                metrics.update({
+                    f"{name}.frequency_hz": round(f_meas, 4),
+                    f"{name}.decay_ratio": round(measured["decay_ratio"], 4),
+                    f"{name}.theory_frequency_hz": round(f_theory, 4),
+                    f"{name}.theory_decay_ratio": round(theory["decay_ratio"], 4),
+                    f"{name}.frequency_error_pct": round((f_meas / f_theory - 1) * 100, 2),
+                })
+            else:
+                ratio, angle = imp.ellipse_axes(x[:, 0], x[:, 1])
+                metrics.update({
+                    f"{name}.axis_ratio": round(ratio, 4),
+                    f"{name}.major_axis_deg": round(angle, 2),
+                    f"{name}.delta_mass_y_kg": round(impedance[1]["delta_mass_kg"], 3),
+                })
+        return metrics
+
+    def plots(self, report_dir: Path) -> list[Path]:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        t = np.asarray(self.t)
+        x = np.asarray(self.positions) * 1000
+        files = []
+        if len(self.nodes) == 1:
+            fig, ax = plt.subplots(figsize=(10, 4.5))
+            ax.plot(t, x[:, 0], lw=1, label=f"node {self.nodes[0]} position actual")
+            metrics = self.metrics()
+            for k, window in enumerate(self.config["windows"]):
+                name = window["name"]
+                ax.axvspan(window["from_s"], window["to_s"], color=f"C{k + 1}", alpha=0.08)
+                if f"{name}.frequency_hz" in metrics:
+                    ax.text(window["from_s"], ax.get_ylim()[1] * 0.9,
+                            f"{name}\n{metrics[name + '.frequency_hz']:.3f} Hz "
+                            f"(theory {metrics[name + '.theory_frequency_hz']:.3f})\n"
+                            f"decay {metrics[name + '.decay_ratio']:.3f} "
+                            f"(theory {metrics[name + '.theory_decay_ratio']:.3f})", fontsize=8,
+                            va="top")
+            ax.set_xlabel("time [s]")
+            ax.set_ylabel("position [mm]")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=8, loc="lower right")
+            ax.set_title("Active impedance: lever released, free oscillation (host view, TPDO)")
+            fig.tight_layout()
+            files.append(report_dir / "impedance_release.png")
+        else:
+            windows = self.config["windows"]
+            fig, (ax, ax_r) = plt.subplots(1, 2, figsize=(11, 5))
+            ratios = []
+            metrics = self.metrics()
+            for k, window in enumerate(windows):
+                tw, xw = self._window(window)
+                name = window["name"]
+                if f"{name}.axis_ratio" not in metrics:
+                    continue
+                dm = metrics[f"{name}.delta_mass_y_kg"]
+                ratios.append((dm, metrics[f"{name}.axis_ratio"]))
+                ax.plot(xw[:, 0] * 1000, xw[:, 1] * 1000, lw=1,
+                        label=f"{name}: Δm_y = {dm:g} kg, ratio {ratios[-1][1]:.2f}")
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_xlabel("x [mm] (19.7 kg axis)")
+            ax.set_ylabel("y [mm] (5.8 kg axis)")
+            ax.legend(fontsize=7)
+            ax.grid(alpha=0.3)
+            ax.set_title("Lever tip pulled by the rod (host view)")
+            if ratios:
+                dm, r = zip(*ratios)
+                ax_r.plot(dm, r, "o-")
+            ax_r.axhline(1.0, color="grey", lw=0.8)
+            ax_r.set_xlabel("active inertia added on y, Δm_y [kg]")
+            ax_r.set_ylabel("ellipse axis ratio (major/minor)")
+            ax_r.grid(alpha=0.3)
+            fig.tight_layout()
+            files.append(report_dir / "xy_ellipse.png")
+        fig.savefig(files[-1], dpi=110)
+        plt.close(fig)
+        return files
+
+
+def fitting_cycle_us(drivers, bitrate_bps: int = 1_000_000) -> int:
+    """The shortest cycle (a multiple of 100 µs) in which these drives' traffic would fit
+    with the in-drive current loop (state TPDO + 2-byte torque RPDO each)."""
+    from hil.protocols import can_timing
+
+    bits = can_timing.cycle_bits([0] + [8, 2] * len(drivers))
+    cycle = 100
+    while bits * 1e6 / bitrate_bps > cycle:
+        cycle += 100
+    return cycle
