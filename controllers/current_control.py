@@ -133,6 +133,9 @@ def p_gain_limit(model: ElectricalModel, delay_samples: int = 1, k_max: float = 
     Scans the root locus on a log-spaced grid for the first gain whose largest
     pole magnitude is >= 1, then refines that bracket with Brent's method.
     Works for any measurement delay; `p_gain_limit_analytic` gives d = 0 and 1.
+    Like the paper the gain is D/A volts per A/D volt; a P controller acting on
+    amperes (as `PiCurrentController`) is limited to this value times
+    sensor_v_per_a (the same number at the default 1 V/A).
     """
     if _spectral_radius(model, 0.0, delay_samples) >= 1.0:
         return 0.0

@@ -21,8 +21,9 @@ well above the oscillation frequencies of interest.
 
 Also here: the analytic second-order response of a mass-damper-spring
 (`second_order_response`), its estimate from a sampled decaying oscillation
-(`measured_oscillation`), and the principal-axis ratio of a closed 2-D trace
-(`ellipse_axis_ratio`), used by the scenario metrics.
+(`measured_oscillation`), and the principal axes of a closed 2-D trace
+(`ellipse_axis_ratio`, `ellipse_axes`, `ellipse_principal_axes`), used by the
+scenario metrics.
 
 Units: kilograms, N s/m, N/m, metres, seconds, newtons, amperes, hertz.
 Only numpy and scipy are used.
@@ -170,6 +171,38 @@ def second_order_response(mass_kg: float, damping_ns_m: float, stiffness_n_m: fl
     }
 
 
+def identify_second_order(t_s, x, *, resample_s: float = 0.01) -> dict:
+    """Natural frequency and damping ratio of a free response, oscillating or not.
+
+    A sampled free response of m x'' + c x' + k x = 0 obeys
+    x_k = c1 x_(k-1) + c2 x_(k-2) exactly, with the discrete poles
+    z² − c1 z − c2 = 0 and s = ln(z)/T. A least-squares fit of c1, c2 on the
+    trace resampled at ``resample_s`` (poles near 1 at the loop rate make the
+    fit ill-conditioned) gives ω_n = |s| and ζ = −Re(s)/|s| for an
+    underdamped pair, and for two real poles ω_n = √(s1 s2), ζ = −(s1 + s2)/(2 ω_n):
+    so a near-critically damped release, which has no second peak to measure,
+    still yields its damping. Assumes the equilibrium is at x = 0.
+    """
+    t = np.asarray(t_s, dtype=float)
+    x = np.asarray(x, dtype=float)
+    grid = np.arange(t[0], t[-1], resample_s)
+    if len(grid) < 6:
+        raise ValueError("trace too short to identify a second-order response")
+    xs = np.interp(grid, t, x)
+    regressors = np.column_stack([xs[1:-1], xs[:-2]])
+    (c1, c2), *_ = np.linalg.lstsq(regressors, xs[2:], rcond=None)
+    z = np.roots([1.0, -c1, -c2]).astype(complex)
+    s = np.log(z) / resample_s
+    if abs(s[0].imag) > 1e-9:
+        omega_n = float(abs(s[0]))
+        zeta = float(-s[0].real / omega_n)
+    else:
+        s1, s2 = float(s[0].real), float(s[1].real)
+        omega_n = math.sqrt(max(s1 * s2, 0.0))
+        zeta = -(s1 + s2) / (2 * omega_n) if omega_n else math.inf
+    return {"natural_frequency_hz": omega_n / (2 * math.pi), "damping_ratio": zeta}
+
+
 def _noise_sigma(x: np.ndarray) -> float:
     """Robust white-noise level from second differences (a smooth signal barely contributes)."""
     if len(x) < 3:
@@ -228,8 +261,14 @@ def measured_oscillation(
     (amplitude-weighted).  The equilibrium, unless given, is the offset that
     makes maxima and minima decay at one common exponential rate.  Peaks
     smaller than ``min_relative_amplitude`` of the first are ignored.
-    Returns damped_frequency_hz, damped_period_s, decay_ratio, log_decrement,
-    damping_ratio, equilibrium, peak_times_s, peak_values, n_peaks.
+    Returns frequency_hz (= damped_frequency_hz), damped_period_s,
+    decay_ratio, log_decrement, damping_ratio, equilibrium, peak_times_s,
+    peak_values, n_peaks, oscillating.  A trace without two successive
+    usable maxima (over-damped, or decayed into the noise) gives
+    oscillating=False, frequency 0 and decay ratio 0 (the convention of
+    `second_order_response` for zeta >= 1) and damping_ratio nan.  For heavily damped, noisy traces pass the
+    equilibrium when it is known (e.g. the rest position): its estimate
+    dominates the decay-ratio error there.
     """
     t = np.asarray(t_s, dtype=float)
     y = np.asarray(x, dtype=float)
@@ -238,12 +277,12 @@ def measured_oscillation(
     dt = float(np.median(np.diff(t)))
     span = float(np.ptp(y))
     if span == 0.0:
-        raise ValueError("the signal does not move")
+        return _no_oscillation(dt, equilibrium, y[-1])
     threshold = max(noise_factor * _noise_sigma(y), 1e-9 * span)
 
     coarse, _ = find_peaks(y, prominence=threshold)
     if len(coarse) < 2:
-        raise ValueError("fewer than two maxima: no oscillation to measure")
+        return _no_oscillation(dt, equilibrium, y[-1])
     period_samples = float(np.median(np.diff(coarse)))
     distance = max(1, int(0.6 * period_samples))
     maxima, _ = find_peaks(y, prominence=threshold, distance=distance)
@@ -255,7 +294,7 @@ def measured_oscillation(
 
     if equilibrium is None:
         if len(v_min) < 2:
-            raise ValueError("fewer than two minima: pass the equilibrium")
+            return _no_oscillation(dt, equilibrium, y[-1])
         equilibrium = _common_decay_equilibrium(t_max, v_max, t_min, v_min)
     amplitude = v_max - equilibrium
     keep = amplitude > max(min_relative_amplitude * amplitude[0] if amplitude[0] > 0 else 0.0, threshold)
@@ -263,14 +302,16 @@ def measured_oscillation(
     usable = np.cumprod(keep).astype(bool)
     t_max, v_max, amplitude = t_max[usable], v_max[usable], amplitude[usable]
     if len(t_max) < 2:
-        raise ValueError("fewer than two usable maxima above the equilibrium")
-    index = np.arange(len(t_max))
+        return _no_oscillation(dt, equilibrium, y[-1], t_max, v_max)
+    # Peak numbers from the spacing, so that a maximum lost in noise does not shift the count.
+    index = np.round((t_max - t_max[0]) / float(np.median(np.diff(t_max))))
     period_s = float(np.polyfit(index, t_max, 1)[0])
     log_ratio = float(np.polyfit(index, np.log(amplitude), 1, w=amplitude)[0])
     decay_ratio = math.exp(log_ratio)
     log_decrement = -log_ratio
     damping_ratio = log_decrement / math.sqrt(4.0 * math.pi**2 + log_decrement**2)
     return {
+        "frequency_hz": 1.0 / period_s,  # the damped (observed) frequency
         "damped_frequency_hz": 1.0 / period_s,
         "damped_period_s": period_s,
         "decay_ratio": decay_ratio,
@@ -281,6 +322,25 @@ def measured_oscillation(
         "peak_values": v_max,
         "n_peaks": int(len(t_max)),
         "sample_s": dt,
+        "oscillating": True,
+    }
+
+
+def _no_oscillation(dt, equilibrium, last, t_max=(), v_max=()) -> dict:
+    """The result for a trace without two successive maxima (over-damped, or decayed into the noise)."""
+    return {
+        "frequency_hz": 0.0,
+        "damped_frequency_hz": 0.0,
+        "damped_period_s": math.inf,
+        "decay_ratio": 0.0,
+        "log_decrement": math.inf,
+        "damping_ratio": math.nan,
+        "equilibrium": float(last if equilibrium is None else equilibrium),
+        "peak_times_s": np.asarray(t_max, dtype=float),
+        "peak_values": np.asarray(v_max, dtype=float),
+        "n_peaks": len(t_max),
+        "sample_s": dt,
+        "oscillating": False,
     }
 
 
@@ -306,13 +366,13 @@ def _common_decay_equilibrium(t_max, v_max, t_min, v_min) -> float:
     return float(result.x)
 
 
-def ellipse_axes(x, y) -> dict:
+def ellipse_principal_axes(x, y) -> dict:
     """Principal axes of a closed 2-D trace from the covariance of its samples.
 
     For a trace sampled uniformly along an ellipse's parameter the semi-axes are
-    sqrt(2 lambda) of the covariance eigenvalues.  Returns ratio (major/minor),
-    major_angle_rad (of the major axis from +x, in (-pi/2, pi/2]),
-    semi_major, semi_minor, centre.
+    sqrt(2 lambda) of the (population) covariance eigenvalues.  Returns ratio
+    (major/minor), major_angle_rad and major_axis_deg (of the major axis from
+    +x, in (-90, 90] degrees), semi_major, semi_minor, centre.
     """
     points = np.column_stack([np.asarray(x, dtype=float), np.asarray(y, dtype=float)])
     if len(points) < 3:
@@ -329,12 +389,19 @@ def ellipse_axes(x, y) -> dict:
     return {
         "ratio": math.inf if minor == 0.0 else math.sqrt(major / minor),
         "major_angle_rad": angle,
+        "major_axis_deg": math.degrees(angle),
         "semi_major": math.sqrt(2.0 * major),
         "semi_minor": math.sqrt(2.0 * minor),
         "centre": (float(centre[0]), float(centre[1])),
     }
 
 
+def ellipse_axes(x, y) -> tuple[float, float]:
+    """(major/minor axis ratio, major axis angle from +x in degrees) of a closed 2-D trace."""
+    axes = ellipse_principal_axes(x, y)
+    return axes["ratio"], axes["major_axis_deg"]
+
+
 def ellipse_axis_ratio(x, y) -> float:
     """Major/minor axis ratio of a closed 2-D trace (PCA of its samples); 1 for a circle."""
-    return ellipse_axes(x, y)["ratio"]
+    return ellipse_principal_axes(x, y)["ratio"]

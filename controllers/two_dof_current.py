@@ -24,11 +24,12 @@ at T_s = 400 us, one-sample A/D delay; see `controllers.current_control`):
   one-sample delay.  The pure integrator of W_S is moved to s = -eps,
   eps = 1e-3 w_b, because the synthesis needs weights without poles on the
   imaginary axis.  A constant control weight W_U on K S makes the problem
-  regular (D12 full rank); see `design_two_dof` for its value.  gamma is the
-  smallest value (bisection, gamma_rtol) for which the synthesis with
+  regular (D12 full rank); see `design_two_dof` for its value.  gamma_min is
+  the smallest value (bisection to gamma_rtol) for which the synthesis with
   W1 = W_S / gamma, W2 = W_U, W3 = W_T reaches a closed-loop norm < 1, i.e.
   || [W_S S / gamma; W_U K S; W_T T] ||_inf < 1, which implies the paper's
-  || [W_S S / gamma; W_T T] ||_inf < 1.
+  || [W_S S / gamma; W_T T] ||_inf < 1; the implemented K is synthesised at
+  gamma = (1 + gamma_margin) gamma_min so its norm stays clear of 1.
   The synthesised controller carries very fast, negligible modes (poles beyond
   1e9 rad/s from the near-singular optimum); modes faster than
   ``fast_mode_rad_s`` are residualised (singular perturbation, DC gain kept),
@@ -56,7 +57,7 @@ import numpy as np
 import scipy.linalg
 from scipy.signal import cont2discrete
 
-from controllers.current_control import ElectricalModel, p_gain_limit_analytic
+from controllers.current_control import ElectricalModel
 
 # Exceptions python-control/slycot raise when a gamma level is infeasible.
 _SYNTHESIS_FAILURES = (ArithmeticError, ValueError, np.linalg.LinAlgError)
@@ -96,8 +97,11 @@ class TwoDofDesign:
     ``gamma_min`` is the smallest feasible level found (to gamma_rtol),
     ``gamma`` the level of the implemented controller (gamma_min plus
     gamma_margin, so the reduced, discretised K keeps a margin below the
-    bound), ``mixsyn_norm`` mixsyn's norm at that level (< 1), ``mixsyn_norm_unscaled`` its norm with W1 = W_S
-    (gamma = 1), for comparison with papers that quote that number instead.
+    bound), ``mixsyn_norm`` mixsyn's norm at that level (< 1),
+    ``mixsyn_norm_unscaled`` its norm with W1 = W_S (gamma = 1), for
+    comparison with papers that quote that number instead.
+    ``hinf_reduction_error`` is the largest relative error of the residualised
+    K against the synthesised one up to the Nyquist frequency.
     Matrices are read-only numpy arrays.  ``hinf_a..hinf_d`` are the discrete
     (Tustin) H-infinity compensator, ``hinf_cont_*`` the continuous one it came
     from (after residualisation), used by `weighted_norms`.
@@ -167,16 +171,17 @@ def lq_step_response(
     model: ElectricalModel, current_gain: float, integral_gain: float, step_a: float, n_samples: int = 250
 ) -> tuple[np.ndarray, np.ndarray]:
     """(model current [A], command [V]) of the LQ servo alone for a reference step, unclamped."""
-    current = np.zeros(n_samples + 1)
-    command = np.zeros(n_samples)
+    a, bg, ts = model.a, model.b * model.drive_gain, model.sample_s
+    current = [0.0]
+    command = []
     i_a, integral_a_s = 0.0, 0.0
-    for k in range(n_samples):
-        integral_a_s += (i_a - step_a) * model.sample_s
+    for _ in range(n_samples):
+        integral_a_s += (i_a - step_a) * ts
         u_v = -(current_gain * i_a + integral_gain * integral_a_s)
-        command[k] = u_v
-        i_a = model.next_current_a(i_a, u_v)
-        current[k + 1] = i_a
-    return current, command
+        command.append(u_v)
+        i_a = a * i_a + bg * u_v
+        current.append(i_a)
+    return np.array(current), np.array(command)
 
 
 def _lq_weight_for_peak(model: ElectricalModel, step_a: float, peak_v: float, error_weight: float) -> float:
@@ -184,17 +189,18 @@ def _lq_weight_for_peak(model: ElectricalModel, step_a: float, peak_v: float, er
 
     def peak(log_weight: float) -> float:
         gains = lq_servo_gains(model, 10.0**log_weight, error_weight)
-        return float(np.max(np.abs(lq_step_response(model, *gains, step_a)[1])))
+        return float(np.max(np.abs(lq_step_response(model, *gains, step_a, n_samples=1000)[1])))
 
-    low, high = -12.0, 12.0
-    if peak(high) > peak_v:
+    steady_v = abs(model.resistance_ohm * step_a / model.drive_gain)
+    if steady_v >= peak_v:
         raise ValueError(
-            f"a {step_a} A step needs {model.resistance_ohm * step_a / model.drive_gain:.2f} V "
-            f"in steady state, more than the allowed feedforward peak {peak_v:.2f} V"
+            f"a {step_a} A step needs {steady_v:.2f} V in steady state, "
+            f"not less than the allowed feedforward peak {peak_v:.2f} V"
         )
+    low, high = -12.0, 8.0
     if peak(low) <= peak_v:
         return 10.0**low
-    for _ in range(60):
+    for _ in range(40):
         middle = 0.5 * (low + high)
         if peak(middle) > peak_v:
             low = middle
@@ -284,10 +290,14 @@ def design_two_dof(
 
     ``control_weight`` W_U bounds |K S| <= 1 / W_U at every frequency; at high
     frequency K S is the compensator gain itself, which the one-sample delay
-    limits to the P-gain limit k_lim (about 9.5 V/A).  The default
-    W_U = 2 / k_lim keeps it at half that limit (gain margin about 2 in the
-    sampled loop); much smaller W_U (<= 0.05 here) still meets the continuous
-    bound but the Tustin-sampled loop with ZOH and delay loses stability.
+    limits to the P-gain limit k_lim = 1 / (g b) V/A (about 9.5 V/A; K acts
+    on amperes, so the sensor scale does not enter).  The default
+    W_U = 2 / k_lim = 2 g b keeps it at half that limit (upper gain margin about 2.2
+    in the sampled loop).  Smaller W_U still meets the continuous bound, but
+    the continuous design does not see the ZOH's extra half-sample lag: with
+    the defaults, W_U = 0.1 leaves a gain margin of 1.4, W_U = 0.05 of 1.06,
+    and W_U <= 0.03 gives an unstable sampled loop.  W_U must stay below
+    g / R (|K S| -> 1 / G(0) at DC) for small gamma to be feasible.
     ``integrator_shift`` is eps / w_b.  ``gamma_margin`` lifts the
     implemented level above the bisected minimum so that its norm is not
     within round-off of 1.  ``fast_mode_rad_s`` (default
@@ -303,7 +313,8 @@ def design_two_dof(
 
     # --- H-infinity feedback
     if control_weight is None:
-        control_weight = 2.0 / p_gain_limit_analytic(model, 1)
+        # Half the one-sample-delay P limit, in V per A of current (1 / (g b)).
+        control_weight = 2.0 * model.drive_gain * model.b
     epsilon = integrator_shift * 2.0 * math.pi * sensitivity_corner_hz
 
     def feasible(gamma):
@@ -478,9 +489,11 @@ def sampled_loop_poles(design: TwoDofDesign, plant_gain_scale: float = 1.0) -> n
 class TwoDofCurrentController:
     """Per-cycle 2-DOF current controller (LQ-servo feedforward on an internal model + H-inf feedback).
 
-    ``step(reference_a, measured_a)``: ``measured_a`` is the A/D current
-    (amperes), one sample old; it is compared with the internal-model current
-    of the previous sample.  Returns the D/A command in volts.  After a step:
+    ``step(reference_a, measured_a)``: ``measured_a`` is the A/D current in
+    amperes (A/D volts / sensor_v_per_a), one sample old; it is compared with
+    the internal-model current of the previous sample, so on a plant equal to
+    the model the feedback stays at zero.  Returns the D/A command in volts.
+    After a step:
     ``model_current_a`` (internal model at this sample), ``feedforward_v``,
     ``feedback_v``, ``command_v``, ``feedback_error_a``, ``saturated``.
     ``feedback_enabled=False`` runs the feedforward alone (for comparisons).

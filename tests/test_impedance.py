@@ -9,6 +9,7 @@ from controllers.impedance import (
     ActiveImpedance,
     ellipse_axes,
     ellipse_axis_ratio,
+    ellipse_principal_axes,
     measured_oscillation,
     second_order_response,
 )
@@ -145,6 +146,7 @@ def damped_sinusoid(frequency_hz, zeta, *, offset=0.0, amplitude=0.01, noise=0.0
 def test_measured_oscillation_recovers_frequency_and_decay_within_one_percent(frequency_hz, zeta, offset, noise, seed):
     t, x, decay = damped_sinusoid(frequency_hz, zeta, offset=offset, noise=noise, seed=seed)
     result = measured_oscillation(t, x)
+    assert result["frequency_hz"] == result["damped_frequency_hz"]
     assert result["damped_frequency_hz"] == pytest.approx(frequency_hz, rel=0.01)
     assert result["decay_ratio"] == pytest.approx(decay, rel=0.01)
     assert result["damping_ratio"] == pytest.approx(zeta, rel=0.05)
@@ -160,10 +162,20 @@ def test_measured_oscillation_on_encoder_quantised_samples():
     assert result["decay_ratio"] == pytest.approx(decay, rel=0.01)
 
 
-def test_measured_oscillation_rejects_a_signal_without_oscillation():
-    t = np.arange(0.0, 1.0, TS)
+def test_measured_oscillation_reports_an_overdamped_decay_as_not_oscillating():
+    t = np.arange(0.0, 3.0, TS)
+    # zeta = 0.96: the second peak is 6e-10 of the first, far below the encoder count.
+    x = np.round(0.08 * (1 + 7.0 * t) * np.exp(-7.0 * t) * COUNTS_PER_M) / COUNTS_PER_M
+    for trace in (x, np.zeros_like(t)):
+        result = measured_oscillation(t, trace)
+        assert result["oscillating"] is False
+        assert result["frequency_hz"] == 0.0 and result["decay_ratio"] == 0.0
+    assert measured_oscillation(*damped_sinusoid(2.0, 0.1)[:2])["oscillating"] is True
+
+
+def test_measured_oscillation_rejects_mismatched_arrays():
     with pytest.raises(ValueError):
-        measured_oscillation(t, np.exp(-t))
+        measured_oscillation(np.arange(10.0), np.arange(9.0))
 
 
 def test_ellipse_axis_ratio_of_a_circle_is_one_and_of_a_3_to_1_ellipse_is_three():
@@ -174,7 +186,20 @@ def test_ellipse_axis_ratio_of_a_circle_is_one_and_of_a_3_to_1_ellipse_is_three(
     x = 0.2 + ex * math.cos(angle) - ey * math.sin(angle)
     y = -0.1 + ex * math.sin(angle) + ey * math.cos(angle)
     assert ellipse_axis_ratio(x, y) == pytest.approx(3.0, rel=1e-9)
-    axes = ellipse_axes(x, y)
+    axes = ellipse_principal_axes(x, y)
     assert axes["major_angle_rad"] == pytest.approx(angle, abs=1e-9)
     assert axes["semi_major"] == pytest.approx(3.0) and axes["semi_minor"] == pytest.approx(1.0)
     assert axes["centre"] == pytest.approx((0.2, -0.1))
+    ratio, major_axis_deg = ellipse_axes(x, y)
+    assert ratio == pytest.approx(3.0) and major_axis_deg == pytest.approx(30.0)
+
+
+def test_ellipse_major_axis_angle_is_folded_into_minus_90_to_90_degrees():
+    p = np.linspace(0.0, 2 * math.pi, 1000, endpoint=False)
+    for degrees in (-60.0, 120.0, 89.0):
+        angle = math.radians(degrees)
+        ex, ey = 2.0 * np.cos(p), np.sin(p)
+        x = ex * math.cos(angle) - ey * math.sin(angle)
+        y = ex * math.sin(angle) + ey * math.cos(angle)
+        expected = (degrees + 90.0) % 180.0 - 90.0
+        assert ellipse_axes(x, y)[1] == pytest.approx(expected, abs=1e-6)

@@ -176,10 +176,14 @@ def test_hinf_feedback_removes_the_error_the_feedforward_leaves_on_a_wrong_plant
 
 def test_feedback_compares_the_delayed_measurement_with_the_delayed_model(design):
     controller = TwoDofCurrentController(design)
-    currents, _ = simulate(controller, 2.0, n=100)
-    # Nominal plant: the measured (delayed) current equals the delayed model current, so no feedback acts.
-    assert abs(controller.feedback_v) < 1e-9
-    assert controller.model_current_a == pytest.approx(currents[-1], abs=1e-12)
+    bg = MODEL.b * MODEL.drive_gain
+    current, previous = 0.0, 0.0
+    for _ in range(40):  # through the whole step transient
+        command = controller.step(2.0, previous)
+        # Nominal plant: the one-sample-old measurement equals the one-sample-old model current.
+        assert abs(controller.feedback_error_a) < 1e-12 and abs(controller.feedback_v) < 1e-9
+        assert controller.model_current_a == pytest.approx(current, abs=1e-12)
+        previous, current = current, MODEL.a * current + bg * command
 
 
 def test_command_is_clamped_and_recovers_after_an_unreachable_reference(design):

@@ -23,9 +23,10 @@ Metrics (``metrics.json``), computed from the currents the host received:
 - ``p_gain_limit_measured`` (when two or more ``p`` phases ran): the gain at
   which the measured per-cycle growth factor |z| of the oscillation reaches 1,
   from a fit of |z|² = α·K (the pole pair's |z|² is K·g·b·s);
-- per phase ``<name>.``: ``rms_error_a`` (over the phase), ``oscillation_a``
-  (RMS of the current about its mean over the last quarter), ``stable`` (1/0:
-  the oscillation is below 5 % of the amplitude and the drive did not trip),
+- per phase ``<name>.``: ``rms_error_a`` (over the phase), ``stable`` (1/0: the
+  drive did not trip and, for a step, the current's RMS about its mean over
+  the last quarter, ``oscillation_a``, is below 5 % of the amplitude; for a
+  wave, the RMS error over the last quarter is below half the amplitude),
   ``tripped`` (1/0), ``saturated_pct`` (cycles with the D/A at ±10 V); step
   phases add ``rise_time_ms`` (10-90 %), ``overshoot_pct``; sine phases add
   ``gain`` and ``lag_deg`` of the fundamental; ``p`` phases add
@@ -102,6 +103,11 @@ class CurrentLoopProgram:
             phases.append(phase)
         if not phases:
             raise ConfigError(file, "phase", "needs at least one [[phase]] table")
+        needed = sum(config["settle_s"] + phase["duration_s"] for phase in phases)
+        duration = data.get("scenario", {}).get("duration_s", needed)
+        if isinstance(duration, (int, float)) and duration < needed - 1e-9:
+            raise ConfigError(file, "scenario.duration_s", f"{duration} s is shorter than the "
+                                                           f"phases need ({needed:g} s)")
         config["phases"] = phases
         return config
 
@@ -274,12 +280,16 @@ def phase_metrics(phase: dict, t, r, y, u, sample_s: float, tripped: bool) -> di
     oscillation = float(np.sqrt(np.mean((quarter - quarter.mean()) ** 2))) if len(quarter) else 0.0
     out = {
         "rms_error_a": round(float(np.sqrt(np.mean((r - y) ** 2))), 5),
-        "oscillation_a": round(oscillation, 5),
         "tripped": int(tripped),
         "saturated_pct": round(float(np.mean(np.abs(u) >= SATURATION_V)) * 100, 2),
     }
-    out["stable"] = int(not tripped and oscillation < 0.05 * amplitude)
     kind = phase["reference"]
+    if kind == "step":  # settled: no oscillation left about the final value
+        out["stable"] = int(not tripped and oscillation < 0.05 * amplitude)
+    else:  # following a wave: the error stays well below the wave
+        error = (r - y)[len(y) * 3 // 4:]
+        out["stable"] = int(not tripped and float(np.sqrt(np.mean(error ** 2))) < 0.5 * amplitude)
+    out["oscillation_a"] = round(oscillation, 5) if kind == "step" else None
     if kind == "step":
         step = cc.step_response_metrics(y - y[0], r[-1] - y[0], sample_s)
         rise = step["rise_time_s"]
@@ -296,7 +306,7 @@ def phase_metrics(phase: dict, t, r, y, u, sample_s: float, tripped: bool) -> di
         z = growth_per_cycle(y, u)
         if z is not None:
             out["growth_per_cycle"] = round(z, 5)
-    return out
+    return {k: v for k, v in out.items() if v is not None}
 
 
 def growth_per_cycle(y, u) -> float | None:

@@ -20,12 +20,17 @@ configuration that fits (the in-drive loop at a longer cycle).
 Metrics (``metrics.json``), from the positions the host received:
 
 - one axis, per window ``<name>.``: ``frequency_hz`` and ``decay_ratio`` (ratio of
-  successive peaks) of the oscillation, ``theory_frequency_hz`` and
-  ``theory_decay_ratio`` for m + Δm, c + Δc, Δk (m, c from ``plant_mass_kg``,
-  ``plant_damping_ns_m``: what the experimenter knows of the rig),
-  ``frequency_error_pct``;
+  successive peaks; 0 when the response does not oscillate) of the free
+  response, ``damping_ratio`` and ``natural_frequency_hz`` identified by a
+  second-order fit (works for a near-critically damped release too),
+  ``settling_time_s`` (to within 5 % of the release excursion), each next to
+  its ``theory_`` value for m + Δm, c + Δc, Δk (m, c from ``plant_mass_kg``,
+  ``plant_damping_ns_m``: what the experimenter knows of the rig), and
+  ``frequency_error_pct`` while it oscillates;
 - two axes (x then y), per window: ``axis_ratio`` (major/minor of the traced
-  ellipse), ``major_axis_deg`` (from the x axis), ``delta_mass_y_kg``;
+  ellipse), ``major_axis_deg`` (from the x axis), ``delta_mass_y_kg``, and with
+  the ``xy_rod`` world ``theory_axis_ratio`` (the steady-state ellipse of ideal
+  force control on m + Δm, c + Δc, Δk with the rod's stiffness and damping);
 - ``bus_frames_per_cycle``, ``bus_bits_per_cycle``, ``bus_load_pct``.
 """
 
@@ -92,6 +97,7 @@ class ImpedanceProgram:
                 raise ConfigError(file, f"window[{i}].to_s", "must be after from_s")
             windows.append(window)
         config["windows"] = windows
+        config["rod"] = dict(cell.world_params) if cell.world == "xy_rod" else None
         return config
 
     def __init__(self, config: dict, network, loop, *, world):
@@ -223,14 +229,23 @@ class ImpedanceProgram:
                     self.config["plant_damping_ns_m"] + z["delta_damping_ns_m"],
                     z["delta_stiffness_n_m"])
                 measured = imp.measured_oscillation(t, x[:, 0])
+                identified = imp.identify_second_order(t, x[:, 0])
                 f_meas, f_theory = measured["frequency_hz"], theory["damped_frequency_hz"]
                 metrics.update({
                     f"{name}.frequency_hz": round(f_meas, 4),
                     f"{name}.decay_ratio": round(measured["decay_ratio"], 4),
                     f"{name}.theory_frequency_hz": round(f_theory, 4),
                     f"{name}.theory_decay_ratio": round(theory["decay_ratio"], 4),
-                    f"{name}.frequency_error_pct": round((f_meas / f_theory - 1) * 100, 2),
+                    f"{name}.damping_ratio": round(identified["damping_ratio"], 4),
+                    f"{name}.theory_damping_ratio": round(theory["damping_ratio"], 4),
+                    f"{name}.natural_frequency_hz": round(identified["natural_frequency_hz"], 4),
+                    f"{name}.theory_natural_frequency_hz": round(
+                        theory["natural_frequency_hz"], 4),
+                    f"{name}.settling_time_s": round(settling_time_s(t, x[:, 0]), 3),
                 })
+                if f_meas > 0 and f_theory > 0:
+                    metrics[f"{name}.frequency_error_pct"] = round((f_meas / f_theory - 1) * 100,
+                                                                   2)
             else:
                 ratio, angle = imp.ellipse_axes(x[:, 0], x[:, 1])
                 metrics.update({
@@ -238,7 +253,28 @@ class ImpedanceProgram:
                     f"{name}.major_axis_deg": round(angle, 2),
                     f"{name}.delta_mass_y_kg": round(impedance[1]["delta_mass_kg"], 3),
                 })
+                if self.config["rod"] is not None:
+                    metrics[f"{name}.theory_axis_ratio"] = round(self._rod_theory(impedance), 4)
         return metrics
+
+    def _rod_theory(self, impedance: list[dict]) -> float:
+        """Axis ratio of the steady-state trace for ideal force control: each axis is
+        (m + Δm) x'' + (c + Δc + c_rod) x' + (Δk + k_rod) x = k_rod p + c_rod p'."""
+        rod = self.config["rod"]
+        omega = 2 * np.pi * rod["rod_frequency_hz"]
+        k_rod, c_rod, radius = rod["rod_stiffness_n_m"], rod["rod_damping_ns_m"], rod[
+            "rod_radius_m"]
+        responses = []
+        for mass, z in zip(self.config["plant_mass_kg"], impedance):
+            m = mass + z["delta_mass_kg"]
+            c = self.config["plant_damping_ns_m"] + z["delta_damping_ns_m"] + c_rod
+            k = z["delta_stiffness_n_m"] + k_rod
+            responses.append((k_rod + 1j * omega * c_rod) / (k - m * omega ** 2 + 1j * omega * c))
+        phase = np.linspace(0, 2 * np.pi, 721)[:-1]
+        end = radius * np.exp(1j * phase)  # x = Re, y = Im of the rod end's circle
+        x = np.real(responses[0] * end)
+        y = np.real(responses[1] * -1j * end)  # y(t) = r sin(wt) = Re(-j r e^{jwt})
+        return imp.ellipse_axes(x, y)[0]
 
     def plots(self, report_dir: Path) -> list[Path]:
         import matplotlib
@@ -261,7 +297,9 @@ class ImpedanceProgram:
                             f"{name}\n{metrics[name + '.frequency_hz']:.3f} Hz "
                             f"(theory {metrics[name + '.theory_frequency_hz']:.3f})\n"
                             f"decay {metrics[name + '.decay_ratio']:.3f} "
-                            f"(theory {metrics[name + '.theory_decay_ratio']:.3f})", fontsize=8,
+                            f"(theory {metrics[name + '.theory_decay_ratio']:.3f})\n"
+                            f"zeta {metrics[name + '.damping_ratio']:.3f} "
+                            f"(theory {metrics[name + '.theory_damping_ratio']:.3f})", fontsize=8,
                             va="top")
             ax.set_xlabel("time [s]")
             ax.set_ylabel("position [mm]")
@@ -281,7 +319,8 @@ class ImpedanceProgram:
                 if f"{name}.axis_ratio" not in metrics:
                     continue
                 dm = metrics[f"{name}.delta_mass_y_kg"]
-                ratios.append((dm, metrics[f"{name}.axis_ratio"]))
+                ratios.append((dm, metrics[f"{name}.axis_ratio"],
+                               metrics.get(f"{name}.theory_axis_ratio", np.nan)))
                 ax.plot(xw[:, 0] * 1000, xw[:, 1] * 1000, lw=1,
                         label=f"{name}: Δm_y = {dm:g} kg, ratio {ratios[-1][1]:.2f}")
             ax.set_aspect("equal", adjustable="datalim")
@@ -291,8 +330,10 @@ class ImpedanceProgram:
             ax.grid(alpha=0.3)
             ax.set_title("Lever tip pulled by the rod (host view)")
             if ratios:
-                dm, r = zip(*ratios)
-                ax_r.plot(dm, r, "o-")
+                dm, r, theory = zip(*ratios)
+                ax_r.plot(dm, r, "o-", label="measured (host view)")
+                ax_r.plot(dm, theory, "k--", lw=0.8, label="theory, ideal force control")
+                ax_r.legend(fontsize=8)
             ax_r.axhline(1.0, color="grey", lw=0.8)
             ax_r.set_xlabel("active inertia added on y, Δm_y [kg]")
             ax_r.set_ylabel("ellipse axis ratio (major/minor)")
@@ -302,6 +343,13 @@ class ImpedanceProgram:
         fig.savefig(files[-1], dpi=110)
         plt.close(fig)
         return files
+
+
+def settling_time_s(t, x, band: float = 0.05) -> float:
+    """Time from the window's start until |x| stays within ``band`` of its initial excursion."""
+    x = np.abs(np.asarray(x))
+    outside = np.nonzero(x > band * x[0])[0]
+    return 0.0 if outside.size == 0 else float(t[min(outside[-1] + 1, len(t) - 1)] - t[0])
 
 
 def fitting_cycle_us(drivers, bitrate_bps: int = 1_000_000) -> int:

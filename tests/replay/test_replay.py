@@ -28,7 +28,9 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 SCENARIO = ROOT / "scenarios" / "tentacle.toml"
 #: golden recording -> the scenario it was made from (one per scenario that exists)
-GOLDEN = {HERE / "tentacle_stepped.mcap": SCENARIO}
+GOLDEN = {HERE / f"{name}_stepped.mcap": ROOT / "scenarios" / f"{name}.toml"
+          for name in ("tentacle", "current_root_locus", "current_step", "impedance_release",
+                       "xy_rod")}
 TENTACLE = HERE / "tentacle_stepped.mcap"
 
 
@@ -63,19 +65,21 @@ def test_golden_recording_replays_clean(golden, against, capsys):
     side = "device" if against == "devices" else "host"
     assert f"OK against {against}: {compared} {side} frames compared" in out
     assert f"{len(frames)} frames read" in out and "exact" in out
-    assert n_rx > 1000 and n_tx > 10_000
+    assert n_rx > 500 and n_tx > 500
 
 
-def test_golden_recording_is_what_the_scenario_produces_today(golden_frames):
+@pytest.mark.parametrize("golden", sorted(GOLDEN), ids=lambda p: p.name)
+def test_golden_recording_is_what_the_scenario_produces_today(golden):
     """Same frames as a fresh stepped run of the recorded duration (the metadata says which)."""
-    rec = open_recording(TENTACLE)
+    rec = open_recording(golden)
     meta = rec.metadata
     rec.close()
-    assert meta["scenario"] == "scenarios/tentacle.toml" and meta["time_mode"] == "stepped"
-    fresh = run_scenario(load_scenario(SCENARIO), duration_s=float(meta["duration_s"]),
+    scenario = GOLDEN[golden]
+    assert meta["scenario"] == f"scenarios/{scenario.name}" and meta["time_mode"] == "stepped"
+    fresh = run_scenario(load_scenario(scenario), duration_s=float(meta["duration_s"]),
                          seed=int(meta["seed"]), keep_frames=True).frames
     assert [f"{f.t_us} {f.direction} {f.can_id:03X}#{f.data.hex()}"
-            for f in golden_frames] == fresh
+            for f in recorded(golden)] == fresh
 
 
 def first_speed_write(frames) -> int:
@@ -377,3 +381,21 @@ def test_progress_bar_on_a_terminal(monkeypatch, capsys):
     err = capsys.readouterr().err
     total = len(recorded(TENTACLE))
     assert f"100% {total}/{total} frames" in err and "[####" in err
+
+
+def test_altered_current_gain_fails_host_replay_at_the_first_voltage_frame():
+    """The first P phase's gain 1 % higher: the first RPDO 1 (target voltage) that differs is
+    the first one with a non-zero current error, in the first cycle of that phase."""
+    golden = HERE / "current_root_locus_stepped.mcap"
+
+    def stiffer(program):
+        program.phases[0]["kp"] *= 1.01
+
+    result = replay(golden, against="host", patch_program=stiffer)
+    assert not result.ok
+    expected = result.divergence.expected
+    assert expected.can_id == 0x203  # RPDO 1 of node 3: target voltage 0x2010
+    frames = recorded(golden)
+    first_voltage = next(f for f in frames if f.can_id == 0x203 and f.data != b"\0\0")
+    assert expected.index == first_voltage.index
+    assert "Target voltage=1212" in format_result(result)  # 6 V x 1.01 rounded to mV

@@ -76,3 +76,27 @@ def test_can_utils_read_device_type_by_raw_sdo_and_see_bootup_and_heartbeats(vca
         assert f"{0x580 + node:03X}#4300100092 01FF00".replace(" ", "") in frames
         heartbeats = [f for f in frames if f == f"{0x700 + node:03X}#7F"]  # pre-operational
         assert len(heartbeats) >= 3
+
+
+def test_host_closed_current_loop_over_vcan_gives_the_in_process_frames_and_limit(vcan_iface,
+                                                                                 tmp_path):
+    """The BLDC drive's 400 µs voltage-mode loop with the host in another process."""
+    scenario = REPO / "scenarios" / "current_root_locus.toml"
+    daemon_log = tmp_path / "daemon-frames.log"
+    daemon = start_daemon("--cell", str(scenario), "--stepped", "--frame-log", str(daemon_log),
+                          log=tmp_path / "up.out")
+    try:
+        host = subprocess.run([*HIL, "host", str(scenario), "--bus", "socketcan:vcan0"],
+                              cwd=REPO, capture_output=True, text=True, timeout=300)
+    finally:
+        assert stop_daemon(daemon) == 0
+    assert host.returncode == 0, host.stderr
+    limit = [line.split()[1] for line in host.stdout.splitlines()
+             if line.split()[:1] == ["p_gain_limit_measured"]]
+    assert limit and 9.0 < float(limit[0]) < 10.3
+    in_process_log = tmp_path / "inproc-frames.log"
+    subprocess.run([*HIL, "run", str(scenario), "--frame-log", str(in_process_log)], cwd=REPO,
+                   check=True, capture_output=True, timeout=300)
+    across = daemon_log.read_text().splitlines()
+    assert len(across) > 3000
+    assert across == in_process_log.read_text().splitlines()
