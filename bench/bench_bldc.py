@@ -36,7 +36,8 @@ def per_call_us(step, calls: int) -> float:
 
 def numpy_two_dof(design):
     """Baseline: the H-infinity part as x' = A x + B e, u = C x + D e with numpy arrays."""
-    a, b, c, d = (np.asarray(m, dtype=float) for m in design.hinf_discrete_matrices)
+    a, b, c, d = (np.asarray(m, dtype=float) for m in (design.hinf_a, design.hinf_b,
+                                                        design.hinf_c, design.hinf_d))
     x = np.zeros((a.shape[0], 1))
 
     def step():

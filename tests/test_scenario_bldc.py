@@ -1,0 +1,158 @@
+"""The BLDC-drive scenarios over the bus in stepped time: the source's behaviours, within
+stated tolerances, computed from what the host received; bad files; the bus budget."""
+
+import logging
+from pathlib import Path
+
+import pytest
+
+from hil.config import ConfigError
+from hil.scenario import load_scenario, run_scenario
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+
+
+@pytest.fixture(scope="module")
+def root_locus():
+    return run_scenario(load_scenario(SCENARIOS / "current_root_locus.toml")).metrics
+
+
+@pytest.fixture(scope="module")
+def current_step():
+    return run_scenario(load_scenario(SCENARIOS / "current_step.toml")).metrics
+
+
+@pytest.fixture(scope="module")
+def release():
+    return run_scenario(load_scenario(SCENARIOS / "impedance_release.toml")).metrics
+
+
+@pytest.fixture(scope="module")
+def xy():
+    return run_scenario(load_scenario(SCENARIOS / "xy_rod.toml")).metrics
+
+
+def test_p_gain_limit_is_9_5_by_model_and_about_that_over_the_bus(root_locus):
+    assert root_locus["p_gain_limit_analytic"] == pytest.approx(9.50, abs=0.01)
+    assert root_locus["p_gain_limit_root_locus"] == pytest.approx(
+        root_locus["p_gain_limit_analytic"], rel=1e-6)
+    # the drive's 2.5 kHz power stage moves the simulated limit a little (about 9.7)
+    assert root_locus["p_gain_limit_measured"] == pytest.approx(9.6, abs=0.3)
+
+
+def test_p_phases_below_the_limit_decay_and_above_it_grow(root_locus):
+    for kp in (6, 8, 9):
+        assert root_locus[f"p_{kp}.growth_per_cycle"] < 1.0
+        assert root_locus[f"p_{kp}.stable"] == 1
+    for kp in (10, 11):
+        assert root_locus[f"p_{kp}.growth_per_cycle"] > 1.0
+        assert root_locus[f"p_{kp}.stable"] == 0
+    growth = [root_locus[f"p_{kp}.growth_per_cycle"] for kp in (6, 8, 9, 10, 11)]
+    assert growth == sorted(growth)
+
+
+def test_host_closed_loop_of_one_axis_fits_a_400_us_cycle(root_locus):
+    # SYNC (55) + TPDO 8 bytes (135) + RPDO 2 bytes (75) worst-case stuffed bit times
+    assert root_locus["bus_frames_per_cycle"] == 3
+    assert root_locus["bus_bits_per_cycle"] == 265
+    assert root_locus["bus_load_pct"] == pytest.approx(66.2, abs=0.1)
+
+
+def test_pi_above_the_limit_oscillates_slow_pi_and_2dof_settle(current_step):
+    m = current_step
+    assert m["pi_above_limit.stable"] == 0 and m["pi_above_limit.saturated_pct"] > 10
+    assert m["pi_slow.stable"] == 1 and m["two_dof.stable"] == 1
+    assert m["two_dof.rise_time_ms"] < 0.7 * m["pi_slow.rise_time_ms"]
+    assert m["two_dof.overshoot_pct"] < 15
+    assert m["pi_slow.overshoot_pct"] < 5
+
+
+def test_2dof_tracks_the_oscillating_reference_better_than_the_slow_pi(current_step):
+    m = current_step
+    assert m["two_dof_sine.stable"] == 1 and m["two_dof_square.stable"] == 1
+    assert m["two_dof_sine.rms_error_a"] < 0.8 * m["pi_slow_sine.rms_error_a"]
+    assert m["two_dof_sine.gain"] == pytest.approx(1.0, abs=0.03)
+    assert m["two_dof_sine.lag_deg"] < m["pi_slow_sine.lag_deg"]
+    assert 0 < m["two_dof_gamma"] < 1
+
+
+def test_released_lever_oscillates_as_m_c_k_predict(release):
+    m = release
+    assert m["stiffness_only.frequency_error_pct"] == pytest.approx(0, abs=2)
+    assert m["stiffness_only.decay_ratio"] == pytest.approx(
+        m["stiffness_only.theory_decay_ratio"], rel=0.1)
+    assert m["stiffness_only.damping_ratio"] == pytest.approx(
+        m["stiffness_only.theory_damping_ratio"], rel=0.05)
+    assert m["stiffness_only.natural_frequency_hz"] == pytest.approx(
+        m["stiffness_only.theory_natural_frequency_hz"], rel=0.02)
+
+
+def test_active_damping_makes_the_release_decay_faster(release):
+    m = release
+    assert m["with_damping.damping_ratio"] == pytest.approx(
+        m["with_damping.theory_damping_ratio"], rel=0.05)
+    assert m["with_damping.damping_ratio"] > 3 * m["stiffness_only.damping_ratio"]
+    assert m["with_damping.settling_time_s"] < 0.6 * m["stiffness_only.settling_time_s"]
+
+
+def test_rod_traces_a_y_major_ellipse_that_active_inertia_makes_circular(xy):
+    ratios = [xy[f"dm_{dm}.axis_ratio"] for dm in ("0", "4.6", "9.3", "13.9")]
+    assert ratios == sorted(ratios, reverse=True)
+    assert ratios[0] > 2.5 and 60 < xy["dm_0.major_axis_deg"] < 120  # y major
+    assert ratios[-1] == pytest.approx(1.0, abs=0.1)
+    for dm in ("0", "4.6", "9.3", "13.9"):
+        assert xy[f"dm_{dm}.axis_ratio"] == pytest.approx(xy[f"dm_{dm}.theory_axis_ratio"],
+                                                          rel=0.05)
+
+
+def test_xy_with_in_drive_current_loops_fits_a_1_ms_cycle(xy):
+    assert xy["bus_frames_per_cycle"] == 5 and xy["bus_load_pct"] < 60
+
+
+def test_two_host_closed_loops_at_400_us_warn_and_name_the_configuration_that_fits(
+        tmp_path, caplog):
+    text = (SCENARIOS / "xy_rod.toml").read_text()
+    text = text.replace('current_loop = "drive"', 'current_loop = "pi"').replace(
+        "cycle_us = 1000", "cycle_us = 400")
+    path = tmp_path / "xy_host_loop.toml"
+    path.write_text(text)
+    with caplog.at_level(logging.WARNING, logger="hil"):
+        result = run_scenario(load_scenario(path), duration_s=0.01)
+    assert result.metrics["bus_load_pct"] > 100
+    warning = " ".join(r.getMessage() for r in caplog.records)
+    assert "does not fit" in warning and 'current_loop = "drive"' in warning
+    assert "cycle_us = 500" in warning  # 5 frames, 415 bit times
+
+
+def test_current_step_is_deterministic():
+    scenario = load_scenario(SCENARIOS / "current_step.toml")
+    first = run_scenario(scenario, duration_s=0.1, keep_frames=True).frames
+    second = run_scenario(scenario, duration_s=0.1, keep_frames=True).frames
+    assert first == second and len(first) > 500
+
+
+@pytest.mark.parametrize("old, new, key", [
+    ('controller = "two_dof"', 'controller = "lqg"', "phase[2].controller"),
+    ("kp = 11.0", "kp = 0.0", "phase[0].kp"),
+    ("node = 3\nsettle_s", "node = 2\nsettle_s", "program.node"),
+    ("duration_s = 0.9", "duration_s = 0.5", "scenario.duration_s"),
+    ("release_s = 1000.0", "release_s = -1.0", "world.grab[0].release_s"),
+    ("approach_s = 0.0", "approach = 0.0", "world.grab[0].approach"),
+])
+def test_bad_current_step_files_name_the_key(tmp_path, old, new, key):
+    text = (SCENARIOS / "current_step.toml").read_text()
+    assert old in text
+    path = tmp_path / "bad.toml"
+    path.write_text(text.replace(old, new, 1))
+    with pytest.raises(ConfigError) as err:
+        load_scenario(path)
+    assert err.value.key == key and str(path) in str(err.value)
+
+
+def test_bad_drive_parameter_in_the_cell_names_the_key(tmp_path):
+    text = (SCENARIOS / "impedance_release.toml").read_text()
+    path = tmp_path / "bad.toml"
+    path.write_text(text.replace("moving_mass_kg = 5.8", 'moving_mass_kg = "heavy"'))
+    with pytest.raises(ConfigError) as err:
+        load_scenario(path)
+    assert err.value.key == "device[0].moving_mass_kg"
