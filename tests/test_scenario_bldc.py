@@ -156,3 +156,24 @@ def test_bad_drive_parameter_in_the_cell_names_the_key(tmp_path):
     with pytest.raises(ConfigError) as err:
         load_scenario(path)
     assert err.value.key == "device[0].moving_mass_kg"
+
+
+def test_impedance_set_point_changes_while_running_through_the_control_input():
+    import canopen
+
+    from hil.hostloop import HostLoop
+    from hil.programs.impedance import ImpedanceProgram
+
+    scenario = load_scenario(SCENARIOS / "impedance_release.toml")
+    network = canopen.Network()
+    program = ImpedanceProgram(scenario.program_config, network, HostLoop(network, 400, True),
+                               world=None)
+    assert "3.delta_damping_ns_m" in program.INPUTS
+    assert program.set_input("3.delta_damping_ns_m", 40.0) == {
+        "name": "3.delta_damping_ns_m", "value": 40.0}
+    assert program.laws[0].delta_damping_ns_m == 40.0
+    assert program.history[-1][0][0]["delta_damping_ns_m"] == 40.0
+    for bad in ("3.mass_kg", "2.delta_damping_ns_m", "delta_damping_ns_m"):
+        with pytest.raises(ValueError, match="accepted"):
+            program.set_input(bad, 1.0)
+    assert program.laws[0].delta_damping_ns_m == 40.0

@@ -32,7 +32,10 @@ Metrics (``metrics.json``), computed from the currents the host received:
   ``gain`` and ``lag_deg`` of the fundamental; ``p`` phases add
   ``growth_per_cycle``;
 - ``two_dof_gamma`` when a ``two_dof`` phase ran: the achieved γ of the
-  H-infinity design in the form ‖[(1/γ) W_S S; W_T T]‖∞ < 1;
+  H-infinity design in the form ‖[(1/γ) W_S S; W_T T]‖∞ < 1 (the smallest
+  feasible γ plus 2 %, see ``controllers.two_dof_current``), and
+  ``two_dof_mixsyn_norm_unscaled``: mixsyn's closed-loop norm with W_S unscaled
+  (the number some papers quote as γ);
 - ``bus_frames_per_cycle``, ``bus_bits_per_cycle``, ``bus_load_pct`` (worst-case
   stuffing at 1 Mbit/s).
 """
@@ -218,7 +221,8 @@ class CurrentLoopProgram:
             metrics["p_gain_limit_measured"] = round(1 / alpha, 3)
         if any(p["controller"] == "two_dof" for p in self.phases):
             design = drive_loops.two_dof_design(model, self.config["lq_step_a"])
-            metrics["two_dof_gamma"] = round(float(design.gamma), 4)
+            metrics["two_dof_gamma"] = float(f"{design.gamma:.4g}")
+            metrics["two_dof_mixsyn_norm_unscaled"] = float(f"{design.mixsyn_norm_unscaled:.4g}")
         return metrics
 
     def plots(self, report_dir: Path) -> list[Path]:
