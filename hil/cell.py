@@ -24,6 +24,7 @@ from pathlib import Path
 
 from devices.base import VirtualDevice
 from devices.bldc.drive import BldcDrive
+from devices.pd3.daq import Pd3Daq
 from devices.stepper.card import StepperCard
 from hil.clock import DeviceClock
 from hil.config import REQUIRED, ConfigError, check_choice, check_range, check_table
@@ -46,6 +47,7 @@ BLDC_DRIVE_PARAMS = {
 DEVICE_KINDS: dict[str, tuple[type, tuple[int, ...], dict]] = {
     "bldc_drive": (BldcDrive, (2, 3), BLDC_DRIVE_PARAMS),
     "stepper_card": (StepperCard, (4, 5, 6), {"pull_out_torque_nm": (float, 2.0)}),
+    "pd3_daq": (Pd3Daq, (16,), {}),
 }
 WORLDS = tuple(WORLD_SCHEMAS)
 

@@ -1,0 +1,1 @@
+"""The PWM BLDC linear-motor drive (CiA 402)."""

@@ -1,0 +1,1 @@
+"""The Nitta PD3 sensor-array DAQ (CiA 404)."""

@@ -1,0 +1,179 @@
+"""Virtual PD3 sensor-array DAQ: a CiA 404 measuring device with 9 analogue input channels.
+
+The DAQ of the fault-tolerant force/torque source: bridge amplifiers and a
+16-bit ADC for the nine channels of three Nitta PD3 3-axis force sensors.
+Objects, scaling and units: ``hil.protocols.pd3_daq_od`` (the EDS says the
+same).
+
+The bridges' output voltages come from the world (``analog_input``: the
+sensors of ``devices.plants.pd3_sensor`` on the end-effector plant); without
+a world every channel reads 0 mV. The ADC samples all channels on the
+device clock's grid of the sample rate 0x6114 (absolute multiples of it, so
+stepped runs are exact), and each sample updates FV, PV and status; a SYNC's
+TPDOs carry the last sample at or before it. What a real DAQ can see of a
+sensor fault is all the bus sees: the values, a not-valid status and EMCY
+0x5000 for an open circuit (no excitation current), overload bits at the
+ADC's rails. A peeled gauge, a stuck or offset reading look like forces.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+
+from devices.canopen.node import CanopenDevice
+from hil.clock import DeviceClock
+from hil.protocols import pd3_daq_od as od
+from hil.protocols.cia301 import ErrorRegisterBit, SdoAbort, SdoAbortError
+
+N = od.N_CHANNELS
+CODE_MIN, CODE_MAX = -(1 << (od.ADC_BITS - 1)), (1 << (od.ADC_BITS - 1)) - 1
+
+#: the world's bridge outputs at a time: (mV per channel, open circuit per channel)
+AnalogInput = Callable[[float], tuple[np.ndarray, np.ndarray]]
+
+
+class Pd3Daq(CanopenDevice):
+    kind = "pd3_daq"
+    protocol = "CANopen CiA 404 (analogue input, 9 channels)"
+
+    def __init__(self, node_id: int, clock: DeviceClock, *, serial_number: int | None = None):
+        super().__init__(node_id, clock, serial_number)
+        self.analog_input: AnalogInput | None = None
+        self._sampled_us = clock.now_us
+        self.firmware_reset()
+        self._install_profile_rules()
+
+    def firmware_reset(self) -> None:
+        self.open_circuit = np.zeros(N, dtype=bool)
+        self._reported_open = np.zeros(N, dtype=bool)
+        self.codes = np.zeros(N, dtype=int)
+        self._sample(self.clock.now_us, publish_emcy=False)
+
+    # --- sampling ------------------------------------------------------------------------
+    def step(self, now_us: int) -> None:
+        rate = self.store.get(od.AI_ADC_SAMPLE_RATE, 0)
+        due = (self._sampled_us // rate + 1) * rate
+        if due > now_us:
+            return
+        last = now_us // rate * rate  # only the latest sample matters for the registers,
+        if last - due > 4 * rate:  # but a long real-time gap is not replayed sample by sample
+            due = last
+        for t in range(due, last + 1, rate):
+            self._sample(t)
+        self._sampled_us = last
+
+    def _sample(self, t_us: int, publish_emcy: bool = True) -> None:
+        if self.analog_input is not None:
+            millivolts, open_circuit = self.analog_input(t_us * 1e-6)
+        else:
+            millivolts, open_circuit = np.zeros(N), np.zeros(N, dtype=bool)
+        codes = np.clip(np.rint(np.asarray(millivolts, dtype=float) / od.ADC_LSB_MV),
+                        CODE_MIN, CODE_MAX).astype(int)
+        self.codes = codes
+        self.open_circuit = np.asarray(open_circuit, dtype=bool)
+        values = self.store.values
+        summary = 0
+        for n in range(1, N + 1):
+            status = 0
+            on = values[(od.AI_OPERATING_MODE, n)] == 1
+            if self.open_circuit[n - 1] or not on:
+                status |= od.STATUS_NOT_VALID
+            code = int(codes[n - 1])
+            if code >= CODE_MAX:
+                status |= od.STATUS_POSITIVE_OVERLOAD
+            elif code <= CODE_MIN:
+                status |= od.STATUS_NEGATIVE_OVERLOAD
+            values[(od.AI_STATUS, n)] = status
+            if status & od.STATUS_NOT_VALID:
+                summary |= 1 << (n - 1)
+            if status & (od.STATUS_POSITIVE_OVERLOAD | od.STATUS_NEGATIVE_OVERLOAD):
+                summary |= 1 << (15 + n)
+            if not on:
+                continue
+            field_mv = code * od.ADC_LSB_MV
+            values[(od.AI_INPUT_FV, n)] = field_mv
+            values[(od.AI_INPUT_FV_INT16, n)] = code
+            pv = self._scaled(n, field_mv) - values[(od.AI_INPUT_OFFSET, n)]
+            values[(od.AI_INPUT_PV, n)] = pv
+            scaled = round(pv * 10 ** values[(od.AI_DECIMAL_DIGITS_PV, n)])
+            values[(od.AI_INPUT_PV_INT16, n)] = max(-32768, min(32767, scaled))
+        values[(od.AI_STATUS_SUMMARY, 0)] = summary
+        if publish_emcy:
+            self._report_open_circuits()
+
+    def _scaled(self, n: int, field_mv: float) -> float:
+        """CiA 404 two-point scaling of a field value to the process value (N)."""
+        values = self.store.values
+        fv1, pv1 = values[(od.AI_SCALING_1_FV, n)], values[(od.AI_SCALING_1_PV, n)]
+        fv2, pv2 = values[(od.AI_SCALING_2_FV, n)], values[(od.AI_SCALING_2_PV, n)]
+        return pv1 + (field_mv - fv1) * (pv2 - pv1) / (fv2 - fv1)
+
+    def _report_open_circuits(self) -> None:
+        new = self.open_circuit & ~self._reported_open
+        for index in np.nonzero(new)[0]:
+            self.emcy(od.EMCY_OPEN_CIRCUIT, ErrorRegisterBit.MANUFACTURER,
+                      bytes((int(index) + 1, 0x01)))
+        if self._reported_open.any() and not self.open_circuit.any():
+            self.emcy_reset()
+        self._reported_open = self.open_circuit.copy()
+
+    def world_state(self) -> dict[str, float]:
+        values = self.store.values
+        return {f"ch{n}.pv_n": values[(od.AI_INPUT_PV, n)] for n in range(1, N + 1)}
+
+    # --- dictionary rules ---------------------------------------------------------------------
+    def _install_profile_rules(self) -> None:
+        store = self.store
+
+        def autozero(n: int):
+            def check(value: int) -> None:
+                if value != od.AUTOZERO_SIGNATURE:
+                    raise SdoAbortError(SdoAbort.CANNOT_STORE,
+                                        f"autozero needs the signature 0x{od.AUTOZERO_SIGNATURE:08X}")
+
+            def act(value: int) -> None:
+                field_mv = store.values[(od.AI_INPUT_FV, n)]
+                store.values[(od.AI_INPUT_OFFSET, n)] = self._scaled(n, field_mv)
+                self._sample_registers_again()
+            return check, act
+
+        def scaling_rule(n: int, index: int):
+            def check(value: float) -> None:
+                if not math.isfinite(value):
+                    raise SdoAbortError(SdoAbort.INVALID_VALUE, f"{value} is not finite")
+                fv1 = store.values[(od.AI_SCALING_1_FV, n)]
+                fv2 = store.values[(od.AI_SCALING_2_FV, n)]
+                other = fv2 if index == od.AI_SCALING_1_FV else fv1
+                if index in (od.AI_SCALING_1_FV, od.AI_SCALING_2_FV) and value == other:
+                    raise SdoAbortError(SdoAbort.INVALID_VALUE,
+                                        "scaling 1 FV and scaling 2 FV must differ")
+            return check
+
+        for n in range(1, N + 1):
+            check, act = autozero(n)
+            store.validate(od.AI_AUTOZERO, n, check)
+            store.on_write(od.AI_AUTOZERO, n, act)
+            for index in (od.AI_SCALING_1_FV, od.AI_SCALING_2_FV, od.AI_SCALING_1_PV,
+                          od.AI_SCALING_2_PV, od.AI_INPUT_OFFSET):
+                store.validate(index, n, scaling_rule(n, index))
+                store.on_write(index, n, lambda v: self._sample_registers_again())
+            store.on_write(od.AI_DECIMAL_DIGITS_PV, n, lambda v: self._sample_registers_again())
+        store.on_write(od.AI_ADC_SAMPLE_RATE, 0, self._on_rate)
+
+    def _on_rate(self, rate_us: int) -> None:
+        self._sampled_us = self.clock.now_us // rate_us * rate_us
+
+    def _sample_registers_again(self) -> None:
+        """A scaling change acts on the registers at once (from the last codes, no new sample)."""
+        values = self.store.values
+        for n in range(1, N + 1):
+            if values[(od.AI_OPERATING_MODE, n)] != 1:
+                continue
+            field_mv = int(self.codes[n - 1]) * od.ADC_LSB_MV
+            pv = self._scaled(n, field_mv) - values[(od.AI_INPUT_OFFSET, n)]
+            values[(od.AI_INPUT_PV, n)] = pv
+            scaled = round(pv * 10 ** values[(od.AI_DECIMAL_DIGITS_PV, n)])
+            values[(od.AI_INPUT_PV_INT16, n)] = max(-32768, min(32767, scaled))

@@ -1,0 +1,92 @@
+"""Host driver for the PD3 sensor-array DAQ (CiA 404, 9 analogue inputs), over canopen only.
+
+Configuration by SDO in pre-operational: the three TPDOs (0x7130:1-9 and
+the status summary 0x2150) on every SYNC, the decimal digits 0x6132 read
+back so the 16-bit process values become newtons. ``autozero()`` writes the
+CiA 404 signature to 0x6125 of every channel; ``set_sensitivity(channel,
+mv_per_fs)`` sets the two-point scaling 0x6122 of a channel (commissioning
+with the sensor's data sheet). State after each :meth:`read`: ``forces_n``
+(9 values, N), ``not_valid`` and ``overloaded`` (9 booleans each, from the
+DAQ's own channel diagnosis).
+"""
+
+from __future__ import annotations
+
+import struct
+
+import canopen
+import numpy as np
+
+from hil.protocols import pd3_daq_od as od
+from hil.protocols.eds import eds_path
+
+N = od.N_CHANNELS
+_FOUR = struct.Struct("<4h")
+_LAST = struct.Struct("<hI")
+
+
+class Pd3DaqDriver:
+    def __init__(self, network: canopen.Network, node_id: int = 16):
+        self.node = network.add_node(node_id, str(eds_path("pd3_daq")))
+        self.node_id = node_id
+        self.raw = np.zeros(N, dtype=int)
+        self.scale = np.full(N, 1e-3)
+        self.status_summary = 0
+        self._tpdos: list = []
+
+    def configure(self) -> list[int]:
+        """Map the process values and the status summary into three synchronous TPDOs."""
+        self.node.nmt.state = "PRE-OPERATIONAL"
+        sdo = self.node.sdo
+        self.scale = np.array([10.0 ** -sdo[od.AI_DECIMAL_DIGITS_PV][n].raw
+                               for n in range(1, N + 1)])
+        self.node.tpdo.read()
+        groups = [[(od.AI_INPUT_PV_INT16, n) for n in range(1, 5)],
+                  [(od.AI_INPUT_PV_INT16, n) for n in range(5, 9)],
+                  [(od.AI_INPUT_PV_INT16, 9), (od.AI_STATUS_SUMMARY, None)]]
+        self._tpdos = []
+        for number, tpdo in self.node.tpdo.map.items():
+            tpdo.clear()
+            group = groups[number - 1] if number <= len(groups) else []
+            for index, sub in group:
+                tpdo.add_variable(index, sub) if sub is not None else tpdo.add_variable(index)
+            tpdo.trans_type = 1
+            tpdo.enabled = bool(group)
+            tpdo.save()
+            if group:
+                self._tpdos.append(tpdo)
+        return [tpdo.cob_id for tpdo in self._tpdos]
+
+    def start(self) -> None:
+        self.node.nmt.state = "OPERATIONAL"
+
+    def autozero(self) -> None:
+        for n in range(1, N + 1):
+            self.node.sdo[od.AI_AUTOZERO][n].raw = od.AUTOZERO_SIGNATURE
+
+    def set_sensitivity(self, channel: int, mv_per_fs: float) -> None:
+        self.node.sdo[od.AI_SCALING_2_FV][channel + 1].raw = float(mv_per_fs)
+
+    def read(self) -> None:
+        first, second, third = (tpdo.data for tpdo in self._tpdos)
+        if first is not None and len(first) >= 8:
+            self.raw[0:4] = _FOUR.unpack_from(first)
+        if second is not None and len(second) >= 8:
+            self.raw[4:8] = _FOUR.unpack_from(second)
+        if third is not None and len(third) >= 6:
+            self.raw[8], self.status_summary = _LAST.unpack_from(third)
+
+    @property
+    def forces_n(self) -> np.ndarray:
+        return self.raw * self.scale
+
+    @property
+    def not_valid(self) -> np.ndarray:
+        return np.array([bool(self.status_summary >> n & 1) for n in range(N)])
+
+    @property
+    def overloaded(self) -> np.ndarray:
+        return np.array([bool(self.status_summary >> (16 + n) & 1) for n in range(N)])
+
+    def cyclic_frame_sizes(self) -> list[int]:
+        return [8, 8, 6] if self._tpdos else []
