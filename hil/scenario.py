@@ -46,9 +46,10 @@ class Scenario:
 
 
 def programs() -> dict:
-    from hil.programs import current_loop, impedance, tentacle
+    from hil.programs import current_loop, ft_redundancy, impedance, tentacle
 
     return {"current_loop": current_loop.CurrentLoopProgram,
+            "ft_redundancy": ft_redundancy.FtRedundancyProgram,
             "impedance": impedance.ImpedanceProgram,
             "tentacle": tentacle.TentacleProgram}
 

@@ -22,7 +22,10 @@ from devices.plants.linear_motor import FlexibleRod
 from devices.plants.operator_hand import Grab, OperatorHand
 from devices.plants.tentacle import TentacleArmParameters, TentaclePlant
 from devices.stepper.card import StepperCard
+from hil import worlds_ft
 from hil.config import REQUIRED, ConfigError, check_range, check_table
+
+_FT_SCHEMAS = worlds_ft.SCHEMAS
 
 
 class TentacleWorld:
@@ -139,6 +142,7 @@ WORLD_SCHEMAS: dict[str, dict] = {
                "rod_frequency_hz": (float, 0.5), "rod_stiffness_n_m": (float, 20.0),
                "rod_damping_ns_m": (float, 0.0), "center_x_m": (float, 0.0),
                "center_y_m": (float, 0.0)},
+    **_FT_SCHEMAS,
 }
 
 
@@ -159,6 +163,8 @@ def parse_world(file, name: str, table) -> dict:
             if not (isinstance(push, list) and len(push) == 2
                     and all(isinstance(v, (int, float)) for v in push)):
                 raise ConfigError(file, f"world.push[{i}]", "expected [t_s, force_n]")
+    if name in _FT_SCHEMAS:
+        params = worlds_ft.parse(file, name, params)
     if name == "xy_rod":
         check_range(file, "world.rod_frequency_hz", params["rod_frequency_hz"], 0.0, 50.0)
         check_range(file, "world.rod_stiffness_n_m", params["rod_stiffness_n_m"], 0.0)
@@ -176,4 +182,8 @@ def build_world(name: str, devices, seed: int = 0, params: dict | None = None):
         return LinearAxisWorld(devices, params)
     if name == "xy_rod":
         return XyRodWorld(devices, params)
+    if name == "ft_shell":
+        return worlds_ft.FtShellWorld(devices, params, seed)
+    if name == "ft_planar":
+        return worlds_ft.FtPlanarWorld(devices, params, seed)
     raise ValueError(f"unknown world {name!r}")

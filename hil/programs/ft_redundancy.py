@@ -1,0 +1,350 @@
+"""Host program ``ft_redundancy``: fault-tolerant force/torque from nine redundant channels.
+
+Over the bus only: each cycle the host reads the DAQ's process values (node
+16, CiA 404 0x7130 in TPDOs 1-3) and runs ``controllers.ft_redundancy``:
+
+0. commissioning: with the sensors' data-sheet sensitivities in the
+   scenario (``[world] sensitivities_mv``) the DAQ's scaling 0x6122 is set
+   by SDO; without them the calibration absorbs each channel's gain;
+1. autozero (SDO 0x6125) at the ``autozero_s`` times (the unloaded rig, and
+   after tilting it);
+2. calibration: during each known load of the world's schedule marked
+   ``calibration = true`` (the weights the experimenter hangs on), the mean
+   of the channels over the second half of the load is one column of F_a^d,
+   the load one column of Γ_a; after the last one, T^inv = F_a^d Γ_a^+ (a
+   rank-deficient or ill-conditioned set is refused: the run says so and
+   stops estimating);
+3. threshold: the largest fault statistic over the fault-free
+   ``noise_window`` × ``threshold_margin`` (the source's rule), or
+   ``threshold`` if given;
+4. from then on, per cycle: residual, detection, localisation, compensation,
+   the wrench estimate (``max_faults`` 1: the source's method; 2: the
+   two-fault test).
+
+``channels`` (1-based DAQ channels) and ``geometry`` (``shell``: 9 channels,
+6-D wrench; ``planar``: 6 channels, [F_x, F_y, M_θ]) say what the estimator
+sees. The DAQ's own diagnosis (status: open circuit) is recorded but not
+used, as in the source: the redundancy alone finds the faults.
+
+Metrics (``metrics.json``), against the scheduled wrench (the truth the
+experimenter applied; forces in N):
+
+- ``calibration_loads``, ``calibration_condition``, ``threshold``;
+  ``isolability_max_cos`` (largest |cos| between two residual directions q_j),
+  ``isolability_confusable_pairs`` (single faults that may be taken for each
+  other) and ``isolability_separable_pairs`` (channel pairs the two-fault
+  test can isolate);
+- ``fault_free.rms_error_raw_n`` / ``fault_free.rms_error_n`` (force error norm,
+  raw T·F^d and estimate, outside fault windows) and ``false_alarm_samples``;
+- per fault window ``<name>.``: ``detected`` (1/0), ``localised`` (1/0: the
+  channels flagged most often are the faulty ones), ``isolated_pct`` (samples
+  whose flagged channels are exactly the faulty ones), ``doubtful_pct``
+  (samples the estimator marked ambiguous or unexplained: an honest "do not
+  trust this sample") and ``rms_error_trusted_n`` (the estimate's error over
+  the others), ``latency_samples`` (first
+  flag after onset; 0 = the first faulty sample), ``rms_error_raw_n``,
+  ``rms_error_n``, ``onset_peak_error_n`` (largest estimate error in the
+  first 20 samples: impulsive errors from late recognition show here);
+- ``faults.rms_error_mean_n`` and ``faults.rms_error_worst_n`` over the windows.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from controllers import ft_redundancy as ftr
+from drivers.pd3_daq import Pd3DaqDriver
+from hil import worlds_ft
+from hil.config import ConfigError, check_choice, check_table
+
+log = logging.getLogger("hil")
+
+PROGRAM_SCHEMA = {
+    "node": (int, 16),
+    "geometry": (str, "shell"),
+    "channels": (list, [1, 2, 3, 4, 5, 6, 7, 8, 9]),
+    "autozero_s": (list, [0.0]),
+    "noise_window": (list, []),
+    "threshold_margin": (float, 1.2),
+    "threshold": (float, 0.0),
+    "max_faults": (int, 1),
+    "normalisation": (str, "exact"),
+}
+ONSET_SAMPLES = 20
+
+
+class FtRedundancyProgram:
+    TABLES = ("program",)
+
+    @classmethod
+    def parse(cls, file, data: dict, cell) -> dict:
+        config = check_table(file, "program", data.get("program", {}), PROGRAM_SCHEMA)
+        check_choice(file, "program.geometry", config["geometry"], ("shell", "planar"))
+        check_choice(file, "program.normalisation", config["normalisation"], ("exact", "source"))
+        check_choice(file, "program.max_faults", config["max_faults"], (1, 2))
+        if cell.world not in worlds_ft.SCHEMAS:
+            raise ConfigError(file, "cell.world", f"ft_redundancy needs an F/T world "
+                                                  f"({', '.join(worlds_ft.SCHEMAS)})")
+        expected = 9 if config["geometry"] == "shell" else 6
+        channels = config["channels"]
+        if len(channels) != expected or any(not 1 <= ch <= 9 for ch in channels):
+            raise ConfigError(file, "program.channels", f"{expected} DAQ channels 1..9 for "
+                                                        f"geometry {config['geometry']!r}")
+        window = config["noise_window"]
+        if config["threshold"] <= 0 and not (len(window) == 2 and window[0] < window[1]):
+            raise ConfigError(file, "program.noise_window", "[from_s, to_s] of a fault-free "
+                                                            "stretch, or give a threshold")
+        config["world"] = cell.world_params
+        calibration = [load for load in cell.world_params.get("load", []) if load["calibration"]]
+        if config["geometry"] == "shell" and len(calibration) < 6:
+            raise ConfigError(file, "world.load", "at least 6 loads with calibration = true "
+                                                  f"are needed, found {len(calibration)}")
+        return config
+
+    def __init__(self, config: dict, network, loop, *, world):
+        self.config = config
+        self.loop = loop
+        self.world = world
+        self.driver = Pd3DaqDriver(network, config["node"])
+        self.index = [ch - 1 for ch in config["channels"]]
+        self.params = config["world"]
+        self.planar = config["geometry"] == "planar"
+        self.calibration = None
+        self.estimator = None
+        self.calibration_error = ""
+        self.threshold = config["threshold"]
+        self.t: list[float] = []
+        self.channels: list[np.ndarray] = []
+        self.truth: list[np.ndarray] = []
+        self.raw: list[np.ndarray] = []
+        self.estimates: list[np.ndarray] = []
+        self.flags: list[tuple] = []
+        self.doubtful: list[bool] = []  # the estimator could not tell which channels
+        self._zeros = sorted(config["autozero_s"])
+
+    def setup(self) -> None:
+        tpdo_ids = self.driver.configure()
+        for channel, mv in enumerate(self.params.get("sensitivities_mv", [])):
+            self.driver.set_sensitivity(channel, mv)  # commissioning from the data sheets
+        self.driver.start()
+        self.loop.add_driver(self.driver, tpdo_ids)
+
+    # --- per cycle ---------------------------------------------------------------------
+    def update(self, t_s: float) -> None:
+        while self._zeros and t_s >= self._zeros[0]:
+            self._zeros.pop(0)
+            self.driver.autozero()
+        forces = self.driver.forces_n[self.index]
+        self.t.append(t_s)
+        self.channels.append(forces.copy())
+        self.truth.append(worlds_ft.applied_wrench(self.params, t_s))
+        if self.calibration is None and not self.calibration_error:
+            self._maybe_calibrate(t_s)
+        if self.calibration is not None and self.estimator is None:
+            self._maybe_arm(t_s)
+        if self.estimator is None:
+            self.raw.append(np.full(self.truth[-1].shape, np.nan))
+            self.estimates.append(self.raw[-1])
+            self.flags.append(())
+            self.doubtful.append(False)
+            return
+        estimate = self.estimator.step(forces)
+        self.raw.append(np.asarray(estimate.raw_wrench))
+        self.estimates.append(np.asarray(estimate.wrench))
+        self.flags.append(tuple(estimate.faulty))
+        self.doubtful.append(bool(estimate.ambiguous or estimate.unexplained))
+
+    def _calibration_loads(self) -> list[dict]:
+        return [load for load in self.params.get("load", []) if load["calibration"]]
+
+    def _maybe_calibrate(self, t_s: float) -> None:
+        loads = self._calibration_loads()
+        if self.planar:
+            loads = []
+        if not loads or t_s < max(load["until_s"] for load in loads):
+            if not loads and self.planar:
+                self._calibrate_planar()
+            return
+        t = np.asarray(self.t)
+        channels = np.asarray(self.channels)
+        columns, wrenches = [], []
+        for load in loads:
+            keep = (t >= 0.5 * (load["t_s"] + load["until_s"])) & (t < load["until_s"])
+            columns.append(channels[keep].mean(axis=0))
+            wrenches.append(worlds_ft.applied_wrench(self.params, 0.5 * (
+                load["t_s"] + load["until_s"])))
+        try:
+            self.calibration = ftr.calibrate(np.array(columns).T, np.array(wrenches).T)
+        except ftr.CalibrationError as err:
+            self.calibration_error = str(err)
+            log.warning("ft_redundancy: calibration refused: %s", err)
+
+    def _calibrate_planar(self) -> None:
+        """The planar simulation's sensors are ideal: the geometric T^inv is exact there."""
+        from devices.plants.shell_end_effector import PlanarEndEffector
+
+        t_matrix = np.asarray(PlanarEndEffector().static_t())
+        self.calibration = ftr.calibration_from_t_inv(np.linalg.pinv(t_matrix))
+
+    def _maybe_arm(self, t_s: float) -> None:
+        window = self.config["noise_window"]
+        if self.threshold <= 0:
+            if t_s < window[1]:
+                return
+            t = np.asarray(self.t)
+            keep = (t >= window[0]) & (t < window[1])
+            samples = np.asarray(self.channels)[keep].T
+            self.threshold = ftr.noise_threshold(self.calibration, samples,
+                                                 margin=self.config["threshold_margin"])
+            energy = ftr.energy_threshold(self.calibration, samples,
+                                          margin=self.config["threshold_margin"] ** 2)
+        else:
+            energy = self.threshold ** 2  # a fixed threshold (N) bounds the residual energy
+        self.estimator = ftr.FaultTolerantEstimator(
+            self.calibration, threshold=self.threshold, max_faults=self.config["max_faults"],
+            normalisation=self.config["normalisation"], energy_threshold=energy)
+
+    def host_values(self) -> dict[str, float]:
+        values = {f"ch{ch}.force_n": float(f) for ch, f in zip(self.config["channels"],
+                                                               self.channels[-1])}
+        if self.estimates and not np.isnan(self.estimates[-1]).any():
+            names = ("fx", "fy", "mz") if self.planar else ("fx", "fy", "fz", "mx", "my", "mz")
+            values.update({f"estimate.{n}": float(v) for n, v in zip(names, self.estimates[-1])})
+            values["faulty_channels"] = float(len(self.flags[-1]))
+        return values
+
+    # --- metrics -------------------------------------------------------------------------
+    def _force_errors(self, wrenches: np.ndarray, truth: np.ndarray) -> np.ndarray:
+        k = 2 if self.planar else 3
+        return np.linalg.norm(wrenches[:, :k] - truth[:, :k], axis=1)
+
+    def metrics(self) -> dict:
+        metrics: dict = {}
+        if self.calibration is not None:
+            metrics["calibration_loads"] = int(self.calibration.loads)
+            metrics["calibration_condition"] = round(float(self.calibration.condition_number), 3)
+            report = ftr.isolability(self.calibration)
+            cos = np.asarray(report["cos"]) - np.eye(len(report["cos"]))
+            metrics["isolability_max_cos"] = round(float(cos.max()), 4)
+            metrics["isolability_confusable_pairs"] = len(report["confusable_pairs"])
+            metrics["isolability_separable_pairs"] = len(report["separable_pairs"])
+        if self.calibration_error:
+            metrics["calibration_refused"] = 1
+        if self.estimator is None:
+            return metrics
+        metrics["threshold"] = round(float(self.threshold), 5)
+        t = np.asarray(self.t)
+        armed = ~np.isnan(np.asarray(self.estimates)[:, 0])
+        truth, raw, est = (np.asarray(a) for a in (self.truth, self.raw, self.estimates))
+        flagged = np.array([bool(f) for f in self.flags])
+        in_fault = np.zeros(len(t), dtype=bool)
+        faults = self.params.get("fault", [])
+        for fault in faults:
+            in_fault |= (t >= fault["t_s"]) & (t < fault["until_s"])
+        clean = armed & ~in_fault
+        if clean.any():
+            metrics["fault_free.rms_error_raw_n"] = _rms(self._force_errors(raw[clean], truth[clean]))
+            metrics["fault_free.rms_error_n"] = _rms(self._force_errors(est[clean], truth[clean]))
+            metrics["false_alarm_samples"] = int(flagged[clean].sum())
+        window_errors = []
+        position = {ch: i for i, ch in enumerate(self.config["channels"])}
+        for name, group in _fault_groups(faults).items():
+            start, end = min(f["t_s"] for f in group), max(f["until_s"] for f in group)
+            keep = armed & (t >= start) & (t < end)
+            if not keep.any():
+                continue
+            first = int(np.argmax(keep))
+            hits = np.nonzero(flagged & keep)[0]
+            truth_channels = sorted(position[f["channel"]] for f in group
+                                    if f["channel"] in position)
+            counts: dict[tuple, int] = {}
+            for k in np.nonzero(keep)[0]:
+                if self.flags[k]:
+                    counts[tuple(sorted(self.flags[k]))] = counts.get(tuple(sorted(
+                        self.flags[k])), 0) + 1
+            most = max(counts, key=counts.get) if counts else ()
+            errors = self._force_errors(est[keep], truth[keep])
+            metrics[f"{name}.detected"] = int(hits.size > 0)
+            metrics[f"{name}.localised"] = int(list(most) == truth_channels)
+            metrics[f"{name}.isolated_pct"] = round(100 * counts.get(tuple(truth_channels), 0)
+                                                    / int(keep.sum()), 1)
+            doubtful = np.asarray(self.doubtful)[keep]
+            metrics[f"{name}.doubtful_pct"] = round(100 * float(doubtful.mean()), 1)
+            trusted = errors[~doubtful]
+            if trusted.size:
+                metrics[f"{name}.rms_error_trusted_n"] = _rms(trusted)
+            metrics[f"{name}.latency_samples"] = int(hits[0] - first) if hits.size else -1
+            metrics[f"{name}.rms_error_raw_n"] = _rms(self._force_errors(raw[keep], truth[keep]))
+            metrics[f"{name}.rms_error_n"] = _rms(errors)
+            metrics[f"{name}.onset_peak_error_n"] = round(float(errors[:ONSET_SAMPLES].max()), 4)
+            window_errors.append(metrics[f"{name}.rms_error_n"])
+        if window_errors:
+            metrics["faults.rms_error_mean_n"] = round(float(np.mean(window_errors)), 4)
+            metrics["faults.rms_error_worst_n"] = round(float(np.max(window_errors)), 4)
+        return metrics
+
+    def plots(self, report_dir: Path) -> list[Path]:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        t = np.asarray(self.t)
+        truth, raw, est = (np.asarray(a) for a in (self.truth, self.raw, self.estimates))
+        names = ("F_x [N]", "F_y [N]", "M_θ [N·m]") if self.planar else (
+            "F_x [N]", "F_y [N]", "F_z [N]", "M_x [N·m]", "M_y [N·m]", "M_z [N·m]")
+        fig, axes = plt.subplots(len(names), 1, figsize=(11, 1.8 * len(names) + 1), sharex=True)
+        for k, (ax, name) in enumerate(zip(axes, names)):
+            ax.plot(t, raw[:, k], lw=0.8, color="C3", label="raw T·F^d")
+            ax.plot(t, est[:, k], lw=0.8, color="C0", label="fault-tolerant estimate")
+            ax.plot(t, truth[:, k], lw=0.8, color="k", ls="--", label="applied (truth)")
+            ax.set_ylabel(name, fontsize=8)
+            ax.grid(alpha=0.3)
+            for fault in self.params.get("fault", []):
+                ax.axvspan(fault["t_s"], fault["until_s"], color="orange", alpha=0.12)
+        axes[0].legend(fontsize=7, ncol=3, loc="upper right")
+        axes[-1].set_xlabel("time [s]")
+        axes[0].set_title("Wrench from nine redundant channels (faults shaded)")
+        fig.tight_layout()
+        path = report_dir / "ft_wrench.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        files = [path]
+        metrics = self.metrics()
+        windows = [(name, metrics.get(f"{name}.rms_error_raw_n"), metrics.get(f"{name}.rms_error_n"))
+                   for name in _fault_groups(self.params.get("fault", []))
+                   if f"{name}.rms_error_n" in metrics]
+        if windows:
+            fig, ax = plt.subplots(figsize=(max(6, 0.55 * len(windows) + 2), 4))
+            x = np.arange(len(windows))
+            ax.bar(x - 0.2, [w[1] for w in windows], 0.4, color="C3", label="raw")
+            ax.bar(x + 0.2, [w[2] for w in windows], 0.4, color="C0", label="estimate")
+            if "fault_free.rms_error_n" in metrics:
+                ax.axhline(metrics["fault_free.rms_error_n"], color="k", lw=0.8, ls=":",
+                           label="fault-free estimate")
+            ax.set_xticks(x, [w[0] for w in windows], rotation=45, ha="right", fontsize=7)
+            ax.set_ylabel("RMS force error [N]")
+            ax.set_yscale("log")
+            ax.legend(fontsize=8)
+            ax.grid(alpha=0.3, axis="y")
+            fig.tight_layout()
+            path = report_dir / "ft_fault_errors.png"
+            fig.savefig(path, dpi=110)
+            plt.close(fig)
+            files.append(path)
+        return files
+
+
+def _rms(values: np.ndarray) -> float:
+    return round(float(np.sqrt(np.mean(np.square(values)))), 4)
+
+
+def _fault_groups(faults: list[dict]) -> dict[str, list[dict]]:
+    """Faults by name: two entries with one name are one (simultaneous) fault window."""
+    groups: dict[str, list[dict]] = {}
+    for fault in faults:
+        groups.setdefault(fault["name"], []).append(fault)
+    return groups

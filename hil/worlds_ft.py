@@ -1,0 +1,241 @@
+"""Worlds of the fault-tolerant force/torque source: an end-effector on three PD3 sensors.
+
+``ft_shell``: the 3-D rig. A shell-shaped rigid end-effector rests on three
+3-axis PD3 sensors (``devices.plants.shell_end_effector``, compliant contacts
+with preload: the true T^inv is not the textbook one); scheduled wrenches act
+at its load point; the sensor frame can be tilted (the source's 20°). The
+nine bridge outputs (``devices.plants.pd3_sensor``: bandwidth, linearity,
+hysteresis, noise, saturation, per-channel sensitivity) are what the DAQ
+digitises, sampled at the DAQ's ADC instants.
+
+``ft_planar``: the source's planar simulation. A disc (radius 0.12 m, 0.2 kg)
+on three 2-axis sensors (springs 900 N/m, damping 10 N·s/m), driven by
+sinusoidal F_x, F_y, M_θ; sensor s's x and y are DAQ channels 3s+1 and 3s+2
+(the z channels read 0 N).
+
+``[world]`` keys (both): ``linearity_fs``, ``hysteresis_fs``, ``noise_n`` (the
+PD3 errors; the source's planar simulation had ideal sensors: set them to
+0), ``sensitivities_mv`` (the nine sensors' data-sheet sensitivities, mV per
+15 N; without them each is drawn in 500..900 from the seed and only the
+host's calibration knows them), any number of ``[[world.fault]]`` (``name``, ``channel`` 1..9, ``fault``,
+``t_s``, ``until_s``, ``params``: see below). ``ft_shell`` adds
+``[[world.load]]`` (``t_s``, ``until_s``, ``force_n`` [3], ``moment_nm`` [3],
+``frame`` "sensor" or "world" (a weight hangs in the world frame), and
+``calibration`` (true: the experimenter knows this load and calibrates with
+it)), ``tilt`` ([[t_s, degrees], ...], step-wise: the whole rig tilted about
+x) and ``sensor_incline_deg`` (default 60) and ``sensor_twist_deg`` (default 30): the sensors sit on the shell's
+inclined inner surface, so every channel is covered by the redundancy). ``ft_planar`` adds
+``[[world.wave]]`` (``component`` fx/fy/mz, ``amplitude``, ``omega_rad_s``,
+``shape`` sin/cos).
+
+Faults: the PD3 channel faults (``disconnected``, ``peeling``, ``stuck``,
+``offset``, ``noise_burst``, ``saturated``, with their parameters) and
+``reads_n`` (the source's planar faults: the channel reads a constant force,
+``params.value_n``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from devices.pd3.daq import Pd3Daq
+from devices.plants.pd3_sensor import Pd3Array, Pd3Channel, Pd3Spec
+from devices.plants.shell_end_effector import PlanarEndEffector, ShellEndEffector, ShellGeometry
+from hil.config import REQUIRED, ConfigError, check_choice, check_range, check_table
+
+PD3_FAULTS = ("disconnected", "peeling", "stuck", "offset", "noise_burst", "saturated")
+FAULTS = (*PD3_FAULTS, "reads_n")
+FAULT_SCHEMA = {"name": (str, REQUIRED), "channel": (int, REQUIRED), "fault": (str, REQUIRED),
+                "t_s": (float, REQUIRED), "until_s": (float, REQUIRED), "params": (dict, {})}
+LOAD_SCHEMA = {"t_s": (float, REQUIRED), "until_s": (float, REQUIRED),
+               "force_n": (list, [0.0, 0.0, 0.0]), "moment_nm": (list, [0.0, 0.0, 0.0]),
+               "frame": (str, "sensor"), "calibration": (bool, False)}
+WAVE_SCHEMA = {"component": (str, REQUIRED), "amplitude": (float, REQUIRED),
+               "omega_rad_s": (float, REQUIRED), "shape": (str, "sin")}
+COMMON = {"linearity_fs": (float, 0.02), "hysteresis_fs": (float, 0.02),
+          "noise_n": (float, 0.01), "sensitivities_mv": (list, []), "fault": (list, [])}
+SCHEMAS = {
+    "ft_shell": {**COMMON, "load": (list, []), "tilt": (list, []),
+                 "sensor_incline_deg": (float, 60.0), "sensor_twist_deg": (float, 30.0)},
+    "ft_planar": {**COMMON, "wave": (list, [])},
+}
+PLANAR_CHANNELS = (0, 1, 3, 4, 6, 7)  # sensor s: x = 3s, y = 3s + 1 (0-based)
+
+
+def parse(file, name: str, params: dict) -> dict:
+    """Check the nested tables of an F/T world (the top level is checked by the caller)."""
+    for key in ("linearity_fs", "hysteresis_fs"):
+        check_range(file, f"world.{key}", params[key], 0.0, 0.02)
+    check_range(file, "world.noise_n", params["noise_n"], 0.0, 1.0)
+    sensitivities = params["sensitivities_mv"]
+    if sensitivities and (len(sensitivities) != 9 or not all(
+            isinstance(v, (int, float)) and 500 <= v <= 900 for v in sensitivities)):
+        raise ConfigError(file, "world.sensitivities_mv",
+                          "9 sensitivities in mV per full scale, each 500..900")
+    faults = []
+    for i, raw in enumerate(params["fault"]):
+        where = f"world.fault[{i}]"
+        fault = check_table(file, where, raw, FAULT_SCHEMA)
+        check_choice(file, f"{where}.fault", fault["fault"], FAULTS)
+        check_range(file, f"{where}.channel", fault["channel"], 1, 9)
+        if fault["until_s"] <= fault["t_s"]:
+            raise ConfigError(file, f"{where}.until_s", "must be after t_s")
+        if fault["fault"] == "reads_n":
+            unknown = sorted(set(fault["params"]) - {"value_n"})
+            if unknown:
+                raise ConfigError(file, f"{where}.params.{unknown[0]}",
+                                  "unknown parameter; accepted: value_n")
+        else:
+            try:  # the sensor model knows its faults' parameters: ask a throw-away channel
+                Pd3Channel(rng=np.random.default_rng(0)).inject(fault["fault"], 0.0,
+                                                                **fault["params"])
+            except (TypeError, ValueError) as err:
+                raise ConfigError(file, f"{where}.params", str(err)) from None
+        faults.append(fault)
+    params["fault"] = faults
+    if name == "ft_shell":
+        loads = []
+        for i, raw in enumerate(params["load"]):
+            where = f"world.load[{i}]"
+            load = check_table(file, where, raw, LOAD_SCHEMA)
+            check_choice(file, f"{where}.frame", load["frame"], ("sensor", "world"))
+            for key in ("force_n", "moment_nm"):
+                if len(load[key]) != 3 or not all(isinstance(v, (int, float)) for v in load[key]):
+                    raise ConfigError(file, f"{where}.{key}", "expected 3 numbers")
+            if load["until_s"] <= load["t_s"]:
+                raise ConfigError(file, f"{where}.until_s", "must be after t_s")
+            loads.append(load)
+        params["load"] = loads
+        for i, step in enumerate(params["tilt"]):
+            if not (isinstance(step, list) and len(step) == 2):
+                raise ConfigError(file, f"world.tilt[{i}]", "expected [t_s, degrees]")
+    else:
+        waves = []
+        for i, raw in enumerate(params["wave"]):
+            wave = check_table(file, f"world.wave[{i}]", raw, WAVE_SCHEMA)
+            check_choice(file, f"world.wave[{i}].component", wave["component"],
+                         ("fx", "fy", "mz"))
+            check_choice(file, f"world.wave[{i}].shape", wave["shape"], ("sin", "cos"))
+            waves.append(wave)
+        params["wave"] = waves
+    return params
+
+
+def tilt_rad(params: dict, t_s: float) -> float:
+    angle = 0.0
+    for t0, degrees in params.get("tilt", []):
+        if t_s >= t0:
+            angle = math.radians(degrees)
+    return angle
+
+
+def applied_wrench(params: dict, t_s: float) -> np.ndarray:
+    """The scheduled external wrench at t, in the sensor frame ([F; M], 6 or 3 values).
+
+    What the experimenter applied: the truth the scenario's metrics compare with."""
+    if "wave" in params:
+        wrench = np.zeros(3)
+        for wave in params["wave"]:
+            arg = wave["omega_rad_s"] * t_s
+            value = wave["amplitude"] * (math.sin(arg) if wave["shape"] == "sin" else math.cos(arg))
+            wrench["fx fy mz".split().index(wave["component"])] += value
+        return wrench
+    wrench = np.zeros(6)
+    tilt = tilt_rad(params, t_s)
+    for load in params["load"]:
+        if load["t_s"] <= t_s < load["until_s"]:
+            force, moment = np.asarray(load["force_n"], float), np.asarray(load["moment_nm"], float)
+            if load["frame"] == "world":
+                force, moment = world_to_sensor(force, tilt), world_to_sensor(moment, tilt)
+            wrench += np.concatenate([force, moment])
+    return wrench
+
+
+def world_to_sensor(vector: np.ndarray, tilt: float) -> np.ndarray:
+    """A world-frame vector in the sensor frame tilted by ``tilt`` about x."""
+    c, s = math.cos(tilt), math.sin(tilt)
+    rotation = np.array([[1, 0, 0], [0, c, s], [0, -s, c]])
+    return rotation @ vector
+
+
+class _FtWorld:
+    """What both F/T worlds share: the sensors, their faults, the DAQ's analogue input."""
+
+    def __init__(self, devices, params: dict, seed: int):
+        daqs = [d for d in devices if isinstance(d, Pd3Daq)]
+        if not daqs:
+            raise ValueError("an F/T world needs a pd3_daq in the cell")
+        self.daq = daqs[0]
+        self.params = params
+        rng = np.random.default_rng(seed)
+        spec = Pd3Spec(linearity_fs=params["linearity_fs"], hysteresis_fs=params["hysteresis_fs"],
+                       noise_n=params["noise_n"])
+        self.sensors = Pd3Array(n_sensors=3, axes=3, spec=spec, rng=rng,
+                                sensitivities=params["sensitivities_mv"] or None)
+        self.faults = params["fault"]
+        self._active: set[int] = set()
+        self._last_t: float | None = None
+        self.true_forces_n = np.zeros(9)
+        self.daq.analog_input = self.sample
+
+    def sample(self, t_s: float):
+        dt = 0.0 if self._last_t is None else t_s - self._last_t
+        self._last_t = t_s
+        forces = self.true_forces(t_s, dt)
+        self.true_forces_n = forces
+        self._schedule_faults(t_s)
+        millivolts = self.sensors.step(forces, dt, t_s)
+        for i, fault in enumerate(self.faults):
+            if i in self._active and fault["fault"] == "reads_n":
+                channel = self.sensors.channels[fault["channel"] - 1]
+                millivolts[fault["channel"] - 1] = (fault["params"].get("value_n", 0.0) / 15.0
+                                                    * channel.sensitivity_mv_per_fs)
+        open_circuit = np.array([ch.open_circuit for ch in self.sensors.channels])
+        return millivolts, open_circuit
+
+    def _schedule_faults(self, t_s: float) -> None:
+        for i, fault in enumerate(self.faults):
+            active = fault["t_s"] <= t_s < fault["until_s"]
+            if active and i not in self._active:
+                self._active.add(i)
+                if fault["fault"] != "reads_n":
+                    self.sensors.channels[fault["channel"] - 1].inject(
+                        fault["fault"], t_s, **fault["params"])
+            elif not active and i in self._active:
+                self._active.discard(i)
+                if fault["fault"] != "reads_n":
+                    self.sensors.channels[fault["channel"] - 1].clear_fault()
+
+    def true_forces(self, t_s: float, dt_s: float) -> np.ndarray:
+        raise NotImplementedError
+
+    def step(self, now_us: int) -> None:
+        pass  # the DAQ's ADC pulls the bridges at its own instants
+
+
+class FtShellWorld(_FtWorld):
+    def __init__(self, devices, params: dict, seed: int = 0):
+        super().__init__(devices, params, seed)
+        self.plant = ShellEndEffector(ShellGeometry(
+            sensor_incline_rad=math.radians(params["sensor_incline_deg"]),
+            sensor_twist_rad=math.radians(params["sensor_twist_deg"])))
+
+    def true_forces(self, t_s: float, dt_s: float) -> np.ndarray:
+        wrench = applied_wrench(self.params, t_s)
+        return np.asarray(self.plant.support_forces(wrench, gravity_tilt_rad=tilt_rad(
+            self.params, t_s)), dtype=float)
+
+
+class FtPlanarWorld(_FtWorld):
+    def __init__(self, devices, params: dict, seed: int = 0):
+        super().__init__(devices, params, seed)
+        self.plant = PlanarEndEffector()
+        self._forces = np.zeros(9)
+
+    def true_forces(self, t_s: float, dt_s: float) -> np.ndarray:
+        if dt_s > 0:
+            self.plant.step(applied_wrench(self.params, t_s), dt_s)
+        self._forces[list(PLANAR_CHANNELS)] = self.plant.channel_forces()
+        return self._forces.copy()

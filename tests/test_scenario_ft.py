@@ -1,0 +1,122 @@
+"""The fault-tolerant force/torque scenarios over the bus in stepped time: detection,
+localisation and compensation as the source reports them, and beyond (two faults,
+first-sample detection); bad files and bad calibration sets."""
+
+import logging
+import re
+from pathlib import Path
+
+import pytest
+
+from hil.config import ConfigError
+from hil.scenario import load_scenario, run_scenario
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+
+
+@pytest.fixture(scope="module")
+def planar():
+    return run_scenario(load_scenario(SCENARIOS / "ft_planar.toml")).metrics
+
+
+@pytest.fixture(scope="module")
+def wires():
+    return run_scenario(load_scenario(SCENARIOS / "ft_wire_disconnection.toml")).metrics
+
+
+@pytest.fixture(scope="module")
+def two_faults():
+    return run_scenario(load_scenario(SCENARIOS / "ft_two_faults.toml")).metrics
+
+
+def test_planar_estimate_follows_the_truth_where_the_raw_wrench_deviates(planar):
+    assert planar["false_alarm_samples"] == 0
+    assert planar["fault_free.rms_error_n"] < 0.05
+    for name in ("F2x_5.0", "F2y_-5.0", "F3y_0.4"):
+        assert planar[f"{name}.detected"] == 1 and planar[f"{name}.localised"] == 1
+        assert planar[f"{name}.latency_samples"] == 0  # flagged at the first faulty sample
+        assert planar[f"{name}.rms_error_n"] < 0.1 * planar[f"{name}.rms_error_raw_n"]
+        assert planar[f"{name}.onset_peak_error_n"] < 0.05  # no impulse at the onset
+
+
+def test_planar_small_fault_goes_undetected_and_leaves_about_a_tenth_of_a_newton(planar):
+    # F_3x = 0.4 N (20-23 s): the source's "too small to detect", about 0.1 N error remains
+    assert planar["F3x_0.4.latency_samples"] > 500 or planar["F3x_0.4.detected"] == 0
+    assert 0.03 < planar["F3x_0.4.rms_error_n"] < 0.2
+
+
+def test_each_cut_wire_is_found_and_compensated(wires):
+    assert wires["false_alarm_samples"] == 0
+    windows = [k.rsplit(".", 1)[0] for k in wires if k.endswith(".localised")]
+    assert len(windows) == 18
+    assert sum(wires[f"{w}.localised"] for w in windows) >= 16
+    significant = [w for w in windows  # faults well above the fault-free error
+                   if wires[f"{w}.rms_error_raw_n"] > 3 * wires["fault_free.rms_error_n"]]
+    assert len(significant) >= 9
+    assert all(wires[f"{w}.latency_samples"] == 0 for w in significant)
+    assert wires["faults.rms_error_mean_n"] < 0.5
+    assert wires["faults.rms_error_worst_n"] < 1.0
+    for name in ("upright_ch3", "upright_ch6", "upright_ch9"):  # channels aligned with the load
+        assert wires[f"{name}.rms_error_n"] < 0.3 * wires[f"{name}.rms_error_raw_n"]
+
+
+def test_calibration_uses_the_twelve_known_loads_and_reports_isolability(wires):
+    assert wires["calibration_loads"] == 12
+    assert wires["isolability_confusable_pairs"] == 0
+    assert 0 < wires["isolability_max_cos"] < 0.95
+
+
+def test_two_simultaneous_faults_are_isolated_and_single_faults_stay_single(two_faults):
+    m = two_faults
+    assert m["false_alarm_samples"] == 0
+    isolated = [name for name in ("pair_ch4_ch7", "pair_ch2_ch5", "pair_ch1_ch7",
+                                  "pair_ch5_ch8", "pair_ch4_ch8")
+                if m[f"{name}.isolated_pct"] > 95]
+    assert len(isolated) >= 3
+    for name in isolated:
+        assert m[f"{name}.rms_error_n"] < 0.2 * m[f"{name}.rms_error_raw_n"]
+    for name in ("single_ch7", "single_ch3"):
+        assert m[f"{name}.isolated_pct"] == 100.0
+        assert m[f"{name}.latency_samples"] == 0
+
+
+def _variant(tmp_path, name: str, edit) -> Path:
+    path = tmp_path / "variant.toml"
+    path.write_text(edit((SCENARIOS / name).read_text()))
+    return path
+
+
+def test_linearly_dependent_calibration_loads_are_refused(tmp_path, caplog):
+    # every calibration load becomes a pure 5 N force along z: Gamma_a has rank 1
+    def edit(text):
+        text = re.sub(r"force_n = \[[^\]]*\]\nmoment_nm = \[[^\]]*\]\ncalibration = true",
+                      "force_n = [0, 0, 5]\nmoment_nm = [0, 0, 0]\ncalibration = true", text)
+        return text
+    path = _variant(tmp_path, "ft_wire_disconnection.toml", edit)
+    with caplog.at_level(logging.WARNING, logger="hil"):
+        metrics = run_scenario(load_scenario(path), duration_s=8.0).metrics
+    assert metrics["calibration_refused"] == 1 and "threshold" not in metrics
+    assert "calibration refused" in " ".join(r.getMessage() for r in caplog.records)
+
+
+@pytest.mark.parametrize("old, new, key", [
+    ('fault = "disconnected"', 'fault = "melted"', "world.fault[0].fault"),
+    ("channel = 1\n", "channel = 10\n", "world.fault[0].channel"),
+    ('geometry = "shell"', 'geometry = "sphere"', "program.geometry"),
+    ("\nmax_faults = 2", "\nmax_faults = 3", "program.max_faults"),
+    ('params = { offset_n = 3.0 }', 'params = { offset_volts = 3.0 }', "world.fault[0].params"),
+])
+def test_bad_ft_files_name_the_key(tmp_path, old, new, key):
+    path = _variant(tmp_path, "ft_two_faults.toml" if "max_faults" in old or "params" in old
+                    else "ft_wire_disconnection.toml", lambda text: text.replace(old, new, 1))
+    with pytest.raises(ConfigError) as err:
+        load_scenario(path)
+    assert err.value.key == key
+
+
+def test_too_few_calibration_loads_are_a_config_error(tmp_path):
+    def edit(text):
+        return text.replace("calibration = true", "calibration = false", 7)
+    with pytest.raises(ConfigError) as err:
+        load_scenario(_variant(tmp_path, "ft_wire_disconnection.toml", edit))
+    assert err.value.key == "world.load" and "6" in err.value.problem
