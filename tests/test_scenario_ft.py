@@ -120,3 +120,12 @@ def test_too_few_calibration_loads_are_a_config_error(tmp_path):
     with pytest.raises(ConfigError) as err:
         load_scenario(_variant(tmp_path, "ft_wire_disconnection.toml", edit))
     assert err.value.key == "world.load" and "6" in err.value.problem
+
+
+def test_a_delayed_recogniser_gives_the_impulsive_errors_first_sample_detection_avoids(planar):
+    delayed = run_scenario(load_scenario(SCENARIOS / "ft_recognition_delay.toml")).metrics
+    for name in ("F2x_5.0", "F2y_-5.0"):
+        assert delayed[f"{name}.latency_samples"] == 30
+        assert planar[f"{name}.latency_samples"] == 0
+        assert delayed[f"{name}.onset_peak_error_n"] > 2.0  # the raw sum until recognised
+        assert delayed[f"{name}.onset_peak_error_n"] > 100 * planar[f"{name}.onset_peak_error_n"]

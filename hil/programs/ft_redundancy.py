@@ -21,6 +21,11 @@ Over the bus only: each cycle the host reads the DAQ's process values (node
    the wrench estimate (``max_faults`` 1: the source's method; 2: the
    two-fault test).
 
+``recognition_delay_samples`` (default 0) emulates a recogniser that acts
+only after a detection persisted that many samples, as the source's did:
+until then the raw wrench is used, which is where its impulsive errors at
+fault onsets came from (``onset_peak_error_n`` shows them).
+
 ``channels`` (1-based DAQ channels) and ``geometry`` (``shell``: 9 channels,
 6-D wrench; ``planar``: 6 channels, [F_x, F_y, M_θ]) say what the estimator
 sees. The DAQ's own diagnosis (status: open circuit) is recorded but not
@@ -58,7 +63,7 @@ import numpy as np
 from controllers import ft_redundancy as ftr
 from drivers.pd3_daq import Pd3DaqDriver
 from hil import worlds_ft
-from hil.config import ConfigError, check_choice, check_table
+from hil.config import ConfigError, check_choice, check_range, check_table
 
 log = logging.getLogger("hil")
 
@@ -71,6 +76,7 @@ PROGRAM_SCHEMA = {
     "threshold_margin": (float, 1.2),
     "threshold": (float, 0.0),
     "max_faults": (int, 1),
+    "recognition_delay_samples": (int, 0),
     "normalisation": (str, "exact"),
 }
 ONSET_SAMPLES = 20
@@ -85,6 +91,8 @@ class FtRedundancyProgram:
         check_choice(file, "program.geometry", config["geometry"], ("shell", "planar"))
         check_choice(file, "program.normalisation", config["normalisation"], ("exact", "source"))
         check_choice(file, "program.max_faults", config["max_faults"], (1, 2))
+        check_range(file, "program.recognition_delay_samples",
+                    config["recognition_delay_samples"], 0, 10_000)
         if cell.world not in worlds_ft.SCHEMAS:
             raise ConfigError(file, "cell.world", f"ft_redundancy needs an F/T world "
                                                   f"({', '.join(worlds_ft.SCHEMAS)})")
@@ -124,6 +132,7 @@ class FtRedundancyProgram:
         self.flags: list[tuple] = []
         self.doubtful: list[bool] = []  # the estimator could not tell which channels
         self._zeros = sorted(config["autozero_s"])
+        self._persisted = 0  # consecutive samples with a detection
 
     def setup(self) -> None:
         tpdo_ids = self.driver.configure()
@@ -152,7 +161,14 @@ class FtRedundancyProgram:
             self.doubtful.append(False)
             return
         estimate = self.estimator.step(forces)
+        self._persisted = self._persisted + 1 if estimate.faulty else 0
+        recognised = self._persisted > self.config["recognition_delay_samples"]
         self.raw.append(np.asarray(estimate.raw_wrench))
+        if estimate.faulty and not recognised:  # a delayed recogniser still trusts the raw sum
+            self.estimates.append(np.asarray(estimate.raw_wrench))
+            self.flags.append(())
+            self.doubtful.append(False)
+            return
         self.estimates.append(np.asarray(estimate.wrench))
         self.flags.append(tuple(estimate.faulty))
         self.doubtful.append(bool(estimate.ambiguous or estimate.unexplained))
