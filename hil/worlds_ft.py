@@ -179,6 +179,7 @@ class _FtWorld:
         self._last_t: float | None = None
         self.true_forces_n = np.zeros(9)
         self.daq.analog_input = self.sample
+        self.daq.sensor_faults = self.inject_live
 
     def sample(self, t_s: float):
         dt = 0.0 if self._last_t is None else t_s - self._last_t
@@ -194,6 +195,15 @@ class _FtWorld:
                                                     * channel.sensitivity_mv_per_fs)
         open_circuit = np.array([ch.open_circuit for ch in self.sensors.channels])
         return millivolts, open_circuit
+
+    def inject_live(self, fault: str, channel: int, params: dict) -> None:
+        """A fault injected while running (telemetry ``@control/inject`` to node 16):
+        ``clear`` heals the channel; a PD3 fault starts now."""
+        sensor = self.sensors.channels[channel - 1]
+        if fault == "clear":
+            sensor.clear_fault()
+        else:
+            sensor.inject(fault, self.daq.clock.now_s, **params)
 
     def _schedule_faults(self, t_s: float) -> None:
         for i, fault in enumerate(self.faults):

@@ -129,3 +129,30 @@ def test_a_delayed_recogniser_gives_the_impulsive_errors_first_sample_detection_
         assert planar[f"{name}.latency_samples"] == 0
         assert delayed[f"{name}.onset_peak_error_n"] > 2.0  # the raw sum until recognised
         assert delayed[f"{name}.onset_peak_error_n"] > 100 * planar[f"{name}.onset_peak_error_n"]
+
+
+def test_live_fault_injection_reaches_the_sensor_and_shows_on_the_bus():
+    """``VirtualDevice.inject`` on the DAQ (what @control/inject calls) faults the world's
+    sensor; the DAQ then reports the open circuit in its status summary."""
+    from hil.cell import DEVICE_KINDS
+    from hil.clock import SteppedClock
+    from hil.worlds import build_world
+
+    scenario = load_scenario(SCENARIOS / "ft_wire_disconnection.toml")
+    clock = SteppedClock(1000)
+    spec = scenario.cell.devices[0]
+    daq = DEVICE_KINDS[spec.kind][0](spec.node_id, clock)
+    world = build_world("ft_shell", [daq], 0, scenario.cell.world_params)
+    daq.inject("disconnected", channel=4)
+    clock.step()
+    daq.step(clock.now_us)
+    assert daq.store.get(0x2150, 0) == 1 << 3
+    daq.inject("clear", channel=4)
+    clock.step()
+    daq.step(clock.now_us)
+    assert daq.store.get(0x2150, 0) == 0
+    with pytest.raises(ValueError, match="1..9"):
+        daq.inject("stuck", channel=12)
+    with pytest.raises(ValueError, match="accepted"):
+        daq.inject("melted", channel=2)
+    assert world.sensors.channels[1].fault is None

@@ -42,6 +42,8 @@ class Pd3Daq(CanopenDevice):
     def __init__(self, node_id: int, clock: DeviceClock, *, serial_number: int | None = None):
         super().__init__(node_id, clock, serial_number)
         self.analog_input: AnalogInput | None = None
+        #: the world's live sensor-fault hook: (fault, channel 1..9, params) -> None
+        self.sensor_faults: Callable[[str, int, dict], None] | None = None
         self._sampled_us = clock.now_us
         self.firmware_reset()
         self._install_profile_rules()
@@ -119,6 +121,15 @@ class Pd3Daq(CanopenDevice):
         if self._reported_open.any() and not self.open_circuit.any():
             self.emcy_reset()
         self._reported_open = self.open_circuit.copy()
+
+    def inject(self, fault: str, channel: int = 0, **params) -> None:
+        """Live fault on a sensor channel (``clear`` ends it): the sensors are the world's,
+        so the request goes to the world; the DAQ then sees what it would see."""
+        if self.sensor_faults is None:
+            raise ValueError(f"{self.kind} node {self.node_id}: no sensors attached (no F/T world)")
+        if not 1 <= int(channel) <= N:
+            raise ValueError(f"channel {channel} outside 1..{N}")
+        self.sensor_faults(fault, int(channel), params)
 
     def world_state(self) -> dict[str, float]:
         values = self.store.values
