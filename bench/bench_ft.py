@@ -1,0 +1,90 @@
+"""Fault-tolerant F/T benchmarks: estimator cost per sample, stepped speed of the 3-D scenario.
+
+1. ``FaultTolerantEstimator.step`` (µs per sample) fault-free, with one fault
+   and with two faults, next to a baseline in the same run: the same
+   single-fault estimate computed the obvious way, re-deriving Q = I − T^inv T
+   with a pseudo-inverse every sample and refitting the wrench by least
+   squares without the faulty channel.
+2. Simulated seconds per wall second of ``ft_wire_disconnection`` (9 channels at
+   1 kHz, the DAQ's ADC, the sensor and plant models, the host estimator) on
+   the lean in-process bus and on python-can's ``virtual`` interface.
+
+    python bench/bench_ft.py [--duration S] [--calls N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import timeit
+from pathlib import Path
+
+import numpy as np
+
+from controllers import ft_redundancy as ftr
+from devices.plants.shell_end_effector import ShellEndEffector, ShellGeometry
+from hil.scenario import load_scenario, run_scenario
+
+SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "ft_wire_disconnection.toml"
+
+
+def per_call_us(step, calls: int) -> float:
+    return min(timeit.repeat(step, number=calls, repeat=3)) / calls * 1e6
+
+
+def estimator_costs(calls: int) -> None:
+    shell = ShellEndEffector(ShellGeometry(sensor_incline_rad=np.radians(60),
+                                           sensor_twist_rad=np.radians(30)))
+    t_inv = shell.true_t_inv()
+    calibration = ftr.calibration_from_t_inv(t_inv)
+    weight = t_inv @ np.array([0, 0, -9.8, 0, 0, 0])
+    one = weight.copy()
+    one[2] = 0.0
+    two = one.copy()
+    two[4] += 3.0
+    single = ftr.FaultTolerantEstimator(calibration, threshold=0.3)
+    double = ftr.FaultTolerantEstimator(calibration, threshold=0.3, max_faults=2,
+                                        energy_threshold=0.09)
+
+    def naive(sample=one):
+        q = np.eye(9) - t_inv @ np.linalg.pinv(t_inv)
+        residual = q @ sample
+        scores = np.abs(residual @ q) / np.linalg.norm(q, axis=0)
+        j = int(np.argmax(scores))
+        keep = [k for k in range(9) if k != j]
+        return np.linalg.lstsq(t_inv[keep], sample[keep], rcond=None)[0]
+
+    rows = [("fault-free, max_faults=1", per_call_us(lambda: single.step(weight), calls)),
+            ("one fault, max_faults=1", per_call_us(lambda: single.step(one), calls)),
+            ("two faults, max_faults=2", per_call_us(lambda: double.step(two), calls))]
+    baseline = per_call_us(naive, calls)
+    print(f"estimator cost per sample ({calls} calls, best of 3), 9 channels:")
+    for name, us in rows:
+        print(f"  {name:28s} {us:7.2f} us")
+    print(f"  {'baseline: pinv + lstsq':28s} {baseline:7.2f} us   "
+          f"(one-fault step is {baseline / rows[1][1]:.1f}x faster)")
+
+
+def scenario_speed(duration_s: float) -> None:
+    scenario = load_scenario(SCENARIO)
+    results = {}
+    for label, bus in (("inproc (lean)", None), ("python-can virtual", "virtual:bench-ft")):
+        result = run_scenario(scenario, duration_s=duration_s, bus=bus)
+        results[label] = result.simulated_s / result.wall_s
+    print(f"ft_wire_disconnection, {duration_s:g} s simulated (1 kHz, 9 channels):")
+    for label, factor in results.items():
+        print(f"  {label:22s} {factor:6.2f}x real time")
+    lean, base = results.values()
+    print(f"  lean / virtual: {lean / base:.2f}x")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=12.0)
+    parser.add_argument("--calls", type=int, default=20000)
+    args = parser.parse_args()
+    estimator_costs(args.calls)
+    scenario_speed(args.duration)
+
+
+if __name__ == "__main__":
+    main()
