@@ -308,6 +308,7 @@ class FtRedundancyProgram:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
+        files: list[Path] = []
         t = np.asarray(self.t)
         truth, raw, est = (np.asarray(a) for a in (self.truth, self.raw, self.estimates))
         names = ("F_x [N]", "F_y [N]", "M_θ [N·m]") if self.planar else (
@@ -325,10 +326,11 @@ class FtRedundancyProgram:
         axes[-1].set_xlabel("time [s]")
         axes[0].set_title("Wrench from nine redundant channels (faults shaded)")
         fig.tight_layout()
+        files += self._isolability_report(report_dir)
         path = report_dir / "ft_wrench.png"
         fig.savefig(path, dpi=110)
         plt.close(fig)
-        files = [path]
+        files.append(path)
         metrics = self.metrics()
         windows = [(name, metrics.get(f"{name}.rms_error_raw_n"), metrics.get(f"{name}.rms_error_n"))
                    for name in _fault_groups(self.params.get("fault", []))
@@ -352,6 +354,48 @@ class FtRedundancyProgram:
             plt.close(fig)
             files.append(path)
         return files
+
+
+    def _isolability_report(self, report_dir: Path) -> list[Path]:
+        """isolability.json and a |cos| map of the calibrated arrangement: which channel
+        faults can be told apart, and the smallest fault that is detected / located."""
+        if self.calibration is None:
+            return []
+        import json
+
+        import matplotlib.pyplot as plt
+
+        threshold = float(self.threshold) if self.threshold > 0 else None
+        report = ftr.isolability(self.calibration, threshold=threshold)
+        names = [f"ch{ch}" for ch in self.config["channels"]]
+
+        def pair(p):
+            return [names[p[0]], names[p[1]]]
+        document = {
+            "channels": names,
+            "cos": np.round(np.asarray(report["cos"]), 4).tolist(),
+            "confusable_pairs": [pair(p) + [round(p[2], 4)] for p in report["confusable_pairs"]],
+            "separable_pairs": [pair(p) for p in report["separable_pairs"]],
+            "dependent_triples": [[names[i] for i in t] for t in report["dependent_triples"]],
+            "column_norms": np.round(np.asarray(report["column_norms"]), 4).tolist(),
+        }
+        for key in ("min_detectable_fault_n", "min_isolable_fault_n"):
+            if key in report:
+                document[key] = [None if not np.isfinite(v) else round(float(v), 4)
+                                 for v in report[key]]
+        path_json = report_dir / "isolability.json"
+        path_json.write_text(json.dumps(document, indent=2))
+        fig, ax = plt.subplots(figsize=(5.5, 4.8))
+        image = ax.imshow(np.asarray(report["cos"]), vmin=0, vmax=1, cmap="magma")
+        ax.set_xticks(range(len(names)), names, rotation=90, fontsize=7)
+        ax.set_yticks(range(len(names)), names, fontsize=7)
+        fig.colorbar(image, ax=ax, label="|cos| between residual directions q_j, q_k")
+        ax.set_title("Isolability: near 1 = a fault on one is taken for the other", fontsize=9)
+        fig.tight_layout()
+        path_png = report_dir / "isolability.png"
+        fig.savefig(path_png, dpi=110)
+        plt.close(fig)
+        return [path_json, path_png]
 
 
 def _rms(values: np.ndarray) -> float:
