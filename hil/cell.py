@@ -24,6 +24,7 @@ from pathlib import Path
 
 from devices.base import VirtualDevice
 from devices.bldc.drive import BldcDrive
+from devices.jr3.bridge import Jr3Bridge
 from devices.pd3.daq import Pd3Daq
 from devices.stepper.card import StepperCard
 from hil.clock import DeviceClock
@@ -48,6 +49,14 @@ DEVICE_KINDS: dict[str, tuple[type, tuple[int, ...], dict]] = {
     "bldc_drive": (BldcDrive, (2, 3), BLDC_DRIVE_PARAMS),
     "stepper_card": (StepperCard, (4, 5, 6), {"pull_out_torque_nm": (float, 2.0)}),
     "pd3_daq": (Pd3Daq, (16,), {}),
+    "jr3_bridge": (Jr3Bridge, (32,), {
+        "full_scales_n": (list, [200.0, 200.0, 400.0]),  # Fx, Fy, Fz (EEPROM: whole N)
+        "full_scales_nm": (list, [20.0, 20.0, 20.0]),  # Mx, My, Mz (EEPROM: 0.1 N·m)
+        "noise_counts": (float, 2.0),  # RMS per axis
+        "decoupling_error": (float, 0.0),  # relative error of the decoupling matrix
+        "init_time_us": (int, 100_000),  # power-on / reset initialisation
+        "seed": (int, 0),
+    }),
 }
 WORLDS = tuple(WORLD_SCHEMAS)
 

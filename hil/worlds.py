@@ -143,6 +143,7 @@ WORLD_SCHEMAS: dict[str, dict] = {
                "rod_damping_ns_m": (float, 0.0), "center_x_m": (float, 0.0),
                "center_y_m": (float, 0.0)},
     **_FT_SCHEMAS,
+    "jr3_payload": worlds_ft.JR3_PAYLOAD_SCHEMA,
 }
 
 
@@ -165,6 +166,8 @@ def parse_world(file, name: str, table) -> dict:
                 raise ConfigError(file, f"world.push[{i}]", "expected [t_s, force_n]")
     if name in _FT_SCHEMAS:
         params = worlds_ft.parse(file, name, params)
+    if name == "jr3_payload":
+        params = worlds_ft.parse_jr3_payload(file, params)
     if name == "xy_rod":
         check_range(file, "world.rod_frequency_hz", params["rod_frequency_hz"], 0.0, 50.0)
         check_range(file, "world.rod_stiffness_n_m", params["rod_stiffness_n_m"], 0.0)
@@ -186,4 +189,6 @@ def build_world(name: str, devices, seed: int = 0, params: dict | None = None):
         return worlds_ft.FtShellWorld(devices, params, seed)
     if name == "ft_planar":
         return worlds_ft.FtPlanarWorld(devices, params, seed)
+    if name == "jr3_payload":
+        return worlds_ft.Jr3PayloadWorld(devices, params)
     raise ValueError(f"unknown world {name!r}")

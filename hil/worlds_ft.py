@@ -1,4 +1,4 @@
-"""Worlds of the fault-tolerant force/torque source: an end-effector on three PD3 sensors.
+"""Force/torque worlds: an end-effector on three PD3 sensors, and a tool on a JR3.
 
 ``ft_shell``: the 3-D rig. A shell-shaped rigid end-effector rests on three
 3-axis PD3 sensors (``devices.plants.shell_end_effector``, compliant contacts
@@ -32,6 +32,9 @@ Faults: the PD3 channel faults (``disconnected``, ``peeling``, ``stuck``,
 ``offset``, ``noise_burst``, ``saturated``, with their parameters) and
 ``reads_n`` (the source's planar faults: the channel reads a constant force,
 ``params.value_n``).
+
+``jr3_payload``: a tool on a flange-mounted JR3 behind its CAN bridge, swung
+and pushed (:class:`Jr3PayloadWorld`).
 """
 
 from __future__ import annotations
@@ -249,3 +252,77 @@ class FtPlanarWorld(_FtWorld):
             self.plant.step(applied_wrench(self.params, t_s), dt_s)
         self._forces[list(PLANAR_CHANNELS)] = self.plant.channel_forces()
         return self._forces.copy()
+
+
+# --- the JR3 on a robot flange --------------------------------------------------------
+PUSH_SCHEMA = {"t_s": (float, REQUIRED), "until_s": (float, REQUIRED),
+               "force_n": (list, REQUIRED)}
+JR3_PAYLOAD_SCHEMA = {"mass_kg": (float, 1.2), "centre_of_mass_m": (list, [0.0, 0.01, 0.06]),
+                      "tip_m": (list, [0.0, 0.0, 0.15]), "swing_deg": (float, 30.0),
+                      "swing_hz": (float, 0.5), "swing": (list, []), "push": (list, [])}
+
+
+def parse_jr3_payload(file, params: dict) -> dict:
+    for key in ("centre_of_mass_m", "tip_m"):
+        if len(params[key]) != 3 or not all(isinstance(v, (int, float)) for v in params[key]):
+            raise ConfigError(file, f"world.{key}", "expected 3 numbers (m)")
+    check_range(file, "world.mass_kg", params["mass_kg"], 0.0, 100.0)
+    for i, window in enumerate(params["swing"]):
+        if not (isinstance(window, list) and len(window) == 2 and window[0] < window[1]):
+            raise ConfigError(file, f"world.swing[{i}]", "expected [t_start_s, t_end_s]")
+    pushes = []
+    for i, raw in enumerate(params["push"]):
+        push = check_table(file, f"world.push[{i}]", raw, PUSH_SCHEMA)
+        if len(push["force_n"]) != 3 or push["until_s"] <= push["t_s"]:
+            raise ConfigError(file, f"world.push[{i}]", "force_n: 3 numbers; until_s after t_s")
+        pushes.append(push)
+    params["push"] = pushes
+    return params
+
+
+class PayloadSchedule:
+    """The payload's wrench on the sensor: swinging only inside the ``swing`` windows
+    (each starts at θ = 0), at rest in the mounting pose between them; pushes on the
+    scenario's clock."""
+
+    def __init__(self, params: dict):
+        from devices.plants.tool_payload import PayloadMotion, ToolPayload
+
+        payload = ToolPayload(mass_kg=params["mass_kg"],
+                              centre_of_mass_m=tuple(params["centre_of_mass_m"]),
+                              tip_m=tuple(params["tip_m"]),
+                              swing_amplitude_rad=math.radians(params["swing_deg"]),
+                              swing_frequency_hz=params["swing_hz"])
+        self.motion = PayloadMotion(payload, [(p["t_s"], p["until_s"], p["force_n"])
+                                              for p in params["push"]])
+        self.windows = [tuple(w) for w in params["swing"]]
+
+    def wrench(self, t_s: float) -> np.ndarray:
+        for start, end in self.windows:
+            if start <= t_s < end:
+                return self.motion.wrench(t_s, t_s - start)
+        return self.motion.wrench(t_s)
+
+    def at_rest(self) -> np.ndarray:
+        """The tool at rest with nothing pushing: what zeroing removes."""
+        return self.motion.wrench(-1.0)
+
+
+class Jr3PayloadWorld:
+    """``jr3_payload``: a tool on a flange-mounted JR3, swung and pushed (see
+    ``devices.plants.tool_payload``); ``[world]``: ``mass_kg``, ``centre_of_mass_m``,
+    ``tip_m``, ``swing_deg``, ``swing_hz``, ``swing`` ([[t_start, t_end], ...]) and
+    ``[[world.push]]`` (``t_s``, ``until_s``, ``force_n``: half-sine pulses on the tip)."""
+
+    def __init__(self, devices, params: dict):
+        from devices.jr3.bridge import Jr3Bridge
+
+        bridges = [d for d in devices if isinstance(d, Jr3Bridge)]
+        if not bridges:
+            raise ValueError("the jr3_payload world needs a jr3_bridge in the cell")
+        self.bridge = bridges[0]
+        self.schedule = PayloadSchedule(params)
+        self.bridge.wrench_source = self.schedule.wrench
+
+    def step(self, now_us: int) -> None:
+        pass  # the sensor samples the payload at its own 8 kHz

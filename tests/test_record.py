@@ -282,7 +282,8 @@ def test_hil_up_finalises_the_recording_on_sigterm(tmp_path):
     assert mcap.has_footer
     mcap.close()
     frames = [f for m, f in iter_frames(path)]
-    boot_ups = [(0x700 + d.node_id, b"\0") for d in default_cell().devices]
+    boot_ups = [(0x700 + d.node_id, b"\0") for d in default_cell().devices
+                if d.kind != "jr3_bridge"]  # CANopen boot-ups at power-on (the JR3's comes later)
     assert [(f["id"], f["data"]) for f in frames[:len(boot_ups)]] == boot_ups
     with open(path, "rb") as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}

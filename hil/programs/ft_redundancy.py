@@ -134,6 +134,13 @@ class FtRedundancyProgram:
         self._zeros = sorted(config["autozero_s"])
         self._persisted = 0  # consecutive samples with a detection
 
+    @property
+    def force_torque(self):
+        """This array's wrench through the common force/torque interface."""
+        from hil.force_torque import EstimatedWrench
+
+        return EstimatedWrench(self)
+
     def setup(self) -> None:
         tpdo_ids = self.driver.configure()
         for channel, mv in enumerate(self.params.get("sensitivities_mv", [])):

@@ -20,6 +20,7 @@ import struct
 from dataclasses import dataclass, field
 
 from hil.protocols import cia301 as c
+from hil.protocols import jr3_can
 
 
 
@@ -60,7 +61,11 @@ class _Node:
         self.od = None
         self.cia402 = False
         self.pdos: dict[int, _Pdo] = {}  # communication index (0x14xx/0x18xx) -> PDO
+        self.dialect = None  # a node that is no CANopen node: its frames' decoder
         if kind is None:
+            return
+        if kind == jr3_can.KIND:
+            self.dialect = jr3_can.FrameDescriber(node_id)
             return
         from hil.protocols.eds import load_od
 
@@ -145,6 +150,9 @@ class CanopenDecoder:
         """Follow SDO traffic (transfers in progress, confirmed PDO remaps); cheap otherwise."""
         if not 0x581 <= can_id <= 0x67F or 0x600 == can_id or len(data) < 1:
             return
+        node = self.nodes.get(can_id & 0x7F)
+        if node is not None and node.dialect is not None:
+            return  # the node's own dialect shares these IDs: no SDO here
         if can_id >= 0x600:
             node_id, b0 = can_id - 0x600, data[0]
             if self._block.get(node_id):
@@ -213,6 +221,9 @@ class CanopenDecoder:
         return f"RTR {text}" if remote else text
 
     def _describe(self, can_id: int, data: bytes) -> str:
+        node = self.nodes.get(can_id & 0x7F)
+        if node is not None and node.dialect is not None and can_id != c.SYNC_ID:
+            return node.dialect.describe(can_id, data)
         if can_id == c.NMT_ID:
             if len(data) < 2:
                 return "NMT (short frame)"

@@ -100,3 +100,35 @@ def test_host_closed_current_loop_over_vcan_gives_the_in_process_frames_and_limi
     across = daemon_log.read_text().splitlines()
     assert len(across) > 3000
     assert across == in_process_log.read_text().splitlines()
+
+
+def test_jr3_bridge_readme_example_streams_async_over_vcan(vcan_iface, tmp_path):
+    """The bridge README's own example against the daemon's JR3 (node 0x20): cansend starts
+    async streaming (10 ms, 2 Hz cut-off); candump sees the bootup, the acknowledge on 0x120
+    and force/moment frames on 0x620/0x6A0 every 10 ms."""
+    dump = subprocess.Popen(["candump", "-L", vcan_iface], stdout=subprocess.PIPE, text=True)
+    time.sleep(0.3)
+    daemon = start_daemon(log=tmp_path / "up.out")
+    try:
+        time.sleep(0.3)  # the bridge initialises in 100 ms
+        subprocess.run(["cansend", vcan_iface, "220#C80010270000"], check=True)
+        time.sleep(1.0)
+        subprocess.run(["cansend", vcan_iface, "2A0#"], check=True)  # stop
+        time.sleep(0.2)
+    finally:
+        assert stop_daemon(daemon, signal.SIGINT) == 0
+        time.sleep(0.2)
+        dump.terminate()
+    lines = dump.communicate(timeout=10)[0].splitlines()
+    frames = [line.split()[2] for line in lines]
+    assert "720#" in frames  # bootup: 0 data bytes
+    assert frames.count("120#00") >= 2  # acknowledges of start async and stop (ready)
+    forces = [line for line in lines if line.split()[2].startswith("620#")]
+    moments = [f for f in frames if f.startswith("6A0#")]
+    assert 80 <= len(forces) <= 110 and abs(len(moments) - len(forces)) <= 1  # ~100 in 1 s
+    stamps = [float(line.split()[0].strip("()")) for line in forces]
+    gaps = sorted(b - a for a, b in zip(stamps, stamps[1:]))
+    assert 0.008 < gaps[len(gaps) // 2] < 0.012  # median period 10 ms
+    counters = [int.from_bytes(bytes.fromhex(f.split("#")[1])[6:8], "little") for f in
+                [line.split()[2] for line in forces]]
+    assert all((b - a) % 65536 == 1 for a, b in zip(counters, counters[1:]))

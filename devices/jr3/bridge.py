@@ -1,0 +1,404 @@
+"""Virtual JR3-to-CAN bridge: the Mbed firmware of roboticslab-uc3m/jr3-mbed-firmware-can.
+
+The dialect (ids, payloads, scaling) is ``hil.protocols.jr3_can``; the DBC
+file (``describe_file``) says the same. The sensor head is
+``devices.plants.jr3_sensor``: the world supplies the true wrench through
+``wrench_source(t_s) -> [Fx, Fy, Fz (N), Mx, My, Mz (N.m)]`` (None: zero),
+called once per head sample, every 125 us (8 kHz) on the device clock's grid
+(absolute multiples of 125 us, so stepped runs are exact).
+
+What the firmware does, and how it is modelled here:
+
+- **Power-on**: the bridge initialises the sensor (reads its EEPROM:
+  decoupling matrix, full scales), modelled as taking ``init_time_us`` of
+  device time (default 100 ms; the real board also sleeps 2 s before it opens
+  CAN, not modelled). Then it sends bootup 0x700+id with 0 data bytes. Until
+  then the state is "not initialised" (0x01): commands are acknowledged with
+  0x01 and have no effect (get full scales replies 0x01 and zeros; the
+  EEPROM has not been read), nothing is streamed. (The stored firmware's main
+  loop blocks in ``initialize()`` and would answer such commands only
+  afterwards; here they are answered at once with 0x01, so that a host can
+  poll the state.)
+- **Streaming** needs a start: start sync 0x180 (one force and one moment
+  frame per SYNC 0x080) or start async 0x200 (a pair every ``period`` us of
+  device time, the first one at once, right after the acknowledge, as the
+  firmware's async thread sends before it first waits). Both zero the offsets
+  (the firmware's ``startSensorThread`` calls ``calibrate()``) and set the
+  cut-off. Stop 0x280 stops streaming. Starting from stopped starts the
+  bridge's filter afresh (offsets and filter state 0, as the firmware's new
+  sensor thread), so the first sample after a start carries the unzeroed
+  value through the filter once (one sample of the firmware's transient);
+  switching between sync and async keeps the filter running. A start async
+  while async streaming only changes the period (and cut-off, offsets): the
+  pair already scheduled goes out at its time, the new period counts from
+  there (the async thread waits out its current period first).
+- **Async in stepped time**: the 8 kHz samples and the async due times are
+  run in time order up to each SYNC's time, so every pair carries the filter
+  output at its exact due time; the pairs due within a cycle are sent, in
+  order, when the device side reaches that cycle (``on_sync``), so their
+  frame time stamps are that SYNC's time. Periods below
+  :data:`MIN_ASYNC_PERIOD_US` (250 us), including 0 (a short start async
+  frame: the period reads 0), stream every 250 us: the firmware then sends
+  back to back, limited by the bus (a pair of 8-byte frames takes ~250 us at
+  1 Mbit/s). In real time, a lag of more than 20 ms is not replayed (missed
+  samples and pairs are skipped, as a late real thread would).
+- **The bridge's filter**: per head sample, on the decoupled counts,
+  ``filtered += a (decoupled - offset - filtered)`` with
+  ``a = Ts / (Ts + 1/(2 pi fc))``, Ts = 125 us, fc = cut-off (0: a = 1,
+  unfiltered); the firmware applies a pending zero after that update:
+  ``offset := decoupled`` of that one sample (the firmware takes one sample,
+  no averaging: the residual offset is one sample's noise). Set filter 0x380
+  changes ``a`` from the next sample. Data frames carry the filter output
+  rounded to counts and saturated at int16 (the firmware's fixed point is
+  modelled as float64).
+- **Frame counter**: one per force+moment pair sent (both carry the same
+  value), uint16 wrapping, from 0 at power-on, never reset by stop, start or
+  reset: a gap in the host's sequence means lost frames.
+- **Full scales**: the 7-byte acknowledges of 0x480/0x500 carry the state
+  byte and three uint16: Fx, Fy, Fz in N; Mx, My, Mz in dN.m (0.1 N.m).
+- **Reset 0x580**: stops streaming, the state is "not initialised" for
+  ``init_time_us`` (commands meanwhile are acknowledged 0x01), then the reset
+  is acknowledged with 0x00 (the firmware acks when ``initialize()``
+  returns). A reset during an initialisation restarts it; every reset is
+  acknowledged when it completes. No bootup after a reset.
+- **SYNC 0x080** is recognised only as exactly 0x080 (any length). Frames
+  whose node ID (low 7 bits) is not ours are ignored; op codes the bridge
+  does not support (0x000, 0x080+id, 0x100, 0x600, 0x680, 0x700; 0x780, the
+  firmware's optional gripper PWM, is not emulated) are dropped without side
+  effects.
+
+Faults (``inject``): ``disconnect`` -- the sensor is not connected: the
+bridge behaves as a firmware that booted without it: state "not
+initialised" for good (acks 0x01), no bootup, nothing streamed; an
+initialisation in progress is held. ``reconnect`` -- the cable is back: a held
+initialisation starts again (power-on: then bootup; reset: then the ack);
+otherwise the state stays "not initialised" until a reset (the firmware
+checks the sensor only at power-on and reset). ``freeze`` -- the head's
+serial link stalls mid-run without the firmware noticing: the filter stops
+updating, streaming goes on with the last values and a running counter
+(``reconnect`` ends it).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from devices.base import VirtualDevice
+from devices.plants.jr3_sensor import Jr3Sensor
+from hil.clock import DeviceClock
+from hil.protocols import jr3_can as jr3
+from hil.protocols.jr3_can import Op, State
+
+SAMPLE_US = jr3.SAMPLE_PERIOD_US
+SAMPLE_S = SAMPLE_US * 1e-6
+MIN_ASYNC_PERIOD_US = 250
+MAX_CATCH_UP_US = 20_000
+AXES = ("fx_n", "fy_n", "fz_n", "mx_nm", "my_nm", "mz_nm")
+
+DEFAULT_FULL_SCALES_N = tuple(float(v) for v in jr3.DEFAULT_FULL_SCALES_N)
+DEFAULT_FULL_SCALES_NM = tuple(v * jr3.MOMENT_FS_UNIT_NM for v in jr3.DEFAULT_FULL_SCALES_DNM)
+DEFAULT_NOISE_COUNTS = 2.0
+DEFAULT_OFFSET_WRENCH = (2.0, -1.5, 4.0, 0.10, -0.05, 0.02)
+"""The unloaded head's reading [N, N.m] (mounting preload, tool weight): what zeroing removes."""
+
+#: the world's wrench at a time [s]: Fx, Fy, Fz [N], Mx, My, Mz [N.m]
+WrenchSource = Callable[[float], Sequence[float]]
+
+_NEVER = 1 << 62
+
+
+def _eeprom_integers(values: Sequence[float], unit: float, what: str) -> tuple[int, int, int]:
+    """Full scales as the EEPROM's uint16 integers in ``unit`` (N or 0.1 N.m)."""
+    out = []
+    for v in values:
+        n = round(float(v) / unit)
+        if abs(n * unit - float(v)) > 1e-9 * max(1.0, abs(float(v))) or not 1 <= n <= 0xFFFF:
+            raise ValueError(f"{what} full scale {v} is not a whole 1..65535 of {unit}")
+        out.append(n)
+    if len(out) != 3:
+        raise ValueError(f"three {what} full scales expected, got {values}")
+    return tuple(out)
+
+
+class Jr3Bridge(VirtualDevice):
+    kind = jr3.KIND
+    protocol = "JR3-CAN bridge dialect"
+
+    def __init__(self, node_id: int, clock: DeviceClock, *,
+                 full_scales_n: Sequence[float] = DEFAULT_FULL_SCALES_N,
+                 full_scales_nm: Sequence[float] = DEFAULT_FULL_SCALES_NM,
+                 noise_counts: float = DEFAULT_NOISE_COUNTS, decoupling_error: float = 0.0,
+                 init_time_us: int = 100_000, seed: int = 0,
+                 offset_wrench: Sequence[float] = DEFAULT_OFFSET_WRENCH,
+                 coupling: np.ndarray | None = None, connected: bool = True):
+        super().__init__(jr3.check_node_id(node_id), clock)
+        if int(init_time_us) < 0:
+            raise ValueError("init_time_us must be >= 0")
+        self.full_scales_n = _eeprom_integers(full_scales_n, 1.0, "force")
+        self.full_scales_dnm = _eeprom_integers(full_scales_nm, jr3.MOMENT_FS_UNIT_NM, "moment")
+        self.init_time_us = int(init_time_us)
+        fs_si = [float(f) for f in self.full_scales_n] + [
+            m * jr3.MOMENT_FS_UNIT_NM for m in self.full_scales_dnm]
+        self.sensor = Jr3Sensor(fs_si, noise_counts=noise_counts,
+                                rng=np.random.default_rng(seed), offset_wrench=offset_wrench,
+                                coupling=coupling, decoupling_error=decoupling_error)
+        self.wrench_source: WrenchSource | None = None
+        self.connected = bool(connected)
+        self.frozen = False
+        self.initialised = False
+        self._fs_read = False  # the EEPROM's full scales are known after the first init
+        self.mode: str | None = None  # None (stopped), "sync", "async"
+        self.cutoff_raw = 0
+        self.alpha = 1.0
+        self.period_us = 0
+        self.offset = np.zeros(6)
+        self.filtered = np.zeros(6)
+        self.shared = np.zeros(6)  # the filter output the next pair carries
+        self._zero_pending = False
+        self.frame_counter = 0
+        self.true_wrench = np.zeros(6)
+        self._next_sample_us = 0
+        self._next_due_us = _NEVER
+        self._init_since_us: int | None = None
+        self._init_power_on = False
+        self._reset_acks = 0
+        self._started = False
+        self._commands = {
+            Op.START_SYNC: self._start_sync, Op.START_ASYNC: self._start_async,
+            Op.STOP: self._stop, Op.ZERO_OFFSETS: self._zero, Op.SET_FILTER: self._set_filter,
+            Op.GET_STATE: self._get_state, Op.GET_FS_FORCES: self._get_fs_forces,
+            Op.GET_FS_MOMENTS: self._get_fs_moments, Op.RESET: self._reset,
+        }
+
+    # --- VirtualDevice ---------------------------------------------------------------------
+    def attach(self, port) -> None:
+        super().attach(port)
+        for op in range(0, 0x800, 0x80):
+            if op not in jr3.OUTPUT_OPS:  # our own frames must not loop back into us
+                port.subscribe(op | self.node_id, self._on_frame)
+
+    def start(self) -> None:
+        now = self.clock.now_us
+        self._started = True
+        self._next_sample_us = -(-now // SAMPLE_US) * SAMPLE_US
+        if self.connected:
+            self._begin_init(now, power_on=True)
+        self._run_until(now)
+
+    def on_sync(self, counter: int | None) -> None:
+        self._run_until(self.clock.now_us)
+        if self.mode == "sync":
+            self._send_pair()
+
+    def advance_to(self, now_us: int) -> None:
+        self._run_until(now_us)
+
+    def describe_file(self) -> Path:
+        return jr3.dbc_path(self.kind)
+
+    def inject(self, fault: str, **params) -> None:
+        if self._started:
+            self._run_until(self.clock.now_us)
+        if fault == "disconnect":
+            self.connected = False
+            self.initialised = False
+            self._stop_streaming()
+        elif fault == "reconnect":
+            if not self.connected and self._init_since_us is not None:
+                self._init_since_us = self.clock.now_us  # a held initialisation starts again
+            self.connected = True
+            self.frozen = False
+            if self._started:
+                self._run_until(self.clock.now_us)
+        elif fault == "freeze":
+            self.frozen = True
+        else:
+            super().inject(fault, **params)
+
+    def world_state(self) -> dict[str, float]:
+        state: dict[str, float] = {}
+        bridge = self.sensor.si_of(self.shared)
+        for i, axis in enumerate(AXES):
+            state[f"true.{axis}"] = float(self.true_wrench[i])
+            state[f"bridge.{axis}"] = float(bridge[i])
+        for k in range(len(self.sensor.filters)):
+            values = self.sensor.filter_si(k)
+            for i, axis in enumerate(AXES):
+                state[f"jr3.filter{k}.{axis}"] = float(values[i])
+        state["state"] = float(self.state)
+        state["streaming"] = {None: 0.0, "sync": 1.0, "async": 2.0}[self.mode]
+        state["frame_counter"] = float(self.frame_counter)
+        return state
+
+    # --- state ------------------------------------------------------------------------------
+    @property
+    def state(self) -> State:
+        return State.READY if self.initialised else State.NOT_INITIALISED
+
+    @property
+    def effective_period_us(self) -> int:
+        """The async period the bridge streams at (periods below 250 us stream every 250 us)."""
+        return max(self.period_us, MIN_ASYNC_PERIOD_US)
+
+    def filtered_si(self) -> np.ndarray:
+        """The bridge's filter output [N, N.m] (what the next pair carries)."""
+        return self.sensor.si_of(self.shared)
+
+    # --- time ---------------------------------------------------------------------------------
+    def _run_until(self, now_us: int) -> None:
+        """Run samples, the initialisation and async due times in time order up to now_us."""
+        if not self._started:
+            return
+        if not self.clock.stepped:
+            lag = now_us - self._next_sample_us
+            if lag > MAX_CATCH_UP_US:
+                self._next_sample_us += (lag - MAX_CATCH_UP_US) // SAMPLE_US * SAMPLE_US
+            if self._next_due_us != _NEVER and now_us - self._next_due_us > MAX_CATCH_UP_US:
+                period = self.effective_period_us
+                self._next_due_us += (now_us - self._next_due_us) // period * period
+        while True:
+            t_sample = self._next_sample_us
+            t_init = (self._init_since_us + self.init_time_us
+                      if self._init_since_us is not None and self.connected else _NEVER)
+            t_due = self._next_due_us
+            t = min(t_sample, t_init, t_due)
+            if t > now_us:
+                return
+            if t == t_sample:
+                self._sample(t)
+                self._next_sample_us = t + SAMPLE_US
+            elif t == t_init:
+                self._complete_init()
+            else:
+                self._send_pair()
+                self._next_due_us = t + self.effective_period_us
+
+    def _sample(self, t_us: int) -> None:
+        source = self.wrench_source
+        if source is not None:
+            self.true_wrench = np.asarray(source(t_us * 1e-6), dtype=float).reshape(6)
+        else:
+            self.true_wrench = np.zeros(6)
+        if not self.connected or self.frozen:
+            return
+        decoupled = self.sensor.sample(self.true_wrench, SAMPLE_S)
+        if self.mode is None:
+            return  # the bridge's sensor thread is not running
+        self.filtered += self.alpha * (decoupled - self.offset - self.filtered)
+        if self._zero_pending:
+            self.offset = decoupled.copy()
+            self._zero_pending = False
+        self.shared = self.filtered.copy()
+
+    def _begin_init(self, now_us: int, power_on: bool) -> None:
+        self.initialised = False
+        self._stop_streaming()
+        self._init_since_us = now_us
+        self._init_power_on = self._init_power_on or power_on
+
+    def _complete_init(self) -> None:
+        self._init_since_us = None
+        self.initialised = True
+        self._fs_read = True
+        if self._init_power_on:
+            self._init_power_on = False
+            self._send(Op.BOOTUP, b"")
+        acks, self._reset_acks = self._reset_acks, 0
+        for _ in range(acks):
+            self._ack()
+
+    # --- frames --------------------------------------------------------------------------------
+    def _send(self, op: Op, data: bytes) -> None:
+        if self.port is not None:
+            self.port.send(jr3.cob_id(op, self.node_id), data)
+
+    def _ack(self, full_scales: Sequence[int] | None = None) -> None:
+        self._send(Op.ACK, jr3.encode_ack(self.state, full_scales))
+
+    def _send_pair(self) -> None:
+        counter = self.frame_counter
+        self._send(Op.FORCES, jr3.encode_data(self.shared[:3], counter))
+        self._send(Op.MOMENTS, jr3.encode_data(self.shared[3:], counter))
+        self.frame_counter = (counter + 1) & 0xFFFF
+
+    def _on_frame(self, can_id: int, data: bytes) -> None:
+        op, node = jr3.split_id(can_id)
+        if node != self.node_id:
+            return
+        command = self._commands.get(op)
+        if command is None:
+            return  # unsupported op code: the firmware prints it and drops it
+        self._run_until(self.clock.now_us)
+        command(bytes(data))
+
+    # --- commands ---------------------------------------------------------------------------
+    def _stop_streaming(self) -> None:
+        self.mode = None
+        self._next_due_us = _NEVER
+
+    def _start_filter(self, data: bytes) -> None:
+        """startSensorThread: calibrate(); a stopped filter starts afresh; the cut-off."""
+        if self.mode is None:
+            self.offset = np.zeros(6)
+            self.filtered = np.zeros(6)
+        self._zero_pending = True
+        self._set_cutoff(jr3.parse_cutoff(data))
+
+    def _set_cutoff(self, cutoff_raw: int) -> None:
+        self.cutoff_raw = cutoff_raw
+        self.alpha = jr3.smoothing_factor(cutoff_raw, SAMPLE_S)
+
+    def _start_sync(self, data: bytes) -> None:
+        if self.initialised:
+            self._start_filter(data)
+            self.mode = "sync"
+            self._next_due_us = _NEVER
+        self._ack()
+
+    def _start_async(self, data: bytes) -> None:
+        if not self.initialised:
+            self._ack()
+            return
+        self._start_filter(data)
+        self.period_us = jr3.parse_period(data)
+        already = self.mode == "async"
+        self.mode = "async"
+        self._ack()
+        if not already:
+            self._send_pair()  # the async thread sends first, then waits
+            self._next_due_us = self.clock.now_us + self.effective_period_us
+
+    def _stop(self, data: bytes) -> None:
+        if self.initialised:
+            self._stop_streaming()
+        self._ack()
+
+    def _zero(self, data: bytes) -> None:
+        if self.initialised:
+            self._zero_pending = True
+        self._ack()
+
+    def _set_filter(self, data: bytes) -> None:
+        if self.initialised:
+            self._set_cutoff(jr3.parse_cutoff(data))
+        self._ack()
+
+    def _get_state(self, data: bytes) -> None:
+        self._ack()
+
+    def _full_scales(self, values: tuple[int, int, int]) -> tuple[int, int, int]:
+        return values if self._fs_read else (0, 0, 0)
+
+    def _get_fs_forces(self, data: bytes) -> None:
+        self._ack(self._full_scales(self.full_scales_n))
+
+    def _get_fs_moments(self, data: bytes) -> None:
+        self._ack(self._full_scales(self.full_scales_dnm))
+
+    def _reset(self, data: bytes) -> None:
+        self._begin_init(self.clock.now_us, power_on=False)
+        self._reset_acks += 1
+        self._run_until(self.clock.now_us)  # init_time_us = 0: done (and acknowledged) at once

@@ -1,0 +1,205 @@
+"""Host program ``jr3_payload``: a JR3 on a robot flange, streamed over its CAN bridge.
+
+The host talks to the JR3-to-CAN bridge through ``drivers.jr3`` only (the
+bridge's own dialect, node 0x20). For each ``[[phase]]`` (``name``, ``mode``
+"async" or "sync", ``cutoff_hz``, ``period_us`` for async, ``t_s``,
+``until_s``) it sends start async (period and cut-off) or start sync
+(cut-off; then the bridge answers every SYNC of the host loop) at ``t_s`` and
+stop at ``until_s``. Starting zeroes the offsets (the bridge firmware does),
+so a phase should start with the tool at rest: the world swings it only
+inside its ``swing`` windows.
+
+The controller side sees the sensor only through the common
+:class:`drivers.force_torque.ForceTorqueSensor` interface (``self.sensor``).
+
+Metrics (``metrics.json``), per phase ``<name>.``: ``frames`` (force+moment
+pairs received), ``lost_frames`` (gaps in the bridge's frame counter),
+``rms_error_force_n`` and ``rms_error_moment_nm`` against the truth (the
+payload model of the scenario: the wrench change since the zeroing pose),
+``lag_ms`` (the delay that best aligns measured and true F_y, by
+cross-correlation on a 0.1 ms grid) next to ``theory_lag_ms`` = 1/(2π f_c)
+(a first-order filter's low-frequency delay); ``full_scale_*`` as the bridge
+reports them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from drivers.jr3 import Jr3Driver
+from hil import worlds_ft
+from hil.config import REQUIRED, ConfigError, check_choice, check_range, check_table
+
+PROGRAM_SCHEMA = {"node": (int, 0x20)}
+PHASE_SCHEMA = {"name": (str, REQUIRED), "mode": (str, REQUIRED), "cutoff_hz": (float, 0.0),
+                "period_us": (int, 1000), "t_s": (float, REQUIRED), "until_s": (float, REQUIRED)}
+SETTLE_S = 0.2  # the bridge's filter settling after a start, left out of the errors
+
+
+class Jr3PayloadProgram:
+    TABLES = ("program", "phase")
+
+    @classmethod
+    def parse(cls, file, data: dict, cell) -> dict:
+        config = check_table(file, "program", data.get("program", {}), PROGRAM_SCHEMA)
+        if cell.world != "jr3_payload":
+            raise ConfigError(file, "cell.world", "jr3_payload needs the jr3_payload world")
+        phases = []
+        for i, raw in enumerate(data.get("phase", [])):
+            where = f"phase[{i}]"
+            phase = check_table(file, where, raw, PHASE_SCHEMA)
+            check_choice(file, f"{where}.mode", phase["mode"], ("async", "sync"))
+            check_range(file, f"{where}.cutoff_hz", phase["cutoff_hz"], 0.0, 655.35)
+            check_range(file, f"{where}.period_us", phase["period_us"], 125, 10_000_000)
+            if phase["until_s"] <= phase["t_s"]:
+                raise ConfigError(file, f"{where}.until_s", "must be after t_s")
+            if phases and phase["t_s"] < phases[-1]["until_s"]:
+                raise ConfigError(file, f"{where}.t_s", "phases must not overlap")
+            phases.append(phase)
+        if not phases:
+            raise ConfigError(file, "phase", "needs at least one [[phase]] table")
+        config["phases"] = phases
+        config["world"] = cell.world_params
+        return config
+
+    def __init__(self, config: dict, network, loop, *, world):
+        self.config = config
+        self.loop = loop
+        self.driver = Jr3Driver(network, config["node"], clock=lambda: loop.t_s)
+        self.sensor = self.driver  # what a controller would hold: the common interface
+        self.schedule = worlds_ft.PayloadSchedule(config["world"])
+        self.rest = self.schedule.at_rest()
+        self.phases = config["phases"]
+        self._next = 0
+        self._active: dict | None = None
+        self.samples: list[tuple[int, float, np.ndarray]] = []  # phase, t_s, wrench
+        self.lost_by_phase: dict[int, int] = {}
+        self._lost_at_start = 0
+
+    def setup(self) -> None:
+        self.loop.add_driver(self.driver, [])  # async streams need no SYNC barrier
+
+    def update(self, t_s: float) -> None:
+        if not hasattr(self, "full_scales") and self.driver.booted:
+            self.full_scales = self.driver.full_scales()  # valid once the bridge is initialised
+        if self._active is not None and t_s >= self._active["until_s"]:
+            self.driver.stop()
+            self._collect(t_s)
+            self.lost_by_phase[self.phases.index(self._active)] = (
+                self.driver.lost_frames - self._lost_at_start)
+            self._active = None
+        if self._active is None and self._next < len(self.phases) and (
+                t_s >= self.phases[self._next]["t_s"]):
+            if not hasattr(self, "full_scales"):
+                raise RuntimeError(f"jr3_payload: no bootup from JR3 node {self.driver.node_id} "
+                                   f"by t = {t_s:.3f} s; cannot scale its data")
+            self._active = self.phases[self._next]
+            self._next += 1
+            phase = self._active
+            if phase["mode"] == "async":
+                self.driver.start_async(phase["cutoff_hz"], phase["period_us"])
+            else:
+                self.driver.start_sync(phase["cutoff_hz"])
+            self.driver.clear_samples()
+            self._phase_start = t_s
+            self._lost_at_start = self.driver.lost_frames
+        if self._active is not None:
+            self._collect(t_s)
+
+    def _collect(self, t_s: float) -> None:
+        index = self.phases.index(self._active)
+        for counter, wrench in self.driver.take_samples():
+            self.samples.append((index, self._sample_time(counter, t_s), wrench))
+
+    def _sample_time(self, counter: int, t_s: float) -> float:
+        """When a sample was taken: async from the counter and the period (the bridge's
+        clock), sync at the SYNC it answered (this cycle)."""
+        phase = self._active
+        if phase["mode"] == "async":
+            first = self.driver.first_counter
+            return self._phase_start + ((counter - first) % 65536) * phase["period_us"] * 1e-6
+        return t_s
+
+    def host_values(self) -> dict[str, float]:
+        reading = self.sensor.reading
+        names = ("fx", "fy", "fz", "mx", "my", "mz")
+        return {f"jr3.{n}": float(v) for n, v in zip(names, reading.wrench)}
+
+    def _truth(self, t_s: float) -> np.ndarray:
+        return self.schedule.wrench(t_s) - self.rest
+
+    def metrics(self) -> dict:
+        metrics = {}
+        forces, moments = getattr(self, "full_scales", (None, None))
+        if forces is not None:
+            for axis, value in zip(("fx", "fy", "fz"), forces):
+                metrics[f"full_scale_{axis}_n"] = value
+            for axis, value in zip(("mx", "my", "mz"), moments):
+                metrics[f"full_scale_{axis}_nm"] = value
+        for index, phase in enumerate(self.phases):
+            rows = [(t, w) for i, t, w in self.samples if i == index]
+            name = phase["name"]
+            metrics[f"{name}.frames"] = len(rows)
+            metrics[f"{name}.lost_frames"] = int(self.lost_by_phase.get(index, 0))
+            if len(rows) < 10:
+                continue
+            t = np.array([r[0] for r in rows])
+            measured = np.array([r[1] for r in rows])
+            truth = np.array([self._truth(x) for x in t])
+            keep = t >= phase["t_s"] + SETTLE_S
+            if keep.sum() < 10:
+                continue  # the run ended before the filter settled
+            error = measured[keep] - truth[keep]
+            metrics[f"{name}.rms_error_force_n"] = _rms(np.linalg.norm(error[:, :3], axis=1))
+            metrics[f"{name}.rms_error_moment_nm"] = _rms(np.linalg.norm(error[:, 3:], axis=1))
+            metrics[f"{name}.lag_ms"] = round(self._lag_s(t[keep], measured[keep, 1]) * 1e3, 2)
+            if phase["cutoff_hz"] > 0:
+                metrics[f"{name}.theory_lag_ms"] = round(1e3 / (2 * np.pi * phase["cutoff_hz"]), 2)
+        return metrics
+
+    def _lag_s(self, t: np.ndarray, measured: np.ndarray) -> float:
+        """The delay of the measurement behind the truth that fits best (least squares over
+        0..50 ms in 0.1 ms steps; the truth is sampled once on a 0.1 ms grid)."""
+        step = 1e-4
+        grid = np.arange(t[0] - 0.05, t[-1] + step, step)
+        truth = np.array([self._truth(x)[1] for x in grid])
+        lags = np.arange(0.0, 0.05, step)
+        costs = [np.mean((measured - np.interp(t - lag, grid, truth)) ** 2) for lag in lags]
+        return float(lags[int(np.argmin(costs))])
+
+    def plots(self, report_dir: Path) -> list[Path]:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        names = ("F_x [N]", "F_y [N]", "F_z [N]", "M_x [N·m]", "M_y [N·m]", "M_z [N·m]")
+        fig, axes = plt.subplots(6, 1, figsize=(11, 11), sharex=True)
+        if self.samples:
+            t = np.array([s[1] for s in self.samples])
+            measured = np.array([s[2] for s in self.samples])
+            grid = np.linspace(t.min(), t.max(), 4000)
+            truth = np.array([self._truth(x) for x in grid])
+            for k, ax in enumerate(axes):
+                ax.plot(grid, truth[:, k], color="k", lw=0.8, ls="--", label="payload (truth)")
+                ax.plot(t, measured[:, k], ".", ms=1.2, color="C0", label="JR3 via the bridge")
+                ax.set_ylabel(names[k], fontsize=8)
+                ax.grid(alpha=0.3)
+        for phase in self.phases:
+            for ax in axes:
+                ax.axvspan(phase["t_s"], phase["until_s"], alpha=0.06,
+                           color="C1" if phase["mode"] == "async" else "C2")
+        axes[0].legend(fontsize=7, loc="upper right", markerscale=8)
+        axes[-1].set_xlabel("time [s]")
+        axes[0].set_title("JR3 payload: async (orange) and sync (green) streaming against the model")
+        fig.tight_layout()
+        path = report_dir / "jr3_payload.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return [path]
+
+
+def _rms(values: np.ndarray) -> float:
+    return round(float(np.sqrt(np.mean(np.square(values)))), 5)
