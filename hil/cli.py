@@ -51,9 +51,12 @@ def _cell(path: str | None) -> CellSpec:
 
 
 def _print_nodes(nodes) -> None:
-    print(f"{'node':>6}  {'kind':<14} {'protocol':<34} description file")
+    nodes = list(nodes)
+    width = max([len("protocol")] + [len(n.protocol) for n in nodes])
+    print(f"{'node':<10}  {'kind':<14} {'protocol':<{width}} description file")
     for n in nodes:
-        print(f"{n.node_id:>3} (0x{n.node_id:02X})  {n.kind:<14} {n.protocol:<34} {n.description_file}")
+        print(f"{n.node_id:>3} (0x{n.node_id:02X})  {n.kind:<14} {n.protocol:<{width}} "
+              f"{n.description_file}")
 
 
 def cmd_nodes(args) -> int:
