@@ -184,12 +184,11 @@ class FtRedundancyProgram:
         return [load for load in self.params.get("load", []) if load["calibration"]]
 
     def _maybe_calibrate(self, t_s: float) -> None:
-        loads = self._calibration_loads()
         if self.planar:
-            loads = []
-        if not loads or t_s < max(load["until_s"] for load in loads):
-            if not loads and self.planar:
-                self._calibrate_planar()
+            self._calibrate_planar()
+            return
+        loads = self._calibration_loads()
+        if t_s < max(load["until_s"] for load in loads):
             return
         t = np.asarray(self.t)
         channels = np.asarray(self.channels)
