@@ -189,6 +189,10 @@ class Cia402Node:
     def start(self) -> None:
         self.node.nmt.state = "OPERATIONAL"
 
+    def cyclic_frame_sizes(self) -> list[int]:
+        """Data bytes of the TPDOs ``configure_cyclic_state`` put on every SYNC (bus budgets)."""
+        return [codec.size for _tpdo, codec, _fields in self._tpdo_layout]
+
     def read(self) -> None:
         """Decode the latest TPDOs into the axes' state interfaces."""
         axes = self.axes

@@ -49,6 +49,7 @@ import numpy as np
 
 from controllers import current_control as cc
 from drivers.bldc_drive import BldcDriveDriver
+from hil import bus_budget
 from hil.config import REQUIRED, ConfigError, check_choice, check_range, check_table
 from hil.programs import drive_loops
 from hil.protocols import bldc_drive_od as od
@@ -138,9 +139,9 @@ class CurrentLoopProgram:
         c = self.config
         self.model = drive_loops.host_model(d, self.loop.period_us, c["motor_inductance_h"],
                                             c["motor_resistance_ohm"])
-        self.budget = drive_loops.cycle_budget([d], self.loop.period_us)
-        drive_loops.warn_if_over_budget(self.budget, "current_loop",
-                                        "the host-closed loop needs a longer cycle")
+        self.budget = bus_budget.cycle_budget([d], self.loop.period_us)
+        bus_budget.warn_if_over_budget(self.budget, "current_loop",
+                                        "The host-closed loop needs a longer cycle")
         self._next_phase(0.0)
 
     def _next_phase(self, t_s: float) -> None:
@@ -203,7 +204,7 @@ class CurrentLoopProgram:
             "p_gain_limit_root_locus": round(cc.p_gain_limit(model), 4),
         }
         if hasattr(self, "budget"):
-            metrics.update(drive_loops.budget_metrics(self.budget))
+            metrics.update(bus_budget.budget_metrics(self.budget))
         growth = []
         for i, phase in enumerate(self.phases):
             arrays = self._phase_arrays(i)

@@ -1,4 +1,4 @@
-"""What the BLDC-drive host programs share: current controllers by name, the bus budget.
+"""What the BLDC-drive host programs share: current controllers by name, the host's model.
 
 Current controllers (host-closed, voltage mode): ``p``/``pi``
 (:class:`controllers.current_control.PiCurrentController`) and ``two_dof``
@@ -6,23 +6,14 @@ Current controllers (host-closed, voltage mode): ``p``/``pi``
 :mod:`controllers.two_dof_current`). The host's internal model is what the
 experimenter knows: L and R from the scenario, the drive gain and current-sense
 scale read from the drive by SDO.
-
-Bus budget: each cycle carries one SYNC, the drives' TPDOs and the host's
-RPDOs; :func:`cycle_budget` adds their worst-case-stuffed lengths
-(``hil.protocols.can_timing``). Heartbeats, EMCY and SDO traffic are
-asynchronous and not counted (a 100 ms heartbeat is 0.06 % of 1 Mbit/s).
 """
 
 from __future__ import annotations
 
 import functools
-import logging
 
 from controllers.current_control import ElectricalModel, PiCurrentController
 from controllers.two_dof_current import TwoDofCurrentController, design_two_dof
-from hil.protocols import can_timing
-
-log = logging.getLogger("hil")
 
 CURRENT_CONTROLLERS = ("p", "pi", "two_dof")
 
@@ -50,23 +41,3 @@ def host_model(driver, cycle_us: int, inductance_h: float, resistance_ohm: float
     return ElectricalModel(inductance_h=inductance_h, resistance_ohm=resistance_ohm,
                            drive_gain=float(driver.drive_gain), sensor_v_per_a=float(sensor),
                            sample_s=cycle_us * 1e-6)
-
-
-def cycle_budget(drivers, cycle_us: int, bitrate_bps: int = 1_000_000
-                 ) -> can_timing.CycleBudget:
-    dlcs = [0]  # SYNC
-    for driver in drivers:
-        dlcs += driver.cyclic_frame_sizes()
-    return can_timing.cycle_budget(dlcs, cycle_us, bitrate_bps)
-
-
-def budget_metrics(budget: can_timing.CycleBudget) -> dict:
-    return {"bus_frames_per_cycle": budget.frames,
-            "bus_bits_per_cycle": budget.bits,
-            "bus_load_pct": round(budget.load * 100, 1)}
-
-
-def warn_if_over_budget(budget: can_timing.CycleBudget, what: str, hint: str) -> None:
-    """Say so at start-up when the cyclic traffic does not fit the cycle."""
-    if not budget.fits:
-        log.warning("%s: %s. %s", what, budget.describe(), hint)

@@ -50,7 +50,8 @@ experimenter applied; forces in N):
   flag after onset; 0 = the first faulty sample), ``rms_error_raw_n``,
   ``rms_error_n``, ``onset_peak_error_n`` (largest estimate error in the
   first 20 samples: impulsive errors from late recognition show here);
-- ``faults.rms_error_mean_n`` and ``faults.rms_error_worst_n`` over the windows.
+- ``faults.rms_error_mean_n`` and ``faults.rms_error_worst_n`` over the windows;
+- ``bus_frames_per_cycle``, ``bus_bits_per_cycle``, ``bus_load_pct``.
 """
 
 from __future__ import annotations
@@ -62,7 +63,7 @@ import numpy as np
 
 from controllers import ft_redundancy as ftr
 from drivers.pd3_daq import Pd3DaqDriver
-from hil import worlds_ft
+from hil import bus_budget, worlds_ft
 from hil.config import ConfigError, check_choice, check_range, check_table
 
 log = logging.getLogger("hil")
@@ -143,6 +144,8 @@ class FtRedundancyProgram:
 
     def setup(self) -> None:
         tpdo_ids = self.driver.configure()
+        self.budget = bus_budget.cycle_budget([self.driver], self.loop.period_us)
+        bus_budget.warn_if_over_budget(self.budget, "ft_redundancy", "Use a longer cycle_us")
         for channel, mv in enumerate(self.params.get("sensitivities_mv", [])):
             self.driver.set_sensitivity(channel, mv)  # commissioning from the data sheets
         self.driver.start()
@@ -244,7 +247,7 @@ class FtRedundancyProgram:
         return np.linalg.norm(wrenches[:, :k] - truth[:, :k], axis=1)
 
     def metrics(self) -> dict:
-        metrics: dict = {}
+        metrics: dict = bus_budget.budget_metrics(self.budget) if hasattr(self, "budget") else {}
         if self.calibration is not None:
             metrics["calibration_loads"] = int(self.calibration.loads)
             metrics["calibration_condition"] = round(float(self.calibration.condition_number), 3)

@@ -42,6 +42,7 @@ import numpy as np
 
 from controllers import impedance as imp
 from drivers.bldc_drive import BldcDriveDriver
+from hil import bus_budget
 from hil.config import REQUIRED, ConfigError, check_choice, check_table
 from hil.programs import drive_loops
 from hil.protocols import bldc_drive_od as od
@@ -135,10 +136,10 @@ class ImpedanceProgram:
                 self.controllers.append(drive_loops.current_controller(
                     "two_dof" if c["current_loop"] == "two_dof" else "pi", model,
                     kp=c["pi_kp"], ki_per_s=c["pi_ki_per_s"], step_a=c["lq_step_a"]))
-        self.budget = drive_loops.cycle_budget(self.drivers, self.loop.period_us)
-        hint = ("fits: current_loop = \"drive\" (cyclic synchronous torque) at cycle_us = "
-                f"{fitting_cycle_us(self.drivers)}" if host_loop else "use a longer cycle_us")
-        drive_loops.warn_if_over_budget(self.budget, "impedance", hint)
+        self.budget = bus_budget.cycle_budget(self.drivers, self.loop.period_us)
+        hint = ("What fits: current_loop = \"drive\" (cyclic synchronous torque) at cycle_us = "
+                f"{fitting_cycle_us(self.drivers)}" if host_loop else "Use a longer cycle_us")
+        bus_budget.warn_if_over_budget(self.budget, "impedance", hint)
         self._apply_setpoints(0.0)
 
     # --- impedance set-points ---------------------------------------------------------------
@@ -214,7 +215,7 @@ class ImpedanceProgram:
         return t[keep], np.asarray(self.positions)[keep]
 
     def metrics(self) -> dict:
-        metrics = drive_loops.budget_metrics(self.budget) if hasattr(self, "budget") else {}
+        metrics = bus_budget.budget_metrics(self.budget) if hasattr(self, "budget") else {}
         masses = self.config["plant_mass_kg"]
         for window in self.config["windows"]:
             t, x = self._window(window)

@@ -17,6 +17,9 @@ Metrics (``metrics.json``; names are this scenario's interface):
 - ``arrival_skew_max_cycles``: the same for the cycle they reported target reached;
 - ``position_error_steps_max``: final issued position vs commanded target;
 - ``move_time_s_max``: longest time from command to all axes at target;
+- ``bus_frames_per_cycle``, ``bus_bits_per_cycle``, ``bus_load_pct``: the cyclic
+  traffic (SYNC and the nine cards' TPDOs) with worst-case stuffing at 1 Mbit/s
+  (``hil.bus_budget``; over 100 % is also said at start-up);
 
 and, when the world runs in the same process (``hil run``, not ``hil host``
 against a daemon):
@@ -36,6 +39,7 @@ import numpy as np
 
 from controllers import tentacle_kinematics as tk
 from drivers.stepper_card import StepperCardDriver, velocity_units
+from hil import bus_budget
 from hil.config import REQUIRED, ConfigError, check_choice, check_table
 from hil.protocols.cia402 import Mode
 
@@ -113,6 +117,9 @@ class TentacleProgram:
                 axis.enable()
             driver.arm_start_on_sync(0b111)
             self.loop.add_driver(driver, tpdo_ids)
+        self.budget = bus_budget.cycle_budget(self.drivers, self.loop.period_us)
+        bus_budget.warn_if_over_budget(self.budget, "tentacle",
+                                       "A cycle of 2-5 ms or slimmer TPDOs would fit")
 
     #: scenario inputs settable while running (telemetry ``@control/input``)
     INPUTS = ("max_speed_sps", "acceleration_sps2", "deceleration_sps2", "jerk_sps3")
@@ -220,6 +227,8 @@ class TentacleProgram:
             "position_error_steps_max": float(np.max(np.abs(final - self.targets))),
             "move_time_s_max": round(max(move_times, default=0.0), 4),
         }
+        if hasattr(self, "budget"):
+            metrics.update(bus_budget.budget_metrics(self.budget))
         if self.world is not None:  # physical truth: only when the world runs in this process
             metrics.update({
                 "tip_error_mm_max": round(max(tip_errors, default=0.0), 4),
