@@ -45,10 +45,10 @@ multi-byte values little-endian (CANopen byte order):
 
 Sub 4 (transmission type) is NOT part of the stream; it can only be 254, so
 `srdo_signature` rejects any other value instead of ignoring it.  Source:
-again not the standard's text but CANopenNode's CO_SRDO_config (2024 version;
-the CiA conformance-tested implementation), which builds exactly this stream
-with its crc16_ccitt seeded 0 ("zero for xmodem"); that CRC is the same
-function as ours, so the CRC variant matches.  Whether CiA 304 itself says
+again not the standard's text but CANopenNode's 304/CO_SRDO.c (CO_SRDO_config,
+2024 version), which builds exactly this stream with its crc16_ccitt seeded
+0 ("zero for xmodem"); that CRC is the same function as ours, so the CRC
+variant matches.  Whether CiA 304 itself says
 "effective COB-ID" is unverified: the older CANopenNode release fed the
 default COB-ID with node-ID added once, not twice, so signatures of the two
 releases differ for default COB-IDs — treat the effective-COB-ID convention as
