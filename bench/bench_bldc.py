@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
-import timeit
 from pathlib import Path
 
 import numpy as np
@@ -25,13 +24,11 @@ import numpy as np
 from controllers.current_control import ElectricalModel, PiCurrentController
 from controllers.impedance import ActiveImpedance
 from controllers.two_dof_current import TwoDofCurrentController, design_two_dof
-from hil.scenario import load_scenario, run_scenario
+from benchlib import per_call_us, stepped_speed_vs_virtual
+from hil.scenario import load_scenario
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "xy_rod.toml"
 
-
-def per_call_us(step, calls: int) -> float:
-    return min(timeit.repeat(step, number=calls, repeat=3)) / calls * 1e6
 
 
 def numpy_two_dof(design):
@@ -74,16 +71,8 @@ def controller_costs(calls: int) -> None:
 def xy_speed(duration_s: float) -> None:
     scenario = load_scenario(SCENARIO)
     scenario.cell = dataclasses.replace(scenario.cell, cycle_us=400)
-    results = {}
-    for label, bus in (("inproc (lean)", None), ("python-can virtual", "virtual:bench-xy")):
-        result = run_scenario(scenario, duration_s=duration_s, bus=bus)
-        results[label] = result.simulated_s / result.wall_s
-    print(f"XY rod scenario at 2.5 kHz (400 us cycle, 2 drives), {duration_s:g} s simulated:")
-    for label, factor in results.items():
-        print(f"  {label:22s} {factor:6.2f}x real time")
-    lean, base = results.values()
-    print(f"  lean / virtual: {lean / base:.2f}x")
-
+    stepped_speed_vs_virtual(scenario, duration_s,
+                             "XY rod scenario at 2.5 kHz (400 us cycle, 2 drives)")
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

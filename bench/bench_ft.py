@@ -15,20 +15,17 @@
 from __future__ import annotations
 
 import argparse
-import timeit
 from pathlib import Path
 
 import numpy as np
 
 from controllers import ft_redundancy as ftr
 from devices.plants.shell_end_effector import ShellEndEffector, ShellGeometry
-from hil.scenario import load_scenario, run_scenario
+from benchlib import per_call_us, stepped_speed_vs_virtual
+from hil.scenario import load_scenario
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "ft_wire_disconnection.toml"
 
-
-def per_call_us(step, calls: int) -> float:
-    return min(timeit.repeat(step, number=calls, repeat=3)) / calls * 1e6
 
 
 def estimator_costs(calls: int) -> None:
@@ -65,17 +62,8 @@ def estimator_costs(calls: int) -> None:
 
 
 def scenario_speed(duration_s: float) -> None:
-    scenario = load_scenario(SCENARIO)
-    results = {}
-    for label, bus in (("inproc (lean)", None), ("python-can virtual", "virtual:bench-ft")):
-        result = run_scenario(scenario, duration_s=duration_s, bus=bus)
-        results[label] = result.simulated_s / result.wall_s
-    print(f"ft_wire_disconnection, {duration_s:g} s simulated (1 kHz, 9 channels):")
-    for label, factor in results.items():
-        print(f"  {label:22s} {factor:6.2f}x real time")
-    lean, base = results.values()
-    print(f"  lean / virtual: {lean / base:.2f}x")
-
+    stepped_speed_vs_virtual(load_scenario(SCENARIO), duration_s,
+                             "ft_wire_disconnection (1 kHz, 9 channels)")
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

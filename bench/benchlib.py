@@ -1,0 +1,30 @@
+"""What the benchmarks share: timing a call, and a scenario's stepped speed on two buses.
+
+Benchmarks print ratios against a baseline measured in the same run, never
+absolute pass/fail: these machines are shared and noisy.
+"""
+
+from __future__ import annotations
+
+import timeit
+
+from hil.scenario import run_scenario
+
+
+def per_call_us(step, calls: int) -> float:
+    """Best of three runs of ``calls`` calls, in µs per call."""
+    return min(timeit.repeat(step, number=calls, repeat=3)) / calls * 1e6
+
+
+def stepped_speed_vs_virtual(scenario, duration_s: float, title: str) -> None:
+    """Simulated seconds per wall second on the lean in-process bus and on python-can's
+    ``virtual`` interface (the baseline), printed with their ratio."""
+    results = {}
+    for label, bus in (("inproc (lean)", None), ("python-can virtual", "virtual:bench")):
+        result = run_scenario(scenario, duration_s=duration_s, bus=bus)
+        results[label] = result.simulated_s / result.wall_s
+    print(f"{title}, {duration_s:g} s simulated:")
+    for label, factor in results.items():
+        print(f"  {label:22s} {factor:6.2f}x real time")
+    lean, base = results.values()
+    print(f"  lean / virtual: {lean / base:.2f}x")
