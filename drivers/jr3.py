@@ -112,6 +112,11 @@ class Jr3Driver:
         return forces, moments
 
     @property
+    def data_ids(self) -> list[int]:
+        """The CAN-IDs of the force and moment frames (what a SYNC barrier waits for)."""
+        return [jr3.cob_id(jr3.Op.FORCES, self.node_id), jr3.cob_id(jr3.Op.MOMENTS, self.node_id)]
+
+    @property
     def ready(self) -> bool:
         return self.state == jr3.State.READY
 

@@ -55,10 +55,21 @@ class HostLoop:
 
     def add_driver(self, driver: CyclicDriver, tpdo_ids: list[int]) -> None:
         self.drivers.append(driver)
-        for cob_id in tpdo_ids:
+        self.expect(tpdo_ids)
+
+    def expect(self, cob_ids) -> None:
+        """Wait for these CAN-IDs after every SYNC from now on (the barrier)."""
+        for cob_id in cob_ids:
             if cob_id not in self._expected:
                 self._expected.add(cob_id)
                 self.network.subscribe(cob_id, self._on_tpdo)
+
+    def forget(self, cob_ids) -> None:
+        """Stop waiting for these CAN-IDs (a device that no longer answers SYNC)."""
+        for cob_id in cob_ids:
+            if cob_id in self._expected:
+                self._expected.discard(cob_id)
+                self.network.unsubscribe(cob_id, self._on_tpdo)
 
     def _on_tpdo(self, can_id: int, data: bytes, timestamp: float) -> None:
         with self._cv:

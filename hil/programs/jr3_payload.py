@@ -79,13 +79,16 @@ class Jr3PayloadProgram:
         self._lost_at_start = 0
 
     def setup(self) -> None:
-        self.loop.add_driver(self.driver, [])  # async streams need no SYNC barrier
+        self.loop.add_driver(self.driver, [])  # async streams need no SYNC barrier; sync
+        # phases add the data frames to it while they run, so across processes each
+        # SYNC's pair is in before the host goes on
 
     def update(self, t_s: float) -> None:
         if not hasattr(self, "full_scales") and self.driver.booted:
             self.full_scales = self.driver.full_scales()  # valid once the bridge is initialised
         if self._active is not None and t_s >= self._active["until_s"]:
             self.driver.stop()
+            self.loop.forget(self.driver.data_ids)
             self._collect(t_s)
             self.lost_by_phase[self.phases.index(self._active)] = (
                 self.driver.lost_frames - self._lost_at_start)
@@ -102,6 +105,7 @@ class Jr3PayloadProgram:
                 self.driver.start_async(phase["cutoff_hz"], phase["period_us"])
             else:
                 self.driver.start_sync(phase["cutoff_hz"])
+                self.loop.expect(self.driver.data_ids)  # the pair answers every SYNC
             self.driver.clear_samples()
             self._phase_start = t_s
             self._lost_at_start = self.driver.lost_frames
