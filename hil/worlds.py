@@ -96,11 +96,8 @@ class XyRodWorld:
     """
 
     def __init__(self, devices, params: dict):
-        drives = sorted((d for d in devices if isinstance(d, BldcDrive)), key=lambda d: d.node_id)
-        self.x = _drive(devices, params["x_node"] or (drives[0].node_id if drives else 0),
-                        "xy_rod world (x)")
-        self.y = _drive(devices, params["y_node"] or (drives[1].node_id if len(drives) > 1
-                                                      else 0), "xy_rod world (y)")
+        self.x = _drive(devices, params["x_node"], "xy_rod world (x)", rank=0)
+        self.y = _drive(devices, params["y_node"], "xy_rod world (y)", rank=1)
         self.rod = FlexibleRod((params["center_x_m"], params["center_y_m"]),
                                params["rod_radius_m"], params["rod_frequency_hz"],
                                params["rod_stiffness_n_m"], params["rod_damping_ns_m"])
@@ -116,12 +113,14 @@ class XyRodWorld:
         pass
 
 
-def _drive(devices, node: int, what: str) -> BldcDrive:
+def _drive(devices, node: int, what: str, rank: int = 0) -> BldcDrive:
+    """The cell's BLDC drive at ``node``; with node 0 the ``rank``-th by node ID."""
     drives = sorted((d for d in devices if isinstance(d, BldcDrive)), key=lambda d: d.node_id)
-    if not drives:
-        raise ValueError(f"{what} needs a bldc_drive in the cell")
     if not node:
-        return drives[0]
+        if rank >= len(drives):
+            raise ValueError(f"{what} needs {rank + 1} bldc_drive(s) in the cell, found "
+                             f"{len(drives)}")
+        return drives[rank]
     for drive in drives:
         if drive.node_id == node:
             return drive

@@ -64,6 +64,16 @@ _RAMP_STATES = (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE)
 LoadForce = Callable[[float, float, float], float]
 
 
+def pi_step(error: float, integral: float, kp: float, ki: float, limit: float,
+            dt_s: float) -> tuple[float, float]:
+    """One step of the drive's PI loops: (clamped command, new integral). The integral is
+    frozen while the command sits at the limit and the error pushes further out."""
+    command = kp * error + integral
+    if -limit < command < limit or command * error < 0:
+        integral += ki * error * dt_s
+    return max(-limit, min(limit, command)), integral
+
+
 class BldcDrive(CanopenDevice):
     kind = "bldc_drive"
     protocol = "CANopen CiA 402 (BLDC servo drive)"
@@ -91,7 +101,7 @@ class BldcDrive(CanopenDevice):
     def firmware_reset(self) -> None:
         """Power-on state of the firmware; the mover stays where it is."""
         self.store.set(od.POWER_STAGE, 1, self.drive_gain)
-        self.stage = PowerStage(od.DC_LINK_MV / 1000, self.bandwidth_hz, PWM_US * 1e-6)
+        self.stage = PowerStage(od.DC_LINK_MV / 1000, self.bandwidth_hz)
         self.drive = DriveStateMachine()
         self.power_on = False
         self.motor.current_a = 0.0
@@ -213,12 +223,10 @@ class BldcDrive(CanopenDevice):
         """The in-drive current PI on the previous period's A/D sample (one period of delay)."""
         error = self.current_reference_a - self._current_sample_a
         self._current_sample_a = sample_a
-        kp, ki = self.store.get(od.CURRENT_LOOP, 1), self.store.get(od.CURRENT_LOOP, 2)
-        limit = self.stage.dc_link_v
-        command = kp * error + self._current_integral_v
-        if -limit < command < limit or command * error < 0:
-            self._current_integral_v += ki * error * PWM_US * 1e-6  # no wind-up at the limit
-        return max(-limit, min(limit, command))
+        command, self._current_integral_v = pi_step(
+            error, self._current_integral_v, self.store.get(od.CURRENT_LOOP, 1),
+            self.store.get(od.CURRENT_LOOP, 2), self.stage.dc_link_v, PWM_US * 1e-6)
+        return command
 
     def _torque_reference_a(self) -> float:
         limit = min(self._per_mille_a(p.MAX_CURRENT), self._per_mille_a(p.MAX_TORQUE))
@@ -255,13 +263,12 @@ class BldcDrive(CanopenDevice):
         else:
             reference = self.store.values[(p.TARGET_VELOCITY, 0)] / od.COUNTS_PER_M
         error = reference - velocity
-        kp, ki = self.store.get(od.VELOCITY_LOOP, 1), self.store.get(od.VELOCITY_LOOP, 2)
         limit = self._per_mille_a(p.MAX_CURRENT)
-        command = kp * error + self._velocity_integral_a
-        if -limit < command < limit or command * error < 0:
-            self._velocity_integral_a += ki * error * dt_s
+        command, self._velocity_integral_a = pi_step(
+            error, self._velocity_integral_a, self.store.get(od.VELOCITY_LOOP, 1),
+            self.store.get(od.VELOCITY_LOOP, 2), limit, dt_s)
         self.limit_active = abs(command) >= limit
-        self.current_reference_a = max(-limit, min(limit, command))
+        self.current_reference_a = command
 
     def _sensor_v_per_a(self) -> float:
         return self.store.values[(od.CURRENT_SENSE, 1)]

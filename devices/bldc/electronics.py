@@ -37,13 +37,11 @@ def code_volts(code: int) -> float:
 class PowerStage:
     """Commanded motor volts to the average volts of each PWM period."""
 
-    __slots__ = ("dc_link_v", "bandwidth_hz", "pwm_period_s", "applied_v", "_commanded_v",
-                 "_decay", "_mean_factor")
+    __slots__ = ("dc_link_v", "bandwidth_hz", "applied_v", "_commanded_v", "_decay")
 
-    def __init__(self, dc_link_v: float, bandwidth_hz: float, pwm_period_s: float):
+    def __init__(self, dc_link_v: float, bandwidth_hz: float):
         self.dc_link_v = dc_link_v
         self.bandwidth_hz = bandwidth_hz
-        self.pwm_period_s = pwm_period_s
         self.applied_v = 0.0
         self._commanded_v = 0.0
         self._decay: dict[float, tuple[float, float]] = {}

@@ -98,13 +98,18 @@ class Pd3Daq(CanopenDevice):
             field_mv = code * od.ADC_LSB_MV
             values[(od.AI_INPUT_FV, n)] = field_mv
             values[(od.AI_INPUT_FV_INT16, n)] = code
-            pv = self._scaled(n, field_mv) - values[(od.AI_INPUT_OFFSET, n)]
-            values[(od.AI_INPUT_PV, n)] = pv
-            scaled = round(pv * 10 ** values[(od.AI_DECIMAL_DIGITS_PV, n)])
-            values[(od.AI_INPUT_PV_INT16, n)] = max(-32768, min(32767, scaled))
+            self._set_process_value(n, field_mv)
         values[(od.AI_STATUS_SUMMARY, 0)] = summary
         if publish_emcy:
             self._report_open_circuits()
+
+    def _set_process_value(self, n: int, field_mv: float) -> None:
+        """PV (REAL32, N) and its 16-bit form (N × 10^decimal digits, saturated)."""
+        values = self.store.values
+        pv = self._scaled(n, field_mv) - values[(od.AI_INPUT_OFFSET, n)]
+        values[(od.AI_INPUT_PV, n)] = pv
+        scaled = round(pv * 10 ** values[(od.AI_DECIMAL_DIGITS_PV, n)])
+        values[(od.AI_INPUT_PV_INT16, n)] = max(-32768, min(32767, scaled))
 
     def _scaled(self, n: int, field_mv: float) -> float:
         """CiA 404 two-point scaling of a field value to the process value (N)."""
@@ -183,8 +188,4 @@ class Pd3Daq(CanopenDevice):
         for n in range(1, N + 1):
             if values[(od.AI_OPERATING_MODE, n)] != 1:
                 continue
-            field_mv = int(self.codes[n - 1]) * od.ADC_LSB_MV
-            pv = self._scaled(n, field_mv) - values[(od.AI_INPUT_OFFSET, n)]
-            values[(od.AI_INPUT_PV, n)] = pv
-            scaled = round(pv * 10 ** values[(od.AI_DECIMAL_DIGITS_PV, n)])
-            values[(od.AI_INPUT_PV_INT16, n)] = max(-32768, min(32767, scaled))
+            self._set_process_value(n, int(self.codes[n - 1]) * od.ADC_LSB_MV)
