@@ -8,7 +8,9 @@ completes quick stop (transition 12 for option codes 1, 2) and fault reaction
 (transition 14).
 
 Option codes handled: quick stop 0x605A (0, 1, 2, 5, 6), halt 0x605D (1, 2),
-fault reaction 0x605E (0, 1, 2). Shutdown and disable operation (transitions
+fault reaction 0x605E (0, 1, 2). A safety function (``devices.safe_motion``)
+may force a quick stop and inhibit every transition into operation enabled
+while its stop lasts. Shutdown and disable operation (transitions
 5, 8, 9) disable the drive function at once (option code 0 of 0x605B/0x605C):
 a stepper's pulses simply stop.
 """
@@ -46,6 +48,8 @@ class DriveStateMachine:
         self.quick_stop_option = 2
         self.fault_reaction_option = 2
         self.fault_present = False  # the cause of the fault still exists
+        #: a safety stop is active: transitions into operation enabled are refused
+        self.enable_inhibited = False
 
     @property
     def enabled(self) -> bool:
@@ -79,7 +83,7 @@ class DriveStateMachine:
                 self.state = State.SWITCH_ON_DISABLED  # 7
             elif switch_on:
                 self.state = State.SWITCHED_ON  # 3
-            elif enable:
+            elif enable and not self.enable_inhibited:
                 self.state = State.OPERATION_ENABLED  # 3 + 4
                 return Reaction.ENABLED
         elif state is State.SWITCHED_ON:
@@ -87,7 +91,7 @@ class DriveStateMachine:
                 self.state = State.SWITCH_ON_DISABLED  # 10
             elif shutdown:
                 self.state = State.READY_TO_SWITCH_ON  # 6
-            elif enable:
+            elif enable and not self.enable_inhibited:
                 self.state = State.OPERATION_ENABLED  # 4
                 return Reaction.ENABLED
         elif state is State.OPERATION_ENABLED:
@@ -110,10 +114,20 @@ class DriveStateMachine:
             if disable_voltage:
                 self.state = State.SWITCH_ON_DISABLED  # 12
                 return Reaction.DISABLE
-            if enable and self.quick_stop_option in (5, 6):
+            if enable and self.quick_stop_option in (5, 6) and not self.enable_inhibited:
                 self.state = State.OPERATION_ENABLED  # 16
                 return Reaction.ENABLED
         return Reaction.NONE
+
+    def force_quick_stop(self) -> Reaction:
+        """A safety function demands a quick stop (transition 11 without a controlword)."""
+        if self.state is not State.OPERATION_ENABLED:
+            return Reaction.NONE
+        self.state = State.QUICK_STOP_ACTIVE  # 11
+        reaction = _RAMP_OF_OPTION[self.quick_stop_option]
+        if reaction is Reaction.DISABLE:
+            self.state = State.SWITCH_ON_DISABLED  # 11 + 12 at once
+        return reaction
 
     def fault(self) -> Reaction:
         """A fault occurred (transition 13); returns the fault reaction's ramp."""

@@ -26,6 +26,7 @@ from devices.base import VirtualDevice
 from devices.bldc.drive import BldcDrive
 from devices.jr3.bridge import Jr3Bridge
 from devices.pd3.daq import Pd3Daq
+from devices.safety_plc.plc import DEFAULT_SAFEGUARDS, SafetyPlc
 from devices.stepper.card import StepperCard
 from hil.clock import DeviceClock
 from hil.config import REQUIRED, ConfigError, check_choice, check_range, check_table
@@ -42,12 +43,22 @@ BLDC_DRIVE_PARAMS = {
     "force_constant_n_a": (float, 0.0),  # 0: equal to the back-EMF constant (ideal motor)
     "start_position_m": (float, 0.0),
     "bandwidth_hz": (float, 2500.0),
+    "safety_plc_node": (int, 0),  # commissioned into the PLC's safety configuration (0: not)
 }
 
 #: kind -> (class, default node IDs, parameter schema)
 DEVICE_KINDS: dict[str, tuple[type, tuple[int, ...], dict]] = {
+    "safety_plc": (SafetyPlc, (1,), {
+        "monitored_nodes": (list, [2, 3, 4, 5, 6]),  # drives whose safe-speed SRDO it consumes
+        "force_sensor_node": (int, 0x20),  # JR3 bridge for the contact force (0: none)
+        "safeguards": (int, DEFAULT_SAFEGUARDS),  # installed safeguards (safety.safeguards)
+    }),
     "bldc_drive": (BldcDrive, (2, 3), BLDC_DRIVE_PARAMS),
-    "stepper_card": (StepperCard, (4, 5, 6), {"pull_out_torque_nm": (float, 2.0)}),
+    "stepper_card": (StepperCard, (4, 5, 6), {
+        "pull_out_torque_nm": (float, 2.0),
+        "travel_mm_per_rev": (float, 40.0),  # converts step/s to the safety limit's mm/s
+        "safety_plc_node": (int, 0),
+    }),
     "pd3_daq": (Pd3Daq, (16,), {}),
     "jr3_bridge": (Jr3Bridge, (32,), {
         "full_scales_n": (list, [200.0, 200.0, 400.0]),  # Fx, Fy, Fz (EEPROM: whole N)

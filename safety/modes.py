@@ -20,11 +20,24 @@ M4's speed/force are unbounded too -- it is not authorised, so never entered.
 Only the lower distance bound is a condition: a human further away than a
 mode's interval is safe for it (the upper bound is where the next mode begins).
 
+Presence sensing (``ModeConfig.presence_stops``, inputs ``PRESENCE_INPUTS``):
+besides the measured distance, switching devices report that someone *is*
+somewhere -- ``"light_curtain"`` (interrupted) and ``"safety_mat"`` (occupied).
+Each mode names the inputs that stop it.  Defaults: M1 none; M2 the mats;
+M3 and M4 the curtain and the mats.  Why: the light curtain guards the
+perimeter of automatic operation (nobody crosses it while the robot runs on its
+own), the mats cover the collaboration zone (within 1.1 m, M1's distance
+interval) and are muted in M1, where a person belongs there with the enabling
+switch in hand; in M2 the person works beside the cell, so the curtain is
+passed on purpose, but stepping onto the mats is not.  These are independent of
+the distance input: a scanner may miss a second person the curtain sees.
+
 Transition rules (``SafetyMonitor.step``):
 
 - up (more permissive): only if authorised, human distance >= the target's
-  minimum and the target's safeguards installed; else rejected with a reason,
-  mode unchanged.  Switching is immediate (the values are within the wider
+  minimum, no presence input of the target's ``presence_stops`` detecting
+  someone and the target's safeguards installed (checked in that order); else
+  rejected with a reason, mode unchanged.  Switching is immediate (the values are within the wider
   intervals already).
 - down: the speed must first be within the target's interval; until it is the
   monitor outputs the target's speed limit and a SLOW_DOWN_REQUESTED event.
@@ -37,17 +50,27 @@ Transition rules (``SafetyMonitor.step``):
 - severities: e-stop pressed -> ES; force above the mode's limit -> ES (treated
   as a collision); speed above limit by more than ``speed_overshoot`` (10 %),
   acceleration or torque above limit, a required safeguard lost, the enabling
-  switch released in M1, human closer than every mode -> OS.  Speed above the
+  switch released in M1, human closer than every mode, a presence input of the
+  mode's ``presence_stops`` detecting someone (light curtain interrupted, safety
+  mat occupied) -> OS.  Speed above the
   limit within the overshoot -> SLOW_DOWN_REQUESTED (below the interval ->
   SPEED_UP_REQUESTED): the back-up reaction before any stop.
 - ES is left only with the e-stop released, a mode request, standstill and the
   request's conditions met.  OS is left likewise (or by a pending
   non-consecutive target); an OS caused only by releasing the enabling switch
   is hold-to-run and clears by itself when the switch is held again.
+- a presence cause persists for a request only if the *requested* mode stops
+  on that input too: the person on the mats of a stopped M3 cell may still
+  request M1 (mats muted) at standstill.  An OS a presence input caused is
+  never left by a pending target alone (restart interlock: somebody crossed
+  into the cell, so an explicit mode request must restart it).
 
 Event codes (``EventCode``) are manufacturer-specific EMCY codes 0xFF10..0xFF31
 (0xFF01/0xFF02 are taken by the CiA 402 drives): 0xFF1x information and
-rejections, 0xFF2x operational-stop causes, 0xFF3x emergency-stop causes.
+rejections (0xFF10..0xFF16 information, 0xFF18..0xFF1D rejections, 0xFF1D =
+presence detected), 0xFF2x operational-stop causes (0xFF20..0xFF25 limits,
+safeguards, enabling switch, human in hazard; 0xFF26 light curtain, 0xFF27
+safety mat), 0xFF3x emergency-stop causes (0xFF30 e-stop, 0xFF31 force).
 Stop-cause events are emitted on their rising edge only.
 
 Units: mm/s, mm/s^2, N m, N, metres (distance).  Pure Python.
@@ -96,14 +119,34 @@ class EventCode(enum.IntEnum):
     REJECT_SAFEGUARD_MISSING = 0xFF1A
     REJECT_NOT_STANDSTILL = 0xFF1B   # leaving a stop needs standstill
     REJECT_STOP_CAUSE_ACTIVE = 0xFF1C  # leaving an OS while its cause persists
+    REJECT_PRESENCE_DETECTED = 0xFF1D  # a presence input the target stops on detects someone
     OS_SPEED_LIMIT = 0xFF20
     OS_ACCELERATION_LIMIT = 0xFF21
     OS_TORQUE_LIMIT = 0xFF22
     OS_SAFEGUARD_LOST = 0xFF23
     OS_ENABLING_RELEASED = 0xFF24
     OS_HUMAN_IN_HAZARD = 0xFF25
+    OS_LIGHT_CURTAIN = 0xFF26        # light curtain interrupted in a mode that stops on it
+    OS_SAFETY_MAT = 0xFF27           # safety mat occupied in a mode that stops on it
     ES_ESTOP_PRESSED = 0xFF30
     ES_FORCE_LIMIT = 0xFF31
+
+
+#: presence-sensing input name -> the operational-stop cause it raises
+PRESENCE_STOP_CODES: dict[str, EventCode] = {
+    "light_curtain": EventCode.OS_LIGHT_CURTAIN,
+    "safety_mat": EventCode.OS_SAFETY_MAT,
+}
+#: the presence-sensing inputs the monitor knows
+PRESENCE_INPUTS: frozenset[str] = frozenset(PRESENCE_STOP_CODES)
+_PRESENCE_OF_CODE = {code: name for name, code in PRESENCE_STOP_CODES.items()}
+
+
+def _unknown_presence(names_: frozenset[str]) -> str | None:
+    unknown = sorted(map(repr, names_ - PRESENCE_INPUTS))
+    if unknown:
+        return f"unknown presence input(s) {', '.join(unknown)}; accepted: {', '.join(sorted(PRESENCE_INPUTS))}"
+    return None
 
 
 @dataclass(frozen=True)
@@ -127,6 +170,14 @@ class ModeConfig:
     torque_nm: Interval = Interval()
     authorised: bool = True
     enabling_switch_required: bool = False
+    presence_stops: frozenset[str] = frozenset()
+
+    def __post_init__(self) -> None:
+        stops = frozenset(self.presence_stops)
+        problem = _unknown_presence(stops)
+        if problem:
+            raise ValueError(f"ModeConfig.presence_stops: {problem}")
+        object.__setattr__(self, "presence_stops", stops)
 
 
 _M1_SET = (S.ENABLING_SWITCH | S.EMERGENCY_STOP_CIRCUIT | S.SPEED_MONITORING
@@ -140,10 +191,12 @@ _M4_SET = _M3_SET | S.INTERLOCKED_DOOR | S.SUPERVISOR_PRESENT
 DEFAULT_MODES: dict[Mode, ModeConfig] = {
     Mode.M1: ModeConfig(Interval(0, 140), Interval(0, 10), Interval(0.30, 1.10), int(_M1_SET),
                         enabling_switch_required=True),
-    Mode.M2: ModeConfig(Interval(0, 250), Interval(0, 50), Interval(1.10, 1.50), int(_M2_SET)),
-    Mode.M3: ModeConfig(Interval(0, 650), Interval(0, 150), Interval(1.50, 2.00), int(_M3_SET)),
+    Mode.M2: ModeConfig(Interval(0, 250), Interval(0, 50), Interval(1.10, 1.50), int(_M2_SET),
+                        presence_stops=frozenset({"safety_mat"})),
+    Mode.M3: ModeConfig(Interval(0, 650), Interval(0, 150), Interval(1.50, 2.00), int(_M3_SET),
+                        presence_stops=frozenset({"light_curtain", "safety_mat"})),
     Mode.M4: ModeConfig(Interval(0, INF), Interval(0, INF), Interval(2.00, INF), int(_M4_SET),
-                        authorised=False),
+                        authorised=False, presence_stops=frozenset({"light_curtain", "safety_mat"})),
 }
 
 
@@ -158,6 +211,7 @@ class MonitorInputs:
     estop_pressed: bool = False
     enabling_switch_held: bool = False
     mode_request: Mode | None = None
+    presence: frozenset[str] = frozenset()   # presence inputs detecting someone (PRESENCE_INPUTS)
 
 
 @dataclass(frozen=True)
@@ -210,6 +264,10 @@ class SafetyMonitor:
         if u.human_distance_m < cfg.distance_m.lo:
             return Event(EventCode.REJECT_HUMAN_TOO_CLOSE,
                          f"human at {u.human_distance_m:.2f} m, {target.name} needs >= {cfg.distance_m.lo:.2f} m")
+        seen = cfg.presence_stops & frozenset(u.presence)
+        if seen:
+            return Event(EventCode.REJECT_PRESENCE_DETECTED,
+                         f"{', '.join(sorted(seen))} detecting someone, {target.name} stops on it")
         gap = missing(u.safeguards_installed, cfg.required_safeguards)
         if gap:
             return Event(EventCode.REJECT_SAFEGUARD_MISSING,
@@ -241,10 +299,20 @@ class SafetyMonitor:
             f[EventCode.OS_ENABLING_RELEASED] = f"enabling switch released in {self.mode.name}"
         if self._backup(u.human_distance_m) is None:
             f[EventCode.OS_HUMAN_IN_HAZARD] = f"human at {u.human_distance_m:.2f} m, closer than every mode allows"
+        for name in sorted(cfg.presence_stops & frozenset(u.presence)):
+            f[PRESENCE_STOP_CODES[name]] = f"{name} detecting someone in {self.mode.name}"
         return f
+
+    def _persisting(self, faults: dict[EventCode, str], target: Mode) -> dict[EventCode, str]:
+        """The stop causes that block leaving an OS into ``target``: a presence cause only if ``target`` stops on it."""
+        stops = self.modes[target].presence_stops
+        return {c: r for c, r in faults.items() if c not in _PRESENCE_OF_CODE or _PRESENCE_OF_CODE[c] in stops}
 
     # -- step ---------------------------------------------------------------
     def step(self, u: MonitorInputs) -> MonitorOutputs:
+        problem = _unknown_presence(frozenset(u.presence))
+        if problem:   # before anything changes
+            raise ValueError(f"MonitorInputs.presence: {problem}")
         ev: list[Event] = []
         old_level = self._levels.level
         level = self._levels.update(u.human_distance_m)
@@ -288,12 +356,16 @@ class SafetyMonitor:
         if self.stop == StopRequest.OS:
             self._os_latched |= set(faults)
             hold_to_run = self._os_latched <= {EventCode.OS_ENABLING_RELEASED}
-            if faults:
-                if request is not None:
+            presence_tripped = any(c in _PRESENCE_OF_CODE for c in self._os_latched)
+            if request is not None:
+                persisting = self._persisting(faults, request)
+                if persisting:
                     ev.append(Event(EventCode.REJECT_STOP_CAUSE_ACTIVE,
-                                    "operational stop cause active: " + "; ".join(faults.values())))
-            elif request is not None or self.pending is not None or hold_to_run:
-                self._leave_stop(request or self.pending or self.mode, u, standstill, ev)
+                                    "operational stop cause active: " + "; ".join(persisting.values())))
+                else:
+                    self._leave_stop(request, u, standstill, ev)
+            elif not faults and (hold_to_run or (self.pending is not None and not presence_tripped)):
+                self._leave_stop(self.pending or self.mode, u, standstill, ev)
             return self._out(level, ev)
 
         # 3. running: mode requests

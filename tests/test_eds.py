@@ -211,6 +211,8 @@ def test_every_writable_parameter_accepts_its_eds_default_back():
             if 0x1600 <= key[0] < 0x1800 or 0x1A00 <= key[0] < 0x1C00 or (
                     0x1800 <= key[0] < 0x1A00 and key[1] in (3, 6)):
                 continue  # PDO mapping, inhibit time, SYNC start: only while the PDO is invalid
+            if 0x1381 <= key[0] <= 0x13C0 and key[1] > 0:
+                continue  # SRDO mapping entries: only while the mapped count is 0
             try:
                 node.sdo.download(*key, entry.encode_raw(entry.default))
             except SdoAbortedError as err:

@@ -3,7 +3,8 @@
 - controllers/ and safety/ import no other package of ours;
 - drivers/ may import hil.protocols and hil.bus, never devices/;
 - devices/ may import hil.protocols, hil.clock and devices.* (plants included),
-  never drivers/ or controllers/;
+  and safety/ (the pure safety logic is the safety PLC's firmware: the issue
+  that built it says "used by the PLC"), never drivers/ or controllers/;
 - hil/protocols imports nothing of ours but itself.
 """
 
@@ -23,7 +24,7 @@ RULES = {
     "controllers": ("controllers",),
     "safety": ("safety",),
     "drivers": ("drivers", "hil.protocols", "hil.bus"),
-    "devices": ("devices", "hil.protocols", "hil.clock"),
+    "devices": ("devices", "hil.protocols", "hil.clock", "safety"),
     "hil/protocols": ("hil.protocols",),
 }
 

@@ -9,8 +9,8 @@ from safety.impact import (DECELERATIONS_MM_S2, ENERGY_DENSITY_TABLE_J_CM2,
                            POINT_END_EFFECTOR_AREA_CM2, STOP_DEPTHS_MM, energy_density_j_cm2,
                            head_force_check, injury_check)
 from safety.levels import LevelClassifier, LevelGeometry, crisp_level, memberships, min_safe_distance_m
-from safety.modes import (DEFAULT_MODES, EventCode, Interval, Mode, ModeConfig, MonitorInputs,
-                          SafetyMonitor, StopRequest)
+from safety.modes import (DEFAULT_MODES, PRESENCE_INPUTS, EventCode, Interval, Mode, ModeConfig,
+                          MonitorInputs, SafetyMonitor, StopRequest)
 from safety.safeguards import Safeguard, is_valid, missing, missing_by_category
 
 ALL = 0xFFFFF
@@ -176,6 +176,106 @@ def test_leaving_an_operational_stop_while_its_cause_persists_is_rejected():
     m.step(inputs(safeguards_installed=ALL & ~Safeguard.LASER_SCANNER))
     out = m.step(inputs(safeguards_installed=ALL & ~Safeguard.LASER_SCANNER, mode_request=Mode.M2))
     assert out.stop_request == StopRequest.OS and EventCode.REJECT_STOP_CAUSE_ACTIVE in out.codes()
+
+
+# -- presence sensing (light curtain, safety mats) -------------------------
+
+CURTAIN, MAT = frozenset({"light_curtain"}), frozenset({"safety_mat"})
+
+
+def test_default_presence_stops_guard_the_perimeter_and_the_collaboration_zone():
+    assert PRESENCE_INPUTS == {"light_curtain", "safety_mat"}
+    assert [DEFAULT_MODES[m].presence_stops for m in Mode] == [
+        frozenset(), MAT, CURTAIN | MAT, CURTAIN | MAT]
+
+
+def test_light_curtain_in_m3_is_an_operational_stop_reported_on_the_rising_edge_only():
+    m = monitor_in(Mode.M3)
+    out = m.step(inputs(arm_speed_mm_s=400, presence=CURTAIN))
+    assert out.stop_request == StopRequest.OS and out.speed_limit_mm_s == 0
+    cause = [e for e in out.events if e.code == EventCode.OS_LIGHT_CURTAIN]
+    assert len(cause) == 1 and "light_curtain" in cause[0].reason and "M3" in cause[0].reason
+    assert EventCode.OS_LIGHT_CURTAIN not in m.step(inputs(arm_speed_mm_s=100, presence=CURTAIN)).codes()
+    assert EventCode.OS_LIGHT_CURTAIN not in m.step(inputs()).codes()
+    out = m.step(inputs(presence=CURTAIN))
+    assert out.stop_request == StopRequest.OS and EventCode.OS_LIGHT_CURTAIN in out.codes(), "a new edge"
+
+
+def test_presence_in_m1_does_not_stop_a_person_belongs_there():
+    m = SafetyMonitor(mode=Mode.M1)
+    for presence in (CURTAIN, MAT, CURTAIN | MAT):
+        out = m.step(inputs(arm_speed_mm_s=100, human_distance_m=0.8, presence=presence))
+        assert out.stop_request == StopRequest.NONE and out.active_mode == Mode.M1
+        assert not {EventCode.OS_LIGHT_CURTAIN, EventCode.OS_SAFETY_MAT} & set(out.codes())
+
+
+def test_safety_mat_in_m2_is_an_operational_stop_the_curtain_is_not():
+    m = monitor_in(Mode.M2)
+    out = m.step(inputs(arm_speed_mm_s=200, human_distance_m=1.2, presence=CURTAIN))
+    assert out.stop_request == StopRequest.NONE, "in M2 the curtain is passed on purpose"
+    out = m.step(inputs(arm_speed_mm_s=200, human_distance_m=1.2, presence=MAT))
+    assert out.stop_request == StopRequest.OS
+    cause = [e for e in out.events if e.code == EventCode.OS_SAFETY_MAT]
+    assert len(cause) == 1 and "safety_mat" in cause[0].reason and "M2" in cause[0].reason
+
+
+def test_request_into_a_mode_whose_presence_input_detects_someone_is_rejected():
+    m = monitor_in(Mode.M2)
+    out = m.step(inputs(human_distance_m=1.6, presence=CURTAIN, mode_request=Mode.M3))
+    assert out.active_mode == Mode.M2 and out.stop_request == StopRequest.NONE
+    rejection = [e for e in out.events if e.code == EventCode.REJECT_PRESENCE_DETECTED]
+    assert len(rejection) == 1 and "light_curtain" in rejection[0].reason and "M3" in rejection[0].reason
+    assert int(EventCode.REJECT_PRESENCE_DETECTED) == 0xFF1D
+    assert m.step(inputs(human_distance_m=1.6, mode_request=Mode.M3)).active_mode == Mode.M3
+
+
+def test_presence_rejection_comes_after_distance_and_before_safeguards():
+    m = monitor_in(Mode.M2)
+    out = m.step(inputs(human_distance_m=1.3, presence=CURTAIN, mode_request=Mode.M3))
+    assert EventCode.REJECT_HUMAN_TOO_CLOSE in out.codes()
+    assert EventCode.REJECT_PRESENCE_DETECTED not in out.codes()
+    out = m.step(inputs(presence=CURTAIN, safeguards_installed=ALL & ~Safeguard.FENCE, mode_request=Mode.M3))
+    assert EventCode.REJECT_PRESENCE_DETECTED in out.codes()
+    assert EventCode.REJECT_SAFEGUARD_MISSING not in out.codes()
+
+
+def test_unknown_presence_input_is_a_value_error_naming_the_accepted_ones_and_changes_nothing():
+    m = monitor_in(Mode.M3)
+    with pytest.raises(ValueError, match=r"'door_switch'.*accepted: light_curtain, safety_mat"):
+        m.step(inputs(arm_speed_mm_s=900, presence=frozenset({"door_switch"})))
+    assert m.stop == StopRequest.NONE and m.mode == Mode.M3
+    with pytest.raises(ValueError, match="accepted: light_curtain, safety_mat"):
+        ModeConfig(Interval(), Interval(), Interval(), 0, presence_stops=frozenset({"radar"}))
+
+
+def test_operational_stop_on_the_mats_is_left_by_requesting_m1_at_standstill():
+    m = monitor_in(Mode.M3)
+    out = m.step(inputs(arm_speed_mm_s=300, human_distance_m=0.8, presence=MAT))
+    assert out.stop_request == StopRequest.OS and EventCode.OS_SAFETY_MAT in out.codes()
+    out = m.step(inputs(human_distance_m=0.8, presence=MAT, mode_request=Mode.M3))
+    assert out.stop_request == StopRequest.OS and EventCode.REJECT_STOP_CAUSE_ACTIVE in out.codes()
+    out = m.step(inputs(arm_speed_mm_s=50, human_distance_m=0.8, presence=MAT, mode_request=Mode.M1))
+    assert out.stop_request == StopRequest.OS and EventCode.REJECT_NOT_STANDSTILL in out.codes()
+    out = m.step(inputs(human_distance_m=0.8, presence=MAT, mode_request=Mode.M1))
+    assert out.active_mode == Mode.M1 and out.stop_request == StopRequest.NONE
+    assert {EventCode.MODE_CHANGED, EventCode.STOP_RELEASED} <= set(out.codes())
+    out = m.step(inputs(arm_speed_mm_s=100, human_distance_m=0.8, presence=MAT))
+    assert out.stop_request == StopRequest.NONE and out.speed_limit_mm_s == 140
+
+
+def test_presence_stop_is_not_restarted_by_a_pending_backup_mode_alone():
+    m = monitor_in(Mode.M3)
+    out = m.step(inputs(arm_speed_mm_s=400, human_distance_m=1.3, presence=CURTAIN))
+    assert out.stop_request == StopRequest.OS and out.pending_mode == Mode.M2
+    for _ in range(3):   # the person has left, the arm stands still: no restart without a request
+        out = m.step(inputs(human_distance_m=2.5))
+        assert out.stop_request == StopRequest.OS and out.active_mode == Mode.M3
+    out = m.step(inputs(human_distance_m=2.5, mode_request=Mode.M3))
+    assert out.stop_request == StopRequest.NONE and EventCode.STOP_RELEASED in out.codes()
+
+
+def test_presence_event_codes_are_the_documented_ones():
+    assert (int(EventCode.OS_LIGHT_CURTAIN), int(EventCode.OS_SAFETY_MAT)) == (0xFF26, 0xFF27)
 
 
 # -- interaction levels ----------------------------------------------------

@@ -41,12 +41,14 @@ from devices.canopen.objects import one_of
 from devices.cia402 import FAULT_REACTION_OPTIONS, QUICK_STOP_OPTIONS
 from devices.cia402 import DriveStateMachine, Reaction
 from devices.plants.linear_motor import LinearMotorAxis, LinearMotorParameters
+from devices.safe_motion import SafeMotion
 from hil.clock import DeviceClock
 from hil.protocols import bldc_drive_od as od
 from hil.protocols import cia402 as p
 from hil.protocols.cia301 import EmcyCode, ErrorRegisterBit, SdoAbort, SdoAbortError
 from hil.protocols.cia402 import Mode, State
 from hil.protocols.cia402 import Statusword as SW
+from hil.protocols.safe_motion import Stop
 
 PWM_US = 1_000_000 // od.PWM_FREQUENCY_HZ
 VELOCITY_LOOP_US = 1000
@@ -59,6 +61,8 @@ _REMOTE, _VOLTAGE_ENABLED = int(SW.REMOTE), int(SW.VOLTAGE_ENABLED)
 _FOLLOWS, _LIMIT, _FOLLOWING_ERROR = (int(SW.SET_POINT_ACKNOWLEDGE), int(
     SW.INTERNAL_LIMIT_ACTIVE), int(SW.FOLLOWING_ERROR))
 _RAMP_STATES = (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE)
+SAFETY_STOP_BIT = 1 << 15  # statusword bit 15 (manufacturer-specific): a safety stop is active
+SLS_RELEASE = 0.9  # torque/voltage modes: the speed-limit override ends below 90 % of the limit
 
 #: external force on the mover, N: f(t_s, position_m, velocity_m_s)
 LoadForce = Callable[[float, float, float], float]
@@ -82,7 +86,7 @@ class BldcDrive(CanopenDevice):
                  moving_mass_kg=5.8, damping_ns_m=20.0, stiffness_n_m=0.0,
                  inductance_h=0.010, resistance_ohm=8.0, back_emf_v_s_m=19.0,
                  force_constant_n_a=0.0, start_position_m=0.0, bandwidth_hz=2500.0,
-                 serial_number: int | None = None):
+                 safety_plc_node: int = 0, serial_number: int | None = None):
         super().__init__(node_id, clock, serial_number)
         self.params = LinearMotorParameters(
             inductance_h=inductance_h, resistance_ohm=resistance_ohm,
@@ -96,6 +100,7 @@ class BldcDrive(CanopenDevice):
         self._plant_us = clock.now_us
         self.firmware_reset()
         self._install_profile_rules()
+        self.safety = SafeMotion(self, safety_plc_node)
 
     # --- firmware state -----------------------------------------------------------
     def firmware_reset(self) -> None:
@@ -111,6 +116,8 @@ class BldcDrive(CanopenDevice):
         self.limit_active = False
         self.following_error = False
         self.loop_velocity_m_s = 0.0
+        self._safety_halt = False  # OS: halt with the profile deceleration, then hold
+        self._sls_override = False  # torque/voltage modes: velocity loop holds the limit
         self._following_since_us: int | None = None
         self._last_sync_us: int | None = None
         self._last_sync_counts = self.motor.encoder_counts(od.COUNTS_PER_M)
@@ -118,6 +125,8 @@ class BldcDrive(CanopenDevice):
         self._sample_encoder(self._last_sync_counts, 0)
         self._publish_current(self.adc_pending_code)
         self._refresh_status()
+        if hasattr(self, "safety"):  # the new state machine must know the safety stop too
+            self.apply_safety(self.safety.stop, self.safety.limit_mm_s)
 
     def _reset_loops(self) -> None:
         self.current_reference_a = 0.0
@@ -156,6 +165,7 @@ class BldcDrive(CanopenDevice):
             velocity = round((counts - self._last_sync_counts) * 1e6 / (now - self._last_sync_us))
         self._last_sync_us, self._last_sync_counts = now, counts
         self._sample_encoder(counts, velocity)
+        self.safety.report(velocity / od.COUNTS_PER_M * 1000)
         self._publish_current(self.adc_pending_code)
         self.adc_pending_code = converter_code(self.motor.current_a * self._sensor_v_per_a())
         if self.power_on and self.mode == _CSP:
@@ -207,7 +217,7 @@ class BldcDrive(CanopenDevice):
             self._velocity_loop(control=self._ramp is not None or mode in (_CSV, _CSP))
             if not self.power_on:
                 return
-        ramping = self._ramp is not None
+        ramping = self._ramp is not None or self._sls_override
         if mode == _VOLTAGE and not ramping:
             volts = code_volts(self.dac_code)
             self.limit_active = self.dac_code in (-2048, 2047)
@@ -243,9 +253,14 @@ class BldcDrive(CanopenDevice):
         dt_s = VELOCITY_LOOP_US * 1e-6
         velocity = moved / od.COUNTS_PER_M / dt_s
         self.loop_velocity_m_s = velocity
-        if not control:
+        limit = self.safety.limit_mm_s
+        if self.mode in (_CST, _VOLTAGE) and self._ramp is None:
+            self._speed_limit_override(velocity, limit)
+        if not control and not self._sls_override:
             return
-        if self._ramp is not None:
+        if self._sls_override:
+            reference = math.copysign(limit * 1e-3, velocity)
+        elif self._ramp is not None:
             reference, decel = self._ramp
             step = decel * dt_s
             reference = 0.0 if abs(reference) <= step else reference - math.copysign(
@@ -260,8 +275,13 @@ class BldcDrive(CanopenDevice):
             target = self.store.values[(p.POSITION_DEMAND, 0)]
             reference = (self.store.get(od.POSITION_LOOP, 1) * (target - counts)
                          / od.COUNTS_PER_M + self._csp_feedforward_m_s)
+            if limit is not None or self.safety.clamping:
+                self.safety.clamp(self._csp_feedforward_m_s * 1e3)  # does the host ask more?
+                reference = self._limited(reference, limit)
         else:
             reference = self.store.values[(p.TARGET_VELOCITY, 0)] / od.COUNTS_PER_M
+            if limit is not None or self.safety.clamping:
+                reference = self.safety.clamp(reference * 1e3) * 1e-3
         error = reference - velocity
         limit = self._per_mille_a(p.MAX_CURRENT)
         command, self._velocity_integral_a = pi_step(
@@ -269,6 +289,28 @@ class BldcDrive(CanopenDevice):
             self.store.get(od.VELOCITY_LOOP, 2), limit, dt_s)
         self.limit_active = abs(command) >= limit
         self.current_reference_a = command
+
+    @staticmethod
+    def _limited(reference_m_s: float, limit_mm_s: float | None) -> float:
+        if limit_mm_s is None:
+            return reference_m_s
+        return max(-limit_mm_s * 1e-3, min(limit_mm_s * 1e-3, reference_m_s))
+
+    def _speed_limit_override(self, velocity_m_s: float, limit_mm_s: float | None) -> None:
+        """Torque and voltage modes cannot clamp a commanded speed: above the limit the
+        drive's velocity loop takes over at the limit, and hands back below 90 % of it."""
+        speed_mm_s = abs(velocity_m_s) * 1e3
+        override = self._sls_override
+        if limit_mm_s is None:
+            override = False
+        elif speed_mm_s > limit_mm_s:
+            override = True
+        elif speed_mm_s < SLS_RELEASE * limit_mm_s:
+            override = False
+        if override != self._sls_override:
+            self._sls_override = override
+            self._velocity_integral_a = 0.0
+            self.safety.set_clamping(override)
 
     def _sensor_v_per_a(self) -> float:
         return self.store.values[(od.CURRENT_SENSE, 1)]
@@ -307,8 +349,10 @@ class BldcDrive(CanopenDevice):
                 sw |= _FOLLOWS
             if mode == _CSP and self.following_error:
                 sw |= _FOLLOWING_ERROR
-            if self.limit_active:
+            if self.limit_active or self.safety_clamping:
                 sw |= _LIMIT
+        if self.safety_stop:
+            sw |= SAFETY_STOP_BIT
         self.store.values[(p.STATUSWORD, 0)] = sw
 
     # --- state machine and faults -------------------------------------------------------
@@ -325,26 +369,75 @@ class BldcDrive(CanopenDevice):
             self.emcy_reset()
         self._refresh_status()
 
+    # --- safety (devices.safe_motion) ---------------------------------------------------
+    @property
+    def safety_stop(self) -> bool:
+        safety = self.__dict__.get("safety")
+        return safety is not None and safety.stop != Stop.NONE
+
+    @property
+    def safety_clamping(self) -> bool:
+        safety = self.__dict__.get("safety")
+        return safety is not None and safety.clamping
+
+    def apply_safety(self, stop: Stop, limit_mm_s: float | None) -> None:
+        """The safety function's demand: ES quick stop, OS halt and hold, or a speed limit."""
+        self._integrate_to(self.clock.now_us)
+        self.drive.enable_inhibited = stop == Stop.ES
+        halt = stop == Stop.OS
+        if stop == Stop.ES:
+            self._safety_halt = False
+            self.drive.quick_stop_option = self.store.get(p.QUICK_STOP_OPTION, 0)
+            self._react(self.drive.force_quick_stop())
+        elif halt and not self._safety_halt:
+            self._safety_halt = True
+            if self.power_on and self.drive.state is State.OPERATION_ENABLED:
+                self._start_ramp(p.PROFILE_DECELERATION)
+        elif not halt and self._safety_halt:
+            self._safety_halt = False
+            if self.drive.state is State.OPERATION_ENABLED:
+                self._reset_loops()  # released: the mode's own control again
+        if limit_mm_s is None:
+            self._sls_override = False
+        self._refresh_status()
+
+    def _start_ramp(self, deceleration_index: int) -> None:
+        decel = self.store.get(deceleration_index, 0) / od.COUNTS_PER_M
+        self._ramp = (self.loop_velocity_m_s, decel)
+        self._holding = False
+        self._velocity_integral_a = 0.0
+
+    def on_srdo_data(self, number: int) -> None:
+        self.safety.refresh()
+
+    def on_srdo_safe_state(self, number: int, reason: str) -> None:
+        self.safety.refresh()
+
+    def on_heartbeat_lost(self, node: int) -> None:
+        self.safety.on_heartbeat_lost(node)
+
+    def on_nmt_change(self, old, new) -> None:
+        self.safety.on_nmt_change()
+
     def _react(self, reaction: Reaction) -> None:
         if reaction is Reaction.ENABLED:
             if self._ramp is not None:  # transition 16: quick stop active -> enabled
                 self._reset_loops()
             self._power(True)
+            if self._safety_halt:  # enabled during an OS: hold standstill
+                self._start_ramp(p.PROFILE_DECELERATION)
         elif reaction is Reaction.DISABLE:
             self._power(False)
         elif reaction in (Reaction.SLOW_DOWN_RAMP, Reaction.QUICK_STOP_RAMP):
-            index = (p.PROFILE_DECELERATION if reaction is Reaction.SLOW_DOWN_RAMP
-                     else p.QUICK_STOP_DECELERATION)
-            decel = self.store.get(index, 0) / od.COUNTS_PER_M
-            self._ramp = (self.loop_velocity_m_s, decel)
-            self._holding = False
-            self._velocity_integral_a = 0.0
+            self._start_ramp(p.PROFILE_DECELERATION if reaction is Reaction.SLOW_DOWN_RAMP
+                             else p.QUICK_STOP_DECELERATION)
 
     def _ramp_ended(self) -> None:
         """Standstill: the state machine completes the stop; quick stop option 5/6
         stays in quick stop active, holding standstill with the velocity loop."""
         self.drive.motion_stopped()
-        if self.drive.state in _RAMP_STATES:
+        if self.drive.state in _RAMP_STATES or (
+                self._safety_halt and self.drive.state is State.OPERATION_ENABLED):
             self._holding = True
         else:
             self._power(False)

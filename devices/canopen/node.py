@@ -38,11 +38,13 @@ from devices.base import BusPort, VirtualDevice
 from devices.canopen.objects import ObjectStore
 from devices.canopen.pdo import PdoChannel, PdoEngine, _restricted
 from devices.canopen.sdo_server import SdoServer
+from devices.canopen.srdo import SrdoEngine
 from hil.clock import DeviceClock
 from hil.protocols import cia301 as c
 from hil.protocols.cia301 import EmcyCode, ErrorRegisterBit, NmtCommand, NmtState, SdoAbort
 from hil.protocols.cia301 import SdoAbortError
 from hil.protocols.eds import eds_path, load_od
+from hil.protocols.srdo import CONFIG_VALID_INDEX, SAFE_STATE_EMCY, SrdoEmcy
 
 COMMUNICATION_AREA = range(0x1000, 0x2000)
 
@@ -74,6 +76,8 @@ class CanopenDevice(VirtualDevice):
         self.errors: list[int] = []  # active errors (EMCY codes), oldest first
         self._error_bits: list[int] = []  # the 0x1001 bits of each active error
         self._install_communication_rules()
+        #: CANopen Safety SRDOs (devices whose EDS has 0x13FE), see devices.canopen.srdo
+        self.srdo = SrdoEngine(self) if (CONFIG_VALID_INDEX, 0) in self.store.entries else None
 
     # --- hooks for device kinds ------------------------------------------------------
     def firmware_reset(self) -> None:
@@ -90,6 +94,12 @@ class CanopenDevice(VirtualDevice):
 
     def on_nmt_change(self, old: NmtState, new: NmtState) -> None:
         """The NMT state changed."""
+
+    def on_srdo_data(self, number: int) -> None:
+        """A consumed SRDO delivered a valid pair (now in its mapped objects)."""
+
+    def on_srdo_safe_state(self, number: int, reason: str) -> None:
+        """A consumed SRDO entered its safe state (after its EMCY was sent)."""
 
     # --- device lifecycle ------------------------------------------------------------
     def describe_file(self):
@@ -114,6 +124,8 @@ class CanopenDevice(VirtualDevice):
     def advance_to(self, now_us: int) -> None:
         self.step(now_us)
         self._run_timers(now_us)
+        if self.srdo is not None:
+            self.srdo.poll(now_us)
         self.pdo.poll_events(now_us)
 
     # --- EMCY ---------------------------------------------------------------------------
@@ -122,6 +134,13 @@ class CanopenDevice(VirtualDevice):
         """Record an error (0x1001, 0x1003) and send the EMCY frame."""
         value = int(register) | ErrorRegisterBit.GENERIC
         self.store.set(0x1001, 0, self.store.get(0x1001, 0) | value)
+        self.errors.append(int(code))
+        self._error_bits.append(value)
+        self.emcy_event(code, info)
+
+    def emcy_event(self, code: int, info: bytes = b"") -> None:
+        """An EMCY that reports an event, not a lasting error: into the history 0x1003
+        and onto the bus, but not into the active errors (no EMCY 0x0000 follows)."""
         depth = max(sub for (index, sub) in self.store.entries if index == 0x1003)
         history = [self.store.get(0x1003, i) for i in range(1, depth)]
         self.store.set(0x1003, 1, (int.from_bytes(info[:2].ljust(2, b"\0"), "little") << 16)
@@ -129,8 +148,6 @@ class CanopenDevice(VirtualDevice):
         for i, word in enumerate(history, start=2):
             self.store.set(0x1003, i, word)
         self.store.set(0x1003, 0, min(self.store.get(0x1003, 0) + 1, depth))
-        self.errors.append(int(code))
-        self._error_bits.append(value)
         self._send_emcy(int(code), info)
 
     def emcy_reset(self) -> None:
@@ -187,8 +204,30 @@ class CanopenDevice(VirtualDevice):
                 channel.pending = None  # synchronous RPDO data never acts outside operational
         if new == NmtState.STOPPED:
             self.sdo.reset()  # no SDO in stopped: an open transfer ends without a frame
+        if self.srdo is not None and new != old:
+            if new == NmtState.OPERATIONAL:
+                self._clear_srdo_errors()
+                self.srdo.start(self.clock.now_us)
+            else:
+                self.srdo.stop()
         if new != old:
             self.on_nmt_change(old, new)
+
+    def _start_operational(self) -> None:
+        """NMT start, unless the SRDO configuration is not valid (EMCY 0x6300, stay)."""
+        failing = None if self.srdo is None else self.srdo.configuration_error()
+        if failing is not None:
+            self.emcy(SrdoEmcy.CONFIGURATION_INVALID, ErrorRegisterBit.GENERIC, bytes((failing,)))
+            return
+        if SrdoEmcy.CONFIGURATION_INVALID in self.errors:
+            self._drop_errors(lambda code: code == SrdoEmcy.CONFIGURATION_INVALID)
+        self._set_state(NmtState.OPERATIONAL)
+
+    def _clear_srdo_errors(self) -> None:
+        """SRDOs start afresh: the safe-state errors of the previous run are gone."""
+        codes = set(SAFE_STATE_EMCY.values())
+        if any(code in codes for code in self.errors):
+            self._drop_errors(lambda code: code in codes)
 
     def _reset(self, whole_dictionary: bool) -> None:
         selects = (lambda index: True) if whole_dictionary else (
@@ -201,6 +240,9 @@ class CanopenDevice(VirtualDevice):
         self._error_bits.clear()
         self._consumed.clear()
         self._lost.clear()
+        if self.srdo is not None:
+            self.srdo.stop()
+            self.srdo.apply_commissioning()
         if whole_dictionary:
             self.firmware_reset()
         self._refresh_subscriptions()
@@ -211,7 +253,8 @@ class CanopenDevice(VirtualDevice):
             return
         command = data[0]
         if command == NmtCommand.START:
-            self._set_state(NmtState.OPERATIONAL)
+            if self.nmt_state != NmtState.OPERATIONAL:
+                self._start_operational()
         elif command == NmtCommand.STOP:
             self._set_state(NmtState.STOPPED)
         elif command == NmtCommand.ENTER_PRE_OPERATIONAL:

@@ -32,6 +32,7 @@ from devices.canopen.objects import one_of
 from devices.cia402 import FAULT_REACTION_OPTIONS, HALT_OPTIONS, QUICK_STOP_OPTIONS
 from devices.cia402 import DriveStateMachine, Reaction
 from devices.plants.stepper_motor import StepperShaft
+from devices.safe_motion import SafeMotion
 from devices.stepper.profile import AxisProfile, RampLimits, RampShape
 from hil.clock import DeviceClock
 from hil.protocols import cia402 as p
@@ -40,8 +41,10 @@ from hil.protocols.cia301 import ErrorRegisterBit, SdoAbort, SdoAbortError
 from hil.protocols.cia402 import Controlword as CW
 from hil.protocols.cia402 import DigitalInput, Mode, State
 from hil.protocols.cia402 import Statusword as SW
+from hil.protocols.safe_motion import SAFE_MOTION_CONFIG, Stop
 
 WAITING_FOR_SYNC = 1 << 14  # statusword bit 14: set-point armed, released at next SYNC
+SAFETY_STOP_BIT = 1 << 15  # statusword bit 15: a safety stop (OS halt or ES) is active
 VELOCITY_UNIT = 0.1  # step/s per velocity count (0x608B = -1)
 POWER_STAGE_ALARM = 0x2310
 # plain ints for the per-cycle path (IntFlag arithmetic costs microseconds)
@@ -117,6 +120,8 @@ class StepperAxis:
         self.following_error = False
         self.homing_attained = False
         self.halted = False
+        self.safety_halt = False  # OS from the safety PLC: halt as controlword bit 8 does
+        self.asks_more = False  # the host commands more than the safety speed limit
         self.ramping_to_stop = False  # a stop the state machine asked for
         self.move_target: float | None = None
         self.last_target = 0
@@ -133,11 +138,47 @@ class StepperAxis:
     def mode(self) -> int:
         return self.get("MODES_OF_OPERATION")
 
+    def safe_limit_sps(self) -> float | None:
+        """The safety speed limit in step/s (None: no limit), floored to the 0.5 pps grid."""
+        limit_mm_s = self.card.safety.limit_mm_s
+        if limit_mm_s is None:
+            return None
+        travel_mm = self.card.store.get(SAFE_MOTION_CONFIG, self.n + 1)
+        sps = limit_mm_s / travel_mm * self._steps_per_rev() if travel_mm > 0 else 0.0
+        return math.floor(sps / SPEED_QUANTUM_MIN) * SPEED_QUANTUM_MIN
+
+    def speed_mm_s(self) -> float:
+        """The issued pulse rate as travel speed (open loop: no encoder to measure)."""
+        velocity = self.csp_velocity if (self.mode() == _CSP and self.drive.enabled) else (
+            self.profile.velocity)
+        travel_mm = self.card.store.get(SAFE_MOTION_CONFIG, self.n + 1)
+        return abs(velocity) * travel_mm / self._steps_per_rev()
+
+    def _clamped(self, rate_sps: float) -> float:
+        limit = self.safe_limit_sps()
+        return rate_sps if limit is None else max(SPEED_QUANTUM_MIN, min(rate_sps, limit))
+
+    def _requested_sps(self) -> float:
+        return pulse_rate_register(min(self.get("PROFILE_VELOCITY"),
+                                       self.get("MAX_PROFILE_VELOCITY")) * VELOCITY_UNIT)
+
+    def requests_more(self) -> bool:
+        """Does the host command more speed than the safety limit (pp move, pv, csp)?"""
+        limit = self.safe_limit_sps()
+        if limit is None or not self.drive.enabled or self.halted:
+            return False
+        mode = self.mode()
+        if mode == _PP:
+            return self.move_target is not None and not self.profile.target_reached and (
+                self._requested_sps() > limit)
+        if mode == _PV:
+            return abs(self.get("TARGET_VELOCITY") * VELOCITY_UNIT) > limit
+        return mode == _CSP and self.asks_more
+
     def limits(self) -> RampLimits:
         shape = RampShape(self.get("MOTION_PROFILE_TYPE"))
         return RampLimits(
-            v_max=pulse_rate_register(min(self.get("PROFILE_VELOCITY"),
-                                          self.get("MAX_PROFILE_VELOCITY")) * VELOCITY_UNIT),
+            v_max=self._clamped(self._requested_sps()),
             accel=float(self.get("PROFILE_ACCELERATION")),
             decel=float(self.get("PROFILE_DECELERATION")),
             jerk=float(self.get("PROFILE_JERK", 1)) if shape is RampShape.S_CURVE else None,
@@ -164,7 +205,7 @@ class StepperAxis:
         if not self.drive.enabled:
             self.set_point_ack = False
             return
-        self._on_halt(bool(cw & CW.HALT))
+        self._on_halt(bool(cw & CW.HALT) or self.safety_halt)
         mode = self.mode()
         if mode == Mode.PROFILE_POSITION:
             if rising & CW.NEW_SET_POINT:
@@ -186,6 +227,9 @@ class StepperAxis:
         elif reaction is Reaction.ENABLED:
             self.halted = False
             self.csp_target = self.profile.position
+            if self.safety_halt:
+                self._on_halt(True)
+                return
             if self.mode() == Mode.PROFILE_VELOCITY:
                 self._run_velocity()
 
@@ -198,6 +242,28 @@ class StepperAxis:
         self.pending_move = None
         self.buffered_move = None
         self.move_target = None
+
+    def apply_safety(self, stop: Stop, limit_changed: bool) -> None:
+        """ES: quick stop, enabling refused; OS: halt (0x605D) and hold; a new speed limit
+        re-plans the running move or velocity on the fly."""
+        self.drive.enable_inhibited = stop == Stop.ES
+        if stop == Stop.ES:
+            self.safety_halt = False
+            self.drive.quick_stop_option = self.get("QUICK_STOP_OPTION")
+            reaction = self.drive.force_quick_stop()
+            self._react(reaction)
+            return
+        halt = stop == Stop.OS
+        if halt != self.safety_halt:
+            self.safety_halt = halt
+            if self.drive.enabled:
+                self._on_halt(halt or bool(self.drive.controlword & CW.HALT))
+        elif limit_changed and self.drive.enabled and not self.halted:
+            mode = self.mode()
+            if mode == _PP and self.move_target is not None and not self.profile.target_reached:
+                self.profile.move_to(self.move_target, self.limits())
+            elif mode == _PV:
+                self._run_velocity()
 
     def _on_halt(self, halt: bool) -> None:
         if halt == self.halted:
@@ -265,7 +331,7 @@ class StepperAxis:
         if self.drive.enabled and not self.halted:
             # pv: 0x60FF is bounded by max profile velocity 0x607F only; profile
             # velocity 0x6081 is a profile position parameter (CiA 402-2, pv mode)
-            v_max = self.get("MAX_PROFILE_VELOCITY") * VELOCITY_UNIT
+            v_max = self._clamped(self.get("MAX_PROFILE_VELOCITY") * VELOCITY_UNIT)
             limits = dataclasses.replace(self.limits(), v_max=v_max)
             target = self.get("TARGET_VELOCITY") * VELOCITY_UNIT
             self.internal_limit = abs(target) > v_max  # statusword bit 11
@@ -328,6 +394,10 @@ class StepperAxis:
         """Cyclic synchronous position: reach each SYNC's target within one cycle."""
         v_max = self.get("MAX_PROFILE_VELOCITY") * VELOCITY_UNIT
         step = self.csp_target - self.profile.position
+        limit = self.safe_limit_sps()
+        self.asks_more = limit is not None and abs(step) > limit * dt_s + 1e-9
+        if self.asks_more:
+            v_max = min(v_max, limit)
         allowed = v_max * dt_s
         self.following_error = abs(step) > allowed + 1e-9
         if self.following_error:
@@ -385,6 +455,10 @@ class StepperAxis:
             sw |= _INTERNAL_LIMIT
         if self.pending_move is not None:
             sw |= WAITING_FOR_SYNC
+        if self.card.safety.stop != Stop.NONE:
+            sw |= SAFETY_STOP_BIT
+        if self.asks_more:
+            sw |= _INTERNAL_LIMIT
         return sw
 
     def fault(self, code: int) -> None:
@@ -394,6 +468,14 @@ class StepperAxis:
         self.ramping_to_stop = self.drive.state is State.FAULT_REACTION_ACTIVE
 
 
+class _NoSafety:
+    """Stand-in while the card is being built (the axes need a limit to ask for)."""
+
+    limit_mm_s = None
+    stop = Stop.NONE
+    commissioned = False
+
+
 class StepperCard(CanopenDevice):
     """The 4-axis card as a CANopen node."""
 
@@ -401,26 +483,57 @@ class StepperCard(CanopenDevice):
     protocol = "CANopen CiA 402 (4-axis stepper)"
 
     def __init__(self, node_id: int, clock: DeviceClock, *, pull_out_torque_nm=2.0,
+                 travel_mm_per_rev: float = 40.0, safety_plc_node: int = 0,
                  serial_number: int | None = None):
         super().__init__(node_id, clock, serial_number)
         self.start_on_sync_mask = 0
         self.stop_on_sync_pending = 0
         self.alarm_axes = 0
+        self._applied_limit: float | None = None
         self._last_step_us = 0
         torques = (pull_out_torque_nm if isinstance(pull_out_torque_nm, (list, tuple))
                    else [pull_out_torque_nm] * card_od.N_AXES)
+        self.safety = _NoSafety()  # until the axes exist
+        self.travel_mm_per_rev = float(travel_mm_per_rev)
         self.axes = [StepperAxis(self, n, float(torques[n])) for n in range(card_od.N_AXES)]
         self.firmware_reset()
         self._install_profile_rules()
+        self.safety = SafeMotion(self, safety_plc_node)
+        self.apply_safety(self.safety.stop, self.safety.limit_mm_s)
 
     # --- firmware hooks -----------------------------------------------------------
     def firmware_reset(self) -> None:
         self.start_on_sync_mask = 0
         self.stop_on_sync_pending = 0
         self._last_step_us = self.clock.now_us
+        for n in range(card_od.N_AXES):
+            self.store.set(SAFE_MOTION_CONFIG, n + 1, self.travel_mm_per_rev)
         for axis in getattr(self, "axes", ()):
             axis.reset()
             axis.sample()
+        if isinstance(self.safety, SafeMotion):  # the new state machines know the stop too
+            self.apply_safety(self.safety.stop, self.safety.limit_mm_s)
+
+    # --- safety (devices.safe_motion) -----------------------------------------------
+    def apply_safety(self, stop: Stop, limit_mm_s: float | None) -> None:
+        changed = limit_mm_s != self._applied_limit
+        self._applied_limit = limit_mm_s
+        self.step(self.clock.now_us)
+        for axis in self.axes:
+            axis.apply_safety(stop, changed)
+            axis.sample()
+
+    def on_srdo_data(self, number: int) -> None:
+        self.safety.refresh()
+
+    def on_srdo_safe_state(self, number: int, reason: str) -> None:
+        self.safety.refresh()
+
+    def on_heartbeat_lost(self, node: int) -> None:
+        self.safety.on_heartbeat_lost(node)
+
+    def on_nmt_change(self, old, new) -> None:
+        self.safety.on_nmt_change()
 
     def on_sync_latched(self) -> None:
         for axis in self.axes:
@@ -439,6 +552,10 @@ class StepperCard(CanopenDevice):
         for axis in self.axes:
             axis.advance(dt_s, period_s)
             axis.sample()
+        safety = self.safety
+        if safety.commissioned:
+            safety.set_clamping(any(axis.requests_more() for axis in self.axes))
+            safety.report(max(axis.speed_mm_s() for axis in self.axes))
 
     # --- faults -------------------------------------------------------------------
     def inject(self, fault: str, axis: int = 0, **params) -> None:

@@ -61,6 +61,7 @@ from __future__ import annotations
 
 from hil.protocols import cia301 as c
 from hil.protocols import cia402 as p
+from hil.protocols import safe_motion
 from hil.protocols.cia301_od import PdoDefault, communication_objects
 from hil.protocols.eds import DeviceInfo, Entry, Obj, record, var
 
@@ -255,4 +256,5 @@ def objects() -> list[Obj]:
         rpdos=rpdos,
         tpdos=tpdos,
     )
-    return objs + _profile_objects() + _manufacturer_objects()
+    return (objs + _profile_objects() + _manufacturer_objects()
+            + safe_motion.drive_safety_objects())

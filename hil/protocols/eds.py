@@ -196,11 +196,12 @@ def load_od(kind: str, node_id: int) -> canopen.ObjectDictionary:
 
 def dictionaries() -> dict[str, tuple[DeviceInfo, list[Obj]]]:
     """Every device kind's authored dictionary, by EDS file stem."""
-    from hil.protocols import bldc_drive_od, pd3_daq_od, stepper_card_od
+    from hil.protocols import bldc_drive_od, pd3_daq_od, safety_plc_od, stepper_card_od
 
     return {
         "bldc_drive": (bldc_drive_od.DEVICE_INFO, bldc_drive_od.objects()),
         "pd3_daq": (pd3_daq_od.DEVICE_INFO, pd3_daq_od.objects()),
+        "safety_plc": (safety_plc_od.DEVICE_INFO, safety_plc_od.objects()),
         "stepper_card": (stepper_card_od.DEVICE_INFO, stepper_card_od.objects()),
     }
 

@@ -60,6 +60,7 @@ Imports nothing of the project outside hil.protocols.
 
 from __future__ import annotations
 
+import enum
 from collections.abc import Mapping, Sequence
 
 from hil.protocols.crc import crc16_ccitt
@@ -185,6 +186,24 @@ def srdo_signature(comm_params: Mapping, mapping: Sequence[int]) -> int:
     return crc16_ccitt(signature_bytes(comm_params, mapping))
 
 
+class SrdoEmcy(enum.IntEnum):
+    """EMCY codes of the SRDO layer (CiA 304 leaves them to the device; ours).
+
+    0x6300 is CiA 301's "data set" error: the SRDO configuration is not valid
+    (info byte 0 = the SRDO number whose signature 0x13FF does not match, or 0
+    when 0x13FE is not 0xA5), so the node refuses NMT start. The 0xFF4x codes
+    are a consumer entering its safe state (info byte 0 = SRDO number).
+    """
+
+    CONFIGURATION_INVALID = 0x6300
+    SCT_EXPIRED = 0xFF40
+    SRVT_EXCEEDED = 0xFF41
+    INVERSE_MISMATCH = 0xFF42
+    WRONG_LENGTH = 0xFF43
+    GFC = 0xFF44
+    SEQUENCE = 0xFF45  # inverted frame without its normal, or a second normal
+
+
 # Consumer monitor reason codes
 REASON_NOT_STARTED = "not_started"  # no valid pair yet since start/reset (not a fault)
 REASON_OK = "ok"  # last pair valid, deadlines met
@@ -206,6 +225,18 @@ FAULT_REASONS = frozenset(
         REASON_DUPLICATE_NORMAL,
     }
 )
+
+
+#: the EMCY code a consumer sends when it enters its safe state for a reason
+SAFE_STATE_EMCY = {
+    "sct_expired": SrdoEmcy.SCT_EXPIRED,
+    "srvt_exceeded": SrdoEmcy.SRVT_EXCEEDED,
+    "inverse_mismatch": SrdoEmcy.INVERSE_MISMATCH,
+    "wrong_length": SrdoEmcy.WRONG_LENGTH,
+    "gfc": SrdoEmcy.GFC,
+    "unexpected_inverted": SrdoEmcy.SEQUENCE,
+    "duplicate_normal": SrdoEmcy.SEQUENCE,
+}
 
 
 class SrdoConsumerMonitor:

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 from hil.protocols import cia301 as c
 from hil.protocols import cia402 as p
+from hil.protocols import safe_motion
 from hil.protocols.cia301_od import PdoDefault, communication_objects
 from hil.protocols.eds import ARRAY, DeviceInfo, Entry, Obj, record, var
 
@@ -190,4 +191,4 @@ def objects() -> list[Obj]:
     }))
     for n in range(N_AXES):
         objs += _axis_objects(n)
-    return objs
+    return objs + safe_motion.drive_safety_objects(stepper_axes=N_AXES)

@@ -1,0 +1,169 @@
+"""The drive side of the cell's safety: the PLC's command in, the drive's safe speed out.
+
+Shared by every drive kind (BLDC drives, stepper cards). A drive commissioned
+with ``safety_plc_node`` consumes the PLC's command SRDO as its SRDO 2,
+produces its speed as its SRDO 1 (``hil.protocols.safe_motion`` has the
+payloads and the timing) and monitors the PLC's heartbeat with the same time
+as the SCT. From that it derives what the drive must do, and tells the drive
+through ``drive.apply_safety(stop, limit_mm_s)`` whenever it changes:
+
+- ES (CiA 402 quick stop, then enabling refused) when the command says ES,
+  when the command consumer is in its safe state (SCT, SRVT, inverse, length,
+  GFC; latched until the node re-enters operational), when the PLC's
+  heartbeat is lost, and while no valid command has arrived since the node
+  became operational (a safety drive does not move without permission);
+- OS (halt with the profile deceleration, hold standstill, power kept) when
+  the command says OS; released when the command does;
+- a speed limit (mm/s per axis) the drive's own loops enforce: it clamps the
+  commanded speed, and ``clamp`` raises EMCY 0xFF03 when the host asks for
+  more (once per episode; the error clears when the host asks for less).
+
+Every stop onset sends EMCY 0xFF04 (byte 0 = 1 OS / 2 ES, byte 1 = cause),
+except the "no command yet" state of start-up. A drive that is not
+commissioned (``safety_plc_node = 0``) has its SRDOs off and no limits.
+"""
+
+from __future__ import annotations
+
+from devices.canopen.srdo import SrdoSetup
+from hil.protocols import safe_motion as sm
+from hil.protocols import srdo as s
+from hil.protocols.cia301 import EmcyCode, ErrorRegisterBit, NmtState
+from hil.protocols.safe_motion import SafetyCommand, StateBit, Stop, StopCause
+
+
+class SafeMotion:
+    def __init__(self, device, plc_node: int = 0):
+        if device.srdo is None:
+            raise ValueError(f"{device.kind} has no SRDO objects")
+        if plc_node and not 1 <= plc_node <= s.MAX_DEFAULT_NODE_ID:
+            raise ValueError(f"safety_plc_node {plc_node}: a PLC node-ID 1..64 (0 = none)")
+        if plc_node == device.node_id:
+            raise ValueError(f"safety_plc_node {plc_node} is the drive's own node-ID")
+        self.device = device
+        self.plc_node = plc_node
+        self.stop = Stop.NONE
+        self.cause = StopCause.NONE
+        self.limit_mm_s: float | None = None
+        self.heartbeat_lost = False
+        self.clamping = False
+        if plc_node:
+            device.srdo.commission(*self._commissioning())
+        self.refresh()
+
+    @property
+    def commissioned(self) -> bool:
+        return bool(self.plc_node)
+
+    def _commissioning(self):
+        node = self.device.node_id
+        speed = SrdoSetup(sm.SAFE_SPEED_SRDO, s.DIRECTION_TX, sm.REFRESH_MS, sm.SRVT_MS,
+                          s.default_cob_ids(1, node), sm.safe_speed_mapping())
+        command = SrdoSetup(sm.COMMAND_SRDO, s.DIRECTION_RX, sm.SCT_MS, sm.SRVT_MS,
+                            s.default_cob_ids(1, self.plc_node), sm.command_mapping())
+        heartbeat = {(0x1016, 1): self.plc_node << 16 | sm.SCT_MS}
+        return [speed, command], heartbeat
+
+    # --- inputs (the device forwards its hooks) ----------------------------------------
+    def on_heartbeat_lost(self, node: int) -> None:
+        if node == self.plc_node:
+            self.heartbeat_lost = True
+            self.refresh()
+
+    def on_nmt_change(self) -> None:
+        self.heartbeat_lost = False  # monitoring restarts with the PLC's next heartbeat
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Recompute stop and limit from the consumer's state and the last valid command."""
+        stop, cause, limit = self._required()
+        if (stop, limit) == (self.stop, self.limit_mm_s) and cause == self.cause:
+            return
+        onset = stop != Stop.NONE and (stop != self.stop or cause != self.cause)
+        self.stop, self.cause, self.limit_mm_s = stop, cause, limit
+        if onset and cause != StopCause.NO_COMMAND_YET:
+            self.device.emcy(sm.SAFETY_STOP_EMCY, ErrorRegisterBit.DEVICE_PROFILE,
+                             bytes((int(stop), int(cause))))
+        self.device.apply_safety(stop, limit)
+        if not self.clamping:
+            self._drop_clamp_error()
+        self._write_status()
+
+    def _required(self) -> tuple[Stop, StopCause, float | None]:
+        if not self.commissioned:
+            return Stop.NONE, StopCause.NONE, None
+        device = self.device
+        state = device.srdo.consumer_state(sm.COMMAND_SRDO)
+        if device.nmt_state != NmtState.OPERATIONAL or state == 1:
+            return Stop.ES, StopCause.NO_COMMAND_YET, 0.0
+        if state == 3:
+            return Stop.ES, StopCause.SRDO_SAFE_STATE, 0.0
+        if self.heartbeat_lost:
+            return Stop.ES, StopCause.HEARTBEAT_LOST, 0.0
+        command = self.command()
+        limit = None if command.speed_limit_mm_s == sm.NO_LIMIT else float(
+            command.speed_limit_mm_s)
+        if command.stop != Stop.NONE:
+            return command.stop, StopCause.COMMAND, limit
+        return Stop.NONE, StopCause.NONE, limit
+
+    def command(self) -> SafetyCommand:
+        get = self.device.store.get
+        return SafetyCommand(get(sm.SAFETY_COMMAND, 1), Stop(min(get(sm.SAFETY_COMMAND, 2), 2)),
+                             get(sm.SAFETY_COMMAND, 3), get(sm.SAFETY_COMMAND, 4))
+
+    # --- the drive's loops ----------------------------------------------------------------
+    def clamp(self, requested_mm_s: float) -> float:
+        """The speed the drive may command (mm/s, signed), noting when the host asks for more."""
+        limit = self.limit_mm_s
+        asks_more = limit is not None and abs(requested_mm_s) > limit
+        if asks_more != self.clamping:
+            self.set_clamping(asks_more)
+        if not asks_more:
+            return requested_mm_s
+        return limit if requested_mm_s > 0 else -limit
+
+    def set_clamping(self, clamping: bool) -> None:
+        """EMCY 0xFF03 when clamping starts; the error is gone when it ends."""
+        if clamping == self.clamping:
+            return
+        self.clamping = clamping
+        if clamping:
+            limit = round(self.limit_mm_s or 0)
+            self.device.emcy(sm.SPEED_LIMIT_EXCEEDED_EMCY, ErrorRegisterBit.DEVICE_PROFILE,
+                             limit.to_bytes(2, "little"))
+        else:
+            self._drop_clamp_error()
+
+    def _drop_clamp_error(self) -> None:
+        if sm.SPEED_LIMIT_EXCEEDED_EMCY in self.device.errors:
+            self.device._drop_errors(lambda code: code == sm.SPEED_LIMIT_EXCEEDED_EMCY)
+
+    def report(self, speed_mm_s: float) -> None:
+        """The drive's measured speed for the next safe-speed SRDO (and 0x2313)."""
+        values = self.device.store.values
+        values[(sm.SAFE_SPEED, 1)] = sm.speed_field(speed_mm_s)
+        self._write_status()
+
+    def _write_status(self) -> None:
+        values = self.device.store.values
+        limit = sm.NO_LIMIT if self.limit_mm_s is None else sm.speed_field(self.limit_mm_s)
+        state = self.device.srdo.consumer_state(sm.COMMAND_SRDO)
+        bits = (StateBit.COMMAND_VALID if state == 2 else 0) | (
+            StateBit.SAFE_STATE if state == 3 else 0)
+        bits |= {Stop.OS: StateBit.OS_HALT, Stop.ES: StateBit.ES_QUICK_STOP}.get(self.stop, 0)
+        if self.clamping:
+            bits |= StateBit.CLAMPING
+        values[(sm.SAFE_SPEED, 2)] = limit
+        values[(sm.SAFE_SPEED, 3)] = int(bits)
+        values[(sm.SAFE_MOTION_STATUS, 1)] = int(self.stop)
+        values[(sm.SAFE_MOTION_STATUS, 2)] = limit
+        values[(sm.SAFE_MOTION_STATUS, 3)] = state if self.commissioned else 0
+        values[(sm.SAFE_MOTION_STATUS, 4)] = int(self.cause)
+        monitor = self.device.srdo.consumer(sm.COMMAND_SRDO)
+        reason = 0
+        if monitor is not None and monitor.safe_state:
+            reason = int(s.SAFE_STATE_EMCY[monitor.reason])
+        elif self.heartbeat_lost:
+            reason = int(EmcyCode.HEARTBEAT_ERROR)
+        values[(sm.SAFE_MOTION_STATUS, 5)] = reason

@@ -1,0 +1,1 @@
+"""The safety PLC of the human-robot cell (CANopen Safety)."""

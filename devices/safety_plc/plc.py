@@ -1,0 +1,298 @@
+"""Virtual safety PLC (node 1): wired safety inputs, the mode monitor, the command SRDO.
+
+Objects, SRDOs and the meaning of each input: ``hil.protocols.safety_plc_od``.
+The logic itself is ``safety.modes.SafetyMonitor`` (pure); this module is its
+I/O: every device step is one PLC scan.
+
+A scan reads the wired inputs (``inputs``, set by the world), the drives' safe
+speeds (consumed SRDOs) and the contact force (JR3 force frames, a monitored
+non-safe input), derives the effective safeguards, steps the monitor, and
+publishes the result: the command SRDO (sent at once when it changes, else on
+its 10 ms refresh), the status objects for the TPDOs, and an EMCY for every
+event the monitor reports. An emergency stop cause is also signalled with a
+GFC (0x001) the moment it appears, so every consumer on the bus is in its safe
+state without waiting for the command frame to be checked; recovering from it
+takes an NMT restart of the drives, as a real e-stop reset does.
+
+In NMT operational only; before, the PLC sends nothing safety-related and the
+drives (no valid command) do not move. The monitor's mode survives NMT changes
+and starts in M1 at power-on and reset.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from devices.canopen.node import CanopenDevice
+from devices.canopen.srdo import SrdoSetup
+from hil.clock import DeviceClock
+from hil.protocols import jr3_can
+from hil.protocols import safe_motion as sm
+from hil.protocols import safety_plc_od as od
+from hil.protocols import srdo as s
+from hil.protocols.cia301 import ErrorRegisterBit, NmtState, SdoAbort, SdoAbortError
+from safety.modes import EventCode, Mode, MonitorInputs, SafetyMonitor, StopRequest
+from safety.safeguards import Safeguard
+
+_STOP_CAUSES = {code for code in EventCode if code >= 0xFF20}
+DEFAULT_SAFEGUARDS = int(  # what the default cell has installed: everything M1..M3 require
+    Safeguard.ENABLING_SWITCH | Safeguard.EMERGENCY_STOP_CIRCUIT | Safeguard.SPEED_MONITORING
+    | Safeguard.SEPARATION_MONITORING | Safeguard.FORCE_TORQUE_SENSOR | Safeguard.LASER_SCANNER
+    | Safeguard.LIGHT_CURTAIN | Safeguard.FENCE | Safeguard.WARNING_LIGHT
+    | Safeguard.FLOOR_MARKING | Safeguard.ACOUSTIC_SIGNAL | Safeguard.TRAINED_OPERATOR
+    | Safeguard.ACCESS_AUTHORISATION)
+
+
+@dataclass
+class PlcInputs:
+    """The PLC's wired inputs, as the world sets them (distances in metres)."""
+
+    estop_pressed: bool = False
+    enabling_held: bool = False
+    mode_selector: int = 0  # 0 = no selector position / not fitted
+    light_curtain_interrupted: bool = False
+    safety_mat_occupied: bool = False
+    scanner_distance_m: float = 10.0
+
+
+class SafetyPlc(CanopenDevice):
+    kind = "safety_plc"
+    protocol = "CANopen + CANopen Safety (SRDO, GFC)"
+
+    def __init__(self, node_id: int, clock: DeviceClock, *,
+                 monitored_nodes=od.MONITORED_NODES, force_sensor_node: int = 0x20,
+                 safeguards: int = DEFAULT_SAFEGUARDS, serial_number: int | None = None):
+        super().__init__(node_id, clock, serial_number)
+        nodes = [int(n) for n in monitored_nodes]
+        if len(nodes) > od.MAX_MONITORED or len(set(nodes)) != len(nodes) or any(
+                not 1 <= n <= s.MAX_DEFAULT_NODE_ID or n == node_id for n in nodes):
+            raise ValueError(f"monitored_nodes {nodes}: up to {od.MAX_MONITORED} distinct "
+                             f"node-IDs 1..64 other than the PLC's")
+        self.monitored_nodes = nodes
+        self.force_sensor_node = int(force_sensor_node)
+        self.safeguards = int(safeguards)
+        self.inputs = PlcInputs()
+        self.monitor = SafetyMonitor()
+        self._force_handler = None
+        self.srdo.commission(*self._commissioning())
+        self.firmware_reset()
+        self.store.validate(od.SAFEGUARDS_INSTALLED, 0, self._pre_operational_only)
+        self.store.on_write(od.MODE_REQUEST, 0, self._on_mode_request)
+        self.store.on_write(od.FORCE_INPUT, 1, lambda v: self._subscribe_force())
+
+    def _commissioning(self):
+        setups = [SrdoSetup(1, s.DIRECTION_TX, sm.REFRESH_MS, sm.SRVT_MS,
+                            s.default_cob_ids(1, self.node_id), sm.command_mapping())]
+        extra = {}
+        for k in range(od.MAX_MONITORED):
+            number = k + 2
+            if k < len(self.monitored_nodes):
+                node = self.monitored_nodes[k]
+                setups.append(SrdoSetup(number, s.DIRECTION_RX, sm.SCT_MS, sm.SRVT_MS,
+                                        s.default_cob_ids(1, node),
+                                        sm.safe_speed_mapping(od.drive_speed_index(k))))
+            else:
+                node = 0
+                extra[(s.comm_param_index(number), 1)] = s.DIRECTION_INVALID
+            extra[(od.MONITORED_DRIVES, k + 1)] = node
+        return setups, extra
+
+    # --- firmware --------------------------------------------------------------------
+    def firmware_reset(self) -> None:
+        self.monitor = SafetyMonitor()
+        self.store.set(od.SAFEGUARDS_INSTALLED, 0, self.safeguards)
+        self.store.set(od.FORCE_INPUT, 1, self.force_sensor_node)
+        self._request: int | None = None
+        self._last_selector = 0
+        self._force_n = 0.0
+        self._force_us: int | None = None
+        self._published: tuple | None = None
+        self.rejected_requests = 0
+        self.stops = 0
+        self._last_event = 0
+        self._write_command(self.monitor.mode, StopRequest.OS, 0.0, 0.0)
+        self._subscribe_force()
+
+    def attach(self, port) -> None:
+        super().attach(port)
+        self._subscribe_force()
+
+    def _pre_operational_only(self, value) -> None:
+        if self.nmt_state == NmtState.OPERATIONAL:
+            raise SdoAbortError(SdoAbort.CANNOT_STORE_DEVICE_STATE,
+                                "installed safeguards change only in pre-operational")
+
+    def _on_mode_request(self, value: int) -> None:
+        self._request = value
+
+    def _subscribe_force(self) -> None:
+        port = self.port
+        if port is None:
+            return
+        if self._force_handler is not None:
+            port.unsubscribe(*self._force_handler)
+            self._force_handler = None
+        node = self.store.get(od.FORCE_INPUT, 1)
+        if node:
+            cob = jr3_can.cob_id(jr3_can.Op.FORCES, node)
+            self._force_handler = (cob, self._on_force)
+            port.subscribe(cob, self._on_force)
+
+    def _on_force(self, can_id: int, data: bytes) -> None:
+        if len(data) < 6:
+            return  # not a force frame of the dialect: ignored, the stream goes stale
+        counts, _counter = jr3_can.decode_data(data)
+        scales = [self.store.get(od.FORCE_INPUT, sub) for sub in (2, 3, 4)]
+        forces = [n * fs / jr3_can.FULL_SCALE_COUNTS for n, fs in zip(counts, scales)]
+        self._force_n = math.sqrt(sum(f * f for f in forces))
+        self._force_us = self.clock.now_us
+
+    # --- the scan ----------------------------------------------------------------------
+    def step(self, now_us: int) -> None:
+        if self.nmt_state != NmtState.OPERATIONAL:
+            return
+        self._scan(now_us)
+
+    def _force_valid(self, now_us: int) -> bool:
+        timeout_us = self.store.get(od.FORCE_INPUT, 5) * 1000
+        return (self.store.get(od.FORCE_INPUT, 1) != 0 and self._force_us is not None
+                and now_us - self._force_us <= timeout_us)
+
+    def drive_speeds_mm_s(self) -> dict[int, int | None]:
+        """Each monitored node's last valid safe speed (None: none or consumer in safe state)."""
+        speeds = {}
+        for k, node in enumerate(self.monitored_nodes):
+            state = self.srdo.consumer_state(k + 2)
+            speeds[node] = (self.store.get(od.drive_speed_index(k), 1) if state == 2 else None)
+        return speeds
+
+    def _scan(self, now_us: int) -> None:
+        inputs, store = self.inputs, self.store
+        speeds = self.drive_speeds_mm_s()
+        arm_speed = max((v for v in speeds.values() if v is not None), default=0)
+        effective = store.get(od.SAFEGUARDS_INSTALLED, 0)
+        if any(v is None for v in speeds.values()):
+            effective &= ~int(Safeguard.SPEED_MONITORING)
+        force_valid = self._force_valid(now_us)
+        if not force_valid:
+            effective &= ~int(Safeguard.FORCE_TORQUE_SENSOR)
+        allowance_m = (store.get(od.SEPARATION, 1) * 1e-3) * (store.get(od.SEPARATION, 2) * 1e-3)
+        distance_m = inputs.scanner_distance_m
+        request = self._request
+        self._request = None
+        if inputs.mode_selector and inputs.mode_selector != self._last_selector:
+            request = inputs.mode_selector
+        self._last_selector = inputs.mode_selector
+        presence = set()
+        if inputs.light_curtain_interrupted:
+            presence.add("light_curtain")
+        if inputs.safety_mat_occupied:
+            presence.add("safety_mat")
+        out = self.monitor.step(MonitorInputs(
+            arm_speed_mm_s=float(arm_speed), human_distance_m=distance_m - allowance_m,
+            safeguards_installed=effective, force_n=self._force_n if force_valid else 0.0,
+            estop_pressed=inputs.estop_pressed, enabling_switch_held=inputs.enabling_held,
+            mode_request=None if request is None else Mode(request),
+            presence=frozenset(presence)))
+        self._write_inputs(distance_m, force_valid)
+        store.set(od.SAFEGUARDS_EFFECTIVE, 0, effective)
+        self._publish(out)
+        self._write_status(out, distance_m, arm_speed)
+
+    def _publish(self, out) -> None:
+        es_onset = out.stop_request == StopRequest.ES and self.store.get(
+            sm.SAFETY_COMMAND, 2) != StopRequest.ES
+        if es_onset:
+            self.srdo.send_gfc()
+        for event in out.events:
+            self._report(event)
+        if out.stop_request == StopRequest.NONE:
+            self._drop_errors_if(lambda code: code in _STOP_CAUSES)
+        command = (out.active_mode, out.stop_request, out.speed_limit_mm_s, out.force_limit_n)
+        if command != self._published:
+            if self._published is not None and out.stop_request != StopRequest.NONE and (
+                    self._published[1] == StopRequest.NONE):
+                self.stops += 1
+            self._published = command
+            self._write_command(*command)
+            self.srdo.send_now(1)
+
+    def _report(self, event) -> None:
+        code = int(event.code)
+        self._last_event = code
+        if event.code in (EventCode.REJECT_NOT_AUTHORISED, EventCode.REJECT_HUMAN_TOO_CLOSE,
+                          EventCode.REJECT_SAFEGUARD_MISSING, EventCode.REJECT_NOT_STANDSTILL,
+                          EventCode.REJECT_STOP_CAUSE_ACTIVE, EventCode.REJECT_PRESENCE_DETECTED):
+            self.rejected_requests += 1
+        info = bytes((int(self.monitor.mode), int(self.monitor.stop)))
+        if code in _STOP_CAUSES:
+            if code not in self.errors:
+                self.emcy(code, ErrorRegisterBit.DEVICE_PROFILE, info)
+        else:
+            self.emcy_event(code, info)
+
+    def _drop_errors_if(self, drops) -> None:
+        if any(drops(code) for code in self.errors):
+            self._drop_errors(drops)
+
+    def _write_command(self, mode, stop, speed_mm_s: float, force_n: float) -> None:
+        values = self.store.values
+        values[(sm.SAFETY_COMMAND, 1)] = int(mode)
+        values[(sm.SAFETY_COMMAND, 2)] = int(stop)
+        values[(sm.SAFETY_COMMAND, 3)] = sm.NO_LIMIT if math.isinf(speed_mm_s) else (
+            sm.speed_field(speed_mm_s))
+        values[(sm.SAFETY_COMMAND, 4)] = sm.NO_LIMIT if math.isinf(force_n) else (
+            sm.speed_field(force_n))
+
+    def _write_inputs(self, distance_m: float, force_valid: bool) -> None:
+        values, i = self.store.values, self.inputs
+        for sub, value in ((1, i.estop_pressed), (2, i.enabling_held), (3, i.mode_selector),
+                           (4, i.light_curtain_interrupted), (5, i.safety_mat_occupied),
+                           (6, min(0xFFFF, max(0, round(distance_m * 1000)))),
+                           (7, min(0xFFFF, round(self._force_n * 10))), (8, force_valid)):
+            values[(od.INPUTS, sub)] = int(value)
+
+    def _write_status(self, out, distance_m: float, arm_speed: int) -> None:
+        values = self.store.values
+        speed = self.store.get(sm.SAFETY_COMMAND, 3)
+        for sub, value in ((1, int(out.active_mode)), (2, int(out.stop_request)),
+                           (3, out.interaction_level),
+                           (4, 0 if out.pending_mode is None else int(out.pending_mode)),
+                           (5, speed), (6, self.store.get(sm.SAFETY_COMMAND, 4)),
+                           (7, min(0xFFFF, max(0, round(distance_m * 1000)))),
+                           (8, arm_speed), (9, self._last_event),
+                           (10, min(0xFFFF, self.rejected_requests)),
+                           (11, min(0xFFFF, self.stops)),
+                           (12, min(0xFFFF, round(self._force_n * 10)))):
+            values[(od.STATUS, sub)] = value
+
+    # --- faults and truth ------------------------------------------------------------
+    def inject(self, fault: str, **params) -> None:
+        if fault == "silence":
+            self.port = _Silenced(self.port)  # the node stops sending anything
+        elif fault == "unsilence":
+            if isinstance(self.port, _Silenced):
+                self.port = self.port.port
+        else:
+            super().inject(fault, **params)
+
+    def world_state(self) -> dict[str, float]:
+        return {"mode": float(self.monitor.mode), "stop": float(self.monitor.stop),
+                "force_n": self._force_n}
+
+
+class _Silenced:
+    """A port that drops every frame the PLC sends (a cut wire at its transmitter)."""
+
+    def __init__(self, port):
+        self.port = port
+
+    def send(self, can_id: int, data: bytes) -> None:
+        pass
+
+    def subscribe(self, can_id, handler) -> None:
+        self.port.subscribe(can_id, handler)
+
+    def unsubscribe(self, can_id, handler) -> None:
+        self.port.unsubscribe(can_id, handler)
