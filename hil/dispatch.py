@@ -67,9 +67,11 @@ class Dispatcher:
             self.frames_tx += 1
             self._tap("tx", can_id, data)
             self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
-            if can_id in self.handlers:
-                self._pending.append((can_id, data))
-                self._drain()
+            # subscribers are looked up when the frame is handled, not now: a device that
+            # subscribes while the current frame is being handled (an NMT start entering
+            # operational) sees the frames sent meanwhile, as on the wire
+            self._pending.append((can_id, data))
+            self._drain()
 
     # --- input --------------------------------------------------------------------
     def feed(self, msg: can.Message) -> None:

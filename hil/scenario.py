@@ -46,9 +46,11 @@ class Scenario:
 
 
 def programs() -> dict:
-    from hil.programs import current_loop, ft_redundancy, impedance, jr3_payload, tentacle
+    from hil.programs import (cell_safety, current_loop, ft_redundancy, impedance,
+                              jr3_payload, tentacle)
 
-    return {"current_loop": current_loop.CurrentLoopProgram,
+    return {"cell_safety": cell_safety.CellSafetyProgram,
+            "current_loop": current_loop.CurrentLoopProgram,
             "ft_redundancy": ft_redundancy.FtRedundancyProgram,
             "impedance": impedance.ImpedanceProgram,
             "jr3_payload": jr3_payload.Jr3PayloadProgram,

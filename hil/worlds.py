@@ -22,7 +22,7 @@ from devices.plants.linear_motor import FlexibleRod
 from devices.plants.operator_hand import Grab, OperatorHand
 from devices.plants.tentacle import TentacleArmParameters, TentaclePlant
 from devices.stepper.card import StepperCard
-from hil import worlds_ft
+from hil import worlds_ft, worlds_safety
 from hil.config import REQUIRED, ConfigError, check_range, check_table
 
 _FT_SCHEMAS = worlds_ft.SCHEMAS
@@ -143,6 +143,7 @@ WORLD_SCHEMAS: dict[str, dict] = {
                "center_y_m": (float, 0.0)},
     **_FT_SCHEMAS,
     "jr3_payload": worlds_ft.JR3_PAYLOAD_SCHEMA,
+    "cell_safety": worlds_safety.SCHEMA,
 }
 
 
@@ -167,6 +168,8 @@ def parse_world(file, name: str, table) -> dict:
         params = worlds_ft.parse(file, name, params)
     if name == "jr3_payload":
         params = worlds_ft.parse_jr3_payload(file, params)
+    if name == "cell_safety":
+        params = worlds_safety.parse(file, params)
     if name == "xy_rod":
         check_range(file, "world.rod_frequency_hz", params["rod_frequency_hz"], 0.0, 50.0)
         check_range(file, "world.rod_stiffness_n_m", params["rod_stiffness_n_m"], 0.0)
@@ -190,4 +193,6 @@ def build_world(name: str, devices, seed: int = 0, params: dict | None = None):
         return worlds_ft.FtPlanarWorld(devices, params, seed)
     if name == "jr3_payload":
         return worlds_ft.Jr3PayloadWorld(devices, params)
+    if name == "cell_safety":
+        return worlds_safety.CellSafetyWorld(devices, params, seed)
     raise ValueError(f"unknown world {name!r}")

@@ -282,9 +282,10 @@ class SafetyMonitor:
                 return m
         return None
 
-    def _stop_faults(self, u: MonitorInputs) -> dict[EventCode, str]:
-        """Operational-stop causes active in the current mode."""
-        cfg = self.modes[self.mode]
+    def _stop_faults(self, u: MonitorInputs, mode: Mode | None = None) -> dict[EventCode, str]:
+        """Operational-stop causes active in ``mode`` (default: the current mode)."""
+        mode = self.mode if mode is None else mode
+        cfg = self.modes[mode]
         f: dict[EventCode, str] = {}
         if u.arm_speed_mm_s > cfg.speed_mm_s.hi * (1.0 + self.speed_overshoot):
             f[EventCode.OS_SPEED_LIMIT] = f"{u.arm_speed_mm_s:.0f} mm/s > {cfg.speed_mm_s.hi:.0f} mm/s + {self.speed_overshoot:.0%}"
@@ -294,19 +295,20 @@ class SafetyMonitor:
             f[EventCode.OS_TORQUE_LIMIT] = f"{u.torque_nm:.1f} N m outside {cfg.torque_nm}"
         gap = missing(u.safeguards_installed, cfg.required_safeguards)
         if gap:
-            f[EventCode.OS_SAFEGUARD_LOST] = f"{self.mode.name} lost {', '.join(names(gap))}"
+            f[EventCode.OS_SAFEGUARD_LOST] = f"{mode.name} lost {', '.join(names(gap))}"
         if cfg.enabling_switch_required and not u.enabling_switch_held:
-            f[EventCode.OS_ENABLING_RELEASED] = f"enabling switch released in {self.mode.name}"
+            f[EventCode.OS_ENABLING_RELEASED] = f"enabling switch released in {mode.name}"
         if self._backup(u.human_distance_m) is None:
             f[EventCode.OS_HUMAN_IN_HAZARD] = f"human at {u.human_distance_m:.2f} m, closer than every mode allows"
         for name in sorted(cfg.presence_stops & frozenset(u.presence)):
-            f[PRESENCE_STOP_CODES[name]] = f"{name} detecting someone in {self.mode.name}"
+            f[PRESENCE_STOP_CODES[name]] = f"{name} detecting someone in {mode.name}"
         return f
 
-    def _persisting(self, faults: dict[EventCode, str], target: Mode) -> dict[EventCode, str]:
-        """The stop causes that block leaving an OS into ``target``: a presence cause only if ``target`` stops on it."""
-        stops = self.modes[target].presence_stops
-        return {c: r for c, r in faults.items() if c not in _PRESENCE_OF_CODE or _PRESENCE_OF_CODE[c] in stops}
+    def _persisting(self, u: MonitorInputs, target: Mode) -> dict[EventCode, str]:
+        """The stop causes that block leaving an OS into ``target``: those that would hold
+        in ``target`` itself (a released enabling switch does not block M2, mats do not
+        block M1)."""
+        return self._stop_faults(u, target)
 
     # -- step ---------------------------------------------------------------
     def step(self, u: MonitorInputs) -> MonitorOutputs:
@@ -358,7 +360,7 @@ class SafetyMonitor:
             hold_to_run = self._os_latched <= {EventCode.OS_ENABLING_RELEASED}
             presence_tripped = any(c in _PRESENCE_OF_CODE for c in self._os_latched)
             if request is not None:
-                persisting = self._persisting(faults, request)
+                persisting = self._persisting(u, request) if faults else {}
                 if persisting:
                     ev.append(Event(EventCode.REJECT_STOP_CAUSE_ACTIVE,
                                     "operational stop cause active: " + "; ".join(persisting.values())))

@@ -63,6 +63,7 @@ _FOLLOWS, _LIMIT, _FOLLOWING_ERROR = (int(SW.SET_POINT_ACKNOWLEDGE), int(
 _RAMP_STATES = (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE)
 SAFETY_STOP_BIT = 1 << 15  # statusword bit 15 (manufacturer-specific): a safety stop is active
 SLS_RELEASE = 0.9  # torque/voltage modes: the speed-limit override ends below 90 % of the limit
+SLS_MARGIN = 0.97  # velocity references are clamped to 97 % of the limit: loop overshoot room
 
 #: external force on the mover, N: f(t_s, position_m, velocity_m_s)
 LoadForce = Callable[[float, float, float], float]
@@ -259,7 +260,7 @@ class BldcDrive(CanopenDevice):
         if not control and not self._sls_override:
             return
         if self._sls_override:
-            reference = math.copysign(limit * 1e-3, velocity)
+            reference = math.copysign(SLS_MARGIN * limit * 1e-3, velocity)
         elif self._ramp is not None:
             reference, decel = self._ramp
             step = decel * dt_s
@@ -281,20 +282,25 @@ class BldcDrive(CanopenDevice):
         else:
             reference = self.store.values[(p.TARGET_VELOCITY, 0)] / od.COUNTS_PER_M
             if limit is not None or self.safety.clamping:
-                reference = self.safety.clamp(reference * 1e3) * 1e-3
+                self.safety.clamp(reference * 1e3)  # does the host ask more?
+                reference = self._limited(reference, limit)
+        if limit is not None and abs(velocity) * 1e3 > SLS_MARGIN * limit and (
+                self._velocity_integral_a * velocity > 0):
+            self._velocity_integral_a = 0.0  # at the safety clamp: brake, do not push on
         error = reference - velocity
-        limit = self._per_mille_a(p.MAX_CURRENT)
+        current_limit = self._per_mille_a(p.MAX_CURRENT)
         command, self._velocity_integral_a = pi_step(
             error, self._velocity_integral_a, self.store.get(od.VELOCITY_LOOP, 1),
-            self.store.get(od.VELOCITY_LOOP, 2), limit, dt_s)
-        self.limit_active = abs(command) >= limit
+            self.store.get(od.VELOCITY_LOOP, 2), current_limit, dt_s)
+        self.limit_active = abs(command) >= current_limit
         self.current_reference_a = command
 
     @staticmethod
     def _limited(reference_m_s: float, limit_mm_s: float | None) -> float:
         if limit_mm_s is None:
             return reference_m_s
-        return max(-limit_mm_s * 1e-3, min(limit_mm_s * 1e-3, reference_m_s))
+        bound = SLS_MARGIN * limit_mm_s * 1e-3
+        return max(-bound, min(bound, reference_m_s))
 
     def _speed_limit_override(self, velocity_m_s: float, limit_mm_s: float | None) -> None:
         """Torque and voltage modes cannot clamp a commanded speed: above the limit the

@@ -124,7 +124,7 @@ class SafetyPlc(CanopenDevice):
                                 "installed safeguards change only in pre-operational")
 
     def _on_mode_request(self, value: int) -> None:
-        self._request = value
+        self._request = value or None
 
     def _subscribe_force(self) -> None:
         port = self.port

@@ -106,20 +106,28 @@ class TentacleProgram:
         return [axis for driver in self.drivers for axis in driver.axes]
 
     def setup(self) -> None:
-        c = self.config
         for driver in self.drivers:
-            tpdo_ids = driver.configure_cyclic_state()
-            for axis in driver.axes:
-                driver.set_steps_per_rev(axis.axis, c["steps_per_rev"])
-                axis.set_mode(Mode.PROFILE_POSITION)
+            self.configure(driver)
             driver.start()
-            for axis in driver.axes:
-                axis.enable()
-            driver.arm_start_on_sync(0b111)
-            self.loop.add_driver(driver, tpdo_ids)
+            self.enable(driver)
         self.budget = bus_budget.cycle_budget(self.drivers, self.loop.period_us)
         bus_budget.warn_if_over_budget(self.budget, "tentacle",
                                        "A cycle of 2-5 ms or slimmer TPDOs would fit")
+
+    def configure(self, driver: StepperCardDriver) -> None:
+        """Pre-operational part of the set-up: state TPDOs, steps per revolution, pp mode."""
+        self._tpdo_ids = getattr(self, "_tpdo_ids", {})
+        self._tpdo_ids[driver.node_id] = driver.configure_cyclic_state()
+        for axis in driver.axes:
+            driver.set_steps_per_rev(axis.axis, self.config["steps_per_rev"])
+            axis.set_mode(Mode.PROFILE_POSITION)
+
+    def enable(self, driver: StepperCardDriver) -> None:
+        """Operational part: enable the axes, arm start-on-SYNC, join the SYNC barrier."""
+        for axis in driver.axes:
+            axis.enable()
+        driver.arm_start_on_sync(0b111)
+        self.loop.add_driver(driver, self._tpdo_ids[driver.node_id])
 
     #: scenario inputs settable while running (telemetry ``@control/input``)
     INPUTS = ("max_speed_sps", "acceleration_sps2", "deceleration_sps2", "jerk_sps3")

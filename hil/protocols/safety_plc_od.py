@@ -138,8 +138,9 @@ def _application_objects() -> list[Obj]:
         "Safeguards effective", c.UNSIGNED32, "ro", 0, pdo_mappable=True,
         description="installed minus those failing now (speed monitoring, F/T sensor)")))
     objs.append(var(MODE_REQUEST, Entry(
-        "Mode request", c.UNSIGNED8, "rw", 0, 1, 4, pdo_mappable=True,
-        description="1..4 = M1..M4; each write is one request, judged at the next scan")))
+        "Mode request", c.UNSIGNED8, "rw", 0, 0, 4, pdo_mappable=True,
+        description="1..4 = M1..M4; each write is one request, judged at the next "
+                    "scan; 0 = none")))
     objs.append(record(STATUS, "Safety status", {
         sub: Entry(name, _types(bits), "ro", 0, pdo_mappable=True,
                    description=_STATUS_UNITS.get(sub, ""))

@@ -1,0 +1,353 @@
+"""Host program of the cell_safety scenario: a cell that works while the safety PLC watches.
+
+What runs (bus only): the XY stage (drives 2, 3, cyclic synchronous velocity)
+traces a circle, the stepper tentacle (cards 4-6, the tentacle program's
+shapes) bends through its shapes, the JR3 streams its forces (the PLC's
+contact-force input), and a cell controller asks the PLC for the target mode
+one step at a time (M1 -> M2 -> M3), again every ``request_period_s`` while
+it is not there. It is a task-level controller that is deliberately unaware
+of speed limits -- it commands its nominal speeds and the drives clamp them --
+but it does pause its references while the PLC requests a stop, as a cell
+controller that reads the PLC's status does. After an emergency stop it
+stops asking: an e-stop reset is a person's decision.
+
+Metrics (``metrics.json``; names are this scenario's interface):
+
+- per "in" crossing of a mode border by the person (M3's 1.50 m, M2's 1.10 m,
+  world truth), named ``cross<k>_<border>``: ``..._latency_ms`` from the
+  person reaching the PLC's effective border (border + the separation
+  allowance 0x2450, where the PLC acts) to the lower limit being in force at
+  every drive (their safe-speed SRDOs), and ``..._lead_ms``, how long before
+  the person reached the border itself that was (positive = in time);
+  ``limit_latency_ms_max``, ``limit_lead_ms_min`` over all crossings;
+- ``overspeed_after_reaction_mm_s``: the largest amount by which any drive's
+  speed (its safe-speed SRDO) exceeded the limit the PLC commanded, counted
+  from ``reaction_s`` after each change of that limit, while no stop is
+  requested (should be 0); ``overspeed_max_mm_s``: the same over the whole
+  run (the transient while a drive slows down to a new limit);
+  ``stop_drift_max_mm_s``: the largest speed of any drive during a stop,
+  from ``reaction_s`` after it began (a drive holding standstill against a
+  push);
+- ``requests``, ``rejected_requests``, ``stops`` (the PLC's counts),
+  ``emergency_stops``, ``operational_stops`` (onsets seen in the command),
+  ``es_cause`` (the EMCY code of the last emergency-stop cause, 0 = none),
+  ``final_mode``, ``time_in_m1_s`` / ``_m2_s`` / ``_m3_s``;
+- ``clamp_emcys`` (EMCY 0xFF03 from the drives: the host asked for more than
+  the limit), ``safety_stop_emcys`` (0xFF04), ``contact_force_max_n``;
+- ``bus_frames_per_cycle``, ``bus_bits_per_cycle``, ``bus_load_pct``: the
+  SYNC-driven traffic (``hil.bus_budget``), and the tentacle's own metrics
+  prefixed ``tentacle_`` (``hil.programs.tentacle``).
+
+Plot ``cell_safety.png``: distance, level, mode and stop, speeds and limit,
+contact force and force limit over time.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from drivers.bldc_drive import BldcDriveDriver
+from drivers.jr3 import Jr3Driver
+from drivers.safety_plc import SafetyPlcDriver
+from hil import bus_budget
+from hil.config import REQUIRED, ConfigError, check_range, check_table
+from hil.programs.tentacle import SHAPE_SCHEMA, TentacleProgram
+from hil.protocols import safe_motion as sm
+from hil.protocols import safety_plc_od as plc_od
+from hil.protocols.cia402 import QUICK_STOP_OPTION, Mode, State
+from safety.modes import DEFAULT_MODES
+
+PROGRAM_SCHEMA = {
+    "plc_node": (int, 1), "xy_nodes": (list, [2, 3]), "tentacle_nodes": (list, [4, 5, 6]),
+    "jr3_node": (int, 0x20), "target_mode": (int, 3), "request_period_s": (float, 0.5),
+    "first_request_s": (float, 0.3), "motion_start_s": (float, 1.0),
+    "xy_radius_m": (float, 0.08), "xy_frequency_hz": (float, 1.0), "xy_gain_1_s": (float, 20.0),
+    "jr3_period_us": (int, 10_000), "jr3_cutoff_hz": (float, 50.0),
+    "reaction_s": (float, 0.3), "borders_m": (list, [1.5, 1.1]),
+    "steps_per_rev": (int, 4000), "max_speed_sps": (float, 16000.0),
+    "acceleration_sps2": (float, 60000.0), "deceleration_sps2": (float, 120000.0),
+    "jerk_sps3": (float, 1500000.0),
+}
+MODE_NAMES = {1: "M1", 2: "M2", 3: "M3", 4: "M4"}
+TENTACLE_METRICS = ("shapes", "start_skew_max_cycles", "lost_steps_total",
+                    "peak_load_torque_nm")  # moves slowed or stopped by the PLC do not end
+STOP_CAUSE_MIN = 0xFF30  # EMCY codes of emergency-stop causes (safety.modes.EventCode)
+
+
+class CellSafetyProgram:
+    TABLES = ("program", "shape")
+
+    @classmethod
+    def parse(cls, file, data: dict, cell) -> dict:
+        config = check_table(file, "program", data.get("program", {}), PROGRAM_SCHEMA)
+        check_range(file, "program.target_mode", config["target_mode"], 1, 4)
+        check_range(file, "program.request_period_s", config["request_period_s"], 0.001)
+        kinds = {d.node_id: d.kind for d in cell.devices}
+        for key, kind, nodes in (("plc_node", "safety_plc", [config["plc_node"]]),
+                                 ("xy_nodes", "bldc_drive", config["xy_nodes"]),
+                                 ("tentacle_nodes", "stepper_card", config["tentacle_nodes"])):
+            for node in nodes:
+                if kinds.get(node) != kind:
+                    raise ConfigError(file, f"program.{key}",
+                                      f"node {node} is not a {kind} of the cell")
+        if len(config["xy_nodes"]) != 2:
+            raise ConfigError(file, "program.xy_nodes", "expected [x_node, y_node]")
+        shapes = []
+        for i, raw in enumerate(data.get("shape", [])):
+            shapes.append(check_table(file, f"shape[{i}]", raw, SHAPE_SCHEMA))
+        config["shapes"] = shapes
+        if config["tentacle_nodes"] and not shapes:
+            raise ConfigError(file, "shape", "the tentacle needs at least one [[shape]] table")
+        return config
+
+    def __init__(self, config: dict, network, loop, *, world):
+        self.config = config
+        self.loop = loop
+        self.network = network
+        self.world = world  # truth for the metrics only
+        self.xy_nodes = config["xy_nodes"]
+        self.tentacle_nodes = config["tentacle_nodes"]
+        self.drive_nodes = [*self.xy_nodes, *self.tentacle_nodes]
+        self.plc = SafetyPlcDriver(network, config["plc_node"], drive_nodes=self.drive_nodes,
+                                   clock=lambda: loop.t_s)
+        self.xy = [BldcDriveDriver(network, node) for node in self.xy_nodes]
+        self.jr3 = Jr3Driver(network, config["jr3_node"], clock=lambda: loop.t_s)
+        self.tentacle = None
+        if self.tentacle_nodes:
+            tentacle_config = {k: config[k] for k in (
+                "steps_per_rev", "max_speed_sps", "acceleration_sps2", "deceleration_sps2",
+                "jerk_sps3")}
+            tentacle_config.update(nodes=self.tentacle_nodes, shapes=config["shapes"])
+            self.tentacle = TentacleProgram(
+                tentacle_config, network, loop,
+                world=None if world is None else world.tentacle)
+        self.requests = 0
+        self._last_request_s = -math.inf
+        self._streaming = False
+        self._phase = 0.0  # the XY circle's phase, frozen while the PLC asks for a stop
+        self._last_t = 0.0
+        self._es_seen = False
+        self.samples: list[tuple] = []
+
+    # --- set-up ------------------------------------------------------------------------
+    def setup(self) -> None:
+        plc_tpdos = self.plc.configure()
+        separation = self.plc.node.sdo[plc_od.SEPARATION]
+        self.allowance_m = separation[1].raw * separation[2].raw * 1e-6  # mm/s x ms
+        xy_tpdos = [drive.configure(int(Mode.CYCLIC_SYNC_VELOCITY)) for drive in self.xy]
+        for drive in self.xy:  # ES: quick-stop ramp, then hold standstill with power on, so
+            drive.node.sdo[QUICK_STOP_OPTION].raw = 6  # a push cannot move the unbraked stage
+        if self.tentacle is not None:
+            for driver in self.tentacle.drivers:
+                self.tentacle.configure(driver)
+        # one NMT start for all: the PLC (lowest node-ID) starts first and its command
+        # pair reaches every drive as it enters operational, so all are valid at once
+        self.network.nmt.send_command(0x01)
+        for drive, tpdos in zip(self.xy, xy_tpdos):
+            drive.enable()
+            self.loop.add_driver(drive, tpdos)
+        if self.tentacle is not None:
+            for driver in self.tentacle.drivers:
+                self.tentacle.enable(driver)
+        self.loop.add_driver(self.plc, plc_tpdos)
+        self.loop.add_driver(self.jr3, [])
+        drivers = [self.plc, *self.xy, *(self.tentacle.drivers if self.tentacle else [])]
+        self.budget = bus_budget.cycle_budget(drivers, self.loop.period_us)
+        bus_budget.warn_if_over_budget(self.budget, "cell_safety",
+                                       "A longer cycle or fewer cyclic TPDOs would fit")
+
+    # --- the cycle --------------------------------------------------------------------
+    def update(self, t_s: float) -> None:
+        config = self.config
+        plc = self.plc
+        if not self._streaming and self.jr3.booted:
+            self.jr3.start_async(config["jr3_cutoff_hz"], config["jr3_period_us"])
+            self._streaming = True
+        if plc.stop == 2:
+            self._es_seen = True
+        if (not self._es_seen and t_s >= config["first_request_s"] and plc.mode < config["target_mode"]
+                and t_s - self._last_request_s >= config["request_period_s"]):
+            plc.request_mode(plc.mode + 1)  # gradual: one level at a time
+            self.requests += 1
+            self._last_request_s = t_s
+        dt = t_s - self._last_t
+        self._last_t = t_s
+        moving = t_s >= config["motion_start_s"] and plc.stop == 0
+        if moving:
+            self._phase += 2 * math.pi * config["xy_frequency_hz"] * dt
+        self._command_xy(moving)
+        if self.tentacle is not None and t_s >= config["motion_start_s"]:
+            self.tentacle.update(t_s - config["motion_start_s"])
+        self._sample(t_s)
+
+    def _command_xy(self, moving: bool) -> None:
+        r, w = self.config["xy_radius_m"], 2 * math.pi * self.config["xy_frequency_hz"]
+        reference = (r * math.cos(self._phase) - r, r * math.sin(self._phase))
+        feedforward = (-r * w * math.sin(self._phase), r * w * math.cos(self._phase))
+        for drive, p_ref, v_ff in zip(self.xy, reference, feedforward):
+            if drive.state is not State.OPERATION_ENABLED:
+                continue
+            correction = self.config["xy_gain_1_s"] * (p_ref - drive.position_m)
+            drive.command_velocity((v_ff if moving else 0.0) + correction)
+
+    def _sample(self, t_s: float) -> None:
+        plc, speeds = self.plc, self.plc.safe_speeds
+        command = plc.command
+        drive_speeds = [speeds[n].speed_mm_s if n in speeds else 0 for n in self.drive_nodes]
+        in_force = [speeds[n].limit_mm_s if n in speeds else sm.NO_LIMIT
+                    for n in self.drive_nodes]
+        truth = math.nan if self.world is None else self.world.human.distance_m(t_s)
+        self.samples.append((
+            t_s, truth, plc.distance_m, plc.level, plc.mode, plc.stop,
+            math.nan if command is None else command.speed_limit_mm_s,
+            math.nan if command is None else command.force_limit_n,
+            max(drive_speeds), max(in_force), plc.contact_force_n, *drive_speeds))
+
+    def host_values(self) -> dict[str, float]:
+        """What the host sees this cycle (recorded on ``/host/values``)."""
+        plc = self.plc
+        values = {"plc.mode": plc.mode, "plc.stop": plc.stop, "plc.level": plc.level,
+                  "plc.speed_limit_mm_s": plc.speed_limit_raw, "plc.arm_speed_mm_s":
+                  plc.arm_speed_mm_s, "plc.distance_m": plc.distance_m,
+                  "plc.contact_force_n": plc.contact_force_n}
+        for drive in self.xy:
+            values[f"node{drive.node_id}.position_m"] = drive.position_m
+        return values
+
+    # --- metrics ------------------------------------------------------------------------
+    def _array(self) -> np.ndarray:
+        return np.asarray(self.samples, dtype=float)
+
+    def metrics(self) -> dict:
+        data = self._array()
+        t, limit, speed, in_force = data[:, 0], data[:, 6], data[:, 8], data[:, 9]
+        period = self.loop.period_us * 1e-6
+        metrics: dict[str, float] = {
+            "requests": self.requests,
+            "rejected_requests": int(self.plc.rejected),
+            "final_mode": int(self.plc.mode),
+            **{f"time_in_m{m}_s": round(float(np.sum(data[:, 4] == m)) * period, 3)
+               for m in (1, 2, 3)},
+            "clamp_emcys": self.plc.emcy_codes().count(sm.SPEED_LIMIT_EXCEEDED_EMCY),
+            "safety_stop_emcys": self.plc.emcy_codes().count(sm.SAFETY_STOP_EMCY),
+            "contact_force_max_n": round(float(np.max(data[:, 10])), 2),
+        }
+        stops = data[:, 5]
+        onsets = np.flatnonzero((stops[1:] != stops[:-1]) & (stops[1:] != 0)) + 1
+        metrics["emergency_stops"] = int(np.sum(stops[onsets] == 2))
+        metrics["operational_stops"] = int(np.sum(stops[onsets] == 1))
+        metrics["stops"] = int(metrics["emergency_stops"] + metrics["operational_stops"])
+        es_causes = [e.code for e in self.plc.emcys
+                     if e.node == self.plc.node_id and e.code >= STOP_CAUSE_MIN]
+        metrics["es_cause"] = es_causes[-1] if es_causes else 0
+        running = data[:, 5] == 0  # while stopped the limit field is 0: that is a stop
+        valid = ~np.isnan(limit) & (limit != sm.NO_LIMIT) & running
+        over = np.where(valid, speed - limit, -np.inf)
+        metrics["overspeed_max_mm_s"] = round(max(0.0, float(np.max(over, initial=0.0))), 1)
+        settled = np.zeros_like(valid)
+        last_change = -math.inf
+        for i in range(len(t)):
+            if i and limit[i] != limit[i - 1]:
+                last_change = t[i]
+            settled[i] = valid[i] and t[i] - last_change >= self.config["reaction_s"]
+        metrics["overspeed_after_reaction_mm_s"] = round(
+            max(0.0, float(np.max(np.where(settled, speed - limit, 0.0), initial=0.0))), 1)
+        stopped = np.zeros_like(settled)
+        since = -math.inf
+        for i in range(len(t)):
+            if i and data[i, 5] != data[i - 1, 5]:
+                since = t[i]
+            stopped[i] = data[i, 5] != 0 and t[i] - since >= self.config["reaction_s"]
+        metrics["stop_drift_max_mm_s"] = round(float(np.max(np.where(stopped, speed, 0.0),
+                                                            initial=0.0)), 1)
+        metrics.update(self._crossings(t, in_force))
+        metrics.update(bus_budget.budget_metrics(self.budget))
+        if self.tentacle is not None:
+            metrics.update({f"tentacle_{k}": v for k, v in self.tentacle.metrics().items()
+                            if k in TENTACLE_METRICS})
+        return metrics
+
+    def _crossings(self, t: np.ndarray, in_force: np.ndarray) -> dict:
+        """Border crossings (world truth) against the limit in force at every drive."""
+        if self.world is None:
+            return {}
+        human = self.world.human
+        out: dict[str, float] = {}
+        latencies, leads = [], []
+        k = 0
+        for border in self.config["borders_m"]:
+            # inside the border the most permissive mode left is the one below it
+            below = [m for m, cfg in DEFAULT_MODES.items()
+                     if cfg.authorised and cfg.distance_m.lo < border]
+            limit = DEFAULT_MODES[max(below)].speed_mm_s.hi
+            acting = [tc for tc, d in human.crossings(border + self.allowance_m) if d == "in"]
+            for t_cross, direction in human.crossings(border):
+                if direction != "in":
+                    continue
+                t_acting = max((tc for tc in acting if tc <= t_cross), default=t_cross)
+                name = f"cross{k}_{border:.2f}m".replace(".", "_")
+                k += 1
+                after = np.flatnonzero((t >= t_acting) & (in_force <= limit))
+                if not len(after):
+                    out[f"{name}_latency_ms"] = -1.0  # never in force
+                    continue
+                t_force = float(t[after[0]])
+                out[f"{name}_latency_ms"] = latency = round((t_force - t_acting) * 1000, 1)
+                out[f"{name}_lead_ms"] = lead = round((t_cross - t_force) * 1000, 1)
+                latencies.append(latency)
+                leads.append(lead)
+        out["border_crossings"] = k
+        out["limit_latency_ms_max"] = max(latencies, default=0.0)
+        out["limit_lead_ms_min"] = min(leads, default=0.0)
+        return out
+
+    # --- plot ---------------------------------------------------------------------------
+    def plots(self, report_dir: Path) -> list[Path]:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        data = self._array()
+        t = data[:, 0]
+        fig, axes = plt.subplots(5, 1, figsize=(11, 12), sharex=True)
+        ax = axes[0]
+        ax.plot(t, data[:, 1], label="person (truth)", lw=1.2)
+        ax.plot(t, data[:, 2], label="laser scanner (PLC)", lw=0.8, ls="--")
+        for border in self.config["borders_m"]:
+            ax.axhline(border, color="grey", lw=0.6, ls=":")
+        ax.set_ylabel("distance [m]")
+        ax.legend(fontsize=8, loc="upper right")
+        axes[1].step(t, data[:, 3], where="post")
+        axes[1].set_ylabel("interaction level")
+        axes[1].set_yticks([1, 2, 3, 4])
+        ax = axes[2]
+        ax.step(t, data[:, 4], where="post", label="active mode")
+        ax.step(t, data[:, 5], where="post", label="stop request (1 OS, 2 ES)", color="C3")
+        ax.set_yticks([0, 1, 2, 3, 4])
+        ax.set_ylabel("mode / stop")
+        ax.legend(fontsize=8, loc="upper right")
+        ax = axes[3]
+        for i, node in enumerate(self.drive_nodes):
+            ax.plot(t, data[:, 11 + i], lw=0.8, label=f"node {node}")
+        limit = np.where(data[:, 6] >= sm.NO_LIMIT, np.nan, data[:, 6])
+        ax.step(t, limit, where="post", color="k", lw=1.5, label="speed limit (command)")
+        ax.set_ylabel("speed [mm/s] (safe-speed SRDO)")
+        ax.legend(fontsize=7, ncol=3, loc="upper right")
+        ax = axes[4]
+        ax.plot(t, data[:, 10], label="contact force (JR3, PLC)")
+        force_limit = np.where(data[:, 7] >= sm.NO_LIMIT, np.nan, data[:, 7])
+        ax.step(t, force_limit, where="post", color="k", label="force limit")
+        ax.set_ylabel("force [N]")
+        ax.set_xlabel("time [s]")
+        ax.legend(fontsize=8, loc="upper right")
+        fig.suptitle("Cell safety: the person, the PLC's mode and the limits at the drives")
+        fig.tight_layout()
+        path = report_dir / "cell_safety.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return [path]
+

@@ -1,0 +1,118 @@
+"""The ``cell_safety`` world: a human-robot cell around the safety PLC.
+
+What is in it: the stepper tentacle (when the cell has three stepper cards:
+``hil.worlds.TentacleWorld``), the XY stage of two BLDC drives, a JR3 at the
+stage's tip, a safety PLC and one person (``devices.plants.human``). Each
+step the world wires the person to the PLC's inputs -- e-stop, enabling
+switch, mode selector, light curtain, safety mats, laser scanner -- as the
+PLC's input terminals would see them at that instant (the PLC reads them at
+its next scan: one cycle of input delay). The person's push on the tip acts
+on both drives at their PWM rate (the drives' load input) and is what the
+JR3 measures.
+
+``[world]`` keys: ``path`` ([[t_s, distance_m], ...]), ``enabling``,
+``estop`` ([[t_on, t_off], ...]), ``selector`` ([[t_s, mode], ...]),
+``[[world.contact]]`` (``t_s``, ``force_n``, ``rise_s``, ``hold_s``,
+``fall_s``), ``contact_direction_deg`` (direction of the push in the XY
+plane, 0 = +x), ``reach_m``, ``light_curtain_m``, ``body_depth_m``,
+``mat_outer_m``, ``scanner_noise_m``, ``scanner_range_m``, ``plc_node``,
+``x_node``, ``y_node``, ``jr3_node`` (0 = the cell's first of that kind).
+"""
+
+from __future__ import annotations
+
+import math
+
+from devices.bldc.drive import BldcDrive
+from devices.jr3.bridge import Jr3Bridge
+from devices.plants.human import Contact, HumanInCell
+from devices.safety_plc.plc import SafetyPlc
+from devices.stepper.card import StepperCard
+from hil.config import REQUIRED, ConfigError, check_table
+
+CONTACT_SCHEMA = {"t_s": (float, REQUIRED), "force_n": (float, REQUIRED),
+                  "rise_s": (float, 0.1), "hold_s": (float, 0.5), "fall_s": (float, 0.1)}
+
+SCHEMA = {
+    "path": (list, [[0.0, 3.0]]), "enabling": (list, []), "estop": (list, []),
+    "selector": (list, []), "contact": (list, []), "contact_direction_deg": (float, 0.0),
+    "reach_m": (float, 0.9), "light_curtain_m": (float, 1.3), "body_depth_m": (float, 0.3),
+    "mat_outer_m": (float, 1.1), "scanner_noise_m": (float, 0.0),
+    "scanner_range_m": (float, 5.0), "plc_node": (int, 0), "x_node": (int, 0),
+    "y_node": (int, 0), "jr3_node": (int, 0),
+}
+
+
+def parse(file, params: dict) -> dict:
+    """Validate the ``[world]`` table; building the person checks the schedules."""
+    params["contact"] = [check_table(file, f"world.contact[{i}]", raw, CONTACT_SCHEMA)
+                         for i, raw in enumerate(params["contact"])]
+    try:
+        human(params)
+    except (ValueError, TypeError) as err:
+        raise ConfigError(file, "world", str(err)) from None
+    return params
+
+
+def human(params: dict, seed: int = 0) -> HumanInCell:
+    return HumanInCell(
+        path=[tuple(p) for p in params["path"]],
+        enabling=[tuple(p) for p in params["enabling"]],
+        estop=[tuple(p) for p in params["estop"]],
+        contacts=[Contact(**c) for c in params["contact"]],
+        selector=[tuple(p) for p in params["selector"]],
+        reach_m=params["reach_m"], light_curtain_m=params["light_curtain_m"],
+        body_depth_m=params["body_depth_m"], mat_span_m=(0.0, params["mat_outer_m"]),
+        scanner_range_m=params["scanner_range_m"], scanner_noise_m=params["scanner_noise_m"],
+        seed=seed)
+
+
+def _pick(devices, kind, node: int, what: str, rank: int = 0):
+    found = sorted((d for d in devices if isinstance(d, kind)), key=lambda d: d.node_id)
+    if node:
+        found = [d for d in found if d.node_id == node]
+        rank = 0
+    if len(found) <= rank:
+        raise ValueError(f"cell_safety world: no {what} "
+                         f"{'at node ' + str(node) if node else 'in the cell'}")
+    return found[rank]
+
+
+class CellSafetyWorld:
+    def __init__(self, devices, params: dict, seed: int = 0):
+        from hil.worlds import TentacleWorld
+
+        self.plc: SafetyPlc = _pick(devices, SafetyPlc, params["plc_node"], "safety_plc")
+        self.x: BldcDrive = _pick(devices, BldcDrive, params["x_node"], "bldc_drive (x)")
+        self.y: BldcDrive = _pick(devices, BldcDrive, params["y_node"], "bldc_drive (y)", 1)
+        self.jr3: Jr3Bridge | None = None
+        if any(isinstance(d, Jr3Bridge) for d in devices):
+            self.jr3 = _pick(devices, Jr3Bridge, params["jr3_node"], "jr3_bridge")
+        cards = [d for d in devices if isinstance(d, StepperCard)]
+        self.tentacle = TentacleWorld(devices, seed) if len(cards) >= 3 else None
+        self.human = human(params, seed)
+        angle = math.radians(params["contact_direction_deg"])
+        self.push_direction = (math.cos(angle), math.sin(angle))
+        cx, cy = self.push_direction
+        person = self.human
+        self.x.load = lambda t, x, v: cx * person.contact_force_n(t)
+        self.y.load = lambda t, y, v: cy * person.contact_force_n(t)
+        if self.jr3 is not None:
+            self.jr3.wrench_source = lambda t: (cx * person.contact_force_n(t),
+                                                cy * person.contact_force_n(t),
+                                                0.0, 0.0, 0.0, 0.0)
+
+    def step(self, now_us: int) -> None:
+        if self.tentacle is not None:
+            self.tentacle.step(now_us)
+        t = now_us * 1e-6
+        person, inputs = self.human, self.plc.inputs
+        inputs.estop_pressed = person.estop_pressed(t)
+        inputs.enabling_held = person.enabling_held(t)
+        inputs.mode_selector = person.selector_mode(t) or 0
+        inputs.light_curtain_interrupted = person.light_curtain_interrupted(t)
+        inputs.safety_mat_occupied = person.mat_occupied(t)
+        inputs.scanner_distance_m = person.scanner_m(t)
+
+    def tip_xy_m(self) -> tuple[float, float]:
+        return self.x.motor.position_m, self.y.motor.position_m
