@@ -19,7 +19,8 @@ through ``drive.apply_safety(stop, limit_mm_s)`` whenever it changes:
   more (once per episode; the error clears when the host asks for less).
 
 Every stop onset sends EMCY 0xFF04 (byte 0 = 1 OS / 2 ES, byte 1 = cause),
-except the "no command yet" state of start-up. A drive that is not
+except the "no command yet" state of start-up; the error is active until the
+stop ends (then EMCY 0x0000 once no other error is left). A drive that is not
 commissioned (``safety_plc_node = 0``) has its SRDOs off and no limits.
 """
 
@@ -85,6 +86,8 @@ class SafeMotion:
             self.device.emcy(sm.SAFETY_STOP_EMCY, ErrorRegisterBit.DEVICE_PROFILE,
                              bytes((int(stop), int(cause))))
         self.device.apply_safety(stop, limit)
+        if stop == Stop.NONE and sm.SAFETY_STOP_EMCY in self.device.errors:
+            self.device._drop_errors(lambda code: code == sm.SAFETY_STOP_EMCY)
         if not self.clamping:
             self._drop_clamp_error()
         self._write_status()

@@ -134,8 +134,20 @@ def test_correct_stream_stays_valid_for_ten_seconds():
 
 def test_no_data_before_first_pair():
     monitor = new_monitor()
-    monitor.poll(SCT_US)
+    monitor.poll(SCT_US - 1)
     assert not monitor.safe_state and monitor.reason == "not_started" and monitor.data is None
+
+
+def test_a_timer_check_at_exactly_sct_is_the_safe_state_a_frame_then_is_in_time():
+    timer = new_monitor()
+    timer.poll(SCT_US)  # the SCT has fully elapsed with no pair
+    assert timer.safe_state and timer.reason == "sct_expired"
+    normal, inverted = encode_pair(b"abc")
+    frame_first = new_monitor()
+    frame_first.on_frame(SCT_US - 100, True, normal)
+    frame_first.on_frame(SCT_US, False, inverted)  # handled before the timer at that instant
+    frame_first.poll(SCT_US)
+    assert not frame_first.safe_state
 
 
 def test_deadlines_are_inclusive_to_the_microsecond():
@@ -193,7 +205,7 @@ def test_no_srdo_for_longer_than_sct():
     monitor = new_monitor()
     safe_us = run(monitor, events, T_END_US)
     assert monitor.reason == "sct_expired"
-    assert safe_us == last_pair_done_us + SCT_US + STEP_US  # not one poll early, not one late
+    assert safe_us == last_pair_done_us + SCT_US  # the poll at which the SCT has elapsed
     assert safe_us - first_missing_us <= SCT_US
 
 
@@ -201,7 +213,7 @@ def test_sct_runs_from_start_when_nothing_ever_arrives():
     monitor = new_monitor(start_us=40_000)
     safe_us = run(monitor, [], T_END_US, start_us=40_000)
     assert monitor.reason == "sct_expired"
-    assert safe_us == 40_000 + SCT_US + STEP_US
+    assert safe_us == 40_000 + SCT_US
 
 
 @pytest.mark.parametrize("which", [0, 1], ids=["short_normal", "short_inverted"])

@@ -242,9 +242,11 @@ SAFE_STATE_EMCY = {
 class SrdoConsumerMonitor:
     """Validity and timing supervision of one consumed SRDO (pure state machine).
 
-    Deadlines are inclusive: a pair whose inverted frame arrives exactly SCT
-    after the previous valid pair (or after start/reset), or exactly SRVT
-    after its normal frame, is in time; one microsecond later is a fault.
+    Deadlines for frames are inclusive: a pair whose inverted frame arrives
+    exactly SCT after the previous valid pair (or after start/reset), or
+    exactly SRVT after its normal frame, is in time; one microsecond later is
+    a fault. A timer check (`poll`) at exactly the SCT deadline with no pair
+    completed is the safe state (the SCT has fully elapsed).
     The SCT runs from pair completion (the inverted frame) to pair completion.
     Every call first applies the deadlines up to its `t_us`, so a late frame
     is judged late even if `poll` was never called in between.
@@ -291,14 +293,21 @@ class SrdoConsumerMonitor:
         self.safe_since_us = t_us
         self._pending = None
 
-    def poll(self, t_us: int) -> None:
-        """Apply the SCT and SRVT deadlines at `t_us`; the earliest missed one is the reason."""
+    def poll(self, t_us: int, timer: bool = True) -> None:
+        """Apply the SCT and SRVT deadlines at `t_us`; the earliest missed one is the reason.
+
+        As a timer check (the default) the SCT has expired once it has fully elapsed
+        (t >= deadline: CANopenNode's ``cycleTimer >= SCT``); frames handled at the
+        same instant are checked first (`on_frame` calls this with ``timer=False``,
+        which only faults after the deadline), so a pair completing exactly at the
+        deadline is in time if it is handled before the timer.
+        """
         self._advance(t_us)
         if self.safe_state:
             return
         missed = []
         sct_deadline_us = self._cycle_start_us + self.sct_us
-        if t_us > sct_deadline_us:
+        if t_us > sct_deadline_us or (timer and t_us == sct_deadline_us):
             missed.append((sct_deadline_us, REASON_SCT_EXPIRED))
         if self._pending is not None:
             srvt_deadline_us = self._pending[0] + self.srvt_us
@@ -315,7 +324,7 @@ class SrdoConsumerMonitor:
 
     def on_frame(self, t_us: int, normal: bool, data: bytes) -> None:
         """One received SRDO frame: `normal` True for COB-ID 1, False for the inverted COB-ID 2."""
-        self.poll(t_us)
+        self.poll(t_us, timer=False)
         if self.safe_state:
             return
         data = bytes(data)

@@ -30,6 +30,7 @@ SCENARIO = ROOT / "scenarios" / "tentacle.toml"
 #: golden recording -> the scenario it was made from (one per scenario that exists)
 GOLDEN = {HERE / f"{name}_stepped.mcap": ROOT / "scenarios" / f"{name}.toml"
           for name in ("tentacle", "current_root_locus", "current_step", "impedance_release",
+                       "cell_safety",
                        "xy_rod", "ft_planar", "ft_recognition_delay", "ft_wire_disconnection",
                        "ft_two_faults", "jr3_payload")}
 TENTACLE = HERE / "tentacle_stepped.mcap"
