@@ -20,7 +20,10 @@ import struct
 from dataclasses import dataclass, field
 
 from hil.protocols import cia301 as c
-from hil.protocols import jr3_can
+from hil.protocols import jr3_can, safe_motion, srdo
+
+_SAFE_MOTION_EMCY = {safe_motion.SPEED_LIMIT_EXCEEDED_EMCY: "SPEED_LIMIT_EXCEEDED",
+                     safe_motion.SAFETY_STOP_EMCY: "SAFETY_STOP"}
 
 
 
@@ -238,6 +241,8 @@ class CanopenDecoder:
             return self._emcy(can_id - c.EMCY_BASE, data)
         if can_id == c.TIME_ID:
             return "TIME"
+        if srdo.COB_ID_MIN <= can_id <= srdo.COB_ID_MAX:
+            return self._srdo(can_id, data)
         pdo = self._pdo_by_id.get(can_id)
         if pdo is not None:
             return self._pdo(pdo, data)
@@ -259,13 +264,36 @@ class CanopenDecoder:
                     return f"{kind}{k + 1} node {can_id - base} (mapping unknown)"
         return "not in the CANopen pre-defined connection set"
 
+    def _srdo(self, can_id: int, data: bytes) -> str:
+        """SRDO 1 of a node by its default COB-IDs; the cell's payloads by the node's kind."""
+        normal = can_id if can_id % 2 else can_id - 1
+        node_id = (normal - srdo.DEFAULT_COB_ID_BASE) // 2
+        if not normal % 2 or not 1 <= node_id <= srdo.MAX_DEFAULT_NODE_ID:
+            return "SRDO"
+        if can_id != normal:
+            return f"SRDO node {node_id} (inverted copy, {len(data)} bytes)"
+        kind = self._node(node_id).kind
+        if kind == "safety_plc" and len(data) == safe_motion.COMMAND_LENGTH:
+            cmd = safe_motion.SafetyCommand.unpack(data)
+            limit = "none" if cmd.speed_limit_mm_s == safe_motion.NO_LIMIT else (
+                f"{cmd.speed_limit_mm_s} mm/s")
+            return (f"SRDO node {node_id} safety command: M{cmd.mode} stop={cmd.stop.name} "
+                    f"speed limit {limit}, force limit {cmd.force_limit_n} N")
+        if kind in ("bldc_drive", "stepper_card") and len(data) == safe_motion.SAFE_SPEED_LENGTH:
+            speed = safe_motion.SafeSpeed.unpack(data)
+            bits = safe_motion.StateBit(speed.state)
+            return (f"SRDO node {node_id} safe speed: {speed.speed_mm_s} mm/s, limit in force "
+                    f"{speed.limit_mm_s}, state {bits.name or '0'}")
+        return f"SRDO node {node_id} ({len(data)} bytes)"
+
     def _emcy(self, node_id: int, data: bytes) -> str:
         if not data:
             return f"EMCY node {node_id} (empty)"
         if len(data) < 3:
             return f"EMCY node {node_id} (short frame)"
         code, register = struct.unpack_from("<HB", data)
-        name = _enum_name(c.EmcyCode, code)
+        name = _enum_name(c.EmcyCode, code) or _enum_name(srdo.SrdoEmcy, code) or (
+            _SAFE_MOTION_EMCY.get(code))
         text = f"EMCY node {node_id}: 0x{code:04X}{' ' + name if name else ''}, " \
                f"error register 0x{register:02X}"
         if len(data) > 3 and any(data[3:]):
