@@ -14,7 +14,7 @@ A cell file (TOML) looks like::
     pull_out_torque_nm = 2.0 # kind-specific parameters
 
 Without a cell file the daemon hosts every device kind that exists, at the
-default node IDs of ARCHITECTURE.md. A scenario file embeds the same tables.
+default node IDs of ARCHITECTURE.md (``default_cell``). A scenario file embeds the same tables.
 """
 
 from __future__ import annotations
@@ -94,8 +94,13 @@ class CellSpec:
 
 
 def default_cell() -> CellSpec:
-    devices = [DeviceSpec(kind, node_id) for kind, (_cls, ids, _s) in DEVICE_KINDS.items()
-               for node_id in ids]
+    """Every device kind at its default node IDs. The drives are not commissioned into the
+    PLC's safety configuration (they move without it, as in the scenarios without a PLC),
+    so the default cell's PLC monitors no drive; ``scenarios/cell_safety.toml`` is a cell
+    under the PLC."""
+    params = {"safety_plc": {"monitored_nodes": []}}
+    devices = [DeviceSpec(kind, node_id, dict(params.get(kind, {})))
+               for kind, (_cls, ids, _s) in DEVICE_KINDS.items() for node_id in ids]
     return CellSpec(name="default", devices=devices)
 
 

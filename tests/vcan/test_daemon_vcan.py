@@ -132,3 +132,44 @@ def test_jr3_bridge_readme_example_streams_async_over_vcan(vcan_iface, tmp_path)
     counters = [int.from_bytes(bytes.fromhex(f.split("#")[1])[6:8], "little") for f in
                 [line.split()[2] for line in forces]]
     assert all((b - a) % 65536 == 1 for a, b in zip(counters, counters[1:]))
+
+
+def test_safety_cell_over_vcan_gives_the_in_process_frames_and_a_gfc_from_cansend(vcan_iface,
+                                                                                 tmp_path):
+    """The safety PLC, the drives' SRDOs and the host in two processes on SocketCAN; then a
+    third-party GFC (can-utils) sends every drive's command consumer to its safe state."""
+    scenario = REPO / "scenarios" / "cell_safety.toml"
+    daemon_log = tmp_path / "daemon-frames.log"
+    daemon = start_daemon("--cell", str(scenario), "--stepped", "--frame-log", str(daemon_log),
+                          log=tmp_path / "up.out")
+    try:
+        host = subprocess.run([*HIL, "host", str(scenario), "--bus", "socketcan:vcan0",
+                               "--duration", "6.0"], cwd=REPO, capture_output=True, text=True,
+                              timeout=600)
+        dump = subprocess.Popen(["candump", "-L", vcan_iface], stdout=subprocess.PIPE,
+                                text=True)
+        time.sleep(0.3)
+        subprocess.run(["cansend", vcan_iface, "001#"], check=True)
+        time.sleep(0.5)
+        dump.terminate()
+    finally:
+        assert stop_daemon(daemon) == 0
+    assert host.returncode == 0, host.stderr
+    values = dict(line.split()[:2] for line in host.stdout.splitlines()
+                  if len(line.split()) == 2)
+    assert values["final_mode"] == "1" and values["emergency_stops"] == "0"
+    assert float(values["overspeed_after_reaction_mm_s"]) == 0.0
+    assert "0 handler errors" in (tmp_path / "up.out").read_text()
+    frames = [line.split()[2] for line in dump.communicate(timeout=10)[0].splitlines()]
+    for node in (2, 3, 4, 5, 6):  # EMCY 0xFF44: the command consumer (SRDO 2) saw the GFC
+        assert any(f.startswith(f"{0x80 + node:03X}#44FF") and f.endswith("02000000")
+                   for f in frames), (node, frames[:20])
+    across = daemon_log.read_text().splitlines()
+    gfc = [i for i, line in enumerate(across) if " rx 001#" in line]
+    assert gfc, "the daemon did not log the GFC"
+    in_process_log = tmp_path / "inproc-frames.log"
+    subprocess.run([*HIL, "run", str(scenario), "--duration", "6.0", "--frame-log",
+                    str(in_process_log)], cwd=REPO, check=True, capture_output=True,
+                   timeout=600)
+    assert len(across[:gfc[0]]) > 30_000
+    assert across[:gfc[0]] == in_process_log.read_text().splitlines()
