@@ -34,6 +34,11 @@ Metrics (``metrics.json``; names are this scenario's interface):
   ``final_mode``, ``time_in_m1_s`` / ``_m2_s`` / ``_m3_s``;
 - ``clamp_emcys`` (EMCY 0xFF03 from the drives: the host asked for more than
   the limit), ``safety_stop_emcys`` (0xFF04), ``contact_force_max_n``;
+- the contact (``safety.impact``): ``contact_energy_density_j_cm2`` (e_A over
+  ``contact_area_cm2`` from the first contact to the deepest point, the
+  stage's displacement along ``contact_direction_deg``), ``contact_depth_mm``,
+  ``contact_injury_risk`` (1 above 2.52 J/cm^2) and
+  ``contact_below_no_pain_force`` (1 at or below 130 N);
 - ``bus_frames_per_cycle``, ``bus_bits_per_cycle``, ``bus_load_pct``: the
   SYNC-driven traffic (``hil.bus_budget``), and the tentacle's own metrics
   prefixed ``tentacle_`` (``hil.programs.tentacle``).
@@ -58,6 +63,7 @@ from hil.programs.tentacle import SHAPE_SCHEMA, TentacleProgram
 from hil.protocols import safe_motion as sm
 from hil.protocols import safety_plc_od as plc_od
 from hil.protocols.cia402 import QUICK_STOP_OPTION, Mode, State
+from safety import impact
 from safety.modes import DEFAULT_MODES
 
 PROGRAM_SCHEMA = {
@@ -67,6 +73,7 @@ PROGRAM_SCHEMA = {
     "xy_radius_m": (float, 0.08), "xy_frequency_hz": (float, 1.0), "xy_gain_1_s": (float, 20.0),
     "jr3_period_us": (int, 10_000), "jr3_cutoff_hz": (float, 50.0),
     "reaction_s": (float, 0.3), "borders_m": (list, [1.5, 1.1]),
+    "contact_area_cm2": (float, 1.0), "contact_direction_deg": (float, 180.0),
     "steps_per_rev": (int, 4000), "max_speed_sps": (float, 16000.0),
     "acceleration_sps2": (float, 60000.0), "deceleration_sps2": (float, 120000.0),
     "jerk_sps3": (float, 1500000.0),
@@ -74,7 +81,9 @@ PROGRAM_SCHEMA = {
 MODE_NAMES = {1: "M1", 2: "M2", 3: "M3", 4: "M4"}
 TENTACLE_METRICS = ("shapes", "start_skew_max_cycles", "lost_steps_total",
                     "peak_load_torque_nm")  # moves slowed or stopped by the PLC do not end
-STOP_CAUSE_MIN = 0xFF30  # EMCY codes of emergency-stop causes (safety.modes.EventCode)
+STOP_CAUSE_MIN = 0xFF30
+SPEEDS = 13  # sample columns: t, truth, scanner, level, mode, stop, limit, force limit,
+# max speed, max limit in force, contact force, x, y, then each drive's speed  # EMCY codes of emergency-stop causes (safety.modes.EventCode)
 
 
 class CellSafetyProgram:
@@ -204,7 +213,8 @@ class CellSafetyProgram:
             t_s, truth, plc.distance_m, plc.level, plc.mode, plc.stop,
             math.nan if command is None else command.speed_limit_mm_s,
             math.nan if command is None else command.force_limit_n,
-            max(drive_speeds), max(in_force), plc.contact_force_n, *drive_speeds))
+            max(drive_speeds), max(in_force), plc.contact_force_n,
+            *(drive.position_m for drive in self.xy), *drive_speeds))
 
     def host_values(self) -> dict[str, float]:
         """What the host sees this cycle (recorded on ``/host/values``)."""
@@ -264,6 +274,7 @@ class CellSafetyProgram:
         metrics["stop_drift_max_mm_s"] = round(float(np.max(np.where(stopped, speed, 0.0),
                                                             initial=0.0)), 1)
         metrics.update(self._crossings(t, in_force))
+        metrics.update(self._contact(data))
         metrics.update(bus_budget.budget_metrics(self.budget))
         if self.tentacle is not None:
             metrics.update({f"tentacle_{k}": v for k, v in self.tentacle.metrics().items()
@@ -304,6 +315,26 @@ class CellSafetyProgram:
         out["limit_lead_ms_min"] = min(leads, default=0.0)
         return out
 
+    def _contact(self, data: np.ndarray) -> dict:
+        """The contact's energy density e_A = (1/A) integral F ds from first contact to the
+        deepest point (the stage's displacement along the push), and the head-force class."""
+        force = data[:, 10]
+        touching = np.flatnonzero(force > 0.5)
+        if not len(touching):
+            return {"contact_energy_density_j_cm2": 0.0, "contact_injury_risk": 0}
+        angle = math.radians(self.config["contact_direction_deg"])
+        along = data[:, 11] * math.cos(angle) + data[:, 12] * math.sin(angle)
+        first = touching[0]
+        window = touching[touching >= first]
+        deepest = window[np.argmax(along[window] - along[first])]
+        segment = slice(first, max(deepest, first + 1) + 1)
+        e_a = impact.energy_density_j_cm2(force[segment], along[segment] - along[first],
+                                          self.config["contact_area_cm2"])
+        return {"contact_energy_density_j_cm2": round(float(e_a), 5),
+                "contact_injury_risk": int(bool(impact.injury_check(e_a))),
+                "contact_depth_mm": round(float(along[deepest] - along[first]) * 1e3, 3),
+                "contact_below_no_pain_force": int(force.max() <= impact.NO_PAIN_FORCE_N)}
+
     # --- plot ---------------------------------------------------------------------------
     def plots(self, report_dir: Path) -> list[Path]:
         import matplotlib
@@ -332,7 +363,7 @@ class CellSafetyProgram:
         ax.legend(fontsize=8, loc="upper right")
         ax = axes[3]
         for i, node in enumerate(self.drive_nodes):
-            ax.plot(t, data[:, 11 + i], lw=0.8, label=f"node {node}")
+            ax.plot(t, data[:, SPEEDS + i], lw=0.8, label=f"node {node}")
         limit = np.where(data[:, 6] >= sm.NO_LIMIT, np.nan, data[:, 6])
         ax.step(t, limit, where="post", color="k", lw=1.5, label="speed limit (command)")
         ax.set_ylabel("speed [mm/s] (safe-speed SRDO)")
