@@ -59,9 +59,11 @@ Transition rules (``SafetyMonitor.step``):
   request's conditions met.  OS is left likewise (or by a pending
   non-consecutive target); an OS caused only by releasing the enabling switch
   is hold-to-run and clears by itself when the switch is held again.
-- a presence cause persists for a request only if the *requested* mode stops
-  on that input too: the person on the mats of a stopped M3 cell may still
-  request M1 (mats muted) at standstill.  An OS a presence input caused is
+- an OS cause blocks a request only if it would hold in the *requested* mode
+  too (the causes are evaluated for the target): the enabling switch released
+  in M1 does not block a request for M2, and the person on the mats of a
+  stopped M3 cell may still request M1 (mats muted) at standstill.  An OS a
+  presence input caused is
   never left by a pending target alone (restart interlock: somebody crossed
   into the cell, so an explicit mode request must restart it).
 

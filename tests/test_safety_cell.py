@@ -448,3 +448,56 @@ def test_drive_srdo_loss_at_the_plc_stops_the_cell(cell):
     assert plc.monitor.stop != 0  # speed monitoring lost: OS
     assert emcys(cell, 1, EventCode.OS_SAFEGUARD_LOST)
     assert cell.cards[2].safety.stop != Stop.NONE
+
+
+def test_a_stale_force_stream_is_the_ft_safeguard_missing(cell):
+    plc = plc_in_mode(cell, 3)
+    mark = cell.mark()
+    cell.sync(80)  # no force frame for 80 ms > the 50 ms timeout (0x2440:5)
+    assert plc.monitor.stop != 0
+    assert emcys(cell, 1, EventCode.OS_SAFEGUARD_LOST, mark)
+    assert not cell.nodes[1].sdo[0x2400][8].raw  # force input valid = 0
+
+
+def test_the_mode_selector_is_a_request_on_each_change_of_position(cell):
+    plc = plc_in_mode(cell, 1)
+    plc.inputs.mode_selector = 2
+    run_plc(cell, 5, start=100)
+    assert plc.monitor.mode == 2
+    cell.nodes[1].sdo[0x2420].raw = 3
+    run_plc(cell, 5, start=105)
+    assert plc.monitor.mode == 3  # the selector still at 2 is no new request
+    plc.inputs.mode_selector = 1  # turned to M1: non-consecutive, through an OS
+    run_plc(cell, 200, start=110)
+    assert plc.monitor.mode == 1
+
+
+def test_torque_mode_cannot_clamp_so_the_velocity_loop_holds_the_limit(drives):
+    drive = start_and_enable(drives, command=SafetyCommand(1, Stop.NONE, 100, 10))
+    sdo = drives.nodes[2].sdo
+    for cw in (0x06,):
+        sdo[0x6040].raw = cw
+    sdo[0x6060].raw = 10  # cyclic synchronous torque
+    for cw in (0x07, 0x0F):
+        sdo[0x6040].raw = cw
+    mark = drives.mark()
+    sdo[0x6071].raw = 400  # 0.8 A x 19 N/A = 15 N: far more than 100 mm/s needs
+    keep_alive(drives, 600, SafetyCommand(1, Stop.NONE, 100, 10))
+    assert abs(drive.motor.velocity_m_s) * 1e3 <= 100.0
+    assert abs(drive.motor.velocity_m_s) * 1e3 > 50.0
+    assert emcys(drives, 2, sm.SPEED_LIMIT_EXCEEDED_EMCY, mark)
+
+
+def test_hil_dump_decodes_the_safety_frames():
+    from hil.protocols.canopen_decode import CanopenDecoder
+
+    decoder = CanopenDecoder({1: "safety_plc", 2: "bldc_drive"})
+    normal, inverted = s.encode_pair(SafetyCommand(2, Stop.OS, 250, 50).pack())
+    assert decoder.describe(0x101, normal) == (
+        "SRDO node 1 safety command: M2 stop=OS speed limit 250 mm/s, force limit 50 N")
+    assert decoder.describe(0x102, inverted) == "SRDO node 1 (inverted copy, 6 bytes)"
+    speed = sm.SafeSpeed(120, 250, int(sm.StateBit.COMMAND_VALID | sm.StateBit.CLAMPING))
+    assert "120 mm/s, limit in force 250" in decoder.describe(0x103, speed.pack())
+    assert decoder.describe(0x001, b"") == "GFC (global fail-safe command)"
+    emcy = bytes((0x40, 0xFF, 0x11, 2, 0, 0, 0, 0))
+    assert "0xFF40 SCT_EXPIRED" in decoder.describe(0x082, emcy)

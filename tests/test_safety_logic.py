@@ -178,6 +178,21 @@ def test_leaving_an_operational_stop_while_its_cause_persists_is_rejected():
     assert out.stop_request == StopRequest.OS and EventCode.REJECT_STOP_CAUSE_ACTIVE in out.codes()
 
 
+def test_an_os_cause_that_would_not_hold_in_the_requested_mode_does_not_block_it():
+    m = SafetyMonitor(mode=Mode.M1)
+    m.step(inputs(human_distance_m=2.0, enabling_switch_held=False))  # OS: hold-to-run
+    out = m.step(inputs(human_distance_m=2.0, enabling_switch_held=False,
+                        mode_request=Mode.M2))  # M2 needs no enabling switch
+    assert out.active_mode == Mode.M2 and out.stop_request == StopRequest.NONE
+    assert EventCode.STOP_RELEASED in out.codes()
+    m = SafetyMonitor(mode=Mode.M1)
+    m.step(inputs(human_distance_m=0.8, enabling_switch_held=False))
+    out = m.step(inputs(human_distance_m=0.8, enabling_switch_held=False,
+                        mode_request=Mode.M1))  # the cause holds in M1 itself
+    assert out.stop_request == StopRequest.OS
+    assert EventCode.REJECT_STOP_CAUSE_ACTIVE in out.codes()
+
+
 # -- presence sensing (light curtain, safety mats) -------------------------
 
 CURTAIN, MAT = frozenset({"light_curtain"}), frozenset({"safety_mat"})

@@ -161,9 +161,10 @@ def test_safety_cell_over_vcan_gives_the_in_process_frames_and_a_gfc_from_cansen
     assert float(values["overspeed_after_reaction_mm_s"]) == 0.0
     assert "0 handler errors" in (tmp_path / "up.out").read_text()
     frames = [line.split()[2] for line in dump.communicate(timeout=10)[0].splitlines()]
-    for node in (2, 3, 4, 5, 6):  # EMCY 0xFF44: the command consumer (SRDO 2) saw the GFC
-        assert any(f.startswith(f"{0x80 + node:03X}#44FF") and f.endswith("02000000")
-                   for f in frames), (node, frames[:20])
+    for node in (2, 3, 4, 5, 6):  # EMCY 0xFF44 (register 0x11), info byte 0: SRDO 2, the
+        assert f"{0x80 + node:03X}#44FF110200000000" in frames, (node, frames[:20])  # command
+    for srdo_number in range(2, 7):  # the PLC's own consumers (the drives' speeds) too
+        assert f"081#44FF11{srdo_number:02X}00000000" in frames
     across = daemon_log.read_text().splitlines()
     gfc = [i for i, line in enumerate(across) if " rx 001#" in line]
     assert gfc, "the daemon did not log the GFC"
