@@ -50,6 +50,16 @@ def _cell(path: str | None) -> CellSpec:
     return parse_cell(load_toml(path), path)
 
 
+def _scenario_seed(path: str | None) -> int:
+    """A scenario file used as a cell seeds the world as ``hil run`` does (same frames)."""
+    if path is None:
+        return 0
+    seed = load_toml(path).get("scenario", {}).get("seed", 0)
+    if not isinstance(seed, int) or isinstance(seed, bool):
+        raise ConfigError(path, "scenario.seed", f"expected an integer, got {seed!r}")
+    return seed
+
+
 def _print_nodes(nodes) -> None:
     nodes = list(nodes)
     width = max([len("protocol")] + [len(n.protocol) for n in nodes])
@@ -84,9 +94,10 @@ def cmd_up(args) -> int:
 
         record_metadata = base_metadata(cell=cell, stepped=stepped, bus=str(spec),
                                         cell_file=args.cell, command_line=args.command_line)
+    seed = args.seed if args.seed is not None else _scenario_seed(args.cell)
     daemon = Daemon(spec, cell, stepped, record=args.record,
                     record_compression=args.record_compression, record_metadata=record_metadata,
-                    telemetry=telemetry_config(args))
+                    telemetry=telemetry_config(args), seed=seed)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -252,6 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help="devices run on the wall clock (default)")
     up.add_argument("--frame-log", metavar="FILE",
                     help="on shutdown, write every frame the device side saw (device time)")
+    up.add_argument("--seed", type=int, help="random seed of the world (default: the "
+                                             "scenario file's [scenario] seed, else 0)")
     _add_record_flags(up)
     add_telemetry_flags(up)
     up.set_defaults(mode="realtime", func=cmd_up)

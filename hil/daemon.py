@@ -32,12 +32,12 @@ class NodeInfo:
 class Daemon:
     def __init__(self, bus: BusSpec, cell: CellSpec, stepped: bool, *,
                  record: str | Path | None = None, record_compression: str = "zstd",
-                 record_metadata: dict | None = None, telemetry=None):
+                 record_metadata: dict | None = None, telemetry=None, seed: int = 0):
         self.spec = bus
         self.cell = cell
         self.clock = SteppedClock(cell.cycle_us) if stepped else RealTimeClock(cell.cycle_us)
         self.devices = cell.build(self.clock)
-        self.world = build_world(cell.world, self.devices, params=cell.world_params)
+        self.world = build_world(cell.world, self.devices, seed, cell.world_params)
         self.side = DeviceSide(open_bus(bus), self.clock, self.devices,
                                self.world.step if self.world else None)
         self.stopped = threading.Event()

@@ -501,3 +501,15 @@ def test_hil_dump_decodes_the_safety_frames():
     assert decoder.describe(0x001, b"") == "GFC (global fail-safe command)"
     emcy = bytes((0x40, 0xFF, 0x11, 2, 0, 0, 0, 0))
     assert "0xFF40 SCT_EXPIRED" in decoder.describe(0x082, emcy)
+
+
+def test_the_default_safeguards_are_everything_m1_to_m3_require():
+    from hil.protocols import safety_plc_od
+    from safety.modes import DEFAULT_MODES, Mode
+    from safety.safeguards import Safeguard
+
+    required = 0
+    for mode in (Mode.M1, Mode.M2, Mode.M3):
+        required |= DEFAULT_MODES[mode].required_safeguards
+    assert safety_plc_od.DEFAULT_SAFEGUARDS == required
+    assert required & Safeguard.LIGHT_CURTAIN and not required & Safeguard.INTERLOCKED_DOOR

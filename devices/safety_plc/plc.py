@@ -36,12 +36,7 @@ from safety.modes import EventCode, Mode, MonitorInputs, SafetyMonitor, StopRequ
 from safety.safeguards import Safeguard
 
 _STOP_CAUSES = {code for code in EventCode if code >= 0xFF20}
-DEFAULT_SAFEGUARDS = int(  # what the default cell has installed: everything M1..M3 require
-    Safeguard.ENABLING_SWITCH | Safeguard.EMERGENCY_STOP_CIRCUIT | Safeguard.SPEED_MONITORING
-    | Safeguard.SEPARATION_MONITORING | Safeguard.FORCE_TORQUE_SENSOR | Safeguard.LASER_SCANNER
-    | Safeguard.LIGHT_CURTAIN | Safeguard.FENCE | Safeguard.WARNING_LIGHT
-    | Safeguard.FLOOR_MARKING | Safeguard.ACOUSTIC_SIGNAL | Safeguard.TRAINED_OPERATOR
-    | Safeguard.ACCESS_AUTHORISATION)
+DEFAULT_SAFEGUARDS = od.DEFAULT_SAFEGUARDS  # everything M1..M3 require
 
 
 @dataclass

@@ -53,6 +53,11 @@ PRODUCT_CODE = 0x0000_5A01
 REVISION = 0x0001_0000
 
 MONITORED_NODES = (2, 3, 4, 5, 6)
+#: 0x2410 default: every safeguard modes M1..M3 require (bits of ``safety.safeguards``:
+#: enabling switch, e-stop circuit, speed and separation monitoring, F/T sensor, laser
+#: scanner, light curtain, fence, warning light, floor marking, acoustic signal,
+#: trained operator, access authorisation; a test checks it against those names)
+DEFAULT_SAFEGUARDS = 0x9717F
 MAX_MONITORED = 5
 DRIVE_SPEED_BASE = 0x2320  # drive k: 0x2320 + 2k normal, 0x2321 + 2k inverted
 MONITORED_DRIVES = 0x2330
@@ -132,7 +137,7 @@ def _application_objects() -> list[Obj]:
                                           "mode 1..4, 0 = none"))
         for sub, (name, bits) in INPUT_FIELDS.items()}))
     objs.append(var(SAFEGUARDS_INSTALLED, Entry(
-        "Safeguards installed", c.UNSIGNED32, "rw", 0,
+        "Safeguards installed", c.UNSIGNED32, "rw", DEFAULT_SAFEGUARDS,
         description="bit pattern of safety.safeguards (set per cell); only in pre-operational")))
     objs.append(var(SAFEGUARDS_EFFECTIVE, Entry(
         "Safeguards effective", c.UNSIGNED32, "ro", 0, pdo_mappable=True,

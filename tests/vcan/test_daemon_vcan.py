@@ -161,10 +161,14 @@ def test_safety_cell_over_vcan_gives_the_in_process_frames_and_a_gfc_from_cansen
     assert float(values["overspeed_after_reaction_mm_s"]) == 0.0
     assert "0 handler errors" in (tmp_path / "up.out").read_text()
     frames = [line.split()[2] for line in dump.communicate(timeout=10)[0].splitlines()]
-    for node in (2, 3, 4, 5, 6):  # EMCY 0xFF44 (register 0x11), info byte 0: SRDO 2, the
-        assert f"{0x80 + node:03X}#44FF110200000000" in frames, (node, frames[:20])  # command
-    for srdo_number in range(2, 7):  # the PLC's own consumers (the drives' speeds) too
-        assert f"081#44FF11{srdo_number:02X}00000000" in frames
+    def gfc_emcys(node: int) -> list[int]:
+        """SRDO numbers in node's EMCY 0xFF44 frames (code 44FF, register, info byte 0)."""
+        prefix = f"{0x80 + node:03X}#44FF"
+        return [int(f[10:12], 16) for f in frames if f.startswith(prefix) and len(f) == 20]
+
+    for node in (2, 3, 4, 5, 6):  # the command consumer (SRDO 2) of every drive saw the GFC
+        assert gfc_emcys(node) == [2], (node, frames[:40])
+    assert sorted(gfc_emcys(1)) == [2, 3, 4, 5, 6]  # the PLC's consumers of the speeds too
     across = daemon_log.read_text().splitlines()
     gfc = [i for i, line in enumerate(across) if " rx 001#" in line]
     assert gfc, "the daemon did not log the GFC"
