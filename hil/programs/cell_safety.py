@@ -296,8 +296,8 @@ class CellSafetyProgram:
             limit = DEFAULT_MODES[max(below)].speed_mm_s.hi
             acting = [tc for tc, d in human.crossings(border + self.allowance_m) if d == "in"]
             for t_cross, direction in human.crossings(border):
-                if direction != "in":
-                    continue
+                if direction != "in" or t_cross > t[-1]:
+                    continue  # only crossings inside the run
                 t_acting = max((tc for tc in acting if tc <= t_cross), default=t_cross)
                 name = f"cross{k}_{border:.2f}m".replace(".", "_")
                 k += 1
