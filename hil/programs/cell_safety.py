@@ -71,7 +71,7 @@ PROGRAM_SCHEMA = {
     "jr3_node": (int, 0x20), "target_mode": (int, 3), "request_period_s": (float, 0.5),
     "first_request_s": (float, 0.3), "motion_start_s": (float, 1.0),
     "xy_radius_m": (float, 0.08), "xy_frequency_hz": (float, 1.0), "xy_gain_1_s": (float, 20.0),
-    "jr3_period_us": (int, 10_000), "jr3_cutoff_hz": (float, 50.0),
+    "jr3_period_us": (int, 10_000), "jr3_cutoff_hz": (float, 50.0), "jr3_start_s": (float, 0.2),
     "reaction_s": (float, 0.3), "borders_m": (list, [1.5, 1.1]),
     "contact_area_cm2": (float, 1.0), "contact_direction_deg": (float, 180.0),
     "steps_per_rev": (int, 4000), "max_speed_sps": (float, 16000.0),
@@ -172,7 +172,12 @@ class CellSafetyProgram:
     def update(self, t_s: float) -> None:
         config = self.config
         plc = self.plc
-        if not self._streaming and self.jr3.booted:
+        if not self._streaming and t_s >= config["jr3_start_s"]:
+            # at a set time, not on seeing the bootup: the bootup frame is not in the SYNC
+            # barrier, and a decision on it would differ across processes
+            if not self.jr3.booted:
+                raise RuntimeError(f"cell_safety: no bootup from JR3 node {self.jr3.node_id} "
+                                   f"by t = {t_s:.3f} s")
             self.jr3.start_async(config["jr3_cutoff_hz"], config["jr3_period_us"])
             self._streaming = True
         if plc.stop == 2:
