@@ -101,11 +101,14 @@ class CellSafetyWorld:
             self.jr3.wrench_source = lambda t: (cx * person.contact_force_n(t),
                                                 cy * person.contact_force_n(t),
                                                 0.0, 0.0, 0.0, 0.0)
+        self._wire_inputs(0.0)  # the PLC's terminals carry the world from power-on
 
     def step(self, now_us: int) -> None:
         if self.tentacle is not None:
             self.tentacle.step(now_us)
-        t = now_us * 1e-6
+        self._wire_inputs(now_us * 1e-6)
+
+    def _wire_inputs(self, t: float) -> None:
         person, inputs = self.human, self.plc.inputs
         inputs.estop_pressed = person.estop_pressed(t)
         inputs.enabling_held = person.enabling_held(t)

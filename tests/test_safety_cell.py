@@ -513,3 +513,19 @@ def test_the_default_safeguards_are_everything_m1_to_m3_require():
         required |= DEFAULT_MODES[mode].required_safeguards
     assert safety_plc_od.DEFAULT_SAFEGUARDS == required
     assert required & Safeguard.LIGHT_CURTAIN and not required & Safeguard.INTERLOCKED_DOOR
+
+
+def test_srdos_move_only_in_operational(cell):
+    def srdo_frames(since):
+        return [f for f in cell.sent(since=since) if s.COB_ID_MIN <= f.can_id <= s.COB_ID_MAX]
+
+    run_plc(cell, 50)
+    assert srdo_frames(0) == []  # pre-operational: none
+    cell.nmt(c.NmtCommand.START)
+    run_plc(cell, 30, start=50)
+    assert {f.can_id for f in srdo_frames(0)} == {0x101, 0x102, 0x103, 0x104, 0x107, 0x108}
+    cell.nmt(c.NmtCommand.ENTER_PRE_OPERATIONAL)
+    mark = cell.mark()
+    run_plc(cell, 50, start=80)
+    assert srdo_frames(mark) == []
+    assert cell.cards[2].safety.stop == Stop.ES  # and the drive has no permission to move
