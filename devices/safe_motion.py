@@ -86,8 +86,8 @@ class SafeMotion:
             self.device.emcy(sm.SAFETY_STOP_EMCY, ErrorRegisterBit.DEVICE_PROFILE,
                              bytes((int(stop), int(cause))))
         self.device.apply_safety(stop, limit)
-        if stop == Stop.NONE and sm.SAFETY_STOP_EMCY in self.device.errors:
-            self.device._drop_errors(lambda code: code == sm.SAFETY_STOP_EMCY)
+        if stop == Stop.NONE:
+            self.device.clear_errors((sm.SAFETY_STOP_EMCY,))
         if not self.clamping:
             self._drop_clamp_error()
         self._write_status()
@@ -139,8 +139,7 @@ class SafeMotion:
             self._drop_clamp_error()
 
     def _drop_clamp_error(self) -> None:
-        if sm.SPEED_LIMIT_EXCEEDED_EMCY in self.device.errors:
-            self.device._drop_errors(lambda code: code == sm.SPEED_LIMIT_EXCEEDED_EMCY)
+        self.device.clear_errors((sm.SPEED_LIMIT_EXCEEDED_EMCY,))
 
     def report(self, speed_mm_s: float) -> None:
         """The drive's measured speed for the next safe-speed SRDO (and 0x2313)."""

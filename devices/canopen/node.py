@@ -162,6 +162,12 @@ class CanopenDevice(VirtualDevice):
         keep_heartbeat = bool(self._lost)
         self._drop_errors(lambda code: not (keep_heartbeat and code == EmcyCode.HEARTBEAT_ERROR))
 
+    def clear_errors(self, codes) -> None:
+        """These errors are gone (if active): EMCY 0x0000 once no error is left."""
+        codes = {int(code) for code in codes}
+        if any(code in codes for code in self.errors):
+            self._drop_errors(lambda code: code in codes)
+
     def _drop_errors(self, drops) -> None:
         """Forget the active errors ``drops`` selects; EMCY 0x0000 once none is left."""
         kept = [(code, bits) for code, bits in zip(self.errors, self._error_bits)
@@ -219,15 +225,12 @@ class CanopenDevice(VirtualDevice):
         if failing is not None:
             self.emcy(SrdoEmcy.CONFIGURATION_INVALID, ErrorRegisterBit.GENERIC, bytes((failing,)))
             return
-        if SrdoEmcy.CONFIGURATION_INVALID in self.errors:
-            self._drop_errors(lambda code: code == SrdoEmcy.CONFIGURATION_INVALID)
+        self.clear_errors((SrdoEmcy.CONFIGURATION_INVALID,))
         self._set_state(NmtState.OPERATIONAL)
 
     def _clear_srdo_errors(self) -> None:
         """SRDOs start afresh: the safe-state errors of the previous run are gone."""
-        codes = set(SAFE_STATE_EMCY.values())
-        if any(code in codes for code in self.errors):
-            self._drop_errors(lambda code: code in codes)
+        self.clear_errors(SAFE_STATE_EMCY.values())
 
     def _reset(self, whole_dictionary: bool) -> None:
         selects = (lambda index: True) if whole_dictionary else (

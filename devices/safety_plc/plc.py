@@ -203,7 +203,7 @@ class SafetyPlc(CanopenDevice):
         for event in out.events:
             self._report(event)
         if out.stop_request == StopRequest.NONE:
-            self._drop_errors_if(lambda code: code in _STOP_CAUSES)
+            self.clear_errors(_STOP_CAUSES)
         command = (out.active_mode, out.stop_request, out.speed_limit_mm_s, out.force_limit_n)
         if command != self._published:
             if self._published is not None and out.stop_request != StopRequest.NONE and (
@@ -226,10 +226,6 @@ class SafetyPlc(CanopenDevice):
                 self.emcy(code, ErrorRegisterBit.DEVICE_PROFILE, info)
         else:
             self.emcy_event(code, info)
-
-    def _drop_errors_if(self, drops) -> None:
-        if any(drops(code) for code in self.errors):
-            self._drop_errors(drops)
 
     def _write_command(self, mode, stop, speed_mm_s: float, force_n: float) -> None:
         values = self.store.values
