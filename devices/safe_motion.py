@@ -169,3 +169,22 @@ class SafeMotion:
         elif self.heartbeat_lost:
             reason = int(EmcyCode.HEARTBEAT_ERROR)
         values[(sm.SAFE_MOTION_STATUS, 5)] = reason
+
+
+class SafeMotionDrive:
+    """Mixin of the drive kinds: the device base's hooks reach ``self.safety`` (a
+    :class:`SafeMotion`); the drive implements ``apply_safety(stop, limit_mm_s)``."""
+
+    safety: SafeMotion
+
+    def on_srdo_data(self, number: int) -> None:
+        self.safety.refresh()
+
+    def on_srdo_safe_state(self, number: int, reason: str) -> None:
+        self.safety.refresh()
+
+    def on_heartbeat_lost(self, node: int) -> None:
+        self.safety.on_heartbeat_lost(node)
+
+    def on_nmt_change(self, old, new) -> None:
+        self.safety.on_nmt_change()

@@ -41,7 +41,7 @@ from devices.canopen.objects import one_of
 from devices.cia402 import FAULT_REACTION_OPTIONS, QUICK_STOP_OPTIONS
 from devices.cia402 import DriveStateMachine, Reaction
 from devices.plants.linear_motor import LinearMotorAxis, LinearMotorParameters
-from devices.safe_motion import SafeMotion
+from devices.safe_motion import SafeMotion, SafeMotionDrive
 from hil.clock import DeviceClock
 from hil.protocols import bldc_drive_od as od
 from hil.protocols import cia402 as p
@@ -79,7 +79,7 @@ def pi_step(error: float, integral: float, kp: float, ki: float, limit: float,
     return max(-limit, min(limit, command)), integral
 
 
-class BldcDrive(CanopenDevice):
+class BldcDrive(SafeMotionDrive, CanopenDevice):
     kind = "bldc_drive"
     protocol = "CANopen CiA 402 (BLDC servo drive)"
 
@@ -412,18 +412,6 @@ class BldcDrive(CanopenDevice):
         self._ramp = (self.loop_velocity_m_s, decel)
         self._holding = False
         self._velocity_integral_a = 0.0
-
-    def on_srdo_data(self, number: int) -> None:
-        self.safety.refresh()
-
-    def on_srdo_safe_state(self, number: int, reason: str) -> None:
-        self.safety.refresh()
-
-    def on_heartbeat_lost(self, node: int) -> None:
-        self.safety.on_heartbeat_lost(node)
-
-    def on_nmt_change(self, old, new) -> None:
-        self.safety.on_nmt_change()
 
     def _react(self, reaction: Reaction) -> None:
         if reaction is Reaction.ENABLED:

@@ -32,7 +32,7 @@ from devices.canopen.objects import one_of
 from devices.cia402 import FAULT_REACTION_OPTIONS, HALT_OPTIONS, QUICK_STOP_OPTIONS
 from devices.cia402 import DriveStateMachine, Reaction
 from devices.plants.stepper_motor import StepperShaft
-from devices.safe_motion import SafeMotion
+from devices.safe_motion import SafeMotion, SafeMotionDrive
 from devices.stepper.profile import AxisProfile, RampLimits, RampShape
 from hil.clock import DeviceClock
 from hil.protocols import cia402 as p
@@ -476,7 +476,7 @@ class _NoSafety:
     commissioned = False
 
 
-class StepperCard(CanopenDevice):
+class StepperCard(SafeMotionDrive, CanopenDevice):
     """The 4-axis card as a CANopen node."""
 
     kind = "stepper_card"
@@ -522,18 +522,6 @@ class StepperCard(CanopenDevice):
         for axis in self.axes:
             axis.apply_safety(stop, changed)
             axis.sample()
-
-    def on_srdo_data(self, number: int) -> None:
-        self.safety.refresh()
-
-    def on_srdo_safe_state(self, number: int, reason: str) -> None:
-        self.safety.refresh()
-
-    def on_heartbeat_lost(self, node: int) -> None:
-        self.safety.on_heartbeat_lost(node)
-
-    def on_nmt_change(self, old, new) -> None:
-        self.safety.on_nmt_change()
 
     def on_sync_latched(self) -> None:
         for axis in self.axes:
