@@ -171,6 +171,16 @@ class SafeMotion:
         values[(sm.SAFE_MOTION_STATUS, 5)] = reason
 
 
+class NotCommissioned:
+    """What a drive's ``safety`` is while the drive is being built (the firmware may ask
+    for a stop or a limit before the SRDO engine is ready): no stop, no limit."""
+
+    stop = Stop.NONE
+    limit_mm_s = None
+    clamping = False
+    commissioned = False
+
+
 class SafeMotionDrive:
     """Mixin of the drive kinds: the device base's hooks reach ``self.safety`` (a
     :class:`SafeMotion`); the drive implements ``apply_safety(stop, limit_mm_s)``."""

@@ -70,6 +70,11 @@ def start_and_enable(cell, *, command=RUN) -> BldcDrive:
     cell.nmt(c.NmtCommand.START)
     if 1 not in cell.cards:
         send_command(cell, command)
+    return start_enable_csv(cell)
+
+
+def start_enable_csv(cell) -> BldcDrive:
+    """Drive 2 in csv, walked to operation enabled by SDO."""
     drive = cell.cards[2]
     sdo = cell.nodes[2].sdo
     sdo[0x6060].raw = 9
@@ -397,16 +402,6 @@ def test_estop_press_stops_every_drive_within_one_scan(cell):
         assert cell.cards[node].safety.stop == Stop.ES
         assert emcys(cell, node, s.SrdoEmcy.GFC)[0].t_us - t_press <= SCT_US
     assert drive.drive.state in (State.QUICK_STOP_ACTIVE, State.SWITCH_ON_DISABLED)
-
-
-def start_enable_csv(cell) -> BldcDrive:
-    drive = cell.cards[2]
-    sdo = cell.nodes[2].sdo
-    sdo[0x6060].raw = 9
-    for cw in (0x06, 0x07, 0x0F):
-        sdo[0x6040].raw = cw
-    assert drive.drive.state is State.OPERATION_ENABLED
-    return drive
 
 
 def test_light_curtain_in_m3_is_an_operational_stop(cell):

@@ -41,7 +41,7 @@ from devices.canopen.objects import one_of
 from devices.cia402 import FAULT_REACTION_OPTIONS, QUICK_STOP_OPTIONS
 from devices.cia402 import DriveStateMachine, Reaction
 from devices.plants.linear_motor import LinearMotorAxis, LinearMotorParameters
-from devices.safe_motion import SafeMotion, SafeMotionDrive
+from devices.safe_motion import NotCommissioned, SafeMotion, SafeMotionDrive
 from hil.clock import DeviceClock
 from hil.protocols import bldc_drive_od as od
 from hil.protocols import cia402 as p
@@ -99,6 +99,7 @@ class BldcDrive(SafeMotionDrive, CanopenDevice):
         self.motor = LinearMotorAxis(self.params, start_position_m)
         self.load: LoadForce | None = None  # the world's force on the mover
         self._plant_us = clock.now_us
+        self.safety = NotCommissioned()  # until the SRDO engine and the loops exist
         self.firmware_reset()
         self._install_profile_rules()
         self.safety = SafeMotion(self, safety_plc_node)
@@ -126,7 +127,7 @@ class BldcDrive(SafeMotionDrive, CanopenDevice):
         self._sample_encoder(self._last_sync_counts, 0)
         self._publish_current(self.adc_pending_code)
         self._refresh_status()
-        if hasattr(self, "safety"):  # the new state machine must know the safety stop too
+        if isinstance(self.safety, SafeMotion):  # the new state machine must know the stop
             self.apply_safety(self.safety.stop, self.safety.limit_mm_s)
 
     def _reset_loops(self) -> None:
@@ -355,9 +356,9 @@ class BldcDrive(SafeMotionDrive, CanopenDevice):
                 sw |= _FOLLOWS
             if mode == _CSP and self.following_error:
                 sw |= _FOLLOWING_ERROR
-            if self.limit_active or self.safety_clamping:
+            if self.limit_active or self.safety.clamping:
                 sw |= _LIMIT
-        if self.safety_stop:
+        if self.safety.stop != Stop.NONE:
             sw |= SAFETY_STOP_BIT
         self.store.values[(p.STATUSWORD, 0)] = sw
 
@@ -376,16 +377,6 @@ class BldcDrive(SafeMotionDrive, CanopenDevice):
         self._refresh_status()
 
     # --- safety (devices.safe_motion) ---------------------------------------------------
-    @property
-    def safety_stop(self) -> bool:
-        safety = self.__dict__.get("safety")
-        return safety is not None and safety.stop != Stop.NONE
-
-    @property
-    def safety_clamping(self) -> bool:
-        safety = self.__dict__.get("safety")
-        return safety is not None and safety.clamping
-
     def apply_safety(self, stop: Stop, limit_mm_s: float | None) -> None:
         """The safety function's demand: ES quick stop, OS halt and hold, or a speed limit."""
         self._integrate_to(self.clock.now_us)

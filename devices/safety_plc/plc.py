@@ -36,6 +36,7 @@ from safety.modes import EventCode, Mode, MonitorInputs, SafetyMonitor, StopRequ
 from safety.safeguards import Safeguard
 
 _STOP_CAUSES = {code for code in EventCode if code >= 0xFF20}
+_REJECTIONS = {code for code in EventCode if code.name.startswith("REJECT_")}
 DEFAULT_SAFEGUARDS = od.DEFAULT_SAFEGUARDS  # everything M1..M3 require
 
 
@@ -216,9 +217,7 @@ class SafetyPlc(CanopenDevice):
     def _report(self, event) -> None:
         code = int(event.code)
         self._last_event = code
-        if event.code in (EventCode.REJECT_NOT_AUTHORISED, EventCode.REJECT_HUMAN_TOO_CLOSE,
-                          EventCode.REJECT_SAFEGUARD_MISSING, EventCode.REJECT_NOT_STANDSTILL,
-                          EventCode.REJECT_STOP_CAUSE_ACTIVE, EventCode.REJECT_PRESENCE_DETECTED):
+        if event.code in _REJECTIONS:
             self.rejected_requests += 1
         info = bytes((int(self.monitor.mode), int(self.monitor.stop)))
         if code in _STOP_CAUSES:

@@ -32,7 +32,7 @@ from devices.canopen.objects import one_of
 from devices.cia402 import FAULT_REACTION_OPTIONS, HALT_OPTIONS, QUICK_STOP_OPTIONS
 from devices.cia402 import DriveStateMachine, Reaction
 from devices.plants.stepper_motor import StepperShaft
-from devices.safe_motion import SafeMotion, SafeMotionDrive
+from devices.safe_motion import NotCommissioned, SafeMotion, SafeMotionDrive
 from devices.stepper.profile import AxisProfile, RampLimits, RampShape
 from hil.clock import DeviceClock
 from hil.protocols import cia402 as p
@@ -468,14 +468,6 @@ class StepperAxis:
         self.ramping_to_stop = self.drive.state is State.FAULT_REACTION_ACTIVE
 
 
-class _NoSafety:
-    """Stand-in while the card is being built (the axes need a limit to ask for)."""
-
-    limit_mm_s = None
-    stop = Stop.NONE
-    commissioned = False
-
-
 class StepperCard(SafeMotionDrive, CanopenDevice):
     """The 4-axis card as a CANopen node."""
 
@@ -493,7 +485,7 @@ class StepperCard(SafeMotionDrive, CanopenDevice):
         self._last_step_us = 0
         torques = (pull_out_torque_nm if isinstance(pull_out_torque_nm, (list, tuple))
                    else [pull_out_torque_nm] * card_od.N_AXES)
-        self.safety = _NoSafety()  # until the axes exist
+        self.safety = NotCommissioned()  # until the axes exist
         self.travel_mm_per_rev = float(travel_mm_per_rev)
         self.axes = [StepperAxis(self, n, float(torques[n])) for n in range(card_od.N_AXES)]
         self.firmware_reset()
