@@ -52,6 +52,22 @@ time is lost: at most ~2.4k frames of a saturated 1 Mbit/s bus (~9k
 frames/s), or 1 MiB of records (~7k frames) when frames come faster (stepped
 time), plus the writer's backlog if it was behind (at most ``max_queue``).
 ``tests/test_record.py`` kills a recording process under load and checks it.
+
+Reading untrusted files (:class:`McapFile`, :func:`decode_frame`). A
+recording may come from anywhere, so the reader checks every length against
+the record holding it and refuses, with one line naming the record and its
+byte offset (:class:`RecordingFormatError`; ``hil dump``/``hil replay`` exit
+2), instead of allocating or raising anything else. Limits: a chunk may
+declare at most ``MAX_CHUNK_BYTES`` (64 MiB) uncompressed, 64 times the 1 MiB
+this writer closes a chunk at (plus one record); any other record at most
+``MAX_RECORD_BYTES`` (16 MiB; ours are a few KiB). ``--max-chunk-mib`` and
+``--max-record-mib`` (keywords ``max_chunk_bytes``/``max_record_bytes``) raise
+them. zstd and lz4 chunks are inflated by streaming and never past their
+declared size + 1 byte, so a zip bomb costs at most that much memory and time
+whatever it would inflate to. Each ``hil.CanFrame`` payload is checked
+against :data:`CAN_FRAME_SCHEMA` (types, ranges, strict base64) and ISO
+11898-1 (DLC matches the data, at most 8 or 64 bytes, no FD remote frames, BRS
+only in FD).
 """
 
 from __future__ import annotations
@@ -704,6 +720,21 @@ def base_metadata(*, cell, stepped: bool, bus: str, command_line: list[str] | No
 
 
 # --- reading ----------------------------------------------------------------------------------
+MAX_CHUNK_BYTES = 64 << 20  # uncompressed bytes of one chunk a reader accepts (--max-chunk-mib)
+MAX_RECORD_BYTES = 16 << 20  # bytes of any other record (--max-record-mib)
+_OP_NAMES = {_OP_HEADER: "Header", _OP_FOOTER: "Footer", _OP_SCHEMA: "Schema",
+             _OP_CHANNEL: "Channel", _OP_MESSAGE: "Message", _OP_CHUNK: "Chunk",
+             _OP_MESSAGE_INDEX: "Message Index", _OP_CHUNK_INDEX: "Chunk Index",
+             _OP_STATISTICS: "Statistics", _OP_METADATA: "Metadata",
+             _OP_METADATA_INDEX: "Metadata Index", _OP_SUMMARY_OFFSET: "Summary Offset",
+             _OP_DATA_END: "Data End"}
+_SKIPPED_IN_SUMMARY = frozenset((_OP_CHUNK_INDEX, _OP_MESSAGE_INDEX, _OP_SUMMARY_OFFSET))
+
+
+def _mib(n: int) -> str:
+    return f"{n / (1 << 20):g} MiB"
+
+
 @dataclass
 class McapMessage:
     channel_id: int
@@ -711,35 +742,100 @@ class McapMessage:
     log_time: int
     publish_time: int
     data: bytes
+    offset: int = 0  # byte of the file: the Message record, or the Chunk holding it
+    chunk_pos: int | None = None  # byte of the uncompressed chunk where the record starts
+
+    @property
+    def where(self) -> str:
+        """Where the record is, for error messages."""
+        if self.chunk_pos is None:
+            return f"Message record at byte {self.offset}"
+        return (f"Message record at byte {self.chunk_pos} of the chunk at byte {self.offset} "
+                "(uncompressed)")
 
 
-def _read_str(buf, pos: int) -> tuple[str, int]:
-    (n,) = struct.unpack_from("<I", buf, pos)
-    return bytes(buf[pos + 4:pos + 4 + n]).decode(), pos + 4 + n
+class _Fields:
+    """Bounds-checked little-endian fields of one record body (MCAP serialisation)."""
+
+    def __init__(self, body, where: str):
+        self.body, self.pos, self.where = body, 0, where
+
+    def _take(self, n: int, what: str):
+        if n > len(self.body) - self.pos:
+            raise RecordingFormatError(
+                f"{self.where}: {what} ({n} bytes at byte {self.pos} of the body) runs past "
+                f"the end of the record ({len(self.body)} bytes)")
+        start = self.pos
+        self.pos += n
+        return self.body[start:self.pos]
+
+    def number(self, fmt: str, what: str) -> int:
+        return struct.unpack("<" + fmt, self._take(struct.calcsize(fmt), what))[0]
+
+    def blob(self, what: str, prefix: str = "I"):
+        return self._take(self.number(prefix, f"the length of {what}"), what)
+
+    def text(self, what: str) -> str:
+        raw = self.blob(what)
+        try:
+            return bytes(raw).decode()
+        except UnicodeDecodeError:
+            raise RecordingFormatError(f"{self.where}: {what} is not UTF-8") from None
+
+    def mapping(self, what: str) -> dict[str, str]:
+        inner = _Fields(self.blob(what), f"{self.where}, {what}")
+        out = {}
+        while inner.pos < len(inner.body):
+            key = inner.text("a key")
+            out[key] = inner.text(f"the value of {key!r}")
+        return out
 
 
-def _read_map(buf, pos: int) -> tuple[dict[str, str], int]:
-    (n,) = struct.unpack_from("<I", buf, pos)
-    end, pos, out = pos + 4 + n, pos + 4, {}
-    while pos < end:
-        k, pos = _read_str(buf, pos)
-        v, pos = _read_str(buf, pos)
-        out[k] = v
-    return out, end
-
-
-def _decompress(path, compression: str, data: bytes, size: int) -> bytes:
+def _decompress(where: str, compression: str, data, size: int, limit: int) -> bytes:
+    """A chunk's records, inflated at most to ``size`` (its declared size) + 1 byte: a chunk
+    that inflates further is refused after that one byte, whatever its real size."""
+    if size > limit:
+        raise RecordingFormatError(
+            f"{where}: declares {size} uncompressed bytes, past the limit of {_mib(limit)} "
+            "(raise it with --max-chunk-mib)")
     if compression == "":
-        return data
-    if compression == "zstd":
+        out = bytes(data)
+    elif compression == "zstd":
         import zstandard
 
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-    if compression == "lz4":
-        import lz4.frame
-
-        return lz4.frame.decompress(data)
-    raise RecordingFormatError(f"{path}: unsupported chunk compression {compression!r}")
+        try:
+            reader = zstandard.ZstdDecompressor(max_window_size=max(limit, 8 << 20)).stream_reader(
+                bytes(data), read_across_frames=True)
+            parts, n = [], 0
+            while n <= size:
+                part = reader.read(size + 1 - n)
+                if not part:
+                    break
+                parts.append(part)
+                n += len(part)
+            out = b"".join(parts)
+        except zstandard.ZstdError as err:
+            raise RecordingFormatError(f"{where}: corrupt zstd data ({err})") from None
+    elif compression == "lz4":
+        try:
+            import lz4.frame
+        except ImportError:
+            raise RecordingFormatError(f"{where}: lz4-compressed chunk; reading it needs the "
+                                       "lz4 package (pip install lz4)") from None
+        try:
+            out = lz4.frame.LZ4FrameDecompressor().decompress(bytes(data), max_length=size + 1)
+        except RuntimeError as err:
+            raise RecordingFormatError(f"{where}: corrupt lz4 data ({err})") from None
+    else:
+        raise RecordingFormatError(f"{where}: unsupported chunk compression {compression[:40]!r}"
+                                   "; accepted: zstd, lz4, none")
+    if len(out) > size:
+        raise RecordingFormatError(f"{where}: inflates past the {size} uncompressed bytes it "
+                                   "declares (refused there)")
+    if len(out) < size:
+        raise RecordingFormatError(f"{where}: inflates to {len(out)} bytes, not the {size} "
+                                   "uncompressed bytes it declares")
+    return out
 
 
 class McapFile:
@@ -751,10 +847,22 @@ class McapFile:
     length-checked against the file size: a record cut short (the recorder was
     killed) ends the reading, after every complete chunk, with ``truncated``
     set to the reason; chunk CRCs are checked.
+
+    The file is untrusted input. Every field is bounds-checked; a chunk is
+    inflated by streaming, never past its declared uncompressed size, and one
+    that declares more than ``max_chunk_bytes`` (64 MiB, 64 times what our
+    writer puts in a chunk) is refused before inflating; any other record
+    longer than ``max_record_bytes`` (16 MiB; our largest are a few KiB) is
+    refused before it is read. Whatever is wrong raises
+    :class:`RecordingFormatError`, one line naming the record and its byte
+    offset (in the file, or in the uncompressed chunk and the chunk's offset).
     """
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, *, max_chunk_bytes: int = MAX_CHUNK_BYTES,
+                 max_record_bytes: int = MAX_RECORD_BYTES):
         self.path = Path(path)
+        self.max_chunk_bytes = max_chunk_bytes
+        self.max_record_bytes = max_record_bytes
         self.channels: dict[int, tuple[str, int, str]] = {}  # id -> topic, schema id, encoding
         self.schemas: dict[int, tuple[str, str, bytes]] = {}  # id -> name, encoding, data
         self.metadata: dict[str, dict[str, str]] = {}
@@ -769,16 +877,19 @@ class McapFile:
             raise RecordingFormatError(f"{self.path}: file not found") from None
         except OSError as err:
             raise RecordingFormatError(f"{self.path}: cannot read: {err.strerror}") from None
-        self.size = os.fstat(self._f.fileno()).st_size
-        if self._f.read(8) != MAGIC:
+        try:
+            self.size = os.fstat(self._f.fileno()).st_size
+            if self._f.read(8) != MAGIC:
+                raise RecordingFormatError(f"{self.path}: not an MCAP file (no MCAP magic)")
+            if not self._read_summary():
+                for opcode, body, at in self._records(8):
+                    if opcode in (_OP_CHUNK, _OP_MESSAGE, _OP_FOOTER):
+                        break
+                    self._handle(opcode, body, None, at)
+                self.truncated = None  # decided by messages()
+        except BaseException:
             self._f.close()
-            raise RecordingFormatError(f"{self.path}: not an MCAP file (no MCAP magic)")
-        if not self._read_summary():
-            for opcode, body in self._records(8):
-                if opcode in (_OP_CHUNK, _OP_MESSAGE, _OP_FOOTER):
-                    break
-                self._handle(opcode, body, None)
-            self.truncated = None  # decided by messages()
+            raise
 
     def close(self) -> None:
         self._f.close()
@@ -794,54 +905,89 @@ class McapFile:
         return [cid for cid, (_t, sid, _e) in self.channels.items()
                 if sid in self.schemas and self.schemas[sid][0] == schema_name]
 
+    def _where(self, opcode: int, at: int, chunk_at: int | None = None) -> str:
+        name = _OP_NAMES.get(opcode, f"opcode 0x{opcode:02X}")
+        if chunk_at is None:
+            return f"{self.path}: {name} record at byte {at}"
+        return f"{self.path}: {name} record at byte {at} of the chunk at byte {chunk_at} " \
+               "(uncompressed)"
+
     def _read_summary(self) -> bool:
         if self.size < 8 + 9 + 20 + 8:
             return False
-        self._f.seek(self.size - 37)
+        footer_at = self.size - 37
+        self._f.seek(footer_at)
         tail = self._f.read(37)
         if tail[-8:] != MAGIC or tail[0] != _OP_FOOTER:
             return False
-        summary_start, offset_start, _crc = struct.unpack_from("<QQI", tail, 9)
+        summary_start, _offset_start, _crc = struct.unpack_from("<QQI", tail, 9)
         if not summary_start:
             return False
+        if not 8 <= summary_start <= footer_at:
+            raise RecordingFormatError(f"{self.path}: Footer record at byte {footer_at}: summary "
+                                       f"start {summary_start} is outside the file")
         self.has_footer = True
-        self._f.seek(summary_start)
-        summary = self._f.read(self.size - 37 - summary_start)
-        pos = 0
         metadata_offsets = []
-        while pos + 9 <= len(summary):
-            opcode, length = struct.unpack_from("<BQ", summary, pos)
-            body = memoryview(summary)[pos + 9:pos + 9 + length]
-            pos += 9 + length
+        for opcode, body, at in self._records(summary_start, footer_at, _SKIPPED_IN_SUMMARY):
             if opcode == _OP_METADATA_INDEX:
-                offset, n = struct.unpack_from("<QQ", body)
-                metadata_offsets.append((offset, n))
+                fields = _Fields(body, self._where(opcode, at))
+                metadata_offsets.append((fields.number("Q", "offset"), fields.number("Q", "length"),
+                                         fields.where))
             else:
-                self._handle(opcode, body, None)
-        for offset, n in metadata_offsets:
-            self._f.seek(offset)
-            record = self._f.read(n)
-            self._handle(record[0], memoryview(record)[9:], None)
+                self._handle(opcode, body, None, at)
+        for offset, n, where in metadata_offsets:
+            if not 8 <= offset <= footer_at - 9 or n < 9:
+                raise RecordingFormatError(f"{where}: points at byte {offset} ({n} bytes), "
+                                           "where the file has no Metadata record")
+            found = self._records(offset, offset + n, section="the length its index gives")
+            opcode, body, at = next(found, (None, None, None))
+            if opcode != _OP_METADATA:
+                raise RecordingFormatError(f"{where}: points at byte {offset}, where the file "
+                                           "has no Metadata record")
+            self._handle(opcode, body, None, at)
         return True
 
-    def _records(self, pos: int) -> Iterator[tuple[int, memoryview]]:
+    def _records(self, pos: int, end: int | None = None, skip=frozenset(),
+                 section: str = "the summary") -> Iterator[tuple[int, memoryview, int]]:
+        """(opcode, body, file offset) of each record from ``pos`` (to ``end``: ``section``)."""
         f = self._f
         f.seek(pos)
+        limit_end = self.size if end is None else end
         while True:
+            if end is not None and pos >= end:
+                return
             head = f.read(9)
             if len(head) < 9:
+                if end is not None:
+                    raise RecordingFormatError(f"{self.path}: record at byte {pos} runs past "
+                                               f"the end of {section} (byte {end})")
                 self.truncated = "the file ends without a footer (was the recorder killed?)"
                 return
             opcode, length = struct.unpack("<BQ", head)
-            if pos + 9 + length > self.size:
+            limit = (self.max_chunk_bytes + (self.max_chunk_bytes >> 7) + (1 << 16)
+                     if opcode == _OP_CHUNK else self.max_record_bytes)
+            if length > limit and opcode not in skip:
+                flag = "--max-chunk-mib" if opcode == _OP_CHUNK else "--max-record-mib"
+                raise RecordingFormatError(
+                    f"{self._where(opcode, pos)}: {length} bytes long, past the limit of "
+                    f"{_mib(limit)} (raise it with {flag})")
+            if pos + 9 + length > limit_end:
+                if end is not None:
+                    raise RecordingFormatError(
+                        f"{self._where(opcode, pos)}: {length} bytes long, runs past the end "
+                        f"of {section} (byte {end})")
                 self.truncated = (f"its last record (opcode 0x{opcode:02X}, {length} bytes) is "
                                   f"cut short at byte {self.size} (was the recorder killed?)")
                 return
-            body = f.read(length)
+            at = pos
             pos += 9 + length
+            if opcode in skip:
+                f.seek(pos)
+                continue
+            body = f.read(length)
             if opcode == _OP_FOOTER:
                 return
-            yield opcode, memoryview(body)
+            yield opcode, memoryview(body), at
 
     def messages(self, schema_name: str | None = None) -> Iterator[McapMessage]:
         """Every message (on channels with this schema, if given) in file order."""
@@ -849,79 +995,180 @@ class McapFile:
         self._want = schema_name
         channels = None if schema_name is None else set(self.topics(schema_name))
         out: list[McapMessage] = []
-        for opcode, body in self._records(8):
+        for opcode, body, at in self._records(8):
             if opcode == _OP_DATA_END:
                 break
-            self._handle(opcode, body, out, channels)
+            self._handle(opcode, body, out, at, channels)
             if out:
                 yield from out
                 out.clear()
 
-    def _handle(self, opcode: int, body, out: list | None, channels=None) -> None:
+    def _handle(self, opcode: int, body, out: list | None, at: int, channels=None,
+                chunk_at: int | None = None) -> None:
+        if opcode not in (_OP_MESSAGE, _OP_CHUNK, _OP_SCHEMA, _OP_CHANNEL, _OP_METADATA,
+                          _OP_STATISTICS):
+            return
+        fields = _Fields(body, self._where(opcode, at, chunk_at))
         if opcode == _OP_MESSAGE:
             if out is not None:
-                channel_id, seq, log_time, pub = struct.unpack_from("<HIQQ", body)
+                channel_id, seq, log_time, pub = (fields.number(t, w) for t, w in (
+                    ("H", "channel ID"), ("I", "sequence"), ("Q", "log time"),
+                    ("Q", "publish time")))
                 if channels is None or channel_id in channels:
-                    out.append(McapMessage(channel_id, seq, log_time, pub, bytes(body[22:])))
+                    out.append(McapMessage(channel_id, seq, log_time, pub, bytes(body[22:]),
+                                           at if chunk_at is None else chunk_at, 
+                                           None if chunk_at is None else at))
         elif opcode == _OP_CHUNK:
             if out is None:
                 return
-            _start, _end, usize, crc = struct.unpack_from("<QQQI", body)
-            compression, p = _read_str(body, 28)
-            (n,) = struct.unpack_from("<Q", body, p)
-            data = _decompress(self.path, compression, bytes(body[p + 8:p + 8 + n]), usize)
+            if chunk_at is not None:
+                raise RecordingFormatError(f"{fields.where}: a chunk inside a chunk")
+            for what in ("message start time", "message end time"):
+                fields.number("Q", what)
+            usize = fields.number("Q", "uncompressed size")
+            crc = fields.number("I", "uncompressed CRC")
+            compression = fields.text("the compression name")
+            records = fields.blob("the records", prefix="Q")
+            data = _decompress(fields.where, compression, records, usize, self.max_chunk_bytes)
             if crc and zlib.crc32(data) != crc:
-                raise RecordingFormatError(f"{self.path}: chunk {self.complete_chunks} fails "
+                raise RecordingFormatError(f"{fields.where}: chunk {self.complete_chunks} fails "
                                            "its CRC (corrupt file)")
-            self._chunk(data, out, channels)
+            self._chunk(data, out, channels, at)
             self.complete_chunks += 1
         elif opcode == _OP_SCHEMA:
-            (sid,) = struct.unpack_from("<H", body)
-            name, p = _read_str(body, 2)
-            enc, p = _read_str(body, p)
-            (n,) = struct.unpack_from("<I", body, p)
-            self.schemas[sid] = (name, enc, bytes(body[p + 4:p + 4 + n]))
+            sid = fields.number("H", "schema ID")
+            name = fields.text("the schema name")
+            enc = fields.text("the schema encoding")
+            self.schemas[sid] = (name, enc, bytes(fields.blob("the schema data")))
         elif opcode == _OP_CHANNEL:
-            cid, sid = struct.unpack_from("<HH", body)
-            topic, p = _read_str(body, 4)
-            enc, p = _read_str(body, p)
+            cid = fields.number("H", "channel ID")
+            sid = fields.number("H", "schema ID")
+            topic = fields.text("the topic")
+            enc = fields.text("the message encoding")
+            fields.mapping("the channel metadata")
             self.channels[cid] = (topic, sid, enc)
             if channels is not None and self.schemas.get(sid, ("",))[0] == self._want:
                 channels.add(cid)
         elif opcode == _OP_METADATA:
-            name, p = _read_str(body, 0)
-            self.metadata[name], _ = _read_map(body, p)
+            name = fields.text("the metadata name")
+            self.metadata[name] = fields.mapping(f"metadata {name[:40]!r}")
         elif opcode == _OP_STATISTICS:
-            (n,) = struct.unpack_from("<I", body, 42)
-            self.channel_counts = dict(struct.unpack_from("<HQ", body, 46 + 10 * k)
-                                       for k in range(n // 10))
+            fields._take(42, "the counts and times")
+            counts = _Fields(fields.blob("the channel message counts"), fields.where)
+            if len(counts.body) % 10:
+                raise RecordingFormatError(f"{fields.where}: channel message counts of "
+                                           f"{len(counts.body)} bytes, not a multiple of 10")
+            self.channel_counts = dict(struct.iter_unpack("<HQ", counts.body))
 
-    def _chunk(self, data: bytes, out: list, channels) -> None:
+    def _chunk(self, data: bytes, out: list, channels, chunk_at: int) -> None:
         pos, end = 0, len(data)
         unpack = struct.unpack_from
         append = out.append
+        max_record = self.max_record_bytes
         while pos < end:
+            if end - pos < 9:
+                raise RecordingFormatError(f"{self.path}: record at byte {pos} of the chunk at "
+                                           f"byte {chunk_at} (uncompressed) is cut short by the "
+                                           "chunk's end")
             opcode, length = unpack("<BQ", data, pos)
             body_start = pos + 9
-            pos = body_start + length
-            if opcode == _OP_MESSAGE:
+            if length > end - body_start or length > max_record:
+                raise RecordingFormatError(
+                    f"{self._where(opcode, pos, chunk_at)}: {length} bytes long, runs past the "
+                    f"end of its chunk ({end} bytes)" if length <= max_record else
+                    f"{self._where(opcode, pos, chunk_at)}: {length} bytes long, past the limit "
+                    f"of {_mib(max_record)} (raise it with --max-record-mib)")
+            if opcode == _OP_MESSAGE and length >= 22:
                 channel_id, seq, log_time, pub = unpack("<HIQQ", data, body_start)
                 if channels is None or channel_id in channels:
                     append(McapMessage(channel_id, seq, log_time, pub,
-                                       data[body_start + 22:pos]))
+                                       data[body_start + 22:body_start + length], chunk_at, pos))
             else:
-                self._handle(opcode, memoryview(data)[body_start:pos], out, channels)
+                self._handle(opcode, memoryview(data)[body_start:body_start + length], out, pos,
+                             channels, chunk_at)
+            pos = body_start + length
 
 
-def decode_frame(payload: bytes) -> dict:
-    """A ``hil.CanFrame`` JSON payload as a dict with ``data`` as bytes."""
-    obj = json.loads(payload)
-    obj["data"] = binascii.a2b_base64(obj["data"])
+_FRAME_BOOLS = ("extended", "remote", "error", "fd", "brs")
+_FRAME_KEYS = frozenset(CAN_FRAME_SCHEMA["properties"])
+
+
+def _frame_problem(obj) -> str | None:
+    """What is wrong with a decoded ``hil.CanFrame`` object against its schema, or None."""
+    if not isinstance(obj, dict):
+        return f"is a JSON {type(obj).__name__}, not an object"
+    missing = [k for k in CAN_FRAME_SCHEMA["required"] if k not in obj]
+    if missing:
+        return f"lacks {', '.join(map(repr, missing))}"
+    extra = sorted(set(obj) - _FRAME_KEYS)
+    if extra:
+        return f"has unknown key {extra[0][:40]!r} (accepted: {', '.join(sorted(_FRAME_KEYS))})"
+    for key in ("bus", "direction", "data"):
+        if not isinstance(obj[key], str):
+            return f"{key!r}: expected a string, got {json.dumps(obj[key])[:40]}"
+    for key in ("id", "dlc"):
+        if type(obj[key]) is not int:
+            return f"{key!r}: expected an integer, got {json.dumps(obj[key])[:40]}"
+    for key in _FRAME_BOOLS:
+        if type(obj[key]) is not bool:
+            return f"{key!r}: expected true or false, got {json.dumps(obj[key])[:40]}"
+    if obj["direction"] not in ("rx", "tx"):
+        return f"'direction': expected \"rx\" or \"tx\", got {json.dumps(obj['direction'])[:40]}"
+    top = 0x1FFFFFFF if obj["extended"] else 0x7FF
+    if not 0 <= obj["id"] <= top:
+        return f"'id': expected 0..0x{top:X} ({'29' if obj['extended'] else '11'}-bit), " \
+               f"got {obj['id']}"
+    if not 0 <= obj["dlc"] <= 15:
+        return f"'dlc': expected 0..15, got {obj['dlc']}"
+    if obj["fd"] and obj["remote"]:
+        return "is a CAN FD remote frame (CAN FD has no remote frames)"
+    if obj["brs"] and not obj["fd"]:
+        return "'brs' is set on a classic frame (bit rate switch exists only in CAN FD)"
+    if len(obj["data"]) > 88:  # base64 of 64 bytes
+        return f"'data': {len(obj['data'])} base64 characters, more than a 64-byte payload"
+    return None
+
+
+def decode_frame(payload: bytes, where: str | None = None) -> dict:
+    """A ``hil.CanFrame`` JSON payload as a dict with ``data`` as bytes, checked against
+    :data:`CAN_FRAME_SCHEMA` and ISO 11898-1 (DLC against the payload); RecordingFormatError
+    (prefixed by ``where``) otherwise."""
+    try:
+        obj = json.loads(payload)
+    except (ValueError, RecursionError) as err:  # JSONDecodeError, UnicodeDecodeError, depth
+        problem = f"is not JSON ({str(err).splitlines()[0][:80]})"
+    else:
+        problem = _frame_problem(obj)
+        if problem is None:
+            try:
+                data = binascii.a2b_base64(obj["data"], strict_mode=True)
+            except binascii.Error as err:
+                problem = f"'data': not base64 ({err})"
+            else:
+                problem = _payload_problem(obj, data)
+                obj["data"] = data
+    if problem is not None:
+        raise RecordingFormatError(f"{where + ': ' if where else ''}{CAN_SCHEMA_NAME} payload "
+                                   f"{problem}")
     return obj
 
 
-def iter_frames(path: str | Path) -> Iterator[tuple[McapMessage, dict]]:
+def _payload_problem(obj: dict, data: bytes) -> str | None:
+    if len(data) > (64 if obj["fd"] else 8):
+        return (f"'data': {len(data)} bytes, more than a "
+                f"{'CAN FD' if obj['fd'] else 'classic'} frame carries "
+                f"({64 if obj['fd'] else 8})")
+    if obj["remote"]:
+        if data or obj["dlc"] > 8:
+            return "remote frame with data or a DLC above 8"
+    elif obj["dlc"] != _dlc_code(len(data)):
+        return f"'dlc' {obj['dlc']} does not match its {len(data)} data bytes " \
+               f"(expected {_dlc_code(len(data))})"
+    return None
+
+
+def iter_frames(path: str | Path, **limits) -> Iterator[tuple[McapMessage, dict]]:
     """(message, decoded frame) of every CAN frame channel of a recording, in file order."""
-    with McapFile(path) as mcap:
+    with McapFile(path, **limits) as mcap:
         for msg in mcap.messages(CAN_SCHEMA_NAME):
-            yield msg, decode_frame(msg.data)
+            yield msg, decode_frame(msg.data, f"{mcap.path}: {msg.where}")
