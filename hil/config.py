@@ -2,77 +2,138 @@
 
 A bad file fails before anything starts, with a :class:`ConfigError` that names
 the file, the key (dotted path) and what is accepted; the CLI turns it into
-exit code 2. Schemas are plain dicts: key -> (type or tuple of types, default)
-where a default of ``REQUIRED`` makes the key mandatory.
+exit code 2. A schema maps key -> :class:`hil.params.Param` (type, default,
+range, unit, ...) or the short form ``(type, default)``; a default of
+``REQUIRED`` makes the key mandatory. Numbers must be finite everywhere (TOML
+allows ``nan`` and ``inf``) unless a key's ``Param`` says ``finite=False``.
 """
 
 from __future__ import annotations
 
+import os
 import tomllib
 from pathlib import Path
 from typing import Any
 
-REQUIRED = object()
+from hil.params import REQUIRED, Param, ParamError, check_params
+
+__all__ = ["REQUIRED", "ConfigError", "Param", "check_choice", "check_output_dir",
+           "check_output_file", "check_range", "check_table", "check_value", "flag_error",
+           "load_toml",
+           "param"]
 
 
 class ConfigError(ValueError):
-    def __init__(self, file: str | Path, key: str, problem: str):
-        super().__init__(f"{file}: {key}: {problem}")
-        self.file, self.key, self.problem = str(file), key, problem
+    """``file: key: problem``; an empty file or key is left out of the message (a whole-file
+    problem has no key, a command-line flag no file)."""
+
+    def __init__(self, file: str | Path | None, key: str | None, problem: str):
+        super().__init__(": ".join(str(part) for part in (file, key, problem) if part))
+        self.file, self.key, self.problem = str(file or ""), key or "", problem
+
+
+def flag_error(flag: str, problem: str) -> ConfigError:
+    """A bad command-line flag: ``--flag: problem``."""
+    return ConfigError(None, flag, problem)
 
 
 def load_toml(path: str | Path) -> dict:
+    """Parse a TOML file; a missing, unreadable, non-UTF-8 or malformed file is a ConfigError."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(path, None, "is a directory, expected a TOML file")
     try:
-        with path.open("rb") as f:
-            return tomllib.load(f)
+        raw = path.read_bytes()
     except FileNotFoundError:
-        raise ConfigError(path, "-", "file not found") from None
+        raise ConfigError(path, None, "file not found") from None
+    except OSError as err:
+        raise ConfigError(path, None, f"cannot read: {err.strerror}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError(path, None, f"not UTF-8 text: byte 0x{raw[err.start]:02X} at "
+                                      f"offset {err.start} (TOML files are UTF-8)") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise ConfigError(path, "-", f"not valid TOML: {err}") from None
+        raise ConfigError(path, None, f"not valid TOML: {err}") from None
 
 
-def _type_name(t) -> str:
-    names = {int: "integer", float: "number", str: "string", bool: "boolean", list: "array",
-             dict: "table"}
-    if isinstance(t, tuple):
-        return " or ".join(names.get(x, x.__name__) for x in t)
-    return names.get(t, t.__name__)
+def param(entry) -> Param:
+    """A schema entry as a Param (the short form ``(type, default)`` too)."""
+    return entry if isinstance(entry, Param) else Param(entry[0], entry[1])
 
 
-def check_table(file, where: str, table: Any, schema: dict[str, tuple]) -> dict:
+def check_table(file, where: str, table: Any, schema: dict) -> dict:
     """Validate one table against a schema; returns it with defaults filled in."""
     if not isinstance(table, dict):
-        raise ConfigError(file, where or "-", "must be a table")
-    unknown = sorted(set(table) - set(schema))
-    if unknown:
-        key = f"{where}.{unknown[0]}" if where else unknown[0]
-        raise ConfigError(file, key, f"unknown key; accepted keys: {', '.join(sorted(schema))}")
-    out = {}
-    for key, (kind, default) in schema.items():
-        path = f"{where}.{key}" if where else key
-        if key not in table:
-            if default is REQUIRED:
-                raise ConfigError(file, path, "missing (required)")
-            out[key] = default
-            continue
-        value = table[key]
-        kinds = kind if isinstance(kind, tuple) else (kind,)
-        ok = isinstance(value, kinds) and not (isinstance(value, bool) and bool not in kinds)
-        if float in kinds and isinstance(value, int) and not isinstance(value, bool):
-            ok, value = True, float(value)
-        if not ok:
-            raise ConfigError(file, path, f"expected {_type_name(kind)}, got {value!r}")
-        out[key] = value
-    return out
+        raise ConfigError(file, where or None, "must be a table")
+    try:
+        return check_params({k: param(e) for k, e in schema.items()}, table, where)
+    except ParamError as err:
+        raise ConfigError(file, err.key, err.problem) from None
+
+
+def check_value(file, path: str, value, entry) -> Any:
+    """One value against one schema entry (a Param or ``(type, default)``)."""
+    try:
+        return param(entry).check(value, path)
+    except ParamError as err:
+        raise ConfigError(file, err.key, err.problem) from None
 
 
 def check_range(file, path: str, value, low=None, high=None) -> None:
-    if (low is not None and value < low) or (high is not None and value > high):
-        raise ConfigError(file, path, f"{value} outside {low}..{high}")
+    if value != value or (low is not None and value < low) or (
+            high is not None and value > high):
+        accepted = (f"{low}..{high}" if low is not None and high is not None
+                    else f">= {low}" if low is not None else f"<= {high}")
+        raise ConfigError(file, path, f"expected {accepted}, got {value}")
 
 
 def check_choice(file, path: str, value, accepted) -> None:
     if value not in accepted:
         raise ConfigError(file, path, f"{value!r} not accepted; accepted values: "
                                       f"{', '.join(map(str, accepted))}")
+
+
+def _nearest_existing(path: Path) -> Path:
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
+def check_output_dir(flag: str, path: str | Path) -> None:
+    """``path`` is (or can be made) a writable directory; checked before a run, creates
+    nothing."""
+    path = Path(path)
+    if path.exists():
+        if not path.is_dir():
+            raise flag_error(flag, f"{path} exists and is not a directory")
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise flag_error(flag, f"directory {path} is not writable")
+        return
+    base = _nearest_existing(path.absolute().parent)
+    if not base.is_dir():
+        raise flag_error(flag, f"cannot create directory {path}: {base} is not a directory")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise flag_error(flag, f"cannot create directory {path}: {base} is not writable")
+
+
+def check_output_file(flag: str, path: str | Path, what: str = "file") -> None:
+    """``path`` can be written (an existing writable file, or a new one in an existing
+    writable directory); checked before a run, creates nothing."""
+    path = Path(path)
+    if path.is_dir():
+        raise flag_error(flag, f"cannot write the {what} {path}: is a directory")
+    if path.exists():
+        if not os.access(path, os.W_OK):
+            raise flag_error(flag, f"cannot write the {what} {path}: not writable")
+        return
+    parent = path.absolute().parent
+    if not parent.is_dir():
+        base = _nearest_existing(parent)
+        problem = ("does not exist" if base.is_dir() else f"{base} is not a directory")
+        raise flag_error(flag, f"cannot write the {what} {path}: directory {parent} {problem}")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise flag_error(flag, f"cannot write the {what} {path}: directory {parent} is not "
+                               "writable")

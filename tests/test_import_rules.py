@@ -2,7 +2,8 @@
 
 - controllers/ and safety/ import no other package of ours;
 - drivers/ may import hil.protocols and hil.bus, never devices/;
-- devices/ may import hil.protocols, hil.clock and devices.* (plants included),
+- devices/ may import hil.protocols, hil.clock, hil.params (the parameter schema type,
+  pure) and devices.* (plants included),
   and safety/ (the pure safety logic is the safety PLC's firmware: the issue
   that built it says "used by the PLC"), never drivers/ or controllers/;
 - hil/protocols imports nothing of ours but itself.
@@ -24,7 +25,7 @@ RULES = {
     "controllers": ("controllers",),
     "safety": ("safety",),
     "drivers": ("drivers", "hil.protocols", "hil.bus"),
-    "devices": ("devices", "hil.protocols", "hil.clock", "safety"),
+    "devices": ("devices", "hil.protocols", "hil.clock", "hil.params", "safety"),
     "hil/protocols": ("hil.protocols",),
 }
 

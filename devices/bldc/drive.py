@@ -40,15 +40,17 @@ from devices.canopen.node import CanopenDevice
 from devices.canopen.objects import one_of
 from devices.cia402 import FAULT_REACTION_OPTIONS, QUICK_STOP_OPTIONS
 from devices.cia402 import DriveStateMachine, Reaction
-from devices.plants.linear_motor import LinearMotorAxis, LinearMotorParameters
+from devices.plants.linear_motor import Y_AXIS_MASS_KG, LinearMotorAxis, LinearMotorParameters
 from devices.safe_motion import NotCommissioned, SafeMotion, SafeMotionDrive
 from hil.clock import DeviceClock
+from hil.params import Param, check_params
 from hil.protocols import bldc_drive_od as od
 from hil.protocols import cia402 as p
 from hil.protocols.cia301 import EmcyCode, ErrorRegisterBit, SdoAbort, SdoAbortError
 from hil.protocols.cia402 import Mode, State
 from hil.protocols.cia402 import Statusword as SW
 from hil.protocols.safe_motion import Stop
+from hil.protocols.srdo import MAX_DEFAULT_NODE_ID
 
 PWM_US = 1_000_000 // od.PWM_FREQUENCY_HZ
 VELOCITY_LOOP_US = 1000
@@ -67,6 +69,7 @@ SLS_MARGIN = 0.97  # velocity references are clamped to 97 % of the limit: loop 
 
 #: external force on the mover, N: f(t_s, position_m, velocity_m_s)
 LoadForce = Callable[[float, float, float], float]
+_TRAVEL_M = LinearMotorParameters().travel_m
 
 
 def pi_step(error: float, integral: float, kp: float, ki: float, limit: float,
@@ -83,26 +86,48 @@ class BldcDrive(SafeMotionDrive, CanopenDevice):
     kind = "bldc_drive"
     protocol = "CANopen CiA 402 (BLDC servo drive)"
 
-    def __init__(self, node_id: int, clock: DeviceClock, *, drive_gain=od.DEFAULT_DRIVE_GAIN,
-                 moving_mass_kg=5.8, damping_ns_m=20.0, stiffness_n_m=0.0,
-                 inductance_h=0.010, resistance_ohm=8.0, back_emf_v_s_m=19.0,
-                 force_constant_n_a=0.0, start_position_m=0.0, bandwidth_hz=2500.0,
-                 safety_plc_node: int = 0, serial_number: int | None = None):
+    #: the cell parameters (``[[device]]`` keys) and what each accepts; also the
+    #: constructor's keyword arguments
+    PARAMS = {
+        "drive_gain": Param(float, od.DEFAULT_DRIVE_GAIN, 0.0, low_open=True, unit="V/V",
+                            doc="motor V per D/A V (P-gain limit 9.5, see the EDS)"),
+        "moving_mass_kg": Param(float, Y_AXIS_MASS_KG, 0.0, low_open=True, unit="kg",
+                                doc="19.7 for the x axis, which carries the y motor"),
+        "damping_ns_m": Param(float, 20.0, 0.0, unit="N*s/m"),
+        "stiffness_n_m": Param(float, 0.0, 0.0, unit="N/m"),
+        "inductance_h": Param(float, 0.010, 0.0, low_open=True, unit="H"),
+        "resistance_ohm": Param(float, 8.0, 0.0, low_open=True, unit="ohm"),
+        "back_emf_v_s_m": Param(float, 19.0, 0.0, unit="V*s/m"),
+        "force_constant_n_a": Param(float, 0.0, 0.0, unit="N/A",
+                                    doc="0: equal to the back-EMF constant (ideal motor)"),
+        "start_position_m": Param(float, 0.0, *_TRAVEL_M, unit="m", doc="inside the travel"),
+        "bandwidth_hz": Param(float, 2500.0, 0.0, low_open=True, unit="Hz",
+                              doc="first-order lag of the power stage's applied voltage"),
+        "safety_plc_node": Param(int, 0, 0, MAX_DEFAULT_NODE_ID,
+                                 doc="commissioned into the PLC's safety configuration "
+                                     "(0: not); not the drive's own node ID"),
+    }
+
+    def __init__(self, node_id: int, clock: DeviceClock, *, serial_number: int | None = None,
+                 **params):
+        """``params``: :attr:`PARAMS` (a bad one raises a ValueError naming it)."""
+        params = check_params(self.PARAMS, params)
         super().__init__(node_id, clock, serial_number)
         self.params = LinearMotorParameters(
-            inductance_h=inductance_h, resistance_ohm=resistance_ohm,
-            back_emf_v_s_m=back_emf_v_s_m, force_constant_n_a=force_constant_n_a or None,
-            moving_mass_kg=moving_mass_kg, damping_ns_m=damping_ns_m,
-            stiffness_n_m=stiffness_n_m)
-        self.drive_gain = float(drive_gain)
-        self.bandwidth_hz = float(bandwidth_hz)
-        self.motor = LinearMotorAxis(self.params, start_position_m)
+            inductance_h=params["inductance_h"], resistance_ohm=params["resistance_ohm"],
+            back_emf_v_s_m=params["back_emf_v_s_m"],
+            force_constant_n_a=params["force_constant_n_a"] or None,
+            moving_mass_kg=params["moving_mass_kg"], damping_ns_m=params["damping_ns_m"],
+            stiffness_n_m=params["stiffness_n_m"])
+        self.drive_gain = params["drive_gain"]
+        self.bandwidth_hz = params["bandwidth_hz"]
+        self.motor = LinearMotorAxis(self.params, params["start_position_m"])
         self.load: LoadForce | None = None  # the world's force on the mover
         self._plant_us = clock.now_us
         self.safety = NotCommissioned()  # until the SRDO engine and the loops exist
         self.firmware_reset()
         self._install_profile_rules()
-        self.safety = SafeMotion(self, safety_plc_node)
+        self.safety = SafeMotion(self, params["safety_plc_node"])
 
     # --- firmware state -----------------------------------------------------------
     def firmware_reset(self) -> None:

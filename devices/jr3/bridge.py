@@ -89,6 +89,7 @@ import numpy as np
 from devices.base import VirtualDevice
 from devices.plants.jr3_sensor import Jr3Sensor
 from hil.clock import DeviceClock
+from hil.params import REQUIRED, SEED, Param, check_params
 from hil.protocols import jr3_can as jr3
 from hil.protocols.jr3_can import Op, State
 
@@ -127,24 +128,44 @@ class Jr3Bridge(VirtualDevice):
     kind = jr3.KIND
     protocol = "JR3-CAN bridge dialect"
 
+    #: the cell parameters (``[[device]]`` keys) and what each accepts; also the
+    #: constructor's keyword arguments (besides the test hooks offset_wrench, coupling,
+    #: connected)
+    PARAMS = {
+        "full_scales_n": Param(list, list(DEFAULT_FULL_SCALES_N), length=3,
+                               item=Param(float, REQUIRED, 1, 0xFFFF, unit="N", step=1.0),
+                               doc="Fx, Fy, Fz (EEPROM: whole N)"),
+        "full_scales_nm": Param(list, [round(v * jr3.MOMENT_FS_UNIT_NM, 9)
+                                      for v in jr3.DEFAULT_FULL_SCALES_DNM], length=3,
+                                item=Param(float, REQUIRED, jr3.MOMENT_FS_UNIT_NM,
+                                           0xFFFF * jr3.MOMENT_FS_UNIT_NM, unit="N*m",
+                                           step=jr3.MOMENT_FS_UNIT_NM),
+                                doc="Mx, My, Mz (EEPROM: 0.1 N*m)"),
+        "noise_counts": Param(float, DEFAULT_NOISE_COUNTS, 0.0, unit="counts",
+                              doc="RMS per axis"),
+        "decoupling_error": Param(float, 0.0, 0.0, 0.2,
+                                  doc="relative error of the decoupling matrix"),
+        "init_time_us": Param(int, 100_000, 0, 10_000_000, unit="us",
+                              doc="power-on / reset initialisation"),
+        "seed": SEED,
+    }
+
     def __init__(self, node_id: int, clock: DeviceClock, *,
-                 full_scales_n: Sequence[float] = DEFAULT_FULL_SCALES_N,
-                 full_scales_nm: Sequence[float] = DEFAULT_FULL_SCALES_NM,
-                 noise_counts: float = DEFAULT_NOISE_COUNTS, decoupling_error: float = 0.0,
-                 init_time_us: int = 100_000, seed: int = 0,
                  offset_wrench: Sequence[float] = DEFAULT_OFFSET_WRENCH,
-                 coupling: np.ndarray | None = None, connected: bool = True):
+                 coupling: np.ndarray | None = None, connected: bool = True, **params):
+        """``params``: :attr:`PARAMS` (a bad one raises a ValueError naming it)."""
+        params = check_params(self.PARAMS, params)
         super().__init__(jr3.check_node_id(node_id), clock)
-        if int(init_time_us) < 0:
-            raise ValueError("init_time_us must be >= 0")
-        self.full_scales_n = _eeprom_integers(full_scales_n, 1.0, "force")
-        self.full_scales_dnm = _eeprom_integers(full_scales_nm, jr3.MOMENT_FS_UNIT_NM, "moment")
-        self.init_time_us = int(init_time_us)
+        self.full_scales_n = _eeprom_integers(params["full_scales_n"], 1.0, "force")
+        self.full_scales_dnm = _eeprom_integers(params["full_scales_nm"],
+                                                jr3.MOMENT_FS_UNIT_NM, "moment")
+        self.init_time_us = params["init_time_us"]
         fs_si = [float(f) for f in self.full_scales_n] + [
             m * jr3.MOMENT_FS_UNIT_NM for m in self.full_scales_dnm]
-        self.sensor = Jr3Sensor(fs_si, noise_counts=noise_counts,
-                                rng=np.random.default_rng(seed), offset_wrench=offset_wrench,
-                                coupling=coupling, decoupling_error=decoupling_error)
+        self.sensor = Jr3Sensor(fs_si, noise_counts=params["noise_counts"],
+                                rng=np.random.default_rng(params["seed"]),
+                                offset_wrench=offset_wrench, coupling=coupling,
+                                decoupling_error=params["decoupling_error"])
         self.wrench_source: WrenchSource | None = None
         self.connected = bool(connected)
         self.frozen = False

@@ -39,6 +39,8 @@ class Pd3Daq(CanopenDevice):
     kind = "pd3_daq"
     protocol = "CANopen CiA 404 (analogue input, 9 channels)"
 
+    PARAMS: dict = {}  # no cell parameters: the sensors are the world's
+
     def __init__(self, node_id: int, clock: DeviceClock, *, serial_number: int | None = None):
         super().__init__(node_id, clock, serial_number)
         self.analog_input: AnalogInput | None = None

@@ -17,27 +17,62 @@ takes an NMT restart of the drives, as a real e-stop reset does.
 In NMT operational only; before, the PLC sends nothing safety-related and the
 drives (no valid command) do not move. The monitor's mode survives NMT changes
 and starts in M1 at power-on and reset.
+
+Scan watchdog. The SRDO producer and the heartbeat run on the device's timer
+path, not in the scan, so a scan that stops completing (hung, or raising
+before its end) would leave them repeating the last command forever: an
+e-stop pressed meanwhile would never be sent. The watchdog is the SRDO
+engine's producer guard, asked at every step apart from the scan (as a
+hardware watchdog is apart from the CPU): once no scan has completed for
+longer than 0x2460:1 (default 5 ms, 1..24 ms) it stops every produced SRDO
+(refresh and event alike), sends EMCY 0x6010 (error register bit 0; info
+bytes 0-1 the ms since the last completed scan, 2-3 the watchdog time), sets
+0x2460:2 and runs no scan any more. Consumed SRDOs, heartbeat, SDO and EMCY go
+on, so the drives' consumers time out and reach their safe state within one
+SCT of the last pair, and the cause is on the bus. It holds through NMT stop,
+pre-operational and start (the drives, without a first pair, stay disabled)
+and through reset communication; only NMT reset node, the application's
+reset, clears it: a frozen safety controller does not resume by itself.
+
+Why 5 ms: longer than a scan period (one SYNC: 1 ms by the EDS, 4 ms in
+cell_safety), so a scan that is merely due never trips it; below half the
+10 ms refresh, so at most one stale pair follows a freeze and a frozen PLC's
+drives are safe within 5 ms + one scan + SCT of the freeze. The limit, 24 ms,
+keeps it below the consumers' 25 ms SCT. Why 0x6010: it is CiA 301's class
+6xxx (device software) refined as "software reset (watchdog)" by the CiA 402
+/ IEC 61800-7-201 table, so generic tools name it a watchdog; 0xFF10..0xFF3x
+are the safety monitor's events (``safety.modes.EventCode``), and a dead scan
+is not an event of the monitor but the loss of it. The PLC does not reset
+itself (it holds); the reset is the operator's NMT reset node.
+
+Fault injection (``inject``): ``scan_freeze`` (optional ``duration_ms``, a
+positive integer; without it, until ``scan_resume``) stops the scan from the
+next step on; ``scan_resume`` ends a freeze (an expired watchdog stays
+expired); ``silence`` / ``unsilence`` cut and restore the PLC's transmitter.
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 from devices.canopen.node import CanopenDevice
 from devices.canopen.srdo import SrdoSetup
 from hil.clock import DeviceClock
+from hil.params import REQUIRED, Param, ParamError, check_params
 from hil.protocols import jr3_can
 from hil.protocols import safe_motion as sm
 from hil.protocols import safety_plc_od as od
 from hil.protocols import srdo as s
-from hil.protocols.cia301 import ErrorRegisterBit, NmtState, SdoAbort, SdoAbortError
+from hil.protocols.cia301 import EmcyCode, ErrorRegisterBit, NmtState, SdoAbort, SdoAbortError
 from safety.modes import EventCode, Mode, MonitorInputs, SafetyMonitor, StopRequest
 from safety.safeguards import Safeguard
 
 _STOP_CAUSES = {code for code in EventCode if code >= 0xFF20}
 _REJECTIONS = {code for code in EventCode if code.name.startswith("REJECT_")}
 DEFAULT_SAFEGUARDS = od.DEFAULT_SAFEGUARDS  # everything M1..M3 require
+SAFEGUARDS_MAX = (1 << 20) - 1  # five categories of four bits (safety.safeguards)
 
 
 @dataclass
@@ -56,24 +91,39 @@ class SafetyPlc(CanopenDevice):
     kind = "safety_plc"
     protocol = "CANopen + CANopen Safety (SRDO, GFC)"
 
-    def __init__(self, node_id: int, clock: DeviceClock, *,
-                 monitored_nodes=od.MONITORED_NODES, force_sensor_node: int = 0x20,
-                 safeguards: int = DEFAULT_SAFEGUARDS, serial_number: int | None = None):
+    #: the cell parameters (``[[device]]`` keys) and what each accepts; also the
+    #: constructor's keyword arguments. monitored_nodes are distinct and not the PLC's own.
+    PARAMS = {
+        "monitored_nodes": Param(list, list(od.MONITORED_NODES), length=(0, od.MAX_MONITORED),
+                                 item=Param(int, REQUIRED, 1, s.MAX_DEFAULT_NODE_ID),
+                                 doc="drives whose safe-speed SRDO it consumes (node IDs "
+                                     "with default SRDO COB-IDs)"),
+        "force_sensor_node": Param(int, 0x20, 0, 127,
+                                   doc="JR3 bridge for the contact force (0: none)"),
+        "safeguards": Param(int, DEFAULT_SAFEGUARDS, 0, SAFEGUARDS_MAX,
+                            doc="installed safeguards (safety.safeguards, a 20-bit word)"),
+    }
+
+    def __init__(self, node_id: int, clock: DeviceClock, *, serial_number: int | None = None,
+                 **params):
+        """``params``: :attr:`PARAMS` (a bad one raises a ValueError naming it)."""
+        params = check_params(self.PARAMS, params)
+        nodes = params["monitored_nodes"]
+        if len(set(nodes)) != len(nodes) or node_id in nodes:
+            raise ParamError("monitored_nodes", f"{nodes}: distinct node IDs other than the "
+                                                f"PLC's own ({node_id})")
         super().__init__(node_id, clock, serial_number)
-        nodes = [int(n) for n in monitored_nodes]
-        if len(nodes) > od.MAX_MONITORED or len(set(nodes)) != len(nodes) or any(
-                not 1 <= n <= s.MAX_DEFAULT_NODE_ID or n == node_id for n in nodes):
-            raise ValueError(f"monitored_nodes {nodes}: up to {od.MAX_MONITORED} distinct "
-                             f"node-IDs 1..64 other than the PLC's")
         self.monitored_nodes = nodes
-        self.force_sensor_node = int(force_sensor_node)
-        self.safeguards = int(safeguards)
+        self.force_sensor_node = params["force_sensor_node"]
+        self.safeguards = params["safeguards"]
         self.inputs = PlcInputs()
         self.monitor = SafetyMonitor()
         self._force_handler = None
         self.srdo.commission(*self._commissioning())
+        self.srdo.producer_guard = self._scan_watchdog
         self.firmware_reset()
         self.store.validate(od.SAFEGUARDS_INSTALLED, 0, self._pre_operational_only)
+        self.store.validate(od.SCAN_WATCHDOG, 1, self._pre_operational_only)
         self.store.on_write(od.MODE_REQUEST, 0, self._on_mode_request)
         self.store.on_write(od.FORCE_INPUT, 1, lambda v: self._subscribe_force())
 
@@ -107,6 +157,9 @@ class SafetyPlc(CanopenDevice):
         self.rejected_requests = 0
         self.stops = 0
         self._last_event = 0
+        self._scan_done_us: int | None = None  # None: not watching (not operational)
+        self._freeze_ends_us: float | None = None  # None: scanning; inf: until resumed
+        self.scan_watchdog_expired = False
         self._write_command(self.monitor.mode, StopRequest.OS, 0.0, 0.0)
         self._subscribe_force()
 
@@ -117,7 +170,7 @@ class SafetyPlc(CanopenDevice):
     def _pre_operational_only(self, value) -> None:
         if self.nmt_state == NmtState.OPERATIONAL:
             raise SdoAbortError(SdoAbort.CANNOT_STORE_DEVICE_STATE,
-                                "installed safeguards change only in pre-operational")
+                                "safety parameters change only in pre-operational")
 
     def _on_mode_request(self, value: int) -> None:
         self._request = value or None
@@ -146,9 +199,33 @@ class SafetyPlc(CanopenDevice):
 
     # --- the scan ----------------------------------------------------------------------
     def step(self, now_us: int) -> None:
-        if self.nmt_state != NmtState.OPERATIONAL:
+        if self.nmt_state != NmtState.OPERATIONAL or self.scan_watchdog_expired:
             return
+        if self._freeze_ends_us is not None:
+            if now_us < self._freeze_ends_us:
+                return  # frozen: nothing read, nothing published, no completion
+            self._freeze_ends_us = None
         self._scan(now_us)
+        self._scan_done_us = now_us  # only a scan that reached its end
+
+    def _scan_watchdog(self, now_us: int) -> bool:
+        """The SRDO producer guard: may the PLC's SRDOs move? Trips the watchdog."""
+        if self.scan_watchdog_expired:
+            return False
+        if self.nmt_state != NmtState.OPERATIONAL:
+            self._scan_done_us = None
+            return True
+        if self._scan_done_us is None:
+            self._scan_done_us = now_us  # watching from NMT start
+        since_us = now_us - self._scan_done_us
+        limit_ms = self.store.get(od.SCAN_WATCHDOG, 1)
+        if since_us <= limit_ms * 1000:
+            return True
+        self.scan_watchdog_expired = True
+        self.store.set(od.SCAN_WATCHDOG, 2, 1)
+        self.emcy(EmcyCode.SOFTWARE_RESET_WATCHDOG, ErrorRegisterBit.GENERIC,
+                  struct.pack("<HH", min(0xFFFF, since_us // 1000), limit_ms))
+        return False
 
     def _force_valid(self, now_us: int) -> bool:
         timeout_us = self.store.get(od.FORCE_INPUT, 5) * 1000
@@ -259,6 +336,12 @@ class SafetyPlc(CanopenDevice):
 
     # --- faults and truth ------------------------------------------------------------
     def inject(self, fault: str, **params) -> None:
+        if fault == "scan_freeze":
+            self._freeze_ends_us = self._freeze_end(params)
+            return
+        if fault == "scan_resume":
+            self._freeze_ends_us = None
+            return
         if fault == "silence":
             self.port = _Silenced(self.port)  # the node stops sending anything
         elif fault == "unsilence":
@@ -266,6 +349,19 @@ class SafetyPlc(CanopenDevice):
                 self.port = self.port.port
         else:
             super().inject(fault, **params)
+
+    def _freeze_end(self, params: dict) -> float:
+        unknown = sorted(set(params) - {"duration_ms"})
+        if unknown:
+            raise ValueError(f"{self.kind} node {self.node_id}: scan_freeze takes only "
+                             f"duration_ms, not {', '.join(unknown)}")
+        if "duration_ms" not in params:
+            return math.inf
+        duration = params["duration_ms"]
+        if isinstance(duration, bool) or not isinstance(duration, int) or duration < 1:
+            raise ValueError(f"{self.kind} node {self.node_id}: scan_freeze duration_ms "
+                             f"{duration!r}: a whole number of ms >= 1")
+        return self.clock.now_us + duration * 1000
 
     def world_state(self) -> dict[str, float]:
         return {"mode": float(self.monitor.mode), "stop": float(self.monitor.stop),

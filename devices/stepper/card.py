@@ -35,6 +35,7 @@ from devices.plants.stepper_motor import StepperShaft
 from devices.safe_motion import NotCommissioned, SafeMotion, SafeMotionDrive
 from devices.stepper.profile import AxisProfile, RampLimits, RampShape
 from hil.clock import DeviceClock
+from hil.params import Param, check_params
 from hil.protocols import cia402 as p
 from hil.protocols import stepper_card_od as card_od
 from hil.protocols.cia301 import ErrorRegisterBit, SdoAbort, SdoAbortError
@@ -42,6 +43,7 @@ from hil.protocols.cia402 import Controlword as CW
 from hil.protocols.cia402 import DigitalInput, Mode, State
 from hil.protocols.cia402 import Statusword as SW
 from hil.protocols.safe_motion import SAFE_MOTION_CONFIG, Stop
+from hil.protocols.srdo import MAX_DEFAULT_NODE_ID
 
 WAITING_FOR_SYNC = 1 << 14  # statusword bit 14: set-point armed, released at next SYNC
 SAFETY_STOP_BIT = 1 << 15  # statusword bit 15: a safety stop (OS halt or ES) is active
@@ -474,23 +476,35 @@ class StepperCard(SafeMotionDrive, CanopenDevice):
     kind = "stepper_card"
     protocol = "CANopen CiA 402 (4-axis stepper)"
 
-    def __init__(self, node_id: int, clock: DeviceClock, *, pull_out_torque_nm=2.0,
-                 travel_mm_per_rev: float = 40.0, safety_plc_node: int = 0,
-                 serial_number: int | None = None):
+    #: the cell parameters (``[[device]]`` keys) and what each accepts; also the
+    #: constructor's keyword arguments
+    PARAMS = {
+        "pull_out_torque_nm": Param(float, 2.0, 0.0, low_open=True, unit="N*m",
+                                    doc="each axis motor's nominal pull-out torque"),
+        "travel_mm_per_rev": Param(float, 40.0, 0.0, low_open=True, unit="mm",
+                                   doc="converts step/s to the safety limit's mm/s"),
+        "safety_plc_node": Param(int, 0, 0, MAX_DEFAULT_NODE_ID,
+                                 doc="commissioned into the PLC's safety configuration "
+                                     "(0: not); not the card's own node ID"),
+    }
+
+    def __init__(self, node_id: int, clock: DeviceClock, *, serial_number: int | None = None,
+                 **params):
+        """``params``: :attr:`PARAMS` (a bad one raises a ValueError naming it)."""
+        params = check_params(self.PARAMS, params)
         super().__init__(node_id, clock, serial_number)
         self.start_on_sync_mask = 0
         self.stop_on_sync_pending = 0
         self.alarm_axes = 0
         self._applied_limit: float | None = None
         self._last_step_us = 0
-        torques = (pull_out_torque_nm if isinstance(pull_out_torque_nm, (list, tuple))
-                   else [pull_out_torque_nm] * card_od.N_AXES)
         self.safety = NotCommissioned()  # until the axes exist
-        self.travel_mm_per_rev = float(travel_mm_per_rev)
-        self.axes = [StepperAxis(self, n, float(torques[n])) for n in range(card_od.N_AXES)]
+        self.travel_mm_per_rev = params["travel_mm_per_rev"]
+        self.axes = [StepperAxis(self, n, params["pull_out_torque_nm"])
+                     for n in range(card_od.N_AXES)]
         self.firmware_reset()
         self._install_profile_rules()
-        self.safety = SafeMotion(self, safety_plc_node)
+        self.safety = SafeMotion(self, params["safety_plc_node"])
         self.apply_safety(self.safety.stop, self.safety.limit_mm_s)
 
     # --- firmware hooks -----------------------------------------------------------

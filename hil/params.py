@@ -1,0 +1,172 @@
+"""Parameter schemas: one entry per parameter, read by config files and constructors alike.
+
+A :class:`Param` says what a parameter accepts (type, range, unit, choices, list
+items and length) and its default. The same schema validates a cell file's
+``[[device]]`` table (``hil.config.check_table``, which adds the file name) and
+a device constructor's keyword arguments (:func:`check_params`), so a bad value
+gets the same answer either way: a :class:`ParamError` (a ``ValueError``)
+naming the parameter and what is accepted. Numbers are finite unless an entry
+says ``finite=False``. Pure: imports nothing of ours, so devices may use it.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from typing import Any
+
+REQUIRED: Any = type("Required", (), {"__repr__": lambda self: "REQUIRED"})()
+
+_NAMES = {int: "integer", float: "number", str: "string", bool: "boolean", list: "array",
+          dict: "table"}
+
+
+class ParamError(ValueError):
+    """A value a schema does not accept; ``key`` is the parameter (dotted/indexed path)."""
+
+    def __init__(self, key: str, problem: str):
+        super().__init__(f"{key}: {problem}")
+        self.key, self.problem = key, problem
+
+
+def _num(x: float) -> str:
+    return f"{x:g}" if isinstance(x, float) else str(x)
+
+
+@dataclass(frozen=True)
+class Param:
+    """What one parameter accepts. ``low``/``high`` are inclusive bounds (``low_open``:
+    ``value > low``); ``step``: the value is a whole multiple of it; ``item`` (arrays):
+    each element's schema; ``length``: exact length or ``(min, max)``."""
+
+    type: type | tuple
+    default: Any = REQUIRED
+    low: float | None = None
+    high: float | None = None
+    unit: str = ""
+    doc: str = ""
+    finite: bool = True
+    choices: tuple | None = None
+    item: Param | None = None
+    length: int | tuple[int, int] | None = None
+    low_open: bool = False
+    step: float | None = None
+
+    @property
+    def types(self) -> tuple:
+        return self.type if isinstance(self.type, tuple) else (self.type,)
+
+    def accepted(self) -> str:
+        """What the parameter accepts, in words: the message's 'accepted values' part."""
+        if self.choices is not None:
+            return "one of " + ", ".join(map(str, self.choices))
+        kinds = " or ".join(_NAMES.get(t, t.__name__) for t in self.types)
+        if list in self.types:
+            n = self.length
+            count = ("" if n is None else f"{n} " if isinstance(n, int)
+                     else f"{n[0]}..{n[1]} " if n[0] else f"up to {n[1]} ")
+            what = f"an array of {count}"
+            return what + (f"({self.item.accepted()})" if self.item else "values").lstrip()
+        text = f"{'an' if kinds[0] in 'aeiou' else 'a'} {kinds}"
+        if self.low is not None and self.high is not None and not self.low_open:
+            text += f" {_num(self.low)}..{_num(self.high)}"
+        else:
+            if self.low is not None:
+                text += f" {'>' if self.low_open else '>='} {_num(self.low)}"
+            if self.high is not None:
+                text += f"{',' if self.low is not None else ''} <= {_num(self.high)}"
+        if self.step is not None:
+            text += f" in steps of {_num(self.step)}"
+        if self.unit:
+            text += f" ({self.unit})"
+        if not self.finite:
+            text += ", inf allowed"
+        return text
+
+    def check(self, value: Any, key: str) -> Any:
+        """``value`` as accepted (integers given for numbers become floats), else ParamError."""
+        if value is None and self.default is None:
+            return None  # an optional key left unset
+        kinds = self.types
+        if isinstance(value, bool) and bool not in kinds:
+            ok = False
+        elif float in kinds and isinstance(value, int) and int not in kinds:
+            value, ok = float(value), True
+        elif list in kinds and isinstance(value, tuple):
+            ok = True
+        else:
+            ok = isinstance(value, kinds)
+        if not ok:
+            raise ParamError(key, f"expected {self.accepted()}, got {value!r}")
+        if isinstance(value, float) and self.finite and not math.isfinite(value):
+            raise ParamError(key, f"expected {self.accepted()}, got {value!r}")
+        if isinstance(value, (list, tuple)):
+            return self._check_list(value, key)
+        if isinstance(value, dict):
+            _check_finite(value, key)
+            return value
+        if self.choices is not None and value not in self.choices:
+            raise ParamError(key, f"{value!r} not accepted; accepted values: "
+                                  f"{', '.join(map(str, self.choices))}")
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            low_bad = self.low is not None and (value <= self.low if self.low_open
+                                                else value < self.low)
+            high_bad = self.high is not None and value > self.high
+            off_step = self.step is not None and abs(
+                round(value / self.step) * self.step - value) > 1e-9 * max(1.0, abs(value))
+            if low_bad or high_bad or off_step:
+                raise ParamError(key, f"expected {self.accepted()}, got {_num(value)}")
+        return value
+
+    def _check_list(self, value, key: str) -> list:
+        n = self.length
+        if n is not None:
+            low, high = (n, n) if isinstance(n, int) else n
+            if not low <= len(value) <= high:
+                raise ParamError(key, f"expected {self.accepted()}, got {list(value)!r}")
+        if self.item is None:
+            _check_finite(value, key)
+            return list(value)
+        return [self.item.check(v, f"{key}[{i}]") for i, v in enumerate(value)]
+
+
+def _check_finite(value, key: str) -> None:
+    """NaN or infinity anywhere inside an array or table without an item schema."""
+    items = value.items() if isinstance(value, dict) else enumerate(value)
+    for k, v in items:
+        where = f"{key}.{k}" if isinstance(value, dict) else f"{key}[{k}]"
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ParamError(where, f"expected a finite number, got {v!r}")
+        if isinstance(v, (list, tuple, dict)):
+            _check_finite(v, where)
+
+
+def check_params(schema: dict[str, Param], values: dict, where: str = "") -> dict:
+    """Validate keyword arguments against a schema; returns them with defaults filled in.
+
+    Unknown or missing keys and bad values raise :class:`ParamError` naming the key."""
+    unknown = sorted(set(values) - set(schema))
+    if unknown:
+        raise ParamError(f"{where}.{unknown[0]}" if where else unknown[0],
+                         f"unknown key; accepted keys: {', '.join(sorted(schema))}")
+    out = {}
+    for key, param in schema.items():
+        path = f"{where}.{key}" if where else key
+        if key not in values:
+            if param.default is REQUIRED:
+                raise ParamError(path, "missing (required)")
+            out[key] = copy.deepcopy(param.default)
+        else:
+            out[key] = param.check(values[key], path)
+    return out
+
+
+#: every random seed (scenario, world, device, ``--seed``): what numpy's SeedSequence takes,
+#: bounded to 32 bits so recordings and metadata carry it as a plain JSON integer
+SEED = Param(int, 0, 0, 2**32 - 1, doc="random seed")
+
+
+def defaults(schema: dict[str, Param]) -> dict:
+    """The schema's defaults (required keys left out)."""
+    return {k: p.default for k, p in schema.items() if p.default is not REQUIRED}
