@@ -15,7 +15,10 @@
 
 Usage errors (bad flags, unknown bus spec, bad cell or scenario file, a
 recording that is missing or in no known format) exit with code 2 and a
-message naming the file, key and accepted values. ``hil replay`` exits 1 at
+message naming the file, key and accepted values, before anything runs:
+``--duration`` is 0.001..86400 s (finite), ``--seed`` 0..2**32-1, and the
+outputs (``--report DIR``, ``--frame-log FILE``, ``--record FILE``) are checked
+writable at start (a missing ``--report`` directory is created at the end). ``hil replay`` exits 1 at
 the first divergence, 0 when the replay is clean. ``hil run --record`` and
 ``hil up --record`` finalise the MCAP file on SIGINT and SIGTERM.
 """
@@ -31,7 +34,9 @@ from pathlib import Path
 
 from hil.bus import ACCEPTED_FORMS, DEFAULT_BUS, BusSpecError, parse_bus_spec
 from hil.cell import CellSpec, default_cell, parse_cell
-from hil.config import ConfigError, load_toml
+from hil.config import (ConfigError, check_output_dir, check_output_file, check_value,
+                        flag_error, load_toml)
+from hil.params import SEED
 from hil.services import add_pause_flag, add_telemetry_flags, telemetry_config
 from hil.telemetry.cli import add_cli as add_telemetry_cli
 
@@ -54,10 +59,27 @@ def _scenario_seed(path: str | None) -> int:
     """A scenario file used as a cell seeds the world as ``hil run`` does (same frames)."""
     if path is None:
         return 0
-    seed = load_toml(path).get("scenario", {}).get("seed", 0)
-    if not isinstance(seed, int) or isinstance(seed, bool):
-        raise ConfigError(path, "scenario.seed", f"expected an integer, got {seed!r}")
-    return seed
+    scenario = load_toml(path).get("scenario", {})
+    if not isinstance(scenario, dict):
+        raise ConfigError(path, "scenario", "must be a table")
+    return check_value(path, "scenario.seed", scenario.get("seed", 0), SEED)
+
+
+def _check_flags(args) -> None:
+    """The flags every command shares, checked before anything starts: numbers in range,
+    output paths writable (nothing is created here)."""
+    from hil.scenario import DURATION
+
+    if getattr(args, "duration", None) is not None:
+        check_value(None, "--duration", args.duration, DURATION)
+    if getattr(args, "seed", None) is not None:
+        check_value(None, "--seed", args.seed, SEED)
+    if getattr(args, "report", None) is not None:
+        check_output_dir("--report", args.report)
+    if getattr(args, "frame_log", None) is not None:
+        check_output_file("--frame-log", args.frame_log, "frame log")
+    if getattr(args, "record", None) is not None:
+        check_output_file("--record", args.record, "recording")
 
 
 def _print_nodes(nodes) -> None:
@@ -85,6 +107,7 @@ def cmd_nodes(args) -> int:
 def cmd_up(args) -> int:
     from hil.daemon import Daemon
 
+    _check_flags(args)
     spec = parse_bus_spec(args.bus)
     cell = _cell(args.cell)
     stepped = args.mode == "stepped"
@@ -153,6 +176,7 @@ def _print_result(name: str, result, mode: str) -> None:
 def cmd_host(args) -> int:
     from hil.scenario import load_scenario, run_host
 
+    _check_flags(args)
     scenario = load_scenario(args.scenario)
     spec = parse_bus_spec(args.bus)
     config = telemetry_config(args)
@@ -176,14 +200,13 @@ def cmd_host(args) -> int:
 def cmd_run(args) -> int:
     from hil.scenario import load_scenario, run_scenario
 
+    _check_flags(args)
     scenario = load_scenario(args.scenario)
     if args.bus is not None:
         spec = parse_bus_spec(args.bus)
         if not spec.in_process:
             raise BusSpecError(f"hil run needs an in-process bus, got {spec}; accepted forms: "
                                "virtual:<channel>, inproc:<channel> (use hil up for SocketCAN)")
-    if args.duration is not None and args.duration <= 0:
-        raise ConfigError("--duration", "--duration", f"must be positive, got {args.duration}")
     previous = None
     if args.record is not None and threading.current_thread() is threading.main_thread():
         def terminate(*_):
@@ -219,7 +242,7 @@ def cmd_replay(args) -> int:
     from hil.replay import main_replay
 
     if args.window_us is not None and args.window_us < 0:
-        raise ConfigError("--window-us", "--window-us", f"must be >= 0, got {args.window_us}")
+        raise flag_error("--window-us", f"expected an integer >= 0, got {args.window_us}")
     return main_replay(args)
 
 
@@ -227,7 +250,7 @@ def cmd_dump(args) -> int:
     from hil.dump import dump
 
     if args.limit is not None and args.limit < 0:
-        raise ConfigError("--limit", "--limit", f"must be >= 0, got {args.limit}")
+        raise flag_error("--limit", f"expected an integer >= 0, got {args.limit}")
     try:
         dump(args.file, cell_file=args.cell, limit=args.limit)
     except BrokenPipeError:  # hil dump FILE | head: stop quietly
@@ -263,8 +286,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help="devices run on the wall clock (default)")
     up.add_argument("--frame-log", metavar="FILE",
                     help="on shutdown, write every frame the device side saw (device time)")
-    up.add_argument("--seed", type=int, help="random seed of the world (default: the "
-                                             "scenario file's [scenario] seed, else 0)")
+    up.add_argument("--seed", type=int, help="random seed of the world, 0..2**32-1 (default: "
+                                             "the scenario file's [scenario] seed, else 0)")
     _add_record_flags(up)
     add_telemetry_flags(up)
     up.set_defaults(mode="realtime", func=cmd_up)
@@ -277,8 +300,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="SYNC-stepped time, as fast as the CPU allows (default)")
     mode.add_argument("--realtime", dest="mode", action="store_const", const="realtime",
                       help="wall-clock time, SYNC every cycle period")
-    run.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
-    run.add_argument("--seed", type=int, help="random seed (default: the scenario's)")
+    run.add_argument("--duration", type=float, help="simulated seconds, 0.001..86400 (default: "
+                                                    "the scenario's)")
+    run.add_argument("--seed", type=int, help="random seed, 0..2**32-1 (default: the scenario's)")
     run.add_argument("--report", metavar="DIR", help="write DIR/metrics.json and PNG plots")
     run.add_argument("--bus", help="in-process bus spec (default: a private inproc: channel)")
     run.add_argument("--frame-log", metavar="FILE",
@@ -299,7 +323,8 @@ def build_parser() -> argparse.ArgumentParser:
                            "daemon with --stepped too)")
     mode.add_argument("--realtime", dest="mode", action="store_const", const="realtime",
                       help="SYNC every cycle period of wall time")
-    host.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    host.add_argument("--duration", type=float, help="simulated seconds, 0.001..86400 (default: "
+                                                     "the scenario's)")
     host.add_argument("--report", metavar="DIR", help="write DIR/metrics.json and PNG plots")
     add_telemetry_flags(host)
     add_pause_flag(host)

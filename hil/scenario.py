@@ -19,17 +19,21 @@ from pathlib import Path
 from hil.bus import open_bus, open_network, parse_bus_spec
 from hil.cell import CellSpec, parse_cell
 from hil.clock import RealTimeClock, SteppedClock
-from hil.config import REQUIRED, ConfigError, check_range, check_table, load_toml
+from hil.config import REQUIRED, ConfigError, check_table, load_toml
+from hil.params import SEED, Param
 from hil.device_side import DeviceSide
 from hil.hostloop import HostLoop
 from hil.worlds import build_world
+
+#: simulated seconds of a run (``[scenario] duration_s`` and ``--duration``): one day at most
+DURATION = Param(float, REQUIRED, 0.001, 86_400.0, unit="s", doc="simulated duration")
 
 SCENARIO_SCHEMA = {
     "name": (str, REQUIRED),
     "description": (str, ""),
     "program": (str, REQUIRED),
-    "duration_s": (float, REQUIRED),
-    "seed": (int, 0),
+    "duration_s": DURATION,
+    "seed": SEED,
 }
 
 
@@ -61,7 +65,6 @@ def load_scenario(path: str | Path) -> Scenario:
     path = Path(path)
     data = load_toml(path)
     table = check_table(path, "scenario", data.get("scenario", {}), SCENARIO_SCHEMA)
-    check_range(path, "scenario.duration_s", table["duration_s"], 0.001, 86_400)
     registry = programs()
     if table["program"] not in registry:
         raise ConfigError(path, "scenario.program", f"unknown program {table['program']!r}; "
