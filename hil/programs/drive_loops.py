@@ -10,18 +10,16 @@ scale read from the drive by SDO.
 
 from __future__ import annotations
 
-import functools
-
 from controllers.current_control import ElectricalModel, PiCurrentController
-from controllers.two_dof_current import TwoDofCurrentController, design_two_dof
+from controllers.two_dof_current import TwoDofCurrentController
+from hil import design_store
 
 CURRENT_CONTROLLERS = ("p", "pi", "two_dof")
 
 
-@functools.lru_cache(maxsize=8)
 def two_dof_design(model: ElectricalModel, step_a: float):
-    """The 2-DOF design for a model (synthesis takes a while: once per model)."""
-    return design_two_dof(model, step_a=step_a)
+    """The 2-DOF design for a model, from the design store (the same bits on every CPU)."""
+    return design_store.two_dof(model, step_a)
 
 
 def current_controller(kind: str, model: ElectricalModel, *, kp: float = 0.0,
