@@ -61,10 +61,9 @@ byte offset (:class:`RecordingFormatError`; ``hil dump``/``hil replay`` exit
 declare at most ``MAX_CHUNK_BYTES`` (64 MiB) uncompressed, 64 times the 1 MiB
 this writer closes a chunk at (plus one record); any other record at most
 ``MAX_RECORD_BYTES`` (16 MiB; ours are a few KiB). ``--max-chunk-mib`` and
-``--max-record-mib`` (keywords ``max_chunk_bytes``/``max_record_bytes``) raise
-them. zstd and lz4 chunks are inflated by streaming and never past their
-declared size + 1 byte, so a zip bomb costs at most that much memory and time
-whatever it would inflate to. Each ``hil.CanFrame`` payload is checked
+``--max-record-mib`` raise them (:class:`ReadLimits`). zstd and lz4 chunks
+are inflated by streaming and never past their declared size + 1 byte, so a
+zip bomb costs at most that much memory and time whatever it would inflate to. Each ``hil.CanFrame`` payload is checked
 against :data:`CAN_FRAME_SCHEMA` (types, ranges, strict base64) and ISO
 11898-1 (DLC matches the data, at most 8 or 64 bytes, no FD remote frames, BRS
 only in FD).
@@ -735,6 +734,14 @@ def _mib(n: int) -> str:
     return f"{n / (1 << 20):g} MiB"
 
 
+@dataclass(frozen=True)
+class ReadLimits:
+    """How large a record a reader accepts from a file (see the module docstring)."""
+
+    chunk_bytes: int = MAX_CHUNK_BYTES  # declared uncompressed size of one chunk
+    record_bytes: int = MAX_RECORD_BYTES  # any other record, in the file or in a chunk
+
+
 @dataclass
 class McapMessage:
     channel_id: int
@@ -850,22 +857,23 @@ class McapFile:
 
     The file is untrusted input. Every field is bounds-checked; a chunk is
     inflated by streaming, never past its declared uncompressed size, and one
-    that declares more than ``max_chunk_bytes`` (64 MiB, 64 times what our
+    that declares more than ``limits.chunk_bytes`` (64 MiB, 64 times what our
     writer puts in a chunk) is refused before inflating; any other record
-    longer than ``max_record_bytes`` (16 MiB; our largest are a few KiB) is
+    longer than ``limits.record_bytes`` (16 MiB; our largest are a few KiB) is
     refused before it is read. Whatever is wrong raises
     :class:`RecordingFormatError`, one line naming the record and its byte
     offset (in the file, or in the uncompressed chunk and the chunk's offset).
     """
 
-    def __init__(self, path: str | Path, *, max_chunk_bytes: int = MAX_CHUNK_BYTES,
-                 max_record_bytes: int = MAX_RECORD_BYTES):
+    def __init__(self, path: str | Path, limits: ReadLimits | None = None):
         self.path = Path(path)
-        self.max_chunk_bytes = max_chunk_bytes
-        self.max_record_bytes = max_record_bytes
+        limits = limits or ReadLimits()
+        self.max_chunk_bytes = limits.chunk_bytes
+        self.max_record_bytes = limits.record_bytes
         self.channels: dict[int, tuple[str, int, str]] = {}  # id -> topic, schema id, encoding
         self.schemas: dict[int, tuple[str, str, bytes]] = {}  # id -> name, encoding, data
         self.metadata: dict[str, dict[str, str]] = {}
+        self.metadata_at: dict[str, int] = {}  # name -> byte of its Metadata record
         self.channel_counts: dict[int, int] | None = None  # from the summary statistics
         self.complete_chunks = 0
         self.truncated: str | None = None
@@ -1052,6 +1060,7 @@ class McapFile:
         elif opcode == _OP_METADATA:
             name = fields.text("the metadata name")
             self.metadata[name] = fields.mapping(f"metadata {name[:40]!r}")
+            self.metadata_at[name] = at
         elif opcode == _OP_STATISTICS:
             fields._take(42, "the counts and times")
             counts = _Fields(fields.blob("the channel message counts"), fields.where)
@@ -1167,8 +1176,9 @@ def _payload_problem(obj: dict, data: bytes) -> str | None:
     return None
 
 
-def iter_frames(path: str | Path, **limits) -> Iterator[tuple[McapMessage, dict]]:
+def iter_frames(path: str | Path, limits: ReadLimits | None = None
+                ) -> Iterator[tuple[McapMessage, dict]]:
     """(message, decoded frame) of every CAN frame channel of a recording, in file order."""
-    with McapFile(path, **limits) as mcap:
+    with McapFile(path, limits) as mcap:
         for msg in mcap.messages(CAN_SCHEMA_NAME):
             yield msg, decode_frame(msg.data, f"{mcap.path}: {msg.where}")
