@@ -33,6 +33,10 @@ SDO write is the configuration. What it does:
   safe state lasts until the node leaves and re-enters operational, which
   starts every SRDO afresh (as CANopenNode re-initialises SRDOs on NMT
   changes). The GFC (0x001, no data) puts every consumer in its safe state.
+- **Producer guard.** A device may set ``producer_guard``: asked at every
+  poll (the device's timer path, whatever its application did), a False
+  answer stops every produced SRDO, refresh and ``send_now`` alike, until it
+  answers True again; consumers go on. The safety PLC's scan watchdog is one.
 
 Deadlines are checked at every device step; in stepped time that is once per
 SYNC, so an SCT expiry is seen at the first SYNC after the deadline.
@@ -42,6 +46,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass, field
+from typing import Callable
 
 from hil.protocols import cia301 as c
 from hil.protocols import srdo as s
@@ -93,6 +98,8 @@ class SrdoEngine:
         self.channels: dict[int, _Channel] = {}
         self._gfc_handler = None
         self._own_gfcs = 0  # GFCs this node sent: the local loopback hands them back
+        self.producer_guard: Callable[[int], bool] | None = None
+        self._producing = True
         self._install_rules()
 
     # --- commissioning ------------------------------------------------------------------
@@ -283,19 +290,21 @@ class SrdoEngine:
 
     def poll(self, now_us: int) -> None:
         """Consumer deadlines and producer refresh, at a device step."""
+        if self.producer_guard is not None:
+            self._producing = self.producer_guard(now_us)
         for channel in self.channels.values():
             if channel.monitor is not None:
                 was_safe = channel.monitor.safe_state
                 channel.monitor.poll(now_us)
                 if channel.monitor.safe_state and not was_safe:
                     self._entered_safe_state(channel)
-            elif channel.schedule.due(now_us):
+            elif self._producing and channel.schedule.due(now_us):
                 self._send_pair(channel, now_us)
 
     def send_now(self, n: int) -> None:
         """Send SRDO n's pair at once (its data changed); the refresh grid goes on."""
         channel = self.channels.get(n)
-        if channel is not None and channel.schedule is not None:
+        if self._producing and channel is not None and channel.schedule is not None:
             self._send_pair(channel, self.device.clock.now_us)
 
     def send_gfc(self) -> None:

@@ -125,6 +125,7 @@ class EmcyCode(enum.IntEnum):
     VOLTAGE = 0x3000
     TEMPERATURE = 0x4000
     DEVICE_HARDWARE = 0x5000
+    SOFTWARE_RESET_WATCHDOG = 0x6010  # CiA 402 refinement of 6xxx: a watchdog expired
     SOFTWARE_INTERNAL = 0x6100
     ADDITIONAL_MODULES = 0x7000
     MONITORING = 0x8000

@@ -31,6 +31,13 @@ Separation. The scanner distance minus v_h x T_r (0x2450: approach speed,
 response time; ISO 13855's S = K x T) is the distance the modes are judged by,
 so a mode steps down before the person reaches its border.
 
+Scan watchdog (0x2460): sub 1 the longest time the PLC's scan may go without
+completing (ms, 1..24, default 5; written only in pre-operational); sub 2 reads
+1 once it has expired. Expired, the PLC produces no SRDO and runs no scan
+until an NMT reset node, so every drive's consumer reaches its safe state one
+SCT (25 ms) after the last pair (``devices.safety_plc.plc`` says why these
+numbers and why EMCY 0x6010).
+
 Host interface: 0x2420 mode request (each write is one request, also by RPDO
 1), status 0x2430 in TPDO 1 (mode, stop, level, pending, speed limit, arm
 speed) and TPDO 2 (distance, contact force, last event, rejected requests),
@@ -68,6 +75,13 @@ MODE_REQUEST = 0x2420
 STATUS = 0x2430
 FORCE_INPUT = 0x2440
 SEPARATION = 0x2450
+SCAN_WATCHDOG = 0x2460
+#: 0x2460:1 default (ms): above a scan period (1 ms by 0x1006, 4 ms in cell_safety),
+#: below half the 10 ms refresh (at most one stale pair follows a freeze)
+SCAN_WATCHDOG_MS = 5
+#: 0x2460:1 limit (ms): below the consumers' SCT, or a frozen PLC would be found later
+#: by the watchdog than a silent one by the drives
+SCAN_WATCHDOG_MAX_MS = sm.SCT_MS - 1
 
 INPUT_FIELDS = {1: ("E-stop pressed", 8), 2: ("Enabling switch held", 8),
                 3: ("Mode selector", 8), 4: ("Light curtain interrupted", 8),
@@ -164,6 +178,14 @@ def _application_objects() -> list[Obj]:
                  description="mm/s (ISO 13855 walking speed)"),
         2: Entry("Response time", c.UNSIGNED16, "rw", 150, 0,
                  description="ms: the modes see the scanner distance minus speed x time"),
+    }))
+    objs.append(record(SCAN_WATCHDOG, "Scan watchdog", {
+        1: Entry("Watchdog time", c.UNSIGNED16, "rw", SCAN_WATCHDOG_MS, 1,
+                 SCAN_WATCHDOG_MAX_MS,
+                 description="ms without a completed scan: SRDOs stop, EMCY 0x6010; only "
+                             "in pre-operational"),
+        2: Entry("Expired", c.UNSIGNED8, "ro", 0,
+                 description="1: no scan, no SRDO until NMT reset node"),
     }))
     return objs
 
