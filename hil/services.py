@@ -40,11 +40,19 @@ def add_telemetry_flags(parser) -> None:
     group.add_argument("--telemetry-connect", action="append", metavar="ENDPOINT", default=[],
                        help="also connect to this Zenoh router or peer (repeatable)")
     group.add_argument("--telemetry-control", action="store_true",
-                       help="serve the control queryables (fault injection), limited to "
-                            "--telemetry-allow subjects by Zenoh access control")
+                       help="serve the control queryables (fault injection, pause, step, "
+                            "inputs) on an authenticated control endpoint; needs "
+                            "--telemetry-credentials")
+    group.add_argument("--telemetry-credentials", metavar="FILE",
+                       help="users who may connect for control: one user:password line each, "
+                            "a file you own with mode 0600")
+    group.add_argument("--telemetry-control-listen", action="append", metavar="ENDPOINT",
+                       default=[], help="endpoint of the control session (repeatable; default "
+                                        "tcp/127.0.0.1:7448)")
     group.add_argument("--telemetry-allow", action="append", metavar="SUBJECT", default=[],
-                       help="who may use control: zid:HEX, interface:lo, link_protocol:tcp, "
-                            "cert_common_name:CN, username:NAME (repeatable)")
+                       help="who may use control: username:NAME of a user in the credentials "
+                            "file (repeatable; default: all of them). zid:, interface: and the "
+                            "other Zenoh subjects are refused: they authenticate nobody")
 
 
 def add_pause_flag(parser) -> None:
@@ -59,12 +67,21 @@ def telemetry_config(args):
               or args.telemetry_control)
     if not wanted:
         return None
-    from hil.telemetry import DEFAULT_ENDPOINT, TelemetryConfig
+    from hil.config import ConfigError
+    from hil.telemetry import DEFAULT_CONTROL_ENDPOINT, DEFAULT_ENDPOINT, TelemetryConfig
 
-    return TelemetryConfig(listen=tuple(args.telemetry_listen) or (DEFAULT_ENDPOINT,),
-                           connect=tuple(args.telemetry_connect),
-                           control=args.telemetry_control,
-                           allow=tuple(args.telemetry_allow))
+    try:
+        return TelemetryConfig(
+            listen=tuple(args.telemetry_listen) or (DEFAULT_ENDPOINT,),
+            connect=tuple(args.telemetry_connect), control=args.telemetry_control,
+            allow=tuple(args.telemetry_allow), credentials=args.telemetry_credentials,
+            control_listen=tuple(args.telemetry_control_listen) or (DEFAULT_CONTROL_ENDPOINT,))
+    except ConfigError as err:
+        if err.file != "TelemetryConfig":
+            raise  # the credentials file's own error names the file
+        field, _, index = err.key.partition("[")
+        flag = "--telemetry-" + field.replace("_", "-")
+        raise ConfigError(flag, flag + (f"[{index}" if index else ""), err.problem) from None
 
 
 class RunControl:
@@ -106,5 +123,6 @@ def serve_host_control(telemetry, program, paused: bool = False) -> RunControl:
     ``paused``: start paused (only with control on: nobody could resume it otherwise)."""
     control = RunControl(paused and telemetry.config.control)
     telemetry.serve_control(pause=control.pause, step=control.step,
-                            set_input=getattr(program, "set_input", None))
+                            set_input=getattr(program, "set_input", None),
+                            inputs=getattr(program, "INPUTS", None))
     return control

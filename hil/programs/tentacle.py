@@ -129,8 +129,13 @@ class TentacleProgram:
         driver.arm_start_on_sync(0b111)
         self.loop.add_driver(driver, self._tpdo_ids[driver.node_id])
 
-    #: scenario inputs settable while running (telemetry ``@control/input``)
-    INPUTS = ("max_speed_sps", "acceleration_sps2", "deceleration_sps2", "jerk_sps3")
+    #: scenario inputs settable while running (telemetry ``@control/input``) and their
+    #: ranges: the card's EDS limits of the objects they end up in (0x6081 profile velocity
+    #: in 0.1 step/s, 0x6083/0x6084 profile acceleration/deceleration, 0x60A4 jerk: UNSIGNED32)
+    INPUTS = {"max_speed_sps": (MIN_SPEED_SPS, 2_400_000.0),
+              "acceleration_sps2": (1.0, 737_000_000.0),
+              "deceleration_sps2": (1.0, 737_000_000.0),
+              "jerk_sps3": (1.0, 4_294_967_295.0)}
 
     def set_input(self, name: str, value: float) -> dict:
         """Change a ramp parameter for the shapes still to come."""

@@ -14,7 +14,8 @@ Key space (stable: tools and recordings depend on it)
 ``hil/<cell>/telemetry/dropped``     second of wall time; dropped = queue full or
                                      refused (never blocks, always counted)
 ``hil/<cell>/@status``               queryable: JSON status (below)
-``hil/<cell>/@control/<action>``     queryables, only with ``control=True``:
+``hil/<cell>/@control/<action>``     queryables, only with ``control=True`` and only
+                                     on the authenticated control endpoint:
                                      ``inject``, ``pause``, ``step``, ``input``
 ==================================  ===============================================
 
@@ -40,7 +41,8 @@ Status reply (JSON)::
      "bus": {"frames_per_s": 4000.0, "bits_per_s": 398000.0, "load_percent": 39.8,
              "bitrate_bps": 1000000, "window_s": 1.0, "frames_total": ..., ...},
      "telemetry": {"zid": "...", "published": ..., "dropped": 0, "queued": 0,
-                   "queue_size": 4096, "dropped_by_signal": {}, "control": []}}
+                   "queue_size": 4096, "dropped_by_signal": {}, "control": [],
+                   "control_listen": []}}
 
 Bus load counts each frame's worst-case bits on a classic CAN bus (see
 :mod:`hil.telemetry.busload`) over the last second of device time.
@@ -51,9 +53,19 @@ or an error reply ``{"error": "..."}``): ``inject`` ``{"node": 4, "fault":
 **params)``), ``pause`` ``{"paused": true}``, ``step`` ``{"cycles": 10}``,
 ``input`` ``{"name": "set_point", "value": 1.5}``.
 
+Every request is checked before a callback runs (:mod:`hil.telemetry.requests`:
+finite numbers only, known fields, the faults and parameters a device kind
+declares in ``LIVE_FAULTS``, the inputs and ranges a host program declares in
+``INPUTS``); a bad one gets an error reply naming the field and the accepted
+values, and the run goes on.
+
 Safety: peer mode, multicast scouting and gossip off, listening only on
 explicit endpoints (default ``tcp/127.0.0.1:7447``), control off unless
-enabled and then limited by Zenoh access control to ``allow``. Close the
+enabled; then it lives on a second session on ``control_listen`` (default
+``tcp/127.0.0.1:7448``) that admits only peers that authenticate with a
+user and password of a private credentials file, and Zenoh access control
+limits the queryables to the allowed users (``username:NAME``; a zid or
+interface allow-list is refused: it authenticates nobody). Close the
 session explicitly (``with Telemetry(...)``); never use it across ``fork``.
 
 API (what the daemon, ``hil run`` and the CLI call)::
@@ -67,6 +79,8 @@ API (what the daemon, ``hil run`` and the CLI call)::
                           pause=..., step=..., set_input=...)
         ...
     status(TelemetryConfig.client(), "tentacle") -> dict
+    control(TelemetryConfig.client([DEFAULT_CONTROL_ENDPOINT], credentials="ops.cred"),
+            "tentacle", "pause", paused=True) -> dict
     watch("hil/tentacle/**", TelemetryConfig.client(), plain=True, out=sys.stdout)
     add_cli(subparsers)                           # hil watch, hil status
 """
@@ -75,15 +89,19 @@ from hil.telemetry.busload import BusLoadMeter, frame_bits
 from hil.telemetry.cli import add_cli
 from hil.telemetry.client import control, key_pattern, status, statuses, watch
 from hil.telemetry.codec import F64_ENCODING, JSON_ENCODING, decode, decode_f64, encode_f64
-from hil.telemetry.config import (DEFAULT_ENDPOINT, SignalRule, TelemetryConfig, acl_config,
+from hil.telemetry.config import (DEFAULT_CONTROL_ENDPOINT, DEFAULT_ENDPOINT, SignalRule,
+                                  TelemetryConfig, acl_config, control_zenoh_config_dict,
                                   make_zenoh_config, zenoh_config_dict)
+from hil.telemetry.credentials import load_credentials
+from hil.telemetry.requests import LIVE_FAULTS, check_fault
 from hil.telemetry.session import (ControlError, Telemetry, TelemetryError, device_injector,
                                    device_status)
 
 __all__ = [
-    "BusLoadMeter", "ControlError", "DEFAULT_ENDPOINT", "F64_ENCODING", "JSON_ENCODING",
-    "SignalRule", "Telemetry", "TelemetryConfig", "TelemetryError", "acl_config", "add_cli",
-    "control", "decode", "decode_f64", "device_injector", "device_status", "encode_f64",
-    "frame_bits", "key_pattern", "make_zenoh_config", "status", "statuses", "watch",
-    "zenoh_config_dict",
+    "BusLoadMeter", "ControlError", "DEFAULT_CONTROL_ENDPOINT", "DEFAULT_ENDPOINT",
+    "F64_ENCODING", "JSON_ENCODING", "LIVE_FAULTS", "SignalRule", "Telemetry", "TelemetryConfig",
+    "TelemetryError", "acl_config", "add_cli", "check_fault", "control",
+    "control_zenoh_config_dict", "decode", "decode_f64", "device_injector", "device_status",
+    "encode_f64", "frame_bits", "key_pattern", "load_credentials", "make_zenoh_config",
+    "status", "statuses", "watch", "zenoh_config_dict",
 ]

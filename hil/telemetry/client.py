@@ -97,17 +97,24 @@ def status(config: TelemetryConfig, cell: str, timeout_s: float = 2.0) -> dict[s
 def control(config: TelemetryConfig, cell: str, action: str, timeout_s: float = 2.0,
             **request) -> dict[str, Any]:
     """Send one control request (``inject``, ``pause``, ``step``, ``input``) and return the
-    reply; :class:`ControlError` carries an error reply, :class:`TelemetryError` no reply
-    (control off, or this session's zid/interface not allowed)."""
+    reply; :class:`ControlError` carries an error reply, :class:`TelemetryError` no reply.
+
+    ``config`` connects to the daemon's control endpoint (``control_listen``, default
+    ``tcp/127.0.0.1:7448``) with ``credentials`` (and ``user``) of an allowed user: without
+    them, or with a wrong password, Zenoh refuses the link and no queryable is reachable."""
     key = f"hil/{cell}/@control/{action}"
     session = _open(config)
     try:
         deadline = time.monotonic() + timeout_s
         querier = session.declare_querier(key, timeout=timeout_s)
         if not _wait_matching(querier, deadline):
-            raise TelemetryError(f"no queryable {key} reachable within {timeout_s} s: control is "
-                                 f"off there, or this session (zid {session.zid()}) is not "
-                                 "allowed")
+            who = (f"user {config.client_credentials()[0]!r}" if config.credentials
+                   else "no credentials")
+            raise TelemetryError(f"no queryable {key} reachable via "
+                                 f"{', '.join(config.connect) or 'no endpoint'} within "
+                                 f"{timeout_s} s: control is off there, or this session ({who}) "
+                                 "is not allowed (control needs the credentials of an allowed "
+                                 "user, on the control endpoint)")
         replies = list(querier.get(payload=json.dumps(request),
                                    encoding=zenoh.Encoding.APPLICATION_JSON))
         if not replies:

@@ -50,6 +50,8 @@ import zenoh
 from hil.telemetry.busload import BusLoadMeter
 from hil.telemetry.codec import F64_ENCODING, JSON_ENCODING, MAX_ROWS, encode_f64, encode_json
 from hil.telemetry.config import TelemetryConfig, check_chunk, make_zenoh_config
+from hil.telemetry.requests import (ControlError, check_fault, input_parser, parse_inject,
+                                    parse_pause, parse_request, parse_step)
 
 log = logging.getLogger(__name__)
 
@@ -63,10 +65,6 @@ _BAD_CHARS = re.compile(r"[/*$?#\s]")
 
 class TelemetryError(RuntimeError):
     """The telemetry session cannot do what was asked (open, publish after fork, a query)."""
-
-
-class ControlError(ValueError):
-    """A control request that names something that does not exist or is malformed."""
 
 
 def signal_chunk(name: str) -> str:
@@ -147,6 +145,16 @@ class Telemetry:
                                  f"{list(self.config.listen)}, connect "
                                  f"{list(self.config.connect)}): {err}") from None
         self.zid = str(self.session.zid())
+        self.control_session = None
+        if self.config.control:
+            try:
+                self.control_session = zenoh.open(make_zenoh_config(self.config, self.cell,
+                                                                    control=True))
+            except zenoh.ZError as err:
+                self.session.close()
+                raise TelemetryError(f"cannot open the control session (control_listen "
+                                     f"{list(self.config.control_listen)}, credentials "
+                                     f"{self.config.credentials}): {err}") from None
         self.bus_load = BusLoadMeter()
         self._queue: deque = deque()
         self._capacity = self.config.queue_size
@@ -207,10 +215,13 @@ class Telemetry:
             except IndexError:
                 break
             sig.failed += 1
-        try:
-            self.session.close()
-        except zenoh.ZError as err:  # pragma: no cover - closing a broken session
-            log.warning("closing the telemetry session: %s", err)
+        for session in (self.control_session, self.session):
+            if session is None:
+                continue
+            try:
+                session.close()
+            except zenoh.ZError as err:  # pragma: no cover - closing a broken session
+                log.warning("closing the telemetry session: %s", err)
         for thread in self._serving:
             thread.join(timeout_s)
 
@@ -506,6 +517,7 @@ class Telemetry:
             "dropped_by_signal": {s.key: s.dropped + s.failed for s in signals
                                   if s.dropped or s.failed},
             "control": list(self._control_keys),
+            "control_listen": list(self.config.control_listen) if self.config.control else [],
         }
 
     # --- queryables ---------------------------------------------------------------------
@@ -533,22 +545,28 @@ class Telemetry:
     def serve_control(self, *, inject: Callable[[int, str, dict], Any] | None = None,
                       pause: Callable[[bool], Any] | None = None,
                       step: Callable[[int], Any] | None = None,
-                      set_input: Callable[[str, float], Any] | None = None) -> list[str]:
+                      set_input: Callable[[str, float], Any] | None = None,
+                      inputs=None) -> list[str]:
         """Declare the control queryables under ``hil/<cell>/@control/`` for the given
         callbacks, **only** if the config enables control (else nothing is declared and
-        ``[]`` is returned); Zenoh ACL limits them to ``config.allow``.
+        ``[]`` is returned), on the authenticated control session: only the control
+        users of the credentials file reach them (:mod:`hil.telemetry.config`).
 
-        Requests and replies are JSON (see the package docstring); a callback may return
-        a dict of extra reply fields; a ``ValueError`` it raises becomes an error reply.
-        Callbacks run on a telemetry thread: take the cell's lock (``device_injector``
-        does) before touching devices.
+        Requests and replies are JSON (see the package docstring); every request is
+        checked first (:mod:`hil.telemetry.requests`; ``inputs``: the host program's
+        declared ``INPUTS``, names or name -> (low, high)), a bad one gets an error reply
+        and reaches no callback. A callback may return a dict of extra reply fields; an
+        exception it raises becomes an error reply and serving goes on. Callbacks run on
+        a telemetry thread: take the cell's lock (``device_injector`` does) before
+        touching devices.
         """
         self._check_usable()
         if not self.config.control:
             return []
         declared = []
-        for action, fn, parse in (("inject", inject, _parse_inject), ("pause", pause, _parse_pause),
-                                  ("step", step, _parse_step), ("input", set_input, _parse_input)):
+        for action, fn, parse in (("inject", inject, parse_inject), ("pause", pause, parse_pause),
+                                  ("step", step, parse_step),
+                                  ("input", set_input, input_parser(inputs))):
             if fn is None:
                 continue
             key = f"{self.prefix}@control/{action}"
@@ -556,13 +574,14 @@ class Telemetry:
             def handle(query, fn=fn, parse=parse, action=action):
                 extra = fn(*parse(_request(query)))
                 return {"ok": True, "action": action, **(extra or {})}
-            self._serve(key, handle)
+            self._serve(key, handle, self.control_session)
             declared.append(key)
         self._control_keys.extend(declared)
         return declared
 
-    def _serve(self, key: str, handler: Callable[[Any], dict]) -> None:
-        queryable = self.session.declare_queryable(key, zenoh.handlers.FifoChannel(64))
+    def _serve(self, key: str, handler: Callable[[Any], dict], session=None) -> None:
+        session = self.session if session is None else session
+        queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(64))
         thread = threading.Thread(target=_serve_loop, args=(queryable, key, handler),
                                   name=f"hil-telemetry {key}", daemon=True)
         thread.start()
@@ -607,8 +626,10 @@ def device_status(devices: Iterable, clock=None, **extra) -> dict[str, Any]:
 def device_injector(devices: Iterable, run_locked: Callable[[Callable[[], None]], None] | None
                     = None) -> Callable[[int, str, dict], None]:
     """An ``inject`` callback for :meth:`Telemetry.serve_control`: ``VirtualDevice.inject(
-    fault, **params)`` on the named node, inside ``run_locked`` (e.g. the device side's
-    ``dispatcher.run_locked``) so it never races the bus; its errors reach the caller."""
+    fault, **params)`` on the named node, once the fault and its parameters are ones its
+    device kind declares (:data:`hil.telemetry.requests.LIVE_FAULTS`), inside ``run_locked``
+    (e.g. the device side's ``dispatcher.run_locked``) so it never races the bus; the
+    device's own errors reach the caller."""
     by_id = {d.node_id: d for d in devices}
 
     def inject(node: int, fault: str, params: dict) -> None:
@@ -616,6 +637,7 @@ def device_injector(devices: Iterable, run_locked: Callable[[Callable[[], None]]
         if device is None:
             raise ControlError(f"node {node} is not in the cell (nodes "
                                f"{', '.join(str(n) for n in sorted(by_id))})")
+        params = check_fault(getattr(device, "kind", ""), node, fault, params)
         if run_locked is None:
             device.inject(fault, **params)
             return
@@ -632,53 +654,10 @@ def device_injector(devices: Iterable, run_locked: Callable[[Callable[[], None]]
     return inject
 
 
-# --- control requests (JSON payloads) ---------------------------------------------------
+# --- control requests (JSON payloads; checked in hil.telemetry.requests) -------------------
 def _request(query) -> dict:
     payload = query.payload
-    if payload is None or not len(payload):
-        return {}
-    try:
-        request = json.loads(payload.to_bytes())
-    except (ValueError, UnicodeDecodeError) as err:
-        raise ControlError(f"request payload is not JSON: {err}") from None
-    if not isinstance(request, dict):
-        raise ControlError("request payload must be a JSON object")
-    return request
-
-
-def _field(request: dict, name: str, kinds, what: str, default=...):
-    if name not in request:
-        if default is not ...:
-            return default
-        raise ControlError(f"missing field {name!r} ({what})")
-    value = request[name]
-    if isinstance(value, bool) and bool not in (kinds if isinstance(kinds, tuple) else (kinds,)):
-        raise ControlError(f"field {name!r}: {value!r} is not {what}")
-    if not isinstance(value, kinds):
-        raise ControlError(f"field {name!r}: {value!r} is not {what}")
-    return value
-
-
-def _parse_inject(request: dict) -> tuple[int, str, dict]:
-    return (_field(request, "node", int, "a node ID"),
-            _field(request, "fault", str, "a fault name"),
-            _field(request, "params", dict, "an object of fault parameters", {}))
-
-
-def _parse_pause(request: dict) -> tuple[bool]:
-    return (_field(request, "paused", bool, "true or false", True),)
-
-
-def _parse_step(request: dict) -> tuple[int]:
-    cycles = _field(request, "cycles", int, "a number of cycles", 1)
-    if not 1 <= cycles <= 1_000_000:
-        raise ControlError(f"field 'cycles': {cycles} outside 1..1000000")
-    return (cycles,)
-
-
-def _parse_input(request: dict) -> tuple[str, float]:
-    return (_field(request, "name", str, "an input name"),
-            float(_field(request, "value", (int, float), "a number")))
+    return parse_request(None if payload is None else payload.to_bytes())
 
 
 def _serve_loop(queryable, key: str, handler: Callable[[Any], dict]) -> None:
