@@ -3,7 +3,8 @@
 Prints, per fault, the device time from the fault (as that test defines it: the
 faulty frame, the first pair that did not come, the GFC, the input change) to
 the first EMCY of the reaction. The tests assert each is within one SCT
-(25 ms); this prints the values for notes and reviews.
+(25 ms; a frozen PLC scan: of its watchdog's expiry, tests/test_plc_watchdog.py);
+this prints the values for notes and reviews.
 
     python tools/safety_fault_latencies.py
 """
@@ -102,6 +103,17 @@ def plc_faults(out: dict) -> None:
     cell.cards[1].inputs.light_curtain_interrupted = True
     T.run_plc(cell, 30, start=200)
     out["light curtain in M3 (OS at the drives)"] = first(cell, 2, sm.SAFETY_STOP_EMCY, t0) - t0
+    cell.close()
+    cell = plc_running()  # tests/test_plc_watchdog.py: the e-stop is pressed during the freeze
+    t0 = cell.clock.now_us
+    cell.cards[1].inject("scan_freeze")
+    cell.cards[1].inputs.estop_pressed = True
+    T.run_plc(cell, 60, start=400)
+    t_trip = first(cell, 1, c.EmcyCode.SOFTWARE_RESET_WATCHDOG)
+    safe = first(cell, 2, s.SrdoEmcy.SCT_EXPIRED)
+    out["PLC scan frozen: watchdog EMCY 0x6010 (from the freeze)"] = t_trip - t0
+    out["PLC scan frozen: SCT expiry (from the watchdog)"] = safe - t_trip
+    out["PLC scan frozen, e-stop pressed: SCT expiry (from both)"] = safe - t0
     cell.close()
 
 
