@@ -139,7 +139,7 @@ def cmd_up(args) -> int:
     daemon.serve_forever(stop)
     if frames is not None:
         Path(args.frame_log).write_text("".join(line + "\n" for line in frames))
-    errors = daemon.side.dispatcher.handler_errors
+    errors = daemon.side.dispatcher.errors
     print(f"hil daemon: stopped after {daemon.side.sync_count} SYNCs, "
           f"{daemon.side.dispatcher.frames_rx} frames in, {daemon.side.dispatcher.frames_tx} out, "
           f"{len(errors)} handler errors", flush=True)
@@ -238,11 +238,34 @@ def cmd_run(args) -> int:
     return 0
 
 
+def _read_limits(args):
+    """``--max-chunk-mib``/``--max-record-mib`` as the MCAP reader's limits (hil.record)."""
+    from hil.record import ReadLimits
+
+    for flag, value in (("--max-chunk-mib", args.max_chunk_mib),
+                        ("--max-record-mib", args.max_record_mib)):
+        if not 0 < value < 1 << 20:
+            raise flag_error(flag, f"expected a size in MiB > 0, got {value:g}")
+    return ReadLimits(round(args.max_chunk_mib * (1 << 20)), round(args.max_record_mib * (1 << 20)))
+
+
+def _add_read_limit_flags(parser) -> None:
+    from hil.record import MAX_CHUNK_BYTES, MAX_RECORD_BYTES
+
+    parser.add_argument("--max-chunk-mib", type=float, default=MAX_CHUNK_BYTES / (1 << 20),
+                        metavar="N", help="refuse MCAP chunks that inflate past N MiB "
+                                          "(default: %(default)g)")
+    parser.add_argument("--max-record-mib", type=float, default=MAX_RECORD_BYTES / (1 << 20),
+                        metavar="N", help="refuse any other record longer than N MiB "
+                                          "(default: %(default)g)")
+
+
 def cmd_replay(args) -> int:
     from hil.replay import main_replay
 
     if args.window_us is not None and args.window_us < 0:
         raise flag_error("--window-us", f"expected an integer >= 0, got {args.window_us}")
+    args.limits = _read_limits(args)
     return main_replay(args)
 
 
@@ -252,7 +275,7 @@ def cmd_dump(args) -> int:
     if args.limit is not None and args.limit < 0:
         raise flag_error("--limit", f"expected an integer >= 0, got {args.limit}")
     try:
-        dump(args.file, cell_file=args.cell, limit=args.limit)
+        dump(args.file, cell_file=args.cell, limit=args.limit, limits=_read_limits(args))
     except BrokenPipeError:  # hil dump FILE | head: stop quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     return 0
@@ -360,6 +383,7 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--window-us", type=int, metavar="N",
                         help="real-time recordings: tolerance window in us (default: 20 ms "
                              "or two cycle periods, whichever is longer)")
+    _add_read_limit_flags(replay)
     replay.set_defaults(func=cmd_replay)
 
     dump = sub.add_parser(
@@ -372,6 +396,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="cell or scenario file giving the nodes' device kinds (default: "
                            "the recording's metadata)")
     dump.add_argument("--limit", type=int, metavar="N", help="print at most N frames")
+    _add_read_limit_flags(dump)
     dump.set_defaults(func=cmd_dump)
     return parser
 

@@ -13,6 +13,10 @@ recording's SDO traffic confirms, SDO requests and responses with abort code
 names, heartbeat and boot-up). The nodes' device kinds come from the
 recording's metadata, else from ``--scenario``/``--cell``; without either
 PDOs are shown undecoded. Lines starting with ``#`` give the metadata.
+
+The recording is untrusted input (:mod:`hil.record`, "Reading untrusted
+files"): a malformed record or payload stops the dump with one line naming
+its byte offset (exit 2), after the frames before it were printed.
 """
 
 from __future__ import annotations
@@ -23,14 +27,15 @@ from pathlib import Path
 from typing import TextIO
 
 from hil.protocols.canopen_decode import CanopenDecoder
+from hil.record import ReadLimits
 from hil.replay import open_recording
 
 
 def dump(path: str | Path, out: TextIO | None = None, *, cell_file: str | Path | None = None,
-         limit: int | None = None) -> int:
+         limit: int | None = None, limits: ReadLimits | None = None) -> int:
     """Print a recording decoded; returns the number of frames printed."""
     out = sys.stdout if out is None else out
-    rec = open_recording(path)
+    rec = open_recording(path, limits)
     try:
         nodes = rec.nodes
         if cell_file is not None:

@@ -73,12 +73,16 @@ import can
 from hil.clock import ReplayClock
 from hil.protocols import cia301 as c
 from hil.protocols.canopen_decode import CanopenDecoder, nodes_from_metadata
-from hil.record import (CAN_SCHEMA_NAME, METADATA_NAME, REPO_ROOT, McapFile,
+from hil.record import (CAN_SCHEMA_NAME, METADATA_NAME, REPO_ROOT, McapFile, ReadLimits,
                         RecordingFormatError, decode_frame)
 
 PYTHON_CAN_FORMATS = {".log": "candump log", ".asc": "Vector ASC", ".blf": "Vector BLF",
                       ".csv": "python-can CSV", ".trc": "PCAN TRC", ".mf4": "ASAM MF4",
                       ".db": "python-can SQLite"}
+_PYTHON_CAN_READERS = {".log": "CanutilsLogReader", ".asc": "ASCReader", ".blf": "BLFReader",
+                       ".csv": "CSVReader", ".trc": "TRCReader", ".mf4": "MF4Reader",
+                       ".db": "SqliteReader"}
+_TEXT_FORMATS = (".log", ".asc", ".csv", ".trc")
 ACCEPTED_FORMATS = ".mcap, " + ", ".join(f"{k} ({v})" for k, v in PYTHON_CAN_FORMATS.items())
 
 
@@ -153,25 +157,75 @@ def _host_to_devices(can_id: int) -> bool:
     return c.SDO_RX_BASE < can_id < c.SDO_RX_BASE + 0x80
 
 
-def open_recording(path: str | Path) -> Recording:
-    """An MCAP recording or a python-can log; ReplayUsageError when it is neither."""
+def open_recording(path: str | Path, limits: ReadLimits | None = None) -> Recording:
+    """An MCAP recording or a python-can log; ReplayUsageError when it is neither.
+
+    Both are untrusted: a malformed record, payload, line or metadata value is a
+    ReplayUsageError or RecordingFormatError (exit 2) naming where it is.
+    """
     path = Path(path)
     if not path.exists():
         raise ReplayUsageError(f"{path}: file not found")
     suffix = path.suffix.lower()
     if suffix == ".mcap":
-        return _open_mcap(path)
+        return _open_mcap(path, limits or ReadLimits())
     if suffix in PYTHON_CAN_FORMATS:
-        return _open_python_can(path)
+        return _open_python_can(path, limits or ReadLimits())
     raise ReplayUsageError(f"{path}: unknown file format {suffix or '(no suffix)'!r}; accepted: "
                            f"{ACCEPTED_FORMATS}")
 
 
-def _open_mcap(path: Path) -> Recording:
+def _known_kinds() -> set[str]:
+    from hil.protocols import jr3_can
+    from hil.protocols.eds import EDS_DIR
+
+    return {p.stem for p in EDS_DIR.glob("*.eds")} | {jr3_can.KIND}
+
+
+def _check_metadata(meta: dict[str, str], where: str) -> None:
+    """The metadata values replay and dump use, checked before anything uses them (a device
+    kind names an EDS file to open: only the kinds we ship are accepted)."""
+    def bad(key: str, expected: str) -> ReplayUsageError:
+        return ReplayUsageError(f"{where}, key {key!r}: expected {expected}, got "
+                                f"{meta[key][:60]!r}")
+
+    def as_json(key: str):
+        try:
+            return json.loads(meta[key])
+        except (ValueError, RecursionError):
+            return None
+
+    if "nodes" in meta:
+        kinds = _known_kinds()
+        nodes = as_json("nodes")
+        expected = ('a JSON object of node ID (1..127) -> device kind (one of '
+                    f'{", ".join(sorted(kinds))})')
+        if not isinstance(nodes, dict):
+            raise bad("nodes", expected)
+        for k, v in nodes.items():
+            if not (k.isdigit() and 1 <= int(k) <= 127 and v in kinds):
+                raise bad("nodes", expected)
+    if "seed" in meta and not meta["seed"].lstrip("-").isdigit():
+        raise bad("seed", "an integer")
+    if "time_mode" in meta and meta["time_mode"] not in ("stepped", "realtime"):
+        raise bad("time_mode", "stepped or realtime")
+    if "command_line" in meta:
+        words = as_json("command_line")
+        if not (isinstance(words, list) and all(isinstance(w, str) for w in words)):
+            raise bad("command_line", "a JSON list of strings")
+
+
+def _open_mcap(path: Path, limits: ReadLimits) -> Recording:
     try:
-        mcap = McapFile(path)
+        mcap = McapFile(path, limits)
     except RecordingFormatError as err:
         raise ReplayUsageError(str(err)) from None
+    try:
+        _check_metadata(mcap.metadata.get(METADATA_NAME, {}),
+                        f"{path}: Metadata record at byte {mcap.metadata_at.get(METADATA_NAME)}")
+    except ReplayUsageError:
+        mcap.close()
+        raise
     ids = mcap.topics(CAN_SCHEMA_NAME)
     if mcap.has_footer and not ids:
         mcap.close()
@@ -190,7 +244,7 @@ def _open_mcap(path: Path) -> Recording:
     def frames() -> Iterator[Frame]:
         cycle = 0
         for k, msg in enumerate(mcap.messages(CAN_SCHEMA_NAME)):
-            f = decode_frame(msg.data)
+            f = decode_frame(msg.data, f"{path}: {msg.where}")
             if f["id"] == c.SYNC_ID and f["direction"] == "rx" and not f["extended"]:
                 cycle += 1
             yield Frame(k, msg.log_time // 1000, f["direction"], f["id"], f["data"],
@@ -202,12 +256,87 @@ def _open_mcap(path: Path) -> Recording:
     return rec
 
 
-def _open_python_can(path: Path) -> Recording:
-    try:
-        messages = list(can.LogReader(str(path)))
-    except Exception as err:  # noqa: BLE001 - any parser error is a bad file
-        raise ReplayUsageError(f"{path}: cannot read as {PYTHON_CAN_FORMATS[path.suffix.lower()]}"
-                               f": {err}") from None
+class _CountedLines:
+    """A text file that counts the lines python-can's text readers take (one frame a line at
+    most), so a parse error can name its line."""
+
+    def __init__(self, file):
+        self._file, self.line = file, 0
+
+    def __iter__(self):
+        for line in self._file:
+            self.line += 1
+            yield line
+
+    def __getattr__(self, name):
+        return getattr(self._file, name)
+
+
+class _BoundedReads:
+    """A binary file whose reads python-can's BLF reader sizes from the file: each is capped."""
+
+    def __init__(self, file, limit: int):
+        self._file, self.limit = file, limit
+
+    def read(self, n: int = -1) -> bytes:
+        if n is None or not 0 <= n <= self.limit:
+            raise RecordingFormatError(f"an object of {n} bytes, past the limit of "
+                                       f"{self.limit} bytes (raise it with --max-record-mib)")
+        return self._file.read(n)
+
+    def __getattr__(self, name):
+        return getattr(self._file, name)
+
+
+def _message_problem(m: can.Message) -> str | None:
+    """What makes a frame a python-can reader produced impossible on a CAN bus, or None."""
+    import math
+
+    top = 0x1FFFFFFF if m.is_extended_id else 0x7FF
+    if not 0 <= m.arbitration_id <= top:
+        return f"CAN ID 0x{m.arbitration_id:X} out of range (0..0x{top:X})"
+    if len(m.data) > (64 if m.is_fd else 8):
+        return f"{len(m.data)} data bytes in a {'CAN FD' if m.is_fd else 'classic'} frame"
+    if m.timestamp is not None and not math.isfinite(m.timestamp):
+        return f"time stamp {m.timestamp}"
+    return None
+
+
+def _read_python_can(path: Path, limits: ReadLimits) -> list[can.Message]:
+    """Every frame of a python-can log; RecordingFormatError naming the line (text formats),
+    byte (BLF) or frame (others) where it goes wrong."""
+    suffix = path.suffix.lower()
+    reader_cls = getattr(can, _PYTHON_CAN_READERS[suffix])
+    kind = PYTHON_CAN_FORMATS[suffix]
+    messages: list[can.Message] = []
+    with open(path, "rb") as raw:  # noqa: PTH123
+        if suffix in _TEXT_FORMATS:
+            source = _CountedLines(open(path, encoding="utf-8", errors="replace"))  # noqa: SIM115
+            where = lambda: f"line {source.line}"  # noqa: E731
+        elif suffix == ".blf":
+            source = _BoundedReads(raw, limits.record_bytes)
+            where = lambda: f"byte {raw.tell()}"  # noqa: E731
+        else:
+            source = str(path)
+            where = lambda: f"frame {len(messages)}"  # noqa: E731
+        try:
+            reader = reader_cls(source)
+            for m in reader:
+                problem = _message_problem(m)
+                if problem is not None:
+                    raise RecordingFormatError(problem)
+                messages.append(m)
+        except Exception as err:  # noqa: BLE001 - whatever the parser raises, the file is bad
+            text = str(err).splitlines()[0][:120] if str(err) else type(err).__name__
+            raise ReplayUsageError(f"{path}: {where()}: cannot read as {kind}: {text}") from None
+        finally:
+            if isinstance(source, _CountedLines):
+                source.close()
+    return messages
+
+
+def _open_python_can(path: Path, limits: ReadLimits) -> Recording:
+    messages = _read_python_can(path, limits)
     if not messages:
         raise ReplayUsageError(f"{path}: no CAN frames in the file")
     flags = {bool(m.is_rx) for m in messages}
@@ -231,14 +360,41 @@ def _open_python_can(path: Path) -> Recording:
                      _frames=lambda: iter(frames))
 
 
+def _trusted_scenario(rec: Recording, recorded: str) -> Path:
+    """The scenario file the metadata names, if replay may open it: inside the checkout
+    (symlinks resolved) and with the SHA-256 the recording gives; else ReplayUsageError."""
+    import hashlib
+
+    named = f"the scenario file named by the recording's metadata ({recorded[:200]!r})"
+    path = (REPO_ROOT / recorded).resolve()
+    if not path.is_relative_to(REPO_ROOT):
+        raise ReplayUsageError(f"{rec.path}: {named} is outside the checkout ({REPO_ROOT}); "
+                               "replay opens only scenarios inside it whose SHA-256 matches "
+                               "the recording: pass --scenario FILE")
+    if not path.is_file():
+        raise ReplayUsageError(f"{rec.path}: {named} not found (tried {path}); "
+                               "pass --scenario FILE")
+    recorded_sha = rec.metadata.get("source_sha256", "")
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    if digest != recorded_sha:
+        why = (f"its SHA-256 is {digest[:16]}..., the recording's source_sha256 "
+               f"{recorded_sha[:16] or '(none)'}..." if recorded_sha else
+               "the recording gives no source_sha256 to check it against")
+        raise ReplayUsageError(f"{rec.path}: {named} is not the file the recording was made "
+                               f"from ({why}); pass --scenario FILE")
+    return path
+
+
 def resolve_scenario(rec: Recording, override: str | Path | None, *, need_program: bool):
-    """The scenario a recording came from: ``--scenario``, else its metadata."""
+    """The scenario a recording came from: ``--scenario``, else its metadata (only a file
+    inside the checkout whose SHA-256 matches: the metadata is untrusted)."""
     from hil.config import ConfigError
     from hil.scenario import load_scenario
 
     if override is not None:
-        candidates = [Path(override)]
-        source = "--scenario"
+        path = Path(override)
+        if not path.exists():
+            raise ReplayUsageError(f"scenario file named by --scenario not found (tried {path})")
     else:
         recorded = rec.metadata.get("scenario") or rec.metadata.get("cell_file")
         if not recorded and rec.metadata.get("cell") == "default" and not need_program:
@@ -251,13 +407,7 @@ def resolve_scenario(rec: Recording, override: str | Path | None, *, need_progra
             raise ReplayUsageError(
                 f"{rec.path}: the recording names no scenario ({rec.format} files carry no "
                 "metadata); pass --scenario FILE")
-        candidates = [REPO_ROOT / recorded, Path(recorded), rec.path.parent / Path(recorded).name]
-        source = f"the recording's metadata ({recorded})"
-    path = next((p for p in candidates if p.exists()), None)
-    if path is None:
-        raise ReplayUsageError(f"scenario file named by {source} not found "
-                               f"(tried {', '.join(str(p) for p in candidates)}); "
-                               "pass --scenario FILE")
+        path = _trusted_scenario(rec, recorded)
     try:
         scenario = load_scenario(path)
     except ConfigError as err:
@@ -504,9 +654,9 @@ def replay_devices(rec: Recording, scenario, *, stepped: bool, timing: str = "fa
         check(None if stepped else clock.now_us)
         if comparator.pending:
             comparator.settle()
-        if dispatcher.handler_errors:
-            result.notes.append(f"the replayed devices raised {len(dispatcher.handler_errors)} "
-                                f"handler errors; first:\n{dispatcher.handler_errors[0]}")
+        if dispatcher.errors.count:
+            result.notes.append(f"the replayed devices raised {dispatcher.errors.count} "
+                                f"handler errors; first:\n{dispatcher.errors.first}")
     except _Diverged as err:
         result.divergence = err.divergence
     finally:
@@ -547,9 +697,15 @@ class _HostPeer:
         self.delivering = False
         self.queued: collections.deque[can.Message] = collections.deque()
         self.divergence: Divergence | None = None
+        self.bad_recording: RecordingFormatError | None = None  # re-raised after the run
 
     def _pull(self) -> Frame | None:
-        f = next(self.frames, None)
+        try:
+            f = next(self.frames, None)
+        except RecordingFormatError as err:  # met inside the host program: it may swallow it
+            self.bad_recording = err
+            self.exhausted = True
+            raise
         if f is None:
             self.exhausted = True
             return None
@@ -687,6 +843,8 @@ def replay_host(rec: Recording, scenario, *, stepped: bool, timing: str = "fast"
         network.disconnect()
         peer_bus.shutdown()
         rec.close()
+    if peer.bad_recording is not None:
+        raise peer.bad_recording
     result.compared = comparator.compared
     result.frames_total = peer.read
     result.fed = peer.read - comparator.compared
@@ -712,8 +870,9 @@ def detect_stepped(rec: Recording, cycle_us: int, sample: int = 5000) -> bool:
 
 def replay(path: str | Path, *, against: str = "devices", timing: str = "fast",
            scenario_file: str | Path | None = None, window_us: int | None = None,
-           progress=None, patch_devices=None, patch_program=None) -> ReplayResult:
-    rec = open_recording(path)
+           progress=None, patch_devices=None, patch_program=None,
+           limits: ReadLimits | None = None) -> ReplayResult:
+    rec = open_recording(path, limits)
     try:
         scenario, _path = resolve_scenario(rec, scenario_file, need_program=against == "host")
         stepped = detect_stepped(rec, scenario.cell.cycle_us)
@@ -722,16 +881,9 @@ def replay(path: str | Path, *, against: str = "devices", timing: str = "fast",
         raise
     if rec.format == "mcap":  # detect_stepped may have consumed the MCAP iterator: reopen
         rec.close()
-        rec = open_recording(path)
+        rec = open_recording(path, limits)
     seed = rec.metadata.get("seed")
-    notes = []
-    if "source_sha256" in rec.metadata and scenario_file is None and scenario.path:
-        import hashlib
-
-        digest = hashlib.sha256(Path(scenario.path).read_bytes()).hexdigest()
-        if digest != rec.metadata["source_sha256"]:
-            notes.append(f"note: {scenario.path} changed since the recording was made "
-                         "(SHA-256 differs)")
+    notes: list[str] = []
     if against == "devices":
         result = replay_devices(rec, scenario, stepped=stepped, timing=timing,
                                 window_us=window_us, seed=int(seed) if seed else None,
@@ -811,7 +963,8 @@ def main_replay(args) -> int:
 
         progress = lambda done, total: _progress_bar(done, total, unit="frames")  # noqa: E731
     result = replay(args.file, against=args.against, timing=args.timing,
-                    scenario_file=args.scenario, window_us=args.window_us, progress=progress)
+                    scenario_file=args.scenario, window_us=args.window_us, progress=progress,
+                    limits=getattr(args, "limits", None))
     print(format_result(result))
     return 0 if result.ok else 1
 
