@@ -29,10 +29,15 @@ def wait_until(predicate, timeout_s=20.0):
         time.sleep(0.05)
 
 
-def test_paused_run_advances_exactly_the_granted_cycles_and_takes_inputs_and_faults():
-    endpoint = free_endpoint()
-    config = TelemetryConfig(listen=(endpoint,), control=True, allow=("interface:lo",))
-    client = TelemetryConfig.client(connect=(endpoint,))
+def test_paused_run_advances_exactly_the_granted_cycles_and_takes_inputs_and_faults(tmp_path):
+    endpoint, control_endpoint = free_endpoint(), free_endpoint()
+    credentials = tmp_path / "ops.cred"
+    credentials.write_text("op:op-secret\n")
+    credentials.chmod(0o600)
+    config = TelemetryConfig(listen=(endpoint,), control=True, control_listen=(control_endpoint,),
+                             credentials=str(credentials))
+    viewer = TelemetryConfig.client(connect=(endpoint,))  # status needs no credentials
+    client = TelemetryConfig.client(connect=(control_endpoint,), credentials=str(credentials))
     scenario = load_scenario(SCENARIO)
     result = {}
     run = threading.Thread(target=lambda: result.update(
@@ -40,16 +45,16 @@ def test_paused_run_advances_exactly_the_granted_cycles_and_takes_inputs_and_fau
                              start_paused=True).metrics))
     run.start()
     try:
-        wait_until(lambda: _cycle(client, attempts=1) is not None)
-        before = _cycle(client)
+        wait_until(lambda: _cycle(viewer, attempts=1) is not None)
+        before = _cycle(viewer)
         assert before == 0
         time.sleep(0.3)
-        assert _cycle(client) == before  # paused: no SYNC, stepped devices stand still
+        assert _cycle(viewer) == before  # paused: no SYNC, stepped devices stand still
         assert control(client, "tentacle", "pause", paused=True, timeout_s=TIMEOUT_S)["paused"] is True
         control(client, "tentacle", "step", cycles=7, timeout_s=TIMEOUT_S)
-        wait_until(lambda: _cycle(client) == before + 7)
+        wait_until(lambda: _cycle(viewer) == before + 7)
         time.sleep(0.3)
-        assert _cycle(client) == before + 7
+        assert _cycle(viewer) == before + 7
         assert control(client, "tentacle", "input", name="max_speed_sps", value=8000.0,
                        timeout_s=TIMEOUT_S)["value"] == 8000.0
         with pytest.raises(ControlError, match="unknown input"):

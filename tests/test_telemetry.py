@@ -109,6 +109,13 @@ def config(endpoint: str, **kw) -> TelemetryConfig:
     return TelemetryConfig(listen=[endpoint], **kw)
 
 
+def private_file(path: Path, text: str) -> str:
+    """A credentials file as the daemon accepts it: yours, mode 0600."""
+    path.write_text(text)
+    path.chmod(0o600)
+    return str(path)
+
+
 # --- safe defaults -------------------------------------------------------------------------
 def test_generated_config_is_peer_mode_without_multicast_or_gossip_on_explicit_endpoints():
     entries = zenoh_config_dict(TelemetryConfig(), CELL)
@@ -118,7 +125,8 @@ def test_generated_config_is_peer_mode_without_multicast_or_gossip_on_explicit_e
     assert entries["listen/endpoints"] == ["tcp/127.0.0.1:7447"]
     assert entries["connect/endpoints"] == []
     assert entries["transport/link/protocols"] == ["tcp"]
-    assert "access_control" not in entries  # no control, no ACL needed
+    assert "access_control" not in entries  # control lives on its own session
+    assert not any(k.startswith("transport/auth") for k in entries)
     generated = json.loads(str(make_zenoh_config(TelemetryConfig(), CELL)))
     assert generated["mode"] == "peer"
     assert generated["scouting"]["multicast"]["enabled"] is False
@@ -177,7 +185,7 @@ def test_bad_config_values_are_rejected_with_the_key_and_accepted_values():
     cases = [
         (dict(listen=["127.0.0.1:7447"]), "listen[0]", "<proto>/<host>:<port>"),
         (dict(connect=["tcp/host:99999"]), "connect[0]", "<proto>/<host>:<port>"),
-        (dict(control=True), "allow", "at least one allowed subject"),
+        (dict(control=True), "credentials", "needs a credentials file"),
         (dict(control=True, allow=["mac:aa"]), "allow[0]", "zid, interface"),
         (dict(allow=["zid:XYZ"]), "allow[0]", "hex"),
         (dict(default_rate_hz=0), "default_rate_hz", "(0, 1e6]"),
@@ -427,12 +435,16 @@ def test_control_queryables_are_absent_by_default(endpoint):
     assert replies == [] and star == [] and injected == []
 
 
-def test_control_works_when_enabled_and_only_for_allowed_peers(endpoint):
-    allowed, other = "a1a1a1a1a1a1a1a1", "b2b2b2b2b2b2b2b2"
+def test_control_works_when_enabled_and_only_for_allowed_users(endpoint, tmp_path):
+    control_ep = f"tcp/127.0.0.1:{free_port()}"
+    credentials = private_file(tmp_path / "ops.cred", "op:op-secret\nviewer:viewer-secret\n")
+    op = TelemetryConfig.client([control_ep], credentials=credentials, user="op")
+    viewer = TelemetryConfig.client([control_ep], credentials=credentials, user="viewer")
     cell = make_cell((4,), host_nodes=False)
     calls = []
     try:
-        cfg = config(endpoint, control=True, allow=[f"zid:{allowed}"])
+        cfg = config(endpoint, control=True, control_listen=[control_ep],
+                     credentials=credentials, allow=["username:op"])
         with Telemetry(cfg, CELL) as tel:
             keys = tel.serve_control(
                 inject=device_injector(cell.side.devices, cell.side.dispatcher.run_locked),
@@ -441,59 +453,63 @@ def test_control_works_when_enabled_and_only_for_allowed_peers(endpoint):
                 set_input=lambda name, value: calls.append(("input", name, value)))
             assert keys == [f"hil/{CELL}/@control/{a}" for a in ("inject", "pause", "step",
                                                                    "input")]
-            me = TelemetryConfig.client([endpoint], zid=allowed)
-            reply = control(me, CELL, "inject", node=4, fault="driver_alarm", params={"axis": 1})
+            reply = control(op, CELL, "inject", node=4, fault="driver_alarm", params={"axis": 1})
             assert reply == {"ok": True, "action": "inject"}
             assert cell.card.alarm_axes == 0b10
-            assert control(me, CELL, "step", cycles=3) == {"ok": True, "action": "step",
+            assert control(op, CELL, "step", cycles=3) == {"ok": True, "action": "step",
                                                             "cycles_done": 3}
-            control(me, CELL, "pause", paused=False)
-            control(me, CELL, "input", name="set_point", value=2)
+            control(op, CELL, "pause", paused=False)
+            control(op, CELL, "input", name="set_point", value=2)
             assert calls == [("step", 3), ("pause", False), ("input", "set_point", 2.0)]
             with pytest.raises(ControlError, match=r"node 9 is not in the cell \(nodes 4\)"):
-                control(me, CELL, "inject", node=9, fault="driver_alarm")
-            with pytest.raises(ControlError, match="has no fault 'melt'"):
-                control(me, CELL, "inject", node=4, fault="melt")
+                control(op, CELL, "inject", node=9, fault="driver_alarm")
+            with pytest.raises(ControlError, match="has no live fault 'melt'; accepted: "
+                                                   "driver_alarm, clear_driver_alarm"):
+                control(op, CELL, "inject", node=4, fault="melt")
             with pytest.raises(ControlError, match="field 'cycles': 0 outside"):
-                control(me, CELL, "step", cycles=0)
+                control(op, CELL, "step", cycles=0)
             with pytest.raises(ControlError, match="missing field 'fault'"):
-                control(me, CELL, "inject", node=4)
+                control(op, CELL, "inject", node=4)
             assert cell.card.alarm_axes == 0b10  # bad requests changed nothing
-            with pytest.raises(TelemetryError, match="not allowed"):
-                control(TelemetryConfig.client([endpoint], zid=other), CELL, "inject",
-                        timeout_s=1.0, node=4, fault="clear_driver_alarm", params={"axis": 1})
+            with pytest.raises(TelemetryError, match="user 'viewer'.*not allowed"):
+                control(viewer, CELL, "inject", timeout_s=1.0, node=4,
+                        fault="clear_driver_alarm", params={"axis": 1})
             assert cell.card.alarm_axes == 0b10
-            # everyone still reads telemetry and status
-            assert status(TelemetryConfig.client([endpoint], zid=other), CELL)["telemetry"][
+            # everyone still reads telemetry and status, without credentials
+            assert status(TelemetryConfig.client([endpoint]), CELL)["telemetry"][
                 "control"] == keys
     finally:
         cell.close()
 
 
-def test_acl_denies_by_default_and_allows_control_only_to_listed_subjects():
-    cfg = TelemetryConfig(control=True, allow=["zid:abc123", "interface:lo", "cert_common_name:op",
-                                               "deadbeef"])
+def test_acl_denies_by_default_and_allows_control_only_to_listed_users(tmp_path):
+    credentials = private_file(tmp_path / "c", "op:op-secret\nalt:alt-secret\nro:ro-secret\n")
+    cfg = TelemetryConfig(control=True, credentials=credentials,
+                          allow=["username:op", "username:alt"])
     acl = acl_config(cfg, CELL)
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
-    rules = {r["id"]: r for r in acl["rules"]}
-    assert rules["control"]["key_exprs"] == [f"hil/{CELL}/@control/**"]
-    assert "**" in rules["telemetry"]["key_exprs"]
-    assert acl["subjects"][1:] == [{"id": "allow0", "zids": ["abc123"]},
-                                   {"id": "allow1", "interfaces": ["lo"]},
-                                   {"id": "allow2", "cert_common_names": ["op"]},
-                                   {"id": "allow3", "zids": ["deadbeef"]}]
-    policy = {p["id"]: p for p in acl["policies"]}["allowed_control"]
-    assert policy == {"id": "allowed_control", "rules": ["control"],
-                      "subjects": ["allow0", "allow1", "allow2", "allow3"]}
-    generated = json.loads(str(make_zenoh_config(cfg, CELL)))  # Zenoh accepts it as is
-    assert generated["access_control"]["subjects"][1]["zids"] == ["abc123"]
+    assert acl["rules"] == [{"id": "control", "permission": "allow",
+                             "flows": ["ingress", "egress"],
+                             "messages": ["query", "reply", "declare_queryable"],
+                             "key_exprs": [f"hil/{CELL}/@control/**"]}]
+    assert acl["subjects"] == [{"id": "control_users", "usernames": ["op", "alt"]}]
+    assert acl["policies"] == [{"id": "control_users_control", "rules": ["control"],
+                                "subjects": ["control_users"]}]
+    everyone = acl_config(TelemetryConfig(control=True, credentials=credentials), CELL)
+    assert everyone["subjects"][0]["usernames"] == ["alt", "op", "ro"]  # the whole file
+    generated = json.loads(str(make_zenoh_config(cfg, CELL, control=True)))  # Zenoh accepts it
+    assert generated["access_control"]["subjects"][0]["usernames"] == ["op", "alt"]
+    assert generated["transport"]["auth"]["usrpwd"]["dictionary_file"] == credentials
+    assert generated["scouting"]["multicast"]["enabled"] is False
+    assert generated["listen"]["endpoints"] == ["tcp/127.0.0.1:7448"]
 
 
 # --- shutdown and processes --------------------------------------------------------------------
 _EXIT_SCRIPT = """
 import sys, zenoh
 from hil.telemetry import Telemetry, TelemetryConfig
-tel = Telemetry(TelemetryConfig(listen=[sys.argv[1]], control=True, allow=["interface:lo"]), "x")
+tel = Telemetry(TelemetryConfig(listen=[sys.argv[1]], control=True, control_listen=[sys.argv[2]],
+                                credentials=sys.argv[3]), "x")
 tel.serve_status(lambda: {{"mode": "stepped"}})
 tel.serve_control(pause=lambda paused: None)
 {subscriber}
@@ -510,9 +526,11 @@ CALLBACK_SUBSCRIBER = 'tel.session.declare_subscriber("hil/**", lambda sample: N
     ("", "pass"),  # forgotten close: our own queryables and threads never hold exit
 ], ids=["close", "context-manager", "forgotten-close-without-callbacks"])
 def test_closed_session_leaves_no_thread_that_blocks_interpreter_exit(endpoint, subscriber,
-                                                                      close):
+                                                                      close, tmp_path):
     script = _EXIT_SCRIPT.format(subscriber=subscriber, close=close)
-    result = subprocess.run([sys.executable, "-c", script, endpoint], cwd=ROOT, timeout=30,
+    credentials = private_file(tmp_path / "c", "op:op-secret\n")
+    result = subprocess.run([sys.executable, "-c", script, endpoint,
+                             f"tcp/127.0.0.1:{free_port()}", credentials], cwd=ROOT, timeout=30,
                             capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "done"
