@@ -6,16 +6,34 @@ side), gives it the device-side clock, and calls it at three moments:
 ``start`` (power on), ``on_sync`` (a SYNC arrived, the clock already stands
 at this cycle's time) and ``advance_to`` (time moved on without a SYNC, only
 in real time). Devices never read the wall clock.
+
+Fault isolation: an exception in a device's own code (a firmware bug) must
+cost that device, never the bus or the others. Whoever runs device code (the
+device side's port and SYNC loop, a device guarding its own application
+hooks) hands the exception to :meth:`VirtualDevice.fault`: it is counted
+through ``fault_sink`` (the dispatcher's handler-error ring) and the device
+enters its error state the way its firmware does (``enter_error_state``:
+CANopen devices in ``devices.canopen.node``, the JR3 bridge in its module).
 """
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Callable, Protocol
 
 from hil.clock import DeviceClock
 
 FrameHandler = Callable[[int, bytes], None]
+#: (node ID, where, exception) -> None: counts a device's exception
+FaultSink = Callable[[int, str, BaseException], None]
+
+log = logging.getLogger(__name__)
+
+
+def _log_fault(node_id: int, where: str, error: BaseException) -> None:
+    """The sink of a device that no device side hosts (bench, unit tests)."""
+    log.error("node %d raised in %s", node_id, where, exc_info=error)
 
 
 class BusPort(Protocol):
@@ -36,6 +54,7 @@ class VirtualDevice:
         self.node_id = node_id
         self.clock = clock
         self.port: BusPort | None = None
+        self.fault_sink: FaultSink = _log_fault
 
     def attach(self, port: BusPort) -> None:
         self.port = port
@@ -48,6 +67,20 @@ class VirtualDevice:
 
     def advance_to(self, now_us: int) -> None:
         """Time moved on (real-time ticks); run timers and physics up to ``now_us``."""
+
+    def fault(self, error: BaseException, where: str) -> None:
+        """Device code raised ``error`` while handling ``where``: count it, enter the error state.
+
+        Never raises: a failing error state is counted too.
+        """
+        self.fault_sink(self.node_id, where, error)
+        try:
+            self.enter_error_state(where)
+        except Exception as again:  # noqa: BLE001 - the error state must not stop the bus
+            self.fault_sink(self.node_id, f"error state after {where}", again)
+
+    def enter_error_state(self, where: str) -> None:
+        """What the firmware does after an internal software error (device kinds say)."""
 
     def describe_file(self) -> Path | None:
         """The EDS or DBC file that describes this device to other tools."""

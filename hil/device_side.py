@@ -7,6 +7,13 @@ then the world coupling (plants shared by several devices), then the
 observers (telemetry, recorders: they see the state after the step). In real time a
 ticker also advances devices between SYNCs so heartbeats, event timers and
 physics run on the wall clock.
+
+Fault isolation: each device gets its own :class:`DevicePort`, which runs its
+frame handlers under a guard; the SYNC loop, the ticker, the world step and
+each observer are guarded one by one. A device that raises goes to its error
+state (``VirtualDevice.fault``) and the cycle goes on for every other device,
+the world and the observers; a failing world step or observer is counted
+(node None) and called again next cycle.
 """
 
 from __future__ import annotations
@@ -17,11 +24,43 @@ from typing import Callable
 import can
 
 from devices.base import VirtualDevice
-from hil.clock import DeviceClock
+from hil.clock import DeviceClock, Ticker
 from hil.dispatch import Dispatcher
 from hil.protocols import cia301 as c
 
-TICK_S = 0.001  # real-time ticker period
+TICK_US = 1000  # real-time ticker period
+
+
+class DevicePort:
+    """One device's view of the dispatcher: its handlers run guarded, their faults are its own."""
+
+    def __init__(self, dispatcher: Dispatcher, device: VirtualDevice):
+        self.dispatcher = dispatcher
+        self.device = device
+        # (can_id, handler) -> its guards, one per subscription (as the dispatcher counts them)
+        self._guards: dict[tuple[int, Callable], list[Callable[[int, bytes], None]]] = {}
+
+    def send(self, can_id: int, data: bytes) -> None:
+        self.dispatcher.send(can_id, data)
+
+    def subscribe(self, can_id: int, handler: Callable[[int, bytes], None]) -> None:
+        device = self.device
+
+        def guarded(frame_id: int, data: bytes) -> None:
+            try:
+                handler(frame_id, data)
+            except Exception as err:  # noqa: BLE001 - one device's bug stays its own
+                device.fault(err, f"frame 0x{frame_id:03X} [{data.hex()}]")
+
+        self._guards.setdefault((can_id, handler), []).append(guarded)
+        self.dispatcher.subscribe(can_id, guarded)
+
+    def unsubscribe(self, can_id: int, handler: Callable[[int, bytes], None]) -> None:
+        guards = self._guards.get((can_id, handler))
+        if guards:
+            self.dispatcher.unsubscribe(can_id, guards.pop())
+            if not guards:
+                del self._guards[(can_id, handler)]
 
 
 class DeviceSide:
@@ -41,16 +80,22 @@ class DeviceSide:
         self.dispatcher = Dispatcher(bus, clock)
         self.dispatcher.subscribe(c.SYNC_ID, self._on_sync)
         for device in self.devices:
-            device.attach(self.dispatcher)
+            device.fault_sink = self._device_fault
+            device.attach(DevicePort(self.dispatcher, device))
         self.sync_count = 0
         self._ticker: threading.Thread | None = None
+        #: the real-time tick grid and its lateness account (None in stepped time)
+        self.ticker: Ticker | None = None
         self._stop = threading.Event()
 
     def start(self) -> None:
-        """Power on every device (boot-up frames), then start receiving."""
-        self.dispatcher.run_locked(lambda: [d.start() for d in self.devices])
+        """Power on every device (boot-up frames, at t = 0), then start receiving."""
+        self.clock.start()
+        self.dispatcher.run_locked(lambda: [self._guarded(d, d.start, "power-on")
+                                            for d in self.devices])
         self.dispatcher.start()
         if not self.clock.stepped:
+            self.ticker = Ticker(self.clock, TICK_US)
             self._ticker = threading.Thread(target=self._tick_loop, name="hil-ticker",
                                             daemon=True)
             self._ticker.start()
@@ -60,24 +105,44 @@ class DeviceSide:
         self.clock.step()
         counter = data[0] if data else None
         for device in self.devices:
-            device.on_sync(counter)
-        if self.world_step is not None:
-            self.world_step(self.clock.now_us)
-        for observer in self.observers:
-            observer(self.clock.now_us)
+            self._guarded(device, device.on_sync, "SYNC", counter)
+        self._world_and_observers(self.clock.now_us)
 
     def _advance(self) -> None:
         now = self.clock.now_us
         for device in self.devices:
-            device.advance_to(now)
+            self._guarded(device, device.advance_to, "tick", now)
+        self._world_and_observers(now)
+
+    def _world_and_observers(self, now_us: int) -> None:
         if self.world_step is not None:
-            self.world_step(now)
+            try:
+                self.world_step(now_us)
+            except Exception as err:  # noqa: BLE001 - the devices go on
+                self.dispatcher.record_error(None, "world step", err)
         for observer in self.observers:
-            observer(now)
+            try:
+                observer(now_us)
+            except Exception as err:  # noqa: BLE001 - a broken observer must not stop the cycle
+                self.dispatcher.record_error(None, "observer", err)
+
+    @staticmethod
+    def _guarded(device: VirtualDevice, fn: Callable, where: str, *args) -> None:
+        try:
+            fn(*args)
+        except Exception as err:  # noqa: BLE001 - one device's bug stays its own
+            device.fault(err, where)
+
+    def _device_fault(self, node_id: int, where: str, error: BaseException) -> None:
+        self.dispatcher.record_error(node_id, where, error)
 
     def _tick_loop(self) -> None:
-        while not self._stop.wait(TICK_S):
-            self.dispatcher.run_locked(self._advance)
+        while self.ticker.wait(self._stop):
+            self.dispatcher.run_locked(self._tick)
+
+    def _tick(self) -> None:
+        self.ticker.begin()
+        self._advance()
 
     def stop(self) -> None:
         self._stop.set()

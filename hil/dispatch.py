@@ -7,7 +7,21 @@ device's own frames, which the other devices on this side must see as on a
 real wire) is queued and handled after it. That order is what makes stepped
 runs deterministic. A handler that raises is counted and logged, never allowed
 to stop the dispatcher ("nothing crashes the daemon"); so is a frame tap
-that raises (the frame is still sent and dispatched).
+that raises (the frame is still sent and dispatched). The device side
+attributes a device's exceptions to it (``hil.device_side``), so the device
+enters its error state; the dispatcher's own catch is the last line.
+
+Bounded memory under any frame stream:
+
+- handler errors go to :class:`HandlerErrors`: a count per (node, exception
+  kind), the first error and the last :data:`RECENT_ERRORS` in a ring; the
+  log shows the 1st, 10th, 100th, ... error of each (node, kind) only;
+- the queue of frames sent while another is handled holds at most
+  :data:`MAX_PENDING` frames (a SYNC makes every device send a few). Beyond
+  it, a frame still goes to the wire but not to the devices of this side, as
+  a CAN controller's full receive FIFO loses frames (data overrun); each loss
+  is counted in ``frames_overrun``. Only handlers that answer each other's
+  frames without end fill it, and the bound ends such a loop.
 
 Remote (RTR), error and 29-bit frames are not dispatched: no device here
 consumes them (they still reach the frame taps).
@@ -19,6 +33,7 @@ import collections
 import logging
 import threading
 import traceback
+from dataclasses import dataclass
 from typing import Callable
 
 import can
@@ -31,6 +46,83 @@ FrameHandler = Callable[[int, bytes], None]
 #: (time_us, direction "rx"|"tx", can_id, data) observers: frame logs, recorders
 FrameTap = Callable[[int, str, int, bytes], None]
 
+RECENT_ERRORS = 32
+"""Handler errors kept in full (with traceback) besides the first one."""
+MAX_SOURCES = 256
+"""Distinct (node, kind) counters; further sources are counted under (None, "other")."""
+MAX_PENDING = 4096
+"""Frames sent during the handling of a frame that wait for local delivery."""
+
+
+@dataclass(frozen=True)
+class HandlerError:
+    """One exception a handler raised; the traceback is formatted only when read."""
+
+    time_us: int
+    node: int | None  # the device it is attributed to (None: no device, e.g. a tap)
+    where: str  # what was being handled: "SYNC", "frame 0x604 [...]", "observer", ...
+    error: BaseException
+
+    @property
+    def kind(self) -> str:
+        return type(self.error).__name__
+
+    def text(self) -> str:
+        who = "device side" if self.node is None else f"node {self.node}"
+        trace = "".join(traceback.format_exception(self.error))
+        return f"handler error of {who} at t = {self.time_us} us in {self.where}:\n{trace}"
+
+    def __str__(self) -> str:
+        return self.text()
+
+
+class HandlerErrors:
+    """Counts of handler errors per (node, kind), the first one and a ring of the last ones.
+
+    Memory is fixed whatever the frame stream: ``count`` and ``by_source``
+    (at most :data:`MAX_SOURCES` keys), ``first`` and ``recent`` (a ring of
+    :data:`RECENT_ERRORS`). Logging is rate-limited by count, not by clock:
+    the 1st, 10th, 100th, ... error of each (node, kind) is logged (the first
+    with its traceback), so a flood costs a few lines, deterministically.
+    """
+
+    def __init__(self, recent: int = RECENT_ERRORS):
+        self.count = 0
+        self.by_source: dict[tuple[int | None, str], int] = {}
+        self.first: HandlerError | None = None
+        self.recent: collections.deque[HandlerError] = collections.deque(maxlen=recent)
+
+    def record(self, time_us: int, node: int | None, where: str, error: BaseException) -> None:
+        entry = HandlerError(time_us, node, where, error)
+        self.count += 1
+        key = (node, entry.kind)
+        if key not in self.by_source and len(self.by_source) >= MAX_SOURCES:
+            key = (None, "other")
+        n = self.by_source.get(key, 0) + 1
+        self.by_source[key] = n
+        if self.first is None:
+            self.first = entry
+        else:
+            self.recent.append(entry)
+        if n == 1:
+            log.error("%s", entry.text())
+        elif _power_of_ten(n):
+            log.error("handler error #%d of node %s, %s, latest in %s: %s", n, node, entry.kind,
+                      where, error)
+
+    def entries(self) -> list[HandlerError]:
+        """The first error, then the last ones kept (oldest first)."""
+        return ([] if self.first is None else [self.first]) + list(self.recent)
+
+    def __len__(self) -> int:
+        return self.count
+
+
+def _power_of_ten(n: int) -> bool:
+    while n % 10 == 0:
+        n //= 10
+    return n == 1
+
 
 class Dispatcher:
     """Subscriber table by CAN-ID over one bus, with local loopback between devices."""
@@ -41,7 +133,7 @@ class Dispatcher:
         self.handlers: dict[int, list[FrameHandler]] = collections.defaultdict(list)
         self.taps: list[FrameTap] = []
         self.lock = threading.RLock()
-        self.handler_errors: list[str] = []
+        self.errors = HandlerErrors()
         self._pending: collections.deque[tuple[int, bytes]] = collections.deque()
         self._busy = False
         self._reader: threading.Thread | None = None
@@ -51,6 +143,16 @@ class Dispatcher:
         #: extended, error, FD); None while taps see a frame a device sent
         self.current_rx: can.Message | None = None
         self.frames_tx = 0
+        self.frames_overrun = 0  # frames not delivered locally (queue full), see MAX_PENDING
+
+    @property
+    def handler_errors(self) -> list[str]:
+        """Texts of the first and the last handler errors kept (``errors.count``: all)."""
+        return [entry.text() for entry in self.errors.entries()]
+
+    def record_error(self, node: int | None, where: str, error: BaseException) -> None:
+        """Count an exception a handler raised (attributed to ``node``, None: none)."""
+        self.errors.record(self.clock.now_us, node, where, error)
 
     # --- BusPort ------------------------------------------------------------------
     def subscribe(self, can_id: int, handler: FrameHandler) -> None:
@@ -70,7 +172,7 @@ class Dispatcher:
             # subscribers are looked up when the frame is handled, not now: a device that
             # subscribes while the current frame is being handled (an NMT start entering
             # operational) sees the frames sent meanwhile, as on the wire
-            self._pending.append((can_id, data))
+            self._enqueue(can_id, data)
             self._drain()
 
     # --- input --------------------------------------------------------------------
@@ -84,8 +186,17 @@ class Dispatcher:
             self.current_rx = None
             if msg.is_remote_frame or msg.is_error_frame or msg.is_extended_id:
                 return
-            self._pending.append((msg.arbitration_id, data))
+            self._enqueue(msg.arbitration_id, data)
             self._drain()
+
+    def _enqueue(self, can_id: int, data: bytes) -> None:
+        if len(self._pending) >= MAX_PENDING:
+            self.frames_overrun += 1
+            if _power_of_ten(self.frames_overrun):
+                log.error("local delivery queue full (%d frames): %d frames not delivered "
+                          "to this side's devices", MAX_PENDING, self.frames_overrun)
+            return
+        self._pending.append((can_id, data))
 
     def _tap(self, direction: str, can_id: int, data: bytes) -> None:
         """Show a frame to every tap; a failing tap is recorded like a failing handler."""
@@ -93,8 +204,9 @@ class Dispatcher:
         for tap in self.taps:
             try:
                 tap(now_us, direction, can_id, data)
-            except Exception:  # noqa: BLE001 - a broken recorder must not stop the bus
-                self._record_error(can_id, data)
+            except Exception as err:  # noqa: BLE001 - a broken recorder must not stop the bus
+                self.record_error(None, f"frame tap, {direction} 0x{can_id:03X} [{data.hex()}]",
+                                  err)
 
     def _drain(self) -> None:
         if self._busy:
@@ -107,15 +219,10 @@ class Dispatcher:
                 for handler in tuple(self.handlers.get(can_id, ())):
                     try:
                         handler(can_id, data)
-                    except Exception:  # noqa: BLE001 - a device bug must not stop the bus
-                        self._record_error(can_id, data)
+                    except Exception as err:  # noqa: BLE001 - a device bug must not stop the bus
+                        self.record_error(None, f"frame 0x{can_id:03X} [{data.hex()}]", err)
         finally:
             self._busy = False
-
-    def _record_error(self, can_id: int, data: bytes) -> None:
-        text = f"handler error on 0x{can_id:03X} [{data.hex()}]:\n{traceback.format_exc()}"
-        self.handler_errors.append(text)
-        log.error(text)
 
     def run_locked(self, fn: Callable[[], None]) -> None:
         """Run device work (real-time ticks) under the dispatcher's lock and order."""
@@ -123,8 +230,8 @@ class Dispatcher:
             self._busy = True
             try:
                 fn()
-            except Exception:  # noqa: BLE001
-                self._record_error(-1, b"")
+            except Exception as err:  # noqa: BLE001
+                self.record_error(None, getattr(fn, "__name__", "device work"), err)
             finally:
                 self._busy = False
             self._drain()

@@ -146,9 +146,10 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
         result = run_host(scenario, spec, stepped=stepped, duration_s=duration_s,
                           report_dir=report_dir, progress=progress, world=world,
                           recorder=recorder, telemetry=tel, start_paused=start_paused)
-        errors = side.dispatcher.handler_errors
-        if errors:
-            raise RuntimeError(f"device side raised {len(errors)} handler errors:\n{errors[0]}")
+        errors = side.dispatcher.errors
+        if errors.count:
+            raise RuntimeError(f"device side raised {errors.count} handler errors; first:\n"
+                               f"{errors.first}")
         result.frames = frames
         return result
     finally:

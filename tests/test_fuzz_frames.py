@@ -216,7 +216,10 @@ def test_a_failing_frame_tap_never_raises_out_of_the_dispatcher():
         assert beats == [100_000], "the heartbeat is still produced"
         response = cell.sdo_raw(struct.pack("<BHB", 0x40, 0x1000, 0) + bytes(4))
         assert response is not None and response[0] == 0x43, "the device still answers"
-        assert len(cell.side.dispatcher.handler_errors) == 101, "each failure is recorded"
+        errors = cell.side.dispatcher.errors
+        assert errors.count == 101, "each failure is counted"
+        assert errors.by_source == {(None, "OSError"): 101}
+        assert len(cell.side.dispatcher.handler_errors) == 1 + len(errors.recent) < 101
         assert "recorder disk full" in cell.side.dispatcher.handler_errors[0]
     finally:
         cell.close()

@@ -29,7 +29,29 @@ What the base does, per CiA 301:
   EMCY COB-ID refuses 29-bit and restricted CAN-IDs (0x06090030) and a CAN-ID
   change while valid (0x08000022);
 - reset communication reloads the EDS defaults of 0x1000-0x1FFF, reset node
-  those of the whole dictionary.
+  those of the whole dictionary;
+- an active error is listed once in the active errors however often it is
+  reported (memory stays bounded under any frame stream); each report still
+  goes to 0x1003 and the bus as before.
+
+Internal software error (a firmware bug: device code raised, see
+``devices.base``): the device's error state is what a CANopenNode-based
+firmware does. The communication stack and the application are guarded
+apart: an exception in the application (the kind's ``step``,
+``on_sync_latched``, RPDO data taking effect, TPDO sampling, an SDO request)
+costs only the rest of that piece of work; heartbeat, timers, NMT and SDO go
+on. The first such error sends EMCY 0x6100 (software internal; error
+register bit 0 generic only, as CANopenNode's CO_EM_GENERIC_SOFTWARE_ERROR:
+CiA 301 has no class bit for software), records it in 0x1003 and acts on the
+NMT state as 0x1029:2 (device internal error) says: 0 pre-operational if
+operational (default: no PDO carries data the firmware may not have
+computed), 1 no change, 2 stopped. The error stays active (0x1001 bit 0,
+further exceptions send no new EMCY) until an NMT reset node or reset
+communication clears it; the device keeps answering NMT, heartbeat and SDO
+meanwhile, so a host can read 0x1001/0x1003 and reset it. An SDO request
+that raised is answered with abort 0x08000000 (general error). 0x1029:1
+(communication error: a consumed heartbeat lost, an RPDO deadline missed)
+acts the same way, default 1 (no change).
 """
 
 from __future__ import annotations
@@ -47,6 +69,9 @@ from hil.protocols.eds import eds_path, load_od
 from hil.protocols.srdo import CONFIG_VALID_INDEX, SAFE_STATE_EMCY, SrdoEmcy
 
 COMMUNICATION_AREA = range(0x1000, 0x2000)
+ERROR_BEHAVIOUR = 0x1029
+COMMUNICATION_ERROR, INTERNAL_ERROR = 1, 2  # sub-indices of 0x1029
+TO_PRE_OPERATIONAL, NO_CHANGE, TO_STOPPED = 0, 1, 2  # its values (CiA 301 §7.5.2.32)
 
 
 class CanopenDevice(VirtualDevice):
@@ -65,7 +90,7 @@ class CanopenDevice(VirtualDevice):
                              lambda: self.nmt_state != NmtState.STOPPED)
         info = self.store.od.device_information
         self.pdo = PdoEngine(self.store, info.nr_of_RXPDO or 0, info.nr_of_TXPDO or 0,
-                             self._send, self.emcy,
+                             self._send, self._pdo_emcy,
                              lambda: self.nmt_state == NmtState.OPERATIONAL,
                              lambda: self.clock.now_us,
                              lambda code: self._drop_errors(lambda active: active == code))
@@ -116,17 +141,56 @@ class CanopenDevice(VirtualDevice):
 
     def on_sync(self, counter: int | None) -> None:
         now = self.clock.now_us
-        self.pdo.on_sync(now)
-        self.on_sync_latched()
+        self._application(self.pdo.on_sync, now, where="SYNC: RPDO data")
+        self._application(self.on_sync_latched, where="SYNC")
         self.advance_to(now)
-        self.pdo.send_sync_tpdos(now)
+        self._application(self.pdo.send_sync_tpdos, now, where="SYNC: TPDOs")
 
     def advance_to(self, now_us: int) -> None:
-        self.step(now_us)
+        self._application(self.step, now_us, where="firmware step")
         self._run_timers(now_us)
         if self.srdo is not None:
-            self.srdo.poll(now_us)
-        self.pdo.poll_events(now_us)
+            self._application(self.srdo.poll, now_us, where="SRDO")
+        self._application(self.pdo.poll_events, now_us, where="event PDOs")
+
+    def _application(self, work, *args, where: str) -> None:
+        """Run one piece of work; if it raises, the device's error state, and go on."""
+        try:
+            work(*args)
+        except Exception as err:  # noqa: BLE001 - the communication stack goes on
+            self.fault(err, where)
+
+    # --- error state ----------------------------------------------------------------------
+    @property
+    def internal_error(self) -> bool:
+        """An internal software error is active (until reset node or reset communication)."""
+        return EmcyCode.SOFTWARE_INTERNAL in self.errors
+
+    def enter_error_state(self, where: str) -> None:
+        """Internal software error: EMCY 0x6100 once, then the NMT state 0x1029:2 asks for."""
+        if self.internal_error:
+            return
+        self.emcy(EmcyCode.SOFTWARE_INTERNAL, ErrorRegisterBit.GENERIC)
+        self._error_behaviour(INTERNAL_ERROR)
+        self.on_internal_error(where)
+
+    def on_internal_error(self, where: str) -> None:
+        """Hook: the device kind's own reaction to an internal software error (after the EMCY)."""
+
+    def _pdo_emcy(self, code: int, *args) -> None:
+        self.emcy(code, *args)
+        if code == EmcyCode.RPDO_TIMEOUT:
+            self._error_behaviour(COMMUNICATION_ERROR)
+
+    def _error_behaviour(self, sub: int) -> None:
+        """CiA 301 0x1029: pre-operational (only from operational), no change, or stopped."""
+        if (ERROR_BEHAVIOUR, sub) not in self.store.entries:
+            return
+        action = self.store.get(ERROR_BEHAVIOUR, sub)
+        if action == TO_PRE_OPERATIONAL and self.nmt_state == NmtState.OPERATIONAL:
+            self._set_state(NmtState.PRE_OPERATIONAL)
+        elif action == TO_STOPPED and self.nmt_state != NmtState.STOPPED:
+            self._set_state(NmtState.STOPPED)
 
     # --- EMCY ---------------------------------------------------------------------------
     def emcy(self, code: int, register: int = ErrorRegisterBit.GENERIC,
@@ -134,8 +198,12 @@ class CanopenDevice(VirtualDevice):
         """Record an error (0x1001, 0x1003) and send the EMCY frame."""
         value = int(register) | ErrorRegisterBit.GENERIC
         self.store.set(0x1001, 0, self.store.get(0x1001, 0) | value)
-        self.errors.append(int(code))
-        self._error_bits.append(value)
+        if int(code) in self.errors:  # already active: listed once, its bits merged
+            i = self.errors.index(int(code))
+            self._error_bits[i] |= value
+        else:
+            self.errors.append(int(code))
+            self._error_bits.append(value)
         self.emcy_event(code, info)
 
     def emcy_event(self, code: int, info: bytes = b"") -> None:
@@ -288,6 +356,7 @@ class CanopenDevice(VirtualDevice):
                 self._lost.add(node)
                 self.emcy(EmcyCode.HEARTBEAT_ERROR, ErrorRegisterBit.COMMUNICATION,
                           bytes((node,)))
+                self._error_behaviour(COMMUNICATION_ERROR)
                 self.on_heartbeat_lost(node)
         self.sdo.check_timeout(now_us)
 

@@ -305,6 +305,8 @@ class PdoEngine:
                 channel.deadline_missed = True
                 self._emcy(c.EmcyCode.RPDO_TIMEOUT, c.ErrorRegisterBit.COMMUNICATION,
                            bytes((channel.number + 1,)))
+        if not self._operational():  # the error behaviour (0x1029:1) left operational
+            return
         if self._stale:
             self._sort_tpdos()
         for channel in self._event_tpdos:

@@ -9,6 +9,14 @@ get the abort code CiA 301 assigns. A transfer left open longer than
 ``SDO_TIMEOUT_US`` of device time is aborted with 0x05040000 (the spec leaves
 the value to the device; 1 s is what common stacks use). Block upload is not
 supported and answered with 0x05040001 (the spec makes it optional).
+
+A request whose handling raised (a bug in the device's firmware, e.g. a
+stored value that no longer fits its type) is answered with 0x08000000
+(general error) before the exception goes on to the device's error state.
+A transfer holds at most the size of its object (0x06070012, length too
+high, as soon as a segment or block goes beyond it); an object of variable
+size (strings, domains) takes at most :data:`MAX_TRANSFER_BYTES`
+(0x05040005, out of memory).
 """
 
 from __future__ import annotations
@@ -22,6 +30,7 @@ from hil.protocols.crc import crc16_ccitt
 
 SDO_TIMEOUT_US = 1_000_000
 BLOCK_SIZE = 127  # segments per block the server accepts
+MAX_TRANSFER_BYTES = 4096  # the server's buffer for objects of variable size
 _HEADER = struct.Struct("<BHB")
 
 
@@ -58,6 +67,20 @@ class SdoServer:
     def on_request(self, data: bytes) -> None:
         if not self._allowed():
             return
+        try:
+            self._request(data)
+        except Exception:
+            transfer, self.transfer = self.transfer, None
+            if transfer is not None:
+                index, sub = transfer.index, transfer.sub
+            elif len(data) >= 4:
+                _, index, sub = _HEADER.unpack_from(bytes(data))
+            else:
+                index = sub = 0
+            self._abort(index, sub, SdoAbort.GENERAL_ERROR)
+            raise
+
+    def _request(self, data: bytes) -> None:
         frame = bytes(data).ljust(8, b"\0")
         transfer = self.transfer
         if len(data) < 8:
@@ -142,6 +165,7 @@ class SdoServer:
                 raise SdoAbortError(SdoAbort.LENGTH_TOO_HIGH)
             if size < bits // 8:
                 raise SdoAbortError(SdoAbort.LENGTH_TOO_LOW)
+        self._check_capacity(index, sub, size or 0)
         self.transfer = _Transfer("download", index, sub, size, self._now_us())
         self._respond(0x60, index, sub)
 
@@ -149,6 +173,7 @@ class SdoServer:
         transfer, toggle = self._segment_of("download", cmd)
         transfer.buffer += frame[1:8 - ((cmd >> 1) & 0x7)]
         transfer.last_us = self._now_us()
+        self._check_capacity(transfer.index, transfer.sub, len(transfer.buffer))
         if transfer.size is not None and len(transfer.buffer) > transfer.size:
             raise SdoAbortError(SdoAbort.LENGTH_TOO_HIGH)
         if cmd & 0x01:  # last segment
@@ -169,6 +194,14 @@ class SdoServer:
         if toggle != transfer.toggle:
             raise SdoAbortError(SdoAbort.TOGGLE_BIT_NOT_ALTERNATED)
         return transfer, toggle
+
+    def _check_capacity(self, index: int, sub: int, n_bytes: int) -> None:
+        """A transfer holds at most its object's size, or MAX_TRANSFER_BYTES if that varies."""
+        bits = self.store.size_bits(index, sub)
+        if bits is not None and n_bytes > bits // 8:
+            raise SdoAbortError(SdoAbort.LENGTH_TOO_HIGH)
+        if bits is None and n_bytes > MAX_TRANSFER_BYTES:
+            raise SdoAbortError(SdoAbort.OUT_OF_MEMORY, f"at most {MAX_TRANSFER_BYTES} bytes")
 
     # --- upload -----------------------------------------------------------------
     def _initiate_upload(self, index: int, sub: int) -> None:
@@ -205,6 +238,7 @@ class SdoServer:
             if entry.access_type in ("ro", "const"):
                 raise SdoAbortError(SdoAbort.WRITE_OF_READ_ONLY)
             size = struct.unpack_from("<I", frame, 4)[0] if cmd & 0x02 else None
+            self._check_capacity(index, sub, size or 0)
             transfer = _Transfer("block", index, sub, size, self._now_us())
             transfer.crc = bool(cmd & 0x04)
             self.transfer = transfer
@@ -235,6 +269,12 @@ class SdoServer:
         if seqno == transfer.seqno + 1:
             transfer.buffer += frame[1:8]
             transfer.seqno = seqno
+            try:  # the last segment may carry up to 6 bytes that the end frame drops
+                self._check_capacity(transfer.index, transfer.sub, len(transfer.buffer) - 6)
+            except SdoAbortError as err:
+                self.transfer = None
+                self._abort(transfer.index, transfer.sub, err.code)
+                return
         if last or seqno == BLOCK_SIZE:
             self._send(bytes((0xA2, transfer.seqno, BLOCK_SIZE)) + bytes(5))
             if last and transfer.seqno == seqno:

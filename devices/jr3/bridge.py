@@ -60,7 +60,21 @@ What the firmware does, and how it is modelled here:
   ``init_time_us`` (commands meanwhile are acknowledged 0x01), then the reset
   is acknowledged with 0x00 (the firmware acks when ``initialize()``
   returns). A reset during an initialisation restarts it; every reset is
-  acknowledged when it completes. No bootup after a reset.
+  acknowledged when it completes, up to :data:`RESET_ACK_QUEUE` (4): the
+  firmware's main loop is blocked in ``initialize()`` meanwhile and the
+  frames wait in the CAN controller's few receive buffers, so further resets
+  restart the initialisation but their acknowledges are lost (counted in
+  ``replies_dropped``); at most 4 acknowledges leave when it completes.
+  No bootup after a reset. Every other command gets exactly one reply, at
+  once: replies never queue up.
+- **Internal software error** (code of this model raised, see
+  ``devices.base``; the dialect has no error frame and no error state): the
+  board's watchdog resets it, as an Mbed board whose firmware faulted.
+  Everything in RAM is lost (streaming stops, filter and offsets zero, the
+  frame counter restarts at 0, queued reset acknowledges are gone), the
+  sensor is initialised again and the bridge sends its bootup 0x700 when
+  done, as at power-on; ``reboots`` counts them. A host sees the bootup (and
+  the counter restart) and starts streaming again.
 - **SYNC 0x080** is recognised only as exactly 0x080 (any length). Frames
   whose node ID (low 7 bits) is not ours are ignored; op codes the bridge
   does not support (0x000, 0x080+id, 0x100, 0x600, 0x680, 0x700; 0x780, the
@@ -97,6 +111,8 @@ SAMPLE_US = jr3.SAMPLE_PERIOD_US
 SAMPLE_S = SAMPLE_US * 1e-6
 MIN_ASYNC_PERIOD_US = 250
 MAX_CATCH_UP_US = 20_000
+RESET_ACK_QUEUE = 4
+"""Reset acknowledges that wait for the end of an initialisation; more are dropped (counted)."""
 AXES = ("fx_n", "fy_n", "fz_n", "mx_nm", "my_nm", "mz_nm")
 
 DEFAULT_FULL_SCALES_N = tuple(float(v) for v in jr3.DEFAULT_FULL_SCALES_N)
@@ -169,6 +185,21 @@ class Jr3Bridge(VirtualDevice):
         self.wrench_source: WrenchSource | None = None
         self.connected = bool(connected)
         self.frozen = False
+        self._power_on_state()
+        self.true_wrench = np.zeros(6)
+        self._next_sample_us = 0
+        self._started = False
+        self.replies_dropped = 0  # reset acknowledges beyond RESET_ACK_QUEUE
+        self.reboots = 0  # watchdog resets after an internal software error
+        self._commands = {
+            Op.START_SYNC: self._start_sync, Op.START_ASYNC: self._start_async,
+            Op.STOP: self._stop, Op.ZERO_OFFSETS: self._zero, Op.SET_FILTER: self._set_filter,
+            Op.GET_STATE: self._get_state, Op.GET_FS_FORCES: self._get_fs_forces,
+            Op.GET_FS_MOMENTS: self._get_fs_moments, Op.RESET: self._reset,
+        }
+
+    def _power_on_state(self) -> None:
+        """The firmware's RAM at power-on (and after a watchdog reset)."""
         self.initialised = False
         self._fs_read = False  # the EEPROM's full scales are known after the first init
         self.mode: str | None = None  # None (stopped), "sync", "async"
@@ -180,19 +211,10 @@ class Jr3Bridge(VirtualDevice):
         self.shared = np.zeros(6)  # the filter output the next pair carries
         self._zero_pending = False
         self.frame_counter = 0
-        self.true_wrench = np.zeros(6)
-        self._next_sample_us = 0
         self._next_due_us = _NEVER
         self._init_since_us: int | None = None
         self._init_power_on = False
         self._reset_acks = 0
-        self._started = False
-        self._commands = {
-            Op.START_SYNC: self._start_sync, Op.START_ASYNC: self._start_async,
-            Op.STOP: self._stop, Op.ZERO_OFFSETS: self._zero, Op.SET_FILTER: self._set_filter,
-            Op.GET_STATE: self._get_state, Op.GET_FS_FORCES: self._get_fs_forces,
-            Op.GET_FS_MOMENTS: self._get_fs_moments, Op.RESET: self._reset,
-        }
 
     # --- VirtualDevice ---------------------------------------------------------------------
     def attach(self, port) -> None:
@@ -202,12 +224,21 @@ class Jr3Bridge(VirtualDevice):
                 port.subscribe(op | self.node_id, self._on_frame)
 
     def start(self) -> None:
-        now = self.clock.now_us
         self._started = True
+        self._boot(self.clock.now_us)
+        self._run_until(self.clock.now_us)
+
+    def _boot(self, now: int) -> None:
         self._next_sample_us = -(-now // SAMPLE_US) * SAMPLE_US
         if self.connected:
             self._begin_init(now, power_on=True)
-        self._run_until(now)
+
+    def enter_error_state(self, where: str) -> None:
+        """Internal software error: the watchdog resets the board (see the module docstring)."""
+        self.reboots += 1
+        self._power_on_state()
+        if self._started:
+            self._boot(self.clock.now_us)
 
     def on_sync(self, counter: int | None) -> None:
         self._run_until(self.clock.now_us)
@@ -421,5 +452,8 @@ class Jr3Bridge(VirtualDevice):
 
     def _reset(self, data: bytes) -> None:
         self._begin_init(self.clock.now_us, power_on=False)
-        self._reset_acks += 1
+        if self._reset_acks < RESET_ACK_QUEUE:
+            self._reset_acks += 1
+        else:
+            self.replies_dropped += 1
         self._run_until(self.clock.now_us)  # init_time_us = 0: done (and acknowledged) at once

@@ -114,6 +114,15 @@ def communication_objects(
             3: Entry("Revision number", c.UNSIGNED32, "ro", revision),
             4: Entry("Serial number", c.UNSIGNED32, "ro", 0, description="set per node"),
         }),
+        Obj(0x1029, "Error behaviour", ARRAY, {
+            0: Entry("Highest sub-index supported", c.UNSIGNED8, "const", 2),
+            1: Entry("Communication error", c.UNSIGNED8, "rw", 1, low=0, high=2,
+                     description="heartbeat lost, RPDO deadline missed: 0 pre-operational "
+                                 "(if operational), 1 no change, 2 stopped"),
+            2: Entry("Device internal error", c.UNSIGNED8, "rw", 0, low=0, high=2,
+                     description="internal software error (EMCY 0x6100): 0 pre-operational "
+                                 "(if operational), 1 no change, 2 stopped"),
+        }),
         record(0x1200, "SDO server parameter", {
             1: Entry("COB-ID client to server", c.UNSIGNED32, "ro", c.SDO_RX_BASE,
                      node_relative=True),
