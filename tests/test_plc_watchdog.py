@@ -181,3 +181,11 @@ def test_a_bad_scan_freeze_is_refused_and_changes_nothing(cell, params, accepted
         plc.inject("scan_freeze", **params)
     run_plc(cell, 30_000 // cell.clock.period_us, start=100)
     assert not plc.scan_watchdog_expired
+
+
+def test_hil_dump_names_the_watchdog_emcy():
+    from hil.protocols.canopen_decode import CanopenDecoder
+
+    frame = bytes((0x10, 0x60, 0x01, 6, 0, od.SCAN_WATCHDOG_MS, 0, 0))
+    assert "0x6010 SOFTWARE_RESET_WATCHDOG, error register 0x01" in CanopenDecoder(
+        {1: "safety_plc"}).describe(c.EMCY_BASE + 1, frame)
