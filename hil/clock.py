@@ -6,12 +6,20 @@ every 100th SYNC) and deterministic (no float drift, no wall clock).
 
 - :class:`SteppedClock`: advances by exactly one communication cycle period
   per SYNC received, and only then (the daemon calls :meth:`step`).
-- :class:`RealTimeClock`: the monotonic wall clock since start;
+- :class:`RealTimeClock`: the monotonic wall clock since the devices powered on
+  (:meth:`DeviceClock.start`, called by the device side right before the
+  boot-up frames): t = 0 is device boot, not process start, so the devices
+  built before it (at t = 0) have no start-up time to catch up on;
 - :class:`ReplayClock`: a real-time recording's time stamps, during replay.
+
+:class:`Ticker` is the real-time device side's tick grid: it measures each
+tick's lateness and counts overruns, so a loaded machine shows up as numbers
+(``hil up`` prints them when it stops) instead of silently slower devices.
 """
 
 from __future__ import annotations
 
+import threading
 import time
 
 
@@ -19,6 +27,9 @@ class DeviceClock:
     """Read ``now_us`` (int µs); ``stepped`` tells which kind it is."""
 
     stepped = False
+
+    def start(self) -> None:
+        """The devices power on now (held clocks: already at their power-on time)."""
 
     @property
     def now_us(self) -> int:
@@ -68,16 +79,89 @@ class ReplayClock(_HeldClock):
 
 
 class RealTimeClock(DeviceClock):
+    """The wall clock since :meth:`start`; 0 before it (the cell is not powered on yet)."""
+
     def __init__(self, period_us: int):
         self.period_us = period_us
         self.cycle = 0
-        self._t0 = time.monotonic_ns()
+        self._t0: int | None = None
+
+    def start(self) -> None:
+        if self._t0 is None:
+            self._t0 = time.monotonic_ns()
 
     @property
     def now_us(self) -> int:
+        if self._t0 is None:
+            return 0
         return (time.monotonic_ns() - self._t0) // 1000
 
     def step(self) -> int:
         """One SYNC in real time: count it; the time is the wall clock's."""
         self.cycle += 1
         return self.now_us
+
+
+class Ticker:
+    """Real-time ticks on a fixed grid: tick k is due at k * ``period_us`` of device time.
+
+    Each tick is measured twice: when its work begins (:meth:`begin`, under the device
+    lock) and when it ends (:meth:`end`); every frame a tick sends goes out between its
+    due time and its end, so ``max_finish_late_us`` bounds how late the device side's
+    timers and streams were on the bus. A tick that ends after the next one was due has
+    overrun (``overruns``). A tick that begins a whole period or more late covers the
+    slots it missed (``skipped``): they run as one tick, because devices advance to the
+    clock's time (timers and physics catch up; nothing they owe the bus is dropped here),
+    and the next tick is due on the grid after that, so a late tick causes no burst.
+    Between ticks the ticker sleeps at least ``MIN_IDLE_S``, so that a side whose ticks
+    take longer than a period still lets frames in (the receive thread needs the GIL and
+    the device lock too).
+    """
+
+    MIN_IDLE_S = 0.0002
+
+    def __init__(self, clock: DeviceClock, period_us: int):
+        if period_us <= 0:
+            raise ValueError(f"tick period must be positive, got {period_us} us")
+        self.clock = clock
+        self.period_us = period_us
+        self.ticks = 0
+        self.overruns = 0  # ticks that ended after the next tick was due
+        self.skipped = 0  # tick slots that began after the next one was due (run as one)
+        self.max_late_us = 0  # latest begin after the due time
+        self.total_late_us = 0
+        self.max_finish_late_us = 0  # latest end after the due time
+        self._due_us = period_us
+        self._running_due_us = 0
+
+    def wait(self, stop: threading.Event) -> bool:
+        """Sleep until the next tick is due; False when ``stop`` is set."""
+        delay_s = (self._due_us - self.clock.now_us) * 1e-6
+        return not stop.wait(max(delay_s, self.MIN_IDLE_S))
+
+    def begin(self) -> int:
+        """A tick's work begins: account its lateness; returns the clock's time."""
+        now = self.clock.now_us
+        late = max(now - self._due_us, 0)
+        missed = late // self.period_us
+        self.ticks += 1
+        self.total_late_us += late
+        self.max_late_us = max(self.max_late_us, late)
+        self.skipped += missed
+        self._running_due_us = self._due_us + missed * self.period_us
+        self._due_us = self._running_due_us + self.period_us
+        return now
+
+    def end(self) -> None:
+        """The tick's work is done (its frames are sent)."""
+        late = max(self.clock.now_us - self._running_due_us, 0)
+        self.max_finish_late_us = max(self.max_finish_late_us, late)
+        if late > self.period_us:
+            self.overruns += 1
+
+    def summary(self) -> str:
+        """One line for logs (``hil up`` prints it when it stops; tests parse it)."""
+        mean_us = self.total_late_us / self.ticks if self.ticks else 0.0
+        return (f"{self.ticks} ticks of {self.period_us} us, {self.overruns} overruns, "
+                f"{self.skipped} skipped, lateness max {self.max_late_us} us "
+                f"(mean {mean_us:.0f} us), finished at most {self.max_finish_late_us} us late")

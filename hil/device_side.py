@@ -143,6 +143,7 @@ class DeviceSide:
     def _tick(self) -> None:
         self.ticker.begin()
         self._advance()
+        self.ticker.end()
 
     def stop(self) -> None:
         self._stop.set()
