@@ -189,3 +189,21 @@ def test_hil_dump_names_the_watchdog_emcy():
     frame = bytes((0x10, 0x60, 0x01, 6, 0, od.SCAN_WATCHDOG_MS, 0, 0))
     assert "0x6010 SOFTWARE_RESET_WATCHDOG, error register 0x01" in CanopenDecoder(
         {1: "safety_plc"}).describe(c.EMCY_BASE + 1, frame)
+
+
+def test_a_scan_that_raises_while_0x1029_keeps_the_plc_operational_trips_the_watchdog(cell):
+    plc = plc_in_mode(cell, 3)
+    cell.nodes[1].sdo[0x1029][2].raw = 1  # internal error: no NMT change
+
+    def broken(inputs):
+        raise RuntimeError("scan bug")
+    plc.monitor.step = broken
+    t_bug = cell.clock.now_us
+    run_plc(cell, 60_000 // cell.clock.period_us, start=100)
+    assert plc.nmt_state == c.NmtState.OPERATIONAL
+    assert emcys(cell, 1, c.EmcyCode.SOFTWARE_INTERNAL)  # the fault isolation's EMCY
+    t_trip = emcys(cell, 1, WATCHDOG)[0].t_us  # and the watchdog's: no scan completes
+    assert t_trip - t_bug <= WATCHDOG_US + cell.clock.period_us
+    assert not [f for f in cell.sent(CMD_NORMAL) if f.t_us >= t_trip]
+    for node in (2, 4):
+        assert emcys(cell, node, s.SrdoEmcy.SCT_EXPIRED)[0].t_us - t_trip <= SCT_US

@@ -19,20 +19,20 @@ drives (no valid command) do not move. The monitor's mode survives NMT changes
 and starts in M1 at power-on and reset.
 
 Scan watchdog. The SRDO producer and the heartbeat run on the device's timer
-path, not in the scan, so a scan that hangs would leave them repeating the
-last command forever: an e-stop pressed meanwhile would never be sent. The
-watchdog is the SRDO engine's producer guard, asked at every step apart from
-the scan (as a hardware watchdog is apart from the CPU): once no scan has
-completed for longer than 0x2460:1 (default 5 ms, 1..24 ms) it stops every
-produced SRDO (refresh and event alike), sends EMCY 0x6010 (error register bit
-0; info bytes 0-1 the ms since the last completed scan, 2-3 the watchdog
-time), sets 0x2460:2 and runs no scan any more. Consumed SRDOs, heartbeat, SDO
-and EMCY go on, so the drives' consumers time out and reach their safe state
-within one SCT of the last pair, and the cause is on the bus. It holds through
-NMT stop, pre-operational and start (the drives, without a first pair, stay
-disabled) and through reset communication; only NMT reset node, the
-application's reset, clears it: a frozen safety controller does not resume by
-itself.
+path, not in the scan, so a scan that hangs (or raises at every step while
+0x1029:2 says "no change") would leave them repeating the last command
+forever: an e-stop pressed meanwhile would never be sent. The watchdog is the
+SRDO engine's producer guard, asked at every step apart from the scan (as a
+hardware watchdog is apart from the CPU): once no scan has completed for
+longer than 0x2460:1 (default 5 ms, 1..24 ms) it stops every produced SRDO
+(refresh and event alike), sends EMCY 0x6010 (error register bit 0; info bytes
+0-1 the ms since the last completed scan, 2-3 the watchdog time), sets
+0x2460:2 and runs no scan any more. Consumed SRDOs, heartbeat, SDO and EMCY go
+on, so the drives' consumers time out and reach their safe state within one
+SCT of the last pair, and the cause is on the bus. It holds through NMT stop,
+pre-operational and start (the drives, without a first pair, stay disabled)
+and through reset communication; only NMT reset node, the application's reset,
+clears it: a frozen safety controller does not resume by itself.
 
 Why 5 ms: longer than a scan period (one SYNC: 1 ms by the EDS, 4 ms in
 cell_safety), so a scan that is merely due never trips it; below half the
