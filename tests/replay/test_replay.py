@@ -17,6 +17,7 @@ from pathlib import Path
 import can
 import pytest
 
+from golden_check import GOLDEN, frame_lines
 from hil.cli import main
 from hil.dispatch import Dispatcher
 from hil.programs import tentacle
@@ -27,12 +28,6 @@ from hil.scenario import load_scenario, run_scenario
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 SCENARIO = ROOT / "scenarios" / "tentacle.toml"
-#: golden recording -> the scenario it was made from (one per scenario that exists)
-GOLDEN = {HERE / f"{name}_stepped.mcap": ROOT / "scenarios" / f"{name}.toml"
-          for name in ("tentacle", "current_root_locus", "current_step", "impedance_release",
-                       "cell_safety",
-                       "xy_rod", "ft_planar", "ft_recognition_delay", "ft_wire_disconnection",
-                       "ft_two_faults", "jr3_payload")}
 TENTACLE = HERE / "tentacle_stepped.mcap"
 
 
@@ -80,8 +75,7 @@ def test_golden_recording_is_what_the_scenario_produces_today(golden):
     assert meta["scenario"] == f"scenarios/{scenario.name}" and meta["time_mode"] == "stepped"
     fresh = run_scenario(load_scenario(scenario), duration_s=float(meta["duration_s"]),
                          seed=int(meta["seed"]), keep_frames=True).frames
-    assert [f"{f.t_us} {f.direction} {f.can_id:03X}#{f.data.hex()}"
-            for f in recorded(golden)] == fresh
+    assert frame_lines(recorded(golden)) == fresh
 
 
 def first_speed_write(frames) -> int:
