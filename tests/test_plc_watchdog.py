@@ -207,3 +207,28 @@ def test_a_scan_that_raises_while_0x1029_keeps_the_plc_operational_trips_the_wat
     assert not [f for f in cell.sent(CMD_NORMAL) if f.t_us >= t_trip]
     for node in (2, 4):
         assert emcys(cell, node, s.SrdoEmcy.SCT_EXPIRED)[0].t_us - t_trip <= SCT_US
+
+
+def test_the_scan_faults_are_live_faults_a_real_plc_accepts():
+    from hil.telemetry import LIVE_FAULTS, ControlError, check_fault
+    from hil.telemetry.session import device_injector
+
+    made = make_cell((1,), factory=_factory(True), host_nodes=False)
+    try:
+        plc = made.cards[1]
+        inject = device_injector(made.side.devices, made.side.dispatcher.run_locked)
+        assert set(LIVE_FAULTS["safety_plc"]) >= {"scan_freeze", "scan_resume"}
+        made.nmt(c.NmtCommand.START)
+        made.sync(5)
+        inject(1, "scan_freeze", check_fault("safety_plc", 1, "scan_freeze", {}))
+        inject(1, "scan_resume", check_fault("safety_plc", 1, "scan_resume", {}))
+        made.sync(20)
+        assert not plc.scan_watchdog_expired  # resumed before any step was missed
+        inject(1, "scan_freeze", check_fault("safety_plc", 1, "scan_freeze",
+                                             {"duration_ms": od.SCAN_WATCHDOG_MS + 2}))
+        made.sync(20)
+        assert plc.scan_watchdog_expired
+        with pytest.raises(ControlError, match="an integer >= 1"):
+            check_fault("safety_plc", 1, "scan_freeze", {"duration_ms": 0})
+    finally:
+        made.close()

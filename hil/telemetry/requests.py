@@ -157,7 +157,8 @@ LIVE_FAULTS: dict[str, dict[str, dict[str, FaultParam]]] = {
     },
     "bldc_drive": {"over_current": {}},
     "jr3_bridge": {"disconnect": {}, "reconnect": {}, "freeze": {}},
-    "safety_plc": {"silence": {}, "unsilence": {}},
+    "safety_plc": {"silence": {}, "unsilence": {}, "scan_resume": {},
+                   "scan_freeze": {"duration_ms": FaultParam("int", 1, unit="ms")}},
     "pd3_daq": {
         "clear": {"channel": _CHANNEL},
         "disconnected": {"channel": _CHANNEL, "reads": FaultParam("choice",
