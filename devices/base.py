@@ -68,6 +68,11 @@ class VirtualDevice:
     def advance_to(self, now_us: int) -> None:
         """Time moved on (real-time ticks); run timers and physics up to ``now_us``."""
 
+    def timing_counts(self) -> dict[str, int]:
+        """What this device owed the bus and sent late or not at all in real time, by name
+        (counts; µs where the name ends in ``_us``). The daemon prints them when it stops."""
+        return {}
+
     def fault(self, error: BaseException, where: str) -> None:
         """Device code raised ``error`` while handling ``where``: count it, enter the error state.
 

@@ -135,14 +135,16 @@ def cmd_up(args) -> int:
         daemon.side.dispatcher.taps.append(lambda *frame: frames.append(frame_line(*frame)))
     if args.record is not None:
         print(f"recording every frame to {args.record}", flush=True)
-    print("ready (SIGINT or SIGTERM to stop)", flush=True)
-    daemon.serve_forever(stop)
+    daemon.serve_forever(stop, on_ready=lambda: print("ready (SIGINT or SIGTERM to stop)",
+                                                      flush=True))
     if frames is not None:
         Path(args.frame_log).write_text("".join(line + "\n" for line in frames))
     errors = daemon.side.dispatcher.errors
     print(f"hil daemon: stopped after {daemon.side.sync_count} SYNCs, "
           f"{daemon.side.dispatcher.frames_rx} frames in, {daemon.side.dispatcher.frames_tx} out, "
           f"{len(errors)} handler errors", flush=True)
+    for line in daemon.timing_report():
+        print(f"hil daemon: {line}", flush=True)
     if daemon.recorder is not None:
         print(f"wrote {args.record} ({daemon.recorder.stats['frames']} frames)", flush=True)
     return 0

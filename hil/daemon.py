@@ -6,6 +6,9 @@ host's SYNCs; in real time they run on the wall clock like real hardware.
 With ``record`` every frame goes to an MCAP file (:mod:`hil.record`),
 finalised when the daemon stops (``hil up`` stops on SIGINT/SIGTERM). With
 ``telemetry`` (a :class:`hil.telemetry.TelemetryConfig`) it publishes over Zenoh.
+In real time the device clock starts when the devices power on (t = 0 is their
+boot-up), and :meth:`Daemon.timing_report` says how late the device side ran
+(the ticker's lateness and overruns, each device's late or skipped work).
 """
 
 from __future__ import annotations
@@ -74,9 +77,28 @@ class Daemon:
                 if self.telemetry is not None:
                     self.telemetry.close()
 
-    def serve_forever(self, stop: threading.Event) -> None:
+    def timing_report(self) -> list[str]:
+        """Real time: one line for the ticker's lateness account and one per device with
+        late or skipped work (``hil up`` prints them when it stops); none in stepped time,
+        where nothing is late by construction."""
+        ticker = self.side.ticker
+        if ticker is None:
+            return []
+        lines = [f"real-time ticker: {ticker.summary()}"]
+        for device in self.side.devices:
+            counts = device.timing_counts()
+            if counts:
+                lines.append(f"node {device.node_id} ({device.kind}) timing: "
+                             + " ".join(f"{k}={v}" for k, v in counts.items()))
+        return lines
+
+    def serve_forever(self, stop: threading.Event, on_ready=None) -> None:
+        """Power the devices on, call ``on_ready()`` (their boot-up frames are out), serve
+        until ``stop`` is set, then stop."""
         self.start()
         try:
+            if on_ready is not None:
+                on_ready()
             while not stop.wait(0.2):
                 pass
         finally:

@@ -42,6 +42,15 @@ What the firmware does, and how it is modelled here:
   back to back, limited by the bus (a pair of 8-byte frames takes ~250 us at
   1 Mbit/s). In real time, a lag of more than 20 ms is not replayed (missed
   samples and pairs are skipped, as a late real thread would).
+- **Late and skipped pairs** (real time; :meth:`Jr3Bridge.timing_counts`, printed
+  by ``hil up`` when it stops): a pair whose device side runs late is sent late,
+  carrying the filter output at its due time, if it is at most 20 ms overdue
+  (a catch-up burst); older slots are skipped. Every async slot due since
+  power-on is counted once: ``async_slots`` = ``async_sent`` +
+  ``async_skipped``; ``async_late`` counts the pairs sent a whole period or more
+  after their due time, ``async_max_late_us`` the worst, ``samples_skipped``
+  the head samples the 20 ms bound dropped. Nothing is dropped silently: a
+  host's received pairs plus ``async_skipped`` equal ``async_slots``.
 - **The bridge's filter**: per head sample, on the decoupled counts,
   ``filtered += a (decoupled - offset - filtered)`` with
   ``a = Ts / (Ts + 1/(2 pi fc))``, Ts = 125 us, fc = cut-off (0: a = 1,
@@ -211,6 +220,12 @@ class Jr3Bridge(VirtualDevice):
         self.shared = np.zeros(6)  # the filter output the next pair carries
         self._zero_pending = False
         self.frame_counter = 0
+        self.async_slots = 0  # async pairs due since power-on (the first one at the start)
+        self.async_sent = 0
+        self.async_late = 0  # sent a whole period or more after their due time (real time)
+        self.async_skipped = 0  # due but never sent (over 20 ms overdue, real time)
+        self.async_max_late_us = 0
+        self.samples_skipped = 0  # head samples over 20 ms overdue (real time)
         self._next_due_us = _NEVER
         self._init_since_us: int | None = None
         self._init_power_on = False
@@ -307,10 +322,15 @@ class Jr3Bridge(VirtualDevice):
         if not self.clock.stepped:
             lag = now_us - self._next_sample_us
             if lag > MAX_CATCH_UP_US:
-                self._next_sample_us += (lag - MAX_CATCH_UP_US) // SAMPLE_US * SAMPLE_US
+                skipped = (lag - MAX_CATCH_UP_US) // SAMPLE_US
+                self._next_sample_us += skipped * SAMPLE_US
+                self.samples_skipped += skipped
             if self._next_due_us != _NEVER and now_us - self._next_due_us > MAX_CATCH_UP_US:
                 period = self.effective_period_us
-                self._next_due_us += (now_us - self._next_due_us) // period * period
+                skipped = (now_us - self._next_due_us) // period
+                self._next_due_us += skipped * period
+                self.async_slots += skipped
+                self.async_skipped += skipped
         while True:
             t_sample = self._next_sample_us
             t_init = (self._init_since_us + self.init_time_us
@@ -325,7 +345,7 @@ class Jr3Bridge(VirtualDevice):
             elif t == t_init:
                 self._complete_init()
             else:
-                self._send_pair()
+                self._send_async_pair(t, now_us)
                 self._next_due_us = t + self.effective_period_us
 
     def _sample(self, t_us: int) -> None:
@@ -376,6 +396,23 @@ class Jr3Bridge(VirtualDevice):
         self._send(Op.MOMENTS, jr3.encode_data(self.shared[3:], counter))
         self.frame_counter = (counter + 1) & 0xFFFF
 
+    def _send_async_pair(self, due_us: int, now_us: int) -> None:
+        """An async slot's pair, sent at ``now_us``: count it, and how late it went out."""
+        self._send_pair()
+        self.async_slots += 1
+        self.async_sent += 1
+        if not self.clock.stepped:  # stepped: pairs go out at their cycle's SYNC, by design
+            late = now_us - due_us
+            self.async_max_late_us = max(self.async_max_late_us, late)
+            if late >= self.effective_period_us:
+                self.async_late += 1
+
+    def timing_counts(self) -> dict[str, int]:
+        return {"async_slots": self.async_slots, "async_sent": self.async_sent,
+                "async_skipped": self.async_skipped, "async_late": self.async_late,
+                "async_max_late_us": self.async_max_late_us,
+                "samples_skipped": self.samples_skipped}
+
     def _on_frame(self, can_id: int, data: bytes) -> None:
         op, node = jr3.split_id(can_id)
         if node != self.node_id:
@@ -420,8 +457,9 @@ class Jr3Bridge(VirtualDevice):
         self.mode = "async"
         self._ack()
         if not already:
-            self._send_pair()  # the async thread sends first, then waits
-            self._next_due_us = self.clock.now_us + self.effective_period_us
+            now = self.clock.now_us
+            self._send_async_pair(now, now)  # the async thread sends first, then waits
+            self._next_due_us = now + self.effective_period_us
 
     def _stop(self, data: bytes) -> None:
         if self.initialised:

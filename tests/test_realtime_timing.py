@@ -1,0 +1,96 @@
+"""Real-time accounting without real time: the clock starts at power-on, the ticker's lateness,
+overrun and skip counts, and the JR3 bridge's async slots (sent, late, skipped), all driven by a
+settable clock so every count is exact."""
+
+import threading
+
+from devices.jr3.bridge import Jr3Bridge
+from hil.clock import RealTimeClock, ReplayClock, Ticker
+
+NODE = 0x20
+START_ASYNC_10MS = bytes.fromhex("C80010270000")  # the bridge README's example: 10 ms, 2 Hz
+PERIOD_US = 10_000
+
+
+def test_real_time_clock_reads_zero_until_the_devices_power_on():
+    clock = RealTimeClock(1000)
+    assert clock.now_us == 0  # devices built now are built at t = 0
+    clock.start()
+    first = clock.now_us
+    clock.start()  # a second start does not move power-on
+    assert clock.now_us >= first >= 0
+
+
+def test_ticker_measures_lateness_and_counts_overruns_and_skipped_slots():
+    clock = ReplayClock(1000)
+    ticker = Ticker(clock, 1000)
+    for begin, end in [(1000, 1300), (2400, 2600), (4500, 5200), (5200, 5300)]:
+        clock.set(begin)
+        assert ticker.begin() == begin
+        clock.set(end)
+        ticker.end()
+    # due 1000 on time; due 2000 400 us late; due 3000 begins 1500 us late, when 4000 is due
+    # too: 3000 is skipped, the tick runs as 4000's and ends 1200 us after it (an overrun);
+    # due 5000 200 us late
+    assert (ticker.ticks, ticker.skipped, ticker.overruns) == (4, 1, 1)
+    assert ticker.max_late_us == 1500 and ticker.total_late_us == 2100
+    assert ticker.max_finish_late_us == 1200
+    assert ticker.summary() == ("4 ticks of 1000 us, 1 overruns, 1 skipped, lateness max 1500 us "
+                                "(mean 525 us), finished at most 1200 us late")
+    stop = threading.Event()
+    stop.set()
+    assert ticker.wait(stop) is False
+
+
+class Port:
+    """The bridge's bus port: records what it sends, with the clock's time."""
+
+    def __init__(self, clock):
+        self.clock = clock
+        self.sent: list[tuple[int, int, bytes]] = []
+
+    def send(self, can_id, data):
+        self.sent.append((self.clock.now_us, can_id, bytes(data)))
+
+    def subscribe(self, can_id, handler):
+        pass
+
+
+def test_late_async_pairs_go_out_late_or_are_skipped_and_every_slot_is_counted():
+    clock = ReplayClock(1000)  # not stepped: the bridge behaves as in real time
+    bridge = Jr3Bridge(NODE, clock, init_time_us=0)
+    port = Port(clock)
+    bridge.attach(port)
+    bridge.start()
+    bridge._on_frame(0x200 | NODE, START_ASYNC_10MS)
+    for t in range(1000, 101_000, 1000):  # ticks on time: pairs due at 0, 10, ..., 100 ms
+        clock.set(t)
+        bridge.advance_to(t)
+    clock.set(135_000)  # 25 ms overdue: 110 and 120 are skipped, 130 goes out 5 ms late
+    bridge.advance_to(135_000)
+    clock.set(155_000)  # 140 (15 ms late, a whole period: late) and 150 go out in a burst
+    bridge.advance_to(155_000)
+    clock.set(160_000)
+    bridge._on_frame(0x280 | NODE, b"")  # stop: the pair due at 160 goes out first
+    forces = [(t, data) for t, can_id, data in port.sent if can_id == 0x600 | NODE]
+    moments = [t for t, can_id, _ in port.sent if can_id == 0x680 | NODE]
+    slots_in_window = 1 + 160_000 // PERIOD_US  # start to stop, the first pair at the start
+    counts = bridge.timing_counts()
+    assert counts["async_slots"] == slots_in_window == 17
+    assert len(forces) == len(moments) == counts["async_sent"] == 15
+    assert len(forces) + counts["async_skipped"] == slots_in_window
+    assert counts["async_late"] == 1 and counts["async_max_late_us"] == 15_000
+    counters = [int.from_bytes(data[6:8], "little") for _, data in forces]
+    assert counters == list(range(15))  # the skipped slots took no counter value
+    assert [t for t, _ in forces][11:] == [135_000, 155_000, 155_000, 160_000]
+
+
+def test_head_samples_more_than_20_ms_overdue_are_counted_as_skipped():
+    clock = ReplayClock(1000)
+    bridge = Jr3Bridge(NODE, clock, init_time_us=0)
+    bridge.attach(Port(clock))
+    bridge.start()  # the sample at 0 runs; the next is due at 125 us
+    clock.set(50_000)
+    bridge.advance_to(50_000)
+    # 49 875 us overdue: all but the last 20 ms (160 samples, up to 50 000 included) skipped
+    assert bridge.timing_counts()["samples_skipped"] == (50_000 - 125 - 20_000) // 125
