@@ -16,12 +16,15 @@ Bounded memory under any frame stream:
 - handler errors go to :class:`HandlerErrors`: a count per (node, exception
   kind), the first error and the last :data:`RECENT_ERRORS` in a ring; the
   log shows the 1st, 10th, 100th, ... error of each (node, kind) only;
-- the queue of frames sent while another is handled holds at most
-  :data:`MAX_PENDING` frames (a SYNC makes every device send a few). Beyond
-  it, a frame still goes to the wire but not to the devices of this side, as
-  a CAN controller's full receive FIFO loses frames (data overrun); each loss
-  is counted in ``frames_overrun``. Only handlers that answer each other's
-  frames without end fill it, and the bound ends such a loop.
+- one frame from the wire (or one tick of device work) and the frames the
+  devices send while it is handled form a cascade; at most
+  :data:`MAX_PENDING` frames of a cascade are delivered to this side's
+  devices (a SYNC makes every device send a few). Beyond it, a frame still
+  goes to the wire but not to the devices of this side, as a CAN
+  controller's full receive FIFO loses frames (data overrun); each loss is
+  counted in ``frames_overrun``. Only handlers that answer each other's
+  frames without end reach the bound, and the bound ends such a loop (it
+  bounds the pending queue too).
 
 Remote (RTR), error and 29-bit frames are not dispatched: no device here
 consumes them (they still reach the frame taps).
@@ -51,7 +54,7 @@ RECENT_ERRORS = 32
 MAX_SOURCES = 256
 """Distinct (node, kind) counters; further sources are counted under (None, "other")."""
 MAX_PENDING = 4096
-"""Frames sent during the handling of a frame that wait for local delivery."""
+"""Frames of one cascade delivered to this side's devices (see the module docstring)."""
 
 
 @dataclass(frozen=True)
@@ -143,7 +146,8 @@ class Dispatcher:
         #: extended, error, FD); None while taps see a frame a device sent
         self.current_rx: can.Message | None = None
         self.frames_tx = 0
-        self.frames_overrun = 0  # frames not delivered locally (queue full), see MAX_PENDING
+        self.frames_overrun = 0  # frames not delivered locally (cascade bound), see MAX_PENDING
+        self._cascade = 0  # frames delivered locally in the current cascade
 
     @property
     def handler_errors(self) -> list[str]:
@@ -166,6 +170,8 @@ class Dispatcher:
     def send(self, can_id: int, data: bytes) -> None:
         """Send a device frame to the wire and to the other devices of this side."""
         with self.lock:
+            if not self._busy:
+                self._cascade = 0  # a device sends outside any handling: a new cascade
             self.frames_tx += 1
             self._tap("tx", can_id, data)
             self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
@@ -179,6 +185,7 @@ class Dispatcher:
     def feed(self, msg: can.Message) -> None:
         """A frame from the wire."""
         with self.lock:
+            self._cascade = 0
             self.frames_rx += 1
             data = bytes(msg.data)
             self.current_rx = msg
@@ -190,12 +197,13 @@ class Dispatcher:
             self._drain()
 
     def _enqueue(self, can_id: int, data: bytes) -> None:
-        if len(self._pending) >= MAX_PENDING:
+        if self._cascade >= MAX_PENDING:
             self.frames_overrun += 1
             if _power_of_ten(self.frames_overrun):
-                log.error("local delivery queue full (%d frames): %d frames not delivered "
-                          "to this side's devices", MAX_PENDING, self.frames_overrun)
+                log.error("a cascade of more than %d frames: %d frames not delivered to this "
+                          "side's devices", MAX_PENDING, self.frames_overrun)
             return
+        self._cascade += 1
         self._pending.append((can_id, data))
 
     def _tap(self, direction: str, can_id: int, data: bytes) -> None:
@@ -227,6 +235,7 @@ class Dispatcher:
     def run_locked(self, fn: Callable[[], None]) -> None:
         """Run device work (real-time ticks) under the dispatcher's lock and order."""
         with self.lock:
+            self._cascade = 0
             self._busy = True
             try:
                 fn()
