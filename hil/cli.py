@@ -39,6 +39,7 @@ from hil.config import (ConfigError, check_output_dir, check_output_file, check_
 from hil.params import SEED
 from hil.services import add_pause_flag, add_telemetry_flags, telemetry_config
 from hil.telemetry.cli import add_cli as add_telemetry_cli
+from hil.telemetry.session import TelemetryError
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
@@ -413,6 +414,9 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except (ConfigError, BusSpecError, ReplayUsageError, RecordError,
             RecordingFormatError) as err:
+        print(f"hil: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except TelemetryError as err:  # e.g. a telemetry or control endpoint already in use
         print(f"hil: error: {err}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -64,7 +64,8 @@ def _print_status(s: dict) -> None:
     tel = s.get("telemetry", {})
     print(f"  telemetry: {tel.get('published', 0)} samples published, "
           f"{tel.get('dropped', 0)} dropped, queue {tel.get('queued', 0)}/"
-          f"{tel.get('queue_size', 0)}, control {'on' if tel.get('control') else 'off'}")
+          f"{tel.get('queue_size', 0)}, control "
+          f"{'on at ' + ', '.join(tel.get('control_listen', [])) if tel.get('control') else 'off'}")
     nodes = s.get("nodes", [])
     if nodes:
         print(f"  {'node':>10}  {'kind':<14} {'NMT':<16} protocol")
