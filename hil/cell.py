@@ -31,7 +31,8 @@ from devices.stepper.card import StepperCard
 from hil.clock import DeviceClock
 from hil.config import REQUIRED, ConfigError, check_table
 from hil.params import Param
-from hil.worlds import WORLD_SCHEMAS, parse_world
+from hil.params import node_id as node_id_param
+from hil.worlds import WORLD_SCHEMAS, check_world_cell, parse_world
 
 #: kind -> (class, default node IDs); each class's ``PARAMS`` is its parameter schema
 #: (hil.params: type, default, range, unit), the one its constructor validates with
@@ -48,7 +49,7 @@ CELL_SCHEMA = {"name": (str, "cell"),
                "cycle_us": Param(int, 1000, 100, 1_000_000, unit="us",
                                  doc="communication cycle period (0x1006)"),
                "world": Param(str, "none", choices=WORLDS)}
-NODE_ID = Param(int, REQUIRED, 1, 127, doc="CANopen node ID")
+NODE_ID = node_id_param()
 
 
 @dataclass
@@ -108,6 +109,7 @@ def parse_cell(data: dict, file: str | Path) -> CellSpec:
         _check_relations(file, where, node_id, params)
         devices.append(DeviceSpec(kind, node_id, params))
     world_params = parse_world(file, table["world"], data.get("world", {}))
+    check_world_cell(file, table["world"], world_params, {d.node_id: d.kind for d in devices})
     return CellSpec(table["name"], table["cycle_us"], table["world"], devices, world_params)
 
 

@@ -167,6 +167,11 @@ def check_params(schema: dict[str, Param], values: dict, where: str = "") -> dic
 SEED = Param(int, 0, 0, 2**32 - 1, doc="random seed")
 
 
+def node_id(default: Any = REQUIRED, doc: str = "CANopen node ID") -> Param:
+    """A node ID on the bus: 1..127 (CiA 301)."""
+    return Param(int, default, 1, 127, doc=doc)
+
+
 def defaults(schema: dict[str, Param]) -> dict:
     """The schema's defaults (required keys left out)."""
     return {k: p.default for k, p in schema.items() if p.default is not REQUIRED}

@@ -23,7 +23,7 @@ from devices.plants.operator_hand import Grab, OperatorHand
 from devices.plants.tentacle import TentacleArmParameters, TentaclePlant
 from devices.stepper.card import StepperCard
 from hil import worlds_ft, worlds_safety
-from hil.config import REQUIRED, ConfigError, check_range, check_table
+from hil.config import REQUIRED, ConfigError, Param, check_table
 
 _FT_SCHEMAS = worlds_ft.SCHEMAS
 
@@ -128,19 +128,29 @@ def _drive(devices, node: int, what: str, rank: int = 0) -> BldcDrive:
                      f"({[d.node_id for d in drives]})")
 
 
-GRAB_SCHEMA = {"t_s": (float, REQUIRED), "position_m": (float, REQUIRED),
-               "release_s": (float, REQUIRED), "approach_s": (float, 0.3),
-               "stiffness_n_m": (float, 20_000.0), "damping_ns_m": (float, 400.0)}
+TIME_S = Param(float, REQUIRED, 0.0, unit="s", doc="scenario time")
+DEVICE_NODE = Param(int, 0, 0, 127, doc="node ID of a device of the cell (0: the first of "
+                                        "its kind)")
+BREAKPOINTS = Param(list, [], item=Param(list, REQUIRED, length=2, item=Param(float)),
+                    doc="[[t_s, value], ...]")
+
+GRAB_SCHEMA = {"t_s": TIME_S, "position_m": Param(float, REQUIRED, unit="m"),
+               "release_s": TIME_S, "approach_s": Param(float, 0.3, 0.0, unit="s"),
+               "stiffness_n_m": Param(float, 20_000.0, 0.0, unit="N/m"),
+               "damping_ns_m": Param(float, 400.0, 0.0, unit="N*s/m")}
 
 #: world -> schema of its [world] table
 WORLD_SCHEMAS: dict[str, dict] = {
     "none": {},
     "tentacle": {},
-    "linear_axis": {"node": (int, 0), "grab": (list, []), "push": (list, [])},
-    "xy_rod": {"x_node": (int, 0), "y_node": (int, 0), "rod_radius_m": (float, 0.05),
-               "rod_frequency_hz": (float, 0.5), "rod_stiffness_n_m": (float, 20.0),
-               "rod_damping_ns_m": (float, 0.0), "center_x_m": (float, 0.0),
-               "center_y_m": (float, 0.0)},
+    "linear_axis": {"node": DEVICE_NODE, "grab": (list, []), "push": BREAKPOINTS},
+    "xy_rod": {"x_node": DEVICE_NODE, "y_node": DEVICE_NODE,
+               "rod_radius_m": Param(float, 0.05, 0.0, unit="m"),
+               "rod_frequency_hz": Param(float, 0.5, 0.0, 50.0, unit="Hz"),
+               "rod_stiffness_n_m": Param(float, 20.0, 0.0, unit="N/m"),
+               "rod_damping_ns_m": Param(float, 0.0, 0.0, unit="N*s/m"),
+               "center_x_m": Param(float, 0.0, unit="m"),
+               "center_y_m": Param(float, 0.0, unit="m")},
     **_FT_SCHEMAS,
     "jr3_payload": worlds_ft.JR3_PAYLOAD_SCHEMA,
     "cell_safety": worlds_safety.SCHEMA,
@@ -157,23 +167,47 @@ def parse_world(file, name: str, table) -> dict:
             if grab["release_s"] <= grab["t_s"]:
                 raise ConfigError(file, f"world.grab[{i}].release_s",
                                   f"must be after t_s ({grab['t_s']})")
-            check_range(file, f"world.grab[{i}].approach_s", grab["approach_s"], 0.0)
             grabs.append(grab)
         params["grab"] = grabs
-        for i, push in enumerate(params["push"]):
-            if not (isinstance(push, list) and len(push) == 2
-                    and all(isinstance(v, (int, float)) for v in push)):
-                raise ConfigError(file, f"world.push[{i}]", "expected [t_s, force_n]")
     if name in _FT_SCHEMAS:
         params = worlds_ft.parse(file, name, params)
     if name == "jr3_payload":
         params = worlds_ft.parse_jr3_payload(file, params)
     if name == "cell_safety":
         params = worlds_safety.parse(file, params)
-    if name == "xy_rod":
-        check_range(file, "world.rod_frequency_hz", params["rod_frequency_hz"], 0.0, 50.0)
-        check_range(file, "world.rod_stiffness_n_m", params["rod_stiffness_n_m"], 0.0)
     return params
+
+
+#: world -> [(device kind, how many the world needs)]
+WORLD_NEEDS: dict[str, list[tuple[str, int]]] = {
+    "tentacle": [("stepper_card", len(TentacleArmParameters().segment_length_m))],
+    "linear_axis": [("bldc_drive", 1)], "xy_rod": [("bldc_drive", 2)],
+    "ft_shell": [("pd3_daq", 1)], "ft_planar": [("pd3_daq", 1)],
+    "jr3_payload": [("jr3_bridge", 1)], "cell_safety": [("safety_plc", 1), ("bldc_drive", 2)],
+}
+#: world -> {[world] key naming a node: the device kind it must be}
+WORLD_NODES: dict[str, dict[str, str]] = {
+    "linear_axis": {"node": "bldc_drive"},
+    "xy_rod": {"x_node": "bldc_drive", "y_node": "bldc_drive"},
+    "cell_safety": {"plc_node": "safety_plc", "x_node": "bldc_drive", "y_node": "bldc_drive",
+                    "jr3_node": "jr3_bridge"},
+}
+
+
+def check_world_cell(file, name: str, params: dict, kinds: dict[int, str]) -> None:
+    """The devices a world couples are in the cell (``kinds``: node ID -> device kind)."""
+    for kind, count in WORLD_NEEDS.get(name, []):
+        found = sorted(node for node, k in kinds.items() if k == kind)
+        if len(found) < count:
+            raise ConfigError(file, "cell.world", f"world {name!r} needs {count} {kind} "
+                                                  f"device(s), the cell has {len(found)}")
+    for key, kind in WORLD_NODES.get(name, {}).items():
+        node = params[key]
+        if node and kinds.get(node) != kind:
+            nodes = sorted(n for n, k in kinds.items() if k == kind)
+            raise ConfigError(file, f"world.{key}", f"node {node} is not a {kind} of the cell; "
+                                                    f"accepted: {', '.join(map(str, nodes))} "
+                                                    "or 0 (the first)")
 
 
 def build_world(name: str, devices, seed: int = 0, params: dict | None = None):

@@ -46,22 +46,40 @@ import numpy as np
 from devices.pd3.daq import Pd3Daq
 from devices.plants.pd3_sensor import Pd3Array, Pd3Channel, Pd3Spec
 from devices.plants.shell_end_effector import PlanarEndEffector, ShellEndEffector, ShellGeometry
-from hil.config import REQUIRED, ConfigError, check_choice, check_range, check_table
+from hil.config import REQUIRED, ConfigError, Param, check_table
 
 PD3_FAULTS = ("disconnected", "peeling", "stuck", "offset", "noise_burst", "saturated")
 FAULTS = (*PD3_FAULTS, "reads_n")
-FAULT_SCHEMA = {"name": (str, REQUIRED), "channel": (int, REQUIRED), "fault": (str, REQUIRED),
-                "t_s": (float, REQUIRED), "until_s": (float, REQUIRED), "params": (dict, {})}
-LOAD_SCHEMA = {"t_s": (float, REQUIRED), "until_s": (float, REQUIRED),
-               "force_n": (list, [0.0, 0.0, 0.0]), "moment_nm": (list, [0.0, 0.0, 0.0]),
-               "frame": (str, "sensor"), "calibration": (bool, False)}
-WAVE_SCHEMA = {"component": (str, REQUIRED), "amplitude": (float, REQUIRED),
-               "omega_rad_s": (float, REQUIRED), "shape": (str, "sin")}
-COMMON = {"linearity_fs": (float, 0.02), "hysteresis_fs": (float, 0.02),
-          "noise_n": (float, 0.01), "sensitivities_mv": (list, []), "fault": (list, [])}
+TIME_S = Param(float, REQUIRED, 0.0, unit="s", doc="scenario time")
+
+
+def _vector(default, unit: str) -> Param:
+    return Param(list, default, length=3, item=Param(float, REQUIRED, unit=unit))
+
+
+FAULT_SCHEMA = {"name": (str, REQUIRED), "channel": Param(int, REQUIRED, 1, 9),
+                "fault": Param(str, REQUIRED, choices=FAULTS),
+                "t_s": TIME_S, "until_s": TIME_S, "params": (dict, {})}
+LOAD_SCHEMA = {"t_s": TIME_S, "until_s": TIME_S,
+               "force_n": _vector([0.0, 0.0, 0.0], "N"),
+               "moment_nm": _vector([0.0, 0.0, 0.0], "N*m"),
+               "frame": Param(str, "sensor", choices=("sensor", "world")),
+               "calibration": (bool, False)}
+WAVE_SCHEMA = {"component": Param(str, REQUIRED, choices=("fx", "fy", "mz")),
+               "amplitude": Param(float, REQUIRED, doc="N or N*m"),
+               "omega_rad_s": Param(float, REQUIRED, 0.0, unit="rad/s"),
+               "shape": Param(str, "sin", choices=("sin", "cos"))}
+COMMON = {"linearity_fs": Param(float, 0.02, 0.0, 0.02, doc="of full scale"),
+          "hysteresis_fs": Param(float, 0.02, 0.0, 0.02, doc="of full scale"),
+          "noise_n": Param(float, 0.01, 0.0, 1.0, unit="N"),
+          "sensitivities_mv": Param(list, [], item=Param(float, REQUIRED, 500, 900, unit="mV")),
+          "fault": (list, [])}
 SCHEMAS = {
-    "ft_shell": {**COMMON, "load": (list, []), "tilt": (list, []),
-                 "sensor_incline_deg": (float, 60.0), "sensor_twist_deg": (float, 30.0)},
+    "ft_shell": {**COMMON, "load": (list, []),
+                 "tilt": Param(list, [], item=Param(list, REQUIRED, length=2, item=Param(float)),
+                               doc="[[t_s, degrees], ...]"),
+                 "sensor_incline_deg": Param(float, 60.0, 0.0, 90.0, unit="deg"),
+                 "sensor_twist_deg": Param(float, 30.0, -180.0, 180.0, unit="deg")},
     "ft_planar": {**COMMON, "wave": (list, [])},
 }
 PLANAR_CHANNELS = (0, 1, 3, 4, 6, 7)  # sensor s: x = 3s, y = 3s + 1 (0-based)
@@ -69,20 +87,14 @@ PLANAR_CHANNELS = (0, 1, 3, 4, 6, 7)  # sensor s: x = 3s, y = 3s + 1 (0-based)
 
 def parse(file, name: str, params: dict) -> dict:
     """Check the nested tables of an F/T world (the top level is checked by the caller)."""
-    for key in ("linearity_fs", "hysteresis_fs"):
-        check_range(file, f"world.{key}", params[key], 0.0, 0.02)
-    check_range(file, "world.noise_n", params["noise_n"], 0.0, 1.0)
     sensitivities = params["sensitivities_mv"]
-    if sensitivities and (len(sensitivities) != 9 or not all(
-            isinstance(v, (int, float)) and 500 <= v <= 900 for v in sensitivities)):
+    if sensitivities and len(sensitivities) != 9:
         raise ConfigError(file, "world.sensitivities_mv",
-                          "9 sensitivities in mV per full scale, each 500..900")
+                          "9 sensitivities in mV per full scale, each 500..900 (or none)")
     faults = []
     for i, raw in enumerate(params["fault"]):
         where = f"world.fault[{i}]"
         fault = check_table(file, where, raw, FAULT_SCHEMA)
-        check_choice(file, f"{where}.fault", fault["fault"], FAULTS)
-        check_range(file, f"{where}.channel", fault["channel"], 1, 9)
         if fault["until_s"] <= fault["t_s"]:
             raise ConfigError(file, f"{where}.until_s", "must be after t_s")
         if fault["fault"] == "reads_n":
@@ -103,25 +115,14 @@ def parse(file, name: str, params: dict) -> dict:
         for i, raw in enumerate(params["load"]):
             where = f"world.load[{i}]"
             load = check_table(file, where, raw, LOAD_SCHEMA)
-            check_choice(file, f"{where}.frame", load["frame"], ("sensor", "world"))
-            for key in ("force_n", "moment_nm"):
-                if len(load[key]) != 3 or not all(isinstance(v, (int, float)) for v in load[key]):
-                    raise ConfigError(file, f"{where}.{key}", "expected 3 numbers")
             if load["until_s"] <= load["t_s"]:
                 raise ConfigError(file, f"{where}.until_s", "must be after t_s")
             loads.append(load)
         params["load"] = loads
-        for i, step in enumerate(params["tilt"]):
-            if not (isinstance(step, list) and len(step) == 2):
-                raise ConfigError(file, f"world.tilt[{i}]", "expected [t_s, degrees]")
     else:
         waves = []
         for i, raw in enumerate(params["wave"]):
-            wave = check_table(file, f"world.wave[{i}]", raw, WAVE_SCHEMA)
-            check_choice(file, f"world.wave[{i}].component", wave["component"],
-                         ("fx", "fy", "mz"))
-            check_choice(file, f"world.wave[{i}].shape", wave["shape"], ("sin", "cos"))
-            waves.append(wave)
+            waves.append(check_table(file, f"world.wave[{i}]", raw, WAVE_SCHEMA))
         params["wave"] = waves
     return params
 
@@ -255,26 +256,28 @@ class FtPlanarWorld(_FtWorld):
 
 
 # --- the JR3 on a robot flange --------------------------------------------------------
-PUSH_SCHEMA = {"t_s": (float, REQUIRED), "until_s": (float, REQUIRED),
-               "force_n": (list, REQUIRED)}
-JR3_PAYLOAD_SCHEMA = {"mass_kg": (float, 1.2), "centre_of_mass_m": (list, [0.0, 0.01, 0.06]),
-                      "tip_m": (list, [0.0, 0.0, 0.15]), "swing_deg": (float, 30.0),
-                      "swing_hz": (float, 0.5), "swing": (list, []), "push": (list, [])}
+PUSH_SCHEMA = {"t_s": TIME_S, "until_s": TIME_S, "force_n": _vector(REQUIRED, "N")}
+JR3_PAYLOAD_SCHEMA = {
+    "mass_kg": Param(float, 1.2, 0.0, 100.0, unit="kg"),
+    "centre_of_mass_m": _vector([0.0, 0.01, 0.06], "m"),
+    "tip_m": _vector([0.0, 0.0, 0.15], "m"),
+    "swing_deg": Param(float, 30.0, 0.0, 180.0, unit="deg", doc="amplitude"),
+    "swing_hz": Param(float, 0.5, 0.0, 50.0, unit="Hz"),
+    "swing": Param(list, [], item=Param(list, REQUIRED, length=2, item=Param(float, low=0.0)),
+                   doc="[[t_start_s, t_end_s], ...]"),
+    "push": (list, [])}
 
 
 def parse_jr3_payload(file, params: dict) -> dict:
-    for key in ("centre_of_mass_m", "tip_m"):
-        if len(params[key]) != 3 or not all(isinstance(v, (int, float)) for v in params[key]):
-            raise ConfigError(file, f"world.{key}", "expected 3 numbers (m)")
-    check_range(file, "world.mass_kg", params["mass_kg"], 0.0, 100.0)
     for i, window in enumerate(params["swing"]):
-        if not (isinstance(window, list) and len(window) == 2 and window[0] < window[1]):
-            raise ConfigError(file, f"world.swing[{i}]", "expected [t_start_s, t_end_s]")
+        if not window[0] < window[1]:
+            raise ConfigError(file, f"world.swing[{i}]", "expected [t_start_s, t_end_s] with "
+                                                         "t_start_s < t_end_s")
     pushes = []
     for i, raw in enumerate(params["push"]):
         push = check_table(file, f"world.push[{i}]", raw, PUSH_SCHEMA)
-        if len(push["force_n"]) != 3 or push["until_s"] <= push["t_s"]:
-            raise ConfigError(file, f"world.push[{i}]", "force_n: 3 numbers; until_s after t_s")
+        if push["until_s"] <= push["t_s"]:
+            raise ConfigError(file, f"world.push[{i}].until_s", "must be after t_s")
         pushes.append(push)
     params["push"] = pushes
     return params

@@ -28,18 +28,34 @@ from devices.jr3.bridge import Jr3Bridge
 from devices.plants.human import Contact, HumanInCell
 from devices.safety_plc.plc import SafetyPlc
 from devices.stepper.card import StepperCard
-from hil.config import REQUIRED, ConfigError, check_table
+from hil.config import REQUIRED, ConfigError, Param, check_table
 
-CONTACT_SCHEMA = {"t_s": (float, REQUIRED), "force_n": (float, REQUIRED),
-                  "rise_s": (float, 0.1), "hold_s": (float, 0.5), "fall_s": (float, 0.1)}
+def _pairs(default, doc: str, kind=float) -> Param:
+    return Param(list, default, item=Param(list, REQUIRED, length=2, item=Param(kind)),
+                 doc=doc)
+
+
+def _metres(default: float, low_open: bool = False) -> Param:
+    return Param(float, default, 0.0, low_open=low_open, unit="m")
+
+
+NODE = Param(int, 0, 0, 127, doc="node ID (0: the cell's first of that kind)")
+CONTACT_SCHEMA = {"t_s": Param(float, REQUIRED, 0.0, unit="s"),
+                  "force_n": Param(float, REQUIRED, 0.0, low_open=True, unit="N"),
+                  "rise_s": Param(float, 0.1, 0.0, unit="s"),
+                  "hold_s": Param(float, 0.5, 0.0, unit="s"),
+                  "fall_s": Param(float, 0.1, 0.0, unit="s")}
 
 SCHEMA = {
-    "path": (list, [[0.0, 3.0]]), "enabling": (list, []), "estop": (list, []),
-    "selector": (list, []), "contact": (list, []), "contact_direction_deg": (float, 0.0),
-    "reach_m": (float, 0.9), "light_curtain_m": (float, 1.3), "body_depth_m": (float, 0.3),
-    "mat_outer_m": (float, 1.1), "scanner_noise_m": (float, 0.0),
-    "scanner_range_m": (float, 5.0), "plc_node": (int, 0), "x_node": (int, 0),
-    "y_node": (int, 0), "jr3_node": (int, 0),
+    "path": _pairs([[0.0, 3.0]], "[[t_s, distance_m], ...]"),
+    "enabling": _pairs([], "[[t_on_s, t_off_s], ...]"),
+    "estop": _pairs([], "[[t_on_s, t_off_s], ...]"),
+    "selector": _pairs([], "[[t_s, mode 1..4], ...]", (float, int)), "contact": (list, []),
+    "contact_direction_deg": Param(float, 0.0, -360.0, 360.0, unit="deg"),
+    "reach_m": _metres(0.9), "light_curtain_m": _metres(1.3), "body_depth_m": _metres(0.3),
+    "mat_outer_m": _metres(1.1), "scanner_noise_m": _metres(0.0),
+    "scanner_range_m": _metres(5.0, low_open=True), "plc_node": NODE, "x_node": NODE,
+    "y_node": NODE, "jr3_node": NODE,
 }
 
 

@@ -58,25 +58,36 @@ from drivers.bldc_drive import BldcDriveDriver
 from drivers.jr3 import Jr3Driver
 from drivers.safety_plc import SafetyPlcDriver
 from hil import bus_budget
-from hil.config import REQUIRED, ConfigError, check_range, check_table
-from hil.programs.tentacle import SHAPE_SCHEMA, TentacleProgram
+from hil.config import REQUIRED, ConfigError, Param, check_table
+from hil.params import node_id
+from hil.programs.tentacle import SHAPE_SCHEMA, TentacleProgram, ramp_schema
 from hil.protocols import safe_motion as sm
 from hil.protocols import safety_plc_od as plc_od
 from hil.protocols.cia402 import QUICK_STOP_OPTION, Mode, State
 from safety import impact
 from safety.modes import DEFAULT_MODES
 
+def _seconds(default: float) -> Param:
+    return Param(float, default, 0.0, unit="s")
+
+
 PROGRAM_SCHEMA = {
-    "plc_node": (int, 1), "xy_nodes": (list, [2, 3]), "tentacle_nodes": (list, [4, 5, 6]),
-    "jr3_node": (int, 0x20), "target_mode": (int, 3), "request_period_s": (float, 0.5),
-    "first_request_s": (float, 0.3), "motion_start_s": (float, 1.0),
-    "xy_radius_m": (float, 0.08), "xy_frequency_hz": (float, 1.0), "xy_gain_1_s": (float, 20.0),
-    "jr3_period_us": (int, 10_000), "jr3_cutoff_hz": (float, 50.0), "jr3_start_s": (float, 0.2),
-    "reaction_s": (float, 0.3), "borders_m": (list, [1.5, 1.1]),
-    "contact_area_cm2": (float, 1.0), "contact_direction_deg": (float, 180.0),
-    "steps_per_rev": (int, 4000), "max_speed_sps": (float, 16000.0),
-    "acceleration_sps2": (float, 60000.0), "deceleration_sps2": (float, 120000.0),
-    "jerk_sps3": (float, 1500000.0),
+    "plc_node": node_id(1), "xy_nodes": Param(list, [2, 3], length=2, item=node_id()),
+    "tentacle_nodes": Param(list, [4, 5, 6], length=(0, 3), item=node_id(),
+                            doc="three stepper cards, or none"),
+    "jr3_node": node_id(0x20), "target_mode": Param(int, 3, 1, 4, doc="M1..M4"),
+    "request_period_s": Param(float, 0.5, 0.001, unit="s"),
+    "first_request_s": _seconds(0.3), "motion_start_s": _seconds(1.0),
+    "xy_radius_m": Param(float, 0.08, 0.0, 0.15, unit="m", doc="inside the drives' travel"),
+    "xy_frequency_hz": Param(float, 1.0, 0.0, 50.0, unit="Hz"),
+    "xy_gain_1_s": Param(float, 20.0, 0.0, unit="1/s"),
+    "jr3_period_us": Param(int, 10_000, 125, 10_000_000, unit="us"),
+    "jr3_cutoff_hz": Param(float, 50.0, 0.0, 655.35, unit="Hz"),
+    "jr3_start_s": _seconds(0.2), "reaction_s": _seconds(0.3),
+    "borders_m": Param(list, [1.5, 1.1], length=2, item=Param(float, REQUIRED, 0.0, unit="m")),
+    "contact_area_cm2": Param(float, 1.0, 0.0, low_open=True, unit="cm^2"),
+    "contact_direction_deg": Param(float, 180.0, -360.0, 360.0, unit="deg"),
+    **ramp_schema(4000, 16000.0, 60000.0, 120000.0, 1500000.0),
 }
 MODE_NAMES = {1: "M1", 2: "M2", 3: "M3", 4: "M4"}
 TENTACLE_METRICS = ("shapes", "start_skew_max_cycles", "lost_steps_total",
@@ -92,8 +103,9 @@ class CellSafetyProgram:
     @classmethod
     def parse(cls, file, data: dict, cell) -> dict:
         config = check_table(file, "program", data.get("program", {}), PROGRAM_SCHEMA)
-        check_range(file, "program.target_mode", config["target_mode"], 1, 4)
-        check_range(file, "program.request_period_s", config["request_period_s"], 0.001)
+        if len(config["tentacle_nodes"]) not in (0, 3):
+            raise ConfigError(file, "program.tentacle_nodes", "expected three stepper_card "
+                                                              "nodes, or [] (no tentacle)")
         kinds = {d.node_id: d.kind for d in cell.devices}
         for key, kind, nodes in (("plc_node", "safety_plc", [config["plc_node"]]),
                                  ("xy_nodes", "bldc_drive", config["xy_nodes"]),
@@ -102,8 +114,6 @@ class CellSafetyProgram:
                 if kinds.get(node) != kind:
                     raise ConfigError(file, f"program.{key}",
                                       f"node {node} is not a {kind} of the cell")
-        if len(config["xy_nodes"]) != 2:
-            raise ConfigError(file, "program.xy_nodes", "expected [x_node, y_node]")
         shapes = []
         for i, raw in enumerate(data.get("shape", [])):
             shapes.append(check_table(file, f"shape[{i}]", raw, SHAPE_SCHEMA))

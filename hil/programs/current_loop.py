@@ -50,29 +50,31 @@ import numpy as np
 from controllers import current_control as cc
 from drivers.bldc_drive import BldcDriveDriver
 from hil import bus_budget
-from hil.config import REQUIRED, ConfigError, check_choice, check_range, check_table
+from hil.config import REQUIRED, ConfigError, Param, check_table
+from hil.params import node_id
 from hil.programs import drive_loops
 from hil.protocols import bldc_drive_od as od
 
+REFERENCES = ("step", "sine", "square")
+CURRENT_RANGE_A = 10.0  # |amplitude_a|, |offset_a| accepted (A)
 PROGRAM_SCHEMA = {
-    "node": (int, 3),
-    "motor_inductance_h": (float, 0.010),
-    "motor_resistance_ohm": (float, 8.0),
-    "settle_s": (float, 0.03),
-    "lq_step_a": (float, 2.0),
+    "node": node_id(3),
+    "motor_inductance_h": Param(float, 0.010, 0.0, low_open=True, unit="H"),
+    "motor_resistance_ohm": Param(float, 8.0, 0.0, low_open=True, unit="ohm"),
+    "settle_s": Param(float, 0.03, 0.0, unit="s"),
+    "lq_step_a": Param(float, 2.0, 0.0, CURRENT_RANGE_A, low_open=True, unit="A"),
 }
 PHASE_SCHEMA = {
     "name": (str, REQUIRED),
-    "controller": (str, REQUIRED),
-    "kp": (float, 0.0),
-    "ki_per_s": (float, 0.0),
-    "reference": (str, "step"),
-    "amplitude_a": (float, 1.0),
-    "offset_a": (float, 0.0),
-    "frequency_hz": (float, 0.0),
-    "duration_s": (float, REQUIRED),
+    "controller": Param(str, REQUIRED, choices=tuple(drive_loops.CURRENT_CONTROLLERS)),
+    "kp": Param(float, 0.0, 0.0, unit="V/A"),
+    "ki_per_s": Param(float, 0.0, 0.0, unit="1/s"),
+    "reference": Param(str, "step", choices=REFERENCES),
+    "amplitude_a": Param(float, 1.0, -CURRENT_RANGE_A, CURRENT_RANGE_A, unit="A"),
+    "offset_a": Param(float, 0.0, -CURRENT_RANGE_A, CURRENT_RANGE_A, unit="A"),
+    "frequency_hz": Param(float, 0.0, 0.0, unit="Hz"),
+    "duration_s": Param(float, REQUIRED, 0.001, unit="s"),
 }
-REFERENCES = ("step", "sine", "square")
 SATURATION_V = 9.99
 GROWTH_WINDOW_CYCLES = (3, 40)  # cycles after the step used to measure |z|
 
@@ -91,11 +93,6 @@ class CurrentLoopProgram:
         for i, raw in enumerate(data.get("phase", [])):
             where = f"phase[{i}]"
             phase = check_table(file, where, raw, PHASE_SCHEMA)
-            check_choice(file, f"{where}.controller", phase["controller"],
-                         drive_loops.CURRENT_CONTROLLERS)
-            check_choice(file, f"{where}.reference", phase["reference"], REFERENCES)
-            check_range(file, f"{where}.duration_s", phase["duration_s"], 0.001)
-            check_range(file, f"{where}.amplitude_a", abs(phase["amplitude_a"]), 0.0, 10.0)
             if phase["controller"] in ("p", "pi") and not phase["kp"] > 0:
                 raise ConfigError(file, f"{where}.kp", "a p or pi phase needs kp > 0")
             if phase["reference"] != "step" and not phase["frequency_hz"] > 0:

@@ -64,21 +64,24 @@ import numpy as np
 from controllers import ft_redundancy as ftr
 from drivers.pd3_daq import Pd3DaqDriver
 from hil import bus_budget, worlds_ft
-from hil.config import ConfigError, check_choice, check_range, check_table
+from hil.config import REQUIRED, ConfigError, Param, check_table
+from hil.params import node_id
 
 log = logging.getLogger("hil")
 
 PROGRAM_SCHEMA = {
-    "node": (int, 16),
-    "geometry": (str, "shell"),
-    "channels": (list, [1, 2, 3, 4, 5, 6, 7, 8, 9]),
-    "autozero_s": (list, [0.0]),
-    "noise_window": (list, []),
-    "threshold_margin": (float, 1.2),
-    "threshold": (float, 0.0),
-    "max_faults": (int, 1),
-    "recognition_delay_samples": (int, 0),
-    "normalisation": (str, "exact"),
+    "node": node_id(16),
+    "geometry": Param(str, "shell", choices=("shell", "planar")),
+    "channels": Param(list, [1, 2, 3, 4, 5, 6, 7, 8, 9], item=Param(int, REQUIRED, 1, 9),
+                      doc="DAQ channels: 9 (shell) or 6 (planar)"),
+    "autozero_s": Param(list, [0.0], item=Param(float, REQUIRED, 0.0, unit="s")),
+    "noise_window": Param(list, [], length=(0, 2), item=Param(float, REQUIRED, 0.0, unit="s"),
+                          doc="[from_s, to_s]"),
+    "threshold_margin": Param(float, 1.2, 0.0, low_open=True),
+    "threshold": Param(float, 0.0, 0.0, doc="0: from the noise window"),
+    "max_faults": Param(int, 1, choices=(1, 2)),
+    "recognition_delay_samples": Param(int, 0, 0, 10_000),
+    "normalisation": Param(str, "exact", choices=("exact", "source")),
 }
 ONSET_SAMPLES = 20
 
@@ -89,11 +92,10 @@ class FtRedundancyProgram:
     @classmethod
     def parse(cls, file, data: dict, cell) -> dict:
         config = check_table(file, "program", data.get("program", {}), PROGRAM_SCHEMA)
-        check_choice(file, "program.geometry", config["geometry"], ("shell", "planar"))
-        check_choice(file, "program.normalisation", config["normalisation"], ("exact", "source"))
-        check_choice(file, "program.max_faults", config["max_faults"], (1, 2))
-        check_range(file, "program.recognition_delay_samples",
-                    config["recognition_delay_samples"], 0, 10_000)
+        daqs = sorted(d.node_id for d in cell.devices if d.kind == "pd3_daq")
+        if config["node"] not in daqs:
+            raise ConfigError(file, "program.node", f"node {config['node']} is not a pd3_daq "
+                                                    f"of the cell ({daqs})")
         if cell.world not in worlds_ft.SCHEMAS:
             raise ConfigError(file, "cell.world", f"ft_redundancy needs an F/T world "
                                                   f"({', '.join(worlds_ft.SCHEMAS)})")

@@ -43,31 +43,35 @@ import numpy as np
 from controllers import impedance as imp
 from drivers.bldc_drive import BldcDriveDriver
 from hil import bus_budget
-from hil.config import REQUIRED, ConfigError, check_choice, check_table
+from hil.config import REQUIRED, ConfigError, Param, check_table
+from hil.params import node_id
 from hil.programs import drive_loops
 from hil.protocols import bldc_drive_od as od
 from hil.protocols import cia402 as p
 
 CURRENT_LOOPS = ("two_dof", "pi", "drive")
 PROGRAM_SCHEMA = {
-    "nodes": (list, [3]),
-    "current_loop": (str, "two_dof"),
-    "pi_kp": (float, 3.0),
-    "pi_ki_per_s": (float, 800.0),
-    "force_constant_n_a": (float, 19.0),
-    "accel_cutoff_hz": (float, 0.0),
-    "current_limit_a": (float, 3.0),
-    "motor_inductance_h": (float, 0.010),
-    "motor_resistance_ohm": (float, 8.0),
-    "lq_step_a": (float, 2.0),
-    "plant_mass_kg": (list, [5.8]),
-    "plant_damping_ns_m": (float, 20.0),
+    "nodes": Param(list, [3], length=(1, 2), item=node_id(), doc="one or two bldc_drives"),
+    "current_loop": Param(str, "two_dof", choices=CURRENT_LOOPS),
+    "pi_kp": Param(float, 3.0, 0.0, unit="V/A"),
+    "pi_ki_per_s": Param(float, 800.0, 0.0, unit="1/s"),
+    "force_constant_n_a": Param(float, 19.0, 0.0, low_open=True, unit="N/A"),
+    "accel_cutoff_hz": Param(float, 0.0, 0.0, unit="Hz", doc="0: no filter"),
+    "current_limit_a": Param(float, 3.0, 0.0, low_open=True, unit="A"),
+    "motor_inductance_h": Param(float, 0.010, 0.0, low_open=True, unit="H"),
+    "motor_resistance_ohm": Param(float, 8.0, 0.0, low_open=True, unit="ohm"),
+    "lq_step_a": Param(float, 2.0, 0.0, low_open=True, unit="A"),
+    "plant_mass_kg": Param(list, [5.8], item=Param(float, REQUIRED, 0.0, low_open=True,
+                                                   unit="kg"), doc="one per node"),
+    "plant_damping_ns_m": Param(float, 20.0, 0.0, unit="N*s/m"),
 }
 IMPEDANCE_KEYS = ("delta_mass_kg", "delta_damping_ns_m", "delta_stiffness_n_m",
                   "rest_position_m")
-SETPOINT_SCHEMA = {"t_s": (float, REQUIRED), "node": (int, 0),
+SETPOINT_SCHEMA = {"t_s": Param(float, REQUIRED, 0.0, unit="s"),
+                   "node": Param(int, 0, 0, 127, doc="0: every node"),
                    **{key: (float, None) for key in IMPEDANCE_KEYS}}
-WINDOW_SCHEMA = {"name": (str, REQUIRED), "from_s": (float, REQUIRED), "to_s": (float, REQUIRED)}
+WINDOW_SCHEMA = {"name": (str, REQUIRED), "from_s": Param(float, REQUIRED, 0.0, unit="s"),
+                 "to_s": Param(float, REQUIRED, 0.0, unit="s")}
 
 
 class ImpedanceProgram:
@@ -76,7 +80,6 @@ class ImpedanceProgram:
     @classmethod
     def parse(cls, file, data: dict, cell) -> dict:
         config = check_table(file, "program", data.get("program", {}), PROGRAM_SCHEMA)
-        check_choice(file, "program.current_loop", config["current_loop"], CURRENT_LOOPS)
         drives = {d.node_id for d in cell.devices if d.kind == "bldc_drive"}
         nodes = config["nodes"]
         if not 1 <= len(nodes) <= 2 or any(n not in drives for n in nodes):

@@ -30,11 +30,15 @@ import numpy as np
 
 from drivers.jr3 import Jr3Driver
 from hil import worlds_ft
-from hil.config import REQUIRED, ConfigError, check_choice, check_range, check_table
+from hil.config import REQUIRED, ConfigError, Param, check_table
+from hil.params import node_id
 
-PROGRAM_SCHEMA = {"node": (int, 0x20)}
-PHASE_SCHEMA = {"name": (str, REQUIRED), "mode": (str, REQUIRED), "cutoff_hz": (float, 0.0),
-                "period_us": (int, 1000), "t_s": (float, REQUIRED), "until_s": (float, REQUIRED)}
+PROGRAM_SCHEMA = {"node": node_id(0x20)}
+PHASE_SCHEMA = {"name": (str, REQUIRED), "mode": Param(str, REQUIRED, choices=("async", "sync")),
+                "cutoff_hz": Param(float, 0.0, 0.0, 655.35, unit="Hz"),
+                "period_us": Param(int, 1000, 125, 10_000_000, unit="us"),
+                "t_s": Param(float, REQUIRED, 0.0, unit="s"),
+                "until_s": Param(float, REQUIRED, 0.0, unit="s")}
 SETTLE_S = 0.2  # the bridge's filter settling after a start, left out of the errors
 
 
@@ -46,13 +50,14 @@ class Jr3PayloadProgram:
         config = check_table(file, "program", data.get("program", {}), PROGRAM_SCHEMA)
         if cell.world != "jr3_payload":
             raise ConfigError(file, "cell.world", "jr3_payload needs the jr3_payload world")
+        bridges = sorted(d.node_id for d in cell.devices if d.kind == "jr3_bridge")
+        if config["node"] not in bridges:
+            raise ConfigError(file, "program.node", f"node {config['node']} is not a jr3_bridge "
+                                                    f"of the cell ({bridges})")
         phases = []
         for i, raw in enumerate(data.get("phase", [])):
             where = f"phase[{i}]"
             phase = check_table(file, where, raw, PHASE_SCHEMA)
-            check_choice(file, f"{where}.mode", phase["mode"], ("async", "sync"))
-            check_range(file, f"{where}.cutoff_hz", phase["cutoff_hz"], 0.0, 655.35)
-            check_range(file, f"{where}.period_us", phase["period_us"], 125, 10_000_000)
             if phase["until_s"] <= phase["t_s"]:
                 raise ConfigError(file, f"{where}.until_s", "must be after t_s")
             if phases and phase["t_s"] < phases[-1]["until_s"]:

@@ -38,21 +38,44 @@ from pathlib import Path
 import numpy as np
 
 from controllers import tentacle_kinematics as tk
-from drivers.stepper_card import StepperCardDriver, velocity_units
+from drivers.stepper_card import VELOCITY_UNIT_SPS, StepperCardDriver, velocity_units
 from hil import bus_budget
-from hil.config import REQUIRED, ConfigError, check_choice, check_table
+from hil.config import REQUIRED, ConfigError, Param, check_table
+from hil.params import node_id
+from hil.protocols import stepper_card_od as card_od
 from hil.protocols.cia402 import Mode
 
-PROGRAM_SCHEMA = {
-    "nodes": (list, [4, 5, 6]),
-    "steps_per_rev": (int, 1000),
-    "max_speed_sps": (float, 4000.0),
-    "acceleration_sps2": (float, 20000.0),
-    "deceleration_sps2": (float, 40000.0),
-    "jerk_sps3": (float, 400000.0),
-}
-SHAPE_SCHEMA = {"t_s": (float, REQUIRED), "bend_deg": (list, REQUIRED), "profile": (str, "T")}
 MIN_SPEED_SPS = 0.5
+
+
+def ramp_schema(steps_per_rev: int, speed_sps: float, acceleration_sps2: float,
+                deceleration_sps2: float, jerk_sps3: float) -> dict[str, Param]:
+    """The card's motor and ramp parameters with their EDS limits (0x2100+n:1 steps per
+    revolution, a multiple of the motor's 50 rotor teeth; 0x6081 profile velocity in
+    0.1 step/s; 0x6083/0x6084 acceleration/deceleration; 0x60A4 jerk, UNSIGNED32)."""
+    return {
+        "steps_per_rev": Param(int, steps_per_rev, card_od.STEPS_PER_REV_MIN,
+                               card_od.STEPS_PER_REV_MAX, step=50),
+        "max_speed_sps": Param(float, speed_sps, MIN_SPEED_SPS,
+                               card_od.VELOCITY_MAX * VELOCITY_UNIT_SPS, unit="step/s"),
+        "acceleration_sps2": Param(float, acceleration_sps2, card_od.ACCEL_MIN,
+                                   card_od.ACCEL_MAX, unit="step/s^2"),
+        "deceleration_sps2": Param(float, deceleration_sps2, card_od.ACCEL_MIN,
+                                   card_od.ACCEL_MAX, unit="step/s^2"),
+        "jerk_sps3": Param(float, jerk_sps3, 1.0, 2**32 - 1, unit="step/s^3"),
+    }
+
+
+PROGRAM_SCHEMA = {
+    "nodes": Param(list, [4, 5, 6], length=3, item=node_id(),
+                   doc="the stepper cards of the three segments"),
+    **ramp_schema(1000, 4000.0, 20000.0, 40000.0, 400000.0),
+}
+SHAPE_SCHEMA = {"t_s": Param(float, REQUIRED, 0.0, unit="s"),
+                "bend_deg": Param(list, REQUIRED, length=3, item=Param(
+                    list, REQUIRED, length=2, item=Param(float, REQUIRED, unit="deg")),
+                    doc="[theta_deg, phi_deg] per segment"),
+                "profile": Param(str, "T", choices=("T", "S"))}
 TIP_SAMPLE_CYCLES = 20  # the real tip is computed every 20 cycles (46 us each)
 WAITING_FOR_SYNC = 1 << 14  # the card's statusword bit 14 (see its EDS)
 
@@ -67,11 +90,6 @@ class TentacleProgram:
         for i, raw in enumerate(data.get("shape", [])):
             where = f"shape[{i}]"
             shape = check_table(file, where, raw, SHAPE_SCHEMA)
-            check_choice(file, f"{where}.profile", shape["profile"], ("T", "S"))
-            bends = shape["bend_deg"]
-            if len(bends) != 3 or any(not isinstance(b, list) or len(b) != 2 for b in bends):
-                raise ConfigError(file, f"{where}.bend_deg",
-                                  "expected 3 pairs [theta_deg, phi_deg], one per segment")
             if shapes and shape["t_s"] <= shapes[-1]["t_s"]:
                 raise ConfigError(file, f"{where}.t_s", "shapes must be in increasing time")
             shapes.append(shape)
@@ -132,10 +150,9 @@ class TentacleProgram:
     #: scenario inputs settable while running (telemetry ``@control/input``) and their
     #: ranges: the card's EDS limits of the objects they end up in (0x6081 profile velocity
     #: in 0.1 step/s, 0x6083/0x6084 profile acceleration/deceleration, 0x60A4 jerk: UNSIGNED32)
-    INPUTS = {"max_speed_sps": (MIN_SPEED_SPS, 2_400_000.0),
-              "acceleration_sps2": (1.0, 737_000_000.0),
-              "deceleration_sps2": (1.0, 737_000_000.0),
-              "jerk_sps3": (1.0, 4_294_967_295.0)}
+    INPUTS = {key: (float(PROGRAM_SCHEMA[key].low), float(PROGRAM_SCHEMA[key].high))
+              for key in ("max_speed_sps", "acceleration_sps2", "deceleration_sps2",
+                          "jerk_sps3")}
 
     def set_input(self, name: str, value: float) -> dict:
         """Change a ramp parameter for the shapes still to come."""
