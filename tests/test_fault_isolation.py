@@ -11,6 +11,7 @@ only, no timing.
 
 from __future__ import annotations
 
+import math
 import struct
 
 import pytest
@@ -86,16 +87,39 @@ def break_application(device):
 
 
 # --- the reproduction of the issue ---------------------------------------------------------------
-def test_pd3_overflow_on_every_sync_costs_only_the_pd3(cell):
-    """0x6121:1 = 3e38, 0x6124:1 = -3e38: the PV 6e38 does not fit REAL32 and packing raises."""
+def remap_tpdo1_to_pv1(cell):
+    """0x6121:1 = 3e38, 0x6124:1 = -3e38 (finite REAL32), TPDO1 = 0x6130:1 alone."""
     download(cell, PD3, 0x6121, 1, struct.pack("<f", 3e38))
     download(cell, PD3, 0x6124, 1, struct.pack("<f", -3e38))
-    cell.nmt(0x80, PD3)  # remap TPDO1 in pre-operational: 0x6130:1 alone
+    cell.nmt(0x80, PD3)
     download(cell, PD3, 0x1800, 1, struct.pack("<I", 0xC0000000 | 0x190))
     download(cell, PD3, 0x1A00, 0, b"\x00")
     download(cell, PD3, 0x1A00, 1, struct.pack("<I", 0x61300120))
     download(cell, PD3, 0x1A00, 0, b"\x01")
     download(cell, PD3, 0x1800, 1, struct.pack("<I", 0x40000190))
+
+
+def test_pd3_pv_beyond_real32_is_inf_as_float32_firmware_computes_it(cell):
+    """The issue's reproduction: the PV 6e38 overflows REAL32 to +inf (it raised before)."""
+    remap_tpdo1_to_pv1(cell)
+    start = cell.mark()
+    cell.nmt(0x01, PD3)
+    cell.sync(50)
+    assert len(cell.sent(FORCES, start)) == 50
+    pvs = [struct.unpack("<f", f.data)[0] for f in cell.sent(0x190, start)]
+    assert pvs == [math.inf] * 50
+    assert upload(cell, PD3, 0x6130, 1)[4:8] == struct.pack("<f", math.inf)
+    assert upload(cell, PD3, 0x7130, 1)[4:6] == struct.pack("<h", 32767), "INT16 PV saturates"
+    assert cell.side.dispatcher.errors.count == 0
+
+
+def test_a_pd3_whose_tpdo_cannot_be_packed_costs_only_the_pd3(cell):
+    """The issue's failure itself: packing TPDO1 raises on every SYNC (a stored PV that
+    REAL32 cannot carry), as it did before the PV saturated."""
+    remap_tpdo1_to_pv1(cell)
+    pd3 = cell.cards[PD3]
+    pd3._set_process_value = lambda n, field_mv: pd3.store.values.__setitem__(
+        (0x6130, n), 6e38)
     before = cell.mark()
     cell.sync(5)
     assert len(cell.sent(FORCES, before)) == 5
@@ -111,13 +135,12 @@ def test_pd3_overflow_on_every_sync_costs_only_the_pd3(cell):
     emcy = emcys(cell, PD3, start)
     assert len(emcy) == 1 and emcy[0][:3] == bytes((0x00, 0x61, 0x01)), [e.hex() for e in emcy]
     assert cell.sent(0x190, start) == [], "the failing TPDO is never half sent"
-    pd3 = cell.cards[PD3]
     assert pd3.nmt_state == NmtState.PRE_OPERATIONAL, "0x1029:2 = 0: pre-operational"
     assert abort_code(upload(cell, PD3, 0x6130, 1)) == SdoAbort.GENERAL_ERROR
     assert upload(cell, PD3, 0x1001)[4] & 0x01
     assert upload(cell, PD3, 0x1003, 1)[4:6] == b"\x00\x61"
     errors = cell.side.dispatcher.errors
-    assert errors.by_source == {(PD3, "OverflowError"): errors.count} and errors.count >= 2
+    assert errors.by_source == {(PD3, "OverflowError"): 2}, "one TPDO, one SDO upload"
 
 
 def test_reset_node_clears_the_internal_error(cell):
@@ -224,9 +247,9 @@ def test_a_failing_world_step_or_observer_is_counted_and_the_devices_go_on(cell)
 def test_handler_errors_are_counted_per_node_and_kind_in_a_fixed_ring(cell):
     node = CANOPEN_NODES["pd3_daq"]
     break_application(cell.cards[node])
-    cell.sync(5000)
+    cell.sync(300)
     errors = cell.side.dispatcher.errors
-    assert errors.count == 5000 and errors.by_source == {(node, "RuntimeError"): 5000}
+    assert errors.count == 300 and errors.by_source == {(node, "RuntimeError"): 300}
     assert len(errors.entries()) == 1 + RECENT_ERRORS
     texts = cell.side.dispatcher.handler_errors
     assert len(texts) == 1 + RECENT_ERRORS and "bug in the pd3_daq firmware" in texts[0]

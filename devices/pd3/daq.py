@@ -29,10 +29,17 @@ from hil.protocols import pd3_daq_od as od
 from hil.protocols.cia301 import ErrorRegisterBit, SdoAbort, SdoAbortError
 
 N = od.N_CHANNELS
+REAL32_MAX = 3.4028234663852886e38  # the largest finite IEEE 754 single
 CODE_MIN, CODE_MAX = -(1 << (od.ADC_BITS - 1)), (1 << (od.ADC_BITS - 1)) - 1
 
 #: the world's bridge outputs at a time: (mV per channel, open circuit per channel)
 AnalogInput = Callable[[float], tuple[np.ndarray, np.ndarray]]
+
+
+def _real32(value: float) -> float:
+    """A result as the firmware's float32 arithmetic has it: beyond the REAL32 range, +-inf
+    (IEEE 754 overflow; the 16-bit PV saturates), never a value REAL32 cannot carry."""
+    return math.copysign(math.inf, value) if abs(value) > REAL32_MAX else value
 
 
 class Pd3Daq(CanopenDevice):
@@ -108,10 +115,12 @@ class Pd3Daq(CanopenDevice):
     def _set_process_value(self, n: int, field_mv: float) -> None:
         """PV (REAL32, N) and its 16-bit form (N × 10^decimal digits, saturated)."""
         values = self.store.values
-        pv = self._scaled(n, field_mv) - values[(od.AI_INPUT_OFFSET, n)]
+        pv = _real32(self._scaled(n, field_mv) - values[(od.AI_INPUT_OFFSET, n)])
         values[(od.AI_INPUT_PV, n)] = pv
-        scaled = round(pv * 10 ** values[(od.AI_DECIMAL_DIGITS_PV, n)])
-        values[(od.AI_INPUT_PV_INT16, n)] = max(-32768, min(32767, scaled))
+        scaled = pv * 10 ** values[(od.AI_DECIMAL_DIGITS_PV, n)]
+        values[(od.AI_INPUT_PV_INT16, n)] = (
+            -32768 if scaled <= -32768 else 32767 if scaled >= 32767
+            else round(scaled) if scaled == scaled else 0)
 
     def _scaled(self, n: int, field_mv: float) -> float:
         """CiA 404 two-point scaling of a field value to the process value (N)."""
@@ -154,7 +163,7 @@ class Pd3Daq(CanopenDevice):
 
             def act(value: int) -> None:
                 field_mv = store.values[(od.AI_INPUT_FV, n)]
-                store.values[(od.AI_INPUT_OFFSET, n)] = self._scaled(n, field_mv)
+                store.values[(od.AI_INPUT_OFFSET, n)] = _real32(self._scaled(n, field_mv))
                 self._sample_registers_again()
             return check, act
 
