@@ -397,3 +397,17 @@ def test_bad_inputs_and_injects_get_error_replies_and_the_host_program_runs_on(t
     assert not runner.is_alive()
     assert "error" not in result, result.get("error")
     assert result["metrics"]  # the run went on to its end and computed its figures
+
+
+def test_a_cell_files_telemetry_table_names_its_credentials_relative_to_the_file(tmp_path):
+    private_file(tmp_path / "ops.cred", "op:op-secret-1\n")
+    cfg = TelemetryConfig.from_table(tmp_path / "cell.toml", {
+        "control": True, "credentials": "ops.cred", "allow": ["username:op"],
+        "control_listen": ["tcp/127.0.0.1:7600"]})
+    assert cfg.credentials == str(tmp_path / "ops.cred")
+    assert cfg.control_listen == ("tcp/127.0.0.1:7600",)
+    with pytest.raises(ConfigError) as err:
+        TelemetryConfig.from_table(tmp_path / "cell.toml", {"control": True,
+                                                            "allow": ["interface:lo"]})
+    assert str(err.value).startswith(f"{tmp_path / 'cell.toml'}: telemetry.allow[0]: "
+                                     "'interface:lo' cannot authorize control")
