@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -30,7 +31,8 @@ from hil.cli import main
 from hil.clock import SteppedClock
 from hil.device_side import DeviceSide
 from hil.record import (CAN_FRAME_SCHEMA, HOST_VALUES_SCHEMA, McapFile, Recorder, RecordError,
-                        decode_frame, iter_frames)
+                        RecordingFormatError, decode_frame, iter_frames)
+from hil.replay import default_window_us
 from hil.scenario import frame_line, load_scenario, run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -269,27 +271,55 @@ def _wait_for(proc: subprocess.Popen, text: str, timeout: float = 20) -> None:
     raise AssertionError(f"never saw {text!r}: {proc.stderr.read()}")
 
 
+def _recorded_frames(path: Path) -> list[tuple[int, dict]]:
+    """(device time in us, frame) of what a recording being written holds so far."""
+    try:
+        return [(m.log_time // 1000, f) for m, f in iter_frames(path)]
+    except (OSError, RecordingFormatError):
+        return []  # not created yet, or no complete chunk yet
+
+
 def test_hil_up_finalises_the_recording_on_sigterm(tmp_path):
+    """Measured from the devices' boot-up, never from process start: the daemon says ready
+    once they booted, and SIGTERM comes once the recording holds every CANopen node's first
+    heartbeat, however long the (shared) CPU took to get there. The real-time replay's window
+    is the daemon's own measured lateness (at least the default), since every frame a tick
+    sends goes out between its due time and the tick's end."""
     path = tmp_path / "up.mcap"
+    canopen_nodes = [d.node_id for d in default_cell().devices if d.kind != "jr3_bridge"]
     proc = _spawn(["up", "--bus", f"virtual:up{os.getpid() % 10000}", "--record", str(path)])
-    _wait_for(proc, "ready")
-    time.sleep(0.3)  # a few heartbeats
+    _wait_for(proc, "ready")  # the devices have booted
+    deadline = time.monotonic() + 120
+    beating: set[int] = set()
+    while not beating >= set(canopen_nodes) and time.monotonic() < deadline:
+        time.sleep(0.1)
+        beating = {f["id"] - 0x700 for t, f in _recorded_frames(path) if f["data"] == b"\x7f"}
     proc.send_signal(signal.SIGTERM)
-    out, err = proc.communicate(timeout=20)
+    out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
     assert f"wrote {path}" in out
     mcap = McapFile(path)
     assert mcap.has_footer
     mcap.close()
-    frames = [f for m, f in iter_frames(path)]
-    boot_ups = [(0x700 + d.node_id, b"\0") for d in default_cell().devices
-                if d.kind != "jr3_bridge"]  # CANopen boot-ups at power-on (the JR3's comes later)
-    assert [(f["id"], f["data"]) for f in frames[:len(boot_ups)]] == boot_ups
+    frames = _recorded_frames(path)
+    boot_ups = [(0x700 + node, b"\0") for node in canopen_nodes]  # the JR3's comes later
+    assert [(f["id"], f["data"]) for t, f in frames[:len(boot_ups)]] == boot_ups
+    # t = 0 is power-on: the boot-ups come before any 100 ms heartbeat could be due (the clock
+    # used to start at process start, 0.2 to 1 s before them)
+    assert all(t < 100_000 for t, f in frames[:len(boot_ups)])
+    booted_us = {f["id"] - 0x700: t for t, f in frames[:len(boot_ups)]}
+    heartbeats = [(f["id"] - 0x700, t) for t, f in frames if f["data"] == b"\x7f"]
+    assert {node for node, t in heartbeats} == set(canopen_nodes)
+    assert all(t >= booted_us[node] for node, t in heartbeats)
     with open(path, "rb") as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     assert meta["hil.recording"]["time_mode"] == "realtime"
     assert meta["hil.recording"]["cell"] == "default"
-    assert main(["replay", str(path)]) == 0  # the daemon's devices, rebuilt, say the same
+    ticker = re.search(r"real-time ticker: (\d+) ticks .* finished at most (\d+) us late", out)
+    assert ticker, out
+    window_us = max(default_window_us(default_cell().cycle_us), int(ticker[2]) + 2000)
+    # the daemon's devices, rebuilt, say the same
+    assert main(["replay", str(path), "--window-us", str(window_us)]) == 0
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
