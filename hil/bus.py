@@ -6,7 +6,10 @@ Accepted forms (ARCHITECTURE.md, "The bus"):
 - ``inproc:<channel>``   the lean synchronous in-process bus of
   :mod:`hil.inproc` (what ``hil run`` uses by default: same frames, no
   threads, several times faster);
-- ``socketcan:<iface>``  Linux SocketCAN (``vcan0``, ``can0``, ...).
+- ``socketcan:<iface>``  Linux SocketCAN (``vcan0``, ``can0``, ...);
+- ``local:<channel>[@<port>]``  the local bus of :mod:`hil.localbus`: a
+  cross-process bus on loopback TCP (socketcand raw mode, port 29536 unless
+  given) that ``hil up`` serves by default; needs no root and no kernel module.
 
 One python-can Bus is opened per process side; frames are dispatched by CAN-ID
 above it (``hil.dispatch`` on the device side, ``canopen.Network`` on the
@@ -22,9 +25,12 @@ from dataclasses import dataclass
 import can
 
 from hil.inproc import InprocBus
+from hil.localbus import DEFAULT_PORT, LocalBus, LocalBusError
 
-ACCEPTED_FORMS = ("virtual:<channel>", "inproc:<channel>", "socketcan:<iface>")
-DEFAULT_BUS = "virtual:cell"
+ACCEPTED_FORMS = ("local:<channel>[@<port>]", "virtual:<channel>", "inproc:<channel>",
+                  "socketcan:<iface>")
+#: what ``hil up`` serves and ``hil host`` joins by default: reachable from other processes
+DEFAULT_BUS = "local:cell"
 _NAME = re.compile(r"^[A-Za-z0-9_.\-]{1,15}$")
 
 
@@ -34,10 +40,13 @@ class BusSpecError(ValueError):
 
 @dataclass(frozen=True)
 class BusSpec:
-    kind: str  # virtual, inproc, socketcan
+    kind: str  # local, virtual, inproc, socketcan
     channel: str
+    port: int = DEFAULT_PORT  # local bus only
 
     def __str__(self) -> str:
+        if self.kind == "local" and self.port != DEFAULT_PORT:
+            return f"local:{self.channel}@{self.port}"
         return f"{self.kind}:{self.channel}"
 
     @property
@@ -47,12 +56,18 @@ class BusSpec:
 
 def parse_bus_spec(text: str) -> BusSpec:
     kind, sep, channel = str(text).partition(":")
-    if not sep or kind not in ("virtual", "inproc", "socketcan") or not _NAME.match(channel):
+    port = DEFAULT_PORT
+    if kind == "local" and "@" in channel:
+        channel, _, port_text = channel.partition("@")
+        port = int(port_text) if port_text.isdigit() and 1 <= int(port_text) <= 65535 else 0
+    if (not sep or kind not in ("local", "virtual", "inproc", "socketcan")
+            or not _NAME.match(channel) or not port):
         raise BusSpecError(
             f"unknown bus spec {text!r}; accepted forms: {', '.join(ACCEPTED_FORMS)} "
-            "(channel/interface names: letters, digits, _ . -, at most 15 characters)"
+            "(channel/interface names: letters, digits, _ . -, at most 15 characters; "
+            "port 1..65535)"
         )
-    return BusSpec(kind, channel)
+    return BusSpec(kind, channel, port)
 
 
 def open_bus(spec: BusSpec | str) -> can.BusABC:
@@ -61,6 +76,11 @@ def open_bus(spec: BusSpec | str) -> can.BusABC:
         spec = parse_bus_spec(spec)
     if spec.kind == "inproc":
         return InprocBus(spec.channel)
+    if spec.kind == "local":
+        try:
+            return LocalBus(spec.channel, port=spec.port)
+        except LocalBusError as err:
+            raise BusSpecError(str(err)) from None
     if spec.kind == "virtual":
         return can.Bus(interface="virtual", channel=spec.channel, receive_own_messages=False)
     if not hasattr(socket, "AF_CAN"):

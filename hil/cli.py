@@ -4,14 +4,16 @@
                [--record FILE.mcap [--record-compression zstd|none]]
     hil run    SCENARIO [--stepped|--realtime] [--duration S] [--seed N] [--report DIR]
                [--bus SPEC] [--frame-log FILE] [--record FILE.mcap [--record-compression ...]]
-    hil host   SCENARIO --bus SPEC [--stepped|--realtime] [--duration S] [--report DIR]
+    hil host   SCENARIO [--bus SPEC] [--stepped|--realtime] [--duration S] [--report DIR]
     hil nodes  [--cell FILE]
     hil replay FILE [--against devices|host] [--timing fast|original] [--scenario FILE]
                [--window-us N]
     hil dump   FILE [--cell FILE] [--limit N]
 
 ``hil host`` runs only a scenario's host program, against a daemon started with
-``hil up --cell SCENARIO`` (a scenario file is also a cell file).
+``hil up --cell SCENARIO`` (a scenario file is also a cell file). Both default to
+the local bus ``local:cell`` (hil.localbus: loopback TCP, no root), so a daemon
+and a host in two terminals find each other with no flags.
 
 Usage errors (bad flags, unknown bus spec, bad cell or scenario file, a
 recording that is missing or in no known format) exit with code 2 and a
@@ -342,7 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
                           description="Run a scenario's host program against devices served "
                                       "by `hil up --cell SCENARIO` elsewhere.")
     host.add_argument("scenario", help="scenario file (TOML)")
-    host.add_argument("--bus", required=True, help=bus_help)
+    host.add_argument("--bus", default=DEFAULT_BUS, help=f"{bus_help} (default {DEFAULT_BUS})")
     mode = host.add_mutually_exclusive_group()
     mode.add_argument("--stepped", dest="mode", action="store_const", const="stepped",
                       help="send SYNC as soon as the cycle's TPDOs are in (default; start the "

@@ -41,7 +41,20 @@ class Daemon:
         self.clock = SteppedClock(cell.cycle_us) if stepped else RealTimeClock(cell.cycle_us)
         self.devices = cell.build(self.clock)
         self.world = build_world(cell.world, self.devices, seed, cell.world_params)
-        self.side = DeviceSide(open_bus(bus), self.clock, self.devices,
+        #: serves the device side to other processes on ``local:`` buses (hil.localbus)
+        self.local_server = None
+        if bus.kind == "local":
+            from hil.bus import BusSpecError
+            from hil.localbus import LocalBusError, LocalBusServer
+
+            try:
+                self.local_server = LocalBusServer(bus.channel, bus.port)
+            except LocalBusError as err:
+                raise BusSpecError(str(err)) from None
+            device_bus = self.local_server.device_bus()
+        else:
+            device_bus = open_bus(bus)
+        self.side = DeviceSide(device_bus, self.clock, self.devices,
                                self.world.step if self.world else None)
         self.stopped = threading.Event()
         self.recorder = None
@@ -72,6 +85,8 @@ class Daemon:
             try:
                 self.side.stop()
             finally:
+                if self.local_server is not None:
+                    self.local_server.close()
                 if self.recorder is not None:
                     self.recorder.close()
                 if self.telemetry is not None:
