@@ -19,12 +19,20 @@ axes). Properties:
 
 Example counts are moderate (the file runs in a few seconds); the hypothesis
 database is off so runs never write into the work tree.
+
+Every device kind, not only the card: ``tools/fuzz.py``'s engine feeds
+:data:`FRAMES_PER_KIND` seeded random frames to one device of each kind (its
+own function codes, SDO requests on its objects, NMT, JR3 commands, SYNCs):
+no device raises (no handler error), the tracemalloc peak above the
+warmed-up state stays under :data:`PEAK_BOUND_BYTES`, and the device still
+answers (SDO upload of 0x1000, the JR3 a get-state).
 """
 
 from __future__ import annotations
 
 import struct
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -32,7 +40,12 @@ from devices.canopen.objects import ObjectStore
 from hil.protocols import cia402 as p
 from hil.protocols.cia301 import NmtState
 from hil.protocols.cia402 import State
+from hil.cell import DEVICE_KINDS
 from tests.helpers import CARD_IDS, abort_code, cached_od, card_with_cached_od, make_cell
+from tools.fuzz import fuzz_kind
+
+FRAMES_PER_KIND = 21_000  # the first 1,000 warm up (tracemalloc starts after them)
+PEAK_BOUND_BYTES = 256 << 10  # measured peaks: 3-50 KiB (tools/fuzz.py); a gross leak is more
 
 EMPHASIS_IDS = (0, 4, 5, 6, 127)
 KEYS = sorted(ObjectStore(cached_od("stepper_card", 4)).entries)
@@ -223,3 +236,13 @@ def test_a_failing_frame_tap_never_raises_out_of_the_dispatcher():
         assert "recorder disk full" in cell.side.dispatcher.handler_errors[0]
     finally:
         cell.close()
+
+
+@pytest.mark.parametrize("kind", sorted(DEVICE_KINDS))
+def test_every_device_kind_survives_random_frames_in_bounded_memory(kind):
+    result = fuzz_kind(kind, FRAMES_PER_KIND, seed=12)
+    assert result.frames >= 20_000
+    assert result.errors == {}, f"{kind} raised: {result.errors}"
+    assert result.peak_bytes < PEAK_BOUND_BYTES, f"{kind}: peak {result.peak_bytes} bytes"
+    assert result.sent > 0, f"{kind} never answered a frame"
+    assert result.answers, f"{kind} no longer answers after the fuzz"
