@@ -44,6 +44,8 @@ from typing import Sequence
 
 import numpy as np
 
+from devices.plants._fixed_order import matvec
+
 FULL_SCALE_COUNTS = 16384.0
 COUNTS_MIN, COUNTS_MAX = -32768.0, 32767.0
 SAMPLE_RATE_HZ = 8000.0
@@ -100,10 +102,15 @@ class Jr3Sensor:
             decoupling = (np.eye(6) + self.decoupling_error * cross) @ np.linalg.inv(
                 self.coupling)
         self.decoupling = np.asarray(decoupling, dtype=float).reshape(6, 6).copy()
+        # per sample in a fixed order (no BLAS: same counts on every CPU); H and D are
+        # taken here, at construction
+        self._couple = matvec(self.coupling)
+        self._decouple = matvec(self.decoupling)
         self._counts_per_si = FULL_SCALE_COUNTS / self.full_scales
         self.raw = np.zeros(6)
         self.decoupled = np.zeros(6)
-        self.filters: list[np.ndarray] = [np.zeros(6) for _ in range(N_FILTERS)]
+        #: filter 0 (the decoupled array) and filters 1..6 (six floats each), counts
+        self.filters: list = [np.zeros(6)] + [[0.0] * 6 for _ in range(N_FILTERS - 1)]
         self.cutoffs_hz = filter_cutoffs_hz()
         self._dt_s = -1.0
         self._gains: list[float] = []
@@ -122,26 +129,26 @@ class Jr3Sensor:
         true = np.zeros(6) if wrench is None else np.asarray(wrench, dtype=float).reshape(6)
         counts = (true + self.offset_wrench) * self._counts_per_si
         noise = self.rng.standard_normal(6) * self.noise_counts
-        raw = np.clip(np.floor(self.coupling @ counts + noise + 0.5), COUNTS_MIN, COUNTS_MAX)
+        coupled = np.array(self._couple(counts.tolist()))
+        raw = np.minimum(np.maximum(np.floor(coupled + noise + 0.5), COUNTS_MIN), COUNTS_MAX)
         self.raw = raw
-        decoupled = self.decoupling @ raw
-        self.decoupled = decoupled
+        decoupled = self._decouple(raw.tolist())
+        self.decoupled = np.array(decoupled)
         self._filter(decoupled, dt_s)
-        return decoupled
+        return self.decoupled
 
-    def _filter(self, decoupled: np.ndarray, dt_s: float) -> None:
+    def _filter(self, decoupled: tuple[float, ...], dt_s: float) -> None:
+        """The cascade on plain floats: numpy's operations, cheaper on six values."""
         if dt_s != self._dt_s:
             if not dt_s >= 0.0:
                 raise ValueError("dt_s must be >= 0")
             self._dt_s = dt_s
             self._gains = [-math.expm1(-2.0 * math.pi * fc * dt_s) for fc in self.cutoffs_hz]
         filters = self.filters
-        filters[0] = decoupled
+        filters[0] = self.decoupled
         u = decoupled
         for k, gain in enumerate(self._gains, start=1):
-            y = filters[k]
-            y += gain * (u - y)
-            u = y
+            u = filters[k] = [y + gain * (x - y) for x, y in zip(u, filters[k])]
 
     def filter_si(self, n: int) -> np.ndarray:
         """DSP filter ``n`` (0..6) in N and N.m."""
