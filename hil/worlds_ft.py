@@ -44,6 +44,7 @@ import math
 import numpy as np
 
 from devices.pd3.daq import Pd3Daq
+from devices.plants.pd3_sensor import FAULT_PARAMS as PD3_FAULT_PARAMS
 from devices.plants.pd3_sensor import Pd3Array, Pd3Channel, Pd3Spec
 from devices.plants.shell_end_effector import PlanarEndEffector, ShellEndEffector, ShellGeometry
 from hil.config import REQUIRED, ConfigError, Param, check_table
@@ -82,6 +83,14 @@ SCHEMAS = {
                  "sensor_twist_deg": Param(float, 30.0, -180.0, 180.0, unit="deg")},
     "ft_planar": {**COMMON, "wave": (list, [])},
 }
+#: fault -> schema of its ``params`` (the PD3 model's parameters: types from their defaults,
+#: None meaning an optional number; the model checks the values' ranges)
+FAULT_PARAM_SCHEMAS = {
+    **{fault: {key: Param(float if default is None else type(default), default)
+               for key, default in accepted.items()}
+       for fault, accepted in PD3_FAULT_PARAMS.items()},
+    "reads_n": {"value_n": Param(float, 0.0, unit="N")},
+}
 PLANAR_CHANNELS = (0, 1, 3, 4, 6, 7)  # sensor s: x = 3s, y = 3s + 1 (0-based)
 
 
@@ -97,12 +106,9 @@ def parse(file, name: str, params: dict) -> dict:
         fault = check_table(file, where, raw, FAULT_SCHEMA)
         if fault["until_s"] <= fault["t_s"]:
             raise ConfigError(file, f"{where}.until_s", "must be after t_s")
-        if fault["fault"] == "reads_n":
-            unknown = sorted(set(fault["params"]) - {"value_n"})
-            if unknown:
-                raise ConfigError(file, f"{where}.params.{unknown[0]}",
-                                  "unknown parameter; accepted: value_n")
-        else:
+        check_table(file, f"{where}.params", fault["params"],
+                    FAULT_PARAM_SCHEMAS[fault["fault"]])
+        if fault["fault"] != "reads_n":
             try:  # the sensor model knows its faults' parameters: ask a throw-away channel
                 Pd3Channel(rng=np.random.default_rng(0)).inject(fault["fault"], 0.0,
                                                                 **fault["params"])
@@ -160,8 +166,8 @@ def applied_wrench(params: dict, t_s: float) -> np.ndarray:
 def world_to_sensor(vector: np.ndarray, tilt: float) -> np.ndarray:
     """A world-frame vector in the sensor frame tilted by ``tilt`` about x."""
     c, s = math.cos(tilt), math.sin(tilt)
-    rotation = np.array([[1, 0, 0], [0, c, s], [0, -s, c]])
-    return rotation @ vector
+    x, y, z = np.asarray(vector, dtype=float).reshape(3).tolist()
+    return np.array([x, c * y + s * z, -s * y + c * z])  # R_x(tilt)^T, written out: no BLAS
 
 
 class _FtWorld:

@@ -87,6 +87,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
+from devices.plants._fixed_order import matvec
+
 GRAVITY_M_S2 = 9.81
 
 
@@ -208,6 +210,7 @@ class ShellEndEffector:
         self.stiffness_6x6 = self._t @ k_a  # sum A_i^T K_i A_i
         self._compliance = np.linalg.inv(self.stiffness_6x6)
         self._t_inv = k_a @ self._compliance
+        self._split = matvec(self._t_inv)  # per sample in a fixed order (no BLAS)
         self._gravity_key = None
         self._gravity_wrench = np.zeros(6)
 
@@ -251,8 +254,8 @@ class ShellEndEffector:
             self._gravity_key = key
             self._gravity_wrench = (self.gravity_wrench(gravity_tilt_rad, attached_mass_kg)
                                     if gravity else np.zeros(6))
-        wrench = np.asarray(wrench_6, dtype=float) + self._gravity_wrench
-        return self._t_inv @ wrench + self.preload_n
+        wrench = np.asarray(wrench_6, dtype=float).reshape(6) + self._gravity_wrench
+        return np.array(self._split(wrench.tolist())) + self.preload_n
 
 
 class PlanarEndEffector:
@@ -279,7 +282,8 @@ class PlanarEndEffector:
                               [-inv_mass @ stiffness_3x3, -inv_mass @ damping_3x3]])
         self._b_c = np.vstack([np.zeros((3, 3)), inv_mass])
         self._force_map = np.hstack([stiffness_n_m * a, damping_ns_m * a])  # (6, 6)
-        self._zoh: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._forces = matvec(self._force_map)  # per step in a fixed order (no BLAS)
+        self._zoh: dict[float, tuple] = {}  # dt -> fixed-order Phi, Gamma
         self.state = np.zeros(6)
 
     @property
@@ -304,13 +308,15 @@ class PlanarEndEffector:
             augmented = np.zeros((9, 9))
             augmented[:6, :6], augmented[:6, 6:] = self._a_c, self._b_c
             phi = expm(augmented * dt_s)
-            zoh = self._zoh[dt_s] = (phi[:6, :6].copy(), phi[:6, 6:].copy())
+            zoh = self._zoh[dt_s] = (matvec(phi[:6, :6]), matvec(phi[:6, 6:]))
         phi, gamma = zoh
-        self.state = phi @ self.state + gamma @ np.asarray(wrench_xy_m, dtype=float)
+        free = phi(self.state.tolist())
+        forced = gamma(np.asarray(wrench_xy_m, dtype=float).reshape(3).tolist())
+        self.state = np.array([a + b for a, b in zip(free, forced)])
 
     def channel_forces(self) -> np.ndarray:
         """Spring + damper force (6) on each sensor: sensor 0 x, y, sensor 1 x, y, ..."""
-        return self._force_map @ self.state
+        return np.array(self._forces(self.state.tolist()))
 
     def static_t(self) -> np.ndarray:
         """T (3x6): the wrench (F_x, F_y, M) at the centre of the channel forces."""
