@@ -727,7 +727,11 @@ _OP_NAMES = {_OP_HEADER: "Header", _OP_FOOTER: "Footer", _OP_SCHEMA: "Schema",
              _OP_STATISTICS: "Statistics", _OP_METADATA: "Metadata",
              _OP_METADATA_INDEX: "Metadata Index", _OP_SUMMARY_OFFSET: "Summary Offset",
              _OP_DATA_END: "Data End"}
-_SKIPPED_IN_SUMMARY = frozenset((_OP_CHUNK_INDEX, _OP_MESSAGE_INDEX, _OP_SUMMARY_OFFSET))
+_OP_ATTACHMENT, _OP_ATTACHMENT_INDEX = 0x09, 0x0A
+# records this reader never uses: skipped unread (an attachment may be large and is no frame)
+_SKIPPED_IN_DATA = frozenset((_OP_MESSAGE_INDEX, _OP_ATTACHMENT))
+_SKIPPED_IN_SUMMARY = frozenset((_OP_CHUNK_INDEX, _OP_MESSAGE_INDEX, _OP_SUMMARY_OFFSET,
+                                 _OP_ATTACHMENT_INDEX))
 
 
 def _mib(n: int) -> str:
@@ -890,7 +894,7 @@ class McapFile:
             if self._f.read(8) != MAGIC:
                 raise RecordingFormatError(f"{self.path}: not an MCAP file (no MCAP magic)")
             if not self._read_summary():
-                for opcode, body, at in self._records(8):
+                for opcode, body, at in self._records(8, skip=_SKIPPED_IN_DATA):
                     if opcode in (_OP_CHUNK, _OP_MESSAGE, _OP_FOOTER):
                         break
                     self._handle(opcode, body, None, at)
@@ -1003,7 +1007,7 @@ class McapFile:
         self._want = schema_name
         channels = None if schema_name is None else set(self.topics(schema_name))
         out: list[McapMessage] = []
-        for opcode, body, at in self._records(8):
+        for opcode, body, at in self._records(8, skip=_SKIPPED_IN_DATA):
             if opcode == _OP_DATA_END:
                 break
             self._handle(opcode, body, out, at, channels)

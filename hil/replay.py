@@ -61,6 +61,7 @@ from __future__ import annotations
 
 import collections
 import json
+import struct
 import sys
 import time
 import uuid
@@ -302,10 +303,45 @@ def _message_problem(m: can.Message) -> str | None:
     return None
 
 
+def _check_blf_containers(path: Path, limits: ReadLimits) -> None:
+    """Refuse a BLF whose zlib log container inflates past ``limits.chunk_bytes`` (python-can
+    inflates each container whole; containers it writes hold 128 KiB). Other faults are left
+    to the reader, which names them."""
+    import zlib
+
+    with open(path, "rb") as f:  # noqa: PTH123
+        head = f.read(8)
+        if len(head) < 8:
+            return
+        f.seek(struct.unpack_from("<I", head, 4)[0])
+        while True:
+            at = f.tell()
+            header = f.read(16)  # python-can's OBJ_HEADER_BASE_STRUCT: "<4sHHLL"
+            if len(header) < 16:
+                return
+            signature, _size, _version, obj_size, obj_type = struct.unpack("<4sHHLL", header)
+            if signature != b"LOBJ" or not 16 <= obj_size <= 16 + limits.record_bytes:
+                return
+            body = f.read(obj_size - 16)
+            f.seek(obj_size % 4, 1)
+            if obj_type == 10 and len(body) >= 16 and body[0:2] == b"\x02\x00":  # zlib
+                try:
+                    inflated = zlib.decompressobj().decompress(body[16:], limits.chunk_bytes + 1)
+                except zlib.error:
+                    return
+                if len(inflated) > limits.chunk_bytes:
+                    raise ReplayUsageError(
+                        f"{path}: byte {at}: cannot read as Vector BLF: a log container "
+                        f"inflating past {limits.chunk_bytes} bytes (raise it with "
+                        "--max-chunk-mib)")
+
+
 def _read_python_can(path: Path, limits: ReadLimits) -> list[can.Message]:
     """Every frame of a python-can log; RecordingFormatError naming the line (text formats),
     byte (BLF) or frame (others) where it goes wrong."""
     suffix = path.suffix.lower()
+    if suffix == ".blf":
+        _check_blf_containers(path, limits)
     reader_cls = getattr(can, _PYTHON_CAN_READERS[suffix])
     kind = PYTHON_CAN_FORMATS[suffix]
     messages: list[can.Message] = []

@@ -124,6 +124,23 @@ def test_raised_chunk_limit_still_refuses_a_chunk_that_inflates_past_its_declare
                                      "uncompressed bytes it declares")
 
 
+def test_lz4_bomb_is_refused_after_its_declared_size(tmp_path, capsys):
+    lz4_frame = pytest.importorskip("lz4.frame")
+    c = lz4_frame.LZ4FrameCompressor()
+    bomb = c.begin() + b"".join(c.compress(bytes(1 << 20)) for _ in range(64)) + c.flush()
+    path, at = mcap_file(tmp_path / "lz4.mcap",
+                         chunk(b"", compressed=bomb, compression="lz4", usize=1000))
+    assert_one_line_error(*run(capsys, "dump", str(path)), f"Chunk record at byte {at}: "
+                          "inflates past the 1000 uncompressed bytes it declares")
+
+
+def test_corrupt_zstd_data_is_named(tmp_path, capsys):
+    path, at = mcap_file(tmp_path / "z.mcap", chunk(message(GOOD), compressed=b"\x28\xb5\x2f"
+                                                    b"\xfd garbage", compression="zstd"))
+    assert_one_line_error(*run(capsys, "dump", str(path)), f"Chunk record at byte {at}: "
+                          "corrupt zstd data")
+
+
 def test_chunk_limit_flag_rejects_nonsense(tmp_path, capsys):
     path, _ = mcap_file(tmp_path / "ok.mcap", chunk(message(GOOD)))
     assert_one_line_error(*run(capsys, "dump", str(path), "--max-chunk-mib", "0"),
@@ -319,3 +336,26 @@ def test_blf_object_size_past_the_limit_names_its_byte(tmp_path, capsys):
     log.write_bytes(bytes(data))
     assert_one_line_error(*run(capsys, "dump", str(log)), f"{log}: byte {header_size + 16}: "
                           "cannot read as Vector BLF: an object of", "--max-record-mib")
+
+
+def test_blf_container_bomb_is_refused(tmp_path, capsys):
+    """A zlib log container of 512 MiB of zeros (~0.5 MiB): refused after the chunk limit."""
+    import zlib
+
+    cobj = zlib.compressobj(9)
+    inflated = b"".join([cobj.compress(bytes(1 << 20)) for _ in range(512)] + [cobj.flush()])
+    header = bytearray(144)
+    header[0:4], header[4:8] = b"LOGG", struct.pack("<I", 144)
+    body = struct.pack("<H6xL4x", 2, 512 << 20) + inflated
+    obj = struct.pack("<4sHHLL", b"LOBJ", 16, 1, 16 + len(body), 10) + body
+    log = tmp_path / "bomb.blf"
+    log.write_bytes(bytes(header) + obj + bytes(-len(obj) % 4))
+    tracemalloc.start()
+    try:
+        code, err = run(capsys, "dump", str(log), "--max-chunk-mib", "4")
+        _now, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert_one_line_error(code, err, f"{log}: byte 144: cannot read as Vector BLF: a log "
+                                     "container inflating past 4194304 bytes")
+    assert peak < 32 << 20, f"peak {peak / 2**20:.1f} MiB while refusing the bomb"
