@@ -7,8 +7,8 @@
     hil host   SCENARIO [--bus SPEC] [--stepped|--realtime] [--duration S] [--report DIR]
     hil nodes  [--cell FILE]
     hil replay FILE [--against devices|host] [--timing fast|original] [--scenario FILE]
-               [--window-us N]
-    hil dump   FILE [--cell FILE] [--limit N]
+               [--window-us N] [--max-chunk-mib N] [--max-record-mib N]
+    hil dump   FILE [--cell FILE] [--limit N] [--max-chunk-mib N] [--max-record-mib N]
 
 ``hil host`` runs only a scenario's host program, against a daemon started with
 ``hil up --cell SCENARIO`` (a scenario file is also a cell file). Both default to
@@ -16,7 +16,8 @@ the local bus ``local:cell`` (hil.localbus: loopback TCP, no root), so a daemon
 and a host in two terminals find each other with no flags.
 
 Usage errors (bad flags, unknown bus spec, bad cell or scenario file, a
-recording that is missing or in no known format) exit with code 2 and a
+recording that is missing, in no known format or malformed: recordings are
+untrusted, see hil.record and hil.replay) exit with code 2 and a
 message naming the file, key and accepted values, before anything runs:
 ``--duration`` is 0.001..86400 s (finite), ``--seed`` 0..2**32-1, and the
 outputs (``--report DIR``, ``--frame-log FILE``, ``--record FILE``) are checked

@@ -47,9 +47,23 @@ number of SYNCs recorded up to it), the CAN ID with its meaning (decoded by
 received bytes. A clean replay prints how many frames were compared (exit 0).
 
 The scenario comes from the recording's metadata (``scenario``: a path
-relative to the repository, or absolute as recorded; seed and time mode too);
-``--scenario FILE`` overrides it, and python-can logs, which carry no
-metadata, need it. Their timestamps are taken relative to the first frame
+relative to the repository; seed and time mode too), but only when it
+resolves inside the checkout (symlinks followed) and its SHA-256 is the
+recorded ``source_sha256``: the metadata is untrusted, so any other path, or a
+file changed since the recording, is refused (exit 2) with a message asking
+for ``--scenario FILE``, which overrides it; python-can logs, which carry no
+metadata, need it.
+
+Untrusted input. An MCAP file is read by :class:`hil.record.McapFile` (limits,
+offsets: its module docstring); the metadata values used here (``nodes``:
+only device kinds we ship an EDS for, ``seed``, ``time_mode``,
+``command_line``) are checked on opening. A python-can log that fails to
+parse, or holds a frame no CAN bus carries (ID out of range, more than 8 or
+64 data bytes, a non-finite time), is refused naming its line (text formats),
+its byte (BLF: each object at most ``--max-record-mib``, each zlib container
+at most ``--max-chunk-mib`` inflated) or its frame (other formats). Every such
+error is one line, exit 2, also when it is met inside the host program's
+call stack during ``--against host``. Their timestamps are taken relative to the first frame
 (a stepped run's first frame is at device time 0), and their directions from
 the file's Rx/Tx flags read from the device side (``rx`` = received by the
 devices) when the file has both; otherwise (plain candump logs) from the
