@@ -30,7 +30,7 @@ from devices.safety_plc.plc import SafetyPlc
 from devices.stepper.card import StepperCard
 from hil.clock import DeviceClock
 from hil.config import REQUIRED, ConfigError, check_table
-from hil.params import Param
+from hil.params import Param, shown
 from hil.params import node_id as node_id_param
 from hil.worlds import WORLD_SCHEMAS, check_world_cell, parse_world
 
@@ -95,8 +95,9 @@ def parse_cell(data: dict, file: str | Path) -> CellSpec:
             raise ConfigError(file, where, "must be a table")
         kind = raw.get("kind")
         if kind not in DEVICE_KINDS:
-            raise ConfigError(file, f"{where}.kind", f"unknown device kind {kind!r}; accepted "
-                                                     f"values: {', '.join(DEVICE_KINDS)}")
+            what = "missing (required)" if kind is None else f"unknown device kind {shown(kind)}"
+            raise ConfigError(file, f"{where}.kind", f"{what}; accepted values: "
+                                                     f"{', '.join(DEVICE_KINDS)}")
         cls, _ids = DEVICE_KINDS[kind]
         schema = {"kind": (str, REQUIRED), "node_id": NODE_ID, **cls.PARAMS}
         spec = check_table(file, where, raw, schema)

@@ -15,7 +15,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from hil.params import REQUIRED, Param, ParamError, check_params
+from hil.params import REQUIRED, Param, ParamError, check_params, shown
 
 __all__ = ["REQUIRED", "ConfigError", "Param", "check_choice", "check_output_dir",
            "check_output_file", "check_range", "check_table", "check_value", "flag_error",
@@ -24,10 +24,13 @@ __all__ = ["REQUIRED", "ConfigError", "Param", "check_choice", "check_output_dir
 
 
 class ConfigError(ValueError):
-    """``file: key: problem``; an empty file or key is left out of the message (a whole-file
-    problem has no key, a command-line flag no file)."""
+    """``file: key: problem``. A whole-file problem has no key (None; ``"-"`` is read the
+    same) and a command-line flag no file (None, or the flag itself as ``file``): what is
+    missing is left out of the message, never printed as ``-:`` or twice."""
 
     def __init__(self, file: str | Path | None, key: str | None, problem: str):
+        key = None if key == "-" else key
+        file = None if file is not None and str(file) == key else file
         super().__init__(": ".join(str(part) for part in (file, key, problem) if part))
         self.file, self.key, self.problem = str(file or ""), key or "", problem
 
@@ -92,7 +95,7 @@ def check_range(file, path: str, value, low=None, high=None) -> None:
 
 def check_choice(file, path: str, value, accepted) -> None:
     if value not in accepted:
-        raise ConfigError(file, path, f"{value!r} not accepted; accepted values: "
+        raise ConfigError(file, path, f"{shown(value)} not accepted; accepted values: "
                                       f"{', '.join(map(str, accepted))}")
 
 

@@ -34,6 +34,23 @@ def _num(x: float) -> str:
     return f"{x:g}" if isinstance(x, float) else str(x)
 
 
+def shown(value: Any) -> str:
+    """A value as the file wrote it (TOML spelling), not as Python's repr."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)  # 2.0 stays 2.0: "expected an integer, got 2.0"
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(shown(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {shown(v)}" for k, v in value.items()) + "}"
+    if hasattr(value, "isoformat"):
+        return value.isoformat()
+    return str(value)
+
+
 @dataclass(frozen=True)
 class Param:
     """What one parameter accepts. ``low``/``high`` are inclusive bounds (``low_open``:
@@ -98,16 +115,16 @@ class Param:
         else:
             ok = isinstance(value, kinds)
         if not ok:
-            raise ParamError(key, f"expected {self.accepted()}, got {value!r}")
+            raise ParamError(key, f"expected {self.accepted()}, got {shown(value)}")
         if isinstance(value, float) and self.finite and not math.isfinite(value):
-            raise ParamError(key, f"expected {self.accepted()}, got {value!r}")
+            raise ParamError(key, f"expected {self.accepted()}, got {shown(value)}")
         if isinstance(value, (list, tuple)):
             return self._check_list(value, key)
         if isinstance(value, dict):
             _check_finite(value, key)
             return value
         if self.choices is not None and value not in self.choices:
-            raise ParamError(key, f"{value!r} not accepted; accepted values: "
+            raise ParamError(key, f"{shown(value)} not accepted; accepted values: "
                                   f"{', '.join(map(str, self.choices))}")
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             low_bad = self.low is not None and (value <= self.low if self.low_open
@@ -124,7 +141,7 @@ class Param:
         if n is not None:
             low, high = (n, n) if isinstance(n, int) else n
             if not low <= len(value) <= high:
-                raise ParamError(key, f"expected {self.accepted()}, got {list(value)!r}")
+                raise ParamError(key, f"expected {self.accepted()}, got {shown(value)}")
         if self.item is None:
             _check_finite(value, key)
             return list(value)
@@ -137,7 +154,7 @@ def _check_finite(value, key: str) -> None:
     for k, v in items:
         where = f"{key}.{k}" if isinstance(value, dict) else f"{key}[{k}]"
         if isinstance(v, float) and not math.isfinite(v):
-            raise ParamError(where, f"expected a finite number, got {v!r}")
+            raise ParamError(where, f"expected a finite number, got {shown(v)}")
         if isinstance(v, (list, tuple, dict)):
             _check_finite(v, where)
 

@@ -20,7 +20,7 @@ from hil.bus import open_bus, open_network, parse_bus_spec
 from hil.cell import CellSpec, parse_cell
 from hil.clock import RealTimeClock, SteppedClock
 from hil.config import REQUIRED, ConfigError, check_table, load_toml
-from hil.params import SEED, Param
+from hil.params import SEED, Param, shown
 from hil.device_side import DeviceSide
 from hil.hostloop import HostLoop
 from hil.worlds import build_world
@@ -67,7 +67,7 @@ def load_scenario(path: str | Path) -> Scenario:
     table = check_table(path, "scenario", data.get("scenario", {}), SCENARIO_SCHEMA)
     registry = programs()
     if table["program"] not in registry:
-        raise ConfigError(path, "scenario.program", f"unknown program {table['program']!r}; "
+        raise ConfigError(path, "scenario.program", f"unknown program {shown(table['program'])}; "
                                                     f"accepted values: {', '.join(registry)}")
     program_cls = registry[table["program"]]
     known = {"scenario", "cell", "device", "world", *program_cls.TABLES}

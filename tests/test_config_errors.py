@@ -43,7 +43,7 @@ FILE_CASES = {
         'kind = "jr3_bridge"\nnode_id = 32\nfull_scales_n = [200.0, 400.0]',
         "device[6].full_scales_n", "an array of 3"),
     "plc_node_string": (CELL, "monitored_nodes = [2, 3, 4, 5, 6]", 'monitored_nodes = ["x"]',
-                        "device[0].monitored_nodes[0]", "an integer 1..64, got 'x'"),
+                        "device[0].monitored_nodes[0]", 'an integer 1..64, got "x"'),
     "plc_node_twice": (CELL, "monitored_nodes = [2, 3, 4, 5, 6]", "monitored_nodes = [2, 2]",
                        "device[0].monitored_nodes[1]", "distinct node IDs"),
     "plc_node_100": (CELL, "monitored_nodes = [2, 3, 4, 5, 6]", "monitored_nodes = [100]",
@@ -256,9 +256,9 @@ def test_a_bad_constructor_argument_is_a_value_error_naming_it(cls, node, params
 # --- the schema entry itself --------------------------------------------------------------------
 @pytest.mark.parametrize("param, value, accepted", [
     (Param(float, 1.0, 0.0, low_open=True, unit="kg"), 0.0, "expected a number > 0 (kg), got 0"),
-    (Param(int, 0, 0, 9), True, "expected an integer 0..9, got True"),
+    (Param(int, 0, 0, 9), True, "expected an integer 0..9, got true"),
     (Param(int, 0, 0, 9), 2.0, "expected an integer 0..9, got 2.0"),
-    (Param(str, "a", choices=("a", "b")), "c", "'c' not accepted; accepted values: a, b"),
+    (Param(str, "a", choices=("a", "b")), "c", '"c" not accepted; accepted values: a, b'),
     (Param(list, [], length=2, item=Param(float)), [1.0], "expected an array of 2 (a number)"),
     (Param(list, []), [[0.0, math.nan]], "expected a finite number, got nan"),
 ])

@@ -104,7 +104,8 @@ def test_linearly_dependent_calibration_loads_are_refused(tmp_path, caplog):
     ("channel = 1\n", "channel = 10\n", "world.fault[0].channel"),
     ('geometry = "shell"', 'geometry = "sphere"', "program.geometry"),
     ("\nmax_faults = 2", "\nmax_faults = 3", "program.max_faults"),
-    ('params = { offset_n = 3.0 }', 'params = { offset_volts = 3.0 }', "world.fault[0].params"),
+    ('params = { offset_n = 3.0 }', 'params = { offset_volts = 3.0 }',
+     "world.fault[0].params.offset_volts"),
 ])
 def test_bad_ft_files_name_the_key(tmp_path, old, new, key):
     path = _variant(tmp_path, "ft_two_faults.toml" if "max_faults" in old or "params" in old
