@@ -40,9 +40,12 @@ Units: m, rad, N, N*m, kg.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from devices.plants._fixed_order import dot, inverse, matvec
 
 GRAVITY_M_S2 = 9.81
 
@@ -80,7 +83,7 @@ class TentaclePlant:
         n_seg, n_cab = len(params.segment_length_m), params.n_cables
         self._shape = (n_seg, n_cab)
         beta = 2.0 * np.pi * np.arange(n_cab) / n_cab
-        directions = np.stack([np.cos(beta), np.sin(beta)], axis=1)
+        directions = np.array([[math.cos(b), math.sin(b)] for b in beta.tolist()])  # libm
         matrix = np.zeros((n_seg, n_cab, n_seg, 2))
         for s in range(n_seg):
             first = 0 if params.coupled_routing else s
@@ -92,46 +95,62 @@ class TentaclePlant:
         lengths = np.asarray(params.segment_length_m)
         lever_m = lengths[::-1].cumsum()[::-1] - lengths / 2.0
         gravity = np.asarray(params.gravity_direction_xy, dtype=float)
-        gravity = gravity / np.linalg.norm(gravity)
+        gravity = gravity / math.hypot(*gravity.tolist())
         weight_n = params.payload_kg * GRAVITY_M_S2
         self._payload_moment = (weight_n * lever_m[:, None] * gravity[None, :]).ravel()
-        self._inverse_by_active_set: dict[bytes, np.ndarray] = {}
-        self._active = np.ones(n_seg * n_cab, dtype=bool)
+        # per cycle in a fixed order (no BLAS, no LAPACK: the same equilibrium on every CPU)
+        self._path_rows = self._path_matrix.tolist()
+        self._paths = matvec(self._path_matrix)
+        self._affine_by_active_set: dict[tuple[bool, ...], tuple] = {}
+        self._active = (True,) * (n_seg * n_cab)
         self.update(np.zeros(self._shape))
 
-    def _inverse(self, active: np.ndarray) -> np.ndarray:
-        key = active.tobytes()
-        inverse = self._inverse_by_active_set.get(key)
-        if inverse is None:
-            g = self._path_matrix[active]
-            stiffness = np.diag(self._backbone_stiffness) + self.params.cable_stiffness_n_per_m * g.T @ g
-            inverse = np.linalg.inv(stiffness)
-            self._inverse_by_active_set[key] = inverse
-        return inverse
+    def _affine(self, active: tuple[bool, ...]) -> tuple:
+        """The equilibrium of one set of taut cables as ``u = offset + gain(payout)``
+        (cached per set). Taut cables: K_b u = -G_a^T (preload + k (G_a u - payout_a)) + M,
+        so u = K^-1 (M - preload G_a^T 1) + k K^-1 G_a^T payout_a, K = K_b + k G_a^T G_a;
+        worked out in a fixed order (a set first taut mid-run must not get CPU-dependent bits)."""
+        affine = self._affine_by_active_set.get(active)
+        if affine is None:
+            p, k = self.params, self.params.cable_stiffness_n_per_m
+            rows = [row for row, taut in zip(self._path_rows, active) if taut]
+            columns = [list(column) for column in zip(*rows)] if rows else [
+                [] for _ in self._backbone_stiffness]
+            stiffness = [[(kb if i == j else 0.0) + k * dot(ci, cj) for j, cj in enumerate(columns)]
+                         for i, (kb, ci) in enumerate(zip(self._backbone_stiffness.tolist(), columns))]
+            compliance = inverse(stiffness)
+            rhs = [m - p.cable_preload_n * dot(column, [1.0] * len(column))
+                   for m, column in zip(self._payload_moment.tolist(), columns)]
+            offset = tuple(dot(c_row, rhs) for c_row in compliance)
+            gain = [[k * dot(c_row, row) if taut else 0.0
+                     for row, taut in zip(self._path_rows, active)] for c_row in compliance]
+            affine = self._affine_by_active_set[active] = (offset, matvec(gain))
+        return affine
 
     def update(self, shaft_angles_rad: np.ndarray) -> np.ndarray:
         """Equilibrium for the real shaft angles [rad], shape (S, n) or flat;
         returns the shaft load torques [N*m], shape (S, n)."""
         p = self.params
         payout = p.spool_radius_m * np.asarray(shaft_angles_rad, dtype=float).reshape(-1)
-        g, k = self._path_matrix, p.cable_stiffness_n_per_m
-        # taut cables: K_b u = -G_a^T (preload + k (G_a u - payout_a)) + M_payload
-        drive = -g.T * (p.cable_preload_n - k * payout)
+        payouts = payout.tolist()
+        preload, k = p.cable_preload_n, p.cable_stiffness_n_per_m
         active = self._active
-        for _ in range(4 * active.size):
-            u = self._inverse(active) @ (drive[:, active].sum(axis=1) + self._payload_moment)
-            taut = p.cable_preload_n + k * (g @ u - payout) > 0.0
-            if np.array_equal(taut, active):
+        for _ in range(4 * len(active)):
+            offset, gain = self._affine(active)
+            u = [o + v for o, v in zip(offset, gain(payouts))]
+            paths = self._paths(u)
+            taut = tuple(preload + k * (path - out) > 0.0 for path, out in zip(paths, payouts))
+            if taut == active:
                 break
             active = taut
         else:
             raise RuntimeError("cable active set did not converge")
         self._active = active
-        self._bend_vectors = u.reshape(-1, 2)
-        self._path_change_m = (g @ u).reshape(self._shape)
+        self._bend_vectors = u
+        self._path_change_m = np.array(paths).reshape(self._shape)
         self._payout_m = payout.reshape(self._shape)
-        tension = p.cable_preload_n + k * (self._path_change_m - self._payout_m)
-        self._tension_n = np.where(active.reshape(self._shape), tension, 0.0)
+        tension = preload + k * (self._path_change_m - self._payout_m)
+        self._tension_n = np.where(np.array(active).reshape(self._shape), tension, 0.0)
         return self.load_torques_nm
 
     @property
@@ -157,8 +176,10 @@ class TentaclePlant:
     @property
     def bends(self) -> np.ndarray:
         """Real bends (theta >= 0, phi in (-pi, pi]; phi = 0 below 1e-12 rad) [rad], shape (S, 2)."""
-        u = self._bend_vectors
-        theta = np.hypot(u[:, 0], u[:, 1])
-        phi = np.where(theta > 1e-12, np.arctan2(u[:, 1], u[:, 0]), 0.0)
-        phi = np.where(phi <= -np.pi, np.pi, phi)
-        return np.stack([theta, phi], axis=1)
+        u = self._bend_vectors  # libm per segment, not numpy's SIMD hypot/arctan2
+        out = []
+        for x, y in zip(u[0::2], u[1::2]):
+            theta = math.hypot(x, y)
+            phi = math.atan2(y, x) if theta > 1e-12 else 0.0
+            out.append((theta, math.pi if phi <= -math.pi else phi))
+        return np.array(out)
