@@ -54,6 +54,7 @@ RECENT_ERRORS = 32
 MAX_SOURCES = 256
 """Distinct (node, kind) counters; further sources are counted under (None, "other")."""
 MAX_PENDING = 4096
+TX_QUEUE_WAIT_S = 0.1  # longest wait for room in the bus's transmit queue
 """Frames of one cascade delivered to this side's devices (see the module docstring)."""
 
 
@@ -174,7 +175,10 @@ class Dispatcher:
                 self._cascade = 0  # a device sends outside any handling: a new cascade
             self.frames_tx += 1
             self._tap("tx", can_id, data)
-            self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+            # a transmit queue that is full for a moment (a loaded SocketCAN host) is waited
+            # out, as a controller's firmware retries, instead of failing the device's send
+            self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False),
+                          timeout=TX_QUEUE_WAIT_S)
             # subscribers are looked up when the frame is handled, not now: a device that
             # subscribes while the current frame is being handled (an NMT start entering
             # operational) sees the frames sent meanwhile, as on the wire

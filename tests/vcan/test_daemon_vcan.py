@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import sys
@@ -102,36 +103,66 @@ def test_host_closed_current_loop_over_vcan_gives_the_in_process_frames_and_limi
     assert across == in_process_log.read_text().splitlines()
 
 
-def test_jr3_bridge_readme_example_streams_async_over_vcan(vcan_iface, tmp_path):
+def _frames_until(bus, done, timeout_s: float = 120) -> list:
+    """Frames received on ``bus`` until ``done(frames)`` (kernel time stamps)."""
+    frames: list = []
+    deadline = time.monotonic() + timeout_s
+    while not done(frames):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"gave up after {len(frames)} frames: {frames[-5:]}")
+        msg = bus.recv(timeout=0.1)
+        if msg is not None:
+            frames.append(msg)
+    return frames
+
+
+def _timing_counts(daemon_out: str, node: int) -> dict[str, int]:
+    """A device's late/skipped-work counts from the line ``hil up`` prints when it stops."""
+    match = re.search(rf"node {node} \(\w+\) timing: (.*)", daemon_out)
+    assert match, daemon_out
+    return {k: int(v) for k, v in (item.split("=") for item in match[1].split())}
+
+
+def test_jr3_bridge_readme_example_streams_async_over_vcan(vcan_iface, tmp_path,
+                                                           open_socketcan_bus):
     """The bridge README's own example against the daemon's JR3 (node 0x20): cansend starts
-    async streaming (10 ms, 2 Hz cut-off); candump sees the bootup, the acknowledge on 0x120
-    and force/moment frames on 0x620/0x6A0 every 10 ms."""
-    dump = subprocess.Popen(["candump", "-L", vcan_iface], stdout=subprocess.PIPE, text=True)
-    time.sleep(0.3)
-    daemon = start_daemon(log=tmp_path / "up.out")
+    async streaming (10 ms, 2 Hz cut-off) once the bridge's bootup is on the bus, and stops it
+    a second later. Judged against the bridge's own account (``hil up`` prints it when it
+    stops), not against spare CPU: every 10 ms slot from the start to the stop is either a
+    force/moment pair on the bus (one counter value each, none lost) or reported skipped."""
+    bus = open_socketcan_bus()
+    up_out = tmp_path / "up.out"
+    daemon = start_daemon(log=up_out)
     try:
-        time.sleep(0.3)  # the bridge initialises in 100 ms
+        frames = _frames_until(bus, lambda fs: any(m.arbitration_id == 0x720 for m in fs))
         subprocess.run(["cansend", vcan_iface, "220#C80010270000"], check=True)
         time.sleep(1.0)
         subprocess.run(["cansend", vcan_iface, "2A0#"], check=True)  # stop
-        time.sleep(0.2)
+        frames += _frames_until(bus, lambda fs: sum(m.arbitration_id == 0x120 for m in fs) >= 2)
     finally:
         assert stop_daemon(daemon, signal.SIGINT) == 0
-        time.sleep(0.2)
-        dump.terminate()
-    lines = dump.communicate(timeout=10)[0].splitlines()
-    frames = [line.split()[2] for line in lines]
-    assert "720#" in frames  # bootup: 0 data bytes
-    assert frames.count("120#00") >= 2  # acknowledges of start async and stop (ready)
-    forces = [line for line in lines if line.split()[2].startswith("620#")]
-    moments = [f for f in frames if f.startswith("6A0#")]
-    assert 80 <= len(forces) <= 110 and abs(len(moments) - len(forces)) <= 1  # ~100 in 1 s
-    stamps = [float(line.split()[0].strip("()")) for line in forces]
-    gaps = sorted(b - a for a, b in zip(stamps, stamps[1:]))
-    assert 0.008 < gaps[len(gaps) // 2] < 0.012  # median period 10 ms
-    counters = [int.from_bytes(bytes.fromhex(f.split("#")[1])[6:8], "little") for f in
-                [line.split()[2] for line in forces]]
+    assert [len(m.data) for m in frames if m.arbitration_id == 0x720] == [0]  # bootup: no data
+    acks = [m for m in frames if m.arbitration_id == 0x120]
+    assert [bytes(m.data) for m in acks] == [b"\0", b"\0"]  # start async and stop (ready)
+    forces = [m for m in frames if m.arbitration_id == 0x620]
+    moments = [m for m in frames if m.arbitration_id == 0x6A0]
+    assert all(acks[0].timestamp <= m.timestamp <= acks[1].timestamp for m in forces + moments)
+    report = up_out.read_text()
+    counts = _timing_counts(report, 0x20)
+    assert "0 handler errors" in report, report
+    # the exact account: every slot due was received or reported skipped
+    assert len(forces) == len(moments) == counts["async_sent"], (counts, report)
+    assert len(forces) + counts["async_skipped"] == counts["async_slots"], (counts, report)
+    counters = [int.from_bytes(m.data[6:8], "little") for m in forces]
     assert all((b - a) % 65536 == 1 for a, b in zip(counters, counters[1:]))
+    # loose sanity: the slots due are about what the window between the acknowledges holds
+    # (the first pair at the start, then one per 10 ms of the daemon's monotonic clock; the
+    # frames' kernel time stamps are wall time; on a loaded host, inside user-mode-linux, the
+    # slots due have been seen 5 % below the stamps' window), and the stream ran
+    window_slots = 1 + (acks[1].timestamp - acks[0].timestamp) / 0.010
+    assert 0.8 * window_slots - 5 <= counts["async_slots"] <= window_slots + 5, (counts,
+                                                                                 window_slots)
+    assert forces and counts["async_slots"] >= 50
 
 
 def test_safety_cell_over_vcan_gives_the_in_process_frames_and_a_gfc_from_cansend(vcan_iface,
