@@ -84,6 +84,8 @@ from itertools import combinations
 
 import numpy as np
 
+from controllers._fixed_order import dot, matvec
+
 __all__ = [
     "CalibrationError",
     "Calibration",
@@ -411,6 +413,9 @@ class FaultTolerantEstimator:
         self._q = q
         self._qt = np.ascontiguousarray(q.T)
         self._t = np.array(calibration.t, dtype=float)
+        # the per-sample products in a fixed order (no BLAS: the same estimate on every CPU)
+        self._project, self._project_t = matvec(q), matvec(q.T)
+        self._wrench = matvec(self._t)
         qq = np.sum(q * q, axis=0)  # |q_j|^2 (= Q_jj for a projector)
         usable = qq > 1e-12 * max(float(qq.max()), 1e-300)
         self._qq_inv = np.where(usable, 1.0 / np.where(usable, qq, 1.0), 0.0)
@@ -428,8 +433,17 @@ class FaultTolerantEstimator:
         """Least-squares fit of every k-set (k >= 2): (index sets, sizes, remaining energies, best, runner-up)."""
         idx, pinvs = self._sets[k - 2]
         gs = g[idx]  # (M, k): F^f . q_j over each set
-        sizes = np.matmul(pinvs, gs[:, :, None])[:, :, 0]
-        remaining = e0 - np.sum(gs * sizes, axis=1)
+        # sizes = pinvs @ gs and the fitted energy gs . sizes, per set, summed over j in order
+        sizes = np.empty(gs.shape)
+        for i in range(k):
+            acc = pinvs[:, i, 0] * gs[:, 0]
+            for j in range(1, k):
+                acc += pinvs[:, i, j] * gs[:, j]
+            sizes[:, i] = acc
+        fitted = gs[:, 0] * sizes[:, 0]
+        for j in range(1, k):
+            fitted += gs[:, j] * sizes[:, j]
+        remaining = e0 - fitted
         best = int(np.argmin(remaining))
         best_left = remaining[best]
         remaining[best] = np.inf
@@ -442,13 +456,14 @@ class FaultTolerantEstimator:
         fd = np.asarray(channel_forces, dtype=float)
         if fd.shape != (self._n,):
             raise ValueError(f"channel_forces must have shape ({self._n},), got {fd.shape}")
-        ff = self._q @ fd
-        g = self._qt @ ff  # F^f . q_j for every j
+        ff_tuple = self._project(fd.tolist())
+        ff = np.array(ff_tuple)
+        g = np.array(self._project_t(ff_tuple))  # F^f . q_j for every j
         stat_all = np.abs(g) * self._qnorm_inv
         j = int(np.argmax(stat_all))
         statistic = float(stat_all[j])
-        e0 = float(ff @ ff)
-        raw = self._t @ fd
+        e0 = dot(ff_tuple, ff_tuple)
+        raw = np.array(self._wrench(fd.tolist()))
         ethr = self.energy_threshold
         if statistic <= self.threshold and (self.max_faults == 1 or e0 <= ethr):
             return Estimate(raw, raw, (), (), statistic, e0, False)
@@ -473,21 +488,25 @@ class FaultTolerantEstimator:
             size = float(g[j] * (self._qq_inv[j] if self.normalisation == "exact" else self._qnorm_inv[j]))
             fc = fd.copy()
             fc[j] -= size
-            r = ff - size * self._qt[j]
-            energy = float(r @ r)
+            r = (ff - size * self._qt[j]).tolist()
+            energy = dot(r, r)
             ambiguous = bool(statistic * statistic - explained[runner] <= self.ambiguity_energy)
             unexplained = ethr is not None and energy > ethr
-            return Estimate(self._t @ fc, raw, (j,), (size,), statistic, energy, ambiguous, (runner,), unexplained)
+            return Estimate(np.array(self._wrench(fc.tolist())), raw, (j,), (size,), statistic, energy,
+                            ambiguous, (runner,), unexplained)
 
         idx, sizes, remaining, best, runner = level
         chosen = idx[best]
         f_s = sizes[best]
         fc = fd.copy()
         fc[chosen] -= f_s
-        r = ff - self._q[:, chosen] @ f_s
-        energy = float(r @ r)
+        explained = self._q[:, chosen[0]] * f_s[0]
+        for c, size in zip(chosen[1:], f_s[1:]):
+            explained += self._q[:, c] * size
+        r = (ff - explained).tolist()
+        energy = dot(r, r)
         return Estimate(
-            self._t @ fc,
+            np.array(self._wrench(fc.tolist())),
             raw,
             tuple(chosen.tolist()),
             tuple(f_s.tolist()),
