@@ -32,9 +32,12 @@ Units: metres, radians, motor steps (pulses).  Only numpy is used.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from controllers._fixed_order import dot
 
 
 @dataclass(frozen=True)
@@ -73,7 +76,7 @@ def cable_displacement_matrix_m(geometry: TentacleGeometry) -> np.ndarray:
     u[s] = theta_s * (cos phi_s, sin phi_s), rows segment-major."""
     n_seg, n_cab = geometry.n_segments, geometry.n_cables
     beta = geometry.cable_angles_rad
-    directions = np.stack([np.cos(beta), np.sin(beta)], axis=1)  # (n, 2)
+    directions = np.array([[math.cos(b), math.sin(b)] for b in beta.tolist()])  # (n, 2), libm
     matrix = np.zeros((n_seg, n_cab, n_seg, 2))
     for s in range(n_seg):
         first = 0 if geometry.coupled_routing else s
@@ -83,9 +86,8 @@ def cable_displacement_matrix_m(geometry: TentacleGeometry) -> np.ndarray:
 
 def bend_vectors(bends: np.ndarray) -> np.ndarray:
     """(theta, phi) per segment, shape (S, 2) -> u = theta*(cos phi, sin phi)."""
-    bends = np.asarray(bends, dtype=float)
-    theta, phi = bends[:, 0], bends[:, 1]
-    return np.stack([theta * np.cos(phi), theta * np.sin(phi)], axis=1)
+    rows = np.asarray(bends, dtype=float).reshape(-1, 2).tolist()
+    return np.array([[t * math.cos(p), t * math.sin(p)] for t, p in rows]).reshape(-1, 2)
 
 
 STRAIGHT_BEND_RAD = 1e-12
@@ -94,18 +96,19 @@ STRAIGHT_BEND_RAD = 1e-12
 
 def bends_from_vectors(vectors: np.ndarray) -> np.ndarray:
     """Inverse of `bend_vectors`: theta >= 0, phi in (-pi, pi] (0 when straight)."""
-    vectors = np.asarray(vectors, dtype=float)
-    theta = np.hypot(vectors[:, 0], vectors[:, 1])
-    phi = np.where(theta > STRAIGHT_BEND_RAD, np.arctan2(vectors[:, 1], vectors[:, 0]), 0.0)
-    phi = np.where(phi <= -np.pi, np.pi, phi)
-    return np.stack([theta, phi], axis=1)
+    out = []
+    for x, y in np.asarray(vectors, dtype=float).reshape(-1, 2).tolist():  # libm per segment
+        theta = math.hypot(x, y)
+        phi = math.atan2(y, x) if theta > STRAIGHT_BEND_RAD else 0.0
+        out.append((theta, math.pi if phi <= -math.pi else phi))
+    return np.array(out).reshape(-1, 2)
 
 
 def cable_displacements_m(geometry: TentacleGeometry, bends: np.ndarray) -> np.ndarray:
     """Cable path length changes [m], shape (S, n), for bends (theta, phi) shape (S, 2)."""
-    u = bend_vectors(bends)
-    dl = cable_displacement_matrix_m(geometry) @ u.ravel()
-    return dl.reshape(geometry.n_segments, geometry.n_cables)
+    u = bend_vectors(bends).ravel().tolist()
+    dl = [dot(row, u) for row in cable_displacement_matrix_m(geometry).tolist()]  # no BLAS
+    return np.array(dl).reshape(geometry.n_segments, geometry.n_cables)
 
 
 def bends_from_cable_displacements(geometry: TentacleGeometry, dl: np.ndarray) -> np.ndarray:
@@ -118,13 +121,26 @@ def bends_from_cable_displacements(geometry: TentacleGeometry, dl: np.ndarray) -
     return bends_from_vectors(u.reshape(geometry.n_segments, 2))
 
 
+def _sinc(x: float) -> float:
+    """numpy's sinc on one float, through libm."""
+    y = math.pi * (x if x != 0.0 else 1.0e-20)
+    return math.sin(y) / y
+
+
+def _compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a @ b for 4x4 transforms, summed in a fixed order (no BLAS)."""
+    columns = b.T.tolist()
+    return np.array([[dot(row, column) for column in columns] for row in a.tolist()])
+
+
 def _arc_transform(length_m: float, theta: float, phi: float) -> np.ndarray:
     """4x4 transform from the base to the end of one constant-curvature arc."""
-    c_phi, s_phi = np.cos(phi), np.sin(phi)
-    c_th, s_th = np.cos(theta), np.sin(theta)
-    # (1 - cos t)/t and sin t/t, both regular at t = 0 (np.sinc(x) = sin(pi x)/(pi x))
-    lateral = length_m * np.sin(theta / 2.0) * np.sinc(theta / (2.0 * np.pi))
-    axial = length_m * np.sinc(theta / np.pi)
+    theta, phi = float(theta), float(phi)
+    c_phi, s_phi = math.cos(phi), math.sin(phi)
+    c_th, s_th = math.cos(theta), math.sin(theta)
+    # (1 - cos t)/t and sin t/t, both regular at t = 0 (sinc(x) = sin(pi x)/(pi x))
+    lateral = length_m * math.sin(theta / 2.0) * _sinc(theta / (2.0 * math.pi))
+    axial = length_m * _sinc(theta / math.pi)
     v = c_th - 1.0
     transform = np.eye(4)
     transform[:3, :3] = [
@@ -142,7 +158,7 @@ def segment_frames(geometry: TentacleGeometry, bends: np.ndarray) -> np.ndarray:
     frames = np.empty((geometry.n_segments + 1, 4, 4))
     frames[0] = np.eye(4)
     for s, length in enumerate(geometry.segment_length_m):
-        frames[s + 1] = frames[s] @ _arc_transform(length, bends[s, 0], bends[s, 1])
+        frames[s + 1] = _compose(frames[s], _arc_transform(length, bends[s, 0], bends[s, 1]))
     return frames
 
 
@@ -161,7 +177,7 @@ def backbone_points(geometry: TentacleGeometry, bends: np.ndarray, n: int = 20) 
         theta, phi = bends[s]
         for fraction in np.arange(1, n + 1) / n:
             local = _arc_transform(length * fraction, theta * fraction, phi)
-            points.append((frames[s] @ local)[:3, 3])
+            points.append(_compose(frames[s], local)[:3, 3])
     return np.array(points)
 
 
