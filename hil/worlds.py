@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from devices.bldc.drive import BldcDrive
-from devices.plants.linear_motor import FlexibleRod
+from devices.plants.linear_motor import FlexibleRod, LinearMotorParameters
 from devices.plants.operator_hand import Grab, OperatorHand
 from devices.plants.tentacle import TentacleArmParameters, TentaclePlant
 from devices.stepper.card import StepperCard
@@ -134,7 +134,9 @@ DEVICE_NODE = Param(int, 0, 0, 127, doc="node ID of a device of the cell (0: the
 BREAKPOINTS = Param(list, [], item=Param(list, REQUIRED, length=2, item=Param(float)),
                     doc="[[t_s, value], ...]")
 
-GRAB_SCHEMA = {"t_s": TIME_S, "position_m": Param(float, REQUIRED, unit="m"),
+GRAB_SCHEMA = {"t_s": TIME_S,
+               "position_m": Param(float, REQUIRED, *LinearMotorParameters().travel_m, unit="m",
+                                   doc="where the hand holds the lever: inside the travel"),
                "release_s": TIME_S, "approach_s": Param(float, 0.3, 0.0, unit="s"),
                "stiffness_n_m": Param(float, 20_000.0, 0.0, unit="N/m"),
                "damping_ns_m": Param(float, 400.0, 0.0, unit="N*s/m")}

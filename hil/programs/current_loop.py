@@ -95,6 +95,9 @@ class CurrentLoopProgram:
             phase = check_table(file, where, raw, PHASE_SCHEMA)
             if phase["controller"] in ("p", "pi") and not phase["kp"] > 0:
                 raise ConfigError(file, f"{where}.kp", "a p or pi phase needs kp > 0")
+            if phase["reference"] == "step" and phase["amplitude_a"] == 0:
+                raise ConfigError(file, f"{where}.amplitude_a", "a step phase needs a step: "
+                                                                "amplitude_a != 0")
             if phase["reference"] != "step" and not phase["frequency_hz"] > 0:
                 raise ConfigError(file, f"{where}.frequency_hz",
                                   f"a {phase['reference']} reference needs frequency_hz > 0")

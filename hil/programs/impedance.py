@@ -99,6 +99,10 @@ class ImpedanceProgram:
             window = check_table(file, f"window[{i}]", raw, WINDOW_SCHEMA)
             if window["to_s"] <= window["from_s"]:
                 raise ConfigError(file, f"window[{i}].to_s", "must be after from_s")
+            duration = data.get("scenario", {}).get("duration_s")
+            if isinstance(duration, (int, float)) and window["to_s"] > duration:
+                raise ConfigError(file, f"window[{i}].to_s", f"{window['to_s']} s is after the "
+                                                            f"run's end (duration_s {duration})")
             windows.append(window)
         config["windows"] = windows
         config["rod"] = dict(cell.world_params) if cell.world == "xy_rod" else None

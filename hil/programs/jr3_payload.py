@@ -54,10 +54,16 @@ class Jr3PayloadProgram:
         if config["node"] not in bridges:
             raise ConfigError(file, "program.node", f"node {config['node']} is not a jr3_bridge "
                                                     f"of the cell ({bridges})")
+        bridge = next(d for d in cell.devices if d.node_id == config["node"])
+        booted_s = bridge.params["init_time_us"] * 1e-6  # its full scales are known from then
         phases = []
         for i, raw in enumerate(data.get("phase", [])):
             where = f"phase[{i}]"
             phase = check_table(file, where, raw, PHASE_SCHEMA)
+            if phase["t_s"] < booted_s:
+                raise ConfigError(file, f"{where}.t_s", f"{phase['t_s']} s is before the bridge "
+                                                        f"has booted; accepted: >= {booted_s:g} s "
+                                                        "(its init_time_us)")
             if phase["until_s"] <= phase["t_s"]:
                 raise ConfigError(file, f"{where}.until_s", "must be after t_s")
             if phases and phase["t_s"] < phases[-1]["until_s"]:
