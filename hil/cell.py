@@ -13,6 +13,12 @@ A cell file (TOML) looks like::
     node_id = 4
     pull_out_torque_nm = 2.0 # kind-specific parameters
 
+Each kind's parameters, with their defaults, units and accepted ranges, are its
+class's ``PARAMS`` (:class:`hil.params.Param`); the device constructors validate
+with the same schema. Relations between parameters (a drive's
+``safety_plc_node`` is not its own ID; a PLC's ``monitored_nodes`` are distinct
+and not its own) and the devices a world needs are checked here too.
+
 Without a cell file the daemon hosts every device kind that exists, at the
 default node IDs of ARCHITECTURE.md (``default_cell``). A scenario file embeds the same tables.
 """
@@ -109,6 +115,13 @@ def parse_cell(data: dict, file: str | Path) -> CellSpec:
         params = {k: v for k, v in spec.items() if k not in ("kind", "node_id")}
         _check_relations(file, where, node_id, params)
         devices.append(DeviceSpec(kind, node_id, params))
+    plcs = sorted(d.node_id for d in devices if d.kind == "safety_plc")
+    for i, d in enumerate(devices):
+        plc = d.params.get("safety_plc_node", 0)
+        if plc and plc not in plcs:
+            raise ConfigError(file, f"device[{i}].safety_plc_node",
+                              f"node {plc} is not a safety_plc of the cell; accepted: "
+                              f"{', '.join(map(str, [*plcs, 0]))} (0: not commissioned)")
     world_params = parse_world(file, table["world"], data.get("world", {}))
     check_world_cell(file, table["world"], world_params, {d.node_id: d.kind for d in devices})
     return CellSpec(table["name"], table["cycle_us"], table["world"], devices, world_params)

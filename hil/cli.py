@@ -21,9 +21,10 @@ untrusted, see hil.record and hil.replay) exit with code 2 and a
 message naming the file, key and accepted values, before anything runs:
 ``--duration`` is 0.001..86400 s (finite), ``--seed`` 0..2**32-1, and the
 outputs (``--report DIR``, ``--frame-log FILE``, ``--record FILE``) are checked
-writable at start (a missing ``--report`` directory is created at the end). ``hil replay`` exits 1 at
-the first divergence, 0 when the replay is clean. ``hil run --record`` and
-``hil up --record`` finalise the MCAP file on SIGINT and SIGTERM.
+writable at start (a missing ``--report`` directory is created at the end).
+``hil replay`` exits 1 at the first divergence, 0 when the replay is clean.
+``hil run --record`` and ``hil up --record`` finalise the MCAP file on SIGINT
+and SIGTERM.
 """
 
 from __future__ import annotations

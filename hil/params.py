@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Any
 
@@ -108,7 +109,9 @@ class Param:
         kinds = self.types
         if isinstance(value, bool) and bool not in kinds:
             ok = False
-        elif float in kinds and isinstance(value, int) and int not in kinds:
+        elif int in kinds and isinstance(value, numbers.Integral):
+            value, ok = int(value), True  # numpy integers from Python callers too
+        elif float in kinds and isinstance(value, numbers.Real):
             value, ok = float(value), True
         elif list in kinds and isinstance(value, tuple):
             ok = True

@@ -61,6 +61,10 @@ FILE_CASES = {
     "safety_plc_node_own": (CELL, "moving_mass_kg = 19.7\nsafety_plc_node = 1",
                             "moving_mass_kg = 19.7\nsafety_plc_node = 2",
                             "device[1].safety_plc_node", "the device's own node ID"),
+    "safety_plc_node_not_a_plc": (
+        CELL, "node_id = 4\ntravel_mm_per_rev = 62.832\nsafety_plc_node = 1",
+        "node_id = 4\ntravel_mm_per_rev = 62.832\nsafety_plc_node = 2",
+        "device[3].safety_plc_node", "not a safety_plc of the cell; accepted: 1, 0"),
     "bldc_mass_zero": (CELL, "moving_mass_kg = 19.7", "moving_mass_kg = 0.0",
                        "device[1].moving_mass_kg", "a number > 0 (kg), got 0"),
     "bldc_inductance_zero": (CELL, "moving_mass_kg = 19.7", "moving_mass_kg = 19.7\n"
