@@ -29,9 +29,9 @@ class ConfigError(ValueError):
     missing is left out of the message, never printed as ``-:`` or twice."""
 
     def __init__(self, file: str | Path | None, key: str | None, problem: str):
-        key = None if key == "-" else key
-        file = None if file is not None and str(file) == key else file
-        super().__init__(": ".join(str(part) for part in (file, key, problem) if part))
+        shown_key = None if key == "-" else key
+        shown_file = None if file is not None and str(file) == shown_key else file
+        super().__init__(": ".join(str(p) for p in (shown_file, shown_key, problem) if p))
         self.file, self.key, self.problem = str(file or ""), key or "", problem
 
 
