@@ -17,7 +17,8 @@ configuration that fits (the in-drive loop at a longer cycle).
 ``<node>.<name>`` does the same live. ``[[window]]`` tables (``name``,
 ``from_s``, ``to_s``) say where to measure.
 
-Metrics (``metrics.json``), from the positions the host received:
+Metrics (``metrics.json``), from the positions the host received, for each window the
+run covered to its end (a run cut short by ``--duration`` reports the windows it reached):
 
 - one axis, per window ``<name>.``: ``frequency_hz`` and ``decay_ratio`` (ratio of
   successive peaks; 0 when the response does not oscillate) of the free
@@ -224,7 +225,11 @@ class ImpedanceProgram:
     def metrics(self) -> dict:
         metrics = bus_budget.budget_metrics(self.budget) if hasattr(self, "budget") else {}
         masses = self.config["plant_mass_kg"]
+        period_s = self.loop.period_us * 1e-6
+        ran_to_s = self.t[-1] + period_s if self.t else 0.0
         for window in self.config["windows"]:
+            if ran_to_s < window["to_s"] - period_s / 2:
+                continue  # a run cut short (--duration) did not cover this window: no figure
             t, x = self._window(window)
             name = window["name"]
             if len(t) < 10:
