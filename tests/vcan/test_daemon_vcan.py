@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 import signal
 import subprocess
+import threading
 import sys
 import time
 from pathlib import Path
@@ -103,17 +104,34 @@ def test_host_closed_current_loop_over_vcan_gives_the_in_process_frames_and_limi
     assert across == in_process_log.read_text().splitlines()
 
 
-def _frames_until(bus, done, timeout_s: float = 120) -> list:
-    """Frames received on ``bus`` until ``done(frames)`` (kernel time stamps)."""
-    frames: list = []
-    deadline = time.monotonic() + timeout_s
-    while not done(frames):
-        if time.monotonic() > deadline:
-            raise AssertionError(f"gave up after {len(frames)} frames: {frames[-5:]}")
-        msg = bus.recv(timeout=0.1)
-        if msg is not None:
-            frames.append(msg)
-    return frames
+class BusReader:
+    """Reads a bus all along in a thread: a SocketCAN socket left unread while the default
+    cell talks overflows its receive buffer and the kernel drops frames."""
+
+    def __init__(self, bus):
+        self.bus, self.frames = bus, []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            msg = self.bus.recv(timeout=0.05)
+            if msg is not None:
+                self.frames.append(msg)
+
+    def wait_until(self, done, timeout_s: float = 120) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not done(self.frames):
+            if time.monotonic() > deadline:
+                raise AssertionError(f"gave up after {len(self.frames)} frames: "
+                                     f"{self.frames[-5:]}")
+            time.sleep(0.01)
+
+    def stop(self) -> list:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        return list(self.frames)
 
 
 def _timing_counts(daemon_out: str, node: int) -> dict[str, int]:
@@ -130,16 +148,17 @@ def test_jr3_bridge_readme_example_streams_async_over_vcan(vcan_iface, tmp_path,
     a second later. Judged against the bridge's own account (``hil up`` prints it when it
     stops), not against spare CPU: every 10 ms slot from the start to the stop is either a
     force/moment pair on the bus (one counter value each, none lost) or reported skipped."""
-    bus = open_socketcan_bus()
+    reader = BusReader(open_socketcan_bus())
     up_out = tmp_path / "up.out"
     daemon = start_daemon(log=up_out)
     try:
-        frames = _frames_until(bus, lambda fs: any(m.arbitration_id == 0x720 for m in fs))
+        reader.wait_until(lambda fs: any(m.arbitration_id == 0x720 for m in fs))
         subprocess.run(["cansend", vcan_iface, "220#C80010270000"], check=True)
         time.sleep(1.0)
         subprocess.run(["cansend", vcan_iface, "2A0#"], check=True)  # stop
-        frames += _frames_until(bus, lambda fs: sum(m.arbitration_id == 0x120 for m in fs) >= 2)
+        reader.wait_until(lambda fs: sum(m.arbitration_id == 0x120 for m in fs) >= 2)
     finally:
+        frames = reader.stop()
         assert stop_daemon(daemon, signal.SIGINT) == 0
     assert [len(m.data) for m in frames if m.arbitration_id == 0x720] == [0]  # bootup: no data
     acks = [m for m in frames if m.arbitration_id == 0x120]
