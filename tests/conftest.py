@@ -45,7 +45,27 @@ def why_vcan_tests_cannot_run_here() -> str | None:
     return None
 
 
+#: test files that run scenarios, subprocesses, Zenoh sessions or user-mode-linux: the
+#: ``slow`` marker (``python -m pytest -m "not slow"`` is the edit-test loop, under a minute)
+SLOW_FILES = {
+    "test_vcan_tier.py", "test_replay.py", "test_cross_cpu.py", "test_record.py",
+    "test_untrusted_recordings.py", "test_telemetry.py", "test_telemetry_auth.py",
+    "test_run_control.py", "test_fuzz_frames.py", "test_localbus.py", "test_design_store.py",
+}
+
+
+def _is_slow(item) -> bool:
+    name = item.path.name
+    if name in SLOW_FILES or name.startswith("test_scenario_"):
+        return True
+    # hypothesis property tests run hundreds of examples
+    return bool(getattr(getattr(item, "function", None), "is_hypothesis_test", False))
+
+
 def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if _is_slow(item):
+            item.add_marker(pytest.mark.slow)
     if os.environ.get("HIL_IN_UML") == "1":
         return
     reason = why_vcan_tests_cannot_run_here()

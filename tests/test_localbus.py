@@ -173,5 +173,5 @@ def test_daemon_and_host_in_two_processes_give_the_in_process_frames(tmp_path):
     subprocess.run([*HIL, "run", str(SCENARIO), "--duration", "0.5", "--frame-log",
                     str(in_process_log)], cwd=REPO, check=True, capture_output=True, timeout=300)
     across = daemon_log.read_text().splitlines()
-    assert len(across) > 4000
+    assert len(across) > 2000
     assert across == in_process_log.read_text().splitlines()

@@ -111,17 +111,18 @@ def test_recording_has_host_values_metadata_and_json_schemas(recorded_run):
                                                    .values())
     meta = metadata["hil.recording"]
     assert meta["scenario"] == "scenarios/tentacle.toml" and meta["seed"] == "1"
-    assert meta["time_mode"] == "stepped" and meta["cycle_us"] == "1000"
+    assert meta["time_mode"] == "stepped" and meta["cycle_us"] == "2000"
     assert meta["cell"] == "tentacle" and meta["duration_s"] == "0.4"
     assert json.loads(meta["nodes"]) == {"4": "stepper_card", "5": "stepper_card",
                                          "6": "stepper_card"}
     assert json.loads(meta["command_line"])[:2] == ["hil", "run"]
     assert {"hil-fieldbus", "python", "python-can", "mcap"} <= set(json.loads(meta["versions"]))
     values = [m for topic, schema, m in reference_messages(path) if topic == "/host/values"]
-    assert len(values) == 400
+    cycles = 400_000 // int(meta["cycle_us"])  # 0.4 s
+    assert len(values) == cycles
     first = json.loads(values[0].data)
     check_schema(first, HOST_VALUES_SCHEMA)
-    assert first["cycle"] == 1 and values[-1].log_time == 400 * 1_000_000
+    assert first["cycle"] == 1 and values[-1].log_time == 400_000 * 1000
     assert len(first["values"]) == 18 and "node4.axis0.position_steps" in first["values"]
 
 
@@ -423,7 +424,8 @@ def test_recording_holds_each_devices_world_state_at_50_hz_of_device_time(tmp_pa
     topics = sorted({topic for topic, _t, _m in messages})
     assert topics == ["/world/4", "/world/5", "/world/6"]
     node4 = [(t, m) for topic, t, m in messages if topic == "/world/4"]
-    # from the first SYNC (1 ms) on, every 20 ms of device time
-    assert [t for t, _m in node4][:3] == [1_000_000, 21_000_000, 41_000_000]
+    # from the first SYNC (one cycle, 2 ms) on, every 20 ms of device time
+    first_ns = scenario.cell.cycle_us * 1000
+    assert [t for t, _m in node4][:3] == [first_ns, first_ns + 20_000_000, first_ns + 40_000_000]
     assert len(node4) == 25
     assert node4[-1][1]["values"]["axis0.issued_steps"] != 0  # the arm moved

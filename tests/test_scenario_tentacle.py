@@ -22,7 +22,7 @@ def scenario():
 def test_two_stepped_runs_give_byte_identical_frame_logs(scenario):
     first = run_scenario(scenario, duration_s=2.5, keep_frames=True)
     second = run_scenario(scenario, duration_s=2.5, keep_frames=True)
-    assert len(first.frames) > 20_000
+    assert len(first.frames) > 10_000
     assert "\n".join(first.frames) == "\n".join(second.frames)
 
 
@@ -81,7 +81,7 @@ def test_cli_run_prints_summary_and_writes_report(tmp_path, capsys):
     assert main(["run", str(SCENARIO), "--duration", "1.0", "--report", str(tmp_path),
                  "--frame-log", str(tmp_path / "frames.log")]) == 0
     out = capsys.readouterr().out
-    assert "scenario tentacle: 1000 cycles" in out and "start_skew_max_cycles" in out
+    assert "scenario tentacle: 500 cycles" in out and "start_skew_max_cycles" in out
     assert (tmp_path / "metrics.json").exists()
     first = (tmp_path / "frames.log").read_text().splitlines()[0]
     assert first == "0 tx 704#00"  # boot-up of the first card at device time 0

@@ -104,7 +104,8 @@ def test_altered_controller_fails_host_replay_at_the_first_speed_write(monkeypat
     assert f"write 6081:00 Profile velocity (axis 0) = {expected_speed}" in out
     assert f"got       {f.can_id:03X}#" in out and f"= {expected_speed + 1}" in out
     assert f"{sum(g.direction == 'rx' for g in golden_frames[:k])} host frames matched" in out
-    assert 200_000 <= f.t_us <= 201_000  # the first shape is due at t = 0.2 s
+    period_us = load_scenario(SCENARIO).cell.cycle_us
+    assert 200_000 <= f.t_us <= 200_000 + period_us  # the first shape is due at t = 0.2 s
 
 
 def test_altered_gain_fails_host_replay(golden_frames):
@@ -136,7 +137,8 @@ def test_altered_device_byte_fails_device_replay_at_that_frame(monkeypatch, gold
     assert div.expected.index == target.index and div.got[1] == 0x285
     assert div.got[2] == bytes([target.data[0] ^ 1]) + target.data[1:]
     text = format_result(result)
-    assert f"recorded frame #{target.index} (device tx frame), t = 0.500000 s, cycle 500" in text
+    cycle = 500_000 // load_scenario(SCENARIO).cell.cycle_us
+    assert f"recorded frame #{target.index} (device tx frame), t = 0.500000 s, cycle {cycle}" in text
     assert "TPDO2 node 5: Position actual value (axis 0)=" in text
     assert "bytes     differ at offset 0" in text
     assert div.compared == sum(f.direction == "tx" for f in golden_frames[:target.index])

@@ -53,7 +53,7 @@ def test_tentacle_host_in_another_process_gives_the_in_process_frame_log(vcan_if
     subprocess.run([*HIL, "run", str(SCENARIO), "--duration", "1.0", "--frame-log",
                     str(in_process_log)], cwd=REPO, check=True, capture_output=True, timeout=300)
     across = daemon_log.read_text().splitlines()
-    assert len(across) > 10_000
+    assert len(across) > 5000
     assert across == in_process_log.read_text().splitlines()
 
 

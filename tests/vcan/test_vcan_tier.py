@@ -18,7 +18,8 @@ from pathlib import Path
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-GUEST_PYTEST_ARGS = ["-m", "pytest", "-m", "vcan", "tests/vcan", "-p", "no:cacheprovider", "-ra"]
+GUEST_PYTEST_ARGS = ["-m", "pytest", "-m", "vcan", "tests/vcan", "-p", "no:cacheprovider", "-ra",
+                     "-n", "0"]  # one process in the guest (its one CPU), not xdist workers
 GUEST_TIMEOUT_S = float(os.environ.get("HIL_VCAN_TIER_TIMEOUT_S", "900"))
 PYTEST_NO_TESTS_COLLECTED = 5
 
