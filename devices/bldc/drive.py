@@ -35,7 +35,8 @@ from __future__ import annotations
 import math
 from typing import Callable
 
-from devices.bldc.electronics import LSB_V, PowerStage, code_volts, converter_code
+from devices.bldc.electronics import (CODE_MAX, CODE_MIN, DUTY_STEPS, LSB_V, PowerStage,
+                                      code_volts, converter_code)
 from devices.canopen.node import CanopenDevice
 from devices.canopen.objects import one_of
 from devices.cia402 import FAULT_REACTION_OPTIONS, QUICK_STOP_OPTIONS
@@ -212,7 +213,103 @@ class BldcDrive(SafeMotionDrive, CanopenDevice):
 
     # --- plant and PWM ------------------------------------------------------------
     def _integrate_to(self, t_us: int) -> None:
-        """Run PWM periods (and the loops due in them) from the plant's time up to ``t_us``."""
+        """Run PWM periods (and the loops due in them) from the plant's time up to ``t_us``.
+
+        The same float operations in the same order as :meth:`_integrate_per_call`
+        (the method-per-step reference kept in :class:`ReferenceBldcDrive`), with the
+        dictionary read once per call (nothing writes it inside) and the A/D sample,
+        current PI, PWM duty, power-stage lag and motor step of a full period inlined."""
+        t = self._plant_us
+        if t >= t_us:
+            return
+        motor, stage = self.motor, self.stage
+        values = self.store.values
+        sensor = values[(od.CURRENT_SENSE, 1)]
+        rated = values[(p.MOTOR_RATED_CURRENT, 0)] * 1e-3
+        trip_a = values[(od.CURRENT_SENSE, 5)] * 1e-3 * rated
+        mode = values[(p.MODES_OF_OPERATION, 0)]
+        kp, ki = values[(od.CURRENT_LOOP, 1)], values[(od.CURRENT_LOOP, 2)]
+        limit = stage.dc_link_v
+        if mode == _CST:
+            torque_limit = min(values[(p.MAX_CURRENT, 0)] * 1e-3 * rated,
+                               values[(p.MAX_TORQUE, 0)] * 1e-3 * rated)
+            torque = values[(p.TARGET_TORQUE, 0)] * 1e-3 * rated
+            torque_limited = abs(torque) > torque_limit
+            torque = max(-torque_limit, min(torque_limit, torque))
+        dac_volts = code_volts(self.dac_code)
+        dac_limited = self.dac_code in (-2048, 2047)
+        pwm_s = PWM_US * 1e-6
+        if stage.bandwidth_hz > 0:
+            stage.factors(pwm_s)  # cached for the inlined full periods
+        load = self.load
+        low_m, high_m = motor._low_m, motor._high_m
+        k_f = motor._force_constant
+        while t < t_us:
+            if t % PWM_US == 0 and self.power_on:
+                i = motor.current_a
+                code = round(i * sensor / LSB_V)
+                code = CODE_MIN if code < CODE_MIN else CODE_MAX if code > CODE_MAX else code
+                sample_a = code * LSB_V / sensor
+                if abs(sample_a) > trip_a:
+                    self._trip(EmcyCode.CONTINUOUS_OVER_CURRENT)
+                else:
+                    if t % VELOCITY_LOOP_US == 0:
+                        self._velocity_loop(control=self._ramp is not None or mode in (_CSV, _CSP))
+                    if self.power_on:
+                        ramping = self._ramp is not None or self._sls_override
+                        if mode == _VOLTAGE and not ramping:
+                            self.limit_active = dac_limited
+                            stage.command(self.drive_gain * dac_volts)
+                        else:
+                            if mode == _CST and not ramping:
+                                self.limit_active = torque_limited
+                                self.current_reference_a = torque
+                            elif mode not in (_CSV, _CSP) and not ramping:
+                                self.current_reference_a = 0.0  # no mode: hold zero current
+                            error = self.current_reference_a - self._current_sample_a
+                            self._current_sample_a = sample_a
+                            integral = self._current_integral_v
+                            command = kp * error + integral
+                            if -limit < command < limit or command * error < 0:
+                                self._current_integral_v = integral + ki * error * pwm_s
+                            command = -limit if command < -limit else (
+                                limit if command > limit else command)
+                            stage._commanded_v = round(
+                                command / limit * DUTY_STEPS) * limit / DUTY_STEPS
+            end = (t // PWM_US + 1) * PWM_US
+            if end > t_us:
+                end = t_us
+            dt_s = (end - t) * 1e-6
+            force = load(t * 1e-6, motor.position_m, motor.velocity_m_s) if load else 0.0
+            if not self.power_on:
+                motor.advance_mechanics(0.0, force, dt_s)
+            elif end - t != PWM_US or stage.bandwidth_hz <= 0 or dt_s != motor._dt_s or (
+                    motor.velocity_m_s == 0.0 and motor.position_m in (low_m, high_m)):
+                motor.advance(stage.mean_over(dt_s), force, dt_s)
+            else:  # a full period of the free mover: PowerStage.mean_over, LinearMotorAxis.advance
+                decay, mean_factor = stage._decay[dt_s]
+                target = stage._commanded_v
+                gap = stage.applied_v - target
+                stage.applied_v = target + gap * decay
+                u = target + gap * mean_factor
+                i, x, v = motor.current_a, motor.position_m, motor.velocity_m_s
+                (p00, p01, p02, g00, g01, p10, p11, p12, g10, g11, p20, p21, p22, g20,
+                 g21) = motor._coeffs
+                i_next = p00 * i + p01 * x + p02 * v + g00 * u + g01 * force
+                x_next = p10 * i + p11 * x + p12 * v + g10 * u + g11 * force
+                v_next = p20 * i + p21 * x + p22 * v + g20 * u + g21 * force
+                if x_next < low_m:
+                    x_next, v_next = low_m, 0.0
+                elif x_next > high_m:
+                    x_next, v_next = high_m, 0.0
+                motor.current_a, motor.position_m, motor.velocity_m_s = i_next, x_next, v_next
+                motor.force_n = k_f * i_next
+                motor.applied_voltage_v = u
+            t = end
+        self._plant_us = t
+
+    def _integrate_per_call(self, t_us: int) -> None:
+        """The reference: one method call per PWM boundary, stage and motor step."""
         t = self._plant_us
         motor, stage = self.motor, self.stage
         while t < t_us:
@@ -550,3 +647,11 @@ class BldcDrive(SafeMotionDrive, CanopenDevice):
         for index, sub in ((od.CURRENT_LOOP, 1), (od.CURRENT_LOOP, 2), (od.VELOCITY_LOOP, 1),
                            (od.VELOCITY_LOOP, 2), (od.POSITION_LOOP, 1)):
             store.validate(index, sub, gain)
+
+
+class ReferenceBldcDrive(BldcDrive):
+    """The drive integrated sample by sample through the per-step methods (the model the
+    fast paths of :class:`BldcDrive` are checked against; see tests and bench)."""
+
+    def _integrate_to(self, t_us: int) -> None:
+        self._integrate_per_call(t_us)

@@ -56,17 +56,21 @@ class PowerStage:
     def off(self) -> None:
         self.applied_v = self._commanded_v = 0.0
 
-    def mean_over(self, dt_s: float) -> float:
-        """Advance the bandwidth lag by ``dt_s``; returns the mean applied voltage over it."""
-        if self.bandwidth_hz <= 0:
-            self.applied_v = self._commanded_v
-            return self.applied_v
+    def factors(self, dt_s: float) -> tuple[float, float]:
+        """(decay of the lag over ``dt_s``, factor of its mean over ``dt_s``), cached."""
         factors = self._decay.get(dt_s)
         if factors is None:
             tau = 1 / (2 * math.pi * self.bandwidth_hz)
             decay = math.exp(-dt_s / tau)
             factors = self._decay[dt_s] = (decay, tau / dt_s * (1 - decay))
-        decay, mean_factor = factors
+        return factors
+
+    def mean_over(self, dt_s: float) -> float:
+        """Advance the bandwidth lag by ``dt_s``; returns the mean applied voltage over it."""
+        if self.bandwidth_hz <= 0:
+            self.applied_v = self._commanded_v
+            return self.applied_v
+        decay, mean_factor = self.factors(dt_s)
         target = self._commanded_v
         gap = self.applied_v - target
         self.applied_v = target + gap * decay
