@@ -88,7 +88,7 @@ class Daemon:
                 if self.local_server is not None:
                     self.local_server.close()
                 if self.recorder is not None:
-                    self.recorder.close()
+                    self.recorder.close("stopped")  # a host may be mid-cycle
                 if self.telemetry is not None:
                     self.telemetry.close()
 

@@ -14,9 +14,15 @@ File layout (MCAP, https://mcap.dev/spec; profile "" with JSON messages):
   1 MiB or 0.25 s). ``message_index=True`` writes them. Channel records go
   into the chunk stream just before their first message, so a file cut short
   still defines the channel of every message it keeps;
-- on :meth:`Recorder.close` (SIGINT/SIGTERM in ``hil up``/``hil run``): Data
-  End (with the data-section CRC), a Summary (schemas, channels, statistics,
-  chunk and metadata indexes, summary offsets) and the Footer.
+- on :meth:`Recorder.close` (SIGINT/SIGTERM in ``hil up``/``hil run``): a
+  second Metadata record ``hil.recording.end`` (:data:`END_METADATA_NAME`:
+  ``end`` = ``complete`` when its owner closed it after the run's last cycle,
+  ``interrupted`` when an exception such as SIGINT unwound the run, ``stopped``
+  when ``hil up`` stopped, whatever cycle a host was in; ``syncs``, ``frames``),
+  then Data End (with the data-section CRC), a Summary (schemas, channels,
+  statistics, chunk and metadata indexes, summary offsets) and the Footer. A
+  replay compares the last cycle of a recording only as far as it goes unless
+  it ended ``complete`` (:mod:`hil.replay`).
 
 Channels. One per bus, topic ``/can/<bus>``, schema ``hil.CanFrame``
 (:data:`CAN_FRAME_SCHEMA`; there is no standard MCAP schema for CAN frames):
@@ -86,6 +92,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
+from hil.protocols.cia301 import SYNC_ID
+
 log = logging.getLogger(__name__)
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -94,6 +102,9 @@ CAN_SCHEMA_NAME = "hil.CanFrame"
 HOST_VALUES_SCHEMA_NAME = "hil.HostValues"
 HOST_VALUES_TOPIC = "/host/values"
 METADATA_NAME = "hil.recording"
+#: written on close: how the recording ended (see the module docstring)
+END_METADATA_NAME = "hil.recording.end"
+RECORDING_ENDS = ("complete", "interrupted", "stopped")
 COMPRESSIONS = ("zstd", "none")
 
 WORLD_SCHEMA_NAME = "hil.WorldState"
@@ -431,7 +442,7 @@ class Recorder:
         self._closed = False
         self._error: BaseException | None = None
         self._detach: list[Callable[[], None]] = []
-        self.stats = {"frames": 0, "messages": 0, "backpressure_waits": 0}
+        self.stats = {"frames": 0, "messages": 0, "backpressure_waits": 0, "syncs": 0}
         self._writer.start(f"hil-record {_version('hil-fieldbus')}")
         self._add_schema(CAN_SCHEMA_NAME, CAN_FRAME_SCHEMA, in_chunk=False)
         self._add_schema(HOST_VALUES_SCHEMA_NAME, HOST_VALUES_SCHEMA, in_chunk=False)
@@ -590,7 +601,7 @@ class Recorder:
         prefixes = self._prefixes
         channels = {c.id: c for c in self._channels.values()}
         seqs: dict[int, int] = {}
-        n_frames = n_other = 0
+        n_frames = n_other = n_syncs = 0
         chunk_size = w.chunk_size
         while q:
             item = popleft()
@@ -615,6 +626,8 @@ class Recorder:
                 add(ch, seq & 0xFFFFFFFF, t_us * 1000, wall, payload)
                 seqs[ch] = seq + 1
                 n_frames += 1
+                if can_id == SYNC_ID and direction == "rx":
+                    n_syncs += 1
             elif item[0] == "channel":
                 _tag, channel, schema = item
                 schema_id = self._add_schema(channel.schema_name, schema, in_chunk=True)
@@ -632,12 +645,19 @@ class Recorder:
         for ch, seq in seqs.items():
             channels[ch].seq = seq
         self.stats["frames"] += n_frames
+        self.stats["syncs"] += n_syncs
         self.stats["messages"] += n_frames + n_other
 
-    def close(self) -> None:
-        """Write the rest, the summary and the footer; raises RecordError if writing failed."""
+    def close(self, end: str | None = None) -> None:
+        """Write the rest, how the recording ended, the summary and the footer; raises
+        RecordError if writing failed. ``end`` (one of :data:`RECORDING_ENDS`) defaults to
+        ``interrupted`` while an exception unwinds the caller, else ``complete``."""
         if self._closed:
             return
+        if end is None:
+            end = "interrupted" if sys.exc_info()[0] is not None else "complete"
+        if end not in RECORDING_ENDS:
+            raise ValueError(f"end {end!r}; accepted: {', '.join(RECORDING_ENDS)}")
         self._closed = True
         for detach in self._detach:
             detach()
@@ -646,6 +666,9 @@ class Recorder:
         try:
             if self._error is None:
                 self._drain()
+                self._writer.add_metadata(END_METADATA_NAME, {
+                    "end": end, "syncs": str(self.stats["syncs"]),
+                    "frames": str(self.stats["frames"])})
                 self._writer.finish()
                 os.fsync(self._file.fileno())
         except OSError as err:
@@ -660,7 +683,7 @@ class Recorder:
         return self
 
     def __exit__(self, *exc) -> None:
-        self.close()
+        self.close("interrupted" if exc[0] is not None else None)
 
 
 # --- metadata ---------------------------------------------------------------------------------

@@ -74,6 +74,7 @@ go host to devices, the rest devices to host.
 from __future__ import annotations
 
 import collections
+import itertools
 import json
 import struct
 import sys
@@ -88,8 +89,8 @@ import can
 from hil.clock import ReplayClock
 from hil.protocols import cia301 as c
 from hil.protocols.canopen_decode import CanopenDecoder, nodes_from_metadata
-from hil.record import (CAN_SCHEMA_NAME, METADATA_NAME, REPO_ROOT, McapFile, ReadLimits,
-                        RecordingFormatError, decode_frame)
+from hil.record import (CAN_SCHEMA_NAME, END_METADATA_NAME, METADATA_NAME, REPO_ROOT, McapFile,
+                        ReadLimits, RecordingFormatError, decode_frame)
 
 PYTHON_CAN_FORMATS = {".log": "candump log", ".asc": "Vector ASC", ".blf": "Vector BLF",
                       ".csv": "python-can CSV", ".trc": "PCAN TRC", ".mf4": "ASAM MF4",
@@ -155,6 +156,13 @@ class Recording:
     @property
     def nodes(self) -> dict[int, str]:
         return nodes_from_metadata(self.metadata.get("nodes"))
+
+    @property
+    def end(self) -> str | None:
+        """How the recording says it ended (``hil.recording.end``), None when it does not."""
+        if self._mcap is None:
+            return None
+        return self._mcap.metadata.get(END_METADATA_NAME, {}).get("end")
 
     def close(self) -> None:
         if self._mcap is not None:
@@ -497,6 +505,29 @@ class _EndOfRecording(Exception):
     """A truncated recording ran out while the host was still talking: stop there."""
 
 
+def _cut_cycle(rec: Recording, cycle: int, rest: Iterator[Frame]) -> int | None:
+    """``cycle`` when it is the recording's last cycle and may be incomplete, else None.
+
+    SIGINT, SIGTERM or SIGKILL stop a recording wherever the run is, so only a
+    recording that says it ended ``complete`` vouches for its last cycle; a cycle
+    is complete once the next SYNC was recorded. ``rest``: the frames not read yet.
+    Cycle 0 (before the first SYNC) is never excused: it has no cycle to end.
+    """
+    if cycle < 1 or rec.end == "complete":
+        return None
+    if any(f.cycle > cycle for f in rest):
+        return None
+    return cycle
+
+
+def _cut_note(rec: Recording, cycle: int) -> str:
+    why = {"interrupted": "interrupted", "stopped": "the recorder was stopped"}.get(
+        rec.end or "", "the file was cut short" if rec.truncated else "it does not say it "
+        "ended on a cycle boundary")
+    return (f"recording ends mid-cycle {cycle} ({why}); compared up to the last complete "
+            f"cycle {cycle - 1}")
+
+
 class _Diverged(Exception):
     """Raised inside the replay (through the host program's call stack) at a divergence."""
 
@@ -642,6 +673,7 @@ def replay_devices(rec: Recording, scenario, *, stepped: bool, timing: str = "fa
         if side.world_step is not None:
             side.world_step(now_us)
 
+    fed_cycle = 0  # the cycle of the frame whose answers are being compared
     try:
         frames = rec.frames()
         lookahead: collections.deque[Frame] = collections.deque()
@@ -683,9 +715,11 @@ def replay_devices(rec: Recording, scenario, *, stepped: bool, timing: str = "fa
                 comparator.settle()
                 if timing == "original":
                     _sleep_until(t_wall0 + f.t_us * 1e-6)
+                fed_cycle = f.cycle
                 dispatcher.feed(f.message())
                 result.fed += 1
             else:
+                fed_cycle = f.cycle
                 clock.set(f.t_us)
                 if timing == "original":
                     _sleep_until(t_wall0 + f.t_us * 1e-6)
@@ -708,7 +742,13 @@ def replay_devices(rec: Recording, scenario, *, stepped: bool, timing: str = "fa
             result.notes.append(f"the replayed devices raised {dispatcher.errors.count} "
                                 f"handler errors; first:\n{dispatcher.errors.first}")
     except _Diverged as err:
-        result.divergence = err.divergence
+        div = err.divergence
+        cut = _cut_cycle(rec, div.expected.cycle if div.expected is not None else fed_cycle,
+                         itertools.chain(lookahead, frames))
+        if cut is None:
+            result.divergence = div
+        else:
+            result.notes.append(_cut_note(rec, cut))
     finally:
         side.stop()
         rec.close()
@@ -748,6 +788,7 @@ class _HostPeer:
         self.queued: collections.deque[can.Message] = collections.deque()
         self.divergence: Divergence | None = None
         self.bad_recording: RecordingFormatError | None = None  # re-raised after the run
+        self.cut_cycle: int | None = None  # the recording ran out inside this cycle
 
     def _pull(self) -> Frame | None:
         try:
@@ -824,7 +865,8 @@ class _HostPeer:
             self._fill()
             can_id, data = msg.arbitration_id, bytes(msg.data)
             head = self._cursor_rx()
-            if head is None and self.exhausted and self.rec.truncated:
+            if head is None and self.exhausted and (self.rec.truncated
+                                                    or self.cut_cycle is not None):
                 raise _EndOfRecording()
             if self.stepped:
                 self.comparator.got(self.clock_us, can_id, data)
@@ -842,8 +884,14 @@ class _HostPeer:
             self.divergence = err.divergence
             raise
         self.deliver()
-        if self.exhausted and self.rec.truncated and self._cursor_rx() is None:
-            raise _EndOfRecording()  # what the devices answered was cut off with the file
+        if self.exhausted and self._cursor_rx() is None:
+            if self.rec.truncated:
+                raise _EndOfRecording()  # what the devices answered was cut off with the file
+            if can_id == c.SYNC_ID and self.comparator.context is not None:
+                # the answers to the last SYNC ran out: the host would wait for the rest
+                self.cut_cycle = _cut_cycle(self.rec, self.comparator.context.cycle, iter(()))
+                if self.cut_cycle is not None:
+                    raise _EndOfRecording()
 
 
 def replay_host(rec: Recording, scenario, *, stepped: bool, timing: str = "fast",
@@ -888,6 +936,13 @@ def replay_host(rec: Recording, scenario, *, stepped: bool, timing: str = "fast"
             head = peer._cursor_rx()
             peer.divergence = Divergence("missing frame: the host sent nothing more", head,
                                          None, comparator.compared, comparator.context)
+        if peer.divergence is not None and peer.cut_cycle is None:
+            peer.cut_cycle = _cut_cycle(rec, peer.divergence.cycle,
+                                        itertools.chain(peer.buffer, peer.frames))
+            if peer.cut_cycle is not None:
+                peer.divergence = None
+        if peer.cut_cycle is not None:
+            result.notes.append(_cut_note(rec, peer.cut_cycle))
         result.divergence = peer.divergence
     finally:
         network.disconnect()
