@@ -25,6 +25,12 @@ writable at start (a missing ``--report`` directory is created at the end).
 ``hil replay`` exits 1 at the first divergence, 0 when the replay is clean.
 ``hil run --record`` and ``hil up --record`` finalise the MCAP file on SIGINT
 and SIGTERM.
+
+``hil run``, ``hil host`` and ``hil replay`` show a progress bar (simulated
+time, real-time factor, ETA) and spinners for slow set-up steps on stderr when
+it is a terminal (hil.console; ``--progress``/``--no-progress`` or
+``HIL_PROGRESS=1``/``0`` force it). The run summary gives run time (the
+cycles) and set-up time (devices, world, host program) apart.
 """
 
 from __future__ import annotations
@@ -155,24 +161,22 @@ def cmd_up(args) -> int:
     return 0
 
 
-def _progress_bar(done: int, total: int, unit: str = "cycles") -> None:
-    width = 40
-    if total <= 0:  # unknown total
-        sys.stderr.write(f"\r{done} {unit}")
-        sys.stderr.flush()
-        return
-    filled = min(width, width * done // total)
-    sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {100 * done // total:3d}%"
-                     f" {done}/{total} {unit}")
-    if done >= total:
-        sys.stderr.write("\n")
-    sys.stderr.flush()
+def _run_progress(scenario):
+    """The bar of a run on stderr (hil.console), or None when progress is off."""
+    from hil.console import cycle_progress
+
+    return cycle_progress(f"scenario {scenario.name}", scenario.cell.cycle_us * 1e-6)
+
+
+def summary_line(name: str, result, mode: str) -> str:
+    """Run time (the cycles) and set-up time (devices, world, host program) apart."""
+    return (f"scenario {name}: {result.cycles} cycles, {result.simulated_s:.3f} s simulated "
+            f"in {result.wall_s:.2f} s ({result.realtime_factor:.1f}x real time, {mode} time); "
+            f"set-up {result.setup_s:.1f} s")
 
 
 def _print_result(name: str, result, mode: str) -> None:
-    print(f"scenario {name}: {result.cycles} cycles, {result.simulated_s:.3f} s simulated "
-          f"in {result.wall_s:.3f} s wall ({result.realtime_factor:.1f}x real time, "
-          f"{mode} time)")
+    print(summary_line(name, result, mode))
     width = max((len(k) for k in result.metrics), default=0)
     for key, value in result.metrics.items():
         print(f"  {key:<{width}}  {value}")
@@ -195,7 +199,7 @@ def cmd_host(args) -> int:
     try:
         result = run_host(scenario, spec, stepped=args.mode == "stepped",
                           duration_s=args.duration, report_dir=args.report,
-                          progress=_progress_bar if sys.stderr.isatty() else None,
+                          progress=_run_progress(scenario),
                           telemetry=telemetry, start_paused=args.paused)
     finally:
         if telemetry is not None:
@@ -224,7 +228,7 @@ def cmd_run(args) -> int:
         result = run_scenario(
             scenario, stepped=args.mode != "realtime", duration_s=args.duration, seed=args.seed,
             bus=args.bus, report_dir=args.report, keep_frames=args.frame_log is not None,
-            progress=_progress_bar if sys.stderr.isatty() else None, record=args.record,
+            progress=_run_progress(scenario), record=args.record,
             record_compression=args.record_compression, command_line=args.command_line,
             telemetry=telemetry_config(args), start_paused=args.paused)
     except (KeyboardInterrupt, _Terminated) as err:
@@ -297,6 +301,15 @@ def _add_record_flags(parser) -> None:
                         help="chunk compression of the recording (default zstd)")
 
 
+def _add_progress_flags(parser) -> None:
+    show = parser.add_mutually_exclusive_group()
+    show.add_argument("--progress", dest="progress", action="store_const", const=True,
+                      help="show the progress bar on stderr even when it is not a terminal")
+    show.add_argument("--no-progress", dest="progress", action="store_const", const=False,
+                      help="no progress bar (default: shown when stderr is a terminal; "
+                           "HIL_PROGRESS=1/0 does the same)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hil", description="Hardware-in-the-loop fieldbus stack: virtual CANopen devices, "
@@ -340,6 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_record_flags(run)
     add_telemetry_flags(run)
     add_pause_flag(run)
+    _add_progress_flags(run)
     run.set_defaults(mode="stepped", func=cmd_run)
 
     host = sub.add_parser("host", help="run only a scenario's host program against a daemon",
@@ -358,6 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
     host.add_argument("--report", metavar="DIR", help="write DIR/metrics.json and PNG plots")
     add_telemetry_flags(host)
     add_pause_flag(host)
+    _add_progress_flags(host)
     host.set_defaults(mode="stepped", func=cmd_host)
     add_telemetry_cli(sub)
 
@@ -391,6 +406,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="real-time recordings: tolerance window in us (default: 20 ms "
                              "or two cycle periods, whichever is longer)")
     _add_read_limit_flags(replay)
+    _add_progress_flags(replay)
     replay.set_defaults(func=cmd_replay)
 
     dump = sub.add_parser(
@@ -414,6 +430,9 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     args.command_line = ["hil", *(sys.argv[1:] if argv is None else argv)]
+    from hil.console import force_progress
+
+    force_progress(getattr(args, "progress", None))
     try:
         return args.func(args)
     except (ConfigError, BusSpecError, ReplayUsageError, RecordError,

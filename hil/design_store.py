@@ -180,7 +180,10 @@ def stored(name: str, inputs: dict[str, Any], compute: Callable[[], Any]) -> Any
         log.warning("design %s %s is not in the checked-in store: computing it (recordings "
                     "made with it replay only on this machine until `python "
                     "tools/store_designs.py` stores it)", name, key[:16])
-        design = compute()
+        from hil.console import setup_step
+
+        with setup_step(f"computing design {name} (not in the store; takes seconds)", slow=True):
+            design = compute()
         target = STORE_DIR if _write_to_store else user_cache_dir()
         try:
             _save(target / file_name, name, key, inputs, design)

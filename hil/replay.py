@@ -707,7 +707,7 @@ def replay_devices(rec: Recording, scenario, *, stepped: bool, timing: str = "fa
             comparator.context = f
             decoder.observe(f.can_id, f.data)
             if progress is not None and f.index % 2000 == 0:
-                progress(f.index, rec.total or 0)
+                progress(f.index, rec.total or 0, f.t_us * 1e-6)
             if stepped:
                 if f.direction == "tx":
                     continue  # already expected; compared when the next rx is fed
@@ -804,7 +804,7 @@ class _HostPeer:
         self.comparator.context = f
         self.decoder.observe(f.can_id, f.data)
         if self.progress is not None and f.index % 2000 == 0:
-            self.progress(f.index, self.rec.total or 0)
+            self.progress(f.index, self.rec.total or 0, f.t_us * 1e-6)
         if f.direction == "rx":
             self.comparator.expect(f)
         self.buffer.append(f)
@@ -1062,11 +1062,9 @@ def format_result(result: ReplayResult) -> str:
 
 def main_replay(args) -> int:
     """``hil replay`` (called by hil.cli)."""
-    progress = None
-    if sys.stderr.isatty():
-        from hil.cli import _progress_bar
+    from hil.console import frame_progress
 
-        progress = lambda done, total: _progress_bar(done, total, unit="frames")  # noqa: E731
+    progress = frame_progress(f"replay {Path(args.file).name}")
     result = replay(args.file, against=args.against, timing=args.timing,
                     scenario_file=args.scenario, window_us=args.window_us, progress=progress,
                     limits=getattr(args, "limits", None))

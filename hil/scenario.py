@@ -20,11 +20,14 @@ from hil.bus import open_bus, open_network, parse_bus_spec
 from hil.cell import CellSpec, parse_cell
 from hil.clock import RealTimeClock, SteppedClock
 from hil.config import REQUIRED, ConfigError, check_table, load_toml
+from hil.console import setup_step
 from hil.params import SEED, Param, shown
 from hil.device_side import DeviceSide
 from hil.hostloop import HostLoop
 from hil.worlds import build_world
 
+#: the host loop calls its progress callback every this many cycles (the bar throttles itself)
+PROGRESS_EVERY = 50
 #: simulated seconds of a run (``[scenario] duration_s`` and ``--duration``): one day at most
 DURATION = Param(float, REQUIRED, 0.001, 86_400.0, unit="s", doc="simulated duration")
 
@@ -88,6 +91,8 @@ class RunResult:
     wall_s: float
     frames: list[str] | None
     report_files: list[Path]
+    #: wall seconds from the start of set-up (devices, world, host program) to the first cycle
+    setup_s: float = 0.0
 
     @property
     def realtime_factor(self) -> float:
@@ -117,13 +122,15 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
     ``start_paused`` (with telemetry control on): wait for ``@control/pause`` or
     ``@control/step`` before the first cycle.
     """
+    setup_started = time.perf_counter()
     spec = parse_bus_spec(bus or f"inproc:run-{uuid.uuid4().hex[:8]}")
     cell = scenario.cell
     seed = scenario.seed if seed is None else seed
     clock = SteppedClock(cell.cycle_us) if stepped else RealTimeClock(cell.cycle_us)
-    devices = cell.build(clock)
-    world = build_world(cell.world, devices, seed, cell.world_params)
-    side = DeviceSide(open_bus(spec), clock, devices, world.step if world else None)
+    with setup_step(f"building cell {cell.name}"):
+        devices = cell.build(clock)
+        world = build_world(cell.world, devices, seed, cell.world_params)
+        side = DeviceSide(open_bus(spec), clock, devices, world.step if world else None)
     frames: list[str] | None = [] if keep_frames else None
     if frames is not None:
         side.dispatcher.taps.append(lambda *frame: frames.append(frame_line(*frame)))
@@ -145,7 +152,8 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
         side.start()
         result = run_host(scenario, spec, stepped=stepped, duration_s=duration_s,
                           report_dir=report_dir, progress=progress, world=world,
-                          recorder=recorder, telemetry=tel, start_paused=start_paused)
+                          recorder=recorder, telemetry=tel, start_paused=start_paused,
+                          setup_started=setup_started)
         errors = side.dispatcher.errors
         if errors.count:
             raise RuntimeError(f"device side raised {errors.count} handler errors; first:\n"
@@ -174,12 +182,17 @@ def host_cycles(scenario: Scenario, duration_s: float | None) -> int:
 
 def run_host(scenario: Scenario, bus, *, stepped: bool = True, duration_s: float | None = None,
              report_dir: str | Path | None = None, progress=None, world=None,
-             recorder=None, telemetry=None, start_paused: bool = False) -> RunResult:
+             recorder=None, telemetry=None, start_paused: bool = False,
+             setup_started: float | None = None) -> RunResult:
     """Run only the scenario's host program against devices on ``bus`` (in-process or a
     daemon elsewhere). Without the world (a remote daemon) the metrics that need the
     physical truth are left out. ``recorder`` (a :class:`hil.record.Recorder`) gets the
     program's ``host_values()`` every cycle, if it has them; ``telemetry`` (an open
-    :class:`hil.telemetry.Telemetry`) publishes them."""
+    :class:`hil.telemetry.Telemetry`) publishes them. ``progress(done, total)`` is called
+    every :data:`PROGRESS_EVERY` cycles and at the end; ``setup_started``
+    (``time.perf_counter()``) is when set-up began, for the result's ``setup_s``."""
+    if setup_started is None:
+        setup_started = time.perf_counter()
     network = open_network(bus)
     try:
         loop, program = build_host(scenario, network, stepped=stepped, world=world)
@@ -192,14 +205,15 @@ def run_host(scenario: Scenario, bus, *, stepped: bool = True, duration_s: float
         if recorder is not None and hasattr(program, "host_values"):
             write = recorder.host_values_writer()
             loop.observers.append(lambda cycle, t_s: write(cycle, t_s, program.host_values()))
-        program.setup()
+        with setup_step(f"setting up {scenario.program} (host program)"):
+            program.setup()
         n_cycles = host_cycles(scenario, duration_s)
         t0 = time.perf_counter()
         for k in range(n_cycles):
             if control is not None:
                 control.wait_turn()
             loop.step(program.update)
-            if progress is not None and k % 500 == 0:
+            if progress is not None and k % PROGRESS_EVERY == 0:
                 progress(k, n_cycles)
         wall = time.perf_counter() - t0
         if progress is not None:
@@ -212,6 +226,6 @@ def run_host(scenario: Scenario, bus, *, stepped: bool = True, duration_s: float
             (report / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True))
             files = [report / "metrics.json", *program.plots(report)]
         return RunResult(metrics, n_cycles, n_cycles * scenario.cell.cycle_us * 1e-6, wall, None,
-                         files)
+                         files, setup_s=t0 - setup_started)
     finally:
         network.disconnect()

@@ -378,7 +378,8 @@ def test_progress_bar_on_a_terminal(monkeypatch, capsys):
     assert main(["replay", str(TENTACLE), "--against", "host"]) == 0
     err = capsys.readouterr().err
     total = len(recorded(TENTACLE))
-    assert f"100% {total}/{total} frames" in err and "[####" in err
+    assert f"100%|##########| " in err and f"{total}/{total} frames" in err
+    assert "s simulated" in err and "x real time" in err and "ETA" in err
 
 
 def test_altered_current_gain_fails_host_replay_at_the_first_voltage_frame():
