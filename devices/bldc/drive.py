@@ -35,6 +35,8 @@ from __future__ import annotations
 import math
 from typing import Callable
 
+import numpy as np
+
 from devices.bldc.electronics import (CODE_MAX, CODE_MIN, DUTY_STEPS, LSB_V, PowerStage,
                                       code_volts, converter_code)
 from devices.canopen.node import CanopenDevice
@@ -54,6 +56,14 @@ from hil.protocols.safe_motion import Stop
 from hil.protocols.srdo import MAX_DEFAULT_NODE_ID
 
 PWM_US = 1_000_000 // od.PWM_FREQUENCY_HZ
+
+
+def sum_fixed(terms) -> float:
+    """Left-to-right sum (start-up products of the held-step maps)."""
+    total = 0.0
+    for term in terms:
+        total += term
+    return total
 VELOCITY_LOOP_US = 1000
 LIMIT_SWITCH_M = 0.001  # limit switches close this far from the end stops
 STANDSTILL_COUNTS_PER_MS = 1  # a ramp has ended when the mover moves less than this
@@ -124,6 +134,7 @@ class BldcDrive(SafeMotionDrive, CanopenDevice):
         self.bandwidth_hz = params["bandwidth_hz"]
         self.motor = LinearMotorAxis(self.params, params["start_position_m"])
         self.load: LoadForce | None = None  # the world's force on the mover
+        self._held_maps: dict = {}
         self._plant_us = clock.now_us
         self.safety = NotCommissioned()  # until the SRDO engine and the loops exist
         self.firmware_reset()
@@ -305,8 +316,130 @@ class BldcDrive(SafeMotionDrive, CanopenDevice):
                 motor.current_a, motor.position_m, motor.velocity_m_s = i_next, x_next, v_next
                 motor.force_n = k_f * i_next
                 motor.applied_voltage_v = u
+                if self.exact_held_steps and t % VELOCITY_LOOP_US < PWM_US:
+                    ramping = self._ramp is not None or self._sls_override
+                    if self.power_on and not ramping:
+                        segment_end = min(t_us, (t // VELOCITY_LOOP_US + 1) * VELOCITY_LOOP_US)
+                        periods = (segment_end - end) // PWM_US
+                        if periods >= 1 and self._held_steps(
+                                periods, mode == _VOLTAGE, end, kp, ki, trip_a, sensor):
+                            end += periods * PWM_US
             t = end
         self._plant_us = t
+
+    #: step the periods after a segment's first one (to the next velocity-loop boundary)
+    #: exactly by precomputed matrices instead of one at a time (ReferenceBldcDrive: False)
+    exact_held_steps = True
+
+    def _held_steps(self, periods: int, voltage: bool, t_us: int, kp: float, ki: float,
+                    trip_a: float, sensor: float) -> bool:
+        """Advance ``periods`` whole PWM periods from ``t_us`` at once, if no clamp can act.
+
+        Voltage mode: the duty is held, the state [i, x, v, stage] goes by the period map's
+        power. Current-loop modes: the reference is held (the velocity loop and the torque
+        target change only at velocity-loop boundaries and writes), the closed loop
+        [i, x, v, stage, PI integral, previous A/D sample] goes by the power of its period
+        map, without the A/D and duty quantisation. The load force is sampled at ``t_us``
+        and held. Checked at every boundary from precomputed rows: the PI command inside
+        the DC link (no anti-windup, no duty clamp) and the current below the trip level;
+        end stops: the mover must start 1 mm off them at under 0.5 m/s (it cannot cover
+        1 mm in 1 ms then) and end inside. Returns False (nothing changed) otherwise."""
+        motor, stage = self.motor, self.stage
+        x0, v0 = motor.position_m, motor.velocity_m_s
+        if not (motor._low_m + 1e-3 < x0 < motor._high_m - 1e-3 and -0.5 < v0 < 0.5):
+            return False
+        key = (voltage, periods, kp, ki, motor._dt_s)
+        maps = self._held_maps.get(key)
+        if maps is None:
+            maps = self._held_maps[key] = self._build_held_maps(voltage, periods, kp, ki)
+        load = self.load
+        force = load(t_us * 1e-6, x0, v0) if load else 0.0
+        i0, a0 = motor.current_a, stage.applied_v
+        if voltage:
+            w = (i0, x0, v0, a0, stage._commanded_v, force)
+        else:
+            w = (i0, x0, v0, a0, self._current_integral_v, self._current_sample_a,
+                 self.current_reference_a, force)
+        columns, n_checks = maps
+        rows = columns[0] * w[0]  # every row at once: elementwise numpy, fixed order
+        for column, value in zip(columns[1:], w[1:]):
+            rows = rows + column * value
+        trip = trip_a * 0.999 - LSB_V / sensor
+        if abs(rows[:n_checks]).max() >= trip:
+            return False
+        if not voltage and abs(rows[n_checks:2 * n_checks]).max() >= stage.dc_link_v:
+            return False
+        state = rows[-7:].tolist()
+        if not motor._low_m < state[1] < motor._high_m:
+            return False
+        motor.current_a, motor.position_m, motor.velocity_m_s = state[0], state[1], state[2]
+        motor.force_n = motor._force_constant * state[0]
+        stage.applied_v = motor.applied_voltage_v = state[3]
+        if not voltage:
+            self._current_integral_v, self._current_sample_a = state[4], state[5]
+            stage._commanded_v = state[6]
+        return True
+
+    def _build_held_maps(self, voltage: bool, periods: int, kp: float, ki: float):
+        """The rows of the period map's powers (pure Python products, fixed order).
+
+        Vector voltage: [i, x, v, stage, duty, F]; current loop: [i, x, v, stage,
+        integral, sample, reference, F] (plus, in the result, the last PI command)."""
+        motor, stage = self.motor, self.stage
+        (p00, p01, p02, g00, g01, p10, p11, p12, g10, g11, p20, p21, p22, g20,
+         g21) = motor._coeffs
+        decay, mean_factor = stage.factors(PWM_US * 1e-6)
+        n = 6 if voltage else 8
+        # the stage's target c as a row over the vector: the duty, or the PI command
+        if voltage:
+            c_row = [0.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+        else:
+            c_row = [0.0, 0.0, 0.0, 0.0, 1.0, -kp, kp, 0.0]
+        u_row = [(1 - mean_factor) * c for c in c_row]
+        u_row[3] += mean_factor
+        step = [[0.0] * n for _ in range(n)]
+        for j in range(n):
+            step[0][j] = g00 * u_row[j]
+            step[1][j] = g10 * u_row[j]
+            step[2][j] = g20 * u_row[j]
+            step[3][j] = (1 - decay) * c_row[j]
+        for row, (a, b, c, g) in enumerate(((p00, p01, p02, g01), (p10, p11, p12, g11),
+                                            (p20, p21, p22, g21))):
+            step[row][0] += a
+            step[row][1] += b
+            step[row][2] += c
+            step[row][n - 1] += g
+        step[3][3] += decay
+        if voltage:
+            step[4][4] = step[5][5] = 1.0
+        else:
+            dt = PWM_US * 1e-6
+            step[4][4] = 1.0  # integral += ki dt (reference - sample)
+            step[4][5] = -ki * dt
+            step[4][6] = ki * dt
+            step[5][0] = 1.0  # the sample: the current at the boundary
+            step[6][6] = step[7][7] = 1.0
+
+        def times(a, b):
+            return [[sum_fixed(a[r][k] * b[k][col] for k in range(n)) for col in range(n)]
+                    for r in range(n)]
+
+        power = [[float(r == col) for col in range(n)] for r in range(n)]
+        checks = []
+        for _ in range(periods):
+            c_at = [sum_fixed(c_row[k] * power[k][col] for k in range(n)) for col in range(n)]
+            checks.append((tuple(power[0]), None if voltage else tuple(c_at)))
+            last_c = c_at
+            power = times(step, power)
+        final = [power[r] for r in range(4 if voltage else 6)]
+        final.append(last_c)
+        final.extend([0.0] * n for _ in range(7 - len(final)))
+        rows = [i_row for i_row, _ in checks]
+        if not voltage:
+            rows += [c_row for _, c_row in checks]
+        rows += final  # the last 7: i, x, v, stage, integral, sample, command
+        columns = tuple(np.array([row[col] for row in rows]) for col in range(n))
+        return columns, len(checks)
 
     def _integrate_per_call(self, t_us: int) -> None:
         """The reference: one method call per PWM boundary, stage and motor step."""
@@ -652,6 +785,8 @@ class BldcDrive(SafeMotionDrive, CanopenDevice):
 class ReferenceBldcDrive(BldcDrive):
     """The drive integrated sample by sample through the per-step methods (the model the
     fast paths of :class:`BldcDrive` are checked against; see tests and bench)."""
+
+    exact_held_steps = False
 
     def _integrate_to(self, t_us: int) -> None:
         self._integrate_per_call(t_us)
