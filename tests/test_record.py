@@ -340,6 +340,29 @@ def test_hil_run_finalises_the_recording_when_interrupted(tmp_path, sig):
     assert summary.statistics.channel_message_counts  # a footer and a summary
     frames = [f for m, f in iter_frames(path)]
     assert sum(f["id"] == 0x080 for f in frames) > 10
+    with McapFile(path) as mcap:
+        assert mcap.metadata["hil.recording.end"]["end"] == "interrupted"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_stepped_run_interrupted_mid_cycle_replays_clean_both_ways(tmp_path, sig, capsys):
+    """A signal lands wherever the run is, normally inside a cycle: the replay compares up to
+    the last complete cycle and says so (it used to report an extra frame, exit 1)."""
+    path = tmp_path / "run.mcap"
+    proc = _spawn(["run", str(SCENARIO), "--duration", "600", "--record", str(path)])
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and not (path.exists() and path.stat().st_size > 100_000):
+        time.sleep(0.05)  # several chunks: the host loop is well into its cycles
+    proc.send_signal(sig)
+    _out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 130, err
+    for against in ("devices", "host"):
+        assert main(["replay", str(path), "--against", against]) == 0
+        out = capsys.readouterr().out
+        assert f"OK against {against}" in out
+        cut = re.search(r"recording ends mid-cycle (\d+) \(interrupted\); compared up to the "
+                        r"last complete cycle (\d+)", out)
+        assert cut is None or int(cut[2]) == int(cut[1]) - 1, out
 
 
 KILL_SCRIPT = textwrap.dedent("""

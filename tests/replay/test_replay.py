@@ -398,3 +398,79 @@ def test_altered_current_gain_fails_host_replay_at_the_first_voltage_frame():
     first_voltage = next(f for f in frames if f.can_id == 0x203 and f.data != b"\0\0")
     assert expected.index == first_voltage.index
     assert "Target voltage=1212" in format_result(result)  # 6 V x 1.01 rounded to mV
+
+
+# --- recordings cut mid-cycle (SIGINT, SIGTERM, SIGKILL) -------------------------------------
+@pytest.fixture(scope="module")
+def short_recording(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cut") / "short.mcap"
+    run_scenario(load_scenario(SCENARIO), duration_s=0.3, record=path)
+    return path
+
+
+def rewrite(src: Path, dst: Path, frames, end: str) -> None:
+    """``frames`` of ``src`` written to ``dst`` with its metadata, closed as ``end``."""
+    from hil.record import Recorder
+
+    rec = open_recording(src)
+    meta = dict(rec.metadata)
+    rec.close()
+    meta.pop("format_version")
+    recorder = Recorder(dst, metadata=meta)
+    tap = recorder.bus_tap(meta["bus"])
+    for f in frames:
+        tap(f.t_us, f.direction, f.can_id, f.data)
+    recorder.close(end)
+
+
+def cut_mid_cycle(frames):
+    """The frames up to the last SYNC and half of the device answers after it; its cycle."""
+    last_sync = max(f.index for f in frames if f.can_id == 0x080 and f.direction == "rx")
+    answers = [f for f in frames[last_sync + 1:] if f.direction == "tx"]
+    keep = answers[len(answers) // 2].index
+    return frames[:keep], frames[last_sync].cycle
+
+
+def test_a_run_that_finishes_records_that_it_ended_complete(short_recording):
+    rec = open_recording(short_recording)
+    frames = list(rec.frames())
+    end = rec._mcap.metadata["hil.recording.end"]
+    rec.close()
+    assert end == {"end": "complete", "frames": str(len(frames)),
+                   "syncs": str(sum(f.can_id == 0x080 and f.direction == "rx" for f in frames))}
+
+
+@pytest.mark.parametrize("against", ["devices", "host"])
+def test_an_interrupted_recording_replays_up_to_its_last_complete_cycle(
+        tmp_path, short_recording, against, capsys):
+    kept, cycle = cut_mid_cycle(recorded(short_recording))
+    cut = tmp_path / "interrupted.mcap"
+    rewrite(short_recording, cut, kept, "interrupted")
+    assert main(["replay", str(cut), "--against", against]) == 0
+    out = capsys.readouterr().out
+    assert (f"recording ends mid-cycle {cycle} (interrupted); compared up to the last "
+            f"complete cycle {cycle - 1}") in out
+    assert f"OK against {against}" in out and f"{len(kept)} frames read" in out
+
+
+def test_a_recording_that_ended_complete_is_compared_to_its_last_frame(tmp_path,
+                                                                       short_recording, capsys):
+    kept, cycle = cut_mid_cycle(recorded(short_recording))
+    cut = tmp_path / "complete.mcap"
+    rewrite(short_recording, cut, kept, "complete")
+    assert main(["replay", str(cut)]) == 1
+    out = capsys.readouterr().out
+    assert f"cycle {cycle}): unexpected frame" in out and "mid-cycle" not in out
+
+
+def test_an_interrupted_recording_still_fails_on_a_divergence_before_its_last_cycle(
+        tmp_path, short_recording, capsys):
+    kept, cycle = cut_mid_cycle(recorded(short_recording))
+    k = next(f.index for f in kept if f.cycle == cycle - 1 and f.direction == "tx"
+             and f.can_id == 0x284)
+    kept[k] = kept[k]._replace(data=bytes([kept[k].data[0] ^ 1]) + kept[k].data[1:])
+    cut = tmp_path / "altered.mcap"
+    rewrite(short_recording, cut, kept, "interrupted")
+    assert main(["replay", str(cut)]) == 1
+    out = capsys.readouterr().out
+    assert f"at recorded frame #{k} (device tx frame)" in out and "mid-cycle" not in out
