@@ -9,6 +9,11 @@
    source's loop rate): simulated seconds per wall second on the lean
    in-process bus, next to the same run on python-can's ``virtual`` interface.
 
+3. The drive's own cost per 1 ms cycle (process CPU, one drive in cst with a rod
+   load, no bus): the sample-by-sample reference (`ReferenceBldcDrive`) against
+   the drive as it runs (inlined period loop plus exact held-interval steps),
+   and the XY rod scenario's real-time factor with each.
+
     python bench/bench_bldc.py [--duration S] [--calls N]
 """
 
@@ -16,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import time
 from pathlib import Path
 
@@ -25,7 +31,7 @@ from controllers.current_control import ElectricalModel, PiCurrentController
 from controllers.impedance import ActiveImpedance
 from controllers.two_dof_current import TwoDofCurrentController, design_two_dof
 from benchlib import per_call_us, stepped_speed_vs_virtual
-from hil.scenario import load_scenario
+from hil.scenario import load_scenario, run_scenario
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "xy_rod.toml"
 
@@ -74,6 +80,54 @@ def xy_speed(duration_s: float) -> None:
     stepped_speed_vs_virtual(scenario, duration_s,
                              "XY rod scenario at 2.5 kHz (400 us cycle, 2 drives)")
 
+def drive_cycle_cpu_us(factory, cycles: int) -> float:
+    """Process CPU per 1 ms cycle of one drive in cst, sine target torque, rod load."""
+    from devices.bldc.drive import BldcDrive  # noqa: F401  (import cost outside the timing)
+    from hil.clock import SteppedClock
+    from hil.protocols import cia402 as p
+
+    clock = SteppedClock(1000)
+    drive = factory(2, clock, moving_mass_kg=5.8)
+    drive.load = lambda t_s, x_m, v_m_s: -20.0 * x_m
+    store = drive.store
+    store.write_value(p.MODES_OF_OPERATION, 0, int(p.Mode.CYCLIC_SYNC_TORQUE))
+    for cw in (0x06, 0x07, 0x0F):
+        store.write_value(p.CONTROLWORD, 0, cw)
+    start = time.process_time()
+    for k in range(cycles):
+        clock.step()
+        drive.on_sync_latched()
+        store.write_value(p.TARGET_TORQUE, 0, round(300 * math.sin(2 * math.pi * 0.5e-3 * k)))
+    return (time.process_time() - start) / cycles * 1e6
+
+
+def xy_real_time_factor(duration_s: float) -> float:
+    start = time.process_time()
+    result = run_scenario(load_scenario(SCENARIO), duration_s=duration_s)
+    return result.simulated_s / (time.process_time() - start)
+
+
+def drive_costs(duration_s: float) -> None:
+    from devices.bldc.drive import BldcDrive, ReferenceBldcDrive
+
+    cycles = max(200, int(duration_s * 500))
+    reference = drive_cycle_cpu_us(ReferenceBldcDrive, cycles)
+    fast = drive_cycle_cpu_us(BldcDrive, cycles)
+    print(f"BLDC drive CPU per 1 ms cycle (cst, {cycles} cycles, process time):")
+    print(f"  {'reference, per period':28s} {reference:7.1f} us")
+    print(f"  {'fast (as it runs)':28s} {fast:7.1f} us   ({reference / fast:.1f}x faster)")
+    fast_rtf = xy_real_time_factor(duration_s)
+    fast_integrate = BldcDrive._integrate_to
+    BldcDrive._integrate_to = BldcDrive._integrate_per_call
+    try:
+        reference_rtf = xy_real_time_factor(duration_s)
+    finally:
+        BldcDrive._integrate_to = fast_integrate
+    print(f"XY rod scenario (1 ms cycle, 2 drives), {duration_s:g} s simulated, CPU real-time factor:")
+    print(f"  {'reference drives':28s} {reference_rtf:6.2f}x")
+    print(f"  {'fast drives':28s} {fast_rtf:6.2f}x   ({fast_rtf / reference_rtf:.2f}x)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=2.0)
@@ -81,6 +135,7 @@ def main() -> None:
     args = parser.parse_args()
     t0 = time.perf_counter()
     controller_costs(args.calls)
+    drive_costs(args.duration)
     xy_speed(args.duration)
     print(f"(bench took {time.perf_counter() - t0:.1f} s)")
 
