@@ -6,7 +6,6 @@ import io
 
 import pytest
 
-from controllers.two_dof_current import design_two_dof
 from hil import console, design_store
 from tests.test_design_store import SCENARIO_MODEL
 
@@ -126,8 +125,8 @@ def test_a_design_store_miss_prints_its_set_up_message(tmp_path, monkeypatch):
     monkeypatch.setattr(design_store, "misses", [])
     terminal = Terminal()
     monkeypatch.setattr("sys.stderr", terminal)
-    design_store.stored("two_dof", {"model": SCENARIO_MODEL, "step_a": 2.0},
-                        lambda: design_two_dof(SCENARIO_MODEL, step_a=2.0))
+    design_store.stored("two_dof", {"model": SCENARIO_MODEL, "step_a": 2.5},
+                        lambda: {"gain_v_per_a": 1.5})  # what it computes does not matter here
     text = terminal.getvalue()
     assert "computing design two_dof (not in the store" in text
     assert "computing design two_dof (not in the store; takes seconds): done in " in text

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
 
-from hil.cli import main
+from hil.cli import main, summary_line
 from hil.config import ConfigError
-from hil.scenario import load_scenario, run_scenario
+from hil.scenario import RunResult, load_scenario, run_scenario
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "tentacle.toml"
 
@@ -80,11 +81,35 @@ def test_bad_scenario_fails_before_start_naming_file_and_key(tmp_path, edit, key
 def test_cli_run_prints_summary_and_writes_report(tmp_path, capsys):
     assert main(["run", str(SCENARIO), "--duration", "1.0", "--report", str(tmp_path),
                  "--frame-log", str(tmp_path / "frames.log")]) == 0
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
     assert "scenario tentacle: 500 cycles" in out and "start_skew_max_cycles" in out
+    summary = out.splitlines()[0]
+    assert re.fullmatch(r"scenario tentacle: 500 cycles, 1\.000 s simulated in \d+\.\d\d s "
+                        r"\(\d+\.\dx real time, stepped time\); set-up \d+\.\d s", summary)
+    assert "simulated" not in captured.err  # no bar: stderr is not a terminal
     assert (tmp_path / "metrics.json").exists()
     first = (tmp_path / "frames.log").read_text().splitlines()[0]
     assert first == "0 tx 704#00"  # boot-up of the first card at device time 0
+
+
+def test_summary_gives_run_and_set_up_time_apart():
+    result = RunResult({}, 6000, 12.0, 2.77, None, [], setup_s=0.94)
+    assert summary_line("tentacle", result, "stepped") == (
+        "scenario tentacle: 6000 cycles, 12.000 s simulated in 2.77 s (4.3x real time, "
+        "stepped time); set-up 0.9 s")
+
+
+def test_set_up_is_counted_apart_from_the_run(scenario):
+    result = run_scenario(scenario, duration_s=0.1)
+    assert result.cycles == 50 and result.setup_s > 0 and result.wall_s > 0
+
+
+def test_cli_run_with_progress_forced_draws_the_bar_on_stderr(capsys):
+    assert main(["run", str(SCENARIO), "--duration", "0.2", "--progress"]) == 0
+    err = capsys.readouterr().err
+    assert "scenario tentacle: 100%|" in err and "0.200/0.200 s simulated" in err
+    assert "x real time" in err and "ETA" in err and err.endswith("\n")
 
 
 def test_cli_usage_errors_exit_2(capsys):
