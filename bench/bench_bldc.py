@@ -88,7 +88,7 @@ def drive_cycle_cpu_us(factory, cycles: int) -> float:
 
     clock = SteppedClock(1000)
     drive = factory(2, clock, moving_mass_kg=5.8)
-    drive.load = lambda t_s, x_m, v_m_s: -20.0 * x_m
+    drive.load = lambda t_s, x_m, v_m_s: -200.0 * x_m  # stiff enough to stay off the stops
     store = drive.store
     store.write_value(p.MODES_OF_OPERATION, 0, int(p.Mode.CYCLIC_SYNC_TORQUE))
     for cw in (0x06, 0x07, 0x0F):
