@@ -175,11 +175,24 @@ def summary_line(name: str, result, mode: str) -> str:
             f"set-up {result.setup_s:.1f} s")
 
 
+#: a metric whose name ends so holds a CANopen code (EMCY error code, SDO abort code, the
+#: PLC's stop cause): printed in hex as CiA 301 writes them; metrics.json keeps the number
+CODE_METRIC_SUFFIXES = ("_cause", "_code")
+
+
+def format_metric(name: str, value) -> str:
+    """A metric as the run summary prints it: codes in hex (0xFF31), the rest as they are."""
+    if (name.endswith(CODE_METRIC_SUFFIXES) and isinstance(value, int)
+            and not isinstance(value, bool) and 0 <= value <= 0xFFFFFFFF):
+        return f"0x{value:04X}" if value <= 0xFFFF else f"0x{value:08X}"
+    return str(value)
+
+
 def _print_result(name: str, result, mode: str) -> None:
     print(summary_line(name, result, mode))
     width = max((len(k) for k in result.metrics), default=0)
     for key, value in result.metrics.items():
-        print(f"  {key:<{width}}  {value}")
+        print(f"  {key:<{width}}  {format_metric(key, value)}")
     for path in result.report_files:
         print(f"wrote {path}")
 
@@ -232,6 +245,9 @@ def cmd_run(args) -> int:
             record_compression=args.record_compression, command_line=args.command_line,
             telemetry=telemetry_config(args), start_paused=args.paused)
     except (KeyboardInterrupt, _Terminated) as err:
+        from hil.console import end_bars
+
+        end_bars()
         what = "SIGTERM" if isinstance(err, _Terminated) else "SIGINT"
         print(f"hil run: interrupted ({what})" + (f"; {args.record} finalised"
                                                   if args.record else ""), file=sys.stderr)

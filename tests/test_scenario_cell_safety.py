@@ -59,6 +59,22 @@ def test_report_has_the_plot(run):
     assert (report / "metrics.json").exists()
 
 
+def test_the_summary_prints_the_stop_cause_in_hex_and_metrics_json_keeps_the_number(run,
+                                                                                  capsys):
+    import json
+
+    from hil.cli import _print_result
+    from hil.scenario import RunResult
+
+    metrics, report = run
+    _print_result("cell_safety", RunResult(metrics, 1, 0.002, 0.001, None, []), "stepped")
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split() for line in lines if "es_cause" in line] == [["es_cause", "0xFF31"]]
+    counts = [line.split() for line in lines if "clamp_emcys" in line]  # a count, not a code
+    assert counts == [["clamp_emcys", str(metrics["clamp_emcys"])]]
+    assert json.loads((report / "metrics.json").read_text())["es_cause"] == 0xFF31
+
+
 def test_bad_world_table_names_file_and_key(tmp_path):
     text = SCENARIO.read_text().replace("path = [[0.0, 3.0], [3.0, 3.0]",
                                         "path = [[0.0, 3.0], [0.0, 3.0]")

@@ -121,6 +121,7 @@ class _Node:
             return f"{value:g}"
         if var.data_type in (c.UNSIGNED8, c.UNSIGNED16, c.UNSIGNED32, c.UNSIGNED64) and (
                 "word" in var.name.lower() or "register" in var.name.lower()
+                or "error code" in var.name.lower()  # CiA 402 0x603F: an EMCY code
                 or "COB-ID" in var.name or "object" in var.name.lower() or index < 0x2000):
             return f"0x{value:0{2 * struct.calcsize('<' + code)}X}"
         return str(value)

@@ -31,6 +31,8 @@ def dec():
      "SDO request to node 4: read 6041:00 Statusword (axis 0)"),
     (0x584, bytes((0x4B, 0x41, 0x68, 0, 0x37, 0x06, 0, 0)),
      "SDO response from node 4: read 6841:00 Statusword (axis 1) = 0x0637"),
+    (0x584, bytes((0x4B, 0x3F, 0x60, 0)) + struct.pack("<I", 0xFF31),
+     "SDO response from node 4: read 603F:00 Error code (axis 0) = 0xFF31"),
     (0x604, bytes((0x23, 0x7A, 0x60, 0)) + struct.pack("<i", -4000),
      "SDO request to node 4: write 607A:00 Target position (axis 0) = -4000"),
     (0x584, bytes((0x80, 0x7A, 0x60, 0)) + struct.pack("<I", c.SdoAbort.VALUE_TOO_HIGH),
