@@ -122,9 +122,10 @@ class SimProgress:
                              f"{self.unit}"
         n = min(self._count, self.total) if self.total else self._count
         if self._bar is None:
+            _open.append(self)
             known = "{percentage:3.0f}%|{bar}| " if self.total else ""
             self._bar = _Bar(fields, total=self.total, file=self.stream, leave=True, ascii=True,
-                             desc=self.label, initial=n, mininterval=0, miniters=0,
+                             desc=self.label, initial=n, position=0, mininterval=0, miniters=0,
                              bar_format="{desc}: " + known + "{sim}, {rtf}, ETA {eta}")
         else:
             self._bar.fields = fields
@@ -140,6 +141,16 @@ class SimProgress:
         if self._bar is not None:
             self._bar.close()
             self._bar = None
+            _open.remove(self)
+
+
+_open: list[SimProgress] = []
+
+
+def end_bars() -> None:
+    """Close the bars still drawn (an interrupted run), so a message after them starts a line."""
+    for bar in list(_open):
+        bar.close()
 
 
 def cycle_progress(label: str, cycle_s: float, stream: TextIO | None = None,

@@ -31,6 +31,7 @@ def decided_by_the_stream(monkeypatch):
     console.force_progress(None)
     yield
     console.force_progress(None)
+    console.end_bars()
 
 
 def last_draw(text: str) -> str:
@@ -57,6 +58,14 @@ def test_run_bar_ends_on_its_own_line_at_the_total():
     progress(6000, 6000)
     assert stream.getvalue().endswith("\n")
     assert "100%|" in last_draw(stream.getvalue()) and "6.0x real time" in stream.getvalue()
+
+
+def test_an_interrupted_bar_is_ended_so_a_message_starts_its_own_line():
+    stream = Terminal()
+    progress = console.cycle_progress("scenario tentacle", 0.002, stream=stream, clock=FakeClock())
+    progress(0, 6000)
+    console.end_bars()
+    assert stream.getvalue().endswith("\n") and not console._open
 
 
 def test_redraws_at_most_every_redraw_interval_of_wall_clock():
