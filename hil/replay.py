@@ -45,6 +45,12 @@ The first divergence is reported (exit code 1) with the recorded frame's index
 number of SYNCs recorded up to it), the CAN ID with its meaning (decoded by
 :mod:`hil.protocols.canopen_decode` from the nodes' EDS), and the expected and
 received bytes. A clean replay prints how many frames were compared (exit 0).
+A signal (SIGINT, SIGTERM, SIGKILL) cuts a recording wherever the run is, so
+the last cycle (from the last recorded SYNC on) is compared only as far as it
+goes unless the recording's ``hil.recording.end`` says ``complete``
+(:mod:`hil.record`): a divergence there ends the replay with "recording ends
+mid-cycle N (...); compared up to the last complete cycle N-1" (exit 0);
+one before it still fails.
 
 The scenario comes from the recording's metadata (``scenario``: a path
 relative to the repository; seed and time mode too), but only when it
