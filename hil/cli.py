@@ -446,7 +446,7 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     args.command_line = ["hil", *(sys.argv[1:] if argv is None else argv)]
-    from hil.console import force_progress
+    from hil.console import end_bars, force_progress
 
     force_progress(getattr(args, "progress", None))
     try:
@@ -459,8 +459,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hil: error: {err}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
+        end_bars()
         print("hil: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    finally:
+        force_progress(None)  # the flag is this command's, not the process's
 
 
 if __name__ == "__main__":
