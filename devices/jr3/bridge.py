@@ -110,7 +110,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from devices.base import VirtualDevice
-from devices.plants.jr3_sensor import Jr3Sensor
+from devices.plants.jr3_sensor import Jr3Sensor, _Jr3SensorReference
 from hil.clock import DeviceClock
 from hil.params import REQUIRED, SEED, Param, check_params
 from hil.protocols import jr3_can as jr3
@@ -339,30 +339,65 @@ class Jr3Bridge(VirtualDevice):
             t = min(t_sample, t_init, t_due)
             if t > now_us:
                 return
-            if t == t_sample:
-                self._sample(t)
-                self._next_sample_us = t + SAMPLE_US
+            if t == t_sample:  # every sample up to the next other event, in one block
+                n = (min(t_init, t_due, now_us) - t) // SAMPLE_US + 1
+                self._run_samples(t, n)
             elif t == t_init:
                 self._complete_init()
             else:
                 self._send_async_pair(t, now_us)
                 self._next_due_us = t + self.effective_period_us
 
-    def _sample(self, t_us: int) -> None:
+    def _run_samples(self, t_us: int, n: int) -> None:
+        """The head samples at ``t_us`` + k 125 us, k < n (no other event between them):
+        the world's wrench at each, then the head and the bridge's filter over the block
+        as one step (``Jr3Sensor.sample_block``). A source that raises stops the block
+        at that sample: the samples before it are taken, as one by one."""
         source = self.wrench_source
-        if source is not None:
-            self.true_wrench = np.asarray(source(t_us * 1e-6), dtype=float).reshape(6)
-        else:
-            self.true_wrench = np.zeros(6)
+        if source is None:
+            self._take_samples(np.zeros((n, 6)))
+            self._next_sample_us = t_us + n * SAMPLE_US
+            return
+        rows: list = []
+        error: Exception | None = None
+        try:
+            for k in range(n):
+                rows.append(source((t_us + k * SAMPLE_US) * 1e-6))
+        except Exception as exc:  # noqa: BLE001 - re-raised below, after the good samples
+            error = exc
+        try:
+            wrenches = np.array(rows, dtype=float).reshape(len(rows), 6)
+        except (TypeError, ValueError):  # some row is not six numbers: take the rows before it
+            good = []
+            for row in rows:
+                try:
+                    good.append(np.asarray(row, dtype=float).reshape(6))
+                except (TypeError, ValueError) as exc:
+                    error = exc
+                    break
+            wrenches = np.array(good).reshape(len(good), 6)
+        if len(wrenches):
+            self._take_samples(wrenches)
+        self._next_sample_us = t_us + len(wrenches) * SAMPLE_US
+        if error is not None:
+            raise error
+
+    def _take_samples(self, wrenches: np.ndarray) -> None:
+        self.true_wrench = wrenches[-1].copy()
         if not self.connected or self.frozen:
             return
-        decoupled = self.sensor.sample(self.true_wrench, SAMPLE_S)
-        if self.mode is None:
-            return  # the bridge's sensor thread is not running
-        self.filtered += self.alpha * (decoupled - self.offset - self.filtered)
-        if self._zero_pending:
-            self.offset = decoupled.copy()
+        if self.mode is None:  # the bridge's sensor thread is not running
+            self.sensor.sample_block(wrenches, SAMPLE_S)
+            return
+        if self._zero_pending:  # one sample, then the zero takes that sample's counts
+            self.filtered = self.sensor.sample_block(wrenches[:1], SAMPLE_S,
+                                                     (self.alpha, self.filtered, self.offset))
+            self.offset = self.sensor.decoupled.copy()
             self._zero_pending = False
+            wrenches = wrenches[1:]
+        if len(wrenches):
+            self.filtered = self.sensor.sample_block(wrenches, SAMPLE_S,
+                                                     (self.alpha, self.filtered, self.offset))
         self.shared = self.filtered.copy()
 
     def _begin_init(self, now_us: int, power_on: bool) -> None:
@@ -495,3 +530,39 @@ class Jr3Bridge(VirtualDevice):
         else:
             self.replies_dropped += 1
         self._run_until(self.clock.now_us)  # init_time_us = 0: done (and acknowledged) at once
+
+
+class _Jr3BridgeReference(Jr3Bridge):
+    """The bridge as first written: every head sample one by one through the
+    sample-by-sample head (``_Jr3SensorReference``) and the filter update per sample.
+    The tests and ``bench/bench_jr3.py`` compare :class:`Jr3Bridge` with it."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        head = self.sensor
+        self.sensor = _Jr3SensorReference(
+            head.full_scales, head.decoupling, noise_counts=head.noise_counts, rng=head.rng,
+            offset_wrench=head.offset_wrench, coupling=head.coupling)
+
+    def _run_samples(self, t_us: int, n: int) -> None:
+        for k in range(n):
+            t = t_us + k * SAMPLE_US
+            self._sample(t)
+            self._next_sample_us = t + SAMPLE_US
+
+    def _sample(self, t_us: int) -> None:
+        source = self.wrench_source
+        if source is not None:
+            self.true_wrench = np.asarray(source(t_us * 1e-6), dtype=float).reshape(6)
+        else:
+            self.true_wrench = np.zeros(6)
+        if not self.connected or self.frozen:
+            return
+        decoupled = self.sensor.sample(self.true_wrench, SAMPLE_S)
+        if self.mode is None:
+            return
+        self.filtered += self.alpha * (decoupled - self.offset - self.filtered)
+        if self._zero_pending:
+            self.offset = decoupled.copy()
+            self._zero_pending = False
+        self.shared = self.filtered.copy()

@@ -34,6 +34,23 @@ updates its slower filters at decimated rates; the cut-offs are the same).
 The Mbed bridge never streams these: it streams its own EMA of the decoupled
 data minus its offsets (``devices.jr3.bridge``).
 
+How it is computed (:meth:`Jr3Sensor.sample_block`): the device hands over all
+the head samples between two of its events at once (8 per 1 ms cycle), as an
+(n, 6) array of wrenches, and steps 1..5 run on the whole block in one pass of
+elementwise numpy: one ``standard_normal((n, 6))`` draw (the same stream as n
+draws of 6), the products with H and D summed per row in the same left-to-right
+order as :func:`devices.plants._fixed_order.matvec` with its zero entries left
+out (as an additive identity -0.0), then the same rounding and saturation: the
+decoupled counts are bit for bit those of n single samples. The filter cascade
+is linear: over n samples its state advances as ``x_n = A^n x_0 + sum_k
+A^(n-k) B u_k``, a (6 x 6+n) matrix per block length (computed once, by the
+section recursion on unit inputs in plain floats) applied to the state and the
+n decoupled samples, its 6+n terms summed by halving (elementwise adds in a
+fixed order, no BLAS, no numpy reduction). It differs from the section-by-section
+recursion by rounding only (about 1e-12 counts; the tests bound it); the
+cascade is telemetry and never reaches a frame. :class:`_Jr3SensorReference`
+is the sample-by-sample model the tests compare with.
+
 Units: N, N.m, s, JR3 counts (16384 = one full scale). numpy only.
 """
 
@@ -71,6 +88,108 @@ DEFAULT_COUPLING = _default_coupling()
 """raw = H . counts: the head's cross-coupling (well conditioned, a few per cent)."""
 
 
+def _recursion_weights(step, n_state: int, n: int) -> tuple[list, list]:
+    """A linear recursion over ``n`` samples as weights: ``step(state, u)`` advances a
+    list of floats by one sample of input u; returns (columns for each unit initial
+    state, columns for each unit input u_k), each a list of the final states."""
+    def run(state, inputs):
+        for u in inputs:
+            state = step(state, u)
+        return state
+    states = [run([1.0 if i == m else 0.0 for i in range(n_state)], [0.0] * n)
+              for m in range(n_state)]
+    inputs = [run([0.0] * n_state, [1.0 if i == k else 0.0 for i in range(n)])
+              for k in range(n)]
+    return states, inputs
+
+
+def _cascade_step(gains):
+    def step(state, u):
+        out = []
+        for y, gain in zip(state, gains):
+            u = y + gain * (u - y)
+            out.append(u)
+        return out
+    return step
+
+
+class _BlockPlan:
+    """What :meth:`Jr3Sensor.sample_block` needs for a block of ``n`` samples (and a
+    bridge EMA gain, or none), computed once.
+
+    The source buffer is ``[cascade (36), ema state (6), ema offset (6), 0.0, -0.0,
+    counts (6 n), raw (6 n)]``: the steps write into it (numpy ``out=``) and each
+    product of a fixed-order sum is gathered from it by index, so every sum is a
+    few elementwise adds of whole rows:
+
+    - H . counts: per row of H its nonzero products, left to right (the order and
+      bits of ``matvec``); a row with fewer reads the -0.0 slot, the additive
+      identity (x + -0.0 == x for every x, +0.0 included);
+    - the linear rest as one map of ``[state, raw]`` to 48 lanes ``[cascade (36),
+      ema (6), decoupled of the last sample (6)]``, each lane's terms padded (0.0
+      slot, weight 0) to a power of two and summed by halving."""
+
+    STATE = 48  # cascade 36 + ema 6 + offset 6
+    ZERO, NEG_ZERO = 48, 49
+    COUNTS = 50
+
+    def __init__(self, coupling: np.ndarray, decoupling: np.ndarray, gains,
+                 alpha: float | None, n: int):
+        self.n = n
+        width = n * 6
+        self.raw_at = self.COUNTS + width
+        self.size = self.raw_at + width
+        # H . counts: packed nonzero terms per row
+        nonzero = [[j for j in range(6) if coupling[i, j] != 0.0] for i in range(6)]
+        terms = max(1, max(len(row) for row in nonzero))
+        index = np.full((terms, n, 6), self.NEG_ZERO, dtype=np.intp)
+        factor = np.ones((terms, n, 6))
+        for i, row in enumerate(nonzero):
+            for t, j in enumerate(row):
+                index[t, :, i] = self.COUNTS + np.arange(n) * 6 + j
+                factor[t, :, i] = coupling[i, j]
+        self.couple_index = index.reshape(-1)
+        self.couple_factor = factor.reshape(terms, width)
+        self.couple_zero_rows = [i for i, row in enumerate(nonzero) if not row]
+        # the linear rest: lane -> [(source index, weight)]
+        sections = len(gains)
+        cascade_states, cascade_inputs = _recursion_weights(_cascade_step(gains), sections, n)
+        lanes: list[list[tuple[int, float]]] = []
+        for s in range(sections):
+            for ax in range(6):
+                lane = [(m * 6 + ax, cascade_states[m][s]) for m in range(sections)]
+                lane += [(self.raw_at + k * 6 + j, cascade_inputs[k][s] * decoupling[ax, j])
+                         for k in range(n) for j in range(6)]
+                lanes.append(lane)
+        if alpha is not None:
+            def ema(state, u):
+                return [state[0] + alpha * (u - state[1] - state[0]), state[1]]
+            (from_state, from_offset), from_inputs = _recursion_weights(ema, 2, n)
+        for ax in range(6):
+            if alpha is None:
+                lanes.append([(36 + ax, 1.0)])
+                continue
+            lane = [(36 + ax, from_state[0]), (42 + ax, from_offset[0])]
+            lane += [(self.raw_at + k * 6 + j, from_inputs[k][0] * decoupling[ax, j])
+                     for k in range(n) for j in range(6)]
+            lanes.append(lane)
+        for ax in range(6):
+            lanes.append([(self.raw_at + (n - 1) * 6 + j, decoupling[ax, j])
+                          for j in range(6)])
+        lanes = [[(i, w) for i, w in lane if w != 0.0] for lane in lanes]
+        terms = 1
+        while terms < max(len(lane) for lane in lanes):
+            terms *= 2
+        self.terms = terms
+        index = np.full((terms, len(lanes)), self.ZERO, dtype=np.intp)
+        weights = np.zeros((terms, len(lanes)))
+        for c, lane in enumerate(lanes):
+            for t, (i, w) in enumerate(lane):
+                index[t, c], weights[t, c] = i, w
+        self.map_index = index.reshape(-1)
+        self.map_weights = weights
+
+
 def filter_cutoffs_hz(sample_rate_hz: float = SAMPLE_RATE_HZ) -> tuple[float, ...]:
     """Cut-offs of the JR3 DSP filters 1..6: fs/16, then each a quarter of the previous."""
     return tuple(sample_rate_hz / 16.0 / 4.0 ** k for k in range(N_FILTERS - 1))
@@ -106,14 +225,19 @@ class Jr3Sensor:
         # taken here, at construction
         self._couple = matvec(self.coupling)
         self._decouple = matvec(self.decoupling)
+        self._matrices = (self.coupling.copy(), self.decoupling.copy())
         self._counts_per_si = FULL_SCALE_COUNTS / self.full_scales
         self.raw = np.zeros(6)
         self.decoupled = np.zeros(6)
-        #: filter 0 (the decoupled array) and filters 1..6 (six floats each), counts
-        self.filters: list = [np.zeros(6)] + [[0.0] * 6 for _ in range(N_FILTERS - 1)]
         self.cutoffs_hz = filter_cutoffs_hz()
         self._dt_s = -1.0
         self._gains: list[float] = []
+        self._plans: dict[tuple, _BlockPlan] = {}
+        #: see :class:`_BlockPlan`: the cascade (filters 1..6) lives in [0:36]
+        self._source = np.zeros(_BlockPlan.COUNTS + 2 * 8 * 6)
+        self._source[_BlockPlan.NEG_ZERO] = -0.0
+        self._noise = np.empty(8 * 6)
+        self._counts_per_si_block = np.tile(self._counts_per_si, 8)
 
     def counts_of(self, wrench: Sequence[float]) -> np.ndarray:
         """Ideal decoupled counts of a wrench (N, N.m), unsaturated."""
@@ -127,6 +251,99 @@ class Jr3Sensor:
         """One head sample of the wrench (None: zero), ``dt_s`` after the previous one;
         returns the decoupled counts (6,) and advances the DSP filter cascade."""
         true = np.zeros(6) if wrench is None else np.asarray(wrench, dtype=float).reshape(6)
+        self.sample_block(true.reshape(1, 6), dt_s)
+        return self.decoupled
+
+    def sample_block(self, wrenches: np.ndarray, dt_s: float,
+                     ema: tuple[float, np.ndarray, np.ndarray] | None = None):
+        """``n`` head samples, ``dt_s`` apart (the first ``dt_s`` after the previous
+        one), of the wrenches ``(n, 6)`` [N, N.m]; leaves ``raw``, ``decoupled`` and
+        ``filters`` at the last sample. ``ema = (alpha, filtered, offset)``: a
+        first-order low-pass ``filtered += alpha (decoupled - offset - filtered)``
+        run on every sample of the block (the bridge's); returns its state after the
+        block (6,), or None without one."""
+        wrenches = np.asarray(wrenches, dtype=float)
+        n = len(wrenches)
+        if wrenches.shape != (n, 6) or n == 0:
+            raise ValueError(f"sample_block needs (n >= 1, 6) wrenches, got {wrenches.shape}")
+        alpha = None if ema is None else float(ema[0])
+        plan = self._plans.get((n, alpha)) if dt_s == self._dt_s else None
+        if plan is None:
+            plan = self._plan(n, alpha, dt_s)
+        source = self._source
+        width = n * 6
+        counts = source[plan.COUNTS:plan.raw_at]
+        np.add(wrenches, self.offset_wrench, out=counts.reshape(n, 6))
+        counts *= self._counts_per_si_block[:width]
+        noise = self.rng.standard_normal(width, out=self._noise[:width])  # = n draws of 6
+        noise *= self.noise_counts
+        products = source.take(plan.couple_index).reshape(plan.couple_factor.shape)
+        products *= plan.couple_factor
+        coupled = products[0]
+        for t in range(1, products.shape[0]):
+            coupled += products[t]
+        for i in plan.couple_zero_rows:
+            coupled.reshape(n, 6)[:, i] = 0.0
+        coupled += noise
+        coupled += 0.5
+        np.floor(coupled, out=coupled)
+        np.maximum(coupled, COUNTS_MIN, out=coupled)
+        raw = source[plan.raw_at:plan.size]
+        np.minimum(coupled, COUNTS_MAX, out=raw)
+        if ema is not None:
+            source[36:42] = ema[1]
+            source[42:48] = ema[2]
+        products = source.take(plan.map_index).reshape(plan.map_weights.shape)
+        products *= plan.map_weights
+        terms = plan.terms
+        while terms > 1:  # halving: elementwise adds, the same order on every CPU
+            terms //= 2
+            products = products[:terms] + products[terms:]
+        lanes = products[0]
+        source[:36] = lanes[:36]
+        self.raw = raw[width - 6:].copy()
+        self.decoupled = lanes[42:48]
+        return None if ema is None else lanes[36:42]
+
+    def _plan(self, n: int, alpha: float | None, dt_s: float) -> _BlockPlan:
+        if dt_s != self._dt_s:
+            if not dt_s >= 0.0:
+                raise ValueError("dt_s must be >= 0")
+            self._dt_s = dt_s
+            self._gains = [-math.expm1(-2.0 * math.pi * fc * dt_s) for fc in self.cutoffs_hz]
+            self._plans = {}
+        plan = self._plans[(n, alpha)] = _BlockPlan(*self._matrices, self._gains, alpha, n)
+        if self._source.size < plan.size:
+            grown = np.zeros(plan.size)
+            grown[:_BlockPlan.COUNTS] = self._source[:_BlockPlan.COUNTS]
+            self._source = grown
+            self._noise = np.empty(n * 6)
+            self._counts_per_si_block = np.tile(self._counts_per_si, n)
+        return plan
+
+    @property
+    def filters(self) -> list:
+        """Filter 0 (the decoupled counts) and filters 1..6, six counts each."""
+        return [self.decoupled] + list(self._source[:36].reshape(6, 6))
+
+    def filter_si(self, n: int) -> np.ndarray:
+        """DSP filter ``n`` (0..6) in N and N.m."""
+        return self.si_of(self.filters[n])
+
+
+class _Jr3SensorReference(Jr3Sensor):
+    """The sample-by-sample head (the model as first written): every step on one sample,
+    the cascade section by section. The tests and ``bench/bench_jr3.py`` compare
+    :class:`Jr3Sensor` with it; nothing else uses it."""
+
+    filters: list = None  # plain lists, section by section (set in __init__)
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.filters = [np.zeros(6)] + [[0.0] * 6 for _ in range(N_FILTERS - 1)]
+
+    def sample(self, wrench: Sequence[float] | None, dt_s: float) -> np.ndarray:
+        true = np.zeros(6) if wrench is None else np.asarray(wrench, dtype=float).reshape(6)
         counts = (true + self.offset_wrench) * self._counts_per_si
         noise = self.rng.standard_normal(6) * self.noise_counts
         coupled = np.array(self._couple(counts.tolist()))
@@ -136,6 +353,15 @@ class Jr3Sensor:
         self.decoupled = np.array(decoupled)
         self._filter(decoupled, dt_s)
         return self.decoupled
+
+    def sample_block(self, wrenches: np.ndarray, dt_s: float,
+                     ema: tuple[float, np.ndarray, np.ndarray] | None = None):
+        filtered = None if ema is None else np.array(ema[1], dtype=float)
+        for wrench in np.asarray(wrenches, dtype=float):
+            decoupled = self.sample(wrench, dt_s)
+            if ema is not None:
+                filtered += ema[0] * (decoupled - ema[2] - filtered)
+        return filtered
 
     def _filter(self, decoupled: tuple[float, ...], dt_s: float) -> None:
         """The cascade on plain floats: numpy's operations, cheaper on six values."""
@@ -149,7 +375,3 @@ class Jr3Sensor:
         u = decoupled
         for k, gain in enumerate(self._gains, start=1):
             u = filters[k] = [y + gain * (x - y) for x, y in zip(u, filters[k])]
-
-    def filter_si(self, n: int) -> np.ndarray:
-        """DSP filter ``n`` (0..6) in N and N.m."""
-        return self.si_of(self.filters[n])
