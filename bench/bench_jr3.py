@@ -1,0 +1,114 @@
+"""JR3 model benchmarks: CPU per 1 ms cycle of the head and bridge, stepped speed of jr3_payload.
+
+1. The JR3 model alone (``Jr3Bridge`` streaming async at 1 kHz with a 50 Hz
+   cut-off, no bus attached): process CPU per 1 ms cycle (8 head samples at
+   8 kHz, the DSP cascade, the bridge's filter and its pair) over many cycles,
+   for the sample-by-sample reference (``_Jr3BridgeReference``: every sample one
+   by one, as the model was first written) and the block model, and their ratio.
+   The wrench source is a table look-up, so the world's cost is left out; the
+   cost of the jr3_payload world's own wrench (``PayloadSchedule.wrench``, called
+   8 times per cycle by either model) is printed beside it.
+2. ``hil run scenarios/jr3_payload.toml`` (stepped): simulated seconds per wall
+   second and CPU per cycle with the reference bridge and with the block model.
+
+    python bench/bench_jr3.py [--cycles N] [--duration S]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from devices.jr3.bridge import Jr3Bridge, _Jr3BridgeReference
+from hil import cell as hil_cell
+from hil.clock import SteppedClock
+from hil.protocols import jr3_can as jr3
+from hil.scenario import load_scenario, run_scenario
+
+SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "jr3_payload.toml"
+NODE = 0x20
+
+
+def model_cpu_per_cycle_us(cls, cycles: int) -> float:
+    """Process CPU per 1 ms cycle of a bridge streaming async at 1 kHz (best of 3)."""
+    table = np.random.default_rng(1).standard_normal((64, 6)) * [40, 40, 80, 4, 4, 4]
+    rows = [row for row in table]
+    best = float("inf")
+    for _ in range(3):
+        clock = SteppedClock(1000)
+        bridge = cls(NODE, clock)
+        bridge.wrench_source = lambda t_s: rows[int(t_s * 8000.0 + 0.5) & 63]
+        bridge.start()
+        for _ in range(110):  # past the 100 ms initialisation
+            clock.step()
+            bridge.on_sync(None)
+        bridge._on_frame(jr3.cob_id(jr3.Op.START_ASYNC, NODE), jr3.encode_start_async(50.0, 1000))
+        start = time.process_time()
+        for _ in range(cycles):
+            clock.step()
+            bridge.on_sync(None)
+        best = min(best, (time.process_time() - start) / cycles * 1e6)
+    return best
+
+
+def world_wrench_cpu_per_cycle_us(cycles: int) -> float:
+    from hil.worlds_ft import PayloadSchedule
+
+    schedule = PayloadSchedule(_payload_params())
+    start = time.process_time()
+    for c in range(cycles):
+        for k in range(8):
+            schedule.wrench(1.0 + c * 1e-3 + k * 125e-6)
+    return (time.process_time() - start) / cycles * 1e6
+
+
+def _payload_params() -> dict:
+    import tomllib
+
+    from hil.worlds_ft import parse_jr3_payload
+
+    world = tomllib.loads(SCENARIO.read_text())["world"]
+    world.setdefault("push", [])
+    return parse_jr3_payload(SCENARIO, world)
+
+
+def scenario_speed(cls, duration_s: float) -> tuple[float, float]:
+    """(simulated s per wall s, CPU us per cycle) of jr3_payload with ``cls`` as its bridge."""
+    kinds = hil_cell.DEVICE_KINDS
+    saved = kinds["jr3_bridge"]
+    kinds["jr3_bridge"] = (cls, saved[1])
+    try:
+        start = time.process_time()
+        result = run_scenario(load_scenario(SCENARIO), duration_s=duration_s)
+        cpu = time.process_time() - start
+    finally:
+        kinds["jr3_bridge"] = saved
+    return result.simulated_s / result.wall_s, cpu / (duration_s * 1000.0) * 1e6
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cycles", type=int, default=2000)
+    parser.add_argument("--duration", type=float, default=10.0)
+    args = parser.parse_args()
+    reference = model_cpu_per_cycle_us(_Jr3BridgeReference, args.cycles)
+    block = model_cpu_per_cycle_us(Jr3Bridge, args.cycles)
+    print(f"JR3 model (head 8 kHz + DSP cascade + bridge filter), CPU per 1 ms cycle, "
+          f"{args.cycles} cycles, best of 3:")
+    print(f"  reference, sample by sample {reference:8.1f} us")
+    print(f"  block model                 {block:8.1f} us   ({reference / block:.1f}x less)")
+    print(f"  (the jr3_payload world's wrench, 8 calls: "
+          f"{world_wrench_cpu_per_cycle_us(args.cycles):.1f} us per cycle, either model)")
+    print(f"jr3_payload, {args.duration:g} s simulated, stepped:")
+    before = scenario_speed(_Jr3BridgeReference, args.duration)
+    after = scenario_speed(Jr3Bridge, args.duration)
+    for label, (factor, cpu) in (("reference bridge", before), ("block model", after)):
+        print(f"  {label:18s} {factor:6.2f}x real time, {cpu:7.1f} us CPU per cycle")
+    print(f"  block / reference: {after[0] / before[0]:.2f}x real time")
+
+
+if __name__ == "__main__":
+    main()
