@@ -1,8 +1,8 @@
 """JR3 model benchmarks: CPU per 1 ms cycle of the head and bridge, stepped speed of jr3_payload.
 
-1. The JR3 model alone (``Jr3Bridge`` streaming async at 1 kHz with a 50 Hz
-   cut-off, no bus attached): process CPU per 1 ms cycle (8 head samples at
-   8 kHz, the DSP cascade, the bridge's filter and its pair) over many cycles,
+1. The JR3 model alone (``Jr3Bridge`` streaming async with a 50 Hz cut-off, no
+   bus attached): process CPU per 1 ms cycle (8 head samples at 8 kHz, the DSP
+   cascade, the bridge's filter; with a pair every 60 ms, then every 1 ms) over many cycles,
    for the sample-by-sample reference (``_Jr3BridgeReference``: every sample one
    by one, as the model was first written) and the block model, and their ratio.
    The wrench source is a table look-up, so the world's cost is left out; the
@@ -32,8 +32,8 @@ SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "jr3_payload.toml
 NODE = 0x20
 
 
-def model_cpu_per_cycle_us(cls, cycles: int) -> float:
-    """Process CPU per 1 ms cycle of a bridge streaming async at 1 kHz (best of 3)."""
+def model_cpu_per_cycle_us(cls, cycles: int, period_us: int = 1000) -> float:
+    """Process CPU per 1 ms cycle of a bridge streaming async every ``period_us`` (best of 3)."""
     table = np.random.default_rng(1).standard_normal((64, 6)) * [40, 40, 80, 4, 4, 4]
     rows = [row for row in table]
     best = float("inf")
@@ -45,7 +45,7 @@ def model_cpu_per_cycle_us(cls, cycles: int) -> float:
         for _ in range(110):  # past the 100 ms initialisation
             clock.step()
             bridge.on_sync(None)
-        bridge._on_frame(jr3.cob_id(jr3.Op.START_ASYNC, NODE), jr3.encode_start_async(50.0, 1000))
+        bridge._on_frame(jr3.cob_id(jr3.Op.START_ASYNC, NODE), jr3.encode_start_async(50.0, period_us))
         start = time.process_time()
         for _ in range(cycles):
             clock.step()
@@ -94,12 +94,15 @@ def main() -> None:
     parser.add_argument("--cycles", type=int, default=2000)
     parser.add_argument("--duration", type=float, default=10.0)
     args = parser.parse_args()
-    reference = model_cpu_per_cycle_us(_Jr3BridgeReference, args.cycles)
-    block = model_cpu_per_cycle_us(Jr3Bridge, args.cycles)
-    print(f"JR3 model (head 8 kHz + DSP cascade + bridge filter), CPU per 1 ms cycle, "
-          f"{args.cycles} cycles, best of 3:")
-    print(f"  reference, sample by sample {reference:8.1f} us")
-    print(f"  block model                 {block:8.1f} us   ({reference / block:.1f}x less)")
+    print(f"JR3 model, CPU per 1 ms cycle, {args.cycles} cycles, best of 3 "
+          "(reference = sample by sample):")
+    for label, period in (("head 8 kHz + DSP cascade + bridge filter", 60_000),
+                          ("the same + a pair every 1 ms (async 1 kHz)", 1000)):
+        reference = model_cpu_per_cycle_us(_Jr3BridgeReference, args.cycles, period)
+        block = model_cpu_per_cycle_us(Jr3Bridge, args.cycles, period)
+        print(f"  {label}:")
+        print(f"    reference {reference:7.1f} us, block model {block:6.1f} us "
+              f"({reference / block:.1f}x less)")
     print(f"  (the jr3_payload world's wrench, 8 calls: "
           f"{world_wrench_cpu_per_cycle_us(args.cycles):.1f} us per cycle, either model)")
     print(f"jr3_payload, {args.duration:g} s simulated, stepped:")
