@@ -1,7 +1,8 @@
 """A JR3 6-axis force/torque sensor head, as a plant: wrench in, decoupled counts out.
 
-What one sample does (the device calls :meth:`Jr3Sensor.sample` once per
-125 us, the head's 8 kHz rate, on the device clock's grid):
+What one sample does (the head samples every 125 us, its 8 kHz rate, on the
+device clock's grid; the bridge hands them over a block at a time,
+:meth:`Jr3Sensor.sample_block`, see below; :meth:`Jr3Sensor.sample` is one):
 
   1. mounting offset: the head reads the true wrench plus a constant
      ``offset_wrench`` (tool weight, preload; what zeroing the offsets removes);
