@@ -59,7 +59,8 @@ def tpdos(cell, since):
 
 
 def test_device_type_says_cia_404_analogue_input(cell):
-    assert read(cell, 0x1000, fmt="<I") == 0x0002019A
+    assert read(cell, 0x1000, fmt="<I") == 0x00020194  # profile 404 in bits 0-15
+    assert read(cell, 0x1000, fmt="<I") & 0xFFFF == 404
     assert read(cell, od.AI_PHYSICAL_UNIT_PV, 1, fmt="<I") == 0x00210000  # newton
     assert read(cell, od.AI_ADC_SAMPLE_RATE, fmt="<I") == 1000
 

@@ -8,7 +8,9 @@ Profile: CiA 404 (device profile for measuring devices and closed-loop
 controllers), analogue input (AI) function block, in the numbering of CiA
 404 v1.2 and its successors: REAL32 objects at 0x61xx, their INTEGER16
 variants at 0x71xx (and INTEGER32 at 0x91xx, not implemented here). Device
-type 0x0002019A (profile 404, bits 16-31 = 0x0002 analogue input). Per
+type 0x00020194 (bits 0-15 = 404 = 0x0194, the profile number; bits 16-31 =
+0x0002, analogue input: this device's reading of CiA 404's additional
+information, whose table was not at hand). Per
 channel (sub-index 1..9 of each array):
 
 - 0x6100 AI input FV (REAL32, mV) and 0x7100 (INTEGER16, the 16-bit ADC code,
@@ -55,7 +57,7 @@ N_CHANNELS = 9
 VENDOR_ID = 0x0000_0F1E
 PRODUCT_CODE = 0x0000_4C03
 REVISION = 0x0001_0000
-DEVICE_TYPE = 0x0002_019A  # CiA 404, analogue input
+DEVICE_TYPE = 0x0002_0194  # CiA 404 (0x0194 = 404; 0x019A was 410, a bug), analogue input
 
 FULL_SCALE_N = 15.0
 DEFAULT_SENSITIVITY_MV = 700.0  # per full scale; each channel's own in 0x6122
