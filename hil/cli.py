@@ -23,6 +23,10 @@ message naming the file, key and accepted values, before anything runs:
 outputs (``--report DIR``, ``--frame-log FILE``, ``--record FILE``) are checked
 writable at start (a missing ``--report`` directory is created at the end).
 ``hil replay`` exits 1 at the first divergence, 0 when the replay is clean.
+``hil run --profile`` prints CPU per cycle by layer after the summary and adds
+``profile.<layer>_us_per_cycle`` keys (and ``profile.total_us_per_cycle``,
+``profile.unattributed_us_per_cycle``) to metrics.json; without it they are absent
+(hil.profile).
 ``hil run --record`` and ``hil up --record`` finalise the MCAP file on SIGINT
 and SIGTERM.
 
@@ -243,7 +247,7 @@ def cmd_run(args) -> int:
             bus=args.bus, report_dir=args.report, keep_frames=args.frame_log is not None,
             progress=_run_progress(scenario), record=args.record,
             record_compression=args.record_compression, command_line=args.command_line,
-            telemetry=telemetry_config(args), start_paused=args.paused)
+            telemetry=telemetry_config(args), start_paused=args.paused, profile=args.profile)
     except (KeyboardInterrupt, _Terminated) as err:
         from hil.console import end_bars
 
@@ -258,6 +262,8 @@ def cmd_run(args) -> int:
     if args.frame_log is not None:
         Path(args.frame_log).write_text("".join(line + "\n" for line in result.frames))
     _print_result(scenario.name, result, "real" if args.mode == "realtime" else "stepped")
+    if result.profile is not None:
+        print(f"profile: CPU per cycle by layer (hil.profile)\n{result.profile.table()}")
     if args.frame_log is not None:
         print(f"wrote {args.frame_log} ({len(result.frames)} frames)")
     if args.record is not None:
@@ -366,6 +372,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--bus", help="in-process bus spec (default: a private inproc: channel)")
     run.add_argument("--frame-log", metavar="FILE",
                      help="write every frame (device time, direction, id#data) to FILE")
+    run.add_argument("--profile", action="store_true",
+                     help="measure CPU per cycle by layer (bus, dispatch, device base, PDO, "
+                          "each device kind's firmware and plant, world, host loop, drivers, "
+                          "program); print the table after the summary and add "
+                          "profile.<layer>_us_per_cycle keys to metrics.json")
     _add_record_flags(run)
     add_telemetry_flags(run)
     add_pause_flag(run)

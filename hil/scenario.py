@@ -93,6 +93,8 @@ class RunResult:
     report_files: list[Path]
     #: wall seconds from the start of set-up (devices, world, host program) to the first cycle
     setup_s: float = 0.0
+    #: per-layer CPU per cycle (a :class:`hil.profile.ProfileReport`), only with ``profile``
+    profile: object = None
 
     @property
     def realtime_factor(self) -> float:
@@ -110,7 +112,7 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
                  progress=None, record: str | Path | None = None,
                  record_compression: str = "zstd",
                  command_line: list[str] | None = None, telemetry=None,
-                 start_paused: bool = False) -> RunResult:
+                 start_paused: bool = False, profile: bool = False) -> RunResult:
     """Run devices and host in one process; returns metrics computed from the run.
 
     ``record``: write every frame (both directions, device and wall time), the
@@ -120,7 +122,9 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
     ``inproc:<cell name>`` unless ``bus`` names one. ``telemetry``: a
     :class:`hil.telemetry.TelemetryConfig` to publish the run over Zenoh;
     ``start_paused`` (with telemetry control on): wait for ``@control/pause`` or
-    ``@control/step`` before the first cycle.
+    ``@control/step`` before the first cycle. ``profile``: measure CPU per cycle by
+    layer (:mod:`hil.profile`; the result's ``profile``, and ``profile.*`` keys in
+    metrics.json); the frames are the same.
     """
     setup_started = time.perf_counter()
     spec = parse_bus_spec(bus or f"inproc:run-{uuid.uuid4().hex[:8]}")
@@ -150,10 +154,20 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
             recorder.attach(side, label)
             recorder.record_world(side)
         side.start()
-        result = run_host(scenario, spec, stepped=stepped, duration_s=duration_s,
-                          report_dir=report_dir, progress=progress, world=world,
-                          recorder=recorder, telemetry=tel, start_paused=start_paused,
-                          setup_started=setup_started)
+        profiler = None
+        if profile:
+            from hil.profile import Profiler
+
+            profiler = Profiler()
+            profiler.attach_device_side(side)
+        try:
+            result = run_host(scenario, spec, stepped=stepped, duration_s=duration_s,
+                              report_dir=report_dir, progress=progress, world=world,
+                              recorder=recorder, telemetry=tel, start_paused=start_paused,
+                              setup_started=setup_started, profiler=profiler)
+        finally:
+            if profiler is not None:
+                profiler.restore()
         errors = side.dispatcher.errors
         if errors.count:
             raise RuntimeError(f"device side raised {errors.count} handler errors; first:\n"
@@ -183,14 +197,17 @@ def host_cycles(scenario: Scenario, duration_s: float | None) -> int:
 def run_host(scenario: Scenario, bus, *, stepped: bool = True, duration_s: float | None = None,
              report_dir: str | Path | None = None, progress=None, world=None,
              recorder=None, telemetry=None, start_paused: bool = False,
-             setup_started: float | None = None) -> RunResult:
+             setup_started: float | None = None, profiler=None) -> RunResult:
     """Run only the scenario's host program against devices on ``bus`` (in-process or a
     daemon elsewhere). Without the world (a remote daemon) the metrics that need the
     physical truth are left out. ``recorder`` (a :class:`hil.record.Recorder`) gets the
     program's ``host_values()`` every cycle, if it has them; ``telemetry`` (an open
     :class:`hil.telemetry.Telemetry`) publishes them. ``progress(done, total)`` is called
     every :data:`PROGRESS_EVERY` cycles and at the end; ``setup_started``
-    (``time.perf_counter()``) is when set-up began, for the result's ``setup_s``."""
+    (``time.perf_counter()``) is when set-up began, for the result's ``setup_s``;
+    ``profiler`` (a :class:`hil.profile.Profiler`) is attached to the host side after the
+    program's set-up and brackets the cycles; its report is the result's ``profile`` and
+    its ``profile.*`` keys go into metrics.json (not into the result's ``metrics``)."""
     if setup_started is None:
         setup_started = time.perf_counter()
     network = open_network(bus)
@@ -208,24 +225,35 @@ def run_host(scenario: Scenario, bus, *, stepped: bool = True, duration_s: float
         with setup_step(f"setting up {scenario.program} (host program)"):
             program.setup()
         n_cycles = host_cycles(scenario, duration_s)
+        report = None
+        if profiler is not None:
+            profiler.attach_host(loop, program, network)
+            profiler.begin()
         t0 = time.perf_counter()
-        for k in range(n_cycles):
-            if control is not None:
-                control.wait_turn()
-            loop.step(program.update)
-            if progress is not None and k % PROGRESS_EVERY == 0:
-                progress(k, n_cycles)
-        wall = time.perf_counter() - t0
+        try:
+            for k in range(n_cycles):
+                if control is not None:
+                    control.wait_turn()
+                loop.step(program.update)
+                if progress is not None and k % PROGRESS_EVERY == 0:
+                    progress(k, n_cycles)
+            wall = time.perf_counter() - t0
+        finally:
+            if profiler is not None:
+                report = profiler.end(n_cycles)
+                profiler.restore()
         if progress is not None:
             progress(n_cycles, n_cycles)
         metrics = program.metrics()
         files: list[Path] = []
         if report_dir is not None:
-            report = Path(report_dir)
-            report.mkdir(parents=True, exist_ok=True)
-            (report / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True))
-            files = [report / "metrics.json", *program.plots(report)]
+            report_dir = Path(report_dir)
+            report_dir.mkdir(parents=True, exist_ok=True)
+            written = metrics if report is None else {**metrics, **report.metrics()}
+            (report_path := report_dir / "metrics.json").write_text(
+                json.dumps(written, indent=2, sort_keys=True))
+            files = [report_path, *program.plots(report_dir)]
         return RunResult(metrics, n_cycles, n_cycles * scenario.cell.cycle_us * 1e-6, wall, None,
-                         files, setup_s=t0 - setup_started)
+                         files, setup_s=t0 - setup_started, profile=report)
     finally:
         network.disconnect()
