@@ -312,6 +312,23 @@ class PayloadSchedule:
                 return self.motion.wrench(t_s, t_s - start)
         return self.motion.wrench(t_s)
 
+    __call__ = wrench  # a ``wrench_source`` that also offers :meth:`block`
+
+    def block(self, times_s) -> np.ndarray:
+        """:meth:`wrench` at each of ``times_s`` at once, ``(n, 6)``: row k is bit for bit
+        ``wrench(times_s[k])`` (``PayloadMotion.wrench_block``); the JR3 bridge asks for
+        a cycle's head samples this way."""
+        times = np.asarray(times_s, dtype=float).reshape(-1).tolist()
+        swings = []
+        for t_s in times:
+            swing = None
+            for start, end in self.windows:
+                if start <= t_s < end:
+                    swing = t_s - start
+                    break
+            swings.append(swing)
+        return self.motion.wrench_block(times, swings)
+
     def at_rest(self) -> np.ndarray:
         """The tool at rest with nothing pushing: what zeroing removes."""
         return self.motion.wrench(-1.0)
@@ -331,7 +348,7 @@ class Jr3PayloadWorld:
             raise ValueError("the jr3_payload world needs a jr3_bridge in the cell")
         self.bridge = bridges[0]
         self.schedule = PayloadSchedule(params)
-        self.bridge.wrench_source = self.schedule.wrench
+        self.bridge.wrench_source = self.schedule  # wrench(t), and a block at once
 
     def step(self, now_us: int) -> None:
         pass  # the sensor samples the payload at its own 8 kHz

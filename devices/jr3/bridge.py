@@ -5,7 +5,8 @@ file (``describe_file``) says the same. The sensor head is
 ``devices.plants.jr3_sensor``: the world supplies the true wrench through
 ``wrench_source(t_s) -> [Fx, Fy, Fz (N), Mx, My, Mz (N.m)]`` (None: zero),
 called once per head sample, every 125 us (8 kHz) on the device clock's grid
-(absolute multiples of 125 us, so stepped runs are exact).
+(absolute multiples of 125 us, so stepped runs are exact); a source that also
+has ``block(times_s) -> (n, 6)`` is asked for a block's samples at once.
 
 What the firmware does, and how it is modelled here:
 
@@ -263,6 +264,24 @@ class Jr3Bridge(VirtualDevice):
     def advance_to(self, now_us: int) -> None:
         self._run_until(now_us)
 
+    #: real time, not streaming: the head's samples are taken in blocks this long
+    IDLE_BLOCK_US = 10_000
+
+    def next_due_us(self, now_us: int) -> int | None:
+        """Real time: every tick while streaming or fed by a world (``wrench_source``);
+        before streaming the head still samples at 8 kHz (its noise stream and filter
+        cascade are what a later reading carries, so no sample is left out), but only
+        when a value is read (a frame) or every :attr:`IDLE_BLOCK_US` (10 ms, half the
+        20 ms catch-up bound, so no sample is ever skipped for it), in one block; the
+        end of an initialisation (the bootup, reset acknowledges) is due on time.
+        Disconnected or frozen, samples only keep the true wrench: the same rule."""
+        if self.mode is not None or self.wrench_source is not None or not self._started:
+            return now_us
+        due = self._next_sample_us + self.IDLE_BLOCK_US - SAMPLE_US
+        if self._init_since_us is not None and self.connected:
+            due = min(due, self._init_since_us + self.init_time_us)
+        return due
+
     def describe_file(self) -> Path:
         return jr3.dbc_path(self.kind)
 
@@ -351,13 +370,27 @@ class Jr3Bridge(VirtualDevice):
     def _run_samples(self, t_us: int, n: int) -> None:
         """The head samples at ``t_us`` + k 125 us, k < n (no other event between them):
         the world's wrench at each, then the head and the bridge's filter over the block
-        as one step (``Jr3Sensor.sample_block``). A source that raises stops the block
-        at that sample: the samples before it are taken, as one by one."""
+        as one step (``Jr3Sensor.sample_block``). A source with a ``block(times_s) ->
+        (n, 6)`` method (``hil.worlds_ft.PayloadSchedule``) is asked for the block's rows
+        at once; they must equal its one-by-one values. A source that raises stops the
+        block at that sample: the samples before it are taken, as one by one (a block
+        that raises or is not (n, 6) is retried one by one, which finds that sample)."""
         source = self.wrench_source
         if source is None:
             self._take_samples(np.zeros((n, 6)))
             self._next_sample_us = t_us + n * SAMPLE_US
             return
+        block = getattr(source, "block", None)
+        if block is not None:  # the world offers the block at once (same rows as one by one)
+            try:
+                wrenches = np.asarray(block((t_us + np.arange(n) * SAMPLE_US) * 1e-6),
+                                      dtype=float)
+            except Exception:  # noqa: BLE001 - one by one below finds the failing sample
+                wrenches = None
+            if wrenches is not None and wrenches.shape == (n, 6):
+                self._take_samples(wrenches)
+                self._next_sample_us = t_us + n * SAMPLE_US
+                return
         rows: list = []
         error: Exception | None = None
         try:

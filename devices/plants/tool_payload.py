@@ -12,7 +12,8 @@ with scheduled forces (half-sine pulses). Rigid body, sensor frame attached to t
 - the wrench the payload exerts on the sensor, at the sensor origin:
   F = m (g_s − a) + F_push, M = c × m (g_s − a) − (I α + ω × I ω) + p × F_push.
 
-Units: kg, m, s, N, N·m, rad. Pure numpy; a call costs a few µs.
+Units: kg, m, s, N, N·m, rad. Pure numpy (:meth:`PayloadMotion.wrench`, the reference) and plain floats
+(:meth:`PayloadMotion.wrench_block`, the same bits for a block of instants).
 """
 
 from __future__ import annotations
@@ -79,3 +80,68 @@ class PayloadMotion:
         moment = (_cross(self.c, inertial) - (self.inertia * alpha + _cross(
             omega, self.inertia * omega)) + _cross(self.tip, push))
         return np.concatenate([inertial + push, moment])
+
+    def wrench_block(self, times_s, swing_s=None) -> np.ndarray:
+        """:meth:`wrench` at many instants at once, ``(n, 6)``: row k is bit for bit
+        ``wrench(times_s[k], swing_s[k])`` (``swing_s`` None, or an entry None or NaN:
+        at rest, θ = 0).
+
+        For the few samples of a cycle (a JR3 takes 8 per ms) numpy's cost per call
+        dominates the scalar path (about 30 us a sample, 40 small-array operations);
+        here each sample is the same IEEE operations in the same order on Python
+        floats, with the vector components that are 0 by construction (ω and α lie
+        on x) left in as the scalar path has them (so signed zeros and non-finite
+        values come out the same too), the subexpressions of constants alone
+        evaluated once in ``__init__`` order, ``math.sin``/``math.cos`` as in
+        :meth:`angle`, and one array built at the end."""
+        times = np.asarray(times_s, dtype=float).reshape(-1).tolist()
+        n = len(times)
+        if swing_s is None:
+            swings = [None] * n
+        else:
+            swings = list(swing_s)
+            if len(swings) != n:
+                raise ValueError(f"{n} times and {len(swings)} swing times")
+        p = self.payload
+        w = 2 * math.pi * p.swing_frequency_hz
+        amp = p.swing_amplitude_rad
+        amp_w, accel_k = amp * w, -amp * w * w  # angle()'s a * w and -a * w * w
+        c0, c1, c2 = (float(v) for v in self.c)
+        i0, i1, i2 = (float(v) for v in self.inertia)
+        p0, p1, p2 = (float(v) for v in self.tip)
+        m = p.mass_kg
+        neg_g = -GRAVITY_M_S2
+        # constant subexpressions of the scalar path (ω = (r, 0, 0), α = (α, 0, 0)):
+        x0 = 0.0 * c2 - 0.0 * c1  # (α × c)_x, also (ω × c)_x
+        z0 = 0.0 * c0
+        zu0 = 0.0 * x0  # 0 * (ω × c)_x
+        l1, l2 = i1 * 0.0, i2 * 0.0  # (I α)_y,z and (I ω)_y,z
+        cw0 = 0.0 * l2 - 0.0 * l1  # (ω × I ω)_x
+        pushes = [(a, b, b - a, float(f[0]), float(f[1]), float(f[2])) for a, b, f in self.pushes]
+        sin, cos, pi = math.sin, math.cos, math.pi
+        rows = []
+        for t, x in zip(times, swings):
+            if x is None or x != x:
+                th = r = al = 0.0
+            else:
+                th, r, al = amp * sin(w * x), amp_w * cos(w * x), accel_k * sin(w * x)
+            cs, sn = cos(th), sin(th)
+            # a_com = α × c + ω × (ω × c)
+            u1, u2 = z0 - r * c2, r * c1 - z0
+            a0 = x0 + (0.0 * u2 - 0.0 * u1)
+            a1 = (z0 - al * c2) + (zu0 - r * u2)
+            a2 = (al * c1 - z0) + (r * u1 - zu0)
+            f0, f1, f2 = m * (0.0 - a0), m * (neg_g * sn - a1), m * (neg_g * cs - a2)
+            # I α + ω × I ω
+            zv0 = 0.0 * (i0 * r)
+            b0, b1, b2 = i0 * al + cw0, l1 + (zv0 - r * l2), l2 + (r * l1 - zv0)
+            q0 = q1 = q2 = 0.0  # push_n(t)
+            for start, end, span, k0, k1, k2 in pushes:
+                if start <= t < end:
+                    s = sin(pi * (t - start) / span)
+                    q0, q1, q2 = q0 + k0 * s, q1 + k1 * s, q2 + k2 * s
+            rows.append((f0 + q0, f1 + q1, f2 + q2,
+                         ((c1 * f2 - c2 * f1) - b0) + (p1 * q2 - p2 * q1),
+                         ((c2 * f0 - c0 * f2) - b1) + (p2 * q0 - p0 * q2),
+                         ((c0 * f1 - c1 * f0) - b2) + (p0 * q1 - p1 * q0)))
+        return np.array(rows, dtype=float).reshape(n, 6)
