@@ -45,9 +45,12 @@ Clock: ``time.perf_counter_ns`` (about 80 ns a call against 340 ns for
 ``process_time_ns``). Each layer's exclusive time is corrected for the
 wrappers' own cost, measured by calibration at start (what a wrapped empty call
 adds to the layer it enters and to its caller), then scaled by the run's
-CPU/wall ratio, so time the process spent descheduled on a loaded machine is
-spread over the layers in proportion instead of inflating whichever was active.
-``total`` is the process CPU of the cycle loop less the wrappers' cost.
+CPU/wall ratio of the thread running the cycles (at most 1), so time it spent
+descheduled on a loaded machine is spread over the layers in proportion instead
+of inflating whichever was active. ``total`` is that thread's CPU
+(``time.thread_time_ns``; a stepped run is one thread) of the cycles less the
+wrappers' cost; ``process`` is the whole process's (helper threads such as
+OpenBLAS pools make the difference).
 Time outside every layer (the scenario's own loop, the progress bar) is
 ``unattributed``.
 """
@@ -76,7 +79,7 @@ class ProfileReport:
     cycles: int
     #: layer -> CPU µs per cycle (exclusive, wrapper cost removed), in first-seen order
     layers: dict[str, float]
-    #: process CPU µs per cycle of the cycle loop, wrapper cost removed
+    #: CPU µs per cycle of the thread that ran the cycles, wrapper cost removed
     total_us: float
     #: CPU µs per cycle of the loop outside every layer
     unattributed_us: float
@@ -85,6 +88,8 @@ class ProfileReport:
     #: estimated wrapper cost per call, ns (calibration)
     wrapper_ns: float
     cpu_per_wall: float = 1.0
+    #: process CPU µs per cycle (all threads: BLAS pools too), wrapper cost removed
+    process_us: float = 0.0
     extra: dict = field(default_factory=dict)
 
     @property
@@ -99,6 +104,7 @@ class ProfileReport:
         out = {metric_key(layer): round(us, 3) for layer, us in self.layers.items()}
         out["profile.total_us_per_cycle"] = round(self.total_us, 3)
         out["profile.unattributed_us_per_cycle"] = round(self.unattributed_us, 3)
+        out["profile.process_us_per_cycle"] = round(self.process_us, 3)
         return out
 
     def table(self) -> str:
@@ -111,7 +117,8 @@ class ProfileReport:
         for name, us in rows:
             lines.append(f"{name:<{width}} | {us:12.1f} | {100 * us / total:9.1f}")
         lines.append(f"{'total (CPU)':<{width}} | {self.total_us:12.1f} | {100.0:9.1f}")
-        lines.append(f"({self.cycles} cycles; {self.calls_per_cycle:.0f} wrapped calls per "
+        lines.append(f"(process CPU, all threads: {self.process_us:.1f} us per cycle; "
+                     f"{self.cycles} cycles; {self.calls_per_cycle:.0f} wrapped calls per "
                      f"cycle at {self.wrapper_ns:.0f} ns each, removed)")
         return "\n".join(lines)
 
@@ -367,17 +374,19 @@ class Profiler:
     # --- the measured span ---------------------------------------------------------------
     def begin(self) -> None:
         self._reset()
-        self._cpu0 = time.process_time_ns()
+        self._cpu0 = time.thread_time_ns()
+        self._process0 = time.process_time_ns()
         self._t0 = self._clock()
         self._last[0] = self._t0
 
     def end(self, cycles: int) -> ProfileReport:
         t1 = self._clock()
-        cpu1 = time.process_time_ns()
+        cpu1 = time.thread_time_ns()
+        process = time.process_time_ns() - self._process0
         self._acc[self._stack[-1]] += t1 - self._last[0]
         wall = max(1, t1 - self._t0)
         cpu = cpu1 - self._cpu0
-        scale = cpu / wall if cpu > 0 else 1.0
+        scale = min(1.0, cpu / wall) if cpu > 0 else 1.0
         cycles = max(1, cycles)
         corrected = [acc - calls * self._inner_bias - children * self._parent_bias
                      for acc, calls, children in zip(self._acc, self._calls, self._children)]
@@ -393,7 +402,8 @@ class Profiler:
             total_us=max(0.0, cpu - overhead * scale) / cycles / 1000,
             unattributed_us=max(0.0, corrected[0]) * scale / cycles / 1000,
             calls_per_cycle=n_calls / cycles,
-            wrapper_ns=self._inner_bias + self._parent_bias, cpu_per_wall=scale)
+            wrapper_ns=self._inner_bias + self._parent_bias, cpu_per_wall=scale,
+            process_us=max(0.0, process - overhead * scale) / cycles / 1000)
         return self.report
 
 

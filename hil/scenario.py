@@ -95,6 +95,8 @@ class RunResult:
     setup_s: float = 0.0
     #: per-layer CPU per cycle (a :class:`hil.profile.ProfileReport`), only with ``profile``
     profile: object = None
+    #: process CPU seconds of the cycles (all threads of the process)
+    cpu_s: float = 0.0
 
     @property
     def realtime_factor(self) -> float:
@@ -230,6 +232,7 @@ def run_host(scenario: Scenario, bus, *, stepped: bool = True, duration_s: float
             profiler.attach_host(loop, program, network)
             profiler.begin()
         t0 = time.perf_counter()
+        cpu0 = time.process_time()
         try:
             for k in range(n_cycles):
                 if control is not None:
@@ -238,6 +241,7 @@ def run_host(scenario: Scenario, bus, *, stepped: bool = True, duration_s: float
                 if progress is not None and k % PROGRESS_EVERY == 0:
                     progress(k, n_cycles)
             wall = time.perf_counter() - t0
+            cpu = time.process_time() - cpu0
         finally:
             if profiler is not None:
                 report = profiler.end(n_cycles)
@@ -254,6 +258,6 @@ def run_host(scenario: Scenario, bus, *, stepped: bool = True, duration_s: float
                 json.dumps(written, indent=2, sort_keys=True))
             files = [report_path, *program.plots(report_dir)]
         return RunResult(metrics, n_cycles, n_cycles * scenario.cell.cycle_us * 1e-6, wall, None,
-                         files, setup_s=t0 - setup_started, profile=report)
+                         files, setup_s=t0 - setup_started, profile=report, cpu_s=cpu)
     finally:
         network.disconnect()

@@ -73,7 +73,8 @@ def test_metrics_json_has_profile_keys_only_with_profile(runs):
     keys = {key for key in written if key.startswith("profile.")}
     assert keys == set(profiled.profile.metrics())
     assert {metric_key(layer) for layer in TENTACLE_LAYERS} <= keys
-    assert {"profile.total_us_per_cycle", "profile.unattributed_us_per_cycle"} <= keys
+    assert {"profile.total_us_per_cycle", "profile.unattributed_us_per_cycle",
+            "profile.process_us_per_cycle"} <= keys
     assert {k: v for k, v in written.items() if not k.startswith("profile.")} == without
     assert not [key for key in profiled.metrics if key.startswith("profile.")]
 
