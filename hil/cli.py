@@ -25,8 +25,8 @@ writable at start (a missing ``--report`` directory is created at the end).
 ``hil replay`` exits 1 at the first divergence, 0 when the replay is clean.
 ``hil run --profile`` prints CPU per cycle by layer after the summary and adds
 ``profile.<layer>_us_per_cycle`` keys (and ``profile.total_us_per_cycle``,
-``profile.unattributed_us_per_cycle``, ``profile.process_us_per_cycle``) to metrics.json; without it they are absent
-(hil.profile).
+``profile.unattributed_us_per_cycle``, ``profile.process_us_per_cycle``) to
+metrics.json; without it they are absent (hil.profile).
 ``hil run --record`` and ``hil up --record`` finalise the MCAP file on SIGINT
 and SIGTERM.
 
