@@ -5,11 +5,14 @@
    cascade, the bridge's filter; with a pair every 60 ms, then every 1 ms) over many cycles,
    for the sample-by-sample reference (``_Jr3BridgeReference``: every sample one
    by one, as the model was first written) and the block model, and their ratio.
-   The wrench source is a table look-up, so the world's cost is left out; the
-   cost of the jr3_payload world's own wrench (``PayloadSchedule.wrench``, called
-   8 times per cycle by either model) is printed beside it.
-2. ``hil run scenarios/jr3_payload.toml`` (stepped): simulated seconds per wall
-   second and CPU per cycle with the reference bridge and with the block model.
+   The wrench source is a table look-up, so the world's cost is left out.
+2. The jr3_payload world's own wrench per 1 ms cycle: 8 scalar calls
+   (``PayloadSchedule.wrench``, before) against one block of 8 instants
+   (``PayloadSchedule.block``, after: the same bits), best of 3.
+3. ``hil run scenarios/jr3_payload.toml`` (stepped): simulated seconds per wall
+   second and CPU per cycle with the reference bridge, with the block model
+   asking the world sample by sample (before), and with the block model asking
+   the world for each cycle's block (after).
 
     python bench/bench_jr3.py [--cycles N] [--duration S]
 """
@@ -54,15 +57,25 @@ def model_cpu_per_cycle_us(cls, cycles: int, period_us: int = 1000) -> float:
     return best
 
 
-def world_wrench_cpu_per_cycle_us(cycles: int) -> float:
+def world_wrench_cpu_per_cycle_us(cycles: int, block: bool) -> float:
+    """CPU per cycle of the world's wrench at a cycle's 8 sample instants, over 1 s of the
+    schedule from 1.0 s on (swinging, a push at 2.0 s), best of 3."""
     from hil.worlds_ft import PayloadSchedule
 
     schedule = PayloadSchedule(_payload_params())
-    start = time.process_time()
-    for c in range(cycles):
-        for k in range(8):
-            schedule.wrench(1.0 + c * 1e-3 + k * 125e-6)
-    return (time.process_time() - start) / cycles * 1e6
+    cycle_times = [(1_000_000 + c * 1000 + np.arange(8) * 125) * 1e-6 for c in range(cycles)]
+    best = float("inf")
+    for _ in range(3):
+        start = time.process_time()
+        if block:
+            for times in cycle_times:
+                schedule.block(times)
+        else:
+            for times in cycle_times:
+                for t_s in times.tolist():
+                    schedule.wrench(t_s)
+        best = min(best, (time.process_time() - start) / cycles * 1e6)
+    return best
 
 
 def _payload_params() -> dict:
@@ -75,17 +88,30 @@ def _payload_params() -> dict:
     return parse_jr3_payload(SCENARIO, world)
 
 
-def scenario_speed(cls, duration_s: float) -> tuple[float, float]:
-    """(simulated s per wall s, CPU us per cycle) of jr3_payload with ``cls`` as its bridge."""
+def scenario_speed(cls, duration_s: float, world_block: bool = True) -> tuple[float, float]:
+    """(simulated s per wall s, CPU us per cycle) of jr3_payload with ``cls`` as its bridge;
+    ``world_block`` False: the world offers only its scalar wrench (the bridge asks it
+    sample by sample, as before ``PayloadSchedule.block``)."""
+    from hil.worlds_ft import Jr3PayloadWorld
+
     kinds = hil_cell.DEVICE_KINDS
     saved = kinds["jr3_bridge"]
+    saved_init = Jr3PayloadWorld.__init__
+
+    def scalar_only(world, devices, params):
+        saved_init(world, devices, params)
+        world.bridge.wrench_source = world.schedule.wrench  # a bound method: no block
+
     kinds["jr3_bridge"] = (cls, saved[1])
+    if not world_block:
+        Jr3PayloadWorld.__init__ = scalar_only
     try:
         start = time.process_time()
         result = run_scenario(load_scenario(SCENARIO), duration_s=duration_s)
         cpu = time.process_time() - start
     finally:
         kinds["jr3_bridge"] = saved
+        Jr3PayloadWorld.__init__ = saved_init
     return result.simulated_s / result.wall_s, cpu / (duration_s * 1000.0) * 1e6
 
 
@@ -103,15 +129,22 @@ def main() -> None:
         print(f"  {label}:")
         print(f"    reference {reference:7.1f} us, block model {block:6.1f} us "
               f"({reference / block:.1f}x less)")
-    print(f"  (the jr3_payload world's wrench, 8 calls: "
-          f"{world_wrench_cpu_per_cycle_us(args.cycles):.1f} us per cycle, either model)")
+    scalar = world_wrench_cpu_per_cycle_us(args.cycles, block=False)
+    block = world_wrench_cpu_per_cycle_us(args.cycles, block=True)
+    print(f"jr3_payload world's wrench per 1 ms cycle (8 instants), {args.cycles} cycles, best of 3:")
+    print(f"  before: 8 x PayloadSchedule.wrench {scalar:6.1f} us; after: PayloadSchedule.block "
+          f"{block:5.1f} us ({scalar / block:.1f}x less, the same bits)")
     print(f"jr3_payload, {args.duration:g} s simulated, stepped:")
-    before = scenario_speed(_Jr3BridgeReference, args.duration)
-    after = scenario_speed(Jr3Bridge, args.duration)
-    for label, (factor, cpu) in (("reference bridge", before), ("block model", after)):
-        print(f"  {label:18s} {factor:6.2f}x real time, {cpu:7.1f} us CPU per cycle")
-    print(f"  block / reference: {after[0] / before[0]:.2f}x real time")
-
+    runs = (("reference bridge", _Jr3BridgeReference, False),
+            ("block model, world sample by sample (before)", Jr3Bridge, False),
+            ("block model, world block (after)", Jr3Bridge, True))
+    speeds = []
+    for label, cls, world_block in runs:
+        factor, cpu = scenario_speed(cls, args.duration, world_block)
+        speeds.append(factor)
+        print(f"  {label:46s} {factor:6.2f}x real time, {cpu:7.1f} us CPU per cycle")
+    print(f"  after / before: {speeds[2] / speeds[1]:.2f}x real time "
+          f"(after / reference bridge: {speeds[2] / speeds[0]:.2f}x)")
 
 if __name__ == "__main__":
     main()
