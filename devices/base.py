@@ -7,6 +7,19 @@ side), gives it the device-side clock, and calls it at three moments:
 at this cycle's time) and ``advance_to`` (time moved on without a SYNC, only
 in real time). Devices never read the wall clock.
 
+Idle devices (real time only): after each ``advance_to`` the device side asks
+:meth:`VirtualDevice.next_due_us` when the device next has work of its own (a
+heartbeat, an event timer, a stream slot, a plant that moves); ``None`` means
+nothing until a frame arrives. The real-time ticker calls ``advance_to`` of a
+device only at or after that time (on the tick grid), and at the next tick
+after any frame the device handled or any SYNC (a frame may change anything).
+A device that answers a due time must mean it: until then, skipping its ticks
+changes none of its outputs, and one later ``advance_to`` over the whole gap
+(or a frame handler's own catch-up) gives what the skipped ticks would have
+given, at a cost that does not grow with the gap. The default answer is "every
+tick" (``now_us``), so a device kind that does not declare it behaves as before.
+Stepped time does not ask: every device steps on every SYNC.
+
 Fault isolation: an exception in a device's own code (a firmware bug) must
 cost that device, never the bus or the others. Whoever runs device code (the
 device side's port and SYNC loop, a device guarding its own application
@@ -67,6 +80,13 @@ class VirtualDevice:
 
     def advance_to(self, now_us: int) -> None:
         """Time moved on (real-time ticks); run timers and physics up to ``now_us``."""
+
+    def next_due_us(self, now_us: int) -> int | None:
+        """The earliest device time after ``now_us`` (the time of the ``advance_to`` just
+        run) at which this device has work without a frame: a value at or before
+        ``now_us`` means every tick, None nothing until a frame arrives (see the
+        module docstring). Default: every tick."""
+        return now_us
 
     def timing_counts(self) -> dict[str, int]:
         """What this device owed the bus and sent late or not at all in real time, by name

@@ -39,8 +39,16 @@ cycles) and set-up time (devices, world, host program) apart.
 
 from __future__ import annotations
 
-import argparse
 import os
+
+# Single-threaded BLAS (set before numpy loads; a user's own setting wins): the start-up
+# algebra is small (H-infinity synthesis, ZOH maps), where OpenBLAS's thread pool costs
+# 5x the CPU on a 2-core machine, and its idle workers spin after each call, which an
+# idle real-time daemon paid as tens of per cent of a core.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse
 import signal
 import sys
 import threading

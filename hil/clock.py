@@ -116,9 +116,20 @@ class Ticker:
     Between ticks the ticker sleeps at least ``MIN_IDLE_S``, so that a side whose ticks
     take longer than a period still lets frames in (the receive thread needs the GIL and
     the device lock too).
+
+    Idle slots: when no device has work before a later time (``wait(until_us=...)``, the
+    device side's earliest due time), the ticker sleeps through the slots before it, up
+    to the grid slot at or after that time but at most :attr:`MAX_IDLE_US` ahead, and
+    wakes early when ``wake`` is set (a frame arrived), for the next grid slot after the
+    wake-up. Slots slept through are counted in ``idle`` only: they are neither
+    ``skipped`` (work that ran late) nor overruns, and the tick that follows is measured
+    against its own slot, so lateness and overruns keep meaning "work that was due ran
+    late". ``ticks`` counts ticks that ran; ``ticks + idle + skipped`` is the number of
+    slots since the start.
     """
 
     MIN_IDLE_S = 0.0002
+    MAX_IDLE_US = 100_000  # the longest idle sleep (the ticker looks again at least this often)
 
     def __init__(self, clock: DeviceClock, period_us: int):
         if period_us <= 0:
@@ -128,14 +139,35 @@ class Ticker:
         self.ticks = 0
         self.overruns = 0  # ticks that ended after the next tick was due
         self.skipped = 0  # tick slots that began after the next one was due (run as one)
+        self.idle = 0  # tick slots slept through: no device had work in them (not late)
         self.max_late_us = 0  # latest begin after the due time
         self.total_late_us = 0
         self.max_finish_late_us = 0  # latest end after the due time
         self._due_us = period_us
         self._running_due_us = 0
 
-    def wait(self, stop: threading.Event) -> bool:
-        """Sleep until the next tick is due; False when ``stop`` is set."""
+    def wait(self, stop: threading.Event, until_us: int | None = None,
+             wake: threading.Event | None = None) -> bool:
+        """Sleep until the next tick is due; False when ``stop`` is set.
+
+        With ``until_us`` later than the next slot, the slots before it are idle: sleep to
+        the grid slot at or after ``until_us`` (at most :attr:`MAX_IDLE_US` from now), or,
+        when ``wake`` is set meanwhile, to the next grid slot after the wake-up (``stop``
+        must set ``wake`` too, or a stop waits out the idle sleep)."""
+        period = self.period_us
+        if until_us is not None and until_us > self._due_us:
+            now = self.clock.now_us
+            target = min(-(-until_us // period), -(-(now + self.MAX_IDLE_US) // period))
+            target *= period
+            if target > self._due_us:
+                delay_s = (target - now) * 1e-6
+                woke = wake.wait(delay_s) if wake is not None else stop.wait(delay_s)
+                if stop.is_set():
+                    return False
+                if woke:
+                    target = max(self._due_us, -(-self.clock.now_us // period) * period)
+                self.idle += (target - self._due_us) // period
+                self._due_us = target
         delay_s = (self._due_us - self.clock.now_us) * 1e-6
         return not stop.wait(max(delay_s, self.MIN_IDLE_S))
 
@@ -163,5 +195,5 @@ class Ticker:
         """One line for logs (``hil up`` prints it when it stops; tests parse it)."""
         mean_us = self.total_late_us / self.ticks if self.ticks else 0.0
         return (f"{self.ticks} ticks of {self.period_us} us, {self.overruns} overruns, "
-                f"{self.skipped} skipped, lateness max {self.max_late_us} us "
+                f"{self.skipped} skipped, {self.idle} idle, lateness max {self.max_late_us} us "
                 f"(mean {mean_us:.0f} us), finished at most {self.max_finish_late_us} us late")

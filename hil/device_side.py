@@ -8,6 +8,18 @@ observers (telemetry, recorders: they see the state after the step). In real tim
 ticker also advances devices between SYNCs so heartbeats, event timers and
 physics run on the wall clock.
 
+Idle devices in real time: after each tick the side asks every device it advanced
+when it next has work (``VirtualDevice.next_due_us``); a device is advanced again
+at the first tick at or after that time, or at the first tick after it handled a
+frame (its port marks it) or after a SYNC (all devices). The ticker sleeps until
+the earliest due time (``Ticker.wait``: at most 100 ms, woken early by any frame a
+device handles, for the next grid slot), so an idle cell with no host costs
+nothing per millisecond. A cell with a world step or an observer (telemetry,
+recorder) ticks every slot, as they run on the tick; devices whose due time has
+not come are still left alone then. A device whose ``next_due_us`` raises is
+faulted like any handler and ticks every slot from then on. Stepped time is
+unchanged: devices step on every SYNC and nothing is asked.
+
 Fault isolation: each device gets its own :class:`DevicePort`, which runs its
 frame handlers under a guard; the SYNC loop, the ticker, the world step and
 each observer are guarded one by one. A device that raises goes to its error
@@ -29,14 +41,18 @@ from hil.dispatch import Dispatcher
 from hil.protocols import cia301 as c
 
 TICK_US = 1000  # real-time ticker period
+NEVER_US = 1 << 62  # no device has work until a frame arrives (the ticker caps its sleep)
 
 
 class DevicePort:
     """One device's view of the dispatcher: its handlers run guarded, their faults are its own."""
 
-    def __init__(self, dispatcher: Dispatcher, device: VirtualDevice):
+    def __init__(self, dispatcher: Dispatcher, device: VirtualDevice,
+                 poke: Callable[[VirtualDevice], None] | None = None):
         self.dispatcher = dispatcher
         self.device = device
+        #: real time: told after each frame this device handled (it is ticked next slot)
+        self.poke = poke
         # (can_id, handler) -> its guards, one per subscription (as the dispatcher counts them)
         self._guards: dict[tuple[int, Callable], list[Callable[[int, bytes], None]]] = {}
 
@@ -45,12 +61,21 @@ class DevicePort:
 
     def subscribe(self, can_id: int, handler: Callable[[int, bytes], None]) -> None:
         device = self.device
+        poke = self.poke
 
-        def guarded(frame_id: int, data: bytes) -> None:
-            try:
-                handler(frame_id, data)
-            except Exception as err:  # noqa: BLE001 - one device's bug stays its own
-                device.fault(err, f"frame 0x{frame_id:03X} [{data.hex()}]")
+        if poke is None:
+            def guarded(frame_id: int, data: bytes) -> None:
+                try:
+                    handler(frame_id, data)
+                except Exception as err:  # noqa: BLE001 - one device's bug stays its own
+                    device.fault(err, f"frame 0x{frame_id:03X} [{data.hex()}]")
+        else:
+            def guarded(frame_id: int, data: bytes) -> None:
+                try:
+                    handler(frame_id, data)
+                except Exception as err:  # noqa: BLE001 - one device's bug stays its own
+                    device.fault(err, f"frame 0x{frame_id:03X} [{data.hex()}]")
+                poke(device)
 
         self._guards.setdefault((can_id, handler), []).append(guarded)
         self.dispatcher.subscribe(can_id, guarded)
@@ -79,9 +104,15 @@ class DeviceSide:
         self.observers: list[Callable[[int], None]] = []
         self.dispatcher = Dispatcher(bus, clock)
         self.dispatcher.subscribe(c.SYNC_ID, self._on_sync)
+        #: real time: each device's next due time (None: until a frame), by position
+        self._due: list[int | None] = [0] * len(self.devices)
+        self._poked: set[int] = set(range(len(self.devices)))  # ticked at the next slot
+        self._index = {id(d): i for i, d in enumerate(self.devices)}
+        self._wake = threading.Event()  # a frame arrived (or stop): the ticker looks again
+        poke = None if clock.stepped else self._poke
         for device in self.devices:
             device.fault_sink = self._device_fault
-            device.attach(DevicePort(self.dispatcher, device))
+            device.attach(DevicePort(self.dispatcher, device, poke))
         self.sync_count = 0
         self._ticker: threading.Thread | None = None
         #: the real-time tick grid and its lateness account (None in stepped time)
@@ -107,12 +138,35 @@ class DeviceSide:
         for device in self.devices:
             self._guarded(device, device.on_sync, "SYNC", counter)
         self._world_and_observers(self.clock.now_us)
+        if not self.clock.stepped:
+            self._poked.update(range(len(self.devices)))
+            self._wake.set()
 
-    def _advance(self) -> None:
+    def _poke(self, device: VirtualDevice) -> None:
+        """Real time: ``device`` handled a frame; tick it at the next slot."""
+        self._poked.add(self._index[id(device)])
+        if not self._wake.is_set():
+            self._wake.set()
+
+    def _advance(self) -> int | None:
+        """Advance every device that has work now (all, without a ticker's due times);
+        returns the earliest due time of any device (None: none until a frame)."""
         now = self.clock.now_us
-        for device in self.devices:
-            self._guarded(device, device.advance_to, "tick", now)
+        due, poked = self._due, self._poked
+        self._poked = set()
+        for i, device in enumerate(self.devices):
+            when = due[i]
+            if i in poked or (when is not None and when <= now):
+                self._guarded(device, device.advance_to, "tick", now)
+                try:
+                    due[i] = device.next_due_us(now)
+                except Exception as err:  # noqa: BLE001 - one device's bug stays its own
+                    device.fault(err, "next due time")
+                    due[i] = now
         self._world_and_observers(now)
+        if self.world_step is not None or self.observers:
+            return now  # they run on every slot
+        return min((t for t in due if t is not None), default=None)
 
     def _world_and_observers(self, now_us: int) -> None:
         if self.world_step is not None:
@@ -137,16 +191,21 @@ class DeviceSide:
         self.dispatcher.record_error(node_id, where, error)
 
     def _tick_loop(self) -> None:
-        while self.ticker.wait(self._stop):
+        while self.ticker.wait(self._stop, self._next_due_us, self._wake):
             self.dispatcher.run_locked(self._tick)
 
+    _next_due_us: int = 0  # the earliest device due time after the last tick
+
     def _tick(self) -> None:
+        self._wake.clear()  # under the lock: a frame handled after this sets it again
         self.ticker.begin()
-        self._advance()
+        due = self._advance()
+        self._next_due_us = NEVER_US if due is None else due
         self.ticker.end()
 
     def stop(self) -> None:
         self._stop.set()
+        self._wake.set()
         if self._ticker is not None:
             self._ticker.join(timeout=2)
         self.dispatcher.stop()

@@ -190,6 +190,50 @@ class BldcDrive(SafeMotionDrive, CanopenDevice):
         return self.store.values[(index, sub)] * 1e-3 * self.rated_current_a
 
     # --- device hooks ---------------------------------------------------------------
+    def firmware_due_us(self, now_us: int) -> int | None:
+        """Real time: every tick while the power stage is on (the PWM loop runs) or the
+        mover is not at rest; with the stage off, no load force from a world and the
+        mover standing where one coasting step leaves it bit for bit, nothing is due
+        (``_integrate_to`` then jumps the gap: see ``_at_rest_over``)."""
+        if self.power_on or self.load is not None or self.motor.velocity_m_s != 0.0:
+            return now_us
+        return None if self._at_rest_over(PWM_US * 1e-6) else now_us
+
+    def _at_rest_over(self, dt_s: float) -> bool:
+        """Power stage off, no load: does one coasting step of ``dt_s`` leave the motor's
+        state exactly as it is (position, velocity, current, force, voltage, bit for bit)?
+        It is the step ``_integrate_to`` would take; if it changed anything it is undone
+        and False is returned."""
+        motor = self.motor
+        before = (motor.current_a, motor.position_m, motor.velocity_m_s, motor.force_n,
+                  motor.applied_voltage_v)
+        motor.advance_mechanics(0.0, 0.0, dt_s)
+        after = (motor.current_a, motor.position_m, motor.velocity_m_s, motor.force_n,
+                 motor.applied_voltage_v)
+        if all(a == b and math.copysign(1.0, a) == math.copysign(1.0, b)
+               for a, b in zip(before, after)):
+            return True
+        (motor.current_a, motor.position_m, motor.velocity_m_s, motor.force_n,
+         motor.applied_voltage_v) = before
+        return False
+
+    def _coast_at_rest(self, t: int, t_us: int) -> bool:
+        """Power off, no load, mover at rest: if every coasting step from ``t`` to ``t_us``
+        (a first partial period, whole periods, a last partial one: at most three step
+        lengths) leaves the state bit for bit, jump the plant's time to ``t_us``."""
+        if self.power_on or self.load is not None or self.motor.velocity_m_s != 0.0:
+            return False
+        first_end = min((t // PWM_US + 1) * PWM_US, t_us)
+        lengths = {first_end - t}
+        if t_us - first_end >= PWM_US:
+            lengths.add(PWM_US)
+        if (t_us - first_end) % PWM_US:
+            lengths.add((t_us - first_end) % PWM_US)
+        if all(self._at_rest_over(n * 1e-6) for n in lengths):
+            self._plant_us = t_us
+            return True
+        return False
+
     def step(self, now_us: int) -> None:
         self._integrate_to(now_us)
         self._refresh_status()
@@ -231,7 +275,7 @@ class BldcDrive(SafeMotionDrive, CanopenDevice):
         dictionary read once per call (nothing writes it inside) and the A/D sample,
         current PI, PWM duty, power-stage lag and motor step of a full period inlined."""
         t = self._plant_us
-        if t >= t_us:
+        if t >= t_us or self._coast_at_rest(t, t_us):
             return
         motor, stage = self.motor, self.stage
         values = self.store.values

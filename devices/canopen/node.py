@@ -59,7 +59,7 @@ from __future__ import annotations
 from devices.base import BusPort, VirtualDevice
 from devices.canopen.objects import ObjectStore
 from devices.canopen.pdo import PdoChannel, PdoEngine, _restricted
-from devices.canopen.sdo_server import SdoServer
+from devices.canopen.sdo_server import SDO_TIMEOUT_US, SdoServer
 from devices.canopen.srdo import SrdoEngine
 from hil.clock import DeviceClock
 from hil.protocols import cia301 as c
@@ -114,6 +114,12 @@ class CanopenDevice(VirtualDevice):
     def on_sync_latched(self) -> None:
         """SYNC: synchronous RPDO data took effect; the firmware steps next."""
 
+    def firmware_due_us(self, now_us: int) -> int | None:
+        """Real time: when ``step`` next has work of its own (see ``next_due_us``);
+        default every tick. A kind that answers later or None must make ``step`` over
+        the skipped gap exact and cheap (its outputs cannot change meanwhile)."""
+        return now_us
+
     def on_heartbeat_lost(self, node: int) -> None:
         """A consumed heartbeat was missed (after the EMCY was sent)."""
 
@@ -152,6 +158,38 @@ class CanopenDevice(VirtualDevice):
         if self.srdo is not None:
             self._application(self.srdo.poll, now_us, where="SRDO")
         self._application(self.pdo.poll_events, now_us, where="event PDOs")
+
+    def next_due_us(self, now_us: int) -> int | None:
+        """The firmware's due time (``firmware_due_us``) and the communication stack's:
+        heartbeat production, consumed-heartbeat deadlines, an open SDO transfer's
+        timeout; in operational every tick while SRDOs or event-driven TPDOs run
+        (their data is polled), else the RPDO deadlines."""
+        due = self.firmware_due_us(now_us)
+        if due is not None and due <= now_us:
+            return now_us
+        candidates = [due, self._heartbeat_due_us]
+        for node, last_us in self._consumed.items():
+            limit_us = self._consumer_time_ms(node) * 1000
+            if limit_us and node not in self._lost:
+                candidates.append(last_us + limit_us + 1)
+        transfer = self.sdo.transfer
+        if transfer is not None:
+            candidates.append(transfer.last_us + SDO_TIMEOUT_US + 1)
+        if self.nmt_state == NmtState.OPERATIONAL:
+            pdo = self.pdo
+            if self.srdo is not None:
+                return now_us
+            if pdo._stale:
+                pdo._sort_tpdos()
+            if pdo._event_tpdos:
+                return now_us
+            for channel in pdo.rpdos:
+                last_us = channel.last_received_us
+                if (last_us is not None and not channel.deadline_missed and channel.active
+                        and channel.event_timer_us):
+                    candidates.append(last_us + channel.event_timer_us + 1)
+        due = min((t for t in candidates if t is not None), default=None)
+        return due
 
     def _application(self, work, *args, where: str) -> None:
         """Run one piece of work; if it raises, the device's error state, and go on."""

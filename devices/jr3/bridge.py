@@ -264,15 +264,16 @@ class Jr3Bridge(VirtualDevice):
     def advance_to(self, now_us: int) -> None:
         self._run_until(now_us)
 
-    #: real time, not streaming: the head's samples are taken in blocks this long
-    IDLE_BLOCK_US = 10_000
+    #: real time, not streaming: the head's samples are taken in blocks this long (8 ms:
+    #: 64 samples, one plan; well inside the 20 ms catch-up bound)
+    IDLE_BLOCK_US = 8_000
 
     def next_due_us(self, now_us: int) -> int | None:
         """Real time: every tick while streaming or fed by a world (``wrench_source``);
         before streaming the head still samples at 8 kHz (its noise stream and filter
         cascade are what a later reading carries, so no sample is left out), but only
-        when a value is read (a frame) or every :attr:`IDLE_BLOCK_US` (10 ms, half the
-        20 ms catch-up bound, so no sample is ever skipped for it), in one block; the
+        when a value is read (a frame) or every :attr:`IDLE_BLOCK_US` (8 ms, well inside the
+        20 ms catch-up bound, so no sample is skipped for it), in one block; the
         end of an initialisation (the bootup, reset acknowledges) is due on time.
         Disconnected or frozen, samples only keep the true wrench: the same rule."""
         if self.mode is not None or self.wrench_source is not None or not self._started:
@@ -360,12 +361,30 @@ class Jr3Bridge(VirtualDevice):
                 return
             if t == t_sample:  # every sample up to the next other event, in one block
                 n = (min(t_init, t_due, now_us) - t) // SAMPLE_US + 1
-                self._run_samples(t, n)
+                if n > 8 and not self.clock.stepped:
+                    self._run_sample_chunks(t, n)
+                else:
+                    self._run_samples(t, n)
             elif t == t_init:
                 self._complete_init()
             else:
                 self._send_async_pair(t, now_us)
                 self._next_due_us = t + self.effective_period_us
+
+    #: real time: the largest block of head samples (a power of two); see _run_sample_chunks
+    MAX_BLOCK = 64
+
+    def _run_sample_chunks(self, t_us: int, n: int) -> None:
+        """Real time, more than 8 samples due (an idle or late bridge): in blocks of powers
+        of two up to :attr:`MAX_BLOCK`, largest first, so that the head's block plans
+        (built once per block length, in O(length^2)) are a handful, not one per lag.
+        The raw words are the same bits whatever the blocks; the filters agree within
+        1e-9 counts (as any real-time block partition)."""
+        while n:
+            k = min(self.MAX_BLOCK, 1 << (n.bit_length() - 1))
+            self._run_samples(t_us, k)
+            t_us += k * SAMPLE_US
+            n -= k
 
     def _run_samples(self, t_us: int, n: int) -> None:
         """The head samples at ``t_us`` + k 125 us, k < n (no other event between them):

@@ -64,6 +64,13 @@ class Pd3Daq(CanopenDevice):
         self._sample(self.clock.now_us, publish_emcy=False)
 
     # --- sampling ------------------------------------------------------------------------
+    def firmware_due_us(self, now_us: int) -> int | None:
+        """Real time: without a world every channel reads 0 mV, so once sampled (the tick
+        after any frame re-samples: a new scaling or operating mode applies) no register
+        can change; nothing is due. With a world the ADC samples on every tick, in any NMT
+        state (a host may read FV and PV by SDO in pre-operational)."""
+        return now_us if self.analog_input is not None else None
+
     def step(self, now_us: int) -> None:
         rate = self.store.get(od.AI_ADC_SAMPLE_RATE, 0)
         due = (self._sampled_us // rate + 1) * rate

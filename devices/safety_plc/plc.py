@@ -198,6 +198,11 @@ class SafetyPlc(CanopenDevice):
         self._force_us = self.clock.now_us
 
     # --- the scan ----------------------------------------------------------------------
+    def firmware_due_us(self, now_us: int) -> int | None:
+        """Real time: the PLC scans every tick in operational; outside it nothing runs
+        (no scan, the watchdog not watching), so nothing is due until a frame."""
+        return now_us if self.nmt_state == NmtState.OPERATIONAL else None
+
     def step(self, now_us: int) -> None:
         if self.nmt_state != NmtState.OPERATIONAL or self.scan_watchdog_expired:
             return

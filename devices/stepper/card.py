@@ -376,6 +376,20 @@ class StepperAxis:
         self.csp_target = float(self._clamp(self.get("TARGET_POSITION")))
 
     # --- time -------------------------------------------------------------------
+    def at_standstill(self) -> bool:
+        """No motion planned or running, no load torque and the motor already where a step
+        of any length leaves it (issued pulses reached, no load angle): ``advance`` and
+        ``sample`` change nothing, however long the step."""
+        if (self.card.store.values[self.keys.mode] == _CSP and self.drive.enabled) or (
+                not self.profile.at_rest or self.buffered_move is not None
+                or self.ramping_to_stop or self.load_torque_nm != 0.0):
+            return False
+        motor = self.motor
+        issued = self.profile.position + self.motor_shift
+        real = issued - motor.lost_steps + motor._load_angle_steps * math.asin(0.0)
+        return (motor.commanded_steps == issued and motor.real_steps == real
+                and math.copysign(1.0, motor.real_steps) == math.copysign(1.0, real))
+
     def advance(self, dt_s: float, period_s: float) -> None:
         if self.card.store.values[self.keys.mode] == _CSP and self.drive.enabled:
             self._advance_csp(dt_s, period_s)
@@ -535,6 +549,15 @@ class StepperCard(SafeMotionDrive, CanopenDevice):
         if self.stop_on_sync_pending:
             self.stop_on_sync_pending = 0
             self.store.set(card_od.SYNC_MOTION, 2, 0)
+
+    def firmware_due_us(self, now_us: int) -> int | None:
+        """Real time: nothing is due while every axis is at standstill (see
+        ``StepperAxis.at_standstill``) and the card is not commissioned into a PLC (its
+        safe speed report runs each step); else every tick. ``step`` over an idle gap is
+        one step: the profiles do not move, the motors see a zero pulse rate."""
+        if self.safety.commissioned:
+            return now_us
+        return None if all(axis.at_standstill() for axis in self.axes) else now_us
 
     def step(self, now_us: int) -> None:
         dt_us = now_us - self._last_step_us
