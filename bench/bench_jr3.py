@@ -142,7 +142,8 @@ def main() -> None:
     for label, cls, world_block in runs:
         factor, cpu = scenario_speed(cls, args.duration, world_block)
         speeds.append(factor)
-        print(f"  {label:46s} {factor:6.2f}x real time, {cpu:7.1f} us CPU per cycle")
+        print(f"  {label:46s} {factor:6.2f}x real time ({1000.0 / factor:5.1f} us wall per "
+              f"cycle), {cpu:6.1f} us CPU per cycle incl. set-up")
     print(f"  after / before: {speeds[2] / speeds[1]:.2f}x real time "
           f"(after / reference bridge: {speeds[2] / speeds[0]:.2f}x)")
 
