@@ -30,6 +30,7 @@ the world and the observers; a failing world step or observer is counted
 
 from __future__ import annotations
 
+import os
 import threading
 from typing import Callable
 
@@ -110,6 +111,9 @@ class DeviceSide:
         self._index = {id(d): i for i, d in enumerate(self.devices)}
         self._wake = threading.Event()  # a frame arrived (or stop): the ticker looks again
         poke = None if clock.stepped else self._poke
+        #: HIL_IDLE_TICK_ALL=1: every device every tick (the behaviour before idle
+        #: devices; bench/bench_idle.py's baseline)
+        self.tick_all = os.environ.get("HIL_IDLE_TICK_ALL") == "1"
         for device in self.devices:
             device.fault_sink = self._device_fault
             device.attach(DevicePort(self.dispatcher, device, poke))
@@ -156,7 +160,7 @@ class DeviceSide:
         self._poked = set()
         for i, device in enumerate(self.devices):
             when = due[i]
-            if i in poked or (when is not None and when <= now):
+            if i in poked or (when is not None and when <= now) or self.tick_all:
                 self._guarded(device, device.advance_to, "tick", now)
                 try:
                     due[i] = device.next_due_us(now)
@@ -164,7 +168,7 @@ class DeviceSide:
                     device.fault(err, "next due time")
                     due[i] = now
         self._world_and_observers(now)
-        if self.world_step is not None or self.observers:
+        if self.world_step is not None or self.observers or self.tick_all:
             return now  # they run on every slot
         return min((t for t in due if t is not None), default=None)
 
