@@ -29,6 +29,10 @@ writable at start (a missing ``--report`` directory is created at the end).
 metrics.json; without it they are absent (hil.profile).
 ``hil run --record`` and ``hil up --record`` finalise the MCAP file on SIGINT
 and SIGTERM.
+``hil up`` and ``hil run --realtime`` print the real-time account when they stop
+(the ticker's ticks, lateness, CPU and overruns, the SYNCs handled and theirs, each
+device's late or skipped work; hil.clock.Ticker) and warn on stderr when more than
+0.1 % of the ticks and SYNCs overran.
 
 ``hil run``, ``hil host`` and ``hil replay`` show a progress bar (simulated
 time, real-time factor, ETA) and spinners for slow set-up steps on stderr when
@@ -168,6 +172,9 @@ def cmd_up(args) -> int:
           f"{len(errors)} handler errors", flush=True)
     for line in daemon.timing_report():
         print(f"hil daemon: {line}", flush=True)
+    warning = daemon.timing_warning()
+    if warning is not None:
+        print(f"hil daemon: {warning}", file=sys.stderr, flush=True)
     if daemon.recorder is not None:
         print(f"wrote {args.record} ({daemon.recorder.stats['frames']} frames)", flush=True)
     return 0
@@ -270,6 +277,10 @@ def cmd_run(args) -> int:
     if args.frame_log is not None:
         Path(args.frame_log).write_text("".join(line + "\n" for line in result.frames))
     _print_result(scenario.name, result, "real" if args.mode == "realtime" else "stepped")
+    for line in result.timing_lines:
+        print(line)
+    if result.timing_warning is not None:
+        print(f"hil run: {result.timing_warning}", file=sys.stderr, flush=True)
     if result.profile is not None:
         print(f"profile: CPU per cycle by layer (hil.profile)\n{result.profile.table()}")
     if args.frame_log is not None:

@@ -15,12 +15,27 @@ every 100th SYNC) and deterministic (no float drift, no wall clock).
 :class:`Ticker` is the real-time device side's tick grid: it measures each
 tick's lateness and counts overruns, so a loaded machine shows up as numbers
 (``hil up`` prints them when it stops) instead of silently slower devices.
+
+Decided (real-time accounting): the ticker also measures each tick's CPU (the ticker
+thread's CPU time from :meth:`Ticker.begin` to :meth:`Ticker.end`) and accounts the SYNCs
+the real-time device side handles (:meth:`Ticker.sync_handled`: a SYNC whose handling,
+devices, world and observers, ends more than one cycle period after it began has overrun).
+:meth:`Ticker.counts` is the account as flat integers: ``hil up`` and ``hil run --realtime``
+print it when they stop, ``hil status`` shows it (the ``timing`` object), the recording's
+``hil.recording.end`` record keeps it (``timing.<name>`` fields) and telemetry publishes
+``hil/<cell>/device_side/overruns``. :meth:`Ticker.overrun_warning` is the one-line warning
+printed on stderr at stop when more than :data:`OVERRUN_WARN_FRACTION` (0.1 %) of the
+ticks and SYNCs overran.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from typing import Callable
+
+#: more overruns than this fraction of the ticks and SYNCs handled: a warning at stop
+OVERRUN_WARN_FRACTION = 0.001
 
 
 class DeviceClock:
@@ -131,11 +146,14 @@ class Ticker:
     MIN_IDLE_S = 0.0002
     MAX_IDLE_US = 100_000  # the longest idle sleep (the ticker looks again at least this often)
 
-    def __init__(self, clock: DeviceClock, period_us: int):
+    def __init__(self, clock: DeviceClock, period_us: int,
+                 cpu_ns: Callable[[], int] = time.thread_time_ns):
         if period_us <= 0:
             raise ValueError(f"tick period must be positive, got {period_us} us")
         self.clock = clock
         self.period_us = period_us
+        #: the CPU time source of a tick (the calling thread's; tests set their own)
+        self.cpu_ns = cpu_ns
         self.ticks = 0
         self.overruns = 0  # ticks that ended after the next tick was due
         self.skipped = 0  # tick slots that began after the next one was due (run as one)
@@ -143,8 +161,16 @@ class Ticker:
         self.max_late_us = 0  # latest begin after the due time
         self.total_late_us = 0
         self.max_finish_late_us = 0  # latest end after the due time
+        self.cpu_us = 0  # CPU of all ticks (begin to end, the ticker thread's)
+        self.max_cpu_us = 0
+        #: SYNCs handled in real time (:meth:`sync_handled`), their overruns, the longest
+        self.syncs = 0
+        self.sync_overruns = 0
+        self.max_sync_us = 0
+        self.sync_period_us = period_us  # set to the cell's cycle by the device side
         self._due_us = period_us
         self._running_due_us = 0
+        self._cpu0_ns = 0
 
     def wait(self, stop: threading.Event, until_us: int | None = None,
              wake: threading.Event | None = None) -> bool:
@@ -182,18 +208,63 @@ class Ticker:
         self.skipped += missed
         self._running_due_us = self._due_us + missed * self.period_us
         self._due_us = self._running_due_us + self.period_us
+        self._cpu0_ns = self.cpu_ns()
         return now
 
     def end(self) -> None:
         """The tick's work is done (its frames are sent)."""
+        cpu = max(self.cpu_ns() - self._cpu0_ns, 0) // 1000
+        self.cpu_us += cpu
+        if cpu > self.max_cpu_us:
+            self.max_cpu_us = cpu
         late = max(self.clock.now_us - self._running_due_us, 0)
         self.max_finish_late_us = max(self.max_finish_late_us, late)
         if late > self.period_us:
             self.overruns += 1
+
+    def sync_handled(self, began_us: int, ended_us: int) -> None:
+        """A SYNC was handled from ``began_us`` to ``ended_us`` (device time): it overran
+        when that took longer than :attr:`sync_period_us` (the next SYNC was due)."""
+        took = max(ended_us - began_us, 0)
+        self.syncs += 1
+        if took > self.max_sync_us:
+            self.max_sync_us = took
+        if took > self.sync_period_us:
+            self.sync_overruns += 1
+
+    @property
+    def slots(self) -> int:
+        """Tick slots since the start, from the grid (``ticks + idle + skipped``)."""
+        return self._due_us // self.period_us - 1
+
+    def counts(self) -> dict[str, int]:
+        """The account as flat integers (status, recording metadata, run summaries)."""
+        return {"period_us": self.period_us, "slots": self.slots, "ticks": self.ticks,
+                "idle": self.idle, "skipped": self.skipped, "overruns": self.overruns,
+                "max_late_us": self.max_late_us,
+                "mean_late_us": self.total_late_us // self.ticks if self.ticks else 0,
+                "max_finish_late_us": self.max_finish_late_us,
+                "cpu_us": self.cpu_us, "max_cpu_us": self.max_cpu_us,
+                "syncs": self.syncs, "sync_overruns": self.sync_overruns,
+                "max_sync_us": self.max_sync_us}
+
+    def overrun_warning(self) -> str | None:
+        """One line when more than 0.1 % of the ticks and SYNCs handled overran, else None."""
+        handled = self.ticks + self.syncs
+        overran = self.overruns + self.sync_overruns
+        if handled == 0 or overran <= OVERRUN_WARN_FRACTION * handled:
+            return None
+        return (f"warning: {overran} of {handled} real-time cycles overran "
+                f"({100 * overran / handled:.2f} % > {100 * OVERRUN_WARN_FRACTION:g} %: "
+                f"{self.overruns} ticks of {self.period_us} us, {self.sync_overruns} SYNCs of "
+                f"{self.sync_period_us} us); the machine is too loaded for this cell in real "
+                "time")
 
     def summary(self) -> str:
         """One line for logs (``hil up`` prints it when it stops; tests parse it)."""
         mean_us = self.total_late_us / self.ticks if self.ticks else 0.0
         return (f"{self.ticks} ticks of {self.period_us} us, {self.overruns} overruns, "
                 f"{self.skipped} skipped, {self.idle} idle, lateness max {self.max_late_us} us "
-                f"(mean {mean_us:.0f} us), finished at most {self.max_finish_late_us} us late")
+                f"(mean {mean_us:.0f} us), finished at most {self.max_finish_late_us} us late, "
+                f"CPU {self.cpu_us} us (max {self.max_cpu_us} us a tick); {self.syncs} SYNCs, "
+                f"{self.sync_overruns} overruns, longest {self.max_sync_us} us")

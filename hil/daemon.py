@@ -8,7 +8,9 @@ finalised when the daemon stops (``hil up`` stops on SIGINT/SIGTERM). With
 ``telemetry`` (a :class:`hil.telemetry.TelemetryConfig`) it publishes over Zenoh.
 In real time the device clock starts when the devices power on (t = 0 is their
 boot-up), and :meth:`Daemon.timing_report` says how late the device side ran
-(the ticker's lateness and overruns, each device's late or skipped work).
+(the ticker's lateness, CPU and overruns of ticks and SYNCs, each device's late or
+skipped work) and :meth:`Daemon.timing_warning` warns when more than 0.1 % of them
+overran; ``hil run --realtime`` reports the same (:func:`timing_report`).
 """
 
 from __future__ import annotations
@@ -22,6 +24,22 @@ from hil.cell import CellSpec
 from hil.clock import RealTimeClock, SteppedClock
 from hil.device_side import DeviceSide
 from hil.worlds import build_world
+
+
+def timing_report(side: DeviceSide) -> list[str]:
+    """A real-time device side's account (``hil up`` and ``hil run --realtime`` print it when
+    they stop): the ticker's line, then one line per device with late or skipped work; none
+    in stepped time."""
+    ticker = side.ticker
+    if ticker is None:
+        return []
+    lines = [f"real-time ticker: {ticker.summary()}"]
+    for device in side.devices:
+        counts = device.timing_counts()
+        if counts:
+            lines.append(f"node {device.node_id} ({device.kind}) timing: "
+                         + " ".join(f"{k}={v}" for k, v in counts.items()))
+    return lines
 
 
 @dataclass
@@ -96,16 +114,11 @@ class Daemon:
         """Real time: one line for the ticker's lateness account and one per device with
         late or skipped work (``hil up`` prints them when it stops); none in stepped time,
         where nothing is late by construction."""
-        ticker = self.side.ticker
-        if ticker is None:
-            return []
-        lines = [f"real-time ticker: {ticker.summary()}"]
-        for device in self.side.devices:
-            counts = device.timing_counts()
-            if counts:
-                lines.append(f"node {device.node_id} ({device.kind}) timing: "
-                             + " ".join(f"{k}={v}" for k, v in counts.items()))
-        return lines
+        return timing_report(self.side)
+
+    def timing_warning(self) -> str | None:
+        """Real time: the warning line when more than 0.1 % of ticks and SYNCs overran."""
+        return None if self.side.ticker is None else self.side.ticker.overrun_warning()
 
     def serve_forever(self, stop: threading.Event, on_ready=None) -> None:
         """Power the devices on, call ``on_ready()`` (their boot-up frames are out), serve

@@ -6,7 +6,8 @@ just counts the cycle) and calls each device's ``on_sync`` in node-ID order,
 then the world coupling (plants shared by several devices), then the
 observers (telemetry, recorders: they see the state after the step). In real time a
 ticker also advances devices between SYNCs so heartbeats, event timers and
-physics run on the wall clock.
+physics run on the wall clock; the ticker accounts every tick and every SYNC handled
+in real time (lateness, CPU, overruns: :class:`hil.clock.Ticker`).
 
 Idle devices in real time: after each tick the side asks every device it advanced
 when it next has work (``VirtualDevice.next_due_us``); a device is advanced again
@@ -128,16 +129,18 @@ class DeviceSide:
         self.clock.start()
         self.dispatcher.run_locked(lambda: [self._guarded(d, d.start, "power-on")
                                             for d in self.devices])
-        self.dispatcher.start()
         if not self.clock.stepped:
             self.ticker = Ticker(self.clock, TICK_US)
+            self.ticker.sync_period_us = getattr(self.clock, "period_us", TICK_US)
+        self.dispatcher.start()
+        if self.ticker is not None:
             self._ticker = threading.Thread(target=self._tick_loop, name="hil-ticker",
                                             daemon=True)
             self._ticker.start()
 
     def _on_sync(self, can_id: int, data: bytes) -> None:
         self.sync_count += 1
-        self.clock.step()
+        began = self.clock.step()
         counter = data[0] if data else None
         for device in self.devices:
             self._guarded(device, device.on_sync, "SYNC", counter)
@@ -145,6 +148,8 @@ class DeviceSide:
         if not self.clock.stepped:
             self._poked.update(range(len(self.devices)))
             self._wake.set()
+            if self.ticker is not None:  # real time: the SYNC's handling is accounted
+                self.ticker.sync_handled(began, self.clock.now_us)
 
     def _poke(self, device: VirtualDevice) -> None:
         """Real time: ``device`` handled a frame; tick it at the next slot."""

@@ -18,7 +18,10 @@ File layout (MCAP, https://mcap.dev/spec; profile "" with JSON messages):
   second Metadata record ``hil.recording.end`` (:data:`END_METADATA_NAME`:
   ``end`` = ``complete`` when its owner closed it after the run's last cycle,
   ``interrupted`` when an exception such as SIGINT unwound the run, ``stopped``
-  when ``hil up`` stopped, whatever cycle a host was in; ``syncs``, ``frames``),
+  when ``hil up`` stopped, whatever cycle a host was in; ``syncs``, ``frames``; in real
+  time also ``timing.<count>``, the ticker's account: ``timing.ticks``, ``timing.overruns``,
+  ``timing.slots``, ``timing.cpu_us``, ``timing.sync_overruns``... of
+  :meth:`hil.clock.Ticker.counts`),
   then Data End (with the data-section CRC), a Summary (schemas, channels,
   statistics, chunk and metadata indexes, summary offsets) and the Footer. A
   replay compares the last cycle of a recording only as far as it goes unless
@@ -442,6 +445,7 @@ class Recorder:
         self._closed = False
         self._error: BaseException | None = None
         self._detach: list[Callable[[], None]] = []
+        self._sides: list = []  # device sides attached (their real-time account, on close)
         self.stats = {"frames": 0, "messages": 0, "backpressure_waits": 0, "syncs": 0}
         self._writer.start(f"hil-record {_version('hil-fieldbus')}")
         self._add_schema(CAN_SCHEMA_NAME, CAN_FRAME_SCHEMA, in_chunk=False)
@@ -522,6 +526,7 @@ class Recorder:
     def attach(self, side, bus: str) -> None:
         """Record every frame of a device side, flags included (call before ``side.start()``)."""
         dispatcher = side.dispatcher
+        self._sides.append(side)  # its real-time account goes into the end record
         tap = self.bus_tap(bus, dispatcher)
         dispatcher.taps.append(tap)
 
@@ -668,7 +673,7 @@ class Recorder:
                 self._drain()
                 self._writer.add_metadata(END_METADATA_NAME, {
                     "end": end, "syncs": str(self.stats["syncs"]),
-                    "frames": str(self.stats["frames"])})
+                    "frames": str(self.stats["frames"]), **self._timing_fields()})
                 self._writer.finish()
                 os.fsync(self._file.fileno())
         except OSError as err:
@@ -678,6 +683,15 @@ class Recorder:
         if self._error is not None:
             raise RecordError(f"{self.path}: recording failed: {self._error}; the file holds "
                               "the chunks written before") from self._error
+
+    def _timing_fields(self) -> dict[str, str]:
+        """``timing.<count>`` of the real-time ticker of the first side attached (none in
+        stepped time): :meth:`hil.clock.Ticker.counts`, as MCAP metadata strings."""
+        for side in self._sides:
+            ticker = getattr(side, "ticker", None)
+            if ticker is not None:
+                return {f"timing.{k}": str(v) for k, v in ticker.counts().items()}
+        return {}
 
     def __enter__(self) -> "Recorder":
         return self

@@ -97,6 +97,12 @@ class RunResult:
     profile: object = None
     #: process CPU seconds of the cycles (all threads of the process)
     cpu_s: float = 0.0
+    #: real time: the device side's account (:meth:`hil.clock.Ticker.counts`; None stepped)
+    timing: dict | None = None
+    #: real time: its lines, as ``hil up`` prints them (:func:`hil.daemon.timing_report`)
+    timing_lines: list[str] = field(default_factory=list)
+    #: real time: the overrun warning (more than 0.1 % of ticks and SYNCs), else None
+    timing_warning: str | None = None
 
     @property
     def realtime_factor(self) -> float:
@@ -126,7 +132,9 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
     ``start_paused`` (with telemetry control on): wait for ``@control/pause`` or
     ``@control/step`` before the first cycle. ``profile``: measure CPU per cycle by
     layer (:mod:`hil.profile`; the result's ``profile``, and ``profile.*`` keys in
-    metrics.json); the frames are the same.
+    metrics.json); the frames are the same. In real time the result's ``timing``,
+    ``timing_lines`` and ``timing_warning`` are the device side's account at stop
+    (:class:`hil.clock.Ticker`), as ``hil up`` reports it.
     """
     setup_started = time.perf_counter()
     spec = parse_bus_spec(bus or f"inproc:run-{uuid.uuid4().hex[:8]}")
@@ -140,7 +148,7 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
     frames: list[str] | None = [] if keep_frames else None
     if frames is not None:
         side.dispatcher.taps.append(lambda *frame: frames.append(frame_line(*frame)))
-    recorder = tel = None
+    recorder = tel = result = None
     try:
         if telemetry is not None:
             from hil.services import start_device_telemetry
@@ -178,6 +186,12 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
         return result
     finally:
         side.stop()
+        if side.ticker is not None and result is not None:  # real time: the account at stop
+            from hil.daemon import timing_report
+
+            result.timing = side.ticker.counts()
+            result.timing_lines = timing_report(side)
+            result.timing_warning = side.ticker.overrun_warning()
         if recorder is not None:
             recorder.close()
         if tel is not None:
