@@ -13,6 +13,9 @@ Key space (stable: tools and recordings depend on it)
 ``hil/<cell>/telemetry/published``   samples this session handed to Zenoh, once a
 ``hil/<cell>/telemetry/dropped``     second of wall time; dropped = queue full or
                                      refused (never blocks, always counted)
+``hil/<cell>/device_side/overruns``  real time: ticks and SYNCs the device side
+                                     handled after their period (the ticker's
+                                     ``overruns + sync_overruns``), once a second
 ``hil/<cell>/@status``               queryable: JSON status (below)
 ``hil/<cell>/@control/<action>``     queryables, only with ``control=True`` and only
                                      on the authenticated control endpoint:
@@ -42,7 +45,14 @@ Status reply (JSON)::
              "bitrate_bps": 1000000, "window_s": 1.0, "frames_total": ..., ...},
      "telemetry": {"zid": "...", "published": ..., "dropped": 0, "queued": 0,
                    "queue_size": 4096, "dropped_by_signal": {}, "control": [],
-                   "control_listen": []}}
+                   "control_listen": []},
+     "timing": {"period_us": 1000, "slots": ..., "ticks": ..., "idle": ..., "skipped": 0,
+                "overruns": 0, "max_late_us": ..., "mean_late_us": ..., "cpu_us": ...,
+                "max_cpu_us": ..., "syncs": ..., "sync_overruns": 0, ...}}
+
+``timing`` (real time only, :meth:`hil.clock.Ticker.counts`) is the device side's
+real-time account so far: tick slots (``ticks + idle + skipped == slots``), lateness,
+CPU of the ticks and overruns of ticks and SYNCs.
 
 Bus load counts each frame's worst-case bits on a classic CAN bus (see
 :mod:`hil.telemetry.busload`) over the last second of device time.

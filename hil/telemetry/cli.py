@@ -66,6 +66,13 @@ def _print_status(s: dict) -> None:
           f"{tel.get('dropped', 0)} dropped, queue {tel.get('queued', 0)}/"
           f"{tel.get('queue_size', 0)}, control "
           f"{'on at ' + ', '.join(tel.get('control_listen', [])) if tel.get('control') else 'off'}")
+    timing = s.get("timing")
+    if isinstance(timing, dict):
+        print(f"  real-time: {timing.get('ticks', 0)} ticks of {timing.get('period_us', '?')} us "
+              f"({timing.get('idle', 0)} idle, {timing.get('skipped', 0)} skipped), "
+              f"{timing.get('overruns', 0)} overruns, lateness max "
+              f"{timing.get('max_late_us', 0)} us, CPU {timing.get('cpu_us', 0)} us; "
+              f"{timing.get('syncs', 0)} SYNCs, {timing.get('sync_overruns', 0)} overruns")
     nodes = s.get("nodes", [])
     if nodes:
         print(f"  {'node':>10}  {'kind':<14} {'NMT':<16} protocol")

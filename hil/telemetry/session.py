@@ -169,6 +169,8 @@ class Telemetry:
         self._thread: threading.Thread | None = None
         self._serving: list[threading.Thread] = []
         self._status_sources: list[Callable[[], Mapping[str, Any]]] = []
+        #: (relative key, value()) published with the counters, once a second (None: skip)
+        self._counter_sources: list[tuple[str, Callable[[], Any]]] = []
         self._control_keys: list[str] = []
         self._closed = False
         self._forked = False
@@ -465,6 +467,12 @@ class Telemetry:
             self.session.put(f"{self.prefix}telemetry/{name}", encode_json(t_s, value),
                              encoding=zenoh.Encoding.APPLICATION_JSON,
                              congestion_control=zenoh.CongestionControl.DROP)
+        for key, source in list(self._counter_sources):
+            value = source()
+            if value is not None:
+                self.session.put(f"{self.prefix}{key}", encode_json(t_s, value),
+                                 encoding=zenoh.Encoding.APPLICATION_JSON,
+                                 congestion_control=zenoh.CongestionControl.DROP)
 
     def flush(self, timeout_s: float = 2.0) -> bool:
         """Wait until the queue is empty and handed to Zenoh; False on timeout."""
@@ -592,12 +600,28 @@ class Telemetry:
         """Wire a ``hil.device_side.DeviceSide``: publish its devices after each
         step (a ``side.observers`` entry), meter its frames for the bus
         load (a dispatcher tap, on the device clock), and serve ``@status`` with its
-        nodes, NMT states, cycle and mode."""
+        nodes, NMT states, cycle and mode, and in real time its ``timing`` account;
+        publish ``device_side/overruns`` with the counters (real time, once a second)."""
         self.bus_load.clock = side.clock
         side.dispatcher.taps.append(self.bus_load.tap)
         side.observers.append(self.device_observer(side.devices))
         self.serve_status(lambda: device_status(side.devices, side.clock,
-                                                syncs=side.sync_count))
+                                                syncs=side.sync_count,
+                                                **device_timing(side)))
+        self._counter_sources.append(("device_side/overruns", lambda: device_overruns(side)))
+
+
+def device_timing(side) -> dict[str, Any]:
+    """``{"timing": ...}``: a real-time side's account (:meth:`hil.clock.Ticker.counts`);
+    empty in stepped time (and before the side starts)."""
+    ticker = getattr(side, "ticker", None)
+    return {} if ticker is None else {"timing": ticker.counts()}
+
+
+def device_overruns(side) -> int | None:
+    """A real-time side's overruns so far, ticks and SYNCs (None: stepped, not started)."""
+    ticker = getattr(side, "ticker", None)
+    return None if ticker is None else ticker.overruns + ticker.sync_overruns
 
 
 def _matching(entity) -> bool:
