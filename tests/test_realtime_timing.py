@@ -23,7 +23,7 @@ def test_real_time_clock_reads_zero_until_the_devices_power_on():
 
 def test_ticker_measures_lateness_and_counts_overruns_and_skipped_slots():
     clock = ReplayClock(1000)
-    ticker = Ticker(clock, 1000)
+    ticker = Ticker(clock, 1000, cpu_ns=lambda: 0)
     for begin, end in [(1000, 1300), (2400, 2600), (4500, 5200), (5200, 5300)]:
         clock.set(begin)
         assert ticker.begin() == begin
@@ -37,7 +37,8 @@ def test_ticker_measures_lateness_and_counts_overruns_and_skipped_slots():
     assert ticker.max_finish_late_us == 1200
     assert ticker.summary() == ("4 ticks of 1000 us, 1 overruns, 1 skipped, 0 idle, "
                                 "lateness max 1500 us (mean 525 us), finished at most 1200 us "
-                                "late")
+                                "late, CPU 0 us (max 0 us a tick); 0 SYNCs, 0 overruns, "
+                                "longest 0 us")
     stop = threading.Event()
     stop.set()
     assert ticker.wait(stop) is False
