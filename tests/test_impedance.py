@@ -203,3 +203,39 @@ def test_ellipse_major_axis_angle_is_folded_into_minus_90_to_90_degrees():
         y = ex * math.sin(angle) + ey * math.cos(angle)
         expected = (degrees + 90.0) % 180.0 - 90.0
         assert ellipse_axes(x, y)[1] == pytest.approx(expected, abs=1e-6)
+
+
+def test_release_oscillates_only_with_two_peaks_above_the_noise_and_zeta_below_one():
+    import numpy as np
+
+    from controllers.impedance import measured_oscillation
+    from hil.programs.impedance import oscillates
+
+    t = np.arange(0.0, 3.0, 400e-6)
+    rng = np.random.default_rng(2)
+    quantum = 0.5e-6  # the drive's position count
+    wn = 2 * np.pi * 1.14
+
+    def release(zeta):
+        if zeta < 1:
+            wd = wn * np.sqrt(1 - zeta ** 2)
+            x = 0.08 * np.exp(-zeta * wn * t) * (np.cos(wd * t) + zeta * wn / wd * np.sin(wd * t))
+        else:  # critically damped
+            x = 0.08 * (1 + wn * t) * np.exp(-wn * t)
+        x = x + rng.normal(0, 2 * quantum, t.size)
+        return np.round(x / quantum) * quantum
+
+    light = release(0.24)
+    assert oscillates(measured_oscillation(t, light), light[0], 0.24, 0.24)
+    heavy = release(0.96)
+    assert not oscillates(measured_oscillation(t, heavy), heavy[0], 0.96, 0.96)
+    # what the peak finder returned for the settled tail of the zeta 0.96 release over the bus:
+    # three "maxima" a few counts above the equilibrium, 1e-4 of the 7.5 cm excursion
+    noise_peaks = {"oscillating": True, "equilibrium": 4.62e-6,
+                   "peak_values": np.array([5.75e-6, 5.86e-6, 5.95e-6])}
+    assert not oscillates(noise_peaks, 0.0747, 0.96, 0.96)
+    critical = release(1.0)
+    assert not oscillates(measured_oscillation(t, critical), critical[0], 1.0, 1.0)
+    # a clearly oscillating trace still reports none when the fit or the theory says zeta >= 1
+    assert not oscillates(measured_oscillation(t, light), light[0], 1.2, 0.24)
+    assert not oscillates(measured_oscillation(t, light), light[0], 0.24, 1.05)

@@ -32,12 +32,21 @@ def xy():
     return run_scenario(load_scenario(SCENARIOS / "xy_rod.toml")).metrics
 
 
-def test_p_gain_limit_is_9_5_by_model_and_about_that_over_the_bus(root_locus):
-    assert root_locus["p_gain_limit_analytic"] == pytest.approx(9.50, abs=0.01)
-    assert root_locus["p_gain_limit_root_locus"] == pytest.approx(
-        root_locus["p_gain_limit_analytic"], rel=1e-6)
-    # the drive's 2.5 kHz power stage moves the simulated limit a little (about 9.7)
-    assert root_locus["p_gain_limit_measured"] == pytest.approx(9.6, abs=0.3)
+def test_p_gain_limit_measured_over_the_bus_matches_the_analytic_one(root_locus):
+    m = root_locus
+    # the drive gain (3.075) was fitted to the source's 9.5, so 9.5 itself proves nothing:
+    # the test is that the boundary measured from the currents on the bus lands on the
+    # model's closed form, within 3 % (the drive's 2.5 kHz power stage, which the host's
+    # model leaves out, moves the simulated limit up by under 2 %)
+    assert m["p_gain_limit_measured"] == pytest.approx(m["p_gain_limit_analytic"], rel=0.03)
+    assert m["p_gain_limit_root_locus"] == pytest.approx(m["p_gain_limit_analytic"], rel=1e-6)
+    # the measured boundary lies between the last P phase that settled and the first that grew
+    stable = [kp for kp in (6, 8, 9, 10, 11) if m[f"p_{kp}.stable"] == 1]
+    unstable = [kp for kp in (6, 8, 9, 10, 11) if m[f"p_{kp}.stable"] == 0]
+    assert max(stable) < m["p_gain_limit_measured"] < min(unstable)
+    # the unit-gain limit depends on L, R and the cycle only (the source's 29.2), not on the
+    # fitted drive gain
+    assert m["p_gain_limit_unit_drive_gain"] == pytest.approx(29.2, abs=0.05)
 
 
 def test_p_phases_below_the_limit_decay_and_above_it_grow(root_locus):
@@ -93,6 +102,20 @@ def test_active_damping_makes_the_release_decay_faster(release):
         m["with_damping.theory_damping_ratio"], rel=0.05)
     assert m["with_damping.damping_ratio"] > 3 * m["stiffness_only.damping_ratio"]
     assert m["with_damping.settling_time_s"] < 0.6 * m["stiffness_only.settling_time_s"]
+
+
+def test_a_release_that_does_not_oscillate_reports_no_frequency(release):
+    m = release
+    assert m["stiffness_only.oscillating"] == 1
+    # zeta 0.96: the second peak is ~1e-9 of the first, below the A/D's half-micron counts
+    assert m["with_damping.oscillating"] == 0
+    for key in ("frequency_hz", "decay_ratio", "theory_frequency_hz", "theory_decay_ratio",
+                "frequency_error_pct"):
+        assert f"with_damping.{key}" not in m
+        assert f"stiffness_only.{key}" in m
+    for key in ("damping_ratio", "theory_damping_ratio", "natural_frequency_hz",
+                "theory_natural_frequency_hz", "settling_time_s"):
+        assert f"with_damping.{key}" in m
 
 
 def test_rod_traces_a_y_major_ellipse_that_active_inertia_makes_circular(xy):

@@ -19,10 +19,15 @@ Metrics (``metrics.json``), computed from the currents the host received:
 - ``p_gain_limit_analytic``, ``p_gain_limit_root_locus``: the P-gain limit of
   the host's model (L, R from ``[program]``; drive gain and sensor scale
   read from the drive) with the one-sample A/D delay, closed form and from
-  the root locus; ``drive_gain``;
-- ``p_gain_limit_measured`` (when two or more ``p`` phases ran): the gain at
-  which the measured per-cycle growth factor |z| of the oscillation reaches 1,
-  from a fit of |z|² = α·K (the pole pair's |z|² is K·g·b·s);
+  the root locus; ``drive_gain``; ``p_gain_limit_unit_drive_gain``: the
+  closed-form limit of the same model with drive gain 1 (the limit in motor
+  volts per ampere; the configured drive gain divides it);
+- ``p_gain_limit_measured`` (when two or more ``p`` phases ran): the stability
+  boundary measured over the bus, the gain at which the measured per-cycle
+  growth factor |z| of the oscillation reaches 1, from a fit of |z|² = α·K
+  (the pole pair's |z|² is K·g·b·s); compare it with ``p_gain_limit_analytic``
+  (the drive's 2.5 kHz power stage, which the host's model leaves out, moves
+  it by a couple of per cent);
 - per phase ``<name>.``: ``rms_error_a`` (over the phase), ``stable`` (1/0: the
   drive did not trip and, for a step, the current's RMS about its mean over
   the last quarter, ``oscillation_a``, is below 5 % of the amplitude; for a
@@ -42,6 +47,7 @@ Metrics (``metrics.json``), computed from the currents the host received:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -202,6 +208,8 @@ class CurrentLoopProgram:
             "drive_gain": round(model.drive_gain, 4),
             "p_gain_limit_analytic": round(cc.p_gain_limit_analytic(model), 4),
             "p_gain_limit_root_locus": round(cc.p_gain_limit(model), 4),
+            "p_gain_limit_unit_drive_gain": round(
+                cc.p_gain_limit_analytic(dataclasses.replace(model, drive_gain=1.0)), 4),
         }
         if hasattr(self, "budget"):
             metrics.update(bus_budget.budget_metrics(self.budget))

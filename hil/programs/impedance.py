@@ -20,14 +20,20 @@ configuration that fits (the in-drive loop at a longer cycle).
 Metrics (``metrics.json``), from the positions the host received, for each window the
 run covered to its end (a run cut short by ``--duration`` reports the windows it reached):
 
-- one axis, per window ``<name>.``: ``frequency_hz`` and ``decay_ratio`` (ratio of
-  successive peaks; 0 when the response does not oscillate) of the free
-  response, ``damping_ratio`` and ``natural_frequency_hz`` identified by a
-  second-order fit (works for a near-critically damped release too),
-  ``settling_time_s`` (to within 5 % of the release excursion), each next to
-  its ``theory_`` value for m + Δm, c + Δc, Δk (m, c from ``plant_mass_kg``,
-  ``plant_damping_ns_m``: what the experimenter knows of the rig), and
-  ``frequency_error_pct`` while it oscillates;
+- one axis, per window ``<name>.``: ``damping_ratio`` and ``natural_frequency_hz``
+  identified by a second-order fit (works for a near-critically damped release
+  too), ``settling_time_s`` (to within 5 % of the release excursion), each of the
+  first two next to its ``theory_`` value for m + Δm, c + Δc, Δk (m, c from
+  ``plant_mass_kg``, ``plant_damping_ns_m``: what the experimenter knows of the
+  rig), and ``oscillating`` (1/0). While the window oscillates, also
+  ``frequency_hz`` and ``decay_ratio`` (ratio of successive peaks) of the free
+  response next to ``theory_frequency_hz`` and ``theory_decay_ratio``, and
+  ``frequency_error_pct``. A window oscillates when the identified and the
+  theory damping ratio are both below 1 and the response has two successive
+  maxima each more than 2 % of the release excursion (``OSCILLATION_MIN_RELATIVE``)
+  above its equilibrium; otherwise (overdamped, or the second peak lost in the
+  A/D noise) there is no oscillation frequency to report, and those five figures
+  are left out (the plot annotates ζ and settling time only);
 - two axes (x then y), per window: ``axis_ratio`` (major/minor of the traced
   ellipse), ``major_axis_deg`` (from the x axis), ``delta_mass_y_kg``, and with
   the ``xy_rod`` world ``theory_axis_ratio`` (the steady-state ellipse of ideal
@@ -243,22 +249,27 @@ class ImpedanceProgram:
                     z["delta_stiffness_n_m"])
                 measured = imp.measured_oscillation(t, x[:, 0])
                 identified = imp.identify_second_order(t, x[:, 0])
-                f_meas, f_theory = measured["frequency_hz"], theory["damped_frequency_hz"]
+                settling = settling_time_s(t, x[:, 0])
                 metrics.update({
-                    f"{name}.frequency_hz": round(f_meas, 4),
-                    f"{name}.decay_ratio": round(measured["decay_ratio"], 4),
-                    f"{name}.theory_frequency_hz": round(f_theory, 4),
-                    f"{name}.theory_decay_ratio": round(theory["decay_ratio"], 4),
                     f"{name}.damping_ratio": round(identified["damping_ratio"], 4),
                     f"{name}.theory_damping_ratio": round(theory["damping_ratio"], 4),
                     f"{name}.natural_frequency_hz": round(identified["natural_frequency_hz"], 4),
                     f"{name}.theory_natural_frequency_hz": round(
                         theory["natural_frequency_hz"], 4),
-                    f"{name}.settling_time_s": round(settling_time_s(t, x[:, 0]), 3),
+                    f"{name}.settling_time_s": round(settling, 3),
                 })
-                if f_meas > 0 and f_theory > 0:
-                    metrics[f"{name}.frequency_error_pct"] = round((f_meas / f_theory - 1) * 100,
-                                                                   2)
+                oscillating = oscillates(measured, x[0, 0], identified["damping_ratio"],
+                                         theory["damping_ratio"])
+                metrics[f"{name}.oscillating"] = int(oscillating)
+                if oscillating:
+                    f_meas, f_theory = measured["frequency_hz"], theory["damped_frequency_hz"]
+                    metrics.update({
+                        f"{name}.frequency_hz": round(f_meas, 4),
+                        f"{name}.decay_ratio": round(measured["decay_ratio"], 4),
+                        f"{name}.theory_frequency_hz": round(f_theory, 4),
+                        f"{name}.theory_decay_ratio": round(theory["decay_ratio"], 4),
+                        f"{name}.frequency_error_pct": round((f_meas / f_theory - 1) * 100, 2),
+                    })
             else:
                 ratio, angle = imp.ellipse_axes(x[:, 0], x[:, 1])
                 metrics.update({
@@ -305,15 +316,21 @@ class ImpedanceProgram:
             for k, window in enumerate(self.config["windows"]):
                 name = window["name"]
                 ax.axvspan(window["from_s"], window["to_s"], color=f"C{k + 1}", alpha=0.08)
-                if f"{name}.frequency_hz" in metrics:
-                    ax.text(window["from_s"], ax.get_ylim()[1] * 0.9,
-                            f"{name}\n{metrics[name + '.frequency_hz']:.3f} Hz "
-                            f"(theory {metrics[name + '.theory_frequency_hz']:.3f})\n"
-                            f"decay {metrics[name + '.decay_ratio']:.3f} "
-                            f"(theory {metrics[name + '.theory_decay_ratio']:.3f})\n"
-                            f"zeta {metrics[name + '.damping_ratio']:.3f} "
-                            f"(theory {metrics[name + '.theory_damping_ratio']:.3f})", fontsize=8,
-                            va="top")
+                if f"{name}.damping_ratio" not in metrics:
+                    continue
+                lines = [name]
+                if f"{name}.frequency_hz" in metrics:  # only a window that oscillates
+                    lines += [f"{metrics[name + '.frequency_hz']:.3f} Hz "
+                              f"(theory {metrics[name + '.theory_frequency_hz']:.3f})",
+                              f"decay {metrics[name + '.decay_ratio']:.3f} "
+                              f"(theory {metrics[name + '.theory_decay_ratio']:.3f})"]
+                else:
+                    lines.append("no oscillation")
+                lines += [f"zeta {metrics[name + '.damping_ratio']:.3f} "
+                          f"(theory {metrics[name + '.theory_damping_ratio']:.3f})",
+                          f"settling {metrics[name + '.settling_time_s']:.3f} s"]
+                ax.text(window["from_s"], ax.get_ylim()[1] * 0.9, "\n".join(lines),
+                        fontsize=8, va="top")
             ax.set_xlabel("time [s]")
             ax.set_ylabel("position [mm]")
             ax.grid(alpha=0.3)
@@ -356,6 +373,28 @@ class ImpedanceProgram:
         fig.savefig(files[-1], dpi=110)
         plt.close(fig)
         return files
+
+
+#: a peak counts for the oscillation test when it is this fraction of the release excursion
+OSCILLATION_MIN_RELATIVE = 0.02
+
+
+def oscillates(measured: dict, start_m: float, damping_ratio: float,
+               theory_damping_ratio: float, min_relative: float = OSCILLATION_MIN_RELATIVE) -> bool:
+    """Whether a released window has an oscillation frequency to report.
+
+    Not when the identified or the theory damping ratio is >= 1 (overdamped), nor
+    unless ``measured`` (``controllers.impedance.measured_oscillation``) found two
+    successive maxima each more than ``min_relative`` of the release excursion
+    |start − equilibrium| above the equilibrium: the peak finder, fed a response that
+    has settled, picks maxima out of the A/D noise a few counts high."""
+    if not (damping_ratio < 1.0 and theory_damping_ratio < 1.0) or not measured["oscillating"]:
+        return False
+    equilibrium = measured["equilibrium"]
+    threshold = min_relative * abs(start_m - equilibrium)
+    amplitude = np.asarray(measured["peak_values"], dtype=float) - equilibrium
+    big = amplitude > threshold
+    return bool(np.any(big[:-1] & big[1:]))
 
 
 def settling_time_s(t, x, band: float = 0.05) -> float:
