@@ -27,10 +27,18 @@ commissioned (``safety_plc_node = 0``) has its SRDOs off and no limits.
 from __future__ import annotations
 
 from devices.canopen.srdo import SrdoSetup
+from hil.params import Param
 from hil.protocols import safe_motion as sm
 from hil.protocols import srdo as s
 from hil.protocols.cia301 import EmcyCode, ErrorRegisterBit, NmtState
 from hil.protocols.safe_motion import SafetyCommand, StateBit, Stop, StopCause
+
+
+#: the cell parameter that commissions a drive kind into the PLC's safety configuration
+#: (shared by every SafeMotionDrive kind's PARAMS)
+SAFETY_PLC_NODE_PARAM = Param(int, 0, 0, s.MAX_DEFAULT_NODE_ID,
+                              doc="commissioned into the PLC's safety configuration "
+                                  "(0: not); not the device's own node ID")
 
 
 class SafeMotion:

@@ -44,7 +44,8 @@ from devices.canopen.objects import one_of
 from devices.cia402 import FAULT_REACTION_OPTIONS, QUICK_STOP_OPTIONS
 from devices.cia402 import DriveStateMachine, Reaction
 from devices.plants.linear_motor import Y_AXIS_MASS_KG, LinearMotorAxis, LinearMotorParameters
-from devices.safe_motion import NotCommissioned, SafeMotion, SafeMotionDrive
+from devices.safe_motion import (SAFETY_PLC_NODE_PARAM, NotCommissioned, SafeMotion,
+                                 SafeMotionDrive)
 from hil.clock import DeviceClock
 from hil.params import Param, check_params
 from hil.protocols import bldc_drive_od as od
@@ -53,7 +54,6 @@ from hil.protocols.cia301 import EmcyCode, ErrorRegisterBit, SdoAbort, SdoAbortE
 from hil.protocols.cia402 import Mode, State
 from hil.protocols.cia402 import Statusword as SW
 from hil.protocols.safe_motion import Stop
-from hil.protocols.srdo import MAX_DEFAULT_NODE_ID
 
 PWM_US = 1_000_000 // od.PWM_FREQUENCY_HZ
 
@@ -114,9 +114,7 @@ class BldcDrive(SafeMotionDrive, CanopenDevice):
         "start_position_m": Param(float, 0.0, *_TRAVEL_M, unit="m", doc="inside the travel"),
         "bandwidth_hz": Param(float, 2500.0, 0.0, low_open=True, unit="Hz",
                               doc="first-order lag of the power stage's applied voltage"),
-        "safety_plc_node": Param(int, 0, 0, MAX_DEFAULT_NODE_ID,
-                                 doc="commissioned into the PLC's safety configuration "
-                                     "(0: not); not the drive's own node ID"),
+        "safety_plc_node": SAFETY_PLC_NODE_PARAM,
     }
 
     def __init__(self, node_id: int, clock: DeviceClock, *, serial_number: int | None = None,

@@ -32,7 +32,8 @@ from devices.canopen.objects import one_of
 from devices.cia402 import FAULT_REACTION_OPTIONS, HALT_OPTIONS, QUICK_STOP_OPTIONS
 from devices.cia402 import DriveStateMachine, Reaction
 from devices.plants.stepper_motor import StepperShaft
-from devices.safe_motion import NotCommissioned, SafeMotion, SafeMotionDrive
+from devices.safe_motion import (SAFETY_PLC_NODE_PARAM, NotCommissioned, SafeMotion,
+                                 SafeMotionDrive)
 from devices.stepper.profile import AxisProfile, RampLimits, RampShape
 from hil.clock import DeviceClock
 from hil.params import Param, check_params
@@ -43,7 +44,6 @@ from hil.protocols.cia402 import Controlword as CW
 from hil.protocols.cia402 import DigitalInput, Mode, State
 from hil.protocols.cia402 import Statusword as SW
 from hil.protocols.safe_motion import SAFE_MOTION_CONFIG, Stop
-from hil.protocols.srdo import MAX_DEFAULT_NODE_ID
 
 WAITING_FOR_SYNC = 1 << 14  # statusword bit 14: set-point armed, released at next SYNC
 SAFETY_STOP_BIT = 1 << 15  # statusword bit 15: a safety stop (OS halt or ES) is active
@@ -497,9 +497,7 @@ class StepperCard(SafeMotionDrive, CanopenDevice):
                                     doc="each axis motor's nominal pull-out torque"),
         "travel_mm_per_rev": Param(float, 40.0, 0.0, low_open=True, unit="mm",
                                    doc="converts step/s to the safety limit's mm/s"),
-        "safety_plc_node": Param(int, 0, 0, MAX_DEFAULT_NODE_ID,
-                                 doc="commissioned into the PLC's safety configuration "
-                                     "(0: not); not the card's own node ID"),
+        "safety_plc_node": SAFETY_PLC_NODE_PARAM,
     }
 
     def __init__(self, node_id: int, clock: DeviceClock, *, serial_number: int | None = None,
