@@ -280,7 +280,7 @@ def _recorded_frames(path: Path) -> list[tuple[int, dict]]:
         return []  # not created yet, or no complete chunk yet
 
 
-def test_hil_up_finalises_the_recording_on_sigterm(tmp_path):
+def test_hil_up_finalises_the_recording_on_sigterm(tmp_path, capsys):
     """Measured from the devices' boot-up, never from process start: the daemon says ready
     once they booted, and SIGTERM comes once the recording holds every CANopen node's first
     heartbeat, however long the (shared) CPU took to get there. The real-time replay's window
@@ -318,9 +318,25 @@ def test_hil_up_finalises_the_recording_on_sigterm(tmp_path):
     assert meta["hil.recording"]["cell"] == "default"
     ticker = re.search(r"real-time ticker: (\d+) ticks .* finished at most (\d+) us late", out)
     assert ticker, out
-    window_us = max(default_window_us(default_cell().cycle_us), int(ticker[2]) + 2000)
-    # the daemon's devices, rebuilt, say the same
-    assert main(["replay", str(path), "--window-us", str(window_us)]) == 0
+    late_us = int(ticker[2])
+    window_us = max(default_window_us(default_cell().cycle_us), late_us + 2000)
+    capsys.readouterr()
+    replayed = main(["replay", str(path), "--window-us", str(window_us)])
+    report = capsys.readouterr().out
+    if late_us < _shortest_heartbeat_us():
+        # the daemon's devices, rebuilt, say the same
+        assert replayed == 0, report
+    else:
+        # a tick later than a heartbeat period: that producer sent one late heartbeat for the
+        # periods it missed, as CANopen firmware does (the daemon's own account says it ran
+        # this late), so only a heartbeat may differ from the devices rebuilt on time
+        assert replayed == 0 or ("DIVERGENCE" in report and "heartbeat node" in report), report
+
+
+def _shortest_heartbeat_us() -> int:
+    """The shortest producer heartbeat time (0x1017) of the default cell's CANopen nodes."""
+    devices = default_cell().build(SteppedClock(1000))
+    return 1000 * min(d.store.get(0x1017, 0) for d in devices if getattr(d, "store", None))
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
