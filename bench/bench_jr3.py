@@ -60,7 +60,7 @@ def model_cpu_per_cycle_us(cls, cycles: int, period_us: int = 1000) -> float:
 def world_wrench_cpu_per_cycle_us(cycles: int, block: bool) -> float:
     """CPU per cycle of the world's wrench at a cycle's 8 sample instants, over 1 s of the
     schedule from 1.0 s on (swinging, a push at 2.0 s), best of 3."""
-    from hil.worlds_ft import PayloadSchedule
+    from hil.worlds.ft import PayloadSchedule
 
     schedule = PayloadSchedule(_payload_params())
     cycle_times = [(1_000_000 + c * 1000 + np.arange(8) * 125) * 1e-6 for c in range(cycles)]
@@ -81,7 +81,7 @@ def world_wrench_cpu_per_cycle_us(cycles: int, block: bool) -> float:
 def _payload_params() -> dict:
     import tomllib
 
-    from hil.worlds_ft import parse_jr3_payload
+    from hil.worlds.ft import parse_jr3_payload
 
     world = tomllib.loads(SCENARIO.read_text())["world"]
     world.setdefault("push", [])
@@ -92,7 +92,7 @@ def scenario_speed(cls, duration_s: float, world_block: bool = True) -> tuple[fl
     """(simulated s per wall s, CPU us per cycle) of jr3_payload with ``cls`` as its bridge;
     ``world_block`` False: the world offers only its scalar wrench (the bridge asks it
     sample by sample, as before ``PayloadSchedule.block``)."""
-    from hil.worlds_ft import Jr3PayloadWorld
+    from hil.worlds.ft import Jr3PayloadWorld
 
     kinds = hil_cell.DEVICE_KINDS
     saved = kinds["jr3_bridge"]

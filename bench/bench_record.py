@@ -1,6 +1,6 @@
 """Recording and replay throughput (frames/s), each against a baseline measured in the same run.
 
-    recording   ``hil.record.Recorder`` (tap -> deque -> writer thread, lean chunk
+    recording   ``hil.recording.record.Recorder`` (tap -> deque -> writer thread, lean chunk
                 writer) at zstd and none, vs the reference ``mcap.writer.Writer``
                 (json.dumps payload + add_message per frame, same compression):
                 frames/s from the first frame to a finalised file;
@@ -27,8 +27,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from hil.record import Recorder, iter_frames
-from hil.replay import replay
+from hil.recording.record import Recorder, iter_frames
+from hil.recording.replay import replay
 from hil.scenario import load_scenario, run_scenario
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "tentacle.toml"
@@ -113,7 +113,7 @@ def main() -> None:
             base = baseline(frames, args.frames, compression, tmp / "base.mcap")
             lean = ours(frames, args.frames, compression, tmp / "ours.mcap")
             size = (tmp / "ours.mcap").stat().st_size / args.frames
-            print(f"  {compression:<5} mcap.Writer {base:9.0f} frames/s   hil.record {lean:9.0f} "
+            print(f"  {compression:<5} mcap.Writer {base:9.0f} frames/s   hil.recording.record {lean:9.0f} "
                   f"frames/s   ratio {lean / base:5.2f}   ({size:.1f} bytes/frame)")
         plain, n = run_rate(args.seconds, None)
         recorded, _ = run_rate(args.seconds, tmp / "run.mcap")

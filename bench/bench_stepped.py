@@ -20,8 +20,8 @@ from hil.bus import open_bus, open_network
 from hil.cell import DEVICE_KINDS
 from hil.clock import SteppedClock
 from hil.device_side import DeviceSide
-from hil.hostloop import HostLoop
-from hil.programs.tentacle import TentacleProgram
+from hil.host.loop import HostLoop
+from hil.host.programs.tentacle import TentacleProgram
 from hil.scenario import load_scenario, run_scenario
 from hil.worlds import build_world
 

@@ -45,8 +45,8 @@ from devices.stepper.card import StepperCard
 from hil.bus import open_bus, open_network
 from hil.clock import SteppedClock
 from hil.device_side import DeviceSide
-from hil.hostloop import HostLoop
-from hil.programs.tentacle import TentacleProgram
+from hil.host.loop import HostLoop
+from hil.host.programs.tentacle import TentacleProgram
 from hil.scenario import load_scenario
 from hil.telemetry import SignalRule, Telemetry, TelemetryConfig, make_zenoh_config
 from hil.worlds import build_world

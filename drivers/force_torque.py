@@ -5,7 +5,7 @@ A controller that needs a wrench takes a :class:`ForceTorqueSensor` and calls
 Mx, My, Mz (N·m)] in the sensor frame, the time it belongs to (s, the host
 loop's or the sensor's clock, as the source says) and whether it is valid.
 The JR3 driver (``drivers.jr3``) provides it directly; the Nitta PD3 array
-provides it through its redundancy estimator (``hil.force_torque``), so a
+provides it through its redundancy estimator (``hil.host.force_torque``), so a
 controller runs unchanged on either sensor (the ros2_control idea: a state
 interface, not a device).
 """

@@ -17,7 +17,7 @@ and a host in two terminals find each other with no flags.
 
 Usage errors (bad flags, unknown bus spec, bad cell or scenario file, a
 recording that is missing, in no known format or malformed: recordings are
-untrusted, see hil.record and hil.replay) exit with code 2 and a
+untrusted, see hil.recording.record and hil.recording.replay) exit with code 2 and a
 message naming the file, key and accepted values, before anything runs:
 ``--duration`` is 0.001..86400 s (finite), ``--seed`` 0..2**32-1, and the
 outputs (``--report DIR``, ``--frame-log FILE``, ``--record FILE``) are checked
@@ -140,7 +140,7 @@ def cmd_up(args) -> int:
     stepped = args.mode == "stepped"
     record_metadata = None
     if args.record is not None:
-        from hil.record import base_metadata
+        from hil.recording.record import base_metadata
 
         record_metadata = base_metadata(cell=cell, stepped=stepped, bus=str(spec),
                                         cell_file=args.cell, command_line=args.command_line)
@@ -291,8 +291,8 @@ def cmd_run(args) -> int:
 
 
 def _read_limits(args):
-    """``--max-chunk-mib``/``--max-record-mib`` as the MCAP reader's limits (hil.record)."""
-    from hil.record import ReadLimits
+    """``--max-chunk-mib``/``--max-record-mib`` as the MCAP reader's limits (hil.recording.record)."""
+    from hil.recording.record import ReadLimits
 
     for flag, value in (("--max-chunk-mib", args.max_chunk_mib),
                         ("--max-record-mib", args.max_record_mib)):
@@ -302,7 +302,7 @@ def _read_limits(args):
 
 
 def _add_read_limit_flags(parser) -> None:
-    from hil.record import MAX_CHUNK_BYTES, MAX_RECORD_BYTES
+    from hil.recording.record import MAX_CHUNK_BYTES, MAX_RECORD_BYTES
 
     parser.add_argument("--max-chunk-mib", type=float, default=MAX_CHUNK_BYTES / (1 << 20),
                         metavar="N", help="refuse MCAP chunks that inflate past N MiB "
@@ -313,7 +313,7 @@ def _add_read_limit_flags(parser) -> None:
 
 
 def cmd_replay(args) -> int:
-    from hil.replay import main_replay
+    from hil.recording.replay import main_replay
 
     if args.window_us is not None and args.window_us < 0:
         raise flag_error("--window-us", f"expected an integer >= 0, got {args.window_us}")
@@ -322,7 +322,7 @@ def cmd_replay(args) -> int:
 
 
 def cmd_dump(args) -> int:
-    from hil.dump import dump
+    from hil.recording.dump import dump
 
     if args.limit is not None and args.limit < 0:
         raise flag_error("--limit", f"expected an integer >= 0, got {args.limit}")
@@ -471,8 +471,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hil.record import RecordError, RecordingFormatError
-    from hil.replay import ReplayUsageError
+    from hil.recording.record import RecordError, RecordingFormatError
+    from hil.recording.replay import ReplayUsageError
 
     args = build_parser().parse_args(argv)
     args.command_line = ["hil", *(sys.argv[1:] if argv is None else argv)]

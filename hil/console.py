@@ -175,7 +175,7 @@ def cycle_progress(label: str, cycle_s: float, stream: TextIO | None = None,
 
 def frame_progress(label: str, stream: TextIO | None = None,
                    clock: Callable[[], float] = time.monotonic):
-    """A replay's progress callback ``(frames_done, frames_total, t_s=None)`` (hil.replay),
+    """A replay's progress callback ``(frames_done, frames_total, t_s=None)`` (hil.recording.replay),
     or None when progress is off; ``frames_total`` 0 means not known."""
     if not progress_enabled(stream if stream is not None else sys.stderr):
         return None

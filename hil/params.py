@@ -195,3 +195,21 @@ def node_id(default: Any = REQUIRED, doc: str = "CANopen node ID") -> Param:
 def defaults(schema: dict[str, Param]) -> dict:
     """The schema's defaults (required keys left out)."""
     return {k: p.default for k, p in schema.items() if p.default is not REQUIRED}
+
+
+def registry(*classes: type) -> dict[str, type]:
+    """``{cls.kind: cls}`` for the classes of one family (device kinds, worlds, host
+    programs): each class names itself (``kind``), declares its parameters once
+    (``PARAMS``, a schema of :class:`Param`) and validates its own table (``parse``), so
+    adding one is writing the class and listing it here. Two classes of one kind are a
+    programming error, caught at import."""
+    found: dict[str, type] = {}
+    for cls in classes:
+        kind = getattr(cls, "kind", None)
+        if not isinstance(kind, str) or not kind:
+            raise TypeError(f"{cls.__qualname__} has no kind name")
+        if kind in found:
+            raise TypeError(f"kind {kind!r} registered twice: {found[kind].__qualname__} "
+                            f"and {cls.__qualname__}")
+        found[kind] = cls
+    return found

@@ -23,7 +23,7 @@ from hil.config import REQUIRED, ConfigError, check_table, load_toml
 from hil.console import setup_step
 from hil.params import SEED, Param, shown
 from hil.device_side import DeviceSide
-from hil.hostloop import HostLoop
+from hil.host.loop import HostLoop
 from hil.worlds import build_world
 
 #: the host loop calls its progress callback every this many cycles (the bar throttles itself)
@@ -53,7 +53,7 @@ class Scenario:
 
 
 def programs() -> dict:
-    from hil.programs import (cell_safety, current_loop, ft_redundancy, impedance,
+    from hil.host.programs import (cell_safety, current_loop, ft_redundancy, impedance,
                               jr3_payload, tentacle)
 
     return {"cell_safety": cell_safety.CellSafetyProgram,
@@ -125,7 +125,7 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
 
     ``record``: write every frame (both directions, device and wall time), the
     host program's values and a metadata record to this MCAP file
-    (:mod:`hil.record`); the file is finalised even when the run is
+    (:mod:`hil.recording.record`); the file is finalised even when the run is
     interrupted (KeyboardInterrupt, SystemExit). Frames are recorded on bus
     ``inproc:<cell name>`` unless ``bus`` names one. ``telemetry``: a
     :class:`hil.telemetry.TelemetryConfig` to publish the run over Zenoh;
@@ -155,7 +155,7 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
 
             tel = start_device_telemetry(telemetry, cell.name, side)
         if record is not None:
-            from hil.record import Recorder, base_metadata
+            from hil.recording.record import Recorder, base_metadata
 
             label = str(spec) if bus else f"inproc:{cell.name}"
             recorder = Recorder(record, compression=record_compression, metadata=base_metadata(
@@ -216,7 +216,7 @@ def run_host(scenario: Scenario, bus, *, stepped: bool = True, duration_s: float
              setup_started: float | None = None, profiler=None) -> RunResult:
     """Run only the scenario's host program against devices on ``bus`` (in-process or a
     daemon elsewhere). Without the world (a remote daemon) the metrics that need the
-    physical truth are left out. ``recorder`` (a :class:`hil.record.Recorder`) gets the
+    physical truth are left out. ``recorder`` (a :class:`hil.recording.record.Recorder`) gets the
     program's ``host_values()`` every cycle, if it has them; ``telemetry`` (an open
     :class:`hil.telemetry.Telemetry`) publishes them. ``progress(done, total)`` is called
     every :data:`PROGRESS_EVERY` cycles and at the end; ``setup_started``

@@ -6,7 +6,8 @@ import io
 
 import pytest
 
-from hil import console, design_store
+from hil import console
+from hil.host import design_store
 from tests.test_design_store import SCENARIO_MODEL
 
 

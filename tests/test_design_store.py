@@ -11,7 +11,7 @@ import pytest
 
 from controllers.current_control import ElectricalModel
 from controllers.two_dof_current import design_two_dof
-from hil import design_store
+from hil.host import design_store
 
 #: the host model of the BLDC scenarios (drive gain and sample time as read over the bus)
 SCENARIO_MODEL = ElectricalModel(inductance_h=0.01, resistance_ohm=8.0,
@@ -77,7 +77,7 @@ def test_a_miss_is_computed_once_and_kept_in_the_user_cache(empty_store, caplog)
         calls.append(1)
         return design_two_dof(SCENARIO_MODEL, step_a=2.0)
 
-    with caplog.at_level(logging.WARNING, logger="hil.design_store"):
+    with caplog.at_level(logging.WARNING, logger="hil.host.design_store"):
         first = design_store.stored("two_dof", inputs, compute)
     assert calls == [1] and "not in the checked-in store" in caplog.text
     assert list((empty_store / "cache" / "hil-fieldbus" / "designs").glob("two_dof-*.json"))
@@ -93,12 +93,12 @@ def test_a_file_that_does_not_match_its_inputs_is_ignored(empty_store, caplog):
     path = design_store.STORE_DIR / design_store._file_name("two_dof", key)
     other = {"model": SCENARIO_MODEL, "step_a": 3.0}  # a file claiming to be this key
     design_store._save(path, "two_dof", key, other, design)
-    with caplog.at_level(logging.WARNING, logger="hil.design_store"):
+    with caplog.at_level(logging.WARNING, logger="hil.host.design_store"):
         design_store.stored("two_dof", inputs, lambda: design)
     assert "does not match its inputs" in caplog.text and design_store.misses
     path.write_text("{not json", encoding="utf-8")
     design_store._memory.clear()
-    with caplog.at_level(logging.WARNING, logger="hil.design_store"):
+    with caplog.at_level(logging.WARNING, logger="hil.host.design_store"):
         design_store.stored("two_dof", inputs, lambda: design)
     assert "unreadable stored design" in caplog.text
 

@@ -209,7 +209,7 @@ def test_release_oscillates_only_with_two_peaks_above_the_noise_and_zeta_below_o
     import numpy as np
 
     from controllers.impedance import measured_oscillation
-    from hil.programs.impedance import oscillates
+    from hil.host.programs.impedance import oscillates
 
     t = np.arange(0.0, 3.0, 400e-6)
     rng = np.random.default_rng(2)

@@ -25,14 +25,14 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.records import Chunk, Message
 
 from devices.stepper.card import StepperCard
-from hil import record as rec_mod
+from hil.recording import record as rec_mod
 from hil.bus import open_bus
 from hil.cli import main
 from hil.clock import SteppedClock
 from hil.device_side import DeviceSide
-from hil.record import (CAN_FRAME_SCHEMA, HOST_VALUES_SCHEMA, McapFile, Recorder, RecordError,
+from hil.recording.record import (CAN_FRAME_SCHEMA, HOST_VALUES_SCHEMA, McapFile, Recorder, RecordError,
                         RecordingFormatError, decode_frame, iter_frames)
-from hil.replay import default_window_us
+from hil.recording.replay import default_window_us
 from hil.scenario import frame_line, load_scenario, run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -387,7 +387,7 @@ KILL_SCRIPT = textwrap.dedent("""
     from hil.bus import open_bus
     from hil.clock import RealTimeClock
     from hil.device_side import DeviceSide
-    from hil.record import Recorder
+    from hil.recording.record import Recorder
 
     clock = RealTimeClock(1000)
     side = DeviceSide(open_bus("inproc:kill"), clock, [StepperCard(4, clock)])

@@ -184,8 +184,8 @@ def test_bad_drive_parameter_in_the_cell_names_the_key(tmp_path):
 def test_impedance_set_point_changes_while_running_through_the_control_input():
     import canopen
 
-    from hil.hostloop import HostLoop
-    from hil.programs.impedance import ImpedanceProgram
+    from hil.host.loop import HostLoop
+    from hil.host.programs.impedance import ImpedanceProgram
 
     scenario = load_scenario(SCENARIOS / "impedance_release.toml")
     network = canopen.Network()

@@ -9,9 +9,9 @@ import pytest
 
 from drivers.force_torque import ForceTorqueSensor
 from drivers.jr3 import Jr3Driver
-from hil.force_torque import EstimatedWrench
-from hil.hostloop import HostLoop
-from hil.programs.ft_redundancy import FtRedundancyProgram
+from hil.host.force_torque import EstimatedWrench
+from hil.host.loop import HostLoop
+from hil.host.programs.ft_redundancy import FtRedundancyProgram
 from hil.scenario import load_scenario, run_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"

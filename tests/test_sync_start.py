@@ -13,7 +13,7 @@ Observations are what a host sees: the cards' default TPDOs (TPDO1 0x180+ID:
 statuswords, TPDO2 0x280+ID: positions of axes 0 and 1) stamped with the device
 time of the SYNC that produced them, and SDO reads between SYNCs. The last
 tests run the same through ``drivers.stepper_card.StepperCardDriver`` and
-``hil.hostloop.HostLoop`` (the tentacle program's path).
+``hil.host.loop.HostLoop`` (the tentacle program's path).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from drivers.stepper_card import StepperCardDriver
 from hil.bus import open_bus, open_network
 from hil.clock import SteppedClock
 from hil.device_side import DeviceSide
-from hil.hostloop import HostLoop
+from hil.host.loop import HostLoop
 from hil.protocols.cia402 import Mode
 from tests.helpers import CARD_IDS, Cell, fresh_channel, make_cell
 

@@ -332,7 +332,7 @@ def test_every_declared_stepper_fault_is_accepted_by_a_real_card():
 
 def test_tentacle_input_ranges_are_the_cards_eds_limits():
     from drivers.stepper_card import VELOCITY_UNIT_SPS
-    from hil.programs.tentacle import TentacleProgram
+    from hil.host.programs.tentacle import TentacleProgram
 
     od = canopen.import_od(str(ROOT / "hil" / "protocols" / "eds" / "stepper_card.eds"))
     ranges = TentacleProgram.INPUTS

@@ -14,7 +14,7 @@ import pytest
 from devices.jr3.bridge import Jr3Bridge
 from devices.plants.tool_payload import PayloadMotion, ToolPayload
 from hil.protocols import jr3_can as jr3
-from hil.worlds_ft import PayloadSchedule, parse_jr3_payload
+from hil.worlds.ft import PayloadSchedule, parse_jr3_payload
 from tests.helpers import make_cell
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "jr3_payload.toml"
@@ -162,7 +162,7 @@ def test_a_block_that_raises_is_retried_one_by_one():
 
 
 def test_the_jr3_payload_world_offers_the_block():
-    from hil.worlds_ft import Jr3PayloadWorld
+    from hil.worlds.ft import Jr3PayloadWorld
 
     made = make_cell((NODE,), factory=lambda n, clk: Jr3Bridge(n, clk), host_nodes=False)
     try:

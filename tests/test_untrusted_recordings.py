@@ -18,10 +18,10 @@ from pathlib import Path
 import pytest
 import zstandard
 
-import hil.dump  # noqa: F401 - imported before tracemalloc counts
-import hil.replay  # noqa: F401
+import hil.recording.dump  # noqa: F401 - imported before tracemalloc counts
+import hil.recording.replay  # noqa: F401
 from hil.cli import main
-from hil.record import (CAN_FRAME_SCHEMA, CAN_SCHEMA_NAME, MAGIC, METADATA_NAME, _OP_CHANNEL,
+from hil.recording.record import (CAN_FRAME_SCHEMA, CAN_SCHEMA_NAME, MAGIC, METADATA_NAME, _OP_CHANNEL,
                         _OP_CHUNK, _OP_DATA_END, _OP_FOOTER, _OP_HEADER, _OP_MESSAGE,
                         _OP_METADATA, _channel_record, _map, _record, _s, _schema_record,
                         frame_payload)

@@ -1,15 +1,15 @@
-"""Refresh the checked-in design store (hil/programs/designs) from every scenario.
+"""Refresh the checked-in design store (hil/host/programs/designs) from every scenario.
 
     python tools/store_designs.py [--check]
 
 Runs each scenario in scenarios/ for a few cycles with the store in write mode,
 so every design a scenario's host program asks for and the store lacks is
-computed here and written to hil/programs/designs; then removes stored designs
+computed here and written to hil/host/programs/designs; then removes stored designs
 no scenario uses any more. ``--check`` changes nothing and exits 1 when a
 scenario needs a design the store lacks (what the test suite checks too).
 
 Designs are stored because their synthesis depends on the CPU's BLAS kernel
-(see hil/design_store.py). Re-run this after changing a synthesis module or a
+(see hil/host/design_store.py). Re-run this after changing a synthesis module or a
 scenario's controller inputs, then re-record the goldens that use the design
 (tests/replay/README.md) and commit both.
 """
@@ -23,7 +23,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hil import design_store  # noqa: E402
+from hil.host import design_store  # noqa: E402
 from hil.scenario import load_scenario, run_scenario  # noqa: E402
 
 

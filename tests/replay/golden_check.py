@@ -29,7 +29,7 @@ def frame_lines(frames) -> list[str]:
 
 def compare(golden: Path) -> str | None:
     """None when a fresh run gives the golden's frames, else the first difference."""
-    from hil.replay import open_recording
+    from hil.recording.replay import open_recording
     from hil.scenario import load_scenario, run_scenario
 
     rec = open_recording(golden)
@@ -76,7 +76,7 @@ def main() -> int:
         problem = compare(golden)
         print(f"{golden.name}: {'same frames' if problem is None else problem}", flush=True)
         failed += problem is not None
-    from hil import design_store
+    from hil.host import design_store
 
     # a design computed here instead of loaded would match only on this machine
     print(f"designs computed afresh: {design_store.misses or 'none'}", flush=True)

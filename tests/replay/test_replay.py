@@ -20,9 +20,9 @@ import pytest
 from golden_check import GOLDEN, frame_lines
 from hil.cli import main
 from hil.dispatch import Dispatcher
-from hil.programs import tentacle
+from hil.host.programs import tentacle
 from hil.protocols import cia402
-from hil.replay import format_result, open_recording, replay
+from hil.recording.replay import format_result, open_recording, replay
 from hil.scenario import load_scenario, run_scenario
 
 HERE = Path(__file__).resolve().parent
@@ -410,7 +410,7 @@ def short_recording(tmp_path_factory):
 
 def rewrite(src: Path, dst: Path, frames, end: str) -> None:
     """``frames`` of ``src`` written to ``dst`` with its metadata, closed as ``end``."""
-    from hil.record import Recorder
+    from hil.recording.record import Recorder
 
     rec = open_recording(src)
     meta = dict(rec.metadata)

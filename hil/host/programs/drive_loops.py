@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from controllers.current_control import ElectricalModel, PiCurrentController
 from controllers.two_dof_current import TwoDofCurrentController
-from hil import design_store
+from hil.host import design_store
 
 CURRENT_CONTROLLERS = ("p", "pi", "two_dof")
 

@@ -49,10 +49,10 @@ import numpy as np
 
 from controllers import impedance as imp
 from drivers.bldc_drive import BldcDriveDriver
-from hil import bus_budget
+from hil.host import bus_budget
 from hil.config import REQUIRED, ConfigError, Param, check_table
 from hil.params import node_id
-from hil.programs import drive_loops
+from hil.host.programs import drive_loops
 from hil.protocols import bldc_drive_od as od
 from hil.protocols import cia402 as p
 

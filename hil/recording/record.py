@@ -25,7 +25,7 @@ File layout (MCAP, https://mcap.dev/spec; profile "" with JSON messages):
   then Data End (with the data-section CRC), a Summary (schemas, channels,
   statistics, chunk and metadata indexes, summary offsets) and the Footer. A
   replay compares the last cycle of a recording only as far as it goes unless
-  it ended ``complete`` (:mod:`hil.replay`).
+  it ended ``complete`` (:mod:`hil.recording.replay`).
 
 Channels. One per bus, topic ``/can/<bus>``, schema ``hil.CanFrame``
 (:data:`CAN_FRAME_SCHEMA`; there is no standard MCAP schema for CAN frames):
@@ -710,7 +710,7 @@ def _version(dist: str) -> str:
         return "unknown"
 
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 def portable_path(path: str | Path) -> str:

@@ -55,10 +55,10 @@ import numpy as np
 
 from controllers import current_control as cc
 from drivers.bldc_drive import BldcDriveDriver
-from hil import bus_budget
+from hil.host import bus_budget
 from hil.config import REQUIRED, ConfigError, Param, check_table
 from hil.params import node_id
-from hil.programs import drive_loops
+from hil.host.programs import drive_loops
 from hil.protocols import bldc_drive_od as od
 
 REFERENCES = ("step", "sine", "square")

@@ -1,7 +1,7 @@
 """Replaying a recording against the host program or the virtual devices, frame by frame.
 
 ``hil replay FILE [--against host|devices] [--timing original|fast]`` reads an
-MCAP recording (:mod:`hil.record`) or a python-can log (candump ``.log``,
+MCAP recording (:mod:`hil.recording.record`) or a python-can log (candump ``.log``,
 Vector ``.asc`` and ``.blf``, and the other formats ``can.LogReader`` reads)
 and re-runs one side of it:
 
@@ -48,7 +48,7 @@ received bytes. A clean replay prints how many frames were compared (exit 0).
 A signal (SIGINT, SIGTERM, SIGKILL) cuts a recording wherever the run is, so
 the last cycle (from the last recorded SYNC on) is compared only as far as it
 goes unless the recording's ``hil.recording.end`` says ``complete``
-(:mod:`hil.record`): a divergence there ends the replay with "recording ends
+(:mod:`hil.recording.record`): a divergence there ends the replay with "recording ends
 mid-cycle N (...); compared up to the last complete cycle N-1" (exit 0);
 one before it still fails.
 
@@ -60,7 +60,7 @@ file changed since the recording, is refused (exit 2) with a message asking
 for ``--scenario FILE``, which overrides it; python-can logs, which carry no
 metadata, need it.
 
-Untrusted input. An MCAP file is read by :class:`hil.record.McapFile` (limits,
+Untrusted input. An MCAP file is read by :class:`hil.recording.record.McapFile` (limits,
 offsets: its module docstring); the metadata values used here (``nodes``:
 only device kinds we ship an EDS for, ``seed``, ``time_mode``,
 ``command_line``) are checked on opening. A python-can log that fails to
@@ -95,7 +95,7 @@ import can
 from hil.clock import ReplayClock
 from hil.protocols import cia301 as c
 from hil.protocols.canopen_decode import CanopenDecoder, nodes_from_metadata
-from hil.record import (CAN_SCHEMA_NAME, END_METADATA_NAME, METADATA_NAME, REPO_ROOT, McapFile,
+from hil.recording.record import (CAN_SCHEMA_NAME, END_METADATA_NAME, METADATA_NAME, REPO_ROOT, McapFile,
                         ReadLimits, RecordingFormatError, decode_frame)
 
 PYTHON_CAN_FORMATS = {".log": "candump log", ".asc": "Vector ASC", ".blf": "Vector BLF",

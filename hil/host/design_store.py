@@ -6,7 +6,7 @@ OpenBLAS picks for the CPU (``OPENBLAS_CORETYPE``), and the 2-DOF current
 controller's D/A commands then differ by one code after about 0.1 s. A golden
 recording made on one machine would not replay on another. So a design that
 feeds the bus is computed once, stored exactly (every float as ``float.hex``),
-checked in under ``hil/programs/designs/`` and loaded from there.
+checked in under ``hil/host/programs/designs/`` and loaded from there.
 
 A stored design is found by a key: the SHA-256 of the design's name, its inputs
 (floats in hex) and the source of the modules that compute it. Editing the
@@ -36,7 +36,7 @@ from controllers import current_control, two_dof_current
 
 log = logging.getLogger(__name__)
 
-#: checked-in designs (package data of hil.programs)
+#: checked-in designs (package data of hil.host.programs)
 STORE_DIR = Path(__file__).resolve().parent / "programs" / "designs"
 FORMAT_VERSION = 1
 

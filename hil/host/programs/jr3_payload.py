@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers.jr3 import Jr3Driver
-from hil import worlds_ft
+from hil.worlds import ft as worlds_ft
 from hil.config import REQUIRED, ConfigError, Param, check_table
 from hil.params import node_id
 

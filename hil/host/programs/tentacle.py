@@ -19,7 +19,7 @@ Metrics (``metrics.json``; names are this scenario's interface):
 - ``move_time_s_max``: longest time from command to all axes at target;
 - ``bus_frames_per_cycle``, ``bus_bits_per_cycle``, ``bus_load_pct``: the cyclic
   traffic (SYNC and the nine cards' TPDOs) with worst-case stuffing at 1 Mbit/s
-  (``hil.bus_budget``; over 100 % is also said at start-up);
+  (``hil.host.bus_budget``; over 100 % is also said at start-up);
 
 and, when the world runs in the same process (``hil run``, not ``hil host``
 against a daemon):
@@ -39,7 +39,7 @@ import numpy as np
 
 from controllers import tentacle_kinematics as tk
 from drivers.stepper_card import VELOCITY_UNIT_SPS, StepperCardDriver, velocity_units
-from hil import bus_budget
+from hil.host import bus_budget
 from hil.config import REQUIRED, ConfigError, Param, check_table
 from hil.params import node_id
 from hil.protocols import stepper_card_od as card_od

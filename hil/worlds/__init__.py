@@ -22,7 +22,8 @@ from devices.plants.linear_motor import FlexibleRod, LinearMotorParameters
 from devices.plants.operator_hand import Grab, OperatorHand
 from devices.plants.tentacle import TentacleArmParameters, TentaclePlant
 from devices.stepper.card import StepperCard
-from hil import worlds_ft, worlds_safety
+from hil.worlds import cell_safety as worlds_safety
+from hil.worlds import ft as worlds_ft
 from hil.config import REQUIRED, ConfigError, Param, check_table
 
 _FT_SCHEMAS = worlds_ft.SCHEMAS

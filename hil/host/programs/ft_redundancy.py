@@ -63,7 +63,8 @@ import numpy as np
 
 from controllers import ft_redundancy as ftr
 from drivers.pd3_daq import Pd3DaqDriver
-from hil import bus_budget, worlds_ft
+from hil.host import bus_budget
+from hil.worlds import ft as worlds_ft
 from hil.config import REQUIRED, ConfigError, Param, check_table
 from hil.params import node_id
 
@@ -140,7 +141,7 @@ class FtRedundancyProgram:
     @property
     def force_torque(self):
         """This array's wrench through the common force/torque interface."""
-        from hil.force_torque import EstimatedWrench
+        from hil.host.force_torque import EstimatedWrench
 
         return EstimatedWrench(self)
 

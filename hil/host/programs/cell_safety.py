@@ -40,8 +40,8 @@ Metrics (``metrics.json``; names are this scenario's interface):
   ``contact_injury_risk`` (1 above 2.52 J/cm^2) and
   ``contact_below_no_pain_force`` (1 at or below 130 N);
 - ``bus_frames_per_cycle``, ``bus_bits_per_cycle``, ``bus_load_pct``: the
-  SYNC-driven traffic (``hil.bus_budget``), and the tentacle's own metrics
-  prefixed ``tentacle_`` (``hil.programs.tentacle``).
+  SYNC-driven traffic (``hil.host.bus_budget``), and the tentacle's own metrics
+  prefixed ``tentacle_`` (``hil.host.programs.tentacle``).
 
 Plot ``cell_safety.png``: distance, level, mode and stop, speeds and limit,
 contact force and force limit over time.
@@ -57,10 +57,10 @@ import numpy as np
 from drivers.bldc_drive import BldcDriveDriver
 from drivers.jr3 import Jr3Driver
 from drivers.safety_plc import SafetyPlcDriver
-from hil import bus_budget
+from hil.host import bus_budget
 from hil.config import REQUIRED, ConfigError, Param, check_table
 from hil.params import node_id
-from hil.programs.tentacle import SHAPE_SCHEMA, TentacleProgram, ramp_schema
+from hil.host.programs.tentacle import SHAPE_SCHEMA, TentacleProgram, ramp_schema
 from hil.protocols import safe_motion as sm
 from hil.protocols import safety_plc_od as plc_od
 from hil.protocols.cia402 import QUICK_STOP_OPTION, Mode, State

@@ -1,0 +1,1 @@
+"""Host wing: the host loop, bus budgets, host programs (drivers and controllers only)."""

@@ -1,0 +1,1 @@
+"""Recording wing: MCAP files, the recorder, replay against devices or host, dump."""
