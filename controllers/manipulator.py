@@ -38,7 +38,7 @@ Which design plant? (the decision; docs/manipulator.md has the numbers)
     if one implements the table's non-interacting law under it): continuous
     poles -2859, -7.57 +- 7.29j; the -2859 rad/s pole is the velocity gain
     lambda * 28.6 = 2874 1/s, which a 1 ms sampled loop cannot carry (discrete
-    pole -1.85, unstable; `discrete_closed_loop_poles`), and the commanded
+    pole -1.86, unstable; `discrete_closed_loop_poles`), and the commanded
     torque is 100x the source's.
   Decided: reading B is the implemented default.  The source's printed gains are
   the design of reading A and are right only for a loop with alpha = 0,
