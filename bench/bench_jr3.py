@@ -60,7 +60,7 @@ def model_cpu_per_cycle_us(cls, cycles: int, period_us: int = 1000) -> float:
 def world_wrench_cpu_per_cycle_us(cycles: int, block: bool) -> float:
     """CPU per cycle of the world's wrench at a cycle's 8 sample instants, over 1 s of the
     schedule from 1.0 s on (swinging, a push at 2.0 s), best of 3."""
-    from hil.worlds.ft import PayloadSchedule
+    from hil.worlds.jr3_payload import PayloadSchedule
 
     schedule = PayloadSchedule(_payload_params())
     cycle_times = [(1_000_000 + c * 1000 + np.arange(8) * 125) * 1e-6 for c in range(cycles)]
@@ -81,28 +81,28 @@ def world_wrench_cpu_per_cycle_us(cycles: int, block: bool) -> float:
 def _payload_params() -> dict:
     import tomllib
 
-    from hil.worlds.ft import parse_jr3_payload
+    from hil.worlds.jr3_payload import Jr3PayloadWorld
 
     world = tomllib.loads(SCENARIO.read_text())["world"]
     world.setdefault("push", [])
-    return parse_jr3_payload(SCENARIO, world)
+    return Jr3PayloadWorld.parse(SCENARIO, world)
 
 
 def scenario_speed(cls, duration_s: float, world_block: bool = True) -> tuple[float, float]:
     """(simulated s per wall s, CPU us per cycle) of jr3_payload with ``cls`` as its bridge;
     ``world_block`` False: the world offers only its scalar wrench (the bridge asks it
     sample by sample, as before ``PayloadSchedule.block``)."""
-    from hil.worlds.ft import Jr3PayloadWorld
+    from hil.worlds.jr3_payload import Jr3PayloadWorld
 
     kinds = hil_cell.DEVICE_KINDS
     saved = kinds["jr3_bridge"]
     saved_init = Jr3PayloadWorld.__init__
 
-    def scalar_only(world, devices, params):
-        saved_init(world, devices, params)
+    def scalar_only(world, devices, params, seed=0):
+        saved_init(world, devices, params, seed)
         world.bridge.wrench_source = world.schedule.wrench  # a bound method: no block
 
-    kinds["jr3_bridge"] = (cls, saved[1])
+    kinds["jr3_bridge"] = cls
     if not world_block:
         Jr3PayloadWorld.__init__ = scalar_only
     try:

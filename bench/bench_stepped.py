@@ -23,7 +23,6 @@ from hil.device_side import DeviceSide
 from hil.host.loop import HostLoop
 from hil.host.programs.tentacle import TentacleProgram
 from hil.scenario import load_scenario, run_scenario
-from hil.worlds import build_world
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "tentacle.toml"
 
@@ -39,11 +38,11 @@ def bus_per_node(duration_s: float) -> float:
     cell = scenario.cell
     channel = "naive"
     clocks = [SteppedClock(cell.cycle_us) for _ in cell.devices]
-    devices = [DEVICE_KINDS[spec.kind][0](spec.node_id, clock, **spec.params)
+    devices = [DEVICE_KINDS[spec.kind](spec.node_id, clock, **spec.params)
                for spec, clock in zip(cell.devices, clocks)]
-    world = build_world(cell.world, devices, scenario.seed)
+    world = cell.build_world(devices, scenario.seed)
     sides = [DeviceSide(open_bus(f"virtual:{channel}"), clock, [device],
-                        world.step if i == len(devices) - 1 else None)
+                        world if i == len(devices) - 1 else None)
              for i, (device, clock) in enumerate(zip(devices, clocks))]
     network = open_network(f"virtual:{channel}")
     try:

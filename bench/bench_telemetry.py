@@ -44,12 +44,10 @@ import zenoh
 from devices.stepper.card import StepperCard
 from hil.bus import open_bus, open_network
 from hil.clock import SteppedClock
-from hil.device_side import DeviceSide
 from hil.host.loop import HostLoop
 from hil.host.programs.tentacle import TentacleProgram
 from hil.scenario import load_scenario
 from hil.telemetry import SignalRule, Telemetry, TelemetryConfig, make_zenoh_config
-from hil.worlds import build_world
 
 islice = itertools.islice
 
@@ -191,15 +189,13 @@ def run_tentacle(duration_s: float, telemetry: TelemetryConfig | None) -> tuple[
     cell = scenario.cell
     channel = f"bt{os.getpid() % 10000}{int(time.time() * 1000) % 1000}"
     clock = SteppedClock(cell.cycle_us)
-    devices = cell.build(clock)
-    world = build_world(cell.world, devices, scenario.seed)
-    side = DeviceSide(open_bus(f"inproc:{channel}"), clock, devices, world.step if world else None)
+    side = cell.build_side(open_bus(f"inproc:{channel}"), clock, scenario.seed)
     network = open_network(f"inproc:{channel}")
     tel = sub_session = None
     try:
         side.start()
         loop = HostLoop(network, cell.cycle_us, stepped=True)
-        program = TentacleProgram(scenario.program_config, network, loop, world=world)
+        program = TentacleProgram(scenario.program_config, network, loop, world=side.world)
         update = program.update
         if telemetry is not None:
             tel = Telemetry(telemetry, cell.name)

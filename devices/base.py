@@ -62,6 +62,8 @@ class VirtualDevice:
 
     kind: str = ""  # EDS/DBC stem and cell-file name of the device kind
     protocol: str = ""
+    #: the node IDs of ARCHITECTURE.md this kind takes in the default cell
+    DEFAULT_NODE_IDS: tuple[int, ...] = ()
 
     def __init__(self, node_id: int, clock: DeviceClock):
         self.node_id = node_id

@@ -9,18 +9,20 @@ A cell file (TOML) looks like::
                              # (hil.worlds; configured in an optional [world] table)
 
     [[device]]
-    kind = "stepper_card"    # see DEVICE_KINDS
+    kind = "stepper_card"    # see DEVICE_KINDS (hil nodes --params, docs/PARAMETERS.md)
     node_id = 4
     pull_out_torque_nm = 2.0 # kind-specific parameters
 
 Each kind's parameters, with their defaults, units and accepted ranges, are its
 class's ``PARAMS`` (:class:`hil.params.Param`); the device constructors validate
-with the same schema. Relations between parameters (a drive's
+with the same schema, and its default node IDs are its ``DEFAULT_NODE_IDS``. Relations between parameters (a drive's
 ``safety_plc_node`` is not its own ID; a PLC's ``monitored_nodes`` are distinct
 and not its own) and the devices a world needs are checked here too.
 
 Without a cell file the daemon hosts every device kind that exists, at the
 default node IDs of ARCHITECTURE.md (``default_cell``). A scenario file embeds the same tables.
+:meth:`CellSpec.build_side` is the one place that assembles a cell's device side (devices,
+world, :class:`hil.device_side.DeviceSide`) for the daemon, replays and benchmarks.
 """
 
 from __future__ import annotations
@@ -36,25 +38,20 @@ from devices.safety_plc.plc import SafetyPlc
 from devices.stepper.card import StepperCard
 from hil.clock import DeviceClock
 from hil.config import REQUIRED, ConfigError, check_table
-from hil.params import Param, shown
+from hil.device_side import DeviceSide
+from hil.params import Param, registry, shown
 from hil.params import node_id as node_id_param
-from hil.worlds import WORLD_SCHEMAS, check_world_cell, parse_world
+from hil.worlds import NO_WORLD, WORLDS
+from hil.worlds.base import World
 
-#: kind -> (class, default node IDs); each class's ``PARAMS`` is its parameter schema
-#: (hil.params: type, default, range, unit), the one its constructor validates with
-DEVICE_KINDS: dict[str, tuple[type, tuple[int, ...]]] = {
-    "safety_plc": (SafetyPlc, (1,)),
-    "bldc_drive": (BldcDrive, (2, 3)),
-    "stepper_card": (StepperCard, (4, 5, 6)),
-    "pd3_daq": (Pd3Daq, (16,)),
-    "jr3_bridge": (Jr3Bridge, (32,)),
-}
-WORLDS = tuple(WORLD_SCHEMAS)
+#: device kind -> its class: ``PARAMS`` (the schema its constructor validates with) and
+#: ``DEFAULT_NODE_IDS``; a new kind is one more class here
+DEVICE_KINDS = registry(SafetyPlc, BldcDrive, StepperCard, Pd3Daq, Jr3Bridge)
 
 CELL_SCHEMA = {"name": (str, "cell"),
                "cycle_us": Param(int, 1000, 100, 1_000_000, unit="us",
                                  doc="communication cycle period (0x1006)"),
-               "world": Param(str, "none", choices=WORLDS)}
+               "world": Param(str, NO_WORLD, choices=(NO_WORLD, *WORLDS))}
 NODE_ID = node_id_param()
 
 
@@ -69,12 +66,23 @@ class DeviceSpec:
 class CellSpec:
     name: str = "cell"
     cycle_us: int = 1000
-    world: str = "none"
+    world: str = NO_WORLD
     devices: list[DeviceSpec] = field(default_factory=list)
     world_params: dict = field(default_factory=dict)
 
     def build(self, clock: DeviceClock) -> list[VirtualDevice]:
-        return [DEVICE_KINDS[d.kind][0](d.node_id, clock, **d.params) for d in self.devices]
+        return [DEVICE_KINDS[d.kind](d.node_id, clock, **d.params) for d in self.devices]
+
+    def build_world(self, devices: list[VirtualDevice], seed: int = 0) -> World | None:
+        if self.world == NO_WORLD:
+            return None
+        return WORLDS[self.world](devices, self.world_params, seed)
+
+    def build_side(self, bus, clock: DeviceClock, seed: int = 0) -> DeviceSide:
+        """The cell's devices on ``clock``, its world seeded with ``seed``, hosted on ``bus``
+        (a python-can bus; ``side.devices`` and ``side.world`` are what was built)."""
+        devices = self.build(clock)
+        return DeviceSide(bus, clock, devices, self.build_world(devices, seed))
 
 
 def default_cell() -> CellSpec:
@@ -84,7 +92,7 @@ def default_cell() -> CellSpec:
     under the PLC."""
     params = {"safety_plc": {"monitored_nodes": []}}
     devices = [DeviceSpec(kind, node_id, dict(params.get(kind, {})))
-               for kind, (_cls, ids) in DEVICE_KINDS.items() for node_id in ids]
+               for kind, cls in DEVICE_KINDS.items() for node_id in cls.DEFAULT_NODE_IDS]
     return CellSpec(name="default", devices=devices)
 
 
@@ -104,7 +112,7 @@ def parse_cell(data: dict, file: str | Path) -> CellSpec:
             what = "missing (required)" if kind is None else f"unknown device kind {shown(kind)}"
             raise ConfigError(file, f"{where}.kind", f"{what}; accepted values: "
                                                      f"{', '.join(DEVICE_KINDS)}")
-        cls, _ids = DEVICE_KINDS[kind]
+        cls = DEVICE_KINDS[kind]
         schema = {"kind": (str, REQUIRED), "node_id": NODE_ID, **cls.PARAMS}
         spec = check_table(file, where, raw, schema)
         node_id = spec["node_id"]
@@ -122,9 +130,20 @@ def parse_cell(data: dict, file: str | Path) -> CellSpec:
             raise ConfigError(file, f"device[{i}].safety_plc_node",
                               f"node {plc} is not a safety_plc of the cell; accepted: "
                               f"{', '.join(map(str, [*plcs, 0]))} (0: not commissioned)")
-    world_params = parse_world(file, table["world"], data.get("world", {}))
-    check_world_cell(file, table["world"], world_params, {d.node_id: d.kind for d in devices})
+    world_params = _parse_world(file, table["world"], data.get("world", {}),
+                                {d.node_id: d.kind for d in devices})
     return CellSpec(table["name"], table["cycle_us"], table["world"], devices, world_params)
+
+
+def _parse_world(file, kind: str, table, devices: dict[int, str]) -> dict:
+    """The ``[world]`` table checked by the world's class, which also checks that the
+    devices it couples are in the cell (``devices``: node ID -> device kind)."""
+    if kind == NO_WORLD:
+        return check_table(file, "world", table, {})
+    world = WORLDS[kind]
+    params = world.parse(file, table)
+    world.check_cell(file, params, devices)
+    return params
 
 
 def _check_relations(file, where: str, node_id: int, params: dict) -> None:

@@ -5,7 +5,7 @@
     hil run    SCENARIO [--stepped|--realtime] [--duration S] [--seed N] [--report DIR]
                [--bus SPEC] [--frame-log FILE] [--record FILE.mcap [--record-compression ...]]
     hil host   SCENARIO [--bus SPEC] [--stepped|--realtime] [--duration S] [--report DIR]
-    hil nodes  [--cell FILE]
+    hil nodes  [--cell FILE] [--params]
     hil replay FILE [--against devices|host] [--timing fast|original] [--scenario FILE]
                [--window-us N] [--max-chunk-mib N] [--max-record-mib N]
     hil dump   FILE [--cell FILE] [--limit N] [--max-chunk-mib N] [--max-record-mib N]
@@ -119,15 +119,16 @@ def _print_nodes(nodes) -> None:
 
 
 def cmd_nodes(args) -> int:
-    from hil.daemon import Daemon
-    from hil.bus import BusSpec
+    from hil.clock import SteppedClock
+    from hil.daemon import NodeInfo
 
     cell = _cell(args.cell)
-    daemon = Daemon(BusSpec("inproc", "hil-nodes"), cell, stepped=True)
-    try:
-        _print_nodes(daemon.nodes())
-    finally:
-        daemon.side.bus.shutdown()
+    devices = cell.build(SteppedClock(cell.cycle_us))
+    _print_nodes(NodeInfo.of(d) for d in sorted(devices, key=lambda d: d.node_id))
+    if args.params:
+        from hil.reference import node_parameters
+
+        print("\n".join(["", *node_parameters(cell)]))
     return 0
 
 
@@ -147,25 +148,20 @@ def cmd_up(args) -> int:
     seed = args.seed if args.seed is not None else _scenario_seed(args.cell)
     daemon = Daemon(spec, cell, stepped, record=args.record,
                     record_compression=args.record_compression, record_metadata=record_metadata,
-                    telemetry=telemetry_config(args), seed=seed)
+                    telemetry=telemetry_config(args), seed=seed,
+                    keep_frames=args.frame_log is not None)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     print(f"hil daemon: cell {cell.name!r} on {spec}, "
           f"{'stepped' if stepped else 'real'} time, cycle {cell.cycle_us} us")
     _print_nodes(daemon.nodes())
-    frames: list[str] | None = None
-    if args.frame_log is not None:
-        from hil.scenario import frame_line
-
-        frames = []
-        daemon.side.dispatcher.taps.append(lambda *frame: frames.append(frame_line(*frame)))
     if args.record is not None:
         print(f"recording every frame to {args.record}", flush=True)
     daemon.serve_forever(stop, on_ready=lambda: print("ready (SIGINT or SIGTERM to stop)",
                                                       flush=True))
-    if frames is not None:
-        Path(args.frame_log).write_text("".join(line + "\n" for line in frames))
+    if daemon.frames is not None:
+        Path(args.frame_log).write_text("".join(line + "\n" for line in daemon.frames))
     errors = daemon.side.dispatcher.errors
     print(f"hil daemon: stopped after {daemon.side.sync_count} SYNCs, "
           f"{daemon.side.dispatcher.frames_rx} frames in, {daemon.side.dispatcher.frames_tx} out, "
@@ -425,6 +421,9 @@ def build_parser() -> argparse.ArgumentParser:
     nodes = sub.add_parser("nodes", help="list the cell's nodes and their EDS files",
                            description="List node ID, kind, protocol and EDS file of each node.")
     nodes.add_argument("--cell", help="cell file (TOML)")
+    nodes.add_argument("--params", action="store_true",
+                       help="also each node's parameters: the cell's value, the default, what "
+                            "it accepts (the full reference: docs/PARAMETERS.md)")
     nodes.set_defaults(func=cmd_nodes)
 
     replay = sub.add_parser(

@@ -1,11 +1,15 @@
 """The HIL daemon: hosts a cell's virtual devices on a bus until told to stop.
 
-Hosts run elsewhere (another process on ``socketcan:vcan0``, or the same
-process on an in-process bus). In stepped time the devices wait for the
-host's SYNCs; in real time they run on the wall clock like real hardware.
-With ``record`` every frame goes to an MCAP file (:mod:`hil.recording.record`),
-finalised when the daemon stops (``hil up`` stops on SIGINT/SIGTERM). With
-``telemetry`` (a :class:`hil.telemetry.TelemetryConfig`) it publishes over Zenoh.
+Hosts run elsewhere (another process on ``socketcan:vcan0``: ``hil up``) or in the
+same process on an in-process bus (``hil run``: a Daemon and the host runner). In
+stepped time the devices wait for the host's SYNCs; in real time they run on the wall
+clock like real hardware. The daemon is the one place that wires the services around a
+device side: with ``record`` every frame goes to an MCAP file
+(:mod:`hil.recording.record`), finalised when the daemon stops (``hil up`` stops on
+SIGINT/SIGTERM); with ``telemetry`` (a :class:`hil.telemetry.TelemetryConfig`) it
+publishes over Zenoh; with ``keep_frames`` it keeps a frame log (``frames``). It keeps
+the run's physical truth (``truth``, a :class:`hil.host.truth.TruthLog`: the world's
+``truth()`` after each cycle), which host metrics read after the run.
 In real time the device clock starts when the devices power on (t = 0 is their
 boot-up), and :meth:`Daemon.timing_report` says how late the device side ran
 (the ticker's lateness, CPU and overruns of ticks and SYNCs, each device's late or
@@ -23,7 +27,7 @@ from hil.bus import BusSpec, open_bus
 from hil.cell import CellSpec
 from hil.clock import RealTimeClock, SteppedClock
 from hil.device_side import DeviceSide
-from hil.worlds import build_world
+from hil.host.truth import TruthLog
 
 
 def timing_report(side: DeviceSide) -> list[str]:
@@ -44,21 +48,36 @@ def timing_report(side: DeviceSide) -> list[str]:
 
 @dataclass
 class NodeInfo:
+    """One line of ``hil nodes`` and of ``hil up``'s start-up listing."""
+
     node_id: int
     kind: str
     protocol: str
     description_file: str
 
+    @classmethod
+    def of(cls, device) -> NodeInfo:
+        return cls(device.node_id, device.kind, device.protocol,
+                   str(device.describe_file() or "-"))
+
+
+def frame_line(t_us: int, direction: str, can_id: int, data: bytes) -> str:
+    """One line of a frame log: device time (µs), rx/tx as the device side sees it, id#data."""
+    return f"{t_us} {direction} {can_id:03X}#{data.hex()}"
+
 
 class Daemon:
+    """A cell's device side on ``bus`` and the services around it (see the module).
+
+    ``bus_label``: the bus's name in the recording (default: the spec)."""
+
     def __init__(self, bus: BusSpec, cell: CellSpec, stepped: bool, *,
                  record: str | Path | None = None, record_compression: str = "zstd",
-                 record_metadata: dict | None = None, telemetry=None, seed: int = 0):
+                 record_metadata: dict | None = None, telemetry=None, seed: int = 0,
+                 keep_frames: bool = False, bus_label: str | None = None):
         self.spec = bus
         self.cell = cell
         self.clock = SteppedClock(cell.cycle_us) if stepped else RealTimeClock(cell.cycle_us)
-        self.devices = cell.build(self.clock)
-        self.world = build_world(cell.world, self.devices, seed, cell.world_params)
         #: serves the device side to other processes on ``local:`` buses (hil.localbus)
         self.local_server = None
         if bus.kind == "local":
@@ -72,32 +91,58 @@ class Daemon:
             device_bus = self.local_server.device_bus()
         else:
             device_bus = open_bus(bus)
-        self.side = DeviceSide(device_bus, self.clock, self.devices,
-                               self.world.step if self.world else None)
+        self.side: DeviceSide = cell.build_side(device_bus, self.clock, seed)
+        self.devices = self.side.devices
+        self.world = self.side.world
         self.stopped = threading.Event()
-        self.recorder = None
-        if record is not None:
-            from hil.recording.record import Recorder, base_metadata
+        #: the world's truth after each cycle (empty without a world)
+        self.truth = TruthLog()
+        if self.world is not None:
+            world, truth = self.world, self.truth
+            self.side.cycle_observers.append(
+                lambda now_us: truth.append(now_us * 1e-6, world.truth(now_us)))
+        #: the frame log (:func:`frame_line`), with ``keep_frames``
+        self.frames: list[str] | None = None
+        if keep_frames:
+            frames = self.frames = []
+            self.side.dispatcher.taps.append(lambda *frame: frames.append(frame_line(*frame)))
+        self.telemetry = self.recorder = None
+        try:
+            if telemetry is not None:
+                from hil.services import start_device_telemetry
 
-            meta = base_metadata(cell=cell, stepped=stepped, bus=str(bus))
-            meta.update(record_metadata or {})
-            self.recorder = Recorder(record, compression=record_compression, metadata=meta)
-            self.recorder.attach(self.side, str(bus))
-            self.recorder.record_world(self.side)
-        self.telemetry = None
-        if telemetry is not None:
-            from hil.services import start_device_telemetry
+                self.telemetry = start_device_telemetry(telemetry, cell.name, self.side)
+            if record is not None:
+                self.recorder = self._recorder(record, record_compression, record_metadata,
+                                               str(bus) if bus_label is None else bus_label)
+        except BaseException:
+            self.stop()  # what was opened is closed again; nothing was recorded
+            raise
 
-            self.telemetry = start_device_telemetry(telemetry, cell.name, self.side)
+    def _recorder(self, path, compression: str, metadata: dict | None, label: str):
+        from hil.recording.record import Recorder, base_metadata
+
+        meta = base_metadata(cell=self.cell, stepped=self.clock.stepped, bus=label)
+        meta.update(metadata or {})
+        recorder = Recorder(path, compression=compression, metadata=meta)
+        recorder.attach(self.side, label)
+        recorder.record_world(self.side)
+        # MERGE: the recorder records the truth stream too (Recorder.record_truth, added on
+        # the recording branch); drop the hasattr guard once it is there
+        if self.world is not None and hasattr(recorder, "record_truth"):
+            recorder.record_truth(self.side, self.world)
+        return recorder
 
     def nodes(self) -> list[NodeInfo]:
-        return [NodeInfo(d.node_id, d.kind, d.protocol, str(d.describe_file() or "-"))
-                for d in self.side.devices]
+        return [NodeInfo.of(d) for d in self.side.devices]
 
     def start(self) -> None:
         self.side.start()
 
-    def stop(self) -> None:
+    def stop(self, recording_end: str | None = "stopped") -> None:
+        """Stop the devices and the services; ``recording_end`` is how the recording ends
+        (:data:`hil.recording.record.RECORDING_ENDS`; None: complete, or interrupted
+        while an exception unwinds)."""
         if not self.stopped.is_set():
             self.stopped.set()
             try:
@@ -106,7 +151,7 @@ class Daemon:
                 if self.local_server is not None:
                     self.local_server.close()
                 if self.recorder is not None:
-                    self.recorder.close("stopped")  # a host may be mid-cycle
+                    self.recorder.close(recording_end)  # "stopped": a host may be mid-cycle
                 if self.telemetry is not None:
                     self.telemetry.close()
 

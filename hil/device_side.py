@@ -4,7 +4,8 @@ It owns the time model of ARCHITECTURE.md. On every SYNC (0x080) it steps
 the clock (stepped time: exactly one cycle period; real time: the wall clock
 just counts the cycle) and calls each device's ``on_sync`` in node-ID order,
 then the world coupling (plants shared by several devices), then the
-observers (telemetry, recorders: they see the state after the step). In real time a
+observers (telemetry, recorders: they see the state after the step), then the
+cycle observers (once per SYNC: the daemon's truth log). In real time a
 ticker also advances devices between SYNCs so heartbeats, event timers and
 physics run on the wall clock; the ticker accounts every tick and every SYNC handled
 in real time (lateness, CPU, overruns: :class:`hil.clock.Ticker`).
@@ -94,16 +95,21 @@ class DeviceSide:
     """Hosts devices on one bus and drives them by SYNC (and, in real time, by a ticker)."""
 
     def __init__(self, bus: can.BusABC, clock: DeviceClock, devices: list[VirtualDevice],
-                 world_step: Callable[[int], None] | None = None):
+                 world=None):
         ids = [d.node_id for d in devices]
         if len(ids) != len(set(ids)):
             raise ValueError(f"duplicate node IDs in {sorted(ids)}")
         self.bus = bus
         self.clock = clock
         self.devices = sorted(devices, key=lambda d: d.node_id)
-        self.world_step = world_step
+        #: the plants the devices share (a :class:`hil.worlds.base.World`), or None
+        self.world = world
+        #: called after the devices' step (the world's ``step``; the profiler wraps it)
+        self.world_step: Callable[[int], None] | None = None if world is None else world.step
         #: ``observer(now_us)`` after every step of devices and world (telemetry, recorders)
         self.observers: list[Callable[[int], None]] = []
+        #: ``observer(now_us)`` after each SYNC's step only: once per cycle (the truth log)
+        self.cycle_observers: list[Callable[[int], None]] = []
         self.dispatcher = Dispatcher(bus, clock)
         self.dispatcher.subscribe(c.SYNC_ID, self._on_sync)
         #: real time: each device's next due time (None: until a frame), by position
@@ -145,6 +151,7 @@ class DeviceSide:
         for device in self.devices:
             self._guarded(device, device.on_sync, "SYNC", counter)
         self._world_and_observers(self.clock.now_us)
+        self._notify(self.cycle_observers, self.clock.now_us)
         if not self.clock.stepped:
             self._poked.update(range(len(self.devices)))
             self._wake.set()
@@ -183,7 +190,10 @@ class DeviceSide:
                 self.world_step(now_us)
             except Exception as err:  # noqa: BLE001 - the devices go on
                 self.dispatcher.record_error(None, "world step", err)
-        for observer in self.observers:
+        self._notify(self.observers, now_us)
+
+    def _notify(self, observers: list[Callable[[int], None]], now_us: int) -> None:
+        for observer in observers:
             try:
                 observer(now_us)
             except Exception as err:  # noqa: BLE001 - a broken observer must not stop the cycle

@@ -3,9 +3,10 @@
 A scenario file has ``[scenario]`` (name, program, duration_s, seed), the cell
 tables of ``hil.cell`` (``[cell]``, ``[[device]]``) and the program's own
 tables (validated by the program). Everything is checked before anything
-starts. :func:`run_scenario` builds the device side and the host side on one
-bus (the lean in-process bus by default), runs the host loop for the
-duration, and returns the metrics the program computed from the run.
+starts. :func:`run_scenario` is ``hil run``: an in-process :class:`hil.daemon.Daemon`
+(the device side with its recorder and telemetry) and the host runner (:func:`run_host`)
+on one bus (the lean in-process bus by default); it runs the host loop for the
+duration and returns the metrics the program computed from the run.
 """
 
 from __future__ import annotations
@@ -16,15 +17,13 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hil.bus import open_bus, open_network, parse_bus_spec
+from hil.bus import open_network, parse_bus_spec
 from hil.cell import CellSpec, parse_cell
-from hil.clock import RealTimeClock, SteppedClock
 from hil.config import REQUIRED, ConfigError, check_table, load_toml
 from hil.console import setup_step
-from hil.params import SEED, Param, shown
-from hil.device_side import DeviceSide
+from hil.daemon import Daemon
 from hil.host.loop import HostLoop
-from hil.worlds import build_world
+from hil.params import SEED, Param, shown
 
 #: the host loop calls its progress callback every this many cycles (the bar throttles itself)
 PROGRESS_EVERY = 50
@@ -109,11 +108,6 @@ class RunResult:
         return 0.0 if self.wall_s <= 0 else self.simulated_s / self.wall_s
 
 
-def frame_line(t_us: int, direction: str, can_id: int, data: bytes) -> str:
-    """One line of a frame log: device time (µs), rx/tx as the device side sees it, id#data."""
-    return f"{t_us} {direction} {can_id:03X}#{data.hex()}"
-
-
 def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float | None = None,
                  seed: int | None = None, bus: str | None = None,
                  report_dir: str | Path | None = None, keep_frames: bool = False,
@@ -140,30 +134,22 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
     spec = parse_bus_spec(bus or f"inproc:run-{uuid.uuid4().hex[:8]}")
     cell = scenario.cell
     seed = scenario.seed if seed is None else seed
-    clock = SteppedClock(cell.cycle_us) if stepped else RealTimeClock(cell.cycle_us)
+    metadata = label = None
+    if record is not None:
+        from hil.recording.record import base_metadata
+
+        label = str(spec) if bus else f"inproc:{cell.name}"
+        metadata = base_metadata(cell=cell, stepped=stepped, bus=label,
+                                 command_line=command_line, scenario=scenario, seed=seed,
+                                 duration_s=duration_s)
     with setup_step(f"building cell {cell.name}"):
-        devices = cell.build(clock)
-        world = build_world(cell.world, devices, seed, cell.world_params)
-        side = DeviceSide(open_bus(spec), clock, devices, world.step if world else None)
-    frames: list[str] | None = [] if keep_frames else None
-    if frames is not None:
-        side.dispatcher.taps.append(lambda *frame: frames.append(frame_line(*frame)))
-    recorder = tel = result = None
+        daemon = Daemon(spec, cell, stepped, record=record, record_compression=record_compression,
+                        record_metadata=metadata, bus_label=label, telemetry=telemetry,
+                        seed=seed, keep_frames=keep_frames)
+    side = daemon.side
+    result = None
     try:
-        if telemetry is not None:
-            from hil.services import start_device_telemetry
-
-            tel = start_device_telemetry(telemetry, cell.name, side)
-        if record is not None:
-            from hil.recording.record import Recorder, base_metadata
-
-            label = str(spec) if bus else f"inproc:{cell.name}"
-            recorder = Recorder(record, compression=record_compression, metadata=base_metadata(
-                cell=cell, stepped=stepped, bus=label, command_line=command_line,
-                scenario=scenario, seed=seed, duration_s=duration_s))
-            recorder.attach(side, label)
-            recorder.record_world(side)
-        side.start()
+        daemon.start()
         profiler = None
         if profile:
             from hil.profile import Profiler
@@ -172,9 +158,10 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
             profiler.attach_device_side(side)
         try:
             result = run_host(scenario, spec, stepped=stepped, duration_s=duration_s,
-                              report_dir=report_dir, progress=progress, world=world,
-                              recorder=recorder, telemetry=tel, start_paused=start_paused,
-                              setup_started=setup_started, profiler=profiler)
+                              report_dir=report_dir, progress=progress, world=daemon.world,
+                              recorder=daemon.recorder, telemetry=daemon.telemetry,
+                              start_paused=start_paused, setup_started=setup_started,
+                              profiler=profiler)
         finally:
             if profiler is not None:
                 profiler.restore()
@@ -182,20 +169,14 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
         if errors.count:
             raise RuntimeError(f"device side raised {errors.count} handler errors; first:\n"
                                f"{errors.first}")
-        result.frames = frames
+        result.frames = daemon.frames
         return result
     finally:
-        side.stop()
+        daemon.stop(recording_end=None)  # complete, or interrupted while an exception unwinds
         if side.ticker is not None and result is not None:  # real time: the account at stop
-            from hil.daemon import timing_report
-
             result.timing = side.ticker.counts()
-            result.timing_lines = timing_report(side)
-            result.timing_warning = side.ticker.overrun_warning()
-        if recorder is not None:
-            recorder.close()
-        if tel is not None:
-            tel.close()
+            result.timing_lines = daemon.timing_report()
+            result.timing_warning = daemon.timing_warning()
 
 
 def build_host(scenario: Scenario, network, *, stepped: bool, world=None):

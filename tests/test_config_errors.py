@@ -211,15 +211,14 @@ def test_hil_up_checks_its_outputs_and_seed_before_serving(tmp_path, capsys):
 
 # --- one schema per device kind -----------------------------------------------------------------
 def test_the_cell_parser_uses_each_kinds_own_schema_and_defaults():
-    data = {"device": [{"kind": kind, "node_id": ids[0]} for kind, (_cls, ids)
+    data = {"device": [{"kind": kind, "node_id": cls.DEFAULT_NODE_IDS[0]} for kind, cls
                        in DEVICE_KINDS.items()]}
     cell = parse_cell(data, "cell.toml")
     for spec in cell.devices:
-        assert spec.params == defaults(DEVICE_KINDS[spec.kind][0].PARAMS)
+        assert spec.params == defaults(DEVICE_KINDS[spec.kind].PARAMS)
 
 
-@pytest.mark.parametrize("cls", [cls for cls, _ids in DEVICE_KINDS.values()],
-                         ids=list(DEVICE_KINDS))
+@pytest.mark.parametrize("cls", list(DEVICE_KINDS.values()), ids=list(DEVICE_KINDS))
 def test_constructors_take_their_defaults_from_the_schema_only(cls):
     """No constructor repeats a parameter's default in its signature."""
     signature = inspect.signature(cls.__init__).parameters

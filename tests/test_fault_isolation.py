@@ -34,7 +34,7 @@ INIT_SYNCS = 110  # the JR3's 100 ms initialisation, and some
 
 def default_device(node_id, clock):
     spec = SPECS[node_id]
-    return DEVICE_KINDS[spec.kind][0](node_id, clock, **spec.params)
+    return DEVICE_KINDS[spec.kind](node_id, clock, **spec.params)
 
 
 @pytest.fixture

@@ -33,7 +33,8 @@ from hil.device_side import DeviceSide
 from hil.recording.record import (CAN_FRAME_SCHEMA, HOST_VALUES_SCHEMA, McapFile, Recorder, RecordError,
                         RecordingFormatError, decode_frame, iter_frames)
 from hil.recording.replay import default_window_us
-from hil.scenario import frame_line, load_scenario, run_scenario
+from hil.daemon import frame_line
+from hil.scenario import load_scenario, run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "tentacle.toml"

@@ -137,13 +137,13 @@ def test_live_fault_injection_reaches_the_sensor_and_shows_on_the_bus():
     sensor; the DAQ then reports the open circuit in its status summary."""
     from hil.cell import DEVICE_KINDS
     from hil.clock import SteppedClock
-    from hil.worlds import build_world
+    from hil.worlds.ft import FtShellWorld
 
     scenario = load_scenario(SCENARIOS / "ft_wire_disconnection.toml")
     clock = SteppedClock(1000)
     spec = scenario.cell.devices[0]
-    daq = DEVICE_KINDS[spec.kind][0](spec.node_id, clock)
-    world = build_world("ft_shell", [daq], 0, scenario.cell.world_params)
+    daq = DEVICE_KINDS[spec.kind](spec.node_id, clock)
+    world = FtShellWorld([daq], scenario.cell.world_params, 0)
     daq.inject("disconnected", channel=4)
     clock.step()
     daq.step(clock.now_us)

@@ -14,7 +14,7 @@ import pytest
 from devices.jr3.bridge import Jr3Bridge
 from devices.plants.tool_payload import PayloadMotion, ToolPayload
 from hil.protocols import jr3_can as jr3
-from hil.worlds.ft import PayloadSchedule, parse_jr3_payload
+from hil.worlds.jr3_payload import Jr3PayloadWorld, PayloadSchedule
 from tests.helpers import make_cell
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "jr3_payload.toml"
@@ -24,7 +24,7 @@ NODE = 0x20
 def scenario_params() -> dict:
     world = tomllib.loads(SCENARIO.read_text())["world"]
     world.setdefault("push", [])
-    return parse_jr3_payload(SCENARIO, world)
+    return Jr3PayloadWorld.parse(SCENARIO, world)
 
 
 def bits(values) -> np.ndarray:
@@ -162,8 +162,6 @@ def test_a_block_that_raises_is_retried_one_by_one():
 
 
 def test_the_jr3_payload_world_offers_the_block():
-    from hil.worlds.ft import Jr3PayloadWorld
-
     made = make_cell((NODE,), factory=lambda n, clk: Jr3Bridge(n, clk), host_nodes=False)
     try:
         world = Jr3PayloadWorld([made.card], scenario_params())

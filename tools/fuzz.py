@@ -67,7 +67,7 @@ class FuzzResult:
 
 def _device(kind: str, clock):
     spec = next(d for d in default_cell().devices if d.kind == kind)
-    return DEVICE_KINDS[kind][0](spec.node_id, clock, **spec.params)
+    return DEVICE_KINDS[kind](spec.node_id, clock, **spec.params)
 
 
 def _frames(rng: random.Random, device):

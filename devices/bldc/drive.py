@@ -96,6 +96,7 @@ def pi_step(error: float, integral: float, kp: float, ki: float, limit: float,
 class BldcDrive(SafeMotionDrive, CanopenDevice):
     kind = "bldc_drive"
     protocol = "CANopen CiA 402 (BLDC servo drive)"
+    DEFAULT_NODE_IDS = (2, 3)  # X and Y
 
     #: the cell parameters (``[[device]]`` keys) and what each accepts; also the
     #: constructor's keyword arguments

@@ -153,6 +153,7 @@ def _eeprom_integers(values: Sequence[float], unit: float, what: str) -> tuple[i
 class Jr3Bridge(VirtualDevice):
     kind = jr3.KIND
     protocol = "JR3-CAN bridge dialect"
+    DEFAULT_NODE_IDS = (32,)
 
     #: the cell parameters (``[[device]]`` keys) and what each accepts; also the
     #: constructor's keyword arguments (besides the test hooks offset_wrench, coupling,
@@ -390,7 +391,7 @@ class Jr3Bridge(VirtualDevice):
         """The head samples at ``t_us`` + k 125 us, k < n (no other event between them):
         the world's wrench at each, then the head and the bridge's filter over the block
         as one step (``Jr3Sensor.sample_block``). A source with a ``block(times_s) ->
-        (n, 6)`` method (``hil.worlds.ft.PayloadSchedule``) is asked for the block's rows
+        (n, 6)`` method (``hil.worlds.jr3_payload.PayloadSchedule``) is asked for the block's rows
         at once; they must equal its one-by-one values. A source that raises stops the
         block at that sample: the samples before it are taken, as one by one (a block
         that raises or is not (n, 6) is retried one by one, which finds that sample)."""

@@ -45,6 +45,7 @@ def _real32(value: float) -> float:
 class Pd3Daq(CanopenDevice):
     kind = "pd3_daq"
     protocol = "CANopen CiA 404 (analogue input, 9 channels)"
+    DEFAULT_NODE_IDS = (16,)
 
     PARAMS: dict = {}  # no cell parameters: the sensors are the world's
 

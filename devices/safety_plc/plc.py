@@ -90,6 +90,7 @@ class PlcInputs:
 class SafetyPlc(CanopenDevice):
     kind = "safety_plc"
     protocol = "CANopen + CANopen Safety (SRDO, GFC)"
+    DEFAULT_NODE_IDS = (1,)
 
     #: the cell parameters (``[[device]]`` keys) and what each accepts; also the
     #: constructor's keyword arguments. monitored_nodes are distinct and not the PLC's own.

@@ -489,6 +489,7 @@ class StepperCard(SafeMotionDrive, CanopenDevice):
 
     kind = "stepper_card"
     protocol = "CANopen CiA 402 (4-axis stepper)"
+    DEFAULT_NODE_IDS = (4, 5, 6)  # cards 0..2
 
     #: the cell parameters (``[[device]]`` keys) and what each accepts; also the
     #: constructor's keyword arguments

@@ -55,6 +55,11 @@ class _Pdo:
         return out
 
 
+#: device kinds that speak no CANopen (their own dialect in the CANopen ID space):
+#: kind -> the describer of one node's frames
+DIALECTS = {jr3_can.KIND: jr3_can.FrameDescriber}
+
+
 class _Node:
     """What the decoder knows of one node's dictionary."""
 
@@ -65,10 +70,12 @@ class _Node:
         self.cia402 = False
         self.pdos: dict[int, _Pdo] = {}  # communication index (0x14xx/0x18xx) -> PDO
         self.dialect = None  # a node that is no CANopen node: its frames' decoder
+        #: the object SRDO 1 carries (its first mapped object, by the EDS), if it has one
+        self.srdo1_object: int | None = None
         if kind is None:
             return
-        if kind == jr3_can.KIND:
-            self.dialect = jr3_can.FrameDescriber(node_id)
+        if kind in DIALECTS:
+            self.dialect = DIALECTS[kind](node_id)
             return
         from hil.protocols.eds import load_od
 
@@ -77,6 +84,9 @@ class _Node:
             self.cia402 = self.od[0x1000].default & 0xFFFF == 402
         except KeyError:
             pass
+        srdo1 = self.od.get(srdo.mapping_index(1))
+        if srdo1 is not None and 1 in srdo1.subindices:
+            self.srdo1_object = int(srdo1[1].default or 0) >> 16 or None
         for base_comm, base_map, pdo_kind in ((0x1800, 0x1A00, "TPDO"), (0x1400, 0x1600, "RPDO")):
             for n in range(512):
                 if base_comm + n not in self.od:
@@ -266,21 +276,22 @@ class CanopenDecoder:
         return "not in the CANopen pre-defined connection set"
 
     def _srdo(self, can_id: int, data: bytes) -> str:
-        """SRDO 1 of a node by its default COB-IDs; the cell's payloads by the node's kind."""
+        """SRDO 1 of a node by its default COB-IDs; the cell's payloads by what the node's
+        EDS maps into its SRDO 1 (the PLC's command or a drive's safe speed)."""
         normal = can_id if can_id % 2 else can_id - 1
         node_id = (normal - srdo.DEFAULT_COB_ID_BASE) // 2
         if not normal % 2 or not 1 <= node_id <= srdo.MAX_DEFAULT_NODE_ID:
             return "SRDO"
         if can_id != normal:
             return f"SRDO node {node_id} (inverted copy, {len(data)} bytes)"
-        kind = self._node(node_id).kind
-        if kind == "safety_plc" and len(data) == safe_motion.COMMAND_LENGTH:
+        carries = self._node(node_id).srdo1_object
+        if carries == safe_motion.SAFETY_COMMAND and len(data) == safe_motion.COMMAND_LENGTH:
             cmd = safe_motion.SafetyCommand.unpack(data)
             limit = "none" if cmd.speed_limit_mm_s == safe_motion.NO_LIMIT else (
                 f"{cmd.speed_limit_mm_s} mm/s")
             return (f"SRDO node {node_id} safety command: M{cmd.mode} stop={cmd.stop.name} "
                     f"speed limit {limit}, force limit {cmd.force_limit_n} N")
-        if kind in ("bldc_drive", "stepper_card") and len(data) == safe_motion.SAFE_SPEED_LENGTH:
+        if carries == safe_motion.SAFE_SPEED and len(data) == safe_motion.SAFE_SPEED_LENGTH:
             speed = safe_motion.SafeSpeed.unpack(data)
             bits = safe_motion.StateBit(speed.state)
             return (f"SRDO node {node_id} safe speed: {speed.speed_mm_s} mm/s, limit in force "

@@ -194,16 +194,26 @@ def load_od(kind: str, node_id: int) -> canopen.ObjectDictionary:
     return canopen.import_od(str(eds_path(kind)), node_id)
 
 
-def dictionaries() -> dict[str, tuple[DeviceInfo, list[Obj]]]:
-    """Every device kind's authored dictionary, by EDS file stem."""
-    from hil.protocols import bldc_drive_od, pd3_daq_od, safety_plc_od, stepper_card_od
+OD_MODULE_SUFFIX = "_od"
 
-    return {
-        "bldc_drive": (bldc_drive_od.DEVICE_INFO, bldc_drive_od.objects()),
-        "pd3_daq": (pd3_daq_od.DEVICE_INFO, pd3_daq_od.objects()),
-        "safety_plc": (safety_plc_od.DEVICE_INFO, safety_plc_od.objects()),
-        "stepper_card": (stepper_card_od.DEVICE_INFO, stepper_card_od.objects()),
-    }
+
+def dictionaries() -> dict[str, tuple[DeviceInfo, list[Obj]]]:
+    """Every device kind's authored dictionary, by EDS file stem: each module
+    ``hil.protocols.<kind>_od`` that declares a device (``DEVICE_INFO`` and ``objects()``),
+    so a new kind's OD module is all this needs (``cia301_od`` and ``srdo_od`` are
+    shared pieces and declare none)."""
+    import importlib
+    import pkgutil
+
+    import hil.protocols
+
+    found = {}
+    for module in sorted(m.name for m in pkgutil.iter_modules(hil.protocols.__path__)):
+        if module.endswith(OD_MODULE_SUFFIX):
+            od = importlib.import_module(f"hil.protocols.{module}")
+            if hasattr(od, "DEVICE_INFO"):
+                found[module.removesuffix(OD_MODULE_SUFFIX)] = (od.DEVICE_INFO, od.objects())
+    return found
 
 
 def main() -> None:

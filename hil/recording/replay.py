@@ -644,17 +644,12 @@ def replay_devices(rec: Recording, scenario, *, stepped: bool, timing: str = "fa
                    progress=None, patch_devices: Callable | None = None) -> ReplayResult:
     """Feed the recorded rx frames to a rebuilt device side; compare what it sends."""
     from hil.clock import SteppedClock
-    from hil.device_side import DeviceSide
-    from hil.worlds import build_world
 
     cell = scenario.cell
     window = default_window_us(cell.cycle_us) if window_us is None else window_us
     result = ReplayResult("devices", stepped, 0 if stepped else window)
     clock = SteppedClock(cell.cycle_us) if stepped else ReplayClock(cell.cycle_us)
-    devices = cell.build(clock)
-    world = build_world(cell.world, devices, scenario.seed if seed is None else seed,
-                        cell.world_params)
-    side = DeviceSide(_NullBus(), clock, devices, world.step if world else None)
+    side = cell.build_side(_NullBus(), clock, scenario.seed if seed is None else seed)
     if patch_devices is not None:
         patch_devices(side)
     comparator = Comparator(stepped, result.window_us)

@@ -1,7 +1,7 @@
 """The ``cell_safety`` world: a human-robot cell around the safety PLC.
 
 What is in it: the stepper tentacle (when the cell has three stepper cards:
-``hil.worlds.TentacleWorld``), the XY stage of two BLDC drives, a JR3 at the
+``hil.worlds.tentacle.TentacleWorld``), the XY stage of two BLDC drives, a JR3 at the
 stage's tip, a safety PLC and one person (``devices.plants.human``). Each
 step the world wires the person to the PLC's inputs -- e-stop, enabling
 switch, mode selector, light curtain, safety mats, laser scanner -- as the
@@ -29,6 +29,9 @@ from devices.plants.human import Contact, HumanInCell
 from devices.safety_plc.plc import SafetyPlc
 from devices.stepper.card import StepperCard
 from hil.config import REQUIRED, ConfigError, Param, check_table
+from hil.worlds.base import DEVICE_NODE, World
+from hil.worlds.tentacle import TentacleWorld
+
 
 def _pairs(default, doc: str, kind=float) -> Param:
     return Param(list, default, item=Param(list, REQUIRED, length=2, item=Param(kind)),
@@ -39,35 +42,11 @@ def _metres(default: float, low_open: bool = False) -> Param:
     return Param(float, default, 0.0, low_open=low_open, unit="m")
 
 
-NODE = Param(int, 0, 0, 127, doc="node ID (0: the cell's first of that kind)")
 CONTACT_SCHEMA = {"t_s": Param(float, REQUIRED, 0.0, unit="s"),
                   "force_n": Param(float, REQUIRED, 0.0, low_open=True, unit="N"),
                   "rise_s": Param(float, 0.1, 0.0, unit="s"),
                   "hold_s": Param(float, 0.5, 0.0, unit="s"),
                   "fall_s": Param(float, 0.1, 0.0, unit="s")}
-
-SCHEMA = {
-    "path": _pairs([[0.0, 3.0]], "[[t_s, distance_m], ...]"),
-    "enabling": _pairs([], "[[t_on_s, t_off_s], ...]"),
-    "estop": _pairs([], "[[t_on_s, t_off_s], ...]"),
-    "selector": _pairs([], "[[t_s, mode 1..4], ...]", (float, int)), "contact": (list, []),
-    "contact_direction_deg": Param(float, 0.0, -360.0, 360.0, unit="deg"),
-    "reach_m": _metres(0.9), "light_curtain_m": _metres(1.3), "body_depth_m": _metres(0.3),
-    "mat_outer_m": _metres(1.1), "scanner_noise_m": _metres(0.0),
-    "scanner_range_m": _metres(5.0, low_open=True), "plc_node": NODE, "x_node": NODE,
-    "y_node": NODE, "jr3_node": NODE,
-}
-
-
-def parse(file, params: dict) -> dict:
-    """Validate the ``[world]`` table; building the person checks the schedules."""
-    params["contact"] = [check_table(file, f"world.contact[{i}]", raw, CONTACT_SCHEMA)
-                         for i, raw in enumerate(params["contact"])]
-    try:
-        human(params)
-    except (ValueError, TypeError) as err:
-        raise ConfigError(file, "world", str(err)) from None
-    return params
 
 
 def human(params: dict, seed: int = 0) -> HumanInCell:
@@ -94,10 +73,36 @@ def _pick(devices, kind, node: int, what: str, rank: int = 0):
     return found[rank]
 
 
-class CellSafetyWorld:
-    def __init__(self, devices, params: dict, seed: int = 0):
-        from hil.worlds import TentacleWorld
+class CellSafetyWorld(World):
+    kind = "cell_safety"
+    PARAMS = {
+        "path": _pairs([[0.0, 3.0]], "[[t_s, distance_m], ...]"),
+        "enabling": _pairs([], "[[t_on_s, t_off_s], ...]"),
+        "estop": _pairs([], "[[t_on_s, t_off_s], ...]"),
+        "selector": _pairs([], "[[t_s, mode 1..4], ...]", (float, int)), "contact": (list, []),
+        "contact_direction_deg": Param(float, 0.0, -360.0, 360.0, unit="deg"),
+        "reach_m": _metres(0.9), "light_curtain_m": _metres(1.3), "body_depth_m": _metres(0.3),
+        "mat_outer_m": _metres(1.1), "scanner_noise_m": _metres(0.0),
+        "scanner_range_m": _metres(5.0, low_open=True), "plc_node": DEVICE_NODE,
+        "x_node": DEVICE_NODE, "y_node": DEVICE_NODE, "jr3_node": DEVICE_NODE,
+    }
+    NEEDS = (("safety_plc", 1), ("bldc_drive", 2))
+    NODES = {"plc_node": "safety_plc", "x_node": "bldc_drive", "y_node": "bldc_drive",
+             "jr3_node": "jr3_bridge"}
 
+    @classmethod
+    def parse(cls, file, table) -> dict:
+        """The ``[world]`` table; building the person checks the schedules."""
+        params = super().parse(file, table)
+        params["contact"] = [check_table(file, f"world.contact[{i}]", raw, CONTACT_SCHEMA)
+                             for i, raw in enumerate(params["contact"])]
+        try:
+            human(params)
+        except (ValueError, TypeError) as err:
+            raise ConfigError(file, "world", str(err)) from None
+        return params
+
+    def __init__(self, devices, params: dict, seed: int = 0):
         self.plc: SafetyPlc = _pick(devices, SafetyPlc, params["plc_node"], "safety_plc")
         self.x: BldcDrive = _pick(devices, BldcDrive, params["x_node"], "bldc_drive (x)")
         self.y: BldcDrive = _pick(devices, BldcDrive, params["y_node"], "bldc_drive (y)", 1)
@@ -105,7 +110,7 @@ class CellSafetyWorld:
         if any(isinstance(d, Jr3Bridge) for d in devices):
             self.jr3 = _pick(devices, Jr3Bridge, params["jr3_node"], "jr3_bridge")
         cards = [d for d in devices if isinstance(d, StepperCard)]
-        self.tentacle = TentacleWorld(devices, seed) if len(cards) >= 3 else None
+        self.tentacle = TentacleWorld(devices, {}, seed) if len(cards) >= 3 else None
         self.human = human(params, seed)
         angle = math.radians(params["contact_direction_deg"])
         self.push_direction = (math.cos(angle), math.sin(angle))

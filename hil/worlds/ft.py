@@ -32,9 +32,6 @@ Faults: the PD3 channel faults (``disconnected``, ``peeling``, ``stuck``,
 ``offset``, ``noise_burst``, ``saturated``, with their parameters) and
 ``reads_n`` (the source's planar faults: the channel reads a constant force,
 ``params.value_n``).
-
-``jr3_payload``: a tool on a flange-mounted JR3 behind its CAN bridge, swung
-and pushed (:class:`Jr3PayloadWorld`).
 """
 
 from __future__ import annotations
@@ -48,22 +45,18 @@ from devices.plants.pd3_sensor import FAULT_PARAMS as PD3_FAULT_PARAMS
 from devices.plants.pd3_sensor import Pd3Array, Pd3Channel, Pd3Spec
 from devices.plants.shell_end_effector import PlanarEndEffector, ShellEndEffector, ShellGeometry
 from hil.config import REQUIRED, ConfigError, Param, check_table
+from hil.worlds.base import TIME_S, World, vector3
 
 PD3_FAULTS = ("disconnected", "peeling", "stuck", "offset", "noise_burst", "saturated")
 FAULTS = (*PD3_FAULTS, "reads_n")
-TIME_S = Param(float, REQUIRED, 0.0, unit="s", doc="scenario time")
-
-
-def _vector(default, unit: str) -> Param:
-    return Param(list, default, length=3, item=Param(float, REQUIRED, unit=unit))
 
 
 FAULT_SCHEMA = {"name": (str, REQUIRED), "channel": Param(int, REQUIRED, 1, 9),
                 "fault": Param(str, REQUIRED, choices=FAULTS),
                 "t_s": TIME_S, "until_s": TIME_S, "params": (dict, {})}
 LOAD_SCHEMA = {"t_s": TIME_S, "until_s": TIME_S,
-               "force_n": _vector([0.0, 0.0, 0.0], "N"),
-               "moment_nm": _vector([0.0, 0.0, 0.0], "N*m"),
+               "force_n": vector3([0.0, 0.0, 0.0], "N"),
+               "moment_nm": vector3([0.0, 0.0, 0.0], "N*m"),
                "frame": Param(str, "sensor", choices=("sensor", "world")),
                "calibration": (bool, False)}
 WAVE_SCHEMA = {"component": Param(str, REQUIRED, choices=("fx", "fy", "mz")),
@@ -75,14 +68,6 @@ COMMON = {"linearity_fs": Param(float, 0.02, 0.0, 0.02, doc="of full scale"),
           "noise_n": Param(float, 0.01, 0.0, 1.0, unit="N"),
           "sensitivities_mv": Param(list, [], item=Param(float, REQUIRED, 500, 900, unit="mV")),
           "fault": (list, [])}
-SCHEMAS = {
-    "ft_shell": {**COMMON, "load": (list, []),
-                 "tilt": Param(list, [], item=Param(list, REQUIRED, length=2, item=Param(float)),
-                               doc="[[t_s, degrees], ...]"),
-                 "sensor_incline_deg": Param(float, 60.0, 0.0, 90.0, unit="deg"),
-                 "sensor_twist_deg": Param(float, 30.0, -180.0, 180.0, unit="deg")},
-    "ft_planar": {**COMMON, "wave": (list, [])},
-}
 #: fault -> schema of its ``params`` (the PD3 model's parameters: types from their defaults,
 #: None meaning an optional number; the model checks the values' ranges)
 FAULT_PARAM_SCHEMAS = {
@@ -92,45 +77,6 @@ FAULT_PARAM_SCHEMAS = {
     "reads_n": {"value_n": Param(float, 0.0, unit="N")},
 }
 PLANAR_CHANNELS = (0, 1, 3, 4, 6, 7)  # sensor s: x = 3s, y = 3s + 1 (0-based)
-
-
-def parse(file, name: str, params: dict) -> dict:
-    """Check the nested tables of an F/T world (the top level is checked by the caller)."""
-    sensitivities = params["sensitivities_mv"]
-    if sensitivities and len(sensitivities) != 9:
-        raise ConfigError(file, "world.sensitivities_mv",
-                          "9 sensitivities in mV per full scale, each 500..900 (or none)")
-    faults = []
-    for i, raw in enumerate(params["fault"]):
-        where = f"world.fault[{i}]"
-        fault = check_table(file, where, raw, FAULT_SCHEMA)
-        if fault["until_s"] <= fault["t_s"]:
-            raise ConfigError(file, f"{where}.until_s", "must be after t_s")
-        check_table(file, f"{where}.params", fault["params"],
-                    FAULT_PARAM_SCHEMAS[fault["fault"]])
-        if fault["fault"] != "reads_n":
-            try:  # the sensor model knows its faults' parameters: ask a throw-away channel
-                Pd3Channel(rng=np.random.default_rng(0)).inject(fault["fault"], 0.0,
-                                                                **fault["params"])
-            except (TypeError, ValueError) as err:
-                raise ConfigError(file, f"{where}.params", str(err)) from None
-        faults.append(fault)
-    params["fault"] = faults
-    if name == "ft_shell":
-        loads = []
-        for i, raw in enumerate(params["load"]):
-            where = f"world.load[{i}]"
-            load = check_table(file, where, raw, LOAD_SCHEMA)
-            if load["until_s"] <= load["t_s"]:
-                raise ConfigError(file, f"{where}.until_s", "must be after t_s")
-            loads.append(load)
-        params["load"] = loads
-    else:
-        waves = []
-        for i, raw in enumerate(params["wave"]):
-            waves.append(check_table(file, f"world.wave[{i}]", raw, WAVE_SCHEMA))
-        params["wave"] = waves
-    return params
 
 
 def tilt_rad(params: dict, t_s: float) -> float:
@@ -170,8 +116,37 @@ def world_to_sensor(vector: np.ndarray, tilt: float) -> np.ndarray:
     return np.array([x, c * y + s * z, -s * y + c * z])  # R_x(tilt)^T, written out: no BLAS
 
 
-class _FtWorld:
+class _FtWorld(World):
     """What both F/T worlds share: the sensors, their faults, the DAQ's analogue input."""
+
+    PARAMS = COMMON
+    NEEDS = (("pd3_daq", 1),)
+
+    @classmethod
+    def parse(cls, file, table) -> dict:
+        """The common keys and the scheduled faults (each checked by the sensor model)."""
+        params = super().parse(file, table)
+        sensitivities = params["sensitivities_mv"]
+        if sensitivities and len(sensitivities) != 9:
+            raise ConfigError(file, "world.sensitivities_mv",
+                              "9 sensitivities in mV per full scale, each 500..900 (or none)")
+        faults = []
+        for i, raw in enumerate(params["fault"]):
+            where = f"world.fault[{i}]"
+            fault = check_table(file, where, raw, FAULT_SCHEMA)
+            if fault["until_s"] <= fault["t_s"]:
+                raise ConfigError(file, f"{where}.until_s", "must be after t_s")
+            check_table(file, f"{where}.params", fault["params"],
+                        FAULT_PARAM_SCHEMAS[fault["fault"]])
+            if fault["fault"] != "reads_n":
+                try:  # the sensor model knows its faults' parameters: ask a throw-away channel
+                    Pd3Channel(rng=np.random.default_rng(0)).inject(fault["fault"], 0.0,
+                                                                    **fault["params"])
+                except (TypeError, ValueError) as err:
+                    raise ConfigError(file, f"{where}.params", str(err)) from None
+            faults.append(fault)
+        params["fault"] = faults
+        return params
 
     def __init__(self, devices, params: dict, seed: int):
         daqs = [d for d in devices if isinstance(d, Pd3Daq)]
@@ -236,6 +211,26 @@ class _FtWorld:
 
 
 class FtShellWorld(_FtWorld):
+    kind = "ft_shell"
+    PARAMS = {**COMMON, "load": (list, []),
+              "tilt": Param(list, [], item=Param(list, REQUIRED, length=2, item=Param(float)),
+                            doc="[[t_s, degrees], ...]"),
+              "sensor_incline_deg": Param(float, 60.0, 0.0, 90.0, unit="deg"),
+              "sensor_twist_deg": Param(float, 30.0, -180.0, 180.0, unit="deg")}
+
+    @classmethod
+    def parse(cls, file, table) -> dict:
+        params = super().parse(file, table)
+        loads = []
+        for i, raw in enumerate(params["load"]):
+            where = f"world.load[{i}]"
+            load = check_table(file, where, raw, LOAD_SCHEMA)
+            if load["until_s"] <= load["t_s"]:
+                raise ConfigError(file, f"{where}.until_s", "must be after t_s")
+            loads.append(load)
+        params["load"] = loads
+        return params
+
     def __init__(self, devices, params: dict, seed: int = 0):
         super().__init__(devices, params, seed)
         self.plant = ShellEndEffector(ShellGeometry(
@@ -249,6 +244,16 @@ class FtShellWorld(_FtWorld):
 
 
 class FtPlanarWorld(_FtWorld):
+    kind = "ft_planar"
+    PARAMS = {**COMMON, "wave": (list, [])}
+
+    @classmethod
+    def parse(cls, file, table) -> dict:
+        params = super().parse(file, table)
+        params["wave"] = [check_table(file, f"world.wave[{i}]", raw, WAVE_SCHEMA)
+                          for i, raw in enumerate(params["wave"])]
+        return params
+
     def __init__(self, devices, params: dict, seed: int = 0):
         super().__init__(devices, params, seed)
         self.plant = PlanarEndEffector()
@@ -261,94 +266,5 @@ class FtPlanarWorld(_FtWorld):
         return self._forces.copy()
 
 
-# --- the JR3 on a robot flange --------------------------------------------------------
-PUSH_SCHEMA = {"t_s": TIME_S, "until_s": TIME_S, "force_n": _vector(REQUIRED, "N")}
-JR3_PAYLOAD_SCHEMA = {
-    "mass_kg": Param(float, 1.2, 0.0, 100.0, unit="kg"),
-    "centre_of_mass_m": _vector([0.0, 0.01, 0.06], "m"),
-    "tip_m": _vector([0.0, 0.0, 0.15], "m"),
-    "swing_deg": Param(float, 30.0, 0.0, 180.0, unit="deg", doc="amplitude"),
-    "swing_hz": Param(float, 0.5, 0.0, 50.0, unit="Hz"),
-    "swing": Param(list, [], item=Param(list, REQUIRED, length=2, item=Param(float, low=0.0)),
-                   doc="[[t_start_s, t_end_s], ...]"),
-    "push": (list, [])}
-
-
-def parse_jr3_payload(file, params: dict) -> dict:
-    for i, window in enumerate(params["swing"]):
-        if not window[0] < window[1]:
-            raise ConfigError(file, f"world.swing[{i}]", "expected [t_start_s, t_end_s] with "
-                                                         "t_start_s < t_end_s")
-    pushes = []
-    for i, raw in enumerate(params["push"]):
-        push = check_table(file, f"world.push[{i}]", raw, PUSH_SCHEMA)
-        if push["until_s"] <= push["t_s"]:
-            raise ConfigError(file, f"world.push[{i}].until_s", "must be after t_s")
-        pushes.append(push)
-    params["push"] = pushes
-    return params
-
-
-class PayloadSchedule:
-    """The payload's wrench on the sensor: swinging only inside the ``swing`` windows
-    (each starts at θ = 0), at rest in the mounting pose between them; pushes on the
-    scenario's clock."""
-
-    def __init__(self, params: dict):
-        from devices.plants.tool_payload import PayloadMotion, ToolPayload
-
-        payload = ToolPayload(mass_kg=params["mass_kg"],
-                              centre_of_mass_m=tuple(params["centre_of_mass_m"]),
-                              tip_m=tuple(params["tip_m"]),
-                              swing_amplitude_rad=math.radians(params["swing_deg"]),
-                              swing_frequency_hz=params["swing_hz"])
-        self.motion = PayloadMotion(payload, [(p["t_s"], p["until_s"], p["force_n"])
-                                              for p in params["push"]])
-        self.windows = [tuple(w) for w in params["swing"]]
-
-    def wrench(self, t_s: float) -> np.ndarray:
-        for start, end in self.windows:
-            if start <= t_s < end:
-                return self.motion.wrench(t_s, t_s - start)
-        return self.motion.wrench(t_s)
-
-    __call__ = wrench  # a ``wrench_source`` that also offers :meth:`block`
-
-    def block(self, times_s) -> np.ndarray:
-        """:meth:`wrench` at each of ``times_s`` at once, ``(n, 6)``: row k is bit for bit
-        ``wrench(times_s[k])`` (``PayloadMotion.wrench_block``); the JR3 bridge asks for
-        a cycle's head samples this way."""
-        times = np.asarray(times_s, dtype=float).reshape(-1).tolist()
-        swings = []
-        for t_s in times:
-            swing = None
-            for start, end in self.windows:
-                if start <= t_s < end:
-                    swing = t_s - start
-                    break
-            swings.append(swing)
-        return self.motion.wrench_block(times, swings)
-
-    def at_rest(self) -> np.ndarray:
-        """The tool at rest with nothing pushing: what zeroing removes."""
-        return self.motion.wrench(-1.0)
-
-
-class Jr3PayloadWorld:
-    """``jr3_payload``: a tool on a flange-mounted JR3, swung and pushed (see
-    ``devices.plants.tool_payload``); ``[world]``: ``mass_kg``, ``centre_of_mass_m``,
-    ``tip_m``, ``swing_deg``, ``swing_hz``, ``swing`` ([[t_start, t_end], ...]) and
-    ``[[world.push]]`` (``t_s``, ``until_s``, ``force_n``: half-sine pulses on the tip)."""
-
-    def __init__(self, devices, params: dict):
-        from devices.jr3.bridge import Jr3Bridge
-
-        bridges = [d for d in devices if isinstance(d, Jr3Bridge)]
-        if not bridges:
-            raise ValueError("the jr3_payload world needs a jr3_bridge in the cell")
-        self.bridge = bridges[0]
-        self.schedule = PayloadSchedule(params)
-        self.bridge.wrench_source = self.schedule  # wrench(t), and a block at once
-
-    def step(self, now_us: int) -> None:
-        pass  # the sensor samples the payload at its own 8 kHz
+#: the F/T worlds' kinds (what a host program that reads the PD3 array accepts)
+KINDS = (FtShellWorld.kind, FtPlanarWorld.kind)

@@ -97,9 +97,9 @@ class FtRedundancyProgram:
         if config["node"] not in daqs:
             raise ConfigError(file, "program.node", f"node {config['node']} is not a pd3_daq "
                                                     f"of the cell ({daqs})")
-        if cell.world not in worlds_ft.SCHEMAS:
+        if cell.world not in worlds_ft.KINDS:
             raise ConfigError(file, "cell.world", f"ft_redundancy needs an F/T world "
-                                                  f"({', '.join(worlds_ft.SCHEMAS)})")
+                                                  f"({', '.join(worlds_ft.KINDS)})")
         expected = 9 if config["geometry"] == "shell" else 6
         channels = config["channels"]
         if len(channels) != expected or any(not 1 <= ch <= 9 for ch in channels):

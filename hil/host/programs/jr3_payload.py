@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers.jr3 import Jr3Driver
-from hil.worlds import ft as worlds_ft
+from hil.worlds.jr3_payload import PayloadSchedule
 from hil.config import REQUIRED, ConfigError, Param, check_table
 from hil.params import node_id
 
@@ -80,7 +80,7 @@ class Jr3PayloadProgram:
         self.loop = loop
         self.driver = Jr3Driver(network, config["node"], clock=lambda: loop.t_s)
         self.sensor = self.driver  # what a controller would hold: the common interface
-        self.schedule = worlds_ft.PayloadSchedule(config["world"])
+        self.schedule = PayloadSchedule(config["world"])
         self.rest = self.schedule.at_rest()
         self.phases = config["phases"]
         self._next = 0

@@ -1,0 +1,56 @@
+"""The ``tentacle`` world: the cable-driven arm of the tentacle source.
+
+Segment s's three cables hang on axes 0-2 of the s-th stepper card (node IDs in
+ascending order); the plant turns the motors' real shaft angles into cable tensions and
+gives each motor its load torque for the next step (one cycle of lag, far below the
+arm's dynamics). The real bends are what a camera would see. The seed draws each
+motor's pull-out torque within ±5 % of its nominal value (manufacturing spread), which
+matters only near the limit. No ``[world]`` keys.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from devices.plants.tentacle import TentacleArmParameters, TentaclePlant
+from devices.stepper.card import StepperCard
+from hil.worlds.base import World
+
+ARM = TentacleArmParameters()
+
+
+class TentacleWorld(World):
+    kind = "tentacle"
+    NEEDS = (("stepper_card", len(ARM.segment_length_m)),)
+
+    CABLES_PER_SEGMENT = 3
+
+    PULL_OUT_SPREAD = 0.05
+
+    def __init__(self, devices, params: dict | None = None, seed: int = 0):
+        cards = sorted((d for d in devices if isinstance(d, StepperCard)), key=lambda d: d.node_id)
+        n_segments = len(ARM.segment_length_m)
+        if len(cards) < n_segments:
+            raise ValueError(f"tentacle world needs {n_segments} stepper cards, cell has "
+                             f"{len(cards)}")
+        self.arm = ARM
+        self.plant = TentaclePlant(ARM)
+        self.axes = [card.axes[i] for card in cards[:n_segments]
+                     for i in range(self.CABLES_PER_SEGMENT)]
+        self._angles = np.zeros(len(self.axes))
+        rng = np.random.default_rng(seed)
+        for axis in self.axes:
+            axis.pull_out_torque_nm *= 1 + rng.uniform(-self.PULL_OUT_SPREAD, self.PULL_OUT_SPREAD)
+            axis.reset_motor()
+
+    def step(self, now_us: int) -> None:
+        angles = self._angles
+        for i, axis in enumerate(self.axes):
+            angles[i] = axis.motor.real_angle_rad
+        torques = self.plant.update(angles).ravel()
+        for axis, torque in zip(self.axes, torques):
+            axis.load_torque_nm = float(torque)
+
+    @property
+    def bends(self) -> np.ndarray:
+        return self.plant.bends
