@@ -15,9 +15,10 @@ A cell file (TOML) looks like::
 
 Each kind's parameters, with their defaults, units and accepted ranges, are its
 class's ``PARAMS`` (:class:`hil.params.Param`); the device constructors validate
-with the same schema, and its default node IDs are its ``DEFAULT_NODE_IDS``. Relations between parameters (a drive's
-``safety_plc_node`` is not its own ID; a PLC's ``monitored_nodes`` are distinct
-and not its own) and the devices a world needs are checked here too.
+with the same schema; its default node IDs are its ``DEFAULT_NODE_IDS``. Relations
+between parameters (a drive's ``safety_plc_node`` is not its own ID; a PLC's
+``monitored_nodes`` are distinct and not its own) are checked here, and the devices a
+world needs by the world's class.
 
 Without a cell file the daemon hosts every device kind that exists, at the
 default node IDs of ARCHITECTURE.md (``default_cell``). A scenario file embeds the same tables.

@@ -156,7 +156,7 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
 
             profiler = Profiler()
             profiler.attach_device_side(side)
-        try:
+        try:  # MERGE: pass truth=daemon.truth once run_host takes it (hil/host/runner.py)
             result = run_host(scenario, spec, stepped=stepped, duration_s=duration_s,
                               report_dir=report_dir, progress=progress, world=daemon.world,
                               recorder=daemon.recorder, telemetry=daemon.telemetry,

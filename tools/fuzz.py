@@ -38,7 +38,7 @@ import can  # noqa: E402
 
 from devices.canopen.node import CanopenDevice  # noqa: E402
 from hil.bus import open_bus  # noqa: E402
-from hil.cell import DEVICE_KINDS, default_cell  # noqa: E402
+from hil.cell import DEVICE_KINDS, CellSpec, default_cell  # noqa: E402
 from hil.clock import SteppedClock  # noqa: E402
 from hil.device_side import DeviceSide  # noqa: E402
 from hil.protocols import jr3_can as jr3  # noqa: E402
@@ -65,9 +65,11 @@ class FuzzResult:
         return sum(self.errors.values())
 
 
-def _device(kind: str, clock):
+def _cell(kind: str) -> CellSpec:
+    """One device of ``kind`` at its first default node ID, with the default cell's
+    parameters (no world)."""
     spec = next(d for d in default_cell().devices if d.kind == kind)
-    return DEVICE_KINDS[kind](spec.node_id, clock, **spec.params)
+    return CellSpec(f"fuzz-{kind}", devices=[spec])
 
 
 def _frames(rng: random.Random, device):
@@ -127,8 +129,8 @@ def fuzz_kind(kind: str, frames: int, seed: int = 0, measure_memory: bool = True
     """Feed ``frames`` random frames to one device of ``kind``; what it cost and whether it lives."""
     channel = f"fz{kind[:6]}{seed % 10000}"
     clock = SteppedClock(1000)
-    device = _device(kind, clock)
-    side = DeviceSide(open_bus(f"inproc:{channel}"), clock, [device])
+    side = _cell(kind).build_side(open_bus(f"inproc:{channel}"), clock)
+    device = side.devices[0]
     sent = [0]
     side.dispatcher.taps.append(lambda t, d, i, data: sent.__setitem__(0, sent[0] + 1)
                                 if d == "tx" else None)

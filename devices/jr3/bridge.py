@@ -391,8 +391,8 @@ class Jr3Bridge(VirtualDevice):
         """The head samples at ``t_us`` + k 125 us, k < n (no other event between them):
         the world's wrench at each, then the head and the bridge's filter over the block
         as one step (``Jr3Sensor.sample_block``). A source with a ``block(times_s) ->
-        (n, 6)`` method (``hil.worlds.jr3_payload.PayloadSchedule``) is asked for the block's rows
-        at once; they must equal its one-by-one values. A source that raises stops the
+        (n, 6)`` method (``hil.worlds.jr3_payload.PayloadSchedule``) is asked for the
+        block's rows at once; they must equal its one-by-one values. A source that raises stops the
         block at that sample: the samples before it are taken, as one by one (a block
         that raises or is not (n, 6) is retried one by one, which finds that sample)."""
         source = self.wrench_source

@@ -5,8 +5,9 @@ physically true (``truth``), which the run records like any other stream; host p
 read that record after the run (``hil.host.truth``), never the world itself.
 
 A world kind is one class: its name (``kind``), the schema of its ``[world]`` table
-(``PARAMS``), the devices it couples (``NEEDS``, ``NODES``), and a constructor taking the
-cell's devices, the parsed table and the seed (``cls(devices, params, seed)``). ``hil.worlds.WORLDS`` lists them.
+(``PARAMS``), the devices it couples (``NEEDS``, ``NODES``), and a constructor taking
+the cell's devices, the parsed table and the seed (``cls(devices, params, seed)``).
+``hil.worlds.WORLDS`` lists them.
 """
 
 from __future__ import annotations
