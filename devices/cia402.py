@@ -13,14 +13,25 @@ may force a quick stop and inhibit every transition into operation enabled
 while its stop lasts. Shutdown and disable operation (transitions
 5, 8, 9) disable the drive function at once (option code 0 of 0x605B/0x605C):
 a stepper's pulses simply stop.
+
+:class:`Cia402Axis` is what every drive kind keeps the same way around the
+state machine: the option codes read from the dictionary, the error code
+0x603F, the statusword's state, remote, voltage and safety-stop bits.
 """
 
 from __future__ import annotations
 
 import enum
 
+from devices.canopen.objects import one_of
+from hil.protocols import cia402 as p
 from hil.protocols.cia402 import Controlword as CW
 from hil.protocols.cia402 import State
+from hil.protocols.cia402 import Statusword as SW
+from hil.protocols.safe_motion import SAFETY_STOP_BIT
+
+_REMOTE, _VOLTAGE_ENABLED = int(SW.REMOTE), int(SW.VOLTAGE_ENABLED)
+_VOLTAGE_OFF_STATES = (State.NOT_READY_TO_SWITCH_ON, State.SWITCH_ON_DISABLED)
 
 
 class Reaction(enum.Enum):
@@ -54,9 +65,6 @@ class DriveStateMachine:
     @property
     def enabled(self) -> bool:
         return self.state is State.OPERATION_ENABLED
-
-    def state_bits(self) -> int:
-        return self.state.bits
 
     def on_controlword(self, cw: int) -> Reaction:
         """Apply a controlword; returns what the motion layer must do now."""
@@ -150,3 +158,78 @@ class DriveStateMachine:
             self.state = State.FAULT  # 14
         elif self.state is State.QUICK_STOP_ACTIVE and self.quick_stop_option in (1, 2):
             self.state = State.SWITCH_ON_DISABLED  # 12
+
+
+class Cia402Axis:
+    """The CiA 402 bookkeeping of one axis, the same in every drive kind (a mixin).
+
+    The host class provides ``store`` (the node's ``ObjectStore``) and
+    ``axis_offset`` (axis n of a multi-axis node: 0x800 n), calls
+    :meth:`reset_axis` at power-on and :meth:`install_option_rules` once, and
+    may override :meth:`on_fault_reset`. The dictionary is read and written
+    with the store's ``get``/``set`` and the index constants of the OD modules;
+    :meth:`get`/:meth:`set` are the same at this axis's offset, for the
+    profile objects 0x6000-0x67FF.
+    """
+
+    store = None  # the node's ObjectStore (the host class sets it)
+    axis_offset = 0
+
+    def reset_axis(self) -> None:
+        self.drive = DriveStateMachine()
+        self.fault_code = 0  # the error code 0x603F holds
+
+    def get(self, index: int, sub: int = 0):
+        return self.store.get(index + self.axis_offset, sub)
+
+    def set(self, index: int, sub: int, value) -> None:
+        self.store.set(index + self.axis_offset, sub, value)
+
+    def install_option_rules(self, halt: bool = False) -> None:
+        """Refuse option codes the state machine does not implement (0x06090030)."""
+        store, offset = self.store, self.axis_offset
+        store.validate(p.QUICK_STOP_OPTION + offset, 0, one_of(QUICK_STOP_OPTIONS,
+                                                               "quick stop option code"))
+        store.validate(p.FAULT_REACTION_OPTION + offset, 0, one_of(
+            FAULT_REACTION_OPTIONS, "fault reaction option code"))
+        if halt:
+            store.validate(p.HALT_OPTION + offset, 0, one_of(HALT_OPTIONS, "halt option code"))
+
+    def apply_controlword(self, cw: int) -> Reaction:
+        """A controlword with the option codes the dictionary holds now; a fault reset
+        (transition 15) clears the error code and calls :meth:`on_fault_reset`."""
+        drive = self.drive
+        drive.quick_stop_option = self.get(p.QUICK_STOP_OPTION)
+        drive.fault_reaction_option = self.get(p.FAULT_REACTION_OPTION)
+        was_fault = drive.state is State.FAULT
+        reaction = drive.on_controlword(cw)
+        if was_fault and drive.state is not State.FAULT:
+            self.fault_code = 0
+            self.set(p.ERROR_CODE, 0, 0)
+            self.on_fault_reset()
+        return reaction
+
+    def on_fault_reset(self) -> None:
+        """The fault was reset (the node sends EMCY 0x0000 when no error remains)."""
+
+    def force_quick_stop(self) -> Reaction:
+        """A safety function's quick stop, with the quick stop option held now."""
+        self.drive.quick_stop_option = self.get(p.QUICK_STOP_OPTION)
+        return self.drive.force_quick_stop()
+
+    def enter_fault(self, code: int) -> Reaction:
+        """Transition 13 with error code ``code`` (0x603F); returns the fault reaction."""
+        self.fault_code = code
+        self.set(p.ERROR_CODE, 0, code)
+        return self.drive.fault()
+
+    def base_statusword(self, power_alarm: bool, safety_stop: bool) -> int:
+        """The state bits, remote (bit 9), voltage enabled (bit 4: not while the power
+        stage reports an alarm) and the safety-stop bit 15; the mode's bits are the kind's."""
+        state = self.drive.state
+        sw = state.bits | _REMOTE
+        if state not in _VOLTAGE_OFF_STATES and not power_alarm:
+            sw |= _VOLTAGE_ENABLED
+        if safety_stop:
+            sw |= SAFETY_STOP_BIT
+        return sw

@@ -772,7 +772,7 @@ def test_without_overload_no_steps_are_lost(pp):
 
 
 def test_pulse_rate_has_16_bit_resolution_with_power_of_two_range():
-    from devices.stepper.card import pulse_rate_register
+    from devices.stepper.axis import pulse_rate_register
 
     assert pulse_rate_register(0.5) == 0.5
     assert pulse_rate_register(1234.25) == 1234.0  # 0.5 pps quantum below 32767.5 pps

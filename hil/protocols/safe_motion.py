@@ -54,6 +54,9 @@ SAFE_MOTION_STATUS = 0x2313  # diagnostics: stop, limit in force, consumer state
 NO_LIMIT = 0xFFFF
 SPEED_LIMIT_EXCEEDED_EMCY = 0xFF03
 SAFETY_STOP_EMCY = 0xFF04
+#: statusword bit 15 (manufacturer-specific) of every safe-motion drive: a safety stop
+#: (OS halt or ES) is active
+SAFETY_STOP_BIT = 1 << 15
 
 COMMAND_LENGTH = 6
 SAFE_SPEED_LENGTH = 5

@@ -56,6 +56,8 @@ SUPPORTED_MODES = (
     p.Mode.CYCLIC_SYNC_POSITION,
 )
 SYNC_MOTION = 0x2100
+#: statusword bit 14 (manufacturer-specific): a set-point is armed, released at the next SYNC
+WAITING_FOR_SYNC = 1 << 14
 
 DEVICE_INFO = DeviceInfo(
     vendor_name="HIL virtual devices",
