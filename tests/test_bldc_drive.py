@@ -323,3 +323,59 @@ def test_power_stage_off_lets_the_mover_coast_without_back_emf_braking(cell):
     cell.sync(250)  # 0.1 s, guides only: v = v0 exp(-c t / m)
     assert drive.motor.velocity_m_s == pytest.approx(0.01 * math.exp(-20 * 0.1 / 5.8), rel=1e-3)
     assert drive.motor.current_a == 0.0
+
+
+# --- the cycle period on the wire (0x1006) --------------------------------------------------
+
+
+@pytest.fixture
+def slow_cell():
+    """A 4000 us cycle, ten times the drive's EDS default (cell_safety runs so)."""
+    made = make_cell((NODE,), factory=BldcDrive, period_us=4000, host_nodes=False)
+    yield made
+    made.close()
+
+
+def csp_ramp(cell, counts_per_cycle, cycles):
+    cell.card.load = lambda t, x, v: 0.0
+    operational(cell)
+    enable(cell, int(p.Mode.CYCLIC_SYNC_POSITION))
+    for k in range(1, cycles + 1):
+        cell.send(0x500 + NODE, struct.pack("<i", counts_per_cycle * k))
+        cell.sync(1)
+
+
+def test_cycle_period_defaults_to_the_eds_value_until_the_master_writes_it(slow_cell):
+    assert read(slow_cell, c.COMMUNICATION_CYCLE_PERIOD, fmt="<I") == 400
+    assert write(slow_cell, c.COMMUNICATION_CYCLE_PERIOD, 4000, fmt="<I") is None
+    assert read(slow_cell, c.COMMUNICATION_CYCLE_PERIOD, fmt="<I") == 4000
+
+
+@pytest.mark.parametrize("period_us, feedforward_m_s", [(4000, 0.05), (400, 0.5)])
+def test_csp_feedforward_is_the_target_change_over_the_written_cycle_period(
+        slow_cell, period_us, feedforward_m_s):
+    """400 counts per 4000 us cycle is 50 mm/s; a drive left at 400 us feeds 10x forward."""
+    assert write(slow_cell, c.COMMUNICATION_CYCLE_PERIOD, period_us, fmt="<I") is None
+    csp_ramp(slow_cell, 400, 100)
+    assert slow_cell.card._csp_feedforward_m_s == pytest.approx(feedforward_m_s)
+
+
+def test_csp_follows_a_ramp_at_the_written_cycle_period(slow_cell):
+    assert write(slow_cell, c.COMMUNICATION_CYCLE_PERIOD, 4000, fmt="<I") is None
+    csp_ramp(slow_cell, 400, 100)  # 50 mm/s for 0.4 s
+    assert slow_cell.card.motor.velocity_m_s == pytest.approx(0.05, rel=0.05)
+    assert abs(read(slow_cell, p.FOLLOWING_ERROR_ACTUAL, fmt="<i")) < 400  # < 0.2 mm
+    assert state(slow_cell) is p.State.OPERATION_ENABLED
+
+
+def test_cycle_period_zero_means_not_configured_no_feedforward(slow_cell):
+    assert write(slow_cell, c.COMMUNICATION_CYCLE_PERIOD, 0, fmt="<I") is None
+    csp_ramp(slow_cell, 400, 100)
+    assert slow_cell.card._csp_feedforward_m_s == 0.0
+    assert slow_cell.card.motor.velocity_m_s == pytest.approx(0.05, rel=0.2)  # P loop alone
+
+
+def test_cycle_period_off_the_pwm_grid_is_refused_with_0609_0030(slow_cell):
+    assert write(slow_cell, c.COMMUNICATION_CYCLE_PERIOD, 4025, fmt="<I") == (
+        SdoAbort.INVALID_VALUE)
+    assert read(slow_cell, c.COMMUNICATION_CYCLE_PERIOD, fmt="<I") == 400  # unchanged

@@ -252,6 +252,8 @@ def objects() -> list[Obj]:
         product_code=PRODUCT_CODE,
         revision=REVISION,
         cycle_period_us=400,
+        cycle_period_use=("a multiple of the 50 us PWM period (else 0x06090030); the csp "
+                          "velocity feed-forward is the target change over it (0: none)"),
         heartbeat_ms=100,
         rpdos=rpdos,
         tpdos=tpdos,

@@ -26,6 +26,8 @@ HEARTBEAT_BASE = 0x700
 COB_ID_INVALID = 0x8000_0000  # bit 31 of a PDO/EMCY COB-ID: object not valid
 COB_ID_NO_RTR = 0x4000_0000  # bit 30 of a PDO COB-ID: no RTR allowed
 COB_ID_EXTENDED = 0x2000_0000  # bit 29: 29-bit identifier
+#: 0x1006, µs: the cycle the master runs (written at configuration); 0 = not configured
+COMMUNICATION_CYCLE_PERIOD = 0x1006
 
 
 class NmtCommand(enum.IntEnum):

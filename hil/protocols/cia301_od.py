@@ -77,6 +77,7 @@ def communication_objects(
     product_code: int,
     revision: int,
     cycle_period_us: int,
+    cycle_period_use: str = "the firmware acts on each SYNC and computes nothing from it",
     heartbeat_ms: int,
     rpdos: list[PdoDefault],
     tpdos: list[PdoDefault],
@@ -92,8 +93,10 @@ def communication_objects(
                for i in range(1, ERROR_HISTORY_DEPTH + 1)},
         }),
         var(0x1005, Entry("COB-ID SYNC message", c.UNSIGNED32, "rw", c.SYNC_ID)),
-        var(0x1006, Entry("Communication cycle period", c.UNSIGNED32, "rw", cycle_period_us,
-                          description="us")),
+        var(c.COMMUNICATION_CYCLE_PERIOD, Entry(
+            "Communication cycle period", c.UNSIGNED32, "rw", cycle_period_us,
+            description="us; written by the master at configuration (this default until "
+                        f"then), 0 = not configured; {cycle_period_use}")),
         var(0x1008, Entry("Manufacturer device name", c.VISIBLE_STRING, "const", device_name)),
         var(0x1009, Entry("Manufacturer hardware version", c.VISIBLE_STRING, "const",
                           hardware_version)),
