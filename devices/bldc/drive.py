@@ -180,26 +180,26 @@ class BldcDrive(SafeMotionDrive, Cia402Axis, DriveLoops, CanopenDevice):
 
     # --- measurements -----------------------------------------------------------------
     def _sample_encoder(self, counts: int, velocity: int) -> None:
-        store = self.store
-        store.set(p.POSITION_ACTUAL, 0, counts)
-        store.set(p.VELOCITY_ACTUAL, 0, velocity)
+        values = self.store.values  # per SYNC: the per-cycle form of store.set
+        values[(p.POSITION_ACTUAL, 0)] = counts
+        values[(p.VELOCITY_ACTUAL, 0)] = velocity
         if self.mode != _CSP or not self.power_on:
-            store.set(p.POSITION_DEMAND, 0, counts)
-        store.set(p.FOLLOWING_ERROR_ACTUAL, 0, store.get(p.POSITION_DEMAND) - counts)
+            values[(p.POSITION_DEMAND, 0)] = counts
+        values[(p.FOLLOWING_ERROR_ACTUAL, 0)] = values[(p.POSITION_DEMAND, 0)] - counts
         low, high = self.params.travel_m
         x = self.motor.position_m
-        store.set(p.DIGITAL_INPUTS, 0, int(x <= low + LIMIT_SWITCH_M)
-                  | int(x >= high - LIMIT_SWITCH_M) << 1)
+        values[(p.DIGITAL_INPUTS, 0)] = (int(x <= low + LIMIT_SWITCH_M)
+                                         | int(x >= high - LIMIT_SWITCH_M) << 1)
 
     def _publish_current(self, code: int) -> None:
-        store = self.store
-        store.set(od.CURRENT_SENSE, 2, code)
+        values = self.store.values  # per SYNC: the per-cycle form of store.set
+        values[(od.CURRENT_SENSE, 2)] = code
         current_a = code * LSB_V / self._sensor_v_per_a()
         per_mille = round(current_a / self.rated_current_a * 1000)
-        store.set(p.CURRENT_ACTUAL, 0, per_mille)
-        store.set(p.TORQUE_ACTUAL, 0, per_mille)  # force = K_F i: the same fraction of rated
-        store.set(od.VOLTAGE_ACTUAL, 0, round(
-            self.stage.applied_v / self.drive_gain * 1000) if self.power_on else 0)
+        values[(p.CURRENT_ACTUAL, 0)] = per_mille
+        values[(p.TORQUE_ACTUAL, 0)] = per_mille  # force = K_F i: the same fraction of rated
+        values[(od.VOLTAGE_ACTUAL, 0)] = round(
+            self.stage.applied_v / self.drive_gain * 1000) if self.power_on else 0
 
     def _refresh_status(self) -> None:
         sw = self.base_statusword(power_alarm=False, safety_stop=self.safety.stop != Stop.NONE)
@@ -211,7 +211,7 @@ class BldcDrive(SafeMotionDrive, Cia402Axis, DriveLoops, CanopenDevice):
                 sw |= _FOLLOWING_ERROR
             if self.limit_active or self.safety.clamping:
                 sw |= _LIMIT
-        self.store.set(p.STATUSWORD, 0, sw)
+        self.store.values[(p.STATUSWORD, 0)] = sw
 
     # --- state machine and faults -------------------------------------------------------
     def _on_controlword(self, cw: int) -> None:

@@ -3,8 +3,12 @@
 Metadata (type, access, limits, PDO mappability) comes from the device kind's
 EDS, loaded by canopen; values live in one flat dict keyed by (index, sub) so
 that firmware, the SDO server and the PDO engine all read and write the same
-place. Firmware uses :meth:`ObjectStore.get`/:meth:`set` (no checks: it is the
-device itself); remote accesses go through :meth:`read_bytes` and
+place. Firmware uses :meth:`ObjectStore.get`/:meth:`set` with the index
+constants of its OD module (no checks: it is the device itself; a CiA 402
+axis of a multi-axis node adds its offset, ``devices.cia402.Cia402Axis``).
+Per-cycle code (PWM periods, per-SYNC samples, scans) may read and write
+``values`` with keys built once: the same entries, without the call. Remote
+accesses go through :meth:`read_bytes` and
 :meth:`write_bytes`, which answer every CiA 301 failure with the abort code
 the spec assigns (§7.2.4.3.17) and change nothing when they abort.
 

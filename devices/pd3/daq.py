@@ -155,8 +155,7 @@ class Pd3Daq(CanopenDevice):
         self.sensor_faults(fault, int(channel), params)
 
     def world_state(self) -> dict[str, float]:
-        values = self.store.values
-        return {f"ch{n}.pv_n": values[(od.AI_INPUT_PV, n)] for n in range(1, N + 1)}
+        return {f"ch{n}.pv_n": self.store.get(od.AI_INPUT_PV, n) for n in range(1, N + 1)}
 
     # --- dictionary rules ---------------------------------------------------------------------
     def _install_profile_rules(self) -> None:
@@ -169,8 +168,8 @@ class Pd3Daq(CanopenDevice):
                                         f"autozero needs the signature 0x{od.AUTOZERO_SIGNATURE:08X}")
 
             def act(value: int) -> None:
-                field_mv = store.values[(od.AI_INPUT_FV, n)]
-                store.values[(od.AI_INPUT_OFFSET, n)] = _real32(self._scaled(n, field_mv))
+                field_mv = store.get(od.AI_INPUT_FV, n)
+                store.set(od.AI_INPUT_OFFSET, n, _real32(self._scaled(n, field_mv)))
                 self._sample_registers_again()
             return check, act
 
@@ -178,8 +177,8 @@ class Pd3Daq(CanopenDevice):
             def check(value: float) -> None:
                 if not math.isfinite(value):
                     raise SdoAbortError(SdoAbort.INVALID_VALUE, f"{value} is not finite")
-                fv1 = store.values[(od.AI_SCALING_1_FV, n)]
-                fv2 = store.values[(od.AI_SCALING_2_FV, n)]
+                fv1 = store.get(od.AI_SCALING_1_FV, n)
+                fv2 = store.get(od.AI_SCALING_2_FV, n)
                 other = fv2 if index == od.AI_SCALING_1_FV else fv1
                 if index in (od.AI_SCALING_1_FV, od.AI_SCALING_2_FV) and value == other:
                     raise SdoAbortError(SdoAbort.INVALID_VALUE,
@@ -202,8 +201,7 @@ class Pd3Daq(CanopenDevice):
 
     def _sample_registers_again(self) -> None:
         """A scaling change acts on the registers at once (from the last codes, no new sample)."""
-        values = self.store.values
         for n in range(1, N + 1):
-            if values[(od.AI_OPERATING_MODE, n)] != 1:
+            if self.store.get(od.AI_OPERATING_MODE, n) != 1:
                 continue
             self._set_process_value(n, int(self.codes[n - 1]) * od.ADC_LSB_MV)
