@@ -172,7 +172,6 @@ class Cia402Axis:
     profile objects 0x6000-0x67FF.
     """
 
-    store = None  # the node's ObjectStore (the host class sets it)
     axis_offset = 0
 
     def reset_axis(self) -> None:
