@@ -17,7 +17,7 @@ and a host in two terminals find each other with no flags.
 
 Usage errors (bad flags, unknown bus spec, bad cell or scenario file, a
 recording that is missing, in no known format or malformed: recordings are
-untrusted, see hil.recording.record and hil.recording.replay) exit with code 2 and a
+untrusted, see hil.recording.mcap_reader and hil.recording.sources) exit with code 2 and a
 message naming the file, key and accepted values, before anything runs:
 ``--duration`` is 0.001..86400 s (finite), ``--seed`` 0..2**32-1, and the
 outputs (``--report DIR``, ``--frame-log FILE``, ``--record FILE``) are checked
@@ -140,7 +140,7 @@ def cmd_up(args) -> int:
     stepped = args.mode == "stepped"
     record_metadata = None
     if args.record is not None:
-        from hil.recording.record import base_metadata
+        from hil.recording.metadata import base_metadata
 
         record_metadata = base_metadata(cell=cell, stepped=stepped, bus=str(spec),
                                         cell_file=args.cell, command_line=args.command_line)
@@ -291,8 +291,8 @@ def cmd_run(args) -> int:
 
 
 def _read_limits(args):
-    """``--max-chunk-mib``/``--max-record-mib`` as the MCAP reader's limits (hil.recording.record)."""
-    from hil.recording.record import ReadLimits
+    """``--max-chunk-mib``/``--max-record-mib`` as limits (hil.recording.mcap_reader)."""
+    from hil.recording.mcap_reader import ReadLimits
 
     for flag, value in (("--max-chunk-mib", args.max_chunk_mib),
                         ("--max-record-mib", args.max_record_mib)):
@@ -302,7 +302,7 @@ def _read_limits(args):
 
 
 def _add_read_limit_flags(parser) -> None:
-    from hil.recording.record import MAX_CHUNK_BYTES, MAX_RECORD_BYTES
+    from hil.recording.mcap_reader import MAX_CHUNK_BYTES, MAX_RECORD_BYTES
 
     parser.add_argument("--max-chunk-mib", type=float, default=MAX_CHUNK_BYTES / (1 << 20),
                         metavar="N", help="refuse MCAP chunks that inflate past N MiB "
@@ -471,8 +471,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hil.recording.record import RecordError, RecordingFormatError
-    from hil.recording.replay import ReplayUsageError
+    from hil.recording.mcap_reader import RecordingFormatError
+    from hil.recording.recorder import RecordError
+    from hil.recording.sources import ReplayUsageError
 
     args = build_parser().parse_args(argv)
     args.command_line = ["hil", *(sys.argv[1:] if argv is None else argv)]

@@ -3,7 +3,7 @@
 Hosts run elsewhere (another process on ``socketcan:vcan0``, or the same
 process on an in-process bus). In stepped time the devices wait for the
 host's SYNCs; in real time they run on the wall clock like real hardware.
-With ``record`` every frame goes to an MCAP file (:mod:`hil.recording.record`),
+With ``record`` every frame goes to an MCAP file (:mod:`hil.recording.recorder`),
 finalised when the daemon stops (``hil up`` stops on SIGINT/SIGTERM). With
 ``telemetry`` (a :class:`hil.telemetry.TelemetryConfig`) it publishes over Zenoh.
 In real time the device clock starts when the devices power on (t = 0 is their
@@ -77,7 +77,8 @@ class Daemon:
         self.stopped = threading.Event()
         self.recorder = None
         if record is not None:
-            from hil.recording.record import Recorder, base_metadata
+            from hil.recording.metadata import base_metadata
+            from hil.recording.recorder import Recorder
 
             meta = base_metadata(cell=cell, stepped=stepped, bus=str(bus))
             meta.update(record_metadata or {})

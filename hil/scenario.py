@@ -125,7 +125,7 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
 
     ``record``: write every frame (both directions, device and wall time), the
     host program's values and a metadata record to this MCAP file
-    (:mod:`hil.recording.record`); the file is finalised even when the run is
+    (:mod:`hil.recording.recorder`); the file is finalised even when the run is
     interrupted (KeyboardInterrupt, SystemExit). Frames are recorded on bus
     ``inproc:<cell name>`` unless ``bus`` names one. ``telemetry``: a
     :class:`hil.telemetry.TelemetryConfig` to publish the run over Zenoh;
@@ -155,7 +155,8 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
 
             tel = start_device_telemetry(telemetry, cell.name, side)
         if record is not None:
-            from hil.recording.record import Recorder, base_metadata
+            from hil.recording.metadata import base_metadata
+            from hil.recording.recorder import Recorder
 
             label = str(spec) if bus else f"inproc:{cell.name}"
             recorder = Recorder(record, compression=record_compression, metadata=base_metadata(
@@ -216,7 +217,7 @@ def run_host(scenario: Scenario, bus, *, stepped: bool = True, duration_s: float
              setup_started: float | None = None, profiler=None) -> RunResult:
     """Run only the scenario's host program against devices on ``bus`` (in-process or a
     daemon elsewhere). Without the world (a remote daemon) the metrics that need the
-    physical truth are left out. ``recorder`` (a :class:`hil.recording.record.Recorder`) gets the
+    physical truth are left out. ``recorder`` (a :class:`hil.recording.recorder.Recorder`) gets the
     program's ``host_values()`` every cycle, if it has them; ``telemetry`` (an open
     :class:`hil.telemetry.Telemetry`) publishes them. ``progress(done, total)`` is called
     every :data:`PROGRESS_EVERY` cycles and at the end; ``setup_started``

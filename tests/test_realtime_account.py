@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from hil.clock import OVERRUN_WARN_FRACTION, ReplayClock, Ticker
-from hil.recording.record import END_METADATA_NAME, McapFile
+from hil.recording.mcap_reader import McapFile
+from hil.recording.schemas import END_METADATA_NAME
 from hil.scenario import load_scenario, run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]

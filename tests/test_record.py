@@ -25,14 +25,16 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.records import Chunk, Message
 
 from devices.stepper.card import StepperCard
-from hil.recording import record as rec_mod
+from hil.recording import recorder as rec_mod
 from hil.bus import open_bus
 from hil.cli import main
 from hil.clock import SteppedClock
 from hil.device_side import DeviceSide
-from hil.recording.record import (CAN_FRAME_SCHEMA, HOST_VALUES_SCHEMA, McapFile, Recorder, RecordError,
-                        RecordingFormatError, decode_frame, iter_frames)
-from hil.recording.replay import default_window_us
+from hil.recording.compare import default_window_us
+from hil.recording.frames import decode_frame, iter_frames
+from hil.recording.mcap_reader import McapFile, RecordingFormatError
+from hil.recording.recorder import Recorder, RecordError
+from hil.recording.schemas import CAN_FRAME_SCHEMA, HOST_VALUES_SCHEMA
 from hil.scenario import frame_line, load_scenario, run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -70,14 +72,13 @@ def check_schema(obj: dict, schema: dict) -> None:
 def recorded_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("rec")
     path, log = tmp / "run.mcap", tmp / "frames.log"
-    t0 = time.time_ns()
     assert main(["run", str(SCENARIO), "--duration", "0.4", "--record", str(path),
                  "--frame-log", str(log)]) == 0
-    return path, log.read_text().splitlines(), t0, time.time_ns()
+    return path, log.read_text().splitlines()
 
 
-def test_recording_holds_every_frame_of_the_run_with_device_and_wall_time(recorded_run):
-    path, frame_log, t0, t1 = recorded_run
+def test_recording_holds_every_frame_of_the_run_with_device_time(recorded_run):
+    path, frame_log = recorded_run
     messages = reference_messages(path)
     frames = [(m, decode_frame(m.data)) for topic, schema, m in messages
               if topic == "/can/inproc:tentacle"]
@@ -86,9 +87,8 @@ def test_recording_holds_every_frame_of_the_run_with_device_and_wall_time(record
     lines = [frame_line(m.log_time // 1000, f["direction"], f["id"], f["data"])
              for m, f in frames]
     assert lines == frame_log  # every frame, both directions, device (virtual) time, in order
-    assert [m.sequence for m, f in frames] == list(range(len(frames)))
-    walls = [m.publish_time for m, f in frames]
-    assert t0 <= walls[0] and walls == sorted(walls) and walls[-1] <= t1
+    assert [m.sequence for m, f in frames] == list(range(1, len(frames) + 1))
+    assert all(m.publish_time == m.log_time for m, f in frames)  # foxglove-sdk: one time
     assert all(m.log_time % 1_000_000 == 0 for m, f in frames)  # stepped: whole cycles
     for m, f in frames[:500]:
         check_schema(json.loads(m.data), CAN_FRAME_SCHEMA)
@@ -116,7 +116,7 @@ def test_recording_has_host_values_metadata_and_json_schemas(recorded_run):
     assert json.loads(meta["nodes"]) == {"4": "stepper_card", "5": "stepper_card",
                                          "6": "stepper_card"}
     assert json.loads(meta["command_line"])[:2] == ["hil", "run"]
-    assert {"hil-fieldbus", "python", "python-can", "mcap"} <= set(json.loads(meta["versions"]))
+    assert {"hil-fieldbus", "python", "python-can", "foxglove-sdk"} <= set(json.loads(meta["versions"]))
     values = [m for topic, schema, m in reference_messages(path) if topic == "/host/values"]
     cycles = 400_000 // int(meta["cycle_us"])  # 0.4 s
     assert len(values) == cycles
@@ -213,7 +213,7 @@ def test_saturated_bus_recording_holds_exactly_the_frames_that_crossed_it(tmp_pa
 
 
 def test_a_writer_that_falls_behind_slows_the_tap_and_loses_nothing(tmp_path, monkeypatch):
-    real = rec_mod._ChunkedWriter.add_message
+    real = rec_mod.McapWriter.add_message
     calls = {"n": 0}
 
     def slow(self, *args):
@@ -222,7 +222,7 @@ def test_a_writer_that_falls_behind_slows_the_tap_and_loses_nothing(tmp_path, mo
             time.sleep(0.002)
         real(self, *args)
 
-    monkeypatch.setattr(rec_mod._ChunkedWriter, "add_message", slow)
+    monkeypatch.setattr(rec_mod.McapWriter, "add_message", slow)
     recorder = Recorder(tmp_path / "slow.mcap", max_queue=200)
     tap = recorder.bus_tap("virtual:x")
     for k in range(20_000):
@@ -260,12 +260,13 @@ def _spawn(args: list[str], **kw) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 
-def _wait_for(proc: subprocess.Popen, text: str, timeout: float = 20) -> None:
+def _wait_for(proc: subprocess.Popen, text: str, timeout: float = 20) -> str:
+    """The first line of the process's stdout holding ``text``."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         line = proc.stdout.readline()
         if text in line:
-            return
+            return line
         if not line and proc.poll() is not None:
             break
     proc.kill()
@@ -387,7 +388,7 @@ KILL_SCRIPT = textwrap.dedent("""
     from hil.bus import open_bus
     from hil.clock import RealTimeClock
     from hil.device_side import DeviceSide
-    from hil.recording.record import Recorder
+    from hil.recording.recorder import Recorder
 
     clock = RealTimeClock(1000)
     side = DeviceSide(open_bus("inproc:kill"), clock, [StepperCard(4, clock)])
@@ -395,7 +396,8 @@ KILL_SCRIPT = textwrap.dedent("""
     recorder.attach(side, "inproc:kill")
     host = open_bus("inproc:kill")
     side.start()
-    print("recording", flush=True)
+    print("recording; device time 0 at wall ns", time.time_ns() - clock.now_us * 1000,
+          flush=True)
     period = 1 / 9000  # a saturated 1 Mbit/s bus
     t0 = time.perf_counter()
     k = 0
@@ -415,7 +417,7 @@ def test_after_sigkill_the_file_is_readable_up_to_its_last_complete_chunk(tmp_pa
     path = tmp_path / "killed.mcap"
     proc = subprocess.Popen([sys.executable, "-c", KILL_SCRIPT, str(path)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _wait_for(proc, "recording")
+    device_epoch_ns = int(_wait_for(proc, "recording").split()[-1])
     time.sleep(1.5)
     killed_at = time.time_ns()
     proc.send_signal(signal.SIGKILL)
@@ -441,7 +443,7 @@ def test_after_sigkill_the_file_is_readable_up_to_its_last_complete_chunk(tmp_pa
     sent = [int.from_bytes(f["data"], "little") for m, f in frames
             if f["direction"] == "rx"]
     assert sent == list(range(len(sent))) and len(sent) > 5000
-    lost_s = (killed_at - frames[-1][0].publish_time) / 1e9
+    lost_s = (killed_at - device_epoch_ns - frames[-1][0].log_time) / 1e9
     bound_s = rec_mod.CHUNK_MAX_AGE_S + rec_mod.POLL_S
     print(f"\n  SIGKILL: {len(chunks)} complete chunks, {len(frames)} frames kept, lost the last "
           f"{lost_s * 1000:.0f} ms (bound {bound_s * 1000:.0f} ms)")

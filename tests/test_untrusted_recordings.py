@@ -21,10 +21,10 @@ import zstandard
 import hil.recording.dump  # noqa: F401 - imported before tracemalloc counts
 import hil.recording.replay  # noqa: F401
 from hil.cli import main
-from hil.recording.record import (CAN_FRAME_SCHEMA, CAN_SCHEMA_NAME, MAGIC, METADATA_NAME, _OP_CHANNEL,
-                        _OP_CHUNK, _OP_DATA_END, _OP_FOOTER, _OP_HEADER, _OP_MESSAGE,
-                        _OP_METADATA, _channel_record, _map, _record, _s, _schema_record,
-                        frame_payload)
+from hil.recording.frames import frame_payload
+from hil.recording.mcap_reader import (MAGIC, OP_CHANNEL, OP_CHUNK, OP_DATA_END, OP_FOOTER,
+                                       OP_HEADER, OP_MESSAGE, OP_METADATA, OP_SCHEMA)
+from hil.recording.schemas import CAN_FRAME_SCHEMA, CAN_SCHEMA_NAME, METADATA_NAME
 from hil.scenario import load_scenario, run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -33,8 +33,33 @@ GOOD = frame_payload("virtual:cell", "rx", 0x080, b"")
 BOMB_BYTES = 512 << 20
 
 
+# --- MCAP records, serialised by hand so each can be made hostile --------------------------
+def _s(text: str) -> bytes:
+    raw = text.encode()
+    return struct.pack("<I", len(raw)) + raw
+
+
+def _map(d: dict[str, str]) -> bytes:
+    body = b"".join(_s(k) + _s(v) for k, v in d.items())
+    return struct.pack("<I", len(body)) + body
+
+
+def _record(opcode: int, body: bytes) -> bytes:
+    return struct.pack("<BQ", opcode, len(body)) + body
+
+
+def _schema_record(schema_id: int, name: str, data: bytes) -> bytes:
+    return _record(OP_SCHEMA, struct.pack("<H", schema_id) + _s(name) + _s("jsonschema")
+                   + struct.pack("<I", len(data)) + data)
+
+
+def _channel_record(channel_id: int, schema_id: int, topic: str, metadata: dict) -> bytes:
+    return _record(OP_CHANNEL, struct.pack("<HH", channel_id, schema_id) + _s(topic)
+                   + _s("json") + _map(metadata))
+
+
 def message(payload: bytes, seq: int = 0, channel: int = 1) -> bytes:
-    return _record(_OP_MESSAGE, struct.pack("<HIQQ", channel, seq, 0, 0) + payload)
+    return _record(OP_MESSAGE, struct.pack("<HIQQ", channel, seq, 0, 0) + payload)
 
 
 def chunk(records: bytes, *, compressed: bytes | None = None, compression: str = "",
@@ -44,19 +69,19 @@ def chunk(records: bytes, *, compressed: bytes | None = None, compression: str =
     body = (struct.pack("<QQQI", 0, 0, len(records) if usize is None else usize, 0)
             + struct.pack("<I", len(name) if name_length is None else name_length) + name
             + struct.pack("<Q", len(data)) + data)
-    return _record(_OP_CHUNK, body)
+    return _record(OP_CHUNK, body)
 
 
 def mcap_file(path: Path, *chunks: bytes, metadata: dict | None = None) -> tuple[Path, int]:
     """An MCAP file: header, schema, channel, metadata, the given records, data end, footer
     without summary. Returns the path and the byte offset of the first given record."""
     meta = {"time_mode": "stepped", "cell": "tentacle", **(metadata or {})}
-    head = (MAGIC + _record(_OP_HEADER, _s("") + _s("test"))
+    head = (MAGIC + _record(OP_HEADER, _s("") + _s("test"))
             + _schema_record(1, CAN_SCHEMA_NAME, json.dumps(CAN_FRAME_SCHEMA).encode())
             + _channel_record(1, 1, "/can/virtual:cell", {})
-            + _record(_OP_METADATA, _s(METADATA_NAME) + _map(meta)))
-    tail = (_record(_OP_DATA_END, struct.pack("<I", 0))
-            + struct.pack("<BQQQI", _OP_FOOTER, 20, 0, 0, 0) + MAGIC)
+            + _record(OP_METADATA, _s(METADATA_NAME) + _map(meta)))
+    tail = (_record(OP_DATA_END, struct.pack("<I", 0))
+            + struct.pack("<BQQQI", OP_FOOTER, 20, 0, 0, 0) + MAGIC)
     path.write_bytes(head + b"".join(chunks) + tail)
     return path, len(head)
 
@@ -211,7 +236,7 @@ def test_unknown_compression_is_named(tmp_path, capsys):
 
 
 def test_huge_top_level_record_length_is_refused_unread(tmp_path, capsys):
-    record = struct.pack("<BQ", _OP_CHANNEL, 1 << 40) + bytes(64)
+    record = struct.pack("<BQ", OP_CHANNEL, 1 << 40) + bytes(64)
     path, at = mcap_file(tmp_path / "long.mcap", record)
     # the file is far shorter than the record: the length is refused, not read
     assert_one_line_error(*run(capsys, "dump", str(path)), f"Channel record at byte {at}: "
@@ -219,7 +244,7 @@ def test_huge_top_level_record_length_is_refused_unread(tmp_path, capsys):
 
 
 def test_record_longer_than_its_chunk(tmp_path, capsys):
-    records = message(GOOD) + struct.pack("<BQ", _OP_MESSAGE, 10_000) + bytes(30)
+    records = message(GOOD) + struct.pack("<BQ", OP_MESSAGE, 10_000) + bytes(30)
     path, at = mcap_file(tmp_path / "cut.mcap", chunk(records))
     assert_one_line_error(*run(capsys, "dump", str(path)),
                           f"Message record at byte {len(message(GOOD))} of the chunk at byte "
@@ -227,7 +252,7 @@ def test_record_longer_than_its_chunk(tmp_path, capsys):
 
 
 def test_message_shorter_than_its_header(tmp_path, capsys):
-    path, at = mcap_file(tmp_path / "short.mcap", chunk(_record(_OP_MESSAGE, b"\x01\x00\x00")))
+    path, at = mcap_file(tmp_path / "short.mcap", chunk(_record(OP_MESSAGE, b"\x01\x00\x00")))
     assert_one_line_error(*run(capsys, "dump", str(path)),
                           f"Message record at byte 0 of the chunk at byte {at} (uncompressed)",
                           "sequence", "runs past the end of the record (3 bytes)")

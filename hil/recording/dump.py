@@ -14,8 +14,7 @@ names, heartbeat and boot-up). The nodes' device kinds come from the
 recording's metadata, else from ``--scenario``/``--cell``; without either
 PDOs are shown undecoded. Lines starting with ``#`` give the metadata.
 
-The recording is untrusted input (:mod:`hil.recording.record`, "Reading untrusted
-files"): a malformed record or payload stops the dump with one line naming
+The recording is untrusted input (:mod:`hil.recording.mcap_reader`): a malformed record or payload stops the dump with one line naming
 its byte offset (exit 2), after the frames before it were printed.
 """
 
@@ -27,8 +26,8 @@ from pathlib import Path
 from typing import TextIO
 
 from hil.protocols.canopen_decode import CanopenDecoder
-from hil.recording.record import ReadLimits
-from hil.recording.replay import open_recording
+from hil.recording.mcap_reader import ReadLimits
+from hil.recording.sources import open_recording
 
 
 def dump(path: str | Path, out: TextIO | None = None, *, cell_file: str | Path | None = None,

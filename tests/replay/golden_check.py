@@ -29,7 +29,7 @@ def frame_lines(frames) -> list[str]:
 
 def compare(golden: Path) -> str | None:
     """None when a fresh run gives the golden's frames, else the first difference."""
-    from hil.recording.replay import open_recording
+    from hil.recording.sources import open_recording
     from hil.scenario import load_scenario, run_scenario
 
     rec = open_recording(golden)

@@ -22,7 +22,9 @@ from hil.cli import main
 from hil.dispatch import Dispatcher
 from hil.host.programs import tentacle
 from hil.protocols import cia402
-from hil.recording.replay import format_result, open_recording, replay
+from hil.recording.replay import replay
+from hil.recording.report import format_result
+from hil.recording.sources import open_recording
 from hil.scenario import load_scenario, run_scenario
 
 HERE = Path(__file__).resolve().parent
@@ -378,7 +380,7 @@ def test_progress_bar_on_a_terminal(monkeypatch, capsys):
     assert main(["replay", str(TENTACLE), "--against", "host"]) == 0
     err = capsys.readouterr().err
     total = len(recorded(TENTACLE))
-    assert f"100%|##########| " in err and f"{total}/{total} frames" in err
+    assert "100%|##########| " in err and f"{total}/{total} frames" in err
     assert "s simulated" in err and "x real time" in err and "ETA" in err
 
 
@@ -410,7 +412,7 @@ def short_recording(tmp_path_factory):
 
 def rewrite(src: Path, dst: Path, frames, end: str) -> None:
     """``frames`` of ``src`` written to ``dst`` with its metadata, closed as ``end``."""
-    from hil.recording.record import Recorder
+    from hil.recording.recorder import Recorder
 
     rec = open_recording(src)
     meta = dict(rec.metadata)
