@@ -6,6 +6,7 @@ CRC checks), so the files are what common MCAP tools expect.
 
 from __future__ import annotations
 
+import ast
 import json
 import os
 import re
@@ -15,6 +16,7 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import can
 import pytest
@@ -34,8 +36,10 @@ from hil.recording.compare import default_window_us
 from hil.recording.frames import decode_frame, iter_frames
 from hil.recording.mcap_reader import McapFile, RecordingFormatError
 from hil.recording.recorder import Recorder, RecordError
-from hil.recording.schemas import CAN_FRAME_SCHEMA, HOST_VALUES_SCHEMA
+from hil.recording.schemas import CAN_FRAME_SCHEMA, HOST_VALUES_SCHEMA, TRUTH_SCHEMA
+from hil.recording.sources import read_truth
 from hil.scenario import frame_line, load_scenario, run_scenario
+from hil.worlds.base import World
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "tentacle.toml"
@@ -470,3 +474,81 @@ def test_recording_holds_each_devices_world_state_at_50_hz_of_device_time(tmp_pa
     assert [t for t, _m in node4][:3] == [first_ns, first_ns + 20_000_000, first_ns + 40_000_000]
     assert len(node4) == 25
     assert node4[-1][1]["values"]["axis0.issued_steps"] != 0  # the arm moved
+
+
+# --- the world's truth -------------------------------------------------------------------------
+class FakeWorld(World):
+    """A world whose truth is a function of time: a position and a two-element force."""
+
+    kind = "fake"
+
+    def step(self, now_us: int) -> None:
+        pass
+
+    def truth(self, now_us: int) -> dict[str, float]:
+        return {"x_m": now_us / 1e6, "force.0": 1.0, "force.1": -now_us / 1000}
+
+
+def fake_side(period_us: int = 1000) -> SimpleNamespace:
+    return SimpleNamespace(observers=[], clock=SimpleNamespace(period_us=period_us))
+
+
+def test_truth_is_recorded_once_per_cycle_and_read_back_as_a_truth_log(tmp_path):
+    side = fake_side()
+    with Recorder(tmp_path / "truth.mcap") as recorder:
+        recorder.record_truth(side, FakeWorld())
+        for now_us in (0, 300, 1000, 1200, 1999, 2000, 3500, 4000):  # steps and ticks
+            for observer in side.observers:
+                observer(now_us)
+    log = read_truth(tmp_path / "truth.mcap")
+    assert list(log.t_s) == [0.0, 0.001, 0.002, 0.0035, 0.004]  # first step of each cycle
+    assert log.names() == ["x_m", "force.0", "force.1"]
+    assert list(log.column("x_m")) == [0.0, 0.001, 0.002, 0.0035, 0.004]
+    assert log.vector("force", 2).tolist() == [[1.0, 0.0], [1.0, -1.0], [1.0, -2.0],
+                                               [1.0, -3.5], [1.0, -4.0]]
+    with open(tmp_path / "truth.mcap", "rb") as f:  # viewers see a JSON-schema channel
+        summary = make_reader(f).get_summary()
+    (channel,) = [c for c in summary.channels.values() if c.topic == "/truth"]
+    schema = summary.schemas[channel.schema_id]
+    assert schema.name == "hil.Truth" and json.loads(schema.data) == TRUTH_SCHEMA
+    first = next(m for _t, _s, m in reference_messages(tmp_path / "truth.mcap"))
+    check_schema(json.loads(first.data), TRUTH_SCHEMA)
+
+
+def test_truth_of_a_recording_cut_short_is_its_complete_chunks(tmp_path):
+    path = tmp_path / "truth.mcap"
+    with Recorder(path, chunk_size=4096) as recorder:
+        write = recorder.truth_writer(FakeWorld())
+        for k in range(2000):
+            write(k * 1000)
+    data = path.read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(data[:len(data) // 2])
+    whole, cut = read_truth(path), read_truth(tmp_path / "cut.mcap")
+    assert len(whole) == 2000 and 0 < len(cut) < 2000
+    assert list(cut.column("x_m")) == list(whole.column("x_m")[:len(cut)])
+
+
+def test_a_recording_without_truth_reads_as_an_empty_truth_log(tmp_path):
+    with Recorder(tmp_path / "frames.mcap") as recorder:
+        recorder.bus_tap("virtual:x")(0, "rx", 0x080, b"")
+    assert read_truth(tmp_path / "frames.mcap").empty
+
+
+def test_a_truth_row_that_is_not_numbers_is_a_format_error(tmp_path):
+    with Recorder(tmp_path / "bad.mcap") as recorder:
+        write = recorder.channel("/truth", "hil.Truth", TRUTH_SCHEMA)
+        write(0, {"t_s": 0.0, "world": "fake", "values": {"x_m": "far"}})
+    with pytest.raises(RecordingFormatError, match="Message record at byte .* hil.Truth "
+                                                   "payload lacks 'values'"):
+        read_truth(tmp_path / "bad.mcap")
+
+
+def test_no_recording_module_imports_the_cli():
+    """Progress goes through hil.console; hil.cli imports hil.recording, never back."""
+    importers = []
+    for path in sorted((ROOT / "hil" / "recording").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            importers += [f"{path.name}: {n}" for n in names if n.split(".")[:2] == ["hil", "cli"]]
+    assert not importers

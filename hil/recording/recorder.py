@@ -150,7 +150,7 @@ class Recorder:
         kind = world.kind
 
         def record(now_us: int) -> None:
-            write(now_us * 1000, {"t_s": now_us * 1e-6, "world": kind,
+            write(now_us * 1000, {"t_s": now_us / 1e6, "world": kind,
                                   "values": world.truth(now_us)})
 
         return record

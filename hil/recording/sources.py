@@ -369,5 +369,5 @@ def read_truth(path: str | Path, limits: ReadLimits | None = None) -> TruthLog:
                     isinstance(v, (int, float)) and not isinstance(v, bool)
                     for v in values.values())):
                 raise RecordingFormatError(f"{where} lacks 'values', an object of numbers")
-            log.append(msg.log_time * 1e-9, values)
+            log.append(msg.log_time / 1e9, values)
     return log
