@@ -120,7 +120,8 @@ def test_recording_has_host_values_metadata_and_json_schemas(recorded_run):
     assert json.loads(meta["nodes"]) == {"4": "stepper_card", "5": "stepper_card",
                                          "6": "stepper_card"}
     assert json.loads(meta["command_line"])[:2] == ["hil", "run"]
-    assert {"hil-fieldbus", "python", "python-can", "foxglove-sdk"} <= set(json.loads(meta["versions"]))
+    versions = set(json.loads(meta["versions"]))
+    assert {"hil-fieldbus", "python", "python-can", "foxglove-sdk"} <= versions
     values = [m for topic, schema, m in reference_messages(path) if topic == "/host/values"]
     cycles = 400_000 // int(meta["cycle_us"])  # 0.4 s
     assert len(values) == cycles

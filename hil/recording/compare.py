@@ -25,7 +25,6 @@ def default_window_us(cycle_us: int) -> int:
     return max(2 * cycle_us, REALTIME_WINDOW_US)
 
 
-
 @dataclass
 class Divergence:
     reason: str

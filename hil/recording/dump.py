@@ -14,8 +14,9 @@ names, heartbeat and boot-up). The nodes' device kinds come from the
 recording's metadata, else from ``--scenario``/``--cell``; without either
 PDOs are shown undecoded. Lines starting with ``#`` give the metadata.
 
-The recording is untrusted input (:mod:`hil.recording.mcap_reader`): a malformed record or payload stops the dump with one line naming
-its byte offset (exit 2), after the frames before it were printed.
+The recording is untrusted input (:mod:`hil.recording.mcap_reader`): a malformed record
+or payload stops the dump with one line naming its byte offset (exit 2), after the
+frames before it were printed.
 """
 
 from __future__ import annotations

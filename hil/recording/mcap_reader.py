@@ -358,7 +358,7 @@ class McapFile:
                     ("Q", "publish time")))
                 if channels is None or channel_id in channels:
                     out.append(McapMessage(channel_id, seq, log_time, pub, bytes(body[22:]),
-                                           at if chunk_at is None else chunk_at, 
+                                           at if chunk_at is None else chunk_at,
                                            None if chunk_at is None else at))
         elif opcode == OP_CHUNK:
             if out is None:

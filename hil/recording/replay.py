@@ -80,6 +80,7 @@ from hil.recording.replay_host import replay_host
 from hil.recording.report import format_result
 from hil.recording.sources import Recording, ReplayUsageError, open_recording
 
+
 def _trusted_scenario(rec: Recording, recorded: str) -> Path:
     """The scenario file the metadata names, if replay may open it: inside the checkout
     (symlinks resolved) and with the SHA-256 the recording gives; else ReplayUsageError."""

@@ -21,6 +21,7 @@ from hil.recording.compare import (Comparator, Diverged, ReplayResult, cut_cycle
                                    default_window_us)
 from hil.recording.sources import Frame, Recording
 
+
 class _NullBus(can.BusABC):
     """Where the replayed devices send: nowhere (the dispatcher's taps see every frame)."""
 

@@ -22,6 +22,7 @@ from hil.recording.compare import (Comparator, Divergence, Diverged, EndOfRecord
 from hil.recording.mcap_reader import RecordingFormatError
 from hil.recording.sources import Frame, Recording
 
+
 class _HostPeer:
     """The other end of the host's bus during a host replay: the recording."""
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from hil.protocols.canopen_decode import CanopenDecoder
 from hil.recording.compare import ReplayResult
 
+
 def _hex(data: bytes) -> str:
     return data.hex().upper()
 

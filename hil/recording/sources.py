@@ -75,7 +75,6 @@ class Frame(NamedTuple):
                            dlc=self.dlc if self.remote else None)
 
 
-
 @dataclass
 class Recording:
     path: Path
