@@ -259,6 +259,12 @@ def test_unwritable_recording_is_a_usage_error(tmp_path, capsys):
     assert "cannot write the recording" in capsys.readouterr().err
 
 
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs Linux's /dev/full")
+def test_a_full_disk_is_a_record_error(tmp_path):
+    with pytest.raises(RecordError, match="/dev/full: cannot write the recording: .*I/O error"):
+        Recorder("/dev/full")
+
+
 # --- signals -------------------------------------------------------------------------------------
 def _spawn(args: list[str], **kw) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "hil.cli", *args], cwd=ROOT,

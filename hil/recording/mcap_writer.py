@@ -23,6 +23,7 @@ Message fields the SDK sets: ``sequence`` counts each channel's messages from 1,
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -31,6 +32,16 @@ import foxglove
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 COMPRESSIONS = ("zstd", "none")
+
+
+@contextlib.contextmanager
+def _io_errors():
+    """The SDK's write failures (RuntimeError "FoxgloveError: ... I/O error") as the OSError
+    they are, so the recorder answers a full disk the same way wherever it happens."""
+    try:
+        yield
+    except RuntimeError as err:
+        raise OSError(str(err)) from err
 
 
 class McapWriter:
@@ -42,11 +53,13 @@ class McapWriter:
             raise ValueError(f"unknown compression {compression!r}; accepted: "
                              f"{', '.join(COMPRESSIONS)}")
         self._context = foxglove.Context()  # this file's channels only, not the global ones
-        self._file = foxglove.open_mcap(path, allow_overwrite=True, context=self._context,
-                                        writer_options=MCAPWriteOptions(
+        options = MCAPWriteOptions(
             compression=MCAPCompression.Zstd if compression == "zstd" else None,
             compression_level=1, compression_threads=0, chunk_size=chunk_size,
-            emit_message_indexes=message_index))
+            emit_message_indexes=message_index)
+        with _io_errors():
+            self._file = foxglove.open_mcap(path, allow_overwrite=True, context=self._context,
+                                            writer_options=options)
         self._schemas: dict[str, foxglove.Schema] = {}
         self._log: dict[int, object] = {}  # channel ID -> its Channel.log
         self._channels: list[foxglove.Channel] = []
@@ -67,21 +80,25 @@ class McapWriter:
     def add_message(self, channel_id: int, log_time_ns: int, payload: bytes) -> None:
         if self.unflushed_since is None:
             self.unflushed_since = time.monotonic()
-        self._log[channel_id](payload, log_time=log_time_ns)
+        with _io_errors():
+            self._log[channel_id](payload, log_time=log_time_ns)
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """A Metadata record, after the open chunk (which is closed and flushed first)."""
         self.finish_chunk()
-        self._file.write_metadata(name, data)
-        self._file.flush()
+        with _io_errors():
+            self._file.write_metadata(name, data)
+            self._file.flush()
 
     def finish_chunk(self) -> None:
         """Close the open chunk, write it and flush it to the OS (what a SIGKILL keeps)."""
-        self._file.flush()
+        with _io_errors():
+            self._file.flush()
         self.unflushed_since = None
 
     def finish(self) -> None:
         """The summary and footer; the file is complete and closed."""
         for channel in self._channels:
             channel.close()
-        self._file.close()
+        with _io_errors():
+            self._file.close()

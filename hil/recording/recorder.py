@@ -103,6 +103,9 @@ class Recorder:
         self.path = Path(path)
         try:
             self._writer = McapWriter(self.path, compression, chunk_size, message_index)
+            meta = {k: v if isinstance(v, str) else json.dumps(v)
+                    for k, v in (metadata or {}).items()}
+            self._writer.add_metadata(METADATA_NAME, {"format_version": FORMAT_VERSION, **meta})
         except OSError as err:
             raise RecordError(f"{path}: cannot write the recording: "
                               f"{err.strerror or err}") from None
@@ -117,9 +120,6 @@ class Recorder:
         self._detach: list[Callable[[], None]] = []
         self._sides: list = []  # device sides attached (their real-time account, on close)
         self.stats = {"frames": 0, "messages": 0, "backpressure_waits": 0, "syncs": 0}
-        meta = {k: v if isinstance(v, str) else json.dumps(v)
-                for k, v in (metadata or {}).items()}
-        self._writer.add_metadata(METADATA_NAME, {"format_version": FORMAT_VERSION, **meta})
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="hil-record", daemon=True)
         self._thread.start()
