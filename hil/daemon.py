@@ -5,7 +5,7 @@ same process on an in-process bus (``hil run``: a Daemon and the host runner). I
 stepped time the devices wait for the host's SYNCs; in real time they run on the wall
 clock like real hardware. The daemon is the one place that wires the services around a
 device side: with ``record`` every frame goes to an MCAP file
-(:mod:`hil.recording.record`), finalised when the daemon stops (``hil up`` stops on
+(:mod:`hil.recording.recorder`), finalised when the daemon stops (``hil up`` stops on
 SIGINT/SIGTERM); with ``telemetry`` (a :class:`hil.telemetry.TelemetryConfig`) it
 publishes over Zenoh; with ``keep_frames`` it keeps a frame log (``frames``). It keeps
 the run's physical truth (``truth``, a :class:`hil.host.truth.TruthLog`: the world's
@@ -120,16 +120,15 @@ class Daemon:
             raise
 
     def _recorder(self, path, compression: str, metadata: dict | None, label: str):
-        from hil.recording.record import Recorder, base_metadata
+        from hil.recording.metadata import base_metadata
+        from hil.recording.recorder import Recorder
 
         meta = base_metadata(cell=self.cell, stepped=self.clock.stepped, bus=label)
         meta.update(metadata or {})
         recorder = Recorder(path, compression=compression, metadata=meta)
         recorder.attach(self.side, label)
         recorder.record_world(self.side)
-        # MERGE: the recorder records the truth stream too (Recorder.record_truth, added on
-        # the recording branch); drop the hasattr guard once it is there
-        if self.world is not None and hasattr(recorder, "record_truth"):
+        if self.world is not None:
             recorder.record_truth(self.side, self.world)
         return recorder
 
@@ -141,7 +140,7 @@ class Daemon:
 
     def stop(self, recording_end: str | None = "stopped") -> None:
         """Stop the devices and the services; ``recording_end`` is how the recording ends
-        (:data:`hil.recording.record.RECORDING_ENDS`; None: complete, or interrupted
+        (:data:`hil.recording.schemas.RECORDING_ENDS`; None: complete, or interrupted
         while an exception unwinds)."""
         if not self.stopped.is_set():
             self.stopped.set()

@@ -6,6 +6,7 @@ CRC checks), so the files are what common MCAP tools expect.
 
 from __future__ import annotations
 
+import ast
 import json
 import os
 import re
@@ -15,6 +16,7 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import can
 import pytest
@@ -25,16 +27,20 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.records import Chunk, Message
 
 from devices.stepper.card import StepperCard
-from hil.recording import record as rec_mod
+from hil.recording import recorder as rec_mod
 from hil.bus import open_bus
 from hil.cli import main
 from hil.clock import SteppedClock
 from hil.device_side import DeviceSide
-from hil.recording.record import (CAN_FRAME_SCHEMA, HOST_VALUES_SCHEMA, McapFile, Recorder, RecordError,
-                        RecordingFormatError, decode_frame, iter_frames)
-from hil.recording.replay import default_window_us
+from hil.recording.compare import default_window_us
+from hil.recording.frames import decode_frame, iter_frames
+from hil.recording.mcap_reader import McapFile, RecordingFormatError
+from hil.recording.recorder import Recorder, RecordError
+from hil.recording.schemas import CAN_FRAME_SCHEMA, HOST_VALUES_SCHEMA, TRUTH_SCHEMA
+from hil.recording.sources import read_truth
 from hil.daemon import frame_line
 from hil.scenario import load_scenario, run_scenario
+from hil.worlds.base import World
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "tentacle.toml"
@@ -71,14 +77,13 @@ def check_schema(obj: dict, schema: dict) -> None:
 def recorded_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("rec")
     path, log = tmp / "run.mcap", tmp / "frames.log"
-    t0 = time.time_ns()
     assert main(["run", str(SCENARIO), "--duration", "0.4", "--record", str(path),
                  "--frame-log", str(log)]) == 0
-    return path, log.read_text().splitlines(), t0, time.time_ns()
+    return path, log.read_text().splitlines()
 
 
-def test_recording_holds_every_frame_of_the_run_with_device_and_wall_time(recorded_run):
-    path, frame_log, t0, t1 = recorded_run
+def test_recording_holds_every_frame_of_the_run_with_device_time(recorded_run):
+    path, frame_log = recorded_run
     messages = reference_messages(path)
     frames = [(m, decode_frame(m.data)) for topic, schema, m in messages
               if topic == "/can/inproc:tentacle"]
@@ -87,9 +92,8 @@ def test_recording_holds_every_frame_of_the_run_with_device_and_wall_time(record
     lines = [frame_line(m.log_time // 1000, f["direction"], f["id"], f["data"])
              for m, f in frames]
     assert lines == frame_log  # every frame, both directions, device (virtual) time, in order
-    assert [m.sequence for m, f in frames] == list(range(len(frames)))
-    walls = [m.publish_time for m, f in frames]
-    assert t0 <= walls[0] and walls == sorted(walls) and walls[-1] <= t1
+    assert [m.sequence for m, f in frames] == list(range(1, len(frames) + 1))
+    assert all(m.publish_time == m.log_time for m, f in frames)  # foxglove-sdk: one time
     assert all(m.log_time % 1_000_000 == 0 for m, f in frames)  # stepped: whole cycles
     for m, f in frames[:500]:
         check_schema(json.loads(m.data), CAN_FRAME_SCHEMA)
@@ -117,7 +121,8 @@ def test_recording_has_host_values_metadata_and_json_schemas(recorded_run):
     assert json.loads(meta["nodes"]) == {"4": "stepper_card", "5": "stepper_card",
                                          "6": "stepper_card"}
     assert json.loads(meta["command_line"])[:2] == ["hil", "run"]
-    assert {"hil-fieldbus", "python", "python-can", "mcap"} <= set(json.loads(meta["versions"]))
+    versions = set(json.loads(meta["versions"]))
+    assert {"hil-fieldbus", "python", "python-can", "foxglove-sdk"} <= versions
     values = [m for topic, schema, m in reference_messages(path) if topic == "/host/values"]
     cycles = 400_000 // int(meta["cycle_us"])  # 0.4 s
     assert len(values) == cycles
@@ -214,7 +219,7 @@ def test_saturated_bus_recording_holds_exactly_the_frames_that_crossed_it(tmp_pa
 
 
 def test_a_writer_that_falls_behind_slows_the_tap_and_loses_nothing(tmp_path, monkeypatch):
-    real = rec_mod._ChunkedWriter.add_message
+    real = rec_mod.McapWriter.add_message
     calls = {"n": 0}
 
     def slow(self, *args):
@@ -223,7 +228,7 @@ def test_a_writer_that_falls_behind_slows_the_tap_and_loses_nothing(tmp_path, mo
             time.sleep(0.002)
         real(self, *args)
 
-    monkeypatch.setattr(rec_mod._ChunkedWriter, "add_message", slow)
+    monkeypatch.setattr(rec_mod.McapWriter, "add_message", slow)
     recorder = Recorder(tmp_path / "slow.mcap", max_queue=200)
     tap = recorder.bus_tap("virtual:x")
     for k in range(20_000):
@@ -255,18 +260,25 @@ def test_unwritable_recording_is_a_usage_error(tmp_path, capsys):
     assert "cannot write the recording" in capsys.readouterr().err
 
 
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs Linux's /dev/full")
+def test_a_full_disk_is_a_record_error(tmp_path):
+    with pytest.raises(RecordError, match="/dev/full: cannot write the recording: .*I/O error"):
+        Recorder("/dev/full")
+
+
 # --- signals -------------------------------------------------------------------------------------
 def _spawn(args: list[str], **kw) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "hil.cli", *args], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 
-def _wait_for(proc: subprocess.Popen, text: str, timeout: float = 20) -> None:
+def _wait_for(proc: subprocess.Popen, text: str, timeout: float = 20) -> str:
+    """The first line of the process's stdout holding ``text``."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         line = proc.stdout.readline()
         if text in line:
-            return
+            return line
         if not line and proc.poll() is not None:
             break
     proc.kill()
@@ -388,7 +400,7 @@ KILL_SCRIPT = textwrap.dedent("""
     from hil.bus import open_bus
     from hil.clock import RealTimeClock
     from hil.device_side import DeviceSide
-    from hil.recording.record import Recorder
+    from hil.recording.recorder import Recorder
 
     clock = RealTimeClock(1000)
     side = DeviceSide(open_bus("inproc:kill"), clock, [StepperCard(4, clock)])
@@ -396,7 +408,8 @@ KILL_SCRIPT = textwrap.dedent("""
     recorder.attach(side, "inproc:kill")
     host = open_bus("inproc:kill")
     side.start()
-    print("recording", flush=True)
+    print("recording; device time 0 at wall ns", time.time_ns() - clock.now_us * 1000,
+          flush=True)
     period = 1 / 9000  # a saturated 1 Mbit/s bus
     t0 = time.perf_counter()
     k = 0
@@ -416,7 +429,7 @@ def test_after_sigkill_the_file_is_readable_up_to_its_last_complete_chunk(tmp_pa
     path = tmp_path / "killed.mcap"
     proc = subprocess.Popen([sys.executable, "-c", KILL_SCRIPT, str(path)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _wait_for(proc, "recording")
+    device_epoch_ns = int(_wait_for(proc, "recording").split()[-1])
     time.sleep(1.5)
     killed_at = time.time_ns()
     proc.send_signal(signal.SIGKILL)
@@ -442,7 +455,7 @@ def test_after_sigkill_the_file_is_readable_up_to_its_last_complete_chunk(tmp_pa
     sent = [int.from_bytes(f["data"], "little") for m, f in frames
             if f["direction"] == "rx"]
     assert sent == list(range(len(sent))) and len(sent) > 5000
-    lost_s = (killed_at - frames[-1][0].publish_time) / 1e9
+    lost_s = (killed_at - device_epoch_ns - frames[-1][0].log_time) / 1e9
     bound_s = rec_mod.CHUNK_MAX_AGE_S + rec_mod.POLL_S
     print(f"\n  SIGKILL: {len(chunks)} complete chunks, {len(frames)} frames kept, lost the last "
           f"{lost_s * 1000:.0f} ms (bound {bound_s * 1000:.0f} ms)")
@@ -469,3 +482,81 @@ def test_recording_holds_each_devices_world_state_at_50_hz_of_device_time(tmp_pa
     assert [t for t, _m in node4][:3] == [first_ns, first_ns + 20_000_000, first_ns + 40_000_000]
     assert len(node4) == 25
     assert node4[-1][1]["values"]["axis0.issued_steps"] != 0  # the arm moved
+
+
+# --- the world's truth -------------------------------------------------------------------------
+class FakeWorld(World):
+    """A world whose truth is a function of time: a position and a two-element force."""
+
+    kind = "fake"
+
+    def step(self, now_us: int) -> None:
+        pass
+
+    def truth(self, now_us: int) -> dict[str, float]:
+        return {"x_m": now_us / 1e6, "force.0": 1.0, "force.1": -now_us / 1000}
+
+
+def fake_side(period_us: int = 1000) -> SimpleNamespace:
+    return SimpleNamespace(observers=[], clock=SimpleNamespace(period_us=period_us))
+
+
+def test_truth_is_recorded_once_per_cycle_and_read_back_as_a_truth_log(tmp_path):
+    side = fake_side()
+    with Recorder(tmp_path / "truth.mcap") as recorder:
+        recorder.record_truth(side, FakeWorld())
+        for now_us in (0, 300, 1000, 1200, 1999, 2000, 3500, 4000):  # steps and ticks
+            for observer in side.observers:
+                observer(now_us)
+    log = read_truth(tmp_path / "truth.mcap")
+    assert list(log.t_s) == [0.0, 0.001, 0.002, 0.0035, 0.004]  # first step of each cycle
+    assert log.names() == ["x_m", "force.0", "force.1"]
+    assert list(log.column("x_m")) == [0.0, 0.001, 0.002, 0.0035, 0.004]
+    assert log.vector("force", 2).tolist() == [[1.0, 0.0], [1.0, -1.0], [1.0, -2.0],
+                                               [1.0, -3.5], [1.0, -4.0]]
+    with open(tmp_path / "truth.mcap", "rb") as f:  # viewers see a JSON-schema channel
+        summary = make_reader(f).get_summary()
+    (channel,) = [c for c in summary.channels.values() if c.topic == "/truth"]
+    schema = summary.schemas[channel.schema_id]
+    assert schema.name == "hil.Truth" and json.loads(schema.data) == TRUTH_SCHEMA
+    first = next(m for _t, _s, m in reference_messages(tmp_path / "truth.mcap"))
+    check_schema(json.loads(first.data), TRUTH_SCHEMA)
+
+
+def test_truth_of_a_recording_cut_short_is_its_complete_chunks(tmp_path):
+    path = tmp_path / "truth.mcap"
+    with Recorder(path, chunk_size=4096) as recorder:
+        write = recorder.truth_writer(FakeWorld())
+        for k in range(2000):
+            write(k * 1000)
+    data = path.read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(data[:len(data) // 2])
+    whole, cut = read_truth(path), read_truth(tmp_path / "cut.mcap")
+    assert len(whole) == 2000 and 0 < len(cut) < 2000
+    assert list(cut.column("x_m")) == list(whole.column("x_m")[:len(cut)])
+
+
+def test_a_recording_without_truth_reads_as_an_empty_truth_log(tmp_path):
+    with Recorder(tmp_path / "frames.mcap") as recorder:
+        recorder.bus_tap("virtual:x")(0, "rx", 0x080, b"")
+    assert read_truth(tmp_path / "frames.mcap").empty
+
+
+def test_a_truth_row_that_is_not_numbers_is_a_format_error(tmp_path):
+    with Recorder(tmp_path / "bad.mcap") as recorder:
+        write = recorder.channel("/truth", "hil.Truth", TRUTH_SCHEMA)
+        write(0, {"t_s": 0.0, "world": "fake", "values": {"x_m": "far"}})
+    with pytest.raises(RecordingFormatError, match="Message record at byte .* hil.Truth "
+                                                   "payload lacks 'values'"):
+        read_truth(tmp_path / "bad.mcap")
+
+
+def test_no_recording_module_imports_the_cli():
+    """Progress goes through hil.console; hil.cli imports hil.recording, never back."""
+    importers = []
+    for path in sorted((ROOT / "hil" / "recording").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            importers += [f"{path.name}: {n}" for n in names if n.split(".")[:2] == ["hil", "cli"]]
+    assert not importers
