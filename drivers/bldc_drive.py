@@ -9,7 +9,8 @@ RPDO is chosen by the mode: voltage mode (-1) writes the target voltage
 single sample of delay), the cyclic synchronous modes write 0x6071, 0x60FF or
 0x607A in synchronous RPDOs (taken at the next SYNC, CiA 402 style).
 
-Scalings are read from the device (rated current 0x6075, sensor scale
+The host loop's cycle period goes to 0x1006 (``drivers.canopen_master``). Scalings
+are read from the device (rated current 0x6075, sensor scale
 0x2001:1, drive gain 0x2000:1, encoder resolution 0x2003), so the driver's
 state and command interfaces are in SI units: ``current_a``, ``position_m``,
 ``velocity_m_s`` (when TPDO 2 is on) and commands in D/A volts, amps, m/s, m.
@@ -21,6 +22,7 @@ import struct
 
 import canopen
 
+from drivers.canopen_master import set_cycle_period
 from drivers.cia402 import Cia402Node
 from hil.protocols import bldc_drive_od as od
 from hil.protocols import cia402 as p
@@ -59,12 +61,14 @@ class BldcDriveDriver:
         self._command: tuple[int, struct.Struct] | None = None
 
     # --- configuration ----------------------------------------------------------------
-    def configure(self, mode: int, *, motion_tpdo: bool = False) -> list[int]:
-        """Read the scalings, map the PDOs for ``mode``, set the mode; returns TPDO COB-IDs."""
+    def configure(self, mode: int, *, cycle_us: int, motion_tpdo: bool = False) -> list[int]:
+        """Set the cycle period (0x1006), read the scalings, map the PDOs for ``mode``, set
+        the mode; returns TPDO COB-IDs."""
         if mode not in COMMANDS:
             raise ValueError(f"mode {mode} not one of {sorted(COMMANDS)}")
         sdo = self.node.sdo
         self.node.nmt.state = "PRE-OPERATIONAL"
+        set_cycle_period(self.node, cycle_us)
         self.rated_current_a = sdo[p.MOTOR_RATED_CURRENT].raw * 1e-3
         self.counts_per_m = sdo[od.ENCODER].raw
         self.drive_gain = sdo[od.POWER_STAGE][1].raw
@@ -98,6 +102,14 @@ class BldcDriveDriver:
 
     def start(self) -> None:
         self.node.nmt.state = "OPERATIONAL"
+
+    def set_quick_stop_option(self, option: p.QuickStopOption) -> None:
+        """What the drive does on a quick stop (0x605A), e.g. ramp down and hold standstill."""
+        self.node.sdo[p.QUICK_STOP_OPTION].raw = int(option)
+
+    def current_sense_v_per_a(self) -> float:
+        """The current sensor's scale (0x2001:1, V/A): part of the host's model of the drive."""
+        return float(self.node.sdo[od.CURRENT_SENSE][1].raw)
 
     def cyclic_frame_sizes(self) -> list[int]:
         """Data bytes of the frames this drive's configuration puts on the bus each cycle

@@ -18,6 +18,7 @@ import struct
 
 import canopen
 
+from drivers.canopen_master import set_cycle_period
 from hil.protocols import cia402 as p
 from hil.protocols.cia402 import Controlword as CW
 from hil.protocols.cia402 import Mode, State
@@ -157,13 +158,15 @@ class Cia402Node:
         self.axes = [Cia402Axis(self.node, n) for n in range(n_axes)]
         self._tpdo_layout: list[tuple[canopen.pdo.PdoMap, struct.Struct, list]] = []
 
-    def configure_cyclic_state(self) -> list[int]:
-        """Map statuswords and positions into synchronous TPDOs (every SYNC).
+    def configure_cyclic_state(self, *, cycle_us: int) -> list[int]:
+        """Set the cycle period (0x1006), map statuswords and positions into synchronous
+        TPDOs (every SYNC).
 
         Done in pre-operational by SDO (CiA 301 remap procedure, canopen's
         ``PdoMap.save``); returns the TPDO COB-IDs to expect after each SYNC.
         """
         self.node.nmt.state = "PRE-OPERATIONAL"
+        set_cycle_period(self.node, cycle_us)
         self.node.tpdo.read()
         groups = [[(p.STATUSWORD, 16, "statusword", a) for a in range(len(self.axes))]]
         positions = [(p.POSITION_ACTUAL, 32, "position", a) for a in range(len(self.axes))]

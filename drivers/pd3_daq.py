@@ -1,6 +1,6 @@
 """Host driver for the PD3 sensor-array DAQ (CiA 404, 9 analogue inputs), over canopen only.
 
-Configuration by SDO in pre-operational: the three TPDOs (0x7130:1-9 and
+Configuration by SDO in pre-operational: the cycle period 0x1006, the three TPDOs (0x7130:1-9 and
 the status summary 0x2150) on every SYNC, the decimal digits 0x6132 read
 back so the 16-bit process values become newtons. ``autozero()`` writes the
 CiA 404 signature to 0x6125 of every channel; ``set_sensitivity(channel,
@@ -17,6 +17,7 @@ import struct
 import canopen
 import numpy as np
 
+from drivers.canopen_master import set_cycle_period
 from hil.protocols import pd3_daq_od as od
 from hil.protocols.eds import eds_path
 
@@ -34,9 +35,11 @@ class Pd3DaqDriver:
         self.status_summary = 0
         self._tpdos: list = []
 
-    def configure(self) -> list[int]:
-        """Map the process values and the status summary into three synchronous TPDOs."""
+    def configure(self, *, cycle_us: int) -> list[int]:
+        """Set the cycle period (0x1006), map the process values and the status summary
+        into three synchronous TPDOs."""
         self.node.nmt.state = "PRE-OPERATIONAL"
+        set_cycle_period(self.node, cycle_us)
         sdo = self.node.sdo
         self.scale = np.array([10.0 ** -sdo[od.AI_DECIMAL_DIGITS_PV][n].raw
                                for n in range(1, N + 1)])

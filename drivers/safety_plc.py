@@ -19,8 +19,10 @@ from dataclasses import dataclass
 
 import canopen
 
+from drivers.canopen_master import set_cycle_period
 from hil.protocols import cia301 as c
 from hil.protocols import safe_motion as sm
+from hil.protocols import safety_plc_od as plc_od
 from hil.protocols import srdo
 from hil.protocols.eds import eds_path
 
@@ -61,14 +63,22 @@ class SafetyPlcDriver:
             network.subscribe(c.EMCY_BASE + node, self._on_emcy)
 
     # --- configuration --------------------------------------------------------------
-    def configure(self) -> list[int]:
-        """Read the PLC's TPDO configuration; returns the COB-IDs to expect every SYNC."""
+    def configure(self, *, cycle_us: int) -> list[int]:
+        """Set the cycle period (0x1006), read the PLC's TPDO configuration; returns the
+        COB-IDs to expect every SYNC."""
+        set_cycle_period(self.node, cycle_us)
         self.node.tpdo.read()
         self._tpdos = [self.node.tpdo.map[1], self.node.tpdo.map[2]]
         return [tpdo.cob_id for tpdo in self._tpdos]
 
     def start(self) -> None:
         self.node.nmt.state = "OPERATIONAL"
+
+    def separation_allowance_m(self) -> float:
+        """How far a person walks while the PLC reacts (0x2450: approach speed, mm/s x
+        response time, ms): it acts at a mode border plus this."""
+        separation = self.node.sdo[plc_od.SEPARATION]
+        return separation[1].raw * separation[2].raw * 1e-6
 
     def request_mode(self, mode: int) -> None:
         """One mode request (RPDO 1 -> 0x2420); the answer shows in ``mode`` / ``last_event``."""

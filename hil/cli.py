@@ -217,7 +217,8 @@ def _print_result(name: str, result, mode: str) -> None:
 
 
 def cmd_host(args) -> int:
-    from hil.scenario import load_scenario, run_host
+    from hil.host.runner import run_host
+    from hil.scenario import load_scenario
 
     _check_flags(args)
     scenario = load_scenario(args.scenario)

@@ -189,8 +189,7 @@ def test_impedance_set_point_changes_while_running_through_the_control_input():
 
     scenario = load_scenario(SCENARIOS / "impedance_release.toml")
     network = canopen.Network()
-    program = ImpedanceProgram(scenario.program_config, network, HostLoop(network, 400, True),
-                               world=None)
+    program = ImpedanceProgram(scenario.program_config, network, HostLoop(network, 400, True))
     assert "3.delta_damping_ns_m" in program.INPUTS
     assert program.set_input("3.delta_damping_ns_m", 40.0) == {
         "name": "3.delta_damping_ns_m", "value": 40.0}

@@ -64,7 +64,7 @@ def test_the_summary_prints_the_stop_cause_in_hex_and_metrics_json_keeps_the_num
     import json
 
     from hil.cli import _print_result
-    from hil.scenario import RunResult
+    from hil.host.runner import RunResult
 
     metrics, report = run
     _print_result("cell_safety", RunResult(metrics, 1, 0.002, 0.001, None, []), "stepped")

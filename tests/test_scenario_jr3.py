@@ -60,30 +60,27 @@ def test_both_sensor_kinds_provide_the_common_force_torque_interface():
     assert isinstance(jr3, ForceTorqueSensor)
     scenario = load_scenario(SCENARIOS / "ft_planar.toml")
     program = FtRedundancyProgram(scenario.program_config, network,
-                                  HostLoop(network, 1000, True), world=None)
+                                  HostLoop(network, 1000, True))
     array = program.force_torque
     assert isinstance(array, EstimatedWrench) and isinstance(array, ForceTorqueSensor)
     assert not array.reading.valid and array.reading.source == "pd3_array"
     assert np.isnan(_peak_force(jr3)) and np.isnan(_peak_force(array))  # nothing valid yet
 
 
-def test_the_pd3_array_wrench_through_the_interface_after_a_run():
+def test_the_pd3_array_wrench_through_the_interface_after_a_run(monkeypatch):
     scenario = load_scenario(SCENARIOS / "ft_planar.toml")
-    from hil import scenario as scenario_module
+    from hil.host import runner
 
     captured = {}
-    real = scenario_module.build_host
+    real = runner.build_host
 
     def spy(*args, **kwargs):
         loop, program = real(*args, **kwargs)
         captured["program"] = program
         return loop, program
 
-    scenario_module.build_host = spy
-    try:
-        run_scenario(scenario, duration_s=2.0)
-    finally:
-        scenario_module.build_host = real
+    monkeypatch.setattr(runner, "build_host", spy)
+    run_scenario(scenario, duration_s=2.0)
     reading = captured["program"].force_torque.reading
     assert reading.valid and reading.source == "pd3_array"
     assert reading.t_s == pytest.approx(2.0)

@@ -10,7 +10,8 @@ import pytest
 
 from hil.cli import main, summary_line
 from hil.config import ConfigError
-from hil.scenario import RunResult, load_scenario, run_scenario
+from hil.host.runner import RunResult
+from hil.scenario import load_scenario, run_scenario
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "tentacle.toml"
 

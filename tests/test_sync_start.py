@@ -277,7 +277,7 @@ class Bench:
         self.loop = HostLoop(self.net, 1000, stepped=True)
         self.drivers = {n: StepperCardDriver(self.net, n, n_axes=1) for n in CARD_IDS}
         for driver in self.drivers.values():
-            tpdo_ids = driver.configure_cyclic_state()
+            tpdo_ids = driver.configure_cyclic_state(cycle_us=1000)
             axis = driver.axes[0]
             axis.set_mode(Mode.PROFILE_POSITION)
             driver.start()

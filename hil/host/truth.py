@@ -59,9 +59,36 @@ class TruthLog:
         return np.column_stack([self.column(f"{name}.{i}") for i in range(size)]) if (
             self._rows) else np.zeros((0, size))
 
+    def vector_at(self, name: str, size: int, t_s) -> np.ndarray:
+        """``name.0`` .. ``name.<size-1>`` in the last row at or before ``t_s`` (the first
+        row before the first): a ``size`` vector for one time, ``(len(t_s), size)`` for
+        an array of times (a host program's cycle times, say)."""
+        rows = np.searchsorted(self.t_s, np.atleast_1d(np.asarray(t_s, dtype=float)),
+                               side="right") - 1
+        values = self.vector(name, size)[np.maximum(rows, 0)]
+        return values[0] if np.ndim(t_s) == 0 else values
+
     def at(self, t_s: float) -> dict[str, float]:
         """The last row at or before ``t_s`` (the first row before the first)."""
         if not self._rows:
             return {}
         i = int(np.searchsorted(self.t_s, t_s, side="right")) - 1
         return dict(self._rows[max(i, 0)])
+
+
+def crossings(t_s: np.ndarray, values: np.ndarray, level: float) -> list[tuple[float, str]]:
+    """Times a sampled signal crosses ``level`` (linear between samples): "in" when it goes
+    below it, "out" when it leaves; a signal dwelling on the level crosses where it leaves."""
+    found: list[tuple[float, str]] = []
+    side = 0  # the side of the level last seen strictly off it (0: none yet)
+    previous: tuple[float, float] | None = None
+    for t, v in zip(t_s.tolist(), values.tolist()):
+        s = (v > level) - (v < level)
+        if s and side and s != side:
+            t0, v0 = previous
+            crossing = t0 if v0 == level else t0 + (level - v0) * (t - t0) / (v - v0)
+            found.append((crossing, "in" if s < 0 else "out"))
+        if s:
+            side = s
+        previous = (t, v)
+    return found

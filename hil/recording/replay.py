@@ -906,7 +906,7 @@ def replay_host(rec: Recording, scenario, *, stepped: bool, timing: str = "fast"
     """Run the scenario's host program against the recording's device frames."""
     from hil.bus import open_network
     from hil.inproc import InprocBus
-    from hil.scenario import build_host
+    from hil.host.runner import build_host
 
     cell = scenario.cell
     window = default_window_us(cell.cycle_us) if window_us is None else window_us
@@ -921,7 +921,7 @@ def replay_host(rec: Recording, scenario, *, stepped: bool, timing: str = "fast"
                      decoder, progress)
     peer_bus.on_frame = peer.on_host_frame
     try:
-        loop, program = build_host(scenario, network, stepped=timing != "original", world=None)
+        loop, program = build_host(scenario, network, stepped=timing != "original")
         if patch_program is not None:
             patch_program(program)
         peer.deliver()  # what the devices sent before the host's first frame (boot-up)

@@ -63,6 +63,17 @@ class TentacleWorld:
     def bends(self) -> np.ndarray:
         return self.plant.bends
 
+    def truth(self, now_us: int) -> dict[str, float]:
+        """The real bends (3 segments x theta, phi, rad: what a camera would see) and per
+        axis the steps its motor lost and its cable's load torque."""
+        values = {f"tentacle.bend_rad.{i}": float(v)
+                  for i, v in enumerate(np.ravel(self.plant.bends))}
+        for i, axis in enumerate(self.axes):
+            values[f"tentacle.lost_steps.{i}"] = float(axis.motor.lost_steps)
+        for i, torque in enumerate(np.ravel(self.plant.load_torques_nm)):
+            values[f"tentacle.load_torque_nm.{i}"] = float(torque)
+        return values
+
 
 class LinearAxisWorld:
     """``linear_axis``: an operator's hand on one BLDC drive's lever.
@@ -83,6 +94,10 @@ class LinearAxisWorld:
 
     def step(self, now_us: int) -> None:
         pass
+
+    def truth(self, now_us: int) -> dict[str, float]:
+        """Where the lever really is (the motor's position, not the encoder's counts)."""
+        return {"lever.position_m": float(self.drive.motor.position_m)}
 
 
 class XyRodWorld:
@@ -112,6 +127,11 @@ class XyRodWorld:
 
     def step(self, now_us: int) -> None:
         pass
+
+    def truth(self, now_us: int) -> dict[str, float]:
+        """Where the lever tip really is."""
+        x, y = self.tip_xy_m
+        return {"tip.x_m": float(x), "tip.y_m": float(y)}
 
 
 def _drive(devices, node: int, what: str, rank: int = 0) -> BldcDrive:

@@ -135,3 +135,14 @@ class CellSafetyWorld:
 
     def tip_xy_m(self) -> tuple[float, float]:
         return self.x.motor.position_m, self.y.motor.position_m
+
+    def truth(self, now_us: int) -> dict[str, float]:
+        """Where the person really is (distance from the hazard, not the scanner's noisy
+        reading), the stage's real position, and the tentacle's truth when it is there."""
+        t = now_us * 1e-6
+        x, y = self.tip_xy_m()
+        values = {"human.distance_m": float(self.human.distance_m(t)),
+                  "stage.x_m": float(x), "stage.y_m": float(y)}
+        if self.tentacle is not None:
+            values.update(self.tentacle.truth(now_us))
+        return values

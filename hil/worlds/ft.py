@@ -234,6 +234,14 @@ class _FtWorld:
     def step(self, now_us: int) -> None:
         pass  # the DAQ's ADC pulls the bridges at its own instants
 
+    def truth(self, now_us: int) -> dict[str, float]:
+        """The wrench applied to the rig now (sensor frame, [F; M]: 6 values on the shell,
+        3 on the planar disc) and the sensors' true forces at the DAQ's last sample."""
+        wrench = applied_wrench(self.params, now_us * 1e-6)
+        values = {f"applied_wrench.{i}": float(v) for i, v in enumerate(wrench)}
+        values.update({f"true_forces_n.{i}": float(v) for i, v in enumerate(self.true_forces_n)})
+        return values
+
 
 class FtShellWorld(_FtWorld):
     def __init__(self, devices, params: dict, seed: int = 0):
@@ -352,3 +360,9 @@ class Jr3PayloadWorld:
 
     def step(self, now_us: int) -> None:
         pass  # the sensor samples the payload at its own 8 kHz
+
+    def truth(self, now_us: int) -> dict[str, float]:
+        """The payload's wrench on the sensor now less its wrench at rest in the mounting
+        pose (what the bridge's zeroing removes), [F; M]."""
+        change = self.schedule.wrench(now_us * 1e-6) - self.schedule.at_rest()
+        return {f"payload.wrench_change.{i}": float(v) for i, v in enumerate(change)}

@@ -1,1 +1,17 @@
-"""Host programs of the scenarios (they use drivers and controllers only)."""
+"""Host programs of the scenarios, by kind (they use drivers and controllers only).
+
+Each is a :class:`hil.host.program.HostProgram`; a scenario names one in ``[scenario]
+program``. Importing this registry stays cheap: a program imports heavy synthesis
+(python-control, scipy.signal) only where it uses it.
+"""
+
+from hil.host.programs.cell_safety import CellSafetyProgram
+from hil.host.programs.current_loop import CurrentLoopProgram
+from hil.host.programs.ft_redundancy import FtRedundancyProgram
+from hil.host.programs.impedance import ImpedanceProgram
+from hil.host.programs.jr3_payload import Jr3PayloadProgram
+from hil.host.programs.tentacle import TentacleProgram
+from hil.params import registry
+
+PROGRAMS = registry(CellSafetyProgram, CurrentLoopProgram, FtRedundancyProgram,
+                    ImpedanceProgram, Jr3PayloadProgram, TentacleProgram)

@@ -14,7 +14,7 @@ stops asking: an e-stop reset is a person's decision.
 Metrics (``metrics.json``; names are this scenario's interface):
 
 - per "in" crossing of a mode border by the person (M3's 1.50 m, M2's 1.10 m,
-  world truth), named ``cross<k>_<border>``: ``..._latency_ms`` from the
+  the world's recorded truth ``human.distance_m``), named ``cross<k>_<border>``: ``..._latency_ms`` from the
   person reaching the PLC's effective border (border + the separation
   allowance 0x2450, where the PLC acts) to the lower limit being in force at
   every drive (their safe-speed SRDOs), and ``..._lead_ms``, how long before
@@ -55,15 +55,17 @@ from pathlib import Path
 import numpy as np
 
 from drivers.bldc_drive import BldcDriveDriver
+from drivers.canopen_master import start_all_nodes
 from drivers.jr3 import Jr3Driver
 from drivers.safety_plc import SafetyPlcDriver
 from hil.host import bus_budget
+from hil.host.program import HostProgram
+from hil.host.truth import TruthLog, crossings
 from hil.config import REQUIRED, ConfigError, Param, check_table
 from hil.params import node_id
 from hil.host.programs.tentacle import SHAPE_SCHEMA, TentacleProgram, ramp_schema
 from hil.protocols import safe_motion as sm
-from hil.protocols import safety_plc_od as plc_od
-from hil.protocols.cia402 import QUICK_STOP_OPTION, Mode, State
+from hil.protocols.cia402 import Mode, QuickStopOption, State
 from safety import impact
 from safety.modes import DEFAULT_MODES
 
@@ -92,17 +94,28 @@ PROGRAM_SCHEMA = {
 MODE_NAMES = {1: "M1", 2: "M2", 3: "M3", 4: "M4"}
 TENTACLE_METRICS = ("shapes", "start_skew_max_cycles", "lost_steps_total",
                     "peak_load_torque_nm")  # moves slowed or stopped by the PLC do not end
-STOP_CAUSE_MIN = 0xFF30
-SPEEDS = 13  # sample columns: t, truth, scanner, level, mode, stop, limit, force limit,
-# max speed, max limit in force, contact force, x, y, then each drive's speed  # EMCY codes of emergency-stop causes (safety.modes.EventCode)
+STOP_CAUSE_MIN = 0xFF30  # EMCY codes of emergency-stop causes (safety.modes.EventCode)
+#: the truth this program reads (``hil.worlds.cell_safety.CellSafetyWorld.truth``)
+DISTANCE = "human.distance_m"
 
 
-class CellSafetyProgram:
+def sample_dtype(n_drives: int) -> np.dtype:
+    """One host cycle as the program saw it: the PLC's view, the command, the drives."""
+    return np.dtype([("t_s", float), ("scanner_m", float), ("level", float), ("mode", float),
+                     ("stop", float), ("speed_limit_mm_s", float), ("force_limit_n", float),
+                     ("max_speed_mm_s", float), ("max_limit_in_force_mm_s", float),
+                     ("contact_force_n", float), ("x_m", float), ("y_m", float),
+                     ("speeds_mm_s", float, (n_drives,))])
+
+
+class CellSafetyProgram(HostProgram):
+    kind = "cell_safety"
+    PARAMS = PROGRAM_SCHEMA
     TABLES = ("program", "shape")
 
     @classmethod
     def parse(cls, file, data: dict, cell) -> dict:
-        config = check_table(file, "program", data.get("program", {}), PROGRAM_SCHEMA)
+        config = super().parse(file, data, cell)
         if len(config["tentacle_nodes"]) not in (0, 3):
             raise ConfigError(file, "program.tentacle_nodes", "expected three stepper_card "
                                                               "nodes, or [] (no tentacle)")
@@ -122,11 +135,8 @@ class CellSafetyProgram:
             raise ConfigError(file, "shape", "the tentacle needs at least one [[shape]] table")
         return config
 
-    def __init__(self, config: dict, network, loop, *, world):
-        self.config = config
-        self.loop = loop
-        self.network = network
-        self.world = world  # truth for the metrics only
+    def __init__(self, config: dict, network, loop):
+        super().__init__(config, network, loop)
         self.xy_nodes = config["xy_nodes"]
         self.tentacle_nodes = config["tentacle_nodes"]
         self.drive_nodes = [*self.xy_nodes, *self.tentacle_nodes]
@@ -140,31 +150,31 @@ class CellSafetyProgram:
                 "steps_per_rev", "max_speed_sps", "acceleration_sps2", "deceleration_sps2",
                 "jerk_sps3")}
             tentacle_config.update(nodes=self.tentacle_nodes, shapes=config["shapes"])
-            self.tentacle = TentacleProgram(
-                tentacle_config, network, loop,
-                world=None if world is None else world.tentacle)
+            self.tentacle = TentacleProgram(tentacle_config, network, loop)
         self.requests = 0
         self._last_request_s = -math.inf
         self._streaming = False
         self._phase = 0.0  # the XY circle's phase, frozen while the PLC asks for a stop
         self._last_t = 0.0
         self._es_seen = False
-        self.samples: list[tuple] = []
+        self.samples: list[tuple] = []  # rows of sample_dtype
+        self.budget = None  # the cyclic traffic on the bus, once set up
 
     # --- set-up ------------------------------------------------------------------------
     def setup(self) -> None:
-        plc_tpdos = self.plc.configure()
-        separation = self.plc.node.sdo[plc_od.SEPARATION]
-        self.allowance_m = separation[1].raw * separation[2].raw * 1e-6  # mm/s x ms
-        xy_tpdos = [drive.configure(int(Mode.CYCLIC_SYNC_VELOCITY)) for drive in self.xy]
+        cycle_us = self.loop.period_us
+        plc_tpdos = self.plc.configure(cycle_us=cycle_us)
+        self.allowance_m = self.plc.separation_allowance_m()
+        xy_tpdos = [drive.configure(int(Mode.CYCLIC_SYNC_VELOCITY), cycle_us=cycle_us) for drive in self.xy]
         for drive in self.xy:  # ES: quick-stop ramp, then hold standstill with power on, so
-            drive.node.sdo[QUICK_STOP_OPTION].raw = 6  # a push cannot move the unbraked stage
+            drive.set_quick_stop_option(QuickStopOption.QUICK_STOP_RAMP_STAY)  # a push cannot move
+            # the unbraked stage
         if self.tentacle is not None:
             for driver in self.tentacle.drivers:
                 self.tentacle.configure(driver)
         # one NMT start for all: the PLC (lowest node-ID) starts first and its command
         # pair reaches every drive as it enters operational, so all are valid at once
-        self.network.nmt.send_command(0x01)
+        start_all_nodes(self.network)
         for drive, tpdos in zip(self.xy, xy_tpdos):
             drive.enable()
             self.loop.add_driver(drive, tpdos)
@@ -223,13 +233,12 @@ class CellSafetyProgram:
         drive_speeds = [speeds[n].speed_mm_s if n in speeds else 0 for n in self.drive_nodes]
         in_force = [speeds[n].limit_mm_s if n in speeds else sm.NO_LIMIT
                     for n in self.drive_nodes]
-        truth = math.nan if self.world is None else self.world.human.distance_m(t_s)
         self.samples.append((
-            t_s, truth, plc.distance_m, plc.level, plc.mode, plc.stop,
+            t_s, plc.distance_m, plc.level, plc.mode, plc.stop,
             math.nan if command is None else command.speed_limit_mm_s,
             math.nan if command is None else command.force_limit_n,
             max(drive_speeds), max(in_force), plc.contact_force_n,
-            *(drive.position_m for drive in self.xy), *drive_speeds))
+            *(drive.position_m for drive in self.xy), drive_speeds))
 
     def host_values(self) -> dict[str, float]:
         """What the host sees this cycle (recorded on ``/host/values``)."""
@@ -244,23 +253,23 @@ class CellSafetyProgram:
 
     # --- metrics ------------------------------------------------------------------------
     def _array(self) -> np.ndarray:
-        return np.asarray(self.samples, dtype=float)
+        return np.array(self.samples, dtype=sample_dtype(len(self.drive_nodes)))
 
-    def metrics(self) -> dict:
+    def metrics(self, truth: TruthLog) -> dict:
         data = self._array()
-        t, limit, speed, in_force = data[:, 0], data[:, 6], data[:, 8], data[:, 9]
+        t, limit, speed = data["t_s"], data["speed_limit_mm_s"], data["max_speed_mm_s"]
         period = self.loop.period_us * 1e-6
         metrics: dict[str, float] = {
             "requests": self.requests,
             "rejected_requests": int(self.plc.rejected),
             "final_mode": int(self.plc.mode),
-            **{f"time_in_m{m}_s": round(float(np.sum(data[:, 4] == m)) * period, 3)
+            **{f"time_in_m{m}_s": round(float(np.sum(data["mode"] == m)) * period, 3)
                for m in (1, 2, 3)},
             "clamp_emcys": self.plc.emcy_codes().count(sm.SPEED_LIMIT_EXCEEDED_EMCY),
             "safety_stop_emcys": self.plc.emcy_codes().count(sm.SAFETY_STOP_EMCY),
-            "contact_force_max_n": round(float(np.max(data[:, 10])), 2),
+            "contact_force_max_n": round(float(np.max(data["contact_force_n"])), 2),
         }
-        stops = data[:, 5]
+        stops = data["stop"]
         onsets = np.flatnonzero((stops[1:] != stops[:-1]) & (stops[1:] != 0)) + 1
         metrics["emergency_stops"] = int(np.sum(stops[onsets] == 2))
         metrics["operational_stops"] = int(np.sum(stops[onsets] == 1))
@@ -268,7 +277,7 @@ class CellSafetyProgram:
         es_causes = [e.code for e in self.plc.emcys
                      if e.node == self.plc.node_id and e.code >= STOP_CAUSE_MIN]
         metrics["es_cause"] = es_causes[-1] if es_causes else 0
-        running = data[:, 5] == 0  # while stopped the limit field is 0: that is a stop
+        running = stops == 0  # while stopped the limit field is 0: that is a stop
         valid = ~np.isnan(limit) & (limit != sm.NO_LIMIT) & running
         over = np.where(valid, speed - limit, -np.inf)
         metrics["overspeed_max_mm_s"] = round(max(0.0, float(np.max(over, initial=0.0))), 1)
@@ -283,24 +292,24 @@ class CellSafetyProgram:
         stopped = np.zeros_like(settled)
         since = -math.inf
         for i in range(len(t)):
-            if i and data[i, 5] != data[i - 1, 5]:
+            if i and stops[i] != stops[i - 1]:
                 since = t[i]
-            stopped[i] = data[i, 5] != 0 and t[i] - since >= self.config["reaction_s"]
+            stopped[i] = stops[i] != 0 and t[i] - since >= self.config["reaction_s"]
         metrics["stop_drift_max_mm_s"] = round(float(np.max(np.where(stopped, speed, 0.0),
                                                             initial=0.0)), 1)
-        metrics.update(self._crossings(t, in_force))
+        metrics.update(self._crossings(t, data["max_limit_in_force_mm_s"], truth))
         metrics.update(self._contact(data))
         metrics.update(bus_budget.budget_metrics(self.budget))
         if self.tentacle is not None:
-            metrics.update({f"tentacle_{k}": v for k, v in self.tentacle.metrics().items()
+            metrics.update({f"tentacle_{k}": v for k, v in self.tentacle.metrics(truth).items()
                             if k in TENTACLE_METRICS})
         return metrics
 
-    def _crossings(self, t: np.ndarray, in_force: np.ndarray) -> dict:
+    def _crossings(self, t: np.ndarray, in_force: np.ndarray, truth: TruthLog) -> dict:
         """Border crossings (world truth) against the limit in force at every drive."""
-        if self.world is None:
+        if truth.empty:
             return {}
-        human = self.world.human
+        truth_t, distance = truth.t_s, truth.column(DISTANCE)
         out: dict[str, float] = {}
         latencies, leads = [], []
         k = 0
@@ -309,8 +318,9 @@ class CellSafetyProgram:
             below = [m for m, cfg in DEFAULT_MODES.items()
                      if cfg.authorised and cfg.distance_m.lo < border]
             limit = DEFAULT_MODES[max(below)].speed_mm_s.hi
-            acting = [tc for tc, d in human.crossings(border + self.allowance_m) if d == "in"]
-            for t_cross, direction in human.crossings(border):
+            acting = [tc for tc, d in crossings(truth_t, distance, border + self.allowance_m)
+                      if d == "in"]
+            for t_cross, direction in crossings(truth_t, distance, border):
                 if direction != "in" or t_cross > t[-1]:
                     continue  # only crossings inside the run
                 t_acting = max((tc for tc in acting if tc <= t_cross), default=t_cross)
@@ -333,12 +343,12 @@ class CellSafetyProgram:
     def _contact(self, data: np.ndarray) -> dict:
         """The contact's energy density e_A = (1/A) integral F ds from first contact to the
         deepest point (the stage's displacement along the push), and the head-force class."""
-        force = data[:, 10]
+        force = data["contact_force_n"]
         touching = np.flatnonzero(force > 0.5)
         if not len(touching):
             return {"contact_energy_density_j_cm2": 0.0, "contact_injury_risk": 0}
         angle = math.radians(self.config["contact_direction_deg"])
-        along = data[:, 11] * math.cos(angle) + data[:, 12] * math.sin(angle)
+        along = data["x_m"] * math.cos(angle) + data["y_m"] * math.sin(angle)
         first = touching[0]
         window = touching[touching >= first]
         deepest = window[np.argmax(along[window] - along[first])]
@@ -351,41 +361,44 @@ class CellSafetyProgram:
                 "contact_below_no_pain_force": int(force.max() <= impact.NO_PAIN_FORCE_N)}
 
     # --- plot ---------------------------------------------------------------------------
-    def plots(self, report_dir: Path) -> list[Path]:
+    def plots(self, report_dir: Path, truth: TruthLog) -> list[Path]:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
         data = self._array()
-        t = data[:, 0]
+        t = data["t_s"]
         fig, axes = plt.subplots(5, 1, figsize=(11, 12), sharex=True)
         ax = axes[0]
-        ax.plot(t, data[:, 1], label="person (truth)", lw=1.2)
-        ax.plot(t, data[:, 2], label="laser scanner (PLC)", lw=0.8, ls="--")
+        if not truth.empty:
+            ax.plot(truth.t_s, truth.column(DISTANCE), label="person (truth)", lw=1.2)
+        ax.plot(t, data["scanner_m"], label="laser scanner (PLC)", lw=0.8, ls="--")
         for border in self.config["borders_m"]:
             ax.axhline(border, color="grey", lw=0.6, ls=":")
         ax.set_ylabel("distance [m]")
         ax.legend(fontsize=8, loc="upper right")
-        axes[1].step(t, data[:, 3], where="post")
+        axes[1].step(t, data["level"], where="post")
         axes[1].set_ylabel("interaction level")
         axes[1].set_yticks([1, 2, 3, 4])
         ax = axes[2]
-        ax.step(t, data[:, 4], where="post", label="active mode")
-        ax.step(t, data[:, 5], where="post", label="stop request (1 OS, 2 ES)", color="C3")
+        ax.step(t, data["mode"], where="post", label="active mode")
+        ax.step(t, data["stop"], where="post", label="stop request (1 OS, 2 ES)", color="C3")
         ax.set_yticks([0, 1, 2, 3, 4])
         ax.set_ylabel("mode / stop")
         ax.legend(fontsize=8, loc="upper right")
         ax = axes[3]
         for i, node in enumerate(self.drive_nodes):
-            ax.plot(t, data[:, SPEEDS + i], lw=0.8, label=f"node {node}")
-        limit = np.where(data[:, 6] >= sm.NO_LIMIT, np.nan, data[:, 6])
+            ax.plot(t, data["speeds_mm_s"][:, i], lw=0.8, label=f"node {node}")
+        limit = data["speed_limit_mm_s"]
+        limit = np.where(limit >= sm.NO_LIMIT, np.nan, limit)
         ax.step(t, limit, where="post", color="k", lw=1.5, label="speed limit (command)")
         ax.set_ylabel("speed [mm/s] (safe-speed SRDO)")
         ax.legend(fontsize=7, ncol=3, loc="upper right")
         ax = axes[4]
-        ax.plot(t, data[:, 10], label="contact force (JR3, PLC)")
-        force_limit = np.where(data[:, 7] >= sm.NO_LIMIT, np.nan, data[:, 7])
+        ax.plot(t, data["contact_force_n"], label="contact force (JR3, PLC)")
+        force_limit = data["force_limit_n"]
+        force_limit = np.where(force_limit >= sm.NO_LIMIT, np.nan, force_limit)
         ax.step(t, force_limit, where="post", color="k", label="force limit")
         ax.set_ylabel("force [N]")
         ax.set_xlabel("time [s]")

@@ -50,12 +50,15 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from controllers import current_control as cc
 from drivers.bldc_drive import BldcDriveDriver
 from hil.host import bus_budget
+from hil.host.program import HostProgram
+from hil.host.truth import TruthLog
 from hil.config import REQUIRED, ConfigError, Param, check_table
 from hil.params import node_id
 from hil.host.programs import drive_loops
@@ -85,12 +88,24 @@ SATURATION_V = 9.99
 GROWTH_WINDOW_CYCLES = (3, 40)  # cycles after the step used to measure |z|
 
 
-class CurrentLoopProgram:
+class Sample(NamedTuple):
+    """One cycle of a running phase: reference, measured current, commanded voltage."""
+
+    elapsed_s: float
+    phase: int
+    reference_a: float
+    current_a: float
+    command_v: float
+
+
+class CurrentLoopProgram(HostProgram):
+    kind = "current_loop"
+    PARAMS = PROGRAM_SCHEMA
     TABLES = ("program", "phase")
 
     @classmethod
     def parse(cls, file, data: dict, cell) -> dict:
-        config = check_table(file, "program", data.get("program", {}), PROGRAM_SCHEMA)
+        config = super().parse(file, data, cell)
         drives = {d.node_id for d in cell.devices if d.kind == "bldc_drive"}
         if config["node"] not in drives:
             raise ConfigError(file, "program.node", f"node {config['node']} is not a "
@@ -121,13 +136,13 @@ class CurrentLoopProgram:
         config["phases"] = phases
         return config
 
-    def __init__(self, config: dict, network, loop, *, world):
-        self.config = config
-        self.loop = loop
-        self.world = world
+    def __init__(self, config: dict, network, loop):
+        super().__init__(config, network, loop)
         self.driver = BldcDriveDriver(network, config["node"])
         self.phases = config["phases"]
-        self.samples: list[tuple[float, int, float, float, float]] = []  # t, phase, r, y, u
+        self.samples: list[Sample] = []
+        self.model: cc.ElectricalModel | None = None  # the host's model, once set up
+        self.budget = None  # the cyclic traffic on the bus, once set up
         self._phase = -1
         self._phase_start = 0.0
         self._running = False
@@ -138,7 +153,7 @@ class CurrentLoopProgram:
     # --- set-up -------------------------------------------------------------------------
     def setup(self) -> None:
         d = self.driver
-        tpdo_ids = d.configure(od.VOLTAGE_MODE)
+        tpdo_ids = d.configure(od.VOLTAGE_MODE, cycle_us=self.loop.period_us)
         d.start()
         d.enable()
         self.loop.add_driver(d, tpdo_ids)
@@ -188,7 +203,8 @@ class CurrentLoopProgram:
             self.reference_a = reference_a(phase, elapsed)
             self.command_v = self.controller.step(self.reference_a, measured)
             d.command_voltage(self.command_v)
-        self.samples.append((elapsed, self._phase, self.reference_a, measured, self.command_v))
+        self.samples.append(Sample(elapsed, self._phase, self.reference_a, measured,
+                                   self.command_v))
 
     def host_values(self) -> dict[str, float]:
         return {"reference_a": self.reference_a, "current_a": self.driver.current_a,
@@ -196,14 +212,14 @@ class CurrentLoopProgram:
 
     # --- metrics -------------------------------------------------------------------------
     def _phase_arrays(self, i: int):
-        rows = [s for s in self.samples if s[1] == i]
+        rows = [s for s in self.samples if s.phase == i]
         if not rows:
             return None
-        arr = np.asarray(rows)
-        return arr[:, 0], arr[:, 2], arr[:, 3], arr[:, 4]
+        return tuple(np.array([getattr(s, name) for s in rows])
+                     for name in ("elapsed_s", "reference_a", "current_a", "command_v"))
 
-    def metrics(self) -> dict:
-        model = getattr(self, "model", cc.ElectricalModel())
+    def metrics(self, truth: TruthLog) -> dict:
+        model = cc.ElectricalModel() if self.model is None else self.model
         metrics = {
             "drive_gain": round(model.drive_gain, 4),
             "p_gain_limit_analytic": round(cc.p_gain_limit_analytic(model), 4),
@@ -211,7 +227,7 @@ class CurrentLoopProgram:
             "p_gain_limit_unit_drive_gain": round(
                 cc.p_gain_limit_analytic(dataclasses.replace(model, drive_gain=1.0)), 4),
         }
-        if hasattr(self, "budget"):
+        if self.budget is not None:
             metrics.update(bus_budget.budget_metrics(self.budget))
         growth = []
         for i, phase in enumerate(self.phases):
@@ -234,7 +250,7 @@ class CurrentLoopProgram:
             metrics["two_dof_mixsyn_norm_unscaled"] = float(f"{design.mixsyn_norm_unscaled:.4g}")
         return metrics
 
-    def plots(self, report_dir: Path) -> list[Path]:
+    def plots(self, report_dir: Path, truth: TruthLog) -> list[Path]:
         import matplotlib
 
         matplotlib.use("Agg")
@@ -269,7 +285,7 @@ class CurrentLoopProgram:
             fig.savefig(files[-1], dpi=110)
             plt.close(fig)
         files.append(plot_root_locus(report_dir / "root_locus.png",
-                                     getattr(self, "model", cc.ElectricalModel()),
+                                     cc.ElectricalModel() if self.model is None else self.model,
                                      [(p["kp"], self.metrics().get(f"{p['name']}.growth_per_cycle"))
                                       for p in self.phases if p["controller"] == "p"]))
         return files

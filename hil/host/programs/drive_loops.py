@@ -11,14 +11,14 @@ scale read from the drive by SDO.
 from __future__ import annotations
 
 from controllers.current_control import ElectricalModel, PiCurrentController
-from controllers.two_dof_current import TwoDofCurrentController
-from hil.host import design_store
 
 CURRENT_CONTROLLERS = ("p", "pi", "two_dof")
 
 
 def two_dof_design(model: ElectricalModel, step_a: float):
     """The 2-DOF design for a model, from the design store (the same bits on every CPU)."""
+    from hil.host import design_store  # python-control and scipy: only when synthesising
+
     return design_store.two_dof(model, step_a)
 
 
@@ -27,6 +27,8 @@ def current_controller(kind: str, model: ElectricalModel, *, kp: float = 0.0,
     if kind in ("p", "pi"):
         return PiCurrentController(kp, ki_per_s if kind == "pi" else 0.0, model.sample_s)
     if kind == "two_dof":
+        from controllers.two_dof_current import TwoDofCurrentController
+
         return TwoDofCurrentController(two_dof_design(model, step_a))
     raise ValueError(f"unknown current controller {kind!r}; accepted: "
                      f"{', '.join(CURRENT_CONTROLLERS)}")
@@ -35,7 +37,7 @@ def current_controller(kind: str, model: ElectricalModel, *, kp: float = 0.0,
 def host_model(driver, cycle_us: int, inductance_h: float, resistance_ohm: float
                ) -> ElectricalModel:
     """The internal model: the experimenter's L, R; the drive's gain and sensor scale."""
-    sensor = driver.node.sdo[0x2001][1].raw
     return ElectricalModel(inductance_h=inductance_h, resistance_ohm=resistance_ohm,
-                           drive_gain=float(driver.drive_gain), sensor_v_per_a=float(sensor),
+                           drive_gain=float(driver.drive_gain),
+                           sensor_v_per_a=driver.current_sense_v_per_a(),
                            sample_s=cycle_us * 1e-6)

@@ -8,12 +8,15 @@ Over the bus only: each cycle the host reads the DAQ's process values (node
    by SDO; without them the calibration absorbs each channel's gain;
 1. autozero (SDO 0x6125) at the ``autozero_s`` times (the unloaded rig, and
    after tilting it);
-2. calibration: during each known load of the world's schedule marked
-   ``calibration = true`` (the weights the experimenter hangs on), the mean
-   of the channels over the second half of the load is one column of F_a^d,
-   the load one column of Γ_a; after the last one, T^inv = F_a^d Γ_a^+ (a
-   rank-deficient or ill-conditioned set is refused: the run says so and
-   stops estimating);
+2. calibration: during each load of the scenario's schedule marked
+   ``calibration = true`` (the weights the experimenter hangs on: what they
+   know of each, in the sensor frame, is taken from the scenario file when it
+   is parsed), the mean of the channels over the second half of the load is
+   one column of F_a^d, the load one column of Γ_a; after the last one,
+   T^inv = F_a^d Γ_a^+ (a rank-deficient or ill-conditioned set is refused:
+   the run says so and stops estimating). ``planar``: the sensors are ideal,
+   and the geometric T the experimenter knows (``[program] t_matrix``, 3x6) is
+   exact there;
 3. threshold: the largest fault statistic over the fault-free
    ``noise_window`` × ``threshold_margin`` (the source's rule), or
    ``threshold`` if given;
@@ -31,8 +34,8 @@ fault onsets came from (``onset_peak_error_n`` shows them).
 sees. The DAQ's own diagnosis (status: open circuit) is recorded but not
 used, as in the source: the redundancy alone finds the faults.
 
-Metrics (``metrics.json``), against the scheduled wrench (the truth the
-experimenter applied; forces in N):
+Metrics (``metrics.json``), against the wrench applied to the rig (the world's
+recorded truth ``applied_wrench.*``; left out without it; forces in N):
 
 - ``calibration_loads``, ``calibration_condition``, ``threshold``;
   ``isolability_max_cos`` (largest |cos| between two residual directions q_j),
@@ -57,6 +60,7 @@ experimenter applied; forces in N):
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
 
 import numpy as np
@@ -64,8 +68,9 @@ import numpy as np
 from controllers import ft_redundancy as ftr
 from drivers.pd3_daq import Pd3DaqDriver
 from hil.host import bus_budget
-from hil.worlds import ft as worlds_ft
-from hil.config import REQUIRED, ConfigError, Param, check_table
+from hil.host.program import HostProgram
+from hil.host.truth import TruthLog
+from hil.config import REQUIRED, ConfigError, Param
 from hil.params import node_id
 
 log = logging.getLogger("hil")
@@ -83,23 +88,31 @@ PROGRAM_SCHEMA = {
     "max_faults": Param(int, 1, choices=(1, 2)),
     "recognition_delay_samples": Param(int, 0, 0, 10_000),
     "normalisation": Param(str, "exact", choices=("exact", "source")),
+    "t_matrix": Param(list, [], length=(0, 3), item=Param(list, REQUIRED, length=6),
+                      doc="planar: the geometric T (3x6: F_x, F_y, M_θ from six channels)"),
 }
 ONSET_SAMPLES = 20
+#: the cells this program runs on: the F/T worlds (``hil.worlds.ft``)
+FT_WORLDS = ("ft_shell", "ft_planar")
+#: the truth this program reads (``hil.worlds.ft``: the wrench applied to the rig)
+APPLIED_WRENCH = "applied_wrench"
 
 
-class FtRedundancyProgram:
+class FtRedundancyProgram(HostProgram):
+    kind = "ft_redundancy"
+    PARAMS = PROGRAM_SCHEMA
     TABLES = ("program",)
 
     @classmethod
     def parse(cls, file, data: dict, cell) -> dict:
-        config = check_table(file, "program", data.get("program", {}), PROGRAM_SCHEMA)
+        config = super().parse(file, data, cell)
         daqs = sorted(d.node_id for d in cell.devices if d.kind == "pd3_daq")
         if config["node"] not in daqs:
             raise ConfigError(file, "program.node", f"node {config['node']} is not a pd3_daq "
                                                     f"of the cell ({daqs})")
-        if cell.world not in worlds_ft.SCHEMAS:
+        if cell.world not in FT_WORLDS:
             raise ConfigError(file, "cell.world", f"ft_redundancy needs an F/T world "
-                                                  f"({', '.join(worlds_ft.SCHEMAS)})")
+                                                  f"({', '.join(FT_WORLDS)})")
         expected = 9 if config["geometry"] == "shell" else 6
         channels = config["channels"]
         if len(channels) != expected or any(not 1 <= ch <= 9 for ch in channels):
@@ -109,28 +122,33 @@ class FtRedundancyProgram:
         if config["threshold"] <= 0 and not (len(window) == 2 and window[0] < window[1]):
             raise ConfigError(file, "program.noise_window", "[from_s, to_s] of a fault-free "
                                                             "stretch, or give a threshold")
-        config["world"] = cell.world_params
-        calibration = [load for load in cell.world_params.get("load", []) if load["calibration"]]
-        if config["geometry"] == "shell" and len(calibration) < 6:
+        if config["geometry"] == "planar" and len(config["t_matrix"]) != 3:
+            raise ConfigError(file, "program.t_matrix", "geometry \"planar\" needs the "
+                                                        "geometric T: 3 rows of 6")
+        schedule = cell.world_params  # the scenario file's [world] table, as parsed
+        config["sensitivities_mv"] = list(schedule.get("sensitivities_mv", []))
+        config["calibration_loads"] = calibration_loads(schedule)
+        config["faults"] = [{k: fault[k] for k in ("name", "channel", "t_s", "until_s")}
+                            for fault in schedule.get("fault", [])]
+        count = len(config["calibration_loads"])
+        if config["geometry"] == "shell" and count < 6:
             raise ConfigError(file, "world.load", "at least 6 loads with calibration = true "
-                                                  f"are needed, found {len(calibration)}")
+                                                  f"are needed, found {count}")
         return config
 
-    def __init__(self, config: dict, network, loop, *, world):
-        self.config = config
-        self.loop = loop
-        self.world = world
+    def __init__(self, config: dict, network, loop):
+        super().__init__(config, network, loop)
         self.driver = Pd3DaqDriver(network, config["node"])
         self.index = [ch - 1 for ch in config["channels"]]
-        self.params = config["world"]
         self.planar = config["geometry"] == "planar"
+        self.wrench_size = 3 if self.planar else 6
+        self.budget = None  # the cyclic traffic on the bus, once set up
         self.calibration = None
         self.estimator = None
         self.calibration_error = ""
         self.threshold = config["threshold"]
         self.t: list[float] = []
         self.channels: list[np.ndarray] = []
-        self.truth: list[np.ndarray] = []
         self.raw: list[np.ndarray] = []
         self.estimates: list[np.ndarray] = []
         self.flags: list[tuple] = []
@@ -146,10 +164,10 @@ class FtRedundancyProgram:
         return EstimatedWrench(self)
 
     def setup(self) -> None:
-        tpdo_ids = self.driver.configure()
+        tpdo_ids = self.driver.configure(cycle_us=self.loop.period_us)
         self.budget = bus_budget.cycle_budget([self.driver], self.loop.period_us)
         bus_budget.warn_if_over_budget(self.budget, "ft_redundancy", "Use a longer cycle_us")
-        for channel, mv in enumerate(self.params.get("sensitivities_mv", [])):
+        for channel, mv in enumerate(self.config["sensitivities_mv"]):
             self.driver.set_sensitivity(channel, mv)  # commissioning from the data sheets
         self.driver.start()
         self.loop.add_driver(self.driver, tpdo_ids)
@@ -162,13 +180,12 @@ class FtRedundancyProgram:
         forces = self.driver.forces_n[self.index]
         self.t.append(t_s)
         self.channels.append(forces.copy())
-        self.truth.append(worlds_ft.applied_wrench(self.params, t_s))
         if self.calibration is None and not self.calibration_error:
             self._maybe_calibrate(t_s)
         if self.calibration is not None and self.estimator is None:
             self._maybe_arm(t_s)
         if self.estimator is None:
-            self.raw.append(np.full(self.truth[-1].shape, np.nan))
+            self.raw.append(np.full(self.wrench_size, np.nan))
             self.estimates.append(self.raw[-1])
             self.flags.append(())
             self.doubtful.append(False)
@@ -186,14 +203,11 @@ class FtRedundancyProgram:
         self.flags.append(tuple(estimate.faulty))
         self.doubtful.append(bool(estimate.ambiguous or estimate.unexplained))
 
-    def _calibration_loads(self) -> list[dict]:
-        return [load for load in self.params.get("load", []) if load["calibration"]]
-
     def _maybe_calibrate(self, t_s: float) -> None:
         if self.planar:
             self._calibrate_planar()
             return
-        loads = self._calibration_loads()
+        loads = self.config["calibration_loads"]
         if t_s < max(load["until_s"] for load in loads):
             return
         t = np.asarray(self.t)
@@ -202,8 +216,7 @@ class FtRedundancyProgram:
         for load in loads:
             keep = (t >= 0.5 * (load["t_s"] + load["until_s"])) & (t < load["until_s"])
             columns.append(channels[keep].mean(axis=0))
-            wrenches.append(worlds_ft.applied_wrench(self.params, 0.5 * (
-                load["t_s"] + load["until_s"])))
+            wrenches.append(np.asarray(load["wrench"], dtype=float))
         try:
             self.calibration = ftr.calibrate(np.array(columns).T, np.array(wrenches).T)
         except ftr.CalibrationError as err:
@@ -212,9 +225,7 @@ class FtRedundancyProgram:
 
     def _calibrate_planar(self) -> None:
         """The planar simulation's sensors are ideal: the geometric T^inv is exact there."""
-        from devices.plants.shell_end_effector import PlanarEndEffector
-
-        t_matrix = np.asarray(PlanarEndEffector().static_t())
+        t_matrix = np.asarray(self.config["t_matrix"], dtype=float)
         self.calibration = ftr.calibration_from_t_inv(np.linalg.pinv(t_matrix))
 
     def _maybe_arm(self, t_s: float) -> None:
@@ -249,8 +260,8 @@ class FtRedundancyProgram:
         k = 2 if self.planar else 3
         return np.linalg.norm(wrenches[:, :k] - truth[:, :k], axis=1)
 
-    def metrics(self) -> dict:
-        metrics: dict = bus_budget.budget_metrics(self.budget) if hasattr(self, "budget") else {}
+    def metrics(self, truth: TruthLog) -> dict:
+        metrics: dict = {} if self.budget is None else bus_budget.budget_metrics(self.budget)
         if self.calibration is not None:
             metrics["calibration_loads"] = int(self.calibration.loads)
             metrics["calibration_condition"] = round(float(self.calibration.condition_number), 3)
@@ -264,18 +275,21 @@ class FtRedundancyProgram:
         if self.estimator is None:
             return metrics
         metrics["threshold"] = round(float(self.threshold), 5)
+        if truth.empty:
+            return metrics
         t = np.asarray(self.t)
         armed = ~np.isnan(np.asarray(self.estimates)[:, 0])
-        truth, raw, est = (np.asarray(a) for a in (self.truth, self.raw, self.estimates))
+        applied = truth.vector_at(APPLIED_WRENCH, self.wrench_size, t)
+        raw, est = np.asarray(self.raw), np.asarray(self.estimates)
         flagged = np.array([bool(f) for f in self.flags])
         in_fault = np.zeros(len(t), dtype=bool)
-        faults = self.params.get("fault", [])
+        faults = self.config["faults"]
         for fault in faults:
             in_fault |= (t >= fault["t_s"]) & (t < fault["until_s"])
         clean = armed & ~in_fault
         if clean.any():
-            metrics["fault_free.rms_error_raw_n"] = _rms(self._force_errors(raw[clean], truth[clean]))
-            metrics["fault_free.rms_error_n"] = _rms(self._force_errors(est[clean], truth[clean]))
+            metrics["fault_free.rms_error_raw_n"] = _rms(self._force_errors(raw[clean], applied[clean]))
+            metrics["fault_free.rms_error_n"] = _rms(self._force_errors(est[clean], applied[clean]))
             metrics["false_alarm_samples"] = int(flagged[clean].sum())
         window_errors = []
         position = {ch: i for i, ch in enumerate(self.config["channels"])}
@@ -294,7 +308,7 @@ class FtRedundancyProgram:
                     counts[tuple(sorted(self.flags[k]))] = counts.get(tuple(sorted(
                         self.flags[k])), 0) + 1
             most = max(counts, key=counts.get) if counts else ()
-            errors = self._force_errors(est[keep], truth[keep])
+            errors = self._force_errors(est[keep], applied[keep])
             metrics[f"{name}.detected"] = int(hits.size > 0)
             metrics[f"{name}.localised"] = int(list(most) == truth_channels)
             metrics[f"{name}.isolated_pct"] = round(100 * counts.get(tuple(truth_channels), 0)
@@ -305,7 +319,7 @@ class FtRedundancyProgram:
             if trusted.size:
                 metrics[f"{name}.rms_error_trusted_n"] = _rms(trusted)
             metrics[f"{name}.latency_samples"] = int(hits[0] - first) if hits.size else -1
-            metrics[f"{name}.rms_error_raw_n"] = _rms(self._force_errors(raw[keep], truth[keep]))
+            metrics[f"{name}.rms_error_raw_n"] = _rms(self._force_errors(raw[keep], applied[keep]))
             metrics[f"{name}.rms_error_n"] = _rms(errors)
             metrics[f"{name}.onset_peak_error_n"] = round(float(errors[:ONSET_SAMPLES].max()), 4)
             window_errors.append(metrics[f"{name}.rms_error_n"])
@@ -314,7 +328,7 @@ class FtRedundancyProgram:
             metrics["faults.rms_error_worst_n"] = round(float(np.max(window_errors)), 4)
         return metrics
 
-    def plots(self, report_dir: Path) -> list[Path]:
+    def plots(self, report_dir: Path, truth: TruthLog) -> list[Path]:
         import matplotlib
 
         matplotlib.use("Agg")
@@ -322,17 +336,19 @@ class FtRedundancyProgram:
 
         files: list[Path] = []
         t = np.asarray(self.t)
-        truth, raw, est = (np.asarray(a) for a in (self.truth, self.raw, self.estimates))
+        raw, est = np.asarray(self.raw), np.asarray(self.estimates)
+        applied = None if truth.empty else truth.vector_at(APPLIED_WRENCH, self.wrench_size, t)
         names = ("F_x [N]", "F_y [N]", "M_θ [N·m]") if self.planar else (
             "F_x [N]", "F_y [N]", "F_z [N]", "M_x [N·m]", "M_y [N·m]", "M_z [N·m]")
         fig, axes = plt.subplots(len(names), 1, figsize=(11, 1.8 * len(names) + 1), sharex=True)
         for k, (ax, name) in enumerate(zip(axes, names)):
             ax.plot(t, raw[:, k], lw=0.8, color="C3", label="raw T·F^d")
             ax.plot(t, est[:, k], lw=0.8, color="C0", label="fault-tolerant estimate")
-            ax.plot(t, truth[:, k], lw=0.8, color="k", ls="--", label="applied (truth)")
+            if applied is not None:
+                ax.plot(t, applied[:, k], lw=0.8, color="k", ls="--", label="applied (truth)")
             ax.set_ylabel(name, fontsize=8)
             ax.grid(alpha=0.3)
-            for fault in self.params.get("fault", []):
+            for fault in self.config["faults"]:
                 ax.axvspan(fault["t_s"], fault["until_s"], color="orange", alpha=0.12)
         axes[0].legend(fontsize=7, ncol=3, loc="upper right")
         axes[-1].set_xlabel("time [s]")
@@ -343,9 +359,9 @@ class FtRedundancyProgram:
         fig.savefig(path, dpi=110)
         plt.close(fig)
         files.append(path)
-        metrics = self.metrics()
+        metrics = self.metrics(truth)
         windows = [(name, metrics.get(f"{name}.rms_error_raw_n"), metrics.get(f"{name}.rms_error_n"))
-                   for name in _fault_groups(self.params.get("fault", []))
+                   for name in _fault_groups(self.config["faults"])
                    if f"{name}.rms_error_n" in metrics]
         if windows:
             fig, ax = plt.subplots(figsize=(max(6, 0.55 * len(windows) + 2), 4))
@@ -408,6 +424,40 @@ class FtRedundancyProgram:
         fig.savefig(path_png, dpi=110)
         plt.close(fig)
         return [path_json, path_png]
+
+
+def calibration_loads(schedule: dict) -> list[dict]:
+    """The calibration loads as the experimenter knows them: each ``calibration = true``
+    load of the scenario's schedule, with the wrench it puts on the sensor frame ([F; M])
+    at the middle of its window (every load hanging then, a world-frame load turned by the
+    rig's tilt then)."""
+    loads = schedule.get("load", [])
+    known = []
+    for load in loads:
+        if not load["calibration"]:
+            continue
+        middle = 0.5 * (load["t_s"] + load["until_s"])
+        tilt = 0.0
+        for t0, degrees in schedule.get("tilt", []):
+            if middle >= t0:
+                tilt = math.radians(degrees)
+        wrench = np.zeros(6)
+        for other in loads:
+            if other["t_s"] <= middle < other["until_s"]:
+                force = np.asarray(other["force_n"], float)
+                moment = np.asarray(other["moment_nm"], float)
+                if other["frame"] == "world":
+                    force, moment = _tilted(force, tilt), _tilted(moment, tilt)
+                wrench += np.concatenate([force, moment])
+        known.append({"t_s": load["t_s"], "until_s": load["until_s"], "wrench": wrench.tolist()})
+    return known
+
+
+def _tilted(vector: np.ndarray, tilt: float) -> np.ndarray:
+    """A world-frame vector in the sensor frame of a rig tilted by ``tilt`` about x."""
+    c, s = math.cos(tilt), math.sin(tilt)
+    x, y, z = vector.reshape(3).tolist()
+    return np.array([x, c * y + s * z, -s * y + c * z])  # R_x(tilt)^T, written out: no BLAS
 
 
 def _rms(values: np.ndarray) -> float:

@@ -47,9 +47,10 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers import impedance as imp
 from drivers.bldc_drive import BldcDriveDriver
 from hil.host import bus_budget
+from hil.host.program import HostProgram
+from hil.host.truth import TruthLog
 from hil.config import REQUIRED, ConfigError, Param, check_table
 from hil.params import node_id
 from hil.host.programs import drive_loops
@@ -77,16 +78,19 @@ IMPEDANCE_KEYS = ("delta_mass_kg", "delta_damping_ns_m", "delta_stiffness_n_m",
 SETPOINT_SCHEMA = {"t_s": Param(float, REQUIRED, 0.0, unit="s"),
                    "node": Param(int, 0, 0, 127, doc="0: every node"),
                    **{key: (float, None) for key in IMPEDANCE_KEYS}}
+ROD_KEYS = ("rod_frequency_hz", "rod_stiffness_n_m", "rod_damping_ns_m", "rod_radius_m")
 WINDOW_SCHEMA = {"name": (str, REQUIRED), "from_s": Param(float, REQUIRED, 0.0, unit="s"),
                  "to_s": Param(float, REQUIRED, 0.0, unit="s")}
 
 
-class ImpedanceProgram:
+class ImpedanceProgram(HostProgram):
+    kind = "impedance"
+    PARAMS = PROGRAM_SCHEMA
     TABLES = ("program", "setpoint", "window")
 
     @classmethod
     def parse(cls, file, data: dict, cell) -> dict:
-        config = check_table(file, "program", data.get("program", {}), PROGRAM_SCHEMA)
+        config = super().parse(file, data, cell)
         drives = {d.node_id for d in cell.devices if d.kind == "bldc_drive"}
         nodes = config["nodes"]
         if not 1 <= len(nodes) <= 2 or any(n not in drives for n in nodes):
@@ -112,13 +116,15 @@ class ImpedanceProgram:
                                                             f"run's end (duration_s {duration})")
             windows.append(window)
         config["windows"] = windows
-        config["rod"] = dict(cell.world_params) if cell.world == "xy_rod" else None
+        # the rig's rod as the experimenter knows it, from the scenario's [world] table
+        config["rod"] = ({key: cell.world_params[key] for key in ROD_KEYS}
+                         if cell.world == "xy_rod" else None)
         return config
 
-    def __init__(self, config: dict, network, loop, *, world):
-        self.config = config
-        self.loop = loop
-        self.world = world
+    def __init__(self, config: dict, network, loop):
+        from controllers import impedance as imp  # scipy.signal: only when used
+
+        super().__init__(config, network, loop)
         self.nodes = list(config["nodes"])
         self.drivers = [BldcDriveDriver(network, node) for node in self.nodes]
         sample_s = loop.period_us * 1e-6
@@ -133,6 +139,7 @@ class ImpedanceProgram:
         self.positions: list[list[float]] = []
         self.references: list[list[float]] = []
         self.controllers = []
+        self.budget = None  # the cyclic traffic on the bus, once set up
 
     # --- set-up -------------------------------------------------------------------------
     def setup(self) -> None:
@@ -140,7 +147,7 @@ class ImpedanceProgram:
         host_loop = c["current_loop"] != "drive"
         mode = od.VOLTAGE_MODE if host_loop else int(p.Mode.CYCLIC_SYNC_TORQUE)
         for driver in self.drivers:
-            tpdo_ids = driver.configure(mode)
+            tpdo_ids = driver.configure(mode, cycle_us=self.loop.period_us)
             driver.start()
             driver.enable()
             self.loop.add_driver(driver, tpdo_ids)
@@ -228,8 +235,10 @@ class ImpedanceProgram:
         keep = (t >= window["from_s"]) & (t < window["to_s"])
         return t[keep], np.asarray(self.positions)[keep]
 
-    def metrics(self) -> dict:
-        metrics = bus_budget.budget_metrics(self.budget) if hasattr(self, "budget") else {}
+    def metrics(self, truth: TruthLog) -> dict:
+        from controllers import impedance as imp  # scipy.signal: only when used
+
+        metrics = {} if self.budget is None else bus_budget.budget_metrics(self.budget)
         masses = self.config["plant_mass_kg"]
         period_s = self.loop.period_us * 1e-6
         ran_to_s = self.t[-1] + period_s if self.t else 0.0
@@ -284,6 +293,8 @@ class ImpedanceProgram:
     def _rod_theory(self, impedance: list[dict]) -> float:
         """Axis ratio of the steady-state trace for ideal force control: each axis is
         (m + Δm) x'' + (c + Δc + c_rod) x' + (Δk + k_rod) x = k_rod p + c_rod p'."""
+        from controllers import impedance as imp
+
         rod = self.config["rod"]
         omega = 2 * np.pi * rod["rod_frequency_hz"]
         k_rod, c_rod, radius = rod["rod_stiffness_n_m"], rod["rod_damping_ns_m"], rod[
@@ -300,7 +311,7 @@ class ImpedanceProgram:
         y = np.real(responses[1] * -1j * end)  # y(t) = r sin(wt) = Re(-j r e^{jwt})
         return imp.ellipse_axes(x, y)[0]
 
-    def plots(self, report_dir: Path) -> list[Path]:
+    def plots(self, report_dir: Path, truth: TruthLog) -> list[Path]:
         import matplotlib
 
         matplotlib.use("Agg")

@@ -15,7 +15,9 @@ The controller side sees the sensor only through the common
 Metrics (``metrics.json``), per phase ``<name>.``: ``frames`` (force+moment
 pairs received), ``lost_frames`` (gaps in the bridge's frame counter),
 ``rms_error_force_n`` and ``rms_error_moment_nm`` against the truth (the
-payload model of the scenario: the wrench change since the zeroing pose),
+world's recorded ``payload.wrench_change.*``: the payload's wrench on the sensor
+less its wrench at rest, which the bridge's zeroing removed; one row per host
+cycle, linear in between; left out without it),
 ``lag_ms`` (the delay that best aligns measured and true F_y, by
 cross-correlation on a 0.1 ms grid) next to ``theory_lag_ms`` = 1/(2π f_c)
 (a first-order filter's low-frequency delay); ``full_scale_*`` as the bridge
@@ -25,13 +27,15 @@ reports them.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from drivers.jr3 import Jr3Driver
-from hil.worlds import ft as worlds_ft
 from hil.config import REQUIRED, ConfigError, Param, check_table
 from hil.params import node_id
+from hil.host.program import HostProgram
+from hil.host.truth import TruthLog
 
 PROGRAM_SCHEMA = {"node": node_id(0x20)}
 PHASE_SCHEMA = {"name": (str, REQUIRED), "mode": Param(str, REQUIRED, choices=("async", "sync")),
@@ -40,14 +44,26 @@ PHASE_SCHEMA = {"name": (str, REQUIRED), "mode": Param(str, REQUIRED, choices=("
                 "t_s": Param(float, REQUIRED, 0.0, unit="s"),
                 "until_s": Param(float, REQUIRED, 0.0, unit="s")}
 SETTLE_S = 0.2  # the bridge's filter settling after a start, left out of the errors
+#: the truth this program reads (``hil.worlds.ft.Jr3PayloadWorld.truth``)
+WRENCH_CHANGE = "payload.wrench_change"
 
 
-class Jr3PayloadProgram:
+class WrenchSample(NamedTuple):
+    """One force+moment pair from the bridge, in a phase, at the time it was taken."""
+
+    phase: int
+    t_s: float
+    wrench: np.ndarray
+
+
+class Jr3PayloadProgram(HostProgram):
+    kind = "jr3_payload"
+    PARAMS = PROGRAM_SCHEMA
     TABLES = ("program", "phase")
 
     @classmethod
     def parse(cls, file, data: dict, cell) -> dict:
-        config = check_table(file, "program", data.get("program", {}), PROGRAM_SCHEMA)
+        config = super().parse(file, data, cell)
         if cell.world != "jr3_payload":
             raise ConfigError(file, "cell.world", "jr3_payload needs the jr3_payload world")
         bridges = sorted(d.node_id for d in cell.devices if d.kind == "jr3_bridge")
@@ -72,22 +88,21 @@ class Jr3PayloadProgram:
         if not phases:
             raise ConfigError(file, "phase", "needs at least one [[phase]] table")
         config["phases"] = phases
-        config["world"] = cell.world_params
         return config
 
-    def __init__(self, config: dict, network, loop, *, world):
-        self.config = config
-        self.loop = loop
+    def __init__(self, config: dict, network, loop):
+        super().__init__(config, network, loop)
         self.driver = Jr3Driver(network, config["node"], clock=lambda: loop.t_s)
         self.sensor = self.driver  # what a controller would hold: the common interface
-        self.schedule = worlds_ft.PayloadSchedule(config["world"])
-        self.rest = self.schedule.at_rest()
+        #: (forces, moments) as the bridge reports them, once it has booted
+        self.full_scales: tuple[tuple[float, ...], tuple[float, ...]] | None = None
         self.phases = config["phases"]
         self._next = 0
         self._active: dict | None = None
-        self.samples: list[tuple[int, float, np.ndarray]] = []  # phase, t_s, wrench
+        self.samples: list[WrenchSample] = []
         self.lost_by_phase: dict[int, int] = {}
         self._lost_at_start = 0
+        self._phase_start = 0.0
 
     def setup(self) -> None:
         self.loop.add_driver(self.driver, [])  # async streams need no SYNC barrier; sync
@@ -95,7 +110,7 @@ class Jr3PayloadProgram:
         # SYNC's pair is in before the host goes on
 
     def update(self, t_s: float) -> None:
-        if not hasattr(self, "full_scales") and self.driver.booted:
+        if self.full_scales is None and self.driver.booted:
             self.full_scales = self.driver.full_scales()  # valid once the bridge is initialised
         if self._active is not None and t_s >= self._active["until_s"]:
             self.driver.stop()
@@ -106,7 +121,7 @@ class Jr3PayloadProgram:
             self._active = None
         if self._active is None and self._next < len(self.phases) and (
                 t_s >= self.phases[self._next]["t_s"]):
-            if not hasattr(self, "full_scales"):
+            if self.full_scales is None:
                 raise RuntimeError(f"jr3_payload: no bootup from JR3 node {self.driver.node_id} "
                                    f"by t = {t_s:.3f} s; cannot scale its data")
             self._active = self.phases[self._next]
@@ -126,7 +141,7 @@ class Jr3PayloadProgram:
     def _collect(self, t_s: float) -> None:
         index = self.phases.index(self._active)
         for counter, wrench in self.driver.take_samples():
-            self.samples.append((index, self._sample_time(counter, t_s), wrench))
+            self.samples.append(WrenchSample(index, self._sample_time(counter, t_s), wrench))
 
     def _sample_time(self, counter: int, t_s: float) -> float:
         """When a sample was taken: async from the counter and the period (the bridge's
@@ -142,49 +157,52 @@ class Jr3PayloadProgram:
         names = ("fx", "fy", "fz", "mx", "my", "mz")
         return {f"jr3.{n}": float(v) for n, v in zip(names, reading.wrench)}
 
-    def _truth(self, t_s: float) -> np.ndarray:
-        return self.schedule.wrench(t_s) - self.rest
+    @staticmethod
+    def _truth(truth: TruthLog, t_s: np.ndarray) -> np.ndarray:
+        """The wrench change since the zeroing pose at each of ``t_s``, ``(n, 6)``."""
+        rows, change = truth.t_s, truth.vector(WRENCH_CHANGE, 6)
+        return np.column_stack([np.interp(t_s, rows, change[:, k]) for k in range(6)])
 
-    def metrics(self) -> dict:
+    def metrics(self, truth: TruthLog) -> dict:
         metrics = {}
-        forces, moments = getattr(self, "full_scales", (None, None))
-        if forces is not None:
+        if self.full_scales is not None:
+            forces, moments = self.full_scales
             for axis, value in zip(("fx", "fy", "fz"), forces):
                 metrics[f"full_scale_{axis}_n"] = value
             for axis, value in zip(("mx", "my", "mz"), moments):
                 metrics[f"full_scale_{axis}_nm"] = value
         for index, phase in enumerate(self.phases):
-            rows = [(t, w) for i, t, w in self.samples if i == index]
+            rows = [s for s in self.samples if s.phase == index]
             name = phase["name"]
             metrics[f"{name}.frames"] = len(rows)
             metrics[f"{name}.lost_frames"] = int(self.lost_by_phase.get(index, 0))
-            if len(rows) < 10:
+            if len(rows) < 10 or truth.empty:
                 continue
-            t = np.array([r[0] for r in rows])
-            measured = np.array([r[1] for r in rows])
-            truth = np.array([self._truth(x) for x in t])
+            t = np.array([r.t_s for r in rows])
+            measured = np.array([r.wrench for r in rows])
             keep = t >= phase["t_s"] + SETTLE_S
             if keep.sum() < 10:
                 continue  # the run ended before the filter settled
-            error = measured[keep] - truth[keep]
+            error = measured[keep] - self._truth(truth, t[keep])
             metrics[f"{name}.rms_error_force_n"] = _rms(np.linalg.norm(error[:, :3], axis=1))
             metrics[f"{name}.rms_error_moment_nm"] = _rms(np.linalg.norm(error[:, 3:], axis=1))
-            metrics[f"{name}.lag_ms"] = round(self._lag_s(t[keep], measured[keep, 1]) * 1e3, 2)
+            metrics[f"{name}.lag_ms"] = round(self._lag_s(truth, t[keep], measured[keep, 1])
+                                              * 1e3, 2)
             if phase["cutoff_hz"] > 0:
                 metrics[f"{name}.theory_lag_ms"] = round(1e3 / (2 * np.pi * phase["cutoff_hz"]), 2)
         return metrics
 
-    def _lag_s(self, t: np.ndarray, measured: np.ndarray) -> float:
+    def _lag_s(self, truth: TruthLog, t: np.ndarray, measured: np.ndarray) -> float:
         """The delay of the measurement behind the truth that fits best (least squares over
         0..50 ms in 0.1 ms steps; the truth is sampled once on a 0.1 ms grid)."""
         step = 1e-4
         grid = np.arange(t[0] - 0.05, t[-1] + step, step)
-        truth = np.array([self._truth(x)[1] for x in grid])
+        truth = self._truth(truth, grid)[:, 1]
         lags = np.arange(0.0, 0.05, step)
         costs = [np.mean((measured - np.interp(t - lag, grid, truth)) ** 2) for lag in lags]
         return float(lags[int(np.argmin(costs))])
 
-    def plots(self, report_dir: Path) -> list[Path]:
+    def plots(self, report_dir: Path, truth: TruthLog) -> list[Path]:
         import matplotlib
 
         matplotlib.use("Agg")
@@ -193,12 +211,14 @@ class Jr3PayloadProgram:
         names = ("F_x [N]", "F_y [N]", "F_z [N]", "M_x [N·m]", "M_y [N·m]", "M_z [N·m]")
         fig, axes = plt.subplots(6, 1, figsize=(11, 11), sharex=True)
         if self.samples:
-            t = np.array([s[1] for s in self.samples])
-            measured = np.array([s[2] for s in self.samples])
+            t = np.array([s.t_s for s in self.samples])
+            measured = np.array([s.wrench for s in self.samples])
             grid = np.linspace(t.min(), t.max(), 4000)
-            truth = np.array([self._truth(x) for x in grid])
+            change = None if truth.empty else self._truth(truth, grid)
             for k, ax in enumerate(axes):
-                ax.plot(grid, truth[:, k], color="k", lw=0.8, ls="--", label="payload (truth)")
+                if change is not None:
+                    ax.plot(grid, change[:, k], color="k", lw=0.8, ls="--",
+                            label="payload (truth)")
                 ax.plot(t, measured[:, k], ".", ms=1.2, color="C0", label="JR3 via the bridge")
                 ax.set_ylabel(names[k], fontsize=8)
                 ax.grid(alpha=0.3)

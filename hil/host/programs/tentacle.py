@@ -21,8 +21,9 @@ Metrics (``metrics.json``; names are this scenario's interface):
   traffic (SYNC and the nine cards' TPDOs) with worst-case stuffing at 1 Mbit/s
   (``hil.host.bus_budget``; over 100 % is also said at start-up);
 
-and, when the world runs in the same process (``hil run``, not ``hil host``
-against a daemon):
+and, from the world's recorded truth (``hil run``; not ``hil host`` against a daemon,
+where there is none): ``tentacle.bend_rad.*``, ``tentacle.lost_steps.*`` and
+``tentacle.load_torque_nm.*``:
 
 - ``tip_error_mm_max`` / ``tip_error_mm_mean``: distance between the tip of the
   real arm (world truth: real shaft angles through the elastic plant) and the
@@ -40,6 +41,8 @@ import numpy as np
 from controllers import tentacle_kinematics as tk
 from drivers.stepper_card import VELOCITY_UNIT_SPS, StepperCardDriver, velocity_units
 from hil.host import bus_budget
+from hil.host.program import HostProgram
+from hil.host.truth import TruthLog
 from hil.config import REQUIRED, ConfigError, Param, check_table
 from hil.params import node_id
 from hil.protocols import stepper_card_od as card_od
@@ -76,16 +79,23 @@ SHAPE_SCHEMA = {"t_s": Param(float, REQUIRED, 0.0, unit="s"),
                     list, REQUIRED, length=2, item=Param(float, REQUIRED, unit="deg")),
                     doc="[theta_deg, phi_deg] per segment"),
                 "profile": Param(str, "T", choices=("T", "S"))}
-TIP_SAMPLE_CYCLES = 20  # the real tip is computed every 20 cycles (46 us each)
+TIP_SAMPLE_CYCLES = 20  # the real tip path is plotted every 20 truth rows (46 us each)
+#: the truth this program reads (``hil.worlds.TentacleWorld.truth``): 3 segments x (theta,
+#: phi), and per axis (card by card, axes 0-2) the steps lost and the cable's load torque
+BENDS, LOST_STEPS, LOAD_TORQUE = ("tentacle.bend_rad", "tentacle.lost_steps",
+                                  "tentacle.load_torque_nm")
+AXES = 9
 WAITING_FOR_SYNC = 1 << 14  # the card's statusword bit 14 (see its EDS)
 
 
-class TentacleProgram:
+class TentacleProgram(HostProgram):
+    kind = "tentacle"
+    PARAMS = PROGRAM_SCHEMA
     TABLES = ("program", "shape")
 
     @classmethod
     def parse(cls, file, data: dict, cell) -> dict:
-        config = check_table(file, "program", data.get("program", {}), PROGRAM_SCHEMA)
+        config = super().parse(file, data, cell)
         shapes = []
         for i, raw in enumerate(data.get("shape", [])):
             where = f"shape[{i}]"
@@ -103,10 +113,8 @@ class TentacleProgram:
                                                          f"of the cell ({sorted(ids)})")
         return config
 
-    def __init__(self, config: dict, network, loop, *, world):
-        self.config = config
-        self.loop = loop
-        self.world = world  # truth, for metrics only: the control path never reads it
+    def __init__(self, config: dict, network, loop):
+        super().__init__(config, network, loop)
         self.geometry = tk.TentacleGeometry()
         self.drivers = [StepperCardDriver(network, node, n_axes=3) for node in config["nodes"]]
         self.shapes = config["shapes"]
@@ -115,9 +123,11 @@ class TentacleProgram:
         self.moves: list[dict] = []
         self.t: list[float] = []
         self.positions: list[np.ndarray] = []
-        self.real_tips: list[np.ndarray] = []
-        self.peak_torque = 0.0
-        self.tip_errors_mm: list[float] = []
+        self._tpdo_ids: dict[int, list[int]] = {}
+        self.budget = None  # the cyclic traffic on the bus, once set up
+        axes = [f"node{node}.axis{i}" for node in config["nodes"] for i in range(3)]
+        self._value_names = ([f"{a}.position_steps" for a in axes],
+                             [f"{a}.target_steps" for a in axes])
 
     @property
     def axes(self):
@@ -134,8 +144,7 @@ class TentacleProgram:
 
     def configure(self, driver: StepperCardDriver) -> None:
         """Pre-operational part of the set-up: state TPDOs, steps per revolution, pp mode."""
-        self._tpdo_ids = getattr(self, "_tpdo_ids", {})
-        self._tpdo_ids[driver.node_id] = driver.configure_cyclic_state()
+        self._tpdo_ids[driver.node_id] = driver.configure_cyclic_state(cycle_us=self.loop.period_us)
         for axis in driver.axes:
             driver.set_steps_per_rev(axis.axis, self.config["steps_per_rev"])
             axis.set_mode(Mode.PROFILE_POSITION)
@@ -192,24 +201,16 @@ class TentacleProgram:
         self.positions.append(positions)
         if self.moves:
             self._track(self.moves[-1], positions)
-        if self.world is not None:
-            self.peak_torque = max(self.peak_torque, float(self.world.plant.load_torques_nm.max()))
-            if self.loop.cycle % TIP_SAMPLE_CYCLES == 0:  # for the tip-path plot
-                self.real_tips.append(tk.tip_pose(self.geometry, self.world.bends)[:3, 3])
         if self.next_shape < len(self.shapes) and t_s >= self.shapes[self.next_shape]["t_s"]:
             if self.moves:
-                self._close(self.moves[-1])
+                self.moves[-1]["hold_end_s"] = t_s
             self._command(self.shapes[self.next_shape])
             self.next_shape += 1
 
     def host_values(self) -> dict[str, float]:
         """What the host sees this cycle (recorded on ``/host/values``): each axis's position
         (0x6064, steps, from its TPDO) and target, by ``node<N>.axis<n>``."""
-        names = self.__dict__.get("_value_names")
-        if names is None:
-            axes = [f"node{self.config['nodes'][i // 3]}.axis{i % 3}" for i in range(9)]
-            names = self._value_names = ([f"{a}.position_steps" for a in axes],
-                                         [f"{a}.target_steps" for a in axes])
+        names = self._value_names
         values = dict(zip(names[0], [axis.position for axis in self.axes]))
         values.update(zip(names[1], self.targets.tolist()))
         return values
@@ -228,18 +229,15 @@ class TentacleProgram:
                     positions[i] == move["targets"][i]):
                 move["arrived"][i] = cycle
 
-    def _close(self, move: dict) -> None:
-        """End of a shape's hold: compare the real tip with the kinematic target."""
-        if self.world is None or "tip_error_mm" in move:
-            return
+    def _tip_error_mm(self, move: dict, truth: TruthLog) -> float:
+        """At the end of a shape's hold (the last one's: the run's end), the real tip
+        against the kinematic target."""
+        bends = truth.vector_at(BENDS, 6, move.get("hold_end_s", np.inf)).reshape(3, 2)
         target_tip = tk.tip_pose(self.geometry, move["bends"])[:3, 3]
-        real_tip = tk.tip_pose(self.geometry, self.world.bends)[:3, 3]
-        move["tip_error_mm"] = float(np.linalg.norm(real_tip - target_tip) * 1000)
-        move["target_tip"], move["real_tip"] = target_tip, real_tip
+        real_tip = tk.tip_pose(self.geometry, bends)[:3, 3]
+        return float(np.linalg.norm(real_tip - target_tip) * 1000)
 
-    def metrics(self) -> dict:
-        if self.moves:
-            self._close(self.moves[-1])
+    def metrics(self, truth: TruthLog) -> dict:
         period_s = self.loop.period_us * 1e-6
         start_skew = [max(m["left"].values()) - min(m["left"].values())
                       for m in self.moves if m["left"]]
@@ -248,7 +246,6 @@ class TentacleProgram:
         move_times = [(max(m["arrived"].values()) - m["cycle"]) * period_s
                       for m in self.moves if m["arrived"] and len(m["arrived"]) == int(
                           m["moving"].sum())]
-        tip_errors = [m["tip_error_mm"] for m in self.moves if "tip_error_mm" in m]
         final = self.positions[-1] if self.positions else np.zeros(9)
         metrics = {
             "shapes": len(self.moves),
@@ -257,18 +254,20 @@ class TentacleProgram:
             "position_error_steps_max": float(np.max(np.abs(final - self.targets))),
             "move_time_s_max": round(max(move_times, default=0.0), 4),
         }
-        if hasattr(self, "budget"):
+        if self.budget is not None:
             metrics.update(bus_budget.budget_metrics(self.budget))
-        if self.world is not None:  # physical truth: only when the world runs in this process
+        if not truth.empty:  # physical truth: only when the world's stream was recorded
+            tip_errors = [self._tip_error_mm(m, truth) for m in self.moves]
+            torques = truth.vector(LOAD_TORQUE, AXES)
             metrics.update({
                 "tip_error_mm_max": round(max(tip_errors, default=0.0), 4),
                 "tip_error_mm_mean": round(float(np.mean(tip_errors)) if tip_errors else 0.0, 4),
-                "lost_steps_total": int(sum(abs(a.motor.lost_steps) for a in self.world.axes)),
-                "peak_load_torque_nm": round(self.peak_torque, 4),
+                "lost_steps_total": int(np.abs(truth.vector_at(LOST_STEPS, AXES, np.inf)).sum()),
+                "peak_load_torque_nm": round(max(0.0, float(torques.max())), 4),
             })
         return metrics
 
-    def plots(self, report_dir: Path) -> list[Path]:
+    def plots(self, report_dir: Path, truth: TruthLog) -> list[Path]:
         import matplotlib
 
         matplotlib.use("Agg")
@@ -295,8 +294,9 @@ class TentacleProgram:
         files.append(report_dir / "tentacle_profiles.png")
         fig.savefig(files[-1], dpi=110)
         plt.close(fig)
-        if self.world is not None and self.real_tips:
-            tips = np.asarray(self.real_tips) * 1000
+        if not truth.empty:
+            bends = truth.vector(BENDS, 6)[::TIP_SAMPLE_CYCLES].reshape(-1, 3, 2)
+            tips = np.array([tk.tip_pose(self.geometry, b)[:3, 3] for b in bends]) * 1000
             fig, axes = plt.subplots(1, 2, figsize=(11, 5))
             for ax, (a, b, na, nb) in zip(axes, [(0, 2, "x", "z"), (0, 1, "x", "y")]):
                 ax.plot(tips[:, a], tips[:, b], lw=1, label="real tip (world)")
