@@ -209,6 +209,14 @@ class _FtWorld(World):
     def step(self, now_us: int) -> None:
         pass  # the DAQ's ADC pulls the bridges at its own instants
 
+    def truth(self, now_us: int) -> dict[str, float]:
+        """The wrench applied to the rig now (sensor frame, [F; M]: 6 values on the shell,
+        3 on the planar disc) and the sensors' true forces at the DAQ's last sample."""
+        wrench = applied_wrench(self.params, now_us * 1e-6)
+        values = {f"applied_wrench.{i}": float(v) for i, v in enumerate(wrench)}
+        values.update({f"true_forces_n.{i}": float(v) for i, v in enumerate(self.true_forces_n)})
+        return values
+
 
 class FtShellWorld(_FtWorld):
     kind = "ft_shell"

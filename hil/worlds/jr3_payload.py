@@ -103,3 +103,9 @@ class Jr3PayloadWorld(World):
 
     def step(self, now_us: int) -> None:
         pass  # the sensor samples the payload at its own 8 kHz
+
+    def truth(self, now_us: int) -> dict[str, float]:
+        """The payload's wrench on the sensor now less its wrench at rest in the mounting
+        pose (what the bridge's zeroing removes), [F; M]."""
+        change = self.schedule.wrench(now_us * 1e-6) - self.schedule.at_rest()
+        return {f"payload.wrench_change.{i}": float(v) for i, v in enumerate(change)}

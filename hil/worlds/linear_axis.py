@@ -55,3 +55,7 @@ class LinearAxisWorld(World):
 
     def step(self, now_us: int) -> None:
         pass
+
+    def truth(self, now_us: int) -> dict[str, float]:
+        """Where the lever really is (the motor's position, not the encoder's counts)."""
+        return {"lever.position_m": float(self.drive.motor.position_m)}

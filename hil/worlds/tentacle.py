@@ -51,6 +51,17 @@ class TentacleWorld(World):
         for axis, torque in zip(self.axes, torques):
             axis.load_torque_nm = float(torque)
 
+    def truth(self, now_us: int) -> dict[str, float]:
+        """The real bends (3 segments x theta, phi, rad: what a camera would see) and per
+        axis the steps its motor lost and its cable's load torque."""
+        values = {f"tentacle.bend_rad.{i}": float(v)
+                  for i, v in enumerate(np.ravel(self.plant.bends))}
+        for i, axis in enumerate(self.axes):
+            values[f"tentacle.lost_steps.{i}"] = float(axis.motor.lost_steps)
+        for i, torque in enumerate(np.ravel(self.plant.load_torques_nm)):
+            values[f"tentacle.load_torque_nm.{i}"] = float(torque)
+        return values
+
     @property
     def bends(self) -> np.ndarray:
         return self.plant.bends

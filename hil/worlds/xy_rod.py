@@ -46,3 +46,8 @@ class XyRodWorld(World):
 
     def step(self, now_us: int) -> None:
         pass
+
+    def truth(self, now_us: int) -> dict[str, float]:
+        """Where the lever tip really is."""
+        x, y = self.tip_xy_m
+        return {"tip.x_m": float(x), "tip.y_m": float(y)}
