@@ -109,9 +109,10 @@ def test_recording_has_host_values_metadata_and_json_schemas(recorded_run):
     schemas = {s.name: s for s in summary.schemas.values()}
     assert {s.encoding for s in schemas.values()} == {"jsonschema"}
     assert json.loads(schemas["hil.CanFrame"].data) == CAN_FRAME_SCHEMA
+    assert json.loads(schemas["hil.Truth"].data) == TRUTH_SCHEMA  # the world's truth, per cycle
     assert {c.message_encoding for c in summary.channels.values()} == {"json"}
     assert sorted(c.topic for c in summary.channels.values()) == [
-        "/can/inproc:tentacle", "/host/values", "/world/4", "/world/5", "/world/6"]
+        "/can/inproc:tentacle", "/host/values", "/truth", "/world/4", "/world/5", "/world/6"]
     assert summary.statistics.message_count == sum(summary.statistics.channel_message_counts
                                                    .values())
     meta = metadata["hil.recording"]
