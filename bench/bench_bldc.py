@@ -36,11 +36,12 @@ from hil.scenario import load_scenario, run_scenario
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "xy_rod.toml"
 
 
-
 def numpy_two_dof(design):
     """Baseline: the H-infinity part as x' = A x + B e, u = C x + D e with numpy arrays."""
-    a, b, c, d = (np.asarray(m, dtype=float) for m in (design.hinf_a, design.hinf_b,
-                                                        design.hinf_c, design.hinf_d))
+    a, b, c, d = (
+        np.asarray(m, dtype=float)
+        for m in (design.hinf_a, design.hinf_b, design.hinf_c, design.hinf_d)
+    )
     x = np.zeros((a.shape[0], 1))
 
     def step():
@@ -49,6 +50,7 @@ def numpy_two_dof(design):
         u = c @ x + d @ e
         x = a @ x + b @ e
         return float(u[0, 0])
+
     return step
 
 
@@ -57,8 +59,9 @@ def controller_costs(calls: int) -> None:
     pi = PiCurrentController(3.0, 800.0, model.sample_s)
     design = design_two_dof(model)
     two_dof = TwoDofCurrentController(design)
-    impedance = ActiveImpedance(delta_mass_kg=5.0, delta_damping_ns_m=20.0,
-                                delta_stiffness_n_m=300.0, accel_cutoff_hz=20.0)
+    impedance = ActiveImpedance(
+        delta_mass_kg=5.0, delta_damping_ns_m=20.0, delta_stiffness_n_m=300.0, accel_cutoff_hz=20.0
+    )
     counts = iter(range(10**9))
     rows = [
         ("PI current controller", per_call_us(lambda: pi.step(1.0, 0.9), calls)),
@@ -66,19 +69,25 @@ def controller_costs(calls: int) -> None:
         ("active impedance", per_call_us(lambda: impedance.step(next(counts)), calls)),
     ]
     baseline = per_call_us(numpy_two_dof(design), calls)
-    print(f"controller step cost per cycle ({calls} calls, best of 3); H-inf order "
-          f"{design.hinf_order}")
+    print(
+        f"controller step cost per cycle ({calls} calls, best of 3); H-inf order "
+        f"{design.hinf_order}"
+    )
     for name, us in rows:
         print(f"  {name:28s} {us:7.2f} us")
-    print(f"  {'baseline: numpy H-inf only':28s} {baseline:7.2f} us   "
-          f"(2-DOF step is {baseline / rows[1][1]:.1f}x faster)")
+    print(
+        f"  {'baseline: numpy H-inf only':28s} {baseline:7.2f} us   "
+        f"(2-DOF step is {baseline / rows[1][1]:.1f}x faster)"
+    )
 
 
 def xy_speed(duration_s: float) -> None:
     scenario = load_scenario(SCENARIO)
     scenario.cell = dataclasses.replace(scenario.cell, cycle_us=400)
-    stepped_speed_vs_virtual(scenario, duration_s,
-                             "XY rod scenario at 2.5 kHz (400 us cycle, 2 drives)")
+    stepped_speed_vs_virtual(
+        scenario, duration_s, "XY rod scenario at 2.5 kHz (400 us cycle, 2 drives)"
+    )
+
 
 def drive_cycle_cpu_us(factory, cycles: int) -> float:
     """Process CPU per 1 ms cycle of one drive in cst, sine target torque, rod load."""
@@ -123,7 +132,9 @@ def drive_costs(duration_s: float) -> None:
         reference_rtf = xy_real_time_factor(duration_s)
     finally:
         BldcDrive._integrate_to = fast_integrate
-    print(f"XY rod scenario (1 ms cycle, 2 drives), {duration_s:g} s simulated, CPU real-time factor:")
+    print(
+        f"XY rod scenario (1 ms cycle, 2 drives), {duration_s:g} s simulated, CPU real-time factor:"
+    )
     print(f"  {'reference drives':28s} {reference_rtf:6.2f}x")
     print(f"  {'fast drives':28s} {fast_rtf:6.2f}x   ({fast_rtf / reference_rtf:.2f}x)")
 

@@ -41,8 +41,14 @@ def ours(n_frames: int, sdo: bool) -> float:
     side = DeviceSide(open_bus("inproc:bench"), clock, [StepperCard(i, clock) for i in NODES])
     host = open_bus("inproc:bench")
     side.start()
-    msgs = [can.Message(arbitration_id=0x600 + NODES[k % 3] if sdo else UNSUBSCRIBED_ID,
-                        data=SDO_UPLOAD_1000, is_extended_id=False) for k in range(n_frames)]
+    msgs = [
+        can.Message(
+            arbitration_id=0x600 + NODES[k % 3] if sdo else UNSUBSCRIBED_ID,
+            data=SDO_UPLOAD_1000,
+            is_extended_id=False,
+        )
+        for k in range(n_frames)
+    ]
     t0 = time.perf_counter()
     for msg in msgs:
         host.send(msg)
@@ -63,8 +69,14 @@ def baseline(n_frames: int, sdo: bool) -> float:
         network.notifier.add_listener(_Counter(counted))
         networks.append(network)
     host = can.Bus(interface="virtual", channel="bench-naive", receive_own_messages=False)
-    msgs = [can.Message(arbitration_id=0x600 + NODES[k % 3] if sdo else UNSUBSCRIBED_ID,
-                        data=SDO_UPLOAD_1000, is_extended_id=False) for k in range(n_frames)]
+    msgs = [
+        can.Message(
+            arbitration_id=0x600 + NODES[k % 3] if sdo else UNSUBSCRIBED_ID,
+            data=SDO_UPLOAD_1000,
+            is_extended_id=False,
+        )
+        for k in range(n_frames)
+    ]
     t0 = time.perf_counter()
     for msg in msgs:
         host.send(msg)
@@ -94,8 +106,10 @@ def main() -> None:
     for label, sdo in (("unsubscribed frames", False), ("SDO upload requests", True)):
         base = baseline(args.frames, sdo)
         lean = ours(args.frames, sdo)
-        print(f"  {label:<20} baseline {base:9.0f} frames/s   ours {lean:9.0f} frames/s   "
-              f"ratio {lean / base:5.2f}")
+        print(
+            f"  {label:<20} baseline {base:9.0f} frames/s   ours {lean:9.0f} frames/s   "
+            f"ratio {lean / base:5.2f}"
+        )
 
 
 if __name__ == "__main__":

@@ -27,10 +27,10 @@ from hil.scenario import load_scenario
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "ft_wire_disconnection.toml"
 
 
-
 def estimator_costs(calls: int) -> None:
-    shell = ShellEndEffector(ShellGeometry(sensor_incline_rad=np.radians(60),
-                                           sensor_twist_rad=np.radians(30)))
+    shell = ShellEndEffector(
+        ShellGeometry(sensor_incline_rad=np.radians(60), sensor_twist_rad=np.radians(30))
+    )
     t_inv = shell.true_t_inv()
     calibration = ftr.calibration_from_t_inv(t_inv)
     weight = t_inv @ np.array([0, 0, -9.8, 0, 0, 0])
@@ -39,8 +39,9 @@ def estimator_costs(calls: int) -> None:
     two = one.copy()
     two[4] += 3.0
     single = ftr.FaultTolerantEstimator(calibration, threshold=0.3)
-    double = ftr.FaultTolerantEstimator(calibration, threshold=0.3, max_faults=2,
-                                        energy_threshold=0.09)
+    double = ftr.FaultTolerantEstimator(
+        calibration, threshold=0.3, max_faults=2, energy_threshold=0.09
+    )
 
     def naive(sample=one):
         q = np.eye(9) - t_inv @ np.linalg.pinv(t_inv)
@@ -50,20 +51,26 @@ def estimator_costs(calls: int) -> None:
         keep = [k for k in range(9) if k != j]
         return np.linalg.lstsq(t_inv[keep], sample[keep], rcond=None)[0]
 
-    rows = [("fault-free, max_faults=1", per_call_us(lambda: single.step(weight), calls)),
-            ("one fault, max_faults=1", per_call_us(lambda: single.step(one), calls)),
-            ("two faults, max_faults=2", per_call_us(lambda: double.step(two), calls))]
+    rows = [
+        ("fault-free, max_faults=1", per_call_us(lambda: single.step(weight), calls)),
+        ("one fault, max_faults=1", per_call_us(lambda: single.step(one), calls)),
+        ("two faults, max_faults=2", per_call_us(lambda: double.step(two), calls)),
+    ]
     baseline = per_call_us(naive, calls)
     print(f"estimator cost per sample ({calls} calls, best of 3), 9 channels:")
     for name, us in rows:
         print(f"  {name:28s} {us:7.2f} us")
-    print(f"  {'baseline: pinv + lstsq':28s} {baseline:7.2f} us   "
-          f"(one-fault step is {baseline / rows[1][1]:.1f}x faster)")
+    print(
+        f"  {'baseline: pinv + lstsq':28s} {baseline:7.2f} us   "
+        f"(one-fault step is {baseline / rows[1][1]:.1f}x faster)"
+    )
 
 
 def scenario_speed(duration_s: float) -> None:
-    stepped_speed_vs_virtual(load_scenario(SCENARIO), duration_s,
-                             "ft_wire_disconnection (1 kHz, 9 channels)")
+    stepped_speed_vs_virtual(
+        load_scenario(SCENARIO), duration_s, "ft_wire_disconnection (1 kHz, 9 channels)"
+    )
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -31,9 +31,13 @@ ROOT = Path(__file__).resolve().parents[1]
 def run(seconds: float, env_extra: dict, port: int) -> tuple[float, float, str]:
     env = dict(os.environ, **env_extra)
     t0 = time.monotonic()
-    proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "up", "--bus",
-                             f"local:idlebench@{port}"], stdout=subprocess.PIPE, text=True,
-                            env=env, cwd=ROOT)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hil.cli", "up", "--bus", f"local:idlebench@{port}"],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
+        cwd=ROOT,
+    )
     for line in proc.stdout:
         if line.startswith("ready"):
             break
@@ -58,9 +62,11 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=10.0)
     args = parser.parse_args()
     cores = str(os.cpu_count() or 2)
-    runs = {"default": {}, "blas threads": {"OPENBLAS_NUM_THREADS": cores,
-                                            "OMP_NUM_THREADS": cores},
-            "every tick": {"HIL_IDLE_TICK_ALL": "1"}}
+    runs = {
+        "default": {},
+        "blas threads": {"OPENBLAS_NUM_THREADS": cores, "OMP_NUM_THREADS": cores},
+        "every tick": {"HIL_IDLE_TICK_ALL": "1"},
+    }
     results = {}
     for i, (label, env) in enumerate(runs.items()):
         results[label] = run(args.seconds, env, 29870 + i)

@@ -48,7 +48,9 @@ def model_cpu_per_cycle_us(cls, cycles: int, period_us: int = 1000) -> float:
         for _ in range(110):  # past the 100 ms initialisation
             clock.step()
             bridge.on_sync(None)
-        bridge._on_frame(jr3.cob_id(jr3.Op.START_ASYNC, NODE), jr3.encode_start_async(50.0, period_us))
+        bridge._on_frame(
+            jr3.cob_id(jr3.Op.START_ASYNC, NODE), jr3.encode_start_async(50.0, period_us)
+        )
         start = time.process_time()
         for _ in range(cycles):
             clock.step()
@@ -120,32 +122,49 @@ def main() -> None:
     parser.add_argument("--cycles", type=int, default=2000)
     parser.add_argument("--duration", type=float, default=10.0)
     args = parser.parse_args()
-    print(f"JR3 model, CPU per 1 ms cycle, {args.cycles} cycles, best of 3 "
-          "(reference = sample by sample):")
-    for label, period in (("head 8 kHz + DSP cascade + bridge filter", 60_000),
-                          ("the same + a pair every 1 ms (async 1 kHz)", 1000)):
+    print(
+        f"JR3 model, CPU per 1 ms cycle, {args.cycles} cycles, best of 3 "
+        "(reference = sample by sample):"
+    )
+    for label, period in (
+        ("head 8 kHz + DSP cascade + bridge filter", 60_000),
+        ("the same + a pair every 1 ms (async 1 kHz)", 1000),
+    ):
         reference = model_cpu_per_cycle_us(_Jr3BridgeReference, args.cycles, period)
         block = model_cpu_per_cycle_us(Jr3Bridge, args.cycles, period)
         print(f"  {label}:")
-        print(f"    reference {reference:7.1f} us, block model {block:6.1f} us "
-              f"({reference / block:.1f}x less)")
+        print(
+            f"    reference {reference:7.1f} us, block model {block:6.1f} us "
+            f"({reference / block:.1f}x less)"
+        )
     scalar = world_wrench_cpu_per_cycle_us(args.cycles, block=False)
     block = world_wrench_cpu_per_cycle_us(args.cycles, block=True)
-    print(f"jr3_payload world's wrench per 1 ms cycle (8 instants), {args.cycles} cycles, best of 3:")
-    print(f"  before: 8 x PayloadSchedule.wrench {scalar:6.1f} us; after: PayloadSchedule.block "
-          f"{block:5.1f} us ({scalar / block:.1f}x less, the same bits)")
+    print(
+        f"jr3_payload world's wrench per 1 ms cycle (8 instants), {args.cycles} cycles, best of 3:"
+    )
+    print(
+        f"  before: 8 x PayloadSchedule.wrench {scalar:6.1f} us; after: PayloadSchedule.block "
+        f"{block:5.1f} us ({scalar / block:.1f}x less, the same bits)"
+    )
     print(f"jr3_payload, {args.duration:g} s simulated, stepped:")
-    runs = (("reference bridge", _Jr3BridgeReference, False),
-            ("block model, world sample by sample (before)", Jr3Bridge, False),
-            ("block model, world block (after)", Jr3Bridge, True))
+    runs = (
+        ("reference bridge", _Jr3BridgeReference, False),
+        ("block model, world sample by sample (before)", Jr3Bridge, False),
+        ("block model, world block (after)", Jr3Bridge, True),
+    )
     speeds = []
     for label, cls, world_block in runs:
         factor, cpu = scenario_speed(cls, args.duration, world_block)
         speeds.append(factor)
-        print(f"  {label:46s} {factor:6.2f}x real time ({1000.0 / factor:5.1f} us wall per "
-              f"cycle), {cpu:6.1f} us CPU per cycle incl. set-up")
-    print(f"  after / before: {speeds[2] / speeds[1]:.2f}x real time "
-          f"(after / reference bridge: {speeds[2] / speeds[0]:.2f}x)")
+        print(
+            f"  {label:46s} {factor:6.2f}x real time ({1000.0 / factor:5.1f} us wall per "
+            f"cycle), {cpu:6.1f} us CPU per cycle incl. set-up"
+        )
+    print(
+        f"  after / before: {speeds[2] / speeds[1]:.2f}x real time "
+        f"(after / reference bridge: {speeds[2] / speeds[0]:.2f}x)"
+    )
+
 
 if __name__ == "__main__":
     main()

@@ -58,8 +58,13 @@ def main() -> None:
     kf = build_filter(m)
     kf.P = ctrl.kalman.p_prior.copy()
     gain = np.array(ctrl.lq.gain)
-    state = {"theta": np.array([[est]]), "p": np.array([[ctrl.rls.p]]), "ff": 0.0, "vf": 0.0,
-             "xi": 0.0}
+    state = {
+        "theta": np.array([[est]]),
+        "p": np.array([[ctrl.rls.p]]),
+        "ff": 0.0,
+        "vf": 0.0,
+        "xi": 0.0,
+    }
     a, lam, inv = ctrl.rls.alpha, ctrl.rls.lam, ctrl.rls.inv_tau_kf
 
     def naive(f=f_meas, v=6.0):
@@ -91,8 +96,10 @@ def main() -> None:
     print(f"  fast path (scalar, fixed order)       {fast_us:8.2f} us/cycle (budget 25 us)")
     print(f"  naive (numpy per call, filterpy)      {naive_us:8.2f} us/cycle")
     print(f"  naive / fast: {naive_us / fast_us:.1f}x")
-    print(f"  one re-design (15 % D_f change, warm-started fixed-order Riccati): "
-          f"{redesign_us / 1000:.2f} ms = {redesign_us / fast_us:.0f} fast cycles")
+    print(
+        f"  one re-design (15 % D_f change, warm-started fixed-order Riccati): "
+        f"{redesign_us / 1000:.2f} ms = {redesign_us / fast_us:.0f} fast cycles"
+    )
 
 
 if __name__ == "__main__":

@@ -60,10 +60,12 @@ class ReferenceWriter:
         from mcap.writer import CompressionType, IndexType, Writer
 
         self._stream = open(path, "wb")  # noqa: SIM115 - closed by finish()
-        self._writer = Writer(self._stream, chunk_size=chunk_size,
-                              compression=CompressionType.ZSTD if compression == "zstd"
-                              else CompressionType.NONE,
-                              index_types=IndexType.CHUNK | IndexType.METADATA)
+        self._writer = Writer(
+            self._stream,
+            chunk_size=chunk_size,
+            compression=CompressionType.ZSTD if compression == "zstd" else CompressionType.NONE,
+            index_types=IndexType.CHUNK | IndexType.METADATA,
+        )
         self._writer.start(library="mcap.Writer")
         self._channels: dict[int, int] = {}
         self._seq: dict[int, int] = {}
@@ -78,8 +80,9 @@ class ReferenceWriter:
         if self.unflushed_since is None:
             self.unflushed_since = time.monotonic()
         self._seq[channel_id] += 1
-        self._writer.add_message(self._channels[channel_id], log_time_ns, payload, log_time_ns,
-                                 self._seq[channel_id])
+        self._writer.add_message(
+            self._channels[channel_id], log_time_ns, payload, log_time_ns, self._seq[channel_id]
+        )
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         self._writer.add_metadata(name, data)
@@ -132,10 +135,20 @@ class HandwrittenWriter:
 
     def add_channel(self, channel_id: int, topic: str, schema_name: str, schema: dict) -> None:
         data = json.dumps(schema).encode()
-        records = (_record(0x03, struct.pack("<H", channel_id) + _s(schema_name)
-                           + _s("jsonschema") + struct.pack("<I", len(data)) + data)
-                   + _record(0x04, struct.pack("<HH", channel_id, channel_id) + _s(topic)
-                             + _s("json") + struct.pack("<I", 0)))
+        records = _record(
+            0x03,
+            struct.pack("<H", channel_id)
+            + _s(schema_name)
+            + _s("jsonschema")
+            + struct.pack("<I", len(data))
+            + data,
+        ) + _record(
+            0x04,
+            struct.pack("<HH", channel_id, channel_id)
+            + _s(topic)
+            + _s("json")
+            + struct.pack("<I", 0),
+        )
         self._summary.append(records)
         self._buf += records
         self._seq[channel_id] = 0
@@ -146,8 +159,9 @@ class HandwrittenWriter:
             self._start = self._end = log_time_ns
         self._end = max(self._end, log_time_ns)
         seq = self._seq[channel_id] = self._seq[channel_id] + 1
-        self._buf += self._MSG.pack(0x05, 22 + len(payload), channel_id, seq, log_time_ns,
-                                    log_time_ns)
+        self._buf += self._MSG.pack(
+            0x05, 22 + len(payload), channel_id, seq, log_time_ns, log_time_ns
+        )
         self._buf += payload
         self._n += 1
         if len(self._buf) >= self.chunk_size:
@@ -165,15 +179,24 @@ class HandwrittenWriter:
         data = bytes(self._buf)
         packed = self._zstd.compress(data) if self._zstd else data
         name = b"zstd" if self._zstd else b""
-        body = (struct.pack("<QQQI", self._start, self._end, len(data), zlib.crc32(data))
-                + struct.pack("<I", len(name)) + name + struct.pack("<Q", len(packed)))
+        body = (
+            struct.pack("<QQQI", self._start, self._end, len(data), zlib.crc32(data))
+            + struct.pack("<I", len(name))
+            + name
+            + struct.pack("<Q", len(packed))
+        )
         at = self._offset
         self._write(struct.pack("<BQ", 0x06, len(body) + len(packed)) + body)
         self._write(packed)
         self._stream.flush()
-        self._chunk_indexes.append(_record(0x08, struct.pack(
-            "<QQQQIQ", self._start, self._end, at, self._offset - at, 0, 0) + _s(name.decode())
-            + struct.pack("<QQ", len(packed), len(data))))
+        self._chunk_indexes.append(
+            _record(
+                0x08,
+                struct.pack("<QQQQIQ", self._start, self._end, at, self._offset - at, 0, 0)
+                + _s(name.decode())
+                + struct.pack("<QQ", len(packed), len(data)),
+            )
+        )
         self._buf = bytearray()
         self._n = 0
 
@@ -182,13 +205,17 @@ class HandwrittenWriter:
         self._write(_record(0x0F, struct.pack("<I", self._crc)))
         summary = b"".join(self._summary) + b"".join(self._chunk_indexes)
         start = self._offset
-        self._stream.write(summary + struct.pack("<BQQQI", 0x02, 20, start, 0, 0)
-                           + b"\x89MCAP0\r\n")
+        self._stream.write(
+            summary + struct.pack("<BQQQI", 0x02, 20, start, 0, 0) + b"\x89MCAP0\r\n"
+        )
         self._stream.close()
 
 
-WRITERS = {"foxglove-sdk": McapWriter, "mcap.Writer": ReferenceWriter,
-           "handwritten": HandwrittenWriter}
+WRITERS = {
+    "foxglove-sdk": McapWriter,
+    "mcap.Writer": ReferenceWriter,
+    "handwritten": HandwrittenWriter,
+}
 
 
 def record_rate(frames, n: int, compression: str, path: Path, writer) -> float:
@@ -207,8 +234,9 @@ def record_rate(frames, n: int, compression: str, path: Path, writer) -> float:
 
 def run_rate(seconds: float, record: Path | None) -> tuple[float, int]:
     t0 = time.perf_counter()
-    result = run_scenario(load_scenario(SCENARIO), duration_s=seconds, keep_frames=True,
-                          record=record)
+    result = run_scenario(
+        load_scenario(SCENARIO), duration_s=seconds, keep_frames=True, record=record
+    )
     return len(result.frames) / (time.perf_counter() - t0), len(result.frames)
 
 
@@ -225,8 +253,10 @@ def reference_read(path: Path) -> float:
 
 
 def bench_writers(frames, n: int, rounds: int, tmp: Path) -> None:
-    print(f"recording {n} tentacle frames through the recorder (tap to finalised file), "
-          f"median of {rounds} rounds")
+    print(
+        f"recording {n} tentacle frames through the recorder (tap to finalised file), "
+        f"median of {rounds} rounds"
+    )
     for compression in ("zstd", "none"):
         rates: dict[str, list[float]] = {name: [] for name in WRITERS}
         sizes: dict[str, int] = {}
@@ -239,18 +269,32 @@ def bench_writers(frames, n: int, rounds: int, tmp: Path) -> None:
         base = statistics.median(rates["foxglove-sdk"])
         for name, rate in rates.items():
             median = statistics.median(rate)
-            print(f"  {compression:<5} {name:<13} {median:9.0f} frames/s   ratio "
-                  f"{median / base:5.2f} vs foxglove-sdk   ({sizes[name] / n:.1f} bytes/frame)")
+            print(
+                f"  {compression:<5} {name:<13} {median:9.0f} frames/s   ratio "
+                f"{median / base:5.2f} vs foxglove-sdk   ({sizes[name] / n:.1f} bytes/frame)"
+            )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=3.0,
-                        help="simulated seconds of the tentacle scenario (default 3)")
-    parser.add_argument("--frames", type=int, default=200_000,
-                        help="frames written by the recording benchmark (default 200000)")
-    parser.add_argument("--rounds", type=int, default=5,
-                        help="interleaved rounds of the writer comparison (default 5)")
+    parser.add_argument(
+        "--seconds",
+        type=float,
+        default=3.0,
+        help="simulated seconds of the tentacle scenario (default 3)",
+    )
+    parser.add_argument(
+        "--frames",
+        type=int,
+        default=200_000,
+        help="frames written by the recording benchmark (default 200000)",
+    )
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=5,
+        help="interleaved rounds of the writer comparison (default 5)",
+    )
     args = parser.parse_args()
     frames = frames_of_a_run(args.seconds)
     with tempfile.TemporaryDirectory() as tmp:
@@ -259,8 +303,10 @@ def main() -> None:
         plain, n = run_rate(args.seconds, None)
         recorded, _ = run_rate(args.seconds, tmp / "run.mcap")
         print(f"stepped tentacle run, {args.seconds} s ({n} frames)")
-        print(f"  without recording {plain:9.0f} frames/s   with --record {recorded:9.0f} "
-              f"frames/s   ratio {recorded / plain:5.2f}")
+        print(
+            f"  without recording {plain:9.0f} frames/s   with --record {recorded:9.0f} "
+            f"frames/s   ratio {recorded / plain:5.2f}"
+        )
         read = reference_read(tmp / "run.mcap")
         assert len(list(iter_frames(tmp / "run.mcap"))) == n
         print(f"replay of that recording, --timing fast ({n} frames)")
@@ -269,8 +315,10 @@ def main() -> None:
             result = replay(tmp / "run.mcap", against=against)
             rate = result.frames_total / (time.perf_counter() - t0)
             assert result.ok, result.divergence
-            print(f"  against {against:<8} {rate:9.0f} frames/s   ratio {rate / plain:5.2f} vs "
-                  f"the live run, {rate / read:5.2f} vs reading alone ({read:.0f} frames/s)")
+            print(
+                f"  against {against:<8} {rate:9.0f} frames/s   ratio {rate / plain:5.2f} vs "
+                f"the live run, {rate / read:5.2f} vs reading alone ({read:.0f} frames/s)"
+            )
 
 
 if __name__ == "__main__":

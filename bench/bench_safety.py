@@ -63,6 +63,7 @@ def _drive(safety: bool):
             port.send(cob[0], normal)
             port.send(cob[1], inverted)
         drive.on_sync(None)
+
     return step
 
 

@@ -29,18 +29,23 @@ def measure(path: Path, duration_s: float) -> dict:
     plain = run_scenario(scenario, duration_s=duration)
     profiled = run_scenario(scenario, duration_s=duration, profile=True)
     report = profiled.profile
-    return {"name": path.stem, "cycle_us": scenario.cell.cycle_us, "cycles": plain.cycles,
-            "rtf_cpu": plain.simulated_s / plain.cpu_s if plain.cpu_s > 0 else float("inf"),
-            "rtf_wall": plain.realtime_factor,
-            "us_per_cycle": plain.cpu_s * 1e6 / plain.cycles,
-            "profiled_us": report.total_us,
-            "top": report.top(3)}
+    return {
+        "name": path.stem,
+        "cycle_us": scenario.cell.cycle_us,
+        "cycles": plain.cycles,
+        "rtf_cpu": plain.simulated_s / plain.cpu_s if plain.cpu_s > 0 else float("inf"),
+        "rtf_wall": plain.realtime_factor,
+        "us_per_cycle": plain.cpu_s * 1e6 / plain.cycles,
+        "profiled_us": report.total_us,
+        "top": report.top(3),
+    }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--duration", type=float, default=1.0,
-                        help="simulated seconds per scenario (default 1)")
+    parser.add_argument(
+        "--duration", type=float, default=1.0, help="simulated seconds per scenario (default 1)"
+    )
     parser.add_argument("--only", nargs="*", help="scenario names (file stems) to run")
     args = parser.parse_args()
     paths = sorted(SCENARIOS.glob("*.toml"))
@@ -52,14 +57,20 @@ def main() -> None:
         rows.append(row)
         print(f"  {row['name']}: {row['rtf_cpu']:.2f}x (CPU)", flush=True)
     print()
-    print("| scenario | cycle (us) | real-time factor (CPU) | (wall) | CPU us per cycle "
-          "| top three layers (us per cycle, % of the profiled cycle) |")
+    print(
+        "| scenario | cycle (us) | real-time factor (CPU) | (wall) | CPU us per cycle "
+        "| top three layers (us per cycle, % of the profiled cycle) |"
+    )
     print("|---|---|---|---|---|---|")
     for row in rows:
-        top = ", ".join(f"{name} {us:.0f} ({100 * us / (row['profiled_us'] or 1):.0f} %)"
-                        for name, us in row["top"])
-        print(f"| {row['name']} | {row['cycle_us']} | {row['rtf_cpu']:.2f}x | "
-              f"{row['rtf_wall']:.2f}x | {row['us_per_cycle']:.0f} | {top} |")
+        top = ", ".join(
+            f"{name} {us:.0f} ({100 * us / (row['profiled_us'] or 1):.0f} %)"
+            for name, us in row["top"]
+        )
+        print(
+            f"| {row['name']} | {row['cycle_us']} | {row['rtf_cpu']:.2f}x | "
+            f"{row['rtf_wall']:.2f}x | {row['us_per_cycle']:.0f} | {top} |"
+        )
 
 
 if __name__ == "__main__":

@@ -38,12 +38,20 @@ def bus_per_node(duration_s: float) -> float:
     cell = scenario.cell
     channel = "naive"
     clocks = [SteppedClock(cell.cycle_us) for _ in cell.devices]
-    devices = [DEVICE_KINDS[spec.kind](spec.node_id, clock, **spec.params)
-               for spec, clock in zip(cell.devices, clocks)]
+    devices = [
+        DEVICE_KINDS[spec.kind](spec.node_id, clock, **spec.params)
+        for spec, clock in zip(cell.devices, clocks)
+    ]
     world = cell.build_world(devices, scenario.seed)
-    sides = [DeviceSide(open_bus(f"virtual:{channel}"), clock, [device],
-                        world if i == len(devices) - 1 else None)
-             for i, (device, clock) in enumerate(zip(devices, clocks))]
+    sides = [
+        DeviceSide(
+            open_bus(f"virtual:{channel}"),
+            clock,
+            [device],
+            world if i == len(devices) - 1 else None,
+        )
+        for i, (device, clock) in enumerate(zip(devices, clocks))
+    ]
     network = open_network(f"virtual:{channel}")
     try:
         for side in sides:

@@ -77,15 +77,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cycles", type=int, default=20_000)
     parser.add_argument("--signals", type=int, default=8)
-    parser.add_argument("--duration", type=float, default=2.0,
-                        help="simulated seconds of the tentacle scenario")
+    parser.add_argument(
+        "--duration", type=float, default=2.0, help="simulated seconds of the tentacle scenario"
+    )
     args = parser.parse_args()
     n, k = args.cycles, args.signals
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     names = [f"s{i}" for i in range(k)]
     cycles = itertools.count()  # one clock for every run: host and device time only advance
-    rules = [SignalRule("host/json_$*", None, "json"), SignalRule("host/f64_$*", None, "f64"),
-             SignalRule("host/dec_$*", 100.0, "f64"), SignalRule("host/obs_$*", 100.0, "f64")]
+    rules = [
+        SignalRule("host/json_$*", None, "json"),
+        SignalRule("host/f64_$*", None, "f64"),
+        SignalRule("host/dec_$*", 100.0, "f64"),
+        SignalRule("host/obs_$*", 100.0, "f64"),
+    ]
     cfg = TelemetryConfig(listen=[endpoint], signals=rules, queue_size=1 << 20)
     print(f"{n} cycles of a 2.5 kHz host loop, {k} signals per cycle, subscriber on loopback")
     with Telemetry(cfg, "bench") as tel:
@@ -95,15 +100,20 @@ def main() -> None:
             assert tel.wait_for_subscriber("host/x"), "subscriber did not connect"
             session = tel.session
             keys = [f"hil/bench/direct/{name}" for name in names]
-            publishers = [session.declare_publisher(key, encoding=zenoh.Encoding.APPLICATION_JSON)
-                          for key in keys]
+            publishers = [
+                session.declare_publisher(key, encoding=zenoh.Encoding.APPLICATION_JSON)
+                for key in keys
+            ]
 
             def baseline(count):
                 for c in islice(cycles, count):
                     t = c * LOOP_PERIOD_S
                     for key in keys:
-                        session.put(key, json.dumps({"t_s": t, "value": float(c)}),
-                                    encoding=zenoh.Encoding.APPLICATION_JSON)
+                        session.put(
+                            key,
+                            json.dumps({"t_s": t, "value": float(c)}),
+                            encoding=zenoh.Encoding.APPLICATION_JSON,
+                        )
 
             def baseline_publishers(count):
                 for c in islice(cycles, count):
@@ -117,8 +127,8 @@ def main() -> None:
                 def run(count):
                     for c in islice(cycles, count):
                         value = float(c)
-                        tel.publish_host({name: value for name in signal_names},
-                                         c * LOOP_PERIOD_S)
+                        tel.publish_host({name: value for name in signal_names}, c * LOOP_PERIOD_S)
+
                 return run
 
             def skip_path(count):
@@ -140,18 +150,21 @@ def main() -> None:
             rows = []
             base = per_call_us(baseline, n, between=drain)
             base_pub = per_call_us(baseline_publishers, n, between=drain)
-            for label, fn in (("ours, no decimation, json", ours("json")),
-                              ("ours, no decimation, f64", ours("f64")),
-                              ("ours, decimated 100 Hz, f64", ours("dec")),
-                              ("  same, dict built once", skip_path),
-                              ("observer, decimated 100 Hz", observer)):
+            for label, fn in (
+                ("ours, no decimation, json", ours("json")),
+                ("ours, no decimation, f64", ours("f64")),
+                ("ours, decimated 100 Hz, f64", ours("dec")),
+                ("  same, dict built once", skip_path),
+                ("observer, decimated 100 Hz", observer),
+            ):
                 dropped = tel.dropped
                 rows.append((label, per_call_us(fn, n, between=drain), tel.dropped - dropped))
             print(f"  {'baseline: session.put per sample':<36} {base:8.2f} us/cycle")
             print(f"  {'baseline: declared publisher.put':<36} {base_pub:8.2f} us/cycle")
             for label, us, dropped in rows:
-                print(f"  {label:<36} {us:8.2f} us/cycle   ratio {base / us:6.1f}   "
-                      f"dropped {dropped}")
+                print(
+                    f"  {label:<36} {us:8.2f} us/cycle   ratio {base / us:6.1f}   dropped {dropped}"
+                )
 
             clock = SteppedClock(400)
             cards = [StepperCard(node, clock) for node in (4, 5, 6)]
@@ -161,22 +174,29 @@ def main() -> None:
                     t = c * LOOP_PERIOD_S
                     for card in cards:
                         for name, value in card.world_state().items():
-                            session.put(f"hil/bench/direct/{card.node_id}/{name}",
-                                        json.dumps({"t_s": t, "value": value}),
-                                        encoding=zenoh.Encoding.APPLICATION_JSON)
+                            session.put(
+                                f"hil/bench/direct/{card.node_id}/{name}",
+                                json.dumps({"t_s": t, "value": value}),
+                                encoding=zenoh.Encoding.APPLICATION_JSON,
+                            )
 
             def devices_ours(count):
                 for c in islice(cycles, count):
                     tel.publish_devices(cards, c * 400)
+
             dev_base = per_call_us(devices_baseline, max(1, n // 10), between=drain)
             dropped = tel.dropped
             dev_ours = per_call_us(devices_ours, n, between=drain)
             dev_dropped = tel.dropped - dropped
             print(f"  {'devices baseline: 3 cards, direct put':<36} {dev_base:8.2f} us/cycle")
-            print(f"  {'devices ours, 50 Hz':<36} {dev_ours:8.2f} us/cycle   ratio "
-                  f"{dev_base / dev_ours:6.1f}   dropped {dev_dropped}")
-            print(f"  publisher thread: {tel.published} samples handed to Zenoh, "
-                  f"{tel.dropped} dropped in all")
+            print(
+                f"  {'devices ours, 50 Hz':<36} {dev_ours:8.2f} us/cycle   ratio "
+                f"{dev_base / dev_ours:6.1f}   dropped {dev_dropped}"
+            )
+            print(
+                f"  publisher thread: {tel.published} samples handed to Zenoh, "
+                f"{tel.dropped} dropped in all"
+            )
         finally:
             sub_session.close()
     tentacle(args.duration)
@@ -204,12 +224,16 @@ def run_tentacle(duration_s: float, telemetry: TelemetryConfig | None) -> tuple[
             sub = sub_session.declare_subscriber("hil/**", zenoh.handlers.RingChannel(1 << 16))
             assert tel.wait_for_subscriber("host/x"), "subscriber did not connect"
             tel.attach_device_side(side)
-            observe = tel.host_observer(lambda: {f"axis{i}.position_steps": float(a.position)
-                                                 for i, a in enumerate(program.axes)})
+            observe = tel.host_observer(
+                lambda: {
+                    f"axis{i}.position_steps": float(a.position) for i, a in enumerate(program.axes)
+                }
+            )
 
             def update(t_s, inner=program.update):  # the host loop's observer hook
                 inner(t_s)
                 observe(loop.cycle, t_s)
+
         program.setup()
         n = round(duration_s * 1e6 / cell.cycle_us)
         t0 = time.perf_counter()
@@ -232,16 +256,25 @@ def run_tentacle(duration_s: float, telemetry: TelemetryConfig | None) -> tuple[
 
 
 def tentacle(duration_s: float, rounds: int = 3) -> None:
-    print(f"stepped tentacle scenario, {duration_s} s simulated, 1 ms cycle, subscriber on "
-          f"loopback (best of {rounds} interleaved rounds)")
-    variants = [("without telemetry", None),
-                ("telemetry, every signal at 50 Hz", []),
-                ("telemetry, every signal every cycle", [SignalRule("**", None, "f64")])]
+    print(
+        f"stepped tentacle scenario, {duration_s} s simulated, 1 ms cycle, subscriber on "
+        f"loopback (best of {rounds} interleaved rounds)"
+    )
+    variants = [
+        ("without telemetry", None),
+        ("telemetry, every signal at 50 Hz", []),
+        ("telemetry, every signal every cycle", [SignalRule("**", None, "f64")]),
+    ]
     best: dict[str, tuple[float, int, int]] = {}
     for _ in range(rounds):  # interleaved, so a busy neighbour slows every variant alike
         for label, rules in variants:
-            cfg = None if rules is None else TelemetryConfig(
-                listen=[f"tcp/127.0.0.1:{free_port()}"], signals=rules, queue_size=1 << 16)
+            cfg = (
+                None
+                if rules is None
+                else TelemetryConfig(
+                    listen=[f"tcp/127.0.0.1:{free_port()}"], signals=rules, queue_size=1 << 16
+                )
+            )
             result = run_tentacle(duration_s, cfg)
             if label not in best or result[0] > best[label][0]:
                 best[label] = result
@@ -249,8 +282,10 @@ def tentacle(duration_s: float, rounds: int = 3) -> None:
     print(f"  {'without telemetry':<36} {plain:8.2f} x real time")
     for label, rules in variants[1:]:
         speed, published, dropped = best[label]
-        print(f"  {label:<36} {speed:8.2f} x real time   ratio {speed / plain:5.2f}   "
-              f"{published} samples, {dropped} dropped")
+        print(
+            f"  {label:<36} {speed:8.2f} x real time   ratio {speed / plain:5.2f}   "
+            f"{published} samples, {dropped} dropped"
+        )
 
 
 if __name__ == "__main__":

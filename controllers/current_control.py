@@ -170,7 +170,9 @@ class PiCurrentController:
     does not wind up; it overshoots the clamp by at most one sample's e T).
     """
 
-    def __init__(self, kp: float, ki_per_s: float, sample_s: float, command_limit_v: float = 10.0) -> None:
+    def __init__(
+        self, kp: float, ki_per_s: float, sample_s: float, command_limit_v: float = 10.0
+    ) -> None:
         if sample_s <= 0.0 or command_limit_v <= 0.0:
             raise ValueError("sample_s and command_limit_v must be > 0")
         self.kp = float(kp)
@@ -202,7 +204,9 @@ class PiCurrentController:
         return command_v
 
 
-def step_response_metrics(current_a, target_a: float, sample_s: float, *, settle_band: float = 0.02) -> dict:
+def step_response_metrics(
+    current_a, target_a: float, sample_s: float, *, settle_band: float = 0.02
+) -> dict:
     """Rise time (10-90 %), overshoot, settling time and final error of a sampled step response.
 
     ``current_a[k]`` is the current at t = k * sample_s after the reference step.

@@ -1,4 +1,5 @@
-"""Fault-tolerant force/torque sensing from redundant channels: calibration, fault isolation, compensation.
+"""Fault-tolerant force/torque sensing from redundant channels: calibration, fault isolation,
+compensation.
 
 Follows the fault-tolerant 6-axis force/torque source: a rigid shell-shaped
 end-effector rests on three point contacts, each a 3-axis force sensor (m = 3,
@@ -116,7 +117,8 @@ class CalibrationError(ValueError):
 
 
 def channel_matrix(points_m, directions, origin_m=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """T (6 x n) of single-axis channels: channel k reads the force along ``directions[k]`` at ``points_m[k]``.
+    """T (6 x n) of single-axis channels: channel k reads the force along ``directions[k]`` at
+    ``points_m[k]``.
 
     Column k is [d_k; (P_k - P^o) x d_k]: the wrench about ``origin_m`` of a
     unit force exerted by the body on the sensor along d_k.  For arrangements
@@ -125,7 +127,12 @@ def channel_matrix(points_m, directions, origin_m=(0.0, 0.0, 0.0)) -> np.ndarray
     points = np.asarray(points_m, dtype=float)
     dirs = np.asarray(directions, dtype=float)
     origin = np.asarray(origin_m, dtype=float)
-    if points.ndim != 2 or points.shape[1] != 3 or dirs.shape != points.shape or origin.shape != (3,):
+    if (
+        points.ndim != 2
+        or points.shape[1] != 3
+        or dirs.shape != points.shape
+        or origin.shape != (3,)
+    ):
         raise ValueError(
             "points_m and directions must be (n, 3) and origin_m (3,), "
             f"got {points.shape}, {dirs.shape}, {origin.shape}"
@@ -157,7 +164,9 @@ def contact_matrix_planar(points_xy_m, origin_xy_m=(0.0, 0.0)) -> np.ndarray:
     points = np.asarray(points_xy_m, dtype=float)
     origin = np.asarray(origin_xy_m, dtype=float)
     if points.ndim != 2 or points.shape[1] != 2 or origin.shape != (2,):
-        raise ValueError(f"points_xy_m must be (m, 2) and origin_xy_m (2,), got {points.shape}, {origin.shape}")
+        raise ValueError(
+            f"points_xy_m must be (m, 2) and origin_xy_m (2,), got {points.shape}, {origin.shape}"
+        )
     r = points - origin
     m = points.shape[0]
     t = np.zeros((3, 2 * m))
@@ -208,7 +217,8 @@ def _frozen(a: np.ndarray) -> np.ndarray:
 
 
 def calibration_from_t_inv(t_inv, *, condition_number: float = 1.0, loads: int = 0) -> Calibration:
-    """Calibration of a known T^inv (n x p, rank p): T = pinv, Q = I - T^inv T computed from its SVD.
+    """Calibration of a known T^inv (n x p, rank p): T = pinv, Q = I - T^inv T computed from its
+    SVD.
 
     Q is built as I - U U^T (U: left singular vectors of T^inv), so it is
     symmetric and idempotent to rounding.
@@ -221,7 +231,8 @@ def calibration_from_t_inv(t_inv, *, condition_number: float = 1.0, loads: int =
     rank = int(np.sum(s > s[0] * max(n, p) * np.finfo(float).eps)) if s[0] > 0 else 0
     if rank < p:
         raise CalibrationError(
-            f"channel response has rank {rank} < {p} wrench components: some load direction moves no channel"
+            f"channel response has rank {rank} < {p} wrench components: some load direction moves "
+            "no channel"
         )
     t = (vt.T / s) @ u.T
     q = np.eye(n) - u @ u.T
@@ -230,7 +241,8 @@ def calibration_from_t_inv(t_inv, *, condition_number: float = 1.0, loads: int =
 
 
 def calibrate(channel_forces, wrenches, *, max_condition: float = 1e6) -> Calibration:
-    """Least-squares T^inv = F_a^d Gamma_a^+ from N >= p known loads; refuses loads that cannot determine it.
+    """Least-squares T^inv = F_a^d Gamma_a^+ from N >= p known loads; refuses loads that cannot
+    determine it.
 
     ``channel_forces`` is n x N (tared readings), ``wrenches`` p x N (the
     applied loads).  Raises ``CalibrationError`` naming the rank when the
@@ -241,15 +253,20 @@ def calibrate(channel_forces, wrenches, *, max_condition: float = 1e6) -> Calibr
     fa = np.asarray(channel_forces, dtype=float)
     ga = np.asarray(wrenches, dtype=float)
     if fa.ndim != 2 or ga.ndim != 2 or fa.shape[1] != ga.shape[1]:
-        raise ValueError(f"channel_forces (n x N) and wrenches (p x N) need one N, got {fa.shape}, {ga.shape}")
+        raise ValueError(
+            f"channel_forces (n x N) and wrenches (p x N) need one N, got {fa.shape}, {ga.shape}"
+        )
     p, n_loads = ga.shape
     if n_loads < p:
-        raise CalibrationError(f"{n_loads} loads cannot determine {p} wrench components: rank {n_loads} < {p}")
+        raise CalibrationError(
+            f"{n_loads} loads cannot determine {p} wrench components: rank {n_loads} < {p}"
+        )
     rms = np.sqrt(np.mean(ga * ga, axis=1))
     never = np.flatnonzero(rms == 0.0)
     if never.size:
         raise CalibrationError(
-            f"wrench components {never.tolist()} are never loaded: load matrix rank {p - never.size} < {p} "
+            f"wrench components {never.tolist()} are never loaded: load matrix rank "
+            f"{p - never.size} < {p} "
             f"at most (condition number inf)"
         )
     scaled = ga / rms[:, None]
@@ -257,12 +274,14 @@ def calibrate(channel_forces, wrenches, *, max_condition: float = 1e6) -> Calibr
     rank = int(np.sum(s > s[0] * max(scaled.shape) * np.finfo(float).eps))
     if rank < p:
         raise CalibrationError(
-            f"calibration loads are linearly dependent: rank {rank} < {p} wrench components (condition number inf)"
+            f"calibration loads are linearly dependent: rank {rank} < {p} wrench components "
+            "(condition number inf)"
         )
     condition = float(s[0] / s[-1])
     if condition > max_condition:
         raise CalibrationError(
-            f"calibration loads are ill-conditioned: condition number {condition:.3g} > max_condition "
+            f"calibration loads are ill-conditioned: condition number {condition:.3g} > "
+            "max_condition "
             f"{max_condition:.3g} (rank {rank} only numerically)"
         )
     # T^inv^T solves Gamma_a^T X = F_a^T in least squares: X = (Gamma_a^+)^T F_a^T.
@@ -296,7 +315,8 @@ def residual_energies(calibration: Calibration, channel_forces) -> np.ndarray:
 
 
 def noise_threshold(calibration: Calibration, fault_free_samples, *, margin: float = 1.0) -> float:
-    """The source's rule: largest single-channel statistic over fault-free samples (n x N), x ``margin`` (N)."""
+    """The source's rule: largest single-channel statistic over fault-free samples (n x N), x
+    ``margin`` (N)."""
     return float(np.max(single_channel_statistics(calibration, fault_free_samples)) * margin)
 
 
@@ -343,7 +363,8 @@ class Estimate:
 
 
 class FaultTolerantEstimator:
-    """Per-sample wrench estimate with isolation and compensation of up to ``max_faults`` faulty channels.
+    """Per-sample wrench estimate with isolation and compensation of up to ``max_faults`` faulty
+    channels.
 
     ``threshold`` (N) is the single-channel statistic limit (``noise_threshold``).
     With ``max_faults`` = 1 this is the source's method: flag the channel of
@@ -385,15 +406,19 @@ class FaultTolerantEstimator:
         ambiguity_energy: float | None = None,
     ) -> None:
         if normalisation not in NORMALISATIONS:
-            raise ValueError(f"normalisation must be one of {NORMALISATIONS}, got {normalisation!r}")
+            raise ValueError(
+                f"normalisation must be one of {NORMALISATIONS}, got {normalisation!r}"
+            )
         if not threshold > 0.0:
             raise ValueError(f"threshold must be > 0 N, got {threshold!r}")
         if max_faults < 1:
             raise ValueError(f"max_faults must be >= 1, got {max_faults}")
         if calibration.redundancy < max_faults + 1:
             raise ValueError(
-                f"{calibration.n_channels} channels for {calibration.n_wrench} wrench components give "
-                f"{calibration.redundancy} redundant directions: at most {calibration.redundancy - 1} "
+                f"{calibration.n_channels} channels for {calibration.n_wrench} wrench components "
+                "give "
+                f"{calibration.redundancy} redundant directions: at most "
+                f"{calibration.redundancy - 1} "
                 f"faults can be isolated, max_faults={max_faults}"
             )
         if max_faults >= 2 and energy_threshold is None:
@@ -405,7 +430,9 @@ class FaultTolerantEstimator:
         self.max_faults = int(max_faults)
         self.normalisation = normalisation
         self.energy_threshold = None if energy_threshold is None else float(energy_threshold)
-        self.ambiguity_energy = self.threshold**2 if ambiguity_energy is None else float(ambiguity_energy)
+        self.ambiguity_energy = (
+            self.threshold**2 if ambiguity_energy is None else float(ambiguity_energy)
+        )
 
         q = np.array(calibration.q, dtype=float)
         n = q.shape[0]
@@ -430,7 +457,8 @@ class FaultTolerantEstimator:
             self._sets.append((idx, np.ascontiguousarray(pinvs)))
 
     def _level(self, k: int, g: np.ndarray, e0: float):
-        """Least-squares fit of every k-set (k >= 2): (index sets, sizes, remaining energies, best, runner-up)."""
+        """Least-squares fit of every k-set (k >= 2): (index sets, sizes, remaining energies, best,
+        runner-up)."""
         idx, pinvs = self._sets[k - 2]
         gs = g[idx]  # (M, k): F^f . q_j over each set
         # sizes = pinvs @ gs and the fitted energy gs . sizes, per set, summed over j in order
@@ -485,15 +513,26 @@ class FaultTolerantEstimator:
             explained = stat_all * stat_all
             explained[j] = -1.0
             runner = int(np.argmax(explained))
-            size = float(g[j] * (self._qq_inv[j] if self.normalisation == "exact" else self._qnorm_inv[j]))
+            size = float(
+                g[j] * (self._qq_inv[j] if self.normalisation == "exact" else self._qnorm_inv[j])
+            )
             fc = fd.copy()
             fc[j] -= size
             r = (ff - size * self._qt[j]).tolist()
             energy = dot(r, r)
             ambiguous = bool(statistic * statistic - explained[runner] <= self.ambiguity_energy)
             unexplained = ethr is not None and energy > ethr
-            return Estimate(np.array(self._wrench(fc.tolist())), raw, (j,), (size,), statistic, energy,
-                            ambiguous, (runner,), unexplained)
+            return Estimate(
+                np.array(self._wrench(fc.tolist())),
+                raw,
+                (j,),
+                (size,),
+                statistic,
+                energy,
+                ambiguous,
+                (runner,),
+                unexplained,
+            )
 
         idx, sizes, remaining, best, runner = level
         chosen = idx[best]
@@ -542,7 +581,9 @@ def detection_report(fault_active, flagged) -> dict:
     active = np.asarray(fault_active, dtype=bool)
     flags = np.asarray(flagged, dtype=bool)
     if active.shape != flags.shape or active.ndim != 1:
-        raise ValueError(f"fault_active and flagged must be equal-length 1-D, got {active.shape}, {flags.shape}")
+        raise ValueError(
+            f"fault_active and flagged must be equal-length 1-D, got {active.shape}, {flags.shape}"
+        )
     windows = _runs(active)
     latency: list[int | None] = []
     coverage: list[float] = []
@@ -619,7 +660,9 @@ def isolability(
     planes: dict[tuple[int, int], np.ndarray] = {}
     for pair in pairs:
         u, s, _ = np.linalg.svd(unit[:, pair], full_matrices=False)
-        pair_condition[pair] = float(s[0] / s[1]) if s[1] > rank_tol * max(s[0], 1e-300) else float("inf")
+        pair_condition[pair] = (
+            float(s[0] / s[1]) if s[1] > rank_tol * max(s[0], 1e-300) else float("inf")
+        )
         if np.isfinite(pair_condition[pair]):  # a plane to compare; parallel columns span none
             planes[pair] = u
     pair_plane_overlap: dict[tuple[int, int], float] = {}
@@ -630,7 +673,9 @@ def isolability(
         worst = 0.0
         for other, basis in planes.items():
             if other != pair:
-                worst = max(worst, float(np.linalg.svd(planes[pair].T @ basis, compute_uv=False)[-1]))
+                worst = max(
+                    worst, float(np.linalg.svd(planes[pair].T @ basis, compute_uv=False)[-1])
+                )
         pair_plane_overlap[pair] = min(worst, 1.0)
     dependent = []
     if calibration.redundancy >= 3:
@@ -641,7 +686,10 @@ def isolability(
     separable = [
         pair
         for pair in pairs
-        if usable[pair[0]] and usable[pair[1]] and cos[pair] <= cos_limit and pair_plane_overlap[pair] <= cos_limit
+        if usable[pair[0]]
+        and usable[pair[1]]
+        and cos[pair] <= cos_limit
+        and pair_plane_overlap[pair] <= cos_limit
     ]
     report = {
         "cos": cos,

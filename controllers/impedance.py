@@ -61,8 +61,15 @@ class ActiveImpedance:
         accel_cutoff_hz: float | None = None,
         current_limit_a: float = 10.0,
     ) -> None:
-        if force_constant_n_a <= 0.0 or sample_s <= 0.0 or counts_per_m <= 0.0 or current_limit_a <= 0.0:
-            raise ValueError("force_constant_n_a, sample_s, counts_per_m and current_limit_a must be > 0")
+        if (
+            force_constant_n_a <= 0.0
+            or sample_s <= 0.0
+            or counts_per_m <= 0.0
+            or current_limit_a <= 0.0
+        ):
+            raise ValueError(
+                "force_constant_n_a, sample_s, counts_per_m and current_limit_a must be > 0"
+            )
         if accel_cutoff_hz is not None and accel_cutoff_hz <= 0.0:
             raise ValueError("accel_cutoff_hz must be > 0 or None")
         self.force_constant_n_a = float(force_constant_n_a)
@@ -70,9 +77,12 @@ class ActiveImpedance:
         self.counts_per_m = float(counts_per_m)
         self.current_limit_a = float(current_limit_a)
         self.accel_cutoff_hz = accel_cutoff_hz
-        # First-order low-pass a_f += alpha (a - a_f), the ZOH-exact discretisation of 1 / (tau s + 1).
+        # First-order low-pass a_f += alpha (a - a_f), the ZOH-exact discretisation of 1 / (tau s +
+        # 1).
         self._accel_alpha = (
-            1.0 if accel_cutoff_hz is None else 1.0 - math.exp(-2.0 * math.pi * accel_cutoff_hz * sample_s)
+            1.0
+            if accel_cutoff_hz is None
+            else 1.0 - math.exp(-2.0 * math.pi * accel_cutoff_hz * sample_s)
         )
         self.delta_mass_kg = float(delta_mass_kg)
         self.delta_damping_ns_m = float(delta_damping_ns_m)
@@ -88,7 +98,8 @@ class ActiveImpedance:
         delta_stiffness_n_m: float | None = None,
         rest_position_m: float | None = None,
     ) -> None:
-        """Change the impedance set-point while running; None keeps a value.  Applies from the next step."""
+        """Change the impedance set-point while running; None keeps a value.  Applies from the next
+        step."""
         if delta_mass_kg is not None:
             self.delta_mass_kg = float(delta_mass_kg)
         if delta_damping_ns_m is not None:
@@ -119,7 +130,9 @@ class ActiveImpedance:
             velocity_m_s = (counts - self._previous_counts) / (self.counts_per_m * period)
             if self._previous_velocity_m_s is not None:
                 raw_m_s2 = (velocity_m_s - self._previous_velocity_m_s) / period
-                acceleration_m_s2 = self.acceleration_m_s2 + self._accel_alpha * (raw_m_s2 - self.acceleration_m_s2)
+                acceleration_m_s2 = self.acceleration_m_s2 + self._accel_alpha * (
+                    raw_m_s2 - self.acceleration_m_s2
+                )
             self._previous_velocity_m_s = velocity_m_s
         self._previous_counts = counts
 
@@ -251,7 +264,8 @@ def measured_oscillation(
     min_relative_amplitude: float = 0.02,
     noise_factor: float = 6.0,
 ) -> dict:
-    """Damped frequency and decay ratio of a sampled decaying oscillation, from its successive maxima.
+    """Damped frequency and decay ratio of a sampled decaying oscillation, from its successive
+    maxima.
 
     Maxima (and minima, for the equilibrium) are found with a prominence
     threshold of ``noise_factor`` times the estimated noise level and at most
@@ -266,7 +280,8 @@ def measured_oscillation(
     peak_values, n_peaks, oscillating.  A trace without two successive
     usable maxima (over-damped, or decayed into the noise) gives
     oscillating=False, frequency 0 and decay ratio 0 (the convention of
-    `second_order_response` for zeta >= 1) and damping_ratio nan.  For heavily damped, noisy traces pass the
+    `second_order_response` for zeta >= 1) and damping_ratio nan.  For heavily damped, noisy traces
+    pass the
     equilibrium when it is known (e.g. the rest position): its estimate
     dominates the decay-ratio error there.
     """
@@ -297,7 +312,9 @@ def measured_oscillation(
             return _no_oscillation(dt, equilibrium, y[-1])
         equilibrium = _common_decay_equilibrium(t_max, v_max, t_min, v_min)
     amplitude = v_max - equilibrium
-    keep = amplitude > max(min_relative_amplitude * amplitude[0] if amplitude[0] > 0 else 0.0, threshold)
+    keep = amplitude > max(
+        min_relative_amplitude * amplitude[0] if amplitude[0] > 0 else 0.0, threshold
+    )
     # Use the leading run of usable maxima only (successive peaks).
     usable = np.cumprod(keep).astype(bool)
     t_max, v_max, amplitude = t_max[usable], v_max[usable], amplitude[usable]
@@ -327,7 +344,8 @@ def measured_oscillation(
 
 
 def _no_oscillation(dt, equilibrium, last, t_max=(), v_max=()) -> dict:
-    """The result for a trace without two successive maxima (over-damped, or decayed into the noise)."""
+    """The result for a trace without two successive maxima (over-damped, or decayed into the
+    noise)."""
     return {
         "frequency_hz": 0.0,
         "damped_frequency_hz": 0.0,
@@ -361,8 +379,12 @@ def _common_decay_equilibrium(t_max, v_max, t_min, v_min) -> float:
         return float(np.sum((weights * (design @ coef - log_amplitude)) ** 2))
 
     margin = 1e-9 * (high - low)
-    result = minimize_scalar(residual, bounds=(low + margin, high - margin), method="bounded",
-                             options={"xatol": 1e-12 * max(1.0, abs(high) + abs(low))})
+    result = minimize_scalar(
+        residual,
+        bounds=(low + margin, high - margin),
+        method="bounded",
+        options={"xatol": 1e-12 * max(1.0, abs(high) + abs(low))},
+    )
     return float(result.x)
 
 

@@ -33,10 +33,20 @@ from controllers.machining_rls import DfEstimator
 
 
 class AdaptiveForceController:
-    def __init__(self, model, stiffness_n_per_mm: float, force_reference_n: float,
-                 excitation_speed_mm_s: float, adaptive: bool = True, fixed_damping: float = 1.0,
-                 min_excitation_s: float = 1.0, v_limits=(0.0, 100.0), rls: DfEstimator | None = None,
-                 lq_options: dict | None = None, disturbance_var: float = 1e-4):
+    def __init__(
+        self,
+        model,
+        stiffness_n_per_mm: float,
+        force_reference_n: float,
+        excitation_speed_mm_s: float,
+        adaptive: bool = True,
+        fixed_damping: float = 1.0,
+        min_excitation_s: float = 1.0,
+        v_limits=(0.0, 100.0),
+        rls: DfEstimator | None = None,
+        lq_options: dict | None = None,
+        disturbance_var: float = 1e-4,
+    ):
         self.dt = float(model.dt_s)
         self.k_f = float(stiffness_n_per_mm)
         self.f_r = float(force_reference_n)

@@ -57,8 +57,7 @@ def augmented_model(a, b, c, stiffness_n_per_mm: float, damping: float, dt_s: fl
     return az, bz
 
 
-def riccati_fixed_order(a, b, q_diag, r: float, p0=None, tol: float = 1e-10,
-                        max_iter: int = 20000):
+def riccati_fixed_order(a, b, q_diag, r: float, p0=None, tol: float = 1e-10, max_iter: int = 20000):
     """Single-input discrete Riccati equation by iteration in a fixed order:
     P <- Q + A'PA - (A'PB)(B'PA) / (R + B'PB), to a relative change below ``tol``.
     Returns (P as a list of rows, L as a list, iterations). Plain floats (lists)."""
@@ -66,8 +65,11 @@ def riccati_fixed_order(a, b, q_diag, r: float, p0=None, tol: float = 1e-10,
     b = [float(v) for v in np.asarray(b)]
     n = len(b)
     q = [float(v) for v in q_diag]
-    p = ([[q[i] if i == j else 0.0 for j in range(n)] for i in range(n)] if p0 is None
-         else [[float(v) for v in row] for row in p0])
+    p = (
+        [[q[i] if i == j else 0.0 for j in range(n)] for i in range(n)]
+        if p0 is None
+        else [[float(v) for v in row] for row in p0]
+    )
     cols = range(n)
     for it in range(1, max_iter + 1):
         pa = [[sum_fixed(p[i][m] * a[m][j] for m in cols) for j in cols] for i in cols]
@@ -105,9 +107,16 @@ def sum_fixed(terms) -> float:
 class ForceLQ:
     """L_e and l_r for the current D_f; :meth:`design` re-solves when D_f moved enough."""
 
-    def __init__(self, model, stiffness_n_per_mm: float, damping: float,
-                 force_weight: float = 1.0, integral_weight: float = 100.0,
-                 input_weight: float = 0.0025, redesign_ratio: float = 0.10):
+    def __init__(
+        self,
+        model,
+        stiffness_n_per_mm: float,
+        damping: float,
+        force_weight: float = 1.0,
+        integral_weight: float = 100.0,
+        input_weight: float = 0.0025,
+        redesign_ratio: float = 0.10,
+    ):
         self.model = model
         self.k_f = float(stiffness_n_per_mm)
         self.dt = float(model.dt_s)

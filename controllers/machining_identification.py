@@ -61,13 +61,14 @@ class InnovationsModel:
 
 
 def prbs(n: int, mean: float, amplitude: float, min_hold: int = 3, seed: int = 0) -> np.ndarray:
-    """A random binary sequence mean +- amplitude, each level held ``min_hold``..3*min_hold samples."""
+    """A random binary sequence mean +- amplitude, each level held ``min_hold``..3*min_hold
+    samples."""
     rng = np.random.default_rng(seed)
     out = np.empty(n)
     i, level = 0, 1.0
     while i < n:
         hold = int(rng.integers(min_hold, 3 * min_hold + 1))
-        out[i:i + hold] = mean + level * amplitude
+        out[i : i + hold] = mean + level * amplitude
         level = -level
         i += hold
     return out
@@ -77,21 +78,21 @@ def _regressors(u, y, n):
     rows = len(y) - n
     phi = np.empty((rows, 2 * n))
     for i in range(1, n + 1):
-        phi[:, i - 1] = -y[n - i:len(y) - i]
-        phi[:, n + i - 1] = u[n - i:len(u) - i]
+        phi[:, i - 1] = -y[n - i : len(y) - i]
+        phi[:, n + i - 1] = u[n - i : len(u) - i]
     return phi
 
 
 def _ma_fit(w, n, ar_order=30):
     """MA(n) coefficients c of w_k = e_k + c_1 e_{k-1} + ... (Durbin: a long AR gives e)."""
     p = ar_order
-    lag = np.column_stack([w[p - i:len(w) - i] for i in range(1, p + 1)])
+    lag = np.column_stack([w[p - i : len(w) - i] for i in range(1, p + 1)])
     ar, *_ = np.linalg.lstsq(lag, w[p:], rcond=None)
     e = np.zeros(len(w))
     e[p:] = w[p:] - lag @ ar
-    lag_e = np.column_stack([e[p + n - i:len(e) - i] for i in range(1, n + 1)])
-    c, *_ = np.linalg.lstsq(lag_e, w[p + n:] - e[p + n:], rcond=None)
-    return c, e[p + n:]
+    lag_e = np.column_stack([e[p + n - i : len(e) - i] for i in range(1, n + 1)])
+    c, *_ = np.linalg.lstsq(lag_e, w[p + n :] - e[p + n :], rcond=None)
+    return c, e[p + n :]
 
 
 def _stable(a_coef):
@@ -107,15 +108,17 @@ def _output_error(u, y, theta, n):
     import scipy.signal
 
     def residual(th):
-        return y - scipy.signal.lfilter(np.concatenate([[0.0], th[n:]]),
-                                        np.concatenate([[1.0], th[:n]]), u)
+        return y - scipy.signal.lfilter(
+            np.concatenate([[0.0], th[n:]]), np.concatenate([[1.0], th[:n]]), u
+        )
 
     theta = np.concatenate([_stable(theta[:n]), theta[n:]])
-    return scipy.optimize.least_squares(residual, theta, method="lm", xtol=1e-12,
-                                        ftol=1e-12).x
+    return scipy.optimize.least_squares(residual, theta, method="lm", xtol=1e-12, ftol=1e-12).x
 
 
-def identify_arx(u, y, order: int = 3, dt_s: float = 0.004, refine: bool = True) -> InnovationsModel:
+def identify_arx(
+    u, y, order: int = 3, dt_s: float = 0.004, refine: bool = True
+) -> InnovationsModel:
     """Identify A(q) v = B(q) u + C(q) e (order n, delay 1); the innovations form.
 
     1. Least-squares ARX. With measurement noise on v (white at the sensor, so
@@ -148,18 +151,26 @@ def identify_arx(u, y, order: int = 3, dt_s: float = 0.004, refine: bool = True)
     c_coef, e = _ma_fit(w, n)
     a = np.zeros((n, n))
     a[:, 0] = -a_coef
-    a[:n - 1, 1:] = np.eye(n - 1)
+    a[: n - 1, 1:] = np.eye(n - 1)
     c = np.zeros(n)
     c[0] = 1.0
-    return InnovationsModel(a=a, b=b_coef.copy(), c=c, k=c_coef - a_coef,
-                            noise_var=float(np.mean(e ** 2)), dt_s=float(dt_s),
-                            arx_a=tuple(float(v) for v in a_coef),
-                            arx_b=tuple(float(v) for v in b_coef))
+    return InnovationsModel(
+        a=a,
+        b=b_coef.copy(),
+        c=c,
+        k=c_coef - a_coef,
+        noise_var=float(np.mean(e**2)),
+        dt_s=float(dt_s),
+        arx_a=tuple(float(v) for v in a_coef),
+        arx_b=tuple(float(v) for v in b_coef),
+    )
 
 
 def fit_percent(measured, simulated) -> float:
     """100 (1 - |y - y_sim| / |y - mean y|)."""
     measured = np.asarray(measured, dtype=float)
     simulated = np.asarray(simulated, dtype=float)
-    return float(100.0 * (1.0 - np.linalg.norm(measured - simulated)
-                          / np.linalg.norm(measured - measured.mean())))
+    return float(
+        100.0
+        * (1.0 - np.linalg.norm(measured - simulated) / np.linalg.norm(measured - measured.mean()))
+    )

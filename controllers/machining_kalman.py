@@ -63,8 +63,9 @@ def build_filter(model, disturbance_var: float = 1e-4, p0: float = 10.0) -> Kalm
 class SteadyStateKalman:
     """The per-cycle fast path: :meth:`update` then :meth:`predict` each cycle, scalar floats."""
 
-    def __init__(self, model, disturbance_var: float = 1e-4, tol: float = 1e-13,
-                 max_iter: int = 100000):
+    def __init__(
+        self, model, disturbance_var: float = 1e-4, tol: float = 1e-13, max_iter: int = 100000
+    ):
         self.model = model
         self.filter = build_filter(model, disturbance_var)
         kf = build_filter(model, disturbance_var)
@@ -97,8 +98,9 @@ class SteadyStateKalman:
 
 
 def _terms(coeffs, names):
-    return " + ".join(f"{float(c)!r} * {n}" for c, n in zip(coeffs, names) if float(c) != 0.0) \
-        or "0.0"
+    return (
+        " + ".join(f"{float(c)!r} * {n}" for c, n in zip(coeffs, names) if float(c) != 0.0) or "0.0"
+    )
 
 
 def _compile(gain, h, f, g):
@@ -106,11 +108,11 @@ def _compile(gain, h, f, g):
     n = len(gain)
     names = [f"s{i}" for i in range(n)]
     unpack = ", ".join(names) + ","
-    upd = [f"def update(x, y):", f"    {unpack} = x",
-           f"    r = y - ({_terms(h, names)})"]
-    upd.append("    return (" + ", ".join(f"{names[i]} + {float(gain[i])!r} * r"
-                                          for i in range(n)) + ",)")
-    pre = [f"def predict(x, u):", f"    {unpack} = x"]
+    upd = ["def update(x, y):", f"    {unpack} = x", f"    r = y - ({_terms(h, names)})"]
+    upd.append(
+        "    return (" + ", ".join(f"{names[i]} + {float(gain[i])!r} * r" for i in range(n)) + ",)"
+    )
+    pre = ["def predict(x, u):", f"    {unpack} = x"]
     rows = []
     for i in range(n):
         term = _terms(f[i], names)
@@ -119,6 +121,8 @@ def _compile(gain, h, f, g):
         rows.append(term)
     pre.append("    return (" + ", ".join(rows) + ",)")
     scope: dict = {}
-    exec(compile("\n".join(upd) + "\n\n" + "\n".join(pre) + "\n", "<machining kalman>", "exec"),
-         scope)
+    exec(
+        compile("\n".join(upd) + "\n\n" + "\n".join(pre) + "\n", "<machining kalman>", "exec"),
+        scope,
+    )
     return scope["update"], scope["predict"]

@@ -31,9 +31,17 @@ import math
 
 
 class DfEstimator:
-    def __init__(self, stiffness_n_per_mm: float, dt_s: float = 0.004, initial: float = 1.0,
-                 forgetting: float = 0.99, filter_tau_s: float = 0.01, p0: float = 10.0,
-                 threshold: float = 1e-3, min_force_n: float = 1.0):
+    def __init__(
+        self,
+        stiffness_n_per_mm: float,
+        dt_s: float = 0.004,
+        initial: float = 1.0,
+        forgetting: float = 0.99,
+        filter_tau_s: float = 0.01,
+        p0: float = 10.0,
+        threshold: float = 1e-3,
+        min_force_n: float = 1.0,
+    ):
         if not 0.0 < forgetting <= 1.0:
             raise ValueError(f"forgetting must be in (0, 1], got {forgetting!r}")
         self.k_f = float(stiffness_n_per_mm)

@@ -31,7 +31,9 @@ def compliance_at_points(forces_n, deflections_mm) -> np.ndarray:
     f = np.asarray(forces_n, dtype=float)
     d = np.asarray(deflections_mm, dtype=float)
     if f.shape != d.shape or f.ndim != 2:
-        raise ValueError(f"forces and deflections must be (points, loads), got {f.shape}, {d.shape}")
+        raise ValueError(
+            f"forces and deflections must be (points, loads), got {f.shape}, {d.shape}"
+        )
     return np.sum(f * d, axis=1) / np.sum(f * f, axis=1)
 
 

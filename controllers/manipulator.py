@@ -4,7 +4,8 @@ anti-windup. Pure: no bus, no I/O; numpy/scipy only at design time.
 
 Non-interacting control
 -----------------------
-    tau0 = M0(theta) (lambda u - alpha1 theta' - alpha0 theta) + D0(theta, theta') theta' + G0(theta)
+    tau0 = M0(theta) (lambda u - alpha1 theta' - alpha0 theta) + D0(theta, theta') theta' +
+    G0(theta)
 
 with the nominal no-load model M0, D0, G0 (`ArmModel`, the same equations as
 ``devices/plants/two_link_arm.py``; the import rules keep a copy here and
@@ -131,9 +132,15 @@ def model_terms(lumped, th1: float, th2: float, w1: float, w2: float):
     bc = b * math.cos(th2)
     h = b * math.sin(th2)
     c12 = g2 * math.cos(th1 + th2)
-    return (a + c2 + 2.0 * bc, c2 + bc, c2,
-            -h * (2.0 * w1 + w2) * w2, h * w1 * w1,
-            g1 * math.cos(th1) + c12, c12)
+    return (
+        a + c2 + 2.0 * bc,
+        c2 + bc,
+        c2,
+        -h * (2.0 * w1 + w2) * w2,
+        h * w1 * w1,
+        g1 * math.cos(th1) + c12,
+        c12,
+    )
 
 
 def computed_torque(lumped, th1, th2, w1, w2, u1, u2, alpha0=ALPHA0, alpha1=ALPHA1, lam=LAMBDA):
@@ -191,9 +198,18 @@ def lq_servo(alpha0, alpha1, lam, a0=A0, a1=A1, q=Q_E, r=R_U, reading="custom") 
     p = scipy.linalg.solve_continuous_are(a_star, b_star, q_star, np.array([[r]]))
     k = (b_star.T @ p / r).ravel()
     poles = np.linalg.eigvals(a_star - b_star @ k[None, :])
-    return ServoDesign(reading, (-float(k[0]), -float(k[1])), -float(k[2]),
-                       (-float(k[3]), -float(k[4])), float(alpha0), float(alpha1), float(lam),
-                       float(a0), float(a1), _sorted(poles))
+    return ServoDesign(
+        reading,
+        (-float(k[0]), -float(k[1])),
+        -float(k[2]),
+        (-float(k[3]), -float(k[4])),
+        float(alpha0),
+        float(alpha1),
+        float(lam),
+        float(a0),
+        float(a1),
+        _sorted(poles),
+    )
 
 
 def design_double_integrator(q=Q_E, r=R_U) -> ServoDesign:
@@ -212,8 +228,9 @@ def printed_design() -> ServoDesign:
     """The source's printed gains with reading A's signs, as a design for theta'' = u."""
     k = PRINTED_GAINS
     bare = ServoDesign("printed", (-k[0], -k[1]), k[2], (k[3], k[4]), 0.0, 0.0, 1.0)
-    return ServoDesign(bare.reading, bare.k_b, bare.k_i, bare.k_f, 0.0, 0.0, 1.0,
-                       poles=closed_loop_poles(bare))
+    return ServoDesign(
+        bare.reading, bare.k_b, bare.k_i, bare.k_f, 0.0, 0.0, 1.0, poles=closed_loop_poles(bare)
+    )
 
 
 def _closed_loop_matrix(gains, alpha0, alpha1, lam, a0, a1):
@@ -232,7 +249,9 @@ def _closed_loop_matrix(gains, alpha0, alpha1, lam, a0, a1):
     return a, b
 
 
-def closed_loop_poles(design: ServoDesign, alpha0=None, alpha1=None, lam=None) -> tuple[complex, ...]:
+def closed_loop_poles(
+    design: ServoDesign, alpha0=None, alpha1=None, lam=None
+) -> tuple[complex, ...]:
     """Poles of design's gains applied to the joint loop (alpha0, alpha1, lam) (default:
     the loop it was designed for); includes the reference model's two poles."""
     alpha0 = design.alpha0 if alpha0 is None else alpha0
@@ -242,8 +261,9 @@ def closed_loop_poles(design: ServoDesign, alpha0=None, alpha1=None, lam=None) -
     return _sorted(np.linalg.eigvals(a))
 
 
-def discrete_closed_loop_poles(design: ServoDesign, period_s=PERIOD_S, alpha0=None, alpha1=None,
-                               lam=None) -> tuple[complex, ...]:
+def discrete_closed_loop_poles(
+    design: ServoDesign, period_s=PERIOD_S, alpha0=None, alpha1=None, lam=None
+) -> tuple[complex, ...]:
     """z-plane poles of the sampled loop as `JointServo` implements it: the decoupled
     joint theta'' = -alpha1 theta' - alpha0 theta + lambda u with u held over the period
     (exact ZOH), u[k] = K_b x[k] + K_i z[k] + K_f x_d[k], z[k+1] = z[k] + T e[k],
@@ -276,8 +296,10 @@ def _zoh(a, b, t):
 
 
 def _sorted(poles) -> tuple[complex, ...]:
-    return tuple(complex(round(p.real, 12), round(p.imag, 12))
-                 for p in sorted(np.asarray(poles, dtype=complex), key=lambda z: (z.real, z.imag)))
+    return tuple(
+        complex(round(p.real, 12), round(p.imag, 12))
+        for p in sorted(np.asarray(poles, dtype=complex), key=lambda z: (z.real, z.imag))
+    )
 
 
 # --- per-cycle code --------------------------------------------------------------------
@@ -287,8 +309,21 @@ class JointServo:
     """One joint's optimal servo at period T: the reference model, the error integrator
     with hold (anti-windup), and u (see module docstring for the discretisation)."""
 
-    __slots__ = ("k_b0", "k_b1", "k_i", "k_f0", "k_f1", "period_s", "_phi", "_gam",
-                 "integral", "theta_d", "omega_d", "held_cycles", "last_error")
+    __slots__ = (
+        "k_b0",
+        "k_b1",
+        "k_i",
+        "k_f0",
+        "k_f1",
+        "period_s",
+        "_phi",
+        "_gam",
+        "integral",
+        "theta_d",
+        "omega_d",
+        "held_cycles",
+        "last_error",
+    )
 
     def __init__(self, design: ServoDesign, period_s: float = PERIOD_S) -> None:
         if not period_s > 0.0:
@@ -313,8 +348,13 @@ class JointServo:
         """u of this cycle from the joint's measured angle and velocity, the reference r
         and the drive's "internal limit active" flag; then advances the states."""
         e = self.theta_d - theta
-        u = (self.k_b0 * theta + self.k_b1 * omega + self.k_i * self.integral
-             + self.k_f0 * self.theta_d + self.k_f1 * self.omega_d)
+        u = (
+            self.k_b0 * theta
+            + self.k_b1 * omega
+            + self.k_i * self.integral
+            + self.k_f0 * self.theta_d
+            + self.k_f1 * self.omega_d
+        )
         if limit_active:
             self.held_cycles += 1
         else:
@@ -331,10 +371,16 @@ class ManipulatorController:
     """Non-interacting control with the nominal no-load model, with (or without, servo
     None) the optimal servo per joint.  `update` is the per-cycle call: scalar floats."""
 
-    def __init__(self, model: ArmModel | None = None, design: ServoDesign | None = None,
-                 period_s: float = PERIOD_S, alpha0: float | None = None,
-                 alpha1: float | None = None, lam: float | None = None,
-                 servo: bool = True) -> None:
+    def __init__(
+        self,
+        model: ArmModel | None = None,
+        design: ServoDesign | None = None,
+        period_s: float = PERIOD_S,
+        alpha0: float | None = None,
+        alpha1: float | None = None,
+        lam: float | None = None,
+        servo: bool = True,
+    ) -> None:
         self.model = model or ArmModel()
         self.design = design or design_table_loop()
         self.alpha0 = float(self.design.alpha0 if alpha0 is None else alpha0)
@@ -359,5 +405,15 @@ class ManipulatorController:
         else:
             u1, u2 = float(reference[0]), float(reference[1])
         self.last_u = (u1, u2)
-        return computed_torque(self._lumped, theta[0], theta[1], omega[0], omega[1], u1, u2,
-                               self.alpha0, self.alpha1, self.lam)
+        return computed_torque(
+            self._lumped,
+            theta[0],
+            theta[1],
+            omega[0],
+            omega[1],
+            u1,
+            u2,
+            self.alpha0,
+            self.alpha1,
+            self.lam,
+        )

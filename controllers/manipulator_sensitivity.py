@@ -48,8 +48,16 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from controllers.manipulator import (A0, A1, ALPHA0, ALPHA1, LAMBDA, ArmModel, ServoDesign,
-                                     computed_torque, design_table_loop, model_terms)
+from controllers.manipulator import (
+    ALPHA0,
+    ALPHA1,
+    LAMBDA,
+    ArmModel,
+    ServoDesign,
+    computed_torque,
+    design_table_loop,
+    model_terms,
+)
 
 PARAMETERS = ("m_c1", "m_c2", "l_c1", "l_c2", "alpha0", "alpha1", "lambda")
 NOMINAL = (5.0, 5.0, 0.5, 0.5, ALPHA0, ALPHA1, LAMBDA)
@@ -79,8 +87,14 @@ def _plant_lumped(nominal: ArmModel, m_c1, m_c2, l_c1, l_c2):
     return (a, l1 * moment2, c2, g * (m_c1 * l_c1 + (m_c2 + mp) * l1), g * moment2)
 
 
-def closed_loop_rhs(x, p, design: ServoDesign, reference=(1.0, 0.0), servo: bool = True,
-                    nominal: ArmModel | None = None) -> np.ndarray:
+def closed_loop_rhs(
+    x,
+    p,
+    design: ServoDesign,
+    reference=(1.0, 0.0),
+    servo: bool = True,
+    nominal: ArmModel | None = None,
+) -> np.ndarray:
     """f(x, p) of the closed loop described in the module docstring."""
     nominal = nominal or _NOMINAL_MODEL
     th1, th2, w1, w2, z1, z2, xd1, wd1, xd2, wd2 = x.tolist() if hasattr(x, "tolist") else x
@@ -98,9 +112,20 @@ def closed_loop_rhs(x, p, design: ServoDesign, reference=(1.0, 0.0), servo: bool
     det = m11 * m22 - m12 * m12
     acc1, acc2 = (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
     a0, a1 = design.a0, design.a1
-    return np.array([w1, w2, acc1, acc2, xd1 - th1, xd2 - th2,
-                     wd1, -a0 * xd1 - a1 * wd1 + a0 * reference[0],
-                     wd2, -a0 * xd2 - a1 * wd2 + a0 * reference[1]])
+    return np.array(
+        [
+            w1,
+            w2,
+            acc1,
+            acc2,
+            xd1 - th1,
+            xd2 - th2,
+            wd1,
+            -a0 * xd1 - a1 * wd1 + a0 * reference[0],
+            wd2,
+            -a0 * xd2 - a1 * wd2 + a0 * reference[1],
+        ]
+    )
 
 
 def initial_state(theta0=(0.0, 0.0)) -> np.ndarray:
@@ -134,9 +159,9 @@ def jacobians(x, p, rhs) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True)
 class SensitivityResult:
-    t: np.ndarray                 # (n,)
-    x: np.ndarray                 # (n, 10) nominal trajectory
-    z: np.ndarray                 # (n, 10, 7) dx/dp
+    t: np.ndarray  # (n,)
+    x: np.ndarray  # (n, 10) nominal trajectory
+    z: np.ndarray  # (n, 10, 7) dx/dp
     parameters: tuple[float, ...]
     theta_s: float
 
@@ -151,17 +176,25 @@ class SensitivityResult:
 
     def table(self) -> dict[str, dict[str, float]]:
         s = self.maxima()
-        return {f"joint{j + 1}": {name: float(s[j, k]) for k, name in enumerate(PARAMETERS)}
-                for j in range(2)}
+        return {
+            f"joint{j + 1}": {name: float(s[j, k]) for k, name in enumerate(PARAMETERS)}
+            for j in range(2)
+        }
 
 
 def _rhs_factory(design, reference, servo, nominal):
     return lambda x, p: closed_loop_rhs(x, p, design, reference, servo, nominal)
 
 
-def sensitivity(design: ServoDesign | None = None, reference=(1.0, 0.0), servo: bool = True,
-                parameters=NOMINAL, duration_s: float = 3.0, dt_s: float = 1e-3,
-                nominal: ArmModel | None = None) -> SensitivityResult:
+def sensitivity(
+    design: ServoDesign | None = None,
+    reference=(1.0, 0.0),
+    servo: bool = True,
+    parameters=NOMINAL,
+    duration_s: float = 3.0,
+    dt_s: float = 1e-3,
+    nominal: ArmModel | None = None,
+) -> SensitivityResult:
     """Integrate x and Z along the step from rest at 0 to `reference`."""
     design = design or design_table_loop()
     rhs = _rhs_factory(design, reference, servo, nominal)
@@ -176,8 +209,9 @@ def sensitivity(design: ServoDesign | None = None, reference=(1.0, 0.0), servo: 
 
     t_eval = np.arange(0.0, duration_s + 0.5 * dt_s, dt_s)
     y0 = np.concatenate([initial_state(), np.zeros(n * m)])
-    sol = solve_ivp(augmented, (0.0, t_eval[-1]), y0, method="DOP853", t_eval=t_eval,
-                    rtol=RTOL, atol=ATOL)
+    sol = solve_ivp(
+        augmented, (0.0, t_eval[-1]), y0, method="DOP853", t_eval=t_eval, rtol=RTOL, atol=ATOL
+    )
     if not sol.success:
         raise RuntimeError(f"sensitivity integration failed: {sol.message}")
     y = sol.y.T
@@ -185,25 +219,43 @@ def sensitivity(design: ServoDesign | None = None, reference=(1.0, 0.0), servo: 
     return SensitivityResult(sol.t, y[:, :n], y[:, n:].reshape(-1, n, m), tuple(p), theta_s)
 
 
-def simulate(design: ServoDesign | None = None, reference=(1.0, 0.0), servo: bool = True,
-             parameters=NOMINAL, duration_s: float = 3.0, dt_s: float = 1e-3,
-             nominal: ArmModel | None = None) -> tuple[np.ndarray, np.ndarray]:
+def simulate(
+    design: ServoDesign | None = None,
+    reference=(1.0, 0.0),
+    servo: bool = True,
+    parameters=NOMINAL,
+    duration_s: float = 3.0,
+    dt_s: float = 1e-3,
+    nominal: ArmModel | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """(t, x) of the closed loop at the given parameters (solve_ivp, as `sensitivity`)."""
     design = design or design_table_loop()
     rhs = _rhs_factory(design, reference, servo, nominal)
     p = np.asarray(parameters, dtype=float)
     t_eval = np.arange(0.0, duration_s + 0.5 * dt_s, dt_s)
-    sol = solve_ivp(lambda _t, x: rhs(x, p), (0.0, t_eval[-1]), initial_state(), method="DOP853",
-                    t_eval=t_eval, rtol=RTOL, atol=ATOL)
+    sol = solve_ivp(
+        lambda _t, x: rhs(x, p),
+        (0.0, t_eval[-1]),
+        initial_state(),
+        method="DOP853",
+        t_eval=t_eval,
+        rtol=RTOL,
+        atol=ATOL,
+    )
     if not sol.success:
         raise RuntimeError(f"simulation failed: {sol.message}")
     return sol.t, sol.y.T
 
 
-def finite_difference_check(result: SensitivityResult, design: ServoDesign | None = None,
-                            reference=(1.0, 0.0), servo: bool = True,
-                            duration_s: float = 3.0, dt_s: float = 1e-3,
-                            nominal: ArmModel | None = None) -> np.ndarray:
+def finite_difference_check(
+    result: SensitivityResult,
+    design: ServoDesign | None = None,
+    reference=(1.0, 0.0),
+    servo: bool = True,
+    duration_s: float = 3.0,
+    dt_s: float = 1e-3,
+    nominal: ArmModel | None = None,
+) -> np.ndarray:
     """(2, 7): max_t |(theta(p_k + dp_k) - theta(p_k - dp_k)) / 2| / |theta_s| from 14
     re-simulations at +-5 %, to set against `result.maxima()`."""
     p0 = np.asarray(result.parameters, dtype=float)
@@ -222,7 +274,9 @@ def finite_difference_check(result: SensitivityResult, design: ServoDesign | Non
 def format_table(maxima: np.ndarray) -> str:
     lines = ["joint  " + "  ".join(f"{name:>9}" for name in PARAMETERS)]
     for j in range(2):
-        lines.append(f"  {j + 1}    " + "  ".join(f"{maxima[j, k]:9.3e}" for k in range(len(PARAMETERS))))
+        lines.append(
+            f"  {j + 1}    " + "  ".join(f"{maxima[j, k]:9.3e}" for k in range(len(PARAMETERS)))
+        )
     return "\n".join(lines)
 
 

@@ -197,7 +197,9 @@ def planar_chord_points(geometry: TentacleGeometry, signed_bend_rad: np.ndarray)
     lengths = np.asarray(geometry.segment_length_m)
     chord_angle = np.cumsum(signed) - signed / 2.0
     chord_length = lengths * np.sinc(signed / (2.0 * np.pi))
-    steps = np.stack([chord_length * np.cos(chord_angle), chord_length * np.sin(chord_angle)], axis=1)
+    steps = np.stack(
+        [chord_length * np.cos(chord_angle), chord_length * np.sin(chord_angle)], axis=1
+    )
     return np.vstack([np.zeros(2), np.cumsum(steps, axis=0)])
 
 
@@ -208,7 +210,11 @@ def cable_steps(geometry: TentacleGeometry, dl: np.ndarray, steps_per_rev: float
     return angle_rad / (2.0 * np.pi) * np.asarray(steps_per_rev, dtype=float)
 
 
-def cable_displacement_from_steps(geometry: TentacleGeometry, steps: np.ndarray, steps_per_rev: float) -> np.ndarray:
+def cable_displacement_from_steps(
+    geometry: TentacleGeometry, steps: np.ndarray, steps_per_rev: float
+) -> np.ndarray:
     """Cable length changes [m] for motor positions in steps (inverse of `cable_steps`)."""
-    angle_rad = np.asarray(steps, dtype=float) / np.asarray(steps_per_rev, dtype=float) * 2.0 * np.pi
+    angle_rad = (
+        np.asarray(steps, dtype=float) / np.asarray(steps_per_rev, dtype=float) * 2.0 * np.pi
+    )
     return geometry.spool_radius_m * angle_rad

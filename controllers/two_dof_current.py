@@ -66,7 +66,9 @@ _SYNTHESIS_FAILURES = (ArithmeticError, ValueError, np.linalg.LinAlgError)
 # ---------------------------------------------------------------- weights
 
 
-def sensitivity_weight(corner_hz: float = 50.0, shift_rad_s: float = 0.0) -> control.TransferFunction:
+def sensitivity_weight(
+    corner_hz: float = 50.0, shift_rad_s: float = 0.0
+) -> control.TransferFunction:
     """W_S(s) = w_b / ((s + shift) (s + w_b)), w_b = 2 pi corner_hz: integral action up to w_b."""
     w_b = 2.0 * math.pi * corner_hz
     return control.tf([w_b], np.polymul([1.0, shift_rad_s], [1.0, w_b]))
@@ -150,7 +152,9 @@ class TwoDofDesign:
         return control.ss(self.hinf_a, self.hinf_b, self.hinf_c, self.hinf_d, self.sample_s)
 
 
-def lq_servo_gains(model: ElectricalModel, du_weight: float, error_weight: float = 1.0) -> tuple[float, float]:
+def lq_servo_gains(
+    model: ElectricalModel, du_weight: float, error_weight: float = 1.0
+) -> tuple[float, float]:
     """Discrete LQ servo on the internal model: (F_i [V/A], F_q [V/(A s)]).
 
     Augmented state [i[k] - i[k-1], e[k] = i[k] - r], input du[k] = u[k] - u[k-1];
@@ -168,7 +172,11 @@ def lq_servo_gains(model: ElectricalModel, du_weight: float, error_weight: float
 
 
 def lq_step_response(
-    model: ElectricalModel, current_gain: float, integral_gain: float, step_a: float, n_samples: int = 250
+    model: ElectricalModel,
+    current_gain: float,
+    integral_gain: float,
+    step_a: float,
+    n_samples: int = 250,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(model current [A], command [V]) of the LQ servo alone for a reference step, unclamped."""
     a, bg, ts = model.a, model.b * model.drive_gain, model.sample_s
@@ -184,7 +192,9 @@ def lq_step_response(
     return np.array(current), np.array(command)
 
 
-def _lq_weight_for_peak(model: ElectricalModel, step_a: float, peak_v: float, error_weight: float) -> float:
+def _lq_weight_for_peak(
+    model: ElectricalModel, step_a: float, peak_v: float, error_weight: float
+) -> float:
     """Smallest du weight whose step command peaks at most at peak_v (bisection on log10)."""
 
     def peak(log_weight: float) -> float:
@@ -215,7 +225,9 @@ def _residualise(a, b, c, d, fast_rad_s: float):
     Real Schur form ordered slow-first, block-diagonalised by a Sylvester
     equation; the fast block's states are set to their quasi-steady values.
     """
-    t, z, n_slow = scipy.linalg.schur(a, output="real", sort=lambda re, im: math.hypot(re, im) < fast_rad_s)
+    t, z, n_slow = scipy.linalg.schur(
+        a, output="real", sort=lambda re, im: math.hypot(re, im) < fast_rad_s
+    )
     if n_slow == a.shape[0]:
         return a, b, c, d
     bt, ct = z.T @ b, c @ z
@@ -307,7 +319,9 @@ def design_two_dof(
         raise ValueError("feedforward_peak_fraction must be in (0, 1]")
     sample_s = model.sample_s
     # --- LQ servo feedforward
-    du_weight = _lq_weight_for_peak(model, step_a, feedforward_peak_fraction * command_limit_v, lq_error_weight)
+    du_weight = _lq_weight_for_peak(
+        model, step_a, feedforward_peak_fraction * command_limit_v, lq_error_weight
+    )
     current_gain, integral_gain = lq_servo_gains(model, du_weight, lq_error_weight)
     peak_v = float(np.max(np.abs(lq_step_response(model, current_gain, integral_gain, step_a)[1])))
 
@@ -361,7 +375,9 @@ def design_two_dof(
     if gamma_margin > 0.0:
         best = feasible(gamma)
         if best is None:
-            raise ValueError(f"gamma {gamma:.4g} above the bisected minimum {gamma_min:.4g} is infeasible")
+            raise ValueError(
+                f"gamma {gamma:.4g} above the bisected minimum {gamma_min:.4g} is infeasible"
+            )
     k_full, mixsyn_norm = best
     a_full, b_full, c_full, d_full = (np.asarray(m, dtype=float) for m in control.ssdata(k_full))
     fast = fast_mode_rad_s if fast_mode_rad_s is not None else 100.0 / sample_s
@@ -424,7 +440,9 @@ def weighted_norms(design: TwoDofDesign, omega=None) -> dict:
     omega = np.asarray(omega, dtype=float)
     s = 1j * omega
     g = design.model.drive_gain / (design.model.inductance_h * s + design.model.resistance_ohm)
-    k = _frequency_response(design.hinf_cont_a, design.hinf_cont_b, design.hinf_cont_c, design.hinf_cont_d, omega)
+    k = _frequency_response(
+        design.hinf_cont_a, design.hinf_cont_b, design.hinf_cont_c, design.hinf_cont_d, omega
+    )
     sens = 1.0 / (1.0 + g * k)
     comp = g * k * sens
     w_b = 2.0 * math.pi * design.sensitivity_corner_hz
@@ -451,7 +469,9 @@ def closed_loop_hinf_norm(design: TwoDofDesign) -> float:
     k = design.hinf_continuous()
     sens = control.feedback(control.ss([], [], [], [[1.0]]), plant * k)
     comp = control.feedback(plant * k, 1)
-    w_s = control.ss(sensitivity_weight(design.sensitivity_corner_hz, design.epsilon_rad_s)) * (1.0 / design.gamma)
+    w_s = control.ss(sensitivity_weight(design.sensitivity_corner_hz, design.epsilon_rad_s)) * (
+        1.0 / design.gamma
+    )
     rows = [
         w_s * sens,
         k * sens * design.control_weight,
@@ -487,7 +507,8 @@ def sampled_loop_poles(design: TwoDofDesign, plant_gain_scale: float = 1.0) -> n
 
 
 class TwoDofCurrentController:
-    """Per-cycle 2-DOF current controller (LQ-servo feedforward on an internal model + H-inf feedback).
+    """Per-cycle 2-DOF current controller (LQ-servo feedforward on an internal model + H-inf
+    feedback).
 
     ``step(reference_a, measured_a)``: ``measured_a`` is the A/D current in
     amperes (A/D volts / sensor_v_per_a), one sample old; it is compared with
@@ -515,7 +536,10 @@ class TwoDofCurrentController:
         self._kd = float(design.hinf_d[0, 0])
         # Sign of K(z=1): the direction in which a persistent error drives the compensator's output.
         n = design.hinf_a.shape[0]
-        dc_gain = design.hinf_c @ np.linalg.solve(np.eye(n) - design.hinf_a, design.hinf_b) + design.hinf_d
+        dc_gain = (
+            design.hinf_c @ np.linalg.solve(np.eye(n) - design.hinf_a, design.hinf_b)
+            + design.hinf_d
+        )
         self._dc_sign = 1.0 if dc_gain[0, 0] >= 0.0 else -1.0
         self.reset()
 
@@ -545,7 +569,8 @@ class TwoDofCurrentController:
         feedforward_v = -(self._f_i * model_a + self._f_q * self._integral_a_s)
         feedforward_v = min(limit, max(-limit, feedforward_v))
 
-        # H-infinity compensator on (model current one sample ago - measured current one sample old).
+        # H-infinity compensator on (model current one sample ago - measured current one sample
+        # old).
         x = self._x
         feedback_error_a = self._model_previous_a - measured_a
         if self.feedback_enabled:
@@ -556,9 +581,12 @@ class TwoDofCurrentController:
             feedback_v = 0.0
         total_v = feedforward_v + feedback_v
         self.saturated = abs(total_v) > limit
-        if self.feedback_enabled and not (self.saturated and feedback_error_a * total_v * self._dc_sign > 0.0):
+        if self.feedback_enabled and not (
+            self.saturated and feedback_error_a * total_v * self._dc_sign > 0.0
+        ):
             self._x = [
-                sum(aij * xj for aij, xj in zip(row, x)) + bi * feedback_error_a for row, bi in zip(self._ka, self._kb)
+                sum(aij * xj for aij, xj in zip(row, x)) + bi * feedback_error_a
+                for row, bi in zip(self._ka, self._kb)
             ]
         command_v = min(limit, max(-limit, total_v))
 

@@ -42,9 +42,13 @@ class Reaction(enum.Enum):
     ENABLED = enum.auto()  # operation enabled: the mode's motion may run
 
 
-_RAMP_OF_OPTION = {0: Reaction.DISABLE, 1: Reaction.SLOW_DOWN_RAMP,
-                   2: Reaction.QUICK_STOP_RAMP, 5: Reaction.SLOW_DOWN_RAMP,
-                   6: Reaction.QUICK_STOP_RAMP}
+_RAMP_OF_OPTION = {
+    0: Reaction.DISABLE,
+    1: Reaction.SLOW_DOWN_RAMP,
+    2: Reaction.QUICK_STOP_RAMP,
+    5: Reaction.SLOW_DOWN_RAMP,
+    6: Reaction.QUICK_STOP_RAMP,
+}
 QUICK_STOP_OPTIONS = frozenset(_RAMP_OF_OPTION)
 FAULT_REACTION_OPTIONS = frozenset({0, 1, 2})
 HALT_OPTIONS = frozenset({1, 2})
@@ -187,10 +191,14 @@ class Cia402Axis:
     def install_option_rules(self, halt: bool = False) -> None:
         """Refuse option codes the state machine does not implement (0x06090030)."""
         store, offset = self.store, self.axis_offset
-        store.validate(p.QUICK_STOP_OPTION + offset, 0, one_of(QUICK_STOP_OPTIONS,
-                                                               "quick stop option code"))
-        store.validate(p.FAULT_REACTION_OPTION + offset, 0, one_of(
-            FAULT_REACTION_OPTIONS, "fault reaction option code"))
+        store.validate(
+            p.QUICK_STOP_OPTION + offset, 0, one_of(QUICK_STOP_OPTIONS, "quick stop option code")
+        )
+        store.validate(
+            p.FAULT_REACTION_OPTION + offset,
+            0,
+            one_of(FAULT_REACTION_OPTIONS, "fault reaction option code"),
+        )
         if halt:
             store.validate(p.HALT_OPTION + offset, 0, one_of(HALT_OPTIONS, "halt option code"))
 

@@ -36,9 +36,13 @@ from hil.protocols.safe_motion import SafetyCommand, StateBit, Stop, StopCause
 
 #: the cell parameter that commissions a drive kind into the PLC's safety configuration
 #: (shared by every SafeMotionDrive kind's PARAMS)
-SAFETY_PLC_NODE_PARAM = Param(int, 0, 0, s.MAX_DEFAULT_NODE_ID,
-                              doc="commissioned into the PLC's safety configuration "
-                                  "(0: not); not the device's own node ID")
+SAFETY_PLC_NODE_PARAM = Param(
+    int,
+    0,
+    0,
+    s.MAX_DEFAULT_NODE_ID,
+    doc="commissioned into the PLC's safety configuration (0: not); not the device's own node ID",
+)
 
 
 class SafeMotion:
@@ -66,10 +70,22 @@ class SafeMotion:
 
     def _commissioning(self):
         node = self.device.node_id
-        speed = SrdoSetup(sm.SAFE_SPEED_SRDO, s.DIRECTION_TX, sm.REFRESH_MS, sm.SRVT_MS,
-                          s.default_cob_ids(1, node), sm.safe_speed_mapping())
-        command = SrdoSetup(sm.COMMAND_SRDO, s.DIRECTION_RX, sm.SCT_MS, sm.SRVT_MS,
-                            s.default_cob_ids(1, self.plc_node), sm.command_mapping())
+        speed = SrdoSetup(
+            sm.SAFE_SPEED_SRDO,
+            s.DIRECTION_TX,
+            sm.REFRESH_MS,
+            sm.SRVT_MS,
+            s.default_cob_ids(1, node),
+            sm.safe_speed_mapping(),
+        )
+        command = SrdoSetup(
+            sm.COMMAND_SRDO,
+            s.DIRECTION_RX,
+            sm.SCT_MS,
+            sm.SRVT_MS,
+            s.default_cob_ids(1, self.plc_node),
+            sm.command_mapping(),
+        )
         heartbeat = {(0x1016, 1): self.plc_node << 16 | sm.SCT_MS}
         return [speed, command], heartbeat
 
@@ -91,8 +107,9 @@ class SafeMotion:
         onset = stop != Stop.NONE and (stop != self.stop or cause != self.cause)
         self.stop, self.cause, self.limit_mm_s = stop, cause, limit
         if onset and cause != StopCause.NO_COMMAND_YET:
-            self.device.emcy(sm.SAFETY_STOP_EMCY, ErrorRegisterBit.DEVICE_PROFILE,
-                             bytes((int(stop), int(cause))))
+            self.device.emcy(
+                sm.SAFETY_STOP_EMCY, ErrorRegisterBit.DEVICE_PROFILE, bytes((int(stop), int(cause)))
+            )
         self.device.apply_safety(stop, limit)
         if stop == Stop.NONE:
             self.device.clear_errors((sm.SAFETY_STOP_EMCY,))
@@ -112,16 +129,19 @@ class SafeMotion:
         if self.heartbeat_lost:
             return Stop.ES, StopCause.HEARTBEAT_LOST, 0.0
         command = self.command()
-        limit = None if command.speed_limit_mm_s == sm.NO_LIMIT else float(
-            command.speed_limit_mm_s)
+        limit = None if command.speed_limit_mm_s == sm.NO_LIMIT else float(command.speed_limit_mm_s)
         if command.stop != Stop.NONE:
             return command.stop, StopCause.COMMAND, limit
         return Stop.NONE, StopCause.NONE, limit
 
     def command(self) -> SafetyCommand:
         get = self.device.store.get
-        return SafetyCommand(get(sm.SAFETY_COMMAND, 1), Stop(min(get(sm.SAFETY_COMMAND, 2), 2)),
-                             get(sm.SAFETY_COMMAND, 3), get(sm.SAFETY_COMMAND, 4))
+        return SafetyCommand(
+            get(sm.SAFETY_COMMAND, 1),
+            Stop(min(get(sm.SAFETY_COMMAND, 2), 2)),
+            get(sm.SAFETY_COMMAND, 3),
+            get(sm.SAFETY_COMMAND, 4),
+        )
 
     # --- the drive's loops ----------------------------------------------------------------
     def clamp(self, requested_mm_s: float) -> float:
@@ -141,8 +161,11 @@ class SafeMotion:
         self.clamping = clamping
         if clamping:
             limit = round(self.limit_mm_s or 0)
-            self.device.emcy(sm.SPEED_LIMIT_EXCEEDED_EMCY, ErrorRegisterBit.DEVICE_PROFILE,
-                             limit.to_bytes(2, "little"))
+            self.device.emcy(
+                sm.SPEED_LIMIT_EXCEEDED_EMCY,
+                ErrorRegisterBit.DEVICE_PROFILE,
+                limit.to_bytes(2, "little"),
+            )
         else:
             self._drop_clamp_error()
 
@@ -160,7 +183,8 @@ class SafeMotion:
         limit = sm.NO_LIMIT if self.limit_mm_s is None else sm.speed_field(self.limit_mm_s)
         state = self.device.srdo.consumer_state(sm.COMMAND_SRDO)
         bits = (StateBit.COMMAND_VALID if state == 2 else 0) | (
-            StateBit.SAFE_STATE if state == 3 else 0)
+            StateBit.SAFE_STATE if state == 3 else 0
+        )
         bits |= {Stop.OS: StateBit.OS_HALT, Stop.ES: StateBit.ES_QUICK_STOP}.get(self.stop, 0)
         if self.clamping:
             bits |= StateBit.CLAMPING

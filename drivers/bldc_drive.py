@@ -131,8 +131,7 @@ class BldcDriveDriver:
         """Decode this cycle's TPDOs."""
         data = self._state_tpdo.data if self._state_tpdo is not None else None
         if data is not None and len(data) >= _STATE.size:
-            self.statusword, self.current_per_mille, self.position_counts = (
-                _STATE.unpack_from(data))
+            self.statusword, self.current_per_mille, self.position_counts = _STATE.unpack_from(data)
         if self._motion_tpdo is not None:
             data = self._motion_tpdo.data
             if data is not None and len(data) >= _MOTION.size:

@@ -99,8 +99,10 @@ class Cia402Axis:
         self._controlword(int(p.Command.FAULT_RESET))
         self._controlword(0)
         if State.from_statusword(self.read_statusword()) is State.FAULT:
-            raise Cia402Error(f"axis {self.axis}: fault persists after reset "
-                              f"(error code 0x{self._obj(p.ERROR_CODE).raw:04X})")
+            raise Cia402Error(
+                f"axis {self.axis}: fault persists after reset "
+                f"(error code 0x{self._obj(p.ERROR_CODE).raw:04X})"
+            )
 
     def set_mode(self, mode: Mode) -> None:
         self._obj(p.MODES_OF_OPERATION).raw = int(mode)
@@ -113,8 +115,15 @@ class Cia402Axis:
         self._controlword(int(cw))
 
     # --- profiles -------------------------------------------------------------------
-    def configure_profile(self, *, velocity: int, acceleration: int, deceleration: int,
-                          s_curve: bool = False, jerk: int | None = None) -> None:
+    def configure_profile(
+        self,
+        *,
+        velocity: int,
+        acceleration: int,
+        deceleration: int,
+        s_curve: bool = False,
+        jerk: int | None = None,
+    ) -> None:
         """Profile velocity/acceleration/deceleration (device units), T or S ramp."""
         self._obj(p.PROFILE_VELOCITY).raw = velocity
         self._obj(p.PROFILE_ACCELERATION).raw = acceleration
@@ -170,7 +179,7 @@ class Cia402Node:
         self.node.tpdo.read()
         groups = [[(p.STATUSWORD, 16, "statusword", a) for a in range(len(self.axes))]]
         positions = [(p.POSITION_ACTUAL, 32, "position", a) for a in range(len(self.axes))]
-        groups += [positions[i:i + 2] for i in range(0, len(positions), 2)]
+        groups += [positions[i : i + 2] for i in range(0, len(positions), 2)]
         self._tpdo_layout = []
         for number, tpdo in self.node.tpdo.map.items():
             if number > len(groups):
@@ -184,8 +193,9 @@ class Cia402Node:
             tpdo.trans_type = 1
             tpdo.enabled = True
             tpdo.save()
-            codec = struct.Struct("<" + "".join("H" if bits == 16 else "i"
-                                                for _i, bits, _n, _a in group))
+            codec = struct.Struct(
+                "<" + "".join("H" if bits == 16 else "i" for _i, bits, _n, _a in group)
+            )
             self._tpdo_layout.append((tpdo, codec, [(name, axis) for _i, _b, name, axis in group]))
         return [tpdo.cob_id for tpdo, _c, _f in self._tpdo_layout]
 

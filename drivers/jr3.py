@@ -12,7 +12,8 @@ SYNCs to pass). Works against the real bridge firmware.
 Data: each force frame (0x600 + ID) and moment frame (0x680 + ID) carries the
 bridge's frame counter; a pair with the same counter is one sample, in N and
 N·m (full scale × counts / 16384, with the full scales read from the
-bridge: forces in N, moments in 0.1 N·m on the wire). A jump in the counter is counted in ``lost_frames``. The driver is
+bridge: forces in N, moments in 0.1 N·m on the wire). A jump in the counter is counted in
+``lost_frames``. The driver is
 a :class:`drivers.force_torque.ForceTorqueSensor`.
 """
 
@@ -34,8 +35,14 @@ class Jr3Error(RuntimeError):
 
 
 class Jr3Driver:
-    def __init__(self, network: canopen.Network, node_id: int = jr3.DEFAULT_NODE_ID, *,
-                 timeout_s: float = 1.0, clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        network: canopen.Network,
+        node_id: int = jr3.DEFAULT_NODE_ID,
+        *,
+        timeout_s: float = 1.0,
+        clock: Callable[[], float] = time.monotonic,
+    ):
         self.network = network
         self.node_id = node_id
         self.timeout_s = timeout_s
@@ -68,8 +75,10 @@ class Jr3Driver:
             while not self._acks:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
-                    raise Jr3Error(f"JR3 node 0x{self.node_id:02X}: no acknowledge to op code "
-                                   f"0x{op:03X} within {self.timeout_s} s")
+                    raise Jr3Error(
+                        f"JR3 node 0x{self.node_id:02X}: no acknowledge to op code "
+                        f"0x{op:03X} within {self.timeout_s} s"
+                    )
                 self._ack_event.wait(remaining)
             ack = self._acks[0]
         self.state = ack[0] if ack else None

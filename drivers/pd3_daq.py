@@ -41,12 +41,15 @@ class Pd3DaqDriver:
         self.node.nmt.state = "PRE-OPERATIONAL"
         set_cycle_period(self.node, cycle_us)
         sdo = self.node.sdo
-        self.scale = np.array([10.0 ** -sdo[od.AI_DECIMAL_DIGITS_PV][n].raw
-                               for n in range(1, N + 1)])
+        self.scale = np.array(
+            [10.0 ** -sdo[od.AI_DECIMAL_DIGITS_PV][n].raw for n in range(1, N + 1)]
+        )
         self.node.tpdo.read()
-        groups = [[(od.AI_INPUT_PV_INT16, n) for n in range(1, 5)],
-                  [(od.AI_INPUT_PV_INT16, n) for n in range(5, 9)],
-                  [(od.AI_INPUT_PV_INT16, 9), (od.AI_STATUS_SUMMARY, None)]]
+        groups = [
+            [(od.AI_INPUT_PV_INT16, n) for n in range(1, 5)],
+            [(od.AI_INPUT_PV_INT16, n) for n in range(5, 9)],
+            [(od.AI_INPUT_PV_INT16, 9), (od.AI_STATUS_SUMMARY, None)],
+        ]
         self._tpdos = []
         for number, tpdo in self.node.tpdo.map.items():
             tpdo.clear()

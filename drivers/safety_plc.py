@@ -40,8 +40,14 @@ class Emcy:
 
 
 class SafetyPlcDriver:
-    def __init__(self, network: canopen.Network, node_id: int = sm.PLC_NODE_ID, *,
-                 drive_nodes=(), clock=lambda: 0.0):
+    def __init__(
+        self,
+        network: canopen.Network,
+        node_id: int = sm.PLC_NODE_ID,
+        *,
+        drive_nodes=(),
+        clock=lambda: 0.0,
+    ):
         self.network = network
         self.node_id = node_id
         self.node = network.add_node(node_id, str(eds_path("safety_plc")))
@@ -57,8 +63,9 @@ class SafetyPlcDriver:
         self._pending_pairs: dict[int, bytes] = {}
         self._watch(srdo.default_cob_ids(1, node_id), self._on_command)
         for node in drive_nodes:
-            self._watch(srdo.default_cob_ids(1, node),
-                        lambda data, node=node: self._on_speed(node, data))
+            self._watch(
+                srdo.default_cob_ids(1, node), lambda data, node=node: self._on_speed(node, data)
+            )
         for node in (node_id, *drive_nodes):
             network.subscribe(c.EMCY_BASE + node, self._on_emcy)
 
@@ -92,12 +99,19 @@ class SafetyPlcDriver:
         if len(self._tpdos) == 2:
             data = self._tpdos[0].data
             if data is not None and len(data) >= _STATUS_1.size:
-                (self.mode, self.stop, self.level, self.pending, self.speed_limit_raw,
-                 self.arm_speed_mm_s) = _STATUS_1.unpack_from(data)
+                (
+                    self.mode,
+                    self.stop,
+                    self.level,
+                    self.pending,
+                    self.speed_limit_raw,
+                    self.arm_speed_mm_s,
+                ) = _STATUS_1.unpack_from(data)
             data = self._tpdos[1].data
             if data is not None and len(data) >= _STATUS_2.size:
                 self.distance_mm, self.contact_force_dn, self.last_event, self.rejected = (
-                    _STATUS_2.unpack_from(data))
+                    _STATUS_2.unpack_from(data)
+                )
 
     @property
     def speed_limit_mm_s(self) -> float | None:
@@ -140,6 +154,6 @@ class SafetyPlcDriver:
     def _on_emcy(self, can_id: int, data: bytes, timestamp: float) -> None:
         if len(data) == 8:
             code, register = struct.unpack_from("<HB", data)
-            self.emcys.append(Emcy(self.clock(), can_id - c.EMCY_BASE, code, register,
-                                   bytes(data[3:])))
-
+            self.emcys.append(
+                Emcy(self.clock(), can_id - c.EMCY_BASE, code, register, bytes(data[3:]))
+            )

@@ -24,8 +24,9 @@ def velocity_units(steps_per_s: float) -> int:
 
 
 class StepperCardDriver(Cia402Node):
-    def __init__(self, network: canopen.Network, node_id: int, eds: str | None = None,
-                 n_axes: int = N_AXES):
+    def __init__(
+        self, network: canopen.Network, node_id: int, eds: str | None = None, n_axes: int = N_AXES
+    ):
         super().__init__(network, node_id, eds or str(eds_path("stepper_card")), n_axes)
 
     def set_steps_per_rev(self, axis: int, steps: int) -> None:

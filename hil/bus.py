@@ -27,8 +27,12 @@ import can
 from hil.inproc import InprocBus
 from hil.localbus import DEFAULT_PORT, LocalBus, LocalBusError
 
-ACCEPTED_FORMS = ("local:<channel>[@<port>]", "virtual:<channel>", "inproc:<channel>",
-                  "socketcan:<iface>")
+ACCEPTED_FORMS = (
+    "local:<channel>[@<port>]",
+    "virtual:<channel>",
+    "inproc:<channel>",
+    "socketcan:<iface>",
+)
 #: what ``hil up`` serves and ``hil host`` joins by default: reachable from other processes
 DEFAULT_BUS = "local:cell"
 _NAME = re.compile(r"^[A-Za-z0-9_.\-]{1,15}$")
@@ -60,8 +64,12 @@ def parse_bus_spec(text: str) -> BusSpec:
     if kind == "local" and "@" in channel:
         channel, _, port_text = channel.partition("@")
         port = int(port_text) if port_text.isdigit() and 1 <= int(port_text) <= 65535 else 0
-    if (not sep or kind not in ("local", "virtual", "inproc", "socketcan")
-            or not _NAME.match(channel) or not port):
+    if (
+        not sep
+        or kind not in ("local", "virtual", "inproc", "socketcan")
+        or not _NAME.match(channel)
+        or not port
+    ):
         raise BusSpecError(
             f"unknown bus spec {text!r}; accepted forms: {', '.join(ACCEPTED_FORMS)} "
             "(channel/interface names: letters, digits, _ . -, at most 15 characters; "

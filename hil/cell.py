@@ -49,10 +49,13 @@ from hil.worlds.base import World
 #: ``DEFAULT_NODE_IDS``; a new kind is one more class here
 DEVICE_KINDS = registry(SafetyPlc, BldcDrive, StepperCard, Pd3Daq, Jr3Bridge)
 
-CELL_SCHEMA = {"name": (str, "cell"),
-               "cycle_us": Param(int, 1000, 100, 1_000_000, unit="us",
-                                 doc="communication cycle period (0x1006)"),
-               "world": Param(str, NO_WORLD, choices=(NO_WORLD, *WORLDS))}
+CELL_SCHEMA = {
+    "name": (str, "cell"),
+    "cycle_us": Param(
+        int, 1000, 100, 1_000_000, unit="us", doc="communication cycle period (0x1006)"
+    ),
+    "world": Param(str, NO_WORLD, choices=(NO_WORLD, *WORLDS)),
+}
 NODE_ID = node_id_param()
 
 
@@ -92,8 +95,11 @@ def default_cell() -> CellSpec:
     so the default cell's PLC monitors no drive; ``scenarios/cell_safety.toml`` is a cell
     under the PLC."""
     params = {"safety_plc": {"monitored_nodes": []}}
-    devices = [DeviceSpec(kind, node_id, dict(params.get(kind, {})))
-               for kind, cls in DEVICE_KINDS.items() for node_id in cls.DEFAULT_NODE_IDS]
+    devices = [
+        DeviceSpec(kind, node_id, dict(params.get(kind, {})))
+        for kind, cls in DEVICE_KINDS.items()
+        for node_id in cls.DEFAULT_NODE_IDS
+    ]
     return CellSpec(name="default", devices=devices)
 
 
@@ -111,15 +117,17 @@ def parse_cell(data: dict, file: str | Path) -> CellSpec:
         kind = raw.get("kind")
         if kind not in DEVICE_KINDS:
             what = "missing (required)" if kind is None else f"unknown device kind {shown(kind)}"
-            raise ConfigError(file, f"{where}.kind", f"{what}; accepted values: "
-                                                     f"{', '.join(DEVICE_KINDS)}")
+            raise ConfigError(
+                file, f"{where}.kind", f"{what}; accepted values: {', '.join(DEVICE_KINDS)}"
+            )
         cls = DEVICE_KINDS[kind]
         schema = {"kind": (str, REQUIRED), "node_id": NODE_ID, **cls.PARAMS}
         spec = check_table(file, where, raw, schema)
         node_id = spec["node_id"]
         if node_id in seen:
-            raise ConfigError(file, f"{where}.node_id", f"duplicate node ID {node_id} "
-                                                        f"(also {seen[node_id]})")
+            raise ConfigError(
+                file, f"{where}.node_id", f"duplicate node ID {node_id} (also {seen[node_id]})"
+            )
         seen[node_id] = where
         params = {k: v for k, v in spec.items() if k not in ("kind", "node_id")}
         _check_relations(file, where, node_id, params)
@@ -128,11 +136,15 @@ def parse_cell(data: dict, file: str | Path) -> CellSpec:
     for i, d in enumerate(devices):
         plc = d.params.get("safety_plc_node", 0)
         if plc and plc not in plcs:
-            raise ConfigError(file, f"device[{i}].safety_plc_node",
-                              f"node {plc} is not a safety_plc of the cell; accepted: "
-                              f"{', '.join(map(str, [*plcs, 0]))} (0: not commissioned)")
-    world_params = _parse_world(file, table["world"], data.get("world", {}),
-                                {d.node_id: d.kind for d in devices})
+            raise ConfigError(
+                file,
+                f"device[{i}].safety_plc_node",
+                f"node {plc} is not a safety_plc of the cell; accepted: "
+                f"{', '.join(map(str, [*plcs, 0]))} (0: not commissioned)",
+            )
+    world_params = _parse_world(
+        file, table["world"], data.get("world", {}), {d.node_id: d.kind for d in devices}
+    )
     return CellSpec(table["name"], table["cycle_us"], table["world"], devices, world_params)
 
 
@@ -150,14 +162,23 @@ def _parse_world(file, kind: str, table, devices: dict[int, str]) -> dict:
 def _check_relations(file, where: str, node_id: int, params: dict) -> None:
     """What one parameter's range cannot say: the node IDs a device names besides its own."""
     if params.get("safety_plc_node") == node_id:
-        raise ConfigError(file, f"{where}.safety_plc_node",
-                          f"{node_id} is the device's own node ID; accepted: the safety "
-                          "PLC's node ID 1..64, or 0 (not commissioned)")
+        raise ConfigError(
+            file,
+            f"{where}.safety_plc_node",
+            f"{node_id} is the device's own node ID; accepted: the safety "
+            "PLC's node ID 1..64, or 0 (not commissioned)",
+        )
     nodes = params.get("monitored_nodes", [])
     for k, node in enumerate(nodes):
         if node == node_id:
-            raise ConfigError(file, f"{where}.monitored_nodes[{k}]",
-                              f"{node} is the PLC's own node ID; accepted: drive node IDs")
+            raise ConfigError(
+                file,
+                f"{where}.monitored_nodes[{k}]",
+                f"{node} is the PLC's own node ID; accepted: drive node IDs",
+            )
         if node in nodes[:k]:
-            raise ConfigError(file, f"{where}.monitored_nodes[{k}]",
-                              f"node {node} listed twice; accepted: distinct node IDs")
+            raise ConfigError(
+                file,
+                f"{where}.monitored_nodes[{k}]",
+                f"node {node} listed twice; accepted: distinct node IDs",
+            )

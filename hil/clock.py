@@ -146,8 +146,9 @@ class Ticker:
     MIN_IDLE_S = 0.0002
     MAX_IDLE_US = 100_000  # the longest idle sleep (the ticker looks again at least this often)
 
-    def __init__(self, clock: DeviceClock, period_us: int,
-                 cpu_ns: Callable[[], int] = time.thread_time_ns):
+    def __init__(
+        self, clock: DeviceClock, period_us: int, cpu_ns: Callable[[], int] = time.thread_time_ns
+    ):
         if period_us <= 0:
             raise ValueError(f"tick period must be positive, got {period_us} us")
         self.clock = clock
@@ -172,8 +173,12 @@ class Ticker:
         self._running_due_us = 0
         self._cpu0_ns = 0
 
-    def wait(self, stop: threading.Event, until_us: int | None = None,
-             wake: threading.Event | None = None) -> bool:
+    def wait(
+        self,
+        stop: threading.Event,
+        until_us: int | None = None,
+        wake: threading.Event | None = None,
+    ) -> bool:
         """Sleep until the next tick is due; False when ``stop`` is set.
 
         With ``until_us`` later than the next slot, the slots before it are idle: sleep to
@@ -239,14 +244,22 @@ class Ticker:
 
     def counts(self) -> dict[str, int]:
         """The account as flat integers (status, recording metadata, run summaries)."""
-        return {"period_us": self.period_us, "slots": self.slots, "ticks": self.ticks,
-                "idle": self.idle, "skipped": self.skipped, "overruns": self.overruns,
-                "max_late_us": self.max_late_us,
-                "mean_late_us": self.total_late_us // self.ticks if self.ticks else 0,
-                "max_finish_late_us": self.max_finish_late_us,
-                "cpu_us": self.cpu_us, "max_cpu_us": self.max_cpu_us,
-                "syncs": self.syncs, "sync_overruns": self.sync_overruns,
-                "max_sync_us": self.max_sync_us}
+        return {
+            "period_us": self.period_us,
+            "slots": self.slots,
+            "ticks": self.ticks,
+            "idle": self.idle,
+            "skipped": self.skipped,
+            "overruns": self.overruns,
+            "max_late_us": self.max_late_us,
+            "mean_late_us": self.total_late_us // self.ticks if self.ticks else 0,
+            "max_finish_late_us": self.max_finish_late_us,
+            "cpu_us": self.cpu_us,
+            "max_cpu_us": self.max_cpu_us,
+            "syncs": self.syncs,
+            "sync_overruns": self.sync_overruns,
+            "max_sync_us": self.max_sync_us,
+        }
 
     def overrun_warning(self) -> str | None:
         """One line when more than 0.1 % of the ticks and SYNCs handled overran, else None."""
@@ -254,17 +267,21 @@ class Ticker:
         overran = self.overruns + self.sync_overruns
         if handled == 0 or overran <= OVERRUN_WARN_FRACTION * handled:
             return None
-        return (f"warning: {overran} of {handled} real-time cycles overran "
-                f"({100 * overran / handled:.2f} % > {100 * OVERRUN_WARN_FRACTION:g} %: "
-                f"{self.overruns} ticks of {self.period_us} us, {self.sync_overruns} SYNCs of "
-                f"{self.sync_period_us} us); the machine is too loaded for this cell in real "
-                "time")
+        return (
+            f"warning: {overran} of {handled} real-time cycles overran "
+            f"({100 * overran / handled:.2f} % > {100 * OVERRUN_WARN_FRACTION:g} %: "
+            f"{self.overruns} ticks of {self.period_us} us, {self.sync_overruns} SYNCs of "
+            f"{self.sync_period_us} us); the machine is too loaded for this cell in real "
+            "time"
+        )
 
     def summary(self) -> str:
         """One line for logs (``hil up`` prints it when it stops; tests parse it)."""
         mean_us = self.total_late_us / self.ticks if self.ticks else 0.0
-        return (f"{self.ticks} ticks of {self.period_us} us, {self.overruns} overruns, "
-                f"{self.skipped} skipped, {self.idle} idle, lateness max {self.max_late_us} us "
-                f"(mean {mean_us:.0f} us), finished at most {self.max_finish_late_us} us late, "
-                f"CPU {self.cpu_us} us (max {self.max_cpu_us} us a tick); {self.syncs} SYNCs, "
-                f"{self.sync_overruns} overruns, longest {self.max_sync_us} us")
+        return (
+            f"{self.ticks} ticks of {self.period_us} us, {self.overruns} overruns, "
+            f"{self.skipped} skipped, {self.idle} idle, lateness max {self.max_late_us} us "
+            f"(mean {mean_us:.0f} us), finished at most {self.max_finish_late_us} us late, "
+            f"CPU {self.cpu_us} us (max {self.max_cpu_us} us a tick); {self.syncs} SYNCs, "
+            f"{self.sync_overruns} overruns, longest {self.max_sync_us} us"
+        )

@@ -17,10 +17,20 @@ from typing import Any
 
 from hil.params import REQUIRED, Param, ParamError, check_params, shown
 
-__all__ = ["REQUIRED", "ConfigError", "Param", "check_choice", "check_output_dir",
-           "check_output_file", "check_range", "check_table", "check_value", "flag_error",
-           "load_toml",
-           "param"]
+__all__ = [
+    "REQUIRED",
+    "ConfigError",
+    "Param",
+    "check_choice",
+    "check_output_dir",
+    "check_output_file",
+    "check_range",
+    "check_table",
+    "check_value",
+    "flag_error",
+    "load_toml",
+    "param",
+]
 
 
 class ConfigError(ValueError):
@@ -54,8 +64,12 @@ def load_toml(path: str | Path) -> dict:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as err:
-        raise ConfigError(path, None, f"not UTF-8 text: byte 0x{raw[err.start]:02X} at "
-                                      f"offset {err.start} (TOML files are UTF-8)") from None
+        raise ConfigError(
+            path,
+            None,
+            f"not UTF-8 text: byte 0x{raw[err.start]:02X} at "
+            f"offset {err.start} (TOML files are UTF-8)",
+        ) from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
@@ -86,17 +100,24 @@ def check_value(file, path: str, value, entry) -> Any:
 
 
 def check_range(file, path: str, value, low=None, high=None) -> None:
-    if value != value or (low is not None and value < low) or (
-            high is not None and value > high):
-        accepted = (f"{low}..{high}" if low is not None and high is not None
-                    else f">= {low}" if low is not None else f"<= {high}")
+    if value != value or (low is not None and value < low) or (high is not None and value > high):
+        accepted = (
+            f"{low}..{high}"
+            if low is not None and high is not None
+            else f">= {low}"
+            if low is not None
+            else f"<= {high}"
+        )
         raise ConfigError(file, path, f"expected {accepted}, got {value}")
 
 
 def check_choice(file, path: str, value, accepted) -> None:
     if value not in accepted:
-        raise ConfigError(file, path, f"{shown(value)} not accepted; accepted values: "
-                                      f"{', '.join(map(str, accepted))}")
+        raise ConfigError(
+            file,
+            path,
+            f"{shown(value)} not accepted; accepted values: {', '.join(map(str, accepted))}",
+        )
 
 
 def _nearest_existing(path: Path) -> Path:
@@ -135,8 +156,9 @@ def check_output_file(flag: str, path: str | Path, what: str = "file") -> None:
     parent = path.absolute().parent
     if not parent.is_dir():
         base = _nearest_existing(parent)
-        problem = ("does not exist" if base.is_dir() else f"{base} is not a directory")
+        problem = "does not exist" if base.is_dir() else f"{base} is not a directory"
         raise flag_error(flag, f"cannot write the {what} {path}: directory {parent} {problem}")
     if not os.access(parent, os.W_OK | os.X_OK):
-        raise flag_error(flag, f"cannot write the {what} {path}: directory {parent} is not "
-                               "writable")
+        raise flag_error(
+            flag, f"cannot write the {what} {path}: directory {parent} is not writable"
+        )

@@ -77,9 +77,16 @@ class SimProgress:
     tests draw bars without waiting.
     """
 
-    def __init__(self, label: str, total: float | None, *, unit: str = "s",
-                 total_s: float | None = None, stream: TextIO | None = None,
-                 clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        label: str,
+        total: float | None,
+        *,
+        unit: str = "s",
+        total_s: float | None = None,
+        stream: TextIO | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ):
         self.label, self.total, self.unit, self.total_s = label, total or None, unit, total_s
         self.stream = sys.stderr if stream is None else stream
         self.clock = clock
@@ -91,8 +98,9 @@ class SimProgress:
         self._dirty = False
         self._closed = False
 
-    def update(self, sim_s: float | None, count: float | None = None, *,
-               final: bool = False) -> None:
+    def update(
+        self, sim_s: float | None, count: float | None = None, *, final: bool = False
+    ) -> None:
         if self._closed:
             return
         now = self.clock()
@@ -113,20 +121,32 @@ class SimProgress:
         rate = (self._sim_s - sim0) / wall if wall > 0 else None
         pace = (self._count - count0) / wall if wall > 0 else None
         total_s = f"/{self.total_s:.3f}" if self.total_s else ""
-        fields = {"sim": f"{self._sim_s:.3f}{total_s} s simulated",
-                  "rtf": f"{rate:.1f}x real time" if rate is not None else "?x real time",
-                  "eta": (_duration((self.total - self._count) / pace)
-                          if pace and self.total else "?")}
+        fields = {
+            "sim": f"{self._sim_s:.3f}{total_s} s simulated",
+            "rtf": f"{rate:.1f}x real time" if rate is not None else "?x real time",
+            "eta": (_duration((self.total - self._count) / pace) if pace and self.total else "?"),
+        }
         if self.unit != "s":
-            fields["sim"] += f", {self._count:.0f}{'/%d' % self.total if self.total else ''} " \
-                             f"{self.unit}"
+            fields["sim"] += (
+                f", {self._count:.0f}{'/%d' % self.total if self.total else ''} {self.unit}"
+            )
         n = min(self._count, self.total) if self.total else self._count
         if self._bar is None:
             _open.append(self)
             known = "{percentage:3.0f}%|{bar}| " if self.total else ""
-            self._bar = _Bar(fields, total=self.total, file=self.stream, leave=True, ascii=True,
-                             desc=self.label, initial=n, position=0, mininterval=0, miniters=0,
-                             bar_format="{desc}: " + known + "{sim}, {rtf}, ETA {eta}")
+            self._bar = _Bar(
+                fields,
+                total=self.total,
+                file=self.stream,
+                leave=True,
+                ascii=True,
+                desc=self.label,
+                initial=n,
+                position=0,
+                mininterval=0,
+                miniters=0,
+                bar_format="{desc}: " + known + "{sim}, {rtf}, ETA {eta}",
+            )
         else:
             self._bar.fields = fields
             self._bar.n = n
@@ -153,8 +173,12 @@ def end_bars() -> None:
         bar.close()
 
 
-def cycle_progress(label: str, cycle_s: float, stream: TextIO | None = None,
-                   clock: Callable[[], float] = time.monotonic):
+def cycle_progress(
+    label: str,
+    cycle_s: float,
+    stream: TextIO | None = None,
+    clock: Callable[[], float] = time.monotonic,
+):
     """A run's progress callback ``(done_cycles, total_cycles)`` (hil.scenario), or None when
     progress is off."""
     if not progress_enabled(stream if stream is not None else sys.stderr):
@@ -164,8 +188,9 @@ def cycle_progress(label: str, cycle_s: float, stream: TextIO | None = None,
     def progress(done: int, total: int) -> None:
         nonlocal bar
         if bar is None:
-            bar = SimProgress(label, total * cycle_s, total_s=total * cycle_s, stream=stream,
-                              clock=clock)
+            bar = SimProgress(
+                label, total * cycle_s, total_s=total * cycle_s, stream=stream, clock=clock
+            )
         bar.update(done * cycle_s, final=done >= total)
         if done >= total:
             bar.close()
@@ -173,9 +198,11 @@ def cycle_progress(label: str, cycle_s: float, stream: TextIO | None = None,
     return progress
 
 
-def frame_progress(label: str, stream: TextIO | None = None,
-                   clock: Callable[[], float] = time.monotonic):
-    """A replay's progress callback ``(frames_done, frames_total, t_s=None)`` (hil.recording.replay),
+def frame_progress(
+    label: str, stream: TextIO | None = None, clock: Callable[[], float] = time.monotonic
+):
+    """A replay's progress callback ``(frames_done, frames_total, t_s=None)``
+    (hil.recording.replay),
     or None when progress is off; ``frames_total`` 0 means not known."""
     if not progress_enabled(stream if stream is not None else sys.stderr):
         return None
@@ -207,8 +234,14 @@ class setup_step:
 
     FRAMES = "|/-\\"
 
-    def __init__(self, what: str, *, slow: bool = False, stream: TextIO | None = None,
-                 clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        what: str,
+        *,
+        slow: bool = False,
+        stream: TextIO | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ):
         self.what, self.slow, self.clock = what, slow, clock
         self.stream = sys.stderr if stream is None else stream
         self._stop = threading.Event()
@@ -223,8 +256,7 @@ class setup_step:
         _active.append(self)
         if self.slow:
             self._draw(0)
-        self._thread = threading.Thread(target=self._spin, name="hil-setup-spinner",
-                                        daemon=True)
+        self._thread = threading.Thread(target=self._spin, name="hil-setup-spinner", daemon=True)
         self._thread.start()
         return self
 
@@ -232,8 +264,9 @@ class setup_step:
         with self._lock:
             if _active and _active[-1] is self and not self._stop.is_set():
                 self._shown = True
-                self.stream.write(f"\r{self.FRAMES[k % 4]} {self.what} "
-                                  f"({self.clock() - self._t0:.0f} s)\x1b[K")
+                self.stream.write(
+                    f"\r{self.FRAMES[k % 4]} {self.what} ({self.clock() - self._t0:.0f} s)\x1b[K"
+                )
                 self.stream.flush()
 
     def _spin(self) -> None:
@@ -253,6 +286,7 @@ class setup_step:
         with self._lock:
             if self._shown:
                 outcome = "done" if exc[0] is None else "failed"
-                self.stream.write(f"\r{self.what}: {outcome} in "
-                                  f"{self.clock() - self._t0:.1f} s\x1b[K\n")
+                self.stream.write(
+                    f"\r{self.what}: {outcome} in {self.clock() - self._t0:.1f} s\x1b[K\n"
+                )
                 self.stream.flush()

@@ -41,8 +41,10 @@ def timing_report(side: DeviceSide) -> list[str]:
     for device in side.devices:
         counts = device.timing_counts()
         if counts:
-            lines.append(f"node {device.node_id} ({device.kind}) timing: "
-                         + " ".join(f"{k}={v}" for k, v in counts.items()))
+            lines.append(
+                f"node {device.node_id} ({device.kind}) timing: "
+                + " ".join(f"{k}={v}" for k, v in counts.items())
+            )
     return lines
 
 
@@ -57,8 +59,7 @@ class NodeInfo:
 
     @classmethod
     def of(cls, device) -> NodeInfo:
-        return cls(device.node_id, device.kind, device.protocol,
-                   str(device.describe_file() or "-"))
+        return cls(device.node_id, device.kind, device.protocol, str(device.describe_file() or "-"))
 
 
 def frame_line(t_us: int, direction: str, can_id: int, data: bytes) -> str:
@@ -71,10 +72,20 @@ class Daemon:
 
     ``bus_label``: the bus's name in the recording (default: the spec)."""
 
-    def __init__(self, bus: BusSpec, cell: CellSpec, stepped: bool, *,
-                 record: str | Path | None = None, record_compression: str = "zstd",
-                 record_metadata: dict | None = None, telemetry=None, seed: int = 0,
-                 keep_frames: bool = False, bus_label: str | None = None):
+    def __init__(
+        self,
+        bus: BusSpec,
+        cell: CellSpec,
+        stepped: bool,
+        *,
+        record: str | Path | None = None,
+        record_compression: str = "zstd",
+        record_metadata: dict | None = None,
+        telemetry=None,
+        seed: int = 0,
+        keep_frames: bool = False,
+        bus_label: str | None = None,
+    ):
         self.spec = bus
         self.cell = cell
         self.clock = SteppedClock(cell.cycle_us) if stepped else RealTimeClock(cell.cycle_us)
@@ -100,7 +111,8 @@ class Daemon:
         if self.world is not None:
             world, truth = self.world, self.truth
             self.side.cycle_observers.append(
-                lambda now_us: truth.append(now_us * 1e-6, world.truth(now_us)))
+                lambda now_us: truth.append(now_us * 1e-6, world.truth(now_us))
+            )
         #: the frame log (:func:`frame_line`), with ``keep_frames``
         self.frames: list[str] | None = None
         if keep_frames:
@@ -113,8 +125,12 @@ class Daemon:
 
                 self.telemetry = start_device_telemetry(telemetry, cell.name, self.side)
             if record is not None:
-                self.recorder = self._recorder(record, record_compression, record_metadata,
-                                               str(bus) if bus_label is None else bus_label)
+                self.recorder = self._recorder(
+                    record,
+                    record_compression,
+                    record_metadata,
+                    str(bus) if bus_label is None else bus_label,
+                )
         except BaseException:
             self.stop()  # what was opened is closed again; nothing was recorded
             raise

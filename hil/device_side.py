@@ -50,8 +50,12 @@ NEVER_US = 1 << 62  # no device has work until a frame arrives (the ticker caps 
 class DevicePort:
     """One device's view of the dispatcher: its handlers run guarded, their faults are its own."""
 
-    def __init__(self, dispatcher: Dispatcher, device: VirtualDevice,
-                 poke: Callable[[VirtualDevice], None] | None = None):
+    def __init__(
+        self,
+        dispatcher: Dispatcher,
+        device: VirtualDevice,
+        poke: Callable[[VirtualDevice], None] | None = None,
+    ):
         self.dispatcher = dispatcher
         self.device = device
         #: real time: told after each frame this device handled (it is ticked next slot)
@@ -67,12 +71,14 @@ class DevicePort:
         poke = self.poke
 
         if poke is None:
+
             def guarded(frame_id: int, data: bytes) -> None:
                 try:
                     handler(frame_id, data)
                 except Exception as err:  # noqa: BLE001 - one device's bug stays its own
                     device.fault(err, f"frame 0x{frame_id:03X} [{data.hex()}]")
         else:
+
             def guarded(frame_id: int, data: bytes) -> None:
                 try:
                     handler(frame_id, data)
@@ -94,8 +100,9 @@ class DevicePort:
 class DeviceSide:
     """Hosts devices on one bus and drives them by SYNC (and, in real time, by a ticker)."""
 
-    def __init__(self, bus: can.BusABC, clock: DeviceClock, devices: list[VirtualDevice],
-                 world=None):
+    def __init__(
+        self, bus: can.BusABC, clock: DeviceClock, devices: list[VirtualDevice], world=None
+    ):
         ids = [d.node_id for d in devices]
         if len(ids) != len(set(ids)):
             raise ValueError(f"duplicate node IDs in {sorted(ids)}")
@@ -133,15 +140,15 @@ class DeviceSide:
     def start(self) -> None:
         """Power on every device (boot-up frames, at t = 0), then start receiving."""
         self.clock.start()
-        self.dispatcher.run_locked(lambda: [self._guarded(d, d.start, "power-on")
-                                            for d in self.devices])
+        self.dispatcher.run_locked(
+            lambda: [self._guarded(d, d.start, "power-on") for d in self.devices]
+        )
         if not self.clock.stepped:
             self.ticker = Ticker(self.clock, TICK_US)
             self.ticker.sync_period_us = getattr(self.clock, "period_us", TICK_US)
         self.dispatcher.start()
         if self.ticker is not None:
-            self._ticker = threading.Thread(target=self._tick_loop, name="hil-ticker",
-                                            daemon=True)
+            self._ticker = threading.Thread(target=self._tick_loop, name="hil-ticker", daemon=True)
             self._ticker.start()
 
     def _on_sync(self, can_id: int, data: bytes) -> None:

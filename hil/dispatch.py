@@ -111,8 +111,14 @@ class HandlerErrors:
         if n == 1:
             log.error("%s", entry.text())
         elif _power_of_ten(n):
-            log.error("handler error #%d of node %s, %s, latest in %s: %s", n, node, entry.kind,
-                      where, error)
+            log.error(
+                "handler error #%d of node %s, %s, latest in %s: %s",
+                n,
+                node,
+                entry.kind,
+                where,
+                error,
+            )
 
     def entries(self) -> list[HandlerError]:
         """The first error, then the last ones kept (oldest first)."""
@@ -177,8 +183,10 @@ class Dispatcher:
             self._tap("tx", can_id, data)
             # a transmit queue that is full for a moment (a loaded SocketCAN host) is waited
             # out, as a controller's firmware retries, instead of failing the device's send
-            self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False),
-                          timeout=TX_QUEUE_WAIT_S)
+            self.bus.send(
+                can.Message(arbitration_id=can_id, data=data, is_extended_id=False),
+                timeout=TX_QUEUE_WAIT_S,
+            )
             # subscribers are looked up when the frame is handled, not now: a device that
             # subscribes while the current frame is being handled (an NMT start entering
             # operational) sees the frames sent meanwhile, as on the wire
@@ -204,8 +212,12 @@ class Dispatcher:
         if self._cascade >= MAX_PENDING:
             self.frames_overrun += 1
             if _power_of_ten(self.frames_overrun):
-                log.error("a cascade of more than %d frames: %d frames not delivered to this "
-                          "side's devices", MAX_PENDING, self.frames_overrun)
+                log.error(
+                    "a cascade of more than %d frames: %d frames not delivered to this "
+                    "side's devices",
+                    MAX_PENDING,
+                    self.frames_overrun,
+                )
             return
         self._cascade += 1
         self._pending.append((can_id, data))
@@ -217,8 +229,9 @@ class Dispatcher:
             try:
                 tap(now_us, direction, can_id, data)
             except Exception as err:  # noqa: BLE001 - a broken recorder must not stop the bus
-                self.record_error(None, f"frame tap, {direction} 0x{can_id:03X} [{data.hex()}]",
-                                  err)
+                self.record_error(
+                    None, f"frame tap, {direction} 0x{can_id:03X} [{data.hex()}]", err
+                )
 
     def _drain(self) -> None:
         if self._busy:

@@ -98,8 +98,13 @@ def parse_frame(words: list[str]) -> can.Message:
     if len(words) not in (2, 3) or len(words[0]) not in (3, 8):
         raise ValueError("frame needs an ID, a time stamp and data")
     data = bytes.fromhex(words[2]) if len(words) == 3 else b""
-    return can.Message(arbitration_id=int(words[0], 16), is_extended_id=len(words[0]) == 8,
-                       timestamp=float(words[1]), data=data, is_rx=True)
+    return can.Message(
+        arbitration_id=int(words[0], 16),
+        is_extended_id=len(words[0]) == 8,
+        timestamp=float(words[1]),
+        data=data,
+        is_rx=True,
+    )
 
 
 class ElementReader:
@@ -122,8 +127,8 @@ class ElementReader:
                 if len(self.buffer) > MAX_ELEMENT:
                     self.buffer = b""
                 break
-            elements.append(self.buffer[start + 1:end].decode("ascii", "replace").strip())
-            self.buffer = self.buffer[end + 1:]
+            elements.append(self.buffer[start + 1 : end].decode("ascii", "replace").strip())
+            self.buffer = self.buffer[end + 1 :]
         return elements
 
 
@@ -143,8 +148,11 @@ class _Client:
             if self.closed:
                 return
             if len(self.queue) >= CLIENT_QUEUE_FRAMES:
-                log.error("local bus: client %s is %d frames behind; disconnected",
-                          self.address, len(self.queue))
+                log.error(
+                    "local bus: client %s is %d frames behind; disconnected",
+                    self.address,
+                    len(self.queue),
+                )
                 self.close_locked()
                 return
             self.queue.append(element)
@@ -206,14 +214,16 @@ class _Client:
             except ValueError as err:
                 # no "< error >" reply in raw mode: python-can's socketcand client would take
                 # it for a CAN error frame and fail to parse it
-                log.warning("local bus: client %s: bad send element %r: %s", self.address,
-                            element, err)
+                log.warning(
+                    "local bus: client %s: bad send element %r: %s", self.address, element, err
+                )
                 return None
             self.server.from_client(self, msg)
         elif command == "open" and len(words) == 2:
             if words[1] != self.server.channel:
-                return self.reply(f"error no channel {words[1]}; this server serves "
-                                  f"{self.server.channel}")
+                return self.reply(
+                    f"error no channel {words[1]}; this server serves {self.server.channel}"
+                )
             self.opened = True
             self.reply("ok")
         elif command == "rawmode" and self.opened:
@@ -245,14 +255,15 @@ class LocalBusServer:
         except OSError as err:
             self._listener.close()
             self.bus.shutdown()
-            raise LocalBusError(f"local:{channel}: cannot listen on {host}:{port}: "
-                                f"{err.strerror or err} (another `hil up`? pick another "
-                                f"port with --bus local:{channel}@PORT)") from err
+            raise LocalBusError(
+                f"local:{channel}: cannot listen on {host}:{port}: "
+                f"{err.strerror or err} (another `hil up`? pick another "
+                f"port with --bus local:{channel}@PORT)"
+            ) from err
         self._listener.listen(16)
         self.address = self._listener.getsockname()
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._accept_loop, name="hil-localbus",
-                                        daemon=True)
+        self._thread = threading.Thread(target=self._accept_loop, name="hil-localbus", daemon=True)
         self._thread.start()
 
     def device_bus(self) -> InprocBus:
@@ -326,8 +337,14 @@ class LocalBusServer:
 class LocalBus(can.BusABC):
     """A member of a local bus served by ``hil up`` (or any socketcand server in raw mode)."""
 
-    def __init__(self, channel: str = "cell", host: str = LOOPBACK, port: int = DEFAULT_PORT,
-                 connect_timeout: float = 2.0, **kwargs):
+    def __init__(
+        self,
+        channel: str = "cell",
+        host: str = LOOPBACK,
+        port: int = DEFAULT_PORT,
+        connect_timeout: float = 2.0,
+        **kwargs,
+    ):
         self.channel = str(channel)
         self.channel_info = f"hil local bus {self.channel!r} on {host}:{port}"
         try:
@@ -335,7 +352,8 @@ class LocalBus(can.BusABC):
         except OSError as err:
             raise LocalBusError(
                 f"local:{self.channel}: no daemon at {host}:{port} ({err.strerror or err}); "
-                f"start one with `hil up --bus local:{self.channel}`") from err
+                f"start one with `hil up --bus local:{self.channel}`"
+            ) from err
         self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._elements = ElementReader()
         self._pending: collections.deque[str] = collections.deque()
@@ -347,8 +365,9 @@ class LocalBus(can.BusABC):
             self._expect("ok")
         except (OSError, LocalBusError) as err:
             self._sock.close()
-            raise LocalBusError(f"local:{self.channel}: handshake with {host}:{port} "
-                                f"failed: {err}") from err
+            raise LocalBusError(
+                f"local:{self.channel}: handshake with {host}:{port} failed: {err}"
+            ) from err
         self._sock.settimeout(None)
         self._send_lock = threading.Lock()
         super().__init__(channel=self.channel, **kwargs)

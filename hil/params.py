@@ -19,8 +19,14 @@ from typing import Any
 
 REQUIRED: Any = type("Required", (), {"__repr__": lambda self: "REQUIRED"})()
 
-_NAMES = {int: "integer", float: "number", str: "string", bool: "boolean", list: "array",
-          dict: "table"}
+_NAMES = {
+    int: "integer",
+    float: "number",
+    str: "string",
+    bool: "boolean",
+    list: "array",
+    dict: "table",
+}
 
 
 class ParamError(ValueError):
@@ -82,8 +88,15 @@ class Param:
         kinds = " or ".join(_NAMES.get(t, t.__name__) for t in self.types)
         if list in self.types:
             n = self.length
-            count = ("" if n is None else f"{n} " if isinstance(n, int)
-                     else f"{n[0]}..{n[1]} " if n[0] else f"up to {n[1]} ")
+            count = (
+                ""
+                if n is None
+                else f"{n} "
+                if isinstance(n, int)
+                else f"{n[0]}..{n[1]} "
+                if n[0]
+                else f"up to {n[1]} "
+            )
             what = f"an array of {count}"
             return what + (f"({self.item.accepted()})" if self.item else "values").lstrip()
         text = f"{'an' if kinds[0] in 'aeiou' else 'a'} {kinds}"
@@ -127,14 +140,19 @@ class Param:
             _check_finite(value, key)
             return value
         if self.choices is not None and value not in self.choices:
-            raise ParamError(key, f"{shown(value)} not accepted; accepted values: "
-                                  f"{', '.join(map(str, self.choices))}")
+            raise ParamError(
+                key,
+                f"{shown(value)} not accepted; accepted values: "
+                f"{', '.join(map(str, self.choices))}",
+            )
         if isinstance(value, (int, float)) and not isinstance(value, bool):
-            low_bad = self.low is not None and (value <= self.low if self.low_open
-                                                else value < self.low)
+            low_bad = self.low is not None and (
+                value <= self.low if self.low_open else value < self.low
+            )
             high_bad = self.high is not None and value > self.high
             off_step = self.step is not None and abs(
-                round(value / self.step) * self.step - value) > 1e-9 * max(1.0, abs(value))
+                round(value / self.step) * self.step - value
+            ) > 1e-9 * max(1.0, abs(value))
             if low_bad or high_bad or off_step:
                 raise ParamError(key, f"expected {self.accepted()}, got {_num(value)}")
         return value
@@ -168,8 +186,10 @@ def check_params(schema: dict[str, Param], values: dict, where: str = "") -> dic
     Unknown or missing keys and bad values raise :class:`ParamError` naming the key."""
     unknown = sorted(set(values) - set(schema))
     if unknown:
-        raise ParamError(f"{where}.{unknown[0]}" if where else unknown[0],
-                         f"unknown key; accepted keys: {', '.join(sorted(schema))}")
+        raise ParamError(
+            f"{where}.{unknown[0]}" if where else unknown[0],
+            f"unknown key; accepted keys: {', '.join(sorted(schema))}",
+        )
     out = {}
     for key, param in schema.items():
         path = f"{where}.{key}" if where else key
@@ -209,7 +229,8 @@ def registry(*classes: type) -> dict[str, type]:
         if not isinstance(kind, str) or not kind:
             raise TypeError(f"{cls.__qualname__} has no kind name")
         if kind in found:
-            raise TypeError(f"kind {kind!r} registered twice: {found[kind].__qualname__} "
-                            f"and {cls.__qualname__}")
+            raise TypeError(
+                f"kind {kind!r} registered twice: {found[kind].__qualname__} and {cls.__qualname__}"
+            )
         found[kind] = cls
     return found

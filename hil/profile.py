@@ -63,8 +63,17 @@ import time
 from dataclasses import dataclass, field
 
 OUTSIDE = "(outside)"
-BASE_LAYERS = ("bus", "dispatch", "device base", "pdo", "world", "observers", "host loop",
-               "host canopen", "program")
+BASE_LAYERS = (
+    "bus",
+    "dispatch",
+    "device base",
+    "pdo",
+    "world",
+    "observers",
+    "host loop",
+    "host canopen",
+    "program",
+)
 _MISSING = object()
 
 
@@ -112,14 +121,18 @@ class ProfileReport:
         rows = sorted(self.layers.items(), key=lambda kv: -kv[1])
         rows.append(("unattributed", self.unattributed_us))
         width = max(len("layer"), *(len(name) for name, _ in rows))
-        lines = [f"{'layer':<{width}} | us per cycle | % of cycle",
-                 f"{'-' * width}-|--------------|-----------"]
+        lines = [
+            f"{'layer':<{width}} | us per cycle | % of cycle",
+            f"{'-' * width}-|--------------|-----------",
+        ]
         for name, us in rows:
             lines.append(f"{name:<{width}} | {us:12.1f} | {100 * us / total:9.1f}")
         lines.append(f"{'total (CPU)':<{width}} | {self.total_us:12.1f} | {100.0:9.1f}")
-        lines.append(f"(process CPU, all threads: {self.process_us:.1f} us per cycle; "
-                     f"{self.cycles} cycles; {self.calls_per_cycle:.0f} wrapped calls per "
-                     f"cycle at {self.wrapper_ns:.0f} ns each, removed)")
+        lines.append(
+            f"(process CPU, all threads: {self.process_us:.1f} us per cycle; "
+            f"{self.cycles} cycles; {self.calls_per_cycle:.0f} wrapped calls per "
+            f"cycle at {self.wrapper_ns:.0f} ns each, removed)"
+        )
         return "\n".join(lines)
 
 
@@ -158,8 +171,14 @@ class Profiler:
         if getattr(fn, "_hil_profiled", False):
             return fn
         idx = self.layer(name)
-        clock, acc, calls, children, stack, last = (self._clock, self._acc, self._calls,
-                                                    self._children, self._stack, self._last)
+        clock, acc, calls, children, stack, last = (
+            self._clock,
+            self._acc,
+            self._calls,
+            self._children,
+            self._stack,
+            self._last,
+        )
 
         def profiled(*args, **kwargs):
             now = clock()
@@ -182,6 +201,7 @@ class Profiler:
 
     def _calibrate(self, n: int = 20000) -> tuple[float, float]:
         """What one wrapped call adds to the layer it enters and to its caller (ns)."""
+
         def noop():
             return None
 
@@ -333,8 +353,9 @@ class Profiler:
             w = cache.get(id(handler))
             if w is None:
                 # the SYNC fan-out loop and handlers of no device are the dispatcher's
-                layer = ("device base" if handler != sync and id(handler) in guard_owner
-                         else "dispatch")
+                layer = (
+                    "device base" if handler != sync and id(handler) in guard_owner else "dispatch"
+                )
                 w = cache[id(handler)] = (handler, profiler.wrap(layer, handler))
             return w[1]
 
@@ -388,8 +409,10 @@ class Profiler:
         cpu = cpu1 - self._cpu0
         scale = min(1.0, cpu / wall) if cpu > 0 else 1.0
         cycles = max(1, cycles)
-        corrected = [acc - calls * self._inner_bias - children * self._parent_bias
-                     for acc, calls, children in zip(self._acc, self._calls, self._children)]
+        corrected = [
+            acc - calls * self._inner_bias - children * self._parent_bias
+            for acc, calls, children in zip(self._acc, self._calls, self._children)
+        ]
         n_calls = sum(self._calls)
         overhead = n_calls * (self._inner_bias + self._parent_bias)
         layers = {}
@@ -398,12 +421,15 @@ class Profiler:
                 continue
             layers[name] = max(0.0, corrected[i]) * scale / cycles / 1000
         self.report = ProfileReport(
-            cycles=cycles, layers=layers,
+            cycles=cycles,
+            layers=layers,
             total_us=max(0.0, cpu - overhead * scale) / cycles / 1000,
             unattributed_us=max(0.0, corrected[0]) * scale / cycles / 1000,
             calls_per_cycle=n_calls / cycles,
-            wrapper_ns=self._inner_bias + self._parent_bias, cpu_per_wall=scale,
-            process_us=max(0.0, process - overhead * scale) / cycles / 1000)
+            wrapper_ns=self._inner_bias + self._parent_bias,
+            cpu_per_wall=scale,
+            process_us=max(0.0, process - overhead * scale) / cycles / 1000,
+        )
         return self.report
 
 

@@ -37,20 +37,33 @@ def _table(schema: dict) -> list[str]:
 
 def markdown() -> str:
     """docs/PARAMETERS.md as it should read."""
-    out = ["# Parameters", "",
-           "Generated from the schemas (`PARAMS`) by `python -m hil.reference`; do not edit.",
-           "`hil nodes --params [--cell FILE]` shows a cell's values.", "",
-           "## `[cell]`", "", *_table(CELL_SCHEMA), "",
-           "## Device kinds (`[[device]]`, besides `kind` and `node_id`)", ""]
+    out = [
+        "# Parameters",
+        "",
+        "Generated from the schemas (`PARAMS`) by `python -m hil.reference`; do not edit.",
+        "`hil nodes --params [--cell FILE]` shows a cell's values.",
+        "",
+        "## `[cell]`",
+        "",
+        *_table(CELL_SCHEMA),
+        "",
+        "## Device kinds (`[[device]]`, besides `kind` and `node_id`)",
+        "",
+    ]
     for kind, cls in DEVICE_KINDS.items():
         ids = ", ".join(map(str, cls.DEFAULT_NODE_IDS)) or "none"
-        out += [f"### `{kind}`", "", f"{cls.protocol}; default node IDs: {ids}.", "",
-                *_table(cls.PARAMS), ""]
+        out += [
+            f"### `{kind}`",
+            "",
+            f"{cls.protocol}; default node IDs: {ids}.",
+            "",
+            *_table(cls.PARAMS),
+            "",
+        ]
     out += [f"## Worlds (`[cell] world`, `[world]`; `{NO_WORLD}`: no world)", ""]
     for kind, cls in WORLDS.items():
         needs = ", ".join(f"{count} {device}" for device, count in cls.NEEDS) or "nothing"
-        out += [f"### `{kind}`", "", f"Needs {needs} in the cell.", "", *_table(cls.PARAMS),
-                ""]
+        out += [f"### `{kind}`", "", f"Needs {needs} in the cell.", "", *_table(cls.PARAMS), ""]
     return "\n".join(out)
 
 

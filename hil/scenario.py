@@ -55,8 +55,11 @@ def load_scenario(path: str | Path) -> Scenario:
     table = check_table(path, "scenario", data.get("scenario", {}), SCENARIO_SCHEMA)
     registry = PROGRAMS
     if table["program"] not in registry:
-        raise ConfigError(path, "scenario.program", f"unknown program {shown(table['program'])}; "
-                                                    f"accepted values: {', '.join(registry)}")
+        raise ConfigError(
+            path,
+            "scenario.program",
+            f"unknown program {shown(table['program'])}; accepted values: {', '.join(registry)}",
+        )
     program_cls = registry[table["program"]]
     known = {"scenario", "cell", "device", "world", *program_cls.TABLES}
     unknown = sorted(set(data) - known)
@@ -64,17 +67,35 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ConfigError(path, unknown[0], f"unknown table; accepted: {', '.join(sorted(known))}")
     cell = parse_cell(data, path)
     program_config = program_cls.parse(path, data, cell)
-    return Scenario(path, table["name"], table["description"], table["program"],
-                    table["duration_s"], table["seed"], cell, program_config)
+    return Scenario(
+        path,
+        table["name"],
+        table["description"],
+        table["program"],
+        table["duration_s"],
+        table["seed"],
+        cell,
+        program_config,
+    )
 
 
-def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float | None = None,
-                 seed: int | None = None, bus: str | None = None,
-                 report_dir: str | Path | None = None, keep_frames: bool = False,
-                 progress=None, record: str | Path | None = None,
-                 record_compression: str = "zstd",
-                 command_line: list[str] | None = None, telemetry=None,
-                 start_paused: bool = False, profile: bool = False) -> RunResult:
+def run_scenario(
+    scenario: Scenario,
+    *,
+    stepped: bool = True,
+    duration_s: float | None = None,
+    seed: int | None = None,
+    bus: str | None = None,
+    report_dir: str | Path | None = None,
+    keep_frames: bool = False,
+    progress=None,
+    record: str | Path | None = None,
+    record_compression: str = "zstd",
+    command_line: list[str] | None = None,
+    telemetry=None,
+    start_paused: bool = False,
+    profile: bool = False,
+) -> RunResult:
     """Run devices and host in one process; returns metrics computed from the run.
 
     ``record``: write every frame (both directions, device and wall time), the
@@ -99,13 +120,28 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
         from hil.recording.metadata import base_metadata
 
         label = str(spec) if bus else f"inproc:{cell.name}"
-        metadata = base_metadata(cell=cell, stepped=stepped, bus=label,
-                                 command_line=command_line, scenario=scenario, seed=seed,
-                                 duration_s=duration_s)
+        metadata = base_metadata(
+            cell=cell,
+            stepped=stepped,
+            bus=label,
+            command_line=command_line,
+            scenario=scenario,
+            seed=seed,
+            duration_s=duration_s,
+        )
     with setup_step(f"building cell {cell.name}"):
-        daemon = Daemon(spec, cell, stepped, record=record, record_compression=record_compression,
-                        record_metadata=metadata, bus_label=label, telemetry=telemetry,
-                        seed=seed, keep_frames=keep_frames)
+        daemon = Daemon(
+            spec,
+            cell,
+            stepped,
+            record=record,
+            record_compression=record_compression,
+            record_metadata=metadata,
+            bus_label=label,
+            telemetry=telemetry,
+            seed=seed,
+            keep_frames=keep_frames,
+        )
     side = daemon.side
     result = None
     try:
@@ -117,18 +153,28 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
             profiler = Profiler()
             profiler.attach_device_side(side)
         try:
-            result = run_host(scenario, spec, stepped=stepped, duration_s=duration_s,
-                              report_dir=report_dir, progress=progress, truth=daemon.truth,
-                              recorder=daemon.recorder, telemetry=daemon.telemetry,
-                              start_paused=start_paused, setup_started=setup_started,
-                              profiler=profiler)
+            result = run_host(
+                scenario,
+                spec,
+                stepped=stepped,
+                duration_s=duration_s,
+                report_dir=report_dir,
+                progress=progress,
+                truth=daemon.truth,
+                recorder=daemon.recorder,
+                telemetry=daemon.telemetry,
+                start_paused=start_paused,
+                setup_started=setup_started,
+                profiler=profiler,
+            )
         finally:
             if profiler is not None:
                 profiler.restore()
         errors = side.dispatcher.errors
         if errors.count:
-            raise RuntimeError(f"device side raised {errors.count} handler errors; first:\n"
-                               f"{errors.first}")
+            raise RuntimeError(
+                f"device side raised {errors.count} handler errors; first:\n{errors.first}"
+            )
         result.frames = daemon.frames
         return result
     finally:
@@ -137,4 +183,3 @@ def run_scenario(scenario: Scenario, *, stepped: bool = True, duration_s: float 
             result.timing = side.ticker.counts()
             result.timing_lines = daemon.timing_report()
             result.timing_warning = daemon.timing_warning()
-

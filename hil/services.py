@@ -31,40 +31,71 @@ def publish_host_values(telemetry, loop, program) -> None:
 
 def add_telemetry_flags(parser) -> None:
     group = parser.add_argument_group("telemetry (Zenoh; off unless one of these is given)")
-    group.add_argument("--telemetry", action="store_true",
-                       help="publish telemetry, listening on tcp/127.0.0.1:7447 (peer mode, "
-                            "multicast scouting off)")
-    group.add_argument("--telemetry-listen", action="append", metavar="ENDPOINT", default=[],
-                       help="listen on this Zenoh endpoint instead (repeatable), e.g. "
-                            "tcp/127.0.0.1:7448")
-    group.add_argument("--telemetry-connect", action="append", metavar="ENDPOINT", default=[],
-                       help="also connect to this Zenoh router or peer (repeatable)")
-    group.add_argument("--telemetry-control", action="store_true",
-                       help="serve the control queryables (fault injection, pause, step, "
-                            "inputs) on an authenticated control endpoint; needs "
-                            "--telemetry-credentials")
-    group.add_argument("--telemetry-credentials", metavar="FILE",
-                       help="users who may connect for control: one user:password line each, "
-                            "a file you own with mode 0600")
-    group.add_argument("--telemetry-control-listen", action="append", metavar="ENDPOINT",
-                       default=[], help="endpoint of the control session (repeatable; default "
-                                        "tcp/127.0.0.1:7448)")
-    group.add_argument("--telemetry-allow", action="append", metavar="SUBJECT", default=[],
-                       help="who may use control: username:NAME of a user in the credentials "
-                            "file (repeatable; default: all of them). zid:, interface: and the "
-                            "other Zenoh subjects are refused: they authenticate nobody")
+    group.add_argument(
+        "--telemetry",
+        action="store_true",
+        help="publish telemetry, listening on tcp/127.0.0.1:7447 (peer mode, "
+        "multicast scouting off)",
+    )
+    group.add_argument(
+        "--telemetry-listen",
+        action="append",
+        metavar="ENDPOINT",
+        default=[],
+        help="listen on this Zenoh endpoint instead (repeatable), e.g. tcp/127.0.0.1:7448",
+    )
+    group.add_argument(
+        "--telemetry-connect",
+        action="append",
+        metavar="ENDPOINT",
+        default=[],
+        help="also connect to this Zenoh router or peer (repeatable)",
+    )
+    group.add_argument(
+        "--telemetry-control",
+        action="store_true",
+        help="serve the control queryables (fault injection, pause, step, "
+        "inputs) on an authenticated control endpoint; needs "
+        "--telemetry-credentials",
+    )
+    group.add_argument(
+        "--telemetry-credentials",
+        metavar="FILE",
+        help="users who may connect for control: one user:password line each, "
+        "a file you own with mode 0600",
+    )
+    group.add_argument(
+        "--telemetry-control-listen",
+        action="append",
+        metavar="ENDPOINT",
+        default=[],
+        help="endpoint of the control session (repeatable; default tcp/127.0.0.1:7448)",
+    )
+    group.add_argument(
+        "--telemetry-allow",
+        action="append",
+        metavar="SUBJECT",
+        default=[],
+        help="who may use control: username:NAME of a user in the credentials "
+        "file (repeatable; default: all of them). zid:, interface: and the "
+        "other Zenoh subjects are refused: they authenticate nobody",
+    )
 
 
 def add_pause_flag(parser) -> None:
-    parser.add_argument("--paused", action="store_true",
-                        help="start paused (needs --telemetry-control): the host loop waits "
-                             "for @control/pause {\"paused\": false} or @control/step")
+    parser.add_argument(
+        "--paused",
+        action="store_true",
+        help="start paused (needs --telemetry-control): the host loop waits "
+        'for @control/pause {"paused": false} or @control/step',
+    )
 
 
 def telemetry_config(args):
     """The TelemetryConfig the flags ask for, or None when telemetry is off."""
-    wanted = (args.telemetry or args.telemetry_listen or args.telemetry_connect
-              or args.telemetry_control)
+    wanted = (
+        args.telemetry or args.telemetry_listen or args.telemetry_connect or args.telemetry_control
+    )
     if not wanted:
         return None
     from hil.config import ConfigError
@@ -73,9 +104,12 @@ def telemetry_config(args):
     try:
         return TelemetryConfig(
             listen=tuple(args.telemetry_listen) or (DEFAULT_ENDPOINT,),
-            connect=tuple(args.telemetry_connect), control=args.telemetry_control,
-            allow=tuple(args.telemetry_allow), credentials=args.telemetry_credentials,
-            control_listen=tuple(args.telemetry_control_listen) or (DEFAULT_CONTROL_ENDPOINT,))
+            connect=tuple(args.telemetry_connect),
+            control=args.telemetry_control,
+            allow=tuple(args.telemetry_allow),
+            credentials=args.telemetry_credentials,
+            control_listen=tuple(args.telemetry_control_listen) or (DEFAULT_CONTROL_ENDPOINT,),
+        )
     except ConfigError as err:
         if err.file != "TelemetryConfig":
             raise  # the credentials file's own error names the file
@@ -122,7 +156,10 @@ def serve_host_control(telemetry, program, paused: bool = False) -> RunControl:
     """Declare pause/step (and ``input`` when the program has ``set_input``) if control is on;
     ``paused``: start paused (only with control on: nobody could resume it otherwise)."""
     control = RunControl(paused and telemetry.config.control)
-    telemetry.serve_control(pause=control.pause, step=control.step,
-                            set_input=getattr(program, "set_input", None),
-                            inputs=getattr(program, "INPUTS", None))
+    telemetry.serve_control(
+        pause=control.pause,
+        step=control.step,
+        set_input=getattr(program, "set_input", None),
+        inputs=getattr(program, "INPUTS", None),
+    )
     return control

@@ -30,14 +30,16 @@ DECELERATIONS_MM_S2 = (1000.0, 2000.0, 3000.0, 4000.0, 5000.0)
 #: table rows: stop-point depth
 STOP_DEPTHS_MM = (5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
 #: measured e_A, rows = depth, columns = deceleration (point end-effector)
-ENERGY_DENSITY_TABLE_J_CM2 = np.array([
-    [0.18, 0.18, 0.27, 0.25, 0.47],
-    [0.27, 0.42, 0.49, 0.72, 1.25],
-    [0.57, 0.66, 1.42, 1.35, 1.63],
-    [0.41, 0.93, 1.32, 1.84, 2.59],
-    [0.56, 1.37, 1.69, 2.04, 3.05],
-    [0.67, 1.60, 2.00, 3.25, 3.80],
-])
+ENERGY_DENSITY_TABLE_J_CM2 = np.array(
+    [
+        [0.18, 0.18, 0.27, 0.25, 0.47],
+        [0.27, 0.42, 0.49, 0.72, 1.25],
+        [0.57, 0.66, 1.42, 1.35, 1.63],
+        [0.41, 0.93, 1.32, 1.84, 2.59],
+        [0.56, 1.37, 1.69, 2.04, 3.05],
+        [0.67, 1.60, 2.00, 3.25, 3.80],
+    ]
+)
 
 
 def energy_density_j_cm2(force_n, displacement_m, area_cm2: float) -> float:

@@ -44,11 +44,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 
-def min_safe_distance_m(robot_speed_m_s: float, robot_stop_s: float, control_s: float,
-                        sensor_s: float, human_speed_m_s: float = 1.6,
-                        human_reaction_s: float = 0.0) -> float:
+def min_safe_distance_m(
+    robot_speed_m_s: float,
+    robot_stop_s: float,
+    control_s: float,
+    sensor_s: float,
+    human_speed_m_s: float = 1.6,
+    human_reaction_s: float = 0.0,
+) -> float:
     """L_s = v_i (T_i + T_c + T_s) + v_h T_r (1.6 m/s: the ISO 13855 walking speed)."""
-    return robot_speed_m_s * (robot_stop_s + control_s + sensor_s) + human_speed_m_s * human_reaction_s
+    return (
+        robot_speed_m_s * (robot_stop_s + control_s + sensor_s) + human_speed_m_s * human_reaction_s
+    )
 
 
 @dataclass(frozen=True)
@@ -61,13 +68,13 @@ class LevelGeometry:
 
     d1_m: float = 0.9
     d2_m: float = 1.5
-    human_reach_m: float = 0.6           # H, arm reach added beyond D2
-    v2max_m_s: float = 0.25              # M2 speed limit
-    v3max_m_s: float = 0.65              # M3 speed limit
-    robot_stop_s: float = 0.3            # T_i
-    control_s: float = 0.05              # T_c
-    sensor_s: float = 0.05               # T_s
-    ramp_m: float = 0.1                  # width of the L2|L3 and L3|L4 ramps
+    human_reach_m: float = 0.6  # H, arm reach added beyond D2
+    v2max_m_s: float = 0.25  # M2 speed limit
+    v3max_m_s: float = 0.65  # M3 speed limit
+    robot_stop_s: float = 0.3  # T_i
+    control_s: float = 0.05  # T_c
+    sensor_s: float = 0.05  # T_s
+    ramp_m: float = 0.1  # width of the L2|L3 and L3|L4 ramps
 
     @property
     def stop_time_s(self) -> float:
@@ -85,6 +92,7 @@ class LevelGeometry:
 
 def memberships(distance_m: float, geometry: LevelGeometry = LevelGeometry()) -> tuple[float, ...]:
     """Trapezoidal membership of L1..L4 at a distance (adjacent ones sum to 1 on a ramp)."""
+
     def up(x: float, lo: float, hi: float) -> float:
         if x <= lo:
             return 0.0

@@ -102,24 +102,24 @@ class Mode(enum.IntEnum):
 
 class StopRequest(enum.IntEnum):
     NONE = 0
-    OS = 1   # operational (protective) stop, controlled, power kept
-    ES = 2   # emergency stop
+    OS = 1  # operational (protective) stop, controlled, power kept
+    ES = 2  # emergency stop
 
 
 class EventCode(enum.IntEnum):
     """Manufacturer-specific EMCY codes of the safety PLC."""
 
-    MODE_CHANGED = 0xFF10            # info: active mode changed
-    SLOW_DOWN_REQUESTED = 0xFF11     # speed above the (target) mode's limit
-    SPEED_UP_REQUESTED = 0xFF12      # speed below the mode's interval
-    BACKUP_MODE = 0xFF13             # human closer than the mode allows: stepping down
-    VIA_OPERATIONAL_STOP = 0xFF14    # non-consecutive transition through OS
-    STOP_RELEASED = 0xFF15           # OS/ES left
-    LEVEL_CHANGED = 0xFF16           # info: interaction level changed
+    MODE_CHANGED = 0xFF10  # info: active mode changed
+    SLOW_DOWN_REQUESTED = 0xFF11  # speed above the (target) mode's limit
+    SPEED_UP_REQUESTED = 0xFF12  # speed below the mode's interval
+    BACKUP_MODE = 0xFF13  # human closer than the mode allows: stepping down
+    VIA_OPERATIONAL_STOP = 0xFF14  # non-consecutive transition through OS
+    STOP_RELEASED = 0xFF15  # OS/ES left
+    LEVEL_CHANGED = 0xFF16  # info: interaction level changed
     REJECT_NOT_AUTHORISED = 0xFF18
     REJECT_HUMAN_TOO_CLOSE = 0xFF19
     REJECT_SAFEGUARD_MISSING = 0xFF1A
-    REJECT_NOT_STANDSTILL = 0xFF1B   # leaving a stop needs standstill
+    REJECT_NOT_STANDSTILL = 0xFF1B  # leaving a stop needs standstill
     REJECT_STOP_CAUSE_ACTIVE = 0xFF1C  # leaving an OS while its cause persists
     REJECT_PRESENCE_DETECTED = 0xFF1D  # a presence input the target stops on detects someone
     OS_SPEED_LIMIT = 0xFF20
@@ -128,8 +128,8 @@ class EventCode(enum.IntEnum):
     OS_SAFEGUARD_LOST = 0xFF23
     OS_ENABLING_RELEASED = 0xFF24
     OS_HUMAN_IN_HAZARD = 0xFF25
-    OS_LIGHT_CURTAIN = 0xFF26        # light curtain interrupted in a mode that stops on it
-    OS_SAFETY_MAT = 0xFF27           # safety mat occupied in a mode that stops on it
+    OS_LIGHT_CURTAIN = 0xFF26  # light curtain interrupted in a mode that stops on it
+    OS_SAFETY_MAT = 0xFF27  # safety mat occupied in a mode that stops on it
     ES_ESTOP_PRESSED = 0xFF30
     ES_FORCE_LIMIT = 0xFF31
 
@@ -147,7 +147,8 @@ _PRESENCE_OF_CODE = {code: name for name, code in PRESENCE_STOP_CODES.items()}
 def _unknown_presence(names_: frozenset[str]) -> str | None:
     unknown = sorted(map(repr, names_ - PRESENCE_INPUTS))
     if unknown:
-        return f"unknown presence input(s) {', '.join(unknown)}; accepted: {', '.join(sorted(PRESENCE_INPUTS))}"
+        accepted = ", ".join(sorted(PRESENCE_INPUTS))
+        return f"unknown presence input(s) {', '.join(unknown)}; accepted: {accepted}"
     return None
 
 
@@ -182,23 +183,55 @@ class ModeConfig:
         object.__setattr__(self, "presence_stops", stops)
 
 
-_M1_SET = (S.ENABLING_SWITCH | S.EMERGENCY_STOP_CIRCUIT | S.SPEED_MONITORING
-           | S.FORCE_TORQUE_SENSOR | S.WARNING_LIGHT | S.TRAINED_OPERATOR)
+_M1_SET = (
+    S.ENABLING_SWITCH
+    | S.EMERGENCY_STOP_CIRCUIT
+    | S.SPEED_MONITORING
+    | S.FORCE_TORQUE_SENSOR
+    | S.WARNING_LIGHT
+    | S.TRAINED_OPERATOR
+)
 _M2_SET = _M1_SET | S.SEPARATION_MONITORING | S.LASER_SCANNER | S.FLOOR_MARKING
-_M3_SET = ((_M2_SET & ~S.ENABLING_SWITCH) | S.LIGHT_CURTAIN | S.FENCE
-           | S.ACOUSTIC_SIGNAL | S.ACCESS_AUTHORISATION)
+_M3_SET = (
+    (_M2_SET & ~S.ENABLING_SWITCH)
+    | S.LIGHT_CURTAIN
+    | S.FENCE
+    | S.ACOUSTIC_SIGNAL
+    | S.ACCESS_AUTHORISATION
+)
 _M4_SET = _M3_SET | S.INTERLOCKED_DOOR | S.SUPERVISOR_PRESENT
 
 #: the source's KUKA KR6 case study (safeguard sets are ours, see safeguards.py)
 DEFAULT_MODES: dict[Mode, ModeConfig] = {
-    Mode.M1: ModeConfig(Interval(0, 140), Interval(0, 10), Interval(0.30, 1.10), int(_M1_SET),
-                        enabling_switch_required=True),
-    Mode.M2: ModeConfig(Interval(0, 250), Interval(0, 50), Interval(1.10, 1.50), int(_M2_SET),
-                        presence_stops=frozenset({"safety_mat"})),
-    Mode.M3: ModeConfig(Interval(0, 650), Interval(0, 150), Interval(1.50, 2.00), int(_M3_SET),
-                        presence_stops=frozenset({"light_curtain", "safety_mat"})),
-    Mode.M4: ModeConfig(Interval(0, INF), Interval(0, INF), Interval(2.00, INF), int(_M4_SET),
-                        authorised=False, presence_stops=frozenset({"light_curtain", "safety_mat"})),
+    Mode.M1: ModeConfig(
+        Interval(0, 140),
+        Interval(0, 10),
+        Interval(0.30, 1.10),
+        int(_M1_SET),
+        enabling_switch_required=True,
+    ),
+    Mode.M2: ModeConfig(
+        Interval(0, 250),
+        Interval(0, 50),
+        Interval(1.10, 1.50),
+        int(_M2_SET),
+        presence_stops=frozenset({"safety_mat"}),
+    ),
+    Mode.M3: ModeConfig(
+        Interval(0, 650),
+        Interval(0, 150),
+        Interval(1.50, 2.00),
+        int(_M3_SET),
+        presence_stops=frozenset({"light_curtain", "safety_mat"}),
+    ),
+    Mode.M4: ModeConfig(
+        Interval(0, INF),
+        Interval(0, INF),
+        Interval(2.00, INF),
+        int(_M4_SET),
+        authorised=False,
+        presence_stops=frozenset({"light_curtain", "safety_mat"}),
+    ),
 }
 
 
@@ -213,7 +246,7 @@ class MonitorInputs:
     estop_pressed: bool = False
     enabling_switch_held: bool = False
     mode_request: Mode | None = None
-    presence: frozenset[str] = frozenset()   # presence inputs detecting someone (PRESENCE_INPUTS)
+    presence: frozenset[str] = frozenset()  # presence inputs detecting someone (PRESENCE_INPUTS)
 
 
 @dataclass(frozen=True)
@@ -243,9 +276,14 @@ class MonitorOutputs:
 class SafetyMonitor:
     """Pure mode state machine: ``step(MonitorInputs) -> MonitorOutputs``, no I/O, no clock."""
 
-    def __init__(self, modes: dict[Mode, ModeConfig] | None = None, mode: Mode = Mode.M1,
-                 geometry: LevelGeometry = LevelGeometry(), speed_overshoot: float = 0.10,
-                 standstill_mm_s: float = 1.0):
+    def __init__(
+        self,
+        modes: dict[Mode, ModeConfig] | None = None,
+        mode: Mode = Mode.M1,
+        geometry: LevelGeometry = LevelGeometry(),
+        speed_overshoot: float = 0.10,
+        standstill_mm_s: float = 1.0,
+    ):
         self.modes = dict(DEFAULT_MODES if modes is None else modes)
         self.mode = Mode(mode)
         self.stop = StopRequest.NONE
@@ -253,8 +291,8 @@ class SafetyMonitor:
         self.speed_overshoot = speed_overshoot
         self.standstill_mm_s = standstill_mm_s
         self._levels = LevelClassifier(geometry)
-        self._es_active: set[EventCode] = set()   # ES causes seen at the previous step
-        self._os_active: set[EventCode] = set()   # OS causes seen at the previous step
+        self._es_active: set[EventCode] = set()  # ES causes seen at the previous step
+        self._os_active: set[EventCode] = set()  # OS causes seen at the previous step
         self._os_latched: set[EventCode] = set()  # OS causes since the stop began
 
     # -- checks -------------------------------------------------------------
@@ -264,16 +302,23 @@ class SafetyMonitor:
         if not cfg.authorised:
             return Event(EventCode.REJECT_NOT_AUTHORISED, f"{target.name} is not authorised")
         if u.human_distance_m < cfg.distance_m.lo:
-            return Event(EventCode.REJECT_HUMAN_TOO_CLOSE,
-                         f"human at {u.human_distance_m:.2f} m, {target.name} needs >= {cfg.distance_m.lo:.2f} m")
+            return Event(
+                EventCode.REJECT_HUMAN_TOO_CLOSE,
+                f"human at {u.human_distance_m:.2f} m, {target.name} needs >= "
+                f"{cfg.distance_m.lo:.2f} m",
+            )
         seen = cfg.presence_stops & frozenset(u.presence)
         if seen:
-            return Event(EventCode.REJECT_PRESENCE_DETECTED,
-                         f"{', '.join(sorted(seen))} detecting someone, {target.name} stops on it")
+            return Event(
+                EventCode.REJECT_PRESENCE_DETECTED,
+                f"{', '.join(sorted(seen))} detecting someone, {target.name} stops on it",
+            )
         gap = missing(u.safeguards_installed, cfg.required_safeguards)
         if gap:
-            return Event(EventCode.REJECT_SAFEGUARD_MISSING,
-                         f"{target.name} misses {', '.join(names(gap))} (0x{gap:05X})")
+            return Event(
+                EventCode.REJECT_SAFEGUARD_MISSING,
+                f"{target.name} misses {', '.join(names(gap))} (0x{gap:05X})",
+            )
         return None
 
     def _backup(self, distance_m: float) -> Mode | None:
@@ -290,9 +335,14 @@ class SafetyMonitor:
         cfg = self.modes[mode]
         f: dict[EventCode, str] = {}
         if u.arm_speed_mm_s > cfg.speed_mm_s.hi * (1.0 + self.speed_overshoot):
-            f[EventCode.OS_SPEED_LIMIT] = f"{u.arm_speed_mm_s:.0f} mm/s > {cfg.speed_mm_s.hi:.0f} mm/s + {self.speed_overshoot:.0%}"
+            f[EventCode.OS_SPEED_LIMIT] = (
+                f"{u.arm_speed_mm_s:.0f} mm/s > {cfg.speed_mm_s.hi:.0f} mm/s + "
+                f"{self.speed_overshoot:.0%}"
+            )
         if u.acceleration_mm_s2 not in cfg.acceleration_mm_s2:
-            f[EventCode.OS_ACCELERATION_LIMIT] = f"{u.acceleration_mm_s2:.0f} mm/s^2 outside {cfg.acceleration_mm_s2}"
+            f[EventCode.OS_ACCELERATION_LIMIT] = (
+                f"{u.acceleration_mm_s2:.0f} mm/s^2 outside {cfg.acceleration_mm_s2}"
+            )
         if u.torque_nm not in cfg.torque_nm:
             f[EventCode.OS_TORQUE_LIMIT] = f"{u.torque_nm:.1f} N m outside {cfg.torque_nm}"
         gap = missing(u.safeguards_installed, cfg.required_safeguards)
@@ -301,7 +351,9 @@ class SafetyMonitor:
         if cfg.enabling_switch_required and not u.enabling_switch_held:
             f[EventCode.OS_ENABLING_RELEASED] = f"enabling switch released in {mode.name}"
         if self._backup(u.human_distance_m) is None:
-            f[EventCode.OS_HUMAN_IN_HAZARD] = f"human at {u.human_distance_m:.2f} m, closer than every mode allows"
+            f[EventCode.OS_HUMAN_IN_HAZARD] = (
+                f"human at {u.human_distance_m:.2f} m, closer than every mode allows"
+            )
         for name in sorted(cfg.presence_stops & frozenset(u.presence)):
             f[PRESENCE_STOP_CODES[name]] = f"{name} detecting someone in {mode.name}"
         return f
@@ -315,7 +367,7 @@ class SafetyMonitor:
     # -- step ---------------------------------------------------------------
     def step(self, u: MonitorInputs) -> MonitorOutputs:
         problem = _unknown_presence(frozenset(u.presence))
-        if problem:   # before anything changes
+        if problem:  # before anything changes
             raise ValueError(f"MonitorInputs.presence: {problem}")
         ev: list[Event] = []
         old_level = self._levels.level
@@ -331,7 +383,9 @@ class SafetyMonitor:
             es[EventCode.ES_ESTOP_PRESSED] = "emergency stop pressed"
         force_max = self.modes[self.mode].force_n.hi
         if u.force_n > force_max:
-            es[EventCode.ES_FORCE_LIMIT] = f"{u.force_n:.1f} N > {force_max:.1f} N in {self.mode.name}"
+            es[EventCode.ES_FORCE_LIMIT] = (
+                f"{u.force_n:.1f} N > {force_max:.1f} N in {self.mode.name}"
+            )
         if es:
             self._raise(es, ev, es=True)
             self.stop, self.pending = StopRequest.ES, None
@@ -350,11 +404,20 @@ class SafetyMonitor:
             target = self._backup(u.human_distance_m)
             if target is not None and (self.pending is None or self.pending > target):
                 self.pending = target
-                ev.append(Event(EventCode.BACKUP_MODE,
-                                f"human at {u.human_distance_m:.2f} m: {self.mode.name} -> {target.name}"))
+                ev.append(
+                    Event(
+                        EventCode.BACKUP_MODE,
+                        f"human at {u.human_distance_m:.2f} m: {self.mode.name} -> {target.name}",
+                    )
+                )
                 if self.mode - target > 1:
                     self.stop = StopRequest.OS
-                    ev.append(Event(EventCode.VIA_OPERATIONAL_STOP, f"{self.mode.name} -> {target.name} skips a level"))
+                    ev.append(
+                        Event(
+                            EventCode.VIA_OPERATIONAL_STOP,
+                            f"{self.mode.name} -> {target.name} skips a level",
+                        )
+                    )
         if faults:
             self.stop = StopRequest.OS
         if self.stop == StopRequest.OS:
@@ -364,11 +427,17 @@ class SafetyMonitor:
             if request is not None:
                 persisting = self._persisting(u, request) if faults else {}
                 if persisting:
-                    ev.append(Event(EventCode.REJECT_STOP_CAUSE_ACTIVE,
-                                    "operational stop cause active: " + "; ".join(persisting.values())))
+                    ev.append(
+                        Event(
+                            EventCode.REJECT_STOP_CAUSE_ACTIVE,
+                            "operational stop cause active: " + "; ".join(persisting.values()),
+                        )
+                    )
                 else:
                     self._leave_stop(request, u, standstill, ev)
-            elif not faults and (hold_to_run or (self.pending is not None and not presence_tripped)):
+            elif not faults and (
+                hold_to_run or (self.pending is not None and not presence_tripped)
+            ):
                 self._leave_stop(self.pending or self.mode, u, standstill, ev)
             return self._out(level, ev)
 
@@ -379,14 +448,23 @@ class SafetyMonitor:
                 ev.append(rejection)
             elif abs(request - self.mode) > 1:
                 self.stop, self.pending = StopRequest.OS, request
-                ev.append(Event(EventCode.VIA_OPERATIONAL_STOP, f"{self.mode.name} -> {request.name} skips a level"))
+                ev.append(
+                    Event(
+                        EventCode.VIA_OPERATIONAL_STOP,
+                        f"{self.mode.name} -> {request.name} skips a level",
+                    )
+                )
                 return self._out(level, ev)
             elif request > self.mode:
                 self._switch(request, ev)
             else:
                 self.pending = request
-        elif request == self.mode and self.pending is not None and u.human_distance_m >= cfg.distance_m.lo:
-            self.pending = None   # step-down cancelled by re-requesting the active mode
+        elif (
+            request == self.mode
+            and self.pending is not None
+            and u.human_distance_m >= cfg.distance_m.lo
+        ):
+            self.pending = None  # step-down cancelled by re-requesting the active mode
 
         # 4. step-down in progress: slow first, switch when within the target's interval
         if self.pending is not None and self.pending < self.mode:
@@ -394,14 +472,29 @@ class SafetyMonitor:
             if u.arm_speed_mm_s in tgt.speed_mm_s:
                 self._switch(self.pending, ev)
             else:
-                ev.append(Event(EventCode.SLOW_DOWN_REQUESTED,
-                                f"{u.arm_speed_mm_s:.0f} mm/s > {tgt.speed_mm_s.hi:.0f} mm/s of {self.pending.name}"))
+                ev.append(
+                    Event(
+                        EventCode.SLOW_DOWN_REQUESTED,
+                        f"{u.arm_speed_mm_s:.0f} mm/s > {tgt.speed_mm_s.hi:.0f} mm/s of "
+                        f"{self.pending.name}",
+                    )
+                )
         else:
             spd = self.modes[self.mode].speed_mm_s
             if u.arm_speed_mm_s > spd.hi:
-                ev.append(Event(EventCode.SLOW_DOWN_REQUESTED, f"{u.arm_speed_mm_s:.0f} mm/s > {spd.hi:.0f} mm/s"))
+                ev.append(
+                    Event(
+                        EventCode.SLOW_DOWN_REQUESTED,
+                        f"{u.arm_speed_mm_s:.0f} mm/s > {spd.hi:.0f} mm/s",
+                    )
+                )
             elif u.arm_speed_mm_s < spd.lo:
-                ev.append(Event(EventCode.SPEED_UP_REQUESTED, f"{u.arm_speed_mm_s:.0f} mm/s < {spd.lo:.0f} mm/s"))
+                ev.append(
+                    Event(
+                        EventCode.SPEED_UP_REQUESTED,
+                        f"{u.arm_speed_mm_s:.0f} mm/s < {spd.lo:.0f} mm/s",
+                    )
+                )
         return self._out(level, ev)
 
     # -- helpers ------------------------------------------------------------
@@ -416,9 +509,16 @@ class SafetyMonitor:
         ev.append(Event(EventCode.MODE_CHANGED, f"{self.mode.name} -> {target.name}"))
         self.mode, self.pending = target, None
 
-    def _leave_stop(self, target: Mode, u: MonitorInputs, standstill: bool, ev: list[Event]) -> None:
+    def _leave_stop(
+        self, target: Mode, u: MonitorInputs, standstill: bool, ev: list[Event]
+    ) -> None:
         if not standstill:
-            ev.append(Event(EventCode.REJECT_NOT_STANDSTILL, f"{u.arm_speed_mm_s:.0f} mm/s, standstill needed"))
+            ev.append(
+                Event(
+                    EventCode.REJECT_NOT_STANDSTILL,
+                    f"{u.arm_speed_mm_s:.0f} mm/s, standstill needed",
+                )
+            )
             return
         rejection = self._entry_rejection(target, u)
         if rejection is not None:

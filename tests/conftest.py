@@ -48,10 +48,21 @@ def why_vcan_tests_cannot_run_here() -> str | None:
 #: test files that run scenarios, subprocesses, Zenoh sessions or user-mode-linux: the
 #: ``slow`` marker (``python -m pytest -m "not slow"`` is the edit-test loop, under a minute)
 SLOW_FILES = {
-    "test_vcan_tier.py", "test_replay.py", "test_cross_cpu.py", "test_record.py",
-    "test_untrusted_recordings.py", "test_telemetry.py", "test_telemetry_auth.py",
-    "test_run_control.py", "test_fuzz_frames.py", "test_localbus.py", "test_design_store.py",
-    "test_profile.py", "test_realtime_account.py", "test_safety_cell.py", "test_plc_watchdog.py",
+    "test_vcan_tier.py",
+    "test_replay.py",
+    "test_cross_cpu.py",
+    "test_record.py",
+    "test_untrusted_recordings.py",
+    "test_telemetry.py",
+    "test_telemetry_auth.py",
+    "test_run_control.py",
+    "test_fuzz_frames.py",
+    "test_localbus.py",
+    "test_design_store.py",
+    "test_profile.py",
+    "test_realtime_account.py",
+    "test_safety_cell.py",
+    "test_plc_watchdog.py",
 }
 
 

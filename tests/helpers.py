@@ -96,16 +96,24 @@ class Cell:
         return len(self.frames)
 
     def sent(self, can_id: int | None = None, since: int = 0) -> list[Frame]:
-        return [f for f in self.frames[since:]
-                if f.direction == "tx" and (can_id is None or f.can_id == can_id)]
+        return [
+            f
+            for f in self.frames[since:]
+            if f.direction == "tx" and (can_id is None or f.can_id == can_id)
+        ]
 
     def close(self) -> None:
         self.side.stop()
         self.net.disconnect()
 
 
-def make_cell(node_ids: Iterable[int] = (4,), factory=StepperCard, period_us: int = 1000,
-              od_for_host=None, host_nodes: bool = True) -> Cell:
+def make_cell(
+    node_ids: Iterable[int] = (4,),
+    factory=StepperCard,
+    period_us: int = 1000,
+    od_for_host=None,
+    host_nodes: bool = True,
+) -> Cell:
     """A started cell: ``factory(node_id, clock)`` devices and one host RemoteNode per device.
 
     ``od_for_host(node_id)`` gives the dictionary the host loads (default: the EDS file);
@@ -119,7 +127,9 @@ def make_cell(node_ids: Iterable[int] = (4,), factory=StepperCard, period_us: in
     cell = Cell(side, net, clock, {d.node_id: d for d in devices}, {}, channel=channel)
     side.dispatcher.taps.append(
         lambda t_us, direction, can_id, data: cell.frames.append(
-            Frame(t_us, direction, can_id, bytes(data))))
+            Frame(t_us, direction, can_id, bytes(data))
+        )
+    )
     side.start()
     for device in devices if host_nodes else ():
         od = od_for_host(device.node_id) if od_for_host else str(eds_path(device.kind))
@@ -213,8 +223,17 @@ WRITE_ONLY_INDEX = 0x2F02  # UNSIGNED32 wo
 LONG_STRING_DEFAULT = "".join(chr(0x20 + (i * 7) % 95) for i in range(120))
 
 
-def od_variable(index: int, sub: int, name: str, data_type: int, access: str,
-                default=None, low=None, high=None, mappable=False) -> ODVariable:
+def od_variable(
+    index: int,
+    sub: int,
+    name: str,
+    data_type: int,
+    access: str,
+    default=None,
+    low=None,
+    high=None,
+    mappable=False,
+) -> ODVariable:
     entry = ODVariable(name, index, sub)
     entry.data_type = data_type
     entry.access_type = access
@@ -226,8 +245,9 @@ def od_variable(index: int, sub: int, name: str, data_type: int, access: str,
 
 def synthetic_entries() -> list[ODVariable]:
     return [
-        od_variable(LONG_STRING_INDEX, 0, "Long string", c.VISIBLE_STRING, "rw",
-                    LONG_STRING_DEFAULT),
+        od_variable(
+            LONG_STRING_INDEX, 0, "Long string", c.VISIBLE_STRING, "rw", LONG_STRING_DEFAULT
+        ),
         od_variable(LONG_DOMAIN_INDEX, 0, "Long domain", c.DOMAIN, "rw", b""),
         od_variable(WRITE_ONLY_INDEX, 0, "Write-only word", c.UNSIGNED32, "wo", 0),
     ]
@@ -237,8 +257,9 @@ def small_od() -> canopen.ObjectDictionary:
     """A minimal dictionary: the synthetic entries and a ro/rw word, nothing else."""
     od = canopen.ObjectDictionary()
     for entry in synthetic_entries() + [
-            od_variable(0x2F10, 0, "Read-only word", c.UNSIGNED32, "ro", 7),
-            od_variable(0x2F11, 0, "Word 10..20", c.UNSIGNED16, "rw", 15, 10, 20)]:
+        od_variable(0x2F10, 0, "Read-only word", c.UNSIGNED32, "ro", 7),
+        od_variable(0x2F11, 0, "Word 10..20", c.UNSIGNED16, "rw", 15, 10, 20),
+    ]:
         od.add_object(entry)
     return od
 
@@ -264,8 +285,9 @@ class SyntheticDevice(CanopenDevice):
 
 @contextmanager
 def synthetic_cell(node_id: int = 7):
-    made = make_cell((node_id,), factory=SyntheticDevice,
-                     od_for_host=stepper_od_with_synthetic_entries)
+    made = make_cell(
+        (node_id,), factory=SyntheticDevice, od_for_host=stepper_od_with_synthetic_entries
+    )
     try:
         yield made
     finally:

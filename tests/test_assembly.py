@@ -23,8 +23,16 @@ from hil.worlds.base import World
 from hil.worlds.tentacle import TentacleWorld
 from tests.helpers import fresh_channel
 
-ARCHITECTURE_NODES = {1: "safety_plc", 2: "bldc_drive", 3: "bldc_drive", 4: "stepper_card",
-                      5: "stepper_card", 6: "stepper_card", 16: "pd3_daq", 32: "jr3_bridge"}
+ARCHITECTURE_NODES = {
+    1: "safety_plc",
+    2: "bldc_drive",
+    3: "bldc_drive",
+    4: "stepper_card",
+    5: "stepper_card",
+    6: "stepper_card",
+    16: "pd3_daq",
+    32: "jr3_bridge",
+}
 
 
 def test_the_default_cell_is_every_kind_at_its_declared_node_ids():
@@ -90,8 +98,9 @@ class _ProbeWorld(World):
 
 def _sync(daemon: Daemon, n: int) -> None:
     for _ in range(n):
-        daemon.side.dispatcher.feed(can.Message(arbitration_id=0x080, data=b"",
-                                                is_extended_id=False))
+        daemon.side.dispatcher.feed(
+            can.Message(arbitration_id=0x080, data=b"", is_extended_id=False)
+        )
 
 
 def test_the_daemon_keeps_the_worlds_truth_once_per_cycle(monkeypatch):
@@ -124,14 +133,14 @@ def test_a_daemon_without_a_world_keeps_no_truth_and_adds_no_observer():
 
 def test_the_parameter_reference_is_generated_from_the_schemas():
     assert DOC.read_text() == markdown() + "\n", (
-        "docs/PARAMETERS.md is stale; run `python -m hil.reference`")
+        "docs/PARAMETERS.md is stale; run `python -m hil.reference`"
+    )
     assert "| `pull_out_torque_nm` | `2.0` | a number > 0 (N*m) |" in markdown()
 
 
 def test_hil_nodes_params_shows_the_cells_values_and_defaults(tmp_path, capsys):
     cell = tmp_path / "cell.toml"
-    cell.write_text('[[device]]\nkind = "stepper_card"\nnode_id = 5\n'
-                    'pull_out_torque_nm = 1.5\n')
+    cell.write_text('[[device]]\nkind = "stepper_card"\nnode_id = 5\npull_out_torque_nm = 1.5\n')
     assert main(["nodes", "--cell", str(cell), "--params"]) == 0
     out = capsys.readouterr().out
     assert "  5 (0x05)  stepper_card" in out

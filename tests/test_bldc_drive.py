@@ -35,7 +35,9 @@ def read(cell, index, sub=0, fmt="<h"):
     response = cell.sdo_raw(upload_request(index, sub))
     assert response[0] & 0xE0 == 0x40, response.hex()
     size = struct.calcsize(fmt)
-    return struct.unpack_from(fmt, response, 4 if response[0] & 0x02 else 4)[0] if size <= 4 else None
+    return (
+        struct.unpack_from(fmt, response, 4 if response[0] & 0x02 else 4)[0] if size <= 4 else None
+    )
 
 
 def statusword(cell):
@@ -75,7 +77,8 @@ def test_power_on_state_is_switch_on_disabled_with_no_mode(cell):
     assert state(cell) is p.State.SWITCH_ON_DISABLED
     assert read(cell, p.MODES_DISPLAY, fmt="<b") == 0
     assert read(cell, p.SUPPORTED_DRIVE_MODES, fmt="<I") == (1 << 7) | (1 << 8) | (1 << 9) | (
-        1 << 16)
+        1 << 16
+    )
 
 
 def test_enable_sequence_and_mode_display(cell):
@@ -104,7 +107,8 @@ def test_rated_current_changes_only_with_the_power_stage_off(cell):
     assert read(cell, p.MOTOR_RATED_TORQUE, fmt="<I") == round(19.0 * 2500)
     enable(cell)
     assert write(cell, p.MOTOR_RATED_CURRENT, 3000, fmt="<I") == (
-        SdoAbort.CANNOT_STORE_DEVICE_STATE)
+        SdoAbort.CANNOT_STORE_DEVICE_STATE
+    )
     assert read(cell, p.MOTOR_RATED_CURRENT, fmt="<I") == 2500
 
 
@@ -115,8 +119,12 @@ def test_negative_or_nan_loop_gains_are_refused(cell):
 
 
 def test_drive_gain_is_read_only_and_reports_the_cell_parameter():
-    made = make_cell((NODE,), factory=lambda n, clk: BldcDrive(n, clk, drive_gain=1.5),
-                     period_us=PERIOD_US, host_nodes=False)
+    made = make_cell(
+        (NODE,),
+        factory=lambda n, clk: BldcDrive(n, clk, drive_gain=1.5),
+        period_us=PERIOD_US,
+        host_nodes=False,
+    )
     try:
         assert read(made, od.POWER_STAGE, sub=1, fmt="<f") == pytest.approx(1.5)
         assert write(made, od.POWER_STAGE, 2.0, sub=1, fmt="<f") == SdoAbort.WRITE_OF_READ_ONLY
@@ -174,7 +182,8 @@ def test_d_a_voltage_is_quantised_and_reported(cell):
     cell.sync(5)
     pwm_step_mv = 48.0 / 1000 / od.DEFAULT_DRIVE_GAIN * 1000  # duty in 1/1000 of 48 V
     assert read(cell, od.VOLTAGE_ACTUAL) == pytest.approx(
-        converter_code(1.234) * LSB_V * 1000, abs=pwm_step_mv / 2 + 1)
+        converter_code(1.234) * LSB_V * 1000, abs=pwm_step_mv / 2 + 1
+    )
 
 
 def test_synchronous_target_voltage_waits_for_the_next_sync(cell):
@@ -194,7 +203,7 @@ def test_encoder_counts_position_in_half_micrometres(cell):
     operational(cell)
     mark = cell.mark()
     cell.sync(1)
-    (_sw, _i, position), = tpdo1(cell, mark)
+    ((_sw, _i, position),) = tpdo1(cell, mark)
     assert position == math.floor(0.0123456 * 2e6)
 
 
@@ -353,7 +362,8 @@ def test_cycle_period_defaults_to_the_eds_value_until_the_master_writes_it(slow_
 
 @pytest.mark.parametrize("period_us, feedforward_m_s", [(4000, 0.05), (400, 0.5)])
 def test_csp_feedforward_is_the_target_change_over_the_written_cycle_period(
-        slow_cell, period_us, feedforward_m_s):
+    slow_cell, period_us, feedforward_m_s
+):
     """400 counts per 4000 us cycle is 50 mm/s; a drive left at 400 us feeds 10x forward."""
     assert write(slow_cell, c.COMMUNICATION_CYCLE_PERIOD, period_us, fmt="<I") is None
     csp_ramp(slow_cell, 400, 100)
@@ -377,5 +387,6 @@ def test_cycle_period_zero_means_not_configured_no_feedforward(slow_cell):
 
 def test_cycle_period_off_the_pwm_grid_is_refused_with_0609_0030(slow_cell):
     assert write(slow_cell, c.COMMUNICATION_CYCLE_PERIOD, 4025, fmt="<I") == (
-        SdoAbort.INVALID_VALUE)
+        SdoAbort.INVALID_VALUE
+    )
     assert read(slow_cell, c.COMMUNICATION_CYCLE_PERIOD, fmt="<I") == 400  # unchanged

@@ -78,10 +78,12 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("name, mode, command, current_bound_a, position_bound_m", CASES,
-                         ids=[case[0] for case in CASES])
+@pytest.mark.parametrize(
+    "name, mode, command, current_bound_a, position_bound_m", CASES, ids=[case[0] for case in CASES]
+)
 def test_exact_held_steps_stay_within_bounds_of_the_sample_by_sample_reference(
-        name, mode, command, current_bound_a, position_bound_m):
+    name, mode, command, current_bound_a, position_bound_m
+):
     fast_i, fast_x = run(BldcDrive, mode, command)
     ref_i, ref_x = run(ReferenceBldcDrive, mode, command)
     assert max(abs(v) for v in ref_i) > 0.05  # the input moved the drive

@@ -61,7 +61,9 @@ def test_bus_load_of_a_known_frame_set():
     # 3 x 8-byte + 2 x 0-byte standard frames: 3*135 + 2*55 = 515 bit times
     assert cycle_bits([8, 8, 8, 0, 0]) == 515
     assert bus_load([8, 8, 8, 0, 0], 400.0) == pytest.approx(515 / 400)
-    assert bus_load([8, 8, 8, 0, 0], 400.0, stuffing="none") == pytest.approx((3 * 111 + 2 * 47) / 400)
+    assert bus_load([8, 8, 8, 0, 0], 400.0, stuffing="none") == pytest.approx(
+        (3 * 111 + 2 * 47) / 400
+    )
     assert bus_load([8, 8], 1000.0, 500_000) == pytest.approx(270 / 500)
     assert bus_load([8], 400.0, extended=True) == pytest.approx(160 / 400)
     assert bus_load([], 400.0) == 0.0
@@ -69,14 +71,20 @@ def test_bus_load_of_a_known_frame_set():
 
 def test_cycle_budget_summarises_in_one_line():
     budget = cycle_budget([8, 8, 8, 0, 0], 400.0)
-    assert budget == CycleBudget(frames=5, bits=515, cycle_us=400.0, bitrate_bps=1_000_000, load=515 / 400)
+    assert budget == CycleBudget(
+        frames=5, bits=515, cycle_us=400.0, bitrate_bps=1_000_000, load=515 / 400
+    )
     assert not budget.fits
     assert budget.describe() == (
-        "5 frames, 515 bit times per 400 us cycle = 129 % of 1 Mbit/s (worst-case stuffing): does not fit"
+        "5 frames, 515 bit times per 400 us cycle = 129 % of 1 Mbit/s (worst-case stuffing): does "
+        "not fit"
     )
     fitting = cycle_budget([8, 8], 400.0, bitrate_bps=1_000_000, stuffing="none")
     assert fitting.fits and fitting.load == pytest.approx(222 / 400)
-    assert fitting.describe() == "2 frames, 222 bit times per 400 us cycle = 56 % of 1 Mbit/s (no stuffing): fits"
+    assert (
+        fitting.describe()
+        == "2 frames, 222 bit times per 400 us cycle = 56 % of 1 Mbit/s (no stuffing): fits"
+    )
     assert "of 500 kbit/s" in cycle_budget([8], 1000.0, 500_000).describe()
 
 

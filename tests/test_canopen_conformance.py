@@ -19,10 +19,22 @@ from devices.canopen.sdo_server import SDO_TIMEOUT_US, SdoServer
 from hil.protocols import cia402 as p
 from hil.protocols.cia301 import NmtCommand, NmtState, SdoAbort, SdoAbortError
 from hil.protocols.cia402 import State
-from tests.helpers import (LONG_DOMAIN_INDEX, LONG_STRING_DEFAULT, LONG_STRING_INDEX,  # noqa: F401
-                           WRITE_ONLY_INDEX, abort_code, cell, cell3, download_segment,
-                           entry_of, expedited_download, initiate_segmented_download, small_od,
-                           synthetic_cell, upload_request)
+from tests.helpers import (
+    LONG_DOMAIN_INDEX,
+    LONG_STRING_DEFAULT,
+    LONG_STRING_INDEX,  # noqa: F401
+    WRITE_ONLY_INDEX,
+    abort_code,
+    cell,
+    cell3,
+    download_segment,
+    entry_of,
+    expedited_download,
+    initiate_segmented_download,
+    small_od,
+    synthetic_cell,
+    upload_request,
+)
 
 NODE = 4
 SDO_TX = 0x580 + NODE
@@ -61,7 +73,8 @@ def emcy_fields(data: bytes) -> tuple[int, int, bytes]:
 def test_access_to_missing_object_aborts_0x06020000(cell):
     assert aborted(lambda: cell.node.sdo.upload(0x5FFF, 0)) == SdoAbort.OBJECT_DOES_NOT_EXIST
     assert aborted(lambda: cell.node.sdo.download(0x5FFF, 0, b"\1\0")) == (
-        SdoAbort.OBJECT_DOES_NOT_EXIST)
+        SdoAbort.OBJECT_DOES_NOT_EXIST
+    )
     response = cell.sdo_raw(upload_request(0x5FFF, 3))
     assert abort_code(response) == SdoAbort.OBJECT_DOES_NOT_EXIST
     assert response[1:4] == bytes((0xFF, 0x5F, 3)), "the abort names the requested object"
@@ -70,19 +83,22 @@ def test_access_to_missing_object_aborts_0x06020000(cell):
 def test_access_to_missing_subindex_aborts_0x06090011(cell):
     assert aborted(lambda: cell.node.sdo.upload(0x1018, 9)) == SdoAbort.SUBINDEX_DOES_NOT_EXIST
     assert aborted(lambda: cell.node.sdo.download(0x1017, 1, b"\1\0")) == (
-        SdoAbort.SUBINDEX_DOES_NOT_EXIST)
-    assert abort_code(cell.sdo_raw(upload_request(0x1800, 7))) == (
-        SdoAbort.SUBINDEX_DOES_NOT_EXIST)
+        SdoAbort.SUBINDEX_DOES_NOT_EXIST
+    )
+    assert abort_code(cell.sdo_raw(upload_request(0x1800, 7))) == (SdoAbort.SUBINDEX_DOES_NOT_EXIST)
 
 
-@pytest.mark.parametrize("index, sub", [(0x1000, 0), (0x1008, 0), (0x1018, 1),
-                                        (AX0_STATUSWORD, 0), (0x1003, 1)])
+@pytest.mark.parametrize(
+    "index, sub", [(0x1000, 0), (0x1008, 0), (0x1018, 1), (AX0_STATUSWORD, 0), (0x1003, 1)]
+)
 def test_write_to_read_only_object_aborts_0x06010002(cell, index, sub):
     before = cell.card.store.get(index, sub)
     assert aborted(lambda: cell.node.sdo.download(index, sub, b"\1\2")) == (
-        SdoAbort.WRITE_OF_READ_ONLY)
+        SdoAbort.WRITE_OF_READ_ONLY
+    )
     assert abort_code(cell.sdo_raw(expedited_download(index, sub, b"\1\2\3\4"))) == (
-        SdoAbort.WRITE_OF_READ_ONLY)
+        SdoAbort.WRITE_OF_READ_ONLY
+    )
     assert cell.card.store.get(index, sub) == before
 
 
@@ -105,7 +121,8 @@ def test_read_of_write_only_object_aborts_0x06010001_on_the_wire():
 def test_read_of_write_only_object_aborts_0x06010001_through_canopen():
     with synthetic_cell() as cell:
         assert aborted(lambda: cell.node.sdo.upload(WRITE_ONLY_INDEX, 0)) == (
-            SdoAbort.READ_OF_WRITE_ONLY)
+            SdoAbort.READ_OF_WRITE_ONLY
+        )
         cell.node.sdo.download(WRITE_ONLY_INDEX, 0, b"\1\0\0\0")
         assert cell.card.store.get(WRITE_ONLY_INDEX, 0) == 1
 
@@ -113,29 +130,36 @@ def test_read_of_write_only_object_aborts_0x06010001_through_canopen():
 def test_expedited_download_longer_than_the_object_aborts_0x06070012(cell):
     # 0x1017 is UNSIGNED16; the request indicates 4 bytes
     assert abort_code(cell.sdo_raw(expedited_download(0x1017, 0, b"\x32\0\0\0"))) == (
-        SdoAbort.LENGTH_TOO_HIGH)
+        SdoAbort.LENGTH_TOO_HIGH
+    )
     assert abort_code(cell.sdo_raw(expedited_download(0x1017, 0, b"\x32\0\0"))) == (
-        SdoAbort.LENGTH_TOO_HIGH)
+        SdoAbort.LENGTH_TOO_HIGH
+    )
     assert aborted(lambda: cell.node.sdo.download(0x1017, 0, b"\x32\0\0\0")) == (
-        SdoAbort.LENGTH_TOO_HIGH)
+        SdoAbort.LENGTH_TOO_HIGH
+    )
     assert cell.card.store.get(0x1017, 0) == 100
 
 
 def test_expedited_download_shorter_than_the_object_aborts_0x06070013(cell):
     # 0x1006 is UNSIGNED32; 0x1017 UNSIGNED16
     assert abort_code(cell.sdo_raw(expedited_download(0x1006, 0, b"\x10\x27"))) == (
-        SdoAbort.LENGTH_TOO_LOW)
+        SdoAbort.LENGTH_TOO_LOW
+    )
     assert abort_code(cell.sdo_raw(expedited_download(0x1017, 0, b"\x32"))) == (
-        SdoAbort.LENGTH_TOO_LOW)
+        SdoAbort.LENGTH_TOO_LOW
+    )
     assert cell.card.store.get(0x1006, 0) == 1000
     assert cell.card.store.get(0x1017, 0) == 100
 
 
 def test_segmented_download_declaring_a_wrong_size_aborts_0x06070012_or_0x06070013(cell):
     assert abort_code(cell.sdo_raw(initiate_segmented_download(0x1006, 0, 5))) == (
-        SdoAbort.LENGTH_TOO_HIGH)
+        SdoAbort.LENGTH_TOO_HIGH
+    )
     assert abort_code(cell.sdo_raw(initiate_segmented_download(0x1006, 0, 3))) == (
-        SdoAbort.LENGTH_TOO_LOW)
+        SdoAbort.LENGTH_TOO_LOW
+    )
 
 
 def test_segmented_download_whose_segments_miss_the_declared_size_aborts_0x06070010(cell):
@@ -152,7 +176,8 @@ def test_segmented_download_to_a_domain_short_of_the_declared_size_aborts_0x0607
         assert cell.sdo_raw(initiate_segmented_download(LONG_DOMAIN_INDEX, 0, 10))[0] == 0x60
         assert cell.sdo_raw(download_segment(0, b"abcdefg", last=False))[0] == 0x20
         assert abort_code(cell.sdo_raw(download_segment(1, b"h", last=True))) == (
-            SdoAbort.LENGTH_MISMATCH)
+            SdoAbort.LENGTH_MISMATCH
+        )
         assert cell.card.store.get(LONG_DOMAIN_INDEX, 0) == b""
 
 
@@ -164,56 +189,79 @@ def test_segments_beyond_the_declared_size_abort_with_a_length_code():
         assert cell.card.store.get(LONG_DOMAIN_INDEX, 0) == b""
 
 
-@pytest.mark.parametrize("index, sub, value, code", [
-    (AX0_PROFILE_VELOCITY, 0, 24_000_001, SdoAbort.VALUE_TOO_HIGH),
-    (AX0_PROFILE_VELOCITY, 0, 4, SdoAbort.VALUE_TOO_LOW),
-    (AX0_PROFILE_VELOCITY, 0, 0, SdoAbort.VALUE_TOO_LOW),
-    (p.axis_index(p.PROFILE_VELOCITY, 3), 0, 2**32 - 1, SdoAbort.VALUE_TOO_HIGH),
-    (0x2000, 1, 10_001, SdoAbort.VALUE_TOO_HIGH),
-    (0x2000, 1, 199, SdoAbort.VALUE_TOO_LOW),
-    (0x2003, 1, 0, SdoAbort.VALUE_TOO_LOW),
-    (p.TARGET_VELOCITY, 0, -24_000_001, SdoAbort.VALUE_TOO_LOW),
-    (0x1600, 0, 9, SdoAbort.VALUE_TOO_HIGH),
-])
-def test_value_outside_the_eds_limits_aborts_0x06090031_or_0x06090032(cell, index, sub, value,
-                                                                      code):
+@pytest.mark.parametrize(
+    "index, sub, value, code",
+    [
+        (AX0_PROFILE_VELOCITY, 0, 24_000_001, SdoAbort.VALUE_TOO_HIGH),
+        (AX0_PROFILE_VELOCITY, 0, 4, SdoAbort.VALUE_TOO_LOW),
+        (AX0_PROFILE_VELOCITY, 0, 0, SdoAbort.VALUE_TOO_LOW),
+        (p.axis_index(p.PROFILE_VELOCITY, 3), 0, 2**32 - 1, SdoAbort.VALUE_TOO_HIGH),
+        (0x2000, 1, 10_001, SdoAbort.VALUE_TOO_HIGH),
+        (0x2000, 1, 199, SdoAbort.VALUE_TOO_LOW),
+        (0x2003, 1, 0, SdoAbort.VALUE_TOO_LOW),
+        (p.TARGET_VELOCITY, 0, -24_000_001, SdoAbort.VALUE_TOO_LOW),
+        (0x1600, 0, 9, SdoAbort.VALUE_TOO_HIGH),
+    ],
+)
+def test_value_outside_the_eds_limits_aborts_0x06090031_or_0x06090032(
+    cell, index, sub, value, code
+):
     before = cell.card.store.get(index, sub)
     assert aborted(lambda: write(cell.node, index, sub, value)) == code
     assert cell.card.store.get(index, sub) == before
 
 
-@pytest.mark.parametrize("index, sub, value", [
-    (AX0_PROFILE_VELOCITY, 0, 5), (AX0_PROFILE_VELOCITY, 0, 24_000_000),
-    (0x2000, 1, 200), (0x2000, 1, 10_000), (p.TARGET_VELOCITY, 0, -24_000_000),
-])
+@pytest.mark.parametrize(
+    "index, sub, value",
+    [
+        (AX0_PROFILE_VELOCITY, 0, 5),
+        (AX0_PROFILE_VELOCITY, 0, 24_000_000),
+        (0x2000, 1, 200),
+        (0x2000, 1, 10_000),
+        (p.TARGET_VELOCITY, 0, -24_000_000),
+    ],
+)
 def test_value_on_the_eds_limits_is_accepted(cell, index, sub, value):
     write(cell.node, index, sub, value)
     assert read(cell.node, index, sub) == value == cell.card.store.get(index, sub)
 
 
-@pytest.mark.parametrize("index, sub, value", [
-    (p.MODES_OF_OPERATION, 0, 2),  # velocity mode: not supported by the card
-    (p.axis_index(p.MODES_OF_OPERATION, 2), 0, 4),
-    (0x1003, 0, 1),  # only 0 (clear the history) may be written
-    (0x1005, 0, 0x81),  # the card consumes SYNC on 0x080 only
-    (p.HOMING_METHOD, 0, 1),
-    (0x1800, 2, 252),  # RTR-triggered transmission types are not supported
-])
+@pytest.mark.parametrize(
+    "index, sub, value",
+    [
+        (p.MODES_OF_OPERATION, 0, 2),  # velocity mode: not supported by the card
+        (p.axis_index(p.MODES_OF_OPERATION, 2), 0, 4),
+        (0x1003, 0, 1),  # only 0 (clear the history) may be written
+        (0x1005, 0, 0x81),  # the card consumes SYNC on 0x080 only
+        (p.HOMING_METHOD, 0, 1),
+        (0x1800, 2, 252),  # RTR-triggered transmission types are not supported
+    ],
+)
 def test_invalid_value_aborts_0x06090030(cell, index, sub, value):
     before = cell.card.store.get(index, sub)
     assert aborted(lambda: write(cell.node, index, sub, value)) == SdoAbort.INVALID_VALUE
     assert cell.card.store.get(index, sub) == before
 
 
-@pytest.mark.parametrize("request_frame", [
-    bytes((0xE0, 0x00, 0x10, 0x00, 0, 0, 0, 0)),  # ccs 7
-    bytes((0xA0, 0x00, 0x10, 0x00, 0, 0, 0, 0)),  # ccs 5: block upload (not supported)
-    bytes((0x00, 1, 2, 3, 4, 5, 6, 7)),  # download segment, no transfer open
-    bytes((0x60, 0, 0, 0, 0, 0, 0, 0)),  # upload segment, no transfer open
-    bytes((0xC1, 0, 0, 0, 0, 0, 0, 0)),  # end block download, no transfer open
-    b"",  # no command byte at all
-], ids=["ccs7", "block-upload", "segment-without-transfer", "upload-segment-without-transfer",
-        "block-end-without-transfer", "empty"])
+@pytest.mark.parametrize(
+    "request_frame",
+    [
+        bytes((0xE0, 0x00, 0x10, 0x00, 0, 0, 0, 0)),  # ccs 7
+        bytes((0xA0, 0x00, 0x10, 0x00, 0, 0, 0, 0)),  # ccs 5: block upload (not supported)
+        bytes((0x00, 1, 2, 3, 4, 5, 6, 7)),  # download segment, no transfer open
+        bytes((0x60, 0, 0, 0, 0, 0, 0, 0)),  # upload segment, no transfer open
+        bytes((0xC1, 0, 0, 0, 0, 0, 0, 0)),  # end block download, no transfer open
+        b"",  # no command byte at all
+    ],
+    ids=[
+        "ccs7",
+        "block-upload",
+        "segment-without-transfer",
+        "upload-segment-without-transfer",
+        "block-end-without-transfer",
+        "empty",
+    ],
+)
 def test_invalid_command_specifier_aborts_0x05040001(cell, request_frame):
     assert abort_code(cell.sdo_raw(request_frame)) == SdoAbort.INVALID_COMMAND_SPECIFIER
 
@@ -239,10 +287,12 @@ def test_upload_segment_with_unalternated_toggle_aborts_0x05030000(cell):
     assert initiate[0] == 0x41  # segmented, size indicated
     assert cell.sdo_raw(bytes((0x60,)) + bytes(7))[0] & 0xF0 == 0x00  # toggle 0
     assert abort_code(cell.sdo_raw(bytes((0x60,)) + bytes(7))) == (
-        SdoAbort.TOGGLE_BIT_NOT_ALTERNATED)
+        SdoAbort.TOGGLE_BIT_NOT_ALTERNATED
+    )
     # the transfer is gone: further segments are refused
     assert abort_code(cell.sdo_raw(bytes((0x70,)) + bytes(7))) == (
-        SdoAbort.INVALID_COMMAND_SPECIFIER)
+        SdoAbort.INVALID_COMMAND_SPECIFIER
+    )
 
 
 def test_segmented_download_left_open_over_1s_of_device_time_aborts_0x05040000(cell):
@@ -259,16 +309,20 @@ def test_segmented_download_left_open_over_1s_of_device_time_aborts_0x05040000(c
     assert 1_000_000 < aborts[0].t_us <= 1_100_000
     # the transfer is closed: its next segment is refused, the value is untouched
     assert abort_code(cell.sdo_raw(download_segment(0, b"\x10\x27\0\0", last=True))) == (
-        SdoAbort.INVALID_COMMAND_SPECIFIER)
+        SdoAbort.INVALID_COMMAND_SPECIFIER
+    )
     assert cell.card.store.get(0x1006, 0) == 1000
 
 
 def test_client_abort_closes_the_transfer_without_reply(cell):
     assert cell.sdo_raw(initiate_segmented_download(0x1006, 0, 4))[0] == 0x60
-    assert cell.sdo_raw(bytes((0x80, 0x06, 0x10, 0x00)) + struct.pack(
-        "<I", SdoAbort.GENERAL_ERROR)) is None
+    assert (
+        cell.sdo_raw(bytes((0x80, 0x06, 0x10, 0x00)) + struct.pack("<I", SdoAbort.GENERAL_ERROR))
+        is None
+    )
     assert abort_code(cell.sdo_raw(download_segment(0, b"\x10\x27\0\0", last=True))) == (
-        SdoAbort.INVALID_COMMAND_SPECIFIER)
+        SdoAbort.INVALID_COMMAND_SPECIFIER
+    )
 
 
 # --- PDO configuration aborts ----------------------------------------------------------------
@@ -283,13 +337,16 @@ def test_mapping_an_unmappable_object_aborts_0x06040041(cell):
     invalidate(node, 0x1800)
     write(node, 0x1A00, 0, 0)
     assert aborted(lambda: write(node, 0x1A00, 1, 0x1000_0020)) == (
-        SdoAbort.OBJECT_CANNOT_BE_MAPPED)  # device type: not mappable
+        SdoAbort.OBJECT_CANNOT_BE_MAPPED
+    )  # device type: not mappable
     assert aborted(lambda: write(node, 0x1A00, 1, 0x6041_0020)) == (
-        SdoAbort.OBJECT_CANNOT_BE_MAPPED)  # statusword is 16 bits, not 32
+        SdoAbort.OBJECT_CANNOT_BE_MAPPED
+    )  # statusword is 16 bits, not 32
     invalidate(node, 0x1400)
     write(node, 0x1600, 0, 0)
     assert aborted(lambda: write(node, 0x1600, 1, 0x6041_0010)) == (
-        SdoAbort.OBJECT_CANNOT_BE_MAPPED)  # read-only object in an RPDO
+        SdoAbort.OBJECT_CANNOT_BE_MAPPED
+    )  # read-only object in an RPDO
 
 
 def test_mapping_more_than_64_bits_aborts_0x06040042(cell):
@@ -308,20 +365,24 @@ def test_mapping_change_while_the_pdo_is_valid_aborts_0x08000022(cell):
     node = cell.node
     assert aborted(lambda: write(node, 0x1A00, 0, 0)) == SdoAbort.CANNOT_STORE_DEVICE_STATE
     assert aborted(lambda: write(node, 0x1A00, 1, 0x6064_0020)) == (
-        SdoAbort.CANNOT_STORE_DEVICE_STATE)
+        SdoAbort.CANNOT_STORE_DEVICE_STATE
+    )
     cob = read(node, 0x1800, 1)
     assert aborted(lambda: write(node, 0x1800, 1, (cob & ~0x7FF) | 0x1F0)) == (
-        SdoAbort.CANNOT_STORE_DEVICE_STATE)  # CAN-ID change while valid
+        SdoAbort.CANNOT_STORE_DEVICE_STATE
+    )  # CAN-ID change while valid
     invalidate(node, 0x1800)
     assert aborted(lambda: write(node, 0x1A00, 1, 0x6064_0020)) == (
-        SdoAbort.CANNOT_STORE_DEVICE_STATE)  # count is not 0 yet
+        SdoAbort.CANNOT_STORE_DEVICE_STATE
+    )  # count is not 0 yet
     assert read(node, 0x1A00, 0) == 4
 
 
 def test_duplicate_heartbeat_consumer_for_one_node_aborts_0x06040043(cell):
     write(cell.node, 0x1016, 1, (5 << 16) | 200)
     assert aborted(lambda: write(cell.node, 0x1016, 2, (5 << 16) | 300)) == (
-        SdoAbort.PARAMETER_INCOMPATIBILITY)
+        SdoAbort.PARAMETER_INCOMPATIBILITY
+    )
     assert read(cell.node, 0x1016, 2) == 0
     write(cell.node, 0x1016, 2, (6 << 16) | 300)  # another node is fine
     write(cell.node, 0x1016, 1, (5 << 16) | 250)  # re-writing the same slot is fine
@@ -347,7 +408,7 @@ def test_segmented_upload_of_a_120_byte_string_returns_it_whole():
         for n in range(18):
             segment = cell.sdo_raw(bytes((0x60 | (toggle << 4),)) + bytes(7))
             assert segment[0] >> 5 == 0 and (segment[0] >> 4) & 1 == toggle
-            data += segment[1:8 - ((segment[0] >> 1) & 7)]
+            data += segment[1 : 8 - ((segment[0] >> 1) & 7)]
             last = segment[0] & 1
             assert bool(last) == (n == 17)
             toggle ^= 1
@@ -370,8 +431,9 @@ def test_segmented_download_of_120_bytes_stores_them():
 def test_block_download_stores_the_value(length):
     data = bytes((i * 131 + 7) % 256 for i in range(length))
     with synthetic_cell() as cell:
-        with cell.node.sdo.open(LONG_DOMAIN_INDEX, 0, "wb", block_transfer=True,
-                                size=len(data)) as stream:
+        with cell.node.sdo.open(
+            LONG_DOMAIN_INDEX, 0, "wb", block_transfer=True, size=len(data)
+        ) as stream:
             stream.write(data)
         assert cell.card.store.get(LONG_DOMAIN_INDEX, 0) == data
         assert cell.node.sdo.upload(LONG_DOMAIN_INDEX, 0) == data
@@ -407,8 +469,7 @@ def test_tpdo_remapped_by_sdo_sends_the_new_layout_on_sync(cell):
     write(node, AX0_PROFILE_VELOCITY, 0, 12_345)
     write(node, 0x2100, 1, 0x05)
     remap(node, 0x1800, 0x1A00, [0x6081_0020, 0x6041_0010, 0x2100_0108])
-    assert [read(node, 0x1A00, s) for s in range(4)] == [3, 0x6081_0020, 0x6041_0010,
-                                                         0x2100_0108]
+    assert [read(node, 0x1A00, s) for s in range(4)] == [3, 0x6081_0020, 0x6041_0010, 0x2100_0108]
     start = cell.mark()
     cell.sync(2)
     assert cell.sent(TPDO_IDS[0], since=start) == [], "no PDOs in pre-operational"
@@ -488,7 +549,10 @@ def test_rpdo_is_ignored_outside_operational(cell):
 def test_boot_up_frame_0x700_plus_id_with_byte_0_at_power_on(cell3):
     boot = [f for f in cell3.sent() if 0x700 < f.can_id < 0x780]
     assert [(f.t_us, f.can_id, f.data) for f in boot] == [
-        (0, 0x704, b"\x00"), (0, 0x705, b"\x00"), (0, 0x706, b"\x00")]
+        (0, 0x704, b"\x00"),
+        (0, 0x705, b"\x00"),
+        (0, 0x706, b"\x00"),
+    ]
     assert all(card.nmt_state == NmtState.PRE_OPERATIONAL for card in cell3.cards.values())
 
 
@@ -503,14 +567,18 @@ def test_reset_sends_boot_up_and_enters_pre_operational(cell, command):
     start = cell.mark()
     cell.sync(100)
     assert [(f.t_us, f.data) for f in cell.sent(HEARTBEAT, since=start)] == [
-        (105_000, bytes((NmtState.PRE_OPERATIONAL,)))], "heartbeat restarts at the boot-up"
+        (105_000, bytes((NmtState.PRE_OPERATIONAL,)))
+    ], "heartbeat restarts at the boot-up"
 
 
-@pytest.mark.parametrize("command, state", [
-    (NmtCommand.START, NmtState.OPERATIONAL),
-    (NmtCommand.STOP, NmtState.STOPPED),
-    (NmtCommand.ENTER_PRE_OPERATIONAL, NmtState.PRE_OPERATIONAL),
-])
+@pytest.mark.parametrize(
+    "command, state",
+    [
+        (NmtCommand.START, NmtState.OPERATIONAL),
+        (NmtCommand.STOP, NmtState.STOPPED),
+        (NmtCommand.ENTER_PRE_OPERATIONAL, NmtState.PRE_OPERATIONAL),
+    ],
+)
 def test_nmt_command_for_own_id_changes_only_that_node(cell3, command, state):
     cell3.nmt(NmtCommand.START, 0)  # all operational first, so every command changes state
     if command == NmtCommand.START:
@@ -524,11 +592,14 @@ def test_nmt_command_for_own_id_changes_only_that_node(cell3, command, state):
     assert cell3.sent(0x705, since=start)[-1].data == bytes((state,))
 
 
-@pytest.mark.parametrize("command, state", [
-    (NmtCommand.START, NmtState.OPERATIONAL),
-    (NmtCommand.STOP, NmtState.STOPPED),
-    (NmtCommand.ENTER_PRE_OPERATIONAL, NmtState.PRE_OPERATIONAL),
-])
+@pytest.mark.parametrize(
+    "command, state",
+    [
+        (NmtCommand.START, NmtState.OPERATIONAL),
+        (NmtCommand.STOP, NmtState.STOPPED),
+        (NmtCommand.ENTER_PRE_OPERATIONAL, NmtState.PRE_OPERATIONAL),
+    ],
+)
 def test_nmt_broadcast_changes_every_node(cell3, command, state):
     if command == NmtCommand.ENTER_PRE_OPERATIONAL:
         cell3.nmt(NmtCommand.START, 0)
@@ -553,7 +624,9 @@ def test_stopped_node_ignores_sdo_sends_no_pdos_and_keeps_heartbeat_0x04(cell):
     sent = cell.sent(since=start)
     assert [f for f in sent if f.can_id in TPDO_IDS] == []
     assert [(f.t_us, f.can_id, f.data) for f in sent] == [
-        (100_000, HEARTBEAT, b"\x04"), (200_000, HEARTBEAT, b"\x04")]
+        (100_000, HEARTBEAT, b"\x04"),
+        (200_000, HEARTBEAT, b"\x04"),
+    ]
     start = cell.mark()
     cell.card.inject("driver_alarm", axis=0)
     assert cell.sent(EMCY, since=start) == [], "no EMCY in stopped"
@@ -623,8 +696,7 @@ def test_heartbeat_period_written_by_sdo_counts_from_the_write(cell):
     write(cell.node, 0x1017, 0, 25)
     start = cell.mark()
     cell.sync(100)
-    assert [f.t_us for f in cell.sent(HEARTBEAT, since=start)] == [
-        55_000, 80_000, 105_000, 130_000]
+    assert [f.t_us for f in cell.sent(HEARTBEAT, since=start)] == [55_000, 80_000, 105_000, 130_000]
     write(cell.node, 0x1017, 0, 0)
     start = cell.mark()
     cell.sync(300)
@@ -673,7 +745,9 @@ def test_driver_alarm_sends_emcy_0x2310_on_0x080_plus_id(cell):
     assert read(cell.node, 0x1003, 0) == 1
     assert read(cell.node, 0x1003, 1) & 0xFFFF == 0x2310
     assert State.from_statusword(read(cell.node, AX0_STATUSWORD)) in (
-        State.FAULT, State.FAULT_REACTION_ACTIVE)
+        State.FAULT,
+        State.FAULT_REACTION_ACTIVE,
+    )
     write(cell.node, 0x1003, 0, 0)  # clearing the history
     assert [read(cell.node, 0x1003, s) for s in range(3)] == [0, 0, 0]
 
@@ -697,7 +771,7 @@ def test_heartbeat_consumer_waits_for_the_first_heartbeat_of_an_absent_node(cell
 # More SDO and PDO behaviour
 # =========================================================================================
 def test_expedited_download_without_size_takes_the_object_size(cell):
-    response = cell.sdo_raw(struct.pack("<BHB", 0x22, 0x1017, 0) + b"\x32\x00\xAA\xBB")
+    response = cell.sdo_raw(struct.pack("<BHB", 0x22, 0x1017, 0) + b"\x32\x00\xaa\xbb")
     assert response[0] == 0x60 and response[1:4] == b"\x17\x10\x00"
     assert cell.card.store.get(0x1017, 0) == 50
 
@@ -727,8 +801,10 @@ def test_event_driven_tpdo_is_sent_on_change_and_by_its_event_timer(cell):
     write(cell.node, p.MODES_OF_OPERATION, 0, 3)
     cell.sync(15)
     frames = cell.sent(TPDOS[3], since=start)[3:]
-    assert [(f.t_us, f.data) for f in frames] == [(31000, b"\x03\x00\x00\x00"),
-                                                  (41000, b"\x03\x00\x00\x00")]
+    assert [(f.t_us, f.data) for f in frames] == [
+        (31000, b"\x03\x00\x00\x00"),
+        (41000, b"\x03\x00\x00\x00"),
+    ]
 
 
 def test_event_driven_tpdo_respects_its_inhibit_time(cell):
@@ -779,10 +855,13 @@ def test_emcy_cob_id_with_bit_31_disables_emcy_and_a_new_id_is_used(cell):
     assert [emcy_fields(f.data)[0] for f in cell.sent(0x0C0, since=start)] == [0x2310]
 
 
-@pytest.mark.parametrize("word, code", [
-    (0x2000_0084, SdoAbort.INVALID_VALUE),  # 29-bit CAN-ID
-    (0x0000_0000 | 0x0C0, SdoAbort.CANNOT_STORE_DEVICE_STATE),  # CAN-ID change while valid
-])
+@pytest.mark.parametrize(
+    "word, code",
+    [
+        (0x2000_0084, SdoAbort.INVALID_VALUE),  # 29-bit CAN-ID
+        (0x0000_0000 | 0x0C0, SdoAbort.CANNOT_STORE_DEVICE_STATE),  # CAN-ID change while valid
+    ],
+)
 def test_bad_emcy_cob_id_is_refused(cell, word, code):
     assert aborted(lambda: write(cell.node, 0x1014, 0, word)) == code
     assert read(cell.node, 0x1014) == EMCY
@@ -824,8 +903,7 @@ def test_cleared_driver_alarm_and_fault_reset_send_emcy_0x0000(cell):
     start = cell.mark()
     write(cell.node, p.CONTROLWORD, 0, 0x80)  # fault reset
     assert State.from_statusword(read(cell.node, AX0_STATUSWORD)) is State.SWITCH_ON_DISABLED
-    assert [emcy_fields(f.data) for f in cell.sent(EMCY, since=start)] == [
-        (0x0000, 0x00, bytes(5))]
+    assert [emcy_fields(f.data) for f in cell.sent(EMCY, since=start)] == [(0x0000, 0x00, bytes(5))]
     assert read(cell.node, 0x1001) == 0
 
 
@@ -856,7 +934,8 @@ def test_sdo_transfer_open_when_the_node_is_stopped_ends_without_a_frame(cell):
     assert cell.sent(SDO_TX, since=start) == [], "no SDO frame in stopped, not even an abort"
     cell.nmt(NmtCommand.ENTER_PRE_OPERATIONAL, NODE)
     assert abort_code(cell.sdo_raw(download_segment(0, b"\x10\x27\0\0", last=True))) == (
-        SdoAbort.INVALID_COMMAND_SPECIFIER), "the transfer did not survive the stop"
+        SdoAbort.INVALID_COMMAND_SPECIFIER
+    ), "the transfer did not survive the stop"
     assert cell.card.store.get(0x1006, 0) == 1000
 
 

@@ -16,8 +16,10 @@ def write(cell, index, value, fmt="<h"):
     return abort_code(cell.sdo_raw(expedited_download(index, 0, struct.pack(fmt, value))))
 
 
-@pytest.fixture(params=[(BldcDrive, 3, 0), (StepperCard, 4, 0), (StepperCard, 4, 2)],
-                ids=["bldc", "stepper-axis0", "stepper-axis2"])
+@pytest.fixture(
+    params=[(BldcDrive, 3, 0), (StepperCard, 4, 0), (StepperCard, 4, 2)],
+    ids=["bldc", "stepper-axis0", "stepper-axis2"],
+)
 def axis(request):
     factory, node, n = request.param
     cell = make_cell((node,), factory=factory, host_nodes=False)
@@ -25,10 +27,10 @@ def axis(request):
     cell.close()
 
 
-@pytest.mark.parametrize("index, bad, good", [(p.QUICK_STOP_OPTION, 3, 6),
-                                              (p.FAULT_REACTION_OPTION, 4, 1)])
-def test_option_codes_outside_the_state_machine_are_refused_with_0609_0030(
-        axis, index, bad, good):
+@pytest.mark.parametrize(
+    "index, bad, good", [(p.QUICK_STOP_OPTION, 3, 6), (p.FAULT_REACTION_OPTION, 4, 1)]
+)
+def test_option_codes_outside_the_state_machine_are_refused_with_0609_0030(axis, index, bad, good):
     cell, at = axis
     assert write(cell, at(index), bad) == SdoAbort.INVALID_VALUE
     assert write(cell, at(index), good) is None

@@ -129,9 +129,16 @@ class Drive:
             self.cw(command)
         assert self.state == "operation enabled"
 
-    def profile(self, *, velocity: int = 10_000, accel: int = 10_000, decel: int = 10_000,
-                quick_stop_decel: int = 100_000, s_curve: bool = False,
-                jerk: int = 1_000_000) -> None:
+    def profile(
+        self,
+        *,
+        velocity: int = 10_000,
+        accel: int = 10_000,
+        decel: int = 10_000,
+        quick_stop_decel: int = 100_000,
+        s_curve: bool = False,
+        jerk: int = 1_000_000,
+    ) -> None:
         self.write(PROFILE_VELOCITY, velocity)
         self.write(PROFILE_ACCELERATION, accel)
         self.write(PROFILE_DECELERATION, decel)
@@ -139,13 +146,18 @@ class Drive:
         self.write(MOTION_PROFILE_TYPE, 3 if s_curve else 0)
         self.write(PROFILE_JERK, jerk, sub=1)
 
-    def set_point(self, target: int, *, immediate: bool = False, relative: bool = False,
-                  extra: int = 0) -> int:
+    def set_point(
+        self, target: int, *, immediate: bool = False, relative: bool = False, extra: int = 0
+    ) -> int:
         """Profile position set-point with the bit 4 handshake; returns the statusword
         seen while bit 4 was high (it must carry set-point acknowledge)."""
         self.write(TARGET_POSITION, target)
-        flags = ENABLE_OPERATION | extra | (CHANGE_SET_IMMEDIATELY if immediate else 0) | (
-            RELATIVE if relative else 0)
+        flags = (
+            ENABLE_OPERATION
+            | extra
+            | (CHANGE_SET_IMMEDIATELY if immediate else 0)
+            | (RELATIVE if relative else 0)
+        )
         acknowledged = self.cw(flags | NEW_SET_POINT)
         self.cw(flags)
         return acknowledged
@@ -224,11 +236,14 @@ def test_power_on_ends_in_switch_on_disabled(drive):
     assert drive.state == "switch on disabled"
 
 
-@pytest.mark.parametrize("transition, start, controlword, expected", CONTROLWORD_TRANSITIONS,
-                         ids=[f"{t}-{s.replace(' ', '_')}-cw{cw:02X}"
-                              for t, s, cw, _ in CONTROLWORD_TRANSITIONS])
+@pytest.mark.parametrize(
+    "transition, start, controlword, expected",
+    CONTROLWORD_TRANSITIONS,
+    ids=[f"{t}-{s.replace(' ', '_')}-cw{cw:02X}" for t, s, cw, _ in CONTROLWORD_TRANSITIONS],
+)
 def test_controlword_transition_gives_the_state_of_the_statusword(
-        drive, transition, start, controlword, expected):
+    drive, transition, start, controlword, expected
+):
     drive.write(QUICK_STOP_OPTION, 6)  # stay in quick stop active (transition 11 visible)
     for command in PATH_TO[start]:
         drive.cw(command)
@@ -309,8 +324,12 @@ def test_each_axis_has_its_own_state_machine_at_its_0x800_offset(drive):
     axes[3].write(MODES, 1)
     axes[3].enable()  # 0x7840 / 0x7841
     axes[1].cw(SHUTDOWN)  # 0x6840
-    assert [a.state for a in axes] == ["switch on disabled", "ready to switch on",
-                                       "switch on disabled", "operation enabled"]
+    assert [a.state for a in axes] == [
+        "switch on disabled",
+        "ready to switch on",
+        "switch on disabled",
+        "operation enabled",
+    ]
     axes[3].set_point(-250)
     mark = drive.cell.mark()
     axes[3].run_until(at_target(-250))
@@ -556,7 +575,8 @@ def test_buffered_set_point_starts_when_the_current_one_is_reached(pp):
     assert max(positions) == 2000
     taken_over = next(i for i, s in enumerate(samples) if s.position > 1000)
     assert not samples[taken_over].statusword & SET_POINT_ACK, (
-        "buffer free again once the buffered set-point is processed: bit 12 must drop")
+        "buffer free again once the buffered set-point is processed: bit 12 must drop"
+    )
     assert not pp.sw & SET_POINT_ACK
 
 
@@ -620,8 +640,10 @@ def test_cyclic_synchronous_position_follows_targets_sent_every_cycle(drive):
     drive.enable()
     rpdo2 = 0x300 + NODE  # default RPDO2: target position axes 0 and 1, synchronous
     tpdo2 = 0x280 + NODE  # default TPDO2: position actual axes 0 and 1
-    targets = [round(2000 * (1 - (1 - k / 100) ** 2)) if k < 100 else 2000 - 7 * (k - 100)
-               for k in range(1, 200)]
+    targets = [
+        round(2000 * (1 - (1 - k / 100) ** 2)) if k < 100 else 2000 - 7 * (k - 100)
+        for k in range(1, 200)
+    ]
     seen = []
     for target in targets:
         drive.cell.send(rpdo2, struct.pack("<ii", target, 0))
@@ -718,8 +740,10 @@ def test_acceleration_and_deceleration_ramps_are_not_symmetric(pp):
 # =========================================================================================
 # Parameter ranges
 # =========================================================================================
-@pytest.mark.parametrize("steps, code", [(199, 0x0609_0032), (0, 0x0609_0032),
-                                         (10_001, 0x0609_0031), (65_535, 0x0609_0031)])
+@pytest.mark.parametrize(
+    "steps, code",
+    [(199, 0x0609_0032), (0, 0x0609_0032), (10_001, 0x0609_0031), (65_535, 0x0609_0031)],
+)
 def test_steps_per_revolution_outside_200_to_10000_is_refused(drive, steps, code):
     assert drive.abort_of(STEPS_PER_REV, steps, sub=1) == code
     assert drive.read(STEPS_PER_REV, sub=1) == 200

@@ -110,8 +110,10 @@ def test_nothing_is_written_when_stderr_is_not_a_terminal():
     assert stream.getvalue() == ""
 
 
-@pytest.mark.parametrize("forced, env, shown", [(True, None, True), (None, "1", True),
-                                                (False, None, False), (None, "0", False)])
+@pytest.mark.parametrize(
+    "forced, env, shown",
+    [(True, None, True), (None, "1", True), (False, None, False), (None, "0", False)],
+)
 def test_flag_or_environment_forces_progress(monkeypatch, forced, env, shown):
     console.force_progress(forced)
     if env is not None:
@@ -135,8 +137,9 @@ def test_a_design_store_miss_prints_its_set_up_message(tmp_path, monkeypatch):
     monkeypatch.setattr(design_store, "misses", [])
     terminal = Terminal()
     monkeypatch.setattr("sys.stderr", terminal)
-    design_store.stored("two_dof", {"model": SCENARIO_MODEL, "step_a": 2.5},
-                        lambda: {"gain_v_per_a": 1.5})  # what it computes does not matter here
+    design_store.stored(
+        "two_dof", {"model": SCENARIO_MODEL, "step_a": 2.5}, lambda: {"gain_v_per_a": 1.5}
+    )  # what it computes does not matter here
     text = terminal.getvalue()
     assert "computing design two_dof (not in the store" in text
     assert "computing design two_dof (not in the store; takes seconds): done in " in text

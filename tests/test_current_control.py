@@ -44,7 +44,9 @@ def test_discrete_model_matches_zoh_of_the_rl_circuit():
 
 
 @pytest.mark.parametrize(
-    "model, expected", [(DEFAULT, 9.50), (UNIT_DRIVE, 29.2)], ids=["default_drive_gain", "unit_drive_gain"]
+    "model, expected",
+    [(DEFAULT, 9.50), (UNIT_DRIVE, 29.2)],
+    ids=["default_drive_gain", "unit_drive_gain"],
 )
 def test_numeric_p_gain_limit_equals_analytic_for_one_sample_delay(model, expected):
     analytic = p_gain_limit_analytic(model, 1)
@@ -53,9 +55,13 @@ def test_numeric_p_gain_limit_equals_analytic_for_one_sample_delay(model, expect
     assert p_gain_limit(model, 1) == pytest.approx(analytic, rel=1e-6)
 
 
-@pytest.mark.parametrize("model", [DEFAULT, UNIT_DRIVE], ids=["default_drive_gain", "unit_drive_gain"])
+@pytest.mark.parametrize(
+    "model", [DEFAULT, UNIT_DRIVE], ids=["default_drive_gain", "unit_drive_gain"]
+)
 def test_numeric_p_gain_limit_equals_analytic_without_delay(model):
-    assert p_gain_limit(model, 0) == pytest.approx((1.0 + model.a) / model.loop_gain_per_v, rel=1e-6)
+    assert p_gain_limit(model, 0) == pytest.approx(
+        (1.0 + model.a) / model.loop_gain_per_v, rel=1e-6
+    )
     assert p_gain_limit(model, 0) == pytest.approx(p_gain_limit_analytic(model, 0), rel=1e-6)
 
 
@@ -67,7 +73,9 @@ def test_longer_delay_lowers_the_limit_and_has_no_closed_form():
 
 
 @pytest.mark.parametrize("delay_samples", [1, 2])
-@pytest.mark.parametrize("model", [DEFAULT, UNIT_DRIVE], ids=["default_drive_gain", "unit_drive_gain"])
+@pytest.mark.parametrize(
+    "model", [DEFAULT, UNIT_DRIVE], ids=["default_drive_gain", "unit_drive_gain"]
+)
 def test_p_loop_decays_below_the_limit_and_grows_above_it(model, delay_samples):
     limit = p_gain_limit(model, delay_samples)
     assert p_loop_peak_ratio(model, 0.95 * limit, delay_samples) < 0.1
@@ -79,7 +87,9 @@ def test_root_locus_rows_are_the_roots_of_the_loop_polynomial():
     roots = root_locus(DEFAULT, gains, delay_samples=1)
     assert roots.shape == (len(gains), 2)
     for kp, row in zip(gains, roots):
-        np.testing.assert_allclose(np.polyval(loop_polynomial(DEFAULT, kp, 1), row), 0.0, atol=1e-12)
+        np.testing.assert_allclose(
+            np.polyval(loop_polynomial(DEFAULT, kp, 1), row), 0.0, atol=1e-12
+        )
     np.testing.assert_allclose(sorted(np.abs(roots[0])), [0.0, DEFAULT.a], atol=1e-12)
     assert np.all(np.abs(roots[-1]) > 1.0)  # above the limit the complex pair is outside
 
@@ -109,7 +119,9 @@ def simulate_pi(pi, reference_a, n=500, model=DEFAULT):
 
 
 def test_pi_tracks_a_step_without_steady_state_error():
-    pi = PiCurrentController(0.25 * p_gain_limit(DEFAULT), DEFAULT.resistance_ohm / DEFAULT.inductance_h, 400e-6)
+    pi = PiCurrentController(
+        0.25 * p_gain_limit(DEFAULT), DEFAULT.resistance_ohm / DEFAULT.inductance_h, 400e-6
+    )
     currents, commands = simulate_pi(pi, 1.0)
     assert abs(currents[-1] - 1.0) < 1e-9
     assert np.max(np.abs(commands)) <= 10.0

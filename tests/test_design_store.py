@@ -1,4 +1,5 @@
-"""The design store: exact round trip, the checked-in design is the synthesis, stale files ignored."""
+"""The design store: exact round trip, the checked-in design is the synthesis, stale files
+ignored."""
 
 from __future__ import annotations
 
@@ -14,9 +15,13 @@ from controllers.two_dof_current import design_two_dof
 from hil.host import design_store
 
 #: the host model of the BLDC scenarios (drive gain and sample time as read over the bus)
-SCENARIO_MODEL = ElectricalModel(inductance_h=0.01, resistance_ohm=8.0,
-                                 drive_gain=float(np.float32(3.075)), sensor_v_per_a=1.0,
-                                 sample_s=400 * 1e-6)
+SCENARIO_MODEL = ElectricalModel(
+    inductance_h=0.01,
+    resistance_ohm=8.0,
+    drive_gain=float(np.float32(3.075)),
+    sensor_v_per_a=1.0,
+    sample_s=400 * 1e-6,
+)
 
 
 def same_bits(a, b) -> bool:
@@ -57,8 +62,12 @@ def test_stored_design_is_what_the_synthesis_gives_here():
 
     def response(d):
         n = d.hinf_a.shape[0]
-        return np.array([(d.hinf_c @ np.linalg.solve(zi * np.eye(n) - d.hinf_a, d.hinf_b)
-                          + d.hinf_d)[0, 0] for zi in z])
+        return np.array(
+            [
+                (d.hinf_c @ np.linalg.solve(zi * np.eye(n) - d.hinf_a, d.hinf_b) + d.hinf_d)[0, 0]
+                for zi in z
+            ]
+        )
 
     np.testing.assert_allclose(response(stored), response(fresh), rtol=1e-5)
 

@@ -35,8 +35,11 @@ def bus():
 
 
 def test_each_canopen_driver_writes_the_cycle_period_when_it_configures(bus):
-    drive, card, daq = BldcDriveDriver(bus, 2), StepperCardDriver(bus, 4, n_axes=1), \
-        Pd3DaqDriver(bus, 16)
+    drive, card, daq = (
+        BldcDriveDriver(bus, 2),
+        StepperCardDriver(bus, 4, n_axes=1),
+        Pd3DaqDriver(bus, 16),
+    )
     for driver in (drive, card, daq):
         assert driver.node.sdo[COMMUNICATION_CYCLE_PERIOD].raw != CYCLE_US  # the EDS default
     drive.configure(od.VOLTAGE_MODE, cycle_us=CYCLE_US)

@@ -75,12 +75,17 @@ def test_checked_in_eds_is_what_the_authored_dictionary_generates(kind):
     generated = eds_text(kind, info, objects)
     checked_in = eds_path(kind).read_text()
     if generated != checked_in:
-        stale = [f"  line {n}: file {old!r} != generated {new!r}"
-                 for n, (old, new) in enumerate(zip(checked_in.splitlines(),
-                                                    generated.splitlines()), start=1)
-                 if old != new]
-        pytest.fail(f"{eds_path(kind)} is stale; run `python -m hil.protocols.eds`:\n"
-                    + "\n".join(stale[:20]))
+        stale = [
+            f"  line {n}: file {old!r} != generated {new!r}"
+            for n, (old, new) in enumerate(
+                zip(checked_in.splitlines(), generated.splitlines()), start=1
+            )
+            if old != new
+        ]
+        pytest.fail(
+            f"{eds_path(kind)} is stale; run `python -m hil.protocols.eds`:\n"
+            + "\n".join(stale[:20])
+        )
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -107,8 +112,9 @@ def test_canopen_imports_the_checked_in_eds(kind):
 
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("node_id", [1, NODE, 127])
-def test_generated_eds_round_trips_through_canopen_to_the_authored_dictionary(kind, node_id,
-                                                                             tmp_path):
+def test_generated_eds_round_trips_through_canopen_to_the_authored_dictionary(
+    kind, node_id, tmp_path
+):
     info, objects = dictionaries()[kind]
     path = tmp_path / f"{kind}.eds"
     path.write_text(eds_text(kind, info, objects))
@@ -208,8 +214,11 @@ def test_every_writable_parameter_accepts_its_eds_default_back():
         for key, entry in entries_of(load_od("stepper_card", NODE)).items():
             if entry.access_type not in WRITABLE:
                 continue
-            if 0x1600 <= key[0] < 0x1800 or 0x1A00 <= key[0] < 0x1C00 or (
-                    0x1800 <= key[0] < 0x1A00 and key[1] in (3, 6)):
+            if (
+                0x1600 <= key[0] < 0x1800
+                or 0x1A00 <= key[0] < 0x1C00
+                or (0x1800 <= key[0] < 0x1A00 and key[1] in (3, 6))
+            ):
                 continue  # PDO mapping, inhibit time, SYNC start: only while the PDO is invalid
             if 0x1381 <= key[0] <= 0x13C0 and key[1] > 0:
                 continue  # SRDO mapping entries: only while the mapped count is 0

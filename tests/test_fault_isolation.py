@@ -24,8 +24,9 @@ from hil.protocols.cia301 import NmtState, SdoAbort
 from tests.helpers import abort_code, expedited_download, make_cell, upload_request
 
 SPECS = {d.node_id: d for d in default_cell().devices}
-CANOPEN_NODES = {kind: node for node, d in SPECS.items()
-                 for kind in [d.kind] if kind != "jr3_bridge"}
+CANOPEN_NODES = {
+    kind: node for node, d in SPECS.items() for kind in [d.kind] if kind != "jr3_bridge"
+}
 JR3 = 0x20
 PD3 = 16
 FORCES = jr3.cob_id(jr3.Op.FORCES, JR3)
@@ -56,7 +57,8 @@ def cell():
 def download(cell, node, index, sub, payload):
     response = cell.sdo_raw(expedited_download(index, sub, payload), node)
     assert response is not None and response[0] == 0x60, (
-        f"0x{index:04X}:{sub}: {None if response is None else response.hex()}")
+        f"0x{index:04X}:{sub}: {None if response is None else response.hex()}"
+    )
 
 
 def upload(cell, node, index, sub=0):
@@ -76,13 +78,16 @@ def per_sync_frames_of_others(cell, node, since):
 def break_application(device):
     """A firmware bug in the device's per-cycle work: every call raises from now on."""
     if device.kind == "jr3_bridge":
+
         def source(t_s):
             raise ZeroDivisionError("bug in the head's sample path")
+
         device.wrench_source = source
         return
 
     def step(now_us):
         raise RuntimeError(f"bug in the {device.kind} firmware")
+
     device.step = step
 
 
@@ -118,8 +123,7 @@ def test_a_pd3_whose_tpdo_cannot_be_packed_costs_only_the_pd3(cell):
     REAL32 cannot carry), as it did before the PV saturated."""
     remap_tpdo1_to_pv1(cell)
     pd3 = cell.cards[PD3]
-    pd3._set_process_value = lambda n, field_mv: pd3.store.values.__setitem__(
-        (0x6130, n), 6e38)
+    pd3._set_process_value = lambda n, field_mv: pd3.store.values.__setitem__((0x6130, n), 6e38)
     before = cell.mark()
     cell.sync(5)
     assert len(cell.sent(FORCES, before)) == 5
@@ -163,7 +167,8 @@ def test_reset_node_clears_the_internal_error(cell):
 # --- every device kind ---------------------------------------------------------------------------
 @pytest.mark.parametrize("kind", sorted(CANOPEN_NODES))
 def test_a_canopen_device_whose_firmware_raises_enters_its_error_state_and_the_cycle_goes_on(
-        cell, kind):
+    cell, kind
+):
     node = CANOPEN_NODES[kind]
     device = cell.cards[node]
     break_application(device)
@@ -238,8 +243,10 @@ def test_a_failing_world_step_or_observer_is_counted_and_the_devices_go_on(cell)
     tpdos, forces = per_sync_frames_of_others(cell, None, start)
     assert set(tpdos.values()) == {20} and forces == 20
     assert len(cell.observer_calls) == INIT_SYNCS + 5 + 20, "the next observer still runs"
-    assert cell.side.dispatcher.errors.by_source == {(None, "ValueError"): 20,
-                                                     (None, "KeyError"): 20}
+    assert cell.side.dispatcher.errors.by_source == {
+        (None, "ValueError"): 20,
+        (None, "KeyError"): 20,
+    }
     assert all(d.nmt_state == NmtState.OPERATIONAL for n, d in cell.cards.items() if n != JR3)
 
 

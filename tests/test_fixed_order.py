@@ -14,7 +14,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_the_device_and_the_controller_copies_are_identical():
     assert (ROOT / "devices/plants/_fixed_order.py").read_text() == (
-        ROOT / "controllers/_fixed_order.py").read_text()
+        ROOT / "controllers/_fixed_order.py"
+    ).read_text()
 
 
 def test_matvec_sums_each_row_left_to_right():

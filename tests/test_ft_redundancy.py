@@ -44,7 +44,9 @@ def stiffness_weighted_t_inv(t, weights):
 
 def wrenches(rng, count, force_n=10.0, moment_nm=0.5, p=6):
     half = p // 2
-    return np.vstack([rng.normal(0, force_n, (half, count)), rng.normal(0, moment_nm, (p - half, count))])
+    return np.vstack(
+        [rng.normal(0, force_n, (half, count)), rng.normal(0, moment_nm, (p - half, count))]
+    )
 
 
 def planar_wrenches(rng, count, force_n=10.0, moment_nm=1.0):
@@ -66,7 +68,9 @@ class Device:
         self.calibration = ft.calibrate(self.read(loads, rng), loads)
         fault_free, _ = self.samples(5000, rng)
         self.threshold = ft.noise_threshold(self.calibration, fault_free, margin=STAT_MARGIN)
-        self.energy_threshold = ft.energy_threshold(self.calibration, fault_free, margin=ENERGY_MARGIN)
+        self.energy_threshold = ft.energy_threshold(
+            self.calibration, fault_free, margin=ENERGY_MARGIN
+        )
         self.iso = ft.isolability(self.calibration, threshold=self.threshold)
 
     def read(self, wrench, rng):
@@ -107,7 +111,9 @@ def test_contact_matrix_is_force_and_moment_balance_about_the_origin():
     origin = np.array([0.01, -0.02, 0.03])
     wrench = ft.contact_matrix(SHELL_POINTS_M, origin) @ forces.reshape(-1)
     np.testing.assert_allclose(wrench[:3], forces.sum(axis=0), atol=1e-12)
-    np.testing.assert_allclose(wrench[3:], np.cross(SHELL_POINTS_M - origin, forces).sum(axis=0), atol=1e-12)
+    np.testing.assert_allclose(
+        wrench[3:], np.cross(SHELL_POINTS_M - origin, forces).sum(axis=0), atol=1e-12
+    )
 
 
 def test_planar_contact_matrix_is_the_planar_balance():
@@ -138,7 +144,9 @@ def test_calibration_error_is_noise_sized_and_shrinks_with_more_loads():
     rng = np.random.default_rng(12)
     errors = {6: [], 60: []}
     for _ in range(20):
-        t_inv = stiffness_weighted_t_inv(ft.contact_matrix(shell_contacts(rng)), rng.uniform(0.5, 2.0, 9))
+        t_inv = stiffness_weighted_t_inv(
+            ft.contact_matrix(shell_contacts(rng)), rng.uniform(0.5, 2.0, 9)
+        )
         for count in errors:
             loads = wrenches(rng, count)
             cal = ft.calibrate(t_inv @ loads + rng.normal(0, SIGMA_N, (9, count)), loads)
@@ -244,7 +252,9 @@ def noise_error_without(device, channels, estimated, wrench):
 
 @pytest.mark.parametrize("name", DEVICES)
 @pytest.mark.parametrize("kind", ["offset", "disconnection", "gain_loss", "stuck"])
-def test_single_faults_are_located_and_exact_compensation_is_the_fit_without_that_channel(name, kind):
+def test_single_faults_are_located_and_exact_compensation_is_the_fit_without_that_channel(
+    name, kind
+):
     device = DEVICES[name]
     cal = device.calibration
     exact, source = device.estimator(), device.estimator(normalisation="source")
@@ -292,7 +302,9 @@ def test_source_normalisation_removes_only_the_fraction_qnorm_of_the_fault(name)
         e = source.step(forces)
         qnorm = np.linalg.norm(cal.q[:, channel])
         assert e.fault_sizes[0] == pytest.approx(1.5 * qnorm, rel=1e-9)
-        np.testing.assert_allclose(e.wrench - wrench, cal.t[:, channel] * 1.5 * (1 - qnorm), atol=1e-9)
+        np.testing.assert_allclose(
+            e.wrench - wrench, cal.t[:, channel] * 1.5 * (1 - qnorm), atol=1e-9
+        )
         assert qnorm < 1.0
 
 
@@ -348,12 +360,15 @@ def test_two_faults_on_separable_pairs_are_isolated_and_compensated(name):
             q_s = cal.q[:, list(pair)]
             size_noise = SIGMA_N * np.sqrt(np.diag(np.linalg.inv(q_s.T @ q_s)))
             assert np.all(np.abs(np.array(e.fault_sizes) - sizes) < 6.0 * size_noise)
-            np.testing.assert_allclose(e.wrench, least_squares_without(cal.t_inv, forces[:, 0], pair), atol=1e-9)
+            np.testing.assert_allclose(
+                e.wrench, least_squares_without(cal.t_inv, forces[:, 0], pair), atol=1e-9
+            )
             noise_error = noise_error_without(device, pair, e.wrench, truth[:, 0])
             assert np.all(np.abs(noise_error) < 6.0 * noise_without(cal.t_inv, pair))
             assert not e.unexplained
         right += e.faulty == pair
-    # Near-coincident pair planes make some fault ratios ambiguous (flagged), hardly ever confidently wrong.
+    # Near-coincident pair planes make some fault ratios ambiguous (flagged), hardly ever
+    # confidently wrong.
     assert right >= 0.8 * trials and confident >= 0.3 * trials and wrong <= 0.01 * trials
 
 
@@ -381,8 +396,11 @@ def test_a_pair_fault_one_channel_nearly_explains_is_not_taken_for_a_single_faul
         direction = np.array([1.0, -0.7])
         residual = cal.q[:, list(pair)] @ direction
         best_single_left = min(residual @ residual - (residual @ q) ** 2 / (q @ q) for q in cal.q.T)
-        # scaled so that the best single channel leaves noise-sized energy, yet the pair explains it all
-        scale = np.sqrt(0.5 * (estimator.ambiguity_energy + device.energy_threshold) / best_single_left)
+        # scaled so that the best single channel leaves noise-sized energy, yet the pair explains it
+        # all
+        scale = np.sqrt(
+            0.5 * (estimator.ambiguity_energy + device.energy_threshold) / best_single_left
+        )
         forces = cal.t_inv @ wrench
         forces[list(pair)] += scale * direction
         assert estimator.step(forces).faulty == pair
@@ -403,7 +421,9 @@ def test_a_residual_no_pair_can_explain_is_flagged_unexplained():
     cal = device.calibration
     rng = np.random.default_rng(27)
     basis = np.linalg.svd(cal.q)[0][:, : cal.redundancy]
-    planes = [np.linalg.qr(cal.q[:, list(pair)])[0] for pair in combinations(range(cal.n_channels), 2)]
+    planes = [
+        np.linalg.qr(cal.q[:, list(pair)])[0] for pair in combinations(range(cal.n_channels), 2)
+    ]
 
     def distance_to_nearest_plane(r):
         return min(np.linalg.norm(r - plane @ (plane.T @ r)) for plane in planes)
@@ -415,7 +435,9 @@ def test_a_residual_no_pair_can_explain_is_flagged_unexplained():
     far = max(directions.T, key=distance_to_nearest_plane)
     residual = far * np.sqrt(10 * device.energy_threshold) / distance_to_nearest_plane(far)
     three = [0, 4, 8]
-    sizes = np.linalg.lstsq(cal.q[:, three], residual, rcond=None)[0]  # three faults that produce it
+    sizes = np.linalg.lstsq(cal.q[:, three], residual, rcond=None)[
+        0
+    ]  # three faults that produce it
     forces, _ = device.samples(1, rng)
     forces[three, 0] += sizes
     e = device.estimator(max_faults=2).step(forces[:, 0])
@@ -424,7 +446,9 @@ def test_a_residual_no_pair_can_explain_is_flagged_unexplained():
 
 def test_estimator_refuses_more_faults_than_the_redundancy_can_isolate():
     with pytest.raises(ValueError, match="at most 2 faults"):
-        ft.FaultTolerantEstimator(SHELL.calibration, threshold=0.1, max_faults=3, energy_threshold=0.01)
+        ft.FaultTolerantEstimator(
+            SHELL.calibration, threshold=0.1, max_faults=3, energy_threshold=0.01
+        )
     with pytest.raises(ValueError, match="energy_threshold"):
         ft.FaultTolerantEstimator(SHELL.calibration, threshold=0.1, max_faults=2)
     with pytest.raises(ValueError, match="normalisation"):
@@ -469,19 +493,29 @@ def test_three_contact_sensors_have_structurally_inseparable_pair_faults():
     assert set(per_sensor + per_axis) <= set(iso["dependent_triples"])
     for triple in per_sensor + per_axis:
         for pair in combinations(triple, 2):
-            assert iso["pair_plane_overlap"][pair] == pytest.approx(1.0, abs=1e-4)  # calibrated, so not exactly
+            assert iso["pair_plane_overlap"][pair] == pytest.approx(
+                1.0, abs=1e-4
+            )  # calibrated, so not exactly
             assert pair not in iso["separable_pairs"]
 
 
 def test_collinear_planar_contacts_make_the_normal_channels_confusable():
     points = np.c_[[-0.12, 0.0, 0.12], [0.0, 0.0, 0.0]]
-    t_inv = stiffness_weighted_t_inv(ft.contact_matrix_planar(points), [1.0, 1.5, 0.7, 1.2, 0.9, 1.1])
+    t_inv = stiffness_weighted_t_inv(
+        ft.contact_matrix_planar(points), [1.0, 1.5, 0.7, 1.2, 0.9, 1.1]
+    )
     iso = ft.isolability(ft.calibration_from_t_inv(t_inv))
     confusable = {(j, k) for j, k, _ in iso["confusable_pairs"]}
-    assert confusable == {(1, 3), (1, 5), (3, 5)}  # the y channels: one residual direction for three
+    assert confusable == {
+        (1, 3),
+        (1, 5),
+        (3, 5),
+    }  # the y channels: one residual direction for three
     assert iso["separable_pairs"] == []
     estimator = ft.FaultTolerantEstimator(ft.calibration_from_t_inv(t_inv), threshold=0.05)
-    e = estimator.step(t_inv @ [5.0, -3.0, 0.4] + np.eye(6)[3])  # 1 N on the middle sensor's y channel
+    e = estimator.step(
+        t_inv @ [5.0, -3.0, 0.4] + np.eye(6)[3]
+    )  # 1 N on the middle sensor's y channel
     assert e.ambiguous and {e.faulty[0], e.alternative[0]} <= {1, 3, 5}
     healthy = ft.isolability(PLANAR.calibration)
     assert healthy["confusable_pairs"] == [] and len(healthy["separable_pairs"]) >= 5

@@ -49,49 +49,143 @@ PEAK_BOUND_BYTES = 256 << 10  # measured peaks: 3-50 KiB (tools/fuzz.py); a gros
 
 EMPHASIS_IDS = (0, 4, 5, 6, 127)
 KEYS = sorted(ObjectStore(cached_od("stepper_card", 4)).entries)
-SDO_COMMANDS = (0x20, 0x21, 0x22, 0x23, 0x27, 0x2B, 0x2F, 0x40, 0x00, 0x01, 0x10, 0x11, 0x60,
-                0x70, 0x80, 0xA0, 0xC0, 0xC2, 0xC4, 0xC6, 0xC1, 0xE0)
-CONTROLWORDS = (0x00, 0x02, 0x03, 0x06, 0x07, 0x0B, 0x0F, 0x1F, 0x2F, 0x3F, 0x5F, 0x7F, 0x80,
-                0x10F, 0x11F)
-FUZZ_SETTINGS = dict(deadline=None, database=None, print_blob=True,
-                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+SDO_COMMANDS = (
+    0x20,
+    0x21,
+    0x22,
+    0x23,
+    0x27,
+    0x2B,
+    0x2F,
+    0x40,
+    0x00,
+    0x01,
+    0x10,
+    0x11,
+    0x60,
+    0x70,
+    0x80,
+    0xA0,
+    0xC0,
+    0xC2,
+    0xC4,
+    0xC6,
+    0xC1,
+    0xE0,
+)
+CONTROLWORDS = (
+    0x00,
+    0x02,
+    0x03,
+    0x06,
+    0x07,
+    0x0B,
+    0x0F,
+    0x1F,
+    0x2F,
+    0x3F,
+    0x5F,
+    0x7F,
+    0x80,
+    0x10F,
+    0x11F,
+)
+FUZZ_SETTINGS = dict(
+    deadline=None,
+    database=None,
+    print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 
 can_ids = st.one_of(
-    st.builds(lambda code, node: (code << 7) | node, st.integers(0, 15),
-              st.sampled_from(EMPHASIS_IDS)),
+    st.builds(
+        lambda code, node: (code << 7) | node, st.integers(0, 15), st.sampled_from(EMPHASIS_IDS)
+    ),
     st.integers(0, 0x7FF),
 )
 raw_frames = st.tuples(st.just("frame"), can_ids, st.binary(max_size=8))
-nmt_frames = st.tuples(st.just("frame"), st.just(0x000), st.builds(
-    lambda command, node: bytes((command, node)),
-    st.sampled_from((0x01, 0x01, 0x02, 0x80, 0x81, 0x82)), st.sampled_from(EMPHASIS_IDS)))
-sdo_frames = st.tuples(st.just("frame"), st.sampled_from(CARD_IDS).map(lambda n: 0x600 + n),
-                       st.builds(lambda cmd, key, data: struct.pack("<BHB", cmd, *key) + data,
-                                 st.sampled_from(SDO_COMMANDS), st.sampled_from(KEYS),
-                                 st.binary(min_size=4, max_size=4)))
-mode_writes = st.tuples(st.just("frame"), st.sampled_from(CARD_IDS).map(lambda n: 0x600 + n),
-                        st.builds(lambda axis, mode: struct.pack(
-                            "<BHBb", 0x2F, p.axis_index(p.MODES_OF_OPERATION, axis), 0, mode)
-                            + bytes(3), st.integers(0, 3), st.sampled_from((1, 3, 6, 8, 2, 0))))
-controlword_rpdos = st.tuples(st.just("frame"), st.sampled_from(CARD_IDS).map(lambda n: 0x200 + n),
-                              st.lists(st.sampled_from(CONTROLWORDS), min_size=4, max_size=4)
-                              .map(lambda words: struct.pack("<4H", *words)))
-target_rpdos = st.tuples(st.just("frame"),
-                         st.builds(lambda base, node: base + node, st.sampled_from((0x300, 0x400)),
-                                   st.sampled_from(CARD_IDS)),
-                         st.builds(lambda a, b: struct.pack("<2i", a, b),
-                                   st.integers(-(2**31), 2**31 - 1),
-                                   st.integers(-(2**31), 2**31 - 1)))
+nmt_frames = st.tuples(
+    st.just("frame"),
+    st.just(0x000),
+    st.builds(
+        lambda command, node: bytes((command, node)),
+        st.sampled_from((0x01, 0x01, 0x02, 0x80, 0x81, 0x82)),
+        st.sampled_from(EMPHASIS_IDS),
+    ),
+)
+sdo_frames = st.tuples(
+    st.just("frame"),
+    st.sampled_from(CARD_IDS).map(lambda n: 0x600 + n),
+    st.builds(
+        lambda cmd, key, data: struct.pack("<BHB", cmd, *key) + data,
+        st.sampled_from(SDO_COMMANDS),
+        st.sampled_from(KEYS),
+        st.binary(min_size=4, max_size=4),
+    ),
+)
+mode_writes = st.tuples(
+    st.just("frame"),
+    st.sampled_from(CARD_IDS).map(lambda n: 0x600 + n),
+    st.builds(
+        lambda axis, mode: (
+            struct.pack("<BHBb", 0x2F, p.axis_index(p.MODES_OF_OPERATION, axis), 0, mode) + bytes(3)
+        ),
+        st.integers(0, 3),
+        st.sampled_from((1, 3, 6, 8, 2, 0)),
+    ),
+)
+controlword_rpdos = st.tuples(
+    st.just("frame"),
+    st.sampled_from(CARD_IDS).map(lambda n: 0x200 + n),
+    st.lists(st.sampled_from(CONTROLWORDS), min_size=4, max_size=4).map(
+        lambda words: struct.pack("<4H", *words)
+    ),
+)
+target_rpdos = st.tuples(
+    st.just("frame"),
+    st.builds(
+        lambda base, node: base + node, st.sampled_from((0x300, 0x400)), st.sampled_from(CARD_IDS)
+    ),
+    st.builds(
+        lambda a, b: struct.pack("<2i", a, b),
+        st.integers(-(2**31), 2**31 - 1),
+        st.integers(-(2**31), 2**31 - 1),
+    ),
+)
 syncs = st.tuples(st.just("syncs"), st.integers(1, 60), st.sampled_from((b"", b"\x01")))
-injections = st.tuples(st.just("inject"), st.sampled_from(CARD_IDS),
-                       st.sampled_from(("driver_alarm", "clear_driver_alarm")), st.integers(0, 3))
+injections = st.tuples(
+    st.just("inject"),
+    st.sampled_from(CARD_IDS),
+    st.sampled_from(("driver_alarm", "clear_driver_alarm")),
+    st.integers(0, 3),
+)
 #: NMT start, then shutdown / switch on / enable operation on every axis by RPDO (one per SYNC)
 #: and, in a random mode, a random target (pp: new set-point, pv: target velocity, csp: target)
-bring_ups = st.tuples(st.just("bring_up"), st.sampled_from(CARD_IDS),
-                      st.sampled_from((1, 3, 6, 8)), st.integers(-2_000_000, 2_000_000))
-events = st.lists(st.one_of(raw_frames, raw_frames, nmt_frames, sdo_frames, mode_writes,
-                            controlword_rpdos, controlword_rpdos, target_rpdos, target_rpdos,
-                            syncs, syncs, injections, bring_ups), min_size=1, max_size=50)
+bring_ups = st.tuples(
+    st.just("bring_up"),
+    st.sampled_from(CARD_IDS),
+    st.sampled_from((1, 3, 6, 8)),
+    st.integers(-2_000_000, 2_000_000),
+)
+events = st.lists(
+    st.one_of(
+        raw_frames,
+        raw_frames,
+        nmt_frames,
+        sdo_frames,
+        mode_writes,
+        controlword_rpdos,
+        controlword_rpdos,
+        target_rpdos,
+        target_rpdos,
+        syncs,
+        syncs,
+        injections,
+        bring_ups,
+    ),
+    min_size=1,
+    max_size=50,
+)
 
 
 def fuzz_cell():
@@ -133,10 +227,21 @@ def play(cell, event) -> None:
         _, node_id, mode, target = event
         cell.nmt(0x01, node_id)
         for axis in range(4):
-            cell.sdo_raw(struct.pack("<BHBb", 0x2F, p.axis_index(p.MODES_OF_OPERATION, axis), 0,
-                                     mode) + bytes(3), node_id)
-            cell.sdo_raw(struct.pack("<BHBi", 0x23, p.axis_index(p.TARGET_VELOCITY, axis), 0,
-                                     max(-24_000_000, min(24_000_000, target * 10))), node_id)
+            cell.sdo_raw(
+                struct.pack("<BHBb", 0x2F, p.axis_index(p.MODES_OF_OPERATION, axis), 0, mode)
+                + bytes(3),
+                node_id,
+            )
+            cell.sdo_raw(
+                struct.pack(
+                    "<BHBi",
+                    0x23,
+                    p.axis_index(p.TARGET_VELOCITY, axis),
+                    0,
+                    max(-24_000_000, min(24_000_000, target * 10)),
+                ),
+                node_id,
+            )
         for word in (0x06, 0x07, 0x0F):
             cell.send(0x200 + node_id, struct.pack("<4H", *[word] * 4))
             cell.sync()
@@ -165,8 +270,13 @@ def test_random_frames_never_raise_and_every_node_stays_in_a_valid_state(trace):
 
 
 @settings(max_examples=150, **FUZZ_SETTINGS)
-@given(st.lists(st.one_of(sdo_frames.map(lambda event: event[2]), st.binary(max_size=8)),
-                min_size=1, max_size=30))
+@given(
+    st.lists(
+        st.one_of(sdo_frames.map(lambda event: event[2]), st.binary(max_size=8)),
+        min_size=1,
+        max_size=30,
+    )
+)
 def test_every_sdo_request_outside_a_block_download_is_answered_exactly_once(requests):
     cell = make_cell((4,), factory=card_with_cached_od, host_nodes=False)
     try:
@@ -192,8 +302,11 @@ def test_every_sdo_request_outside_a_block_download_is_answered_exactly_once(req
 
 
 @settings(max_examples=150, **FUZZ_SETTINGS)
-@given(st.sampled_from(KEYS), st.sampled_from((0x23, 0x27, 0x2B, 0x2F, 0x22)),
-       st.binary(min_size=4, max_size=4))
+@given(
+    st.sampled_from(KEYS),
+    st.sampled_from((0x23, 0x27, 0x2B, 0x2F, 0x22)),
+    st.binary(min_size=4, max_size=4),
+)
 def test_aborted_sdo_download_changes_nothing(key, command, payload):
     cell = make_cell((4,), factory=card_with_cached_od, host_nodes=False)
     try:
@@ -218,6 +331,7 @@ def test_aborted_sdo_download_changes_nothing(key, command, payload):
 def test_a_failing_frame_tap_never_raises_out_of_the_dispatcher():
     cell = make_cell((4,), factory=card_with_cached_od, host_nodes=False)
     try:
+
         def broken_tap(t_us, direction, can_id, data):
             if can_id in (0x080, 0x584):
                 raise OSError("recorder disk full")

@@ -30,7 +30,8 @@ def test_idle_default_cell_advances_only_due_devices_and_poked_ones():
         for device in side.devices:
             original = device.advance_to
             device.advance_to = (lambda orig, n: lambda t: (calls.append(n), orig(t)))(
-                original, device.node_id)
+                original, device.node_id
+            )
         clock.set(1000)
         side._advance()  # the first tick advances everyone and learns their due times
         assert set(calls) == {d.node_id for d in side.devices}
@@ -81,7 +82,8 @@ def test_ticker_counts_idle_slots_apart_from_skipped_and_overruns():
     assert ticker.idle == 0 and ticker._due_us == 1000
     wake.clear()
     clock.set(1000)
-    ticker.begin(); ticker.end()
+    ticker.begin()
+    ticker.end()
     ticker.MAX_IDLE_US = 0  # the longest sleep: none, so the wait returns at once
     clock.set(1200)
     assert ticker.wait(stop, until_us=5000, wake=wake)

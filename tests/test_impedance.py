@@ -46,7 +46,9 @@ def test_acceleration_is_the_difference_of_successive_velocities():
         law.step(c)
     one_count_m_s2 = 1.0 / (COUNTS_PER_M * TS * TS)
     assert one_count_m_s2 == pytest.approx(3.125)
-    assert law.acceleration_m_s2 == pytest.approx(one_count_m_s2)  # velocities 1 then 2 counts/period
+    assert law.acceleration_m_s2 == pytest.approx(
+        one_count_m_s2
+    )  # velocities 1 then 2 counts/period
     assert law.force_n == pytest.approx(-2.0 * one_count_m_s2)
 
 
@@ -112,8 +114,12 @@ def test_second_order_response_matches_the_analytic_formulas():
     zeta = c / (2.0 * math.sqrt(k * m))
     assert result["natural_frequency_hz"] == pytest.approx(wn / (2 * math.pi))
     assert result["damping_ratio"] == pytest.approx(0.1)
-    assert result["damped_frequency_hz"] == pytest.approx(wn * math.sqrt(1 - zeta**2) / (2 * math.pi))
-    assert result["decay_ratio"] == pytest.approx(math.exp(-2 * math.pi * zeta / math.sqrt(1 - zeta**2)))
+    assert result["damped_frequency_hz"] == pytest.approx(
+        wn * math.sqrt(1 - zeta**2) / (2 * math.pi)
+    )
+    assert result["decay_ratio"] == pytest.approx(
+        math.exp(-2 * math.pi * zeta / math.sqrt(1 - zeta**2))
+    )
     assert result["log_decrement"] == pytest.approx(-math.log(result["decay_ratio"]))
     # Same-sign peaks of the exact free response are one damped period apart and in that ratio.
     t = np.linspace(0.0, 1.0, 200001)
@@ -130,20 +136,33 @@ def test_second_order_response_of_an_overdamped_system_does_not_oscillate():
     assert result["damped_frequency_hz"] == 0.0 and result["decay_ratio"] == 0.0
 
 
-def damped_sinusoid(frequency_hz, zeta, *, offset=0.0, amplitude=0.01, noise=0.0, seed=0, duration_s=4.0):
+def damped_sinusoid(
+    frequency_hz, zeta, *, offset=0.0, amplitude=0.01, noise=0.0, seed=0, duration_s=4.0
+):
     t = np.arange(0.0, duration_s, TS)
     wd = 2 * math.pi * frequency_hz
     sigma = zeta * wd / math.sqrt(1 - zeta**2)
     rng = np.random.default_rng(seed)
-    x = offset + amplitude * np.exp(-sigma * t) * np.cos(wd * t + 0.4) + noise * rng.standard_normal(len(t))
+    x = (
+        offset
+        + amplitude * np.exp(-sigma * t) * np.cos(wd * t + 0.4)
+        + noise * rng.standard_normal(len(t))
+    )
     return t, x, math.exp(-2 * math.pi * zeta / math.sqrt(1 - zeta**2))
 
 
 @pytest.mark.parametrize(
     "frequency_hz, zeta, offset, noise, seed",
-    [(2.0, 0.1, 0.0, 0.0, 0), (2.0, 0.05, 0.003, 5e-5, 1), (5.0, 0.03, -0.01, 5e-5, 2), (1.5, 0.02, 0.0, 1e-4, 3)],
+    [
+        (2.0, 0.1, 0.0, 0.0, 0),
+        (2.0, 0.05, 0.003, 5e-5, 1),
+        (5.0, 0.03, -0.01, 5e-5, 2),
+        (1.5, 0.02, 0.0, 1e-4, 3),
+    ],
 )
-def test_measured_oscillation_recovers_frequency_and_decay_within_one_percent(frequency_hz, zeta, offset, noise, seed):
+def test_measured_oscillation_recovers_frequency_and_decay_within_one_percent(
+    frequency_hz, zeta, offset, noise, seed
+):
     t, x, decay = damped_sinusoid(frequency_hz, zeta, offset=offset, noise=noise, seed=seed)
     result = measured_oscillation(t, x)
     assert result["frequency_hz"] == result["damped_frequency_hz"]
@@ -218,7 +237,7 @@ def test_release_oscillates_only_with_two_peaks_above_the_noise_and_zeta_below_o
 
     def release(zeta):
         if zeta < 1:
-            wd = wn * np.sqrt(1 - zeta ** 2)
+            wd = wn * np.sqrt(1 - zeta**2)
             x = 0.08 * np.exp(-zeta * wn * t) * (np.cos(wd * t) + zeta * wn / wd * np.sin(wd * t))
         else:  # critically damped
             x = 0.08 * (1 + wn * t) * np.exp(-wn * t)
@@ -231,8 +250,11 @@ def test_release_oscillates_only_with_two_peaks_above_the_noise_and_zeta_below_o
     assert not oscillates(measured_oscillation(t, heavy), heavy[0], 0.96, 0.96)
     # what the peak finder returned for the settled tail of the zeta 0.96 release over the bus:
     # three "maxima" a few counts above the equilibrium, 1e-4 of the 7.5 cm excursion
-    noise_peaks = {"oscillating": True, "equilibrium": 4.62e-6,
-                   "peak_values": np.array([5.75e-6, 5.86e-6, 5.95e-6])}
+    noise_peaks = {
+        "oscillating": True,
+        "equilibrium": 4.62e-6,
+        "peak_values": np.array([5.75e-6, 5.86e-6, 5.95e-6]),
+    }
     assert not oscillates(noise_peaks, 0.0747, 0.96, 0.96)
     critical = release(1.0)
     assert not oscillates(measured_oscillation(t, critical), critical[0], 1.0, 1.0)

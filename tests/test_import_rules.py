@@ -10,7 +10,8 @@
   drivers/ and controllers/, the wire vocabulary (hil.protocols), the bus specs
   (hil.bus), parameter schemas and config files (hil.params, hil.config), progress
   output (hil.console), the host side's telemetry services (hil.services: the runner
-  publishes the program's values and serves its control channel), safety/ (the pure safety logic: limits and injury criteria a
+  publishes the program's values and serves its control channel), safety/ (the pure safety logic:
+  limits and injury criteria a
   cell controller's metrics evaluate, as the PLC's firmware does), and itself; never
   devices/ or hil.worlds (a program that holds a world would not run against a remote
   daemon or real hardware: physical truth reaches it as the recorded truth stream);
@@ -35,8 +36,18 @@ RULES = {
     "drivers": ("drivers", "hil.protocols", "hil.bus"),
     "devices": ("devices", "hil.protocols", "hil.clock", "hil.params", "safety"),
     "hil/protocols": ("hil.protocols",),
-    "hil/host": ("hil.host", "hil.protocols", "hil.bus", "hil.params", "hil.config",
-                 "hil.console", "hil.services", "drivers", "controllers", "safety"),
+    "hil/host": (
+        "hil.host",
+        "hil.protocols",
+        "hil.bus",
+        "hil.params",
+        "hil.config",
+        "hil.console",
+        "hil.services",
+        "drivers",
+        "controllers",
+        "safety",
+    ),
 }
 
 
@@ -77,15 +88,20 @@ def test_checker_flags_a_forbidden_import(tmp_path, monkeypatch):
     fake.mkdir()
     (fake / "bad.py").write_text("from devices.stepper.card import StepperCard\nimport hil.bus\n")
     monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
-    assert violations("drivers", RULES["drivers"]) == ["drivers/bad.py:1 imports devices.stepper.card"]
+    assert violations("drivers", RULES["drivers"]) == [
+        "drivers/bad.py:1 imports devices.stepper.card"
+    ]
 
 
 def test_checker_keeps_host_programs_off_the_world(tmp_path, monkeypatch):
     fake = tmp_path / "hil" / "host" / "programs"
     fake.mkdir(parents=True)
-    (fake / "bad.py").write_text("from hil.worlds import ft\nfrom drivers.jr3 import Jr3Driver\n"
-                                 "from devices.plants.tentacle import TentaclePlant\n")
+    (fake / "bad.py").write_text(
+        "from hil.worlds import ft\nfrom drivers.jr3 import Jr3Driver\n"
+        "from devices.plants.tentacle import TentaclePlant\n"
+    )
     monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
     assert violations("hil/host", RULES["hil/host"]) == [
         "hil/host/programs/bad.py:1 imports hil.worlds",
-        "hil/host/programs/bad.py:3 imports devices.plants.tentacle"]
+        "hil/host/programs/bad.py:3 imports devices.plants.tentacle",
+    ]

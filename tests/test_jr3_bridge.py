@@ -20,8 +20,12 @@ FS = np.array([200.0, 200.0, 400.0, 20.0, 20.0, 20.0])
 
 
 def bridge_cell(node_ids=(NODE,), period_us=1000, **kwargs):
-    return make_cell(node_ids, factory=lambda n, clk: Jr3Bridge(n, clk, **kwargs),
-                     period_us=period_us, host_nodes=False)
+    return make_cell(
+        node_ids,
+        factory=lambda n, clk: Jr3Bridge(n, clk, **kwargs),
+        period_us=period_us,
+        host_nodes=False,
+    )
 
 
 def exact(**kwargs):
@@ -125,14 +129,17 @@ def test_node_ids_are_1_to_127(node_id):
 
 
 # --- every op code's reply ------------------------------------------------------------------
-@pytest.mark.parametrize("op, data", [
-    (jr3.Op.START_SYNC, b"\x00\x00"),
-    (jr3.Op.START_ASYNC, bytes.fromhex("C80010270000")),
-    (jr3.Op.STOP, b""),
-    (jr3.Op.ZERO_OFFSETS, b""),
-    (jr3.Op.SET_FILTER, b"\x01\x04"),
-    (jr3.Op.GET_STATE, b""),
-])
+@pytest.mark.parametrize(
+    "op, data",
+    [
+        (jr3.Op.START_SYNC, b"\x00\x00"),
+        (jr3.Op.START_ASYNC, bytes.fromhex("C80010270000")),
+        (jr3.Op.STOP, b""),
+        (jr3.Op.ZERO_OFFSETS, b""),
+        (jr3.Op.SET_FILTER, b"\x01\x04"),
+        (jr3.Op.GET_STATE, b""),
+    ],
+)
 def test_commands_are_acknowledged_with_one_state_byte(cell, op, data):
     replies = command(cell, op, data)
     assert [(f.can_id, f.data) for f in replies if f.can_id == ACK] == [(ACK, b"\x00")]
@@ -150,14 +157,15 @@ def test_full_scale_queries_reply_7_bytes_state_and_uint16_n_and_dnm(cell):
     [forces] = command(cell, jr3.Op.GET_FS_FORCES)
     [moments] = command(cell, jr3.Op.GET_FS_MOMENTS)
     assert forces.can_id == moments.can_id == ACK
-    assert forces.data == bytes.fromhex("00" "C800" "C800" "9001")  # 200, 200, 400 N
-    assert moments.data == bytes.fromhex("00" "C800" "C800" "C800")  # 200 dN.m = 20 N.m
+    assert forces.data == bytes.fromhex("00C800C8009001")  # 200, 200, 400 N
+    assert moments.data == bytes.fromhex("00C800C800C800")  # 200 dN.m = 20 N.m
     assert jr3.decode_ack(forces.data) == (jr3.State.READY, (200, 200, 400))
 
 
 def test_full_scales_are_the_configured_ones():
-    made = bridge_cell(init_time_us=0, full_scales_n=(100, 150, 300),
-                       full_scales_nm=(12.5, 8.0, 6.5), **exact())
+    made = bridge_cell(
+        init_time_us=0, full_scales_n=(100, 150, 300), full_scales_nm=(12.5, 8.0, 6.5), **exact()
+    )
     try:
         assert command(made, jr3.Op.GET_FS_FORCES)[0].data == struct.pack("<B3H", 0, 100, 150, 300)
         assert command(made, jr3.Op.GET_FS_MOMENTS)[0].data == struct.pack("<B3H", 0, 125, 80, 65)
@@ -276,13 +284,15 @@ def test_async_frames_due_between_syncs_carry_the_data_of_their_due_time(cell):
     due = [t0 + 2500 * k for k in range(5)]  # 0, 2.5, 5, 7.5, 10 ms
     sent_at = [t0, t0 + 3000, t0 + 5000, t0 + 8000, t0 + 10_000]  # the cycle that reaches each
     assert [p[0] for p in got] == sent_at
-    expected = [0] + [jr3.saturate(slope_n_per_s * ((d - t0) * 1e-6 - 0.001) / 200 * 16384)
-                      for d in due[1:]]
+    expected = [0] + [
+        jr3.saturate(slope_n_per_s * ((d - t0) * 1e-6 - 0.001) / 200 * 16384) for d in due[1:]
+    ]
     assert [p[1][0] for p in got] == expected
 
 
-@pytest.mark.parametrize("period_us, cycle_us", [(10_000, 1000), (3000, 1000), (1000, 1000),
-                                                 (500, 1000), (7000, 2000)])
+@pytest.mark.parametrize(
+    "period_us, cycle_us", [(10_000, 1000), (3000, 1000), (1000, 1000), (500, 1000), (7000, 2000)]
+)
 def test_async_periods_are_exact_in_stepped_time(period_us, cycle_us):
     made = bridge_cell(period_us=cycle_us, init_time_us=0, **exact())
     try:
@@ -306,8 +316,7 @@ def test_start_async_while_async_keeps_the_schedule_and_changes_the_period(cell)
     cell.send(jr3.Op.START_ASYNC | NODE, struct.pack("<HI", 0, 4000))
     assert acks(cell, mark) == [b"\x00"] and pairs(cell, mark) == []
     cell.sync(20)
-    assert [p[0] for p in pairs(cell, mark)] == [t0 + 10_000, t0 + 14_000, t0 + 18_000,
-                                                 t0 + 22_000]
+    assert [p[0] for p in pairs(cell, mark)] == [t0 + 10_000, t0 + 14_000, t0 + 18_000, t0 + 22_000]
 
 
 def test_switching_from_async_to_sync_stops_the_period(cell):
@@ -336,7 +345,7 @@ def test_stop_stops_streaming(cell):
 
 def test_short_start_async_reads_period_0_and_streams_at_the_bus_limited_floor(cell):
     mark = cell.mark()
-    cell.send(jr3.Op.START_ASYNC | NODE, b"\xC8\x00")  # cut-off only: period reads 0
+    cell.send(jr3.Op.START_ASYNC | NODE, b"\xc8\x00")  # cut-off only: period reads 0
     assert acks(cell, mark) == [b"\x00"]
     assert cell.card.period_us == 0 and cell.card.cutoff_raw == 200
     cell.sync(4)
@@ -378,8 +387,11 @@ def test_the_step_response_follows_the_ema_per_sample(cell, cutoff_raw):
     mark = cell.mark()
     cell.sync(6)
     alpha = jr3.smoothing_factor(cutoff_raw)
-    assert alpha == (1.0 if cutoff_raw == 0 else pytest.approx(
-        125e-6 / (125e-6 + 1 / (2 * math.pi * cutoff_raw * 0.01))))
+    assert alpha == (
+        1.0
+        if cutoff_raw == 0
+        else pytest.approx(125e-6 / (125e-6 + 1 / (2 * math.pi * cutoff_raw * 0.01)))
+    )
     got = [p[1][2] for p in pairs(cell, mark)]
     expected = [jr3.saturate(8192 * (1 - (1 - alpha) ** (8 * k))) for k in range(1, 7)]
     assert got == expected
@@ -399,8 +411,12 @@ def test_set_filter_changes_the_cut_off_from_the_next_sample(cell):
 
 
 def test_start_zeroes_the_offsets_of_the_unloaded_head():
-    made = bridge_cell(init_time_us=0, noise_counts=0.0, coupling=np.eye(6),
-                       offset_wrench=(2.0, -1.5, 4.0, 0.10, -0.05, 0.02))
+    made = bridge_cell(
+        init_time_us=0,
+        noise_counts=0.0,
+        coupling=np.eye(6),
+        offset_wrench=(2.0, -1.5, 4.0, 0.10, -0.05, 0.02),
+    )
     try:
         wrench = Wrench((10.0, 0, 0, 0, 0, 0))
         made.card.wrench_source = wrench
@@ -408,8 +424,11 @@ def test_start_zeroes_the_offsets_of_the_unloaded_head():
         made.send(jr3.Op.START_SYNC | NODE)  # unfiltered
         made.sync(3)
         assert [p[1] + p[2] for p in pairs(made)] == [(0,) * 6] * 3
-        np.testing.assert_allclose(made.card.offset, made.card.sensor.counts_of(
-            (12.0, -1.5, 4.0, 0.10, -0.05, 0.02)), atol=0.5)
+        np.testing.assert_allclose(
+            made.card.offset,
+            made.card.sensor.counts_of((12.0, -1.5, 4.0, 0.10, -0.05, 0.02)),
+            atol=0.5,
+        )
         wrench.value[0] = 30.0
         mark = made.mark()
         made.sync(1)
@@ -439,8 +458,12 @@ def test_zero_offsets_removes_the_current_load_from_the_next_sample(cell):
 
 def test_the_first_pair_after_a_fresh_start_is_the_firmware_transient():
     """The firmware's new sensor thread filters one sample before it applies the zero."""
-    made = bridge_cell(init_time_us=0, noise_counts=0.0, coupling=np.eye(6),
-                       offset_wrench=(0.0, 0.0, 40.0, 0, 0, 0))
+    made = bridge_cell(
+        init_time_us=0,
+        noise_counts=0.0,
+        coupling=np.eye(6),
+        offset_wrench=(0.0, 0.0, 40.0, 0, 0, 0),
+    )
     try:
         made.sync(1)
         made.send(jr3.Op.START_SYNC | NODE, struct.pack("<H", 1000))  # 10 Hz
@@ -465,7 +488,7 @@ def test_reset_stops_streaming_acks_not_initialised_meanwhile_then_ready(cell):
     cell.send(jr3.Op.GET_STATE | NODE)
     cell.send(jr3.Op.START_SYNC | NODE)
     cell.send(jr3.Op.GET_FS_MOMENTS | NODE)
-    assert acks(cell, mark) == [b"\x01", b"\x01", b"\x01\xC8\x00\xC8\x00\xC8\x00"]
+    assert acks(cell, mark) == [b"\x01", b"\x01", b"\x01\xc8\x00\xc8\x00\xc8\x00"]
     cell.sync(INIT_US // 1000 - 10)
     assert pairs(cell, mark) == []
     reset_acks = [f for f in cell.sent(ACK, mark)][3:]
@@ -488,9 +511,21 @@ def test_a_reset_during_a_reset_restarts_it_and_both_are_acknowledged(cell):
 
 
 # --- what the bridge ignores ---------------------------------------------------------------------
-IGNORED = [jr3.Op.START_ASYNC | 0x21, jr3.Op.START_SYNC | 0x1F, jr3.Op.RESET | 0x21,
-           jr3.Op.ZERO_OFFSETS | 0x7F, 0x000 | NODE, 0x080 | NODE, 0x100 | NODE, 0x600 | NODE,
-           0x680 | NODE, 0x700 | NODE, 0x780 | NODE, 0x000, 0x7FF]
+IGNORED = [
+    jr3.Op.START_ASYNC | 0x21,
+    jr3.Op.START_SYNC | 0x1F,
+    jr3.Op.RESET | 0x21,
+    jr3.Op.ZERO_OFFSETS | 0x7F,
+    0x000 | NODE,
+    0x080 | NODE,
+    0x100 | NODE,
+    0x600 | NODE,
+    0x680 | NODE,
+    0x700 | NODE,
+    0x780 | NODE,
+    0x000,
+    0x7FF,
+]
 
 
 def test_other_node_ids_and_unsupported_op_codes_have_no_side_effects(cell):
@@ -501,9 +536,17 @@ def test_other_node_ids_and_unsupported_op_codes_have_no_side_effects(cell):
     cell.sync(2)
 
     def snapshot():
-        return (bridge.mode, bridge.cutoff_raw, bridge.alpha, bridge.period_us,
-                bridge.initialised, bridge.frame_counter, bridge._zero_pending,
-                bridge.offset.tobytes(), bridge.filtered.tobytes())
+        return (
+            bridge.mode,
+            bridge.cutoff_raw,
+            bridge.alpha,
+            bridge.period_us,
+            bridge.initialised,
+            bridge.frame_counter,
+            bridge._zero_pending,
+            bridge.offset.tobytes(),
+            bridge.filtered.tobytes(),
+        )
 
     before = snapshot()
     mark = cell.mark()

@@ -46,9 +46,13 @@ def db():
 
 @pytest.fixture
 def cell():
-    made = make_cell((NODE,), factory=lambda n, clk: Jr3Bridge(
-        n, clk, init_time_us=0, coupling=np.eye(6), noise_counts=0.0,
-        offset_wrench=(0.0,) * 6), host_nodes=False)
+    made = make_cell(
+        (NODE,),
+        factory=lambda n, clk: Jr3Bridge(
+            n, clk, init_time_us=0, coupling=np.eye(6), noise_counts=0.0, offset_wrench=(0.0,) * 6
+        ),
+        host_nodes=False,
+    )
     yield made
     made.close()
 
@@ -58,12 +62,17 @@ def test_checked_in_dbc_is_what_the_dialect_generates():
     generated = jr3.dbc_text()
     checked_in = jr3.dbc_path().read_text()
     if generated != checked_in:
-        stale = [f"  line {n}: file {old!r} != generated {new!r}"
-                 for n, (old, new) in enumerate(zip(checked_in.splitlines(),
-                                                    generated.splitlines()), start=1)
-                 if old != new]
-        pytest.fail(f"{jr3.dbc_path()} is stale; run `python -m hil.protocols.jr3_can`:\n"
-                    + "\n".join(stale[:20]))
+        stale = [
+            f"  line {n}: file {old!r} != generated {new!r}"
+            for n, (old, new) in enumerate(
+                zip(checked_in.splitlines(), generated.splitlines()), start=1
+            )
+            if old != new
+        ]
+        pytest.fail(
+            f"{jr3.dbc_path()} is stale; run `python -m hil.protocols.jr3_can`:\n"
+            + "\n".join(stale[:20])
+        )
 
 
 def test_generation_is_deterministic():
@@ -81,8 +90,10 @@ def test_cantools_loads_one_message_per_op_code(db):
 def test_data_signals_are_int16_scaled_by_the_default_full_scales(db):
     forces = db.get_message_by_frame_id(0x620)
     moments = db.get_message_by_frame_id(0x6A0)
-    for message, names, full_scales in ((forces, ("Fx", "Fy", "Fz"), (200, 200, 400)),
-                                        (moments, ("Mx", "My", "Mz"), (20, 20, 20))):
+    for message, names, full_scales in (
+        (forces, ("Fx", "Fy", "Fz"), (200, 200, 400)),
+        (moments, ("Mx", "My", "Mz"), (20, 20, 20)),
+    ):
         for i, (name, fs) in enumerate(zip(names, full_scales)):
             signal = message.get_signal_by_name(name)
             assert (signal.start, signal.length, signal.is_signed) == (16 * i, 16, True)
@@ -149,8 +160,9 @@ def test_cantools_encodes_the_readme_example_the_device_understands(db, cell):
     assert data == bytes.fromhex("C80010270000") == jr3.encode_start_async(2.0, 10_000)
     mark = cell.mark()
     cell.send(0x220, data)
-    assert db.decode_message(0x120, cell.sent(0x120, mark)[0].data,
-                             allow_truncated=True) == {"state": "ready"}
+    assert db.decode_message(0x120, cell.sent(0x120, mark)[0].data, allow_truncated=True) == {
+        "state": "ready"
+    }
     assert cell.card.period_us == 10_000 and cell.card.cutoff_raw == 200
     assert db.encode_message("set_filter", {"cutoff": 10.25}) == struct.pack("<H", 1025)
 

@@ -20,12 +20,15 @@ BOUND_COUNTS = 1e-9
 
 
 def pair_of_heads(**kwargs):
-    return (Jr3Sensor(FS, rng=np.random.default_rng(3), offset_wrench=OFFSET, **kwargs),
-            _Jr3SensorReference(FS, rng=np.random.default_rng(3), offset_wrench=OFFSET, **kwargs))
+    return (
+        Jr3Sensor(FS, rng=np.random.default_rng(3), offset_wrench=OFFSET, **kwargs),
+        _Jr3SensorReference(FS, rng=np.random.default_rng(3), offset_wrench=OFFSET, **kwargs),
+    )
 
 
-@pytest.mark.parametrize("kwargs", [{}, {"decoupling_error": 0.05}, {"coupling": np.eye(6)},
-                                    {"noise_counts": 0.0}])
+@pytest.mark.parametrize(
+    "kwargs", [{}, {"decoupling_error": 0.05}, {"coupling": np.eye(6)}, {"noise_counts": 0.0}]
+)
 def test_a_block_of_samples_gives_the_references_raw_words_and_counts_within_rounding(kwargs):
     fast, reference = pair_of_heads(**kwargs)
     inputs = np.random.default_rng(7)
@@ -47,8 +50,9 @@ def test_a_block_of_samples_gives_the_references_raw_words_and_counts_within_rou
         assert np.array_equal(fast.raw, reference.raw)
         np.testing.assert_allclose(fast.decoupled, reference.decoupled, rtol=0, atol=BOUND_COUNTS)
         for k in range(7):
-            np.testing.assert_allclose(fast.filters[k], reference.filters[k], rtol=0,
-                                       atol=BOUND_COUNTS)
+            np.testing.assert_allclose(
+                fast.filters[k], reference.filters[k], rtol=0, atol=BOUND_COUNTS
+            )
         clipped += np.abs(reference.raw).max() >= 32767
     assert clipped > 10  # the saturation was exercised
 
@@ -84,8 +88,14 @@ def test_the_cascade_keeps_its_cut_offs_block_by_block():
 def wrench_at(t_s):
     """Swings, a push beyond twice the full scale (the words clip), moments."""
     push = 450.0 if 0.30 <= t_s < 0.32 else 0.0
-    return (30.0 * math.sin(7.0 * t_s) + push, -12.0 * math.cos(3.0 * t_s), 50.0 + push,
-            1.5 * math.sin(11.0 * t_s), -0.8, 0.3 * math.cos(5.0 * t_s))
+    return (
+        30.0 * math.sin(7.0 * t_s) + push,
+        -12.0 * math.cos(3.0 * t_s),
+        50.0 + push,
+        1.5 * math.sin(11.0 * t_s),
+        -0.8,
+        0.3 * math.cos(5.0 * t_s),
+    )
 
 
 def run_session(cls):
@@ -148,9 +158,13 @@ def test_a_source_that_raises_mid_block_takes_the_samples_before_it_as_the_refer
             made.sync(101)
             made.send(jr3.Op.START_SYNC | NODE)
             made.sync(100)
-            results.append(([(f.t_us, f.can_id, f.data) for f in made.frames
-                             if f.direction == "tx"], made.card.reboots,
-                            made.card.sensor.rng.standard_normal()))
+            results.append(
+                (
+                    [(f.t_us, f.can_id, f.data) for f in made.frames if f.direction == "tx"],
+                    made.card.reboots,
+                    made.card.sensor.rng.standard_normal(),
+                )
+            )
         finally:
             made.close()
     assert results[0][1] == 1

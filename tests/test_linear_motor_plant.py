@@ -54,7 +54,12 @@ def test_free_mover_reaches_the_back_emf_limited_velocity():
     voltage_v = 24.0
     for _ in range(5000):  # 2 s, about 20 mechanical time constants m/(c + K_E K_F/R)
         axis.advance(voltage_v, 0.0, 4e-4)
-    k_e, k_f, r, c = params.back_emf_v_s_m, params.force_constant, params.resistance_ohm, params.damping_ns_m
+    k_e, k_f, r, c = (
+        params.back_emf_v_s_m,
+        params.force_constant,
+        params.resistance_ohm,
+        params.damping_ns_m,
+    )
     expected_m_s = voltage_v * k_f / (r * c + k_e * k_f)
     assert axis.velocity_m_s == pytest.approx(expected_m_s, rel=1e-9)
     assert axis.current_a == pytest.approx(c * expected_m_s / k_f, rel=1e-9)
@@ -85,7 +90,9 @@ def test_short_circuited_motor_adds_back_emf_damping():
 @pytest.mark.parametrize("dt_s", [1e-4, 4e-4, 1e-3])
 def test_released_mass_spring_damper_follows_the_underdamped_solution(dt_s):
     mass_kg, damping_ns_m, stiffness_n_m, x0_m = 5.8, 20.0, 300.0, 0.08
-    params = LinearMotorParameters(moving_mass_kg=mass_kg, damping_ns_m=damping_ns_m, stiffness_n_m=stiffness_n_m)
+    params = LinearMotorParameters(
+        moving_mass_kg=mass_kg, damping_ns_m=damping_ns_m, stiffness_n_m=stiffness_n_m
+    )
     axis = LinearMotorAxis(params, position_m=x0_m)
     omega_n = math.sqrt(stiffness_n_m / mass_kg)
     zeta = damping_ns_m / (2.0 * math.sqrt(stiffness_n_m * mass_kg))
@@ -157,7 +164,12 @@ def test_reset_puts_the_axis_at_rest_and_rejects_positions_outside_travel():
     for _ in range(100):
         axis.advance(10.0, 0.0, 4e-4)
     axis.reset(0.05)
-    assert (axis.position_m, axis.velocity_m_s, axis.current_a, axis.force_n) == (0.05, 0.0, 0.0, 0.0)
+    assert (axis.position_m, axis.velocity_m_s, axis.current_a, axis.force_n) == (
+        0.05,
+        0.0,
+        0.0,
+        0.0,
+    )
     with pytest.raises(ValueError, match="outside the travel"):
         axis.reset(0.2)
     with pytest.raises(ValueError, match="dt_s"):
@@ -215,9 +227,9 @@ def test_hand_holds_the_lever_then_releases_it():
 
 def test_hand_force_interpolates_the_schedule_and_is_zero_outside():
     hand = HandForce([(1.0, 0.0), (2.0, 10.0), (3.0, 10.0), (4.0, -5.0)])
-    assert [hand.force_n(t, 0.0, 0.0) for t in (0.0, 0.99, 1.0, 1.5, 2.0, 2.5, 3.5, 4.0, 4.01)] == pytest.approx(
-        [0.0, 0.0, 0.0, 5.0, 10.0, 10.0, 2.5, -5.0, 0.0]
-    )
+    assert [
+        hand.force_n(t, 0.0, 0.0) for t in (0.0, 0.99, 1.0, 1.5, 2.0, 2.5, 3.5, 4.0, 4.01)
+    ] == pytest.approx([0.0, 0.0, 0.0, 5.0, 10.0, 10.0, 2.5, -5.0, 0.0])
     with pytest.raises(ValueError, match="non-decreasing"):
         HandForce([(2.0, 1.0), (1.0, 1.0)])
     with pytest.raises(ValueError):
@@ -225,7 +237,13 @@ def test_hand_force_interpolates_the_schedule_and_is_zero_outside():
 
 
 def test_flexible_rod_pulls_towards_its_driven_end():
-    rod = FlexibleRod(center_xy_m=(0.01, -0.02), radius_m=0.05, frequency_hz=0.5, stiffness_n_m=20.0, damping_ns_m=2.0)
+    rod = FlexibleRod(
+        center_xy_m=(0.01, -0.02),
+        radius_m=0.05,
+        frequency_hz=0.5,
+        stiffness_n_m=20.0,
+        damping_ns_m=2.0,
+    )
     assert rod.end_xy_m(0.0) == pytest.approx((0.06, -0.02))
     assert rod.end_xy_m(0.5) == pytest.approx((0.01, 0.03))  # quarter turn, counter-clockwise
     fx, fy = rod.force_xy_n(0.0, 0.01, -0.02, 0.0, 0.0)

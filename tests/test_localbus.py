@@ -92,11 +92,13 @@ def test_a_clients_frame_reaches_the_other_clients_but_not_itself(daemon):
     try:
         a.send(can.Message(arbitration_id=0x123, data=b"\x01\x02", is_extended_id=False))
         assert recv_id(b, 0x123).data == b"\x01\x02"
-        a.send(can.Message(arbitration_id=0x18FF0001, data=b"\xAA", is_extended_id=True))
+        a.send(can.Message(arbitration_id=0x18FF0001, data=b"\xaa", is_extended_id=True))
         got = recv_id(b, 0x18FF0001)
-        assert got.is_extended_id and got.data == b"\xAA"
-        assert all(m is None or m.arbitration_id not in (0x123, 0x18FF0001)
-                   for m in (a.recv(0.2) for _ in range(3)))
+        assert got.is_extended_id and got.data == b"\xaa"
+        assert all(
+            m is None or m.arbitration_id not in (0x123, 0x18FF0001)
+            for m in (a.recv(0.2) for _ in range(3))
+        )
     finally:
         a.shutdown()
         b.shutdown()
@@ -105,8 +107,13 @@ def test_a_clients_frame_reaches_the_other_clients_but_not_itself(daemon):
 def test_junk_from_one_client_changes_nothing_for_the_others(daemon):
     d, port = daemon
     with socket.create_connection(("127.0.0.1", port)) as raw:
-        raw.sendall(b"< open nosuch >< open cell >< rawmode >< send 7FF 9 >< send XYZ 1 00 >"
-                    + b"x" * 5000 + b"< send 604 2 40 >" + b"<" + b"y" * 1000)
+        raw.sendall(
+            b"< open nosuch >< open cell >< rawmode >< send 7FF 9 >< send XYZ 1 00 >"
+            + b"x" * 5000
+            + b"< send 604 2 40 >"
+            + b"<"
+            + b"y" * 1000
+        )
         time.sleep(0.2)
         greeting = raw.recv(4096)
     assert greeting.startswith(b"< hi >< error no channel nosuch")
@@ -125,8 +132,13 @@ def test_codec_round_trip_and_rejections():
     assert words[0] == "send" and localbus.parse_send(words[1:]).data == msg.data
     frame = localbus.frame_element(msg).decode()[2:-2].split()
     assert localbus.parse_frame(frame[1:]).data == msg.data
-    for bad in (["800", "0"], ["12", "0"], ["123", "9"] + ["00"] * 9, ["123", "2", "00"],
-                ["123", "1", "100"]):
+    for bad in (
+        ["800", "0"],
+        ["12", "0"],
+        ["123", "9"] + ["00"] * 9,
+        ["123", "2", "00"],
+        ["123", "1", "100"],
+    ):
         with pytest.raises(ValueError):
             localbus.parse_send(bad)
 
@@ -154,24 +166,48 @@ def test_daemon_and_host_in_two_processes_give_the_in_process_frames(tmp_path):
     spec = f"local:cell@{port}"
     daemon_log, out = tmp_path / "daemon-frames.log", tmp_path / "up.out"
     with out.open("w") as sink:
-        daemon = subprocess.Popen([*HIL, "up", "--bus", spec, "--cell", str(SCENARIO),
-                                   "--stepped", "--frame-log", str(daemon_log)], cwd=REPO,
-                                  stdout=sink, stderr=subprocess.STDOUT, text=True)
+        daemon = subprocess.Popen(
+            [
+                *HIL,
+                "up",
+                "--bus",
+                spec,
+                "--cell",
+                str(SCENARIO),
+                "--stepped",
+                "--frame-log",
+                str(daemon_log),
+            ],
+            cwd=REPO,
+            stdout=sink,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
     try:
         deadline = time.monotonic() + 60
         while "ready" not in out.read_text():
             assert daemon.poll() is None and time.monotonic() < deadline, out.read_text()
             time.sleep(0.05)
-        host = subprocess.run([*HIL, "host", str(SCENARIO), "--bus", spec, "--duration", "0.5"],
-                              cwd=REPO, capture_output=True, text=True, timeout=300)
+        host = subprocess.run(
+            [*HIL, "host", str(SCENARIO), "--bus", spec, "--duration", "0.5"],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
     finally:
         daemon.terminate()
         assert daemon.wait(timeout=30) == 0
     assert host.returncode == 0, host.stderr
     assert "0 handler errors" in out.read_text()
     in_process_log = tmp_path / "inproc-frames.log"
-    subprocess.run([*HIL, "run", str(SCENARIO), "--duration", "0.5", "--frame-log",
-                    str(in_process_log)], cwd=REPO, check=True, capture_output=True, timeout=300)
+    subprocess.run(
+        [*HIL, "run", str(SCENARIO), "--duration", "0.5", "--frame-log", str(in_process_log)],
+        cwd=REPO,
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
     across = daemon_log.read_text().splitlines()
     assert len(across) > 2000
     assert across == in_process_log.read_text().splitlines()

@@ -32,8 +32,19 @@ DT = 0.004
 SUB = 8
 F_NOISE = 0.2
 V_NOISE = 0.05
-SIM_SCHEDULE = DfSchedule([(0.0, 1.0), (4.0, 1.0), (4.0, 0.5), (8.0, 0.5), (8.0, 0.35),
-                           (12.0, 0.35), (18.0, 0.25), (20.0, 0.25), (20.0, 0.5)])
+SIM_SCHEDULE = DfSchedule(
+    [
+        (0.0, 1.0),
+        (4.0, 1.0),
+        (4.0, 0.5),
+        (8.0, 0.5),
+        (8.0, 0.35),
+        (12.0, 0.35),
+        (18.0, 0.25),
+        (20.0, 0.25),
+        (20.0, 0.5),
+    ]
+)
 SIM_DURATION = 24.0
 BAND = 0.05  # settling band, fraction of f_r
 
@@ -53,11 +64,23 @@ def identify(seed: int = 1, seconds: float = 10.0):
     split = int(0.6 * n)
     model = identify_arx(u[:split], measured[:split], order=3, dt_s=DT)
     sim = model.simulate(u)
-    return model, fit_percent(measured[split:], sim[split:]), fit_percent(truth[split:], sim[split:])
+    return (
+        model,
+        fit_percent(measured[split:], sim[split:]),
+        fit_percent(truth[split:], sim[split:]),
+    )
 
 
-def simulate(model, adaptive: bool, schedule=SIM_SCHEDULE, duration=SIM_DURATION, f_r=20.0,
-             v0=6.0, k_f=PRESETS["simulation"], seed: int = 3):
+def simulate(
+    model,
+    adaptive: bool,
+    schedule=SIM_SCHEDULE,
+    duration=SIM_DURATION,
+    f_r=20.0,
+    v0=6.0,
+    k_f=PRESETS["simulation"],
+    seed: int = 3,
+):
     rng = np.random.default_rng(seed)
     axis = RobotFeedAxis(step_s=DT / SUB)
     mill = MillingProcess(stiffness_n_per_mm=k_f, damping=schedule)
@@ -78,9 +101,18 @@ def simulate(model, adaptive: bool, schedule=SIM_SCHEDULE, duration=SIM_DURATION
             mean_v = axis.step(u)
             mill.step(mean_v, DT / SUB)
     start = ctrl.start_cycle * DT if ctrl.start_cycle is not None else math.inf
-    return dict(t=t, force=force, v_ref=v_ref, estimate=estimate, start_s=start,
-                designs=ctrl.lq.designs, removed_mm=mill.removed_mm, f_r=f_r,
-                schedule=schedule, duration=duration)
+    return dict(
+        t=t,
+        force=force,
+        v_ref=v_ref,
+        estimate=estimate,
+        start_s=start,
+        designs=ctrl.lq.designs,
+        removed_mm=mill.removed_mm,
+        f_r=f_r,
+        schedule=schedule,
+        duration=duration,
+    )
 
 
 def metrics(run) -> dict:
@@ -93,10 +125,17 @@ def metrics(run) -> dict:
         err = f[sel] - f_r
         outside = np.nonzero(np.abs(err) > BAND * f_r)[0]
         settle = (t[sel][outside[-1]] - begin + DT) if len(outside) else 0.0
-        overshoot = (max(0.0, np.max(f[sel]) - f_r) if begin == run["start_s"]
-                     else np.max(np.abs(err)))
-        out["segments"].append(dict(at_s=begin, rms_n=float(np.sqrt(np.mean(err ** 2))),
-                                    peak_deviation_n=float(overshoot), settling_s=float(settle)))
+        overshoot = (
+            max(0.0, np.max(f[sel]) - f_r) if begin == run["start_s"] else np.max(np.abs(err))
+        )
+        out["segments"].append(
+            dict(
+                at_s=begin,
+                rms_n=float(np.sqrt(np.mean(err**2))),
+                peak_deviation_n=float(overshoot),
+                settling_s=float(settle),
+            )
+        )
     after = t >= run["start_s"] + 1.0
     out["rms_n"] = float(np.sqrt(np.mean((f[after] - f_r) ** 2)))
     return out
@@ -149,8 +188,10 @@ def test_fixed_damping_handles_the_steps_worse(runs):
     handled poorly; adapted, fast and well damped."""
     adaptive, fixed = metrics(runs["adaptive"]), metrics(runs["fixed"])
     assert fixed["rms_n"] > 1.2 * adaptive["rms_n"], (fixed["rms_n"], adaptive["rms_n"])
-    worse = [f["settling_s"] > a["settling_s"] for a, f in
-             zip(adaptive["segments"][1:], fixed["segments"][1:])]
+    worse = [
+        f["settling_s"] > a["settling_s"]
+        for a, f in zip(adaptive["segments"][1:], fixed["segments"][1:])
+    ]
     assert sum(worse) >= len(worse) - 1, (adaptive["segments"], fixed["segments"])
     assert runs["fixed"]["designs"] == 1
 
@@ -163,13 +204,19 @@ def test_the_run_is_deterministic(model):
 
 if __name__ == "__main__":
     mdl, fit_m, fit_t = identify()
-    print(f"identified a={mdl.arx_a} b={mdl.arx_b} gain={mdl.static_gain():.4f} "
-          f"fit(measured)={fit_m:.2f}% fit(truth)={fit_t:.2f}% noise_var={mdl.noise_var:.3g}")
+    print(
+        f"identified a={mdl.arx_a} b={mdl.arx_b} gain={mdl.static_gain():.4f} "
+        f"fit(measured)={fit_m:.2f}% fit(truth)={fit_t:.2f}% noise_var={mdl.noise_var:.3g}"
+    )
     for mode in ("adaptive", "fixed"):
         r = simulate(mdl, adaptive=(mode == "adaptive"))
         m = metrics(r)
-        print(f"{mode}: start {m['start_s']:.3f} s, RMS after start+1 s {m['rms_n']:.3f} N, "
-              f"designs {r['designs']}, removed {r['removed_mm']:.1f} mm")
+        print(
+            f"{mode}: start {m['start_s']:.3f} s, RMS after start+1 s {m['rms_n']:.3f} N, "
+            f"designs {r['designs']}, removed {r['removed_mm']:.1f} mm"
+        )
         for seg in m["segments"]:
-            print(f"   from {seg['at_s']:6.3f} s: RMS {seg['rms_n']:.3f} N, peak dev "
-                  f"{seg['peak_deviation_n']:.2f} N, settling {seg['settling_s']:.3f} s")
+            print(
+                f"   from {seg['at_s']:6.3f} s: RMS {seg['rms_n']:.3f} N, peak dev "
+                f"{seg['peak_deviation_n']:.2f} N, settling {seg['settling_s']:.3f} s"
+            )

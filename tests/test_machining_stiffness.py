@@ -69,10 +69,12 @@ def table(seed: int = 7):
     out = {}
     for label, m in (("uncompensated", None), ("compensated", smap)):
         truth, measured = validation_pass(robot, m, rng)
-        out[label] = dict(max_um=1e3 * float(np.max(np.abs(measured))),
-                          sigma_um=1e3 * float(np.std(measured)),
-                          truth_max_um=1e3 * float(np.max(np.abs(truth))),
-                          truth_sigma_um=1e3 * float(np.std(truth)))
+        out[label] = dict(
+            max_um=1e3 * float(np.max(np.abs(measured))),
+            sigma_um=1e3 * float(np.std(measured)),
+            truth_max_um=1e3 * float(np.max(np.abs(truth))),
+            truth_sigma_um=1e3 * float(np.std(truth)),
+        )
     zz = np.linspace(0, 600, 601)
     true_c = np.array([robot.field.compliance_mm_per_n(v) for v in zz])
     out["map_error_pct"] = float(100 * np.max(np.abs(smap.compliance(zz) - true_c) / true_c))
@@ -81,7 +83,9 @@ def table(seed: int = 7):
 
 def test_least_squares_compliance_through_the_origin():
     f = np.array([[10.0, 20.0], [5.0, 15.0]])
-    assert compliance_at_points(f, f * np.array([[0.002], [0.003]])) == pytest.approx([0.002, 0.003])
+    assert compliance_at_points(f, f * np.array([[0.002], [0.003]])) == pytest.approx(
+        [0.002, 0.003]
+    )
     with pytest.raises(ValueError):
         compliance_at_points([1.0, 2.0], [1.0, 2.0])
 
@@ -108,10 +112,16 @@ def test_uncompensated_error_is_the_sources_and_compensation_cuts_it_several_fol
 
 if __name__ == "__main__":
     out, smap = table()
-    print("stiffness map (from the experiment): " + ", ".join(
-        f"z={z:.0f}: {k:.0f} N/mm" for z, k in zip(smap.z_mm, 1 / smap.compliance_mm_per_n)))
+    print(
+        "stiffness map (from the experiment): "
+        + ", ".join(
+            f"z={z:.0f}: {k:.0f} N/mm" for z, k in zip(smap.z_mm, 1 / smap.compliance_mm_per_n)
+        )
+    )
     print(f"map compliance error max {out['map_error_pct']:.2f} %")
     for label in ("uncompensated", "compensated"):
         r = out[label]
-        print(f"{label:14s} arm: max {r['max_um']:6.1f} um sigma {r['sigma_um']:5.1f} um | "
-              f"truth: max {r['truth_max_um']:6.1f} um sigma {r['truth_sigma_um']:5.1f} um")
+        print(
+            f"{label:14s} arm: max {r['max_um']:6.1f} um sigma {r['sigma_um']:5.1f} um | "
+            f"truth: max {r['truth_max_um']:6.1f} um sigma {r['truth_sigma_um']:5.1f} um"
+        )

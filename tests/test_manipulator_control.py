@@ -108,18 +108,30 @@ def test_finding_a_7kg_payload_destabilises_the_step_with_either_reading(design)
     no-load model's M0 is ~0.2x the loaded M for joint 2, below LQ's 1/2 gain margin, and
     a 1 rad step is lost with either reading (pinned so a later round sees it)."""
     kwargs = {} if design.lam != 1.0 else {"design": design}
-    thetas, _ = _run(mc.ManipulatorController(**kwargs), arm_mod.TwoLinkArmParameters(payload_kg=7.0),
-                     (1.0, -0.5), 6000)
+    thetas, _ = _run(
+        mc.ManipulatorController(**kwargs),
+        arm_mod.TwoLinkArmParameters(payload_kg=7.0),
+        (1.0, -0.5),
+        6000,
+    )
     assert np.abs(thetas[-1] - (1.0, -0.5)).max() > 0.1
     # the linear reason: a loop gain factor 0.19 on the decoupled joint is unstable
-    assert max(p.real for p in mc.closed_loop_poles(design, 0.19 * design.alpha0,
-                                                    0.19 * design.alpha1, 0.19 * design.lam)) > 0
+    assert (
+        max(
+            p.real
+            for p in mc.closed_loop_poles(
+                design, 0.19 * design.alpha0, 0.19 * design.alpha1, 0.19 * design.lam
+            )
+        )
+        > 0
+    )
 
 
 def test_the_exact_model_decouples_joint_two():
     """Decoupled to O(T): the torque is held over the 1 ms cycle while M(theta) moves."""
-    thetas, _ = _run(mc.ManipulatorController(servo=False), arm_mod.TwoLinkArmParameters(),
-                     (1.0, 0.0), 2000)
+    thetas, _ = _run(
+        mc.ManipulatorController(servo=False), arm_mod.TwoLinkArmParameters(), (1.0, 0.0), 2000
+    )
     assert np.abs(thetas[:, 1]).max() < 1e-3
     assert thetas[-1, 0] == pytest.approx(1.0, abs=1e-3)
 
@@ -149,6 +161,10 @@ def _run_no_hold(controller, params, reference, cycles, limit):
 
 
 def test_per_cycle_update_is_bit_reproducible():
-    a = _run(mc.ManipulatorController(), arm_mod.TwoLinkArmParameters(payload_kg=1.0), (0.8, 0.3), 500)
-    b = _run(mc.ManipulatorController(), arm_mod.TwoLinkArmParameters(payload_kg=1.0), (0.8, 0.3), 500)
+    a = _run(
+        mc.ManipulatorController(), arm_mod.TwoLinkArmParameters(payload_kg=1.0), (0.8, 0.3), 500
+    )
+    b = _run(
+        mc.ManipulatorController(), arm_mod.TwoLinkArmParameters(payload_kg=1.0), (0.8, 0.3), 500
+    )
     assert a[0].tobytes() == b[0].tobytes() and a[1].tobytes() == b[1].tobytes()

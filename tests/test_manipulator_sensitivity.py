@@ -11,7 +11,9 @@ NAMES = ms.PARAMETERS
 # normalised maxima S_jk (dp = 5 %), servo reading B, step theta = (1.0, 0.0) rad;
 # printed by: python -m controllers.manipulator_sensitivity
 PINNED = {
-    "joint1": dict(zip(NAMES, (2.716e-04, 1.948e-04, 3.895e-04, 7.611e-04, 7.197e-05, 1.832e-04, 5.237e-04))),
+    "joint1": dict(
+        zip(NAMES, (2.716e-04, 1.948e-04, 3.895e-04, 7.611e-04, 7.197e-05, 1.832e-04, 5.237e-04))
+    ),
     "joint2": dict(zip(NAMES, (6.790e-04, 6.074e-04, 9.738e-04, 3.203e-03, 0.0, 0.0, 0.0))),
 }
 

@@ -72,11 +72,9 @@ def test_process_value_is_the_two_point_scaled_field_value(cell):
     code = round(350.0 / od.ADC_LSB_MV)
     assert read(cell, od.AI_INPUT_FV_INT16, 1, fmt="<h") == code
     assert read(cell, od.AI_INPUT_FV, 1) == pytest.approx(code * od.ADC_LSB_MV, rel=1e-6)
-    assert read(cell, od.AI_INPUT_PV, 1) == pytest.approx(code * od.ADC_LSB_MV / 700 * 15,
-                                                          rel=1e-6)
+    assert read(cell, od.AI_INPUT_PV, 1) == pytest.approx(code * od.ADC_LSB_MV / 700 * 15, rel=1e-6)
     assert write(cell, od.AI_SCALING_2_FV, 1, 500.0) is None  # this sensor: 500 mV per FS
-    assert read(cell, od.AI_INPUT_PV, 1) == pytest.approx(code * od.ADC_LSB_MV / 500 * 15,
-                                                          rel=1e-6)
+    assert read(cell, od.AI_INPUT_PV, 1) == pytest.approx(code * od.ADC_LSB_MV / 500 * 15, rel=1e-6)
 
 
 def test_tpdos_carry_nine_process_values_in_mn_and_the_status_summary(cell):

@@ -45,8 +45,9 @@ def test_a_100_hz_sine_comes_out_3_db_down():
     ch = channel(sensitivity_mv_per_fs=600.0)
     dt_s = 1e-5
     t_s = dt_s * np.arange(1, 6001)  # 6 periods
-    out_n = np.array([ch.to_newtons(mv) for mv in run(ch, 5.0 * np.sin(2 * np.pi * 100.0 * t_s),
-                                                        dt_s)])
+    out_n = np.array(
+        [ch.to_newtons(mv) for mv in run(ch, 5.0 * np.sin(2 * np.pi * 100.0 * t_s), dt_s)]
+    )
     assert np.abs(out_n[3000:]).max() == pytest.approx(5.0 / math.sqrt(2.0), rel=5e-3)
 
 
@@ -58,7 +59,7 @@ def quasi_static_loop(ch: Pd3Channel, step_n=0.01):
     readings = np.array([ch.to_newtons(mv) for mv in run(ch, sweep, dt_s=0.05)])
     n = len(up_grid)
     rising = readings[-n:]
-    falling = readings[-2 * n:-n][::-1]  # back on the rising grid
+    falling = readings[-2 * n : -n][::-1]  # back on the rising grid
     return up_grid, rising, falling
 
 
@@ -73,7 +74,8 @@ def test_worst_case_channel_meets_the_2_percent_linearity_and_hysteresis_bounds_
     assert hysteresis_n == pytest.approx(0.02 * FS_N, rel=1e-9)
     # the deviation peaks at +-FS/sqrt(3); the terminal points are exact
     assert abs(force_n[np.argmax(np.abs((rising + falling) / 2 - force_n))]) == pytest.approx(
-        FS_N / math.sqrt(3.0), abs=0.02)
+        FS_N / math.sqrt(3.0), abs=0.02
+    )
 
 
 @pytest.mark.parametrize("seed", range(8))
@@ -145,8 +147,9 @@ def test_disconnected_reads_zero_and_the_daq_sees_the_open_circuit():
     assert np.all(out_mv == 0.0) and faulty.open_circuit and not faulty.over_range
     faulty.clear_fault()  # the element kept sensing: the reading resumes at once
     assert not faulty.open_circuit and faulty.fault is None
-    np.testing.assert_array_equal(run(faulty, FORCES_N[200:], t0_s=0.2),
-                                  run(healthy, FORCES_N[200:], t0_s=0.2))
+    np.testing.assert_array_equal(
+        run(faulty, FORCES_N[200:], t0_s=0.2), run(healthy, FORCES_N[200:], t0_s=0.2)
+    )
 
 
 @pytest.mark.parametrize("polarity", [1, -1])
@@ -182,15 +185,17 @@ def test_stuck_holds_the_last_reading_while_the_force_changes():
     assert not ch.open_circuit and not ch.over_range
 
 
-@pytest.mark.parametrize("params, shift_mv", [({"offset_n": 1.5}, 1.5 / 15.0 * 700.0),
-                                              ({"offset_mv": -40.0}, -40.0)])
+@pytest.mark.parametrize(
+    "params, shift_mv", [({"offset_n": 1.5}, 1.5 / 15.0 * 700.0), ({"offset_mv": -40.0}, -40.0)]
+)
 def test_offset_adds_a_constant_step(params, shift_mv):
     spec = Pd3Spec()
     faulty = channel(spec, seed=9, sensitivity_mv_per_fs=700.0)
     healthy = channel(spec, seed=9, sensitivity_mv_per_fs=700.0)
     faulty.inject("offset", 0.0, **params)
-    np.testing.assert_allclose(run(faulty, FORCES_N) - run(healthy, FORCES_N), shift_mv,
-                               rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(
+        run(faulty, FORCES_N) - run(healthy, FORCES_N), shift_mv, rtol=1e-12, atol=1e-9
+    )
     assert not faulty.open_circuit and not faulty.over_range
 
 
@@ -234,7 +239,16 @@ def test_several_channels_faulted_at_once_leave_the_others_untouched():
     assert faulty.open_circuit.tolist() == [i == 1 for i in range(9)]
     assert faulty.over_range.tolist() == [i == 8 for i in range(9)]
     assert [ch.fault for ch in faulty.channels] == [
-        None, "disconnected", None, None, "peeling", None, None, None, "saturated"]
+        None,
+        "disconnected",
+        None,
+        None,
+        "peeling",
+        None,
+        None,
+        None,
+        "saturated",
+    ]
 
 
 def test_bad_fault_names_and_parameters_raise_naming_the_accepted_ones():

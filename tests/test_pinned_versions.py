@@ -22,7 +22,12 @@ def pinned() -> dict[str, str]:
 
 def test_numeric_packages_are_the_pinned_versions():
     pins = pinned()
-    wrong = {name: (metadata.version(name), pins[name]) for name in NUMERIC
-             if metadata.version(name) != pins[name]}
-    assert not wrong, (f"installed (got, pinned): {wrong}; the golden recordings hold for the "
-                       f"pinned versions: pip install -c constraints.txt -e '.[test]'")
+    wrong = {
+        name: (metadata.version(name), pins[name])
+        for name in NUMERIC
+        if metadata.version(name) != pins[name]
+    }
+    assert not wrong, (
+        f"installed (got, pinned): {wrong}; the golden recordings hold for the "
+        f"pinned versions: pip install -c constraints.txt -e '.[test]'"
+    )

@@ -24,8 +24,16 @@ from hil.protocols import srdo as s
 from hil.protocols.cia402 import State
 from hil.protocols.safe_motion import SafetyCommand, Stop, StopCause
 from tests.helpers import make_cell
-from tests.test_safety_cell import (CMD_INVERTED, CMD_NORMAL, SCT_US, _factory, emcys,
-                                    plc_in_mode, run_plc, start_enable_csv)
+from tests.test_safety_cell import (
+    CMD_INVERTED,
+    CMD_NORMAL,
+    SCT_US,
+    _factory,
+    emcys,
+    plc_in_mode,
+    run_plc,
+    start_enable_csv,
+)
 
 WATCHDOG = c.EmcyCode.SOFTWARE_RESET_WATCHDOG
 WATCHDOG_US = od.SCAN_WATCHDOG_MS * 1000
@@ -67,8 +75,9 @@ def test_a_frozen_scan_expires_the_watchdog_and_the_drives_are_safe_within_one_s
     assert plc.store.get(0x1001, 0) & c.ErrorRegisterBit.GENERIC
     assert cell.nodes[1].sdo[od.SCAN_WATCHDOG][2].raw == 1
     # nothing produced from the trip on; the heartbeat goes on (a running PLC to NMT)
-    assert not [f for f in cell.sent() if f.can_id in (CMD_NORMAL, CMD_INVERTED)
-                and f.t_us >= t_trip]
+    assert not [
+        f for f in cell.sent() if f.can_id in (CMD_NORMAL, CMD_INVERTED) and f.t_us >= t_trip
+    ]
     beats = [f for f in cell.sent(c.HEARTBEAT_BASE + 1) if f.t_us > t_trip]
     assert beats and beats[-1].data == bytes((c.NmtState.OPERATIONAL,))
     for node in (2, 4):
@@ -170,11 +179,14 @@ def test_a_longer_watchdog_time_is_the_time_the_scan_may_stay_frozen(cell):
     assert 20_000 < t_trip - t_freeze <= 20_000 + period
 
 
-@pytest.mark.parametrize("params, accepted", [
-    ({"duration_ms": 0}, "a whole number of ms >= 1"),
-    ({"duration_ms": 2.5}, "a whole number of ms >= 1"),
-    ({"for_ms": 3}, "scan_freeze takes only duration_ms, not for_ms"),
-])
+@pytest.mark.parametrize(
+    "params, accepted",
+    [
+        ({"duration_ms": 0}, "a whole number of ms >= 1"),
+        ({"duration_ms": 2.5}, "a whole number of ms >= 1"),
+        ({"for_ms": 3}, "scan_freeze takes only duration_ms, not for_ms"),
+    ],
+)
 def test_a_bad_scan_freeze_is_refused_and_changes_nothing(cell, params, accepted):
     plc = plc_in_mode(cell, 3)
     with pytest.raises(ValueError, match=accepted):
@@ -188,7 +200,8 @@ def test_hil_dump_names_the_watchdog_emcy():
 
     frame = bytes((0x10, 0x60, 0x01, 6, 0, od.SCAN_WATCHDOG_MS, 0, 0))
     assert "0x6010 SOFTWARE_RESET_WATCHDOG, error register 0x01" in CanopenDecoder(
-        {1: "safety_plc"}).describe(c.EMCY_BASE + 1, frame)
+        {1: "safety_plc"}
+    ).describe(c.EMCY_BASE + 1, frame)
 
 
 def test_a_scan_that_raises_while_0x1029_keeps_the_plc_operational_trips_the_watchdog(cell):
@@ -197,6 +210,7 @@ def test_a_scan_that_raises_while_0x1029_keeps_the_plc_operational_trips_the_wat
 
     def broken(inputs):
         raise RuntimeError("scan bug")
+
     plc.monitor.step = broken
     t_bug = cell.clock.now_us
     run_plc(cell, 60_000 // cell.clock.period_us, start=100)
@@ -224,8 +238,11 @@ def test_the_scan_faults_are_live_faults_a_real_plc_accepts():
         inject(1, "scan_resume", check_fault("safety_plc", 1, "scan_resume", {}))
         made.sync(20)
         assert not plc.scan_watchdog_expired  # resumed before any step was missed
-        inject(1, "scan_freeze", check_fault("safety_plc", 1, "scan_freeze",
-                                             {"duration_ms": od.SCAN_WATCHDOG_MS + 2}))
+        inject(
+            1,
+            "scan_freeze",
+            check_fault("safety_plc", 1, "scan_freeze", {"duration_ms": od.SCAN_WATCHDOG_MS + 2}),
+        )
         made.sync(20)
         assert plc.scan_watchdog_expired
         with pytest.raises(ControlError, match="an integer >= 1"):

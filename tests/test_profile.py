@@ -20,8 +20,12 @@ from hil.scenario import load_scenario, run_scenario
 ROOT = Path(__file__).resolve().parents[1]
 TENTACLE = ROOT / "scenarios" / "tentacle.toml"
 DURATION_S = 0.1
-TENTACLE_LAYERS = (*BASE_LAYERS, "stepper_card firmware", "stepper_card plant",
-                   "driver StepperCardDriver")
+TENTACLE_LAYERS = (
+    *BASE_LAYERS,
+    "stepper_card firmware",
+    "stepper_card plant",
+    "driver StepperCardDriver",
+)
 
 
 @pytest.fixture(scope="module")
@@ -30,10 +34,10 @@ def runs(tmp_path_factory):
     plain_dir = tmp_path_factory.mktemp("plain")
     profiled_dir = tmp_path_factory.mktemp("profiled")
     update = StepperShaft.update
-    plain = run_scenario(scenario, duration_s=DURATION_S, keep_frames=True,
-                         report_dir=plain_dir)
-    profiled = run_scenario(scenario, duration_s=DURATION_S, keep_frames=True,
-                            report_dir=profiled_dir, profile=True)
+    plain = run_scenario(scenario, duration_s=DURATION_S, keep_frames=True, report_dir=plain_dir)
+    profiled = run_scenario(
+        scenario, duration_s=DURATION_S, keep_frames=True, report_dir=profiled_dir, profile=True
+    )
     assert StepperShaft.update is update  # class-level patches (slotted plants) are undone
     return plain, profiled, plain_dir, profiled_dir
 
@@ -49,12 +53,26 @@ def test_every_named_layer_appears(runs):
     assert report.cycles == round(DURATION_S * 1e6 / load_scenario(TENTACLE).cell.cycle_us)
     for layer in TENTACLE_LAYERS:
         assert layer in report.layers, layer
-    busy = ("bus", "dispatch", "device base", "pdo", "world", "host loop", "host canopen",
-            "program", "stepper_card firmware", "stepper_card plant", "driver StepperCardDriver")
+    busy = (
+        "bus",
+        "dispatch",
+        "device base",
+        "pdo",
+        "world",
+        "host loop",
+        "host canopen",
+        "program",
+        "stepper_card firmware",
+        "stepper_card plant",
+        "driver StepperCardDriver",
+    )
     assert all(report.layers[layer] > 0 for layer in busy), report.layers
     table = report.table()
-    assert table.splitlines()[0].split(" | ") == ["layer".ljust(len(table.split(" |")[0])),
-                                                 "us per cycle", "% of cycle"]
+    assert table.splitlines()[0].split(" | ") == [
+        "layer".ljust(len(table.split(" |")[0])),
+        "us per cycle",
+        "% of cycle",
+    ]
     for layer in TENTACLE_LAYERS:
         assert layer in table
 
@@ -73,16 +91,18 @@ def test_metrics_json_has_profile_keys_only_with_profile(runs):
     keys = {key for key in written if key.startswith("profile.")}
     assert keys == set(profiled.profile.metrics())
     assert {metric_key(layer) for layer in TENTACLE_LAYERS} <= keys
-    assert {"profile.total_us_per_cycle", "profile.unattributed_us_per_cycle",
-            "profile.process_us_per_cycle"} <= keys
+    assert {
+        "profile.total_us_per_cycle",
+        "profile.unattributed_us_per_cycle",
+        "profile.process_us_per_cycle",
+    } <= keys
     assert {k: v for k, v in written.items() if not k.startswith("profile.")} == without
     assert not [key for key in profiled.metrics if key.startswith("profile.")]
 
 
 def test_metric_key_names():
     assert metric_key("device base") == "profile.device_base_us_per_cycle"
-    assert metric_key("driver StepperCardDriver") == \
-        "profile.driver_steppercarddriver_us_per_cycle"
+    assert metric_key("driver StepperCardDriver") == "profile.driver_steppercarddriver_us_per_cycle"
 
 
 def test_exclusive_accounting_on_a_counting_clock():
@@ -115,8 +135,21 @@ def test_wrapped_errors_propagate_and_unwind():
 
 
 def test_cli_prints_the_table_after_the_summary(tmp_path, capsys):
-    assert main(["run", str(TENTACLE), "--duration", "0.02", "--profile", "--no-progress",
-                 "--report", str(tmp_path)]) == 0
+    assert (
+        main(
+            [
+                "run",
+                str(TENTACLE),
+                "--duration",
+                "0.02",
+                "--profile",
+                "--no-progress",
+                "--report",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert out.index("scenario ") < out.index("layer") < out.index("total (CPU)")
     assert "profile.host_loop_us_per_cycle" in json.loads((tmp_path / "metrics.json").read_text())

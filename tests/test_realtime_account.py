@@ -19,9 +19,22 @@ from hil.scenario import load_scenario, run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "tentacle.toml"
-COUNTS = {"period_us", "slots", "ticks", "idle", "skipped", "overruns", "max_late_us",
-          "mean_late_us", "max_finish_late_us", "cpu_us", "max_cpu_us", "syncs",
-          "sync_overruns", "max_sync_us"}
+COUNTS = {
+    "period_us",
+    "slots",
+    "ticks",
+    "idle",
+    "skipped",
+    "overruns",
+    "max_late_us",
+    "mean_late_us",
+    "max_finish_late_us",
+    "cpu_us",
+    "max_cpu_us",
+    "syncs",
+    "sync_overruns",
+    "max_sync_us",
+}
 
 
 class FakeCpu:
@@ -63,8 +76,9 @@ def test_ticker_counts_cpu_syncs_and_slots_exactly_on_a_settable_clock():
     counts = ticker.counts()
     assert counts["idle"] == 4 and counts["ticks"] == 4 and counts["overruns"] == 1
     assert counts["ticks"] + counts["idle"] + counts["skipped"] == counts["slots"] == 9
-    assert "CPU 1050 us (max 700 us a tick); 2 SYNCs, 1 overruns, longest 2001 us" \
-        in ticker.summary()
+    assert (
+        "CPU 1050 us (max 700 us a tick); 2 SYNCs, 1 overruns, longest 2001 us" in ticker.summary()
+    )
 
 
 def test_the_overrun_warning_starts_above_a_tenth_of_a_percent_of_ticks_and_syncs():
@@ -100,7 +114,8 @@ def test_a_real_time_run_returns_its_account_and_records_it_in_the_end_record(re
     assert timing["max_late_us"] >= timing["mean_late_us"] >= 0
     assert timing["max_cpu_us"] <= timing["cpu_us"]
     assert {k: int(v) for k, v in end.items() if k.startswith("timing.")} == {
-        f"timing.{k}": v for k, v in timing.items()}  # the same account, taken at stop
+        f"timing.{k}": v for k, v in timing.items()
+    }  # the same account, taken at stop
     assert end["end"] == "complete"
     assert result.timing_lines[0].startswith(f"real-time ticker: {timing['ticks']} ticks of ")
     overran = timing["overruns"] + timing["sync_overruns"]

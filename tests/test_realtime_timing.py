@@ -35,10 +35,12 @@ def test_ticker_measures_lateness_and_counts_overruns_and_skipped_slots():
     assert (ticker.ticks, ticker.skipped, ticker.overruns) == (4, 1, 1)
     assert ticker.max_late_us == 1500 and ticker.total_late_us == 2100
     assert ticker.max_finish_late_us == 1200
-    assert ticker.summary() == ("4 ticks of 1000 us, 1 overruns, 1 skipped, 0 idle, "
-                                "lateness max 1500 us (mean 525 us), finished at most 1200 us "
-                                "late, CPU 0 us (max 0 us a tick); 0 SYNCs, 0 overruns, "
-                                "longest 0 us")
+    assert ticker.summary() == (
+        "4 ticks of 1000 us, 1 overruns, 1 skipped, 0 idle, "
+        "lateness max 1500 us (mean 525 us), finished at most 1200 us "
+        "late, CPU 0 us (max 0 us a tick); 0 SYNCs, 0 overruns, "
+        "longest 0 us"
+    )
     stop = threading.Event()
     stop.set()
     assert ticker.wait(stop) is False

@@ -51,14 +51,15 @@ SDO_UPLOAD_1000 = bytes((0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0))
 def reference_messages(path: Path) -> list:
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
-        return [(ch.topic, schema.name, msg) for schema, ch, msg in
-                reader.iter_messages(log_time_order=False)]
+        return [
+            (ch.topic, schema.name, msg)
+            for schema, ch, msg in reader.iter_messages(log_time_order=False)
+        ]
 
 
 def check_schema(obj: dict, schema: dict) -> None:
     """The subset of JSON Schema our schemas use: required, types, enum, bounds, extras."""
-    kinds = {"string": str, "integer": int, "boolean": bool, "number": (int, float),
-             "object": dict}
+    kinds = {"string": str, "integer": int, "boolean": bool, "number": (int, float), "object": dict}
     assert set(schema["required"]) <= set(obj)
     if schema.get("additionalProperties") is False:
         assert set(obj) <= set(schema["properties"])
@@ -77,20 +78,36 @@ def check_schema(obj: dict, schema: dict) -> None:
 def recorded_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("rec")
     path, log = tmp / "run.mcap", tmp / "frames.log"
-    assert main(["run", str(SCENARIO), "--duration", "0.4", "--record", str(path),
-                 "--frame-log", str(log)]) == 0
+    assert (
+        main(
+            [
+                "run",
+                str(SCENARIO),
+                "--duration",
+                "0.4",
+                "--record",
+                str(path),
+                "--frame-log",
+                str(log),
+            ]
+        )
+        == 0
+    )
     return path, log.read_text().splitlines()
 
 
 def test_recording_holds_every_frame_of_the_run_with_device_time(recorded_run):
     path, frame_log = recorded_run
     messages = reference_messages(path)
-    frames = [(m, decode_frame(m.data)) for topic, schema, m in messages
-              if topic == "/can/inproc:tentacle"]
-    assert all(schema == "hil.CanFrame" for topic, schema, m in messages
-               if topic.startswith("/can/"))
-    lines = [frame_line(m.log_time // 1000, f["direction"], f["id"], f["data"])
-             for m, f in frames]
+    frames = [
+        (m, decode_frame(m.data))
+        for topic, schema, m in messages
+        if topic == "/can/inproc:tentacle"
+    ]
+    assert all(
+        schema == "hil.CanFrame" for topic, schema, m in messages if topic.startswith("/can/")
+    )
+    lines = [frame_line(m.log_time // 1000, f["direction"], f["id"], f["data"]) for m, f in frames]
     assert lines == frame_log  # every frame, both directions, device (virtual) time, in order
     assert [m.sequence for m, f in frames] == list(range(1, len(frames) + 1))
     assert all(m.publish_time == m.log_time for m, f in frames)  # foxglove-sdk: one time
@@ -112,15 +129,25 @@ def test_recording_has_host_values_metadata_and_json_schemas(recorded_run):
     assert json.loads(schemas["hil.Truth"].data) == TRUTH_SCHEMA  # the world's truth, per cycle
     assert {c.message_encoding for c in summary.channels.values()} == {"json"}
     assert sorted(c.topic for c in summary.channels.values()) == [
-        "/can/inproc:tentacle", "/host/values", "/truth", "/world/4", "/world/5", "/world/6"]
-    assert summary.statistics.message_count == sum(summary.statistics.channel_message_counts
-                                                   .values())
+        "/can/inproc:tentacle",
+        "/host/values",
+        "/truth",
+        "/world/4",
+        "/world/5",
+        "/world/6",
+    ]
+    assert summary.statistics.message_count == sum(
+        summary.statistics.channel_message_counts.values()
+    )
     meta = metadata["hil.recording"]
     assert meta["scenario"] == "scenarios/tentacle.toml" and meta["seed"] == "1"
     assert meta["time_mode"] == "stepped" and meta["cycle_us"] == "2000"
     assert meta["cell"] == "tentacle" and meta["duration_s"] == "0.4"
-    assert json.loads(meta["nodes"]) == {"4": "stepper_card", "5": "stepper_card",
-                                         "6": "stepper_card"}
+    assert json.loads(meta["nodes"]) == {
+        "4": "stepper_card",
+        "5": "stepper_card",
+        "6": "stepper_card",
+    }
     assert json.loads(meta["command_line"])[:2] == ["hil", "run"]
     versions = set(json.loads(meta["versions"]))
     assert {"hil-fieldbus", "python", "python-can", "foxglove-sdk"} <= versions
@@ -136,8 +163,9 @@ def test_recording_has_host_values_metadata_and_json_schemas(recorded_run):
 def test_uncompressed_recording_reads_the_same(tmp_path):
     paths = {c: tmp_path / f"{c}.mcap" for c in ("zstd", "none")}
     for compression, path in paths.items():
-        run_scenario(load_scenario(SCENARIO), duration_s=0.2, record=path,
-                     record_compression=compression)
+        run_scenario(
+            load_scenario(SCENARIO), duration_s=0.2, record=path, record_compression=compression
+        )
     zstd, none = ([(m.log_time, d) for m, d in iter_frames(p)] for p in paths.values())
     assert zstd == none and len(zstd) > 1000
     assert paths["none"].stat().st_size > 3 * paths["zstd"].stat().st_size
@@ -159,21 +187,41 @@ def host_frames(n: int) -> list[can.Message]:
     for k in range(n):
         kind = k % 10
         if kind < 4:
-            out.append(can.Message(arbitration_id=0x604 + k % 3, data=SDO_UPLOAD_1000,
-                                   is_extended_id=False))
+            out.append(
+                can.Message(
+                    arbitration_id=0x604 + k % 3, data=SDO_UPLOAD_1000, is_extended_id=False
+                )
+            )
         elif kind == 7:
-            out.append(can.Message(arbitration_id=0x1ABC_DE00 | (k & 0xFF),
-                                   data=k.to_bytes(4, "little"), is_extended_id=True))
+            out.append(
+                can.Message(
+                    arbitration_id=0x1ABC_DE00 | (k & 0xFF),
+                    data=k.to_bytes(4, "little"),
+                    is_extended_id=True,
+                )
+            )
         elif kind == 8:
-            out.append(can.Message(arbitration_id=0x284, is_remote_frame=True, dlc=8,
-                                   is_extended_id=False))
+            out.append(
+                can.Message(arbitration_id=0x284, is_remote_frame=True, dlc=8, is_extended_id=False)
+            )
         elif kind == 9 and k % 20 == 19:
-            out.append(can.Message(arbitration_id=0x123, data=bytes(range(12)), is_fd=True,
-                                   bitrate_switch=True, is_extended_id=False))
+            out.append(
+                can.Message(
+                    arbitration_id=0x123,
+                    data=bytes(range(12)),
+                    is_fd=True,
+                    bitrate_switch=True,
+                    is_extended_id=False,
+                )
+            )
         else:
-            out.append(can.Message(arbitration_id=UNSUBSCRIBED_ID,
-                                   data=k.to_bytes(8, "little")[: k % 9],
-                                   is_extended_id=False))
+            out.append(
+                can.Message(
+                    arbitration_id=UNSUBSCRIBED_ID,
+                    data=k.to_bytes(8, "little")[: k % 9],
+                    is_extended_id=False,
+                )
+            )
     return out
 
 
@@ -182,8 +230,9 @@ def test_saturated_bus_recording_holds_exactly_the_frames_that_crossed_it(tmp_pa
     n = saturated_frame_count()
     channel = f"sat{os.getpid() % 10000}{transport[0]}"
     clock = SteppedClock(1000)
-    side = DeviceSide(open_bus(f"{transport}:{channel}"), clock,
-                      [StepperCard(i, clock) for i in (4, 5, 6)])
+    side = DeviceSide(
+        open_bus(f"{transport}:{channel}"), clock, [StepperCard(i, clock) for i in (4, 5, 6)]
+    )
     truth: list[tuple] = []
     side.dispatcher.taps.append(lambda t, d, i, data: truth.append((t, d, i, bytes(data))))
     recorder = Recorder(tmp_path / "sat.mcap")
@@ -209,8 +258,12 @@ def test_saturated_bus_recording_holds_exactly_the_frames_that_crossed_it(tmp_pa
     rx = [f for m, f in got if f["direction"] == "rx"]
     for msg, f in zip(msgs, rx):  # the flags of what the host sent, frame by frame
         assert (f["id"], f["extended"], f["remote"], f["fd"], f["brs"]) == (
-            msg.arbitration_id, msg.is_extended_id, msg.is_remote_frame, msg.is_fd,
-            msg.bitrate_switch)
+            msg.arbitration_id,
+            msg.is_extended_id,
+            msg.is_remote_frame,
+            msg.is_fd,
+            msg.bitrate_switch,
+        )
         assert f["data"] == (b"" if msg.is_remote_frame else bytes(msg.data))
         assert f["dlc"] == (8 if msg.is_remote_frame else 9 if msg.is_fd else len(msg.data))
     answered = sum(k % 10 < 4 for k in range(n))
@@ -236,28 +289,44 @@ def test_a_writer_that_falls_behind_slows_the_tap_and_loses_nothing(tmp_path, mo
         tap(k, "rx", 0x100 + k % 0x100, k.to_bytes(4, "little"))
     recorder.close()
     assert recorder.stats["backpressure_waits"] > 0
-    got = [(m.log_time // 1000, f["id"], f["data"]) for m, f in iter_frames(tmp_path /
-                                                                          "slow.mcap")]
+    got = [(m.log_time // 1000, f["id"], f["data"]) for m, f in iter_frames(tmp_path / "slow.mcap")]
     assert got == [(k, 0x100 + k % 0x100, k.to_bytes(4, "little")) for k in range(20_000)]
 
 
 def test_telemetry_channel_of_its_own(tmp_path):
     with Recorder(tmp_path / "t.mcap") as recorder:
-        write = recorder.channel("/telemetry/tentacle/4/current", "hil.Telemetry",
-                                 {"type": "object", "properties": {"value": {"type": "number"}}})
+        write = recorder.channel(
+            "/telemetry/tentacle/4/current",
+            "hil.Telemetry",
+            {"type": "object", "properties": {"value": {"type": "number"}}},
+        )
         tap = recorder.bus_tap("virtual:cell")
         tap(0, "tx", 0x704, b"\x00")
         write(1_000_000, {"value": 1.5})
     messages = reference_messages(tmp_path / "t.mcap")
     assert [(t, s, json.loads(m.data)) for t, s, m in messages][1] == (
-        "/telemetry/tentacle/4/current", "hil.Telemetry", {"value": 1.5})
+        "/telemetry/tentacle/4/current",
+        "hil.Telemetry",
+        {"value": 1.5},
+    )
 
 
 def test_unwritable_recording_is_a_usage_error(tmp_path, capsys):
     with pytest.raises(RecordError):
         Recorder(tmp_path / "no" / "such" / "dir.mcap")
-    assert main(["run", str(SCENARIO), "--duration", "0.01", "--record",
-                 str(tmp_path / "no" / "x.mcap")]) == 2
+    assert (
+        main(
+            [
+                "run",
+                str(SCENARIO),
+                "--duration",
+                "0.01",
+                "--record",
+                str(tmp_path / "no" / "x.mcap"),
+            ]
+        )
+        == 2
+    )
     assert "cannot write the recording" in capsys.readouterr().err
 
 
@@ -269,8 +338,14 @@ def test_a_full_disk_is_a_record_error(tmp_path):
 
 # --- signals -------------------------------------------------------------------------------------
 def _spawn(args: list[str], **kw) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "hil.cli", *args], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+    return subprocess.Popen(
+        [sys.executable, "-m", "hil.cli", *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kw,
+    )
 
 
 def _wait_for(proc: subprocess.Popen, text: str, timeout: float = 20) -> str:
@@ -318,11 +393,11 @@ def test_hil_up_finalises_the_recording_on_sigterm(tmp_path, capsys):
     mcap.close()
     frames = _recorded_frames(path)
     boot_ups = [(0x700 + node, b"\0") for node in canopen_nodes]  # the JR3's comes later
-    assert [(f["id"], f["data"]) for t, f in frames[:len(boot_ups)]] == boot_ups
+    assert [(f["id"], f["data"]) for t, f in frames[: len(boot_ups)]] == boot_ups
     # t = 0 is power-on: the boot-ups come before any 100 ms heartbeat could be due (the clock
     # used to start at process start, 0.2 to 1 s before them)
-    assert all(t < 100_000 for t, f in frames[:len(boot_ups)])
-    booted_us = {f["id"] - 0x700: t for t, f in frames[:len(boot_ups)]}
+    assert all(t < 100_000 for t, f in frames[: len(boot_ups)])
+    booted_us = {f["id"] - 0x700: t for t, f in frames[: len(boot_ups)]}
     heartbeats = [(f["id"] - 0x700, t) for t, f in frames if f["data"] == b"\x7f"]
     assert {node for node, t in heartbeats} == set(canopen_nodes)
     assert all(t >= booted_us[node] for node, t in heartbeats)
@@ -356,8 +431,7 @@ def _shortest_heartbeat_us() -> int:
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_hil_run_finalises_the_recording_when_interrupted(tmp_path, sig):
     path = tmp_path / "run.mcap"
-    proc = _spawn(["run", str(SCENARIO), "--realtime", "--duration", "60", "--record",
-                   str(path)])
+    proc = _spawn(["run", str(SCENARIO), "--realtime", "--duration", "60", "--record", str(path)])
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline and not (path.exists() and path.stat().st_size > 20_000):
         time.sleep(0.05)  # the first chunks are written: the host loop is running
@@ -390,8 +464,11 @@ def test_a_stepped_run_interrupted_mid_cycle_replays_clean_both_ways(tmp_path, s
         assert main(["replay", str(path), "--against", against]) == 0
         out = capsys.readouterr().out
         assert f"OK against {against}" in out
-        cut = re.search(r"recording ends mid-cycle (\d+) \(interrupted\); compared up to the "
-                        r"last complete cycle (\d+)", out)
+        cut = re.search(
+            r"recording ends mid-cycle (\d+) \(interrupted\); compared up to the "
+            r"last complete cycle (\d+)",
+            out,
+        )
         assert cut is None or int(cut[2]) == int(cut[1]) - 1, out
 
 
@@ -428,8 +505,13 @@ def test_after_sigkill_the_file_is_readable_up_to_its_last_complete_chunk(tmp_pa
     (0.25 s) + POLL_S of frames (~2.3k at 9k frames/s), because a chunk is closed, written
     and flushed when its first message is that old (or at 1 MiB)."""
     path = tmp_path / "killed.mcap"
-    proc = subprocess.Popen([sys.executable, "-c", KILL_SCRIPT, str(path)], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", KILL_SCRIPT, str(path)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     device_epoch_ns = int(_wait_for(proc, "recording").split()[-1])
     time.sleep(1.5)
     killed_at = time.time_ns()
@@ -445,21 +527,26 @@ def test_after_sigkill_the_file_is_readable_up_to_its_last_complete_chunk(tmp_pa
         except Exception as err:  # noqa: BLE001 - the cut-off tail
             error = err
     assert error is not None  # no footer: the end is missing
-    messages = [r for chunk in chunks for r in breakup_chunk(chunk, validate_crc=True)
-                if isinstance(r, Message)]
+    messages = [
+        r
+        for chunk in chunks
+        for r in breakup_chunk(chunk, validate_crc=True)
+        if isinstance(r, Message)
+    ]
     assert len(chunks) >= 4
     # our reader agrees, says why the file ends, and the frames are an unbroken prefix
     mcap = McapFile(path)
     frames = [(m, decode_frame(m.data)) for m in mcap.messages("hil.CanFrame")]
     assert mcap.truncated and not mcap.has_footer
     assert len(frames) == len(messages)
-    sent = [int.from_bytes(f["data"], "little") for m, f in frames
-            if f["direction"] == "rx"]
+    sent = [int.from_bytes(f["data"], "little") for m, f in frames if f["direction"] == "rx"]
     assert sent == list(range(len(sent))) and len(sent) > 5000
     lost_s = (killed_at - device_epoch_ns - frames[-1][0].log_time) / 1e9
     bound_s = rec_mod.CHUNK_MAX_AGE_S + rec_mod.POLL_S
-    print(f"\n  SIGKILL: {len(chunks)} complete chunks, {len(frames)} frames kept, lost the last "
-          f"{lost_s * 1000:.0f} ms (bound {bound_s * 1000:.0f} ms)")
+    print(
+        f"\n  SIGKILL: {len(chunks)} complete chunks, {len(frames)} frames kept, lost the last "
+        f"{lost_s * 1000:.0f} ms (bound {bound_s * 1000:.0f} ms)"
+    )
     assert 0 <= lost_s < bound_s + 0.25, f"lost the last {lost_s:.3f} s (bound {bound_s} s)"
 
 
@@ -472,9 +559,11 @@ def test_recording_holds_each_devices_world_state_at_50_hz_of_device_time(tmp_pa
     scenario = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "tentacle.toml")
     run_scenario(scenario, duration_s=0.5, record=path)
     with path.open("rb") as f:
-        messages = [(ch.topic, msg.log_time, json.loads(msg.data))
-                    for _s, ch, msg in mcap.reader.make_reader(f).iter_messages()
-                    if ch.topic.startswith("/world/")]
+        messages = [
+            (ch.topic, msg.log_time, json.loads(msg.data))
+            for _s, ch, msg in mcap.reader.make_reader(f).iter_messages()
+            if ch.topic.startswith("/world/")
+        ]
     topics = sorted({topic for topic, _t, _m in messages})
     assert topics == ["/world/4", "/world/5", "/world/6"]
     node4 = [(t, m) for topic, t, m in messages if topic == "/world/4"]
@@ -513,8 +602,13 @@ def test_truth_is_recorded_once_per_cycle_and_read_back_as_a_truth_log(tmp_path)
     assert list(log.t_s) == [0.0, 0.001, 0.002, 0.0035, 0.004]  # first step of each cycle
     assert log.names() == ["x_m", "force.0", "force.1"]
     assert list(log.column("x_m")) == [0.0, 0.001, 0.002, 0.0035, 0.004]
-    assert log.vector("force", 2).tolist() == [[1.0, 0.0], [1.0, -1.0], [1.0, -2.0],
-                                               [1.0, -3.5], [1.0, -4.0]]
+    assert log.vector("force", 2).tolist() == [
+        [1.0, 0.0],
+        [1.0, -1.0],
+        [1.0, -2.0],
+        [1.0, -3.5],
+        [1.0, -4.0],
+    ]
     with open(tmp_path / "truth.mcap", "rb") as f:  # viewers see a JSON-schema channel
         summary = make_reader(f).get_summary()
     (channel,) = [c for c in summary.channels.values() if c.topic == "/truth"]
@@ -531,10 +625,10 @@ def test_truth_of_a_recording_cut_short_is_its_complete_chunks(tmp_path):
         for k in range(2000):
             write(k * 1000)
     data = path.read_bytes()
-    (tmp_path / "cut.mcap").write_bytes(data[:len(data) // 2])
+    (tmp_path / "cut.mcap").write_bytes(data[: len(data) // 2])
     whole, cut = read_truth(path), read_truth(tmp_path / "cut.mcap")
     assert len(whole) == 2000 and 0 < len(cut) < 2000
-    assert list(cut.column("x_m")) == list(whole.column("x_m")[:len(cut)])
+    assert list(cut.column("x_m")) == list(whole.column("x_m")[: len(cut)])
 
 
 def test_a_recording_without_truth_reads_as_an_empty_truth_log(tmp_path):
@@ -547,8 +641,9 @@ def test_a_truth_row_that_is_not_numbers_is_a_format_error(tmp_path):
     with Recorder(tmp_path / "bad.mcap") as recorder:
         write = recorder.channel("/truth", "hil.Truth", TRUTH_SCHEMA)
         write(0, {"t_s": 0.0, "world": "fake", "values": {"x_m": "far"}})
-    with pytest.raises(RecordingFormatError, match="Message record at byte .* hil.Truth "
-                                                   "payload lacks 'values'"):
+    with pytest.raises(
+        RecordingFormatError, match="Message record at byte .* hil.Truth payload lacks 'values'"
+    ):
         read_truth(tmp_path / "bad.mcap")
 
 
@@ -557,7 +652,12 @@ def test_no_recording_module_imports_the_cli():
     importers = []
     for path in sorted((ROOT / "hil" / "recording").glob("*.py")):
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
-                     [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [node.module or ""]
+                if isinstance(node, ast.ImportFrom)
+                else []
+            )
             importers += [f"{path.name}: {n}" for n in names if n.split(".")[:2] == ["hil", "cli"]]
     assert not importers

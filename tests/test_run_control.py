@@ -1,4 +1,5 @@
-"""Pause, step, inputs and fault injection of a running scenario through the telemetry control queryables."""
+"""Pause, step, inputs and fault injection of a running scenario through the telemetry control
+queryables."""
 
 from __future__ import annotations
 
@@ -34,15 +35,23 @@ def test_paused_run_advances_exactly_the_granted_cycles_and_takes_inputs_and_fau
     credentials = tmp_path / "ops.cred"
     credentials.write_text("op:op-secret\n")
     credentials.chmod(0o600)
-    config = TelemetryConfig(listen=(endpoint,), control=True, control_listen=(control_endpoint,),
-                             credentials=str(credentials))
+    config = TelemetryConfig(
+        listen=(endpoint,),
+        control=True,
+        control_listen=(control_endpoint,),
+        credentials=str(credentials),
+    )
     viewer = TelemetryConfig.client(connect=(endpoint,))  # status needs no credentials
     client = TelemetryConfig.client(connect=(control_endpoint,), credentials=str(credentials))
     scenario = load_scenario(SCENARIO)
     result = {}
-    run = threading.Thread(target=lambda: result.update(
-        metrics=run_scenario(scenario, duration_s=3.0, telemetry=config,
-                             start_paused=True).metrics))
+    run = threading.Thread(
+        target=lambda: result.update(
+            metrics=run_scenario(
+                scenario, duration_s=3.0, telemetry=config, start_paused=True
+            ).metrics
+        )
+    )
     run.start()
     try:
         wait_until(lambda: _cycle(viewer, attempts=1) is not None)
@@ -50,17 +59,30 @@ def test_paused_run_advances_exactly_the_granted_cycles_and_takes_inputs_and_fau
         assert before == 0
         time.sleep(0.3)
         assert _cycle(viewer) == before  # paused: no SYNC, stepped devices stand still
-        assert control(client, "tentacle", "pause", paused=True, timeout_s=TIMEOUT_S)["paused"] is True
+        assert (
+            control(client, "tentacle", "pause", paused=True, timeout_s=TIMEOUT_S)["paused"] is True
+        )
         control(client, "tentacle", "step", cycles=7, timeout_s=TIMEOUT_S)
         wait_until(lambda: _cycle(viewer) == before + 7)
         time.sleep(0.3)
         assert _cycle(viewer) == before + 7
-        assert control(client, "tentacle", "input", name="max_speed_sps", value=8000.0,
-                       timeout_s=TIMEOUT_S)["value"] == 8000.0
+        assert (
+            control(
+                client, "tentacle", "input", name="max_speed_sps", value=8000.0, timeout_s=TIMEOUT_S
+            )["value"]
+            == 8000.0
+        )
         with pytest.raises(ControlError, match="unknown input"):
             control(client, "tentacle", "input", name="gain", value=1.0, timeout_s=TIMEOUT_S)
-        assert control(client, "tentacle", "inject", node=6, fault="driver_alarm",
-                       params={"axis": 3}, timeout_s=TIMEOUT_S)["ok"]  # the spare axis: the arm goes on
+        assert control(
+            client,
+            "tentacle",
+            "inject",
+            node=6,
+            fault="driver_alarm",
+            params={"axis": 3},
+            timeout_s=TIMEOUT_S,
+        )["ok"]  # the spare axis: the arm goes on
         control(client, "tentacle", "pause", paused=False, timeout_s=TIMEOUT_S)
     finally:
         if run.is_alive():  # a failed test: let its run end, without masking the failure

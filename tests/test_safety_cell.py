@@ -38,6 +38,7 @@ def _factory(with_plc: bool):
         if node == 2:
             return BldcDrive(2, clock, safety_plc_node=1)
         return StepperCard(4, clock, safety_plc_node=1)
+
     return build
 
 
@@ -85,8 +86,11 @@ def start_enable_csv(cell) -> BldcDrive:
 
 
 def emcys(cell, node: int, code: int, since: int = 0):
-    return [f for f in cell.sent(c.EMCY_BASE + node, since)
-            if struct.unpack_from("<H", f.data)[0] == code]
+    return [
+        f
+        for f in cell.sent(c.EMCY_BASE + node, since)
+        if struct.unpack_from("<H", f.data)[0] == code
+    ]
 
 
 def keep_alive(cell, n_ms: int, command=RUN, every_ms: int = 10) -> None:
@@ -247,7 +251,8 @@ def test_es_is_a_quick_stop_and_enabling_stays_refused(drives):
     mark = drives.mark()
     keep_alive(drives, 200, SafetyCommand(3, Stop.ES, 0, 150))
     assert emcys(drives, 2, sm.SAFETY_STOP_EMCY, mark)[0].data[3:5] == bytes(
-        (Stop.ES, StopCause.COMMAND))
+        (Stop.ES, StopCause.COMMAND)
+    )
     assert drive.drive.state is State.SWITCH_ON_DISABLED and not drive.power_on
     sdo = drives.nodes[2].sdo
     for cw in (0x06, 0x07, 0x0F):
@@ -293,12 +298,13 @@ def test_srdo_configuration_rules(drives):
     sdo = drives.nodes[2].sdo
     comm = s.comm_param_index(2)
     for index, sub, value, code in (
-            (comm, 4, 1, 0x06090030),  # transmission type only 254
-            (comm, 5, 0x102, 0x06090030),  # normal COB-ID must be odd
-            (comm, 6, 0x181, 0x06090030),  # inverted even, within 0x101..0x180
-            (s.CONFIG_VALID_INDEX, 0, 0x12, 0x06090030),
-            (s.mapping_index(2), 0, 3, 0x06040042),  # odd count
-            (s.mapping_index(2), 1, 0x60410010, 0x08000022)):  # count not 0
+        (comm, 4, 1, 0x06090030),  # transmission type only 254
+        (comm, 5, 0x102, 0x06090030),  # normal COB-ID must be odd
+        (comm, 6, 0x181, 0x06090030),  # inverted even, within 0x101..0x180
+        (s.CONFIG_VALID_INDEX, 0, 0x12, 0x06090030),
+        (s.mapping_index(2), 0, 3, 0x06040042),  # odd count
+        (s.mapping_index(2), 1, 0x60410010, 0x08000022),
+    ):  # count not 0
         with pytest.raises(SdoAbortedError) as err:
             (sdo[index] if index == s.CONFIG_VALID_INDEX else sdo[index][sub]).raw = value
         assert err.value.code == code, (hex(index), sub)
@@ -427,9 +433,12 @@ def test_plc_heartbeat_loss_at_the_consumers(cell):
     for node in (2, 4):
         device = cell.cards[node]
         assert device.safety.stop == Stop.ES
-        lost = [f for f in cell.sent(c.EMCY_BASE + node)
-                if struct.unpack_from("<H", f.data)[0] in (c.EmcyCode.HEARTBEAT_ERROR,
-                                                          s.SrdoEmcy.SCT_EXPIRED)]
+        lost = [
+            f
+            for f in cell.sent(c.EMCY_BASE + node)
+            if struct.unpack_from("<H", f.data)[0]
+            in (c.EmcyCode.HEARTBEAT_ERROR, s.SrdoEmcy.SCT_EXPIRED)
+        ]
         assert lost and lost[0].t_us - t_silence <= SCT_US + 10_000  # after the last frame
         hb = emcys(cell, node, c.EmcyCode.HEARTBEAT_ERROR)
         assert hb and hb[0].data[3] == 1  # node 1's heartbeat
@@ -489,7 +498,8 @@ def test_hil_dump_decodes_the_safety_frames():
     decoder = CanopenDecoder({1: "safety_plc", 2: "bldc_drive"})
     normal, inverted = s.encode_pair(SafetyCommand(2, Stop.OS, 250, 50).pack())
     assert decoder.describe(0x101, normal) == (
-        "SRDO node 1 safety command: M2 stop=OS speed limit 250 mm/s, force limit 50 N")
+        "SRDO node 1 safety command: M2 stop=OS speed limit 250 mm/s, force limit 50 N"
+    )
     assert decoder.describe(0x102, inverted) == "SRDO node 1 (inverted copy, 6 bytes)"
     speed = sm.SafeSpeed(120, 250, int(sm.StateBit.COMMAND_VALID | sm.StateBit.CLAMPING))
     assert "120 mm/s, limit in force 250" in decoder.describe(0x103, speed.pack())

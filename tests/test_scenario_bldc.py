@@ -89,17 +89,21 @@ def test_released_lever_oscillates_as_m_c_k_predict(release):
     m = release
     assert m["stiffness_only.frequency_error_pct"] == pytest.approx(0, abs=2)
     assert m["stiffness_only.decay_ratio"] == pytest.approx(
-        m["stiffness_only.theory_decay_ratio"], rel=0.1)
+        m["stiffness_only.theory_decay_ratio"], rel=0.1
+    )
     assert m["stiffness_only.damping_ratio"] == pytest.approx(
-        m["stiffness_only.theory_damping_ratio"], rel=0.05)
+        m["stiffness_only.theory_damping_ratio"], rel=0.05
+    )
     assert m["stiffness_only.natural_frequency_hz"] == pytest.approx(
-        m["stiffness_only.theory_natural_frequency_hz"], rel=0.02)
+        m["stiffness_only.theory_natural_frequency_hz"], rel=0.02
+    )
 
 
 def test_active_damping_makes_the_release_decay_faster(release):
     m = release
     assert m["with_damping.damping_ratio"] == pytest.approx(
-        m["with_damping.theory_damping_ratio"], rel=0.05)
+        m["with_damping.theory_damping_ratio"], rel=0.05
+    )
     assert m["with_damping.damping_ratio"] > 3 * m["stiffness_only.damping_ratio"]
     assert m["with_damping.settling_time_s"] < 0.6 * m["stiffness_only.settling_time_s"]
 
@@ -109,12 +113,22 @@ def test_a_release_that_does_not_oscillate_reports_no_frequency(release):
     assert m["stiffness_only.oscillating"] == 1
     # zeta 0.96: the second peak is ~1e-9 of the first, below the A/D's half-micron counts
     assert m["with_damping.oscillating"] == 0
-    for key in ("frequency_hz", "decay_ratio", "theory_frequency_hz", "theory_decay_ratio",
-                "frequency_error_pct"):
+    for key in (
+        "frequency_hz",
+        "decay_ratio",
+        "theory_frequency_hz",
+        "theory_decay_ratio",
+        "frequency_error_pct",
+    ):
         assert f"with_damping.{key}" not in m
         assert f"stiffness_only.{key}" in m
-    for key in ("damping_ratio", "theory_damping_ratio", "natural_frequency_hz",
-                "theory_natural_frequency_hz", "settling_time_s"):
+    for key in (
+        "damping_ratio",
+        "theory_damping_ratio",
+        "natural_frequency_hz",
+        "theory_natural_frequency_hz",
+        "settling_time_s",
+    ):
         assert f"with_damping.{key}" in m
 
 
@@ -124,8 +138,9 @@ def test_rod_traces_a_y_major_ellipse_that_active_inertia_makes_circular(xy):
     assert ratios[0] > 2.5 and 60 < xy["dm_0.major_axis_deg"] < 120  # y major
     assert ratios[-1] == pytest.approx(1.0, abs=0.1)
     for dm in ("0", "4.6", "9.3", "13.9"):
-        assert xy[f"dm_{dm}.axis_ratio"] == pytest.approx(xy[f"dm_{dm}.theory_axis_ratio"],
-                                                          rel=0.05)
+        assert xy[f"dm_{dm}.axis_ratio"] == pytest.approx(
+            xy[f"dm_{dm}.theory_axis_ratio"], rel=0.05
+        )
 
 
 def test_xy_with_in_drive_current_loops_fits_a_1_ms_cycle(xy):
@@ -133,10 +148,12 @@ def test_xy_with_in_drive_current_loops_fits_a_1_ms_cycle(xy):
 
 
 def test_two_host_closed_loops_at_400_us_warn_and_name_the_configuration_that_fits(
-        tmp_path, caplog):
+    tmp_path, caplog
+):
     text = (SCENARIOS / "xy_rod.toml").read_text()
     text = text.replace('current_loop = "drive"', 'current_loop = "pi"').replace(
-        "cycle_us = 1000", "cycle_us = 400")
+        "cycle_us = 1000", "cycle_us = 400"
+    )
     path = tmp_path / "xy_host_loop.toml"
     path.write_text(text)
     with caplog.at_level(logging.WARNING, logger="hil"):
@@ -154,14 +171,17 @@ def test_current_step_is_deterministic():
     assert first == second and len(first) > 500
 
 
-@pytest.mark.parametrize("old, new, key", [
-    ('controller = "two_dof"', 'controller = "lqg"', "phase[2].controller"),
-    ("kp = 11.0", "kp = 0.0", "phase[0].kp"),
-    ("node = 3\nsettle_s", "node = 2\nsettle_s", "program.node"),
-    ("duration_s = 0.9", "duration_s = 0.5", "scenario.duration_s"),
-    ("release_s = 1000.0", "release_s = -1.0", "world.grab[0].release_s"),
-    ("approach_s = 0.0", "approach = 0.0", "world.grab[0].approach"),
-])
+@pytest.mark.parametrize(
+    "old, new, key",
+    [
+        ('controller = "two_dof"', 'controller = "lqg"', "phase[2].controller"),
+        ("kp = 11.0", "kp = 0.0", "phase[0].kp"),
+        ("node = 3\nsettle_s", "node = 2\nsettle_s", "program.node"),
+        ("duration_s = 0.9", "duration_s = 0.5", "scenario.duration_s"),
+        ("release_s = 1000.0", "release_s = -1.0", "world.grab[0].release_s"),
+        ("approach_s = 0.0", "approach = 0.0", "world.grab[0].approach"),
+    ],
+)
 def test_bad_current_step_files_name_the_key(tmp_path, old, new, key):
     text = (SCENARIOS / "current_step.toml").read_text()
     assert old in text
@@ -192,7 +212,9 @@ def test_impedance_set_point_changes_while_running_through_the_control_input():
     program = ImpedanceProgram(scenario.program_config, network, HostLoop(network, 400, True))
     assert "3.delta_damping_ns_m" in program.INPUTS
     assert program.set_input("3.delta_damping_ns_m", 40.0) == {
-        "name": "3.delta_damping_ns_m", "value": 40.0}
+        "name": "3.delta_damping_ns_m",
+        "value": 40.0,
+    }
     assert program.laws[0].delta_damping_ns_m == 40.0
     assert program.history[-1][0][0]["delta_damping_ns_m"] == 40.0
     for bad in ("3.mass_kg", "2.delta_damping_ns_m", "delta_damping_ns_m"):

@@ -59,8 +59,7 @@ def test_report_has_the_plot(run):
     assert (report / "metrics.json").exists()
 
 
-def test_the_summary_prints_the_stop_cause_in_hex_and_metrics_json_keeps_the_number(run,
-                                                                                  capsys):
+def test_the_summary_prints_the_stop_cause_in_hex_and_metrics_json_keeps_the_number(run, capsys):
     import json
 
     from hil.cli import _print_result
@@ -76,8 +75,9 @@ def test_the_summary_prints_the_stop_cause_in_hex_and_metrics_json_keeps_the_num
 
 
 def test_bad_world_table_names_file_and_key(tmp_path):
-    text = SCENARIO.read_text().replace("path = [[0.0, 3.0], [3.0, 3.0]",
-                                        "path = [[0.0, 3.0], [0.0, 3.0]")
+    text = SCENARIO.read_text().replace(
+        "path = [[0.0, 3.0], [3.0, 3.0]", "path = [[0.0, 3.0], [0.0, 3.0]"
+    )
     bad = tmp_path / "bad.toml"
     bad.write_text(text)
     with pytest.raises(ConfigError) as err:

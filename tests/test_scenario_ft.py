@@ -50,8 +50,11 @@ def test_each_cut_wire_is_found_and_compensated(wires):
     windows = [k.rsplit(".", 1)[0] for k in wires if k.endswith(".localised")]
     assert len(windows) == 18
     assert sum(wires[f"{w}.localised"] for w in windows) >= 16
-    significant = [w for w in windows  # faults well above the fault-free error
-                   if wires[f"{w}.rms_error_raw_n"] > 3 * wires["fault_free.rms_error_n"]]
+    significant = [
+        w
+        for w in windows  # faults well above the fault-free error
+        if wires[f"{w}.rms_error_raw_n"] > 3 * wires["fault_free.rms_error_n"]
+    ]
     assert len(significant) >= 9
     assert all(wires[f"{w}.latency_samples"] == 0 for w in significant)
     assert wires["faults.rms_error_mean_n"] < 0.5
@@ -69,9 +72,11 @@ def test_calibration_uses_the_twelve_known_loads_and_reports_isolability(wires):
 def test_two_simultaneous_faults_are_isolated_and_single_faults_stay_single(two_faults):
     m = two_faults
     assert m["false_alarm_samples"] == 0
-    isolated = [name for name in ("pair_ch4_ch7", "pair_ch2_ch5", "pair_ch1_ch7",
-                                  "pair_ch5_ch8", "pair_ch4_ch8")
-                if m[f"{name}.isolated_pct"] > 95]
+    isolated = [
+        name
+        for name in ("pair_ch4_ch7", "pair_ch2_ch5", "pair_ch1_ch7", "pair_ch5_ch8", "pair_ch4_ch8")
+        if m[f"{name}.isolated_pct"] > 95
+    ]
     assert len(isolated) >= 3
     for name in isolated:
         assert m[f"{name}.rms_error_n"] < 0.2 * m[f"{name}.rms_error_raw_n"]
@@ -89,9 +94,13 @@ def _variant(tmp_path, name: str, edit) -> Path:
 def test_linearly_dependent_calibration_loads_are_refused(tmp_path, caplog):
     # every calibration load becomes a pure 5 N force along z: Gamma_a has rank 1
     def edit(text):
-        text = re.sub(r"force_n = \[[^\]]*\]\nmoment_nm = \[[^\]]*\]\ncalibration = true",
-                      "force_n = [0, 0, 5]\nmoment_nm = [0, 0, 0]\ncalibration = true", text)
+        text = re.sub(
+            r"force_n = \[[^\]]*\]\nmoment_nm = \[[^\]]*\]\ncalibration = true",
+            "force_n = [0, 0, 5]\nmoment_nm = [0, 0, 0]\ncalibration = true",
+            text,
+        )
         return text
+
     path = _variant(tmp_path, "ft_wire_disconnection.toml", edit)
     with caplog.at_level(logging.WARNING, logger="hil"):
         metrics = run_scenario(load_scenario(path), duration_s=8.0).metrics
@@ -99,17 +108,28 @@ def test_linearly_dependent_calibration_loads_are_refused(tmp_path, caplog):
     assert "calibration refused" in " ".join(r.getMessage() for r in caplog.records)
 
 
-@pytest.mark.parametrize("old, new, key", [
-    ('fault = "disconnected"', 'fault = "melted"', "world.fault[0].fault"),
-    ("channel = 1\n", "channel = 10\n", "world.fault[0].channel"),
-    ('geometry = "shell"', 'geometry = "sphere"', "program.geometry"),
-    ("\nmax_faults = 2", "\nmax_faults = 3", "program.max_faults"),
-    ('params = { offset_n = 3.0 }', 'params = { offset_volts = 3.0 }',
-     "world.fault[0].params.offset_volts"),
-])
+@pytest.mark.parametrize(
+    "old, new, key",
+    [
+        ('fault = "disconnected"', 'fault = "melted"', "world.fault[0].fault"),
+        ("channel = 1\n", "channel = 10\n", "world.fault[0].channel"),
+        ('geometry = "shell"', 'geometry = "sphere"', "program.geometry"),
+        ("\nmax_faults = 2", "\nmax_faults = 3", "program.max_faults"),
+        (
+            "params = { offset_n = 3.0 }",
+            "params = { offset_volts = 3.0 }",
+            "world.fault[0].params.offset_volts",
+        ),
+    ],
+)
 def test_bad_ft_files_name_the_key(tmp_path, old, new, key):
-    path = _variant(tmp_path, "ft_two_faults.toml" if "max_faults" in old or "params" in old
-                    else "ft_wire_disconnection.toml", lambda text: text.replace(old, new, 1))
+    path = _variant(
+        tmp_path,
+        "ft_two_faults.toml"
+        if "max_faults" in old or "params" in old
+        else "ft_wire_disconnection.toml",
+        lambda text: text.replace(old, new, 1),
+    )
     with pytest.raises(ConfigError) as err:
         load_scenario(path)
     assert err.value.key == key
@@ -118,6 +138,7 @@ def test_bad_ft_files_name_the_key(tmp_path, old, new, key):
 def test_too_few_calibration_loads_are_a_config_error(tmp_path):
     def edit(text):
         return text.replace("calibration = true", "calibration = false", 7)
+
     with pytest.raises(ConfigError) as err:
         load_scenario(_variant(tmp_path, "ft_wire_disconnection.toml", edit))
     assert err.value.key == "world.load" and "6" in err.value.problem

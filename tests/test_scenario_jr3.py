@@ -59,8 +59,7 @@ def test_both_sensor_kinds_provide_the_common_force_torque_interface():
     jr3 = Jr3Driver(network, 0x20)
     assert isinstance(jr3, ForceTorqueSensor)
     scenario = load_scenario(SCENARIOS / "ft_planar.toml")
-    program = FtRedundancyProgram(scenario.program_config, network,
-                                  HostLoop(network, 1000, True))
+    program = FtRedundancyProgram(scenario.program_config, network, HostLoop(network, 1000, True))
     array = program.force_torque
     assert isinstance(array, EstimatedWrench) and isinstance(array, ForceTorqueSensor)
     assert not array.reading.valid and array.reading.source == "pd3_array"
@@ -88,4 +87,5 @@ def test_the_pd3_array_wrench_through_the_interface_after_a_run(monkeypatch):
     assert reading.wrench[0] == pytest.approx(truth_fx, abs=0.05)
     assert reading.wrench[1] == pytest.approx(truth_fy, abs=0.05)
     assert _peak_force(captured["program"].force_torque) == pytest.approx(
-        np.hypot(truth_fx, truth_fy), abs=0.07)
+        np.hypot(truth_fx, truth_fy), abs=0.07
+    )

@@ -1,4 +1,5 @@
-"""The tentacle scenario end to end: determinism, metrics computed from the run, reports, bad files."""
+"""The tentacle scenario end to end: determinism, metrics computed from the run, reports, bad
+files."""
 
 from __future__ import annotations
 
@@ -50,8 +51,9 @@ def test_synchronised_starts_and_exact_arrival(scenario, tmp_path):
 
 
 def test_weak_motors_lose_steps_and_the_tip_misses(tmp_path):
-    text = SCENARIO.read_text().replace('kind = "stepper_card"\n',
-                                        'kind = "stepper_card"\npull_out_torque_nm = 0.6\n')
+    text = SCENARIO.read_text().replace(
+        'kind = "stepper_card"\n', 'kind = "stepper_card"\npull_out_torque_nm = 0.6\n'
+    )
     weak = tmp_path / "weak.toml"
     weak.write_text(text)
     m = run_scenario(load_scenario(weak), duration_s=9.0).metrics
@@ -61,14 +63,17 @@ def test_weak_motors_lose_steps_and_the_tip_misses(tmp_path):
     assert m["tip_error_mm_max"] > nominal["tip_error_mm_max"]
 
 
-@pytest.mark.parametrize("edit, key", [
-    (("duration_s = 12.0", "duration_s = 12.0\nspeed = 3"), "scenario.speed"),
-    (("duration_s = 12.0", 'duration_s = "long"'), "scenario.duration_s"),
-    (('kind = "stepper_card"\nnode_id = 4', 'kind = "bldc"\nnode_id = 4'), "device[0].kind"),
-    (("node_id = 5", "node_id = 4"), "device[1].node_id"),
-    (("steps_per_rev = 4000", "steps_per_rev = 4000.5"), "program.steps_per_rev"),
-    (('profile = "S"', 'profile = "Z"'), "shape[1].profile"),
-])
+@pytest.mark.parametrize(
+    "edit, key",
+    [
+        (("duration_s = 12.0", "duration_s = 12.0\nspeed = 3"), "scenario.speed"),
+        (("duration_s = 12.0", 'duration_s = "long"'), "scenario.duration_s"),
+        (('kind = "stepper_card"\nnode_id = 4', 'kind = "bldc"\nnode_id = 4'), "device[0].kind"),
+        (("node_id = 5", "node_id = 4"), "device[1].node_id"),
+        (("steps_per_rev = 4000", "steps_per_rev = 4000.5"), "program.steps_per_rev"),
+        (('profile = "S"', 'profile = "Z"'), "shape[1].profile"),
+    ],
+)
 def test_bad_scenario_fails_before_start_naming_file_and_key(tmp_path, edit, key, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text(SCENARIO.read_text().replace(*edit, 1))
@@ -80,14 +85,30 @@ def test_bad_scenario_fails_before_start_naming_file_and_key(tmp_path, edit, key
 
 
 def test_cli_run_prints_summary_and_writes_report(tmp_path, capsys):
-    assert main(["run", str(SCENARIO), "--duration", "1.0", "--report", str(tmp_path),
-                 "--frame-log", str(tmp_path / "frames.log")]) == 0
+    assert (
+        main(
+            [
+                "run",
+                str(SCENARIO),
+                "--duration",
+                "1.0",
+                "--report",
+                str(tmp_path),
+                "--frame-log",
+                str(tmp_path / "frames.log"),
+            ]
+        )
+        == 0
+    )
     captured = capsys.readouterr()
     out = captured.out
     assert "scenario tentacle: 500 cycles" in out and "start_skew_max_cycles" in out
     summary = out.splitlines()[0]
-    assert re.fullmatch(r"scenario tentacle: 500 cycles, 1\.000 s simulated in \d+\.\d\d s "
-                        r"\(\d+\.\dx real time, stepped time\); set-up \d+\.\d s", summary)
+    assert re.fullmatch(
+        r"scenario tentacle: 500 cycles, 1\.000 s simulated in \d+\.\d\d s "
+        r"\(\d+\.\dx real time, stepped time\); set-up \d+\.\d s",
+        summary,
+    )
     assert "simulated" not in captured.err  # no bar: stderr is not a terminal
     assert (tmp_path / "metrics.json").exists()
     first = (tmp_path / "frames.log").read_text().splitlines()[0]
@@ -98,7 +119,8 @@ def test_summary_gives_run_and_set_up_time_apart():
     result = RunResult({}, 6000, 12.0, 2.77, None, [], setup_s=0.94)
     assert summary_line("tentacle", result, "stepped") == (
         "scenario tentacle: 6000 cycles, 12.000 s simulated in 2.77 s (4.3x real time, "
-        "stepped time); set-up 0.9 s")
+        "stepped time); set-up 0.9 s"
+    )
 
 
 def test_set_up_is_counted_apart_from_the_run(scenario):

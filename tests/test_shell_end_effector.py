@@ -18,10 +18,12 @@ from devices.plants.shell_end_effector import (
 )
 
 SHELL = ShellEndEffector()
-MISFIT_ONLY = ShellEndEffector(ShellGeometry(preload_n=misfit_preload_n(
-    ShellGeometry().contact_points_m, (0.4, -0.2, 0.3))))
+MISFIT_ONLY = ShellEndEffector(
+    ShellGeometry(preload_n=misfit_preload_n(ShellGeometry().contact_points_m, (0.4, -0.2, 0.3)))
+)
 wrenches = st.lists(st.floats(-20.0, 20.0), min_size=6, max_size=6).map(
-    lambda w: np.array(w) * [1, 1, 1, 0.05, 0.05, 0.05])  # N and N*m of a hand-held tool
+    lambda w: np.array(w) * [1, 1, 1, 0.05, 0.05, 0.05]
+)  # N and N*m of a hand-held tool
 
 
 def balance(shell: ShellEndEffector, wrench, channel_forces):
@@ -95,8 +97,12 @@ def test_forces_on_the_sensors_follow_the_body_displacement_through_the_springs(
     d = SHELL.body_displacement(wrench)
     stiffness = np.asarray(SHELL.geometry.contact_stiffness_n_m)
     expected = [k * (d[:3] + np.cross(d[3:], r)) for k, r in zip(stiffness, SHELL.lever_arms_m)]
-    np.testing.assert_allclose(SHELL.support_forces(wrench, gravity=False) - SHELL.preload_n,
-                               np.ravel(expected), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        SHELL.support_forces(wrench, gravity=False) - SHELL.preload_n,
+        np.ravel(expected),
+        rtol=1e-12,
+        atol=1e-12,
+    )
     assert 1e-6 < np.abs(d[:3]).max() < 1e-3  # micrometres: small-displacement model holds
 
 
@@ -105,8 +111,7 @@ def test_gravity_on_a_tilted_sensor_frame_sums_to_the_weight_in_that_frame(tilt_
     tilt_rad = math.radians(tilt_deg)
     forces = SHELL.support_forces(np.zeros(6), gravity_tilt_rad=tilt_rad, attached_mass_kg=1.0)
     load = (forces - SHELL.preload_n).reshape(3, 3)
-    weight_n = 1.05 * GRAVITY_M_S2 * np.array(
-        [0.0, -math.sin(tilt_rad), -math.cos(tilt_rad)])
+    weight_n = 1.05 * GRAVITY_M_S2 * np.array([0.0, -math.sin(tilt_rad), -math.cos(tilt_rad)])
     np.testing.assert_allclose(load.sum(axis=0), weight_n, atol=1e-12)
     np.testing.assert_allclose(gravity_in_sensor_frame(tilt_rad) * 1.05, weight_n, atol=1e-12)
     # moments about P^o: the shell's weight hangs 20 mm below it, the 1 kg at P^o itself
@@ -123,7 +128,8 @@ def test_gravity_flag_and_tilt_20_deg_put_weight_on_the_y_channels():
     weightless = SHELL.support_forces(np.zeros(6), gravity=False)
     np.testing.assert_array_equal(weightless, SHELL.preload_n)
     assert (tilted - weightless)[1::3].sum() == pytest.approx(
-        -0.05 * GRAVITY_M_S2 * math.sin(math.radians(20.0)), rel=1e-12)
+        -0.05 * GRAVITY_M_S2 * math.sin(math.radians(20.0)), rel=1e-12
+    )
     assert (level - weightless)[1::3].sum() == pytest.approx(0.0, abs=1e-15)
 
 
@@ -153,8 +159,7 @@ def test_planar_settles_into_static_equilibrium_under_a_constant_wrench():
     moment = (px * fy - py * fx).sum()
     assert moment == pytest.approx(wrench[2], rel=1e-9)
     np.testing.assert_allclose(plate.state[3:], 0.0, atol=1e-12)
-    np.testing.assert_allclose(plate.state[:3], [1.5 / 2700, -0.8 / 2700, 0.04 / 38.88],
-                               rtol=1e-9)
+    np.testing.assert_allclose(plate.state[:3], [1.5 / 2700, -0.8 / 2700, 0.04 / 38.88], rtol=1e-9)
 
 
 def zero_crossing_frequency_rad_s(signal, dt_s):
@@ -178,7 +183,8 @@ def test_undamped_translation_oscillates_at_sqrt_of_3k_over_m():
     x = free_response(plate, [1e-3, 0, 0, 0, 0, 0], 0.5)
     assert plate.translation_stiffness_n_m == pytest.approx(3 * 900.0)
     assert zero_crossing_frequency_rad_s(x, 1e-5) == pytest.approx(
-        math.sqrt(2700.0 / 0.2), rel=1e-3)
+        math.sqrt(2700.0 / 0.2), rel=1e-3
+    )
     assert np.abs(x).max() == pytest.approx(1e-3, rel=1e-6)  # energy conserved
 
 
@@ -196,7 +202,8 @@ def test_undamped_rotation_uses_the_inertia_of_a_uniform_disc():
     theta = free_response(plate, [0, 0, 1e-3, 0, 0, 0], 0.3, index=2)
     assert plate.inertia_kg_m2 == pytest.approx(0.5 * 0.2 * 0.12**2)
     assert zero_crossing_frequency_rad_s(theta, 1e-5) == pytest.approx(
-        math.sqrt(3 * 900.0 * 0.12**2 / (0.5 * 0.2 * 0.12**2)), rel=1e-3)
+        math.sqrt(3 * 900.0 * 0.12**2 / (0.5 * 0.2 * 0.12**2)), rel=1e-3
+    )
 
 
 def test_planar_step_is_exact_whatever_the_step_size():
@@ -211,8 +218,9 @@ def test_planar_step_is_exact_whatever_the_step_size():
 
 def test_planar_static_t_is_the_rigid_contact_matrix():
     t = PlanarEndEffector().static_t()
-    rim = 0.12 * np.array([[math.cos(a), math.sin(a)] for a in (0, 2 * math.pi / 3,
-                                                                4 * math.pi / 3)])
+    rim = 0.12 * np.array(
+        [[math.cos(a), math.sin(a)] for a in (0, 2 * math.pi / 3, 4 * math.pi / 3)]
+    )
     expected = np.zeros((3, 6))
     expected[0, 0::2] = expected[1, 1::2] = 1.0
     expected[2, 0::2], expected[2, 1::2] = -rim[:, 1], rim[:, 0]

@@ -116,7 +116,11 @@ def new_monitor(start_us=0):
 
 def replace(events, index, normal=None, data=None, t_us=None):
     t0, n0, d0 = events[index]
-    events[index] = (t0 if t_us is None else t_us, n0 if normal is None else normal, d0 if data is None else data)
+    events[index] = (
+        t0 if t_us is None else t_us,
+        n0 if normal is None else normal,
+        d0 if data is None else data,
+    )
 
 
 # --- consumer: healthy stream -------------------------------------------------
@@ -194,7 +198,9 @@ def test_second_frame_later_than_srvt():
     safe_us = run(monitor, events, T_END_US)
     assert monitor.reason == "srvt_exceeded"
     deadline_us = t_normal + SRVT_US
-    assert deadline_us < safe_us <= deadline_us + STEP_US  # caught by the first poll past the deadline
+    assert (
+        deadline_us < safe_us <= deadline_us + STEP_US
+    )  # caught by the first poll past the deadline
     assert safe_us - deadline_us <= SCT_US
 
 
@@ -284,7 +290,9 @@ def sends(schedule, t_end_us, step_us, stalled_until_us=0):
 
 
 def test_producer_is_exact_on_a_stepped_clock():
-    assert sends(SrdoProducerSchedule(REFRESH_US), 1_000_000, 1_000) == list(range(0, 1_000_000, REFRESH_US))
+    assert sends(SrdoProducerSchedule(REFRESH_US), 1_000_000, 1_000) == list(
+        range(0, 1_000_000, REFRESH_US)
+    )
 
 
 def test_producer_with_non_dividing_step_keeps_the_grid():
@@ -318,8 +326,10 @@ EXAMPLE_STREAM = bytes.fromhex(
     "01010000"  # COB-ID 1 = 0x101
     "02010000"  # COB-ID 2 = 0x102
     "02"  # two mapping entries
-    "01" "08010062"  # sub 1: 0x62000108
-    "02" "08010022"  # sub 2: 0x22000108
+    "01"
+    "08010062"  # sub 1: 0x62000108
+    "02"
+    "08010022"  # sub 2: 0x22000108
 )
 
 
@@ -334,7 +344,11 @@ def bitwise_crc16_xmodem(data: bytes) -> int:
 
 def test_signature_byte_stream_and_pinned_value():
     assert signature_bytes(EXAMPLE_COMM, EXAMPLE_MAPPING) == EXAMPLE_STREAM
-    assert srdo_signature(EXAMPLE_COMM, EXAMPLE_MAPPING) == bitwise_crc16_xmodem(EXAMPLE_STREAM) == 0xC9ED
+    assert (
+        srdo_signature(EXAMPLE_COMM, EXAMPLE_MAPPING)
+        == bitwise_crc16_xmodem(EXAMPLE_STREAM)
+        == 0xC9ED
+    )
 
 
 def test_crc_is_the_xmodem_variant_canopennode_uses():
@@ -348,7 +362,13 @@ def test_signature_accepts_sub_indices_as_keys():
 
 @pytest.mark.parametrize(
     ("key", "value"),
-    [("direction", 2), ("cycle_time_ms", 26), ("srvt_ms", 21), ("cob_id_1", 0x103), ("cob_id_2", 0x104)],
+    [
+        ("direction", 2),
+        ("cycle_time_ms", 26),
+        ("srvt_ms", 21),
+        ("cob_id_1", 0x103),
+        ("cob_id_2", 0x104),
+    ],
 )
 def test_signature_changes_with_every_parameter(key, value):
     assert srdo_signature({**EXAMPLE_COMM, key: value}, EXAMPLE_MAPPING) != 0xC9ED

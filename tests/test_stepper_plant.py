@@ -98,7 +98,9 @@ def shaft_angles_for(bends, geometry=GEOMETRY):
 
 def test_straight_arm_carries_preload_only():
     plant = TentaclePlant()
-    np.testing.assert_allclose(plant.load_torques_nm, PARAMS.cable_preload_n * PARAMS.spool_radius_m)
+    np.testing.assert_allclose(
+        plant.load_torques_nm, PARAMS.cable_preload_n * PARAMS.spool_radius_m
+    )
     np.testing.assert_allclose(plant.bends, 0.0, atol=1e-15)
 
 
@@ -112,7 +114,9 @@ def test_torques_positive_and_increasing_with_pull():
         assert np.all(torques >= 0.0)
         assert torques[1, 2] > previous
         previous = torques[1, 2]
-    assert plant.bends[1, 0] > 0.5 and plant.bends[1, 1] == pytest.approx(GEOMETRY.cable_angles_rad[2] - 2 * np.pi)
+    assert plant.bends[1, 0] > 0.5 and plant.bends[1, 1] == pytest.approx(
+        GEOMETRY.cable_angles_rad[2] - 2 * np.pi
+    )
 
 
 def test_paid_out_cables_go_slack():
@@ -131,16 +135,25 @@ def test_real_bends_close_to_kinematic_command(coupled):
     real = tk.bend_vectors(plant.bends)
     commanded = tk.bend_vectors(bends)
     tolerance = 0.15 if coupled else 0.05  # coupled: distal tensions also bend proximal segments
-    assert np.linalg.norm(real - commanded, axis=1).max() < tolerance * np.linalg.norm(commanded, axis=1).max()
+    assert (
+        np.linalg.norm(real - commanded, axis=1).max()
+        < tolerance * np.linalg.norm(commanded, axis=1).max()
+    )
     # under-bends (elastic backbone), never over-bends, when routing is decoupled
     if not coupled:
         assert np.all(plant.bends[:, 0] < bends[:, 0])
     # plant's own cable map agrees with the controllers' kinematics
-    np.testing.assert_allclose(plant.cable_path_change_m, tk.cable_displacements_m(geometry, plant.bends), atol=1e-15)
+    np.testing.assert_allclose(
+        plant.cable_path_change_m, tk.cable_displacements_m(geometry, plant.bends), atol=1e-15
+    )
 
 
 @pytest.mark.parametrize("coupled", [False, True])
-@given(angles=st.lists(st.floats(-8.0, 8.0), min_size=9, max_size=9).map(lambda a: np.reshape(a, (3, 3))))
+@given(
+    angles=st.lists(st.floats(-8.0, 8.0), min_size=9, max_size=9).map(
+        lambda a: np.reshape(a, (3, 3))
+    )
+)
 def test_equilibrium_satisfies_statics(coupled, angles):
     params = TentacleArmParameters(coupled_routing=coupled, payload_kg=0.2)
     plant = TentaclePlant(params)
@@ -148,12 +161,16 @@ def test_equilibrium_satisfies_statics(coupled, angles):
     geometry = tk.TentacleGeometry(coupled_routing=coupled)
     g = tk.cable_displacement_matrix_m(geometry)
     tension = plant.cable_tensions_n.ravel()
-    elastic = np.repeat(np.asarray(params.bending_stiffness_nm2) / np.asarray(params.segment_length_m), 2)
+    elastic = np.repeat(
+        np.asarray(params.bending_stiffness_nm2) / np.asarray(params.segment_length_m), 2
+    )
     u = tk.bend_vectors(plant.bends).ravel()
     lever = np.array([0.625, 0.375, 0.125])
     payload = (0.2 * GRAVITY_M_S2 * lever[:, None] * np.array([[-1.0, 0.0]])).ravel()
     np.testing.assert_allclose(elastic * u + g.T @ tension - payload, 0.0, atol=1e-8)
-    would_be = params.cable_preload_n + params.cable_stiffness_n_per_m * (plant.cable_path_change_m - plant.cable_payout_m)
+    would_be = params.cable_preload_n + params.cable_stiffness_n_per_m * (
+        plant.cable_path_change_m - plant.cable_payout_m
+    )
     np.testing.assert_allclose(plant.cable_tensions_n, np.maximum(would_be, 0.0), atol=1e-8)
 
 
@@ -161,13 +178,17 @@ def test_normal_shapes_well_under_pull_out_torque():
     rng = np.random.default_rng(7)
     plant = TentaclePlant()
     for _ in range(300):
-        bends = np.stack([rng.uniform(0.0, np.radians(60), 3), rng.uniform(-np.pi, np.pi, 3)], axis=1)
+        bends = np.stack(
+            [rng.uniform(0.0, np.radians(60), 3), rng.uniform(-np.pi, np.pi, 3)], axis=1
+        )
         assert plant.update(shaft_angles_for(bends)).max() < 1.25
 
 
 def test_extreme_bend_exceeds_pull_out_torque():
     plant = TentaclePlant()
-    torques = plant.update(shaft_angles_for(np.array([[np.radians(150), 0.3], [0.0, 0.0], [0.0, 0.0]])))
+    torques = plant.update(
+        shaft_angles_for(np.array([[np.radians(150), 0.3], [0.0, 0.0], [0.0, 0.0]]))
+    )
     assert torques.max() > 2.0
 
 
@@ -183,7 +204,9 @@ def run_closed_loop(target_bends, steps_per_rev=1000, duration_s=2.0):
     """Ramp the issued pulses to the kinematic target; shafts and plant close the loop."""
     plant = TentaclePlant()
     shafts = [StepperShaft(steps_per_rev=steps_per_rev) for _ in range(9)]
-    target = tk.cable_steps(GEOMETRY, tk.cable_displacements_m(GEOMETRY, target_bends), steps_per_rev).ravel()
+    target = tk.cable_steps(
+        GEOMETRY, tk.cable_displacements_m(GEOMETRY, target_bends), steps_per_rev
+    ).ravel()
     torques = plant.load_torques_nm.ravel()
     n = int(duration_s / DT_S)
     for k in range(1, n + 1):
@@ -207,6 +230,10 @@ def test_closed_loop_extreme_bend_drifts_open_loop():
     target = np.array([[np.radians(170), 0.0], [0.0, 0.0], [0.0, 0.0]])
     plant, shafts = run_closed_loop(target)
     lost = [shaft.lost_steps for shaft in shafts]
-    assert lost[0] < 0 and lost[0] % shafts[0].steps_per_period == 0  # pulling cable slipped towards pay-out
-    assert plant.bends[0, 0] < np.radians(150)  # the real arm bends far less than the controller believes
+    assert (
+        lost[0] < 0 and lost[0] % shafts[0].steps_per_period == 0
+    )  # pulling cable slipped towards pay-out
+    assert plant.bends[0, 0] < np.radians(
+        150
+    )  # the real arm bends far less than the controller believes
     assert plant.load_torques_nm.max() <= 2.0 + 1e-9

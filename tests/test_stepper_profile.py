@@ -260,8 +260,9 @@ def test_raising_v_max_mid_move_cruises_faster_and_arrives_earlier(limits):
     watch = Watch()
     watch.move_to(20_000, limits)
     watch.run(1.0)  # still accelerating (S-curve: with a > 0)
-    faster = RampLimits(v_max=5_000, accel=limits.accel, decel=limits.decel,
-                        jerk=limits.jerk, shape=limits.shape)
+    faster = RampLimits(
+        v_max=5_000, accel=limits.accel, decel=limits.decel, jerk=limits.jerk, shape=limits.shape
+    )
     watch.move_to(20_000, faster)
     watch.run_until_reached()
     assert max(baseline.v) == pytest.approx(2_000, rel=REL)
@@ -485,13 +486,19 @@ def ramp_limits(draw, jerk):
 @st.composite
 def command_sequences(draw):
     jerk = draw(st.one_of(st.none(), st.floats(1e5, 1e7)))
-    commands = draw(st.lists(st.tuples(
-        st.sampled_from(["move_to", "run_at", "stop"]),
-        positions,
-        st.floats(-20_000.0, 20_000.0),
-        ramp_limits(jerk),
-        delays,
-    ), min_size=1, max_size=6))
+    commands = draw(
+        st.lists(
+            st.tuples(
+                st.sampled_from(["move_to", "run_at", "stop"]),
+                positions,
+                st.floats(-20_000.0, 20_000.0),
+                ramp_limits(jerk),
+                delays,
+            ),
+            min_size=1,
+            max_size=6,
+        )
+    )
     final = (draw(positions), draw(ramp_limits(jerk)))
     return jerk, commands, final
 
@@ -518,7 +525,12 @@ def test_random_command_sequences_keep_invariants_and_end_exactly(scenario):
 def single_moves(draw):
     jerk = draw(st.one_of(st.none(), st.floats(1e3, 1e9)))
     start = draw(st.floats(-1e5, 1e5))
-    return draw(ramp_limits(jerk)), start, round(start) + draw(positions), draw(st.integers(50, 3_000))
+    return (
+        draw(ramp_limits(jerk)),
+        start,
+        round(start) + draw(positions),
+        draw(st.integers(50, 3_000)),
+    )
 
 
 @settings(max_examples=300, deadline=None)

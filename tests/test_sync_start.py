@@ -69,8 +69,7 @@ def arm(cell: Cell, mask: int = 0x1) -> None:
         node.sdo[SYNC_MOTION][1].raw = mask
 
 
-def set_point(cell: Cell, node_id: int, target: int, axis: int = 0,
-              immediate: bool = False) -> int:
+def set_point(cell: Cell, node_id: int, target: int, axis: int = 0, immediate: bool = False) -> int:
     """Target, bit 4 rising, bit 4 falling (three SDO transfers); the statusword after it."""
     node = cell.nodes[node_id]
     node.sdo[TARGET_POSITION + axis].raw = target
@@ -95,8 +94,10 @@ def tpdo_trace(cell: Cell, base: int, since: int, axis: int = 0) -> dict[int, li
 
 
 def first_cycle(trace: dict[int, list], condition) -> dict[int, int]:
-    return {node_id: next(cycle for cycle, value in samples if condition(value))
-            for node_id, samples in trace.items()}
+    return {
+        node_id: next(cycle for cycle, value in samples if condition(value))
+        for node_id, samples in trace.items()
+    }
 
 
 def current_cycle(cell: Cell) -> int:
@@ -121,7 +122,8 @@ def test_armed_set_points_sent_between_two_syncs_leave_standstill_in_the_same_cy
     assert first_cycle(positions, lambda p: p > 0) == dict.fromkeys(CARD_IDS, release)
     statuswords = tpdo_trace(cards, 0x180, mark)
     assert first_cycle(statuswords, lambda s: not s & WAITING_FOR_SYNC) == dict.fromkeys(
-        CARD_IDS, release)
+        CARD_IDS, release
+    )
     arrived = first_cycle(statuswords, lambda s: s & TARGET_REACHED)
     assert len(set(arrived.values())) == 1 and min(arrived.values()) > release
     assert {samples[-1][1] for samples in positions.values()} == {60}
@@ -208,8 +210,13 @@ def velocities_after(cell: Cell, cycles: int) -> dict[int, list[tuple[int, int, 
     for _ in range(cycles):
         cell.sync()
         for node_id, node in cell.nodes.items():
-            trace[node_id].append((current_cycle(cell), node.sdo[VELOCITY_ACTUAL].raw,
-                                   node.sdo[VELOCITY_ACTUAL + AXIS1].raw))
+            trace[node_id].append(
+                (
+                    current_cycle(cell),
+                    node.sdo[VELOCITY_ACTUAL].raw,
+                    node.sdo[VELOCITY_ACTUAL + AXIS1].raw,
+                )
+            )
     return trace
 
 
@@ -271,8 +278,7 @@ class Bench:
         self.clock = SteppedClock(1000)
         self.net = open_network(f"inproc:{channel}")
         self.cards = {n: StepperCard(n, self.clock) for n in CARD_IDS}
-        self.side = DeviceSide(open_bus(f"inproc:{channel}"), self.clock,
-                               list(self.cards.values()))
+        self.side = DeviceSide(open_bus(f"inproc:{channel}"), self.clock, list(self.cards.values()))
         self.side.start()
         self.loop = HostLoop(self.net, 1000, stepped=True)
         self.drivers = {n: StepperCardDriver(self.net, n, n_axes=1) for n in CARD_IDS}
@@ -282,8 +288,9 @@ class Bench:
             axis.set_mode(Mode.PROFILE_POSITION)
             driver.start()
             axis.enable()
-            axis.configure_profile(velocity=VELOCITY, acceleration=ACCELERATION,
-                                   deceleration=DECELERATION)
+            axis.configure_profile(
+                velocity=VELOCITY, acceleration=ACCELERATION, deceleration=DECELERATION
+            )
             self.loop.add_driver(driver, tpdo_ids)
         self.history: list[tuple[int, dict[int, tuple[int, int]]]] = []
 
@@ -292,12 +299,18 @@ class Bench:
             self.loop.step(self._record)
 
     def _record(self, t_s: float) -> None:
-        self.history.append((self.loop.cycle, {
-            n: (d.axes[0].position, d.axes[0].statusword) for n, d in self.drivers.items()}))
+        self.history.append(
+            (
+                self.loop.cycle,
+                {n: (d.axes[0].position, d.axes[0].statusword) for n, d in self.drivers.items()},
+            )
+        )
 
     def first(self, condition, since: int = 0) -> dict[int, int]:
-        return {n: next(c for c, values in self.history if c > since and condition(*values[n]))
-                for n in self.drivers}
+        return {
+            n: next(c for c, values in self.history if c > since and condition(*values[n]))
+            for n in self.drivers
+        }
 
     def close(self) -> None:
         self.side.stop()
@@ -350,8 +363,7 @@ def test_driver_synchronised_stop_across_three_cards(bench):
     bench.step(20)
     positions = {cycle: {n: p for n, (p, _) in values.items()} for cycle, values in bench.history}
     window = range(stop - 3, stop + 20)
-    increments = {n: [(c, positions[c][n] - positions[c - 1][n]) for c in window]
-                  for n in CARD_IDS}
+    increments = {n: [(c, positions[c][n] - positions[c - 1][n]) for c in window] for n in CARD_IDS}
     assert all(d == cruise_step for inc in increments.values() for c, d in inc if c < stop)
     slowing = {n: next(c for c, d in inc if d < cruise_step) for n, inc in increments.items()}
     halted = {n: next(c for c, d in inc if d == 0) for n, inc in increments.items()}

@@ -25,10 +25,27 @@ import zenoh
 
 from hil.config import ConfigError
 from hil.protocols.cia301 import NmtState
-from hil.telemetry import (F64_ENCODING, BusLoadMeter, ControlError, SignalRule, Telemetry,
-                           TelemetryConfig, TelemetryError, acl_config, add_cli, control,
-                           decode, decode_f64, device_injector, encode_f64, frame_bits,
-                           make_zenoh_config, status, watch, zenoh_config_dict)
+from hil.telemetry import (
+    F64_ENCODING,
+    BusLoadMeter,
+    ControlError,
+    SignalRule,
+    Telemetry,
+    TelemetryConfig,
+    TelemetryError,
+    acl_config,
+    add_cli,
+    control,
+    decode,
+    decode_f64,
+    device_injector,
+    encode_f64,
+    frame_bits,
+    make_zenoh_config,
+    status,
+    watch,
+    zenoh_config_dict,
+)
 from tests.helpers import make_cell
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -134,7 +151,8 @@ def test_generated_config_is_peer_mode_without_multicast_or_gossip_on_explicit_e
     assert generated["listen"]["endpoints"] == ["tcp/127.0.0.1:7447"]  # not Zenoh's tcp/[::]:0
     client = json.loads(str(make_zenoh_config(TelemetryConfig.client(["tcp/127.0.0.1:9"]))))
     assert client["listen"]["endpoints"] == [] and client["connect"]["endpoints"] == [
-        "tcp/127.0.0.1:9"]
+        "tcp/127.0.0.1:9"
+    ]
     assert client["scouting"]["multicast"]["enabled"] is False
     router = zenoh_config_dict(TelemetryConfig(connect=["tcp/10.0.0.2:7447"]))
     assert router["connect/endpoints"] == ["tcp/10.0.0.2:7447"]
@@ -206,9 +224,14 @@ def test_bad_config_values_are_rejected_with_the_key_and_accepted_values():
 
 
 def test_telemetry_table_of_a_cell_file_becomes_a_config():
-    cfg = TelemetryConfig.from_table("cell.toml", {
-        "listen": ["tcp/127.0.0.1:7500"], "default_rate_hz": 20.0,
-        "signal": [{"pattern": "host/**", "rate_hz": 200.0, "encoding": "f64"}]})
+    cfg = TelemetryConfig.from_table(
+        "cell.toml",
+        {
+            "listen": ["tcp/127.0.0.1:7500"],
+            "default_rate_hz": 20.0,
+            "signal": [{"pattern": "host/**", "rate_hz": 200.0, "encoding": "f64"}],
+        },
+    )
     assert cfg.listen == ("tcp/127.0.0.1:7500",) and cfg.default_rate_hz == 20.0
     assert cfg.signals == (SignalRule("host/**", 200.0, "f64"),)
     with pytest.raises(ConfigError) as err:
@@ -265,8 +288,11 @@ def test_f64_codec_layout_and_malformed_payloads():
 
 # --- decimation ------------------------------------------------------------------------------
 def test_decimation_publishes_the_chosen_rate_of_a_2500_hz_loop(endpoint, collector):
-    rules = [SignalRule("host/a", 100.0), SignalRule("host/b", 1000.0, "f64"),
-             SignalRule("host/c", None, "f64")]
+    rules = [
+        SignalRule("host/a", 100.0),
+        SignalRule("host/b", 1000.0, "f64"),
+        SignalRule("host/c", None, "f64"),
+    ]
     tel = Telemetry(config(endpoint, signals=rules, queue_size=10_000), CELL, start=False)
     try:
         assert tel.wait_for_subscriber("host/a")
@@ -274,14 +300,16 @@ def test_decimation_publishes_the_chosen_rate_of_a_2500_hz_loop(endpoint, collec
             tel.publish_host({"a": k, "b": k, "c": k, "d": k}, k * 400 * 1e-6)
         assert tel.queued == 100 + 1000 + 2500 + 50  # d: default 50 Hz
         tel.start()
-        keys = {f"hil/{CELL}/host/{n}": c for n, c in
-                (("a", 100), ("b", 1000), ("c", 2500), ("d", 50))}
+        keys = {
+            f"hil/{CELL}/host/{n}": c for n, c in (("a", 100), ("b", 1000), ("c", 2500), ("d", 50))
+        }
         collector.wait_for(keys)
     finally:
         tel.close()
     assert {k: len(collector.samples[k]) for k in keys} == keys
     assert [s["value"] for s in collector.samples[f"hil/{CELL}/host/a"]] == [
-        float(25 * i) for i in range(100)]  # every 10 ms of host time, in phase
+        float(25 * i) for i in range(100)
+    ]  # every 10 ms of host time, in phase
 
 
 def test_devices_are_not_read_when_no_signal_is_due():
@@ -312,6 +340,7 @@ def test_full_queue_drops_and_counts_and_publish_calls_never_block(endpoint, col
             for k in range(1000):
                 tel.publish_host({"x": k}, k * 1e-3)
             done.set()
+
         producer = threading.Thread(target=produce, daemon=True)
         producer.start()
         producer.join(WAIT_S)
@@ -342,6 +371,7 @@ def test_a_blocked_subscriber_does_not_block_the_producer(endpoint):
                 for k in range(20_000):
                     tel.publish_host({"x": k}, k * 1e-4)
                 done.set()
+
             producer = threading.Thread(target=produce, daemon=True)
             producer.start()
             producer.join(WAIT_S)
@@ -389,7 +419,9 @@ def test_status_answers_nodes_nmt_cycle_mode_and_bus_load(endpoint):
     assert reply["cell"] == CELL and reply["mode"] == "stepped" and reply["cycle"] == 200
     assert reply["t_s"] == pytest.approx(0.2)
     assert [(n["node_id"], n["kind"], n["nmt"]) for n in reply["nodes"]] == [
-        (4, "stepper_card", "OPERATIONAL"), (5, "stepper_card", "PRE_OPERATIONAL")]
+        (4, "stepper_card", "OPERATIONAL"),
+        (5, "stepper_card", "PRE_OPERATIONAL"),
+    ]
     assert reply["nodes"][0]["protocol"] == "CANopen CiA 402 (4-axis stepper)"
     bus = reply["bus"]
     assert bus["frames_total"] == len(seen)
@@ -412,7 +444,8 @@ def test_attached_device_side_publishes_world_state_of_the_cards(endpoint, colle
         cell.close()
     assert len(collector.samples[key]) == 10
     assert [s["t_s"] for s in collector.samples[key]] == pytest.approx(
-        [0.001 + 0.01 * i for i in range(10)])
+        [0.001 + 0.01 * i for i in range(10)]
+    )
     assert {s["state"] for s in collector.samples[f"hil/{CELL}/4/nmt"]} == {"PRE_OPERATIONAL"}
 
 
@@ -424,14 +457,25 @@ def test_control_queryables_are_absent_by_default(endpoint):
         client = zenoh.open(make_zenoh_config(TelemetryConfig.client([endpoint])))
         try:
             time.sleep(0.2)
-            replies = list(client.get(f"hil/{CELL}/@control/inject", timeout=1.0,
-                                      payload=json.dumps({"node": 4, "fault": "x"})))
+            replies = list(
+                client.get(
+                    f"hil/{CELL}/@control/inject",
+                    timeout=1.0,
+                    payload=json.dumps({"node": 4, "fault": "x"}),
+                )
+            )
             star = list(client.get(f"hil/{CELL}/@control/*", timeout=1.0))
         finally:
             client.close()
         with pytest.raises(TelemetryError, match="control is off there"):
-            control(TelemetryConfig.client([endpoint]), CELL, "inject", timeout_s=0.5,
-                    node=4, fault="driver_alarm")
+            control(
+                TelemetryConfig.client([endpoint]),
+                CELL,
+                "inject",
+                timeout_s=0.5,
+                node=4,
+                fault="driver_alarm",
+            )
     assert replies == [] and star == [] and injected == []
 
 
@@ -443,28 +487,40 @@ def test_control_works_when_enabled_and_only_for_allowed_users(endpoint, tmp_pat
     cell = make_cell((4,), host_nodes=False)
     calls = []
     try:
-        cfg = config(endpoint, control=True, control_listen=[control_ep],
-                     credentials=credentials, allow=["username:op"])
+        cfg = config(
+            endpoint,
+            control=True,
+            control_listen=[control_ep],
+            credentials=credentials,
+            allow=["username:op"],
+        )
         with Telemetry(cfg, CELL) as tel:
             keys = tel.serve_control(
                 inject=device_injector(cell.side.devices, cell.side.dispatcher.run_locked),
                 pause=lambda paused: calls.append(("pause", paused)),
                 step=lambda cycles: calls.append(("step", cycles)) or {"cycles_done": cycles},
-                set_input=lambda name, value: calls.append(("input", name, value)))
-            assert keys == [f"hil/{CELL}/@control/{a}" for a in ("inject", "pause", "step",
-                                                                   "input")]
+                set_input=lambda name, value: calls.append(("input", name, value)),
+            )
+            assert keys == [
+                f"hil/{CELL}/@control/{a}" for a in ("inject", "pause", "step", "input")
+            ]
             reply = control(op, CELL, "inject", node=4, fault="driver_alarm", params={"axis": 1})
             assert reply == {"ok": True, "action": "inject"}
             assert cell.card.alarm_axes == 0b10
-            assert control(op, CELL, "step", cycles=3) == {"ok": True, "action": "step",
-                                                            "cycles_done": 3}
+            assert control(op, CELL, "step", cycles=3) == {
+                "ok": True,
+                "action": "step",
+                "cycles_done": 3,
+            }
             control(op, CELL, "pause", paused=False)
             control(op, CELL, "input", name="set_point", value=2)
             assert calls == [("step", 3), ("pause", False), ("input", "set_point", 2.0)]
             with pytest.raises(ControlError, match=r"node 9 is not in the cell \(nodes 4\)"):
                 control(op, CELL, "inject", node=9, fault="driver_alarm")
-            with pytest.raises(ControlError, match="has no live fault 'melt'; accepted: "
-                                                   "driver_alarm, clear_driver_alarm"):
+            with pytest.raises(
+                ControlError,
+                match="has no live fault 'melt'; accepted: driver_alarm, clear_driver_alarm",
+            ):
                 control(op, CELL, "inject", node=4, fault="melt")
             with pytest.raises(ControlError, match="field 'cycles': 0 outside"):
                 control(op, CELL, "step", cycles=0)
@@ -472,29 +528,42 @@ def test_control_works_when_enabled_and_only_for_allowed_users(endpoint, tmp_pat
                 control(op, CELL, "inject", node=4)
             assert cell.card.alarm_axes == 0b10  # bad requests changed nothing
             with pytest.raises(TelemetryError, match="user 'viewer'.*not allowed"):
-                control(viewer, CELL, "inject", timeout_s=1.0, node=4,
-                        fault="clear_driver_alarm", params={"axis": 1})
+                control(
+                    viewer,
+                    CELL,
+                    "inject",
+                    timeout_s=1.0,
+                    node=4,
+                    fault="clear_driver_alarm",
+                    params={"axis": 1},
+                )
             assert cell.card.alarm_axes == 0b10
             # everyone still reads telemetry and status, without credentials
-            assert status(TelemetryConfig.client([endpoint]), CELL)["telemetry"][
-                "control"] == keys
+            assert status(TelemetryConfig.client([endpoint]), CELL)["telemetry"]["control"] == keys
     finally:
         cell.close()
 
 
 def test_acl_denies_by_default_and_allows_control_only_to_listed_users(tmp_path):
     credentials = private_file(tmp_path / "c", "op:op-secret\nalt:alt-secret\nro:ro-secret\n")
-    cfg = TelemetryConfig(control=True, credentials=credentials,
-                          allow=["username:op", "username:alt"])
+    cfg = TelemetryConfig(
+        control=True, credentials=credentials, allow=["username:op", "username:alt"]
+    )
     acl = acl_config(cfg, CELL)
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
-    assert acl["rules"] == [{"id": "control", "permission": "allow",
-                             "flows": ["ingress", "egress"],
-                             "messages": ["query", "reply", "declare_queryable"],
-                             "key_exprs": [f"hil/{CELL}/@control/**"]}]
+    assert acl["rules"] == [
+        {
+            "id": "control",
+            "permission": "allow",
+            "flows": ["ingress", "egress"],
+            "messages": ["query", "reply", "declare_queryable"],
+            "key_exprs": [f"hil/{CELL}/@control/**"],
+        }
+    ]
     assert acl["subjects"] == [{"id": "control_users", "usernames": ["op", "alt"]}]
-    assert acl["policies"] == [{"id": "control_users_control", "rules": ["control"],
-                                "subjects": ["control_users"]}]
+    assert acl["policies"] == [
+        {"id": "control_users_control", "rules": ["control"], "subjects": ["control_users"]}
+    ]
     everyone = acl_config(TelemetryConfig(control=True, credentials=credentials), CELL)
     assert everyone["subjects"][0]["usernames"] == ["alt", "op", "ro"]  # the whole file
     generated = json.loads(str(make_zenoh_config(cfg, CELL, control=True)))  # Zenoh accepts it
@@ -520,18 +589,27 @@ print("done", flush=True)
 CALLBACK_SUBSCRIBER = 'tel.session.declare_subscriber("hil/**", lambda sample: None)'
 
 
-@pytest.mark.parametrize("subscriber, close", [
-    (CALLBACK_SUBSCRIBER, "tel.close()"),
-    (CALLBACK_SUBSCRIBER, "with tel: pass"),
-    ("", "pass"),  # forgotten close: our own queryables and threads never hold exit
-], ids=["close", "context-manager", "forgotten-close-without-callbacks"])
-def test_closed_session_leaves_no_thread_that_blocks_interpreter_exit(endpoint, subscriber,
-                                                                      close, tmp_path):
+@pytest.mark.parametrize(
+    "subscriber, close",
+    [
+        (CALLBACK_SUBSCRIBER, "tel.close()"),
+        (CALLBACK_SUBSCRIBER, "with tel: pass"),
+        ("", "pass"),  # forgotten close: our own queryables and threads never hold exit
+    ],
+    ids=["close", "context-manager", "forgotten-close-without-callbacks"],
+)
+def test_closed_session_leaves_no_thread_that_blocks_interpreter_exit(
+    endpoint, subscriber, close, tmp_path
+):
     script = _EXIT_SCRIPT.format(subscriber=subscriber, close=close)
     credentials = private_file(tmp_path / "c", "op:op-secret\n")
-    result = subprocess.run([sys.executable, "-c", script, endpoint,
-                             f"tcp/127.0.0.1:{free_port()}", credentials], cwd=ROOT, timeout=30,
-                            capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, "-c", script, endpoint, f"tcp/127.0.0.1:{free_port()}", credentials],
+        cwd=ROOT,
+        timeout=30,
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "done"
 
@@ -597,9 +675,21 @@ def test_cli_status_prints_the_cell_or_exits_1_without_a_daemon(endpoint, capsys
     assert _run_cli(["status", "--connect", endpoint, "--timeout", "0.5"]) == 1
     assert "no reply from hil/*/@status" in capsys.readouterr().err
     with Telemetry(config(endpoint), CELL) as tel:
-        tel.serve_status(lambda: {"mode": "realtime", "cycle": 12, "t_s": 0.012,
-                                  "nodes": [{"node_id": 4, "kind": "stepper_card",
-                                             "protocol": "CiA 402", "nmt": "OPERATIONAL"}]})
+        tel.serve_status(
+            lambda: {
+                "mode": "realtime",
+                "cycle": 12,
+                "t_s": 0.012,
+                "nodes": [
+                    {
+                        "node_id": 4,
+                        "kind": "stepper_card",
+                        "protocol": "CiA 402",
+                        "nmt": "OPERATIONAL",
+                    }
+                ],
+            }
+        )
         assert _run_cli(["status", "--connect", endpoint]) == 0
         text = capsys.readouterr().out
         assert _run_cli(["status", "--connect", endpoint, "--cell", CELL, "--json"]) == 0
@@ -624,8 +714,14 @@ def test_watch_prints_samples_as_lines_or_a_table(endpoint, plain):
         feeder = threading.Thread(target=_publish_while, args=(tel, stop), daemon=True)
         feeder.start()
         try:
-            seen = watch(f"{CELL}/host/*", TelemetryConfig.client([endpoint]), plain=plain,
-                         out=out, duration_s=1.5, refresh_s=0.2)
+            seen = watch(
+                f"{CELL}/host/*",
+                TelemetryConfig.client([endpoint]),
+                plain=plain,
+                out=out,
+                duration_s=1.5,
+                refresh_s=0.2,
+            )
         finally:
             stop.set()
             feeder.join()

@@ -22,9 +22,21 @@ import zenoh
 from hil.cli import main as hil_main
 from hil.config import ConfigError
 from hil.scenario import load_scenario, run_scenario
-from hil.telemetry import (LIVE_FAULTS, ControlError, Telemetry, TelemetryConfig, TelemetryError,
-                           check_fault, control, control_zenoh_config_dict, device_injector,
-                           load_credentials, make_zenoh_config, status, zenoh_config_dict)
+from hil.telemetry import (
+    LIVE_FAULTS,
+    ControlError,
+    Telemetry,
+    TelemetryConfig,
+    TelemetryError,
+    check_fault,
+    control,
+    control_zenoh_config_dict,
+    device_injector,
+    load_credentials,
+    make_zenoh_config,
+    status,
+    zenoh_config_dict,
+)
 from hil.telemetry.requests import input_parser, parse_request
 from tests.helpers import make_cell
 
@@ -53,13 +65,19 @@ def daemon(tmp_path):
     telemetry_ep, control_ep = free_endpoint(), free_endpoint()
     credentials = private_file(tmp_path / "daemon.cred", "op:op-secret-1\nviewer:viewer-pw-1\n")
     cell = make_cell((4,), host_nodes=False)
-    cfg = TelemetryConfig(listen=[telemetry_ep], control=True, control_listen=[control_ep],
-                          credentials=credentials, allow=["username:op"])
+    cfg = TelemetryConfig(
+        listen=[telemetry_ep],
+        control=True,
+        control_listen=[control_ep],
+        credentials=credentials,
+        allow=["username:op"],
+    )
     try:
         with Telemetry(cfg, CELL) as tel:
-            tel.serve_control(inject=device_injector(cell.side.devices,
-                                                     cell.side.dispatcher.run_locked),
-                              pause=lambda paused: {"paused": paused})
+            tel.serve_control(
+                inject=device_injector(cell.side.devices, cell.side.dispatcher.run_locked),
+                pause=lambda paused: {"paused": paused},
+            )
             yield tel, cell, telemetry_ep, control_ep, tmp_path
     finally:
         cell.close()
@@ -69,15 +87,17 @@ def client(control_ep: str, tmp_path: Path, line: str | None, **kw) -> Telemetry
     if line is None:
         return TelemetryConfig.client([control_ep], **kw)
     name = f"client{len(list(tmp_path.iterdir()))}.cred"
-    return TelemetryConfig.client([control_ep], credentials=private_file(tmp_path / name, line),
-                                  **kw)
+    return TelemetryConfig.client(
+        [control_ep], credentials=private_file(tmp_path / name, line), **kw
+    )
 
 
 def assert_valid_client_controls(daemon) -> None:
     tel, cell, _, control_ep, tmp_path = daemon
     op = client(control_ep, tmp_path, "op:op-secret-1\n")
-    assert control(op, CELL, "inject", timeout_s=WAIT_S, node=4, fault="driver_alarm",
-                   params={"axis": 2}) == {"ok": True, "action": "inject"}
+    assert control(
+        op, CELL, "inject", timeout_s=WAIT_S, node=4, fault="driver_alarm", params={"axis": 2}
+    ) == {"ok": True, "action": "inject"}
     assert cell.card.alarm_axes == 0b100
 
 
@@ -87,8 +107,15 @@ def assert_refused(daemon, config: TelemetryConfig) -> None:
     tel, cell, *_ = daemon
     before = cell.card.alarm_axes
     with pytest.raises(TelemetryError, match="not allowed"):
-        control(config, CELL, "inject", timeout_s=REFUSED_S, node=4, fault="clear_driver_alarm",
-                params={"axis": 2})
+        control(
+            config,
+            CELL,
+            "inject",
+            timeout_s=REFUSED_S,
+            node=4,
+            fault="clear_driver_alarm",
+            params={"axis": 2},
+        )
     assert cell.card.alarm_axes == before
 
 
@@ -98,7 +125,10 @@ def test_valid_credentials_of_an_allowed_user_control_the_cell(daemon):
     tel, cell, _, control_ep, tmp_path = daemon
     op = client(control_ep, tmp_path, "op:op-secret-1\n")
     assert control(op, CELL, "pause", timeout_s=WAIT_S, paused=True) == {
-        "ok": True, "action": "pause", "paused": True}
+        "ok": True,
+        "action": "pause",
+        "paused": True,
+    }
 
 
 def test_a_session_without_credentials_cannot_connect_for_control_but_reads_telemetry(daemon):
@@ -107,8 +137,9 @@ def test_a_session_without_credentials_cannot_connect_for_control_but_reads_tele
     anonymous = client(control_ep, tmp_path, None)
     session = zenoh.open(make_zenoh_config(anonymous))
     try:
-        replies = list(session.get(f"hil/{CELL}/@control/pause", timeout=REFUSED_S,
-                                   payload='{"paused": true}'))
+        replies = list(
+            session.get(f"hil/{CELL}/@control/pause", timeout=REFUSED_S, payload='{"paused": true}')
+        )
         assert replies == []
         assert list(session.info.peers_zid()) == []  # the link was refused
     finally:
@@ -139,10 +170,8 @@ def test_a_spoofed_zid_of_the_operator_gets_nothing(daemon):
     assert control(operator, CELL, "pause", timeout_s=WAIT_S, paused=False)["ok"]
     # the same zid (it shows in ps) without the password, or with another user's: nothing
     assert_refused(daemon, client(control_ep, tmp_path, None, zid=operator_zid))
-    assert_refused(daemon, client(control_ep, tmp_path, "op:guessed-password\n",
-                                  zid=operator_zid))
-    assert_refused(daemon, client(control_ep, tmp_path, "viewer:viewer-pw-1\n",
-                                  zid=operator_zid))
+    assert_refused(daemon, client(control_ep, tmp_path, "op:guessed-password\n", zid=operator_zid))
+    assert_refused(daemon, client(control_ep, tmp_path, "viewer:viewer-pw-1\n", zid=operator_zid))
 
 
 def test_an_authenticated_user_not_allowed_by_the_acl_gets_no_reply(daemon):
@@ -153,45 +182,56 @@ def test_an_authenticated_user_not_allowed_by_the_acl_gets_no_reply(daemon):
 
 
 def test_zid_or_interface_allow_lists_alone_are_refused_for_control_with_the_reason(tmp_path):
-    cases = [(["zid:a1b2c3"], "allow[0]", "chosen by the peer itself"),
-             (["interface:lo"], "allow[0]", "every local process"),
-             (["link_protocol:tcp"], "allow[0]", "everyone who speaks it"),
-             (["cert_common_name:op"], "allow[0]", "mutual TLS"),
-             ([], "credentials", "a zid or interface allow-list alone authenticates nobody")]
+    cases = [
+        (["zid:a1b2c3"], "allow[0]", "chosen by the peer itself"),
+        (["interface:lo"], "allow[0]", "every local process"),
+        (["link_protocol:tcp"], "allow[0]", "everyone who speaks it"),
+        (["cert_common_name:op"], "allow[0]", "mutual TLS"),
+        ([], "credentials", "a zid or interface allow-list alone authenticates nobody"),
+    ]
     for allow, key, why in cases:
         with pytest.raises(ConfigError) as err:
             TelemetryConfig(control=True, allow=allow)
         assert err.value.key == key and why in err.value.problem, str(err.value)
     credentials = private_file(tmp_path / "c", "op:op-secret-1\n")
     with pytest.raises(ConfigError, match=r"allow\[1\].*'interface:lo' cannot authorize"):
-        TelemetryConfig(control=True, credentials=credentials,
-                        allow=["username:op", "interface:lo"])
-    with pytest.raises(ConfigError, match=r"user 'eve' is not in the credentials file .*"
-                                          r"\(users: op\)"):
+        TelemetryConfig(
+            control=True, credentials=credentials, allow=["username:op", "interface:lo"]
+        )
+    with pytest.raises(
+        ConfigError,
+        match=r"user 'eve' is not in the credentials file .*"
+        r"\(users: op\)",
+    ):
         TelemetryConfig(control=True, credentials=credentials, allow=["username:eve"])
 
 
-def test_hil_run_with_a_zid_allow_list_for_control_exits_2_naming_flag_and_reason(capsys,
-                                                                                 tmp_path):
+def test_hil_run_with_a_zid_allow_list_for_control_exits_2_naming_flag_and_reason(capsys, tmp_path):
     scenario = str(ROOT / "scenarios" / "tentacle.toml")
-    assert hil_main(["run", scenario, "--telemetry-control", "--telemetry-allow",
-                     "zid:a1b2c3"]) == 2
+    assert (
+        hil_main(["run", scenario, "--telemetry-control", "--telemetry-allow", "zid:a1b2c3"]) == 2
+    )
     err = capsys.readouterr().err
-    assert err.startswith("hil: error: --telemetry-allow: --telemetry-allow[0]: 'zid:a1b2c3' "
-                          "cannot authorize control: a Zenoh ID is chosen by the peer itself")
+    assert err.startswith(
+        "hil: error: --telemetry-allow: --telemetry-allow[0]: 'zid:a1b2c3' "
+        "cannot authorize control: a Zenoh ID is chosen by the peer itself"
+    )
     assert hil_main(["run", scenario, "--telemetry-control"]) == 2
-    assert "--telemetry-credentials: control=True needs a credentials file" in \
-        capsys.readouterr().err
+    assert (
+        "--telemetry-credentials: control=True needs a credentials file" in capsys.readouterr().err
+    )
     loose = private_file(tmp_path / "loose.cred", "op:op-secret-1\n", 0o644)
-    assert hil_main(["run", scenario, "--telemetry-control", "--telemetry-credentials",
-                     loose]) == 2
-    assert f"{loose}: mode: mode 0644 lets other users read or change the passwords; " \
-           f"accepted: 0600 or stricter (run chmod 600 {loose})" in capsys.readouterr().err
+    assert hil_main(["run", scenario, "--telemetry-control", "--telemetry-credentials", loose]) == 2
+    assert (
+        f"{loose}: mode: mode 0644 lets other users read or change the passwords; "
+        f"accepted: 0600 or stricter (run chmod 600 {loose})" in capsys.readouterr().err
+    )
 
 
 # --- the credentials file ----------------------------------------------------------------------
 def test_credentials_file_must_be_private_and_well_formed_and_errors_never_echo_a_password(
-        tmp_path):
+    tmp_path,
+):
     good = private_file(tmp_path / "good", "op:op-secret-1\n\nalt:a;b:c#d~!\r\n")
     assert load_credentials(good) == {"op": "op-secret-1", "alt": "a;b:c#d~!"}
     cases = [
@@ -233,16 +273,18 @@ def test_a_client_with_several_users_in_its_file_names_one(tmp_path):
         TelemetryConfig.client(["tcp/127.0.0.1:7448"], credentials=path)
     with pytest.raises(ConfigError, match="'eve' is not in the credentials file"):
         TelemetryConfig.client(["tcp/127.0.0.1:7448"], credentials=path, user="eve")
-    entries = zenoh_config_dict(TelemetryConfig.client(["tcp/127.0.0.1:7448"], credentials=path,
-                                                       user="alt"))
+    entries = zenoh_config_dict(
+        TelemetryConfig.client(["tcp/127.0.0.1:7448"], credentials=path, user="alt")
+    )
     assert entries["transport/auth/usrpwd/user"] == "alt"
     assert entries["transport/auth/usrpwd/password"] == "alt-secret"
 
 
 def test_control_session_listens_only_on_its_loopback_endpoint_without_multicast(tmp_path):
     credentials = private_file(tmp_path / "c", "op:op-secret-1\n")
-    cfg = TelemetryConfig(control=True, credentials=credentials,
-                          zenoh_options={"scouting/multicast/enabled": True})
+    cfg = TelemetryConfig(
+        control=True, credentials=credentials, zenoh_options={"scouting/multicast/enabled": True}
+    )
     entries = control_zenoh_config_dict(cfg, CELL)
     assert entries["mode"] == "peer"
     assert entries["scouting/multicast/enabled"] is False  # zenoh_options cannot loosen it
@@ -260,53 +302,68 @@ def test_non_finite_numbers_are_refused_with_the_field_named():
     request = parse_request(b'{"name": "max_speed_sps", "value": Infinity}')
     parse = input_parser({"max_speed_sps": (0.5, 2.4e6)})
     for payload, match in [
-        (b'{"name": "max_speed_sps", "value": Infinity}', "field 'value': Infinity is not a "
-                                                          "finite number"),
+        (
+            b'{"name": "max_speed_sps", "value": Infinity}',
+            "field 'value': Infinity is not a finite number",
+        ),
         (b'{"name": "max_speed_sps", "value": -Infinity}', "-Infinity is not a finite"),
         (b'{"name": "max_speed_sps", "value": NaN}', "NaN is not a finite"),
         (b'{"name": "max_speed_sps", "value": 1e999}', "1e999 is not a finite"),
         (b'{"name": "max_speed_sps", "value": true}', "True is not a number"),
         (b'{"name": "max_speed_sps", "value": "fast"}', "'fast' is not a number"),
-        (b'{"name": "max_speed_sps", "value": 3e6}', r"out of range for input 'max_speed_sps'; "
-                                                     r"accepted: a finite number in 0.5..2.4e\+06"),
+        (
+            b'{"name": "max_speed_sps", "value": 3e6}',
+            r"out of range for input 'max_speed_sps'; "
+            r"accepted: a finite number in 0.5..2.4e\+06",
+        ),
         (b'{"name": "gain", "value": 1}', "unknown input 'gain'; accepted: max_speed_sps"),
-        (b'{"name": "max_speed_sps", "vlaue": 1}', "unknown field 'vlaue'; accepted: name, "
-                                                   "value"),
+        (b'{"name": "max_speed_sps", "vlaue": 1}', "unknown field 'vlaue'; accepted: name, value"),
         (b'{"name": "max_speed_sps"}', "missing field 'value'"),
     ]:
         with pytest.raises(ControlError, match=match):
             parse(parse_request(payload))
     assert request["name"] == "max_speed_sps"
     assert parse(parse_request(b'{"name": "max_speed_sps", "value": 8000}')) == (
-        "max_speed_sps", 8000.0)
+        "max_speed_sps",
+        8000.0,
+    )
 
 
 def test_live_faults_are_checked_against_the_declared_table():
-    with pytest.raises(ControlError, match=r"no live fault 'melt'; accepted: driver_alarm, "
-                                           r"clear_driver_alarm, load_torque"):
+    with pytest.raises(
+        ControlError,
+        match=r"no live fault 'melt'; accepted: driver_alarm, "
+        r"clear_driver_alarm, load_torque",
+    ):
         check_fault("stepper_card", 4, "melt", {})
-    with pytest.raises(ControlError, match=r"params.axis': 4 is out of range; accepted: an "
-                                           r"integer in 0..3"):
+    with pytest.raises(
+        ControlError,
+        match=r"params.axis': 4 is out of range; accepted: an "
+        r"integer in 0..3",
+    ):
         check_fault("stepper_card", 4, "driver_alarm", {"axis": 4})
     with pytest.raises(ControlError, match="params.axis': True is not accepted"):
         check_fault("stepper_card", 4, "driver_alarm", {"axis": True})
-    with pytest.raises(ControlError, match="takes no parameter 'torque'; accepted: axis, "
-                                           "torque_nm"):
+    with pytest.raises(
+        ControlError, match="takes no parameter 'torque'; accepted: axis, torque_nm"
+    ):
         check_fault("stepper_card", 4, "load_torque", {"torque": 1.0})
     with pytest.raises(ControlError, match=r"params.torque_nm': Infinity is not a finite"):
-        check_fault("stepper_card", 4, "load_torque",
-                    parse_request(b'{"torque_nm": Infinity}'))
+        check_fault("stepper_card", 4, "load_torque", parse_request(b'{"torque_nm": Infinity}'))
     with pytest.raises(ControlError, match="needs 'channel' \\(an integer in 1..9\\)"):
         check_fault("pd3_daq", 16, "stuck", {})
-    with pytest.raises(ControlError, match="'sideways' is not accepted; accepted: one of "
-                                           "\"zero\", \"rail\""):
+    with pytest.raises(
+        ControlError, match='\'sideways\' is not accepted; accepted: one of "zero", "rail"'
+    ):
         check_fault("pd3_daq", 16, "disconnected", {"channel": 2, "reads": "sideways"})
     with pytest.raises(ControlError, match="params.gain': 1.5 is out of range"):
         check_fault("pd3_daq", 16, "peeling", {"channel": 2, "gain": 1.5})
     with pytest.raises(ControlError, match="node 9 \\(fake\\) takes no live faults"):
         check_fault("fake", 9, "driver_alarm", {})
     assert check_fault("pd3_daq", 16, "offset", {"channel": 3, "offset_n": 2}) == {
-        "channel": 3, "offset_n": 2.0}
+        "channel": 3,
+        "offset_n": 2.0,
+    }
 
 
 def test_pd3_faults_of_the_table_are_the_sensor_model_s_faults_and_parameters():
@@ -337,25 +394,30 @@ def test_tentacle_input_ranges_are_the_cards_eds_limits():
     od = canopen.import_od(str(ROOT / "hil" / "protocols" / "eds" / "stepper_card.eds"))
     ranges = TentacleProgram.INPUTS
     assert ranges["max_speed_sps"] == pytest.approx(
-        (od[0x6081].min * VELOCITY_UNIT_SPS, od[0x6081].max * VELOCITY_UNIT_SPS))
+        (od[0x6081].min * VELOCITY_UNIT_SPS, od[0x6081].max * VELOCITY_UNIT_SPS)
+    )
     assert ranges["acceleration_sps2"] == (od[0x6083].min, od[0x6083].max)
     assert ranges["deceleration_sps2"] == (od[0x6084].min, od[0x6084].max)
-    assert ranges["jerk_sps3"] == (od[0x60A4][1].min, 2 ** 32 - 1)  # UNSIGNED32
+    assert ranges["jerk_sps3"] == (od[0x60A4][1].min, 2**32 - 1)  # UNSIGNED32
 
 
 def test_bad_inputs_and_injects_get_error_replies_and_the_host_program_runs_on(tmp_path):
     telemetry_ep, control_ep = free_endpoint(), free_endpoint()
     credentials = private_file(tmp_path / "ops.cred", "op:op-secret-1\n")
-    config = TelemetryConfig(listen=[telemetry_ep], control=True, control_listen=[control_ep],
-                             credentials=credentials)
+    config = TelemetryConfig(
+        listen=[telemetry_ep], control=True, control_listen=[control_ep], credentials=credentials
+    )
     op = TelemetryConfig.client([control_ep], credentials=credentials)
     result: dict = {}
 
     def run() -> None:
         try:
-            result["metrics"] = run_scenario(load_scenario(ROOT / "scenarios" / "tentacle.toml"),
-                                             duration_s=1.0, telemetry=config,
-                                             start_paused=True).metrics
+            result["metrics"] = run_scenario(
+                load_scenario(ROOT / "scenarios" / "tentacle.toml"),
+                duration_s=1.0,
+                telemetry=config,
+                start_paused=True,
+            ).metrics
         except BaseException as err:  # noqa: BLE001 - reported by the assertion below
             result["error"] = err
 
@@ -369,23 +431,38 @@ def test_bad_inputs_and_injects_get_error_replies_and_the_host_program_runs_on(t
                 break
             except TelemetryError:
                 assert time.monotonic() < deadline and runner.is_alive(), result
-        bad = [("input", dict(name="max_speed_sps", value=float("inf")), "Infinity is not a "
-                                                                         "finite number"),
-               ("input", dict(name="max_speed_sps", value=float("nan")), "NaN is not a finite"),
-               ("input", dict(name="max_speed_sps", value=1e12), "out of range"),
-               ("input", dict(name="acceleration_sps2", value=0.0), "out of range"),
-               ("step", dict(cycles=float("inf")), "field 'cycles'"),
-               ("step", dict(cycles=2.5), "field 'cycles'"),
-               ("pause", dict(paused="no"), "field 'paused'"),
-               ("inject", dict(node=4, fault="driver_alarm", params={"axis": float("inf")}),
-                "params.axis"),
-               ("inject", dict(node=4, fault="load_torque", params={"torque_nm": float("nan")}),
-                "params.torque_nm")]
+        bad = [
+            (
+                "input",
+                dict(name="max_speed_sps", value=float("inf")),
+                "Infinity is not a finite number",
+            ),
+            ("input", dict(name="max_speed_sps", value=float("nan")), "NaN is not a finite"),
+            ("input", dict(name="max_speed_sps", value=1e12), "out of range"),
+            ("input", dict(name="acceleration_sps2", value=0.0), "out of range"),
+            ("step", dict(cycles=float("inf")), "field 'cycles'"),
+            ("step", dict(cycles=2.5), "field 'cycles'"),
+            ("pause", dict(paused="no"), "field 'paused'"),
+            (
+                "inject",
+                dict(node=4, fault="driver_alarm", params={"axis": float("inf")}),
+                "params.axis",
+            ),
+            (
+                "inject",
+                dict(node=4, fault="load_torque", params={"torque_nm": float("nan")}),
+                "params.torque_nm",
+            ),
+        ]
         for action, request, match in bad:
             with pytest.raises(ControlError, match=match):
                 control(op, "tentacle", action, timeout_s=WAIT_S, **request)
-        assert control(op, "tentacle", "input", timeout_s=WAIT_S, name="max_speed_sps",
-                       value=8000)["value"] == 8000.0
+        assert (
+            control(op, "tentacle", "input", timeout_s=WAIT_S, name="max_speed_sps", value=8000)[
+                "value"
+            ]
+            == 8000.0
+        )
         control(op, "tentacle", "pause", timeout_s=WAIT_S, paused=False)
     finally:
         if runner.is_alive():
@@ -401,13 +478,21 @@ def test_bad_inputs_and_injects_get_error_replies_and_the_host_program_runs_on(t
 
 def test_a_cell_files_telemetry_table_names_its_credentials_relative_to_the_file(tmp_path):
     private_file(tmp_path / "ops.cred", "op:op-secret-1\n")
-    cfg = TelemetryConfig.from_table(tmp_path / "cell.toml", {
-        "control": True, "credentials": "ops.cred", "allow": ["username:op"],
-        "control_listen": ["tcp/127.0.0.1:7600"]})
+    cfg = TelemetryConfig.from_table(
+        tmp_path / "cell.toml",
+        {
+            "control": True,
+            "credentials": "ops.cred",
+            "allow": ["username:op"],
+            "control_listen": ["tcp/127.0.0.1:7600"],
+        },
+    )
     assert cfg.credentials == str(tmp_path / "ops.cred")
     assert cfg.control_listen == ("tcp/127.0.0.1:7600",)
     with pytest.raises(ConfigError) as err:
-        TelemetryConfig.from_table(tmp_path / "cell.toml", {"control": True,
-                                                            "allow": ["interface:lo"]})
-    assert str(err.value).startswith(f"{tmp_path / 'cell.toml'}: telemetry.allow[0]: "
-                                     "'interface:lo' cannot authorize control")
+        TelemetryConfig.from_table(
+            tmp_path / "cell.toml", {"control": True, "allow": ["interface:lo"]}
+        )
+    assert str(err.value).startswith(
+        f"{tmp_path / 'cell.toml'}: telemetry.allow[0]: 'interface:lo' cannot authorize control"
+    )

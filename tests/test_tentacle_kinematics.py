@@ -8,7 +8,10 @@ from hypothesis import strategies as st
 from controllers import tentacle_kinematics as tk
 
 GEOMETRY = tk.TentacleGeometry(segment_length_m=(0.3, 0.25, 0.2))
-BOTH_ROUTINGS = [GEOMETRY, tk.TentacleGeometry(segment_length_m=(0.3, 0.25, 0.2), coupled_routing=True)]
+BOTH_ROUTINGS = [
+    GEOMETRY,
+    tk.TentacleGeometry(segment_length_m=(0.3, 0.25, 0.2), coupled_routing=True),
+]
 
 bend = st.tuples(st.floats(1e-3, 3.0), st.floats(-np.pi, np.pi, exclude_min=True))
 bends3 = st.lists(bend, min_size=3, max_size=3).map(np.array)
@@ -65,7 +68,9 @@ def test_straight_arm_and_its_inverse():
     expected = np.eye(4)
     expected[2, 3] = sum(GEOMETRY.segment_length_m)
     np.testing.assert_allclose(tk.tip_pose(GEOMETRY, straight), expected, atol=1e-15)
-    np.testing.assert_array_equal(tk.bends_from_cable_displacements(GEOMETRY, np.zeros((3, 3))), straight)
+    np.testing.assert_array_equal(
+        tk.bends_from_cable_displacements(GEOMETRY, np.zeros((3, 3))), straight
+    )
 
 
 @pytest.mark.parametrize("phi", [0.0, np.pi / 2, np.pi, -2.0])
@@ -74,7 +79,9 @@ def test_single_segment_quarter_circle_tip(phi):
     geometry = tk.TentacleGeometry(segment_length_m=(length,))
     pose = tk.tip_pose(geometry, np.array([[np.pi / 2, phi]]))
     radius = 2.0 * length / np.pi
-    np.testing.assert_allclose(pose[:3, 3], [radius * np.cos(phi), radius * np.sin(phi), radius], atol=1e-12)
+    np.testing.assert_allclose(
+        pose[:3, 3], [radius * np.cos(phi), radius * np.sin(phi), radius], atol=1e-12
+    )
     np.testing.assert_allclose(pose[:3, 2], [np.cos(phi), np.sin(phi), 0.0], atol=1e-12)
 
 
@@ -96,21 +103,31 @@ def test_tip_orientation_is_a_rotation(bends):
 
 
 @settings(max_examples=200)
-@given(signed=st.lists(st.floats(-3.0, 3.0, allow_subnormal=False), min_size=3, max_size=3).map(np.array))
+@given(
+    signed=st.lists(st.floats(-3.0, 3.0, allow_subnormal=False), min_size=3, max_size=3).map(
+        np.array
+    )
+)
 def test_planar_case_reproduces_paper_chord_rule(signed):
     frames = tk.segment_frames(GEOMETRY, tk.planar_bends(signed))
     joints = frames[:, :3, 3]
     np.testing.assert_allclose(joints[:, 1], 0.0, atol=1e-12)
-    np.testing.assert_allclose(joints[:, [2, 0]], tk.planar_chord_points(GEOMETRY, signed), atol=1e-12)
+    np.testing.assert_allclose(
+        joints[:, [2, 0]], tk.planar_chord_points(GEOMETRY, signed), atol=1e-12
+    )
     # the rule itself, segment by segment: chord angle to O-X and chord length
     chords = np.diff(joints[:, [2, 0]], axis=0)
     lengths = np.asarray(GEOMETRY.segment_length_m)
     for k in range(3):
         expected_angle = signed[:k].sum() + signed[k] / 2.0
-        expected_length = lengths[k] if signed[k] == 0 else 2 * lengths[k] * np.sin(signed[k] / 2) / signed[k]
+        expected_length = (
+            lengths[k] if signed[k] == 0 else 2 * lengths[k] * np.sin(signed[k] / 2) / signed[k]
+        )
         assert np.hypot(*chords[k]) == pytest.approx(expected_length, abs=1e-12)
         if expected_length > 0:
-            assert wrapped(np.arctan2(chords[k][1], chords[k][0]) - expected_angle) == pytest.approx(0.0, abs=1e-9)
+            assert wrapped(
+                np.arctan2(chords[k][1], chords[k][0]) - expected_angle
+            ) == pytest.approx(0.0, abs=1e-9)
 
 
 def test_planar_chord_tends_to_arc_length_when_straight():

@@ -69,31 +69,44 @@ def test_adversarial_payloads_signed_zeros_overlaps_and_odd_block_sizes():
     rng = np.random.default_rng(11)
     for case in range(40):
         com = rng.choice([-0.07, -0.0, 0.0, 0.03], 3) * rng.uniform(0.5, 1.5, 3)
-        payload = ToolPayload(mass_kg=float(rng.uniform(0.1, 5.0)),
-                              centre_of_mass_m=tuple(com),
-                              inertia_kg_m2=tuple(rng.choice([0.0, 0.001, 0.004], 3)),
-                              tip_m=tuple(rng.choice([-0.2, -0.0, 0.0, 0.15], 3)),
-                              swing_amplitude_rad=float(rng.choice([0.0, 0.3, 2.5])),
-                              swing_frequency_hz=float(rng.choice([0.0, 0.5, 7.0])))
-        pushes = [(0.2, 0.5, (1.0, -2.0, 3.0)), (0.4, 0.45, (-5.0, 0.0, -0.0)),
-                  (0.6, 0.6000001, (0.0, 40.0, 0.0))][:case % 4]
-        params = {"mass_kg": payload.mass_kg, "centre_of_mass_m": list(com),
-                  "tip_m": list(payload.tip_m), "swing_deg": math.degrees(
-                      payload.swing_amplitude_rad), "swing_hz": payload.swing_frequency_hz,
-                  "swing": [[0.1, 0.42], [0.3, 0.7], [0.9, 1.0]][:case % 3 + 1],
-                  "push": [{"t_s": a, "until_s": b, "force_n": list(f)} for a, b, f in pushes]}
+        payload = ToolPayload(
+            mass_kg=float(rng.uniform(0.1, 5.0)),
+            centre_of_mass_m=tuple(com),
+            inertia_kg_m2=tuple(rng.choice([0.0, 0.001, 0.004], 3)),
+            tip_m=tuple(rng.choice([-0.2, -0.0, 0.0, 0.15], 3)),
+            swing_amplitude_rad=float(rng.choice([0.0, 0.3, 2.5])),
+            swing_frequency_hz=float(rng.choice([0.0, 0.5, 7.0])),
+        )
+        pushes = [
+            (0.2, 0.5, (1.0, -2.0, 3.0)),
+            (0.4, 0.45, (-5.0, 0.0, -0.0)),
+            (0.6, 0.6000001, (0.0, 40.0, 0.0)),
+        ][: case % 4]
+        params = {
+            "mass_kg": payload.mass_kg,
+            "centre_of_mass_m": list(com),
+            "tip_m": list(payload.tip_m),
+            "swing_deg": math.degrees(payload.swing_amplitude_rad),
+            "swing_hz": payload.swing_frequency_hz,
+            "swing": [[0.1, 0.42], [0.3, 0.7], [0.9, 1.0]][: case % 3 + 1],
+            "push": [{"t_s": a, "until_s": b, "force_n": list(f)} for a, b, f in pushes],
+        }
         schedule = PayloadSchedule(params)
         motion = PayloadMotion(payload, pushes)
         n = int(rng.integers(1, 41))
         times = np.sort(rng.uniform(-0.1, 1.1, n)).tolist() + edges(0.1, 0.42, 0.5, 0.6)
         assert np.array_equal(bits(schedule.block(times)), bits(scalar_rows(schedule, times)))
-        swings = [None if k % 3 == 0 else (math.nan if k % 3 == 1 else t - 0.05)
-                  for k, t in enumerate(times)]
-        reference = np.array([motion.wrench(t, None if s is None or s != s else s)
-                              for t, s in zip(times, swings)])
+        swings = [
+            None if k % 3 == 0 else (math.nan if k % 3 == 1 else t - 0.05)
+            for k, t in enumerate(times)
+        ]
+        reference = np.array(
+            [motion.wrench(t, None if s is None or s != s else s) for t, s in zip(times, swings)]
+        )
         assert np.array_equal(bits(motion.wrench_block(times, swings)), bits(reference))
-        assert np.array_equal(bits(motion.wrench_block(times)),
-                              bits(np.array([motion.wrench(t) for t in times])))
+        assert np.array_equal(
+            bits(motion.wrench_block(times)), bits(np.array([motion.wrench(t) for t in times]))
+        )
 
 
 class Counting:

@@ -1,4 +1,5 @@
-"""Tests of controllers.two_dof_current (LQ-servo feedforward + H-infinity feedback current control)."""
+"""Tests of controllers.two_dof_current (LQ-servo feedforward + H-infinity feedback current
+control)."""
 
 import math
 import timeit
@@ -6,7 +7,12 @@ import timeit
 import numpy as np
 import pytest
 
-from controllers.current_control import ElectricalModel, PiCurrentController, p_gain_limit, step_response_metrics
+from controllers.current_control import (
+    ElectricalModel,
+    PiCurrentController,
+    p_gain_limit,
+    step_response_metrics,
+)
 from controllers.two_dof_current import (
     TwoDofCurrentController,
     closed_loop_hinf_norm,
@@ -49,7 +55,9 @@ def test_lq_servo_tracks_the_design_step_without_steady_state_error_within_the_d
         MODEL, design.lq_current_gain_v_per_a, design.lq_integral_gain_v_per_a_s, design.step_a, 400
     )
     assert current[-1] == pytest.approx(design.step_a, abs=1e-9)
-    assert command[-1] == pytest.approx(MODEL.resistance_ohm * design.step_a / MODEL.drive_gain, rel=1e-9)
+    assert command[-1] == pytest.approx(
+        MODEL.resistance_ohm * design.step_a / MODEL.drive_gain, rel=1e-9
+    )
     assert np.max(np.abs(command)) <= design.command_limit_v
     # The du weight was picked so that the step just uses the allowed share of the range.
     assert np.max(np.abs(command)) == pytest.approx(0.9 * design.command_limit_v, rel=1e-3)
@@ -99,7 +107,12 @@ def test_hinf_design_meets_its_weighted_bound_by_state_space_norm(design):
 
 
 def test_continuous_loop_with_the_implemented_compensator_is_stable(design):
-    a_k, b_k, c_k, d_k = design.hinf_cont_a, design.hinf_cont_b, design.hinf_cont_c, design.hinf_cont_d
+    a_k, b_k, c_k, d_k = (
+        design.hinf_cont_a,
+        design.hinf_cont_b,
+        design.hinf_cont_c,
+        design.hinf_cont_d,
+    )
     n = a_k.shape[0]
     # plant di/dt = (-R i + g u) / L,  u = K (0 - i)
     pole = -MODEL.resistance_ohm / MODEL.inductance_h
@@ -120,7 +133,9 @@ def test_discretised_compensator_matches_the_continuous_one_well_below_nyquist(d
 
 
 @pytest.mark.parametrize("plant_gain_scale", [0.8, 1.0, 1.2])
-def test_sampled_loop_with_delay_is_stable_for_plant_gain_within_20_percent(design, plant_gain_scale):
+def test_sampled_loop_with_delay_is_stable_for_plant_gain_within_20_percent(
+    design, plant_gain_scale
+):
     assert np.max(np.abs(sampled_loop_poles(design, plant_gain_scale))) < 0.9
 
 
@@ -133,9 +148,13 @@ def test_sampled_loop_has_a_gain_margin_of_about_two(design):
 
 
 def test_two_dof_tracks_a_2a_step_faster_than_a_well_damped_pi(design, record_property):
-    two_dof = step_response_metrics(simulate(TwoDofCurrentController(design), 2.0)[0], 2.0, MODEL.sample_s)
+    two_dof = step_response_metrics(
+        simulate(TwoDofCurrentController(design), 2.0)[0], 2.0, MODEL.sample_s
+    )
     # Textbook PI for the delayed loop: gain margin 4, zero on the electrical pole (no overshoot).
-    pi = PiCurrentController(0.25 * p_gain_limit(MODEL), MODEL.resistance_ohm / MODEL.inductance_h, MODEL.sample_s)
+    pi = PiCurrentController(
+        0.25 * p_gain_limit(MODEL), MODEL.resistance_ohm / MODEL.inductance_h, MODEL.sample_s
+    )
     pi_metrics = step_response_metrics(simulate(pi, 2.0)[0], 2.0, MODEL.sample_s)
     record_property("two_dof_step", two_dof)
     record_property("pi_step", pi_metrics)
@@ -146,7 +165,8 @@ def test_two_dof_tracks_a_2a_step_faster_than_a_well_damped_pi(design, record_pr
 
 
 def test_two_dof_rise_time_is_near_the_voltage_limited_minimum(design):
-    """Holding the feedforward's peak voltage from t = 0 is the fastest any controller could rise."""
+    """Holding the feedforward's peak voltage from t = 0 is the fastest any controller could
+    rise."""
     currents = simulate(TwoDofCurrentController(design), 2.0)[0]
     peak_v = design.lq_peak_command_v
     bound = [0.0]
@@ -157,8 +177,12 @@ def test_two_dof_rise_time_is_near_the_voltage_limited_minimum(design):
 
 
 @pytest.mark.parametrize("plant_gain_scale", [0.8, 1.2])
-def test_two_dof_stays_stable_and_accurate_with_plant_gain_20_percent_off(design, plant_gain_scale, record_property):
-    currents, commands = simulate(TwoDofCurrentController(design), 2.0, plant_gain_scale=plant_gain_scale, n=500)
+def test_two_dof_stays_stable_and_accurate_with_plant_gain_20_percent_off(
+    design, plant_gain_scale, record_property
+):
+    currents, commands = simulate(
+        TwoDofCurrentController(design), 2.0, plant_gain_scale=plant_gain_scale, n=500
+    )
     metrics = step_response_metrics(currents, 2.0, MODEL.sample_s)
     record_property("step", metrics)
     assert metrics["overshoot"] < 0.15
@@ -168,7 +192,9 @@ def test_two_dof_stays_stable_and_accurate_with_plant_gain_20_percent_off(design
 
 
 def test_hinf_feedback_removes_the_error_the_feedforward_leaves_on_a_wrong_plant(design):
-    alone = simulate(TwoDofCurrentController(design, feedback_enabled=False), 2.0, plant_gain_scale=0.8, n=500)[0]
+    alone = simulate(
+        TwoDofCurrentController(design, feedback_enabled=False), 2.0, plant_gain_scale=0.8, n=500
+    )[0]
     combined = simulate(TwoDofCurrentController(design), 2.0, plant_gain_scale=0.8, n=500)[0]
     assert abs(alone[-1] - 2.0) > 0.3  # 20 % low plant gain: feedforward alone ends 0.4 A short
     assert abs(combined[-1] - 2.0) < 2e-3
@@ -189,7 +215,9 @@ def test_feedback_compares_the_delayed_measurement_with_the_delayed_model(design
 def test_command_is_clamped_and_recovers_after_an_unreachable_reference(design):
     controller = TwoDofCurrentController(design)
     # 5 A needs 13 V: unreachable.  Then back to 1 A.
-    currents, commands = simulate(controller, lambda k: 5.0 if k < 200 else 1.0, plant_gain_scale=0.9, n=400)
+    currents, commands = simulate(
+        controller, lambda k: 5.0 if k < 200 else 1.0, plant_gain_scale=0.9, n=400
+    )
     assert np.max(np.abs(commands)) <= 10.0 + 1e-12
     assert np.all(commands[50:200] == pytest.approx(10.0))
     assert currents[199] > 3.0
@@ -214,6 +242,8 @@ def test_design_is_cached_for_equal_arguments(design):
 def test_step_is_cheap(design, record_property):
     controller = TwoDofCurrentController(design)
     n = 5000
-    per_step_us = min(timeit.repeat(lambda: controller.step(2.0, 1.9), number=n, repeat=3)) / n * 1e6
+    per_step_us = (
+        min(timeit.repeat(lambda: controller.step(2.0, 1.9), number=n, repeat=3)) / n * 1e6
+    )
     record_property("per_step_us", per_step_us)
     assert per_step_us < 50.0

@@ -7,8 +7,15 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from devices.plants.two_link_arm import (TwoLinkArm, TwoLinkArmParameters, acceleration,
-                                         coriolis_matrix, energy, gravity_torque, inertia_matrix)
+from devices.plants.two_link_arm import (
+    TwoLinkArm,
+    TwoLinkArmParameters,
+    acceleration,
+    coriolis_matrix,
+    energy,
+    gravity_torque,
+    inertia_matrix,
+)
 
 NOMINAL = TwoLinkArmParameters()
 LOADED = TwoLinkArmParameters(payload_kg=7.0)

@@ -43,8 +43,30 @@ from hil.clock import SteppedClock  # noqa: E402
 from hil.device_side import DeviceSide  # noqa: E402
 from hil.protocols import jr3_can as jr3  # noqa: E402
 
-SDO_COMMANDS = (0x20, 0x21, 0x22, 0x23, 0x27, 0x2B, 0x2F, 0x40, 0x00, 0x01, 0x10, 0x11, 0x60,
-                0x70, 0x80, 0xA0, 0xC0, 0xC2, 0xC4, 0xC6, 0xC1, 0xE0)
+SDO_COMMANDS = (
+    0x20,
+    0x21,
+    0x22,
+    0x23,
+    0x27,
+    0x2B,
+    0x2F,
+    0x40,
+    0x00,
+    0x01,
+    0x10,
+    0x11,
+    0x60,
+    0x70,
+    0x80,
+    0xA0,
+    0xC0,
+    0xC2,
+    0xC4,
+    0xC6,
+    0xC1,
+    0xE0,
+)
 NMT_COMMANDS = (0x01,) * 6 + (0x02, 0x80, 0x81, 0x82)
 WARM_UP_FRAMES = 1000
 
@@ -87,8 +109,11 @@ def _frames(rng: random.Random, device):
             yield 0x000, bytes((rng.choice(NMT_COMMANDS), rng.choice((0, node)))), None
         elif r < 0.30 and canopen:
             index, sub = rng.choice(keys)
-            yield 0x600 + node, struct.pack("<BHB", rng.choice(SDO_COMMANDS), index,
-                                            sub) + rand_bytes(4), None
+            yield (
+                0x600 + node,
+                struct.pack("<BHB", rng.choice(SDO_COMMANDS), index, sub) + rand_bytes(4),
+                None,
+            )
         elif r < 0.30:
             op = rng.choice(ops)
             if op == jr3.Op.RESET and rng.random() < 0.9:
@@ -97,8 +122,11 @@ def _frames(rng: random.Random, device):
         elif r < 0.75:
             yield (rng.randrange(16) << 7) | node, rand_bytes(rng.randrange(9)), None
         elif r < 0.78:
-            yield rng.randrange(0x800), rand_bytes(rng.randrange(9)), rng.choice(
-                ("rtr", "ext", "err"))
+            yield (
+                rng.randrange(0x800),
+                rand_bytes(rng.randrange(9)),
+                rng.choice(("rtr", "ext", "err")),
+            )
         else:
             yield rng.randrange(0x800), rand_bytes(rng.randrange(9)), None
 
@@ -106,49 +134,68 @@ def _frames(rng: random.Random, device):
 def _answers(side: DeviceSide, device) -> bool:
     """The device still answers its protocol's simplest query."""
     got: list[tuple[int, bytes]] = []
-    side.dispatcher.taps.append(lambda t, d, can_id, data: got.append((can_id, data))
-                                if d == "tx" else None)
+    side.dispatcher.taps.append(
+        lambda t, d, can_id, data: got.append((can_id, data)) if d == "tx" else None
+    )
     feed = side.dispatcher.feed
     node = device.node_id
     if isinstance(device, CanopenDevice):
-        feed(can.Message(arbitration_id=0x600 + node, data=b"\x80" + bytes(7),
-                         is_extended_id=False))  # client abort (ends a block download too)
+        feed(
+            can.Message(arbitration_id=0x600 + node, data=b"\x80" + bytes(7), is_extended_id=False)
+        )  # client abort (ends a block download too)
         feed(can.Message(arbitration_id=0x000, data=bytes((0x80, node)), is_extended_id=False))
         got.clear()
-        feed(can.Message(arbitration_id=0x600 + node,
-                         data=struct.pack("<BHB", 0x40, 0x1000, 0) + bytes(4),
-                         is_extended_id=False))
+        feed(
+            can.Message(
+                arbitration_id=0x600 + node,
+                data=struct.pack("<BHB", 0x40, 0x1000, 0) + bytes(4),
+                is_extended_id=False,
+            )
+        )
         return [(i, d[:4]) for i, d in got] == [(0x580 + node, b"\x43\x00\x10\x00")]
     got.clear()
-    feed(can.Message(arbitration_id=jr3.cob_id(jr3.Op.GET_STATE, node), data=b"",
-                     is_extended_id=False))
+    feed(
+        can.Message(
+            arbitration_id=jr3.cob_id(jr3.Op.GET_STATE, node), data=b"", is_extended_id=False
+        )
+    )
     return [i for i, _ in got] == [jr3.cob_id(jr3.Op.ACK, node)]
 
 
 def fuzz_kind(kind: str, frames: int, seed: int = 0, measure_memory: bool = True) -> FuzzResult:
-    """Feed ``frames`` random frames to one device of ``kind``; what it cost and whether it lives."""
+    """Feed ``frames`` random frames to one device of ``kind``; what it cost and whether it
+    lives."""
     channel = f"fz{kind[:6]}{seed % 10000}"
     clock = SteppedClock(1000)
     side = _cell(kind).build_side(open_bus(f"inproc:{channel}"), clock)
     device = side.devices[0]
     sent = [0]
-    side.dispatcher.taps.append(lambda t, d, i, data: sent.__setitem__(0, sent[0] + 1)
-                                if d == "tx" else None)
+    side.dispatcher.taps.append(
+        lambda t, d, i, data: sent.__setitem__(0, sent[0] + 1) if d == "tx" else None
+    )
     side.start()
     rng = random.Random(f"{seed}:{kind}")
     source = _frames(rng, device)
     feed = side.dispatcher.feed
     Message = can.Message
     try:
+
         def run(n: int) -> None:
             for _ in range(n):
                 can_id, data, flag = next(source)
                 if flag is None:
                     feed(Message(arbitration_id=can_id, data=data, is_extended_id=False))
                 else:
-                    feed(Message(arbitration_id=can_id, data=data, is_extended_id=flag == "ext",
-                                 is_remote_frame=flag == "rtr", is_error_frame=flag == "err",
-                                 dlc=len(data)))
+                    feed(
+                        Message(
+                            arbitration_id=can_id,
+                            data=data,
+                            is_extended_id=flag == "ext",
+                            is_remote_frame=flag == "rtr",
+                            is_error_frame=flag == "err",
+                            dlc=len(data),
+                        )
+                    )
 
         warm = min(WARM_UP_FRAMES, frames)
         run(warm)
@@ -163,8 +210,15 @@ def fuzz_kind(kind: str, frames: int, seed: int = 0, measure_memory: bool = True
             _, top = tracemalloc.get_traced_memory()
             tracemalloc.stop()
             peak = top - base
-        result = FuzzResult(kind, device.node_id, frames - warm, seconds,
-                            dict(side.dispatcher.errors.by_source), sent[0], peak)
+        result = FuzzResult(
+            kind,
+            device.node_id,
+            frames - warm,
+            seconds,
+            dict(side.dispatcher.errors.by_source),
+            sent[0],
+            peak,
+        )
         result.answers = _answers(side, device)
         return result
     finally:
@@ -175,22 +229,34 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=1_000_000, help="per kind (default 1e6)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--kind", action="append", choices=sorted(DEVICE_KINDS),
-                        help="only this kind (repeatable; default: every kind)")
-    parser.add_argument("--no-tracemalloc", action="store_true",
-                        help="no memory measurement (its overhead off the frames/s)")
+    parser.add_argument(
+        "--kind",
+        action="append",
+        choices=sorted(DEVICE_KINDS),
+        help="only this kind (repeatable; default: every kind)",
+    )
+    parser.add_argument(
+        "--no-tracemalloc",
+        action="store_true",
+        help="no memory measurement (its overhead off the frames/s)",
+    )
     args = parser.parse_args(argv)
     if args.frames < WARM_UP_FRAMES + 1:
         parser.error(f"--frames: expected more than {WARM_UP_FRAMES}, got {args.frames}")
     ok = True
-    print(f"{'kind':<14}{'node':>5}{'frames':>10}{'frames/s':>10}{'sent':>10}"
-          f"{'peak KiB':>10}  answers  handler errors")
+    print(
+        f"{'kind':<14}{'node':>5}{'frames':>10}{'frames/s':>10}{'sent':>10}"
+        f"{'peak KiB':>10}  answers  handler errors"
+    )
     for kind in args.kind or list(DEVICE_KINDS):
         r = fuzz_kind(kind, args.frames, args.seed, not args.no_tracemalloc)
         errors = ", ".join(f"{k}: {n}" for (_, k), n in sorted(r.errors.items(), key=str)) or "0"
         peak = "-" if r.peak_bytes is None else f"{r.peak_bytes / 1024:.0f}"
-        print(f"{kind:<14}{r.node_id:>5}{r.frames:>10}{r.frames / r.seconds:>10.0f}{r.sent:>10}"
-              f"{peak:>10}  {'yes' if r.answers else 'NO':<8} {errors}", flush=True)
+        print(
+            f"{kind:<14}{r.node_id:>5}{r.frames:>10}{r.frames / r.seconds:>10.0f}{r.sent:>10}"
+            f"{peak:>10}  {'yes' if r.answers else 'NO':<8} {errors}",
+            flush=True,
+        )
         ok = ok and r.answers and not r.errors
     return 0 if ok else 1
 

@@ -52,14 +52,16 @@ def consumer_faults(out: dict) -> None:
     cell.send(T.CMD_NORMAL, normal)
     cell.sync(sm.SRVT_MS + 2)
     cell.send(T.CMD_INVERTED, inverted)
-    out["copy later than SRVT (from the normal frame)"] = first(
-        cell, 2, s.SrdoEmcy.SRVT_EXCEEDED) - t0
+    out["copy later than SRVT (from the normal frame)"] = (
+        first(cell, 2, s.SrdoEmcy.SRVT_EXCEEDED) - t0
+    )
     cell.close()
     cell = drives_running()
     last = max(f.t_us for f in cell.frames if f.can_id == T.CMD_INVERTED)
     cell.sync(40)
-    out["no SRDO (from the first missing pair)"] = first(
-        cell, 2, s.SrdoEmcy.SCT_EXPIRED) - (last + sm.REFRESH_MS * 1000)
+    out["no SRDO (from the first missing pair)"] = first(cell, 2, s.SrdoEmcy.SCT_EXPIRED) - (
+        last + sm.REFRESH_MS * 1000
+    )
     cell.close()
     cell = drives_running()
     t0 = cell.clock.now_us
@@ -79,8 +81,9 @@ def plc_faults(out: dict) -> None:
     cell.nmt(c.NmtCommand.START)
     t0 = cell.clock.now_us
     cell.sync(40)
-    out["signature mismatch at the PLC (from NMT start)"] = first(
-        cell, 2, s.SrdoEmcy.SCT_EXPIRED) - t0
+    out["signature mismatch at the PLC (from NMT start)"] = (
+        first(cell, 2, s.SrdoEmcy.SCT_EXPIRED) - t0
+    )
     cell.close()
     cell = plc_running()
     last = max(f.t_us for f in cell.frames if f.can_id == T.CMD_INVERTED)
@@ -88,9 +91,11 @@ def plc_faults(out: dict) -> None:
     cell.cards[1].inject("silence")
     T.run_plc(cell, 40, start=300)
     out["PLC silenced: SCT expiry (from the first missing pair)"] = first(
-        cell, 2, s.SrdoEmcy.SCT_EXPIRED) - (last + sm.REFRESH_MS * 1000)
-    out["PLC silenced: heartbeat loss (from the silencing)"] = first(
-        cell, 2, c.EmcyCode.HEARTBEAT_ERROR) - t0
+        cell, 2, s.SrdoEmcy.SCT_EXPIRED
+    ) - (last + sm.REFRESH_MS * 1000)
+    out["PLC silenced: heartbeat loss (from the silencing)"] = (
+        first(cell, 2, c.EmcyCode.HEARTBEAT_ERROR) - t0
+    )
     cell.close()
     cell = plc_running()
     t0 = cell.clock.now_us

@@ -51,8 +51,9 @@ def used_designs(write: bool) -> set[str]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--check", action="store_true",
-                        help="change nothing; exit 1 if a design is missing")
+    parser.add_argument(
+        "--check", action="store_true", help="change nothing; exit 1 if a design is missing"
+    )
     args = parser.parse_args(argv)
     used = used_designs(write=not args.check)
     missing = design_store.misses

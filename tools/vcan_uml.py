@@ -176,9 +176,13 @@ def find_uml_kernel() -> UmlKernel:
 
 @functools.cache
 def _find_uml_kernel(path: Path, modules_override: str | None) -> UmlKernel:
-    install_hint = "install the packages with: apt-get install user-mode-linux kmod can-utils iproute2"
+    install_hint = (
+        "install the packages with: apt-get install user-mode-linux kmod can-utils iproute2"
+    )
     if not (path.is_file() and os.access(path, os.X_OK)):
-        raise UmlUnavailable(f"user-mode-linux kernel {path} not found or not executable; {install_hint}")
+        raise UmlUnavailable(
+            f"user-mode-linux kernel {path} not found or not executable; {install_hint}"
+        )
     try:
         version = subprocess.run(
             [str(path), "--version"], capture_output=True, text=True, timeout=30, check=True
@@ -186,17 +190,22 @@ def _find_uml_kernel(path: Path, modules_override: str | None) -> UmlKernel:
     except (OSError, subprocess.SubprocessError) as error:
         raise UmlUnavailable(f"{path} --version failed: {error}") from error
     modules_dir = Path(modules_override) if modules_override else MODULES_ROOT / version
-    missing = [str(module) for module in (modules_dir / m for m in CAN_MODULES) if not module.is_file()]
+    missing = [
+        str(module) for module in (modules_dir / m for m in CAN_MODULES) if not module.is_file()
+    ]
     if missing:
         available = sorted(p.name for p in MODULES_ROOT.glob("*")) if MODULES_ROOT.is_dir() else []
         raise UmlUnavailable(
             f"CAN modules for UML kernel {version} missing: {', '.join(missing)} "
             f"(module versions present under {MODULES_ROOT}: {available or 'none'}); {install_hint}"
         )
-    missing_tools = [tool for tool in GUEST_HOST_TOOLS if shutil.which(tool, path=SYSTEM_PATH) is None]
+    missing_tools = [
+        tool for tool in GUEST_HOST_TOOLS if shutil.which(tool, path=SYSTEM_PATH) is None
+    ]
     if missing_tools:
         raise UmlUnavailable(
-            f"tools the guest needs are missing on this host: {', '.join(missing_tools)}; {install_hint}"
+            f"tools the guest needs are missing on this host: {', '.join(missing_tools)}; "
+            f"{install_hint}"
         )
     return UmlKernel(path, version, modules_dir)
 
@@ -220,17 +229,37 @@ def host_needs_fxsave_mode() -> bool:
     return any(line.startswith("flags") and " amx_tile" in line for line in cpuinfo.splitlines())
 
 
-def run_with_vcan(argv, timeout_s=DEFAULT_TIMEOUT_S, ifaces=("vcan0",), cwd=None, env=None, *,
-                  always_uml=False, mem=DEFAULT_MEM, stdout=None, stderr=None) -> UmlResult:
+def run_with_vcan(
+    argv,
+    timeout_s=DEFAULT_TIMEOUT_S,
+    ifaces=("vcan0",),
+    cwd=None,
+    env=None,
+    *,
+    always_uml=False,
+    mem=DEFAULT_MEM,
+    stdout=None,
+    stderr=None,
+) -> UmlResult:
     """Run argv directly when this kernel has AF_CAN and the interfaces, else inside UML."""
     if not always_uml and host_runs_vcan_natively(ifaces):
         return _run_on_host(argv, timeout_s, cwd, env, stdout, stderr)
     return run_in_uml(argv, timeout_s, ifaces, cwd, env, mem=mem, stdout=stdout, stderr=stderr)
 
 
-def run_in_uml(argv, timeout_s=DEFAULT_TIMEOUT_S, ifaces=("vcan0",), cwd=None, env=None, *,
-               mem=DEFAULT_MEM, stdout=None, stderr=None) -> UmlResult:
-    """Boot UML with vcan interfaces up, run argv inside, power off, return its exit code and output.
+def run_in_uml(
+    argv,
+    timeout_s=DEFAULT_TIMEOUT_S,
+    ifaces=("vcan0",),
+    cwd=None,
+    env=None,
+    *,
+    mem=DEFAULT_MEM,
+    stdout=None,
+    stderr=None,
+) -> UmlResult:
+    """Boot UML with vcan interfaces up, run argv inside, power off, return its exit code and
+    output.
 
     stdout/stderr, when given, are text streams that receive the guest
     command's output while it runs.  Raises UmlUnavailable when UML cannot be
@@ -246,37 +275,65 @@ def run_in_uml(argv, timeout_s=DEFAULT_TIMEOUT_S, ifaces=("vcan0",), cwd=None, e
         _add_sse_only_settings(guest_env)
     run_dir = Path(tempfile.mkdtemp(prefix="vcan-uml-"))
     try:
-        files = {name: run_dir / name for name in ("stdout", "stderr", "exit_code", "setup.log", "console.log")}
+        files = {
+            name: run_dir / name
+            for name in ("stdout", "stderr", "exit_code", "setup.log", "console.log")
+        }
         for path in files.values():
             path.touch()
         init = run_dir / "init"
         init.write_text(_guest_init_script(run_dir, kernel, ifaces, argv, cwd, guest_env))
         init.chmod(0o755)
         command = [
-            str(kernel.path), f"mem={mem}", "root=/dev/root", "rootfstype=hostfs", "rootflags=/", "rw",
-            f"init={init}", "con=null", "con0=fd:0,fd:1", "ssl=null", f"uml_dir={run_dir}", "quiet",
+            str(kernel.path),
+            f"mem={mem}",
+            "root=/dev/root",
+            "rootfstype=hostfs",
+            "rootflags=/",
+            "rw",
+            f"init={init}",
+            "con=null",
+            "con0=fd:0,fd:1",
+            "ssl=null",
+            f"uml_dir={run_dir}",
+            "quiet",
         ]
         if fxsave_mode:
-            command.append(f"GLIBC_TUNABLES={guest_env['GLIBC_TUNABLES']}")  # for init and the setup tools
+            command.append(
+                f"GLIBC_TUNABLES={guest_env['GLIBC_TUNABLES']}"
+            )  # for init and the setup tools
         started_at = time.time()
         with open(files["console.log"], "wb") as console:
             process = subprocess.Popen(
-                command, stdin=subprocess.DEVNULL, stdout=console, stderr=subprocess.STDOUT,
-                start_new_session=True, preexec_fn=XstateRegsetBlocker() if fxsave_mode else None,
+                command,
+                stdin=subprocess.DEVNULL,
+                stdout=console,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+                preexec_fn=XstateRegsetBlocker() if fxsave_mode else None,
             )
-            out, err, timed_out = _supervise(process, files["stdout"], files["stderr"], stdout, stderr, timeout_s)
-        ready = run_dir / "ready"  # written by the guest, stamped by the host clock, when setup is done
+            out, err, timed_out = _supervise(
+                process, files["stdout"], files["stderr"], stdout, stderr, timeout_s
+            )
+        ready = (
+            run_dir / "ready"
+        )  # written by the guest, stamped by the host clock, when setup is done
         boot_seconds = ready.stat().st_mtime - started_at if ready.exists() else None
         exit_code = files["exit_code"].read_text().strip()
         if timed_out:
-            return UmlResult(argv, EXIT_TIMEOUT, out, err, timed_out=True, in_uml=True, boot_seconds=boot_seconds)
+            return UmlResult(
+                argv, EXIT_TIMEOUT, out, err, timed_out=True, in_uml=True, boot_seconds=boot_seconds
+            )
         if not exit_code:
             raise UmlError(
-                f"the UML guest stopped (kernel exit status {process.returncode}) without running the command.\n"
+                f"the UML guest stopped (kernel exit status {process.returncode}) without running "
+                "the command.\n"
                 f"--- guest setup log ---\n{_tail(files['setup.log'])}\n"
                 f"--- kernel console ---\n{_tail(files['console.log'])}"
             )
-        return UmlResult(argv, int(exit_code), out, err, timed_out=False, in_uml=True, boot_seconds=boot_seconds)
+        return UmlResult(
+            argv, int(exit_code), out, err, timed_out=False, in_uml=True, boot_seconds=boot_seconds
+        )
     finally:
         shutil.rmtree(run_dir, ignore_errors=True)
 
@@ -288,12 +345,19 @@ def _run_on_host(argv, timeout_s, cwd, env, stdout, stderr) -> UmlResult:
         out_path, err_path = Path(run_dir, "stdout"), Path(run_dir, "stderr")
         with open(out_path, "wb") as out_file, open(err_path, "wb") as err_file:
             process = subprocess.Popen(
-                argv, cwd=cwd, env=env, stdin=subprocess.DEVNULL, stdout=out_file, stderr=err_file,
+                argv,
+                cwd=cwd,
+                env=env,
+                stdin=subprocess.DEVNULL,
+                stdout=out_file,
+                stderr=err_file,
                 start_new_session=True,
             )
         out, err, timed_out = _supervise(process, out_path, err_path, stdout, stderr, timeout_s)
     returncode = EXIT_TIMEOUT if timed_out else _shell_style_status(process.returncode)
-    return UmlResult(argv, returncode, out, err, timed_out=timed_out, in_uml=False, boot_seconds=None)
+    return UmlResult(
+        argv, returncode, out, err, timed_out=timed_out, in_uml=False, boot_seconds=None
+    )
 
 
 def _shell_style_status(returncode: int) -> int:
@@ -302,7 +366,8 @@ def _shell_style_status(returncode: int) -> int:
 
 
 def _supervise(process, out_path, err_path, out_stream, err_stream, timeout_s):
-    """Follow the output files until the process ends or the time limit is up, then stop its processes.
+    """Follow the output files until the process ends or the time limit is up, then stop its
+    processes.
 
     Returns (stdout text, stderr text, timed out?).
     """
@@ -414,7 +479,8 @@ def _guest_init_script(run_dir: Path, kernel: UmlKernel, ifaces, argv, cwd: str,
 
 
 def _paths_hidden_by_guest_tmpfs(paths) -> list[str]:
-    """The given paths that the guest's /tmp or /run tmpfs would hide, outermost first, none nested."""
+    """The given paths that the guest's /tmp or /run tmpfs would hide, outermost first, none
+    nested."""
     outermost: list[str] = []
     for path in sorted({os.path.realpath(p) for p in paths if p}, key=len):
         if _is_within(path, GUEST_TMPFS_DIRS) and not _is_within(path, outermost):
@@ -429,7 +495,9 @@ def _is_within(path: str, tops) -> bool:
 def _add_sse_only_settings(env: dict) -> None:
     """Make glibc, NumPy, OpenBLAS and OpenSSL avoid AVX (whose state FXSAVE mode loses)."""
     tunables = env.get("GLIBC_TUNABLES")
-    env["GLIBC_TUNABLES"] = f"{tunables}:{FXSAVE_GLIBC_TUNABLES}" if tunables else FXSAVE_GLIBC_TUNABLES
+    env["GLIBC_TUNABLES"] = (
+        f"{tunables}:{FXSAVE_GLIBC_TUNABLES}" if tunables else FXSAVE_GLIBC_TUNABLES
+    )
     for name, value in FXSAVE_ENV_DEFAULTS.items():
         env.setdefault(name, value)
     numpy_features = _numpy_dispatched_features(sys.executable)
@@ -439,7 +507,8 @@ def _add_sse_only_settings(env: dict) -> None:
 
 @functools.cache
 def _numpy_dispatched_features(python: str) -> str:
-    """The run-time dispatched CPU features of the NumPy this interpreter imports ('' without NumPy).
+    """The run-time dispatched CPU features of the NumPy this interpreter imports ('' without
+    NumPy).
 
     Disabling exactly these leaves NumPy on its baseline (SSE) code; the names
     differ between NumPy versions and unknown names make NumPy warn.  The
@@ -447,7 +516,9 @@ def _numpy_dispatched_features(python: str) -> str:
     intended use both are the project's virtualenv Python.
     """
     try:
-        probe = subprocess.run([python, "-c", NUMPY_DISPATCH_PROBE], capture_output=True, text=True, timeout=60)
+        probe = subprocess.run(
+            [python, "-c", NUMPY_DISPATCH_PROBE], capture_output=True, text=True, timeout=60
+        )
     except (OSError, subprocess.SubprocessError):
         return ""
     return probe.stdout.strip() if probe.returncode == 0 else ""
@@ -486,28 +557,49 @@ class XstateRegsetBlocker:
             (ret, 0, 0, allow),
             (ret, 0, 0, fail_eio),
         ]
-        self._filter = ctypes.create_string_buffer(b"".join(struct.pack("HBBI", *insn) for insn in program))
+        self._filter = ctypes.create_string_buffer(
+            b"".join(struct.pack("HBBI", *insn) for insn in program)
+        )
         self._fprog = self.SockFprog(len(program), ctypes.addressof(self._filter))
         self._prctl = ctypes.CDLL(None, use_errno=True).prctl
 
     def __call__(self) -> None:
-        if self._prctl(self.PR_SET_NO_NEW_PRIVS, 1, 0, 0, 0) != 0 or self._prctl(
-                self.PR_SET_SECCOMP, self.SECCOMP_MODE_FILTER, ctypes.byref(self._fprog), 0, 0) != 0:
+        if (
+            self._prctl(self.PR_SET_NO_NEW_PRIVS, 1, 0, 0, 0) != 0
+            or self._prctl(
+                self.PR_SET_SECCOMP, self.SECCOMP_MODE_FILTER, ctypes.byref(self._fprog), 0, 0
+            )
+            != 0
+        ):
             raise OSError(ctypes.get_errno(), "installing the xstate seccomp filter for UML failed")
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
-        description="Run a command inside a user-mode-linux kernel with vcan0 (and more vcan interfaces) up.",
+        description="Run a command inside a user-mode-linux kernel with vcan0 (and more vcan "
+        "interfaces) up.",
         epilog="Exit status: the command's; 124 on timeout; 125 when the tool itself fails.",
     )
-    parser.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT_S, metavar="S",
-                        help=f"kill the guest after S seconds (default {DEFAULT_TIMEOUT_S:g})")
-    parser.add_argument("--iface", action="append", default=[], metavar="NAME",
-                        help="create another vcan interface besides vcan0 (repeatable)")
+    parser.add_argument(
+        "--timeout",
+        type=float,
+        default=DEFAULT_TIMEOUT_S,
+        metavar="S",
+        help=f"kill the guest after S seconds (default {DEFAULT_TIMEOUT_S:g})",
+    )
+    parser.add_argument(
+        "--iface",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="create another vcan interface besides vcan0 (repeatable)",
+    )
     parser.add_argument("--mem", default=DEFAULT_MEM, help=f"guest memory (default {DEFAULT_MEM})")
-    parser.add_argument("--always-uml", action="store_true",
-                        help="boot UML even when this kernel already has AF_CAN and the interfaces")
+    parser.add_argument(
+        "--always-uml",
+        action="store_true",
+        help="boot UML even when this kernel already has AF_CAN and the interfaces",
+    )
     parser.add_argument("command", nargs=argparse.REMAINDER, help="-- CMD ARGS...")
     args = parser.parse_args(argv)
     command = args.command[1:] if args.command[:1] == ["--"] else args.command
@@ -515,16 +607,30 @@ def main(argv=None) -> int:
         parser.error("no command given (put it after --)")
     ifaces = list(dict.fromkeys(["vcan0", *args.iface]))
     try:
-        result = run_with_vcan(command, args.timeout, ifaces, always_uml=args.always_uml, mem=args.mem,
-                               stdout=sys.stdout, stderr=sys.stderr)
+        result = run_with_vcan(
+            command,
+            args.timeout,
+            ifaces,
+            always_uml=args.always_uml,
+            mem=args.mem,
+            stdout=sys.stdout,
+            stderr=sys.stderr,
+        )
     except UmlError as error:
         print(f"vcan_uml: error: {error}", file=sys.stderr)
         return EXIT_TOOL_ERROR
     if result.timed_out:
         where = "in user-mode-linux" if result.in_uml else "on the host"
-        phase = "while booting" if result.in_uml and result.boot_seconds is None else "while the command ran"
-        print(f"vcan_uml: timed out after {args.timeout:g} s {phase} ({where}); "
-              "stopped it and every process it started", file=sys.stderr)
+        phase = (
+            "while booting"
+            if result.in_uml and result.boot_seconds is None
+            else "while the command ran"
+        )
+        print(
+            f"vcan_uml: timed out after {args.timeout:g} s {phase} ({where}); "
+            "stopped it and every process it started",
+            file=sys.stderr,
+        )
     return result.returncode
 
 

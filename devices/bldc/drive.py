@@ -43,21 +43,28 @@ from devices.canopen.node import CanopenDevice
 from devices.canopen.objects import one_of
 from devices.cia402 import Cia402Axis, Reaction
 from devices.plants.linear_motor import Y_AXIS_MASS_KG, LinearMotorAxis, LinearMotorParameters
-from devices.safe_motion import (SAFETY_PLC_NODE_PARAM, NotCommissioned, SafeMotion,
-                                 SafeMotionDrive)
+from devices.safe_motion import SAFETY_PLC_NODE_PARAM, NotCommissioned, SafeMotion, SafeMotionDrive
 from hil.clock import DeviceClock
 from hil.params import Param, check_params
 from hil.protocols import bldc_drive_od as od
 from hil.protocols import cia402 as p
-from hil.protocols.cia301 import (COMMUNICATION_CYCLE_PERIOD, EmcyCode, ErrorRegisterBit,
-                                  SdoAbort, SdoAbortError)
+from hil.protocols.cia301 import (
+    COMMUNICATION_CYCLE_PERIOD,
+    EmcyCode,
+    ErrorRegisterBit,
+    SdoAbort,
+    SdoAbortError,
+)
 from hil.protocols.cia402 import State
 from hil.protocols.cia402 import Statusword as SW
 from hil.protocols.safe_motion import Stop
 
 LIMIT_SWITCH_M = 0.001  # limit switches close this far from the end stops
-_FOLLOWS, _LIMIT, _FOLLOWING_ERROR = (int(SW.SET_POINT_ACKNOWLEDGE), int(
-    SW.INTERNAL_LIMIT_ACTIVE), int(SW.FOLLOWING_ERROR))
+_FOLLOWS, _LIMIT, _FOLLOWING_ERROR = (
+    int(SW.SET_POINT_ACKNOWLEDGE),
+    int(SW.INTERNAL_LIMIT_ACTIVE),
+    int(SW.FOLLOWING_ERROR),
+)
 _RAMP_STATES = (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE)
 
 #: external force on the mover, N: f(t_s, position_m, velocity_m_s)
@@ -73,34 +80,57 @@ class BldcDrive(SafeMotionDrive, Cia402Axis, DriveLoops, CanopenDevice):
     #: the cell parameters (``[[device]]`` keys) and what each accepts; also the
     #: constructor's keyword arguments
     PARAMS = {
-        "drive_gain": Param(float, od.DEFAULT_DRIVE_GAIN, 0.0, low_open=True, unit="V/V",
-                            doc="motor V per D/A V (P-gain limit 9.5, see the EDS)"),
-        "moving_mass_kg": Param(float, Y_AXIS_MASS_KG, 0.0, low_open=True, unit="kg",
-                                doc="19.7 for the x axis, which carries the y motor"),
+        "drive_gain": Param(
+            float,
+            od.DEFAULT_DRIVE_GAIN,
+            0.0,
+            low_open=True,
+            unit="V/V",
+            doc="motor V per D/A V (P-gain limit 9.5, see the EDS)",
+        ),
+        "moving_mass_kg": Param(
+            float,
+            Y_AXIS_MASS_KG,
+            0.0,
+            low_open=True,
+            unit="kg",
+            doc="19.7 for the x axis, which carries the y motor",
+        ),
         "damping_ns_m": Param(float, 20.0, 0.0, unit="N*s/m"),
         "stiffness_n_m": Param(float, 0.0, 0.0, unit="N/m"),
         "inductance_h": Param(float, 0.010, 0.0, low_open=True, unit="H"),
         "resistance_ohm": Param(float, 8.0, 0.0, low_open=True, unit="ohm"),
         "back_emf_v_s_m": Param(float, 19.0, 0.0, unit="V*s/m"),
-        "force_constant_n_a": Param(float, 0.0, 0.0, unit="N/A",
-                                    doc="0: equal to the back-EMF constant (ideal motor)"),
+        "force_constant_n_a": Param(
+            float, 0.0, 0.0, unit="N/A", doc="0: equal to the back-EMF constant (ideal motor)"
+        ),
         "start_position_m": Param(float, 0.0, *_TRAVEL_M, unit="m", doc="inside the travel"),
-        "bandwidth_hz": Param(float, 2500.0, 0.0, low_open=True, unit="Hz",
-                              doc="first-order lag of the power stage's applied voltage"),
+        "bandwidth_hz": Param(
+            float,
+            2500.0,
+            0.0,
+            low_open=True,
+            unit="Hz",
+            doc="first-order lag of the power stage's applied voltage",
+        ),
         "safety_plc_node": SAFETY_PLC_NODE_PARAM,
     }
 
-    def __init__(self, node_id: int, clock: DeviceClock, *, serial_number: int | None = None,
-                 **params):
+    def __init__(
+        self, node_id: int, clock: DeviceClock, *, serial_number: int | None = None, **params
+    ):
         """``params``: :attr:`PARAMS` (a bad one raises a ValueError naming it)."""
         params = check_params(self.PARAMS, params)
         super().__init__(node_id, clock, serial_number)
         self.params = LinearMotorParameters(
-            inductance_h=params["inductance_h"], resistance_ohm=params["resistance_ohm"],
+            inductance_h=params["inductance_h"],
+            resistance_ohm=params["resistance_ohm"],
             back_emf_v_s_m=params["back_emf_v_s_m"],
             force_constant_n_a=params["force_constant_n_a"] or None,
-            moving_mass_kg=params["moving_mass_kg"], damping_ns_m=params["damping_ns_m"],
-            stiffness_n_m=params["stiffness_n_m"])
+            moving_mass_kg=params["moving_mass_kg"],
+            damping_ns_m=params["damping_ns_m"],
+            stiffness_n_m=params["stiffness_n_m"],
+        )
         self.drive_gain = params["drive_gain"]
         self.bandwidth_hz = params["bandwidth_hz"]
         self.motor = LinearMotorAxis(self.params, params["start_position_m"])
@@ -169,9 +199,13 @@ class BldcDrive(SafeMotionDrive, Cia402Axis, DriveLoops, CanopenDevice):
 
     def world_state(self) -> dict[str, float]:
         m = self.motor
-        return {"position_m": m.position_m, "velocity_m_s": m.velocity_m_s,
-                "current_a": m.current_a, "force_n": m.force_n,
-                "voltage_v": self.stage.applied_v}
+        return {
+            "position_m": m.position_m,
+            "velocity_m_s": m.velocity_m_s,
+            "current_a": m.current_a,
+            "force_n": m.force_n,
+            "voltage_v": self.stage.applied_v,
+        }
 
     def inject(self, fault: str, **params) -> None:
         if fault == "over_current":
@@ -189,8 +223,9 @@ class BldcDrive(SafeMotionDrive, Cia402Axis, DriveLoops, CanopenDevice):
         values[(p.FOLLOWING_ERROR_ACTUAL, 0)] = values[(p.POSITION_DEMAND, 0)] - counts
         low, high = self.params.travel_m
         x = self.motor.position_m
-        values[(p.DIGITAL_INPUTS, 0)] = (int(x <= low + LIMIT_SWITCH_M)
-                                         | int(x >= high - LIMIT_SWITCH_M) << 1)
+        values[(p.DIGITAL_INPUTS, 0)] = (
+            int(x <= low + LIMIT_SWITCH_M) | int(x >= high - LIMIT_SWITCH_M) << 1
+        )
 
     def _publish_current(self, code: int) -> None:
         values = self.store.values  # per SYNC: the per-cycle form of store.set
@@ -199,8 +234,9 @@ class BldcDrive(SafeMotionDrive, Cia402Axis, DriveLoops, CanopenDevice):
         per_mille = round(current_a / self.rated_current_a * 1000)
         values[(p.CURRENT_ACTUAL, 0)] = per_mille
         values[(p.TORQUE_ACTUAL, 0)] = per_mille  # force = K_F i: the same fraction of rated
-        values[(od.VOLTAGE_ACTUAL, 0)] = round(
-            self.stage.applied_v / self.drive_gain * 1000) if self.power_on else 0
+        values[(od.VOLTAGE_ACTUAL, 0)] = (
+            round(self.stage.applied_v / self.drive_gain * 1000) if self.power_on else 0
+        )
 
     def _refresh_status(self) -> None:
         sw = self.base_statusword(power_alarm=False, safety_stop=self.safety.stop != Stop.NONE)
@@ -254,15 +290,19 @@ class BldcDrive(SafeMotionDrive, Cia402Axis, DriveLoops, CanopenDevice):
         elif reaction is Reaction.DISABLE:
             self._power(False)
         elif reaction in (Reaction.SLOW_DOWN_RAMP, Reaction.QUICK_STOP_RAMP):
-            self._start_ramp(p.PROFILE_DECELERATION if reaction is Reaction.SLOW_DOWN_RAMP
-                             else p.QUICK_STOP_DECELERATION)
+            self._start_ramp(
+                p.PROFILE_DECELERATION
+                if reaction is Reaction.SLOW_DOWN_RAMP
+                else p.QUICK_STOP_DECELERATION
+            )
 
     def _ramp_ended(self) -> None:
         """Standstill: the state machine completes the stop; quick stop option 5/6
         stays in quick stop active, holding standstill with the velocity loop."""
         self.drive.motion_stopped()
         if self.drive.state in _RAMP_STATES or (
-                self._safety_halt and self.drive.state is State.OPERATION_ENABLED):
+            self._safety_halt and self.drive.state is State.OPERATION_ENABLED
+        ):
             self._holding = True
         else:
             self._power(False)
@@ -347,12 +387,17 @@ class BldcDrive(SafeMotionDrive, Cia402Axis, DriveLoops, CanopenDevice):
 
         def only_when_disabled(value) -> None:
             if self.power_on:
-                raise SdoAbortError(SdoAbort.CANNOT_STORE_DEVICE_STATE,
-                                    "motor rated current changes only with the power stage off")
+                raise SdoAbortError(
+                    SdoAbort.CANNOT_STORE_DEVICE_STATE,
+                    "motor rated current changes only with the power stage off",
+                )
 
         store.validate(p.MOTOR_RATED_CURRENT, 0, only_when_disabled)
-        store.on_write(p.MOTOR_RATED_CURRENT, 0, lambda ma: store.set(
-            p.MOTOR_RATED_TORQUE, 0, round(self.params.force_constant * ma)))
+        store.on_write(
+            p.MOTOR_RATED_CURRENT,
+            0,
+            lambda ma: store.set(p.MOTOR_RATED_TORQUE, 0, round(self.params.force_constant * ma)),
+        )
 
         def gain(value: float) -> None:
             if not math.isfinite(value):
@@ -360,17 +405,24 @@ class BldcDrive(SafeMotionDrive, Cia402Axis, DriveLoops, CanopenDevice):
             if value < 0:
                 raise SdoAbortError(SdoAbort.VALUE_TOO_LOW, f"gain {value} < 0")
 
-        for index, sub in ((od.CURRENT_LOOP, 1), (od.CURRENT_LOOP, 2), (od.VELOCITY_LOOP, 1),
-                           (od.VELOCITY_LOOP, 2), (od.POSITION_LOOP, 1)):
+        for index, sub in (
+            (od.CURRENT_LOOP, 1),
+            (od.CURRENT_LOOP, 2),
+            (od.VELOCITY_LOOP, 1),
+            (od.VELOCITY_LOOP, 2),
+            (od.POSITION_LOOP, 1),
+        ):
             store.validate(index, sub, gain)
-
 
     @staticmethod
     def _check_cycle_period(period_us: int) -> None:
         """SYNC instants must be PWM boundaries: the A/D trigger and encoder latch are."""
         if period_us % PWM_US:
-            raise SdoAbortError(SdoAbort.INVALID_VALUE, f"communication cycle period "
-                                f"{period_us} us is not a multiple of the {PWM_US} us PWM period")
+            raise SdoAbortError(
+                SdoAbort.INVALID_VALUE,
+                f"communication cycle period "
+                f"{period_us} us is not a multiple of the {PWM_US} us PWM period",
+            )
 
 
 class ReferenceBldcDrive(BldcDrive):

@@ -23,8 +23,14 @@ import math
 
 import numpy as np
 
-from devices.bldc.electronics import (CODE_MAX, CODE_MIN, DUTY_STEPS, LSB_V, code_volts,
-                                      converter_code)
+from devices.bldc.electronics import (
+    CODE_MAX,
+    CODE_MIN,
+    DUTY_STEPS,
+    LSB_V,
+    code_volts,
+    converter_code,
+)
 from hil.protocols import bldc_drive_od as od
 from hil.protocols import cia402 as p
 from hil.protocols.cia301 import EmcyCode
@@ -44,14 +50,19 @@ def sum_fixed(terms) -> float:
 VELOCITY_LOOP_US = 1000
 STANDSTILL_COUNTS_PER_MS = 1  # a ramp has ended when the mover moves less than this
 
-_VOLTAGE, _CSP, _CSV, _CST = od.VOLTAGE_MODE, int(Mode.CYCLIC_SYNC_POSITION), int(
-    Mode.CYCLIC_SYNC_VELOCITY), int(Mode.CYCLIC_SYNC_TORQUE)
+_VOLTAGE, _CSP, _CSV, _CST = (
+    od.VOLTAGE_MODE,
+    int(Mode.CYCLIC_SYNC_POSITION),
+    int(Mode.CYCLIC_SYNC_VELOCITY),
+    int(Mode.CYCLIC_SYNC_TORQUE),
+)
 SLS_RELEASE = 0.9  # torque/voltage modes: the speed-limit override ends below 90 % of the limit
 SLS_MARGIN = 0.97  # velocity references are clamped to 97 % of the limit: loop overshoot room
 
 
-def pi_step(error: float, integral: float, kp: float, ki: float, limit: float,
-            dt_s: float) -> tuple[float, float]:
+def pi_step(
+    error: float, integral: float, kp: float, ki: float, limit: float, dt_s: float
+) -> tuple[float, float]:
     """One step of the drive's PI loops: (clamped command, new integral). The integral is
     frozen while the command sits at the limit and the error pushes further out."""
     command = kp * error + integral
@@ -85,23 +96,38 @@ class DriveLoops:
     def _per_mille_a(self, index: int, sub: int = 0) -> float:
         return self.store.values[(index, sub)] * 1e-3 * self.rated_current_a
 
-
     def _at_rest_over(self, dt_s: float) -> bool:
         """Power stage off, no load: does one coasting step of ``dt_s`` leave the motor's
         state exactly as it is (position, velocity, current, force, voltage, bit for bit)?
         It is the step ``_integrate_to`` would take; if it changed anything it is undone
         and False is returned."""
         motor = self.motor
-        before = (motor.current_a, motor.position_m, motor.velocity_m_s, motor.force_n,
-                  motor.applied_voltage_v)
+        before = (
+            motor.current_a,
+            motor.position_m,
+            motor.velocity_m_s,
+            motor.force_n,
+            motor.applied_voltage_v,
+        )
         motor.advance_mechanics(0.0, 0.0, dt_s)
-        after = (motor.current_a, motor.position_m, motor.velocity_m_s, motor.force_n,
-                 motor.applied_voltage_v)
-        if all(a == b and math.copysign(1.0, a) == math.copysign(1.0, b)
-               for a, b in zip(before, after)):
+        after = (
+            motor.current_a,
+            motor.position_m,
+            motor.velocity_m_s,
+            motor.force_n,
+            motor.applied_voltage_v,
+        )
+        if all(
+            a == b and math.copysign(1.0, a) == math.copysign(1.0, b) for a, b in zip(before, after)
+        ):
             return True
-        (motor.current_a, motor.position_m, motor.velocity_m_s, motor.force_n,
-         motor.applied_voltage_v) = before
+        (
+            motor.current_a,
+            motor.position_m,
+            motor.velocity_m_s,
+            motor.force_n,
+            motor.applied_voltage_v,
+        ) = before
         return False
 
     def _coast_at_rest(self, t: int, t_us: int) -> bool:
@@ -141,8 +167,9 @@ class DriveLoops:
         kp, ki = values[(od.CURRENT_LOOP, 1)], values[(od.CURRENT_LOOP, 2)]
         limit = stage.dc_link_v
         if mode == _CST:
-            torque_limit = min(values[(p.MAX_CURRENT, 0)] * 1e-3 * rated,
-                               values[(p.MAX_TORQUE, 0)] * 1e-3 * rated)
+            torque_limit = min(
+                values[(p.MAX_CURRENT, 0)] * 1e-3 * rated, values[(p.MAX_TORQUE, 0)] * 1e-3 * rated
+            )
             torque = values[(p.TARGET_TORQUE, 0)] * 1e-3 * rated
             torque_limited = abs(torque) > torque_limit
             torque = max(-torque_limit, min(torque_limit, torque))
@@ -182,10 +209,14 @@ class DriveLoops:
                             command = kp * error + integral
                             if -limit < command < limit or command * error < 0:
                                 self._current_integral_v = integral + ki * error * pwm_s
-                            command = -limit if command < -limit else (
-                                limit if command > limit else command)
-                            stage._commanded_v = round(
-                                command / limit * DUTY_STEPS) * limit / DUTY_STEPS
+                            command = (
+                                -limit
+                                if command < -limit
+                                else (limit if command > limit else command)
+                            )
+                            stage._commanded_v = (
+                                round(command / limit * DUTY_STEPS) * limit / DUTY_STEPS
+                            )
             end = (t // PWM_US + 1) * PWM_US
             if end > t_us:
                 end = t_us
@@ -193,8 +224,12 @@ class DriveLoops:
             force = load(t * 1e-6, motor.position_m, motor.velocity_m_s) if load else 0.0
             if not self.power_on:
                 motor.advance_mechanics(0.0, force, dt_s)
-            elif end - t != PWM_US or stage.bandwidth_hz <= 0 or dt_s != motor._dt_s or (
-                    motor.velocity_m_s == 0.0 and motor.position_m in (low_m, high_m)):
+            elif (
+                end - t != PWM_US
+                or stage.bandwidth_hz <= 0
+                or dt_s != motor._dt_s
+                or (motor.velocity_m_s == 0.0 and motor.position_m in (low_m, high_m))
+            ):
                 motor.advance(stage.mean_over(dt_s), force, dt_s)
             else:  # a full period of the free mover: PowerStage.mean_over, LinearMotorAxis.advance
                 decay, mean_factor = stage._decay[dt_s]
@@ -203,8 +238,9 @@ class DriveLoops:
                 stage.applied_v = target + gap * decay
                 u = target + gap * mean_factor
                 i, x, v = motor.current_a, motor.position_m, motor.velocity_m_s
-                (p00, p01, p02, g00, g01, p10, p11, p12, g10, g11, p20, p21, p22, g20,
-                 g21) = motor._coeffs
+                (p00, p01, p02, g00, g01, p10, p11, p12, g10, g11, p20, p21, p22, g20, g21) = (
+                    motor._coeffs
+                )
                 i_next = p00 * i + p01 * x + p02 * v + g00 * u + g01 * force
                 x_next = p10 * i + p11 * x + p12 * v + g10 * u + g11 * force
                 v_next = p20 * i + p21 * x + p22 * v + g20 * u + g21 * force
@@ -221,7 +257,8 @@ class DriveLoops:
                         segment_end = min(t_us, (t // VELOCITY_LOOP_US + 1) * VELOCITY_LOOP_US)
                         periods = (segment_end - end) // PWM_US
                         if periods >= 1 and self._held_steps(
-                                periods, mode == _VOLTAGE, end, kp, ki, trip_a, sensor):
+                            periods, mode == _VOLTAGE, end, kp, ki, trip_a, sensor
+                        ):
                             end += periods * PWM_US
             t = end
         self._plant_us = t
@@ -230,8 +267,16 @@ class DriveLoops:
     #: exactly by precomputed matrices instead of one at a time (ReferenceBldcDrive: False)
     exact_held_steps = True
 
-    def _held_steps(self, periods: int, voltage: bool, t_us: int, kp: float, ki: float,
-                    trip_a: float, sensor: float) -> bool:
+    def _held_steps(
+        self,
+        periods: int,
+        voltage: bool,
+        t_us: int,
+        kp: float,
+        ki: float,
+        trip_a: float,
+        sensor: float,
+    ) -> bool:
         """Advance ``periods`` whole PWM periods from ``t_us`` at once, if no clamp can act.
 
         Voltage mode: the duty is held, the state [i, x, v, stage] goes by the period map's
@@ -257,8 +302,16 @@ class DriveLoops:
         if voltage:
             w = (i0, x0, v0, a0, stage._commanded_v, force)
         else:
-            w = (i0, x0, v0, a0, self._current_integral_v, self._current_sample_a,
-                 self.current_reference_a, force)
+            w = (
+                i0,
+                x0,
+                v0,
+                a0,
+                self._current_integral_v,
+                self._current_sample_a,
+                self.current_reference_a,
+                force,
+            )
         columns, n_checks = maps
         rows = columns[0] * w[0]  # every row at once: elementwise numpy, fixed order
         for column, value in zip(columns[1:], w[1:]):
@@ -266,7 +319,7 @@ class DriveLoops:
         trip = trip_a * 0.999 - LSB_V / sensor
         if abs(rows[:n_checks]).max() >= trip:
             return False
-        if not voltage and abs(rows[n_checks:2 * n_checks]).max() >= stage.dc_link_v:
+        if not voltage and abs(rows[n_checks : 2 * n_checks]).max() >= stage.dc_link_v:
             return False
         state = rows[-7:].tolist()
         if not motor._low_m < state[1] < motor._high_m:
@@ -285,8 +338,7 @@ class DriveLoops:
         Vector voltage: [i, x, v, stage, duty, F]; current loop: [i, x, v, stage,
         integral, sample, reference, F] (plus, in the result, the last PI command)."""
         motor, stage = self.motor, self.stage
-        (p00, p01, p02, g00, g01, p10, p11, p12, g10, g11, p20, p21, p22, g20,
-         g21) = motor._coeffs
+        (p00, p01, p02, g00, g01, p10, p11, p12, g10, g11, p20, p21, p22, g20, g21) = motor._coeffs
         decay, mean_factor = stage.factors(PWM_US * 1e-6)
         n = 6 if voltage else 8
         # the stage's target c as a row over the vector: the duty, or the PI command
@@ -302,8 +354,9 @@ class DriveLoops:
             step[1][j] = g10 * u_row[j]
             step[2][j] = g20 * u_row[j]
             step[3][j] = (1 - decay) * c_row[j]
-        for row, (a, b, c, g) in enumerate(((p00, p01, p02, g01), (p10, p11, p12, g11),
-                                            (p20, p21, p22, g21))):
+        for row, (a, b, c, g) in enumerate(
+            ((p00, p01, p02, g01), (p10, p11, p12, g11), (p20, p21, p22, g21))
+        ):
             step[row][0] += a
             step[row][1] += b
             step[row][2] += c
@@ -320,8 +373,10 @@ class DriveLoops:
             step[6][6] = step[7][7] = 1.0
 
         def times(a, b):
-            return [[sum_fixed(a[r][k] * b[k][col] for k in range(n)) for col in range(n)]
-                    for r in range(n)]
+            return [
+                [sum_fixed(a[r][k] * b[k][col] for k in range(n)) for col in range(n)]
+                for r in range(n)
+            ]
 
         power = [[float(r == col) for col in range(n)] for r in range(n)]
         checks = []
@@ -363,7 +418,8 @@ class DriveLoops:
         if not self.power_on:
             return
         sample_a = code_volts(converter_code(self.motor.current_a * self._sensor_v_per_a())) / (
-            self._sensor_v_per_a())
+            self._sensor_v_per_a()
+        )
         trip_a = self._per_mille_a(od.CURRENT_SENSE, 5)
         if abs(sample_a) > trip_a:
             self._trip(EmcyCode.CONTINUOUS_OVER_CURRENT)
@@ -390,8 +446,13 @@ class DriveLoops:
         error = self.current_reference_a - self._current_sample_a
         self._current_sample_a = sample_a
         command, self._current_integral_v = pi_step(
-            error, self._current_integral_v, self.store.get(od.CURRENT_LOOP, 1),
-            self.store.get(od.CURRENT_LOOP, 2), self.stage.dc_link_v, PWM_US * 1e-6)
+            error,
+            self._current_integral_v,
+            self.store.get(od.CURRENT_LOOP, 1),
+            self.store.get(od.CURRENT_LOOP, 2),
+            self.stage.dc_link_v,
+            PWM_US * 1e-6,
+        )
         return command
 
     def _torque_reference_a(self) -> float:
@@ -419,18 +480,20 @@ class DriveLoops:
         elif self._ramp is not None:
             reference, decel = self._ramp
             step = decel * dt_s
-            reference = 0.0 if abs(reference) <= step else reference - math.copysign(
-                step, reference)
+            reference = (
+                0.0 if abs(reference) <= step else reference - math.copysign(step, reference)
+            )
             self._ramp = (reference, decel)
-            if (reference == 0.0 and abs(moved) <= STANDSTILL_COUNTS_PER_MS
-                    and not self._holding):
+            if reference == 0.0 and abs(moved) <= STANDSTILL_COUNTS_PER_MS and not self._holding:
                 self._ramp_ended()
                 if not self.power_on:
                     return
         elif self.mode == _CSP:
             target = self.store.values[(p.POSITION_DEMAND, 0)]
-            reference = (self.store.get(od.POSITION_LOOP, 1) * (target - counts)
-                         / od.COUNTS_PER_M + self._csp_feedforward_m_s)
+            reference = (
+                self.store.get(od.POSITION_LOOP, 1) * (target - counts) / od.COUNTS_PER_M
+                + self._csp_feedforward_m_s
+            )
             if limit is not None or self.safety.clamping:
                 self.safety.clamp(self._csp_feedforward_m_s * 1e3)  # does the host ask more?
                 reference = self._limited(reference, limit)
@@ -439,14 +502,22 @@ class DriveLoops:
             if limit is not None or self.safety.clamping:
                 self.safety.clamp(reference * 1e3)  # does the host ask more?
                 reference = self._limited(reference, limit)
-        if limit is not None and abs(velocity) * 1e3 > SLS_MARGIN * limit and (
-                self._velocity_integral_a * velocity > 0):
+        if (
+            limit is not None
+            and abs(velocity) * 1e3 > SLS_MARGIN * limit
+            and (self._velocity_integral_a * velocity > 0)
+        ):
             self._velocity_integral_a = 0.0  # at the safety clamp: brake, do not push on
         error = reference - velocity
         current_limit = self._per_mille_a(p.MAX_CURRENT)
         command, self._velocity_integral_a = pi_step(
-            error, self._velocity_integral_a, self.store.get(od.VELOCITY_LOOP, 1),
-            self.store.get(od.VELOCITY_LOOP, 2), current_limit, dt_s)
+            error,
+            self._velocity_integral_a,
+            self.store.get(od.VELOCITY_LOOP, 1),
+            self.store.get(od.VELOCITY_LOOP, 2),
+            current_limit,
+            dt_s,
+        )
         self.limit_active = abs(command) >= current_limit
         self.current_reference_a = command
 

@@ -86,14 +86,23 @@ class CanopenDevice(VirtualDevice):
         self.store = ObjectStore(load_od(self.kind, node_id))
         self.serial_number = node_id if serial_number is None else serial_number
         self.nmt_state = NmtState.BOOTUP
-        self.sdo = SdoServer(self.store, self._send_sdo, lambda: self.clock.now_us,
-                             lambda: self.nmt_state != NmtState.STOPPED)
+        self.sdo = SdoServer(
+            self.store,
+            self._send_sdo,
+            lambda: self.clock.now_us,
+            lambda: self.nmt_state != NmtState.STOPPED,
+        )
         info = self.store.od.device_information
-        self.pdo = PdoEngine(self.store, info.nr_of_RXPDO or 0, info.nr_of_TXPDO or 0,
-                             self._send, self._pdo_emcy,
-                             lambda: self.nmt_state == NmtState.OPERATIONAL,
-                             lambda: self.clock.now_us,
-                             lambda code: self._drop_errors(lambda active: active == code))
+        self.pdo = PdoEngine(
+            self.store,
+            info.nr_of_RXPDO or 0,
+            info.nr_of_TXPDO or 0,
+            self._send,
+            self._pdo_emcy,
+            lambda: self.nmt_state == NmtState.OPERATIONAL,
+            lambda: self.clock.now_us,
+            lambda code: self._drop_errors(lambda active: active == code),
+        )
         self._rpdo_handlers: dict[int, object] = {}
         self._heartbeat_due_us: int | None = None
         self._consumed: dict[int, int] = {}  # node -> last heartbeat time (us)
@@ -185,8 +194,12 @@ class CanopenDevice(VirtualDevice):
                 return now_us
             for channel in pdo.rpdos:
                 last_us = channel.last_received_us
-                if (last_us is not None and not channel.deadline_missed and channel.active
-                        and channel.event_timer_us):
+                if (
+                    last_us is not None
+                    and not channel.deadline_missed
+                    and channel.active
+                    and channel.event_timer_us
+                ):
                     candidates.append(last_us + channel.event_timer_us + 1)
         due = min((t for t in candidates if t is not None), default=None)
         return due
@@ -231,8 +244,7 @@ class CanopenDevice(VirtualDevice):
             self._set_state(NmtState.STOPPED)
 
     # --- EMCY ---------------------------------------------------------------------------
-    def emcy(self, code: int, register: int = ErrorRegisterBit.GENERIC,
-             info: bytes = b"") -> None:
+    def emcy(self, code: int, register: int = ErrorRegisterBit.GENERIC, info: bytes = b"") -> None:
         """Record an error (0x1001, 0x1003) and send the EMCY frame."""
         value = int(register) | ErrorRegisterBit.GENERIC
         self.store.set(0x1001, 0, self.store.get(0x1001, 0) | value)
@@ -249,8 +261,9 @@ class CanopenDevice(VirtualDevice):
         and onto the bus, but not into the active errors (no EMCY 0x0000 follows)."""
         depth = max(sub for (index, sub) in self.store.entries if index == 0x1003)
         history = [self.store.get(0x1003, i) for i in range(1, depth)]
-        self.store.set(0x1003, 1, (int.from_bytes(info[:2].ljust(2, b"\0"), "little") << 16)
-                       | int(code))
+        self.store.set(
+            0x1003, 1, (int.from_bytes(info[:2].ljust(2, b"\0"), "little") << 16) | int(code)
+        )
         for i, word in enumerate(history, start=2):
             self.store.set(0x1003, i, word)
         self.store.set(0x1003, 0, min(self.store.get(0x1003, 0) + 1, depth))
@@ -276,8 +289,9 @@ class CanopenDevice(VirtualDevice):
 
     def _drop_errors(self, drops) -> None:
         """Forget the active errors ``drops`` selects; EMCY 0x0000 once none is left."""
-        kept = [(code, bits) for code, bits in zip(self.errors, self._error_bits)
-                if not drops(code)]
+        kept = [
+            (code, bits) for code, bits in zip(self.errors, self._error_bits) if not drops(code)
+        ]
         self.errors[:] = [code for code, _ in kept]
         self._error_bits[:] = [bits for _, bits in kept]
         register = 0
@@ -290,7 +304,9 @@ class CanopenDevice(VirtualDevice):
     def _send_emcy(self, code: int, info: bytes) -> None:
         cob = self.store.get(0x1014, 0)
         if cob & c.COB_ID_INVALID or self.nmt_state not in (
-                NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL):
+            NmtState.PRE_OPERATIONAL,
+            NmtState.OPERATIONAL,
+        ):
             return
         self._send(cob & 0x7FF, c.emcy_frame(code, self.store.get(0x1001, 0), info))
 
@@ -339,8 +355,11 @@ class CanopenDevice(VirtualDevice):
         self.clear_errors(SAFE_STATE_EMCY.values())
 
     def _reset(self, whole_dictionary: bool) -> None:
-        selects = (lambda index: True) if whole_dictionary else (
-            lambda index: index in COMMUNICATION_AREA)
+        selects = (
+            (lambda index: True)
+            if whole_dictionary
+            else (lambda index: index in COMMUNICATION_AREA)
+        )
         self.store.reset(selects)
         self.store.set(0x1018, 4, self.serial_number)
         self.sdo.reset()
@@ -386,14 +405,14 @@ class CanopenDevice(VirtualDevice):
             self._send(c.HEARTBEAT_BASE + self.node_id, c.heartbeat_frame(self.nmt_state))
             period_us = self.store.get(0x1017, 0) * 1000
             # exact period on a stepped clock; no burst of catch-up frames in real time
-            self._heartbeat_due_us = due + period_us if now_us - due < period_us else (
-                now_us + period_us)
+            self._heartbeat_due_us = (
+                due + period_us if now_us - due < period_us else (now_us + period_us)
+            )
         for node, last_us in self._consumed.items():
             limit_us = self._consumer_time_ms(node) * 1000
             if limit_us and node not in self._lost and now_us - last_us > limit_us:
                 self._lost.add(node)
-                self.emcy(EmcyCode.HEARTBEAT_ERROR, ErrorRegisterBit.COMMUNICATION,
-                          bytes((node,)))
+                self.emcy(EmcyCode.HEARTBEAT_ERROR, ErrorRegisterBit.COMMUNICATION, bytes((node,)))
                 self._error_behaviour(COMMUNICATION_ERROR)
                 self.on_heartbeat_lost(node)
         self.sdo.check_timeout(now_us)
@@ -440,6 +459,7 @@ class CanopenDevice(VirtualDevice):
     def _rpdo_handler(self, channel: PdoChannel):
         def handle(can_id: int, data: bytes) -> None:
             self.pdo.on_rpdo(channel, data)
+
         return handle
 
     def _install_communication_rules(self) -> None:
@@ -452,22 +472,27 @@ class CanopenDevice(VirtualDevice):
 
         def sync_cob(value: int) -> None:
             if value != c.SYNC_ID:
-                raise SdoAbortError(SdoAbort.INVALID_VALUE,
-                                    "the device consumes SYNC on 0x080 only")
+                raise SdoAbortError(
+                    SdoAbort.INVALID_VALUE, "the device consumes SYNC on 0x080 only"
+                )
 
         def consumer_rule(sub: int):
             def check(value: int) -> None:
                 node, time_ms = (value >> 16) & 0xFF, value & 0xFFFF
                 if value >> 24 or node > 127:
-                    raise SdoAbortError(SdoAbort.INVALID_VALUE,
-                                        "bits 24-31 are reserved, node IDs are 1..127")
+                    raise SdoAbortError(
+                        SdoAbort.INVALID_VALUE, "bits 24-31 are reserved, node IDs are 1..127"
+                    )
                 if not node or not time_ms:
                     return  # an unused entry
                 for other in range(1, self._consumer_slots() + 1):
                     word = store.get(0x1016, other)
                     if other != sub and (word >> 16) & 0xFF == node and word & 0xFFFF:
-                        raise SdoAbortError(SdoAbort.PARAMETER_INCOMPATIBILITY,
-                                            f"node {node} is already monitored (sub {other})")
+                        raise SdoAbortError(
+                            SdoAbort.PARAMETER_INCOMPATIBILITY,
+                            f"node {node} is already monitored (sub {other})",
+                        )
+
             return check
 
         def emcy_cob(value: int) -> None:
@@ -476,16 +501,23 @@ class CanopenDevice(VirtualDevice):
             current = store.get(0x1014, 0)
             valid = not value & c.COB_ID_INVALID
             if valid and not current & c.COB_ID_INVALID and (value ^ current) & 0x7FF:
-                raise SdoAbortError(SdoAbort.CANNOT_STORE_DEVICE_STATE,
-                                    "set bit 31 before changing the CAN-ID")
+                raise SdoAbortError(
+                    SdoAbort.CANNOT_STORE_DEVICE_STATE, "set bit 31 before changing the CAN-ID"
+                )
             if valid and _restricted(value & 0x7FF):
-                raise SdoAbortError(SdoAbort.INVALID_VALUE,
-                                    f"restricted CAN-ID 0x{value & 0x7FF:03X}")
+                raise SdoAbortError(
+                    SdoAbort.INVALID_VALUE, f"restricted CAN-ID 0x{value & 0x7FF:03X}"
+                )
 
         store.validate(0x1003, 0, clear_history)
         store.validate(0x1014, 0, emcy_cob)
-        store.on_write(0x1003, 0, lambda v: [store.set(0x1003, i, 0) for i in range(1, 9)
-                                             if (0x1003, i) in store.entries])
+        store.on_write(
+            0x1003,
+            0,
+            lambda v: [
+                store.set(0x1003, i, 0) for i in range(1, 9) if (0x1003, i) in store.entries
+            ],
+        )
         store.validate(0x1005, 0, sync_cob)
         store.on_write(0x1017, 0, lambda v: self._restart_heartbeat())
         for channel in self.pdo.rpdos:

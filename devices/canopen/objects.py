@@ -144,7 +144,8 @@ class ObjectStore:
         self.write_value(index, sub, self.decode(index, sub, data))
 
     def write_value(self, index: int, sub: int, value: Any) -> None:
-        """A remote write of an already decoded, range-checked value (RPDO data, or after decode)."""
+        """A remote write of an already decoded, range-checked value (RPDO data, or after
+        decode)."""
         key = (index, sub)
         validator = self.validators.get(key)
         if validator is not None:
@@ -164,6 +165,6 @@ def one_of(accepted, what: str) -> Validator:
 
     def check(value: int) -> None:
         if value not in accepted:
-            raise SdoAbortError(SdoAbort.INVALID_VALUE,
-                                f"{what} {value} not in {sorted(accepted)}")
+            raise SdoAbortError(SdoAbort.INVALID_VALUE, f"{what} {value} not in {sorted(accepted)}")
+
     return check

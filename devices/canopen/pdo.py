@@ -23,7 +23,8 @@ changes (checked after every device step, no faster than the inhibit time)
 and when the event timer expires. An RPDO's event timer is its deadline:
 after its first reception, a longer gap sends EMCY 0x8250 (RPDO timeout,
 manufacturer byte 0 = RPDO number), once per gap; when every RPDO is
-back, the error is reset (EMCY 0x0000 once no error is left). Synchronous RPDO data (types 0-240) takes
+back, the error is reset (EMCY 0x0000 once no error is left). Synchronous RPDO data (types 0-240)
+takes
 effect at the next SYNC; event RPDOs (254/255) at once. A PDO with 0 mapped
 objects is not active (neither sent nor processed). A received value
 outside its object's EDS limits (or refused by the device's validator) is not
@@ -133,8 +134,9 @@ class PdoChannel:
                 raise SdoAbortError(SdoAbort.INVALID_VALUE, "29-bit CAN-IDs not supported")
             new_id = value & 0x7FF
             if self.valid and new_id != self.can_id:
-                raise SdoAbortError(SdoAbort.CANNOT_STORE_DEVICE_STATE,
-                                    "set bit 31 before changing the CAN-ID")
+                raise SdoAbortError(
+                    SdoAbort.CANNOT_STORE_DEVICE_STATE, "set bit 31 before changing the CAN-ID"
+                )
             if not value & c.COB_ID_INVALID and _restricted(new_id):
                 raise SdoAbortError(SdoAbort.INVALID_VALUE, f"restricted CAN-ID 0x{new_id:03X}")
 
@@ -155,8 +157,10 @@ class PdoChannel:
         def check_entry(value: int) -> None:
             must_be_invalid()
             if store.get(mapi, 0) != 0:
-                raise SdoAbortError(SdoAbort.CANNOT_STORE_DEVICE_STATE,
-                                    "set the number of mapped objects to 0 first")
+                raise SdoAbortError(
+                    SdoAbort.CANNOT_STORE_DEVICE_STATE,
+                    "set the number of mapped objects to 0 first",
+                )
             if value:
                 self._check_entry(value)
 
@@ -209,10 +213,17 @@ class PdoChannel:
 class PdoEngine:
     """All PDO channels of one device, driven by SYNC, device steps and RPDO frames."""
 
-    def __init__(self, store: ObjectStore, n_rpdo: int, n_tpdo: int,
-                 send: Callable[[int, bytes], None], emcy: Callable[..., None],
-                 operational: Callable[[], bool], now_us: Callable[[], int] = lambda: 0,
-                 error_gone: Callable[[int], None] = lambda code: None):
+    def __init__(
+        self,
+        store: ObjectStore,
+        n_rpdo: int,
+        n_tpdo: int,
+        send: Callable[[int, bytes], None],
+        emcy: Callable[..., None],
+        operational: Callable[[], bool],
+        now_us: Callable[[], int] = lambda: 0,
+        error_gone: Callable[[int], None] = lambda code: None,
+    ):
         self.rpdos = [PdoChannel(store, n, False) for n in range(n_rpdo)]
         self.tpdos = [PdoChannel(store, n, True) for n in range(n_tpdo)]
         self._send = send
@@ -303,8 +314,11 @@ class PdoEngine:
             timer = channel.event_timer_us
             if timer and now_us - last_us > timer:
                 channel.deadline_missed = True
-                self._emcy(c.EmcyCode.RPDO_TIMEOUT, c.ErrorRegisterBit.COMMUNICATION,
-                           bytes((channel.number + 1,)))
+                self._emcy(
+                    c.EmcyCode.RPDO_TIMEOUT,
+                    c.ErrorRegisterBit.COMMUNICATION,
+                    bytes((channel.number + 1,)),
+                )
         if not self._operational():  # the error behaviour (0x1029:1) left operational
             return
         if self._stale:

@@ -1,4 +1,5 @@
-"""SDO server (CiA 301 §7.2.4): expedited, segmented and block download; expedited and segmented upload.
+"""SDO server (CiA 301 §7.2.4): expedited, segmented and block download; expedited and segmented
+upload.
 
 One server channel per device on the default COB-IDs (0x600+ID requests,
 0x580+ID responses). Every request ends in a response or an abort, never in
@@ -37,8 +38,18 @@ _HEADER = struct.Struct("<BHB")
 class _Transfer:
     """An open segmented or block transfer."""
 
-    __slots__ = ("kind", "index", "sub", "buffer", "size", "toggle", "last_us", "seqno",
-                 "crc", "done")
+    __slots__ = (
+        "kind",
+        "index",
+        "sub",
+        "buffer",
+        "size",
+        "toggle",
+        "last_us",
+        "seqno",
+        "crc",
+        "done",
+    )
 
     def __init__(self, kind: str, index: int, sub: int, size: int | None, now_us: int):
         self.kind = kind  # "download", "upload", "block"
@@ -55,8 +66,13 @@ class _Transfer:
 class SdoServer:
     """Answers SDO requests against an :class:`ObjectStore`."""
 
-    def __init__(self, store: ObjectStore, send: Callable[[bytes], None],
-                 now_us: Callable[[], int], allowed: Callable[[], bool]):
+    def __init__(
+        self,
+        store: ObjectStore,
+        send: Callable[[bytes], None],
+        now_us: Callable[[], int],
+        allowed: Callable[[], bool],
+    ):
         self.store = store
         self._send = send
         self._now_us = now_us
@@ -151,10 +167,10 @@ class SdoServer:
         expedited, size_indicated = cmd & 0x02, cmd & 0x01
         if expedited:
             if size_indicated:
-                payload = frame[4:8 - ((cmd >> 2) & 0x3)]
+                payload = frame[4 : 8 - ((cmd >> 2) & 0x3)]
             else:
                 bits = self.store.size_bits(index, sub)
-                payload = frame[4:4 + bits // 8] if bits and bits <= 32 else frame[4:8]
+                payload = frame[4 : 4 + bits // 8] if bits and bits <= 32 else frame[4:8]
             self.store.write_bytes(index, sub, payload)
             self._respond(0x60, index, sub)
             return
@@ -171,7 +187,7 @@ class SdoServer:
 
     def _download_segment(self, cmd: int, frame: bytes) -> None:
         transfer, toggle = self._segment_of("download", cmd)
-        transfer.buffer += frame[1:8 - ((cmd >> 1) & 0x7)]
+        transfer.buffer += frame[1 : 8 - ((cmd >> 1) & 0x7)]
         transfer.last_us = self._now_us()
         self._check_capacity(transfer.index, transfer.sub, len(transfer.buffer))
         if transfer.size is not None and len(transfer.buffer) > transfer.size:
@@ -225,8 +241,9 @@ class SdoServer:
         transfer.last_us = self._now_us()
         if last:
             self.transfer = None
-        self._send(bytes(((toggle << 4) | ((7 - len(chunk)) << 1) | int(last),))
-                   + chunk.ljust(7, b"\0"))
+        self._send(
+            bytes(((toggle << 4) | ((7 - len(chunk)) << 1) | int(last),)) + chunk.ljust(7, b"\0")
+        )
 
     # --- block download (CiA 301 §7.2.4.3.9-.14) -----------------------------------
     def _block_download_command(self, cmd: int, index: int, sub: int, frame: bytes) -> None:

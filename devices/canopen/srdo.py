@@ -67,9 +67,14 @@ class SrdoSetup:
     mapping: tuple[int, ...]
 
     def comm_params(self) -> dict:
-        return {"direction": self.direction, "cycle_time_ms": self.cycle_time_ms,
-                "srvt_ms": self.srvt_ms, "transmission_type": s.TRANSMISSION_TYPE,
-                "cob_id_1": self.cob_ids[0], "cob_id_2": self.cob_ids[1]}
+        return {
+            "direction": self.direction,
+            "cycle_time_ms": self.cycle_time_ms,
+            "srvt_ms": self.srvt_ms,
+            "transmission_type": s.TRANSMISSION_TYPE,
+            "cob_id_1": self.cob_ids[0],
+            "cob_id_2": self.cob_ids[1],
+        }
 
 
 @dataclass
@@ -170,8 +175,9 @@ class SrdoEngine:
 
         def pre_operational_only(value=None) -> None:
             if self.device.nmt_state == c.NmtState.OPERATIONAL:
-                raise SdoAbortError(SdoAbort.CANNOT_STORE_DEVICE_STATE,
-                                    "SRDO configuration only in pre-operational")
+                raise SdoAbortError(
+                    SdoAbort.CANNOT_STORE_DEVICE_STATE, "SRDO configuration only in pre-operational"
+                )
 
         def invalidate(value=None) -> None:
             store.set(s.CONFIG_VALID_INDEX, 0, 0)
@@ -179,50 +185,64 @@ class SrdoEngine:
         def transmission_type(value: int) -> None:
             pre_operational_only()
             if value != s.TRANSMISSION_TYPE:
-                raise SdoAbortError(SdoAbort.INVALID_VALUE,
-                                    f"SRDO transmission type {value}: only 254")
+                raise SdoAbortError(
+                    SdoAbort.INVALID_VALUE, f"SRDO transmission type {value}: only 254"
+                )
 
         def cob_id(inverted: bool):
             def check(value: int) -> None:
                 pre_operational_only()
-                if value and (not s.COB_ID_MIN <= value <= s.COB_ID_MAX
-                              or value % 2 == int(inverted)):
+                if value and (
+                    not s.COB_ID_MIN <= value <= s.COB_ID_MAX or value % 2 == int(inverted)
+                ):
                     kind = "even" if inverted else "odd"
-                    raise SdoAbortError(SdoAbort.INVALID_VALUE,
-                                        f"COB-ID 0x{value:X}: an {kind} CAN-ID in 0x101..0x180")
+                    raise SdoAbortError(
+                        SdoAbort.INVALID_VALUE,
+                        f"COB-ID 0x{value:X}: an {kind} CAN-ID in 0x101..0x180",
+                    )
+
             return check
 
         def mapping_count(n: int):
             def check(value: int) -> None:
                 pre_operational_only()
                 if value % 2:
-                    raise SdoAbortError(SdoAbort.PDO_LENGTH_EXCEEDED,
-                                        "SRDO mapping needs normal/inverted pairs (even count)")
+                    raise SdoAbortError(
+                        SdoAbort.PDO_LENGTH_EXCEEDED,
+                        "SRDO mapping needs normal/inverted pairs (even count)",
+                    )
                 mapi = s.mapping_index(n)
                 words = [store.get(mapi, i) for i in range(1, value + 1)]
                 bits = [self._entry_bits(w) for w in words]
                 if any(bits[i] != bits[i + 1] for i in range(0, len(bits), 2)):
-                    raise SdoAbortError(SdoAbort.PDO_LENGTH_EXCEEDED,
-                                        "normal and inverted entry differ in length")
+                    raise SdoAbortError(
+                        SdoAbort.PDO_LENGTH_EXCEEDED, "normal and inverted entry differ in length"
+                    )
                 if sum(bits[0::2]) > MAX_FRAME_BITS:
-                    raise SdoAbortError(SdoAbort.PDO_LENGTH_EXCEEDED,
-                                        f"{sum(bits[0::2])} bits per frame > 64")
+                    raise SdoAbortError(
+                        SdoAbort.PDO_LENGTH_EXCEEDED, f"{sum(bits[0::2])} bits per frame > 64"
+                    )
+
             return check
 
         def mapping_entry(n: int):
             def check(value: int) -> None:
                 pre_operational_only()
                 if store.get(s.mapping_index(n), 0) != 0:
-                    raise SdoAbortError(SdoAbort.CANNOT_STORE_DEVICE_STATE,
-                                        "set the number of mapped objects to 0 first")
+                    raise SdoAbortError(
+                        SdoAbort.CANNOT_STORE_DEVICE_STATE,
+                        "set the number of mapped objects to 0 first",
+                    )
                 if value:
                     self._entry_bits(value)
+
             return check
 
         def config_valid(value: int) -> None:
             if value not in (0, s.CONFIG_VALID):
-                raise SdoAbortError(SdoAbort.INVALID_VALUE,
-                                    f"configuration valid {value:#x}: 0 or 0xA5")
+                raise SdoAbortError(
+                    SdoAbort.INVALID_VALUE, f"configuration valid {value:#x}: 0 or 0xA5"
+                )
 
         for n in range(1, self.count + 1):
             comm, mapi = s.comm_param_index(n), s.mapping_index(n)
@@ -257,14 +277,22 @@ class SrdoEngine:
             def codec(ks):
                 return struct.Struct("<" + "".join(self.store.structs[k].format[1:] for k in ks))
 
-            channel = _Channel(n, direction, (self.store.get(comm, 5), self.store.get(comm, 6)),
-                               normal, inverted, codec(normal), codec(inverted))
+            channel = _Channel(
+                n,
+                direction,
+                (self.store.get(comm, 5), self.store.get(comm, 6)),
+                normal,
+                inverted,
+                codec(normal),
+                codec(inverted),
+            )
             cycle_us = self.store.get(comm, 2) * 1000
             if direction == s.DIRECTION_TX:
                 channel.schedule = s.SrdoProducerSchedule(cycle_us, now_us)
             else:
                 channel.monitor = s.SrdoConsumerMonitor(
-                    cycle_us, self.store.get(comm, 3) * 1000, channel.normal_codec.size, now_us)
+                    cycle_us, self.store.get(comm, 3) * 1000, channel.normal_codec.size, now_us
+                )
                 for is_normal, cob in zip((True, False), channel.cob_ids):
                     handler = self._frame_handler(channel, is_normal)
                     channel.handlers.append((cob, handler))
@@ -351,12 +379,15 @@ class SrdoEngine:
             elif monitor.valid_pairs != pairs:
                 self._store_pair(channel, monitor.data, data)
                 self.device.on_srdo_data(channel.number)
+
         return handle
 
     def _store_pair(self, channel: _Channel, normal: bytes, inverted: bytes) -> None:
         values = self.store.values
-        for keys, codec, data in ((channel.normal_keys, channel.normal_codec, normal),
-                                  (channel.inverted_keys, channel.inverted_codec, inverted)):
+        for keys, codec, data in (
+            (channel.normal_keys, channel.normal_codec, normal),
+            (channel.inverted_keys, channel.inverted_codec, inverted),
+        ):
             for key, value in zip(keys, codec.unpack(data)):
                 values[key] = value
 
@@ -374,6 +405,7 @@ class SrdoEngine:
 
     def _entered_safe_state(self, channel: _Channel) -> None:
         reason = channel.monitor.reason
-        self.device.emcy(s.SAFE_STATE_EMCY[reason], ErrorRegisterBit.COMMUNICATION,
-                         bytes((channel.number,)))
+        self.device.emcy(
+            s.SAFE_STATE_EMCY[reason], ErrorRegisterBit.COMMUNICATION, bytes((channel.number,))
+        )
         self.device.on_srdo_safe_state(channel.number, reason)

@@ -159,40 +159,66 @@ class Jr3Bridge(VirtualDevice):
     #: constructor's keyword arguments (besides the test hooks offset_wrench, coupling,
     #: connected)
     PARAMS = {
-        "full_scales_n": Param(list, list(DEFAULT_FULL_SCALES_N), length=3,
-                               item=Param(float, REQUIRED, 1, 0xFFFF, unit="N", step=1.0),
-                               doc="Fx, Fy, Fz (EEPROM: whole N)"),
-        "full_scales_nm": Param(list, [round(v * jr3.MOMENT_FS_UNIT_NM, 9)
-                                      for v in jr3.DEFAULT_FULL_SCALES_DNM], length=3,
-                                item=Param(float, REQUIRED, jr3.MOMENT_FS_UNIT_NM,
-                                           0xFFFF * jr3.MOMENT_FS_UNIT_NM, unit="N*m",
-                                           step=jr3.MOMENT_FS_UNIT_NM),
-                                doc="Mx, My, Mz (EEPROM: 0.1 N*m)"),
-        "noise_counts": Param(float, DEFAULT_NOISE_COUNTS, 0.0, unit="counts",
-                              doc="RMS per axis"),
-        "decoupling_error": Param(float, 0.0, 0.0, 0.2,
-                                  doc="relative error of the decoupling matrix"),
-        "init_time_us": Param(int, 100_000, 0, 10_000_000, unit="us",
-                              doc="power-on / reset initialisation"),
+        "full_scales_n": Param(
+            list,
+            list(DEFAULT_FULL_SCALES_N),
+            length=3,
+            item=Param(float, REQUIRED, 1, 0xFFFF, unit="N", step=1.0),
+            doc="Fx, Fy, Fz (EEPROM: whole N)",
+        ),
+        "full_scales_nm": Param(
+            list,
+            [round(v * jr3.MOMENT_FS_UNIT_NM, 9) for v in jr3.DEFAULT_FULL_SCALES_DNM],
+            length=3,
+            item=Param(
+                float,
+                REQUIRED,
+                jr3.MOMENT_FS_UNIT_NM,
+                0xFFFF * jr3.MOMENT_FS_UNIT_NM,
+                unit="N*m",
+                step=jr3.MOMENT_FS_UNIT_NM,
+            ),
+            doc="Mx, My, Mz (EEPROM: 0.1 N*m)",
+        ),
+        "noise_counts": Param(float, DEFAULT_NOISE_COUNTS, 0.0, unit="counts", doc="RMS per axis"),
+        "decoupling_error": Param(
+            float, 0.0, 0.0, 0.2, doc="relative error of the decoupling matrix"
+        ),
+        "init_time_us": Param(
+            int, 100_000, 0, 10_000_000, unit="us", doc="power-on / reset initialisation"
+        ),
         "seed": SEED,
     }
 
-    def __init__(self, node_id: int, clock: DeviceClock, *,
-                 offset_wrench: Sequence[float] = DEFAULT_OFFSET_WRENCH,
-                 coupling: np.ndarray | None = None, connected: bool = True, **params):
+    def __init__(
+        self,
+        node_id: int,
+        clock: DeviceClock,
+        *,
+        offset_wrench: Sequence[float] = DEFAULT_OFFSET_WRENCH,
+        coupling: np.ndarray | None = None,
+        connected: bool = True,
+        **params,
+    ):
         """``params``: :attr:`PARAMS` (a bad one raises a ValueError naming it)."""
         params = check_params(self.PARAMS, params)
         super().__init__(jr3.check_node_id(node_id), clock)
         self.full_scales_n = _eeprom_integers(params["full_scales_n"], 1.0, "force")
-        self.full_scales_dnm = _eeprom_integers(params["full_scales_nm"],
-                                                jr3.MOMENT_FS_UNIT_NM, "moment")
+        self.full_scales_dnm = _eeprom_integers(
+            params["full_scales_nm"], jr3.MOMENT_FS_UNIT_NM, "moment"
+        )
         self.init_time_us = params["init_time_us"]
         fs_si = [float(f) for f in self.full_scales_n] + [
-            m * jr3.MOMENT_FS_UNIT_NM for m in self.full_scales_dnm]
-        self.sensor = Jr3Sensor(fs_si, noise_counts=params["noise_counts"],
-                                rng=np.random.default_rng(params["seed"]),
-                                offset_wrench=offset_wrench, coupling=coupling,
-                                decoupling_error=params["decoupling_error"])
+            m * jr3.MOMENT_FS_UNIT_NM for m in self.full_scales_dnm
+        ]
+        self.sensor = Jr3Sensor(
+            fs_si,
+            noise_counts=params["noise_counts"],
+            rng=np.random.default_rng(params["seed"]),
+            offset_wrench=offset_wrench,
+            coupling=coupling,
+            decoupling_error=params["decoupling_error"],
+        )
         self.wrench_source: WrenchSource | None = None
         self.connected = bool(connected)
         self.frozen = False
@@ -203,10 +229,15 @@ class Jr3Bridge(VirtualDevice):
         self.replies_dropped = 0  # reset acknowledges beyond RESET_ACK_QUEUE
         self.reboots = 0  # watchdog resets after an internal software error
         self._commands = {
-            Op.START_SYNC: self._start_sync, Op.START_ASYNC: self._start_async,
-            Op.STOP: self._stop, Op.ZERO_OFFSETS: self._zero, Op.SET_FILTER: self._set_filter,
-            Op.GET_STATE: self._get_state, Op.GET_FS_FORCES: self._get_fs_forces,
-            Op.GET_FS_MOMENTS: self._get_fs_moments, Op.RESET: self._reset,
+            Op.START_SYNC: self._start_sync,
+            Op.START_ASYNC: self._start_async,
+            Op.STOP: self._stop,
+            Op.ZERO_OFFSETS: self._zero,
+            Op.SET_FILTER: self._set_filter,
+            Op.GET_STATE: self._get_state,
+            Op.GET_FS_FORCES: self._get_fs_forces,
+            Op.GET_FS_MOMENTS: self._get_fs_moments,
+            Op.RESET: self._reset,
         }
 
     def _power_on_state(self) -> None:
@@ -354,8 +385,11 @@ class Jr3Bridge(VirtualDevice):
                 self.async_skipped += skipped
         while True:
             t_sample = self._next_sample_us
-            t_init = (self._init_since_us + self.init_time_us
-                      if self._init_since_us is not None and self.connected else _NEVER)
+            t_init = (
+                self._init_since_us + self.init_time_us
+                if self._init_since_us is not None and self.connected
+                else _NEVER
+            )
             t_due = self._next_due_us
             t = min(t_sample, t_init, t_due)
             if t > now_us:
@@ -403,8 +437,7 @@ class Jr3Bridge(VirtualDevice):
         block = getattr(source, "block", None)
         if block is not None:  # the world offers the block at once (same rows as one by one)
             try:
-                wrenches = np.asarray(block((t_us + np.arange(n) * SAMPLE_US) * 1e-6),
-                                      dtype=float)
+                wrenches = np.asarray(block((t_us + np.arange(n) * SAMPLE_US) * 1e-6), dtype=float)
             except Exception:  # noqa: BLE001 - one by one below finds the failing sample
                 wrenches = None
             if wrenches is not None and wrenches.shape == (n, 6):
@@ -443,14 +476,16 @@ class Jr3Bridge(VirtualDevice):
             self.sensor.sample_block(wrenches, SAMPLE_S)
             return
         if self._zero_pending:  # one sample, then the zero takes that sample's counts
-            self.filtered = self.sensor.sample_block(wrenches[:1], SAMPLE_S,
-                                                     (self.alpha, self.filtered, self.offset))
+            self.filtered = self.sensor.sample_block(
+                wrenches[:1], SAMPLE_S, (self.alpha, self.filtered, self.offset)
+            )
             self.offset = self.sensor.decoupled.copy()
             self._zero_pending = False
             wrenches = wrenches[1:]
         if len(wrenches):
-            self.filtered = self.sensor.sample_block(wrenches, SAMPLE_S,
-                                                     (self.alpha, self.filtered, self.offset))
+            self.filtered = self.sensor.sample_block(
+                wrenches, SAMPLE_S, (self.alpha, self.filtered, self.offset)
+            )
         self.shared = self.filtered.copy()
 
     def _begin_init(self, now_us: int, power_on: bool) -> None:
@@ -496,10 +531,14 @@ class Jr3Bridge(VirtualDevice):
                 self.async_late += 1
 
     def timing_counts(self) -> dict[str, int]:
-        return {"async_slots": self.async_slots, "async_sent": self.async_sent,
-                "async_skipped": self.async_skipped, "async_late": self.async_late,
-                "async_max_late_us": self.async_max_late_us,
-                "samples_skipped": self.samples_skipped}
+        return {
+            "async_slots": self.async_slots,
+            "async_sent": self.async_sent,
+            "async_skipped": self.async_skipped,
+            "async_late": self.async_late,
+            "async_max_late_us": self.async_max_late_us,
+            "samples_skipped": self.samples_skipped,
+        }
 
     def _on_frame(self, can_id: int, data: bytes) -> None:
         op, node = jr3.split_id(can_id)
@@ -594,8 +633,13 @@ class _Jr3BridgeReference(Jr3Bridge):
         super().__init__(*args, **kwargs)
         head = self.sensor
         self.sensor = _Jr3SensorReference(
-            head.full_scales, head.decoupling, noise_counts=head.noise_counts, rng=head.rng,
-            offset_wrench=head.offset_wrench, coupling=head.coupling)
+            head.full_scales,
+            head.decoupling,
+            noise_counts=head.noise_counts,
+            rng=head.rng,
+            offset_wrench=head.offset_wrench,
+            coupling=head.coupling,
+        )
 
     def _run_samples(self, t_us: int, n: int) -> None:
         for k in range(n):

@@ -89,8 +89,9 @@ class Pd3Daq(CanopenDevice):
             millivolts, open_circuit = self.analog_input(t_us * 1e-6)
         else:
             millivolts, open_circuit = np.zeros(N), np.zeros(N, dtype=bool)
-        codes = np.clip(np.rint(np.asarray(millivolts, dtype=float) / od.ADC_LSB_MV),
-                        CODE_MIN, CODE_MAX).astype(int)
+        codes = np.clip(
+            np.rint(np.asarray(millivolts, dtype=float) / od.ADC_LSB_MV), CODE_MIN, CODE_MAX
+        ).astype(int)
         self.codes = codes
         self.open_circuit = np.asarray(open_circuit, dtype=bool)
         values = self.store.values
@@ -127,8 +128,14 @@ class Pd3Daq(CanopenDevice):
         values[(od.AI_INPUT_PV, n)] = pv
         scaled = pv * 10 ** values[(od.AI_DECIMAL_DIGITS_PV, n)]
         values[(od.AI_INPUT_PV_INT16, n)] = (
-            -32768 if scaled <= -32768 else 32767 if scaled >= 32767
-            else round(scaled) if scaled == scaled else 0)
+            -32768
+            if scaled <= -32768
+            else 32767
+            if scaled >= 32767
+            else round(scaled)
+            if scaled == scaled
+            else 0
+        )
 
     def _scaled(self, n: int, field_mv: float) -> float:
         """CiA 404 two-point scaling of a field value to the process value (N)."""
@@ -140,8 +147,9 @@ class Pd3Daq(CanopenDevice):
     def _report_open_circuits(self) -> None:
         new = self.open_circuit & ~self._reported_open
         for index in np.nonzero(new)[0]:
-            self.emcy(od.EMCY_OPEN_CIRCUIT, ErrorRegisterBit.MANUFACTURER,
-                      bytes((int(index) + 1, 0x01)))
+            self.emcy(
+                od.EMCY_OPEN_CIRCUIT, ErrorRegisterBit.MANUFACTURER, bytes((int(index) + 1, 0x01))
+            )
         if self._reported_open.any() and not self.open_circuit.any():
             self.emcy_reset()
         self._reported_open = self.open_circuit.copy()
@@ -165,13 +173,16 @@ class Pd3Daq(CanopenDevice):
         def autozero(n: int):
             def check(value: int) -> None:
                 if value != od.AUTOZERO_SIGNATURE:
-                    raise SdoAbortError(SdoAbort.CANNOT_STORE,
-                                        f"autozero needs the signature 0x{od.AUTOZERO_SIGNATURE:08X}")
+                    raise SdoAbortError(
+                        SdoAbort.CANNOT_STORE,
+                        f"autozero needs the signature 0x{od.AUTOZERO_SIGNATURE:08X}",
+                    )
 
             def act(value: int) -> None:
                 field_mv = store.get(od.AI_INPUT_FV, n)
                 store.set(od.AI_INPUT_OFFSET, n, _real32(self._scaled(n, field_mv)))
                 self._sample_registers_again()
+
             return check, act
 
         def scaling_rule(n: int, index: int):
@@ -182,16 +193,23 @@ class Pd3Daq(CanopenDevice):
                 fv2 = store.get(od.AI_SCALING_2_FV, n)
                 other = fv2 if index == od.AI_SCALING_1_FV else fv1
                 if index in (od.AI_SCALING_1_FV, od.AI_SCALING_2_FV) and value == other:
-                    raise SdoAbortError(SdoAbort.INVALID_VALUE,
-                                        "scaling 1 FV and scaling 2 FV must differ")
+                    raise SdoAbortError(
+                        SdoAbort.INVALID_VALUE, "scaling 1 FV and scaling 2 FV must differ"
+                    )
+
             return check
 
         for n in range(1, N + 1):
             check, act = autozero(n)
             store.validate(od.AI_AUTOZERO, n, check)
             store.on_write(od.AI_AUTOZERO, n, act)
-            for index in (od.AI_SCALING_1_FV, od.AI_SCALING_2_FV, od.AI_SCALING_1_PV,
-                          od.AI_SCALING_2_PV, od.AI_INPUT_OFFSET):
+            for index in (
+                od.AI_SCALING_1_FV,
+                od.AI_SCALING_2_FV,
+                od.AI_SCALING_1_PV,
+                od.AI_SCALING_2_PV,
+                od.AI_INPUT_OFFSET,
+            ):
                 store.validate(index, n, scaling_rule(n, index))
                 store.on_write(index, n, lambda v: self._sample_registers_again())
             store.on_write(od.AI_DECIMAL_DIGITS_PV, n, lambda v: self._sample_registers_again())

@@ -37,8 +37,9 @@ def matvec(matrix) -> Callable[[Sequence[float]], tuple[float, ...]]:
     if not all(math.isfinite(v) for row in rows for v in row):
         raise ValueError("matvec needs finite entries")
     names = [f"x{j}" for j in range(n)]
-    sums = [" + ".join(f"{a!r} * {x}" for a, x in zip(row, names) if a != 0.0) or "0.0"
-            for row in rows]
+    sums = [
+        " + ".join(f"{a!r} * {x}" for a, x in zip(row, names) if a != 0.0) or "0.0" for row in rows
+    ]
     source = f"def product(x):\n    {', '.join(names)}, = x\n    return ({', '.join(sums)},)\n"
     scope: dict = {}
     exec(compile(source, "<fixed-order matvec>", "exec"), scope)
@@ -59,8 +60,10 @@ def inverse(matrix) -> list[list[float]]:
     pivoting, in a fixed order (for matrices a plant derives while running, where
     LAPACK would give CPU-dependent bits). ValueError if it is singular."""
     n = len(matrix)
-    work = [[float(v) for v in row] + [1.0 if i == j else 0.0 for j in range(n)]
-            for i, row in enumerate(matrix)]
+    work = [
+        [float(v) for v in row] + [1.0 if i == j else 0.0 for j in range(n)]
+        for i, row in enumerate(matrix)
+    ]
     for col in range(n):
         pivot = max(range(col, n), key=lambda r: abs(work[r][col]))
         if work[pivot][col] == 0.0:

@@ -63,7 +63,8 @@ def _pair(name: str, item: object) -> tuple[object, object]:
 
 @dataclass(frozen=True)
 class Contact:
-    """A push on the end effector: trapezoidal force, peak ``force_n`` (> 0 N), starting at ``t_s``."""
+    """A push on the end effector: trapezoidal force, peak ``force_n`` (> 0 N), starting at
+    ``t_s``."""
 
     t_s: float
     force_n: float
@@ -98,19 +99,22 @@ class Contact:
 class HumanInCell:
     """One person in the cell and their safety-sensor readings as functions of simulated time."""
 
-    def __init__(self, *,
-                 path: Iterable[tuple[float, float]] = ((0.0, 3.0),),
-                 enabling: Iterable[tuple[float, float]] = (),
-                 estop: Iterable[tuple[float, float]] = (),
-                 contacts: Iterable[Contact] = (),
-                 reach_m: float = 0.9,
-                 light_curtain_m: float = 1.3,
-                 body_depth_m: float = 0.3,
-                 mat_span_m: tuple[float, float] = (0.0, 1.1),
-                 scanner_range_m: float = 5.0,
-                 scanner_noise_m: float = 0.0,
-                 seed: int = 0,
-                 selector: Iterable[tuple[float, int]] = ()):
+    def __init__(
+        self,
+        *,
+        path: Iterable[tuple[float, float]] = ((0.0, 3.0),),
+        enabling: Iterable[tuple[float, float]] = (),
+        estop: Iterable[tuple[float, float]] = (),
+        contacts: Iterable[Contact] = (),
+        reach_m: float = 0.9,
+        light_curtain_m: float = 1.3,
+        body_depth_m: float = 0.3,
+        mat_span_m: tuple[float, float] = (0.0, 1.1),
+        scanner_range_m: float = 5.0,
+        scanner_noise_m: float = 0.0,
+        seed: int = 0,
+        selector: Iterable[tuple[float, int]] = (),
+    ):
         self.path = self._check_path(list(path))
         self._path_t = [t for t, _ in self.path]
         self.enabling = self._check_intervals("enabling", list(enabling))
@@ -126,7 +130,9 @@ class HumanInCell:
         inner = _at_least("mat_span_m[0] (inner)", inner, 0.0, "m")
         outer = _finite("mat_span_m[1] (outer)", outer)
         if outer < inner:
-            raise ValueError(f"mat_span_m must be (inner, outer) with 0 <= inner <= outer, got {mat_span_m!r}")
+            raise ValueError(
+                f"mat_span_m must be (inner, outer) with 0 <= inner <= outer, got {mat_span_m!r}"
+            )
         self.mat_span_m = (inner, outer)
         self.scanner_range_m = _at_least("scanner_range_m", scanner_range_m, 0.0, "m", strict=True)
         self.scanner_noise_m = _at_least("scanner_noise_m", scanner_noise_m, 0.0, "m")
@@ -148,8 +154,10 @@ class HumanInCell:
             t = _finite(f"path[{i}] t_s", t)
             d = _at_least(f"path[{i}] distance_m", d, 0.0, "m")
             if out and t <= out[-1][0]:
-                raise ValueError(f"path times must be strictly increasing: path[{i}] t_s = {t:g} s "
-                                 f"after {out[-1][0]:g} s")
+                raise ValueError(
+                    f"path times must be strictly increasing: path[{i}] t_s = {t:g} s "
+                    f"after {out[-1][0]:g} s"
+                )
             out.append((t, d))
         return tuple(out)
 
@@ -161,8 +169,9 @@ class HumanInCell:
             t_on = _finite(f"{name}[{i}] t_on", t_on)
             t_off = _finite(f"{name}[{i}] t_off", t_off)
             if t_off <= t_on:
-                raise ValueError(f"{name}[{i}]: t_off must be > t_on, got t_on = {t_on:g} s, "
-                                 f"t_off = {t_off:g} s")
+                raise ValueError(
+                    f"{name}[{i}]: t_off must be > t_on, got t_on = {t_on:g} s, t_off = {t_off:g} s"
+                )
             out.append((t_on, t_off))
         return tuple(out)
 
@@ -172,11 +181,17 @@ class HumanInCell:
         for i, item in enumerate(selector):
             t, mode = _pair(f"selector[{i}]", item)
             t = _finite(f"selector[{i}] t_s", t)
-            if isinstance(mode, bool) or not isinstance(mode, (int, np.integer)) or int(mode) not in MODES:
+            if (
+                isinstance(mode, bool)
+                or not isinstance(mode, (int, np.integer))
+                or int(mode) not in MODES
+            ):
                 raise ValueError(f"selector[{i}] mode must be an integer in 1..4, got {mode!r}")
             if out and t <= out[-1][0]:
-                raise ValueError(f"selector times must be strictly increasing: selector[{i}] t_s = {t:g} s "
-                                 f"after {out[-1][0]:g} s")
+                raise ValueError(
+                    f"selector times must be strictly increasing: selector[{i}] t_s = {t:g} s "
+                    f"after {out[-1][0]:g} s"
+                )
             out.append((t, int(mode)))
         return tuple(out)
 
@@ -193,7 +208,8 @@ class HumanInCell:
         return d0 + (d1 - d0) * (t - t0) / (t1 - t0)
 
     def approach_speed_m_s(self, t: float) -> float:
-        """-d(distance)/dt of the segment at t (a breakpoint uses the segment starting there); 0 outside."""
+        """-d(distance)/dt of the segment at t (a breakpoint uses the segment starting there); 0
+        outside."""
         p = self.path
         if t < p[0][0] or t >= p[-1][0]:
             return 0.0
@@ -202,16 +218,17 @@ class HumanInCell:
         return -(d1 - d0) / (t1 - t0)
 
     def crossings(self, border_m: float) -> list[tuple[float, str]]:
-        """Times the path crosses ``border_m``: "in" when it gets closer than it, "out" when it leaves."""
+        """Times the path crosses ``border_m``: "in" when it gets closer than it, "out" when it
+        leaves."""
         b = _finite("border_m", border_m)
         found: list[tuple[float, str]] = []
-        side = 0           # side of the border last seen strictly off it (0: none yet)
+        side = 0  # side of the border last seen strictly off it (0: none yet)
         prev: tuple[float, float] | None = None
         for t, d in self.path:
             s = (d > b) - (d < b)
             if s and side and s != side:
                 t0, d0 = prev
-                if d0 == b:   # dwelt on (or touched) the border: it leaves it at t0
+                if d0 == b:  # dwelt on (or touched) the border: it leaves it at t0
                     tc = t0
                 else:
                     tc = t0 + (b - d0) * (t - t0) / (d - d0)
@@ -223,7 +240,8 @@ class HumanInCell:
 
     # -- sensors ------------------------------------------------------------
     def scanner_m(self, t: float) -> float:
-        """Laser scanner reading: distance + Gaussian noise (one draw per call), clipped to its range."""
+        """Laser scanner reading: distance + Gaussian noise (one draw per call), clipped to its
+        range."""
         noisy = self.distance_m(t) + float(self._rng.normal(0.0, self.scanner_noise_m))
         return min(max(noisy, 0.0), self.scanner_range_m)
 

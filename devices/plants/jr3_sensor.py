@@ -93,14 +93,16 @@ def _recursion_weights(step, n_state: int, n: int) -> tuple[list, list]:
     """A linear recursion over ``n`` samples as weights: ``step(state, u)`` advances a
     list of floats by one sample of input u; returns (columns for each unit initial
     state, columns for each unit input u_k), each a list of the final states."""
+
     def run(state, inputs):
         for u in inputs:
             state = step(state, u)
         return state
-    states = [run([1.0 if i == m else 0.0 for i in range(n_state)], [0.0] * n)
-              for m in range(n_state)]
-    inputs = [run([0.0] * n_state, [1.0 if i == k else 0.0 for i in range(n)])
-              for k in range(n)]
+
+    states = [
+        run([1.0 if i == m else 0.0 for i in range(n_state)], [0.0] * n) for m in range(n_state)
+    ]
+    inputs = [run([0.0] * n_state, [1.0 if i == k else 0.0 for i in range(n)]) for k in range(n)]
     return states, inputs
 
 
@@ -111,6 +113,7 @@ def _cascade_step(gains):
             u = y + gain * (u - y)
             out.append(u)
         return out
+
     return step
 
 
@@ -134,8 +137,9 @@ class _BlockPlan:
     ZERO, NEG_ZERO = 48, 49
     COUNTS = 50
 
-    def __init__(self, coupling: np.ndarray, decoupling: np.ndarray, gains,
-                 alpha: float | None, n: int):
+    def __init__(
+        self, coupling: np.ndarray, decoupling: np.ndarray, gains, alpha: float | None, n: int
+    ):
         self.n = n
         width = n * 6
         self.raw_at = self.COUNTS + width
@@ -159,24 +163,31 @@ class _BlockPlan:
         for s in range(sections):
             for ax in range(6):
                 lane = [(m * 6 + ax, cascade_states[m][s]) for m in range(sections)]
-                lane += [(self.raw_at + k * 6 + j, cascade_inputs[k][s] * decoupling[ax, j])
-                         for k in range(n) for j in range(6)]
+                lane += [
+                    (self.raw_at + k * 6 + j, cascade_inputs[k][s] * decoupling[ax, j])
+                    for k in range(n)
+                    for j in range(6)
+                ]
                 lanes.append(lane)
         if alpha is not None:
+
             def ema(state, u):
                 return [state[0] + alpha * (u - state[1] - state[0]), state[1]]
+
             (from_state, from_offset), from_inputs = _recursion_weights(ema, 2, n)
         for ax in range(6):
             if alpha is None:
                 lanes.append([(36 + ax, 1.0)])
                 continue
             lane = [(36 + ax, from_state[0]), (42 + ax, from_offset[0])]
-            lane += [(self.raw_at + k * 6 + j, from_inputs[k][0] * decoupling[ax, j])
-                     for k in range(n) for j in range(6)]
+            lane += [
+                (self.raw_at + k * 6 + j, from_inputs[k][0] * decoupling[ax, j])
+                for k in range(n)
+                for j in range(6)
+            ]
             lanes.append(lane)
         for ax in range(6):
-            lanes.append([(self.raw_at + (n - 1) * 6 + j, decoupling[ax, j])
-                          for j in range(6)])
+            lanes.append([(self.raw_at + (n - 1) * 6 + j, decoupling[ax, j]) for j in range(6)])
         lanes = [[(i, w) for i, w in lane if w != 0.0] for lane in lanes]
         terms = 1
         while terms < max(len(lane) for lane in lanes):
@@ -193,18 +204,23 @@ class _BlockPlan:
 
 def filter_cutoffs_hz(sample_rate_hz: float = SAMPLE_RATE_HZ) -> tuple[float, ...]:
     """Cut-offs of the JR3 DSP filters 1..6: fs/16, then each a quarter of the previous."""
-    return tuple(sample_rate_hz / 16.0 / 4.0 ** k for k in range(N_FILTERS - 1))
+    return tuple(sample_rate_hz / 16.0 / 4.0**k for k in range(N_FILTERS - 1))
 
 
 class Jr3Sensor:
     """The sensor head and its EEPROM calibration: :meth:`sample` gives decoupled counts."""
 
-    def __init__(self, full_scales: Sequence[float] = DEFAULT_FULL_SCALES,
-                 decoupling: np.ndarray | None = None, *,
-                 noise_counts: float = DEFAULT_NOISE_COUNTS,
-                 rng: np.random.Generator | None = None,
-                 offset_wrench: Sequence[float] | None = None,
-                 coupling: np.ndarray | None = None, decoupling_error: float = 0.0):
+    def __init__(
+        self,
+        full_scales: Sequence[float] = DEFAULT_FULL_SCALES,
+        decoupling: np.ndarray | None = None,
+        *,
+        noise_counts: float = DEFAULT_NOISE_COUNTS,
+        rng: np.random.Generator | None = None,
+        offset_wrench: Sequence[float] | None = None,
+        coupling: np.ndarray | None = None,
+        decoupling_error: float = 0.0,
+    ):
         self.full_scales = np.asarray(full_scales, dtype=float).reshape(6)
         if not np.all(self.full_scales > 0.0):
             raise ValueError(f"full scales must be > 0, got {full_scales}")
@@ -212,15 +228,20 @@ class Jr3Sensor:
             raise ValueError("noise_counts must be >= 0")
         self.noise_counts = float(noise_counts)
         self.rng = rng if rng is not None else np.random.default_rng(0)
-        self.offset_wrench = (np.zeros(6) if offset_wrench is None
-                              else np.asarray(offset_wrench, dtype=float).reshape(6))
-        self.coupling = (DEFAULT_COUPLING if coupling is None
-                         else np.asarray(coupling, dtype=float).reshape(6, 6)).copy()
+        self.offset_wrench = (
+            np.zeros(6)
+            if offset_wrench is None
+            else np.asarray(offset_wrench, dtype=float).reshape(6)
+        )
+        self.coupling = (
+            DEFAULT_COUPLING
+            if coupling is None
+            else np.asarray(coupling, dtype=float).reshape(6, 6)
+        ).copy()
         self.decoupling_error = float(decoupling_error)
         if decoupling is None:
             cross = np.ones((6, 6)) - np.eye(6)
-            decoupling = (np.eye(6) + self.decoupling_error * cross) @ np.linalg.inv(
-                self.coupling)
+            decoupling = (np.eye(6) + self.decoupling_error * cross) @ np.linalg.inv(self.coupling)
         self.decoupling = np.asarray(decoupling, dtype=float).reshape(6, 6).copy()
         # per sample in a fixed order (no BLAS: same counts on every CPU); H and D are
         # taken here, at construction
@@ -255,8 +276,12 @@ class Jr3Sensor:
         self.sample_block(true.reshape(1, 6), dt_s)
         return self.decoupled
 
-    def sample_block(self, wrenches: np.ndarray, dt_s: float,
-                     ema: tuple[float, np.ndarray, np.ndarray] | None = None):
+    def sample_block(
+        self,
+        wrenches: np.ndarray,
+        dt_s: float,
+        ema: tuple[float, np.ndarray, np.ndarray] | None = None,
+    ):
         """``n`` head samples, ``dt_s`` apart (the first ``dt_s`` after the previous
         one), of the wrenches ``(n, 6)`` [N, N.m]; leaves ``raw``, ``decoupled`` and
         ``filters`` at the last sample. ``ema = (alpha, filtered, offset)``: a
@@ -273,7 +298,7 @@ class Jr3Sensor:
             plan = self._plan(n, alpha, dt_s)
         source = self._source
         width = n * 6
-        counts = source[plan.COUNTS:plan.raw_at]
+        counts = source[plan.COUNTS : plan.raw_at]
         np.add(wrenches, self.offset_wrench, out=counts.reshape(n, 6))
         counts *= self._counts_per_si_block[:width]
         noise = self.rng.standard_normal(width, out=self._noise[:width])  # = n draws of 6
@@ -289,7 +314,7 @@ class Jr3Sensor:
         coupled += 0.5
         np.floor(coupled, out=coupled)
         np.maximum(coupled, COUNTS_MIN, out=coupled)
-        raw = source[plan.raw_at:plan.size]
+        raw = source[plan.raw_at : plan.size]
         np.minimum(coupled, COUNTS_MAX, out=raw)
         if ema is not None:
             source[36:42] = ema[1]
@@ -302,7 +327,7 @@ class Jr3Sensor:
             products = products[:terms] + products[terms:]
         lanes = products[0]
         source[:36] = lanes[:36]
-        self.raw = raw[width - 6:].copy()
+        self.raw = raw[width - 6 :].copy()
         self.decoupled = lanes[42:48]
         return None if ema is None else lanes[36:42]
 
@@ -316,7 +341,7 @@ class Jr3Sensor:
         plan = self._plans[(n, alpha)] = _BlockPlan(*self._matrices, self._gains, alpha, n)
         if self._source.size < plan.size:
             grown = np.zeros(plan.size)
-            grown[:_BlockPlan.COUNTS] = self._source[:_BlockPlan.COUNTS]
+            grown[: _BlockPlan.COUNTS] = self._source[: _BlockPlan.COUNTS]
             self._source = grown
             self._noise = np.empty(n * 6)
             self._counts_per_si_block = np.tile(self._counts_per_si, n)
@@ -355,8 +380,12 @@ class _Jr3SensorReference(Jr3Sensor):
         self._filter(decoupled, dt_s)
         return self.decoupled
 
-    def sample_block(self, wrenches: np.ndarray, dt_s: float,
-                     ema: tuple[float, np.ndarray, np.ndarray] | None = None):
+    def sample_block(
+        self,
+        wrenches: np.ndarray,
+        dt_s: float,
+        ema: tuple[float, np.ndarray, np.ndarray] | None = None,
+    ):
         filtered = None if ema is None else np.array(ema[1], dtype=float)
         for wrench in np.asarray(wrenches, dtype=float):
             decoupled = self.sample(wrench, dt_s)

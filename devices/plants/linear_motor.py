@@ -128,7 +128,9 @@ class LinearMotorAxis:
         "_mech_coeffs",
     )
 
-    def __init__(self, params: LinearMotorParameters = LinearMotorParameters(), position_m: float = 0.0) -> None:
+    def __init__(
+        self, params: LinearMotorParameters = LinearMotorParameters(), position_m: float = 0.0
+    ) -> None:
         self.params = params
         p = params
         l_h, m_kg = p.inductance_h, p.moving_mass_kg
@@ -234,7 +236,9 @@ class LinearMotorAxis:
         self.position_m, self.velocity_m_s = x_next, v_next
         self.force_n = force_n
         self.current_a = i = force_n / self._force_constant
-        self.applied_voltage_v = self.params.resistance_ohm * i + self.params.back_emf_v_s_m * v_next
+        self.applied_voltage_v = (
+            self.params.resistance_ohm * i + self.params.back_emf_v_s_m * v_next
+        )
 
     def encoder_counts(self, counts_per_m: float = 2e6) -> int:
         """Quadrature count of the real position, floor(x * counts_per_m) (0.5 um/count by default).
@@ -255,7 +259,11 @@ class HandHold:
     __slots__ = ("hold_position_m", "release_s", "stiffness_n_m", "damping_ns_m")
 
     def __init__(
-        self, hold_position_m: float, release_s: float, stiffness_n_m: float = 2000.0, damping_ns_m: float = 100.0
+        self,
+        hold_position_m: float,
+        release_s: float,
+        stiffness_n_m: float = 2000.0,
+        damping_ns_m: float = 100.0,
     ) -> None:
         self.hold_position_m = float(hold_position_m)
         self.release_s = float(release_s)
@@ -266,7 +274,10 @@ class HandHold:
         """Force of the hand on the lever [N]."""
         if t_s >= self.release_s:
             return 0.0
-        return -self.stiffness_n_m * (position_m - self.hold_position_m) - self.damping_ns_m * velocity_m_s
+        return (
+            -self.stiffness_n_m * (position_m - self.hold_position_m)
+            - self.damping_ns_m * velocity_m_s
+        )
 
 
 class HandForce:
@@ -320,7 +331,14 @@ class FlexibleRod:
     towards resonance and tilts the ellipse more; a much stiffer one (k >> m w^2)
     makes the tip follow the circle and the ratio tends to 1."""
 
-    __slots__ = ("center_xy_m", "radius_m", "frequency_hz", "stiffness_n_m", "damping_ns_m", "_omega_rad_s")
+    __slots__ = (
+        "center_xy_m",
+        "radius_m",
+        "frequency_hz",
+        "stiffness_n_m",
+        "damping_ns_m",
+        "_omega_rad_s",
+    )
 
     def __init__(
         self,
@@ -345,7 +363,9 @@ class FlexibleRod:
             self.center_xy_m[1] + self.radius_m * math.sin(angle),
         )
 
-    def force_xy_n(self, t_s: float, x_m: float, y_m: float, vx_m_s: float, vy_m_s: float) -> tuple[float, float]:
+    def force_xy_n(
+        self, t_s: float, x_m: float, y_m: float, vx_m_s: float, vy_m_s: float
+    ) -> tuple[float, float]:
         """Force of the rod on the lever tip [N], (fx, fy)."""
         angle = self._omega_rad_s * t_s
         cos_a, sin_a = math.cos(angle), math.sin(angle)
@@ -387,7 +407,10 @@ class XYStage:
         return (self.x_axis.velocity_m_s, self.y_axis.velocity_m_s)
 
     def advance(
-        self, voltage_xy_v: tuple[float, float], external_force_xy_n: tuple[float, float], dt_s: float
+        self,
+        voltage_xy_v: tuple[float, float],
+        external_force_xy_n: tuple[float, float],
+        dt_s: float,
     ) -> None:
         """Both axes one `LinearMotorAxis.advance` step."""
         self.x_axis.advance(voltage_xy_v[0], external_force_xy_n[0], dt_s)

@@ -69,8 +69,9 @@ class DfSchedule:
 
     def steps_at(self) -> list[float]:
         """Times of the steps (two knots at one time with different values)."""
-        return [t0 for (t0, v0), (t1, v1) in zip(self.knots, self.knots[1:])
-                if t0 == t1 and v0 != v1]
+        return [
+            t0 for (t0, v0), (t1, v1) in zip(self.knots, self.knots[1:]) if t0 == t1 and v0 != v1
+        ]
 
     def __call__(self, t_s: float) -> float:
         i = bisect.bisect_right(self._times, t_s)

@@ -46,7 +46,8 @@ class OperatorHand:
                 blend = 0.5 - 0.5 * math.cos(math.pi * progress)
                 hand_m = start + (grab.position_m - start) * blend
                 force += -grab.stiffness_n_m * (position_m - hand_m) - (
-                    grab.damping_ns_m * velocity_m_s)
+                    grab.damping_ns_m * velocity_m_s
+                )
                 break
         return force
 

@@ -110,25 +110,34 @@ class Pd3Spec:
 class Pd3Channel:
     """One axis of a PD3: `step` turns the true force [N] into the bridge mV."""
 
-    def __init__(self, spec: Pd3Spec = Pd3Spec(), *, sensitivity_mv_per_fs: float | None = None,
-                 rng: np.random.Generator, nonlinearity: float | None = None,
-                 hysteresis_width_fs: float | None = None):
+    def __init__(
+        self,
+        spec: Pd3Spec = Pd3Spec(),
+        *,
+        sensitivity_mv_per_fs: float | None = None,
+        rng: np.random.Generator,
+        nonlinearity: float | None = None,
+        hysteresis_width_fs: float | None = None,
+    ):
         drawn_mv = float(rng.uniform(*SENSITIVITY_RANGE_MV_PER_FS))
         drawn_n = float(rng.uniform(-spec.linearity_fs, spec.linearity_fs))
         drawn_h = float(rng.uniform(0.0, spec.hysteresis_fs))
         self.spec = spec
-        self.sensitivity_mv_per_fs = drawn_mv if sensitivity_mv_per_fs is None else float(
-            sensitivity_mv_per_fs)
+        self.sensitivity_mv_per_fs = (
+            drawn_mv if sensitivity_mv_per_fs is None else float(sensitivity_mv_per_fs)
+        )
         if self.sensitivity_mv_per_fs <= 0.0:
             raise ValueError("sensitivity_mv_per_fs must be > 0")
         self.nonlinearity = drawn_n if nonlinearity is None else float(nonlinearity)
         if abs(self.nonlinearity) > spec.linearity_fs:
             raise ValueError(f"|nonlinearity| must be <= spec.linearity_fs = {spec.linearity_fs}")
-        self.hysteresis_width_fs = drawn_h if hysteresis_width_fs is None else float(
-            hysteresis_width_fs)
+        self.hysteresis_width_fs = (
+            drawn_h if hysteresis_width_fs is None else float(hysteresis_width_fs)
+        )
         if not 0.0 <= self.hysteresis_width_fs <= spec.hysteresis_fs:
-            raise ValueError(f"hysteresis_width_fs must be in [0, spec.hysteresis_fs = "
-                             f"{spec.hysteresis_fs}]")
+            raise ValueError(
+                f"hysteresis_width_fs must be in [0, spec.hysteresis_fs = {spec.hysteresis_fs}]"
+            )
         self._rng = rng
         self.rail_mv = spec.rail_fs * self.sensitivity_mv_per_fs
         self._inv_fs = 1.0 / spec.full_scale_n
@@ -191,8 +200,9 @@ class Pd3Channel:
         self._last_mv = mv
         return mv
 
-    def _faulted_mv(self, fault: str, signal_fs: float, noise_fs: float, unit_normal: float,
-                    t_s: float) -> float:
+    def _faulted_mv(
+        self, fault: str, signal_fs: float, noise_fs: float, unit_normal: float, t_s: float
+    ) -> float:
         params, sens = self.fault_params, self.sensitivity_mv_per_fs
         if fault == "disconnected":
             return 0.0 if params["reads"] == "zero" else params["polarity"] * self.rail_mv
@@ -216,8 +226,9 @@ class Pd3Channel:
         unknown = sorted(set(params) - set(accepted))
         if unknown:
             names = ", ".join(accepted) or "no parameters"
-            raise ValueError(f"fault {fault!r} got unknown parameter(s) {', '.join(unknown)}; "
-                             f"accepted: {names}")
+            raise ValueError(
+                f"fault {fault!r} got unknown parameter(s) {', '.join(unknown)}; accepted: {names}"
+            )
         merged = {**accepted, **params}
         if "polarity" in merged and merged["polarity"] not in (1, -1):
             raise ValueError(f"polarity must be +1 or -1, got {merged['polarity']!r}")
@@ -230,9 +241,11 @@ class Pd3Channel:
         if fault == "offset":
             if (merged["offset_n"] is None) == (merged["offset_mv"] is None):
                 raise ValueError("offset takes exactly one of offset_n, offset_mv")
-            merged["offset_total_mv"] = (float(merged["offset_mv"]) if merged["offset_n"] is None
-                                         else merged["offset_n"] * self._inv_fs *
-                                         self.sensitivity_mv_per_fs)
+            merged["offset_total_mv"] = (
+                float(merged["offset_mv"])
+                if merged["offset_n"] is None
+                else merged["offset_n"] * self._inv_fs * self.sensitivity_mv_per_fs
+            )
         if fault == "noise_burst" and not merged["rms_n"] >= 0.0:
             raise ValueError(f"noise_burst rms_n must be >= 0, got {merged['rms_n']!r}")
         self.fault, self.fault_params, self._fault_t_s = fault, merged, float(t_s)
@@ -248,8 +261,15 @@ class Pd3Channel:
 class Pd3Array:
     """n_sensors PD3 sensors x `axes` axes; channel 3*s + a is sensor s, axis a (x, y, z)."""
 
-    def __init__(self, n_sensors: int = 3, axes: int = 3, spec: Pd3Spec = Pd3Spec(), *,
-                 rng: np.random.Generator, sensitivities=None):
+    def __init__(
+        self,
+        n_sensors: int = 3,
+        axes: int = 3,
+        spec: Pd3Spec = Pd3Spec(),
+        *,
+        rng: np.random.Generator,
+        sensitivities=None,
+    ):
         n = n_sensors * axes
         if n_sensors < 1 or not 1 <= axes <= 3:
             raise ValueError("n_sensors must be >= 1 and axes in 1..3")
@@ -258,9 +278,13 @@ class Pd3Array:
         self.n_sensors, self.axes, self.spec = n_sensors, axes, spec
         self._rng = rng
         self.channels = [
-            Pd3Channel(spec, rng=rng,
-                       sensitivity_mv_per_fs=None if sensitivities is None else sensitivities[i])
-            for i in range(n)]
+            Pd3Channel(
+                spec,
+                rng=rng,
+                sensitivity_mv_per_fs=None if sensitivities is None else sensitivities[i],
+            )
+            for i in range(n)
+        ]
 
     def channel(self, sensor: int, axis: int) -> Pd3Channel:
         return self.channels[sensor * self.axes + axis]
@@ -272,8 +296,9 @@ class Pd3Array:
         if len(forces) != len(channels):
             raise ValueError(f"forces_n must have {len(channels)} entries, got {len(forces)}")
         normals = self._rng.standard_normal(len(channels)).tolist()
-        return np.array([ch._advance(f, dt_s, t_s, z)
-                         for ch, f, z in zip(channels, forces, normals)])
+        return np.array(
+            [ch._advance(f, dt_s, t_s, z) for ch, f, z in zip(channels, forces, normals)]
+        )
 
     @property
     def open_circuit(self) -> np.ndarray:

@@ -57,7 +57,8 @@ def _coefficients(pole_hz: float, mode_hz: float, mode_damping: float, zero_hz: 
 
 @dataclass(frozen=True)
 class FeedAxisModel:
-    """G_v(s) = (b2 s^2 + b1 s + b0) / (s^3 + a2 s^2 + a1 s + a0); tuples (b2, b1, b0), (a2, a1, a0)."""
+    """G_v(s) = (b2 s^2 + b1 s + b0) / (s^3 + a2 s^2 + a1 s + a0); tuples (b2, b1, b0), (a2, a1,
+    a0)."""
 
     numerator: tuple[float, float, float]
     denominator: tuple[float, float, float]
@@ -69,8 +70,10 @@ class FeedAxisModel:
 
     def transfer(self):
         """(numerator, denominator) coefficient arrays, highest power first (scipy.signal style)."""
-        return (np.trim_zeros(np.array(self.numerator), "f"),
-                np.array((1.0,) + tuple(self.denominator)))
+        return (
+            np.trim_zeros(np.array(self.numerator), "f"),
+            np.array((1.0,) + tuple(self.denominator)),
+        )
 
     def continuous_state_space(self):
         """Controllable canonical form (A, B, C) of G_v (D = 0, b3 = 0)."""
@@ -100,8 +103,12 @@ def zoh_matrices(model: FeedAxisModel, step_s: float):
 class RobotFeedAxis:
     """The feed axis: :meth:`step` advances one period ``step_s`` with the reference held."""
 
-    def __init__(self, model: FeedAxisModel = DEFAULT_FEED_AXIS, step_s: float = 0.004,
-                 position_mm: float = 0.0):
+    def __init__(
+        self,
+        model: FeedAxisModel = DEFAULT_FEED_AXIS,
+        step_s: float = 0.004,
+        position_mm: float = 0.0,
+    ):
         if not step_s > 0.0:
             raise ValueError(f"step_s must be > 0, got {step_s!r}")
         self.model = model
@@ -154,8 +161,11 @@ class StiffnessField:
 
     def compliance_mm_per_n(self, z_mm: float) -> float:
         u = z_mm / self.length_mm
-        return (self.c0_mm_per_n + self.c1_mm_per_n * u * u
-                + self.c2_mm_per_n * math.sin(2.0 * math.pi * z_mm / self.wavelength_mm))
+        return (
+            self.c0_mm_per_n
+            + self.c1_mm_per_n * u * u
+            + self.c2_mm_per_n * math.sin(2.0 * math.pi * z_mm / self.wavelength_mm)
+        )
 
     def stiffness_n_per_mm(self, z_mm: float) -> float:
         return 1.0 / self.compliance_mm_per_n(z_mm)
@@ -172,6 +182,9 @@ class RobotCompliance:
 
     def deflection_mm(self, normal_force_n: float, z_mm: float, t_s: float) -> float:
         static = normal_force_n * self.field.compliance_mm_per_n(z_mm)
-        wobble = (self.oscillation_mm_per_n * abs(normal_force_n)
-                  * math.sin(2.0 * math.pi * self.oscillation_hz * t_s + self.oscillation_phase_rad))
+        wobble = (
+            self.oscillation_mm_per_n
+            * abs(normal_force_n)
+            * math.sin(2.0 * math.pi * self.oscillation_hz * t_s + self.oscillation_phase_rad)
+        )
         return static + wobble

@@ -100,8 +100,14 @@ def _skew(v) -> np.ndarray:
 
 def rim_points_m(radius_m: float, n: int = 3, z_m: float = 0.0, start_rad: float = 0.0):
     """n points on a circle of radius_m at height z_m, 360/n deg apart from start_rad."""
-    return tuple((radius_m * math.cos(start_rad + 2.0 * math.pi * i / n),
-                  radius_m * math.sin(start_rad + 2.0 * math.pi * i / n), z_m) for i in range(n))
+    return tuple(
+        (
+            radius_m * math.cos(start_rad + 2.0 * math.pi * i / n),
+            radius_m * math.sin(start_rad + 2.0 * math.pi * i / n),
+            z_m,
+        )
+        for i in range(n)
+    )
 
 
 def misfit_preload_n(contact_points_m, edge_push_n) -> np.ndarray:
@@ -123,8 +129,13 @@ def misfit_preload_n(contact_points_m, edge_push_n) -> np.ndarray:
 DEFAULT_CONTACT_POINTS_M = rim_points_m(0.03)
 """Three contacts at radius 30 mm, 120 deg apart (sensor 0 on +x), z = 0."""
 
-DEFAULT_PRELOAD_N = tuple(tuple(float(v) for v in row) for row in (
-    np.array([[0.0, 0.0, -1.0]] * 3) + misfit_preload_n(DEFAULT_CONTACT_POINTS_M, (0.3, 0.2, 0.1))))
+DEFAULT_PRELOAD_N = tuple(
+    tuple(float(v) for v in row)
+    for row in (
+        np.array([[0.0, 0.0, -1.0]] * 3)
+        + misfit_preload_n(DEFAULT_CONTACT_POINTS_M, (0.3, 0.2, 0.1))
+    )
+)
 """Clamp pressing the shell down 1 N per contact, plus a 0.1-0.3 N in-plane mounting misfit."""
 
 
@@ -132,8 +143,11 @@ def _tuple_of_rows(value, shape: tuple[int, ...], name: str) -> tuple:
     array = np.asarray(value, dtype=float)
     if array.shape != shape or not np.all(np.isfinite(array)):
         raise ValueError(f"{name} must be a finite array of shape {shape}, got {array.shape}")
-    return tuple(tuple(float(v) for v in row) for row in array) if array.ndim == 2 else tuple(
-        float(v) for v in array)
+    return (
+        tuple(tuple(float(v) for v in row) for row in array)
+        if array.ndim == 2
+        else tuple(float(v) for v in array)
+    )
 
 
 @dataclass(frozen=True)
@@ -143,18 +157,27 @@ class ShellGeometry:
 
     contact_points_m: tuple = DEFAULT_CONTACT_POINTS_M
     load_point_m: tuple = (0.0, 0.0, 0.04)
-    contact_stiffness_n_m: tuple = ((2.0e5, 2.0e5, 8.0e5), (2.4e5, 1.8e5, 7.0e5),
-                                    (1.9e5, 2.2e5, 9.0e5))
+    contact_stiffness_n_m: tuple = (
+        (2.0e5, 2.0e5, 8.0e5),
+        (2.4e5, 1.8e5, 7.0e5),
+        (1.9e5, 2.2e5, 9.0e5),
+    )
     preload_n: tuple = DEFAULT_PRELOAD_N
     mass_kg: float = 0.05
     centre_of_mass_m: tuple = (0.0, 0.0, 0.02)  # mid-height of the shell
-    sensor_incline_rad: float = 0.0  # sensor z axes tilted inward from vertical (the shell's normal)
+    sensor_incline_rad: float = (
+        0.0  # sensor z axes tilted inward from vertical (the shell's normal)
+    )
     sensor_twist_rad: float = 0.0  # each sensor turned about its own z axis on its seat
 
     def __post_init__(self) -> None:
-        for name, shape in (("contact_points_m", (3, 3)), ("load_point_m", (3,)),
-                            ("contact_stiffness_n_m", (3, 3)), ("preload_n", (3, 3)),
-                            ("centre_of_mass_m", (3,))):
+        for name, shape in (
+            ("contact_points_m", (3, 3)),
+            ("load_point_m", (3,)),
+            ("contact_stiffness_n_m", (3, 3)),
+            ("preload_n", (3, 3)),
+            ("centre_of_mass_m", (3,)),
+        ):
             object.__setattr__(self, name, _tuple_of_rows(getattr(self, name), shape, name))
         if min(min(row) for row in self.contact_stiffness_n_m) <= 0.0:
             raise ValueError("contact stiffnesses must be > 0")
@@ -178,15 +201,22 @@ def sensor_frame(contact_point_m, incline_rad: float, twist_rad: float = 0.0) ->
     z = math.cos(incline_rad) * np.array([0.0, 0.0, 1.0]) - math.sin(incline_rad) * radial
     x = np.array([-math.sin(azimuth), math.cos(azimuth), 0.0])
     y = np.cross(z, x)
-    x, y = math.cos(twist_rad) * x + math.sin(twist_rad) * y, (
-        -math.sin(twist_rad) * x + math.cos(twist_rad) * y)
+    x, y = (
+        math.cos(twist_rad) * x + math.sin(twist_rad) * y,
+        (-math.sin(twist_rad) * x + math.cos(twist_rad) * y),
+    )
     return np.column_stack([x, y, z])
 
 
 def gravity_in_sensor_frame(gravity_tilt_rad: float = 0.0) -> np.ndarray:
     """Gravity [m/s^2] in a sensor frame tilted by gravity_tilt_rad about its x axis."""
-    return np.array([0.0, -GRAVITY_M_S2 * math.sin(gravity_tilt_rad),
-                     -GRAVITY_M_S2 * math.cos(gravity_tilt_rad)])
+    return np.array(
+        [
+            0.0,
+            -GRAVITY_M_S2 * math.sin(gravity_tilt_rad),
+            -GRAVITY_M_S2 * math.cos(gravity_tilt_rad),
+        ]
+    )
 
 
 class ShellEndEffector:
@@ -199,12 +229,15 @@ class ShellEndEffector:
         self.lever_arms_m = self.contact_points_m - self.load_point_m
         stiffness = np.asarray(geometry.contact_stiffness_n_m)
         self.preload_n = np.asarray(geometry.preload_n).ravel()
-        self.sensor_frames = [sensor_frame(p, geometry.sensor_incline_rad,
-                                           geometry.sensor_twist_rad)
-                              for p in self.contact_points_m]
+        self.sensor_frames = [
+            sensor_frame(p, geometry.sensor_incline_rad, geometry.sensor_twist_rad)
+            for p in self.contact_points_m
+        ]
         # u_i = A_i d in sensor i's axes (its frame R_i: columns are its x, y, z in the world)
-        self._a = [frame.T @ np.hstack([np.eye(3), -_skew(r)])
-                   for frame, r in zip(self.sensor_frames, self.lever_arms_m)]
+        self._a = [
+            frame.T @ np.hstack([np.eye(3), -_skew(r)])
+            for frame, r in zip(self.sensor_frames, self.lever_arms_m)
+        ]
         self._t = np.hstack([a.T for a in self._a])
         k_a = np.vstack([np.diag(k) @ a for k, a in zip(stiffness, self._a)])  # (9, 6)
         self.stiffness_6x6 = self._t @ k_a  # sum A_i^T K_i A_i
@@ -234,8 +267,9 @@ class ShellEndEffector:
         """d = [delta (m); theta (rad)] of the body under a total wrench at P^o."""
         return self._compliance @ np.asarray(wrench_6, dtype=float)
 
-    def gravity_wrench(self, gravity_tilt_rad: float = 0.0, attached_mass_kg: float = 0.0,
-                       own_weight: bool = True) -> np.ndarray:
+    def gravity_wrench(
+        self, gravity_tilt_rad: float = 0.0, attached_mass_kg: float = 0.0, own_weight: bool = True
+    ) -> np.ndarray:
         """Wrench at P^o (6) of the shell's weight (at its centre of mass) and an attached
         mass at P^o, in the sensor frame tilted by gravity_tilt_rad about x."""
         g = gravity_in_sensor_frame(gravity_tilt_rad)
@@ -244,16 +278,22 @@ class ShellEndEffector:
         force = (own_kg + attached_mass_kg) * g
         return np.concatenate([force, np.cross(lever, own_kg * g)])
 
-    def support_forces(self, wrench_6, gravity_tilt_rad: float = 0.0, gravity: bool = True,
-                       attached_mass_kg: float = 0.0) -> np.ndarray:
+    def support_forces(
+        self,
+        wrench_6,
+        gravity_tilt_rad: float = 0.0,
+        gravity: bool = True,
+        attached_mass_kg: float = 0.0,
+    ) -> np.ndarray:
         """Channel forces (9) [N]: the force of the body ON each sensor (sensor 0 x, y, z, ...),
         preload included, for the external wrench [F (N); M about P^o (N*m)] plus, if
         `gravity`, the weights of the shell and of attached_mass_kg (at P^o)."""
         key = (gravity_tilt_rad, gravity, attached_mass_kg)
         if key != self._gravity_key:
             self._gravity_key = key
-            self._gravity_wrench = (self.gravity_wrench(gravity_tilt_rad, attached_mass_kg)
-                                    if gravity else np.zeros(6))
+            self._gravity_wrench = (
+                self.gravity_wrench(gravity_tilt_rad, attached_mass_kg) if gravity else np.zeros(6)
+            )
         wrench = np.asarray(wrench_6, dtype=float).reshape(6) + self._gravity_wrench
         return np.array(self._split(wrench.tolist())) + self.preload_n
 
@@ -261,16 +301,22 @@ class ShellEndEffector:
 class PlanarEndEffector:
     """Disc on three 2-axis spring-damper contacts around its rim (see module docstring)."""
 
-    def __init__(self, radius_m: float = 0.12, mass_kg: float = 0.2, stiffness_n_m: float = 900.0,
-                 damping_ns_m: float = 10.0, contact_angles_rad=(0.0, 2.0 * math.pi / 3.0,
-                                                                 4.0 * math.pi / 3.0)):
+    def __init__(
+        self,
+        radius_m: float = 0.12,
+        mass_kg: float = 0.2,
+        stiffness_n_m: float = 900.0,
+        damping_ns_m: float = 10.0,
+        contact_angles_rad=(0.0, 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0),
+    ):
         if radius_m <= 0.0 or mass_kg <= 0.0 or stiffness_n_m <= 0.0 or damping_ns_m < 0.0:
             raise ValueError("radius, mass and stiffness must be > 0, damping >= 0")
         self.radius_m, self.mass_kg = radius_m, mass_kg
         self.stiffness_n_m, self.damping_ns_m = stiffness_n_m, damping_ns_m
-        self.inertia_kg_m2 = 0.5 * mass_kg * radius_m ** 2  # uniform disc
-        self.contact_points_m = np.array([[radius_m * math.cos(a), radius_m * math.sin(a)]
-                                          for a in contact_angles_rad])
+        self.inertia_kg_m2 = 0.5 * mass_kg * radius_m**2  # uniform disc
+        self.contact_points_m = np.array(
+            [[radius_m * math.cos(a), radius_m * math.sin(a)] for a in contact_angles_rad]
+        )
         # contact displacement u_i = A_i q, q = [x, y, theta] (small rotation)
         a = np.vstack([[[1.0, 0.0, -py], [0.0, 1.0, px]] for px, py in self.contact_points_m])
         self._t = a.T  # (3, 6)
@@ -278,8 +324,9 @@ class PlanarEndEffector:
         damping_3x3 = damping_ns_m * self._t @ a
         self.stiffness_3x3, self.damping_3x3 = stiffness_3x3, damping_3x3
         inv_mass = np.diag([1.0 / mass_kg, 1.0 / mass_kg, 1.0 / self.inertia_kg_m2])
-        self._a_c = np.block([[np.zeros((3, 3)), np.eye(3)],
-                              [-inv_mass @ stiffness_3x3, -inv_mass @ damping_3x3]])
+        self._a_c = np.block(
+            [[np.zeros((3, 3)), np.eye(3)], [-inv_mass @ stiffness_3x3, -inv_mass @ damping_3x3]]
+        )
         self._b_c = np.vstack([np.zeros((3, 3)), inv_mass])
         self._force_map = np.hstack([stiffness_n_m * a, damping_ns_m * a])  # (6, 6)
         self._forces = matvec(self._force_map)  # per step in a fixed order (no BLAS)
@@ -324,5 +371,7 @@ class PlanarEndEffector:
 
     def natural_frequencies_rad_s(self) -> tuple[float, float]:
         """Undamped (translation, rotation): sqrt(n k / m), sqrt(n k R^2 / I)."""
-        return (math.sqrt(self.translation_stiffness_n_m / self.mass_kg),
-                math.sqrt(self.rotation_stiffness_n_m_rad / self.inertia_kg_m2))
+        return (
+            math.sqrt(self.translation_stiffness_n_m / self.mass_kg),
+            math.sqrt(self.rotation_stiffness_n_m_rad / self.inertia_kg_m2),
+        )

@@ -80,7 +80,8 @@ class StepperShaft:
         return self.nominal_torque_nm / (1.0 + abs(step_rate_hz) / self._corner_rate_hz)
 
     def update(self, commanded_steps: float, load_torque_nm: float, dt_s: float) -> float:
-        """Advance one time step dt_s > 0 to the issued pulse position; return the real position [steps]."""
+        """Advance one time step dt_s > 0 to the issued pulse position; return the real position
+        [steps]."""
         rate_hz = (commanded_steps - self._commanded_steps) / dt_s
         self._commanded_steps = commanded_steps
         pull_out = self.pull_out_torque_nm(rate_hz)
@@ -91,7 +92,9 @@ class StepperShaft:
             self._lost_steps += self.steps_per_period
             self._slip_events += 1
         ratio = max(-1.0, min(1.0, load_torque_nm / self.nominal_torque_nm))
-        self._real_steps = commanded_steps - self._lost_steps + self._load_angle_steps * math.asin(ratio)
+        self._real_steps = (
+            commanded_steps - self._lost_steps + self._load_angle_steps * math.asin(ratio)
+        )
         return self._real_steps
 
     @property

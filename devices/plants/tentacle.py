@@ -114,16 +114,25 @@ class TentaclePlant:
         if affine is None:
             p, k = self.params, self.params.cable_stiffness_n_per_m
             rows = [row for row, taut in zip(self._path_rows, active) if taut]
-            columns = [list(column) for column in zip(*rows)] if rows else [
-                [] for _ in self._backbone_stiffness]
-            stiffness = [[(kb if i == j else 0.0) + k * dot(ci, cj) for j, cj in enumerate(columns)]
-                         for i, (kb, ci) in enumerate(zip(self._backbone_stiffness.tolist(), columns))]
+            columns = (
+                [list(column) for column in zip(*rows)]
+                if rows
+                else [[] for _ in self._backbone_stiffness]
+            )
+            stiffness = [
+                [(kb if i == j else 0.0) + k * dot(ci, cj) for j, cj in enumerate(columns)]
+                for i, (kb, ci) in enumerate(zip(self._backbone_stiffness.tolist(), columns))
+            ]
             compliance = inverse(stiffness)
-            rhs = [m - p.cable_preload_n * dot(column, [1.0] * len(column))
-                   for m, column in zip(self._payload_moment.tolist(), columns)]
+            rhs = [
+                m - p.cable_preload_n * dot(column, [1.0] * len(column))
+                for m, column in zip(self._payload_moment.tolist(), columns)
+            ]
             offset = tuple(dot(c_row, rhs) for c_row in compliance)
-            gain = [[k * dot(c_row, row) if taut else 0.0
-                     for row, taut in zip(self._path_rows, active)] for c_row in compliance]
+            gain = [
+                [k * dot(c_row, row) if taut else 0.0 for row, taut in zip(self._path_rows, active)]
+                for c_row in compliance
+            ]
             affine = self._affine_by_active_set[active] = (offset, matvec(gain))
         return affine
 
@@ -155,7 +164,8 @@ class TentaclePlant:
 
     @property
     def load_torques_nm(self) -> np.ndarray:
-        """Torque of each cable on its shaft [N*m], shape (S, n), >= 0, in the +angle (pay-out) direction."""
+        """Torque of each cable on its shaft [N*m], shape (S, n), >= 0, in the +angle (pay-out)
+        direction."""
         return self._tension_n * self.params.spool_radius_m
 
     @property
@@ -175,7 +185,8 @@ class TentaclePlant:
 
     @property
     def bends(self) -> np.ndarray:
-        """Real bends (theta >= 0, phi in (-pi, pi]; phi = 0 below 1e-12 rad) [rad], shape (S, 2)."""
+        """Real bends (theta >= 0, phi in (-pi, pi]; phi = 0 below 1e-12 rad) [rad], shape (S,
+        2)."""
         u = self._bend_vectors  # libm per segment, not numpy's SIMD hypot/arctan2
         out = []
         for x, y in zip(u[0::2], u[1::2]):

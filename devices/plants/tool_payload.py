@@ -12,7 +12,8 @@ with scheduled forces (half-sine pulses). Rigid body, sensor frame attached to t
 - the wrench the payload exerts on the sensor, at the sensor origin:
   F = m (g_s − a) + F_push, M = c × m (g_s − a) − (I α + ω × I ω) + p × F_push.
 
-Units: kg, m, s, N, N·m, rad. Pure numpy (:meth:`PayloadMotion.wrench`, the reference) and plain floats
+Units: kg, m, s, N, N·m, rad. Pure numpy (:meth:`PayloadMotion.wrench`, the reference) and plain
+floats
 (:meth:`PayloadMotion.wrench_block`, the same bits for a block of instants).
 """
 
@@ -38,8 +39,9 @@ class ToolPayload:
 
 def _cross(a, b) -> np.ndarray:
     """a × b for 3-vectors (numpy's cross costs ~10 µs on this path)."""
-    return np.array((a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]))
+    return np.array(
+        (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+    )
 
 
 class PayloadMotion:
@@ -77,8 +79,11 @@ class PayloadMotion:
         a_com = _cross(alpha, self.c) + _cross(omega, _cross(omega, self.c))
         inertial = self.payload.mass_kg * (gravity - a_com)
         push = self.push_n(t_s)
-        moment = (_cross(self.c, inertial) - (self.inertia * alpha + _cross(
-            omega, self.inertia * omega)) + _cross(self.tip, push))
+        moment = (
+            _cross(self.c, inertial)
+            - (self.inertia * alpha + _cross(omega, self.inertia * omega))
+            + _cross(self.tip, push)
+        )
         return np.concatenate([inertial + push, moment])
 
     def wrench_block(self, times_s, swing_s=None) -> np.ndarray:
@@ -140,8 +145,14 @@ class PayloadMotion:
                 if start <= t < end:
                     s = sin(pi * (t - start) / span)
                     q0, q1, q2 = q0 + k0 * s, q1 + k1 * s, q2 + k2 * s
-            rows.append((f0 + q0, f1 + q1, f2 + q2,
-                         ((c1 * f2 - c2 * f1) - b0) + (p1 * q2 - p2 * q1),
-                         ((c2 * f0 - c0 * f2) - b1) + (p2 * q0 - p0 * q2),
-                         ((c0 * f1 - c1 * f0) - b2) + (p0 * q1 - p1 * q0)))
+            rows.append(
+                (
+                    f0 + q0,
+                    f1 + q1,
+                    f2 + q2,
+                    ((c1 * f2 - c2 * f1) - b0) + (p1 * q2 - p2 * q1),
+                    ((c2 * f0 - c0 * f2) - b1) + (p2 * q0 - p0 * q2),
+                    ((c0 * f1 - c1 * f0) - b2) + (p0 * q1 - p1 * q0),
+                )
+            )
         return np.array(rows, dtype=float).reshape(n, 6)

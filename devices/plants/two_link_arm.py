@@ -85,11 +85,19 @@ class TwoLinkArmParameters:
 
     @property
     def inertia1(self) -> float:
-        return self.m_c1 * self.l1 * self.l1 / 12.0 if self.inertia1_kgm2 is None else self.inertia1_kgm2
+        return (
+            self.m_c1 * self.l1 * self.l1 / 12.0
+            if self.inertia1_kgm2 is None
+            else self.inertia1_kgm2
+        )
 
     @property
     def inertia2(self) -> float:
-        return self.m_c2 * self.l2 * self.l2 / 12.0 if self.inertia2_kgm2 is None else self.inertia2_kgm2
+        return (
+            self.m_c2 * self.l2 * self.l2 / 12.0
+            if self.inertia2_kgm2 is None
+            else self.inertia2_kgm2
+        )
 
     def with_(self, **changes) -> "TwoLinkArmParameters":
         """A copy with some fields changed (e.g. a payload, a perturbed mass)."""
@@ -109,7 +117,9 @@ def _lumped(p: TwoLinkArmParameters) -> tuple[float, float, float, float, float]
     return a, b, c2, g1, g2
 
 
-def inertia_matrix(p: TwoLinkArmParameters, theta) -> tuple[tuple[float, float], tuple[float, float]]:
+def inertia_matrix(
+    p: TwoLinkArmParameters, theta
+) -> tuple[tuple[float, float], tuple[float, float]]:
     """M(theta) as ((M11, M12), (M21, M22))."""
     a, b, c2, _, _ = _lumped(p)
     bc = b * math.cos(theta[1])
@@ -117,7 +127,9 @@ def inertia_matrix(p: TwoLinkArmParameters, theta) -> tuple[tuple[float, float],
     return ((a + c2 + 2.0 * bc, m12), (m12, c2))
 
 
-def coriolis_matrix(p: TwoLinkArmParameters, theta, omega) -> tuple[tuple[float, float], tuple[float, float]]:
+def coriolis_matrix(
+    p: TwoLinkArmParameters, theta, omega
+) -> tuple[tuple[float, float], tuple[float, float]]:
     """D(theta, theta') (Coriolis/centrifugal), so that D theta' is their torque."""
     _, b, _, _, _ = _lumped(p)
     h = b * math.sin(theta[1])
@@ -144,8 +156,9 @@ def energy(p: TwoLinkArmParameters, theta, omega) -> float:
 def acceleration(p: TwoLinkArmParameters, theta, omega, tau) -> tuple[float, float]:
     """theta'' = M^-1 (tau - c theta' - D theta' - G), solved by Cramer's rule in a
     fixed order."""
-    return _acceleration(_lumped(p), p.friction_nms, theta[0], theta[1], omega[0], omega[1],
-                         tau[0], tau[1])
+    return _acceleration(
+        _lumped(p), p.friction_nms, theta[0], theta[1], omega[0], omega[1], tau[0], tau[1]
+    )
 
 
 def _acceleration(lumped, friction, th1, th2, w1, w2, tau1, tau2) -> tuple[float, float]:
@@ -167,8 +180,13 @@ class TwoLinkArm:
 
     __slots__ = ("params", "max_substep_s", "_lumped", "_theta", "_omega", "_alpha", "_time_s")
 
-    def __init__(self, params: TwoLinkArmParameters | None = None, theta=(0.0, 0.0),
-                 omega=(0.0, 0.0), max_substep_s: float = 2.5e-4) -> None:
+    def __init__(
+        self,
+        params: TwoLinkArmParameters | None = None,
+        theta=(0.0, 0.0),
+        omega=(0.0, 0.0),
+        max_substep_s: float = 2.5e-4,
+    ) -> None:
         if not max_substep_s > 0.0:
             raise ValueError("max_substep_s must be > 0")
         self.params = params or TwoLinkArmParameters()
@@ -180,8 +198,16 @@ class TwoLinkArm:
         self._time_s = 0.0
 
     def _accel(self, theta, omega, tau):
-        return _acceleration(self._lumped, self.params.friction_nms, theta[0], theta[1],
-                             omega[0], omega[1], tau[0], tau[1])
+        return _acceleration(
+            self._lumped,
+            self.params.friction_nms,
+            theta[0],
+            theta[1],
+            omega[0],
+            omega[1],
+            tau[0],
+            tau[1],
+        )
 
     def step(self, dt: float, tau) -> tuple[float, float]:
         """Advance by dt [s] with the joint torques tau [N*m] held; returns theta."""
@@ -199,14 +225,31 @@ class TwoLinkArm:
         v1, v2 = self._omega
         for _ in range(n):
             a1, a2 = _acceleration(lumped, friction, x1, x2, v1, v2, t1, t2)
-            b1, b2 = _acceleration(lumped, friction, x1 + half * v1, x2 + half * v2,
-                                   v1 + half * a1, v2 + half * a2, t1, t2)
+            b1, b2 = _acceleration(
+                lumped,
+                friction,
+                x1 + half * v1,
+                x2 + half * v2,
+                v1 + half * a1,
+                v2 + half * a2,
+                t1,
+                t2,
+            )
             kv1, kv2 = v1 + half * a1, v2 + half * a2
-            c1, c2 = _acceleration(lumped, friction, x1 + half * kv1, x2 + half * kv2,
-                                   v1 + half * b1, v2 + half * b2, t1, t2)
+            c1, c2 = _acceleration(
+                lumped,
+                friction,
+                x1 + half * kv1,
+                x2 + half * kv2,
+                v1 + half * b1,
+                v2 + half * b2,
+                t1,
+                t2,
+            )
             lv1, lv2 = v1 + half * b1, v2 + half * b2
-            d1, d2 = _acceleration(lumped, friction, x1 + h * lv1, x2 + h * lv2,
-                                   v1 + h * c1, v2 + h * c2, t1, t2)
+            d1, d2 = _acceleration(
+                lumped, friction, x1 + h * lv1, x2 + h * lv2, v1 + h * c1, v2 + h * c2, t1, t2
+            )
             mv1, mv2 = v1 + h * c1, v2 + h * c2
             x1 = x1 + sixth * (v1 + 2.0 * kv1 + 2.0 * lv1 + mv1)
             x2 = x2 + sixth * (v2 + 2.0 * kv2 + 2.0 * lv2 + mv2)
@@ -244,4 +287,7 @@ class TwoLinkArm:
         """(x, y) of the tip [m], joint 1 at the origin."""
         p = self.params
         th1, th12 = self._theta[0], self._theta[0] + self._theta[1]
-        return (p.l1 * math.cos(th1) + p.l2 * math.cos(th12), p.l1 * math.sin(th1) + p.l2 * math.sin(th12))
+        return (
+            p.l1 * math.cos(th1) + p.l2 * math.cos(th12),
+            p.l1 * math.sin(th1) + p.l2 * math.sin(th12),
+        )

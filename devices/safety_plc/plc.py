@@ -95,24 +95,36 @@ class SafetyPlc(CanopenDevice):
     #: the cell parameters (``[[device]]`` keys) and what each accepts; also the
     #: constructor's keyword arguments. monitored_nodes are distinct and not the PLC's own.
     PARAMS = {
-        "monitored_nodes": Param(list, list(od.MONITORED_NODES), length=(0, od.MAX_MONITORED),
-                                 item=Param(int, REQUIRED, 1, s.MAX_DEFAULT_NODE_ID),
-                                 doc="drives whose safe-speed SRDO it consumes (node IDs "
-                                     "with default SRDO COB-IDs)"),
-        "force_sensor_node": Param(int, 0x20, 0, 127,
-                                   doc="JR3 bridge for the contact force (0: none)"),
-        "safeguards": Param(int, DEFAULT_SAFEGUARDS, 0, SAFEGUARDS_MAX,
-                            doc="installed safeguards (safety.safeguards, a 20-bit word)"),
+        "monitored_nodes": Param(
+            list,
+            list(od.MONITORED_NODES),
+            length=(0, od.MAX_MONITORED),
+            item=Param(int, REQUIRED, 1, s.MAX_DEFAULT_NODE_ID),
+            doc="drives whose safe-speed SRDO it consumes (node IDs with default SRDO COB-IDs)",
+        ),
+        "force_sensor_node": Param(
+            int, 0x20, 0, 127, doc="JR3 bridge for the contact force (0: none)"
+        ),
+        "safeguards": Param(
+            int,
+            DEFAULT_SAFEGUARDS,
+            0,
+            SAFEGUARDS_MAX,
+            doc="installed safeguards (safety.safeguards, a 20-bit word)",
+        ),
     }
 
-    def __init__(self, node_id: int, clock: DeviceClock, *, serial_number: int | None = None,
-                 **params):
+    def __init__(
+        self, node_id: int, clock: DeviceClock, *, serial_number: int | None = None, **params
+    ):
         """``params``: :attr:`PARAMS` (a bad one raises a ValueError naming it)."""
         params = check_params(self.PARAMS, params)
         nodes = params["monitored_nodes"]
         if len(set(nodes)) != len(nodes) or node_id in nodes:
-            raise ParamError("monitored_nodes", f"{nodes}: distinct node IDs other than the "
-                                                f"PLC's own ({node_id})")
+            raise ParamError(
+                "monitored_nodes",
+                f"{nodes}: distinct node IDs other than the PLC's own ({node_id})",
+            )
         super().__init__(node_id, clock, serial_number)
         self.monitored_nodes = nodes
         self.force_sensor_node = params["force_sensor_node"]
@@ -129,16 +141,31 @@ class SafetyPlc(CanopenDevice):
         self.store.on_write(od.FORCE_INPUT, 1, lambda v: self._subscribe_force())
 
     def _commissioning(self):
-        setups = [SrdoSetup(1, s.DIRECTION_TX, sm.REFRESH_MS, sm.SRVT_MS,
-                            s.default_cob_ids(1, self.node_id), sm.command_mapping())]
+        setups = [
+            SrdoSetup(
+                1,
+                s.DIRECTION_TX,
+                sm.REFRESH_MS,
+                sm.SRVT_MS,
+                s.default_cob_ids(1, self.node_id),
+                sm.command_mapping(),
+            )
+        ]
         extra = {}
         for k in range(od.MAX_MONITORED):
             number = k + 2
             if k < len(self.monitored_nodes):
                 node = self.monitored_nodes[k]
-                setups.append(SrdoSetup(number, s.DIRECTION_RX, sm.SCT_MS, sm.SRVT_MS,
-                                        s.default_cob_ids(1, node),
-                                        sm.safe_speed_mapping(od.drive_speed_index(k))))
+                setups.append(
+                    SrdoSetup(
+                        number,
+                        s.DIRECTION_RX,
+                        sm.SCT_MS,
+                        sm.SRVT_MS,
+                        s.default_cob_ids(1, node),
+                        sm.safe_speed_mapping(od.drive_speed_index(k)),
+                    )
+                )
             else:
                 node = 0
                 extra[(s.comm_param_index(number), 1)] = s.DIRECTION_INVALID
@@ -170,8 +197,10 @@ class SafetyPlc(CanopenDevice):
 
     def _pre_operational_only(self, value) -> None:
         if self.nmt_state == NmtState.OPERATIONAL:
-            raise SdoAbortError(SdoAbort.CANNOT_STORE_DEVICE_STATE,
-                                "safety parameters change only in pre-operational")
+            raise SdoAbortError(
+                SdoAbort.CANNOT_STORE_DEVICE_STATE,
+                "safety parameters change only in pre-operational",
+            )
 
     def _on_mode_request(self, value: int) -> None:
         self._request = value or None
@@ -229,21 +258,27 @@ class SafetyPlc(CanopenDevice):
             return True
         self.scan_watchdog_expired = True
         self.store.set(od.SCAN_WATCHDOG, 2, 1)
-        self.emcy(EmcyCode.SOFTWARE_RESET_WATCHDOG, ErrorRegisterBit.GENERIC,
-                  struct.pack("<HH", min(0xFFFF, since_us // 1000), limit_ms))
+        self.emcy(
+            EmcyCode.SOFTWARE_RESET_WATCHDOG,
+            ErrorRegisterBit.GENERIC,
+            struct.pack("<HH", min(0xFFFF, since_us // 1000), limit_ms),
+        )
         return False
 
     def _force_valid(self, now_us: int) -> bool:
         timeout_us = self.store.get(od.FORCE_INPUT, 5) * 1000
-        return (self.store.get(od.FORCE_INPUT, 1) != 0 and self._force_us is not None
-                and now_us - self._force_us <= timeout_us)
+        return (
+            self.store.get(od.FORCE_INPUT, 1) != 0
+            and self._force_us is not None
+            and now_us - self._force_us <= timeout_us
+        )
 
     def drive_speeds_mm_s(self) -> dict[int, int | None]:
         """Each monitored node's last valid safe speed (None: none or consumer in safe state)."""
         speeds = {}
         for k, node in enumerate(self.monitored_nodes):
             state = self.srdo.consumer_state(k + 2)
-            speeds[node] = (self.store.get(od.drive_speed_index(k), 1) if state == 2 else None)
+            speeds[node] = self.store.get(od.drive_speed_index(k), 1) if state == 2 else None
         return speeds
 
     def _scan(self, now_us: int) -> None:
@@ -268,20 +303,28 @@ class SafetyPlc(CanopenDevice):
             presence.add("light_curtain")
         if inputs.safety_mat_occupied:
             presence.add("safety_mat")
-        out = self.monitor.step(MonitorInputs(
-            arm_speed_mm_s=float(arm_speed), human_distance_m=distance_m - allowance_m,
-            safeguards_installed=effective, force_n=self._force_n if force_valid else 0.0,
-            estop_pressed=inputs.estop_pressed, enabling_switch_held=inputs.enabling_held,
-            mode_request=None if request is None else Mode(request),
-            presence=frozenset(presence)))
+        out = self.monitor.step(
+            MonitorInputs(
+                arm_speed_mm_s=float(arm_speed),
+                human_distance_m=distance_m - allowance_m,
+                safeguards_installed=effective,
+                force_n=self._force_n if force_valid else 0.0,
+                estop_pressed=inputs.estop_pressed,
+                enabling_switch_held=inputs.enabling_held,
+                mode_request=None if request is None else Mode(request),
+                presence=frozenset(presence),
+            )
+        )
         self._write_inputs(distance_m, force_valid)
         store.set(od.SAFEGUARDS_EFFECTIVE, 0, effective)
         self._publish(out)
         self._write_status(out, distance_m, arm_speed)
 
     def _publish(self, out) -> None:
-        es_onset = out.stop_request == StopRequest.ES and self.store.get(
-            sm.SAFETY_COMMAND, 2) != StopRequest.ES
+        es_onset = (
+            out.stop_request == StopRequest.ES
+            and self.store.get(sm.SAFETY_COMMAND, 2) != StopRequest.ES
+        )
         if es_onset:
             self.srdo.send_gfc()
         for event in out.events:
@@ -290,8 +333,11 @@ class SafetyPlc(CanopenDevice):
             self.clear_errors(_STOP_CAUSES)
         command = (out.active_mode, out.stop_request, out.speed_limit_mm_s, out.force_limit_n)
         if command != self._published:
-            if self._published is not None and out.stop_request != StopRequest.NONE and (
-                    self._published[1] == StopRequest.NONE):
+            if (
+                self._published is not None
+                and out.stop_request != StopRequest.NONE
+                and (self._published[1] == StopRequest.NONE)
+            ):
                 self.stops += 1
             self._published = command
             self._write_command(*command)
@@ -313,31 +359,44 @@ class SafetyPlc(CanopenDevice):
         values = self.store.values
         values[(sm.SAFETY_COMMAND, 1)] = int(mode)
         values[(sm.SAFETY_COMMAND, 2)] = int(stop)
-        values[(sm.SAFETY_COMMAND, 3)] = sm.NO_LIMIT if math.isinf(speed_mm_s) else (
-            sm.speed_field(speed_mm_s))
-        values[(sm.SAFETY_COMMAND, 4)] = sm.NO_LIMIT if math.isinf(force_n) else (
-            sm.speed_field(force_n))
+        values[(sm.SAFETY_COMMAND, 3)] = (
+            sm.NO_LIMIT if math.isinf(speed_mm_s) else (sm.speed_field(speed_mm_s))
+        )
+        values[(sm.SAFETY_COMMAND, 4)] = (
+            sm.NO_LIMIT if math.isinf(force_n) else (sm.speed_field(force_n))
+        )
 
     def _write_inputs(self, distance_m: float, force_valid: bool) -> None:
         values, i = self.store.values, self.inputs
-        for sub, value in ((1, i.estop_pressed), (2, i.enabling_held), (3, i.mode_selector),
-                           (4, i.light_curtain_interrupted), (5, i.safety_mat_occupied),
-                           (6, min(0xFFFF, max(0, round(distance_m * 1000)))),
-                           (7, min(0xFFFF, round(self._force_n * 10))), (8, force_valid)):
+        for sub, value in (
+            (1, i.estop_pressed),
+            (2, i.enabling_held),
+            (3, i.mode_selector),
+            (4, i.light_curtain_interrupted),
+            (5, i.safety_mat_occupied),
+            (6, min(0xFFFF, max(0, round(distance_m * 1000)))),
+            (7, min(0xFFFF, round(self._force_n * 10))),
+            (8, force_valid),
+        ):
             values[(od.INPUTS, sub)] = int(value)
 
     def _write_status(self, out, distance_m: float, arm_speed: int) -> None:
         values = self.store.values
         speed = self.store.get(sm.SAFETY_COMMAND, 3)
-        for sub, value in ((1, int(out.active_mode)), (2, int(out.stop_request)),
-                           (3, out.interaction_level),
-                           (4, 0 if out.pending_mode is None else int(out.pending_mode)),
-                           (5, speed), (6, self.store.get(sm.SAFETY_COMMAND, 4)),
-                           (7, min(0xFFFF, max(0, round(distance_m * 1000)))),
-                           (8, arm_speed), (9, self._last_event),
-                           (10, min(0xFFFF, self.rejected_requests)),
-                           (11, min(0xFFFF, self.stops)),
-                           (12, min(0xFFFF, round(self._force_n * 10)))):
+        for sub, value in (
+            (1, int(out.active_mode)),
+            (2, int(out.stop_request)),
+            (3, out.interaction_level),
+            (4, 0 if out.pending_mode is None else int(out.pending_mode)),
+            (5, speed),
+            (6, self.store.get(sm.SAFETY_COMMAND, 4)),
+            (7, min(0xFFFF, max(0, round(distance_m * 1000)))),
+            (8, arm_speed),
+            (9, self._last_event),
+            (10, min(0xFFFF, self.rejected_requests)),
+            (11, min(0xFFFF, self.stops)),
+            (12, min(0xFFFF, round(self._force_n * 10))),
+        ):
             values[(od.STATUS, sub)] = value
 
     # --- faults and truth ------------------------------------------------------------
@@ -359,19 +418,26 @@ class SafetyPlc(CanopenDevice):
     def _freeze_end(self, params: dict) -> float:
         unknown = sorted(set(params) - {"duration_ms"})
         if unknown:
-            raise ValueError(f"{self.kind} node {self.node_id}: scan_freeze takes only "
-                             f"duration_ms, not {', '.join(unknown)}")
+            raise ValueError(
+                f"{self.kind} node {self.node_id}: scan_freeze takes only "
+                f"duration_ms, not {', '.join(unknown)}"
+            )
         if "duration_ms" not in params:
             return math.inf
         duration = params["duration_ms"]
         if isinstance(duration, bool) or not isinstance(duration, int) or duration < 1:
-            raise ValueError(f"{self.kind} node {self.node_id}: scan_freeze duration_ms "
-                             f"{duration!r}: a whole number of ms >= 1")
+            raise ValueError(
+                f"{self.kind} node {self.node_id}: scan_freeze duration_ms "
+                f"{duration!r}: a whole number of ms >= 1"
+            )
         return self.clock.now_us + duration * 1000
 
     def world_state(self) -> dict[str, float]:
-        return {"mode": float(self.monitor.mode), "stop": float(self.monitor.stop),
-                "force_n": self._force_n}
+        return {
+            "mode": float(self.monitor.mode),
+            "stop": float(self.monitor.stop),
+            "force_n": self._force_n,
+        }
 
 
 class _Silenced:

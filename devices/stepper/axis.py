@@ -35,8 +35,10 @@ _TARGET_REACHED, _SET_POINT_ACK = int(SW.TARGET_REACHED), int(SW.SET_POINT_ACKNO
 _FOLLOWING_ERROR, _INTERNAL_LIMIT = int(SW.FOLLOWING_ERROR), int(SW.INTERNAL_LIMIT_ACTIVE)
 _READY_RELAY = int(DigitalInput.READY_RELAY)
 _DRIVER_ALARM = int(DigitalInput.DRIVER_ALARM)
-_PP, _PV, _HOMING, _CSP = (int(m) for m in (Mode.PROFILE_POSITION, Mode.PROFILE_VELOCITY,
-                                            Mode.HOMING, Mode.CYCLIC_SYNC_POSITION))
+_PP, _PV, _HOMING, _CSP = (
+    int(m)
+    for m in (Mode.PROFILE_POSITION, Mode.PROFILE_VELOCITY, Mode.HOMING, Mode.CYCLIC_SYNC_POSITION)
+)
 
 
 SPEED_REGISTER_STEPS = 65535  # 16-bit speed resolution
@@ -83,8 +85,9 @@ class StepperAxis(Cia402Axis):
         self.keys = _AxisKeys(n)
         self.pull_out_torque_nm = pull_out_torque_nm
         self.load_torque_nm = 0.0
-        self.motor = StepperShaft(steps_per_rev=self._steps_per_rev(),
-                                  pull_out_torque_nm=pull_out_torque_nm)
+        self.motor = StepperShaft(
+            steps_per_rev=self._steps_per_rev(), pull_out_torque_nm=pull_out_torque_nm
+        )
         self.reset()
 
     def _steps_per_rev(self) -> int:
@@ -124,8 +127,11 @@ class StepperAxis(Cia402Axis):
 
     def speed_mm_s(self) -> float:
         """The issued pulse rate as travel speed (open loop: no encoder to measure)."""
-        velocity = self.csp_velocity if (self.mode() == _CSP and self.drive.enabled) else (
-            self.profile.velocity)
+        velocity = (
+            self.csp_velocity
+            if (self.mode() == _CSP and self.drive.enabled)
+            else (self.profile.velocity)
+        )
         travel_mm = self.store.get(SAFE_MOTION_CONFIG, self.n + 1)
         return abs(velocity) * travel_mm / self._steps_per_rev()
 
@@ -134,8 +140,9 @@ class StepperAxis(Cia402Axis):
         return rate_sps if limit is None else max(SPEED_QUANTUM_MIN, min(rate_sps, limit))
 
     def _requested_sps(self) -> float:
-        return pulse_rate_register(min(self.get(p.PROFILE_VELOCITY),
-                                       self.get(p.MAX_PROFILE_VELOCITY)) * VELOCITY_UNIT)
+        return pulse_rate_register(
+            min(self.get(p.PROFILE_VELOCITY), self.get(p.MAX_PROFILE_VELOCITY)) * VELOCITY_UNIT
+        )
 
     def requests_more(self) -> bool:
         """Does the host command more speed than the safety limit (pp move, pv, csp)?"""
@@ -144,8 +151,11 @@ class StepperAxis(Cia402Axis):
             return False
         mode = self.mode()
         if mode == _PP:
-            return self.move_target is not None and not self.profile.target_reached and (
-                self._requested_sps() > limit)
+            return (
+                self.move_target is not None
+                and not self.profile.target_reached
+                and (self._requested_sps() > limit)
+            )
         if mode == _PV:
             return abs(self.get(p.TARGET_VELOCITY) * VELOCITY_UNIT) > limit
         return mode == _CSP and self.asks_more
@@ -237,8 +247,11 @@ class StepperAxis(Cia402Axis):
         self.halted = halt
         if halt:
             option = self.get(p.HALT_OPTION)
-            decel = self.get(p.QUICK_STOP_DECELERATION) if option == 2 else self.get(
-                p.PROFILE_DECELERATION)
+            decel = (
+                self.get(p.QUICK_STOP_DECELERATION)
+                if option == 2
+                else self.get(p.PROFILE_DECELERATION)
+            )
             self.profile.stop(float(decel), self._jerk())
         elif self.mode() == Mode.PROFILE_POSITION and self.move_target is not None:
             self.profile.move_to(self.move_target, self.limits())  # resume positioning
@@ -331,9 +344,11 @@ class StepperAxis(Cia402Axis):
         """New motor model (reset, new steps per revolution): the shaft keeps its real angle."""
         steps_per_rev = self._steps_per_rev()
         real_steps = self.motor.real_angle_rad / (2 * math.pi) * steps_per_rev
-        self.motor = StepperShaft(steps_per_rev=steps_per_rev,
-                                  pull_out_torque_nm=self.pull_out_torque_nm,
-                                  initial_steps=real_steps)
+        self.motor = StepperShaft(
+            steps_per_rev=steps_per_rev,
+            pull_out_torque_nm=self.pull_out_torque_nm,
+            initial_steps=real_steps,
+        )
         self.motor_shift = real_steps - self.profile.position
 
     def on_csp_target(self) -> None:
@@ -345,14 +360,20 @@ class StepperAxis(Cia402Axis):
         of any length leaves it (issued pulses reached, no load angle): ``advance`` and
         ``sample`` change nothing, however long the step."""
         if (self.store.values[self.keys.mode] == _CSP and self.drive.enabled) or (
-                not self.profile.at_rest or self.buffered_move is not None
-                or self.ramping_to_stop or self.load_torque_nm != 0.0):
+            not self.profile.at_rest
+            or self.buffered_move is not None
+            or self.ramping_to_stop
+            or self.load_torque_nm != 0.0
+        ):
             return False
         motor = self.motor
         issued = self.profile.position + self.motor_shift
         real = issued - motor.lost_steps + motor._load_angle_steps * math.asin(0.0)
-        return (motor.commanded_steps == issued and motor.real_steps == real
-                and math.copysign(1.0, motor.real_steps) == math.copysign(1.0, real))
+        return (
+            motor.commanded_steps == issued
+            and motor.real_steps == real
+            and math.copysign(1.0, motor.real_steps) == math.copysign(1.0, real)
+        )
 
     def advance(self, dt_s: float) -> None:
         if self.store.values[self.keys.mode] == _CSP and self.drive.enabled:
@@ -400,14 +421,19 @@ class StepperAxis(Cia402Axis):
 
     def statusword(self) -> int:
         state = self.drive.state
-        sw = self.base_statusword(power_alarm=bool(self.card.alarm_axes >> self.n & 1),
-                                  safety_stop=self.card.safety.stop != Stop.NONE)
+        sw = self.base_statusword(
+            power_alarm=bool(self.card.alarm_axes >> self.n & 1),
+            safety_stop=self.card.safety.stop != Stop.NONE,
+        )
         profile = self.profile
         if state is State.OPERATION_ENABLED:
             mode = self.store.values[self.keys.mode]
             if mode == _PP:
-                if profile.target_reached and self.pending_move is None and (
-                        self.buffered_move is None):
+                if (
+                    profile.target_reached
+                    and self.pending_move is None
+                    and (self.buffered_move is None)
+                ):
                     sw |= _TARGET_REACHED
                 if self.set_point_ack:
                     sw |= _SET_POINT_ACK

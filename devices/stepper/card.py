@@ -20,8 +20,7 @@ from __future__ import annotations
 from devices.canopen.node import CanopenDevice
 from devices.canopen.objects import one_of
 from devices.plants.stepper_motor import StepperShaft
-from devices.safe_motion import (SAFETY_PLC_NODE_PARAM, NotCommissioned, SafeMotion,
-                                 SafeMotionDrive)
+from devices.safe_motion import SAFETY_PLC_NODE_PARAM, NotCommissioned, SafeMotion, SafeMotionDrive
 from devices.stepper.axis import StepperAxis
 from devices.stepper.profile import RampShape
 from hil.clock import DeviceClock
@@ -45,15 +44,28 @@ class StepperCard(SafeMotionDrive, CanopenDevice):
     #: the cell parameters (``[[device]]`` keys) and what each accepts; also the
     #: constructor's keyword arguments
     PARAMS = {
-        "pull_out_torque_nm": Param(float, 2.0, 0.0, low_open=True, unit="N*m",
-                                    doc="each axis motor's nominal pull-out torque"),
-        "travel_mm_per_rev": Param(float, 40.0, 0.0, low_open=True, unit="mm",
-                                   doc="converts step/s to the safety limit's mm/s"),
+        "pull_out_torque_nm": Param(
+            float,
+            2.0,
+            0.0,
+            low_open=True,
+            unit="N*m",
+            doc="each axis motor's nominal pull-out torque",
+        ),
+        "travel_mm_per_rev": Param(
+            float,
+            40.0,
+            0.0,
+            low_open=True,
+            unit="mm",
+            doc="converts step/s to the safety limit's mm/s",
+        ),
         "safety_plc_node": SAFETY_PLC_NODE_PARAM,
     }
 
-    def __init__(self, node_id: int, clock: DeviceClock, *, serial_number: int | None = None,
-                 **params):
+    def __init__(
+        self, node_id: int, clock: DeviceClock, *, serial_number: int | None = None, **params
+    ):
         """``params``: :attr:`PARAMS` (a bad one raises a ValueError naming it)."""
         params = check_params(self.PARAMS, params)
         super().__init__(node_id, clock, serial_number)
@@ -64,8 +76,9 @@ class StepperCard(SafeMotionDrive, CanopenDevice):
         self._last_step_us = 0
         self.safety = NotCommissioned()  # until the axes exist
         self.travel_mm_per_rev = params["travel_mm_per_rev"]
-        self.axes = [StepperAxis(self, n, params["pull_out_torque_nm"])
-                     for n in range(card_od.N_AXES)]
+        self.axes = [
+            StepperAxis(self, n, params["pull_out_torque_nm"]) for n in range(card_od.N_AXES)
+        ]
         self.firmware_reset()
         self._install_profile_rules()
         self.safety = SafeMotion(self, params["safety_plc_node"])
@@ -163,21 +176,35 @@ class StepperCard(SafeMotionDrive, CanopenDevice):
                     hook(value)
                     for a in self.axes:
                         a.sample()
+
                 return run
 
             store.on_write(p.CONTROLWORD + offset, 0, after(axis.on_controlword))
-            store.validate(p.MODES_OF_OPERATION + offset, 0, one_of(
-                (Mode.NO_MODE, *card_od.SUPPORTED_MODES), "modes of operation"))
+            store.validate(
+                p.MODES_OF_OPERATION + offset,
+                0,
+                one_of((Mode.NO_MODE, *card_od.SUPPORTED_MODES), "modes of operation"),
+            )
             store.on_write(p.MODES_OF_OPERATION + offset, 0, after(axis.on_mode))
             store.on_write(p.TARGET_VELOCITY + offset, 0, after(axis.on_target_velocity))
-            store.on_write(p.TARGET_POSITION + offset, 0, after(
-                lambda v, axis=axis: axis.on_csp_target()
-                if axis.mode() == Mode.CYCLIC_SYNC_POSITION else None))
+            store.on_write(
+                p.TARGET_POSITION + offset,
+                0,
+                after(
+                    lambda v, axis=axis: (
+                        axis.on_csp_target() if axis.mode() == Mode.CYCLIC_SYNC_POSITION else None
+                    )
+                ),
+            )
             axis.install_option_rules(halt=True)
-            store.validate(p.MOTION_PROFILE_TYPE + offset, 0, one_of(
-                (RampShape.TRAPEZOID, RampShape.S_CURVE), "motion profile type"))
-            store.validate(p.HOMING_METHOD + offset, 0, one_of(
-                tuple(p.HomingMethod), "homing method"))
+            store.validate(
+                p.MOTION_PROFILE_TYPE + offset,
+                0,
+                one_of((RampShape.TRAPEZOID, RampShape.S_CURVE), "motion profile type"),
+            )
+            store.validate(
+                p.HOMING_METHOD + offset, 0, one_of(tuple(p.HomingMethod), "homing method")
+            )
             index = card_od.steps_per_rev_index(axis.n)
             store.validate(index, 1, self._steps_per_rev_rule(axis))
             store.on_write(index, 1, lambda v, axis=axis: axis.reset_motor())
@@ -187,13 +214,16 @@ class StepperCard(SafeMotionDrive, CanopenDevice):
     def _steps_per_rev_rule(self, axis: StepperAxis):
         def check(value: int) -> None:
             if not axis.profile.at_rest:
-                raise SdoAbortError(SdoAbort.CANNOT_STORE_DEVICE_STATE,
-                                    "steps per revolution change while moving")
+                raise SdoAbortError(
+                    SdoAbort.CANNOT_STORE_DEVICE_STATE, "steps per revolution change while moving"
+                )
             try:  # the motor model takes whole steps per rotor tooth pitch only
                 StepperShaft(steps_per_rev=value, pull_out_torque_nm=axis.pull_out_torque_nm)
             except ValueError as err:
-                raise SdoAbortError(SdoAbort.INVALID_VALUE,
-                                    f"steps per revolution {value}: {err}") from None
+                raise SdoAbortError(
+                    SdoAbort.INVALID_VALUE, f"steps per revolution {value}: {err}"
+                ) from None
+
         return check
 
     def _set_start_mask(self, value: int) -> None:
@@ -201,4 +231,3 @@ class StepperCard(SafeMotionDrive, CanopenDevice):
 
     def _set_stop_mask(self, value: int) -> None:
         self.stop_on_sync_pending |= value
-

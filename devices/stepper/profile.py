@@ -234,8 +234,18 @@ def _plan_move(
 class AxisProfile:
     """Online profile generator for one axis (see the module docstring)."""
 
-    __slots__ = ("position", "velocity", "acceleration", "_plan", "_index", "_segment",
-                 "_segment_end", "_time", "_target", "_idle")
+    __slots__ = (
+        "position",
+        "velocity",
+        "acceleration",
+        "_plan",
+        "_index",
+        "_segment",
+        "_segment_end",
+        "_time",
+        "_target",
+        "_idle",
+    )
 
     def __init__(self, position: float = 0.0) -> None:
         self.position = float(position)
@@ -248,8 +258,9 @@ class AxisProfile:
     def move_to(self, target: float, limits: RampLimits) -> None:
         """Profile position: plan from the current state to standstill exactly at target."""
         target = float(target)
-        segments, final_leg = _plan_move(self.position, self.velocity, self.acceleration,
-                                         target, limits)
+        segments, final_leg = _plan_move(
+            self.position, self.velocity, self.acceleration, target, limits
+        )
         self._start(segments, target=target, final_leg=final_leg)
 
     def run_at(self, velocity: float, limits: RampLimits) -> None:
@@ -327,8 +338,13 @@ class AxisProfile:
         a = self.acceleration if jerk is not None else 0.0
         return _Ramp(decel, decel, jerk).phase(self.velocity, a, 0.0)
 
-    def _start(self, segments: list[_Segment], end_velocity: float = 0.0,
-               target: float | None = None, final_leg: int = 0) -> None:
+    def _start(
+        self,
+        segments: list[_Segment],
+        end_velocity: float = 0.0,
+        target: float | None = None,
+        final_leg: int = 0,
+    ) -> None:
         """Integrate segments from the current state into the plan, then hold end_velocity.
 
         A position move (target given) ends snapped to target; from segment

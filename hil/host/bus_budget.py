@@ -16,8 +16,7 @@ from hil.protocols import can_timing
 log = logging.getLogger("hil")
 
 
-def cycle_budget(drivers, cycle_us: int, bitrate_bps: int = 1_000_000
-                 ) -> can_timing.CycleBudget:
+def cycle_budget(drivers, cycle_us: int, bitrate_bps: int = 1_000_000) -> can_timing.CycleBudget:
     dlcs = [0]  # SYNC
     for driver in drivers:
         dlcs += driver.cyclic_frame_sizes()
@@ -25,9 +24,11 @@ def cycle_budget(drivers, cycle_us: int, bitrate_bps: int = 1_000_000
 
 
 def budget_metrics(budget: can_timing.CycleBudget) -> dict:
-    return {"bus_frames_per_cycle": budget.frames,
-            "bus_bits_per_cycle": budget.bits,
-            "bus_load_pct": round(budget.load * 100, 1)}
+    return {
+        "bus_frames_per_cycle": budget.frames,
+        "bus_bits_per_cycle": budget.bits,
+        "bus_load_pct": round(budget.load * 100, 1),
+    }
 
 
 def warn_if_over_budget(budget: can_timing.CycleBudget, what: str, hint: str) -> None:

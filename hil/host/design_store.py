@@ -79,12 +79,15 @@ def encode(value: Any) -> Any:
     if isinstance(value, (float, np.floating)):
         return {"float": float(value).hex()}
     if isinstance(value, np.ndarray):
-        return {"array": list(value.shape),
-                "hex": [float(v).hex() for v in np.asarray(value, dtype=float).ravel()]}
+        return {
+            "array": list(value.shape),
+            "hex": [float(v).hex() for v in np.asarray(value, dtype=float).ravel()],
+        }
     if dataclasses.is_dataclass(value) and type(value).__name__ in DESIGN_TYPES:
-        return {"dataclass": type(value).__name__,
-                "fields": {f.name: encode(getattr(value, f.name))
-                           for f in dataclasses.fields(value)}}
+        return {
+            "dataclass": type(value).__name__,
+            "fields": {f.name: encode(getattr(value, f.name)) for f in dataclasses.fields(value)},
+        }
     if isinstance(value, (list, tuple)):
         return [encode(v) for v in value]
     if isinstance(value, dict) and all(isinstance(k, str) for k in value):
@@ -120,8 +123,11 @@ def decode(data: Any) -> Any:
 
 def design_key(name: str, inputs: dict[str, Any]) -> str:
     digest = hashlib.sha256()
-    digest.update(json.dumps({"format": FORMAT_VERSION, "design": name,
-                              "inputs": encode(inputs)}, sort_keys=True).encode())
+    digest.update(
+        json.dumps(
+            {"format": FORMAT_VERSION, "design": name, "inputs": encode(inputs)}, sort_keys=True
+        ).encode()
+    )
     for module in DESIGN_CODE[name]:
         digest.update(Path(module.__file__).read_bytes())
     return digest.hexdigest()
@@ -154,8 +160,13 @@ def _save(path: Path, name: str, key: str, inputs: dict, design: Any) -> None:
             versions[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
             pass
-    record = {"design": encode(design), "key": key, "name": name, "inputs": encode(inputs),
-              "computed_with": versions}
+    record = {
+        "design": encode(design),
+        "key": key,
+        "name": name,
+        "inputs": encode(inputs),
+        "computed_with": versions,
+    }
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(record, indent=1, sort_keys=True) + "\n", encoding="utf-8")
@@ -172,14 +183,22 @@ def stored(name: str, inputs: dict[str, Any], compute: Callable[[], Any]) -> Any
     if design is None and not _write_to_store:
         design = _load(user_cache_dir() / file_name, name, key, inputs)
         if design is not None:
-            log.warning("design %s %s comes from the user cache, not the checked-in store: "
-                        "recordings made with it replay only where that cache is; run "
-                        "`python tools/store_designs.py`", name, key[:16])
+            log.warning(
+                "design %s %s comes from the user cache, not the checked-in store: "
+                "recordings made with it replay only where that cache is; run "
+                "`python tools/store_designs.py`",
+                name,
+                key[:16],
+            )
     if design is None:
         misses.append((name, key))
-        log.warning("design %s %s is not in the checked-in store: computing it (recordings "
-                    "made with it replay only on this machine until `python "
-                    "tools/store_designs.py` stores it)", name, key[:16])
+        log.warning(
+            "design %s %s is not in the checked-in store: computing it (recordings "
+            "made with it replay only on this machine until `python "
+            "tools/store_designs.py` stores it)",
+            name,
+            key[:16],
+        )
         from hil.console import setup_step
 
         with setup_step(f"computing design {name} (not in the store; takes seconds)", slow=True):
@@ -196,5 +215,4 @@ def stored(name: str, inputs: dict[str, Any], compute: Callable[[], Any]) -> Any
 def two_dof(model: current_control.ElectricalModel, step_a: float) -> two_dof_current.TwoDofDesign:
     """The 2-DOF current controller design for a host model (stored; see the module doc)."""
     inputs = {"model": model, "step_a": float(step_a)}
-    return stored("two_dof", inputs,
-                  lambda: two_dof_current.design_two_dof(model, step_a=step_a))
+    return stored("two_dof", inputs, lambda: two_dof_current.design_two_dof(model, step_a=step_a))

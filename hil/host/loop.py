@@ -35,8 +35,13 @@ class BarrierTimeout(RuntimeError):
 
 
 class HostLoop:
-    def __init__(self, network: canopen.Network, period_us: int, stepped: bool,
-                 barrier_timeout_s: float = 2.0):
+    def __init__(
+        self,
+        network: canopen.Network,
+        period_us: int,
+        stepped: bool,
+        barrier_timeout_s: float = 2.0,
+    ):
         self.network = network
         self.period_us = period_us
         self.stepped = stepped
@@ -89,8 +94,9 @@ class HostLoop:
                 if remaining <= 0:
                     if self.stepped:
                         ids = ", ".join(f"0x{i:03X}" for i in sorted(missing()))
-                        raise BarrierTimeout(f"SYNC {cycle}: no TPDO {ids} within "
-                                             f"{self.barrier_timeout_s} s")
+                        raise BarrierTimeout(
+                            f"SYNC {cycle}: no TPDO {ids} within {self.barrier_timeout_s} s"
+                        )
                     return  # real time: late TPDOs are the device's problem, not the cycle's
                 self._cv.wait(remaining)
 

@@ -52,8 +52,6 @@ class RunResult:
         return 0.0 if self.wall_s <= 0 else self.simulated_s / self.wall_s
 
 
-
-
 def build_host(scenario, network, *, stepped: bool) -> tuple[HostLoop, HostProgram]:
     """The scenario's host loop and program on a host-side ``canopen.Network`` (not set up)."""
     loop = HostLoop(network, scenario.cell.cycle_us, stepped)
@@ -66,14 +64,26 @@ def host_cycles(scenario, duration_s: float | None) -> int:
     return max(1, round(duration * 1e6 / scenario.cell.cycle_us))
 
 
-def run_host(scenario, bus, *, stepped: bool = True, duration_s: float | None = None,
-             report_dir: str | Path | None = None, progress=None,
-             truth: TruthLog | None = None, recorder=None, telemetry=None, start_paused: bool = False,
-             setup_started: float | None = None, profiler=None) -> RunResult:
+def run_host(
+    scenario,
+    bus,
+    *,
+    stepped: bool = True,
+    duration_s: float | None = None,
+    report_dir: str | Path | None = None,
+    progress=None,
+    truth: TruthLog | None = None,
+    recorder=None,
+    telemetry=None,
+    start_paused: bool = False,
+    setup_started: float | None = None,
+    profiler=None,
+) -> RunResult:
     """Run only the scenario's host program against devices on ``bus`` (in-process or a
     daemon elsewhere). ``truth``: the world's recorded truth stream, filled while the
     run goes on and read by the program's metrics after it; without it (a remote daemon)
-    the metrics that need the physical truth are left out. ``recorder`` (a :class:`hil.recording.record.Recorder`) gets the
+    the metrics that need the physical truth are left out. ``recorder`` (a
+    :class:`hil.recording.record.Recorder`) gets the
     program's ``host_values()`` every cycle, if it has them; ``telemetry`` (an open
     :class:`hil.telemetry.Telemetry`) publishes them. ``progress(done, total)`` is called
     every :data:`PROGRESS_EVERY` cycles and at the end; ``setup_started``
@@ -127,9 +137,19 @@ def run_host(scenario, bus, *, stepped: bool = True, duration_s: float | None = 
             report_dir.mkdir(parents=True, exist_ok=True)
             written = metrics if report is None else {**metrics, **report.metrics()}
             (report_path := report_dir / "metrics.json").write_text(
-                json.dumps(written, indent=2, sort_keys=True))
+                json.dumps(written, indent=2, sort_keys=True)
+            )
             files = [report_path, *program.plots(report_dir, truth)]
-        return RunResult(metrics, n_cycles, n_cycles * scenario.cell.cycle_us * 1e-6, wall, None,
-                         files, setup_s=t0 - setup_started, profile=report, cpu_s=cpu)
+        return RunResult(
+            metrics,
+            n_cycles,
+            n_cycles * scenario.cell.cycle_us * 1e-6,
+            wall,
+            None,
+            files,
+            setup_s=t0 - setup_started,
+            profile=report,
+            cpu_s=cpu,
+        )
     finally:
         network.disconnect()

@@ -56,15 +56,19 @@ class TruthLog:
 
     def vector(self, name: str, size: int) -> np.ndarray:
         """``name.0`` .. ``name.<size-1>`` as an (rows, size) array."""
-        return np.column_stack([self.column(f"{name}.{i}") for i in range(size)]) if (
-            self._rows) else np.zeros((0, size))
+        return (
+            np.column_stack([self.column(f"{name}.{i}") for i in range(size)])
+            if (self._rows)
+            else np.zeros((0, size))
+        )
 
     def vector_at(self, name: str, size: int, t_s) -> np.ndarray:
         """``name.0`` .. ``name.<size-1>`` in the last row at or before ``t_s`` (the first
         row before the first): a ``size`` vector for one time, ``(len(t_s), size)`` for
         an array of times (a host program's cycle times, say)."""
-        rows = np.searchsorted(self.t_s, np.atleast_1d(np.asarray(t_s, dtype=float)),
-                               side="right") - 1
+        rows = (
+            np.searchsorted(self.t_s, np.atleast_1d(np.asarray(t_s, dtype=float)), side="right") - 1
+        )
         values = self.vector(name, size)[np.maximum(rows, 0)]
         return values[0] if np.ndim(t_s) == 0 else values
 

@@ -45,13 +45,16 @@ from dataclasses import dataclass
 
 STUFFING_MODES = ("none", "worst")
 
-#: (fixed bits incl. 3 intermission bits, stuffable bits g) for standard / extended frames, excluding data
+# : (fixed bits incl. 3 intermission bits, stuffable bits g) for standard / extended frames,
+# excluding data
 _STANDARD = (47, 34)
 _EXTENDED = (67, 54)
 _INTERMISSION_BITS = 3
 
 
-def frame_bits(dlc: int, *, extended: bool = False, stuffing: str = "worst", ifs: bool = True) -> int:
+def frame_bits(
+    dlc: int, *, extended: bool = False, stuffing: str = "worst", ifs: bool = True
+) -> int:
     """Bit times of one classic CAN data frame with dlc data bytes (0..8).
 
     extended: 29-bit identifier (CAN 2.0B); stuffing: "worst" (Davis et al. 2007
@@ -96,7 +99,12 @@ def bus_load(
 
 
 def max_frames_per_cycle(
-    cycle_us: float, dlc: int = 8, bitrate_bps: int = 1_000_000, stuffing: str = "worst", *, extended: bool = False
+    cycle_us: float,
+    dlc: int = 8,
+    bitrate_bps: int = 1_000_000,
+    stuffing: str = "worst",
+    *,
+    extended: bool = False,
 ) -> int:
     """How many frames of one dlc fit back to back in a cycle (intermission included)."""
     bits = frame_bits(dlc, extended=extended, stuffing=stuffing)
@@ -144,7 +152,9 @@ def cycle_budget(
     """The `CycleBudget` of one cycle's frames (one dlc each)."""
     dlcs = list(dlcs)
     bits = cycle_bits(dlcs, extended=extended, stuffing=stuffing)
-    return CycleBudget(len(dlcs), bits, float(cycle_us), bitrate_bps, _load(bits, cycle_us, bitrate_bps), stuffing)
+    return CycleBudget(
+        len(dlcs), bits, float(cycle_us), bitrate_bps, _load(bits, cycle_us, bitrate_bps), stuffing
+    )
 
 
 def _load(bits: int, cycle_us: float, bitrate_bps: float) -> float:

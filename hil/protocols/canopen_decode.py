@@ -22,9 +22,10 @@ from dataclasses import dataclass, field
 from hil.protocols import cia301 as c
 from hil.protocols import jr3_can, safe_motion, srdo
 
-_SAFE_MOTION_EMCY = {safe_motion.SPEED_LIMIT_EXCEEDED_EMCY: "SPEED_LIMIT_EXCEEDED",
-                     safe_motion.SAFETY_STOP_EMCY: "SAFETY_STOP"}
-
+_SAFE_MOTION_EMCY = {
+    safe_motion.SPEED_LIMIT_EXCEEDED_EMCY: "SPEED_LIMIT_EXCEEDED",
+    safe_motion.SAFETY_STOP_EMCY: "SAFETY_STOP",
+}
 
 
 def _enum_name(enum_cls, value: int) -> str | None:
@@ -92,8 +93,13 @@ class _Node:
                 if base_comm + n not in self.od:
                     break
                 comm, mapping = self.od[base_comm + n], self.od.get(base_map + n)
-                pdo = _Pdo(pdo_kind, n + 1, node_id, int(comm[1].default or 0),
-                           int(mapping[0].default or 0) if mapping is not None else 0)
+                pdo = _Pdo(
+                    pdo_kind,
+                    n + 1,
+                    node_id,
+                    int(comm[1].default or 0),
+                    int(mapping[0].default or 0) if mapping is not None else 0,
+                )
                 if mapping is not None:
                     for sub in mapping.subindices:
                         if sub:
@@ -130,9 +136,13 @@ class _Node:
         if isinstance(value, float):
             return f"{value:g}"
         if var.data_type in (c.UNSIGNED8, c.UNSIGNED16, c.UNSIGNED32, c.UNSIGNED64) and (
-                "word" in var.name.lower() or "register" in var.name.lower()
-                or "error code" in var.name.lower()  # CiA 402 0x603F: an EMCY code
-                or "COB-ID" in var.name or "object" in var.name.lower() or index < 0x2000):
+            "word" in var.name.lower()
+            or "register" in var.name.lower()
+            or "error code" in var.name.lower()  # CiA 402 0x603F: an EMCY code
+            or "COB-ID" in var.name
+            or "object" in var.name.lower()
+            or index < 0x2000
+        ):
             return f"0x{value:0{2 * struct.calcsize('<' + code)}X}"
         return str(value)
 
@@ -141,8 +151,9 @@ class CanopenDecoder:
     """Decode frames of a CANopen bus; ``nodes`` maps node ID -> device kind (EDS stem)."""
 
     def __init__(self, nodes: dict[int, str] | None = None):
-        self.nodes: dict[int, _Node] = {nid: _Node(nid, kind) for nid, kind in
-                                        (nodes or {}).items()}
+        self.nodes: dict[int, _Node] = {
+            nid: _Node(nid, kind) for nid, kind in (nodes or {}).items()
+        }
         self._pdo_by_id: dict[int, _Pdo] = {}
         self._pending: dict[int, tuple[int, int, int]] = {}  # node -> (index, sub, value)
         self._transfer: dict[int, tuple[int, int]] = {}  # node -> (index, sub) of the SDO
@@ -156,8 +167,12 @@ class CanopenDecoder:
         return node
 
     def _rebuild(self) -> None:
-        self._pdo_by_id = {pdo.cob_id & 0x7FF: pdo for node in self.nodes.values()
-                           for pdo in node.pdos.values() if pdo.valid}
+        self._pdo_by_id = {
+            pdo.cob_id & 0x7FF: pdo
+            for node in self.nodes.values()
+            for pdo in node.pdos.values()
+            if pdo.valid
+        }
 
     # --- state ------------------------------------------------------------------------------
     def observe(self, can_id: int, data: bytes) -> None:
@@ -174,14 +189,22 @@ class CanopenDecoder:
                     self._block[node_id] = False
                 return
             ccs = b0 >> 5
-            if ccs in (c.SdoCcs.INITIATE_DOWNLOAD, c.SdoCcs.INITIATE_UPLOAD,
-                       c.SdoCcs.BLOCK_DOWNLOAD, c.SdoCcs.BLOCK_UPLOAD) and len(data) >= 4:
+            if (
+                ccs
+                in (
+                    c.SdoCcs.INITIATE_DOWNLOAD,
+                    c.SdoCcs.INITIATE_UPLOAD,
+                    c.SdoCcs.BLOCK_DOWNLOAD,
+                    c.SdoCcs.BLOCK_UPLOAD,
+                )
+                and len(data) >= 4
+            ):
                 index, sub = struct.unpack_from("<HB", data, 1)
                 if not (ccs in (c.SdoCcs.BLOCK_DOWNLOAD, c.SdoCcs.BLOCK_UPLOAD) and b0 & 1):
                     self._transfer[node_id] = (index, sub)
                 if ccs == c.SdoCcs.INITIATE_DOWNLOAD and b0 & 0x02 and len(data) >= 8:
                     n = (b0 >> 2) & 3 if b0 & 1 else 0
-                    value = int.from_bytes(data[4:8 - n], "little")
+                    value = int.from_bytes(data[4 : 8 - n], "little")
                     if 0x1400 <= index < 0x1C00:
                         self._pending[node_id] = (index, sub, value)
         else:
@@ -218,15 +241,17 @@ class CanopenDecoder:
             pdo.entries[sub] = value
 
     # --- meaning ----------------------------------------------------------------------------
-    def decode(self, can_id: int, data: bytes, *, remote: bool = False,
-               extended: bool = False) -> str:
+    def decode(
+        self, can_id: int, data: bytes, *, remote: bool = False, extended: bool = False
+    ) -> str:
         """The meaning of a frame, following state (call for every frame, in order)."""
         text = self.describe(can_id, data, remote=remote, extended=extended)
         self.observe(can_id, data)
         return text
 
-    def describe(self, can_id: int, data: bytes, *, remote: bool = False,
-                 extended: bool = False) -> str:
+    def describe(
+        self, can_id: int, data: bytes, *, remote: bool = False, extended: bool = False
+    ) -> str:
         """The meaning of a frame given what the decoder knows now (no state change)."""
         data = bytes(data)
         if extended:
@@ -287,15 +312,22 @@ class CanopenDecoder:
         carries = self._node(node_id).srdo1_object
         if carries == safe_motion.SAFETY_COMMAND and len(data) == safe_motion.COMMAND_LENGTH:
             cmd = safe_motion.SafetyCommand.unpack(data)
-            limit = "none" if cmd.speed_limit_mm_s == safe_motion.NO_LIMIT else (
-                f"{cmd.speed_limit_mm_s} mm/s")
-            return (f"SRDO node {node_id} safety command: M{cmd.mode} stop={cmd.stop.name} "
-                    f"speed limit {limit}, force limit {cmd.force_limit_n} N")
+            limit = (
+                "none"
+                if cmd.speed_limit_mm_s == safe_motion.NO_LIMIT
+                else (f"{cmd.speed_limit_mm_s} mm/s")
+            )
+            return (
+                f"SRDO node {node_id} safety command: M{cmd.mode} stop={cmd.stop.name} "
+                f"speed limit {limit}, force limit {cmd.force_limit_n} N"
+            )
         if carries == safe_motion.SAFE_SPEED and len(data) == safe_motion.SAFE_SPEED_LENGTH:
             speed = safe_motion.SafeSpeed.unpack(data)
             bits = safe_motion.StateBit(speed.state)
-            return (f"SRDO node {node_id} safe speed: {speed.speed_mm_s} mm/s, limit in force "
-                    f"{speed.limit_mm_s}, state {bits.name or '0'}")
+            return (
+                f"SRDO node {node_id} safe speed: {speed.speed_mm_s} mm/s, limit in force "
+                f"{speed.limit_mm_s}, state {bits.name or '0'}"
+            )
         return f"SRDO node {node_id} ({len(data)} bytes)"
 
     def _emcy(self, node_id: int, data: bytes) -> str:
@@ -304,10 +336,15 @@ class CanopenDecoder:
         if len(data) < 3:
             return f"EMCY node {node_id} (short frame)"
         code, register = struct.unpack_from("<HB", data)
-        name = _enum_name(c.EmcyCode, code) or _enum_name(srdo.SrdoEmcy, code) or (
-            _SAFE_MOTION_EMCY.get(code))
-        text = f"EMCY node {node_id}: 0x{code:04X}{' ' + name if name else ''}, " \
-               f"error register 0x{register:02X}"
+        name = (
+            _enum_name(c.EmcyCode, code)
+            or _enum_name(srdo.SrdoEmcy, code)
+            or (_SAFE_MOTION_EMCY.get(code))
+        )
+        text = (
+            f"EMCY node {node_id}: 0x{code:04X}{' ' + name if name else ''}, "
+            f"error register 0x{register:02X}"
+        )
         if len(data) > 3 and any(data[3:]):
             text += f", manufacturer {data[3:].hex()}"
         return text
@@ -324,7 +361,7 @@ class CanopenDecoder:
                 need = sum(b for _i, _s, b in mapping) // 8
                 parts.append(f"... ({len(data)} of {need} bytes)")
                 break
-            raw = data[pos:pos + bits // 8]
+            raw = data[pos : pos + bits // 8]
             pos += bits // 8
             if index < 0x1000:  # dummy mapping
                 continue
@@ -358,14 +395,18 @@ class CanopenDecoder:
             if cs == c.SdoCcs.INITIATE_DOWNLOAD:
                 if b0 & 0x02:
                     n = (b0 >> 2) & 3 if b0 & 1 else 0
-                    return f"{who}: write {obj} = {node.value(index, sub, data[4:8 - n])}"
+                    return f"{who}: write {obj} = {node.value(index, sub, data[4 : 8 - n])}"
                 size = struct.unpack_from("<I", data, 4)[0] if b0 & 1 else None
                 return f"{who}: initiate segmented write {obj}" + (
-                    f" ({size} bytes)" if size is not None else "")
+                    f" ({size} bytes)" if size is not None else ""
+                )
             if cs == c.SdoCcs.DOWNLOAD_SEGMENT:
                 n = (b0 >> 1) & 7
-                return f"{who}: write segment t={(b0 >> 4) & 1}, {7 - n} bytes" + (
-                    " (last)" if b0 & 1 else "") + f" {data[1:8 - n].hex()}"
+                return (
+                    f"{who}: write segment t={(b0 >> 4) & 1}, {7 - n} bytes"
+                    + (" (last)" if b0 & 1 else "")
+                    + f" {data[1 : 8 - n].hex()}"
+                )
             if cs == c.SdoCcs.INITIATE_UPLOAD:
                 return f"{who}: read {obj}"
             if cs == c.SdoCcs.UPLOAD_SEGMENT:
@@ -384,21 +425,24 @@ class CanopenDecoder:
         if cs == c.SdoScs.INITIATE_UPLOAD:
             if b0 & 0x02:
                 n = (b0 >> 2) & 3 if b0 & 1 else 0
-                return f"{who}: read {obj} = {node.value(index, sub, data[4:8 - n])}"
+                return f"{who}: read {obj} = {node.value(index, sub, data[4 : 8 - n])}"
             size = struct.unpack_from("<I", data, 4)[0] if b0 & 1 else None
-            return f"{who}: read {obj}: segmented" + (f", {size} bytes" if size is not None
-                                                      else "")
+            return f"{who}: read {obj}: segmented" + (f", {size} bytes" if size is not None else "")
         if cs == c.SdoScs.UPLOAD_SEGMENT:
             n = (b0 >> 1) & 7
             what = f" of {self._obj(node_id, *transfer)}" if transfer else ""
-            return f"{who}: read segment{what} t={(b0 >> 4) & 1}, {7 - n} bytes" + (
-                " (last)" if b0 & 1 else "") + f" {data[1:8 - n].hex()}"
+            return (
+                f"{who}: read segment{what} t={(b0 >> 4) & 1}, {7 - n} bytes"
+                + (" (last)" if b0 & 1 else "")
+                + f" {data[1 : 8 - n].hex()}"
+            )
         if cs == c.SdoScs.BLOCK_DOWNLOAD:
             ss = b0 & 3
-            return f"{who}: block write " + {0: f"initiate {obj} OK, blksize {data[4]}",
-                                             1: "end OK",
-                                             2: f"ack seq {data[1]}, blksize {data[2]}"}.get(
-                ss, f"subcommand {ss}")
+            return f"{who}: block write " + {
+                0: f"initiate {obj} OK, blksize {data[4]}",
+                1: "end OK",
+                2: f"ack seq {data[1]}, blksize {data[2]}",
+            }.get(ss, f"subcommand {ss}")
         if cs == c.SdoScs.BLOCK_UPLOAD:
             return f"{who}: block read (ss {b0 & 3})"
         return f"{who}: invalid command specifier {cs}"

@@ -94,8 +94,17 @@ class Op(IntEnum):
     GRIPPER_PWM = 0x780  # optional gripper channel of the firmware; not part of the JR3 bridge
 
 
-INPUT_OPS = (Op.START_SYNC, Op.START_ASYNC, Op.STOP, Op.ZERO_OFFSETS, Op.SET_FILTER,
-             Op.GET_STATE, Op.GET_FS_FORCES, Op.GET_FS_MOMENTS, Op.RESET)
+INPUT_OPS = (
+    Op.START_SYNC,
+    Op.START_ASYNC,
+    Op.STOP,
+    Op.ZERO_OFFSETS,
+    Op.SET_FILTER,
+    Op.GET_STATE,
+    Op.GET_FS_FORCES,
+    Op.GET_FS_MOMENTS,
+    Op.RESET,
+)
 """The node-addressed commands the bridge acts on (SYNC is 0x080, not node-addressed)."""
 OUTPUT_OPS = (Op.ACK, Op.FORCES, Op.MOMENTS, Op.BOOTUP)
 
@@ -220,11 +229,13 @@ def moment_scale_nm(full_scale_dnm: float) -> float:
     return full_scale_dnm * MOMENT_FS_UNIT_NM / FULL_SCALE_COUNTS
 
 
-def counts_to_si(counts: Sequence[float], full_scales_n: Sequence[float],
-                 full_scales_dnm: Sequence[float]) -> list[float]:
+def counts_to_si(
+    counts: Sequence[float], full_scales_n: Sequence[float], full_scales_dnm: Sequence[float]
+) -> list[float]:
     """Six counts (Fx..Mz) to N and N.m, with the integer full scales (N, dN.m)."""
-    scales = [force_scale_n(f) for f in full_scales_n] + [moment_scale_nm(m)
-                                                          for m in full_scales_dnm]
+    scales = [force_scale_n(f) for f in full_scales_n] + [
+        moment_scale_nm(m) for m in full_scales_dnm
+    ]
     return [c * s for c, s in zip(counts, scales)]
 
 
@@ -232,10 +243,10 @@ def counts_to_si(counts: Sequence[float], full_scales_n: Sequence[float],
 HOST, BRIDGE = "HOST", "JR3_BRIDGE"
 
 CUTOFF_COMMENT = "Low-pass cut-off in 0.01 Hz, 0 = unfiltered; absent (short frame) = 0."
-COUNTER_COMMENT = ("Counts force+moment pairs sent since power-on (uint16, wraps); a gap "
-                   "means lost frames.")
-FULL_SCALE_COMMENT = ("Only in 7-byte acknowledges: full scale in N (forces) or dN.m "
-                      "(moments).")
+COUNTER_COMMENT = (
+    "Counts force+moment pairs sent since power-on (uint16, wraps); a gap means lost frames."
+)
+FULL_SCALE_COMMENT = "Only in 7-byte acknowledges: full scale in N (forces) or dN.m (moments)."
 
 
 def _num(x: float) -> str:
@@ -245,23 +256,36 @@ def _num(x: float) -> str:
     return repr(float(x))
 
 
-def _signal(name: str, start: int, length: int, signed: bool, scale: float, lo: float,
-            hi: float, unit: str, receiver: str, comment: str) -> tuple[str, str, str]:
+def _signal(
+    name: str,
+    start: int,
+    length: int,
+    signed: bool,
+    scale: float,
+    lo: float,
+    hi: float,
+    unit: str,
+    receiver: str,
+    comment: str,
+) -> tuple[str, str, str]:
     """(name, SG_ line, comment) of a little-endian signal."""
     sign = "-" if signed else "+"
-    line = (f' SG_ {name} : {start}|{length}@1{sign} ({_num(scale)},0) '
-            f'[{_num(lo)}|{_num(hi)}] "{unit}" {receiver}')
+    line = (
+        f" SG_ {name} : {start}|{length}@1{sign} ({_num(scale)},0) "
+        f'[{_num(lo)}|{_num(hi)}] "{unit}" {receiver}'
+    )
     return name, line, comment
 
 
 def _cutoff_signal() -> tuple[str, str, str]:
-    return _signal("cutoff", 0, 16, False, CUTOFF_UNIT_HZ, 0, 655.35, "Hz", BRIDGE,
-                   CUTOFF_COMMENT)
+    return _signal("cutoff", 0, 16, False, CUTOFF_UNIT_HZ, 0, 655.35, "Hz", BRIDGE, CUTOFF_COMMENT)
 
 
-def dbc_text(node_id: int = DEFAULT_NODE_ID,
-             full_scales_n: Sequence[int] = DEFAULT_FULL_SCALES_N,
-             full_scales_dnm: Sequence[int] = DEFAULT_FULL_SCALES_DNM) -> str:
+def dbc_text(
+    node_id: int = DEFAULT_NODE_ID,
+    full_scales_n: Sequence[int] = DEFAULT_FULL_SCALES_N,
+    full_scales_dnm: Sequence[int] = DEFAULT_FULL_SCALES_DNM,
+) -> str:
     """The DBC description of one bridge at ``node_id`` (deterministic text).
 
     The data signals' scales are ``fs / 16384`` for the full scales given (N, dN.m)."""
@@ -272,73 +296,206 @@ def dbc_text(node_id: int = DEFAULT_NODE_ID,
     def message(op: Op, name: str, dlc: int, sender: str, signals: list, comment: str) -> None:
         messages.append((cob_id(op, node_id), name, dlc, sender, signals, comment))
 
-    message(Op.SYNC, "sync", 0, HOST, [],
-            "CANopen SYNC (exactly 0x080, not offset by the node ID, any length). A bridge "
-            "started in sync mode answers with one force_data and one moment_data frame.")
-    message(Op.START_SYNC, "start_sync", 2, HOST, [_cutoff_signal()],
-            "Start streaming on SYNC; also zeroes the offsets. Acknowledged.")
-    message(Op.START_ASYNC, "start_async", 6, HOST,
-            [_cutoff_signal(),
-             _signal("period", 16, 32, False, 1, 0, 4294967295, "us", BRIDGE,
-                     "Streaming period in us; absent (frame shorter than 6 bytes) = 0.")],
-            "Start streaming every period us of device time (first pair at once); also zeroes "
-            "the offsets. Acknowledged.")
+    message(
+        Op.SYNC,
+        "sync",
+        0,
+        HOST,
+        [],
+        "CANopen SYNC (exactly 0x080, not offset by the node ID, any length). A bridge "
+        "started in sync mode answers with one force_data and one moment_data frame.",
+    )
+    message(
+        Op.START_SYNC,
+        "start_sync",
+        2,
+        HOST,
+        [_cutoff_signal()],
+        "Start streaming on SYNC; also zeroes the offsets. Acknowledged.",
+    )
+    message(
+        Op.START_ASYNC,
+        "start_async",
+        6,
+        HOST,
+        [
+            _cutoff_signal(),
+            _signal(
+                "period",
+                16,
+                32,
+                False,
+                1,
+                0,
+                4294967295,
+                "us",
+                BRIDGE,
+                "Streaming period in us; absent (frame shorter than 6 bytes) = 0.",
+            ),
+        ],
+        "Start streaming every period us of device time (first pair at once); also zeroes "
+        "the offsets. Acknowledged.",
+    )
     message(Op.STOP, "stop", 0, HOST, [], "Stop streaming. Acknowledged.")
-    message(Op.ZERO_OFFSETS, "zero_offsets", 0, HOST, [],
-            "Offsets := the next decoupled sample. Acknowledged.")
-    message(Op.SET_FILTER, "set_filter", 2, HOST, [_cutoff_signal()],
-            "Set the cut-off of the first-order low-pass (EMA). Acknowledged.")
+    message(
+        Op.ZERO_OFFSETS,
+        "zero_offsets",
+        0,
+        HOST,
+        [],
+        "Offsets := the next decoupled sample. Acknowledged.",
+    )
+    message(
+        Op.SET_FILTER,
+        "set_filter",
+        2,
+        HOST,
+        [_cutoff_signal()],
+        "Set the cut-off of the first-order low-pass (EMA). Acknowledged.",
+    )
     message(Op.GET_STATE, "get_state", 0, HOST, [], "Acknowledged with the state byte.")
-    message(Op.GET_FS_FORCES, "get_fs_forces", 0, HOST, [],
-            "Acknowledged with 7 bytes: state, Fx, Fy, Fz full scales in N.")
-    message(Op.GET_FS_MOMENTS, "get_fs_moments", 0, HOST, [],
-            "Acknowledged with 7 bytes: state, Mx, My, Mz full scales in dN.m (0.1 N.m).")
-    message(Op.RESET, "reset", 0, HOST, [],
-            "Re-initialise the sensor (stops streaming); acknowledged once done.")
-    message(Op.ACK, "acknowledge", 7, BRIDGE,
-            [_signal("state", 0, 8, False, 1, 0, 1, "", HOST,
-                     "0x00 sensor ready, 0x01 not initialised.")]
-            + [_signal(f"full_scale_{axis}", 8 + 16 * i, 16, False, 1, 0, 65535, "", HOST,
-                       FULL_SCALE_COMMENT) for i, axis in enumerate("xyz")],
-            "Reply to every command but SYNC. Plain acknowledges are 1 byte (state only; "
-            "decode with allow_truncated); after get_fs_forces / get_fs_moments 7 bytes: "
-            "state and three full scales.")
+    message(
+        Op.GET_FS_FORCES,
+        "get_fs_forces",
+        0,
+        HOST,
+        [],
+        "Acknowledged with 7 bytes: state, Fx, Fy, Fz full scales in N.",
+    )
+    message(
+        Op.GET_FS_MOMENTS,
+        "get_fs_moments",
+        0,
+        HOST,
+        [],
+        "Acknowledged with 7 bytes: state, Mx, My, Mz full scales in dN.m (0.1 N.m).",
+    )
+    message(
+        Op.RESET,
+        "reset",
+        0,
+        HOST,
+        [],
+        "Re-initialise the sensor (stops streaming); acknowledged once done.",
+    )
+    message(
+        Op.ACK,
+        "acknowledge",
+        7,
+        BRIDGE,
+        [
+            _signal(
+                "state", 0, 8, False, 1, 0, 1, "", HOST, "0x00 sensor ready, 0x01 not initialised."
+            )
+        ]
+        + [
+            _signal(
+                f"full_scale_{axis}",
+                8 + 16 * i,
+                16,
+                False,
+                1,
+                0,
+                65535,
+                "",
+                HOST,
+                FULL_SCALE_COMMENT,
+            )
+            for i, axis in enumerate("xyz")
+        ],
+        "Reply to every command but SYNC. Plain acknowledges are 1 byte (state only; "
+        "decode with allow_truncated); after get_fs_forces / get_fs_moments 7 bytes: "
+        "state and three full scales.",
+    )
     for op, name, axes, unit, scales, fs_ints, fs_unit, what in (
-            (Op.FORCES, "force_data", ("Fx", "Fy", "Fz"), "N",
-             [force_scale_n(f) for f in full_scales_n], full_scales_n, "N", "forces"),
-            (Op.MOMENTS, "moment_data", ("Mx", "My", "Mz"), "N.m",
-             [moment_scale_nm(m) for m in full_scales_dnm], full_scales_dnm, "dN.m",
-             "moments")):
-        signals = [_signal(axis, 16 * i, 16, True, scale, COUNTS_MIN * scale,
-                           COUNTS_MAX * scale, unit, HOST,
-                           f"{axis} [{unit}] = counts * scale (16384 counts = full scale); "
-                           "filtered, offsets removed.")
-                   for i, (axis, scale) in enumerate(zip(axes, scales))]
-        signals.append(_signal("frame_counter", 48, 16, False, 1, 0, 65535, "", HOST,
-                               COUNTER_COMMENT))
+        (
+            Op.FORCES,
+            "force_data",
+            ("Fx", "Fy", "Fz"),
+            "N",
+            [force_scale_n(f) for f in full_scales_n],
+            full_scales_n,
+            "N",
+            "forces",
+        ),
+        (
+            Op.MOMENTS,
+            "moment_data",
+            ("Mx", "My", "Mz"),
+            "N.m",
+            [moment_scale_nm(m) for m in full_scales_dnm],
+            full_scales_dnm,
+            "dN.m",
+            "moments",
+        ),
+    ):
+        signals = [
+            _signal(
+                axis,
+                16 * i,
+                16,
+                True,
+                scale,
+                COUNTS_MIN * scale,
+                COUNTS_MAX * scale,
+                unit,
+                HOST,
+                f"{axis} [{unit}] = counts * scale (16384 counts = full scale); "
+                "filtered, offsets removed.",
+            )
+            for i, (axis, scale) in enumerate(zip(axes, scales))
+        ]
+        signals.append(
+            _signal("frame_counter", 48, 16, False, 1, 0, 65535, "", HOST, COUNTER_COMMENT)
+        )
         fs_text = ", ".join(_num(f) for f in fs_ints)
-        message(op, name, 8, BRIDGE, signals,
-                f"Filtered, offset-free {what} in JR3 counts (16384 = full scale, int16 "
-                f"saturated). The scales assume the full scales {fs_text} {fs_unit} (the "
-                "defaults); a driver uses the full scales it reads.")
-    message(Op.BOOTUP, "bootup", 0, BRIDGE, [],
-            "Sent once, with no data, when the power-on initialisation of the sensor is done.")
+        message(
+            op,
+            name,
+            8,
+            BRIDGE,
+            signals,
+            f"Filtered, offset-free {what} in JR3 counts (16384 = full scale, int16 "
+            f"saturated). The scales assume the full scales {fs_text} {fs_unit} (the "
+            "defaults); a driver uses the full scales it reads.",
+        )
+    message(
+        Op.BOOTUP,
+        "bootup",
+        0,
+        BRIDGE,
+        [],
+        "Sent once, with no data, when the power-on initialisation of the sensor is done.",
+    )
 
-    out = ['VERSION ""', "", "NS_ :", "    CM_", "    BA_DEF_", "    BA_", "    VAL_", "",
-           "BS_:", "", f"BU_: {HOST} {BRIDGE}", ""]
+    out = [
+        'VERSION ""',
+        "",
+        "NS_ :",
+        "    CM_",
+        "    BA_DEF_",
+        "    BA_",
+        "    VAL_",
+        "",
+        "BS_:",
+        "",
+        f"BU_: {HOST} {BRIDGE}",
+        "",
+    ]
     for can_id, name, dlc, sender, signals, _comment in messages:
         out.append(f"BO_ {can_id} {name}: {dlc} {sender}")
         out += [line for _name, line, _c in signals]
         out.append("")
-    out.append(f'CM_ "JR3-to-CAN bridge dialect (roboticslab-uc3m/jr3-mbed-firmware-can), node '
-               f'ID 0x{node_id:02X}. Generated by python -m hil.protocols.jr3_can.";')
+    out.append(
+        f'CM_ "JR3-to-CAN bridge dialect (roboticslab-uc3m/jr3-mbed-firmware-can), node '
+        f'ID 0x{node_id:02X}. Generated by python -m hil.protocols.jr3_can.";'
+    )
     out.append(f'CM_ BU_ {HOST} "The host (master) node.";')
     out.append(f'CM_ BU_ {BRIDGE} "The Mbed JR3 bridge at node ID 0x{node_id:02X}.";')
     for can_id, _name, _dlc, _sender, signals, comment in messages:
         out.append(f'CM_ BO_ {can_id} "{comment}";')
         out += [f'CM_ SG_ {can_id} {name} "{text}";' for name, _line, text in signals]
-    out += ['BA_DEF_  "BusType" STRING ;', 'BA_DEF_DEF_  "BusType" "CAN";',
-            'BA_ "BusType" "CAN";']
+    out += ['BA_DEF_  "BusType" STRING ;', 'BA_DEF_DEF_  "BusType" "CAN";', 'BA_ "BusType" "CAN";']
     out.append(f'VAL_ {cob_id(Op.ACK, node_id)} state 0 "ready" 1 "not_initialised" ;')
     out.append("")
     return "\n".join(out)

@@ -104,8 +104,18 @@ DEVICE_INFO = DeviceInfo(
 )
 
 
-def _channel_array(index: int, name: str, dtype: int, access: str, default, *, low=None,
-                   high=None, pdo=False, desc="") -> Obj:
+def _channel_array(
+    index: int,
+    name: str,
+    dtype: int,
+    access: str,
+    default,
+    *,
+    low=None,
+    high=None,
+    pdo=False,
+    desc="",
+) -> Obj:
     subs = {0: Entry("Number of channels", c.UNSIGNED8, "const", N_CHANNELS)}
     for n in range(1, N_CHANNELS + 1):
         subs[n] = Entry(f"{name} {n}", dtype, access, default, low, high, pdo, description=desc)
@@ -115,36 +125,108 @@ def _channel_array(index: int, name: str, dtype: int, access: str, default, *, l
 def _profile_objects() -> list[Obj]:
     r = c.REAL32
     return [
-        _channel_array(AI_INPUT_FV, "AI input FV", r, "ro", 0.0, pdo=True,
-                       desc="mV, bridge output as digitised"),
-        _channel_array(AI_INPUT_FV_INT16, "AI input FV (16 bit)", c.INTEGER16, "ro", 0, pdo=True,
-                       desc="ADC code, LSB 38.15 uV over +-1250 mV"),
-        _channel_array(AI_SENSOR_TYPE, "AI sensor type", c.UNSIGNED16, "ro",
-                       SENSOR_TYPE_FORCE_BRIDGE, desc="0x0064: strain-gauge force bridge"),
-        _channel_array(AI_OPERATING_MODE, "AI operating mode", c.UNSIGNED8, "rw", 1, high=1,
-                       desc="0 channel off, 1 normal operation"),
-        var(AI_ADC_SAMPLE_RATE, Entry("AI ADC sample rate", c.UNSIGNED32, "rw", 1000, 100,
-                                      100_000, description="us, all channels")),
+        _channel_array(
+            AI_INPUT_FV,
+            "AI input FV",
+            r,
+            "ro",
+            0.0,
+            pdo=True,
+            desc="mV, bridge output as digitised",
+        ),
+        _channel_array(
+            AI_INPUT_FV_INT16,
+            "AI input FV (16 bit)",
+            c.INTEGER16,
+            "ro",
+            0,
+            pdo=True,
+            desc="ADC code, LSB 38.15 uV over +-1250 mV",
+        ),
+        _channel_array(
+            AI_SENSOR_TYPE,
+            "AI sensor type",
+            c.UNSIGNED16,
+            "ro",
+            SENSOR_TYPE_FORCE_BRIDGE,
+            desc="0x0064: strain-gauge force bridge",
+        ),
+        _channel_array(
+            AI_OPERATING_MODE,
+            "AI operating mode",
+            c.UNSIGNED8,
+            "rw",
+            1,
+            high=1,
+            desc="0 channel off, 1 normal operation",
+        ),
+        var(
+            AI_ADC_SAMPLE_RATE,
+            Entry(
+                "AI ADC sample rate",
+                c.UNSIGNED32,
+                "rw",
+                1000,
+                100,
+                100_000,
+                description="us, all channels",
+            ),
+        ),
         _channel_array(AI_SCALING_1_FV, "AI input scaling 1 FV", r, "rw", 0.0, desc="mV"),
         _channel_array(AI_SCALING_1_PV, "AI input scaling 1 PV", r, "rw", 0.0, desc="N"),
-        _channel_array(AI_SCALING_2_FV, "AI input scaling 2 FV", r, "rw",
-                       DEFAULT_SENSITIVITY_MV,
-                       desc="mV at scaling 2 PV: the channel's sensitivity per full scale"),
-        _channel_array(AI_SCALING_2_PV, "AI input scaling 2 PV", r, "rw", FULL_SCALE_N,
-                       desc="N"),
-        _channel_array(AI_INPUT_OFFSET, "AI input offset", r, "rw", 0.0,
-                       desc="N, subtracted from the scaled value (set by autozero)"),
-        _channel_array(AI_AUTOZERO, "AI autozero", c.UNSIGNED32, "wo", 0,
-                       desc="write 0x6F72657A ('zero'): offset := PV now"),
+        _channel_array(
+            AI_SCALING_2_FV,
+            "AI input scaling 2 FV",
+            r,
+            "rw",
+            DEFAULT_SENSITIVITY_MV,
+            desc="mV at scaling 2 PV: the channel's sensitivity per full scale",
+        ),
+        _channel_array(AI_SCALING_2_PV, "AI input scaling 2 PV", r, "rw", FULL_SCALE_N, desc="N"),
+        _channel_array(
+            AI_INPUT_OFFSET,
+            "AI input offset",
+            r,
+            "rw",
+            0.0,
+            desc="N, subtracted from the scaled value (set by autozero)",
+        ),
+        _channel_array(
+            AI_AUTOZERO,
+            "AI autozero",
+            c.UNSIGNED32,
+            "wo",
+            0,
+            desc="write 0x6F72657A ('zero'): offset := PV now",
+        ),
         _channel_array(AI_INPUT_PV, "AI input PV", r, "ro", 0.0, pdo=True, desc="N"),
-        _channel_array(AI_INPUT_PV_INT16, "AI input PV (16 bit)", c.INTEGER16, "ro", 0,
-                       pdo=True, desc="N x 10^(AI decimal digits PV)"),
-        _channel_array(AI_PHYSICAL_UNIT_PV, "AI physical unit PV", c.UNSIGNED32, "const",
-                       UNIT_NEWTON, desc="CiA 303-2: newton"),
-        _channel_array(AI_DECIMAL_DIGITS_PV, "AI decimal digits PV", c.UNSIGNED8, "rw", 3,
-                       high=4),
-        _channel_array(AI_STATUS, "AI status", c.UNSIGNED8, "ro", 0, pdo=True,
-                       desc="bit 0 not valid, bit 1 positive overload, bit 2 negative overload"),
+        _channel_array(
+            AI_INPUT_PV_INT16,
+            "AI input PV (16 bit)",
+            c.INTEGER16,
+            "ro",
+            0,
+            pdo=True,
+            desc="N x 10^(AI decimal digits PV)",
+        ),
+        _channel_array(
+            AI_PHYSICAL_UNIT_PV,
+            "AI physical unit PV",
+            c.UNSIGNED32,
+            "const",
+            UNIT_NEWTON,
+            desc="CiA 303-2: newton",
+        ),
+        _channel_array(AI_DECIMAL_DIGITS_PV, "AI decimal digits PV", c.UNSIGNED8, "rw", 3, high=4),
+        _channel_array(
+            AI_STATUS,
+            "AI status",
+            c.UNSIGNED8,
+            "ro",
+            0,
+            pdo=True,
+            desc="bit 0 not valid, bit 1 positive overload, bit 2 negative overload",
+        ),
     ]
 
 
@@ -172,7 +254,17 @@ def objects() -> list[Obj]:
         rpdos=[],
         tpdos=_default_tpdos(),
     )
-    objs.append(var(AI_STATUS_SUMMARY, Entry(
-        "AI status summary", c.UNSIGNED32, "ro", 0, pdo_mappable=True,
-        description="bit n: channel n+1 not valid; bit 16+n: channel n+1 overloaded")))
+    objs.append(
+        var(
+            AI_STATUS_SUMMARY,
+            Entry(
+                "AI status summary",
+                c.UNSIGNED32,
+                "ro",
+                0,
+                pdo_mappable=True,
+                description="bit n: channel n+1 not valid; bit 16+n: channel n+1 overloaded",
+            ),
+        )
+    )
     return objs + _profile_objects()

@@ -65,8 +65,12 @@ _COMMAND = struct.Struct("<BBHH")
 _SPEED = struct.Struct("<HHB")
 
 #: (sub, name, bits) of the command objects 0x2300/0x2301 in SRDO mapping order
-COMMAND_FIELDS = ((1, "Active mode", 8), (2, "Stop request", 8), (3, "Speed limit", 16),
-                  (4, "Force limit", 16))
+COMMAND_FIELDS = (
+    (1, "Active mode", 8),
+    (2, "Stop request", 8),
+    (3, "Speed limit", 16),
+    (4, "Force limit", 16),
+)
 #: (sub, name, bits) of the safe-speed objects 0x2310/0x2311
 SAFE_SPEED_FIELDS = ((1, "Speed", 16), (2, "Limit in force", 16), (3, "Safety state", 8))
 
@@ -103,8 +107,7 @@ class SafetyCommand:
     force_limit_n: int
 
     def pack(self) -> bytes:
-        return _COMMAND.pack(self.mode, int(self.stop), self.speed_limit_mm_s,
-                             self.force_limit_n)
+        return _COMMAND.pack(self.mode, int(self.stop), self.speed_limit_mm_s, self.force_limit_n)
 
     @classmethod
     def unpack(cls, data: bytes) -> "SafetyCommand":
@@ -165,40 +168,115 @@ def drive_safety_objects(stepper_axes: int = 0) -> list:
     a safety configuration until it is commissioned (``safety_plc_node``).
     """
     normal, inverted = srdo.default_cob_ids(1, PLC_NODE_ID)
-    objs = srdo_objects([
-        SrdoDefault(srdo.DIRECTION_INVALID, REFRESH_MS, SRVT_MS, (0, 0), safe_speed_mapping(),
-                    "safe speed, produced"),
-        SrdoDefault(srdo.DIRECTION_INVALID, SCT_MS, SRVT_MS, (normal, inverted),
-                    command_mapping(), "safety command of the PLC, consumed"),
-    ])
-    objs.append(data_object(SAFETY_COMMAND, "Safety command", COMMAND_FIELDS, "ro",
-                            "as received from the PLC (hil.protocols.safe_motion)"))
-    objs.append(data_object(SAFETY_COMMAND_INVERTED, "Safety command (inverted)",
-                            COMMAND_FIELDS, "ro"))
-    objs.append(data_object(SAFE_SPEED, "Safe speed", SAFE_SPEED_FIELDS, "ro",
-                            "mm/s; state bits: see hil.protocols.safe_motion"))
-    objs.append(data_object(SAFE_SPEED_INVERTED, "Safe speed (inverted)", SAFE_SPEED_FIELDS,
-                            "ro"))
+    objs = srdo_objects(
+        [
+            SrdoDefault(
+                srdo.DIRECTION_INVALID,
+                REFRESH_MS,
+                SRVT_MS,
+                (0, 0),
+                safe_speed_mapping(),
+                "safe speed, produced",
+            ),
+            SrdoDefault(
+                srdo.DIRECTION_INVALID,
+                SCT_MS,
+                SRVT_MS,
+                (normal, inverted),
+                command_mapping(),
+                "safety command of the PLC, consumed",
+            ),
+        ]
+    )
+    objs.append(
+        data_object(
+            SAFETY_COMMAND,
+            "Safety command",
+            COMMAND_FIELDS,
+            "ro",
+            "as received from the PLC (hil.protocols.safe_motion)",
+        )
+    )
+    objs.append(
+        data_object(SAFETY_COMMAND_INVERTED, "Safety command (inverted)", COMMAND_FIELDS, "ro")
+    )
+    objs.append(
+        data_object(
+            SAFE_SPEED,
+            "Safe speed",
+            SAFE_SPEED_FIELDS,
+            "ro",
+            "mm/s; state bits: see hil.protocols.safe_motion",
+        )
+    )
+    objs.append(data_object(SAFE_SPEED_INVERTED, "Safe speed (inverted)", SAFE_SPEED_FIELDS, "ro"))
     if stepper_axes:
-        objs.append(record(SAFE_MOTION_CONFIG, "Safe motion configuration", {
-            n + 1: Entry(f"Travel per revolution axis {n}", c.REAL32, "rw", 40.0, 0,
-                         description="mm of travel per motor revolution (belt pulley, cable spool "
-                                     "circumference): converts step/s to the mm/s of the "
-                                     "speed limit and the safe speed")
-            for n in range(stepper_axes)}))
-    objs.append(record(SAFE_MOTION_STATUS, "Safe motion status", {
-        1: Entry("Stop active", c.UNSIGNED8, "ro", 0, pdo_mappable=True,
-                 description="0 none, 1 OS halt, 2 ES quick stop"),
-        2: Entry("Limit in force", c.UNSIGNED16, "ro", NO_LIMIT, pdo_mappable=True,
-                 description="mm/s (0xFFFF none)"),
-        3: Entry("Command consumer state", c.UNSIGNED8, "ro", 0, pdo_mappable=True,
-                 description="0 off (not commissioned or not operational), 1 waiting for "
-                             "the first pair, 2 valid, 3 safe state (latched until the node "
-                             "re-enters operational)"),
-        4: Entry("Stop cause", c.UNSIGNED8, "ro", 0,
-                 description="StopCause: 1 command, 2 SRDO safe state, 3 PLC heartbeat "
-                             "lost, 4 no valid command yet"),
-        5: Entry("Safe state reason", c.UNSIGNED16, "ro", 0,
-                 description="the SRDO EMCY code (0xFF40..0xFF45) or 0x8130 (heartbeat)"),
-    }))
+        objs.append(
+            record(
+                SAFE_MOTION_CONFIG,
+                "Safe motion configuration",
+                {
+                    n + 1: Entry(
+                        f"Travel per revolution axis {n}",
+                        c.REAL32,
+                        "rw",
+                        40.0,
+                        0,
+                        description="mm of travel per motor revolution (belt pulley, cable spool "
+                        "circumference): converts step/s to the mm/s of the "
+                        "speed limit and the safe speed",
+                    )
+                    for n in range(stepper_axes)
+                },
+            )
+        )
+    objs.append(
+        record(
+            SAFE_MOTION_STATUS,
+            "Safe motion status",
+            {
+                1: Entry(
+                    "Stop active",
+                    c.UNSIGNED8,
+                    "ro",
+                    0,
+                    pdo_mappable=True,
+                    description="0 none, 1 OS halt, 2 ES quick stop",
+                ),
+                2: Entry(
+                    "Limit in force",
+                    c.UNSIGNED16,
+                    "ro",
+                    NO_LIMIT,
+                    pdo_mappable=True,
+                    description="mm/s (0xFFFF none)",
+                ),
+                3: Entry(
+                    "Command consumer state",
+                    c.UNSIGNED8,
+                    "ro",
+                    0,
+                    pdo_mappable=True,
+                    description="0 off (not commissioned or not operational), 1 waiting for "
+                    "the first pair, 2 valid, 3 safe state (latched until the node "
+                    "re-enters operational)",
+                ),
+                4: Entry(
+                    "Stop cause",
+                    c.UNSIGNED8,
+                    "ro",
+                    0,
+                    description="StopCause: 1 command, 2 SRDO safe state, 3 PLC heartbeat "
+                    "lost, 4 no valid command yet",
+                ),
+                5: Entry(
+                    "Safe state reason",
+                    c.UNSIGNED16,
+                    "ro",
+                    0,
+                    description="the SRDO EMCY code (0xFF40..0xFF45) or 0x8130 (heartbeat)",
+                ),
+            },
+        )
+    )
     return objs

@@ -83,17 +83,41 @@ SCAN_WATCHDOG_MS = 5
 #: by the watchdog than a silent one by the drives
 SCAN_WATCHDOG_MAX_MS = sm.SCT_MS - 1
 
-INPUT_FIELDS = {1: ("E-stop pressed", 8), 2: ("Enabling switch held", 8),
-                3: ("Mode selector", 8), 4: ("Light curtain interrupted", 8),
-                5: ("Safety mat occupied", 8), 6: ("Scanner distance", 16),
-                7: ("Contact force", 16), 8: ("Force input valid", 8)}
-STATUS_FIELDS = {1: ("Active mode", 8), 2: ("Stop request", 8), 3: ("Interaction level", 8),
-                 4: ("Pending mode", 8), 5: ("Speed limit", 16), 6: ("Force limit", 16),
-                 7: ("Human distance", 16), 8: ("Arm speed", 16), 9: ("Last event", 16),
-                 10: ("Rejected requests", 16), 11: ("Stops", 16), 12: ("Contact force", 16)}
+INPUT_FIELDS = {
+    1: ("E-stop pressed", 8),
+    2: ("Enabling switch held", 8),
+    3: ("Mode selector", 8),
+    4: ("Light curtain interrupted", 8),
+    5: ("Safety mat occupied", 8),
+    6: ("Scanner distance", 16),
+    7: ("Contact force", 16),
+    8: ("Force input valid", 8),
+}
+STATUS_FIELDS = {
+    1: ("Active mode", 8),
+    2: ("Stop request", 8),
+    3: ("Interaction level", 8),
+    4: ("Pending mode", 8),
+    5: ("Speed limit", 16),
+    6: ("Force limit", 16),
+    7: ("Human distance", 16),
+    8: ("Arm speed", 16),
+    9: ("Last event", 16),
+    10: ("Rejected requests", 16),
+    11: ("Stops", 16),
+    12: ("Contact force", 16),
+}
 _UNITS = {6: "mm", 7: "0.1 N"}
-_STATUS_UNITS = {5: "mm/s (0 while stopped)", 6: "N", 7: "mm, the scanner's", 8: "mm/s",
-                 9: "EMCY code", 12: "0.1 N", 4: "0 none", 2: "0 none, 1 OS, 2 ES"}
+_STATUS_UNITS = {
+    5: "mm/s (0 while stopped)",
+    6: "N",
+    7: "mm, the scanner's",
+    8: "mm/s",
+    9: "EMCY code",
+    12: "0.1 N",
+    4: "0 none",
+    2: "0 none, 1 OS, 2 ES",
+}
 
 DEVICE_INFO = DeviceInfo(
     vendor_name="HIL virtual devices",
@@ -118,75 +142,236 @@ def _types(bits: int) -> int:
 
 
 def srdo_defaults() -> list[SrdoDefault]:
-    defaults = [SrdoDefault(srdo.DIRECTION_TX, sm.REFRESH_MS, sm.SRVT_MS, (0, 0),
-                            sm.command_mapping(), "safety command, produced")]
+    defaults = [
+        SrdoDefault(
+            srdo.DIRECTION_TX,
+            sm.REFRESH_MS,
+            sm.SRVT_MS,
+            (0, 0),
+            sm.command_mapping(),
+            "safety command, produced",
+        )
+    ]
     for k, node in enumerate(MONITORED_NODES):
-        defaults.append(SrdoDefault(srdo.DIRECTION_RX, sm.SCT_MS, sm.SRVT_MS,
-                                    srdo.default_cob_ids(1, node),
-                                    sm.safe_speed_mapping(drive_speed_index(k)),
-                                    f"safe speed of node {node}, consumed"))
+        defaults.append(
+            SrdoDefault(
+                srdo.DIRECTION_RX,
+                sm.SCT_MS,
+                sm.SRVT_MS,
+                srdo.default_cob_ids(1, node),
+                sm.safe_speed_mapping(drive_speed_index(k)),
+                f"safe speed of node {node}, consumed",
+            )
+        )
     return defaults
 
 
 def _application_objects() -> list[Obj]:
     objs = [
-        data_object(sm.SAFETY_COMMAND, "Safety command", sm.COMMAND_FIELDS, "ro",
-                    "as sent in SRDO 1 (hil.protocols.safe_motion)"),
-        data_object(sm.SAFETY_COMMAND_INVERTED, "Safety command (inverted)",
-                    sm.COMMAND_FIELDS, "ro"),
+        data_object(
+            sm.SAFETY_COMMAND,
+            "Safety command",
+            sm.COMMAND_FIELDS,
+            "ro",
+            "as sent in SRDO 1 (hil.protocols.safe_motion)",
+        ),
+        data_object(
+            sm.SAFETY_COMMAND_INVERTED, "Safety command (inverted)", sm.COMMAND_FIELDS, "ro"
+        ),
     ]
     for k, node in enumerate(MONITORED_NODES):
-        objs.append(data_object(drive_speed_index(k), f"Drive {k} safe speed",
-                                sm.SAFE_SPEED_FIELDS, "ro", "mm/s; as received"))
-        objs.append(data_object(drive_speed_index(k) + 1, f"Drive {k} safe speed (inverted)",
-                                sm.SAFE_SPEED_FIELDS, "ro"))
-    objs.append(Obj(MONITORED_DRIVES, "Monitored drives", ARRAY, {
-        0: Entry("Highest sub-index supported", c.UNSIGNED8, "const", MAX_MONITORED),
-        **{k + 1: Entry(f"Node of SRDO {k + 2}", c.UNSIGNED8, "ro", node,
-                        description="0 = SRDO not used")
-           for k, node in enumerate(MONITORED_NODES)}}))
-    objs.append(record(INPUTS, "Safety inputs", {
-        sub: Entry(name, _types(bits), "ro", 0, pdo_mappable=True,
-                   description=_UNITS.get(sub, "0/1" if bits == 8 and sub != 3 else
-                                          "mode 1..4, 0 = none"))
-        for sub, (name, bits) in INPUT_FIELDS.items()}))
-    objs.append(var(SAFEGUARDS_INSTALLED, Entry(
-        "Safeguards installed", c.UNSIGNED32, "rw", DEFAULT_SAFEGUARDS,
-        description="bit pattern of safety.safeguards (set per cell); only in pre-operational")))
-    objs.append(var(SAFEGUARDS_EFFECTIVE, Entry(
-        "Safeguards effective", c.UNSIGNED32, "ro", 0, pdo_mappable=True,
-        description="installed minus those failing now (speed monitoring, F/T sensor)")))
-    objs.append(var(MODE_REQUEST, Entry(
-        "Mode request", c.UNSIGNED8, "rw", 0, 0, 4, pdo_mappable=True,
-        description="1..4 = M1..M4; each write is one request, judged at the next "
-                    "scan; 0 = none")))
-    objs.append(record(STATUS, "Safety status", {
-        sub: Entry(name, _types(bits), "ro", 0, pdo_mappable=True,
-                   description=_STATUS_UNITS.get(sub, ""))
-        for sub, (name, bits) in STATUS_FIELDS.items()}))
-    objs.append(record(FORCE_INPUT, "Force input (monitored, non-safe)", {
-        1: Entry("JR3 bridge node", c.UNSIGNED8, "rw", 0x20, 0, 127,
-                 description="force frames 0x600 + node; 0 = no force input"),
-        2: Entry("Full scale Fx", c.UNSIGNED16, "rw", 200, 1, description="N"),
-        3: Entry("Full scale Fy", c.UNSIGNED16, "rw", 200, 1, description="N"),
-        4: Entry("Full scale Fz", c.UNSIGNED16, "rw", 400, 1, description="N"),
-        5: Entry("Stale timeout", c.UNSIGNED16, "rw", 50, 1,
-                 description="ms without a force frame: F/T sensor safeguard missing"),
-    }))
-    objs.append(record(SEPARATION, "Separation allowance", {
-        1: Entry("Human approach speed", c.UNSIGNED16, "rw", 1600, 0,
-                 description="mm/s (ISO 13855 walking speed)"),
-        2: Entry("Response time", c.UNSIGNED16, "rw", 150, 0,
-                 description="ms: the modes see the scanner distance minus speed x time"),
-    }))
-    objs.append(record(SCAN_WATCHDOG, "Scan watchdog", {
-        1: Entry("Watchdog time", c.UNSIGNED16, "rw", SCAN_WATCHDOG_MS, 1,
-                 SCAN_WATCHDOG_MAX_MS,
-                 description="ms without a completed scan: SRDOs stop, EMCY 0x6010; only "
-                             "in pre-operational"),
-        2: Entry("Expired", c.UNSIGNED8, "ro", 0,
-                 description="1: no scan, no SRDO until NMT reset node"),
-    }))
+        objs.append(
+            data_object(
+                drive_speed_index(k),
+                f"Drive {k} safe speed",
+                sm.SAFE_SPEED_FIELDS,
+                "ro",
+                "mm/s; as received",
+            )
+        )
+        objs.append(
+            data_object(
+                drive_speed_index(k) + 1,
+                f"Drive {k} safe speed (inverted)",
+                sm.SAFE_SPEED_FIELDS,
+                "ro",
+            )
+        )
+    objs.append(
+        Obj(
+            MONITORED_DRIVES,
+            "Monitored drives",
+            ARRAY,
+            {
+                0: Entry("Highest sub-index supported", c.UNSIGNED8, "const", MAX_MONITORED),
+                **{
+                    k + 1: Entry(
+                        f"Node of SRDO {k + 2}",
+                        c.UNSIGNED8,
+                        "ro",
+                        node,
+                        description="0 = SRDO not used",
+                    )
+                    for k, node in enumerate(MONITORED_NODES)
+                },
+            },
+        )
+    )
+    objs.append(
+        record(
+            INPUTS,
+            "Safety inputs",
+            {
+                sub: Entry(
+                    name,
+                    _types(bits),
+                    "ro",
+                    0,
+                    pdo_mappable=True,
+                    description=_UNITS.get(
+                        sub, "0/1" if bits == 8 and sub != 3 else "mode 1..4, 0 = none"
+                    ),
+                )
+                for sub, (name, bits) in INPUT_FIELDS.items()
+            },
+        )
+    )
+    objs.append(
+        var(
+            SAFEGUARDS_INSTALLED,
+            Entry(
+                "Safeguards installed",
+                c.UNSIGNED32,
+                "rw",
+                DEFAULT_SAFEGUARDS,
+                description="bit pattern of safety.safeguards (set per cell); only in "
+                "pre-operational",
+            ),
+        )
+    )
+    objs.append(
+        var(
+            SAFEGUARDS_EFFECTIVE,
+            Entry(
+                "Safeguards effective",
+                c.UNSIGNED32,
+                "ro",
+                0,
+                pdo_mappable=True,
+                description="installed minus those failing now (speed monitoring, F/T sensor)",
+            ),
+        )
+    )
+    objs.append(
+        var(
+            MODE_REQUEST,
+            Entry(
+                "Mode request",
+                c.UNSIGNED8,
+                "rw",
+                0,
+                0,
+                4,
+                pdo_mappable=True,
+                description="1..4 = M1..M4; each write is one request, judged at the next "
+                "scan; 0 = none",
+            ),
+        )
+    )
+    objs.append(
+        record(
+            STATUS,
+            "Safety status",
+            {
+                sub: Entry(
+                    name,
+                    _types(bits),
+                    "ro",
+                    0,
+                    pdo_mappable=True,
+                    description=_STATUS_UNITS.get(sub, ""),
+                )
+                for sub, (name, bits) in STATUS_FIELDS.items()
+            },
+        )
+    )
+    objs.append(
+        record(
+            FORCE_INPUT,
+            "Force input (monitored, non-safe)",
+            {
+                1: Entry(
+                    "JR3 bridge node",
+                    c.UNSIGNED8,
+                    "rw",
+                    0x20,
+                    0,
+                    127,
+                    description="force frames 0x600 + node; 0 = no force input",
+                ),
+                2: Entry("Full scale Fx", c.UNSIGNED16, "rw", 200, 1, description="N"),
+                3: Entry("Full scale Fy", c.UNSIGNED16, "rw", 200, 1, description="N"),
+                4: Entry("Full scale Fz", c.UNSIGNED16, "rw", 400, 1, description="N"),
+                5: Entry(
+                    "Stale timeout",
+                    c.UNSIGNED16,
+                    "rw",
+                    50,
+                    1,
+                    description="ms without a force frame: F/T sensor safeguard missing",
+                ),
+            },
+        )
+    )
+    objs.append(
+        record(
+            SEPARATION,
+            "Separation allowance",
+            {
+                1: Entry(
+                    "Human approach speed",
+                    c.UNSIGNED16,
+                    "rw",
+                    1600,
+                    0,
+                    description="mm/s (ISO 13855 walking speed)",
+                ),
+                2: Entry(
+                    "Response time",
+                    c.UNSIGNED16,
+                    "rw",
+                    150,
+                    0,
+                    description="ms: the modes see the scanner distance minus speed x time",
+                ),
+            },
+        )
+    )
+    objs.append(
+        record(
+            SCAN_WATCHDOG,
+            "Scan watchdog",
+            {
+                1: Entry(
+                    "Watchdog time",
+                    c.UNSIGNED16,
+                    "rw",
+                    SCAN_WATCHDOG_MS,
+                    1,
+                    SCAN_WATCHDOG_MAX_MS,
+                    description="ms without a completed scan: SRDOs stop, EMCY 0x6010; only "
+                    "in pre-operational",
+                ),
+                2: Entry(
+                    "Expired",
+                    c.UNSIGNED8,
+                    "ro",
+                    0,
+                    description="1: no scan, no SRDO until NMT reset node",
+                ),
+            },
+        )
+    )
     return objs
 
 

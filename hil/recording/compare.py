@@ -60,10 +60,15 @@ def cut_cycle(rec: Recording, cycle: int, rest: Iterator[Frame]) -> int | None:
 
 def cut_note(rec: Recording, cycle: int) -> str:
     why = {"interrupted": "interrupted", "stopped": "the recorder was stopped"}.get(
-        rec.end or "", "the file was cut short" if rec.truncated else "it does not say it "
-        "ended on a cycle boundary")
-    return (f"recording ends mid-cycle {cycle} ({why}); compared up to the last complete "
-            f"cycle {cycle - 1}")
+        rec.end or "",
+        "the file was cut short"
+        if rec.truncated
+        else "it does not say it ended on a cycle boundary",
+    )
+    return (
+        f"recording ends mid-cycle {cycle} ({why}); compared up to the last complete "
+        f"cycle {cycle - 1}"
+    )
 
 
 class Diverged(Exception):
@@ -95,14 +100,18 @@ class Comparator:
         pending = self.pending
         if self.exact:
             if not pending:
-                self._fail("unexpected frame: the recording has no frame here", None,
-                           (t_us, can_id, data))
+                self._fail(
+                    "unexpected frame: the recording has no frame here", None, (t_us, can_id, data)
+                )
             exp = pending[0]
             if exp.can_id != can_id or exp.data != data:
                 self._fail("different frame", exp, (t_us, can_id, data))
             if t_us is not None and exp.t_us != t_us:
-                self._fail(f"same frame at another time ({t_us - exp.t_us:+d} us)", exp,
-                           (t_us, can_id, data))
+                self._fail(
+                    f"same frame at another time ({t_us - exp.t_us:+d} us)",
+                    exp,
+                    (t_us, can_id, data),
+                )
             pending.popleft()
             self.compared += 1
             return
@@ -115,13 +124,19 @@ class Comparator:
                 if exp.data != data:
                     self._fail("different frame", exp, (t_us, can_id, data))
                 if abs(exp.t_us - ref) > self.window_us:
-                    self._fail(f"frame outside the window ({ref - exp.t_us:+d} us)", exp,
-                               (t_us, can_id, data))
+                    self._fail(
+                        f"frame outside the window ({ref - exp.t_us:+d} us)",
+                        exp,
+                        (t_us, can_id, data),
+                    )
                 del pending[k]
                 self.compared += 1
                 return
-        self._fail(f"unexpected frame: no recorded frame with this CAN ID within "
-                   f"±{self.window_us} us", pending[0] if pending else None, (t_us, can_id, data))
+        self._fail(
+            f"unexpected frame: no recorded frame with this CAN ID within ±{self.window_us} us",
+            pending[0] if pending else None,
+            (t_us, can_id, data),
+        )
 
     def expire(self, now_us: int) -> None:
         """Window mode: recorded frames older than the window were never produced."""

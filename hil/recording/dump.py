@@ -31,8 +31,14 @@ from hil.recording.mcap_reader import ReadLimits
 from hil.recording.sources import open_recording
 
 
-def dump(path: str | Path, out: TextIO | None = None, *, cell_file: str | Path | None = None,
-         limit: int | None = None, limits: ReadLimits | None = None) -> int:
+def dump(
+    path: str | Path,
+    out: TextIO | None = None,
+    *,
+    cell_file: str | Path | None = None,
+    limit: int | None = None,
+    limits: ReadLimits | None = None,
+) -> int:
     """Print a recording decoded; returns the number of frames printed."""
     out = sys.stdout if out is None else out
     rec = open_recording(path, limits)
@@ -61,8 +67,10 @@ def dump(path: str | Path, out: TextIO | None = None, *, cell_file: str | Path |
             can_id = f"{f.can_id:08X}" if f.extended else f"{f.can_id:03X}"
             dlc = f.dlc if f.dlc is not None else len(f.data)
             data = " ".join(f"{b:02X}" for b in f.data)
-            out.write(f"({f.t_us / 1e6:.6f}) {bus}  {f.direction}  {can_id:<8} [{dlc}]  "
-                      f"{data:<23}  {meaning}\n")
+            out.write(
+                f"({f.t_us / 1e6:.6f}) {bus}  {f.direction}  {can_id:<8} [{dlc}]  "
+                f"{data:<23}  {meaning}\n"
+            )
             n += 1
         rec.close()
         if rec.truncated:

@@ -31,14 +31,35 @@ def dlc_code(n_bytes: int) -> int:
     return 15
 
 
-def frame_payload(bus: str, direction: str, can_id: int, data: bytes, *, extended=False,
-                  remote=False, error=False, fd=False, brs=False, dlc: int | None = None) -> bytes:
+def frame_payload(
+    bus: str,
+    direction: str,
+    can_id: int,
+    data: bytes,
+    *,
+    extended=False,
+    remote=False,
+    error=False,
+    fd=False,
+    brs=False,
+    dlc: int | None = None,
+) -> bytes:
     """The JSON payload of one frame (what the writer thread produces, in readable form)."""
-    return json.dumps({
-        "bus": bus, "direction": direction, "id": can_id, "extended": extended, "remote": remote,
-        "error": error, "fd": fd, "brs": brs,
-        "dlc": dlc_code(len(data)) if dlc is None else dlc,
-        "data": b64(bytes(data)).decode()}, separators=(",", ":")).encode()
+    return json.dumps(
+        {
+            "bus": bus,
+            "direction": direction,
+            "id": can_id,
+            "extended": extended,
+            "remote": remote,
+            "error": error,
+            "fd": fd,
+            "brs": brs,
+            "dlc": dlc_code(len(data)) if dlc is None else dlc,
+            "data": b64(bytes(data)).decode(),
+        },
+        separators=(",", ":"),
+    ).encode()
 
 
 _FRAME_BOOLS = ("extended", "remote", "error", "fd", "brs")
@@ -65,11 +86,13 @@ def _frame_problem(obj) -> str | None:
         if type(obj[key]) is not bool:
             return f"{key!r}: expected true or false, got {json.dumps(obj[key])[:40]}"
     if obj["direction"] not in ("rx", "tx"):
-        return f"'direction': expected \"rx\" or \"tx\", got {json.dumps(obj['direction'])[:40]}"
+        return f'\'direction\': expected "rx" or "tx", got {json.dumps(obj["direction"])[:40]}'
     top = 0x1FFFFFFF if obj["extended"] else 0x7FF
     if not 0 <= obj["id"] <= top:
-        return f"'id': expected 0..0x{top:X} ({'29' if obj['extended'] else '11'}-bit), " \
-               f"got {obj['id']}"
+        return (
+            f"'id': expected 0..0x{top:X} ({'29' if obj['extended'] else '11'}-bit), "
+            f"got {obj['id']}"
+        )
     if not 0 <= obj["dlc"] <= 15:
         return f"'dlc': expected 0..15, got {obj['dlc']}"
     if obj["fd"] and obj["remote"]:
@@ -100,27 +123,33 @@ def decode_frame(payload: bytes, where: str | None = None) -> dict:
                 problem = _payload_problem(obj, data)
                 obj["data"] = data
     if problem is not None:
-        raise RecordingFormatError(f"{where + ': ' if where else ''}{CAN_SCHEMA_NAME} payload "
-                                   f"{problem}")
+        raise RecordingFormatError(
+            f"{where + ': ' if where else ''}{CAN_SCHEMA_NAME} payload {problem}"
+        )
     return obj
 
 
 def _payload_problem(obj: dict, data: bytes) -> str | None:
     if len(data) > (64 if obj["fd"] else 8):
-        return (f"'data': {len(data)} bytes, more than a "
-                f"{'CAN FD' if obj['fd'] else 'classic'} frame carries "
-                f"({64 if obj['fd'] else 8})")
+        return (
+            f"'data': {len(data)} bytes, more than a "
+            f"{'CAN FD' if obj['fd'] else 'classic'} frame carries "
+            f"({64 if obj['fd'] else 8})"
+        )
     if obj["remote"]:
         if data or obj["dlc"] > 8:
             return "remote frame with data or a DLC above 8"
     elif obj["dlc"] != dlc_code(len(data)):
-        return f"'dlc' {obj['dlc']} does not match its {len(data)} data bytes " \
-               f"(expected {dlc_code(len(data))})"
+        return (
+            f"'dlc' {obj['dlc']} does not match its {len(data)} data bytes "
+            f"(expected {dlc_code(len(data))})"
+        )
     return None
 
 
-def iter_frames(path: str | Path, limits: ReadLimits | None = None
-                ) -> Iterator[tuple[McapMessage, dict]]:
+def iter_frames(
+    path: str | Path, limits: ReadLimits | None = None
+) -> Iterator[tuple[McapMessage, dict]]:
     """(message, decoded frame) of every CAN frame channel of a recording, in file order."""
     with McapFile(path, limits) as mcap:
         for msg in mcap.messages(CAN_SCHEMA_NAME):

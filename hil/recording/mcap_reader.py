@@ -48,16 +48,26 @@ class RecordingFormatError(ValueError):
 
 MAX_CHUNK_BYTES = 64 << 20  # uncompressed bytes of one chunk a reader accepts (--max-chunk-mib)
 MAX_RECORD_BYTES = 16 << 20  # bytes of any other record (--max-record-mib)
-OP_NAMES = {OP_HEADER: "Header", OP_FOOTER: "Footer", OP_SCHEMA: "Schema",
-             OP_CHANNEL: "Channel", OP_MESSAGE: "Message", OP_CHUNK: "Chunk",
-             OP_MESSAGE_INDEX: "Message Index", OP_CHUNK_INDEX: "Chunk Index",
-             OP_STATISTICS: "Statistics", OP_METADATA: "Metadata",
-             OP_METADATA_INDEX: "Metadata Index", OP_SUMMARY_OFFSET: "Summary Offset",
-             OP_DATA_END: "Data End"}
+OP_NAMES = {
+    OP_HEADER: "Header",
+    OP_FOOTER: "Footer",
+    OP_SCHEMA: "Schema",
+    OP_CHANNEL: "Channel",
+    OP_MESSAGE: "Message",
+    OP_CHUNK: "Chunk",
+    OP_MESSAGE_INDEX: "Message Index",
+    OP_CHUNK_INDEX: "Chunk Index",
+    OP_STATISTICS: "Statistics",
+    OP_METADATA: "Metadata",
+    OP_METADATA_INDEX: "Metadata Index",
+    OP_SUMMARY_OFFSET: "Summary Offset",
+    OP_DATA_END: "Data End",
+}
 # records this reader never uses: skipped unread (an attachment may be large and is no frame)
 _SKIPPED_IN_DATA = frozenset((OP_MESSAGE_INDEX, OP_ATTACHMENT))
-_SKIPPED_IN_SUMMARY = frozenset((OP_CHUNK_INDEX, OP_MESSAGE_INDEX, OP_SUMMARY_OFFSET,
-                                 OP_ATTACHMENT_INDEX))
+_SKIPPED_IN_SUMMARY = frozenset(
+    (OP_CHUNK_INDEX, OP_MESSAGE_INDEX, OP_SUMMARY_OFFSET, OP_ATTACHMENT_INDEX)
+)
 
 
 def _mib(n: int) -> str:
@@ -87,8 +97,10 @@ class McapMessage:
         """Where the record is, for error messages."""
         if self.chunk_pos is None:
             return f"Message record at byte {self.offset}"
-        return (f"Message record at byte {self.chunk_pos} of the chunk at byte {self.offset} "
-                "(uncompressed)")
+        return (
+            f"Message record at byte {self.chunk_pos} of the chunk at byte {self.offset} "
+            "(uncompressed)"
+        )
 
 
 class _Fields:
@@ -101,10 +113,11 @@ class _Fields:
         if n > len(self.body) - self.pos:
             raise RecordingFormatError(
                 f"{self.where}: {what} ({n} bytes at byte {self.pos} of the body) runs past "
-                f"the end of the record ({len(self.body)} bytes)")
+                f"the end of the record ({len(self.body)} bytes)"
+            )
         start = self.pos
         self.pos += n
-        return self.body[start:self.pos]
+        return self.body[start : self.pos]
 
     def number(self, fmt: str, what: str) -> int:
         return struct.unpack("<" + fmt, self._take(struct.calcsize(fmt), what))[0]
@@ -134,7 +147,8 @@ def _decompress(where: str, compression: str, data, size: int, limit: int) -> by
     if size > limit:
         raise RecordingFormatError(
             f"{where}: declares {size} uncompressed bytes, past the limit of {_mib(limit)} "
-            "(raise it with --max-chunk-mib)")
+            "(raise it with --max-chunk-mib)"
+        )
     if compression == "":
         out = bytes(data)
     elif compression == "zstd":
@@ -142,7 +156,8 @@ def _decompress(where: str, compression: str, data, size: int, limit: int) -> by
 
         try:
             reader = zstandard.ZstdDecompressor(max_window_size=max(limit, 8 << 20)).stream_reader(
-                bytes(data), read_across_frames=True)
+                bytes(data), read_across_frames=True
+            )
             parts, n = [], 0
             while n <= size:
                 part = reader.read(size + 1 - n)
@@ -157,21 +172,26 @@ def _decompress(where: str, compression: str, data, size: int, limit: int) -> by
         try:
             import lz4.frame
         except ImportError:
-            raise RecordingFormatError(f"{where}: lz4-compressed chunk; reading it needs the "
-                                       "lz4 package (pip install lz4)") from None
+            raise RecordingFormatError(
+                f"{where}: lz4-compressed chunk; reading it needs the lz4 package (pip install lz4)"
+            ) from None
         try:
             out = lz4.frame.LZ4FrameDecompressor().decompress(bytes(data), max_length=size + 1)
         except RuntimeError as err:
             raise RecordingFormatError(f"{where}: corrupt lz4 data ({err})") from None
     else:
-        raise RecordingFormatError(f"{where}: unsupported chunk compression {compression[:40]!r}"
-                                   "; accepted: zstd, lz4, none")
+        raise RecordingFormatError(
+            f"{where}: unsupported chunk compression {compression[:40]!r}"
+            "; accepted: zstd, lz4, none"
+        )
     if len(out) > size:
-        raise RecordingFormatError(f"{where}: inflates past the {size} uncompressed bytes it "
-                                   "declares (refused there)")
+        raise RecordingFormatError(
+            f"{where}: inflates past the {size} uncompressed bytes it declares (refused there)"
+        )
     if len(out) < size:
-        raise RecordingFormatError(f"{where}: inflates to {len(out)} bytes, not the {size} "
-                                   "uncompressed bytes it declares")
+        raise RecordingFormatError(
+            f"{where}: inflates to {len(out)} bytes, not the {size} uncompressed bytes it declares"
+        )
     return out
 
 
@@ -240,15 +260,20 @@ class McapFile:
 
     def topics(self, schema_name: str) -> list[int]:
         """Channel IDs whose schema has this name."""
-        return [cid for cid, (_t, sid, _e) in self.channels.items()
-                if sid in self.schemas and self.schemas[sid][0] == schema_name]
+        return [
+            cid
+            for cid, (_t, sid, _e) in self.channels.items()
+            if sid in self.schemas and self.schemas[sid][0] == schema_name
+        ]
 
     def _where(self, opcode: int, at: int, chunk_at: int | None = None) -> str:
         name = OP_NAMES.get(opcode, f"opcode 0x{opcode:02X}")
         if chunk_at is None:
             return f"{self.path}: {name} record at byte {at}"
-        return f"{self.path}: {name} record at byte {at} of the chunk at byte {chunk_at} " \
-               "(uncompressed)"
+        return (
+            f"{self.path}: {name} record at byte {at} of the chunk at byte {chunk_at} "
+            "(uncompressed)"
+        )
 
     def _read_summary(self) -> bool:
         if self.size < 8 + 9 + 20 + 8:
@@ -262,31 +287,38 @@ class McapFile:
         if not summary_start:
             return False
         if not 8 <= summary_start <= footer_at:
-            raise RecordingFormatError(f"{self.path}: Footer record at byte {footer_at}: summary "
-                                       f"start {summary_start} is outside the file")
+            raise RecordingFormatError(
+                f"{self.path}: Footer record at byte {footer_at}: summary "
+                f"start {summary_start} is outside the file"
+            )
         self.has_footer = True
         metadata_offsets = []
         for opcode, body, at in self._records(summary_start, footer_at, _SKIPPED_IN_SUMMARY):
             if opcode == OP_METADATA_INDEX:
                 fields = _Fields(body, self._where(opcode, at))
-                metadata_offsets.append((fields.number("Q", "offset"), fields.number("Q", "length"),
-                                         fields.where))
+                metadata_offsets.append(
+                    (fields.number("Q", "offset"), fields.number("Q", "length"), fields.where)
+                )
             else:
                 self._handle(opcode, body, None, at)
         for offset, n, where in metadata_offsets:
             if not 8 <= offset <= footer_at - 9 or n < 9:
-                raise RecordingFormatError(f"{where}: points at byte {offset} ({n} bytes), "
-                                           "where the file has no Metadata record")
+                raise RecordingFormatError(
+                    f"{where}: points at byte {offset} ({n} bytes), "
+                    "where the file has no Metadata record"
+                )
             found = self._records(offset, offset + n, section="the length its index gives")
             opcode, body, at = next(found, (None, None, None))
             if opcode != OP_METADATA:
-                raise RecordingFormatError(f"{where}: points at byte {offset}, where the file "
-                                           "has no Metadata record")
+                raise RecordingFormatError(
+                    f"{where}: points at byte {offset}, where the file has no Metadata record"
+                )
             self._handle(opcode, body, None, at)
         return True
 
-    def _records(self, pos: int, end: int | None = None, skip=frozenset(),
-                 section: str = "the summary") -> Iterator[tuple[int, memoryview, int]]:
+    def _records(
+        self, pos: int, end: int | None = None, skip=frozenset(), section: str = "the summary"
+    ) -> Iterator[tuple[int, memoryview, int]]:
         """(opcode, body, file offset) of each record from ``pos`` (to ``end``: ``section``)."""
         f = self._f
         f.seek(pos)
@@ -297,29 +329,40 @@ class McapFile:
             head = f.read(9)
             if len(head) < 9:
                 if end is not None:
-                    raise RecordingFormatError(f"{self.path}: record at byte {pos} runs past "
-                                               f"the end of {section} (byte {end})")
+                    raise RecordingFormatError(
+                        f"{self.path}: record at byte {pos} runs past "
+                        f"the end of {section} (byte {end})"
+                    )
                 self.truncated = "the file ends without a footer (was the recorder killed?)"
                 return
             opcode, length = struct.unpack("<BQ", head)
             if opcode == OP_CHUNK and length == UNFINISHED_LENGTH and end is None:
-                self.truncated = (f"its last chunk (at byte {pos}) was still being written "
-                                  "(was the recorder killed?)")
+                self.truncated = (
+                    f"its last chunk (at byte {pos}) was still being written "
+                    "(was the recorder killed?)"
+                )
                 return
-            limit = (self.max_chunk_bytes + (self.max_chunk_bytes >> 7) + (1 << 16)
-                     if opcode == OP_CHUNK else self.max_record_bytes)
+            limit = (
+                self.max_chunk_bytes + (self.max_chunk_bytes >> 7) + (1 << 16)
+                if opcode == OP_CHUNK
+                else self.max_record_bytes
+            )
             if length > limit and opcode not in skip:
                 flag = "--max-chunk-mib" if opcode == OP_CHUNK else "--max-record-mib"
                 raise RecordingFormatError(
                     f"{self._where(opcode, pos)}: {length} bytes long, past the limit of "
-                    f"{_mib(limit)} (raise it with {flag})")
+                    f"{_mib(limit)} (raise it with {flag})"
+                )
             if pos + 9 + length > limit_end:
                 if end is not None:
                     raise RecordingFormatError(
                         f"{self._where(opcode, pos)}: {length} bytes long, runs past the end "
-                        f"of {section} (byte {end})")
-                self.truncated = (f"its last record (opcode 0x{opcode:02X}, {length} bytes) is "
-                                  f"cut short at byte {self.size} (was the recorder killed?)")
+                        f"of {section} (byte {end})"
+                    )
+                self.truncated = (
+                    f"its last record (opcode 0x{opcode:02X}, {length} bytes) is "
+                    f"cut short at byte {self.size} (was the recorder killed?)"
+                )
                 return
             at = pos
             pos += 9 + length
@@ -345,21 +388,41 @@ class McapFile:
                 yield from out
                 out.clear()
 
-    def _handle(self, opcode: int, body, out: list | None, at: int, channels=None,
-                chunk_at: int | None = None) -> None:
-        if opcode not in (OP_MESSAGE, OP_CHUNK, OP_SCHEMA, OP_CHANNEL, OP_METADATA,
-                          OP_STATISTICS):
+    def _handle(
+        self,
+        opcode: int,
+        body,
+        out: list | None,
+        at: int,
+        channels=None,
+        chunk_at: int | None = None,
+    ) -> None:
+        if opcode not in (OP_MESSAGE, OP_CHUNK, OP_SCHEMA, OP_CHANNEL, OP_METADATA, OP_STATISTICS):
             return
         fields = _Fields(body, self._where(opcode, at, chunk_at))
         if opcode == OP_MESSAGE:
             if out is not None:
-                channel_id, seq, log_time, pub = (fields.number(t, w) for t, w in (
-                    ("H", "channel ID"), ("I", "sequence"), ("Q", "log time"),
-                    ("Q", "publish time")))
+                channel_id, seq, log_time, pub = (
+                    fields.number(t, w)
+                    for t, w in (
+                        ("H", "channel ID"),
+                        ("I", "sequence"),
+                        ("Q", "log time"),
+                        ("Q", "publish time"),
+                    )
+                )
                 if channels is None or channel_id in channels:
-                    out.append(McapMessage(channel_id, seq, log_time, pub, bytes(body[22:]),
-                                           at if chunk_at is None else chunk_at,
-                                           None if chunk_at is None else at))
+                    out.append(
+                        McapMessage(
+                            channel_id,
+                            seq,
+                            log_time,
+                            pub,
+                            bytes(body[22:]),
+                            at if chunk_at is None else chunk_at,
+                            None if chunk_at is None else at,
+                        )
+                    )
         elif opcode == OP_CHUNK:
             if out is None:
                 return
@@ -373,8 +436,9 @@ class McapFile:
             records = fields.blob("the records", prefix="Q")
             data = _decompress(fields.where, compression, records, usize, self.max_chunk_bytes)
             if crc and zlib.crc32(data) != crc:
-                raise RecordingFormatError(f"{fields.where}: chunk {self.complete_chunks} fails "
-                                           "its CRC (corrupt file)")
+                raise RecordingFormatError(
+                    f"{fields.where}: chunk {self.complete_chunks} fails its CRC (corrupt file)"
+                )
             self._chunk(data, out, channels, at)
             self.complete_chunks += 1
         elif opcode == OP_SCHEMA:
@@ -399,8 +463,10 @@ class McapFile:
             fields._take(42, "the counts and times")
             counts = _Fields(fields.blob("the channel message counts"), fields.where)
             if len(counts.body) % 10:
-                raise RecordingFormatError(f"{fields.where}: channel message counts of "
-                                           f"{len(counts.body)} bytes, not a multiple of 10")
+                raise RecordingFormatError(
+                    f"{fields.where}: channel message counts of "
+                    f"{len(counts.body)} bytes, not a multiple of 10"
+                )
             self.channel_counts = dict(struct.iter_unpack("<HQ", counts.body))
 
     def _chunk(self, data: bytes, out: list, channels, chunk_at: int) -> None:
@@ -410,25 +476,42 @@ class McapFile:
         max_record = self.max_record_bytes
         while pos < end:
             if end - pos < 9:
-                raise RecordingFormatError(f"{self.path}: record at byte {pos} of the chunk at "
-                                           f"byte {chunk_at} (uncompressed) is cut short by the "
-                                           "chunk's end")
+                raise RecordingFormatError(
+                    f"{self.path}: record at byte {pos} of the chunk at "
+                    f"byte {chunk_at} (uncompressed) is cut short by the "
+                    "chunk's end"
+                )
             opcode, length = unpack("<BQ", data, pos)
             body_start = pos + 9
             if length > end - body_start or length > max_record:
                 raise RecordingFormatError(
                     f"{self._where(opcode, pos, chunk_at)}: {length} bytes long, runs past the "
-                    f"end of its chunk ({end} bytes)" if length <= max_record else
-                    f"{self._where(opcode, pos, chunk_at)}: {length} bytes long, past the limit "
-                    f"of {_mib(max_record)} (raise it with --max-record-mib)")
+                    f"end of its chunk ({end} bytes)"
+                    if length <= max_record
+                    else f"{self._where(opcode, pos, chunk_at)}: {length} bytes long, "
+                    f"past the limit of {_mib(max_record)} (raise it with --max-record-mib)"
+                )
             if opcode == OP_MESSAGE and length >= 22:
                 channel_id, seq, log_time, pub = unpack("<HIQQ", data, body_start)
                 if channels is None or channel_id in channels:
-                    append(McapMessage(channel_id, seq, log_time, pub,
-                                       data[body_start + 22:body_start + length], chunk_at, pos))
+                    append(
+                        McapMessage(
+                            channel_id,
+                            seq,
+                            log_time,
+                            pub,
+                            data[body_start + 22 : body_start + length],
+                            chunk_at,
+                            pos,
+                        )
+                    )
             else:
-                self._handle(opcode, memoryview(data)[body_start:body_start + length], out, pos,
-                             channels, chunk_at)
+                self._handle(
+                    opcode,
+                    memoryview(data)[body_start : body_start + length],
+                    out,
+                    pos,
+                    channels,
+                    chunk_at,
+                )
             pos = body_start + length
-
-

@@ -47,19 +47,23 @@ def _io_errors():
 class McapWriter:
     """One MCAP file: schemas, channels, metadata records and messages (one thread only)."""
 
-    def __init__(self, path: Path, compression: str, chunk_size: int,
-                 message_index: bool = False):
+    def __init__(self, path: Path, compression: str, chunk_size: int, message_index: bool = False):
         if compression not in COMPRESSIONS:
-            raise ValueError(f"unknown compression {compression!r}; accepted: "
-                             f"{', '.join(COMPRESSIONS)}")
+            raise ValueError(
+                f"unknown compression {compression!r}; accepted: {', '.join(COMPRESSIONS)}"
+            )
         self._context = foxglove.Context()  # this file's channels only, not the global ones
         options = MCAPWriteOptions(
             compression=MCAPCompression.Zstd if compression == "zstd" else None,
-            compression_level=1, compression_threads=0, chunk_size=chunk_size,
-            emit_message_indexes=message_index)
+            compression_level=1,
+            compression_threads=0,
+            chunk_size=chunk_size,
+            emit_message_indexes=message_index,
+        )
         with _io_errors():
-            self._file = foxglove.open_mcap(path, allow_overwrite=True, context=self._context,
-                                            writer_options=options)
+            self._file = foxglove.open_mcap(
+                path, allow_overwrite=True, context=self._context, writer_options=options
+            )
         self._schemas: dict[str, foxglove.Schema] = {}
         self._log: dict[int, object] = {}  # channel ID -> its Channel.log
         self._channels: list[foxglove.Channel] = []
@@ -71,9 +75,11 @@ class McapWriter:
         """A JSON channel; its Schema and Channel records precede its first message."""
         if schema_name not in self._schemas:
             self._schemas[schema_name] = foxglove.Schema(
-                name=schema_name, encoding="jsonschema", data=json.dumps(schema, indent=1).encode())
-        channel = foxglove.Channel(topic, schema=self._schemas[schema_name],
-                                   message_encoding="json", context=self._context)
+                name=schema_name, encoding="jsonschema", data=json.dumps(schema, indent=1).encode()
+            )
+        channel = foxglove.Channel(
+            topic, schema=self._schemas[schema_name], message_encoding="json", context=self._context
+        )
         self._channels.append(channel)
         self._log[channel_id] = channel.log
 

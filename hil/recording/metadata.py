@@ -33,9 +33,17 @@ def portable_path(path: str | Path) -> str:
         return str(p)
 
 
-def base_metadata(*, cell, stepped: bool, bus: str, command_line: list[str] | None = None,
-                  scenario=None, cell_file: str | Path | None = None, seed: int | None = None,
-                  duration_s: float | None = None) -> dict[str, str]:
+def base_metadata(
+    *,
+    cell,
+    stepped: bool,
+    bus: str,
+    command_line: list[str] | None = None,
+    scenario=None,
+    cell_file: str | Path | None = None,
+    seed: int | None = None,
+    duration_s: float | None = None,
+) -> dict[str, str]:
     """The ``hil.recording`` metadata: what a replay needs to rebuild the run."""
     import hashlib
     import platform
@@ -48,10 +56,16 @@ def base_metadata(*, cell, stepped: bool, bus: str, command_line: list[str] | No
         "nodes": json.dumps({str(d.node_id): d.kind for d in cell.devices}),
         "command_line": json.dumps(sys.argv if command_line is None else command_line),
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "versions": json.dumps({
-            "hil-fieldbus": package_version("hil-fieldbus"), "python": platform.python_version(),
-            **{dist: package_version(dist) for dist in (
-                "python-can", "canopen", "foxglove-sdk", "zstandard", "numpy")}}),
+        "versions": json.dumps(
+            {
+                "hil-fieldbus": package_version("hil-fieldbus"),
+                "python": platform.python_version(),
+                **{
+                    dist: package_version(dist)
+                    for dist in ("python-can", "canopen", "foxglove-sdk", "zstandard", "numpy")
+                },
+            }
+        ),
     }
     source = scenario.path if scenario is not None else cell_file
     if source is not None:
@@ -63,5 +77,3 @@ def base_metadata(*, cell, stepped: bool, bus: str, command_line: list[str] | No
         meta["seed"] = str(scenario.seed if seed is None else seed)
         meta["duration_s"] = repr(float(scenario.duration_s if duration_s is None else duration_s))
     return meta
-
-

@@ -62,11 +62,23 @@ from typing import Any, Callable
 from hil.protocols.cia301 import SYNC_ID
 from hil.recording.frames import b64, dlc_code
 from hil.recording.mcap_writer import McapWriter
-from hil.recording.schemas import (CAN_FRAME_SCHEMA, CAN_SCHEMA_NAME, END_METADATA_NAME,
-                                   FORMAT_VERSION, HOST_VALUES_SCHEMA, HOST_VALUES_SCHEMA_NAME,
-                                   HOST_VALUES_TOPIC, METADATA_NAME, RECORDING_ENDS,
-                                   TRUTH_SCHEMA, TRUTH_SCHEMA_NAME, TRUTH_TOPIC, WORLD_RATE_HZ,
-                                   WORLD_SCHEMA, WORLD_SCHEMA_NAME)
+from hil.recording.schemas import (
+    CAN_FRAME_SCHEMA,
+    CAN_SCHEMA_NAME,
+    END_METADATA_NAME,
+    FORMAT_VERSION,
+    HOST_VALUES_SCHEMA,
+    HOST_VALUES_SCHEMA_NAME,
+    HOST_VALUES_TOPIC,
+    METADATA_NAME,
+    RECORDING_ENDS,
+    TRUTH_SCHEMA,
+    TRUTH_SCHEMA_NAME,
+    TRUTH_TOPIC,
+    WORLD_RATE_HZ,
+    WORLD_SCHEMA,
+    WORLD_SCHEMA_NAME,
+)
 
 log = logging.getLogger(__name__)
 
@@ -96,19 +108,28 @@ class Recorder:
     :meth:`close` finalises the file (summary and footer).
     """
 
-    def __init__(self, path: str | Path, *, metadata: dict[str, Any] | None = None,
-                 compression: str = "zstd", chunk_size: int = CHUNK_SIZE,
-                 chunk_max_age_s: float = CHUNK_MAX_AGE_S, max_queue: int = MAX_QUEUE,
-                 message_index: bool = False):
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        metadata: dict[str, Any] | None = None,
+        compression: str = "zstd",
+        chunk_size: int = CHUNK_SIZE,
+        chunk_max_age_s: float = CHUNK_MAX_AGE_S,
+        max_queue: int = MAX_QUEUE,
+        message_index: bool = False,
+    ):
         self.path = Path(path)
         try:
             self._writer = McapWriter(self.path, compression, chunk_size, message_index)
-            meta = {k: v if isinstance(v, str) else json.dumps(v)
-                    for k, v in (metadata or {}).items()}
+            meta = {
+                k: v if isinstance(v, str) else json.dumps(v) for k, v in (metadata or {}).items()
+            }
             self._writer.add_metadata(METADATA_NAME, {"format_version": FORMAT_VERSION, **meta})
         except OSError as err:
-            raise RecordError(f"{path}: cannot write the recording: "
-                              f"{err.strerror or err}") from None
+            raise RecordError(
+                f"{path}: cannot write the recording: {err.strerror or err}"
+            ) from None
         self.chunk_max_age_s = chunk_max_age_s
         self.max_queue = max_queue
         self._q: collections.deque = collections.deque()
@@ -128,8 +149,10 @@ class Recorder:
     def record_world(self, side, rate_hz: float = WORLD_RATE_HZ) -> None:
         """Record each device's physical truth (``world_state()``, what telemetry
         publishes) on ``/world/<node>`` at ``rate_hz`` of device time, after each step."""
-        writers = [(device, self.channel(f"/world/{device.node_id}", WORLD_SCHEMA_NAME,
-                                         WORLD_SCHEMA)) for device in side.devices]
+        writers = [
+            (device, self.channel(f"/world/{device.node_id}", WORLD_SCHEMA_NAME, WORLD_SCHEMA))
+            for device in side.devices
+        ]
         period_us = round(1e6 / rate_hz)
         due = [0]
 
@@ -138,8 +161,10 @@ class Recorder:
                 return
             due[0] = now_us + period_us
             for device, write in writers:
-                write(now_us * 1000, {"node": device.node_id, "kind": device.kind,
-                                      "values": device.world_state()})
+                write(
+                    now_us * 1000,
+                    {"node": device.node_id, "kind": device.kind, "values": device.world_state()},
+                )
 
         side.observers.append(record)
 
@@ -150,8 +175,9 @@ class Recorder:
         kind = world.kind
 
         def record(now_us: int) -> None:
-            write(now_us * 1000, {"t_s": now_us / 1e6, "world": kind,
-                                  "values": world.truth(now_us)})
+            write(
+                now_us * 1000, {"t_s": now_us / 1e6, "world": kind, "values": world.truth(now_us)}
+            )
 
         return record
 
@@ -193,21 +219,33 @@ class Recorder:
         channel = self._channel(f"/can/{bus}", CAN_SCHEMA_NAME, CAN_FRAME_SCHEMA)
         self._prefixes[channel.id] = tuple(
             b'{"bus":%s,"direction":"%s","id":' % (json.dumps(bus).encode(), d)
-            for d in (b"rx", b"tx"))
+            for d in (b"rx", b"tx")
+        )
         append, q, limit = self._q.append, self._q, self.max_queue
         ch = channel.id
         wait = self._backpressure
         if dispatcher is None:
+
             def tap(t_us: int, direction: str, can_id: int, data: bytes) -> None:
                 append((ch, t_us, direction, can_id, data, None))
                 if len(q) > limit:
                     wait()
         else:
+
             def tap(t_us: int, direction: str, can_id: int, data: bytes) -> None:
-                append((ch, t_us, direction, can_id, data,
-                        dispatcher.current_rx if direction == "rx" else None))
+                append(
+                    (
+                        ch,
+                        t_us,
+                        direction,
+                        can_id,
+                        data,
+                        dispatcher.current_rx if direction == "rx" else None,
+                    )
+                )
                 if len(q) > limit:
                     wait()
+
         return tap
 
     def attach(self, side, bus: str) -> None:
@@ -223,14 +261,14 @@ class Recorder:
 
         self._detach.append(detach)
 
-    def channel(self, topic: str, schema_name: str, schema: dict
-                ) -> Callable[[int, Any], None]:
+    def channel(self, topic: str, schema_name: str, schema: dict) -> Callable[[int, Any], None]:
         """A JSON channel of its own (telemetry): returns ``write(log_time_ns, obj)``."""
         ch = self._channel(topic, schema_name, schema).id
 
         def write(log_time_ns: int, obj: Any) -> None:
-            payload = obj if isinstance(obj, bytes) else json.dumps(
-                obj, separators=(",", ":")).encode()
+            payload = (
+                obj if isinstance(obj, bytes) else json.dumps(obj, separators=(",", ":")).encode()
+            )
             self._q.append((ch, int(log_time_ns), payload))
             if len(self._q) > self.max_queue:
                 self._backpressure()
@@ -250,8 +288,7 @@ class Recorder:
         def host_values(cycle: int, t_s: float, values: dict) -> None:
             keys = tuple(values)
             if keys != cache["keys"]:
-                body = b",".join(json.dumps(k).encode().replace(b"%", b"%%") + b":%r"
-                                 for k in keys)
+                body = b",".join(json.dumps(k).encode().replace(b"%", b"%%") + b":%r" for k in keys)
                 cache["keys"] = keys
                 cache["template"] = b'{"cycle":%d,"t_s":%r,"values":{' + body + b"}}"
             nums = tuple(values.values())
@@ -260,8 +297,9 @@ class Recorder:
                     raise ValueError
                 payload = cache["template"] % (cycle, float(t_s), *map(float, nums))
             except (TypeError, ValueError):
-                payload = json.dumps({"cycle": cycle, "t_s": t_s, "values": values},
-                                     separators=(",", ":")).encode()
+                payload = json.dumps(
+                    {"cycle": cycle, "t_s": t_s, "values": values}, separators=(",", ":")
+                ).encode()
             append((ch, round(t_s * 1e9), payload))
             if len(q) > self.max_queue:
                 self._backpressure()
@@ -296,19 +334,35 @@ class Recorder:
             item = popleft()
             if len(item) == 6:
                 ch, t_us, direction, can_id, data, msg = item
-                if msg is None or not (msg.is_extended_id or msg.is_remote_frame
-                                       or msg.is_error_frame or msg.is_fd):
-                    payload = b'%s%d,"extended":false,"remote":false,"error":false,"fd":false,' \
-                              b'"brs":false,"dlc":%d,"data":"%s"}' % (
-                                  prefixes[ch][direction == "tx"], can_id, len(data), b64(data))
+                if msg is None or not (
+                    msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd
+                ):
+                    payload = (
+                        b'%s%d,"extended":false,"remote":false,"error":false,"fd":false,'
+                        b'"brs":false,"dlc":%d,"data":"%s"}'
+                        % (prefixes[ch][direction == "tx"], can_id, len(data), b64(data))
+                    )
                 else:
-                    payload = b'%s%d,"extended":%s,"remote":%s,"error":%s,"fd":%s,"brs":%s,' \
-                              b'"dlc":%d,"data":"%s"}' % (
-                                  prefixes[ch][direction == "tx"], can_id,
-                                  *(b"true" if f else b"false" for f in (
-                                      msg.is_extended_id, msg.is_remote_frame,
-                                      msg.is_error_frame, msg.is_fd, msg.bitrate_switch)),
-                                  dlc_code(msg.dlc), b64(b"" if msg.is_remote_frame else data))
+                    payload = (
+                        b'%s%d,"extended":%s,"remote":%s,"error":%s,"fd":%s,"brs":%s,'
+                        b'"dlc":%d,"data":"%s"}'
+                        % (
+                            prefixes[ch][direction == "tx"],
+                            can_id,
+                            *(
+                                b"true" if f else b"false"
+                                for f in (
+                                    msg.is_extended_id,
+                                    msg.is_remote_frame,
+                                    msg.is_error_frame,
+                                    msg.is_fd,
+                                    msg.bitrate_switch,
+                                )
+                            ),
+                            dlc_code(msg.dlc),
+                            b64(b"" if msg.is_remote_frame else data),
+                        )
+                    )
                 add(ch, t_us * 1000, payload)
                 n_frames += 1
                 if can_id == SYNC_ID and direction == "rx":
@@ -342,9 +396,15 @@ class Recorder:
         try:
             if self._error is None:
                 self._drain()
-                self._writer.add_metadata(END_METADATA_NAME, {
-                    "end": end, "syncs": str(self.stats["syncs"]),
-                    "frames": str(self.stats["frames"]), **self._timing_fields()})
+                self._writer.add_metadata(
+                    END_METADATA_NAME,
+                    {
+                        "end": end,
+                        "syncs": str(self.stats["syncs"]),
+                        "frames": str(self.stats["frames"]),
+                        **self._timing_fields(),
+                    },
+                )
         except OSError as err:
             self._error = err
         try:
@@ -354,8 +414,10 @@ class Recorder:
         except OSError as err:
             self._error = self._error or err
         if self._error is not None:
-            raise RecordError(f"{self.path}: recording failed: {self._error}; the file holds "
-                              "the chunks written before") from self._error
+            raise RecordError(
+                f"{self.path}: recording failed: {self._error}; the file holds "
+                "the chunks written before"
+            ) from self._error
 
     def _timing_fields(self) -> dict[str, str]:
         """``timing.<count>`` of the real-time ticker of the first side attached (none in

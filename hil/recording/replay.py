@@ -67,7 +67,6 @@ frames and finds the first divergence, :mod:`~hil.recording.report` prints it. T
 resolves the scenario and runs the whole replay as ``hil replay`` does.
 """
 
-
 from __future__ import annotations
 
 from pathlib import Path
@@ -89,20 +88,28 @@ def _trusted_scenario(rec: Recording, recorded: str) -> Path:
     named = f"the scenario file named by the recording's metadata ({recorded[:200]!r})"
     path = (REPO_ROOT / recorded).resolve()
     if not path.is_relative_to(REPO_ROOT):
-        raise ReplayUsageError(f"{rec.path}: {named} is outside the checkout ({REPO_ROOT}); "
-                               "replay opens only scenarios inside it whose SHA-256 matches "
-                               "the recording: pass --scenario FILE")
+        raise ReplayUsageError(
+            f"{rec.path}: {named} is outside the checkout ({REPO_ROOT}); "
+            "replay opens only scenarios inside it whose SHA-256 matches "
+            "the recording: pass --scenario FILE"
+        )
     if not path.is_file():
-        raise ReplayUsageError(f"{rec.path}: {named} not found (tried {path}); "
-                               "pass --scenario FILE")
+        raise ReplayUsageError(
+            f"{rec.path}: {named} not found (tried {path}); pass --scenario FILE"
+        )
     recorded_sha = rec.metadata.get("source_sha256", "")
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
     if digest != recorded_sha:
-        why = (f"its SHA-256 is {digest[:16]}..., the recording's source_sha256 "
-               f"{recorded_sha[:16] or '(none)'}..." if recorded_sha else
-               "the recording gives no source_sha256 to check it against")
-        raise ReplayUsageError(f"{rec.path}: {named} is not the file the recording was made "
-                               f"from ({why}); pass --scenario FILE")
+        why = (
+            f"its SHA-256 is {digest[:16]}..., the recording's source_sha256 "
+            f"{recorded_sha[:16] or '(none)'}..."
+            if recorded_sha
+            else "the recording gives no source_sha256 to check it against"
+        )
+        raise ReplayUsageError(
+            f"{rec.path}: {named} is not the file the recording was made "
+            f"from ({why}); pass --scenario FILE"
+        )
     return path
 
 
@@ -127,7 +134,8 @@ def resolve_scenario(rec: Recording, override: str | Path | None, *, need_progra
         if not recorded:
             raise ReplayUsageError(
                 f"{rec.path}: the recording names no scenario ({rec.format} files carry no "
-                "metadata); pass --scenario FILE")
+                "metadata); pass --scenario FILE"
+            )
         path = _trusted_scenario(rec, recorded)
     try:
         scenario = load_scenario(path)
@@ -139,12 +147,16 @@ def resolve_scenario(rec: Recording, override: str | Path | None, *, need_progra
             from hil.config import load_toml
 
             try:
-                return SimpleNamespace(cell=parse_cell(load_toml(path), path), seed=0,
-                                       path=path), path
+                return SimpleNamespace(
+                    cell=parse_cell(load_toml(path), path), seed=0, path=path
+                ), path
             except ConfigError:
                 pass
-        hint = (" (replay --against host needs a scenario file: a cell plus its host program)"
-                if need_program else "")
+        hint = (
+            " (replay --against host needs a scenario file: a cell plus its host program)"
+            if need_program
+            else ""
+        )
         raise ReplayUsageError(f"{err}{hint}") from None
     return scenario, path
 
@@ -163,10 +175,18 @@ def detect_stepped(rec: Recording, cycle_us: int, sample: int = 5000) -> bool:
     return is_stepped(times, cycle_us)
 
 
-def replay(path: str | Path, *, against: str = "devices", timing: str = "fast",
-           scenario_file: str | Path | None = None, window_us: int | None = None,
-           progress=None, patch_devices=None, patch_program=None,
-           limits: ReadLimits | None = None) -> ReplayResult:
+def replay(
+    path: str | Path,
+    *,
+    against: str = "devices",
+    timing: str = "fast",
+    scenario_file: str | Path | None = None,
+    window_us: int | None = None,
+    progress=None,
+    patch_devices=None,
+    patch_program=None,
+    limits: ReadLimits | None = None,
+) -> ReplayResult:
     rec = open_recording(path, limits)
     try:
         scenario, _path = resolve_scenario(rec, scenario_file, need_program=against == "host")
@@ -180,18 +200,33 @@ def replay(path: str | Path, *, against: str = "devices", timing: str = "fast",
     seed = rec.metadata.get("seed")
     notes: list[str] = []
     if against == "devices":
-        result = replay_devices(rec, scenario, stepped=stepped, timing=timing,
-                                window_us=window_us, seed=int(seed) if seed else None,
-                                progress=progress, patch_devices=patch_devices)
+        result = replay_devices(
+            rec,
+            scenario,
+            stepped=stepped,
+            timing=timing,
+            window_us=window_us,
+            seed=int(seed) if seed else None,
+            progress=progress,
+            patch_devices=patch_devices,
+        )
     elif against == "host":
-        result = replay_host(rec, scenario, stepped=stepped, timing=timing, window_us=window_us,
-                             progress=progress, patch_program=patch_program)
+        result = replay_host(
+            rec,
+            scenario,
+            stepped=stepped,
+            timing=timing,
+            window_us=window_us,
+            progress=progress,
+            patch_program=patch_program,
+        )
     else:
         raise ReplayUsageError(f"--against {against!r}; accepted: host, devices")
     result.notes[:0] = notes
     if rec.truncated:
-        result.notes.append(f"note: {path}: {rec.truncated}; replayed the frames of its "
-                            "complete chunks")
+        result.notes.append(
+            f"note: {path}: {rec.truncated}; replayed the frames of its complete chunks"
+        )
     return result
 
 
@@ -200,8 +235,14 @@ def main_replay(args) -> int:
     from hil.console import frame_progress
 
     progress = frame_progress(f"replay {Path(args.file).name}")
-    result = replay(args.file, against=args.against, timing=args.timing,
-                    scenario_file=args.scenario, window_us=args.window_us, progress=progress,
-                    limits=getattr(args, "limits", None))
+    result = replay(
+        args.file,
+        against=args.against,
+        timing=args.timing,
+        scenario_file=args.scenario,
+        window_us=args.window_us,
+        progress=progress,
+        limits=getattr(args, "limits", None),
+    )
     print(format_result(result))
     return 0 if result.ok else 1

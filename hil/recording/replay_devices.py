@@ -17,8 +17,14 @@ import can
 
 from hil.clock import ReplayClock
 from hil.protocols.canopen_decode import CanopenDecoder
-from hil.recording.compare import (Comparator, Diverged, ReplayResult, cut_cycle, cut_note,
-                                   default_window_us)
+from hil.recording.compare import (
+    Comparator,
+    Diverged,
+    ReplayResult,
+    cut_cycle,
+    cut_note,
+    default_window_us,
+)
 from hil.recording.sources import Frame, Recording
 
 
@@ -36,9 +42,17 @@ class _NullBus(can.BusABC):
         return None, False
 
 
-def replay_devices(rec: Recording, scenario, *, stepped: bool, timing: str = "fast",
-                   window_us: int | None = None, seed: int | None = None,
-                   progress=None, patch_devices: Callable | None = None) -> ReplayResult:
+def replay_devices(
+    rec: Recording,
+    scenario,
+    *,
+    stepped: bool,
+    timing: str = "fast",
+    window_us: int | None = None,
+    seed: int | None = None,
+    progress=None,
+    patch_devices: Callable | None = None,
+) -> ReplayResult:
     """Feed the recorded rx frames to a rebuilt device side; compare what it sends."""
     from hil.clock import SteppedClock
 
@@ -50,11 +64,13 @@ def replay_devices(rec: Recording, scenario, *, stepped: bool, timing: str = "fa
     if patch_devices is not None:
         patch_devices(side)
     comparator = Comparator(stepped, result.window_us)
-    decoder = result.decoder = CanopenDecoder(rec.nodes or {d.node_id: d.kind
-                                                            for d in cell.devices})
+    decoder = result.decoder = CanopenDecoder(
+        rec.nodes or {d.node_id: d.kind for d in cell.devices}
+    )
     produced: list[tuple[int, int, bytes]] = []
-    side.dispatcher.taps.append(lambda t, d, i, data: produced.append((t, i, data))
-                                if d == "tx" else None)
+    side.dispatcher.taps.append(
+        lambda t, d, i, data: produced.append((t, i, data)) if d == "tx" else None
+    )
     dispatcher = side.dispatcher
     t_wall0 = time.monotonic()
 
@@ -132,17 +148,22 @@ def replay_devices(rec: Recording, scenario, *, stepped: bool, timing: str = "fa
                 check(clock.now_us)
                 comparator.expire(clock.now_us)
         if rec.truncated:  # the recording stops mid-answer: what comes after is not known
-            del produced[len(comparator.pending):]
+            del produced[len(comparator.pending) :]
         check(None if stepped else clock.now_us)
         if comparator.pending:
             comparator.settle()
         if dispatcher.errors.count:
-            result.notes.append(f"the replayed devices raised {dispatcher.errors.count} "
-                                f"handler errors; first:\n{dispatcher.errors.first}")
+            result.notes.append(
+                f"the replayed devices raised {dispatcher.errors.count} "
+                f"handler errors; first:\n{dispatcher.errors.first}"
+            )
     except Diverged as err:
         div = err.divergence
-        cut = cut_cycle(rec, div.expected.cycle if div.expected is not None else fed_cycle,
-                         itertools.chain(lookahead, frames))
+        cut = cut_cycle(
+            rec,
+            div.expected.cycle if div.expected is not None else fed_cycle,
+            itertools.chain(lookahead, frames),
+        )
         if cut is None:
             result.divergence = div
         else:

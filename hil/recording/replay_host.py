@@ -17,8 +17,16 @@ import can
 
 from hil.protocols import cia301 as c
 from hil.protocols.canopen_decode import CanopenDecoder
-from hil.recording.compare import (Comparator, Divergence, Diverged, EndOfRecording,
-                                   ReplayResult, cut_cycle, cut_note, default_window_us)
+from hil.recording.compare import (
+    Comparator,
+    Divergence,
+    Diverged,
+    EndOfRecording,
+    ReplayResult,
+    cut_cycle,
+    cut_note,
+    default_window_us,
+)
 from hil.recording.mcap_reader import RecordingFormatError
 from hil.recording.sources import Frame, Recording
 
@@ -26,8 +34,17 @@ from hil.recording.sources import Frame, Recording
 class _HostPeer:
     """The other end of the host's bus during a host replay: the recording."""
 
-    def __init__(self, rec: Recording, bus, comparator: Comparator, cycle_us: int,
-                 stepped: bool, window_us: int, decoder: CanopenDecoder, progress=None):
+    def __init__(
+        self,
+        rec: Recording,
+        bus,
+        comparator: Comparator,
+        cycle_us: int,
+        stepped: bool,
+        window_us: int,
+        decoder: CanopenDecoder,
+        progress=None,
+    ):
         self.frames = rec.frames()
         self.rec = rec
         self.bus = bus
@@ -72,8 +89,9 @@ class _HostPeer:
         """Read ahead: the next unmatched rx frame, and (window mode) the window after it."""
         while not self.exhausted:
             head = self._cursor_rx()
-            if head is not None and (self.stepped or self.buffer[-1].t_us > head.t_us
-                                     + self.window_us):
+            if head is not None and (
+                self.stepped or self.buffer[-1].t_us > head.t_us + self.window_us
+            ):
                 return
             self._pull()
 
@@ -123,8 +141,11 @@ class _HostPeer:
             self._fill()
             can_id, data = msg.arbitration_id, bytes(msg.data)
             head = self._cursor_rx()
-            if head is None and self.exhausted and (self.rec.truncated
-                                                    or self.cut_cycle is not None):
+            if (
+                head is None
+                and self.exhausted
+                and (self.rec.truncated or self.cut_cycle is not None)
+            ):
                 raise EndOfRecording()
             if self.stepped:
                 self.comparator.got(self.clock_us, can_id, data)
@@ -132,8 +153,9 @@ class _HostPeer:
                 if can_id == c.SYNC_ID:
                     self.clock_us += self.cycle_us
             else:
-                ref = head.t_us if head is not None else (self.buffer[-1].t_us if self.buffer
-                                                          else 0)
+                ref = (
+                    head.t_us if head is not None else (self.buffer[-1].t_us if self.buffer else 0)
+                )
                 before = set(f.index for f in self.comparator.pending)
                 self.comparator.got(None, can_id, data, ref)
                 after = set(f.index for f in self.comparator.pending)
@@ -152,9 +174,16 @@ class _HostPeer:
                     raise EndOfRecording()
 
 
-def replay_host(rec: Recording, scenario, *, stepped: bool, timing: str = "fast",
-                window_us: int | None = None, progress=None,
-                patch_program: Callable | None = None) -> ReplayResult:
+def replay_host(
+    rec: Recording,
+    scenario,
+    *,
+    stepped: bool,
+    timing: str = "fast",
+    window_us: int | None = None,
+    progress=None,
+    patch_program: Callable | None = None,
+) -> ReplayResult:
     """Run the scenario's host program against the recording's device frames."""
     from hil.bus import open_network
     from hil.inproc import InprocBus
@@ -163,14 +192,16 @@ def replay_host(rec: Recording, scenario, *, stepped: bool, timing: str = "fast"
     cell = scenario.cell
     window = default_window_us(cell.cycle_us) if window_us is None else window_us
     result = ReplayResult("host", stepped, 0 if stepped else window)
-    decoder = result.decoder = CanopenDecoder(rec.nodes or {d.node_id: d.kind
-                                                            for d in cell.devices})
+    decoder = result.decoder = CanopenDecoder(
+        rec.nodes or {d.node_id: d.kind for d in cell.devices}
+    )
     comparator = Comparator(stepped, result.window_us)
     channel = f"rp{uuid.uuid4().hex[:10]}"
     peer_bus = InprocBus(channel)
     network = open_network(f"inproc:{channel}")
-    peer = _HostPeer(rec, peer_bus, comparator, cell.cycle_us, stepped, result.window_us,
-                     decoder, progress)
+    peer = _HostPeer(
+        rec, peer_bus, comparator, cell.cycle_us, stepped, result.window_us, decoder, progress
+    )
     peer_bus.on_frame = peer.on_host_frame
     try:
         loop, program = build_host(scenario, network, stepped=timing != "original")
@@ -188,15 +219,25 @@ def replay_host(rec: Recording, scenario, *, stepped: bool, timing: str = "fast"
             if peer.divergence is None:
                 head = peer._cursor_rx()
                 peer.divergence = Divergence(
-                    f"the host program raised {type(err).__name__}: {err}", head, None,
-                    comparator.compared, comparator.context)
+                    f"the host program raised {type(err).__name__}: {err}",
+                    head,
+                    None,
+                    comparator.compared,
+                    comparator.context,
+                )
         if peer.divergence is None and not peer.at_end:
             head = peer._cursor_rx()
-            peer.divergence = Divergence("missing frame: the host sent nothing more", head,
-                                         None, comparator.compared, comparator.context)
+            peer.divergence = Divergence(
+                "missing frame: the host sent nothing more",
+                head,
+                None,
+                comparator.compared,
+                comparator.context,
+            )
         if peer.divergence is not None and peer.cut_cycle is None:
-            peer.cut_cycle = cut_cycle(rec, peer.divergence.cycle,
-                                        itertools.chain(peer.buffer, peer.frames))
+            peer.cut_cycle = cut_cycle(
+                rec, peer.divergence.cycle, itertools.chain(peer.buffer, peer.frames)
+            )
             if peer.cut_cycle is not None:
                 peer.divergence = None
         if peer.cut_cycle is not None:

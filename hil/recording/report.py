@@ -19,23 +19,32 @@ def format_frame(can_id: int, data: bytes, decoder: CanopenDecoder | None) -> st
 
 def format_result(result: ReplayResult) -> str:
     """The report ``hil replay`` prints."""
-    mode = ("stepped time: exact (same frames, same order, same virtual time)" if result.exact
-            else f"real time: content and order within a window of ±{result.window_us} us")
+    mode = (
+        "stepped time: exact (same frames, same order, same virtual time)"
+        if result.exact
+        else f"real time: content and order within a window of ±{result.window_us} us"
+    )
     side = "device" if result.against == "devices" else "host"
     lines = list(result.notes)
     if result.ok:
-        lines.append(f"hil replay: OK against {result.against}: {result.compared} {side} frames "
-                     f"compared, {result.fed} recorded frames injected, "
-                     f"{result.frames_total} frames read; {mode}")
+        lines.append(
+            f"hil replay: OK against {result.against}: {result.compared} {side} frames "
+            f"compared, {result.fed} recorded frames injected, "
+            f"{result.frames_total} frames read; {mode}"
+        )
         return "\n".join(lines)
     div = result.divergence
     exp = div.expected
     if exp is not None:
-        where = (f"recorded frame #{exp.index} ({'device tx' if exp.direction == 'tx' else 'host'}"
-                 f" frame), t = {exp.t_us / 1e6:.6f} s, cycle {exp.cycle}")
+        where = (
+            f"recorded frame #{exp.index} ({'device tx' if exp.direction == 'tx' else 'host'}"
+            f" frame), t = {exp.t_us / 1e6:.6f} s, cycle {exp.cycle}"
+        )
     elif div.context is not None:
-        where = (f"an extra frame where the recording has none (near recorded frame "
-                 f"#{div.context.index}, t = {div.context.t_us / 1e6:.6f} s, cycle {div.cycle})")
+        where = (
+            f"an extra frame where the recording has none (near recorded frame "
+            f"#{div.context.index}, t = {div.context.t_us / 1e6:.6f} s, cycle {div.cycle})"
+        )
     else:
         where = "the start of the recording"
     lines.append(f"hil replay: DIVERGENCE against {result.against} at {where}: {div.reason}")
@@ -50,11 +59,19 @@ def format_result(result: ReplayResult) -> str:
             lines.append(f"  got CAN ID 0x{can_id:03X}{when}")
         lines.append(f"  got       {format_frame(can_id, data, decoder)}")
         if exp is not None and can_id == exp.can_id and data != exp.data:
-            diff = [k for k in range(max(len(data), len(exp.data)))
-                    if k >= len(data) or k >= len(exp.data) or data[k] != exp.data[k]]
-            lines.append("  bytes     differ at offset " + ", ".join(
-                f"{k} (expected {exp.data[k:k + 1].hex().upper() or '--'}, got "
-                f"{data[k:k + 1].hex().upper() or '--'})" for k in diff[:8]))
+            diff = [
+                k
+                for k in range(max(len(data), len(exp.data)))
+                if k >= len(data) or k >= len(exp.data) or data[k] != exp.data[k]
+            ]
+            lines.append(
+                "  bytes     differ at offset "
+                + ", ".join(
+                    f"{k} (expected {exp.data[k : k + 1].hex().upper() or '--'}, got "
+                    f"{data[k : k + 1].hex().upper() or '--'})"
+                    for k in diff[:8]
+                )
+            )
     else:
         lines.append("  got       nothing")
     lines.append(f"  {div.compared} {side} frames matched before it; {mode}")

@@ -25,14 +25,17 @@ WORLD_SCHEMA: dict = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": WORLD_SCHEMA_NAME,
     "description": "A device's physical truth, which the bus does not carry (the same values "
-                   "telemetry publishes under hil/<cell>/<node>/<signal>); MCAP log_time: "
-                   "device time in ns.",
+    "telemetry publishes under hil/<cell>/<node>/<signal>); MCAP log_time: "
+    "device time in ns.",
     "type": "object",
     "properties": {
         "node": {"type": "integer", "description": "node ID"},
         "kind": {"type": "string", "description": "device kind"},
-        "values": {"type": "object", "additionalProperties": {"type": "number"},
-                   "description": "signal name -> value"},
+        "values": {
+            "type": "object",
+            "additionalProperties": {"type": "number"},
+            "description": "signal name -> value",
+        },
     },
     "required": ["node", "kind", "values"],
 }
@@ -43,28 +46,50 @@ CAN_FRAME_SCHEMA: dict = {
     "description": (
         "One CAN or CAN FD frame as the device side of a hil bus saw it. MCAP log_time: "
         "device-side clock in ns (virtual in stepped time); publish_time: wall clock in ns "
-        "since the Unix epoch; sequence: index of the frame on its channel."),
+        "since the Unix epoch; sequence: index of the frame on its channel."
+    ),
     "type": "object",
     "properties": {
         "bus": {"type": "string", "description": "the bus (spec string, e.g. virtual:cell)"},
-        "direction": {"type": "string", "enum": ["rx", "tx"],
-                      "description": "rx: host to devices (received by the device side); "
-                                     "tx: sent by the devices"},
-        "id": {"type": "integer", "minimum": 0, "maximum": 0x1FFFFFFF,
-               "description": "arbitration ID (11 bits, or 29 bits when extended)"},
+        "direction": {
+            "type": "string",
+            "enum": ["rx", "tx"],
+            "description": "rx: host to devices (received by the device side); "
+            "tx: sent by the devices",
+        },
+        "id": {
+            "type": "integer",
+            "minimum": 0,
+            "maximum": 0x1FFFFFFF,
+            "description": "arbitration ID (11 bits, or 29 bits when extended)",
+        },
         "extended": {"type": "boolean", "description": "29-bit identifier"},
         "remote": {"type": "boolean", "description": "remote transmission request (RTR)"},
         "error": {"type": "boolean", "description": "error frame"},
         "fd": {"type": "boolean", "description": "CAN FD frame"},
         "brs": {"type": "boolean", "description": "CAN FD bit rate switch"},
-        "dlc": {"type": "integer", "minimum": 0, "maximum": 15,
-                "description": "data length code (ISO 11898-1): byte count of a classic data "
-                               "frame, requested length of a remote frame, 9..15 = 12..64 "
-                               "bytes in CAN FD"},
+        "dlc": {
+            "type": "integer",
+            "minimum": 0,
+            "maximum": 15,
+            "description": "data length code (ISO 11898-1): byte count of a classic data "
+            "frame, requested length of a remote frame, 9..15 = 12..64 "
+            "bytes in CAN FD",
+        },
         "data": {"type": "string", "contentEncoding": "base64", "description": "payload"},
     },
-    "required": ["bus", "direction", "id", "extended", "remote", "error", "fd", "brs", "dlc",
-                 "data"],
+    "required": [
+        "bus",
+        "direction",
+        "id",
+        "extended",
+        "remote",
+        "error",
+        "fd",
+        "brs",
+        "dlc",
+        "data",
+    ],
     "additionalProperties": False,
 }
 
@@ -72,13 +97,16 @@ HOST_VALUES_SCHEMA: dict = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": HOST_VALUES_SCHEMA_NAME,
     "description": "State values the host program saw in one cycle of the host loop "
-                   "(MCAP log_time: the cycle's time, cycle x period, in ns).",
+    "(MCAP log_time: the cycle's time, cycle x period, in ns).",
     "type": "object",
     "properties": {
         "cycle": {"type": "integer", "minimum": 0, "description": "host-loop cycle (SYNC count)"},
         "t_s": {"type": "number", "description": "cycle time in seconds"},
-        "values": {"type": "object", "additionalProperties": {"type": "number"},
-                   "description": "name -> value"},
+        "values": {
+            "type": "object",
+            "additionalProperties": {"type": "number"},
+            "description": "name -> value",
+        },
     },
     "required": ["cycle", "t_s", "values"],
 }
@@ -88,15 +116,18 @@ TRUTH_SCHEMA: dict = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": TRUTH_SCHEMA_NAME,
     "description": "The world's physical truth after one device-side step (hil.worlds.base."
-                   "World.truth: flat names, arrays as name.0, name.1...), which host metrics "
-                   "read after the run (hil.host.truth.TruthLog); MCAP log_time: device time "
-                   "in ns.",
+    "World.truth: flat names, arrays as name.0, name.1...), which host metrics "
+    "read after the run (hil.host.truth.TruthLog); MCAP log_time: device time "
+    "in ns.",
     "type": "object",
     "properties": {
         "t_s": {"type": "number", "description": "device time in seconds"},
         "world": {"type": "string", "description": "the world's kind"},
-        "values": {"type": "object", "additionalProperties": {"type": "number"},
-                   "description": "name -> value"},
+        "values": {
+            "type": "object",
+            "additionalProperties": {"type": "number"},
+            "description": "name -> value",
+        },
     },
     "required": ["t_s", "world", "values"],
 }

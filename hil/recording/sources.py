@@ -35,15 +35,31 @@ from hil.protocols import cia301 as c
 from hil.protocols.canopen_decode import nodes_from_metadata
 from hil.recording.frames import decode_frame
 from hil.recording.mcap_reader import McapFile, ReadLimits, RecordingFormatError
-from hil.recording.schemas import (CAN_SCHEMA_NAME, END_METADATA_NAME, METADATA_NAME,
-                                   TRUTH_SCHEMA_NAME)
+from hil.recording.schemas import (
+    CAN_SCHEMA_NAME,
+    END_METADATA_NAME,
+    METADATA_NAME,
+    TRUTH_SCHEMA_NAME,
+)
 
-PYTHON_CAN_FORMATS = {".log": "candump log", ".asc": "Vector ASC", ".blf": "Vector BLF",
-                      ".csv": "python-can CSV", ".trc": "PCAN TRC", ".mf4": "ASAM MF4",
-                      ".db": "python-can SQLite"}
-_PYTHON_CAN_READERS = {".log": "CanutilsLogReader", ".asc": "ASCReader", ".blf": "BLFReader",
-                       ".csv": "CSVReader", ".trc": "TRCReader", ".mf4": "MF4Reader",
-                       ".db": "SqliteReader"}
+PYTHON_CAN_FORMATS = {
+    ".log": "candump log",
+    ".asc": "Vector ASC",
+    ".blf": "Vector BLF",
+    ".csv": "python-can CSV",
+    ".trc": "PCAN TRC",
+    ".mf4": "ASAM MF4",
+    ".db": "python-can SQLite",
+}
+_PYTHON_CAN_READERS = {
+    ".log": "CanutilsLogReader",
+    ".asc": "ASCReader",
+    ".blf": "BLFReader",
+    ".csv": "CSVReader",
+    ".trc": "TRCReader",
+    ".mf4": "MF4Reader",
+    ".db": "SqliteReader",
+}
 _TEXT_FORMATS = (".log", ".asc", ".csv", ".trc")
 ACCEPTED_FORMATS = ".mcap, " + ", ".join(f"{k} ({v})" for k, v in PYTHON_CAN_FORMATS.items())
 
@@ -69,10 +85,16 @@ class Frame(NamedTuple):
     cycle: int = 0  # SYNCs recorded up to and including this frame
 
     def message(self) -> can.Message:
-        return can.Message(arbitration_id=self.can_id, data=self.data,
-                           is_extended_id=self.extended, is_remote_frame=self.remote,
-                           is_error_frame=self.error, is_fd=self.fd, bitrate_switch=self.brs,
-                           dlc=self.dlc if self.remote else None)
+        return can.Message(
+            arbitration_id=self.can_id,
+            data=self.data,
+            is_extended_id=self.extended,
+            is_remote_frame=self.remote,
+            is_error_frame=self.error,
+            is_fd=self.fd,
+            bitrate_switch=self.brs,
+            dlc=self.dlc if self.remote else None,
+        )
 
 
 @dataclass
@@ -129,8 +151,9 @@ def open_recording(path: str | Path, limits: ReadLimits | None = None) -> Record
         return _open_mcap(path, limits or ReadLimits())
     if suffix in PYTHON_CAN_FORMATS:
         return _open_python_can(path, limits or ReadLimits())
-    raise ReplayUsageError(f"{path}: unknown file format {suffix or '(no suffix)'!r}; accepted: "
-                           f"{ACCEPTED_FORMATS}")
+    raise ReplayUsageError(
+        f"{path}: unknown file format {suffix or '(no suffix)'!r}; accepted: {ACCEPTED_FORMATS}"
+    )
 
 
 def _known_kinds() -> set[str]:
@@ -143,9 +166,11 @@ def _known_kinds() -> set[str]:
 def _check_metadata(meta: dict[str, str], where: str) -> None:
     """The metadata values replay and dump use, checked before anything uses them (a device
     kind names an EDS file to open: only the kinds we ship are accepted)."""
+
     def bad(key: str, expected: str) -> ReplayUsageError:
-        return ReplayUsageError(f"{where}, key {key!r}: expected {expected}, got "
-                                f"{meta[key][:60]!r}")
+        return ReplayUsageError(
+            f"{where}, key {key!r}: expected {expected}, got {meta[key][:60]!r}"
+        )
 
     def as_json(key: str):
         try:
@@ -156,8 +181,9 @@ def _check_metadata(meta: dict[str, str], where: str) -> None:
     if "nodes" in meta:
         kinds = _known_kinds()
         nodes = as_json("nodes")
-        expected = ('a JSON object of node ID (1..127) -> device kind (one of '
-                    f'{", ".join(sorted(kinds))})')
+        expected = (
+            f"a JSON object of node ID (1..127) -> device kind (one of {', '.join(sorted(kinds))})"
+        )
         if not isinstance(nodes, dict):
             raise bad("nodes", expected)
         for k, v in nodes.items():
@@ -179,21 +205,25 @@ def _open_mcap(path: Path, limits: ReadLimits) -> Recording:
     except RecordingFormatError as err:
         raise ReplayUsageError(str(err)) from None
     try:
-        _check_metadata(mcap.metadata.get(METADATA_NAME, {}),
-                        f"{path}: Metadata record at byte {mcap.metadata_at.get(METADATA_NAME)}")
+        _check_metadata(
+            mcap.metadata.get(METADATA_NAME, {}),
+            f"{path}: Metadata record at byte {mcap.metadata_at.get(METADATA_NAME)}",
+        )
     except ReplayUsageError:
         mcap.close()
         raise
     ids = mcap.topics(CAN_SCHEMA_NAME)
     if mcap.has_footer and not ids:
         mcap.close()
-        raise ReplayUsageError(f"{path}: no CAN frame channel (schema {CAN_SCHEMA_NAME}) in "
-                               "this MCAP file")
+        raise ReplayUsageError(
+            f"{path}: no CAN frame channel (schema {CAN_SCHEMA_NAME}) in this MCAP file"
+        )
     if len(ids) > 1:
         topics = ", ".join(mcap.channels[i][0] for i in ids)
         mcap.close()
-        raise ReplayUsageError(f"{path}: {len(ids)} buses recorded ({topics}); replay handles "
-                               "recordings of one bus")
+        raise ReplayUsageError(
+            f"{path}: {len(ids)} buses recorded ({topics}); replay handles recordings of one bus"
+        )
     total = None
     if mcap.channel_counts is not None and ids:
         total = mcap.channel_counts.get(ids[0], 0)
@@ -205,9 +235,20 @@ def _open_mcap(path: Path, limits: ReadLimits) -> Recording:
             f = decode_frame(msg.data, f"{path}: {msg.where}")
             if f["id"] == c.SYNC_ID and f["direction"] == "rx" and not f["extended"]:
                 cycle += 1
-            yield Frame(k, msg.log_time // 1000, f["direction"], f["id"], f["data"],
-                        f["extended"], f["remote"], f["error"], f["fd"], f["brs"], f["dlc"],
-                        cycle)
+            yield Frame(
+                k,
+                msg.log_time // 1000,
+                f["direction"],
+                f["id"],
+                f["data"],
+                f["extended"],
+                f["remote"],
+                f["error"],
+                f["fd"],
+                f["brs"],
+                f["dlc"],
+                cycle,
+            )
         rec.truncated = mcap.truncated
 
     rec._frames = frames
@@ -238,8 +279,10 @@ class _BoundedReads:
 
     def read(self, n: int = -1) -> bytes:
         if n is None or not 0 <= n <= self.limit:
-            raise RecordingFormatError(f"an object of {n} bytes, past the limit of "
-                                       f"{self.limit} bytes (raise it with --max-record-mib)")
+            raise RecordingFormatError(
+                f"an object of {n} bytes, past the limit of "
+                f"{self.limit} bytes (raise it with --max-record-mib)"
+            )
         return self._file.read(n)
 
     def __getattr__(self, name):
@@ -288,7 +331,8 @@ def _check_blf_containers(path: Path, limits: ReadLimits) -> None:
                     raise ReplayUsageError(
                         f"{path}: byte {at}: cannot read as Vector BLF: a log container "
                         f"inflating past {limits.chunk_bytes} bytes (raise it with "
-                        "--max-chunk-mib)")
+                        "--max-chunk-mib)"
+                    )
 
 
 def _read_python_can(path: Path, limits: ReadLimits) -> list[can.Message]:
@@ -341,14 +385,33 @@ def _open_python_can(path: Path, limits: ReadLimits) -> Recording:
             direction = "rx" if _host_to_devices(m.arbitration_id) else "tx"
         if m.arbitration_id == c.SYNC_ID and direction == "rx" and not m.is_extended_id:
             cycle += 1
-        frames.append(Frame(k, round(((m.timestamp or 0.0) - t0) * 1e6), direction,
-                            m.arbitration_id, bytes(m.data), m.is_extended_id,
-                            m.is_remote_frame, m.is_error_frame, m.is_fd, m.bitrate_switch,
-                            m.dlc, cycle))
-    meta = {"directions": "file Rx/Tx flags" if by_file else "CANopen connection set",
-            "bus": str(messages[0].channel) if messages[0].channel is not None else "-"}
-    return Recording(path, PYTHON_CAN_FORMATS[path.suffix.lower()], meta, len(frames),
-                     _frames=lambda: iter(frames))
+        frames.append(
+            Frame(
+                k,
+                round(((m.timestamp or 0.0) - t0) * 1e6),
+                direction,
+                m.arbitration_id,
+                bytes(m.data),
+                m.is_extended_id,
+                m.is_remote_frame,
+                m.is_error_frame,
+                m.is_fd,
+                m.bitrate_switch,
+                m.dlc,
+                cycle,
+            )
+        )
+    meta = {
+        "directions": "file Rx/Tx flags" if by_file else "CANopen connection set",
+        "bus": str(messages[0].channel) if messages[0].channel is not None else "-",
+    }
+    return Recording(
+        path,
+        PYTHON_CAN_FORMATS[path.suffix.lower()],
+        meta,
+        len(frames),
+        _frames=lambda: iter(frames),
+    )
 
 
 def read_truth(path: str | Path, limits: ReadLimits | None = None) -> TruthLog:
@@ -364,9 +427,12 @@ def read_truth(path: str | Path, limits: ReadLimits | None = None) -> TruthLog:
             except (ValueError, RecursionError) as err:
                 raise RecordingFormatError(f"{where} is not JSON ({err})") from None
             values = row.get("values") if isinstance(row, dict) else None
-            if not (isinstance(values, dict) and all(
-                    isinstance(v, (int, float)) and not isinstance(v, bool)
-                    for v in values.values())):
+            if not (
+                isinstance(values, dict)
+                and all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in values.values()
+                )
+            ):
                 raise RecordingFormatError(f"{where} lacks 'values', an object of numbers")
             log.append(msg.log_time / 1e9, values)
     return log

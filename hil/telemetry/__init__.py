@@ -99,19 +99,54 @@ from hil.telemetry.busload import BusLoadMeter, frame_bits
 from hil.telemetry.cli import add_cli
 from hil.telemetry.client import control, key_pattern, status, statuses, watch
 from hil.telemetry.codec import F64_ENCODING, JSON_ENCODING, decode, decode_f64, encode_f64
-from hil.telemetry.config import (DEFAULT_CONTROL_ENDPOINT, DEFAULT_ENDPOINT, SignalRule,
-                                  TelemetryConfig, acl_config, control_zenoh_config_dict,
-                                  make_zenoh_config, zenoh_config_dict)
+from hil.telemetry.config import (
+    DEFAULT_CONTROL_ENDPOINT,
+    DEFAULT_ENDPOINT,
+    SignalRule,
+    TelemetryConfig,
+    acl_config,
+    control_zenoh_config_dict,
+    make_zenoh_config,
+    zenoh_config_dict,
+)
 from hil.telemetry.credentials import load_credentials
 from hil.telemetry.requests import LIVE_FAULTS, check_fault
-from hil.telemetry.session import (ControlError, Telemetry, TelemetryError, device_injector,
-                                   device_status)
+from hil.telemetry.session import (
+    ControlError,
+    Telemetry,
+    TelemetryError,
+    device_injector,
+    device_status,
+)
 
 __all__ = [
-    "BusLoadMeter", "ControlError", "DEFAULT_CONTROL_ENDPOINT", "DEFAULT_ENDPOINT",
-    "F64_ENCODING", "JSON_ENCODING", "LIVE_FAULTS", "SignalRule", "Telemetry", "TelemetryConfig",
-    "TelemetryError", "acl_config", "add_cli", "check_fault", "control",
-    "control_zenoh_config_dict", "decode", "decode_f64", "device_injector", "device_status",
-    "encode_f64", "frame_bits", "key_pattern", "load_credentials", "make_zenoh_config",
-    "status", "statuses", "watch", "zenoh_config_dict",
+    "BusLoadMeter",
+    "ControlError",
+    "DEFAULT_CONTROL_ENDPOINT",
+    "DEFAULT_ENDPOINT",
+    "F64_ENCODING",
+    "JSON_ENCODING",
+    "LIVE_FAULTS",
+    "SignalRule",
+    "Telemetry",
+    "TelemetryConfig",
+    "TelemetryError",
+    "acl_config",
+    "add_cli",
+    "check_fault",
+    "control",
+    "control_zenoh_config_dict",
+    "decode",
+    "decode_f64",
+    "device_injector",
+    "device_status",
+    "encode_f64",
+    "frame_bits",
+    "key_pattern",
+    "load_credentials",
+    "make_zenoh_config",
+    "status",
+    "statuses",
+    "watch",
+    "zenoh_config_dict",
 ]

@@ -10,8 +10,9 @@ from hil.telemetry.cli import add_cli
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m hil.telemetry",
-                                     description="HIL telemetry clients (hil watch, hil status)")
+    parser = argparse.ArgumentParser(
+        prog="python -m hil.telemetry", description="HIL telemetry clients (hil watch, hil status)"
+    )
     add_cli(parser.add_subparsers(dest="command", required=True, metavar="COMMAND"))
     args = parser.parse_args(argv)
     return args.func(args)

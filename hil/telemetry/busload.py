@@ -30,8 +30,10 @@ import collections
 from typing import Any
 
 CLASSIC_BITRATE_BPS = 1_000_000
-ESTIMATE = ("classic CAN data frames, worst-case bit stuffing (Davis et al. 2007), "
-            "3-bit interframe space included")
+ESTIMATE = (
+    "classic CAN data frames, worst-case bit stuffing (Davis et al. 2007), "
+    "3-bit interframe space included"
+)
 
 
 def frame_bits(data_len: int, extended: bool = False) -> int:
@@ -53,8 +55,13 @@ class BusLoadMeter:
     last frame seen.
     """
 
-    def __init__(self, bitrate_bps: int = CLASSIC_BITRATE_BPS, window_s: float = 1.0,
-                 clock=None, mark_us: int = 100_000):
+    def __init__(
+        self,
+        bitrate_bps: int = CLASSIC_BITRATE_BPS,
+        window_s: float = 1.0,
+        clock=None,
+        mark_us: int = 100_000,
+    ):
         self.bitrate_bps = bitrate_bps
         self.window_s = window_s
         self.clock = clock
@@ -64,7 +71,8 @@ class BusLoadMeter:
         self._mark_us = mark_us
         self._next_mark_us = -1
         self._marks: collections.deque[tuple[int, int, int]] = collections.deque(
-            maxlen=max(2, round(window_s * 1e6 / mark_us) + 1))
+            maxlen=max(2, round(window_s * 1e6 / mark_us) + 1)
+        )
 
     def tap(self, time_us: int, direction: str, can_id: int, data: bytes) -> None:
         """A frame on the wire (the ``FrameTap`` signature of ``hil.dispatch``)."""

@@ -55,32 +55,42 @@ def cmd_watch(args) -> int:
 
 def _print_status(s: dict) -> None:
     mode = {"realtime": "real", "stepped": "stepped"}.get(s.get("mode"), s.get("mode", "?"))
-    print(f"cell {s.get('cell')}: {mode} time, cycle {s.get('cycle', '?')}, "
-          f"t = {s.get('t_s', 0.0):.3f} s")
+    print(
+        f"cell {s.get('cell')}: {mode} time, cycle {s.get('cycle', '?')}, "
+        f"t = {s.get('t_s', 0.0):.3f} s"
+    )
     bus = s.get("bus", {})
-    print(f"  bus: {bus.get('frames_per_s', 0):.1f} frames/s, "
-          f"{bus.get('load_percent', 0):.2f} % of {bus.get('bitrate_bps', 0) / 1e6:g} Mbit/s "
-          f"(worst-case stuffing estimate)")
+    print(
+        f"  bus: {bus.get('frames_per_s', 0):.1f} frames/s, "
+        f"{bus.get('load_percent', 0):.2f} % of {bus.get('bitrate_bps', 0) / 1e6:g} Mbit/s "
+        f"(worst-case stuffing estimate)"
+    )
     tel = s.get("telemetry", {})
-    print(f"  telemetry: {tel.get('published', 0)} samples published, "
-          f"{tel.get('dropped', 0)} dropped, queue {tel.get('queued', 0)}/"
-          f"{tel.get('queue_size', 0)}, control "
-          f"{'on at ' + ', '.join(tel.get('control_listen', [])) if tel.get('control') else 'off'}")
+    print(
+        f"  telemetry: {tel.get('published', 0)} samples published, "
+        f"{tel.get('dropped', 0)} dropped, queue {tel.get('queued', 0)}/"
+        f"{tel.get('queue_size', 0)}, control "
+        f"{'on at ' + ', '.join(tel.get('control_listen', [])) if tel.get('control') else 'off'}"
+    )
     timing = s.get("timing")
     if isinstance(timing, dict):
-        print(f"  real-time: {timing.get('ticks', 0)} ticks of {timing.get('period_us', '?')} us "
-              f"({timing.get('idle', 0)} idle, {timing.get('skipped', 0)} skipped), "
-              f"{timing.get('overruns', 0)} overruns, lateness max "
-              f"{timing.get('max_late_us', 0)} us, CPU {timing.get('cpu_us', 0)} us; "
-              f"{timing.get('syncs', 0)} SYNCs, {timing.get('sync_overruns', 0)} overruns")
+        print(
+            f"  real-time: {timing.get('ticks', 0)} ticks of {timing.get('period_us', '?')} us "
+            f"({timing.get('idle', 0)} idle, {timing.get('skipped', 0)} skipped), "
+            f"{timing.get('overruns', 0)} overruns, lateness max "
+            f"{timing.get('max_late_us', 0)} us, CPU {timing.get('cpu_us', 0)} us; "
+            f"{timing.get('syncs', 0)} SYNCs, {timing.get('sync_overruns', 0)} overruns"
+        )
     nodes = s.get("nodes", [])
     if nodes:
         print(f"  {'node':>10}  {'kind':<14} {'NMT':<16} protocol")
         for n in nodes:
             nid = n.get("node_id")
             ident = f"{nid} (0x{nid:02X})" if isinstance(nid, int) else str(nid)
-            print(f"  {ident:>10}  {n.get('kind', ''):<14} {str(n.get('nmt', '-')):<16} "
-                  f"{n.get('protocol', '')}")
+            print(
+                f"  {ident:>10}  {n.get('kind', ''):<14} {str(n.get('nmt', '-')):<16} "
+                f"{n.get('protocol', '')}"
+            )
 
 
 def cmd_status(args) -> int:
@@ -96,9 +106,12 @@ def cmd_status(args) -> int:
         print(f"hil: error: {err}", file=sys.stderr)
         return EXIT_NO_REPLY
     if not found:
-        print(f"hil: error: no reply from hil/{args.cell}/@status via "
-              f"{', '.join(config.connect)} within {args.timeout} s (is a daemon with telemetry "
-              "running there?)", file=sys.stderr)
+        print(
+            f"hil: error: no reply from hil/{args.cell}/@status via "
+            f"{', '.join(config.connect)} within {args.timeout} s (is a daemon with telemetry "
+            "running there?)",
+            file=sys.stderr,
+        )
         return EXIT_NO_REPLY
     if args.json:
         print(json.dumps(found[0] if len(found) == 1 else found, indent=2, sort_keys=True))
@@ -111,29 +124,50 @@ def cmd_status(args) -> int:
 def add_cli(subparsers) -> None:
     """Register ``watch`` and ``status`` on the ``hil`` sub-parsers (``parser.add_subparsers()``);
     each sets ``func`` to a ``cmd_*(args) -> exit code``."""
-    connect_help = (f"Zenoh endpoint of the daemon's telemetry, <proto>/<host>:<port> "
-                    f"(repeatable; default {DEFAULT_ENDPOINT})")
+    connect_help = (
+        f"Zenoh endpoint of the daemon's telemetry, <proto>/<host>:<port> "
+        f"(repeatable; default {DEFAULT_ENDPOINT})"
+    )
     w = subparsers.add_parser(
-        "watch", help="print a cell's telemetry signals live",
+        "watch",
+        help="print a cell's telemetry signals live",
         description="Subscribe to telemetry signals (key space hil/<cell>/<node>/<signal>) and "
-                    "show them as a table refreshed in place, or one line per sample.")
-    w.add_argument("pattern", nargs="?", default=DEFAULT_PATTERN, metavar="PATTERN",
-                   help="Zenoh key expression, e.g. 'hil/tentacle/4/**' or 'tentacle/host/*' "
-                        f"(relative to hil/); default {DEFAULT_PATTERN}")
+        "show them as a table refreshed in place, or one line per sample.",
+    )
+    w.add_argument(
+        "pattern",
+        nargs="?",
+        default=DEFAULT_PATTERN,
+        metavar="PATTERN",
+        help="Zenoh key expression, e.g. 'hil/tentacle/4/**' or 'tentacle/host/*' "
+        f"(relative to hil/); default {DEFAULT_PATTERN}",
+    )
     w.add_argument("--connect", action="append", metavar="ENDPOINT", help=connect_help)
-    w.add_argument("--plain", action="store_true",
-                   help="one line per sample: <key> <t_s> <value> [<state>]")
-    w.add_argument("--duration", type=float, metavar="S",
-                   help="stop after S seconds of wall time (default: until Ctrl-C)")
+    w.add_argument(
+        "--plain", action="store_true", help="one line per sample: <key> <t_s> <value> [<state>]"
+    )
+    w.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        help="stop after S seconds of wall time (default: until Ctrl-C)",
+    )
     w.set_defaults(func=cmd_watch)
 
     s = subparsers.add_parser(
-        "status", help="ask a daemon for its nodes, NMT states, cycle, mode and bus load",
+        "status",
+        help="ask a daemon for its nodes, NMT states, cycle, mode and bus load",
         description="Query hil/<cell>/@status and print the nodes (ID, kind, protocol, NMT "
-                    "state), cycle count, mode, bus load and telemetry counters.")
+        "state), cycle count, mode, bus load and telemetry counters.",
+    )
     s.add_argument("--cell", default="*", help="cell name (default: every cell reachable)")
     s.add_argument("--connect", action="append", metavar="ENDPOINT", help=connect_help)
-    s.add_argument("--timeout", type=float, default=2.0, metavar="S",
-                   help="seconds to wait for a reply (default 2)")
+    s.add_argument(
+        "--timeout",
+        type=float,
+        default=2.0,
+        metavar="S",
+        help="seconds to wait for a reply (default 2)",
+    )
     s.add_argument("--json", action="store_true", help="print the raw JSON reply")
     s.set_defaults(func=cmd_status)

@@ -33,9 +33,13 @@ def key_pattern(pattern: str | None) -> str:
     try:
         zenoh.KeyExpr(text)
     except zenoh.ZError as err:
-        raise ConfigError("PATTERN", "PATTERN", f"{pattern!r} is not a valid Zenoh key "
-                                                f"expression (e.g. hil/**, hil/tentacle/4/*): "
-                                                f"{err}") from None
+        raise ConfigError(
+            "PATTERN",
+            "PATTERN",
+            f"{pattern!r} is not a valid Zenoh key "
+            f"expression (e.g. hil/**, hil/tentacle/4/*): "
+            f"{err}",
+        ) from None
     return text
 
 
@@ -43,8 +47,9 @@ def _open(config: TelemetryConfig):
     try:
         return zenoh.open(make_zenoh_config(config))
     except zenoh.ZError as err:
-        raise TelemetryError(f"cannot open a telemetry client session (connect "
-                             f"{list(config.connect)}): {err}") from None
+        raise TelemetryError(
+            f"cannot open a telemetry client session (connect {list(config.connect)}): {err}"
+        ) from None
 
 
 def _wait_matching(querier, deadline: float) -> bool:
@@ -88,14 +93,17 @@ def status(config: TelemetryConfig, cell: str, timeout_s: float = 2.0) -> dict[s
     """The status of one cell: nodes, NMT states, cycle, mode, bus load, telemetry counters."""
     found = statuses(config, cell, timeout_s)
     if not found:
-        raise TelemetryError(f"no reply from hil/{cell}/@status via "
-                             f"{', '.join(config.connect) or 'no endpoint'} within {timeout_s} s "
-                             "(is a daemon with telemetry running there?)")
+        raise TelemetryError(
+            f"no reply from hil/{cell}/@status via "
+            f"{', '.join(config.connect) or 'no endpoint'} within {timeout_s} s "
+            "(is a daemon with telemetry running there?)"
+        )
     return found[0]
 
 
-def control(config: TelemetryConfig, cell: str, action: str, timeout_s: float = 2.0,
-            **request) -> dict[str, Any]:
+def control(
+    config: TelemetryConfig, cell: str, action: str, timeout_s: float = 2.0, **request
+) -> dict[str, Any]:
     """Send one control request (``inject``, ``pause``, ``step``, ``input``) and return the
     reply; :class:`ControlError` carries an error reply, :class:`TelemetryError` no reply.
 
@@ -108,15 +116,21 @@ def control(config: TelemetryConfig, cell: str, action: str, timeout_s: float = 
         deadline = time.monotonic() + timeout_s
         querier = session.declare_querier(key, timeout=timeout_s)
         if not _wait_matching(querier, deadline):
-            who = (f"user {config.client_credentials()[0]!r}" if config.credentials
-                   else "no credentials")
-            raise TelemetryError(f"no queryable {key} reachable via "
-                                 f"{', '.join(config.connect) or 'no endpoint'} within "
-                                 f"{timeout_s} s: control is off there, or this session ({who}) "
-                                 "is not allowed (control needs the credentials of an allowed "
-                                 "user, on the control endpoint)")
-        replies = list(querier.get(payload=json.dumps(request),
-                                   encoding=zenoh.Encoding.APPLICATION_JSON))
+            who = (
+                f"user {config.client_credentials()[0]!r}"
+                if config.credentials
+                else "no credentials"
+            )
+            raise TelemetryError(
+                f"no queryable {key} reachable via "
+                f"{', '.join(config.connect) or 'no endpoint'} within "
+                f"{timeout_s} s: control is off there, or this session ({who}) "
+                "is not allowed (control needs the credentials of an allowed "
+                "user, on the control endpoint)"
+            )
+        replies = list(
+            querier.get(payload=json.dumps(request), encoding=zenoh.Encoding.APPLICATION_JSON)
+        )
         if not replies:
             raise TelemetryError(f"{key}: no reply within {timeout_s} s")
         reply = replies[0]
@@ -138,9 +152,15 @@ def _format(value) -> str:
     return str(value)
 
 
-def watch(pattern: str | None, config: TelemetryConfig, plain: bool = False,
-          out: TextIO | None = None, duration_s: float | None = None, *,
-          refresh_s: float = 0.5) -> int:
+def watch(
+    pattern: str | None,
+    config: TelemetryConfig,
+    plain: bool = False,
+    out: TextIO | None = None,
+    duration_s: float | None = None,
+    *,
+    refresh_s: float = 0.5,
+) -> int:
     """Print the samples under ``pattern`` until ``duration_s`` (None: until Ctrl-C).
 
     ``plain``: one line per sample, ``<key> <t_s> <value> [<state>]``; else a table
@@ -197,14 +217,16 @@ def watch(pattern: str | None, config: TelemetryConfig, plain: bool = False,
 
 def _draw(out: TextIO, key: str, rows: dict[str, list], now: float) -> None:
     width = max([len(k) for k in rows] + [10])
-    lines = [f"{_CLEAR}hil watch {key}: {len(rows)} keys",
-             f"{'key':<{width}}  {'value':>16}  {'t_s':>12}  {'samples':>8}  {'rate/s':>8}  "
-             "encoding"]
+    lines = [
+        f"{_CLEAR}hil watch {key}: {len(rows)} keys",
+        f"{'key':<{width}}  {'value':>16}  {'t_s':>12}  {'samples':>8}  {'rate/s':>8}  encoding",
+    ]
     for name in sorted(rows):
         value, t_s, count, first, encoding = rows[name]
         rate = count / (now - first) if now > first else 0.0
         t_text = f"{t_s:.4f}" if isinstance(t_s, (int, float)) else "-"
-        lines.append(f"{name:<{width}}  {value:>16}  {t_text:>12}  {count:>8}  {rate:>8.1f}  "
-                     f"{encoding}")
+        lines.append(
+            f"{name:<{width}}  {value:>16}  {t_text:>12}  {count:>8}  {rate:>8.1f}  {encoding}"
+        )
     out.write("\n".join(lines) + "\n")
     out.flush()

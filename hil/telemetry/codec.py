@@ -60,18 +60,24 @@ def encode_f64(flat: list[float], columns: int = 2) -> bytes:
 def decode_f64(payload: bytes) -> list[tuple[float, ...]]:
     """Rows of an ``application/x-hil-f64`` payload; ValueError names what is wrong."""
     if len(payload) < F64_HEADER.size:
-        raise ValueError(f"x-hil-f64 payload of {len(payload)} bytes is shorter than its "
-                         f"{F64_HEADER.size}-byte header")
+        raise ValueError(
+            f"x-hil-f64 payload of {len(payload)} bytes is shorter than its "
+            f"{F64_HEADER.size}-byte header"
+        )
     version, columns, rows = F64_HEADER.unpack_from(payload)
     if version != F64_VERSION or columns == 0:
-        raise ValueError(f"x-hil-f64 version {version} with {columns} columns; accepted: "
-                         f"version {F64_VERSION}, at least one column")
+        raise ValueError(
+            f"x-hil-f64 version {version} with {columns} columns; accepted: "
+            f"version {F64_VERSION}, at least one column"
+        )
     expected = F64_HEADER.size + 8 * rows * columns
     if len(payload) != expected:
-        raise ValueError(f"x-hil-f64 header says {rows}x{columns} values ({expected} bytes), "
-                         f"payload has {len(payload)} bytes")
+        raise ValueError(
+            f"x-hil-f64 header says {rows}x{columns} values ({expected} bytes), "
+            f"payload has {len(payload)} bytes"
+        )
     values = struct.unpack_from(f"<{rows * columns}d", payload, F64_HEADER.size)
-    return [tuple(values[i:i + columns]) for i in range(0, rows * columns, columns)]
+    return [tuple(values[i : i + columns]) for i in range(0, rows * columns, columns)]
 
 
 def decode(encoding: str, payload: bytes) -> list[dict[str, Any]]:
@@ -81,8 +87,10 @@ def decode(encoding: str, payload: bytes) -> list[dict[str, Any]]:
     """
     base = str(encoding).split(";", 1)[0]
     if base == F64_ENCODING:
-        return [{"t_s": row[0], "value": row[1] if len(row) > 1 else None}
-                for row in decode_f64(payload)]
+        return [
+            {"t_s": row[0], "value": row[1] if len(row) > 1 else None}
+            for row in decode_f64(payload)
+        ]
     if base == JSON_ENCODING:
         sample = json.loads(payload)
         return [sample if isinstance(sample, dict) else {"value": sample}]

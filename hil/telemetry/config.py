@@ -85,8 +85,17 @@ ALLOW_KINDS = {
     "link_protocol": "link_protocols",
 }
 #: every ACL message type of Zenoh 1.10
-ACL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
-                "liveliness_token", "liveliness_query", "declare_liveliness_subscriber")
+ACL_MESSAGES = (
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "reply",
+    "declare_queryable",
+    "liveliness_token",
+    "liveliness_query",
+    "declare_liveliness_subscriber",
+)
 _ENDPOINT = re.compile(r"^(?P<proto>tcp|tls|quic|udp|ws|unixsock-stream)/(?P<addr>.+)$")
 _HOST_PORT = re.compile(r"^(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):(?P<port>\d{1,5})$")
 _ZID = re.compile(r"^[0-9a-f]{1,32}$")
@@ -95,32 +104,42 @@ _WHERE = "TelemetryConfig"
 #: why an allow entry of this kind cannot authorize control (see the module docstring)
 NOT_AUTHENTICATING = {
     "zids": "a Zenoh ID is chosen by the peer itself (any local process can put the same id "
-            "in its config, and it shows in ps): it identifies, it does not authenticate",
+    "in its config, and it shows in ps): it identifies, it does not authenticate",
     "interfaces": "an interface admits every process that reaches it (interface:lo: every "
-                  "local process)",
+    "local process)",
     "link_protocols": "a link protocol admits everyone who speaks it",
     "cert_common_names": "a certificate common name authenticates only over mutual TLS, "
-                         "which the control endpoint does not set up",
+    "which the control endpoint does not set up",
 }
 
 
 def check_endpoint(endpoint: str, where: str = "listen") -> str:
     """``<proto>/<host>:<port>`` (or ``unixsock-stream/<path>``); returns it unchanged."""
     m = _ENDPOINT.match(str(endpoint))
-    ok = m is not None and (m["proto"] == "unixsock-stream" or (
-        (hp := _HOST_PORT.match(m["addr"])) is not None and int(hp["port"]) <= 65535))
+    ok = m is not None and (
+        m["proto"] == "unixsock-stream"
+        or ((hp := _HOST_PORT.match(m["addr"])) is not None and int(hp["port"]) <= 65535)
+    )
     if not ok:
-        raise ConfigError(_WHERE, where, f"bad Zenoh endpoint {endpoint!r}; accepted form: "
-                                         "<proto>/<host>:<port> with proto tcp, tls, quic, udp, "
-                                         "ws (e.g. tcp/127.0.0.1:7447)")
+        raise ConfigError(
+            _WHERE,
+            where,
+            f"bad Zenoh endpoint {endpoint!r}; accepted form: "
+            "<proto>/<host>:<port> with proto tcp, tls, quic, udp, "
+            "ws (e.g. tcp/127.0.0.1:7447)",
+        )
     return str(endpoint)
 
 
 def check_chunk(name: str, where: str) -> str:
     """One key-expression chunk: not empty, no ``/ * $ ? #``, not starting with ``@``."""
     if not isinstance(name, str) or not _CHUNK.match(name):
-        raise ConfigError(_WHERE, where, f"{name!r} is not a valid key chunk (needs at least one "
-                                         "character, none of / * $ ? #, not starting with @)")
+        raise ConfigError(
+            _WHERE,
+            where,
+            f"{name!r} is not a valid key chunk (needs at least one "
+            "character, none of / * $ ? #, not starting with @)",
+        )
     return name
 
 
@@ -131,8 +150,11 @@ def check_pattern(pattern: str, where: str) -> str:
     try:
         zenoh.KeyExpr(f"hil/cell/{pattern}")
     except (zenoh.ZError, TypeError, ValueError) as err:
-        raise ConfigError(_WHERE, where, f"{pattern!r} is not a valid Zenoh key expression "
-                                         f"relative to hil/<cell>/: {err}") from None
+        raise ConfigError(
+            _WHERE,
+            where,
+            f"{pattern!r} is not a valid Zenoh key expression relative to hil/<cell>/: {err}",
+        ) from None
     return pattern
 
 
@@ -143,9 +165,13 @@ def parse_allow(entry: str, where: str = "allow") -> tuple[str, str]:
     if not sep:
         kind, value = "zid", text
     if kind not in ALLOW_KINDS or not value:
-        raise ConfigError(_WHERE, where, f"bad allow entry {entry!r}; accepted: <kind>:<value> "
-                                         f"with kind one of {', '.join(ALLOW_KINDS)} "
-                                         "(a bare hex string is a zid)")
+        raise ConfigError(
+            _WHERE,
+            where,
+            f"bad allow entry {entry!r}; accepted: <kind>:<value> "
+            f"with kind one of {', '.join(ALLOW_KINDS)} "
+            "(a bare hex string is a zid)",
+        )
     if kind == "zid" and not _ZID.match(value):
         raise ConfigError(_WHERE, where, f"bad Zenoh ID {value!r}: 1 to 32 lowercase hex digits")
     return ALLOW_KINDS[kind], value
@@ -171,15 +197,22 @@ class SignalRule:
         check_pattern(self.pattern, "signals.pattern")
         _check_rate(self.rate_hz, f"signals[{self.pattern!r}].rate_hz")
         if self.encoding not in ENCODINGS:
-            raise ConfigError(_WHERE, f"signals[{self.pattern!r}].encoding",
-                              f"{self.encoding!r}; accepted values: {', '.join(ENCODINGS)}")
+            raise ConfigError(
+                _WHERE,
+                f"signals[{self.pattern!r}].encoding",
+                f"{self.encoding!r}; accepted values: {', '.join(ENCODINGS)}",
+            )
 
 
 def _check_rate(rate_hz, where: str) -> None:
-    if rate_hz is not None and (isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float))
-                                or not 0 < rate_hz <= 1e6):
-        raise ConfigError(_WHERE, where, f"{rate_hz!r}; accepted: a number of samples/s in "
-                                         "(0, 1e6], or None for every sample")
+    if rate_hz is not None and (
+        isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float)) or not 0 < rate_hz <= 1e6
+    ):
+        raise ConfigError(
+            _WHERE,
+            where,
+            f"{rate_hz!r}; accepted: a number of samples/s in (0, 1e6], or None for every sample",
+        )
 
 
 @dataclass(frozen=True)
@@ -238,29 +271,39 @@ class TelemetryConfig:
         if not isinstance(self.control, bool):
             raise ConfigError(_WHERE, "control", f"must be true or false, got {self.control!r}")
         if self.credentials is not None and not isinstance(self.credentials, (str, os.PathLike)):
-            raise ConfigError(_WHERE, "credentials", f"must be a file path, got "
-                                                     f"{self.credentials!r}")
+            raise ConfigError(
+                _WHERE, "credentials", f"must be a file path, got {self.credentials!r}"
+            )
         if self.control:
             self._check_control(allowed)
         elif self.credentials is not None:
             self.client_credentials()  # a client: its file and its user must be usable
         elif self.user is not None:
-            raise ConfigError(_WHERE, "user", "a user needs a credentials file to take the "
-                                              "password from")
+            raise ConfigError(
+                _WHERE, "user", "a user needs a credentials file to take the password from"
+            )
         if self.zid is not None and not _ZID.match(str(self.zid)):
-            raise ConfigError(_WHERE, "zid", f"bad Zenoh ID {self.zid!r}: 1 to 32 lowercase hex "
-                                             "digits")
+            raise ConfigError(
+                _WHERE, "zid", f"bad Zenoh ID {self.zid!r}: 1 to 32 lowercase hex digits"
+            )
         _check_rate(self.default_rate_hz, "default_rate_hz")
         if self.default_encoding not in ENCODINGS:
-            raise ConfigError(_WHERE, "default_encoding", f"{self.default_encoding!r}; accepted "
-                                                          f"values: {', '.join(ENCODINGS)}")
+            raise ConfigError(
+                _WHERE,
+                "default_encoding",
+                f"{self.default_encoding!r}; accepted values: {', '.join(ENCODINGS)}",
+            )
         for i, rule in enumerate(self.signals):
             if not isinstance(rule, SignalRule):
                 raise ConfigError(_WHERE, f"signals[{i}]", f"must be a SignalRule, got {rule!r}")
-        if isinstance(self.queue_size, bool) or not isinstance(self.queue_size, int) or not (
-                1 <= self.queue_size <= 10_000_000):
-            raise ConfigError(_WHERE, "queue_size", f"{self.queue_size!r}; accepted: an integer "
-                                                    "in 1..10000000")
+        if (
+            isinstance(self.queue_size, bool)
+            or not isinstance(self.queue_size, int)
+            or not (1 <= self.queue_size <= 10_000_000)
+        ):
+            raise ConfigError(
+                _WHERE, "queue_size", f"{self.queue_size!r}; accepted: an integer in 1..10000000"
+            )
         if not isinstance(self.zenoh_options, dict):
             raise ConfigError(_WHERE, "zenoh_options", "must be a dict of config path -> value")
 
@@ -268,27 +311,46 @@ class TelemetryConfig:
         """Control needs authenticated sessions: only usernames of the credentials file."""
         for i, (kind, value) in enumerate(allowed):
             if kind in NOT_AUTHENTICATING:
-                raise ConfigError(_WHERE, f"allow[{i}]", f"{self.allow[i]!r} cannot authorize "
-                                  f"control: {NOT_AUTHENTICATING[kind]}; control needs "
-                                  "authenticated sessions: allow username:NAME of a user in the "
-                                  "credentials file (--telemetry-credentials FILE)")
+                raise ConfigError(
+                    _WHERE,
+                    f"allow[{i}]",
+                    f"{self.allow[i]!r} cannot authorize "
+                    f"control: {NOT_AUTHENTICATING[kind]}; control needs "
+                    "authenticated sessions: allow username:NAME of a user in the "
+                    "credentials file (--telemetry-credentials FILE)",
+                )
         if not self.control_listen:
-            raise ConfigError(_WHERE, "control_listen", "control=True needs at least one "
-                                                        "endpoint for the control session")
+            raise ConfigError(
+                _WHERE,
+                "control_listen",
+                "control=True needs at least one endpoint for the control session",
+            )
         if self.credentials is None:
-            raise ConfigError(_WHERE, "credentials", "control=True needs a credentials file "
-                              "(--telemetry-credentials FILE: user:password lines, mode 0600): "
-                              "only sessions that authenticate may use control; a zid or "
-                              "interface allow-list alone authenticates nobody")
+            raise ConfigError(
+                _WHERE,
+                "credentials",
+                "control=True needs a credentials file "
+                "(--telemetry-credentials FILE: user:password lines, mode 0600): "
+                "only sessions that authenticate may use control; a zid or "
+                "interface allow-list alone authenticates nobody",
+            )
         if self.user is not None:
-            raise ConfigError(_WHERE, "user", "only a client (control=False) picks a user; the "
-                                              "control session admits every user of the file")
+            raise ConfigError(
+                _WHERE,
+                "user",
+                "only a client (control=False) picks a user; the "
+                "control session admits every user of the file",
+            )
         users = load_credentials(self.credentials)
         for i, (kind, value) in enumerate(allowed):
             if value not in users:
-                raise ConfigError(_WHERE, f"allow[{i}]", f"user {value!r} is not in the "
-                                  f"credentials file {self.credentials} (users: "
-                                  f"{', '.join(sorted(users))})")
+                raise ConfigError(
+                    _WHERE,
+                    f"allow[{i}]",
+                    f"user {value!r} is not in the "
+                    f"credentials file {self.credentials} (users: "
+                    f"{', '.join(sorted(users))})",
+                )
 
     def control_users(self) -> list[str]:
         """The users allowed to control (``username`` entries, else every user of the file)."""
@@ -302,14 +364,22 @@ class TelemetryConfig:
         users = load_credentials(self.credentials)
         if self.user is None:
             if len(users) != 1:
-                raise ConfigError(_WHERE, "user", f"the credentials file {self.credentials} has "
-                                  f"{len(users)} users; name one (users: "
-                                  f"{', '.join(sorted(users))})")
+                raise ConfigError(
+                    _WHERE,
+                    "user",
+                    f"the credentials file {self.credentials} has "
+                    f"{len(users)} users; name one (users: "
+                    f"{', '.join(sorted(users))})",
+                )
             return next(iter(users.items()))
         if self.user not in users:
-            raise ConfigError(_WHERE, "user", f"{self.user!r} is not in the credentials file "
-                                              f"{self.credentials} (users: "
-                                              f"{', '.join(sorted(users))})")
+            raise ConfigError(
+                _WHERE,
+                "user",
+                f"{self.user!r} is not in the credentials file "
+                f"{self.credentials} (users: "
+                f"{', '.join(sorted(users))})",
+            )
         return self.user, users[self.user]
 
     @classmethod
@@ -326,29 +396,46 @@ class TelemetryConfig:
         ``[[telemetry.signal]]`` tables with pattern, rate_hz, encoding."""
         from hil.config import check_table
 
-        schema = {"listen": (list, [DEFAULT_ENDPOINT]), "connect": (list, []),
-                  "control": (bool, False), "allow": (list, []), "zid": (str, ""),
-                  "control_listen": (list, [DEFAULT_CONTROL_ENDPOINT]),
-                  "credentials": (str, ""),
-                  "default_rate_hz": (float, 50.0), "default_encoding": (str, "json"),
-                  "queue_size": (int, 4096), "signal": (list, [])}
+        schema = {
+            "listen": (list, [DEFAULT_ENDPOINT]),
+            "connect": (list, []),
+            "control": (bool, False),
+            "allow": (list, []),
+            "zid": (str, ""),
+            "control_listen": (list, [DEFAULT_CONTROL_ENDPOINT]),
+            "credentials": (str, ""),
+            "default_rate_hz": (float, 50.0),
+            "default_encoding": (str, "json"),
+            "queue_size": (int, 4096),
+            "signal": (list, []),
+        }
         t = check_table(file, "telemetry", table, schema)
         rules = []
         for i, raw in enumerate(t["signal"]):
-            r = check_table(file, f"telemetry.signal[{i}]", raw,
-                            {"pattern": (str, "**"), "rate_hz": (float, 0.0),
-                             "encoding": (str, "json")})
+            r = check_table(
+                file,
+                f"telemetry.signal[{i}]",
+                raw,
+                {"pattern": (str, "**"), "rate_hz": (float, 0.0), "encoding": (str, "json")},
+            )
             rules.append((r["pattern"], r["rate_hz"] or None, r["encoding"]))
         credentials = t["credentials"] or None
         if credentials is not None and not os.path.isabs(credentials):
             credentials = str(Path(file).parent / credentials)  # relative to the cell file
         try:
-            return cls(listen=t["listen"], connect=t["connect"], control=t["control"],
-                       allow=t["allow"], zid=t["zid"] or None,
-                       control_listen=t["control_listen"], credentials=credentials,
-                       default_rate_hz=t["default_rate_hz"] or None,
-                       default_encoding=t["default_encoding"],
-                       signals=[SignalRule(*r) for r in rules], queue_size=t["queue_size"])
+            return cls(
+                listen=t["listen"],
+                connect=t["connect"],
+                control=t["control"],
+                allow=t["allow"],
+                zid=t["zid"] or None,
+                control_listen=t["control_listen"],
+                credentials=credentials,
+                default_rate_hz=t["default_rate_hz"] or None,
+                default_encoding=t["default_encoding"],
+                signals=[SignalRule(*r) for r in rules],
+                queue_size=t["queue_size"],
+            )
         except ConfigError as err:
             if err.file != _WHERE:  # the credentials file's own error
                 raise
@@ -361,12 +448,19 @@ def acl_config(config: TelemetryConfig, cell: str) -> dict:
     return {
         "enabled": True,
         "default_permission": "deny",
-        "rules": [{"id": "control", "permission": "allow", "flows": ["ingress", "egress"],
-                   "messages": ["query", "reply", "declare_queryable"],
-                   "key_exprs": [f"hil/{cell}/@control/**"]}],
+        "rules": [
+            {
+                "id": "control",
+                "permission": "allow",
+                "flows": ["ingress", "egress"],
+                "messages": ["query", "reply", "declare_queryable"],
+                "key_exprs": [f"hil/{cell}/@control/**"],
+            }
+        ],
         "subjects": [{"id": "control_users", "usernames": config.control_users()}],
-        "policies": [{"id": "control_users_control", "rules": ["control"],
-                      "subjects": ["control_users"]}],
+        "policies": [
+            {"id": "control_users_control", "rules": ["control"], "subjects": ["control_users"]}
+        ],
     }
 
 
@@ -421,6 +515,7 @@ def make_zenoh_config(config: TelemetryConfig, cell: str = "cell", *, control: b
         try:
             zc.insert_json5(path, json.dumps(value))
         except zenoh.ZError as err:
-            raise ConfigError(_WHERE, f"zenoh_options[{path!r}]", f"rejected by Zenoh: {err}") \
-                from None
+            raise ConfigError(
+                _WHERE, f"zenoh_options[{path!r}]", f"rejected by Zenoh: {err}"
+            ) from None
     return zc

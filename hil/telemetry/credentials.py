@@ -27,8 +27,10 @@ from hil.config import ConfigError
 
 _USER = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 _PASSWORD = re.compile(r"^[!-<>-~]{8,128}$")  # printable ASCII, no blank, no '='
-FORMAT = ("one user:password line per user (user: 1-64 of A-Z a-z 0-9 _ . -; password: 8-128 "
-          "printable ASCII characters, no blanks, no '=')")
+FORMAT = (
+    "one user:password line per user (user: 1-64 of A-Z a-z 0-9 _ . -; password: 8-128 "
+    "printable ASCII characters, no blanks, no '=')"
+)
 
 
 def load_credentials(path: str | os.PathLike) -> dict[str, str]:
@@ -43,26 +45,32 @@ def load_credentials(path: str | os.PathLike) -> dict[str, str]:
     except FileNotFoundError:
         raise ConfigError(path, "-", "credentials file not found") from None
     except OSError as err:
-        raise ConfigError(path, "-", f"cannot read the credentials file: {err.strerror}") \
-            from None
+        raise ConfigError(path, "-", f"cannot read the credentials file: {err.strerror}") from None
     if not stat.S_ISREG(info.st_mode):
         raise ConfigError(path, "-", "not a regular file; accepted: a file of " + FORMAT)
     if info.st_uid != os.geteuid():
-        raise ConfigError(path, "owner", f"owned by uid {info.st_uid}, not by you (uid "
-                                         f"{os.geteuid()}): its owner could change the "
-                                         "passwords; use a copy you own, with chmod 600")
+        raise ConfigError(
+            path,
+            "owner",
+            f"owned by uid {info.st_uid}, not by you (uid "
+            f"{os.geteuid()}): its owner could change the "
+            "passwords; use a copy you own, with chmod 600",
+        )
     mode = stat.S_IMODE(info.st_mode)
     if mode & 0o077:
-        raise ConfigError(path, "mode", f"mode {mode:04o} lets other users read or change the "
-                                        "passwords; accepted: 0600 or stricter (run chmod 600 "
-                                        f"{path})")
+        raise ConfigError(
+            path,
+            "mode",
+            f"mode {mode:04o} lets other users read or change the "
+            "passwords; accepted: 0600 or stricter (run chmod 600 "
+            f"{path})",
+        )
     try:
         text = path.read_text(encoding="ascii")
     except UnicodeDecodeError:
         raise ConfigError(path, "-", "not ASCII; accepted: " + FORMAT) from None
     except OSError as err:
-        raise ConfigError(path, "-", f"cannot read the credentials file: {err.strerror}") \
-            from None
+        raise ConfigError(path, "-", f"cannot read the credentials file: {err.strerror}") from None
     users: dict[str, str] = {}
     for number, line in enumerate(text.splitlines(), 1):
         if not line.strip():
@@ -72,8 +80,9 @@ def load_credentials(path: str | os.PathLike) -> dict[str, str]:
         if not sep or not _USER.match(user):
             raise ConfigError(path, where, "expected user:password; accepted: " + FORMAT)
         if not _PASSWORD.match(password):
-            raise ConfigError(path, where, f"the password of user {user!r} is not accepted; "
-                                           "accepted: " + FORMAT)
+            raise ConfigError(
+                path, where, f"the password of user {user!r} is not accepted; accepted: " + FORMAT
+            )
         if user in users:
             raise ConfigError(path, where, f"user {user!r} is listed twice")
         users[user] = password

@@ -93,8 +93,11 @@ def _field(request: dict, name: str, kind: type, what: str, default=...):
             return default
         raise ControlError(f"missing field {name!r} ({what})")
     value = request[name]
-    if isinstance(value, _NonFinite) or (isinstance(value, bool) and kind is not bool) or \
-            not isinstance(value, kind):
+    if (
+        isinstance(value, _NonFinite)
+        or (isinstance(value, bool) and kind is not bool)
+        or not isinstance(value, kind)
+    ):
         raise ControlError(f"field {name!r}: {value!r} is not {what}")
     return value
 
@@ -124,18 +127,22 @@ class FaultParam:
 
     def check(self, where: str, value):
         if self.kind == "choice":
-            if isinstance(value, bool) or value not in self.choices or \
-                    isinstance(value, _NonFinite):
-                raise ControlError(f"{where}: {value!r} is not accepted; accepted: "
-                                   f"{self.accepted()}")
+            if (
+                isinstance(value, bool)
+                or value not in self.choices
+                or isinstance(value, _NonFinite)
+            ):
+                raise ControlError(
+                    f"{where}: {value!r} is not accepted; accepted: {self.accepted()}"
+                )
             return value
         if self.kind == "int" and (isinstance(value, bool) or not isinstance(value, int)):
             raise ControlError(f"{where}: {value!r} is not accepted; accepted: {self.accepted()}")
         number = _number(value, where, self.accepted())
         if (self.low is not None and number < self.low) or (
-                self.high is not None and number > self.high):
-            raise ControlError(f"{where}: {value!r} is out of range; accepted: "
-                               f"{self.accepted()}")
+            self.high is not None and number > self.high
+        ):
+            raise ControlError(f"{where}: {value!r} is out of range; accepted: {self.accepted()}")
         return value if self.kind == "int" else number
 
 
@@ -157,18 +164,30 @@ LIVE_FAULTS: dict[str, dict[str, dict[str, FaultParam]]] = {
     },
     "bldc_drive": {"over_current": {}},
     "jr3_bridge": {"disconnect": {}, "reconnect": {}, "freeze": {}},
-    "safety_plc": {"silence": {}, "unsilence": {}, "scan_resume": {},
-                   "scan_freeze": {"duration_ms": FaultParam("int", 1, unit="ms")}},
+    "safety_plc": {
+        "silence": {},
+        "unsilence": {},
+        "scan_resume": {},
+        "scan_freeze": {"duration_ms": FaultParam("int", 1, unit="ms")},
+    },
     "pd3_daq": {
         "clear": {"channel": _CHANNEL},
-        "disconnected": {"channel": _CHANNEL, "reads": FaultParam("choice",
-                                                                  choices=("zero", "rail")),
-                         "polarity": _POLARITY},
-        "peeling": {"channel": _CHANNEL, "gain": FaultParam("number", 0.0, 1.0),
-                    "drift_mv_per_s": FaultParam("number", unit="mV/s")},
+        "disconnected": {
+            "channel": _CHANNEL,
+            "reads": FaultParam("choice", choices=("zero", "rail")),
+            "polarity": _POLARITY,
+        },
+        "peeling": {
+            "channel": _CHANNEL,
+            "gain": FaultParam("number", 0.0, 1.0),
+            "drift_mv_per_s": FaultParam("number", unit="mV/s"),
+        },
         "stuck": {"channel": _CHANNEL},
-        "offset": {"channel": _CHANNEL, "offset_n": FaultParam("number", unit="N"),
-                   "offset_mv": FaultParam("number", unit="mV")},
+        "offset": {
+            "channel": _CHANNEL,
+            "offset_n": FaultParam("number", unit="N"),
+            "offset_mv": FaultParam("number", unit="mV"),
+        },
         "noise_burst": {"channel": _CHANNEL, "rms_n": FaultParam("number", 0.0, unit="N")},
         "saturated": {"channel": _CHANNEL, "polarity": _POLARITY},
     },
@@ -179,33 +198,42 @@ def check_fault(kind: str, node: int, fault: str, params: dict) -> dict:
     """The checked parameters of ``fault`` for a device of ``kind`` (node ``node``)."""
     faults = LIVE_FAULTS.get(kind)
     if not faults:
-        raise ControlError(f"node {node} ({kind or 'unknown kind'}) takes no live faults; "
-                           f"device kinds that do: {', '.join(LIVE_FAULTS)}")
+        raise ControlError(
+            f"node {node} ({kind or 'unknown kind'}) takes no live faults; "
+            f"device kinds that do: {', '.join(LIVE_FAULTS)}"
+        )
     spec = faults.get(fault)
     if spec is None:
-        raise ControlError(f"field 'fault': node {node} ({kind}) has no live fault {fault!r}; "
-                           f"accepted: {', '.join(faults)}")
+        raise ControlError(
+            f"field 'fault': node {node} ({kind}) has no live fault {fault!r}; "
+            f"accepted: {', '.join(faults)}"
+        )
     unknown = sorted(set(params) - set(spec))
     if unknown:
-        raise ControlError(f"field 'params': fault {fault!r} of {kind} takes no parameter "
-                           f"{unknown[0]!r}; accepted: "
-                           f"{', '.join(spec) or 'no parameters'}")
+        raise ControlError(
+            f"field 'params': fault {fault!r} of {kind} takes no parameter "
+            f"{unknown[0]!r}; accepted: "
+            f"{', '.join(spec) or 'no parameters'}"
+        )
     checked = {}
     for name, param in spec.items():
         if name in params:
             checked[name] = param.check(f"field 'params.{name}'", params[name])
         elif param.required:
-            raise ControlError(f"field 'params': fault {fault!r} of {kind} needs {name!r} "
-                               f"({param.accepted()})")
+            raise ControlError(
+                f"field 'params': fault {fault!r} of {kind} needs {name!r} ({param.accepted()})"
+            )
     return checked
 
 
 # --- the requests of each action -----------------------------------------------------------
 def parse_inject(request: dict) -> tuple[int, str, dict]:
     _only(request, ("node", "fault", "params"))
-    return (_field(request, "node", int, "a node ID"),
-            _field(request, "fault", str, "a fault name"),
-            _field(request, "params", dict, "an object of fault parameters", {}))
+    return (
+        _field(request, "node", int, "a node ID"),
+        _field(request, "fault", str, "a fault name"),
+        _field(request, "params", dict, "an object of fault parameters", {}),
+    )
 
 
 def parse_pause(request: dict) -> tuple[bool]:
@@ -215,8 +243,9 @@ def parse_pause(request: dict) -> tuple[bool]:
 
 def parse_step(request: dict) -> tuple[int]:
     _only(request, ("cycles",))
-    cycles = _field(request, "cycles", int, f"an integer number of cycles in "
-                                            f"1..{MAX_STEP_CYCLES}", 1)
+    cycles = _field(
+        request, "cycles", int, f"an integer number of cycles in 1..{MAX_STEP_CYCLES}", 1
+    )
     if not 1 <= cycles <= MAX_STEP_CYCLES:
         raise ControlError(f"field 'cycles': {cycles} outside 1..{MAX_STEP_CYCLES}")
     return (cycles,)
@@ -236,17 +265,21 @@ def input_parser(inputs: Mapping[str, tuple[float, float]] | Iterable[str] | Non
         _only(request, ("name", "value"))
         name = _field(request, "name", str, "an input name")
         if ranges is not None and name not in ranges:
-            raise ControlError(f"field 'name': unknown input {name!r}; accepted: "
-                               f"{', '.join(ranges) or 'none (the program declares no inputs)'}")
+            raise ControlError(
+                f"field 'name': unknown input {name!r}; accepted: "
+                f"{', '.join(ranges) or 'none (the program declares no inputs)'}"
+            )
         limits = ranges.get(name) if ranges is not None else None
-        accepted = "a finite number" + (f" in {_fmt(limits[0])}..{_fmt(limits[1])}"
-                                        if limits else "")
+        accepted = "a finite number" + (
+            f" in {_fmt(limits[0])}..{_fmt(limits[1])}" if limits else ""
+        )
         if "value" not in request:
             raise ControlError(f"missing field 'value' ({accepted})")
         value = _number(request["value"], "field 'value'", accepted)
         if limits and not limits[0] <= value <= limits[1]:
-            raise ControlError(f"field 'value': {value:g} is out of range for input {name!r}; "
-                               f"accepted: {accepted}")
+            raise ControlError(
+                f"field 'value': {value:g} is out of range for input {name!r}; accepted: {accepted}"
+            )
         return name, value
-    return parse
 
+    return parse

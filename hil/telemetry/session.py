@@ -50,8 +50,15 @@ import zenoh
 from hil.telemetry.busload import BusLoadMeter
 from hil.telemetry.codec import F64_ENCODING, JSON_ENCODING, MAX_ROWS, encode_f64, encode_json
 from hil.telemetry.config import TelemetryConfig, check_chunk, make_zenoh_config
-from hil.telemetry.requests import (ControlError, check_fault, input_parser, parse_inject,
-                                    parse_pause, parse_request, parse_step)
+from hil.telemetry.requests import (
+    ControlError,
+    check_fault,
+    input_parser,
+    parse_inject,
+    parse_pause,
+    parse_request,
+    parse_step,
+)
 
 log = logging.getLogger(__name__)
 
@@ -84,8 +91,17 @@ def _number(value, what: str, name: str) -> float:
 class _Signal:
     """One key: its decimation state, encoding, Zenoh publisher and counters."""
 
-    __slots__ = ("key", "period_s", "next_due", "binary", "labels", "publisher", "published",
-                 "dropped", "failed")
+    __slots__ = (
+        "key",
+        "period_s",
+        "next_due",
+        "binary",
+        "labels",
+        "publisher",
+        "published",
+        "dropped",
+        "failed",
+    )
 
     def __init__(self, key: str, period_s: float, binary: bool):
         self.key = key
@@ -128,33 +144,44 @@ class Telemetry:
     queue up, then drop and count, until :meth:`start`).
     """
 
-    def __init__(self, config: TelemetryConfig | None = None, cell_name: str = "cell", *,
-                 start: bool = True):
+    def __init__(
+        self, config: TelemetryConfig | None = None, cell_name: str = "cell", *, start: bool = True
+    ):
         self.config = config if config is not None else TelemetryConfig()
         self.cell = check_chunk(cell_name, "cell")
         self.prefix = f"hil/{self.cell}/"
-        self._rules = [(zenoh.KeyExpr(self.prefix + r.pattern),
-                        0.0 if r.rate_hz is None else 1.0 / r.rate_hz, r.encoding == "f64")
-                       for r in self.config.signals]
+        self._rules = [
+            (
+                zenoh.KeyExpr(self.prefix + r.pattern),
+                0.0 if r.rate_hz is None else 1.0 / r.rate_hz,
+                r.encoding == "f64",
+            )
+            for r in self.config.signals
+        ]
         d = self.config.default_rate_hz
         self._default = (0.0 if d is None else 1.0 / d, self.config.default_encoding == "f64")
         try:
             self.session = zenoh.open(make_zenoh_config(self.config, self.cell))
         except zenoh.ZError as err:
-            raise TelemetryError(f"cannot open the telemetry session (listen "
-                                 f"{list(self.config.listen)}, connect "
-                                 f"{list(self.config.connect)}): {err}") from None
+            raise TelemetryError(
+                f"cannot open the telemetry session (listen "
+                f"{list(self.config.listen)}, connect "
+                f"{list(self.config.connect)}): {err}"
+            ) from None
         self.zid = str(self.session.zid())
         self.control_session = None
         if self.config.control:
             try:
-                self.control_session = zenoh.open(make_zenoh_config(self.config, self.cell,
-                                                                    control=True))
+                self.control_session = zenoh.open(
+                    make_zenoh_config(self.config, self.cell, control=True)
+                )
             except zenoh.ZError as err:
                 self.session.close()
-                raise TelemetryError(f"cannot open the control session (control_listen "
-                                     f"{list(self.config.control_listen)}, credentials "
-                                     f"{self.config.credentials}): {err}") from None
+                raise TelemetryError(
+                    f"cannot open the control session (control_listen "
+                    f"{list(self.config.control_listen)}, credentials "
+                    f"{self.config.credentials}): {err}"
+                ) from None
         self.bus_load = BusLoadMeter()
         self._queue: deque = deque()
         self._capacity = self.config.queue_size
@@ -190,8 +217,7 @@ class Telemetry:
         """Start the publisher thread (idempotent)."""
         self._check_usable()
         if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name="hil-telemetry-pub",
-                                            daemon=True)
+            self._thread = threading.Thread(target=self._run, name="hil-telemetry-pub", daemon=True)
             self._thread.start()
 
     def close(self, timeout_s: float = 2.0) -> None:
@@ -239,9 +265,11 @@ class Telemetry:
 
     def _check_usable(self) -> None:
         if self._forked:
-            raise TelemetryError("this telemetry session was opened in the parent process; a "
-                                 "Zenoh session does not survive fork (open a new one in the "
-                                 "child, start children with the spawn method)")
+            raise TelemetryError(
+                "this telemetry session was opened in the parent process; a "
+                "Zenoh session does not survive fork (open a new one in the "
+                "child, start children with the spawn method)"
+            )
         if self._closed:
             raise TelemetryError("the telemetry session is closed")
 
@@ -255,9 +283,11 @@ class Telemetry:
     def host_observer(self, values: Callable[[], Mapping[str, float]]):
         """An observer ``(cycle, t_s)`` for ``HostLoop.observers``: calls ``values()`` only
         when a host signal is due, then publishes what it returns."""
+
         def observe(cycle: int, t_s: float) -> None:
             if t_s >= self._host_gate:
                 self._publish_host(values(), t_s)
+
         return observe
 
     def host_due(self, t_s: float) -> bool:
@@ -280,6 +310,7 @@ class Telemetry:
             t_s = now_us / 1e6
             if t_s >= self._devices_gate:
                 self._publish_devices(devices, t_s)
+
         return observe
 
     def _signal(self, relative_key: str) -> _Signal:
@@ -287,8 +318,9 @@ class Telemetry:
         try:
             ke = zenoh.KeyExpr(key)
         except zenoh.ZError as err:
-            raise TelemetryError(f"signal key {key!r} is not a valid key expression: {err}") \
-                from None
+            raise TelemetryError(
+                f"signal key {key!r} is not a valid key expression: {err}"
+            ) from None
         period, binary = self._default
         for rule_ke, rule_period, rule_binary in self._rules:
             if rule_ke.includes(ke):
@@ -451,10 +483,11 @@ class Telemetry:
         try:
             if sig.publisher is None:
                 sig.publisher = self.session.declare_publisher(
-                    sig.key, encoding=zenoh.Encoding(F64_ENCODING if sig.binary
-                                                     else JSON_ENCODING),
+                    sig.key,
+                    encoding=zenoh.Encoding(F64_ENCODING if sig.binary else JSON_ENCODING),
                     congestion_control=zenoh.CongestionControl.DROP,
-                    priority=zenoh.Priority.DATA_LOW)
+                    priority=zenoh.Priority.DATA_LOW,
+                )
             sig.publisher.put(payload)
             sig.published += samples
         except zenoh.ZError as err:
@@ -464,15 +497,21 @@ class Telemetry:
     def _put_counters(self, now: float) -> None:
         t_s = round(now - self._opened, 6)
         for name, value in (("published", self.published), ("dropped", self.dropped)):
-            self.session.put(f"{self.prefix}telemetry/{name}", encode_json(t_s, value),
-                             encoding=zenoh.Encoding.APPLICATION_JSON,
-                             congestion_control=zenoh.CongestionControl.DROP)
+            self.session.put(
+                f"{self.prefix}telemetry/{name}",
+                encode_json(t_s, value),
+                encoding=zenoh.Encoding.APPLICATION_JSON,
+                congestion_control=zenoh.CongestionControl.DROP,
+            )
         for key, source in list(self._counter_sources):
             value = source()
             if value is not None:
-                self.session.put(f"{self.prefix}{key}", encode_json(t_s, value),
-                                 encoding=zenoh.Encoding.APPLICATION_JSON,
-                                 congestion_control=zenoh.CongestionControl.DROP)
+                self.session.put(
+                    f"{self.prefix}{key}",
+                    encode_json(t_s, value),
+                    encoding=zenoh.Encoding.APPLICATION_JSON,
+                    congestion_control=zenoh.CongestionControl.DROP,
+                )
 
     def flush(self, timeout_s: float = 2.0) -> bool:
         """Wait until the queue is empty and handed to Zenoh; False on timeout."""
@@ -522,8 +561,9 @@ class Telemetry:
             "queued": len(self._queue),
             "queue_size": self._capacity,
             "signals": len(signals),
-            "dropped_by_signal": {s.key: s.dropped + s.failed for s in signals
-                                  if s.dropped or s.failed},
+            "dropped_by_signal": {
+                s.key: s.dropped + s.failed for s in signals if s.dropped or s.failed
+            },
             "control": list(self._control_keys),
             "control_listen": list(self.config.control_listen) if self.config.control else [],
         }
@@ -550,11 +590,15 @@ class Telemetry:
         reply["telemetry"] = self.counters()
         return reply
 
-    def serve_control(self, *, inject: Callable[[int, str, dict], Any] | None = None,
-                      pause: Callable[[bool], Any] | None = None,
-                      step: Callable[[int], Any] | None = None,
-                      set_input: Callable[[str, float], Any] | None = None,
-                      inputs=None) -> list[str]:
+    def serve_control(
+        self,
+        *,
+        inject: Callable[[int, str, dict], Any] | None = None,
+        pause: Callable[[bool], Any] | None = None,
+        step: Callable[[int], Any] | None = None,
+        set_input: Callable[[str, float], Any] | None = None,
+        inputs=None,
+    ) -> list[str]:
         """Declare the control queryables under ``hil/<cell>/@control/`` for the given
         callbacks, **only** if the config enables control (else nothing is declared and
         ``[]`` is returned), on the authenticated control session: only the control
@@ -572,9 +616,12 @@ class Telemetry:
         if not self.config.control:
             return []
         declared = []
-        for action, fn, parse in (("inject", inject, parse_inject), ("pause", pause, parse_pause),
-                                  ("step", step, parse_step),
-                                  ("input", set_input, input_parser(inputs))):
+        for action, fn, parse in (
+            ("inject", inject, parse_inject),
+            ("pause", pause, parse_pause),
+            ("step", step, parse_step),
+            ("input", set_input, input_parser(inputs)),
+        ):
             if fn is None:
                 continue
             key = f"{self.prefix}@control/{action}"
@@ -582,6 +629,7 @@ class Telemetry:
             def handle(query, fn=fn, parse=parse, action=action):
                 extra = fn(*parse(_request(query)))
                 return {"ok": True, "action": action, **(extra or {})}
+
             self._serve(key, handle, self.control_session)
             declared.append(key)
         self._control_keys.extend(declared)
@@ -590,8 +638,12 @@ class Telemetry:
     def _serve(self, key: str, handler: Callable[[Any], dict], session=None) -> None:
         session = self.session if session is None else session
         queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(64))
-        thread = threading.Thread(target=_serve_loop, args=(queryable, key, handler),
-                                  name=f"hil-telemetry {key}", daemon=True)
+        thread = threading.Thread(
+            target=_serve_loop,
+            args=(queryable, key, handler),
+            name=f"hil-telemetry {key}",
+            daemon=True,
+        )
         thread.start()
         self._serving.append(thread)
 
@@ -605,9 +657,11 @@ class Telemetry:
         self.bus_load.clock = side.clock
         side.dispatcher.taps.append(self.bus_load.tap)
         side.observers.append(self.device_observer(side.devices))
-        self.serve_status(lambda: device_status(side.devices, side.clock,
-                                                syncs=side.sync_count,
-                                                **device_timing(side)))
+        self.serve_status(
+            lambda: device_status(
+                side.devices, side.clock, syncs=side.sync_count, **device_timing(side)
+            )
+        )
         self._counter_sources.append(("device_side/overruns", lambda: device_overruns(side)))
 
 
@@ -636,8 +690,14 @@ def device_status(devices: Iterable, clock=None, **extra) -> dict[str, Any]:
     nodes = []
     for d in sorted(devices, key=lambda d: d.node_id):
         state = getattr(d, "nmt_state", None)
-        nodes.append({"node_id": d.node_id, "kind": d.kind, "protocol": d.protocol,
-                      "nmt": getattr(state, "name", state)})
+        nodes.append(
+            {
+                "node_id": d.node_id,
+                "kind": d.kind,
+                "protocol": d.protocol,
+                "nmt": getattr(state, "name", state),
+            }
+        )
     out: dict[str, Any] = {"nodes": nodes}
     if clock is not None:
         out["mode"] = "stepped" if clock.stepped else "realtime"
@@ -647,8 +707,9 @@ def device_status(devices: Iterable, clock=None, **extra) -> dict[str, Any]:
     return out
 
 
-def device_injector(devices: Iterable, run_locked: Callable[[Callable[[], None]], None] | None
-                    = None) -> Callable[[int, str, dict], None]:
+def device_injector(
+    devices: Iterable, run_locked: Callable[[Callable[[], None]], None] | None = None
+) -> Callable[[int, str, dict], None]:
     """An ``inject`` callback for :meth:`Telemetry.serve_control`: ``VirtualDevice.inject(
     fault, **params)`` on the named node, once the fault and its parameters are ones its
     device kind declares (:data:`hil.telemetry.requests.LIVE_FAULTS`), inside ``run_locked``
@@ -659,8 +720,9 @@ def device_injector(devices: Iterable, run_locked: Callable[[Callable[[], None]]
     def inject(node: int, fault: str, params: dict) -> None:
         device = by_id.get(node)
         if device is None:
-            raise ControlError(f"node {node} is not in the cell (nodes "
-                               f"{', '.join(str(n) for n in sorted(by_id))})")
+            raise ControlError(
+                f"node {node} is not in the cell (nodes {', '.join(str(n) for n in sorted(by_id))})"
+            )
         params = check_fault(getattr(device, "kind", ""), node, fault, params)
         if run_locked is None:
             device.inject(fault, **params)
@@ -672,9 +734,11 @@ def device_injector(devices: Iterable, run_locked: Callable[[Callable[[], None]]
                 device.inject(fault, **params)
             except Exception as err:  # noqa: BLE001 - handed back to the requester
                 errors.append(err)
+
         run_locked(work)
         if errors:
             raise errors[0]
+
     return inject
 
 
@@ -696,13 +760,16 @@ def _serve_loop(queryable, key: str, handler: Callable[[Any], dict]) -> None:
                 try:
                     reply = handler(query)
                 except (ValueError, KeyError, TypeError) as err:
-                    query.reply_err(json.dumps({"error": str(err)}),
-                                    encoding=zenoh.Encoding.APPLICATION_JSON)
+                    query.reply_err(
+                        json.dumps({"error": str(err)}), encoding=zenoh.Encoding.APPLICATION_JSON
+                    )
                     continue
                 except Exception as err:  # noqa: BLE001 - a bad callback must not stop serving
                     log.exception("telemetry queryable %s", key)
-                    query.reply_err(json.dumps({"error": f"{type(err).__name__}: {err}"}),
-                                    encoding=zenoh.Encoding.APPLICATION_JSON)
+                    query.reply_err(
+                        json.dumps({"error": f"{type(err).__name__}: {err}"}),
+                        encoding=zenoh.Encoding.APPLICATION_JSON,
+                    )
                     continue
                 query.reply(key, json.dumps(reply), encoding=zenoh.Encoding.APPLICATION_JSON)
         except zenoh.ZError as err:

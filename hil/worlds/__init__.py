@@ -20,5 +20,12 @@ from hil.worlds.xy_rod import XyRodWorld
 #: ``[cell] world`` of a cell whose devices share no plant
 NO_WORLD = "none"
 #: world kind -> its class
-WORLDS = registry(TentacleWorld, LinearAxisWorld, XyRodWorld, FtShellWorld, FtPlanarWorld,
-                  Jr3PayloadWorld, CellSafetyWorld)
+WORLDS = registry(
+    TentacleWorld,
+    LinearAxisWorld,
+    XyRodWorld,
+    FtShellWorld,
+    FtPlanarWorld,
+    Jr3PayloadWorld,
+    CellSafetyWorld,
+)

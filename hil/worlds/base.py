@@ -16,8 +16,9 @@ from hil.config import REQUIRED, ConfigError, Param, check_table
 
 #: schema pieces the worlds share
 TIME_S = Param(float, REQUIRED, 0.0, unit="s", doc="scenario time")
-DEVICE_NODE = Param(int, 0, 0, 127, doc="node ID of a device of the cell (0: the first of "
-                                        "its kind)")
+DEVICE_NODE = Param(
+    int, 0, 0, 127, doc="node ID of a device of the cell (0: the first of its kind)"
+)
 
 
 def vector3(default, unit: str) -> Param:
@@ -51,15 +52,21 @@ class World:
         for kind, count in cls.NEEDS:
             found = sorted(node for node, k in kinds.items() if k == kind)
             if len(found) < count:
-                raise ConfigError(file, "cell.world", f"world {cls.kind!r} needs {count} {kind} "
-                                                      f"device(s), the cell has {len(found)}")
+                raise ConfigError(
+                    file,
+                    "cell.world",
+                    f"world {cls.kind!r} needs {count} {kind} device(s), the cell has {len(found)}",
+                )
         for key, kind in cls.NODES.items():
             node = params[key]
             if node and kinds.get(node) != kind:
                 nodes = sorted(n for n, k in kinds.items() if k == kind)
-                raise ConfigError(file, f"world.{key}",
-                                  f"node {node} is not a {kind} of the cell; accepted: "
-                                  f"{', '.join(map(str, nodes))} or 0 (the first)")
+                raise ConfigError(
+                    file,
+                    f"world.{key}",
+                    f"node {node} is not a {kind} of the cell; accepted: "
+                    f"{', '.join(map(str, nodes))} or 0 (the first)",
+                )
 
     def step(self, now_us: int) -> None:
         raise NotImplementedError
@@ -73,11 +80,13 @@ def device_at(devices, cls: type, node: int, what: str, rank: int = 0):
     found = sorted((d for d in devices if isinstance(d, cls)), key=lambda d: d.node_id)
     if not node:
         if rank >= len(found):
-            raise ValueError(f"{what} needs {rank + 1} {cls.kind}(s) in the cell, found "
-                             f"{len(found)}")
+            raise ValueError(
+                f"{what} needs {rank + 1} {cls.kind}(s) in the cell, found {len(found)}"
+            )
         return found[rank]
     for device in found:
         if device.node_id == node:
             return device
-    raise ValueError(f"{what}: node {node} is not a {cls.kind} of the cell "
-                     f"({[d.node_id for d in found]})")
+    raise ValueError(
+        f"{what}: node {node} is not a {cls.kind} of the cell ({[d.node_id for d in found]})"
+    )

@@ -34,19 +34,20 @@ from hil.worlds.tentacle import TentacleWorld
 
 
 def _pairs(default, doc: str, kind=float) -> Param:
-    return Param(list, default, item=Param(list, REQUIRED, length=2, item=Param(kind)),
-                 doc=doc)
+    return Param(list, default, item=Param(list, REQUIRED, length=2, item=Param(kind)), doc=doc)
 
 
 def _metres(default: float, low_open: bool = False) -> Param:
     return Param(float, default, 0.0, low_open=low_open, unit="m")
 
 
-CONTACT_SCHEMA = {"t_s": Param(float, REQUIRED, 0.0, unit="s"),
-                  "force_n": Param(float, REQUIRED, 0.0, low_open=True, unit="N"),
-                  "rise_s": Param(float, 0.1, 0.0, unit="s"),
-                  "hold_s": Param(float, 0.5, 0.0, unit="s"),
-                  "fall_s": Param(float, 0.1, 0.0, unit="s")}
+CONTACT_SCHEMA = {
+    "t_s": Param(float, REQUIRED, 0.0, unit="s"),
+    "force_n": Param(float, REQUIRED, 0.0, low_open=True, unit="N"),
+    "rise_s": Param(float, 0.1, 0.0, unit="s"),
+    "hold_s": Param(float, 0.5, 0.0, unit="s"),
+    "fall_s": Param(float, 0.1, 0.0, unit="s"),
+}
 
 
 def human(params: dict, seed: int = 0) -> HumanInCell:
@@ -56,10 +57,14 @@ def human(params: dict, seed: int = 0) -> HumanInCell:
         estop=[tuple(p) for p in params["estop"]],
         contacts=[Contact(**c) for c in params["contact"]],
         selector=[tuple(p) for p in params["selector"]],
-        reach_m=params["reach_m"], light_curtain_m=params["light_curtain_m"],
-        body_depth_m=params["body_depth_m"], mat_span_m=(0.0, params["mat_outer_m"]),
-        scanner_range_m=params["scanner_range_m"], scanner_noise_m=params["scanner_noise_m"],
-        seed=seed)
+        reach_m=params["reach_m"],
+        light_curtain_m=params["light_curtain_m"],
+        body_depth_m=params["body_depth_m"],
+        mat_span_m=(0.0, params["mat_outer_m"]),
+        scanner_range_m=params["scanner_range_m"],
+        scanner_noise_m=params["scanner_noise_m"],
+        seed=seed,
+    )
 
 
 def _pick(devices, kind, node: int, what: str, rank: int = 0):
@@ -68,8 +73,9 @@ def _pick(devices, kind, node: int, what: str, rank: int = 0):
         found = [d for d in found if d.node_id == node]
         rank = 0
     if len(found) <= rank:
-        raise ValueError(f"cell_safety world: no {what} "
-                         f"{'at node ' + str(node) if node else 'in the cell'}")
+        raise ValueError(
+            f"cell_safety world: no {what} {'at node ' + str(node) if node else 'in the cell'}"
+        )
     return found[rank]
 
 
@@ -79,23 +85,36 @@ class CellSafetyWorld(World):
         "path": _pairs([[0.0, 3.0]], "[[t_s, distance_m], ...]"),
         "enabling": _pairs([], "[[t_on_s, t_off_s], ...]"),
         "estop": _pairs([], "[[t_on_s, t_off_s], ...]"),
-        "selector": _pairs([], "[[t_s, mode 1..4], ...]", (float, int)), "contact": (list, []),
+        "selector": _pairs([], "[[t_s, mode 1..4], ...]", (float, int)),
+        "contact": (list, []),
         "contact_direction_deg": Param(float, 0.0, -360.0, 360.0, unit="deg"),
-        "reach_m": _metres(0.9), "light_curtain_m": _metres(1.3), "body_depth_m": _metres(0.3),
-        "mat_outer_m": _metres(1.1), "scanner_noise_m": _metres(0.0),
-        "scanner_range_m": _metres(5.0, low_open=True), "plc_node": DEVICE_NODE,
-        "x_node": DEVICE_NODE, "y_node": DEVICE_NODE, "jr3_node": DEVICE_NODE,
+        "reach_m": _metres(0.9),
+        "light_curtain_m": _metres(1.3),
+        "body_depth_m": _metres(0.3),
+        "mat_outer_m": _metres(1.1),
+        "scanner_noise_m": _metres(0.0),
+        "scanner_range_m": _metres(5.0, low_open=True),
+        "plc_node": DEVICE_NODE,
+        "x_node": DEVICE_NODE,
+        "y_node": DEVICE_NODE,
+        "jr3_node": DEVICE_NODE,
     }
     NEEDS = (("safety_plc", 1), ("bldc_drive", 2))
-    NODES = {"plc_node": "safety_plc", "x_node": "bldc_drive", "y_node": "bldc_drive",
-             "jr3_node": "jr3_bridge"}
+    NODES = {
+        "plc_node": "safety_plc",
+        "x_node": "bldc_drive",
+        "y_node": "bldc_drive",
+        "jr3_node": "jr3_bridge",
+    }
 
     @classmethod
     def parse(cls, file, table) -> dict:
         """The ``[world]`` table; building the person checks the schedules."""
         params = super().parse(file, table)
-        params["contact"] = [check_table(file, f"world.contact[{i}]", raw, CONTACT_SCHEMA)
-                             for i, raw in enumerate(params["contact"])]
+        params["contact"] = [
+            check_table(file, f"world.contact[{i}]", raw, CONTACT_SCHEMA)
+            for i, raw in enumerate(params["contact"])
+        ]
         try:
             human(params)
         except (ValueError, TypeError) as err:
@@ -119,9 +138,14 @@ class CellSafetyWorld(World):
         self.x.load = lambda t, x, v: cx * person.contact_force_n(t)
         self.y.load = lambda t, y, v: cy * person.contact_force_n(t)
         if self.jr3 is not None:
-            self.jr3.wrench_source = lambda t: (cx * person.contact_force_n(t),
-                                                cy * person.contact_force_n(t),
-                                                0.0, 0.0, 0.0, 0.0)
+            self.jr3.wrench_source = lambda t: (
+                cx * person.contact_force_n(t),
+                cy * person.contact_force_n(t),
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            )
         self._wire_inputs(0.0)  # the PLC's terminals carry the world from power-on
 
     def step(self, now_us: int) -> None:
@@ -146,8 +170,11 @@ class CellSafetyWorld(World):
         reading), the stage's real position, and the tentacle's truth when it is there."""
         t = now_us * 1e-6
         x, y = self.tip_xy_m()
-        values = {"human.distance_m": float(self.human.distance_m(t)),
-                  "stage.x_m": float(x), "stage.y_m": float(y)}
+        values = {
+            "human.distance_m": float(self.human.distance_m(t)),
+            "stage.x_m": float(x),
+            "stage.y_m": float(y),
+        }
         if self.tentacle is not None:
             values.update(self.tentacle.truth(now_us))
         return values

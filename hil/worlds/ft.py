@@ -17,13 +17,15 @@ sinusoidal F_x, F_y, M_θ; sensor s's x and y are DAQ channels 3s+1 and 3s+2
 PD3 errors; the source's planar simulation had ideal sensors: set them to
 0), ``sensitivities_mv`` (the nine sensors' data-sheet sensitivities, mV per
 15 N; without them each is drawn in 500..900 from the seed and only the
-host's calibration knows them), any number of ``[[world.fault]]`` (``name``, ``channel`` 1..9, ``fault``,
+host's calibration knows them), any number of ``[[world.fault]]`` (``name``, ``channel`` 1..9,
+``fault``,
 ``t_s``, ``until_s``, ``params``: see below). ``ft_shell`` adds
 ``[[world.load]]`` (``t_s``, ``until_s``, ``force_n`` [3], ``moment_nm`` [3],
 ``frame`` "sensor" or "world" (a weight hangs in the world frame), and
 ``calibration`` (true: the experimenter knows this load and calibrates with
 it)), ``tilt`` ([[t_s, degrees], ...], step-wise: the whole rig tilted about
-x) and ``sensor_incline_deg`` (default 60) and ``sensor_twist_deg`` (default 30): the sensors sit on the shell's
+x) and ``sensor_incline_deg`` (default 60) and ``sensor_twist_deg`` (default 30): the sensors sit on
+the shell's
 inclined inner surface, so every channel is covered by the redundancy). ``ft_planar`` adds
 ``[[world.wave]]`` (``component`` fx/fy/mz, ``amplitude``, ``omega_rad_s``,
 ``shape`` sin/cos).
@@ -51,29 +53,45 @@ PD3_FAULTS = ("disconnected", "peeling", "stuck", "offset", "noise_burst", "satu
 FAULTS = (*PD3_FAULTS, "reads_n")
 
 
-FAULT_SCHEMA = {"name": (str, REQUIRED), "channel": Param(int, REQUIRED, 1, 9),
-                "fault": Param(str, REQUIRED, choices=FAULTS),
-                "t_s": TIME_S, "until_s": TIME_S, "params": (dict, {})}
-LOAD_SCHEMA = {"t_s": TIME_S, "until_s": TIME_S,
-               "force_n": vector3([0.0, 0.0, 0.0], "N"),
-               "moment_nm": vector3([0.0, 0.0, 0.0], "N*m"),
-               "frame": Param(str, "sensor", choices=("sensor", "world")),
-               "calibration": (bool, False)}
-WAVE_SCHEMA = {"component": Param(str, REQUIRED, choices=("fx", "fy", "mz")),
-               "amplitude": Param(float, REQUIRED, doc="N or N*m"),
-               "omega_rad_s": Param(float, REQUIRED, 0.0, unit="rad/s"),
-               "shape": Param(str, "sin", choices=("sin", "cos"))}
-COMMON = {"linearity_fs": Param(float, 0.02, 0.0, 0.02, doc="of full scale"),
-          "hysteresis_fs": Param(float, 0.02, 0.0, 0.02, doc="of full scale"),
-          "noise_n": Param(float, 0.01, 0.0, 1.0, unit="N"),
-          "sensitivities_mv": Param(list, [], item=Param(float, REQUIRED, 500, 900, unit="mV")),
-          "fault": (list, [])}
+FAULT_SCHEMA = {
+    "name": (str, REQUIRED),
+    "channel": Param(int, REQUIRED, 1, 9),
+    "fault": Param(str, REQUIRED, choices=FAULTS),
+    "t_s": TIME_S,
+    "until_s": TIME_S,
+    "params": (dict, {}),
+}
+LOAD_SCHEMA = {
+    "t_s": TIME_S,
+    "until_s": TIME_S,
+    "force_n": vector3([0.0, 0.0, 0.0], "N"),
+    "moment_nm": vector3([0.0, 0.0, 0.0], "N*m"),
+    "frame": Param(str, "sensor", choices=("sensor", "world")),
+    "calibration": (bool, False),
+}
+WAVE_SCHEMA = {
+    "component": Param(str, REQUIRED, choices=("fx", "fy", "mz")),
+    "amplitude": Param(float, REQUIRED, doc="N or N*m"),
+    "omega_rad_s": Param(float, REQUIRED, 0.0, unit="rad/s"),
+    "shape": Param(str, "sin", choices=("sin", "cos")),
+}
+COMMON = {
+    "linearity_fs": Param(float, 0.02, 0.0, 0.02, doc="of full scale"),
+    "hysteresis_fs": Param(float, 0.02, 0.0, 0.02, doc="of full scale"),
+    "noise_n": Param(float, 0.01, 0.0, 1.0, unit="N"),
+    "sensitivities_mv": Param(list, [], item=Param(float, REQUIRED, 500, 900, unit="mV")),
+    "fault": (list, []),
+}
 #: fault -> schema of its ``params`` (the PD3 model's parameters: types from their defaults,
 #: None meaning an optional number; the model checks the values' ranges)
 FAULT_PARAM_SCHEMAS = {
-    **{fault: {key: Param(float if default is None else type(default), default)
-               for key, default in accepted.items()}
-       for fault, accepted in PD3_FAULT_PARAMS.items()},
+    **{
+        fault: {
+            key: Param(float if default is None else type(default), default)
+            for key, default in accepted.items()
+        }
+        for fault, accepted in PD3_FAULT_PARAMS.items()
+    },
     "reads_n": {"value_n": Param(float, 0.0, unit="N")},
 }
 PLANAR_CHANNELS = (0, 1, 3, 4, 6, 7)  # sensor s: x = 3s, y = 3s + 1 (0-based)
@@ -128,20 +146,25 @@ class _FtWorld(World):
         params = super().parse(file, table)
         sensitivities = params["sensitivities_mv"]
         if sensitivities and len(sensitivities) != 9:
-            raise ConfigError(file, "world.sensitivities_mv",
-                              "9 sensitivities in mV per full scale, each 500..900 (or none)")
+            raise ConfigError(
+                file,
+                "world.sensitivities_mv",
+                "9 sensitivities in mV per full scale, each 500..900 (or none)",
+            )
         faults = []
         for i, raw in enumerate(params["fault"]):
             where = f"world.fault[{i}]"
             fault = check_table(file, where, raw, FAULT_SCHEMA)
             if fault["until_s"] <= fault["t_s"]:
                 raise ConfigError(file, f"{where}.until_s", "must be after t_s")
-            check_table(file, f"{where}.params", fault["params"],
-                        FAULT_PARAM_SCHEMAS[fault["fault"]])
+            check_table(
+                file, f"{where}.params", fault["params"], FAULT_PARAM_SCHEMAS[fault["fault"]]
+            )
             if fault["fault"] != "reads_n":
                 try:  # the sensor model knows its faults' parameters: ask a throw-away channel
-                    Pd3Channel(rng=np.random.default_rng(0)).inject(fault["fault"], 0.0,
-                                                                    **fault["params"])
+                    Pd3Channel(rng=np.random.default_rng(0)).inject(
+                        fault["fault"], 0.0, **fault["params"]
+                    )
                 except (TypeError, ValueError) as err:
                     raise ConfigError(file, f"{where}.params", str(err)) from None
             faults.append(fault)
@@ -155,10 +178,18 @@ class _FtWorld(World):
         self.daq = daqs[0]
         self.params = params
         rng = np.random.default_rng(seed)
-        spec = Pd3Spec(linearity_fs=params["linearity_fs"], hysteresis_fs=params["hysteresis_fs"],
-                       noise_n=params["noise_n"])
-        self.sensors = Pd3Array(n_sensors=3, axes=3, spec=spec, rng=rng,
-                                sensitivities=params["sensitivities_mv"] or None)
+        spec = Pd3Spec(
+            linearity_fs=params["linearity_fs"],
+            hysteresis_fs=params["hysteresis_fs"],
+            noise_n=params["noise_n"],
+        )
+        self.sensors = Pd3Array(
+            n_sensors=3,
+            axes=3,
+            spec=spec,
+            rng=rng,
+            sensitivities=params["sensitivities_mv"] or None,
+        )
         self.faults = params["fault"]
         self._active: set[int] = set()
         self._last_t: float | None = None
@@ -176,8 +207,9 @@ class _FtWorld(World):
         for i, fault in enumerate(self.faults):
             if i in self._active and fault["fault"] == "reads_n":
                 channel = self.sensors.channels[fault["channel"] - 1]
-                millivolts[fault["channel"] - 1] = (fault["params"].get("value_n", 0.0) / 15.0
-                                                    * channel.sensitivity_mv_per_fs)
+                millivolts[fault["channel"] - 1] = (
+                    fault["params"].get("value_n", 0.0) / 15.0 * channel.sensitivity_mv_per_fs
+                )
         open_circuit = np.array([ch.open_circuit for ch in self.sensors.channels])
         return millivolts, open_circuit
 
@@ -197,7 +229,8 @@ class _FtWorld(World):
                 self._active.add(i)
                 if fault["fault"] != "reads_n":
                     self.sensors.channels[fault["channel"] - 1].inject(
-                        fault["fault"], t_s, **fault["params"])
+                        fault["fault"], t_s, **fault["params"]
+                    )
             elif not active and i in self._active:
                 self._active.discard(i)
                 if fault["fault"] != "reads_n":
@@ -220,11 +253,18 @@ class _FtWorld(World):
 
 class FtShellWorld(_FtWorld):
     kind = "ft_shell"
-    PARAMS = {**COMMON, "load": (list, []),
-              "tilt": Param(list, [], item=Param(list, REQUIRED, length=2, item=Param(float)),
-                            doc="[[t_s, degrees], ...]"),
-              "sensor_incline_deg": Param(float, 60.0, 0.0, 90.0, unit="deg"),
-              "sensor_twist_deg": Param(float, 30.0, -180.0, 180.0, unit="deg")}
+    PARAMS = {
+        **COMMON,
+        "load": (list, []),
+        "tilt": Param(
+            list,
+            [],
+            item=Param(list, REQUIRED, length=2, item=Param(float)),
+            doc="[[t_s, degrees], ...]",
+        ),
+        "sensor_incline_deg": Param(float, 60.0, 0.0, 90.0, unit="deg"),
+        "sensor_twist_deg": Param(float, 30.0, -180.0, 180.0, unit="deg"),
+    }
 
     @classmethod
     def parse(cls, file, table) -> dict:
@@ -241,14 +281,19 @@ class FtShellWorld(_FtWorld):
 
     def __init__(self, devices, params: dict, seed: int = 0):
         super().__init__(devices, params, seed)
-        self.plant = ShellEndEffector(ShellGeometry(
-            sensor_incline_rad=math.radians(params["sensor_incline_deg"]),
-            sensor_twist_rad=math.radians(params["sensor_twist_deg"])))
+        self.plant = ShellEndEffector(
+            ShellGeometry(
+                sensor_incline_rad=math.radians(params["sensor_incline_deg"]),
+                sensor_twist_rad=math.radians(params["sensor_twist_deg"]),
+            )
+        )
 
     def true_forces(self, t_s: float, dt_s: float) -> np.ndarray:
         wrench = applied_wrench(self.params, t_s)
-        return np.asarray(self.plant.support_forces(wrench, gravity_tilt_rad=tilt_rad(
-            self.params, t_s)), dtype=float)
+        return np.asarray(
+            self.plant.support_forces(wrench, gravity_tilt_rad=tilt_rad(self.params, t_s)),
+            dtype=float,
+        )
 
 
 class FtPlanarWorld(_FtWorld):
@@ -258,8 +303,10 @@ class FtPlanarWorld(_FtWorld):
     @classmethod
     def parse(cls, file, table) -> dict:
         params = super().parse(file, table)
-        params["wave"] = [check_table(file, f"world.wave[{i}]", raw, WAVE_SCHEMA)
-                          for i, raw in enumerate(params["wave"])]
+        params["wave"] = [
+            check_table(file, f"world.wave[{i}]", raw, WAVE_SCHEMA)
+            for i, raw in enumerate(params["wave"])
+        ]
         return params
 
     def __init__(self, devices, params: dict, seed: int = 0):

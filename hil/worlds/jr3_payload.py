@@ -22,13 +22,16 @@ class PayloadSchedule:
     scenario's clock."""
 
     def __init__(self, params: dict):
-        payload = ToolPayload(mass_kg=params["mass_kg"],
-                              centre_of_mass_m=tuple(params["centre_of_mass_m"]),
-                              tip_m=tuple(params["tip_m"]),
-                              swing_amplitude_rad=math.radians(params["swing_deg"]),
-                              swing_frequency_hz=params["swing_hz"])
-        self.motion = PayloadMotion(payload, [(p["t_s"], p["until_s"], p["force_n"])
-                                              for p in params["push"]])
+        payload = ToolPayload(
+            mass_kg=params["mass_kg"],
+            centre_of_mass_m=tuple(params["centre_of_mass_m"]),
+            tip_m=tuple(params["tip_m"]),
+            swing_amplitude_rad=math.radians(params["swing_deg"]),
+            swing_frequency_hz=params["swing_hz"],
+        )
+        self.motion = PayloadMotion(
+            payload, [(p["t_s"], p["until_s"], p["force_n"]) for p in params["push"]]
+        )
         self.windows = [tuple(w) for w in params["swing"]]
 
     def wrench(self, t_s: float) -> np.ndarray:
@@ -72,9 +75,14 @@ class Jr3PayloadWorld(World):
         "tip_m": vector3([0.0, 0.0, 0.15], "m"),
         "swing_deg": Param(float, 30.0, 0.0, 180.0, unit="deg", doc="amplitude"),
         "swing_hz": Param(float, 0.5, 0.0, 50.0, unit="Hz"),
-        "swing": Param(list, [], item=Param(list, REQUIRED, length=2, item=Param(float, low=0.0)),
-                       doc="[[t_start_s, t_end_s], ...]"),
-        "push": (list, [])}
+        "swing": Param(
+            list,
+            [],
+            item=Param(list, REQUIRED, length=2, item=Param(float, low=0.0)),
+            doc="[[t_start_s, t_end_s], ...]",
+        ),
+        "push": (list, []),
+    }
     NEEDS = (("jr3_bridge", 1),)
 
     def __init__(self, devices, params: dict, seed: int = 0):
@@ -90,8 +98,11 @@ class Jr3PayloadWorld(World):
         params = super().parse(file, table)
         for i, window in enumerate(params["swing"]):
             if not window[0] < window[1]:
-                raise ConfigError(file, f"world.swing[{i}]", "expected [t_start_s, t_end_s] "
-                                                             "with t_start_s < t_end_s")
+                raise ConfigError(
+                    file,
+                    f"world.swing[{i}]",
+                    "expected [t_start_s, t_end_s] with t_start_s < t_end_s",
+                )
         pushes = []
         for i, raw in enumerate(params["push"]):
             push = check_table(file, f"world.push[{i}]", raw, PUSH_SCHEMA)

@@ -8,14 +8,23 @@ from devices.plants.operator_hand import Grab, OperatorHand
 from hil.config import REQUIRED, ConfigError, Param, check_table
 from hil.worlds.base import DEVICE_NODE, TIME_S, World, device_at
 
-BREAKPOINTS = Param(list, [], item=Param(list, REQUIRED, length=2, item=Param(float)),
-                    doc="[[t_s, value], ...]")
-GRAB_SCHEMA = {"t_s": TIME_S,
-               "position_m": Param(float, REQUIRED, *LinearMotorParameters().travel_m, unit="m",
-                                   doc="where the hand holds the lever: inside the travel"),
-               "release_s": TIME_S, "approach_s": Param(float, 0.3, 0.0, unit="s"),
-               "stiffness_n_m": Param(float, 20_000.0, 0.0, unit="N/m"),
-               "damping_ns_m": Param(float, 400.0, 0.0, unit="N*s/m")}
+BREAKPOINTS = Param(
+    list, [], item=Param(list, REQUIRED, length=2, item=Param(float)), doc="[[t_s, value], ...]"
+)
+GRAB_SCHEMA = {
+    "t_s": TIME_S,
+    "position_m": Param(
+        float,
+        REQUIRED,
+        *LinearMotorParameters().travel_m,
+        unit="m",
+        doc="where the hand holds the lever: inside the travel",
+    ),
+    "release_s": TIME_S,
+    "approach_s": Param(float, 0.3, 0.0, unit="s"),
+    "stiffness_n_m": Param(float, 20_000.0, 0.0, unit="N/m"),
+    "damping_ns_m": Param(float, 400.0, 0.0, unit="N*s/m"),
+}
 
 
 class LinearAxisWorld(World):
@@ -36,8 +45,9 @@ class LinearAxisWorld(World):
 
     def __init__(self, devices, params: dict, seed: int = 0):
         self.drive = device_at(devices, BldcDrive, params["node"], "linear_axis world")
-        self.hand = OperatorHand([Grab(**g) for g in params["grab"]],
-                                 [tuple(p) for p in params["push"]])
+        self.hand = OperatorHand(
+            [Grab(**g) for g in params["grab"]], [tuple(p) for p in params["push"]]
+        )
         self.drive.load = self.hand.force_n
 
     @classmethod
@@ -47,8 +57,9 @@ class LinearAxisWorld(World):
         for i, raw in enumerate(params["grab"]):
             grab = check_table(file, f"world.grab[{i}]", raw, GRAB_SCHEMA)
             if grab["release_s"] <= grab["t_s"]:
-                raise ConfigError(file, f"world.grab[{i}].release_s",
-                                  f"must be after t_s ({grab['t_s']})")
+                raise ConfigError(
+                    file, f"world.grab[{i}].release_s", f"must be after t_s ({grab['t_s']})"
+                )
             grabs.append(grab)
         params["grab"] = grabs
         return params

@@ -31,12 +31,14 @@ class TentacleWorld(World):
         cards = sorted((d for d in devices if isinstance(d, StepperCard)), key=lambda d: d.node_id)
         n_segments = len(ARM.segment_length_m)
         if len(cards) < n_segments:
-            raise ValueError(f"tentacle world needs {n_segments} stepper cards, cell has "
-                             f"{len(cards)}")
+            raise ValueError(
+                f"tentacle world needs {n_segments} stepper cards, cell has {len(cards)}"
+            )
         self.arm = ARM
         self.plant = TentaclePlant(ARM)
-        self.axes = [card.axes[i] for card in cards[:n_segments]
-                     for i in range(self.CABLES_PER_SEGMENT)]
+        self.axes = [
+            card.axes[i] for card in cards[:n_segments] for i in range(self.CABLES_PER_SEGMENT)
+        ]
         self._angles = np.zeros(len(self.axes))
         rng = np.random.default_rng(seed)
         for axis in self.axes:
@@ -54,8 +56,9 @@ class TentacleWorld(World):
     def truth(self, now_us: int) -> dict[str, float]:
         """The real bends (3 segments x theta, phi, rad: what a camera would see) and per
         axis the steps its motor lost and its cable's load torque."""
-        values = {f"tentacle.bend_rad.{i}": float(v)
-                  for i, v in enumerate(np.ravel(self.plant.bends))}
+        values = {
+            f"tentacle.bend_rad.{i}": float(v) for i, v in enumerate(np.ravel(self.plant.bends))
+        }
         for i, axis in enumerate(self.axes):
             values[f"tentacle.lost_steps.{i}"] = float(axis.motor.lost_steps)
         for i, torque in enumerate(np.ravel(self.plant.load_torques_nm)):

@@ -20,22 +20,29 @@ class XyRodWorld(World):
     """
 
     kind = "xy_rod"
-    PARAMS = {"x_node": DEVICE_NODE, "y_node": DEVICE_NODE,
-              "rod_radius_m": Param(float, 0.05, 0.0, unit="m"),
-              "rod_frequency_hz": Param(float, 0.5, 0.0, 50.0, unit="Hz"),
-              "rod_stiffness_n_m": Param(float, 20.0, 0.0, unit="N/m"),
-              "rod_damping_ns_m": Param(float, 0.0, 0.0, unit="N*s/m"),
-              "center_x_m": Param(float, 0.0, unit="m"),
-              "center_y_m": Param(float, 0.0, unit="m")}
+    PARAMS = {
+        "x_node": DEVICE_NODE,
+        "y_node": DEVICE_NODE,
+        "rod_radius_m": Param(float, 0.05, 0.0, unit="m"),
+        "rod_frequency_hz": Param(float, 0.5, 0.0, 50.0, unit="Hz"),
+        "rod_stiffness_n_m": Param(float, 20.0, 0.0, unit="N/m"),
+        "rod_damping_ns_m": Param(float, 0.0, 0.0, unit="N*s/m"),
+        "center_x_m": Param(float, 0.0, unit="m"),
+        "center_y_m": Param(float, 0.0, unit="m"),
+    }
     NEEDS = (("bldc_drive", 2),)
     NODES = {"x_node": "bldc_drive", "y_node": "bldc_drive"}
 
     def __init__(self, devices, params: dict, seed: int = 0):
         self.x = device_at(devices, BldcDrive, params["x_node"], "xy_rod world (x)", rank=0)
         self.y = device_at(devices, BldcDrive, params["y_node"], "xy_rod world (y)", rank=1)
-        self.rod = FlexibleRod((params["center_x_m"], params["center_y_m"]),
-                               params["rod_radius_m"], params["rod_frequency_hz"],
-                               params["rod_stiffness_n_m"], params["rod_damping_ns_m"])
+        self.rod = FlexibleRod(
+            (params["center_x_m"], params["center_y_m"]),
+            params["rod_radius_m"],
+            params["rod_frequency_hz"],
+            params["rod_stiffness_n_m"],
+            params["rod_damping_ns_m"],
+        )
         rod = self.rod
         self.x.load = lambda t, x, v: rod.force_xy_n(t, x, 0.0, v, 0.0)[0]
         self.y.load = lambda t, y, v: rod.force_xy_n(t, 0.0, y, 0.0, v)[1]

@@ -16,9 +16,19 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
-NAMES = ("tentacle", "current_root_locus", "current_step", "impedance_release", "cell_safety",
-         "xy_rod", "ft_planar", "ft_recognition_delay", "ft_wire_disconnection",
-         "ft_two_faults", "jr3_payload")
+NAMES = (
+    "tentacle",
+    "current_root_locus",
+    "current_step",
+    "impedance_release",
+    "cell_safety",
+    "xy_rod",
+    "ft_planar",
+    "ft_recognition_delay",
+    "ft_wire_disconnection",
+    "ft_two_faults",
+    "jr3_payload",
+)
 #: golden recording -> the scenario it was made from (one per scenario that exists)
 GOLDEN = {HERE / f"{name}_stepped.mcap": ROOT / "scenarios" / f"{name}.toml" for name in NAMES}
 
@@ -38,8 +48,12 @@ def compare(golden: Path) -> str | None:
         recorded = frame_lines(rec.frames())
     finally:
         rec.close()
-    fresh = run_scenario(load_scenario(GOLDEN[golden]), duration_s=float(meta["duration_s"]),
-                         seed=int(meta["seed"]), keep_frames=True).frames
+    fresh = run_scenario(
+        load_scenario(GOLDEN[golden]),
+        duration_s=float(meta["duration_s"]),
+        seed=int(meta["seed"]),
+        keep_frames=True,
+    ).frames
     for i, (want, got) in enumerate(zip(recorded, fresh)):
         if want != got:
             return f"frame #{i}: recorded {want!r}, fresh run {got!r}"
@@ -57,8 +71,11 @@ def numeric_environment() -> str:
     import numpy as np
     from numpy._core import _multiarray_umath as umath
 
-    libs = glob.glob(os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs",
-                                  "libscipy_openblas64_*.so"))
+    libs = glob.glob(
+        os.path.join(
+            os.path.dirname(np.__file__), os.pardir, "numpy.libs", "libscipy_openblas64_*.so"
+        )
+    )
     core = "unknown"
     if libs:
         corename = ctypes.CDLL(libs[0]).scipy_openblas_get_corename64_

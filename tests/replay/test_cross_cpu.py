@@ -38,17 +38,27 @@ def environments() -> dict[str, dict[str, str]]:
         first["NPY_DISABLE_CPU_FEATURES"] = features
     if x86:
         first["GLIBC_TUNABLES"] = "glibc.cpu.hwcaps=-AVX2,-FMA,-AVX"
-    return {" ".join(f"{k}={v}" for k, v in first.items()): first,
-            f"OPENBLAS_CORETYPE={core_types[1]}": {"OPENBLAS_CORETYPE": core_types[1]}}
+    return {
+        " ".join(f"{k}={v}" for k, v in first.items()): first,
+        f"OPENBLAS_CORETYPE={core_types[1]}": {"OPENBLAS_CORETYPE": core_types[1]},
+    }
 
 
 def test_every_golden_gives_the_same_frames_under_other_cpu_code_paths():
     runs = {}
     for name, extra in environments().items():
         env = {**os.environ, **extra, "PYTHONPATH": str(ROOT)}
-        runs[name] = extra, subprocess.Popen([sys.executable, str(HERE / "golden_check.py")], cwd=ROOT,
-                                      env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                      text=True)
+        runs[name] = (
+            extra,
+            subprocess.Popen(
+                [sys.executable, str(HERE / "golden_check.py")],
+                cwd=ROOT,
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+            ),
+        )
     failures = []
     for name, (extra, proc) in runs.items():
         out, _ = proc.communicate(timeout=600)

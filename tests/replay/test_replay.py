@@ -75,8 +75,12 @@ def test_golden_recording_is_what_the_scenario_produces_today(golden):
     rec.close()
     scenario = GOLDEN[golden]
     assert meta["scenario"] == f"scenarios/{scenario.name}" and meta["time_mode"] == "stepped"
-    fresh = run_scenario(load_scenario(scenario), duration_s=float(meta["duration_s"]),
-                         seed=int(meta["seed"]), keep_frames=True).frames
+    fresh = run_scenario(
+        load_scenario(scenario),
+        duration_s=float(meta["duration_s"]),
+        seed=int(meta["seed"]),
+        keep_frames=True,
+    ).frames
     assert frame_lines(recorded(golden)) == fresh
 
 
@@ -90,8 +94,9 @@ def first_speed_write(frames) -> int:
     raise AssertionError("no profile velocity write in the recording")
 
 
-def test_altered_controller_fails_host_replay_at_the_first_speed_write(monkeypatch, capsys,
-                                                                       golden_frames):
+def test_altered_controller_fails_host_replay_at_the_first_speed_write(
+    monkeypatch, capsys, golden_frames
+):
     """One velocity unit more on every profile speed: the first SDO write of 0x6081 differs."""
     real = tentacle.velocity_units
     monkeypatch.setattr(tentacle, "velocity_units", lambda sps: real(sps) + 1)
@@ -99,8 +104,10 @@ def test_altered_controller_fails_host_replay_at_the_first_speed_write(monkeypat
     out = capsys.readouterr().out
     k = first_speed_write(golden_frames)
     f = golden_frames[k]
-    assert f"DIVERGENCE against host at recorded frame #{k} (host frame), " \
-           f"t = {f.t_us / 1e6:.6f} s, cycle {f.cycle}: different frame" in out
+    assert (
+        f"DIVERGENCE against host at recorded frame #{k} (host frame), "
+        f"t = {f.t_us / 1e6:.6f} s, cycle {f.cycle}: different frame" in out
+    )
     assert f"CAN ID    0x{f.can_id:03X}" in out
     expected_speed = struct.unpack_from("<i", f.data, 4)[0]
     assert f"write 6081:00 Profile velocity (axis 0) = {expected_speed}" in out
@@ -112,6 +119,7 @@ def test_altered_controller_fails_host_replay_at_the_first_speed_write(monkeypat
 
 def test_altered_gain_fails_host_replay(golden_frames):
     """A controller parameter (max speed) changed by 1 %: the same first speed write diverges."""
+
     def faster(program):
         program.config["max_speed_sps"] *= 1.01
 
@@ -123,8 +131,9 @@ def test_altered_gain_fails_host_replay(golden_frames):
 
 def test_altered_device_byte_fails_device_replay_at_that_frame(monkeypatch, golden_frames):
     """Flip one bit of one TPDO of node 5 in the replayed devices: that frame is reported."""
-    target = next(f for f in golden_frames
-                  if f.direction == "tx" and f.can_id == 0x285 and f.t_us == 500_000)
+    target = next(
+        f for f in golden_frames if f.direction == "tx" and f.can_id == 0x285 and f.t_us == 500_000
+    )
     real_send = Dispatcher.send
 
     def send(self, can_id, data):
@@ -140,16 +149,23 @@ def test_altered_device_byte_fails_device_replay_at_that_frame(monkeypatch, gold
     assert div.got[2] == bytes([target.data[0] ^ 1]) + target.data[1:]
     text = format_result(result)
     cycle = 500_000 // load_scenario(SCENARIO).cell.cycle_us
-    assert f"recorded frame #{target.index} (device tx frame), t = 0.500000 s, cycle {cycle}" in text
+    assert (
+        f"recorded frame #{target.index} (device tx frame), t = 0.500000 s, cycle {cycle}" in text
+    )
     assert "TPDO2 node 5: Position actual value (axis 0)=" in text
     assert "bytes     differ at offset 0" in text
-    assert div.compared == sum(f.direction == "tx" for f in golden_frames[:target.index])
+    assert div.compared == sum(f.direction == "tx" for f in golden_frames[: target.index])
 
 
 def test_altered_device_response_fails_via_cli(monkeypatch, capsys, golden_frames):
     """A device answering one SDO read differently (statusword one bit off) through the CLI."""
-    reads = [f for f in golden_frames if f.direction == "tx" and f.can_id == 0x584
-             and f.data[:4] == bytes((0x4B, 0x41, 0x60, 0x00))]
+    reads = [
+        f
+        for f in golden_frames
+        if f.direction == "tx"
+        and f.can_id == 0x584
+        and f.data[:4] == bytes((0x4B, 0x41, 0x60, 0x00))
+    ]
     target = reads[2]  # the third statusword read of node 4, axis 0
     seen = {"n": 0}
     real_send = Dispatcher.send
@@ -171,8 +187,9 @@ def test_altered_device_response_fails_via_cli(monkeypatch, capsys, golden_frame
 
 def test_missing_device_frame_is_reported(monkeypatch, golden_frames):
     """A device that stays silent once: the recorded frame it should have sent is named."""
-    target = next(f for f in golden_frames
-                  if f.direction == "tx" and f.can_id == 0x386 and f.t_us == 300_000)
+    target = next(
+        f for f in golden_frames if f.direction == "tx" and f.can_id == 0x386 and f.t_us == 300_000
+    )
     real_send = Dispatcher.send
 
     def send(self, can_id, data):
@@ -183,8 +200,7 @@ def test_missing_device_frame_is_reported(monkeypatch, golden_frames):
     result = replay(TENTACLE, against="devices")
     assert result.divergence.expected.index == target.index
     assert result.divergence.got is None
-    assert "missing frame" in format_result(result) and "got       nothing" in format_result(
-        result)
+    assert "missing frame" in format_result(result) and "got       nothing" in format_result(result)
 
 
 # --- python-can logs --------------------------------------------------------------------------
@@ -195,10 +211,16 @@ def write_log(path: Path, frames, *, flags: bool = True) -> None:
     for line in frames:
         t_us, direction, frame = line.split()
         can_id, data = frame.split("#")
-        writer.on_message_received(can.Message(
-            timestamp=int(t_us) / 1e6, arbitration_id=int(can_id, 16),
-            data=bytes.fromhex(data), is_extended_id=False, is_rx=direction == "rx",
-            channel="vcan0" if path.suffix == ".log" else 0))
+        writer.on_message_received(
+            can.Message(
+                timestamp=int(t_us) / 1e6,
+                arbitration_id=int(can_id, 16),
+                data=bytes.fromhex(data),
+                is_extended_id=False,
+                is_rx=direction == "rx",
+                channel="vcan0" if path.suffix == ".log" else 0,
+            )
+        )
     writer.stop()
     if not flags:  # a plain candump -L log: no direction suffix
         path.write_text(re.sub(r" [RT]$", "", path.read_text(), flags=re.M))
@@ -209,11 +231,11 @@ def stepped_run():
     return run_scenario(load_scenario(SCENARIO), duration_s=0.6, keep_frames=True).frames
 
 
-@pytest.mark.parametrize("name, flags", [("run.log", True), ("run.asc", True),
-                                         ("run.blf", True), ("plain.log", False)])
+@pytest.mark.parametrize(
+    "name, flags", [("run.log", True), ("run.asc", True), ("run.blf", True), ("plain.log", False)]
+)
 @pytest.mark.parametrize("against", ["devices", "host"])
-def test_python_can_logs_replay_like_the_mcap(tmp_path, stepped_run, name, flags, against,
-                                              capsys):
+def test_python_can_logs_replay_like_the_mcap(tmp_path, stepped_run, name, flags, against, capsys):
     log = tmp_path / name
     write_log(log, stepped_run, flags=flags)
     assert main(["replay", str(log), "--against", against, "--scenario", str(SCENARIO)]) == 0
@@ -232,8 +254,10 @@ def test_python_can_log_divergence_names_the_frame(tmp_path, stepped_run, monkey
     assert main(["replay", str(log), "--against", "host", "--scenario", str(SCENARIO)]) == 1
     frames = recorded(log)
     k = first_speed_write(frames)
-    assert f"at recorded frame #{k} (host frame), t = {frames[k].t_us / 1e6:.6f} s" in \
-        capsys.readouterr().out
+    assert (
+        f"at recorded frame #{k} (host frame), t = {frames[k].t_us / 1e6:.6f} s"
+        in capsys.readouterr().out
+    )
 
 
 # --- real time, timing, truncation ------------------------------------------------------------
@@ -246,13 +270,13 @@ def realtime_recording(tmp_path_factory):
 
 
 @pytest.mark.parametrize("against", ["devices", "host"])
-def test_realtime_recording_replays_within_the_printed_window(realtime_recording, against,
-                                                              capsys):
+def test_realtime_recording_replays_within_the_printed_window(realtime_recording, against, capsys):
     assert main(["replay", str(realtime_recording), "--against", against]) == 0
     out = capsys.readouterr().out
     assert "real time: content and order within a window of ±20000 us" in out
-    assert main(["replay", str(realtime_recording), "--against", against,
-                 "--window-us", "5000"]) in (0, 1)
+    assert main(
+        ["replay", str(realtime_recording), "--against", against, "--window-us", "5000"]
+    ) in (0, 1)
     assert "±5000 us" in capsys.readouterr().out
 
 
@@ -293,11 +317,12 @@ def test_truncated_recording_replays_its_complete_chunks(tmp_path, capsys):
 
     cut = tmp_path / "cut.mcap"
     data = path.read_bytes()
-    cut.write_bytes(data[:len(data) * 3 // 5])
+    cut.write_bytes(data[: len(data) * 3 // 5])
     full = recorded(path)
     part = recorded(cut)
-    assert 0 < len(part) < len(full) and [f.data for f in part] == [f.data for f in
-                                                                    full[:len(part)]]
+    assert 0 < len(part) < len(full) and [f.data for f in part] == [
+        f.data for f in full[: len(part)]
+    ]
     for against in ("devices", "host"):
         assert main(["replay", str(cut), "--against", against]) == 0
         out = capsys.readouterr().out
@@ -345,8 +370,10 @@ def test_scenario_missing_from_metadata_location_is_a_usage_error(tmp_path, caps
     assert main(["replay", str(moved), "--scenario", str(SCENARIO)]) == 0
 
 
-@pytest.mark.parametrize("command, words", [("replay", ["--against", "--timing", "--scenario"]),
-                                            ("dump", ["--cell", "--limit"])])
+@pytest.mark.parametrize(
+    "command, words",
+    [("replay", ["--against", "--timing", "--scenario"]), ("dump", ["--cell", "--limit"])],
+)
 def test_help(command, words, capsys):
     with pytest.raises(SystemExit) as exit_:
         main([command, "--help"])
@@ -361,14 +388,20 @@ def test_dump_prints_every_frame_decoded(capsys, golden_frames):
     out = capsys.readouterr().out
     lines = [line for line in out.splitlines() if not line.startswith("#")]
     assert len(lines) == len(golden_frames)
-    assert lines[0] == "(0.000000) inproc:tentacle  tx  704      [1]  00" + " " * 23 \
-        + "boot-up node 4"
+    assert (
+        lines[0] == "(0.000000) inproc:tentacle  tx  704      [1]  00" + " " * 23 + "boot-up node 4"
+    )
     assert "# scenario: scenarios/tentacle.toml" in out and "# time_mode: stepped" in out
-    for text in ("NMT ENTER_PRE_OPERATIONAL node 4", "NMT START node 4", "SYNC",
-                 "SDO request to node 4: write 6081:00 Profile velocity (axis 0) = ",
-                 "SDO response from node 5: read 6041:00 Statusword (axis 0) = 0x",
-                 "TPDO1 node 6: Statusword (axis 0)=0x", "heartbeat node 5: OPERATIONAL",
-                 "TPDO3 node 4: Position actual value (axis 2)="):
+    for text in (
+        "NMT ENTER_PRE_OPERATIONAL node 4",
+        "NMT START node 4",
+        "SYNC",
+        "SDO request to node 4: write 6081:00 Profile velocity (axis 0) = ",
+        "SDO response from node 5: read 6041:00 Statusword (axis 0) = 0x",
+        "TPDO1 node 6: Statusword (axis 0)=0x",
+        "heartbeat node 5: OPERATIONAL",
+        "TPDO3 node 4: Position actual value (axis 2)=",
+    ):
         assert text in out, text
     assert "mapping unknown" not in out  # the host's remap is followed
     assert main(["dump", str(TENTACLE), "--limit", "5"]) == 0
@@ -428,7 +461,7 @@ def rewrite(src: Path, dst: Path, frames, end: str) -> None:
 def cut_mid_cycle(frames):
     """The frames up to the last SYNC and half of the device answers after it; its cycle."""
     last_sync = max(f.index for f in frames if f.can_id == 0x080 and f.direction == "rx")
-    answers = [f for f in frames[last_sync + 1:] if f.direction == "tx"]
+    answers = [f for f in frames[last_sync + 1 :] if f.direction == "tx"]
     keep = answers[len(answers) // 2].index
     return frames[:keep], frames[last_sync].cycle
 
@@ -438,25 +471,32 @@ def test_a_run_that_finishes_records_that_it_ended_complete(short_recording):
     frames = list(rec.frames())
     end = rec._mcap.metadata["hil.recording.end"]
     rec.close()
-    assert end == {"end": "complete", "frames": str(len(frames)),
-                   "syncs": str(sum(f.can_id == 0x080 and f.direction == "rx" for f in frames))}
+    assert end == {
+        "end": "complete",
+        "frames": str(len(frames)),
+        "syncs": str(sum(f.can_id == 0x080 and f.direction == "rx" for f in frames)),
+    }
 
 
 @pytest.mark.parametrize("against", ["devices", "host"])
 def test_an_interrupted_recording_replays_up_to_its_last_complete_cycle(
-        tmp_path, short_recording, against, capsys):
+    tmp_path, short_recording, against, capsys
+):
     kept, cycle = cut_mid_cycle(recorded(short_recording))
     cut = tmp_path / "interrupted.mcap"
     rewrite(short_recording, cut, kept, "interrupted")
     assert main(["replay", str(cut), "--against", against]) == 0
     out = capsys.readouterr().out
-    assert (f"recording ends mid-cycle {cycle} (interrupted); compared up to the last "
-            f"complete cycle {cycle - 1}") in out
+    assert (
+        f"recording ends mid-cycle {cycle} (interrupted); compared up to the last "
+        f"complete cycle {cycle - 1}"
+    ) in out
     assert f"OK against {against}" in out and f"{len(kept)} frames read" in out
 
 
-def test_a_recording_that_ended_complete_is_compared_to_its_last_frame(tmp_path,
-                                                                       short_recording, capsys):
+def test_a_recording_that_ended_complete_is_compared_to_its_last_frame(
+    tmp_path, short_recording, capsys
+):
     kept, cycle = cut_mid_cycle(recorded(short_recording))
     cut = tmp_path / "complete.mcap"
     rewrite(short_recording, cut, kept, "complete")
@@ -466,10 +506,12 @@ def test_a_recording_that_ended_complete_is_compared_to_its_last_frame(tmp_path,
 
 
 def test_an_interrupted_recording_still_fails_on_a_divergence_before_its_last_cycle(
-        tmp_path, short_recording, capsys):
+    tmp_path, short_recording, capsys
+):
     kept, cycle = cut_mid_cycle(recorded(short_recording))
-    k = next(f.index for f in kept if f.cycle == cycle - 1 and f.direction == "tx"
-             and f.can_id == 0x284)
+    k = next(
+        f.index for f in kept if f.cycle == cycle - 1 and f.direction == "tx" and f.can_id == 0x284
+    )
     kept[k] = kept[k]._replace(data=bytes([kept[k].data[0] ^ 1]) + kept[k].data[1:])
     cut = tmp_path / "altered.mcap"
     rewrite(short_recording, cut, kept, "interrupted")

@@ -21,8 +21,13 @@ HIL = [sys.executable, "-m", "hil.cli"]
 
 def start_daemon(*args: str, log: Path) -> subprocess.Popen:
     out = log.open("w")
-    daemon = subprocess.Popen([*HIL, "up", "--bus", "socketcan:vcan0", *args], cwd=REPO,
-                              stdout=out, stderr=subprocess.STDOUT, text=True)
+    daemon = subprocess.Popen(
+        [*HIL, "up", "--bus", "socketcan:vcan0", *args],
+        cwd=REPO,
+        stdout=out,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     deadline = time.monotonic() + 60
     while "ready" not in log.read_text():
         if daemon.poll() is not None or time.monotonic() > deadline:
@@ -38,34 +43,49 @@ def stop_daemon(daemon: subprocess.Popen, sig=signal.SIGTERM) -> int:
 
 def test_tentacle_host_in_another_process_gives_the_in_process_frame_log(vcan_iface, tmp_path):
     daemon_log = tmp_path / "daemon-frames.log"
-    daemon = start_daemon("--cell", str(SCENARIO), "--stepped", "--frame-log", str(daemon_log),
-                          log=tmp_path / "up.out")
+    daemon = start_daemon(
+        "--cell",
+        str(SCENARIO),
+        "--stepped",
+        "--frame-log",
+        str(daemon_log),
+        log=tmp_path / "up.out",
+    )
     try:
-        host = subprocess.run([*HIL, "host", str(SCENARIO), "--bus", "socketcan:vcan0",
-                               "--duration", "1.0"], cwd=REPO, capture_output=True, text=True,
-                              timeout=300)
+        host = subprocess.run(
+            [*HIL, "host", str(SCENARIO), "--bus", "socketcan:vcan0", "--duration", "1.0"],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
     finally:
         assert stop_daemon(daemon) == 0
     assert host.returncode == 0, host.stderr
     assert "start_skew_max_cycles     0" in host.stdout
     assert "0 handler errors" in (tmp_path / "up.out").read_text()
     in_process_log = tmp_path / "inproc-frames.log"
-    subprocess.run([*HIL, "run", str(SCENARIO), "--duration", "1.0", "--frame-log",
-                    str(in_process_log)], cwd=REPO, check=True, capture_output=True, timeout=300)
+    subprocess.run(
+        [*HIL, "run", str(SCENARIO), "--duration", "1.0", "--frame-log", str(in_process_log)],
+        cwd=REPO,
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
     across = daemon_log.read_text().splitlines()
     assert len(across) > 5000
     assert across == in_process_log.read_text().splitlines()
 
 
-def test_can_utils_read_device_type_by_raw_sdo_and_see_bootup_and_heartbeats(vcan_iface,
-                                                                             tmp_path):
+def test_can_utils_read_device_type_by_raw_sdo_and_see_bootup_and_heartbeats(vcan_iface, tmp_path):
     dump = subprocess.Popen(["candump", "-L", vcan_iface], stdout=subprocess.PIPE, text=True)
     time.sleep(0.3)
     daemon = start_daemon(log=tmp_path / "up.out")
     try:
         for node in (4, 5, 6):
-            subprocess.run(["cansend", vcan_iface, f"{0x600 + node:03X}#4000100000000000"],
-                           check=True)
+            subprocess.run(
+                ["cansend", vcan_iface, f"{0x600 + node:03X}#4000100000000000"], check=True
+            )
         time.sleep(0.5)  # a few 100 ms heartbeats
     finally:
         assert stop_daemon(daemon, signal.SIGINT) == 0
@@ -80,25 +100,45 @@ def test_can_utils_read_device_type_by_raw_sdo_and_see_bootup_and_heartbeats(vca
         assert len(heartbeats) >= 3
 
 
-def test_host_closed_current_loop_over_vcan_gives_the_in_process_frames_and_limit(vcan_iface,
-                                                                                 tmp_path):
+def test_host_closed_current_loop_over_vcan_gives_the_in_process_frames_and_limit(
+    vcan_iface, tmp_path
+):
     """The BLDC drive's 400 µs voltage-mode loop with the host in another process."""
     scenario = REPO / "scenarios" / "current_root_locus.toml"
     daemon_log = tmp_path / "daemon-frames.log"
-    daemon = start_daemon("--cell", str(scenario), "--stepped", "--frame-log", str(daemon_log),
-                          log=tmp_path / "up.out")
+    daemon = start_daemon(
+        "--cell",
+        str(scenario),
+        "--stepped",
+        "--frame-log",
+        str(daemon_log),
+        log=tmp_path / "up.out",
+    )
     try:
-        host = subprocess.run([*HIL, "host", str(scenario), "--bus", "socketcan:vcan0"],
-                              cwd=REPO, capture_output=True, text=True, timeout=300)
+        host = subprocess.run(
+            [*HIL, "host", str(scenario), "--bus", "socketcan:vcan0"],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
     finally:
         assert stop_daemon(daemon) == 0
     assert host.returncode == 0, host.stderr
-    limit = [line.split()[1] for line in host.stdout.splitlines()
-             if line.split()[:1] == ["p_gain_limit_measured"]]
+    limit = [
+        line.split()[1]
+        for line in host.stdout.splitlines()
+        if line.split()[:1] == ["p_gain_limit_measured"]
+    ]
     assert limit and 9.0 < float(limit[0]) < 10.3
     in_process_log = tmp_path / "inproc-frames.log"
-    subprocess.run([*HIL, "run", str(scenario), "--frame-log", str(in_process_log)], cwd=REPO,
-                   check=True, capture_output=True, timeout=300)
+    subprocess.run(
+        [*HIL, "run", str(scenario), "--frame-log", str(in_process_log)],
+        cwd=REPO,
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
     across = daemon_log.read_text().splitlines()
     assert len(across) > 3000
     assert across == in_process_log.read_text().splitlines()
@@ -124,8 +164,7 @@ class BusReader:
         deadline = time.monotonic() + timeout_s
         while not done(self.frames):
             if time.monotonic() > deadline:
-                raise AssertionError(f"gave up after {len(self.frames)} frames: "
-                                     f"{self.frames[-5:]}")
+                raise AssertionError(f"gave up after {len(self.frames)} frames: {self.frames[-5:]}")
             time.sleep(0.01)
 
     def stop(self) -> list:
@@ -141,8 +180,9 @@ def _timing_counts(daemon_out: str, node: int) -> dict[str, int]:
     return {k: int(v) for k, v in (item.split("=") for item in match[1].split())}
 
 
-def test_jr3_bridge_readme_example_streams_async_over_vcan(vcan_iface, tmp_path,
-                                                           open_socketcan_bus):
+def test_jr3_bridge_readme_example_streams_async_over_vcan(
+    vcan_iface, tmp_path, open_socketcan_bus
+):
     """The bridge README's own example against the daemon's JR3 (node 0x20): cansend starts
     async streaming (10 ms, 2 Hz cut-off) once the bridge's bootup is on the bus, and stops it
     a second later. Judged against the bridge's own account (``hil up`` prints it when it
@@ -179,25 +219,37 @@ def test_jr3_bridge_readme_example_streams_async_over_vcan(vcan_iface, tmp_path,
     # frames' kernel time stamps are wall time; on a loaded host, inside user-mode-linux, the
     # slots due have been seen 5 % below the stamps' window), and the stream ran
     window_slots = 1 + (acks[1].timestamp - acks[0].timestamp) / 0.010
-    assert 0.8 * window_slots - 5 <= counts["async_slots"] <= window_slots + 5, (counts,
-                                                                                 window_slots)
+    assert 0.8 * window_slots - 5 <= counts["async_slots"] <= window_slots + 5, (
+        counts,
+        window_slots,
+    )
     assert forces and counts["async_slots"] >= 50
 
 
-def test_safety_cell_over_vcan_gives_the_in_process_frames_and_a_gfc_from_cansend(vcan_iface,
-                                                                                 tmp_path):
+def test_safety_cell_over_vcan_gives_the_in_process_frames_and_a_gfc_from_cansend(
+    vcan_iface, tmp_path
+):
     """The safety PLC, the drives' SRDOs and the host in two processes on SocketCAN; then a
     third-party GFC (can-utils) sends every drive's command consumer to its safe state."""
     scenario = REPO / "scenarios" / "cell_safety.toml"
     daemon_log = tmp_path / "daemon-frames.log"
-    daemon = start_daemon("--cell", str(scenario), "--stepped", "--frame-log", str(daemon_log),
-                          log=tmp_path / "up.out")
+    daemon = start_daemon(
+        "--cell",
+        str(scenario),
+        "--stepped",
+        "--frame-log",
+        str(daemon_log),
+        log=tmp_path / "up.out",
+    )
     try:
-        host = subprocess.run([*HIL, "host", str(scenario), "--bus", "socketcan:vcan0",
-                               "--duration", "6.0"], cwd=REPO, capture_output=True, text=True,
-                              timeout=600)
-        dump = subprocess.Popen(["candump", "-L", vcan_iface], stdout=subprocess.PIPE,
-                                text=True)
+        host = subprocess.run(
+            [*HIL, "host", str(scenario), "--bus", "socketcan:vcan0", "--duration", "6.0"],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        dump = subprocess.Popen(["candump", "-L", vcan_iface], stdout=subprocess.PIPE, text=True)
         time.sleep(0.3)
         subprocess.run(["cansend", vcan_iface, "001#"], check=True)
         time.sleep(0.5)
@@ -205,12 +257,12 @@ def test_safety_cell_over_vcan_gives_the_in_process_frames_and_a_gfc_from_cansen
     finally:
         assert stop_daemon(daemon) == 0
     assert host.returncode == 0, host.stderr
-    values = dict(line.split()[:2] for line in host.stdout.splitlines()
-                  if len(line.split()) == 2)
+    values = dict(line.split()[:2] for line in host.stdout.splitlines() if len(line.split()) == 2)
     assert values["final_mode"] == "1" and values["emergency_stops"] == "0"
     assert float(values["overspeed_after_reaction_mm_s"]) == 0.0
     assert "0 handler errors" in (tmp_path / "up.out").read_text()
     frames = [line.split()[2] for line in dump.communicate(timeout=10)[0].splitlines()]
+
     def gfc_emcys(node: int) -> list[int]:
         """SRDO numbers in node's EMCY 0xFF44 frames (code 44FF, register, info byte 0)."""
         prefix = f"{0x80 + node:03X}#44FF"
@@ -223,8 +275,12 @@ def test_safety_cell_over_vcan_gives_the_in_process_frames_and_a_gfc_from_cansen
     gfc = [i for i, line in enumerate(across) if " rx 001#" in line]
     assert gfc, "the daemon did not log the GFC"
     in_process_log = tmp_path / "inproc-frames.log"
-    subprocess.run([*HIL, "run", str(scenario), "--duration", "6.0", "--frame-log",
-                    str(in_process_log)], cwd=REPO, check=True, capture_output=True,
-                   timeout=600)
-    assert len(across[:gfc[0]]) > 30_000
-    assert across[:gfc[0]] == in_process_log.read_text().splitlines()
+    subprocess.run(
+        [*HIL, "run", str(scenario), "--duration", "6.0", "--frame-log", str(in_process_log)],
+        cwd=REPO,
+        check=True,
+        capture_output=True,
+        timeout=600,
+    )
+    assert len(across[: gfc[0]]) > 30_000
+    assert across[: gfc[0]] == in_process_log.read_text().splitlines()

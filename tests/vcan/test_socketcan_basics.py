@@ -18,7 +18,9 @@ import pytest
 pytestmark = pytest.mark.vcan
 
 FRAME_COUNT = 100
-CANDUMP_LOG_LINE = re.compile(r"\((?P<time_s>\d+\.\d+)\) (?P<iface>\S+) (?P<can_id>[0-9A-F]+)#(?P<data>[0-9A-F]*)")
+CANDUMP_LOG_LINE = re.compile(
+    r"\((?P<time_s>\d+\.\d+)\) (?P<iface>\S+) (?P<can_id>[0-9A-F]+)#(?P<data>[0-9A-F]*)"
+)
 
 
 def numbered_frame(i: int) -> can.Message:
@@ -35,7 +37,9 @@ def identity(message: can.Message) -> tuple[int, bool, bytes]:
     return message.arbitration_id, message.is_extended_id, bytes(message.data)
 
 
-def test_hundred_frames_from_one_bus_arrive_at_another_in_order_with_ids_and_data(open_socketcan_bus):
+def test_hundred_frames_from_one_bus_arrive_at_another_in_order_with_ids_and_data(
+    open_socketcan_bus,
+):
     receiver = open_socketcan_bus()
     sender = open_socketcan_bus()
     sent = [numbered_frame(i) for i in range(FRAME_COUNT)]
@@ -44,15 +48,21 @@ def test_hundred_frames_from_one_bus_arrive_at_another_in_order_with_ids_and_dat
         sender.send(message)
     received = [receiver.recv(timeout=2.0) for _ in sent]
 
-    assert None not in received, f"only {sum(m is not None for m in received)} of {FRAME_COUNT} frames arrived"
+    assert None not in received, (
+        f"only {sum(m is not None for m in received)} of {FRAME_COUNT} frames arrived"
+    )
     assert [identity(m) for m in received] == [identity(m) for m in sent]
     assert receiver.recv(timeout=0.1) is None
 
 
-@pytest.mark.skipif(not (shutil.which("candump") and shutil.which("cansend")),
-                    reason="can-utils not installed (apt-get install can-utils)")
+@pytest.mark.skipif(
+    not (shutil.which("candump") and shutil.which("cansend")),
+    reason="can-utils not installed (apt-get install can-utils)",
+)
 def test_candump_logs_the_frame_cansend_puts_on_vcan(vcan_iface):
-    candump = subprocess.Popen(["candump", "-L", "-n", "1", vcan_iface], stdout=subprocess.PIPE, text=True)
+    candump = subprocess.Popen(
+        ["candump", "-L", "-n", "1", vcan_iface], stdout=subprocess.PIPE, text=True
+    )
     try:
         # candump binds its socket some time after it starts: send until it has logged one frame.
         deadline = time.monotonic() + 10.0

@@ -18,8 +18,18 @@ from pathlib import Path
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-GUEST_PYTEST_ARGS = ["-m", "pytest", "-m", "vcan", "tests/vcan", "-p", "no:cacheprovider", "-ra",
-                     "-n", "0"]  # one process in the guest (its one CPU), not xdist workers
+GUEST_PYTEST_ARGS = [
+    "-m",
+    "pytest",
+    "-m",
+    "vcan",
+    "tests/vcan",
+    "-p",
+    "no:cacheprovider",
+    "-ra",
+    "-n",
+    "0",
+]  # one process in the guest (its one CPU), not xdist workers
 GUEST_TIMEOUT_S = float(os.environ.get("HIL_VCAN_TIER_TIMEOUT_S", "900"))
 PYTEST_NO_TESTS_COLLECTED = 5
 
@@ -32,11 +42,16 @@ def test_vcan_tier_passes_inside_user_mode_linux(vcan_uml):
         pytest.skip(f"this kernel has no AF_CAN/vcan0 and user-mode-linux is unusable: {reason}")
 
     result = vcan_uml.run_in_uml(
-        [sys.executable, *GUEST_PYTEST_ARGS], timeout_s=GUEST_TIMEOUT_S, cwd=REPO_ROOT,
-        stdout=sys.stdout, stderr=sys.stderr,
+        [sys.executable, *GUEST_PYTEST_ARGS],
+        timeout_s=GUEST_TIMEOUT_S,
+        cwd=REPO_ROOT,
+        stdout=sys.stdout,
+        stderr=sys.stderr,
     )
 
     assert not result.timed_out, f"the guest pytest did not finish within {GUEST_TIMEOUT_S:g} s"
     print(f"user-mode-linux guest was ready after {result.boot_seconds:.1f} s")
-    assert result.returncode != PYTEST_NO_TESTS_COLLECTED, "the guest pytest collected no vcan tests"
+    assert result.returncode != PYTEST_NO_TESTS_COLLECTED, (
+        "the guest pytest collected no vcan tests"
+    )
     assert result.returncode == 0, f"the guest pytest failed with exit code {result.returncode}"

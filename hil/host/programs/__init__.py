@@ -13,5 +13,11 @@ from hil.host.programs.jr3_payload import Jr3PayloadProgram
 from hil.host.programs.tentacle import TentacleProgram
 from hil.params import registry
 
-PROGRAMS = registry(CellSafetyProgram, CurrentLoopProgram, FtRedundancyProgram,
-                    ImpedanceProgram, Jr3PayloadProgram, TentacleProgram)
+PROGRAMS = registry(
+    CellSafetyProgram,
+    CurrentLoopProgram,
+    FtRedundancyProgram,
+    ImpedanceProgram,
+    Jr3PayloadProgram,
+    TentacleProgram,
+)

@@ -14,7 +14,8 @@ stops asking: an e-stop reset is a person's decision.
 Metrics (``metrics.json``; names are this scenario's interface):
 
 - per "in" crossing of a mode border by the person (M3's 1.50 m, M2's 1.10 m,
-  the world's recorded truth ``human.distance_m``), named ``cross<k>_<border>``: ``..._latency_ms`` from the
+  the world's recorded truth ``human.distance_m``), named ``cross<k>_<border>``: ``..._latency_ms``
+  from the
   person reaching the PLC's effective border (border + the separation
   allowance 0x2450, where the PLC acts) to the lower limit being in force at
   every drive (their safe-speed SRDOs), and ``..._lead_ms``, how long before
@@ -69,31 +70,41 @@ from hil.protocols.cia402 import Mode, QuickStopOption, State
 from safety import impact
 from safety.modes import DEFAULT_MODES
 
+
 def _seconds(default: float) -> Param:
     return Param(float, default, 0.0, unit="s")
 
 
 PROGRAM_SCHEMA = {
-    "plc_node": node_id(1), "xy_nodes": Param(list, [2, 3], length=2, item=node_id()),
-    "tentacle_nodes": Param(list, [4, 5, 6], length=(0, 3), item=node_id(),
-                            doc="three stepper cards, or none"),
-    "jr3_node": node_id(0x20), "target_mode": Param(int, 3, 1, 4, doc="M1..M4"),
+    "plc_node": node_id(1),
+    "xy_nodes": Param(list, [2, 3], length=2, item=node_id()),
+    "tentacle_nodes": Param(
+        list, [4, 5, 6], length=(0, 3), item=node_id(), doc="three stepper cards, or none"
+    ),
+    "jr3_node": node_id(0x20),
+    "target_mode": Param(int, 3, 1, 4, doc="M1..M4"),
     "request_period_s": Param(float, 0.5, 0.001, unit="s"),
-    "first_request_s": _seconds(0.3), "motion_start_s": _seconds(1.0),
+    "first_request_s": _seconds(0.3),
+    "motion_start_s": _seconds(1.0),
     "xy_radius_m": Param(float, 0.08, 0.0, 0.15, unit="m", doc="inside the drives' travel"),
     "xy_frequency_hz": Param(float, 1.0, 0.0, 50.0, unit="Hz"),
     "xy_gain_1_s": Param(float, 20.0, 0.0, unit="1/s"),
     "jr3_period_us": Param(int, 10_000, 125, 10_000_000, unit="us"),
     "jr3_cutoff_hz": Param(float, 50.0, 0.0, 655.35, unit="Hz"),
-    "jr3_start_s": _seconds(0.2), "reaction_s": _seconds(0.3),
+    "jr3_start_s": _seconds(0.2),
+    "reaction_s": _seconds(0.3),
     "borders_m": Param(list, [1.5, 1.1], length=2, item=Param(float, REQUIRED, 0.0, unit="m")),
     "contact_area_cm2": Param(float, 1.0, 0.0, low_open=True, unit="cm^2"),
     "contact_direction_deg": Param(float, 180.0, -360.0, 360.0, unit="deg"),
     **ramp_schema(4000, 16000.0, 60000.0, 120000.0, 1500000.0),
 }
 MODE_NAMES = {1: "M1", 2: "M2", 3: "M3", 4: "M4"}
-TENTACLE_METRICS = ("shapes", "start_skew_max_cycles", "lost_steps_total",
-                    "peak_load_torque_nm")  # moves slowed or stopped by the PLC do not end
+TENTACLE_METRICS = (
+    "shapes",
+    "start_skew_max_cycles",
+    "lost_steps_total",
+    "peak_load_torque_nm",
+)  # moves slowed or stopped by the PLC do not end
 STOP_CAUSE_MIN = 0xFF30  # EMCY codes of emergency-stop causes (safety.modes.EventCode)
 #: the truth this program reads (``hil.worlds.cell_safety.CellSafetyWorld.truth``)
 DISTANCE = "human.distance_m"
@@ -101,11 +112,23 @@ DISTANCE = "human.distance_m"
 
 def sample_dtype(n_drives: int) -> np.dtype:
     """One host cycle as the program saw it: the PLC's view, the command, the drives."""
-    return np.dtype([("t_s", float), ("scanner_m", float), ("level", float), ("mode", float),
-                     ("stop", float), ("speed_limit_mm_s", float), ("force_limit_n", float),
-                     ("max_speed_mm_s", float), ("max_limit_in_force_mm_s", float),
-                     ("contact_force_n", float), ("x_m", float), ("y_m", float),
-                     ("speeds_mm_s", float, (n_drives,))])
+    return np.dtype(
+        [
+            ("t_s", float),
+            ("scanner_m", float),
+            ("level", float),
+            ("mode", float),
+            ("stop", float),
+            ("speed_limit_mm_s", float),
+            ("force_limit_n", float),
+            ("max_speed_mm_s", float),
+            ("max_limit_in_force_mm_s", float),
+            ("contact_force_n", float),
+            ("x_m", float),
+            ("y_m", float),
+            ("speeds_mm_s", float, (n_drives,)),
+        ]
+    )
 
 
 class CellSafetyProgram(HostProgram):
@@ -117,16 +140,22 @@ class CellSafetyProgram(HostProgram):
     def parse(cls, file, data: dict, cell) -> dict:
         config = super().parse(file, data, cell)
         if len(config["tentacle_nodes"]) not in (0, 3):
-            raise ConfigError(file, "program.tentacle_nodes", "expected three stepper_card "
-                                                              "nodes, or [] (no tentacle)")
+            raise ConfigError(
+                file,
+                "program.tentacle_nodes",
+                "expected three stepper_card nodes, or [] (no tentacle)",
+            )
         kinds = {d.node_id: d.kind for d in cell.devices}
-        for key, kind, nodes in (("plc_node", "safety_plc", [config["plc_node"]]),
-                                 ("xy_nodes", "bldc_drive", config["xy_nodes"]),
-                                 ("tentacle_nodes", "stepper_card", config["tentacle_nodes"])):
+        for key, kind, nodes in (
+            ("plc_node", "safety_plc", [config["plc_node"]]),
+            ("xy_nodes", "bldc_drive", config["xy_nodes"]),
+            ("tentacle_nodes", "stepper_card", config["tentacle_nodes"]),
+        ):
             for node in nodes:
                 if kinds.get(node) != kind:
-                    raise ConfigError(file, f"program.{key}",
-                                      f"node {node} is not a {kind} of the cell")
+                    raise ConfigError(
+                        file, f"program.{key}", f"node {node} is not a {kind} of the cell"
+                    )
         shapes = []
         for i, raw in enumerate(data.get("shape", [])):
             shapes.append(check_table(file, f"shape[{i}]", raw, SHAPE_SCHEMA))
@@ -140,15 +169,23 @@ class CellSafetyProgram(HostProgram):
         self.xy_nodes = config["xy_nodes"]
         self.tentacle_nodes = config["tentacle_nodes"]
         self.drive_nodes = [*self.xy_nodes, *self.tentacle_nodes]
-        self.plc = SafetyPlcDriver(network, config["plc_node"], drive_nodes=self.drive_nodes,
-                                   clock=lambda: loop.t_s)
+        self.plc = SafetyPlcDriver(
+            network, config["plc_node"], drive_nodes=self.drive_nodes, clock=lambda: loop.t_s
+        )
         self.xy = [BldcDriveDriver(network, node) for node in self.xy_nodes]
         self.jr3 = Jr3Driver(network, config["jr3_node"], clock=lambda: loop.t_s)
         self.tentacle = None
         if self.tentacle_nodes:
-            tentacle_config = {k: config[k] for k in (
-                "steps_per_rev", "max_speed_sps", "acceleration_sps2", "deceleration_sps2",
-                "jerk_sps3")}
+            tentacle_config = {
+                k: config[k]
+                for k in (
+                    "steps_per_rev",
+                    "max_speed_sps",
+                    "acceleration_sps2",
+                    "deceleration_sps2",
+                    "jerk_sps3",
+                )
+            }
             tentacle_config.update(nodes=self.tentacle_nodes, shapes=config["shapes"])
             self.tentacle = TentacleProgram(tentacle_config, network, loop)
         self.requests = 0
@@ -165,7 +202,9 @@ class CellSafetyProgram(HostProgram):
         cycle_us = self.loop.period_us
         plc_tpdos = self.plc.configure(cycle_us=cycle_us)
         self.allowance_m = self.plc.separation_allowance_m()
-        xy_tpdos = [drive.configure(int(Mode.CYCLIC_SYNC_VELOCITY), cycle_us=cycle_us) for drive in self.xy]
+        xy_tpdos = [
+            drive.configure(int(Mode.CYCLIC_SYNC_VELOCITY), cycle_us=cycle_us) for drive in self.xy
+        ]
         for drive in self.xy:  # ES: quick-stop ramp, then hold standstill with power on, so
             drive.set_quick_stop_option(QuickStopOption.QUICK_STOP_RAMP_STAY)  # a push cannot move
             # the unbraked stage
@@ -185,8 +224,9 @@ class CellSafetyProgram(HostProgram):
         self.loop.add_driver(self.jr3, [])
         drivers = [self.plc, *self.xy, *(self.tentacle.drivers if self.tentacle else [])]
         self.budget = bus_budget.cycle_budget(drivers, self.loop.period_us)
-        bus_budget.warn_if_over_budget(self.budget, "cell_safety",
-                                       "A longer cycle or fewer cyclic TPDOs would fit")
+        bus_budget.warn_if_over_budget(
+            self.budget, "cell_safety", "A longer cycle or fewer cyclic TPDOs would fit"
+        )
 
     # --- the cycle --------------------------------------------------------------------
     def update(self, t_s: float) -> None:
@@ -196,14 +236,19 @@ class CellSafetyProgram(HostProgram):
             # at a set time, not on seeing the bootup: the bootup frame is not in the SYNC
             # barrier, and a decision on it would differ across processes
             if not self.jr3.booted:
-                raise RuntimeError(f"cell_safety: no bootup from JR3 node {self.jr3.node_id} "
-                                   f"by t = {t_s:.3f} s")
+                raise RuntimeError(
+                    f"cell_safety: no bootup from JR3 node {self.jr3.node_id} by t = {t_s:.3f} s"
+                )
             self.jr3.start_async(config["jr3_cutoff_hz"], config["jr3_period_us"])
             self._streaming = True
         if plc.stop == 2:
             self._es_seen = True
-        if (not self._es_seen and t_s >= config["first_request_s"] and plc.mode < config["target_mode"]
-                and t_s - self._last_request_s >= config["request_period_s"]):
+        if (
+            not self._es_seen
+            and t_s >= config["first_request_s"]
+            and plc.mode < config["target_mode"]
+            and t_s - self._last_request_s >= config["request_period_s"]
+        ):
             plc.request_mode(plc.mode + 1)  # gradual: one level at a time
             self.requests += 1
             self._last_request_s = t_s
@@ -231,22 +276,36 @@ class CellSafetyProgram(HostProgram):
         plc, speeds = self.plc, self.plc.safe_speeds
         command = plc.command
         drive_speeds = [speeds[n].speed_mm_s if n in speeds else 0 for n in self.drive_nodes]
-        in_force = [speeds[n].limit_mm_s if n in speeds else sm.NO_LIMIT
-                    for n in self.drive_nodes]
-        self.samples.append((
-            t_s, plc.distance_m, plc.level, plc.mode, plc.stop,
-            math.nan if command is None else command.speed_limit_mm_s,
-            math.nan if command is None else command.force_limit_n,
-            max(drive_speeds), max(in_force), plc.contact_force_n,
-            *(drive.position_m for drive in self.xy), drive_speeds))
+        in_force = [speeds[n].limit_mm_s if n in speeds else sm.NO_LIMIT for n in self.drive_nodes]
+        self.samples.append(
+            (
+                t_s,
+                plc.distance_m,
+                plc.level,
+                plc.mode,
+                plc.stop,
+                math.nan if command is None else command.speed_limit_mm_s,
+                math.nan if command is None else command.force_limit_n,
+                max(drive_speeds),
+                max(in_force),
+                plc.contact_force_n,
+                *(drive.position_m for drive in self.xy),
+                drive_speeds,
+            )
+        )
 
     def host_values(self) -> dict[str, float]:
         """What the host sees this cycle (recorded on ``/host/values``)."""
         plc = self.plc
-        values = {"plc.mode": plc.mode, "plc.stop": plc.stop, "plc.level": plc.level,
-                  "plc.speed_limit_mm_s": plc.speed_limit_raw, "plc.arm_speed_mm_s":
-                  plc.arm_speed_mm_s, "plc.distance_m": plc.distance_m,
-                  "plc.contact_force_n": plc.contact_force_n}
+        values = {
+            "plc.mode": plc.mode,
+            "plc.stop": plc.stop,
+            "plc.level": plc.level,
+            "plc.speed_limit_mm_s": plc.speed_limit_raw,
+            "plc.arm_speed_mm_s": plc.arm_speed_mm_s,
+            "plc.distance_m": plc.distance_m,
+            "plc.contact_force_n": plc.contact_force_n,
+        }
         for drive in self.xy:
             values[f"node{drive.node_id}.position_m"] = drive.position_m
         return values
@@ -263,8 +322,10 @@ class CellSafetyProgram(HostProgram):
             "requests": self.requests,
             "rejected_requests": int(self.plc.rejected),
             "final_mode": int(self.plc.mode),
-            **{f"time_in_m{m}_s": round(float(np.sum(data["mode"] == m)) * period, 3)
-               for m in (1, 2, 3)},
+            **{
+                f"time_in_m{m}_s": round(float(np.sum(data["mode"] == m)) * period, 3)
+                for m in (1, 2, 3)
+            },
             "clamp_emcys": self.plc.emcy_codes().count(sm.SPEED_LIMIT_EXCEEDED_EMCY),
             "safety_stop_emcys": self.plc.emcy_codes().count(sm.SAFETY_STOP_EMCY),
             "contact_force_max_n": round(float(np.max(data["contact_force_n"])), 2),
@@ -274,8 +335,11 @@ class CellSafetyProgram(HostProgram):
         metrics["emergency_stops"] = int(np.sum(stops[onsets] == 2))
         metrics["operational_stops"] = int(np.sum(stops[onsets] == 1))
         metrics["stops"] = int(metrics["emergency_stops"] + metrics["operational_stops"])
-        es_causes = [e.code for e in self.plc.emcys
-                     if e.node == self.plc.node_id and e.code >= STOP_CAUSE_MIN]
+        es_causes = [
+            e.code
+            for e in self.plc.emcys
+            if e.node == self.plc.node_id and e.code >= STOP_CAUSE_MIN
+        ]
         metrics["es_cause"] = es_causes[-1] if es_causes else 0
         running = stops == 0  # while stopped the limit field is 0: that is a stop
         valid = ~np.isnan(limit) & (limit != sm.NO_LIMIT) & running
@@ -288,21 +352,28 @@ class CellSafetyProgram(HostProgram):
                 last_change = t[i]
             settled[i] = valid[i] and t[i] - last_change >= self.config["reaction_s"]
         metrics["overspeed_after_reaction_mm_s"] = round(
-            max(0.0, float(np.max(np.where(settled, speed - limit, 0.0), initial=0.0))), 1)
+            max(0.0, float(np.max(np.where(settled, speed - limit, 0.0), initial=0.0))), 1
+        )
         stopped = np.zeros_like(settled)
         since = -math.inf
         for i in range(len(t)):
             if i and stops[i] != stops[i - 1]:
                 since = t[i]
             stopped[i] = stops[i] != 0 and t[i] - since >= self.config["reaction_s"]
-        metrics["stop_drift_max_mm_s"] = round(float(np.max(np.where(stopped, speed, 0.0),
-                                                            initial=0.0)), 1)
+        metrics["stop_drift_max_mm_s"] = round(
+            float(np.max(np.where(stopped, speed, 0.0), initial=0.0)), 1
+        )
         metrics.update(self._crossings(t, data["max_limit_in_force_mm_s"], truth))
         metrics.update(self._contact(data))
         metrics.update(bus_budget.budget_metrics(self.budget))
         if self.tentacle is not None:
-            metrics.update({f"tentacle_{k}": v for k, v in self.tentacle.metrics(truth).items()
-                            if k in TENTACLE_METRICS})
+            metrics.update(
+                {
+                    f"tentacle_{k}": v
+                    for k, v in self.tentacle.metrics(truth).items()
+                    if k in TENTACLE_METRICS
+                }
+            )
         return metrics
 
     def _crossings(self, t: np.ndarray, in_force: np.ndarray, truth: TruthLog) -> dict:
@@ -315,11 +386,15 @@ class CellSafetyProgram(HostProgram):
         k = 0
         for border in self.config["borders_m"]:
             # inside the border the most permissive mode left is the one below it
-            below = [m for m, cfg in DEFAULT_MODES.items()
-                     if cfg.authorised and cfg.distance_m.lo < border]
+            below = [
+                m
+                for m, cfg in DEFAULT_MODES.items()
+                if cfg.authorised and cfg.distance_m.lo < border
+            ]
             limit = DEFAULT_MODES[max(below)].speed_mm_s.hi
-            acting = [tc for tc, d in crossings(truth_t, distance, border + self.allowance_m)
-                      if d == "in"]
+            acting = [
+                tc for tc, d in crossings(truth_t, distance, border + self.allowance_m) if d == "in"
+            ]
             for t_cross, direction in crossings(truth_t, distance, border):
                 if direction != "in" or t_cross > t[-1]:
                     continue  # only crossings inside the run
@@ -353,12 +428,15 @@ class CellSafetyProgram(HostProgram):
         window = touching[touching >= first]
         deepest = window[np.argmax(along[window] - along[first])]
         segment = slice(first, max(deepest, first + 1) + 1)
-        e_a = impact.energy_density_j_cm2(force[segment], along[segment] - along[first],
-                                          self.config["contact_area_cm2"])
-        return {"contact_energy_density_j_cm2": round(float(e_a), 5),
-                "contact_injury_risk": int(bool(impact.injury_check(e_a))),
-                "contact_depth_mm": round(float(along[deepest] - along[first]) * 1e3, 3),
-                "contact_below_no_pain_force": int(force.max() <= impact.NO_PAIN_FORCE_N)}
+        e_a = impact.energy_density_j_cm2(
+            force[segment], along[segment] - along[first], self.config["contact_area_cm2"]
+        )
+        return {
+            "contact_energy_density_j_cm2": round(float(e_a), 5),
+            "contact_injury_risk": int(bool(impact.injury_check(e_a))),
+            "contact_depth_mm": round(float(along[deepest] - along[first]) * 1e3, 3),
+            "contact_below_no_pain_force": int(force.max() <= impact.NO_PAIN_FORCE_N),
+        }
 
     # --- plot ---------------------------------------------------------------------------
     def plots(self, report_dir: Path, truth: TruthLog) -> list[Path]:
@@ -409,4 +487,3 @@ class CellSafetyProgram(HostProgram):
         fig.savefig(path, dpi=110)
         plt.close(fig)
         return [path]
-

@@ -108,8 +108,11 @@ class CurrentLoopProgram(HostProgram):
         config = super().parse(file, data, cell)
         drives = {d.node_id for d in cell.devices if d.kind == "bldc_drive"}
         if config["node"] not in drives:
-            raise ConfigError(file, "program.node", f"node {config['node']} is not a "
-                                                    f"bldc_drive of the cell ({sorted(drives)})")
+            raise ConfigError(
+                file,
+                "program.node",
+                f"node {config['node']} is not a bldc_drive of the cell ({sorted(drives)})",
+            )
         phases, names = [], set()
         for i, raw in enumerate(data.get("phase", [])):
             where = f"phase[{i}]"
@@ -117,11 +120,15 @@ class CurrentLoopProgram(HostProgram):
             if phase["controller"] in ("p", "pi") and not phase["kp"] > 0:
                 raise ConfigError(file, f"{where}.kp", "a p or pi phase needs kp > 0")
             if phase["reference"] == "step" and phase["amplitude_a"] == 0:
-                raise ConfigError(file, f"{where}.amplitude_a", "a step phase needs a step: "
-                                                                "amplitude_a != 0")
+                raise ConfigError(
+                    file, f"{where}.amplitude_a", "a step phase needs a step: amplitude_a != 0"
+                )
             if phase["reference"] != "step" and not phase["frequency_hz"] > 0:
-                raise ConfigError(file, f"{where}.frequency_hz",
-                                  f"a {phase['reference']} reference needs frequency_hz > 0")
+                raise ConfigError(
+                    file,
+                    f"{where}.frequency_hz",
+                    f"a {phase['reference']} reference needs frequency_hz > 0",
+                )
             if phase["name"] in names:
                 raise ConfigError(file, f"{where}.name", f"duplicate phase {phase['name']!r}")
             names.add(phase["name"])
@@ -131,8 +138,11 @@ class CurrentLoopProgram(HostProgram):
         needed = sum(config["settle_s"] + phase["duration_s"] for phase in phases)
         duration = data.get("scenario", {}).get("duration_s", needed)
         if isinstance(duration, (int, float)) and duration < needed - 1e-9:
-            raise ConfigError(file, "scenario.duration_s", f"{duration} s is shorter than the "
-                                                           f"phases need ({needed:g} s)")
+            raise ConfigError(
+                file,
+                "scenario.duration_s",
+                f"{duration} s is shorter than the phases need ({needed:g} s)",
+            )
         config["phases"] = phases
         return config
 
@@ -158,11 +168,13 @@ class CurrentLoopProgram(HostProgram):
         d.enable()
         self.loop.add_driver(d, tpdo_ids)
         c = self.config
-        self.model = drive_loops.host_model(d, self.loop.period_us, c["motor_inductance_h"],
-                                            c["motor_resistance_ohm"])
+        self.model = drive_loops.host_model(
+            d, self.loop.period_us, c["motor_inductance_h"], c["motor_resistance_ohm"]
+        )
         self.budget = bus_budget.cycle_budget([d], self.loop.period_us)
-        bus_budget.warn_if_over_budget(self.budget, "current_loop",
-                                        "The host-closed loop needs a longer cycle")
+        bus_budget.warn_if_over_budget(
+            self.budget, "current_loop", "The host-closed loop needs a longer cycle"
+        )
         self._next_phase(0.0)
 
     def _next_phase(self, t_s: float) -> None:
@@ -188,8 +200,12 @@ class CurrentLoopProgram(HostProgram):
                 self._running = True
                 self._phase_start = t_s
                 self.controller = drive_loops.current_controller(
-                    phase["controller"], self.model, kp=phase["kp"],
-                    ki_per_s=phase["ki_per_s"], step_a=self.config["lq_step_a"])
+                    phase["controller"],
+                    self.model,
+                    kp=phase["kp"],
+                    ki_per_s=phase["ki_per_s"],
+                    step_a=self.config["lq_step_a"],
+                )
             return
         if elapsed >= phase["duration_s"]:
             self._next_phase(t_s)
@@ -203,20 +219,27 @@ class CurrentLoopProgram(HostProgram):
             self.reference_a = reference_a(phase, elapsed)
             self.command_v = self.controller.step(self.reference_a, measured)
             d.command_voltage(self.command_v)
-        self.samples.append(Sample(elapsed, self._phase, self.reference_a, measured,
-                                   self.command_v))
+        self.samples.append(
+            Sample(elapsed, self._phase, self.reference_a, measured, self.command_v)
+        )
 
     def host_values(self) -> dict[str, float]:
-        return {"reference_a": self.reference_a, "current_a": self.driver.current_a,
-                "command_v": self.command_v, "phase": float(self._phase)}
+        return {
+            "reference_a": self.reference_a,
+            "current_a": self.driver.current_a,
+            "command_v": self.command_v,
+            "phase": float(self._phase),
+        }
 
     # --- metrics -------------------------------------------------------------------------
     def _phase_arrays(self, i: int):
         rows = [s for s in self.samples if s.phase == i]
         if not rows:
             return None
-        return tuple(np.array([getattr(s, name) for s in rows])
-                     for name in ("elapsed_s", "reference_a", "current_a", "command_v"))
+        return tuple(
+            np.array([getattr(s, name) for s in rows])
+            for name in ("elapsed_s", "reference_a", "current_a", "command_v")
+        )
 
     def metrics(self, truth: TruthLog) -> dict:
         model = cc.ElectricalModel() if self.model is None else self.model
@@ -225,7 +248,8 @@ class CurrentLoopProgram(HostProgram):
             "p_gain_limit_analytic": round(cc.p_gain_limit_analytic(model), 4),
             "p_gain_limit_root_locus": round(cc.p_gain_limit(model), 4),
             "p_gain_limit_unit_drive_gain": round(
-                cc.p_gain_limit_analytic(dataclasses.replace(model, drive_gain=1.0)), 4),
+                cc.p_gain_limit_analytic(dataclasses.replace(model, drive_gain=1.0)), 4
+            ),
         }
         if self.budget is not None:
             metrics.update(bus_budget.budget_metrics(self.budget))
@@ -235,14 +259,15 @@ class CurrentLoopProgram(HostProgram):
             if arrays is None:
                 continue
             name = phase["name"]
-            for key, value in phase_metrics(phase, *arrays, self.loop.period_us * 1e-6,
-                                            i in self._tripped).items():
+            for key, value in phase_metrics(
+                phase, *arrays, self.loop.period_us * 1e-6, i in self._tripped
+            ).items():
                 metrics[f"{name}.{key}"] = value
             if phase["controller"] == "p" and f"{name}.growth_per_cycle" in metrics:
                 growth.append((phase["kp"], metrics[f"{name}.growth_per_cycle"]))
         if len(growth) >= 2:
             gains, z = np.array(growth).T
-            alpha = float(np.dot(gains, z ** 2) / np.dot(gains, gains))  # |z|^2 = alpha K
+            alpha = float(np.dot(gains, z**2) / np.dot(gains, gains))  # |z|^2 = alpha K
             metrics["p_gain_limit_measured"] = round(1 / alpha, 3)
         if any(p["controller"] == "two_dof" for p in self.phases):
             design = drive_loops.two_dof_design(model, self.config["lq_step_a"])
@@ -267,8 +292,11 @@ class CurrentLoopProgram(HostProgram):
                 phase = self.phases[i]
                 ax.plot(t * 1e3, r, color="k", lw=1, ls="--", label="reference")
                 ax.step(t * 1e3, y, where="post", lw=1, label="current actual (A/D)")
-                ax.set_title(f"{phase['name']}: {phase['controller']}"
-                             + (f" kp={phase['kp']:g}" if phase["kp"] else ""), fontsize=9)
+                ax.set_title(
+                    f"{phase['name']}: {phase['controller']}"
+                    + (f" kp={phase['kp']:g}" if phase["kp"] else ""),
+                    fontsize=9,
+                )
                 ax.set_xlabel("time in phase [ms]")
                 ax.set_ylabel("current [A]")
                 ax.grid(alpha=0.3)
@@ -276,7 +304,7 @@ class CurrentLoopProgram(HostProgram):
                 twin.plot(t * 1e3, u, color="C3", lw=0.6, alpha=0.5)
                 twin.set_ylim(-11, 11)
                 twin.set_ylabel("D/A [V]", color="C3", fontsize=8)
-            for ax in axes.ravel()[len(ran):]:
+            for ax in axes.ravel()[len(ran) :]:
                 ax.axis("off")
             axes[0, 0].legend(fontsize=7, loc="lower right")
             fig.suptitle("Current loop over the bus (TPDO 0x6078, RPDO 0x2010)")
@@ -284,10 +312,17 @@ class CurrentLoopProgram(HostProgram):
             files.append(report_dir / "current_loop_phases.png")
             fig.savefig(files[-1], dpi=110)
             plt.close(fig)
-        files.append(plot_root_locus(report_dir / "root_locus.png",
-                                     cc.ElectricalModel() if self.model is None else self.model,
-                                     [(p["kp"], self.metrics().get(f"{p['name']}.growth_per_cycle"))
-                                      for p in self.phases if p["controller"] == "p"]))
+        files.append(
+            plot_root_locus(
+                report_dir / "root_locus.png",
+                cc.ElectricalModel() if self.model is None else self.model,
+                [
+                    (p["kp"], self.metrics().get(f"{p['name']}.growth_per_cycle"))
+                    for p in self.phases
+                    if p["controller"] == "p"
+                ],
+            )
+        )
         return files
 
 
@@ -305,7 +340,7 @@ def reference_a(phase: dict, elapsed_s: float) -> float:
 def phase_metrics(phase: dict, t, r, y, u, sample_s: float, tripped: bool) -> dict:
     """The figures of one phase, from what the host received (see module docstring)."""
     amplitude = abs(phase["amplitude_a"]) or 1.0
-    quarter = y[len(y) * 3 // 4:]
+    quarter = y[len(y) * 3 // 4 :]
     oscillation = float(np.sqrt(np.mean((quarter - quarter.mean()) ** 2))) if len(quarter) else 0.0
     out = {
         "rms_error_a": round(float(np.sqrt(np.mean((r - y) ** 2))), 5),
@@ -316,8 +351,8 @@ def phase_metrics(phase: dict, t, r, y, u, sample_s: float, tripped: bool) -> di
     if kind == "step":  # settled: no oscillation left about the final value
         out["stable"] = int(not tripped and oscillation < 0.05 * amplitude)
     else:  # following a wave: the error stays well below the wave
-        error = (r - y)[len(y) * 3 // 4:]
-        out["stable"] = int(not tripped and float(np.sqrt(np.mean(error ** 2))) < 0.5 * amplitude)
+        error = (r - y)[len(y) * 3 // 4 :]
+        out["stable"] = int(not tripped and float(np.sqrt(np.mean(error**2))) < 0.5 * amplitude)
     out["oscillation_a"] = round(oscillation, 5) if kind == "step" else None
     if kind == "step":
         step = cc.step_response_metrics(y - y[0], r[-1] - y[0], sample_s)
@@ -327,8 +362,10 @@ def phase_metrics(phase: dict, t, r, y, u, sample_s: float, tripped: bool) -> di
     elif kind == "sine":
         half = len(t) // 2
         basis = np.exp(-2j * math.pi * phase["frequency_hz"] * t[half:])
-        ref_c, y_c = np.dot(r[half:] - phase["offset_a"], basis), np.dot(
-            y[half:] - phase["offset_a"], basis)
+        ref_c, y_c = (
+            np.dot(r[half:] - phase["offset_a"], basis),
+            np.dot(y[half:] - phase["offset_a"], basis),
+        )
         out["gain"] = round(float(abs(y_c) / abs(ref_c)), 4)
         out["lag_deg"] = round(float(np.degrees(np.angle(ref_c / y_c))), 2)
     if phase["controller"] == "p" and kind == "step":
@@ -381,8 +418,9 @@ def plot_root_locus(path: Path, model: cc.ElectricalModel, measured) -> Path:
     ax.set_xlabel("Re z")
     ax.set_ylabel("Im z")
     ax.legend(fontsize=8)
-    ax.set_title(f"Root locus, P control with one-sample A/D delay (g = {model.drive_gain:g})",
-                 fontsize=9)
+    ax.set_title(
+        f"Root locus, P control with one-sample A/D delay (g = {model.drive_gain:g})", fontsize=9
+    )
     ax.grid(alpha=0.3)
     ax_z.plot(gains, np.abs(roots).max(axis=1), label="model: max |z|")
     points = [(k, z) for k, z in measured if z is not None]

@@ -22,22 +22,33 @@ def two_dof_design(model: ElectricalModel, step_a: float):
     return design_store.two_dof(model, step_a)
 
 
-def current_controller(kind: str, model: ElectricalModel, *, kp: float = 0.0,
-                       ki_per_s: float = 0.0, step_a: float = 2.0):
+def current_controller(
+    kind: str,
+    model: ElectricalModel,
+    *,
+    kp: float = 0.0,
+    ki_per_s: float = 0.0,
+    step_a: float = 2.0,
+):
     if kind in ("p", "pi"):
         return PiCurrentController(kp, ki_per_s if kind == "pi" else 0.0, model.sample_s)
     if kind == "two_dof":
         from controllers.two_dof_current import TwoDofCurrentController
 
         return TwoDofCurrentController(two_dof_design(model, step_a))
-    raise ValueError(f"unknown current controller {kind!r}; accepted: "
-                     f"{', '.join(CURRENT_CONTROLLERS)}")
+    raise ValueError(
+        f"unknown current controller {kind!r}; accepted: {', '.join(CURRENT_CONTROLLERS)}"
+    )
 
 
-def host_model(driver, cycle_us: int, inductance_h: float, resistance_ohm: float
-               ) -> ElectricalModel:
+def host_model(
+    driver, cycle_us: int, inductance_h: float, resistance_ohm: float
+) -> ElectricalModel:
     """The internal model: the experimenter's L, R; the drive's gain and sensor scale."""
-    return ElectricalModel(inductance_h=inductance_h, resistance_ohm=resistance_ohm,
-                           drive_gain=float(driver.drive_gain),
-                           sensor_v_per_a=driver.current_sense_v_per_a(),
-                           sample_s=cycle_us * 1e-6)
+    return ElectricalModel(
+        inductance_h=inductance_h,
+        resistance_ohm=resistance_ohm,
+        drive_gain=float(driver.drive_gain),
+        sensor_v_per_a=driver.current_sense_v_per_a(),
+        sample_s=cycle_us * 1e-6,
+    )

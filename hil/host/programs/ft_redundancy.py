@@ -78,18 +78,28 @@ log = logging.getLogger("hil")
 PROGRAM_SCHEMA = {
     "node": node_id(16),
     "geometry": Param(str, "shell", choices=("shell", "planar")),
-    "channels": Param(list, [1, 2, 3, 4, 5, 6, 7, 8, 9], item=Param(int, REQUIRED, 1, 9),
-                      doc="DAQ channels: 9 (shell) or 6 (planar)"),
+    "channels": Param(
+        list,
+        [1, 2, 3, 4, 5, 6, 7, 8, 9],
+        item=Param(int, REQUIRED, 1, 9),
+        doc="DAQ channels: 9 (shell) or 6 (planar)",
+    ),
     "autozero_s": Param(list, [0.0], item=Param(float, REQUIRED, 0.0, unit="s")),
-    "noise_window": Param(list, [], length=(0, 2), item=Param(float, REQUIRED, 0.0, unit="s"),
-                          doc="[from_s, to_s]"),
+    "noise_window": Param(
+        list, [], length=(0, 2), item=Param(float, REQUIRED, 0.0, unit="s"), doc="[from_s, to_s]"
+    ),
     "threshold_margin": Param(float, 1.2, 0.0, low_open=True),
     "threshold": Param(float, 0.0, 0.0, doc="0: from the noise window"),
     "max_faults": Param(int, 1, choices=(1, 2)),
     "recognition_delay_samples": Param(int, 0, 0, 10_000),
     "normalisation": Param(str, "exact", choices=("exact", "source")),
-    "t_matrix": Param(list, [], length=(0, 3), item=Param(list, REQUIRED, length=6),
-                      doc="planar: the geometric T (3x6: F_x, F_y, M_θ from six channels)"),
+    "t_matrix": Param(
+        list,
+        [],
+        length=(0, 3),
+        item=Param(list, REQUIRED, length=6),
+        doc="planar: the geometric T (3x6: F_x, F_y, M_θ from six channels)",
+    ),
 }
 ONSET_SAMPLES = 20
 #: the cells this program runs on: the F/T worlds (``hil.worlds.ft``)
@@ -108,32 +118,46 @@ class FtRedundancyProgram(HostProgram):
         config = super().parse(file, data, cell)
         daqs = sorted(d.node_id for d in cell.devices if d.kind == "pd3_daq")
         if config["node"] not in daqs:
-            raise ConfigError(file, "program.node", f"node {config['node']} is not a pd3_daq "
-                                                    f"of the cell ({daqs})")
+            raise ConfigError(
+                file, "program.node", f"node {config['node']} is not a pd3_daq of the cell ({daqs})"
+            )
         if cell.world not in FT_WORLDS:
-            raise ConfigError(file, "cell.world", f"ft_redundancy needs an F/T world "
-                                                  f"({', '.join(FT_WORLDS)})")
+            raise ConfigError(
+                file, "cell.world", f"ft_redundancy needs an F/T world ({', '.join(FT_WORLDS)})"
+            )
         expected = 9 if config["geometry"] == "shell" else 6
         channels = config["channels"]
         if len(channels) != expected or any(not 1 <= ch <= 9 for ch in channels):
-            raise ConfigError(file, "program.channels", f"{expected} DAQ channels 1..9 for "
-                                                        f"geometry {config['geometry']!r}")
+            raise ConfigError(
+                file,
+                "program.channels",
+                f"{expected} DAQ channels 1..9 for geometry {config['geometry']!r}",
+            )
         window = config["noise_window"]
         if config["threshold"] <= 0 and not (len(window) == 2 and window[0] < window[1]):
-            raise ConfigError(file, "program.noise_window", "[from_s, to_s] of a fault-free "
-                                                            "stretch, or give a threshold")
+            raise ConfigError(
+                file,
+                "program.noise_window",
+                "[from_s, to_s] of a fault-free stretch, or give a threshold",
+            )
         if config["geometry"] == "planar" and len(config["t_matrix"]) != 3:
-            raise ConfigError(file, "program.t_matrix", "geometry \"planar\" needs the "
-                                                        "geometric T: 3 rows of 6")
+            raise ConfigError(
+                file, "program.t_matrix", 'geometry "planar" needs the geometric T: 3 rows of 6'
+            )
         schedule = cell.world_params  # the scenario file's [world] table, as parsed
         config["sensitivities_mv"] = list(schedule.get("sensitivities_mv", []))
         config["calibration_loads"] = calibration_loads(schedule)
-        config["faults"] = [{k: fault[k] for k in ("name", "channel", "t_s", "until_s")}
-                            for fault in schedule.get("fault", [])]
+        config["faults"] = [
+            {k: fault[k] for k in ("name", "channel", "t_s", "until_s")}
+            for fault in schedule.get("fault", [])
+        ]
         count = len(config["calibration_loads"])
         if config["geometry"] == "shell" and count < 6:
-            raise ConfigError(file, "world.load", "at least 6 loads with calibration = true "
-                                                  f"are needed, found {count}")
+            raise ConfigError(
+                file,
+                "world.load",
+                f"at least 6 loads with calibration = true are needed, found {count}",
+            )
         return config
 
     def __init__(self, config: dict, network, loop):
@@ -236,19 +260,26 @@ class FtRedundancyProgram(HostProgram):
             t = np.asarray(self.t)
             keep = (t >= window[0]) & (t < window[1])
             samples = np.asarray(self.channels)[keep].T
-            self.threshold = ftr.noise_threshold(self.calibration, samples,
-                                                 margin=self.config["threshold_margin"])
-            energy = ftr.energy_threshold(self.calibration, samples,
-                                          margin=self.config["threshold_margin"] ** 2)
+            self.threshold = ftr.noise_threshold(
+                self.calibration, samples, margin=self.config["threshold_margin"]
+            )
+            energy = ftr.energy_threshold(
+                self.calibration, samples, margin=self.config["threshold_margin"] ** 2
+            )
         else:
-            energy = self.threshold ** 2  # a fixed threshold (N) bounds the residual energy
+            energy = self.threshold**2  # a fixed threshold (N) bounds the residual energy
         self.estimator = ftr.FaultTolerantEstimator(
-            self.calibration, threshold=self.threshold, max_faults=self.config["max_faults"],
-            normalisation=self.config["normalisation"], energy_threshold=energy)
+            self.calibration,
+            threshold=self.threshold,
+            max_faults=self.config["max_faults"],
+            normalisation=self.config["normalisation"],
+            energy_threshold=energy,
+        )
 
     def host_values(self) -> dict[str, float]:
-        values = {f"ch{ch}.force_n": float(f) for ch, f in zip(self.config["channels"],
-                                                               self.channels[-1])}
+        values = {
+            f"ch{ch}.force_n": float(f) for ch, f in zip(self.config["channels"], self.channels[-1])
+        }
         if self.estimates and not np.isnan(self.estimates[-1]).any():
             names = ("fx", "fy", "mz") if self.planar else ("fx", "fy", "fz", "mx", "my", "mz")
             values.update({f"estimate.{n}": float(v) for n, v in zip(names, self.estimates[-1])})
@@ -288,7 +319,9 @@ class FtRedundancyProgram(HostProgram):
             in_fault |= (t >= fault["t_s"]) & (t < fault["until_s"])
         clean = armed & ~in_fault
         if clean.any():
-            metrics["fault_free.rms_error_raw_n"] = _rms(self._force_errors(raw[clean], applied[clean]))
+            metrics["fault_free.rms_error_raw_n"] = _rms(
+                self._force_errors(raw[clean], applied[clean])
+            )
             metrics["fault_free.rms_error_n"] = _rms(self._force_errors(est[clean], applied[clean]))
             metrics["false_alarm_samples"] = int(flagged[clean].sum())
         window_errors = []
@@ -300,19 +333,22 @@ class FtRedundancyProgram(HostProgram):
                 continue
             first = int(np.argmax(keep))
             hits = np.nonzero(flagged & keep)[0]
-            truth_channels = sorted(position[f["channel"]] for f in group
-                                    if f["channel"] in position)
+            truth_channels = sorted(
+                position[f["channel"]] for f in group if f["channel"] in position
+            )
             counts: dict[tuple, int] = {}
             for k in np.nonzero(keep)[0]:
                 if self.flags[k]:
-                    counts[tuple(sorted(self.flags[k]))] = counts.get(tuple(sorted(
-                        self.flags[k])), 0) + 1
+                    counts[tuple(sorted(self.flags[k]))] = (
+                        counts.get(tuple(sorted(self.flags[k])), 0) + 1
+                    )
             most = max(counts, key=counts.get) if counts else ()
             errors = self._force_errors(est[keep], applied[keep])
             metrics[f"{name}.detected"] = int(hits.size > 0)
             metrics[f"{name}.localised"] = int(list(most) == truth_channels)
-            metrics[f"{name}.isolated_pct"] = round(100 * counts.get(tuple(truth_channels), 0)
-                                                    / int(keep.sum()), 1)
+            metrics[f"{name}.isolated_pct"] = round(
+                100 * counts.get(tuple(truth_channels), 0) / int(keep.sum()), 1
+            )
             doubtful = np.asarray(self.doubtful)[keep]
             metrics[f"{name}.doubtful_pct"] = round(100 * float(doubtful.mean()), 1)
             trusted = errors[~doubtful]
@@ -338,8 +374,11 @@ class FtRedundancyProgram(HostProgram):
         t = np.asarray(self.t)
         raw, est = np.asarray(self.raw), np.asarray(self.estimates)
         applied = None if truth.empty else truth.vector_at(APPLIED_WRENCH, self.wrench_size, t)
-        names = ("F_x [N]", "F_y [N]", "M_θ [N·m]") if self.planar else (
-            "F_x [N]", "F_y [N]", "F_z [N]", "M_x [N·m]", "M_y [N·m]", "M_z [N·m]")
+        names = (
+            ("F_x [N]", "F_y [N]", "M_θ [N·m]")
+            if self.planar
+            else ("F_x [N]", "F_y [N]", "F_z [N]", "M_x [N·m]", "M_y [N·m]", "M_z [N·m]")
+        )
         fig, axes = plt.subplots(len(names), 1, figsize=(11, 1.8 * len(names) + 1), sharex=True)
         for k, (ax, name) in enumerate(zip(axes, names)):
             ax.plot(t, raw[:, k], lw=0.8, color="C3", label="raw T·F^d")
@@ -360,17 +399,24 @@ class FtRedundancyProgram(HostProgram):
         plt.close(fig)
         files.append(path)
         metrics = self.metrics(truth)
-        windows = [(name, metrics.get(f"{name}.rms_error_raw_n"), metrics.get(f"{name}.rms_error_n"))
-                   for name in _fault_groups(self.config["faults"])
-                   if f"{name}.rms_error_n" in metrics]
+        windows = [
+            (name, metrics.get(f"{name}.rms_error_raw_n"), metrics.get(f"{name}.rms_error_n"))
+            for name in _fault_groups(self.config["faults"])
+            if f"{name}.rms_error_n" in metrics
+        ]
         if windows:
             fig, ax = plt.subplots(figsize=(max(6, 0.55 * len(windows) + 2), 4))
             x = np.arange(len(windows))
             ax.bar(x - 0.2, [w[1] for w in windows], 0.4, color="C3", label="raw")
             ax.bar(x + 0.2, [w[2] for w in windows], 0.4, color="C0", label="estimate")
             if "fault_free.rms_error_n" in metrics:
-                ax.axhline(metrics["fault_free.rms_error_n"], color="k", lw=0.8, ls=":",
-                           label="fault-free estimate")
+                ax.axhline(
+                    metrics["fault_free.rms_error_n"],
+                    color="k",
+                    lw=0.8,
+                    ls=":",
+                    label="fault-free estimate",
+                )
             ax.set_xticks(x, [w[0] for w in windows], rotation=45, ha="right", fontsize=7)
             ax.set_ylabel("RMS force error [N]")
             ax.set_yscale("log")
@@ -382,7 +428,6 @@ class FtRedundancyProgram(HostProgram):
             plt.close(fig)
             files.append(path)
         return files
-
 
     def _isolability_report(self, report_dir: Path) -> list[Path]:
         """isolability.json and a |cos| map of the calibrated arrangement: which channel
@@ -399,6 +444,7 @@ class FtRedundancyProgram(HostProgram):
 
         def pair(p):
             return [names[p[0]], names[p[1]]]
+
         document = {
             "channels": names,
             "cos": np.round(np.asarray(report["cos"]), 4).tolist(),
@@ -409,8 +455,9 @@ class FtRedundancyProgram(HostProgram):
         }
         for key in ("min_detectable_fault_n", "min_isolable_fault_n"):
             if key in report:
-                document[key] = [None if not np.isfinite(v) else round(float(v), 4)
-                                 for v in report[key]]
+                document[key] = [
+                    None if not np.isfinite(v) else round(float(v), 4) for v in report[key]
+                ]
         path_json = report_dir / "isolability.json"
         path_json.write_text(json.dumps(document, indent=2))
         fig, ax = plt.subplots(figsize=(5.5, 4.8))

@@ -69,18 +69,23 @@ PROGRAM_SCHEMA = {
     "motor_inductance_h": Param(float, 0.010, 0.0, low_open=True, unit="H"),
     "motor_resistance_ohm": Param(float, 8.0, 0.0, low_open=True, unit="ohm"),
     "lq_step_a": Param(float, 2.0, 0.0, low_open=True, unit="A"),
-    "plant_mass_kg": Param(list, [5.8], item=Param(float, REQUIRED, 0.0, low_open=True,
-                                                   unit="kg"), doc="one per node"),
+    "plant_mass_kg": Param(
+        list, [5.8], item=Param(float, REQUIRED, 0.0, low_open=True, unit="kg"), doc="one per node"
+    ),
     "plant_damping_ns_m": Param(float, 20.0, 0.0, unit="N*s/m"),
 }
-IMPEDANCE_KEYS = ("delta_mass_kg", "delta_damping_ns_m", "delta_stiffness_n_m",
-                  "rest_position_m")
-SETPOINT_SCHEMA = {"t_s": Param(float, REQUIRED, 0.0, unit="s"),
-                   "node": Param(int, 0, 0, 127, doc="0: every node"),
-                   **{key: (float, None) for key in IMPEDANCE_KEYS}}
+IMPEDANCE_KEYS = ("delta_mass_kg", "delta_damping_ns_m", "delta_stiffness_n_m", "rest_position_m")
+SETPOINT_SCHEMA = {
+    "t_s": Param(float, REQUIRED, 0.0, unit="s"),
+    "node": Param(int, 0, 0, 127, doc="0: every node"),
+    **{key: (float, None) for key in IMPEDANCE_KEYS},
+}
 ROD_KEYS = ("rod_frequency_hz", "rod_stiffness_n_m", "rod_damping_ns_m", "rod_radius_m")
-WINDOW_SCHEMA = {"name": (str, REQUIRED), "from_s": Param(float, REQUIRED, 0.0, unit="s"),
-                 "to_s": Param(float, REQUIRED, 0.0, unit="s")}
+WINDOW_SCHEMA = {
+    "name": (str, REQUIRED),
+    "from_s": Param(float, REQUIRED, 0.0, unit="s"),
+    "to_s": Param(float, REQUIRED, 0.0, unit="s"),
+}
 
 
 class ImpedanceProgram(HostProgram):
@@ -94,8 +99,11 @@ class ImpedanceProgram(HostProgram):
         drives = {d.node_id for d in cell.devices if d.kind == "bldc_drive"}
         nodes = config["nodes"]
         if not 1 <= len(nodes) <= 2 or any(n not in drives for n in nodes):
-            raise ConfigError(file, "program.nodes", f"one or two bldc_drive nodes of the cell "
-                                                     f"({sorted(drives)}), got {nodes}")
+            raise ConfigError(
+                file,
+                "program.nodes",
+                f"one or two bldc_drive nodes of the cell ({sorted(drives)}), got {nodes}",
+            )
         if len(config["plant_mass_kg"]) != len(nodes):
             raise ConfigError(file, "program.plant_mass_kg", "one mass per node")
         setpoints = []
@@ -112,13 +120,17 @@ class ImpedanceProgram(HostProgram):
                 raise ConfigError(file, f"window[{i}].to_s", "must be after from_s")
             duration = data.get("scenario", {}).get("duration_s")
             if isinstance(duration, (int, float)) and window["to_s"] > duration:
-                raise ConfigError(file, f"window[{i}].to_s", f"{window['to_s']} s is after the "
-                                                            f"run's end (duration_s {duration})")
+                raise ConfigError(
+                    file,
+                    f"window[{i}].to_s",
+                    f"{window['to_s']} s is after the run's end (duration_s {duration})",
+                )
             windows.append(window)
         config["windows"] = windows
         # the rig's rod as the experimenter knows it, from the scenario's [world] table
-        config["rod"] = ({key: cell.world_params[key] for key in ROD_KEYS}
-                         if cell.world == "xy_rod" else None)
+        config["rod"] = (
+            {key: cell.world_params[key] for key in ROD_KEYS} if cell.world == "xy_rod" else None
+        )
         return config
 
     def __init__(self, config: dict, network, loop):
@@ -128,11 +140,16 @@ class ImpedanceProgram(HostProgram):
         self.nodes = list(config["nodes"])
         self.drivers = [BldcDriveDriver(network, node) for node in self.nodes]
         sample_s = loop.period_us * 1e-6
-        self.laws = [imp.ActiveImpedance(
-            force_constant_n_a=config["force_constant_n_a"], sample_s=sample_s,
-            counts_per_m=od.COUNTS_PER_M,
-            accel_cutoff_hz=config["accel_cutoff_hz"] or None,
-            current_limit_a=config["current_limit_a"]) for _ in self.nodes]
+        self.laws = [
+            imp.ActiveImpedance(
+                force_constant_n_a=config["force_constant_n_a"],
+                sample_s=sample_s,
+                counts_per_m=od.COUNTS_PER_M,
+                accel_cutoff_hz=config["accel_cutoff_hz"] or None,
+                current_limit_a=config["current_limit_a"],
+            )
+            for _ in self.nodes
+        ]
         self.history: list[tuple[dict, float]] = []  # (impedance of each axis, from t_s)
         self._next_setpoint = 0
         self.t: list[float] = []
@@ -152,14 +169,25 @@ class ImpedanceProgram(HostProgram):
             driver.enable()
             self.loop.add_driver(driver, tpdo_ids)
             if host_loop:
-                model = drive_loops.host_model(driver, self.loop.period_us,
-                                               c["motor_inductance_h"], c["motor_resistance_ohm"])
-                self.controllers.append(drive_loops.current_controller(
-                    "two_dof" if c["current_loop"] == "two_dof" else "pi", model,
-                    kp=c["pi_kp"], ki_per_s=c["pi_ki_per_s"], step_a=c["lq_step_a"]))
+                model = drive_loops.host_model(
+                    driver, self.loop.period_us, c["motor_inductance_h"], c["motor_resistance_ohm"]
+                )
+                self.controllers.append(
+                    drive_loops.current_controller(
+                        "two_dof" if c["current_loop"] == "two_dof" else "pi",
+                        model,
+                        kp=c["pi_kp"],
+                        ki_per_s=c["pi_ki_per_s"],
+                        step_a=c["lq_step_a"],
+                    )
+                )
         self.budget = bus_budget.cycle_budget(self.drivers, self.loop.period_us)
-        hint = ("What fits: current_loop = \"drive\" (cyclic synchronous torque) at cycle_us = "
-                f"{fitting_cycle_us(self.drivers)}" if host_loop else "Use a longer cycle_us")
+        hint = (
+            'What fits: current_loop = "drive" (cyclic synchronous torque) at cycle_us = '
+            f"{fitting_cycle_us(self.drivers)}"
+            if host_loop
+            else "Use a longer cycle_us"
+        )
         bus_budget.warn_if_over_budget(self.budget, "impedance", hint)
         self._apply_setpoints(0.0)
 
@@ -180,8 +208,11 @@ class ImpedanceProgram(HostProgram):
 
     @staticmethod
     def _impedance(law) -> dict:
-        return {"delta_mass_kg": law.delta_mass_kg, "delta_damping_ns_m": law.delta_damping_ns_m,
-                "delta_stiffness_n_m": law.delta_stiffness_n_m}
+        return {
+            "delta_mass_kg": law.delta_mass_kg,
+            "delta_damping_ns_m": law.delta_damping_ns_m,
+            "delta_stiffness_n_m": law.delta_stiffness_n_m,
+        }
 
     #: live inputs (telemetry ``@control/input``): ``<node>.<key>``
     @property
@@ -255,37 +286,48 @@ class ImpedanceProgram(HostProgram):
                 theory = imp.second_order_response(
                     masses[0] + z["delta_mass_kg"],
                     self.config["plant_damping_ns_m"] + z["delta_damping_ns_m"],
-                    z["delta_stiffness_n_m"])
+                    z["delta_stiffness_n_m"],
+                )
                 measured = imp.measured_oscillation(t, x[:, 0])
                 identified = imp.identify_second_order(t, x[:, 0])
                 settling = settling_time_s(t, x[:, 0])
-                metrics.update({
-                    f"{name}.damping_ratio": round(identified["damping_ratio"], 4),
-                    f"{name}.theory_damping_ratio": round(theory["damping_ratio"], 4),
-                    f"{name}.natural_frequency_hz": round(identified["natural_frequency_hz"], 4),
-                    f"{name}.theory_natural_frequency_hz": round(
-                        theory["natural_frequency_hz"], 4),
-                    f"{name}.settling_time_s": round(settling, 3),
-                })
-                oscillating = oscillates(measured, x[0, 0], identified["damping_ratio"],
-                                         theory["damping_ratio"])
+                metrics.update(
+                    {
+                        f"{name}.damping_ratio": round(identified["damping_ratio"], 4),
+                        f"{name}.theory_damping_ratio": round(theory["damping_ratio"], 4),
+                        f"{name}.natural_frequency_hz": round(
+                            identified["natural_frequency_hz"], 4
+                        ),
+                        f"{name}.theory_natural_frequency_hz": round(
+                            theory["natural_frequency_hz"], 4
+                        ),
+                        f"{name}.settling_time_s": round(settling, 3),
+                    }
+                )
+                oscillating = oscillates(
+                    measured, x[0, 0], identified["damping_ratio"], theory["damping_ratio"]
+                )
                 metrics[f"{name}.oscillating"] = int(oscillating)
                 if oscillating:
                     f_meas, f_theory = measured["frequency_hz"], theory["damped_frequency_hz"]
-                    metrics.update({
-                        f"{name}.frequency_hz": round(f_meas, 4),
-                        f"{name}.decay_ratio": round(measured["decay_ratio"], 4),
-                        f"{name}.theory_frequency_hz": round(f_theory, 4),
-                        f"{name}.theory_decay_ratio": round(theory["decay_ratio"], 4),
-                        f"{name}.frequency_error_pct": round((f_meas / f_theory - 1) * 100, 2),
-                    })
+                    metrics.update(
+                        {
+                            f"{name}.frequency_hz": round(f_meas, 4),
+                            f"{name}.decay_ratio": round(measured["decay_ratio"], 4),
+                            f"{name}.theory_frequency_hz": round(f_theory, 4),
+                            f"{name}.theory_decay_ratio": round(theory["decay_ratio"], 4),
+                            f"{name}.frequency_error_pct": round((f_meas / f_theory - 1) * 100, 2),
+                        }
+                    )
             else:
                 ratio, angle = imp.ellipse_axes(x[:, 0], x[:, 1])
-                metrics.update({
-                    f"{name}.axis_ratio": round(ratio, 4),
-                    f"{name}.major_axis_deg": round(angle, 2),
-                    f"{name}.delta_mass_y_kg": round(impedance[1]["delta_mass_kg"], 3),
-                })
+                metrics.update(
+                    {
+                        f"{name}.axis_ratio": round(ratio, 4),
+                        f"{name}.major_axis_deg": round(angle, 2),
+                        f"{name}.delta_mass_y_kg": round(impedance[1]["delta_mass_kg"], 3),
+                    }
+                )
                 if self.config["rod"] is not None:
                     metrics[f"{name}.theory_axis_ratio"] = round(self._rod_theory(impedance), 4)
         return metrics
@@ -297,14 +339,17 @@ class ImpedanceProgram(HostProgram):
 
         rod = self.config["rod"]
         omega = 2 * np.pi * rod["rod_frequency_hz"]
-        k_rod, c_rod, radius = rod["rod_stiffness_n_m"], rod["rod_damping_ns_m"], rod[
-            "rod_radius_m"]
+        k_rod, c_rod, radius = (
+            rod["rod_stiffness_n_m"],
+            rod["rod_damping_ns_m"],
+            rod["rod_radius_m"],
+        )
         responses = []
         for mass, z in zip(self.config["plant_mass_kg"], impedance):
             m = mass + z["delta_mass_kg"]
             c = self.config["plant_damping_ns_m"] + z["delta_damping_ns_m"] + c_rod
             k = z["delta_stiffness_n_m"] + k_rod
-            responses.append((k_rod + 1j * omega * c_rod) / (k - m * omega ** 2 + 1j * omega * c))
+            responses.append((k_rod + 1j * omega * c_rod) / (k - m * omega**2 + 1j * omega * c))
         phase = np.linspace(0, 2 * np.pi, 721)[:-1]
         end = radius * np.exp(1j * phase)  # x = Re, y = Im of the rod end's circle
         x = np.real(responses[0] * end)
@@ -331,17 +376,22 @@ class ImpedanceProgram(HostProgram):
                     continue
                 lines = [name]
                 if f"{name}.frequency_hz" in metrics:  # only a window that oscillates
-                    lines += [f"{metrics[name + '.frequency_hz']:.3f} Hz "
-                              f"(theory {metrics[name + '.theory_frequency_hz']:.3f})",
-                              f"decay {metrics[name + '.decay_ratio']:.3f} "
-                              f"(theory {metrics[name + '.theory_decay_ratio']:.3f})"]
+                    lines += [
+                        f"{metrics[name + '.frequency_hz']:.3f} Hz "
+                        f"(theory {metrics[name + '.theory_frequency_hz']:.3f})",
+                        f"decay {metrics[name + '.decay_ratio']:.3f} "
+                        f"(theory {metrics[name + '.theory_decay_ratio']:.3f})",
+                    ]
                 else:
                     lines.append("no oscillation")
-                lines += [f"zeta {metrics[name + '.damping_ratio']:.3f} "
-                          f"(theory {metrics[name + '.theory_damping_ratio']:.3f})",
-                          f"settling {metrics[name + '.settling_time_s']:.3f} s"]
-                ax.text(window["from_s"], ax.get_ylim()[1] * 0.9, "\n".join(lines),
-                        fontsize=8, va="top")
+                lines += [
+                    f"zeta {metrics[name + '.damping_ratio']:.3f} "
+                    f"(theory {metrics[name + '.theory_damping_ratio']:.3f})",
+                    f"settling {metrics[name + '.settling_time_s']:.3f} s",
+                ]
+                ax.text(
+                    window["from_s"], ax.get_ylim()[1] * 0.9, "\n".join(lines), fontsize=8, va="top"
+                )
             ax.set_xlabel("time [s]")
             ax.set_ylabel("position [mm]")
             ax.grid(alpha=0.3)
@@ -360,10 +410,19 @@ class ImpedanceProgram(HostProgram):
                 if f"{name}.axis_ratio" not in metrics:
                     continue
                 dm = metrics[f"{name}.delta_mass_y_kg"]
-                ratios.append((dm, metrics[f"{name}.axis_ratio"],
-                               metrics.get(f"{name}.theory_axis_ratio", np.nan)))
-                ax.plot(xw[:, 0] * 1000, xw[:, 1] * 1000, lw=1,
-                        label=f"{name}: Δm_y = {dm:g} kg, ratio {ratios[-1][1]:.2f}")
+                ratios.append(
+                    (
+                        dm,
+                        metrics[f"{name}.axis_ratio"],
+                        metrics.get(f"{name}.theory_axis_ratio", np.nan),
+                    )
+                )
+                ax.plot(
+                    xw[:, 0] * 1000,
+                    xw[:, 1] * 1000,
+                    lw=1,
+                    label=f"{name}: Δm_y = {dm:g} kg, ratio {ratios[-1][1]:.2f}",
+                )
             ax.set_aspect("equal", adjustable="datalim")
             ax.set_xlabel("x [mm] (19.7 kg axis)")
             ax.set_ylabel("y [mm] (5.8 kg axis)")
@@ -390,8 +449,13 @@ class ImpedanceProgram(HostProgram):
 OSCILLATION_MIN_RELATIVE = 0.02
 
 
-def oscillates(measured: dict, start_m: float, damping_ratio: float,
-               theory_damping_ratio: float, min_relative: float = OSCILLATION_MIN_RELATIVE) -> bool:
+def oscillates(
+    measured: dict,
+    start_m: float,
+    damping_ratio: float,
+    theory_damping_ratio: float,
+    min_relative: float = OSCILLATION_MIN_RELATIVE,
+) -> bool:
     """Whether a released window has an oscillation frequency to report.
 
     Not when the identified or the theory damping ratio is >= 1 (overdamped), nor

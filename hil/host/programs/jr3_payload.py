@@ -38,11 +38,14 @@ from hil.host.program import HostProgram
 from hil.host.truth import TruthLog
 
 PROGRAM_SCHEMA = {"node": node_id(0x20)}
-PHASE_SCHEMA = {"name": (str, REQUIRED), "mode": Param(str, REQUIRED, choices=("async", "sync")),
-                "cutoff_hz": Param(float, 0.0, 0.0, 655.35, unit="Hz"),
-                "period_us": Param(int, 1000, 125, 10_000_000, unit="us"),
-                "t_s": Param(float, REQUIRED, 0.0, unit="s"),
-                "until_s": Param(float, REQUIRED, 0.0, unit="s")}
+PHASE_SCHEMA = {
+    "name": (str, REQUIRED),
+    "mode": Param(str, REQUIRED, choices=("async", "sync")),
+    "cutoff_hz": Param(float, 0.0, 0.0, 655.35, unit="Hz"),
+    "period_us": Param(int, 1000, 125, 10_000_000, unit="us"),
+    "t_s": Param(float, REQUIRED, 0.0, unit="s"),
+    "until_s": Param(float, REQUIRED, 0.0, unit="s"),
+}
 SETTLE_S = 0.2  # the bridge's filter settling after a start, left out of the errors
 #: the truth this program reads (``hil.worlds.ft.Jr3PayloadWorld.truth``)
 WRENCH_CHANGE = "payload.wrench_change"
@@ -68,8 +71,11 @@ class Jr3PayloadProgram(HostProgram):
             raise ConfigError(file, "cell.world", "jr3_payload needs the jr3_payload world")
         bridges = sorted(d.node_id for d in cell.devices if d.kind == "jr3_bridge")
         if config["node"] not in bridges:
-            raise ConfigError(file, "program.node", f"node {config['node']} is not a jr3_bridge "
-                                                    f"of the cell ({bridges})")
+            raise ConfigError(
+                file,
+                "program.node",
+                f"node {config['node']} is not a jr3_bridge of the cell ({bridges})",
+            )
         bridge = next(d for d in cell.devices if d.node_id == config["node"])
         booted_s = bridge.params["init_time_us"] * 1e-6  # its full scales are known from then
         phases = []
@@ -77,9 +83,13 @@ class Jr3PayloadProgram(HostProgram):
             where = f"phase[{i}]"
             phase = check_table(file, where, raw, PHASE_SCHEMA)
             if phase["t_s"] < booted_s:
-                raise ConfigError(file, f"{where}.t_s", f"{phase['t_s']} s is before the bridge "
-                                                        f"has booted; accepted: >= {booted_s:g} s "
-                                                        "(its init_time_us)")
+                raise ConfigError(
+                    file,
+                    f"{where}.t_s",
+                    f"{phase['t_s']} s is before the bridge "
+                    f"has booted; accepted: >= {booted_s:g} s "
+                    "(its init_time_us)",
+                )
             if phase["until_s"] <= phase["t_s"]:
                 raise ConfigError(file, f"{where}.until_s", "must be after t_s")
             if phases and phase["t_s"] < phases[-1]["until_s"]:
@@ -117,13 +127,19 @@ class Jr3PayloadProgram(HostProgram):
             self.loop.forget(self.driver.data_ids)
             self._collect(t_s)
             self.lost_by_phase[self.phases.index(self._active)] = (
-                self.driver.lost_frames - self._lost_at_start)
+                self.driver.lost_frames - self._lost_at_start
+            )
             self._active = None
-        if self._active is None and self._next < len(self.phases) and (
-                t_s >= self.phases[self._next]["t_s"]):
+        if (
+            self._active is None
+            and self._next < len(self.phases)
+            and (t_s >= self.phases[self._next]["t_s"])
+        ):
             if self.full_scales is None:
-                raise RuntimeError(f"jr3_payload: no bootup from JR3 node {self.driver.node_id} "
-                                   f"by t = {t_s:.3f} s; cannot scale its data")
+                raise RuntimeError(
+                    f"jr3_payload: no bootup from JR3 node {self.driver.node_id} "
+                    f"by t = {t_s:.3f} s; cannot scale its data"
+                )
             self._active = self.phases[self._next]
             self._next += 1
             phase = self._active
@@ -186,8 +202,9 @@ class Jr3PayloadProgram(HostProgram):
             error = measured[keep] - self._truth(truth, t[keep])
             metrics[f"{name}.rms_error_force_n"] = _rms(np.linalg.norm(error[:, :3], axis=1))
             metrics[f"{name}.rms_error_moment_nm"] = _rms(np.linalg.norm(error[:, 3:], axis=1))
-            metrics[f"{name}.lag_ms"] = round(self._lag_s(truth, t[keep], measured[keep, 1])
-                                              * 1e3, 2)
+            metrics[f"{name}.lag_ms"] = round(
+                self._lag_s(truth, t[keep], measured[keep, 1]) * 1e3, 2
+            )
             if phase["cutoff_hz"] > 0:
                 metrics[f"{name}.theory_lag_ms"] = round(1e3 / (2 * np.pi * phase["cutoff_hz"]), 2)
         return metrics
@@ -217,18 +234,23 @@ class Jr3PayloadProgram(HostProgram):
             change = None if truth.empty else self._truth(truth, grid)
             for k, ax in enumerate(axes):
                 if change is not None:
-                    ax.plot(grid, change[:, k], color="k", lw=0.8, ls="--",
-                            label="payload (truth)")
+                    ax.plot(grid, change[:, k], color="k", lw=0.8, ls="--", label="payload (truth)")
                 ax.plot(t, measured[:, k], ".", ms=1.2, color="C0", label="JR3 via the bridge")
                 ax.set_ylabel(names[k], fontsize=8)
                 ax.grid(alpha=0.3)
         for phase in self.phases:
             for ax in axes:
-                ax.axvspan(phase["t_s"], phase["until_s"], alpha=0.06,
-                           color="C1" if phase["mode"] == "async" else "C2")
+                ax.axvspan(
+                    phase["t_s"],
+                    phase["until_s"],
+                    alpha=0.06,
+                    color="C1" if phase["mode"] == "async" else "C2",
+                )
         axes[0].legend(fontsize=7, loc="upper right", markerscale=8)
         axes[-1].set_xlabel("time [s]")
-        axes[0].set_title("JR3 payload: async (orange) and sync (green) streaming against the model")
+        axes[0].set_title(
+            "JR3 payload: async (orange) and sync (green) streaming against the model"
+        )
         fig.tight_layout()
         path = report_dir / "jr3_payload.png"
         fig.savefig(path, dpi=110)

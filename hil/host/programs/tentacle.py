@@ -51,39 +51,58 @@ from hil.protocols.cia402 import Mode
 MIN_SPEED_SPS = 0.5
 
 
-def ramp_schema(steps_per_rev: int, speed_sps: float, acceleration_sps2: float,
-                deceleration_sps2: float, jerk_sps3: float) -> dict[str, Param]:
+def ramp_schema(
+    steps_per_rev: int,
+    speed_sps: float,
+    acceleration_sps2: float,
+    deceleration_sps2: float,
+    jerk_sps3: float,
+) -> dict[str, Param]:
     """The card's motor and ramp parameters with their EDS limits (0x2100+n:1 steps per
     revolution, a multiple of the motor's 50 rotor teeth; 0x6081 profile velocity in
     0.1 step/s; 0x6083/0x6084 acceleration/deceleration; 0x60A4 jerk, UNSIGNED32)."""
     return {
-        "steps_per_rev": Param(int, steps_per_rev, card_od.STEPS_PER_REV_MIN,
-                               card_od.STEPS_PER_REV_MAX, step=50),
-        "max_speed_sps": Param(float, speed_sps, MIN_SPEED_SPS,
-                               card_od.VELOCITY_MAX * VELOCITY_UNIT_SPS, unit="step/s"),
-        "acceleration_sps2": Param(float, acceleration_sps2, card_od.ACCEL_MIN,
-                                   card_od.ACCEL_MAX, unit="step/s^2"),
-        "deceleration_sps2": Param(float, deceleration_sps2, card_od.ACCEL_MIN,
-                                   card_od.ACCEL_MAX, unit="step/s^2"),
+        "steps_per_rev": Param(
+            int, steps_per_rev, card_od.STEPS_PER_REV_MIN, card_od.STEPS_PER_REV_MAX, step=50
+        ),
+        "max_speed_sps": Param(
+            float, speed_sps, MIN_SPEED_SPS, card_od.VELOCITY_MAX * VELOCITY_UNIT_SPS, unit="step/s"
+        ),
+        "acceleration_sps2": Param(
+            float, acceleration_sps2, card_od.ACCEL_MIN, card_od.ACCEL_MAX, unit="step/s^2"
+        ),
+        "deceleration_sps2": Param(
+            float, deceleration_sps2, card_od.ACCEL_MIN, card_od.ACCEL_MAX, unit="step/s^2"
+        ),
         "jerk_sps3": Param(float, jerk_sps3, 1.0, 2**32 - 1, unit="step/s^3"),
     }
 
 
 PROGRAM_SCHEMA = {
-    "nodes": Param(list, [4, 5, 6], length=3, item=node_id(),
-                   doc="the stepper cards of the three segments"),
+    "nodes": Param(
+        list, [4, 5, 6], length=3, item=node_id(), doc="the stepper cards of the three segments"
+    ),
     **ramp_schema(1000, 4000.0, 20000.0, 40000.0, 400000.0),
 }
-SHAPE_SCHEMA = {"t_s": Param(float, REQUIRED, 0.0, unit="s"),
-                "bend_deg": Param(list, REQUIRED, length=3, item=Param(
-                    list, REQUIRED, length=2, item=Param(float, REQUIRED, unit="deg")),
-                    doc="[theta_deg, phi_deg] per segment"),
-                "profile": Param(str, "T", choices=("T", "S"))}
+SHAPE_SCHEMA = {
+    "t_s": Param(float, REQUIRED, 0.0, unit="s"),
+    "bend_deg": Param(
+        list,
+        REQUIRED,
+        length=3,
+        item=Param(list, REQUIRED, length=2, item=Param(float, REQUIRED, unit="deg")),
+        doc="[theta_deg, phi_deg] per segment",
+    ),
+    "profile": Param(str, "T", choices=("T", "S")),
+}
 TIP_SAMPLE_CYCLES = 20  # the real tip path is plotted every 20 truth rows (46 us each)
 #: the truth this program reads (``hil.worlds.TentacleWorld.truth``): 3 segments x (theta,
 #: phi), and per axis (card by card, axes 0-2) the steps lost and the cable's load torque
-BENDS, LOST_STEPS, LOAD_TORQUE = ("tentacle.bend_rad", "tentacle.lost_steps",
-                                  "tentacle.load_torque_nm")
+BENDS, LOST_STEPS, LOAD_TORQUE = (
+    "tentacle.bend_rad",
+    "tentacle.lost_steps",
+    "tentacle.load_torque_nm",
+)
 AXES = 9
 WAITING_FOR_SYNC = 1 << 14  # the card's statusword bit 14 (see its EDS)
 
@@ -109,8 +128,11 @@ class TentacleProgram(HostProgram):
         ids = {d.node_id for d in cell.devices if d.kind == "stepper_card"}
         for node in config["nodes"]:
             if node not in ids:
-                raise ConfigError(file, "program.nodes", f"node {node} is not a stepper_card "
-                                                         f"of the cell ({sorted(ids)})")
+                raise ConfigError(
+                    file,
+                    "program.nodes",
+                    f"node {node} is not a stepper_card of the cell ({sorted(ids)})",
+                )
         return config
 
     def __init__(self, config: dict, network, loop):
@@ -126,8 +148,10 @@ class TentacleProgram(HostProgram):
         self._tpdo_ids: dict[int, list[int]] = {}
         self.budget = None  # the cyclic traffic on the bus, once set up
         axes = [f"node{node}.axis{i}" for node in config["nodes"] for i in range(3)]
-        self._value_names = ([f"{a}.position_steps" for a in axes],
-                             [f"{a}.target_steps" for a in axes])
+        self._value_names = (
+            [f"{a}.position_steps" for a in axes],
+            [f"{a}.target_steps" for a in axes],
+        )
 
     @property
     def axes(self):
@@ -139,8 +163,9 @@ class TentacleProgram(HostProgram):
             driver.start()
             self.enable(driver)
         self.budget = bus_budget.cycle_budget(self.drivers, self.loop.period_us)
-        bus_budget.warn_if_over_budget(self.budget, "tentacle",
-                                       "A cycle of 2-5 ms or slimmer TPDOs would fit")
+        bus_budget.warn_if_over_budget(
+            self.budget, "tentacle", "A cycle of 2-5 ms or slimmer TPDOs would fit"
+        )
 
     def configure(self, driver: StepperCardDriver) -> None:
         """Pre-operational part of the set-up: state TPDOs, steps per revolution, pp mode."""
@@ -159,9 +184,10 @@ class TentacleProgram(HostProgram):
     #: scenario inputs settable while running (telemetry ``@control/input``) and their
     #: ranges: the card's EDS limits of the objects they end up in (0x6081 profile velocity
     #: in 0.1 step/s, 0x6083/0x6084 profile acceleration/deceleration, 0x60A4 jerk: UNSIGNED32)
-    INPUTS = {key: (float(PROGRAM_SCHEMA[key].low), float(PROGRAM_SCHEMA[key].high))
-              for key in ("max_speed_sps", "acceleration_sps2", "deceleration_sps2",
-                          "jerk_sps3")}
+    INPUTS = {
+        key: (float(PROGRAM_SCHEMA[key].low), float(PROGRAM_SCHEMA[key].high))
+        for key in ("max_speed_sps", "acceleration_sps2", "deceleration_sps2", "jerk_sps3")
+    }
 
     def set_input(self, name: str, value: float) -> dict:
         """Change a ramp parameter for the shapes still to come."""
@@ -184,16 +210,28 @@ class TentacleProgram(HostProgram):
         for axis, target, d in zip(self.axes, steps, distance):
             share = max(d / longest, 1e-3)
             axis.configure_profile(
-                velocity=max(velocity_units(c["max_speed_sps"] * share), velocity_units(
-                    MIN_SPEED_SPS)),
+                velocity=max(
+                    velocity_units(c["max_speed_sps"] * share), velocity_units(MIN_SPEED_SPS)
+                ),
                 acceleration=max(1, round(c["acceleration_sps2"] * share)),
                 deceleration=max(1, round(c["deceleration_sps2"] * share)),
-                s_curve=s_curve, jerk=max(1, round(c["jerk_sps3"] * share)) if s_curve else None)
+                s_curve=s_curve,
+                jerk=max(1, round(c["jerk_sps3"] * share)) if s_curve else None,
+            )
         for axis, target in zip(self.axes, steps):
             axis.move_to(int(target))
         self.targets = steps
-        self.moves.append({"cycle": self.loop.cycle, "bends": bends, "start": now,
-                           "targets": steps, "moving": distance > 0, "left": {}, "arrived": {}})
+        self.moves.append(
+            {
+                "cycle": self.loop.cycle,
+                "bends": bends,
+                "start": now,
+                "targets": steps,
+                "moving": distance > 0,
+                "left": {},
+                "arrived": {},
+            }
+        )
 
     def update(self, t_s: float) -> None:
         positions = np.array([axis.position for axis in self.axes], dtype=float)
@@ -225,8 +263,12 @@ class TentacleProgram(HostProgram):
             released = not axis.statusword & WAITING_FOR_SYNC and not axis.target_reached
             if i not in move["left"] and released:
                 move["left"][i] = cycle
-            if i in move["left"] and i not in move["arrived"] and axis.target_reached and (
-                    positions[i] == move["targets"][i]):
+            if (
+                i in move["left"]
+                and i not in move["arrived"]
+                and axis.target_reached
+                and (positions[i] == move["targets"][i])
+            ):
                 move["arrived"][i] = cycle
 
     def _tip_error_mm(self, move: dict, truth: TruthLog) -> float:
@@ -239,13 +281,19 @@ class TentacleProgram(HostProgram):
 
     def metrics(self, truth: TruthLog) -> dict:
         period_s = self.loop.period_us * 1e-6
-        start_skew = [max(m["left"].values()) - min(m["left"].values())
-                      for m in self.moves if m["left"]]
-        arrival_skew = [max(m["arrived"].values()) - min(m["arrived"].values())
-                        for m in self.moves if m["arrived"]]
-        move_times = [(max(m["arrived"].values()) - m["cycle"]) * period_s
-                      for m in self.moves if m["arrived"] and len(m["arrived"]) == int(
-                          m["moving"].sum())]
+        start_skew = [
+            max(m["left"].values()) - min(m["left"].values()) for m in self.moves if m["left"]
+        ]
+        arrival_skew = [
+            max(m["arrived"].values()) - min(m["arrived"].values())
+            for m in self.moves
+            if m["arrived"]
+        ]
+        move_times = [
+            (max(m["arrived"].values()) - m["cycle"]) * period_s
+            for m in self.moves
+            if m["arrived"] and len(m["arrived"]) == int(m["moving"].sum())
+        ]
         final = self.positions[-1] if self.positions else np.zeros(9)
         metrics = {
             "shapes": len(self.moves),
@@ -259,12 +307,18 @@ class TentacleProgram(HostProgram):
         if not truth.empty:  # physical truth: only when the world's stream was recorded
             tip_errors = [self._tip_error_mm(m, truth) for m in self.moves]
             torques = truth.vector(LOAD_TORQUE, AXES)
-            metrics.update({
-                "tip_error_mm_max": round(max(tip_errors, default=0.0), 4),
-                "tip_error_mm_mean": round(float(np.mean(tip_errors)) if tip_errors else 0.0, 4),
-                "lost_steps_total": int(np.abs(truth.vector_at(LOST_STEPS, AXES, np.inf)).sum()),
-                "peak_load_torque_nm": round(max(0.0, float(torques.max())), 4),
-            })
+            metrics.update(
+                {
+                    "tip_error_mm_max": round(max(tip_errors, default=0.0), 4),
+                    "tip_error_mm_mean": round(
+                        float(np.mean(tip_errors)) if tip_errors else 0.0, 4
+                    ),
+                    "lost_steps_total": int(
+                        np.abs(truth.vector_at(LOST_STEPS, AXES, np.inf)).sum()
+                    ),
+                    "peak_load_torque_nm": round(max(0.0, float(torques.max())), 4),
+                }
+            )
         return metrics
 
     def plots(self, report_dir: Path, truth: TruthLog) -> list[Path]:
@@ -302,8 +356,13 @@ class TentacleProgram(HostProgram):
                 ax.plot(tips[:, a], tips[:, b], lw=1, label="real tip (world)")
                 for k, m in enumerate(self.moves):
                     target = tk.tip_pose(self.geometry, m["bends"])[:3, 3] * 1000
-                    ax.plot(target[a], target[b], "x", color="C3",
-                            label="kinematic target" if k == 0 else None)
+                    ax.plot(
+                        target[a],
+                        target[b],
+                        "x",
+                        color="C3",
+                        label="kinematic target" if k == 0 else None,
+                    )
                     backbone = tk.backbone_points(self.geometry, m["bends"]) * 1000
                     ax.plot(backbone[:, a], backbone[:, b], color="C3", lw=0.4, alpha=0.5)
                 ax.set_xlabel(f"{na} [mm]")
