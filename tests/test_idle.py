@@ -13,13 +13,19 @@ from hil.daemon import Daemon
 
 
 def _idle_side():
+    """A powered-on default cell whose ticks the test makes itself (``side._advance``).
+
+    It starts stepped, so no ticker thread runs (a real ticker would advance the devices
+    behind the test's back: under load it ran first and the test saw no calls), then
+    takes a held clock that is not stepped, so ``_advance`` takes the real-time paths."""
     daemon = Daemon(BusSpec("inproc", "idle-test"), default_cell(), stepped=True)
-    clock = ReplayClock(1000)  # a held clock that is not stepped: the real-time paths
     side = daemon.side
+    side.start()
+    assert side.ticker is None
+    clock = ReplayClock(1000)
     side.clock = clock
     for device in side.devices:
         device.clock = clock
-    side.start()
     return daemon, side, clock
 
 
