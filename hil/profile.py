@@ -100,6 +100,8 @@ class ProfileReport:
     #: process CPU µs per cycle (all threads: BLAS pools too), wrapper cost removed
     process_us: float = 0.0
     extra: dict = field(default_factory=dict)
+    #: layer -> wrapped calls per cycle (how often the cycle entered it; not a timing)
+    layer_calls: dict[str, float] = field(default_factory=dict)
 
     @property
     def layers_sum_us(self) -> float:
@@ -415,11 +417,12 @@ class Profiler:
         ]
         n_calls = sum(self._calls)
         overhead = n_calls * (self._inner_bias + self._parent_bias)
-        layers = {}
+        layers, layer_calls = {}, {}
         for i, name in enumerate(self.names):
             if i == 0 or name.startswith("(calibration"):
                 continue
             layers[name] = max(0.0, corrected[i]) * scale / cycles / 1000
+            layer_calls[name] = self._calls[i] / cycles
         self.report = ProfileReport(
             cycles=cycles,
             layers=layers,
@@ -429,6 +432,7 @@ class Profiler:
             wrapper_ns=self._inner_bias + self._parent_bias,
             cpu_per_wall=scale,
             process_us=max(0.0, process - overhead * scale) / cycles / 1000,
+            layer_calls=layer_calls,
         )
         return self.report
 

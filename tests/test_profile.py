@@ -66,7 +66,10 @@ def test_every_named_layer_appears(runs):
         "stepper_card plant",
         "driver StepperCardDriver",
     )
-    assert all(report.layers[layer] > 0 for layer in busy), report.layers
+    # every busy layer is entered every cycle (a count: its CPU figure is a measurement on a
+    # shared machine, where the wrapper-cost correction can take a small layer to 0)
+    assert all(report.layer_calls[layer] >= 1 for layer in busy), report.layer_calls
+    assert all(report.layers[layer] >= 0 for layer in busy), report.layers
     table = report.table()
     assert table.splitlines()[0].split(" | ") == [
         "layer".ljust(len(table.split(" |")[0])),
