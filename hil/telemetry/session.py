@@ -19,7 +19,8 @@ host-loop time (host), keeping phase, so a 2.5 kHz stepped loop publishes a
 Threads and processes: queryables (status, control) use Zenoh channel
 handlers served by daemon threads of ours, never Python callbacks inside
 Zenoh, so a forgotten :meth:`Telemetry.close` does not hang the interpreter
-at exit; close explicitly all the same (a context manager does it), and close
+at exit (and an ``atexit`` hook closes what is still open: a Zenoh session left to
+the interpreter's finalisation sometimes aborts it); close explicitly all the same (a context manager does it), and close
 every session of your own that has callback subscribers (those *do* hang
 exit: Python joins their non-daemon threads before ``atexit`` runs). A
 session never crosses ``fork``: in a forked child every open
@@ -34,6 +35,7 @@ the counters are then exact.
 
 from __future__ import annotations
 
+import atexit
 import json
 import logging
 import math
@@ -135,6 +137,21 @@ def _after_fork_in_child() -> None:
 
 
 os.register_at_fork(after_in_child=_after_fork_in_child)
+
+
+def _close_live_at_exit() -> None:
+    """Close every session still open when the interpreter exits: a Zenoh session left to
+    the interpreter's finalisation sometimes aborts the process ("FATAL: exception not
+    rethrown") while Python tears its threads down."""
+    for tel in list(_live):
+        if not tel._forked:
+            try:
+                tel.close(timeout_s=1.0)
+            except Exception:  # noqa: BLE001 - exit goes on; one session's close is not fatal
+                log.debug("closing a forgotten telemetry session at exit failed", exc_info=True)
+
+
+atexit.register(_close_live_at_exit)
 
 
 class Telemetry:
