@@ -35,6 +35,7 @@ from devices.base import VirtualDevice
 from devices.bldc.drive import BldcDrive
 from devices.jr3.bridge import Jr3Bridge
 from devices.pd3.daq import Pd3Daq
+from devices.robot_axes.device import RobotAxes
 from devices.safety_plc.plc import SafetyPlc
 from devices.stepper.card import StepperCard
 from hil.clock import DeviceClock
@@ -47,7 +48,7 @@ from hil.worlds.base import World
 
 #: device kind -> its class: ``PARAMS`` (the schema its constructor validates with) and
 #: ``DEFAULT_NODE_IDS``; a new kind is one more class here
-DEVICE_KINDS = registry(SafetyPlc, BldcDrive, StepperCard, Pd3Daq, Jr3Bridge)
+DEVICE_KINDS = registry(SafetyPlc, BldcDrive, StepperCard, RobotAxes, Pd3Daq, Jr3Bridge)
 
 CELL_SCHEMA = {
     "name": (str, "cell"),

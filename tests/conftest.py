@@ -63,6 +63,7 @@ SLOW_FILES = {
     "test_realtime_account.py",
     "test_safety_cell.py",
     "test_plc_watchdog.py",
+    "test_scenario_machining.py",
 }
 
 

@@ -30,6 +30,7 @@ ARCHITECTURE_NODES = {
     4: "stepper_card",
     5: "stepper_card",
     6: "stepper_card",
+    7: "robot_axes",
     16: "pd3_daq",
     32: "jr3_bridge",
 }

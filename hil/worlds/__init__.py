@@ -14,6 +14,7 @@ from hil.worlds.cell_safety import CellSafetyWorld
 from hil.worlds.ft import FtPlanarWorld, FtShellWorld
 from hil.worlds.jr3_payload import Jr3PayloadWorld
 from hil.worlds.linear_axis import LinearAxisWorld
+from hil.worlds.machining import MachiningWorld
 from hil.worlds.tentacle import TentacleWorld
 from hil.worlds.xy_rod import XyRodWorld
 
@@ -28,4 +29,5 @@ WORLDS = registry(
     FtPlanarWorld,
     Jr3PayloadWorld,
     CellSafetyWorld,
+    MachiningWorld,
 )

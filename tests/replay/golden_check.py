@@ -28,6 +28,9 @@ NAMES = (
     "ft_wire_disconnection",
     "ft_two_faults",
     "jr3_payload",
+    "machining_sim",
+    "machining_cibatool",
+    "machining_fixed",
 )
 #: golden recording -> the scenario it was made from (one per scenario that exists)
 GOLDEN = {HERE / f"{name}_stepped.mcap": ROOT / "scenarios" / f"{name}.toml" for name in NAMES}

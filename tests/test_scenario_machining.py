@@ -1,0 +1,69 @@
+"""The machining scenarios over the bus (robot node 7 + JR3 0x20, stepped): identification,
+RLS convergence, the adaptive LQ force control through D_f steps, and the same with
+adaptation off. Shortened runs (module-scoped, shared): sim to 16 s (the steps at 10 and
+14 s), cibatool and fixed to 14.5 s (the steps at 9 and 13 s)."""
+
+from pathlib import Path
+
+import pytest
+
+from hil.scenario import load_scenario, run_scenario
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+
+
+def run(name: str, duration_s: float) -> dict:
+    return run_scenario(load_scenario(SCENARIOS / f"{name}.toml"), duration_s=duration_s).metrics
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return run("machining_sim", 16.0)
+
+
+@pytest.fixture(scope="module")
+def cibatool():
+    return run("machining_cibatool", 14.5)
+
+
+@pytest.fixture(scope="module")
+def fixed():
+    return run("machining_fixed", 14.5)
+
+
+def test_identification_over_the_bus_fits_the_feed_axis(sim):
+    assert sim["identification_fit_percent"] > 95.0
+
+
+def test_rls_converges_soon_after_contact(sim, cibatool):
+    for m in (sim, cibatool):
+        assert 0.0 < m["adaptation_convergence_s"] < 1.5
+        assert m["force_start_s"] > m["contact_s"]
+
+
+def test_adaptive_force_control_is_fast_and_well_damped_through_the_steps(sim):
+    assert sim["seg0.overshoot_n"] < 0.1 * 20.0  # the start: well damped
+    for i in (0, 1, 2):
+        assert sim[f"seg{i}.settling_s"] < 0.6
+    assert sim["rms_error_n"] < 2.0
+    assert sim["damping_estimate_final"] == pytest.approx(0.35, rel=0.05)
+    assert sim["redesigns"] > 2
+
+
+def test_adaptive_feed_removes_more_than_the_conservative_feed(sim, cibatool):
+    for m in (sim, cibatool):
+        assert m["removal_ratio"] > 1.2
+        assert m["conservative_feed_mm_s"] > 0
+
+
+def test_fixed_gain_is_slower_through_the_d_f_steps(cibatool, fixed):
+    assert fixed["redesigns"] == 1  # designed once, for D_f = 1
+    for i in (1, 2):
+        assert fixed[f"seg{i}.settling_s"] > 2.0 * cibatool[f"seg{i}.settling_s"]
+    assert fixed["rms_error_n"] > 1.5 * cibatool["rms_error_n"]
+
+
+def test_no_jr3_frame_lost(sim, cibatool, fixed):
+    for m in (sim, cibatool, fixed):
+        assert m["jr3_lost_frames"] == 0
+        assert m["jr3_frames"] > 3000
