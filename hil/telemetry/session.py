@@ -19,11 +19,11 @@ host-loop time (host), keeping phase, so a 2.5 kHz stepped loop publishes a
 Threads and processes: queryables (status, control) use Zenoh channel
 handlers served by daemon threads of ours, never Python callbacks inside
 Zenoh, so a forgotten :meth:`Telemetry.close` does not hang the interpreter
-at exit (and an ``atexit`` hook closes what is still open: a Zenoh session left to
-the interpreter's finalisation sometimes aborts it); close explicitly all the same (a context manager does it), and close
-every session of your own that has callback subscribers (those *do* hang
-exit: Python joins their non-daemon threads before ``atexit`` runs). A
-session never crosses ``fork``: in a forked child every open
+at exit (and an ``atexit`` hook closes what is still open: a Zenoh session left
+to the interpreter's finalisation sometimes aborts it); close explicitly all the
+same (a context manager does it), and close every session of your own that has
+callback subscribers (those *do* hang exit: Python joins their non-daemon
+threads before ``atexit`` runs). A session never crosses ``fork``: in a forked child every open
 :class:`Telemetry` is marked dead, its publish calls raise
 :class:`TelemetryError` and ``close`` leaves the parent's session alone. Start
 second processes with ``multiprocessing`` ``spawn`` or ``subprocess``.
