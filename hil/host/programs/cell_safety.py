@@ -44,7 +44,7 @@ Metrics (``metrics.json``; names are this scenario's interface):
   SYNC-driven traffic (``hil.host.bus_budget``), and the tentacle's own metrics
   prefixed ``tentacle_`` (``hil.host.programs.tentacle``).
 
-Plot ``cell_safety.png``: distance, level, mode and stop, speeds and limit,
+Plot ``cell_safety.png`` (``cell_safety_report``): distance, level, mode and stop, speeds and limit,
 contact force and force limit over time.
 """
 
@@ -440,50 +440,6 @@ class CellSafetyProgram(HostProgram):
 
     # --- plot ---------------------------------------------------------------------------
     def plots(self, report_dir: Path, truth: TruthLog) -> list[Path]:
-        import matplotlib
+        from hil.host.programs import cell_safety_report  # the figures, loaded at plot time
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        data = self._array()
-        t = data["t_s"]
-        fig, axes = plt.subplots(5, 1, figsize=(11, 12), sharex=True)
-        ax = axes[0]
-        if not truth.empty:
-            ax.plot(truth.t_s, truth.column(DISTANCE), label="person (truth)", lw=1.2)
-        ax.plot(t, data["scanner_m"], label="laser scanner (PLC)", lw=0.8, ls="--")
-        for border in self.config["borders_m"]:
-            ax.axhline(border, color="grey", lw=0.6, ls=":")
-        ax.set_ylabel("distance [m]")
-        ax.legend(fontsize=8, loc="upper right")
-        axes[1].step(t, data["level"], where="post")
-        axes[1].set_ylabel("interaction level")
-        axes[1].set_yticks([1, 2, 3, 4])
-        ax = axes[2]
-        ax.step(t, data["mode"], where="post", label="active mode")
-        ax.step(t, data["stop"], where="post", label="stop request (1 OS, 2 ES)", color="C3")
-        ax.set_yticks([0, 1, 2, 3, 4])
-        ax.set_ylabel("mode / stop")
-        ax.legend(fontsize=8, loc="upper right")
-        ax = axes[3]
-        for i, node in enumerate(self.drive_nodes):
-            ax.plot(t, data["speeds_mm_s"][:, i], lw=0.8, label=f"node {node}")
-        limit = data["speed_limit_mm_s"]
-        limit = np.where(limit >= sm.NO_LIMIT, np.nan, limit)
-        ax.step(t, limit, where="post", color="k", lw=1.5, label="speed limit (command)")
-        ax.set_ylabel("speed [mm/s] (safe-speed SRDO)")
-        ax.legend(fontsize=7, ncol=3, loc="upper right")
-        ax = axes[4]
-        ax.plot(t, data["contact_force_n"], label="contact force (JR3, PLC)")
-        force_limit = data["force_limit_n"]
-        force_limit = np.where(force_limit >= sm.NO_LIMIT, np.nan, force_limit)
-        ax.step(t, force_limit, where="post", color="k", label="force limit")
-        ax.set_ylabel("force [N]")
-        ax.set_xlabel("time [s]")
-        ax.legend(fontsize=8, loc="upper right")
-        fig.suptitle("Cell safety: the person, the PLC's mode and the limits at the drives")
-        fig.tight_layout()
-        path = report_dir / "cell_safety.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        return [path]
+        return cell_safety_report.plots(self, report_dir, truth)
