@@ -24,7 +24,8 @@ the value the paper reports; for g = 1 it is about 29.2.
 
 Units: henry, ohm, volts, amperes, seconds.  Gains of the P/PI controllers are in
 D/A volts per ampere of current error (with ``sensor_v_per_a`` = 1 V/A that is
-also D/A volts per A/D volt).  Only numpy and scipy are used.
+also D/A volts per A/D volt).  Only numpy and scipy are used (scipy.optimize inside
+`p_gain_limit`, so that importing this module does not load it).
 """
 
 from __future__ import annotations
@@ -33,7 +34,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 
 @dataclass(frozen=True)
@@ -137,6 +137,8 @@ def p_gain_limit(model: ElectricalModel, delay_samples: int = 1, k_max: float = 
     amperes (as `PiCurrentController`) is limited to this value times
     sensor_v_per_a (the same number at the default 1 V/A).
     """
+    from scipy.optimize import brentq  # only here: importing this module stays cheap
+
     if _spectral_radius(model, 0.0, delay_samples) >= 1.0:
         return 0.0
     gains = np.geomspace(k_max * 1e-9, k_max, 4000)

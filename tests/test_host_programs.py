@@ -27,16 +27,41 @@ def test_every_program_is_a_host_program_registered_by_its_kind():
         assert "program" in cls.TABLES and cls.PARAMS
 
 
-def test_importing_the_registry_leaves_synthesis_and_signal_processing_out():
-    code = (
-        "import sys, hil.host.programs; "
-        "print(sorted(m for m in ('control', 'scipy.signal') "
-        "if m in sys.modules))"
-    )
+#: heavy modules importing the registry must not load: synthesis, signal processing,
+#: root finding (scipy.optimize, imported inside current_control.p_gain_limit) and plotting
+#: (matplotlib, imported by each program's sibling ``<kind>_report`` module at plot time)
+HEAVY = ("control", "scipy.signal", "scipy.optimize", "matplotlib")
+
+
+def test_importing_the_registry_leaves_synthesis_plotting_and_optimisation_out():
+    code = f"import sys, hil.host.programs; print(sorted(m for m in {HEAVY!r} if m in sys.modules))"
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
     ).stdout
     assert out.strip() == "[]"
+
+
+def test_every_program_plots_through_its_sibling_report_module():
+    """Figures live in ``hil/host/programs/<module>_report.py``; the program delegates and
+    imports no matplotlib itself (the report module does, inside its functions)."""
+    import ast
+    import importlib
+    import inspect
+
+    for cls in PROGRAMS.values():
+        module = inspect.getmodule(cls)
+        report = importlib.import_module(f"{module.__name__}_report")
+        assert callable(report.plots)
+        for source, top_level_only in ((module, False), (report, True)):
+            tree = ast.parse(inspect.getsource(source))
+            nodes = tree.body if top_level_only else ast.walk(tree)
+            imported = [
+                alias.name if isinstance(node, ast.Import) else node.module or ""
+                for node in nodes
+                if isinstance(node, (ast.Import, ast.ImportFrom))
+                for alias in node.names
+            ]
+            assert not [m for m in imported if m.split(".")[0] == "matplotlib"], source.__name__
 
 
 def test_crossings_of_a_sampled_signal_interpolate_between_rows():
