@@ -393,8 +393,16 @@ class ManipulatorController:
         self.last_u = (0.0, 0.0)
 
     def reset(self, theta=(0.0, 0.0)) -> None:
+        """The arm at rest at ``theta``: each reference model at rest there, and each
+        integrator preset so that u holds the decoupled joint still (lambda u = alpha0
+        theta; the position form's bumpless start, 0 at theta = 0): a start away from
+        zero is no step for the servo."""
         for joint, th in zip(self.joints, theta):
             joint.reset(th)
+            th = float(th)
+            if joint.k_i:
+                hold = self.alpha0 * th / self.lam
+                joint.integral = (hold - (joint.k_b0 + joint.k_f0) * th) / joint.k_i
 
     def update(self, theta, omega, reference, limit_active=(False, False)) -> tuple[float, float]:
         """Joint torques tau0 [N*m] from measured theta, theta' (2 each), the references

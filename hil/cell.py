@@ -33,6 +33,7 @@ from pathlib import Path
 
 from devices.base import VirtualDevice
 from devices.bldc.drive import BldcDrive
+from devices.joint_drive.drive import JointDrive
 from devices.jr3.bridge import Jr3Bridge
 from devices.pd3.daq import Pd3Daq
 from devices.safety_plc.plc import SafetyPlc
@@ -47,7 +48,7 @@ from hil.worlds.base import World
 
 #: device kind -> its class: ``PARAMS`` (the schema its constructor validates with) and
 #: ``DEFAULT_NODE_IDS``; a new kind is one more class here
-DEVICE_KINDS = registry(SafetyPlc, BldcDrive, StepperCard, Pd3Daq, Jr3Bridge)
+DEVICE_KINDS = registry(SafetyPlc, BldcDrive, StepperCard, Pd3Daq, Jr3Bridge, JointDrive)
 
 CELL_SCHEMA = {
     "name": (str, "cell"),

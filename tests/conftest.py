@@ -48,6 +48,7 @@ def why_vcan_tests_cannot_run_here() -> str | None:
 #: test files that run scenarios, subprocesses, Zenoh sessions or user-mode-linux: the
 #: ``slow`` marker (``python -m pytest -m "not slow"`` is the edit-test loop, under a minute)
 SLOW_FILES = {
+    "test_scenario_manipulator.py",
     "test_vcan_tier.py",
     "test_replay.py",
     "test_cross_cpu.py",

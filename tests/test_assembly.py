@@ -30,6 +30,8 @@ ARCHITECTURE_NODES = {
     4: "stepper_card",
     5: "stepper_card",
     6: "stepper_card",
+    8: "joint_drive",  # joints 1, 2 of the two-link manipulator (issue 18)
+    9: "joint_drive",
     16: "pd3_daq",
     32: "jr3_bridge",
 }

@@ -20,6 +20,7 @@ def test_every_program_is_a_host_program_registered_by_its_kind():
         "ft_redundancy",
         "impedance",
         "jr3_payload",
+        "manipulator",
         "tentacle",
     ]
     for kind, cls in PROGRAMS.items():

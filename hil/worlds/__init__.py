@@ -15,6 +15,7 @@ from hil.worlds.ft import FtPlanarWorld, FtShellWorld
 from hil.worlds.jr3_payload import Jr3PayloadWorld
 from hil.worlds.linear_axis import LinearAxisWorld
 from hil.worlds.tentacle import TentacleWorld
+from hil.worlds.two_link_arm import TwoLinkArmWorld
 from hil.worlds.xy_rod import XyRodWorld
 
 #: ``[cell] world`` of a cell whose devices share no plant
@@ -28,4 +29,5 @@ WORLDS = registry(
     FtPlanarWorld,
     Jr3PayloadWorld,
     CellSafetyWorld,
+    TwoLinkArmWorld,
 )

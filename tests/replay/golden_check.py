@@ -28,6 +28,12 @@ NAMES = (
     "ft_wire_disconnection",
     "ft_two_faults",
     "jr3_payload",
+    "manipulator_servo",
+    "manipulator_servo_7kg",
+    "manipulator_no_servo",
+    "manipulator_windup",
+    "manipulator_windup_hold",
+    "manipulator_sensitivity",
 )
 #: golden recording -> the scenario it was made from (one per scenario that exists)
 GOLDEN = {HERE / f"{name}_stepped.mcap": ROOT / "scenarios" / f"{name}.toml" for name in NAMES}

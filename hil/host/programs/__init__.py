@@ -10,6 +10,7 @@ from hil.host.programs.current_loop import CurrentLoopProgram
 from hil.host.programs.ft_redundancy import FtRedundancyProgram
 from hil.host.programs.impedance import ImpedanceProgram
 from hil.host.programs.jr3_payload import Jr3PayloadProgram
+from hil.host.programs.manipulator import ManipulatorProgram
 from hil.host.programs.tentacle import TentacleProgram
 from hil.params import registry
 
@@ -19,5 +20,6 @@ PROGRAMS = registry(
     FtRedundancyProgram,
     ImpedanceProgram,
     Jr3PayloadProgram,
+    ManipulatorProgram,
     TentacleProgram,
 )
