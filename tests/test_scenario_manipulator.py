@@ -132,3 +132,25 @@ def test_bad_program_tables_are_refused(tmp_path_factory):
     no_servo_a = variant(tmp_path_factory, "manipulator_no_servo", design='"double_integrator"')
     with pytest.raises(ConfigError, match="program.design"):
         load_scenario(no_servo_a)
+
+
+def test_bus_re_simulation_of_l_c2_against_the_linear_prediction():
+    """Two of tools/manipulator_sensitivity_bus.py's 14 runs (l_c2 +-5 %, the largest
+    figure): over the bus within 0-20 % above the continuous linear prediction (the
+    sampled loop with its cycle of delay is a little softer; the full table is in
+    docs/manipulator.md)."""
+    import importlib.util
+
+    from controllers import manipulator_sensitivity as ms
+
+    tool = SCENARIOS.parent / "tools" / "manipulator_sensitivity_bus.py"
+    spec = importlib.util.spec_from_file_location("manipulator_sensitivity_bus", tool)
+    bus = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bus)
+    nominal = bus.nominal_values()["l_c2"]
+    plus = bus.run({"l_c2": nominal * 1.05})
+    minus = bus.run({"l_c2": nominal * 0.95})
+    measured = abs(0.5 * (plus - minus)).max(axis=0)  # theta_s = 1 rad
+    linear = ms.sensitivity(reference=(1.0, 0.0), servo=True).maxima()[:, 3]
+    ratio = measured / linear
+    assert ((1.0 < ratio) & (ratio < 1.2)).all(), ratio
