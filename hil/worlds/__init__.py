@@ -16,6 +16,7 @@ from hil.worlds.jr3_payload import Jr3PayloadWorld
 from hil.worlds.linear_axis import LinearAxisWorld
 from hil.worlds.machining import MachiningWorld
 from hil.worlds.tentacle import TentacleWorld
+from hil.worlds.two_link_arm import TwoLinkArmWorld
 from hil.worlds.xy_rod import XyRodWorld
 
 #: ``[cell] world`` of a cell whose devices share no plant
@@ -30,4 +31,5 @@ WORLDS = registry(
     Jr3PayloadWorld,
     CellSafetyWorld,
     MachiningWorld,
+    TwoLinkArmWorld,
 )

@@ -31,6 +31,12 @@ NAMES = (
     "machining_sim",
     "machining_cibatool",
     "machining_fixed",
+    "manipulator_servo",
+    "manipulator_servo_7kg",
+    "manipulator_no_servo",
+    "manipulator_windup",
+    "manipulator_windup_hold",
+    "manipulator_sensitivity",
 )
 #: golden recording -> the scenario it was made from (one per scenario that exists)
 GOLDEN = {HERE / f"{name}_stepped.mcap": ROOT / "scenarios" / f"{name}.toml" for name in NAMES}
