@@ -22,7 +22,7 @@ import struct
 
 import canopen
 
-from drivers.canopen_master import set_cycle_period
+from drivers.canopen_master import map_pdo, set_cycle_period
 from drivers.cia402 import Cia402Node
 from hil.protocols import bldc_drive_od as od
 from hil.protocols import cia402 as p
@@ -79,10 +79,10 @@ class BldcDriveDriver:
         if motion_tpdo:
             layouts[2] = [p.VELOCITY_ACTUAL, p.TORQUE_ACTUAL]
         for number, tpdo in tpdos.items():
-            self._map(tpdo, layouts.get(number, []), 1)
+            map_pdo(tpdo, layouts.get(number, []), 1)
         number, index, code, ttype = COMMANDS[mode]
         for n, rpdo in self.node.rpdo.map.items():
-            self._map(rpdo, [index] if n == number else [], ttype)
+            map_pdo(rpdo, [index] if n == number else [], ttype)
         self._state_tpdo = tpdos[1]
         self._motion_tpdo = tpdos[2] if motion_tpdo else None
         self._command = (self.node.rpdo.map[number].cob_id, struct.Struct("<" + code))
@@ -90,15 +90,6 @@ class BldcDriveDriver:
         self.axis.set_mode(mode)
         self.mode = mode
         return list(self._tpdo_ids)
-
-    @staticmethod
-    def _map(pdo, indices: list[int], transmission_type: int) -> None:
-        pdo.clear()
-        for index in indices:
-            pdo.add_variable(index)
-        pdo.trans_type = transmission_type
-        pdo.enabled = bool(indices)
-        pdo.save()
 
     def start(self) -> None:
         self.node.nmt.state = "OPERATIONAL"

@@ -23,3 +23,14 @@ def set_cycle_period(node: canopen.RemoteNode, cycle_us: int) -> None:
 def start_all_nodes(network: canopen.Network) -> None:
     """One broadcast NMT start: every node enters operational on the same frame."""
     network.nmt.send_command(int(c.NmtCommand.START))
+
+
+def map_pdo(pdo, indices: list[int], transmission_type: int = 1) -> None:
+    """Map ``indices`` (whole objects, in order) into one PDO of a remote node over SDO, with
+    its transmission type (1: every SYNC); an empty list leaves the PDO disabled."""
+    pdo.clear()
+    for index in indices:
+        pdo.add_variable(index)
+    pdo.trans_type = transmission_type
+    pdo.enabled = bool(indices)
+    pdo.save()

@@ -18,7 +18,7 @@ import struct
 
 import canopen
 
-from drivers.canopen_master import set_cycle_period
+from drivers.canopen_master import map_pdo, set_cycle_period
 from drivers.cia402 import Cia402Node
 from hil.protocols import cia402 as p
 from hil.protocols.cia402 import Statusword as SW
@@ -73,22 +73,13 @@ class JointDriveDriver:
             2: [p.VELOCITY_ACTUAL],
         }
         for number, tpdo in tpdos.items():
-            self._map(tpdo, layouts.get(number, []), 1)
+            map_pdo(tpdo, layouts.get(number, []), 1)
         for number, rpdo in rpdos.items():
-            self._map(rpdo, [p.TARGET_TORQUE] if number == 1 else [], 1)
+            map_pdo(rpdo, [p.TARGET_TORQUE] if number == 1 else [], 1)
         self._state_tpdo, self._velocity_tpdo = tpdos[1], tpdos[2]
         self._command_cob = rpdos[1].cob_id
         self.axis.set_mode(p.Mode.CYCLIC_SYNC_TORQUE)
         return [tpdos[1].cob_id, tpdos[2].cob_id]
-
-    @staticmethod
-    def _map(pdo, indices: list[int], transmission_type: int) -> None:
-        pdo.clear()
-        for index in indices:
-            pdo.add_variable(index)
-        pdo.trans_type = transmission_type
-        pdo.enabled = bool(indices)
-        pdo.save()
 
     def start(self) -> None:
         self.node.nmt.state = "OPERATIONAL"

@@ -17,7 +17,7 @@ import struct
 
 import canopen
 
-from drivers.canopen_master import set_cycle_period
+from drivers.canopen_master import map_pdo, set_cycle_period
 from drivers.cia402 import Cia402Node
 from hil.protocols import cia402 as p
 from hil.protocols.eds import eds_path
@@ -60,10 +60,10 @@ class RobotAxesDriver:
             3: [ix(p.POSITION_ACTUAL, NORMAL)],
         }
         for number, tpdo in self.node.tpdo.map.items():
-            _map(tpdo, layouts.get(number, []))
+            map_pdo(tpdo, layouts.get(number, []))
         command = [ix(p.TARGET_VELOCITY, FEED), ix(p.TARGET_POSITION, NORMAL)]
         for number, rpdo in self.node.rpdo.map.items():
-            _map(rpdo, command if number == 1 else [])
+            map_pdo(rpdo, command if number == 1 else [])
         self._tpdos = [self.node.tpdo.map[n] for n in (1, 2, 3)]
         self._command_id = self.node.rpdo.map[1].cob_id
         for axis, mode in zip(self.axes, MODES):
@@ -128,12 +128,3 @@ class RobotAxesDriver:
             self._command_id,
             _COMMAND.pack(round(feed_velocity_mm_s * 1e3), round(normal_mm * 1e3)),
         )
-
-
-def _map(pdo, indices: list[int]) -> None:
-    pdo.clear()
-    for index in indices:
-        pdo.add_variable(index)
-    pdo.trans_type = 1
-    pdo.enabled = bool(indices)
-    pdo.save()

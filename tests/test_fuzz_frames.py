@@ -42,37 +42,13 @@ from hil.protocols.cia301 import NmtState
 from hil.protocols.cia402 import State
 from hil.cell import DEVICE_KINDS
 from tests.helpers import CARD_IDS, abort_code, cached_od, card_with_cached_od, make_cell
-from tools.fuzz import fuzz_kind
+from tools.fuzz import SDO_COMMANDS, fuzz_kind
 
 FRAMES_PER_KIND = 21_000  # the first 1,000 warm up (tracemalloc starts after them)
 PEAK_BOUND_BYTES = 256 << 10  # measured peaks: 3-50 KiB (tools/fuzz.py); a gross leak is more
 
 EMPHASIS_IDS = (0, 4, 5, 6, 127)
 KEYS = sorted(ObjectStore(cached_od("stepper_card", 4)).entries)
-SDO_COMMANDS = (
-    0x20,
-    0x21,
-    0x22,
-    0x23,
-    0x27,
-    0x2B,
-    0x2F,
-    0x40,
-    0x00,
-    0x01,
-    0x10,
-    0x11,
-    0x60,
-    0x70,
-    0x80,
-    0xA0,
-    0xC0,
-    0xC2,
-    0xC4,
-    0xC6,
-    0xC1,
-    0xE0,
-)
 CONTROLWORDS = (
     0x00,
     0x02,
