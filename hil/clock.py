@@ -121,10 +121,15 @@ class Ticker:
     """Real-time ticks on a fixed grid: tick k is due at k * ``period_us`` of device time.
 
     Each tick is measured twice: when its work begins (:meth:`begin`, under the device
-    lock) and when it ends (:meth:`end`); every frame a tick sends goes out between its
-    due time and its end, so ``max_finish_late_us`` bounds how late the device side's
-    timers and streams were on the bus. A tick that ends after the next one was due has
-    overrun (``overruns``). A tick that begins a whole period or more late covers the
+    lock) and when it ends (:meth:`end`); every frame a tick sends goes out between the
+    due time of its slot and its end, so ``max_finish_late_us`` (measured from that due
+    time, also when the tick covers later slots) bounds how late the device side's timers
+    and streams were on the bus. A tick that ends after the next tick was due has overrun
+    (``overruns``): the next tick is the next grid slot, or, when :meth:`end` is told the
+    earliest time any device has work (``next_due_us``), the grid slot at or after it (at
+    most :attr:`MAX_IDLE_US` on), so an idle cell's 100 ms heartbeat tick that takes 1 ms
+    has not overrun when nothing was due before 10 ms later; what it sent late shows in
+    ``max_finish_late_us``. A tick that begins a whole period or more late covers the
     slots it missed (``skipped``): they run as one tick, because devices advance to the
     clock's time (timers and physics catch up; nothing they owe the bus is dropped here),
     and the next tick is due on the grid after that, so a late tick causes no burst.
@@ -170,8 +175,19 @@ class Ticker:
         self.sync_overruns = 0
         self.max_sync_us = 0
         self.sync_period_us = period_us  # set to the cell's cycle by the device side
+        #: frames a transport read and handed over with their read time (the local bus
+        #: server's clients' frames: :meth:`frame_arrived`), those handled more than a
+        #: cycle after they were read, the longest from read to handled, and the most
+        #: bytes a client socket still held unread after a read (the kernel's queue)
+        self.rx_frames = 0
+        self.rx_late = 0
+        self.max_rx_wait_us = 0
+        self.max_rx_queued_bytes = 0
+        self._rx_lock = threading.Lock()  # the transports' reader threads count here
+        self._arrival = threading.local()  # this thread's frame being handled: its read time
         self._due_us = period_us
-        self._running_due_us = 0
+        self._slot_due_us = 0  # the due time of the running tick's first slot
+        self._running_due_us = 0  # the last slot the running tick covers
         self._cpu0_ns = 0
 
     def wait(
@@ -216,25 +232,62 @@ class Ticker:
         self.total_late_us += late
         self.max_late_us = max(self.max_late_us, late)
         self.skipped += missed
+        self._slot_due_us = self._due_us
         self._running_due_us = self._due_us + missed * self.period_us
         self._due_us = self._running_due_us + self.period_us
         self._cpu0_ns = self.cpu_ns()
         return now
 
-    def end(self) -> None:
-        """The tick's work is done (its frames are sent)."""
+    def end(self, next_due_us: int | None = None) -> None:
+        """The tick's work is done (its frames are sent). ``next_due_us``: the earliest
+        time any device has work now (None: every slot); the tick overran when it ended
+        after the tick that work is due at (see the class)."""
         cpu = max(self.cpu_ns() - self._cpu0_ns, 0) // 1000
         self.cpu_us += cpu
         if cpu > self.max_cpu_us:
             self.max_cpu_us = cpu
-        late = max(self.clock.now_us - self._running_due_us, 0)
-        self.max_finish_late_us = max(self.max_finish_late_us, late)
-        if late > self.period_us:
+        now = self.clock.now_us
+        late = now - self._slot_due_us  # >= 0 but for a tick begun a microsecond early
+        if late > self.max_finish_late_us:
+            self.max_finish_late_us = late
+        next_slot = self._due_us
+        if next_due_us is not None and next_due_us > next_slot:
+            period = self.period_us
+            cap = self._running_due_us + self.MAX_IDLE_US
+            next_slot = -(-min(next_due_us, cap) // period) * period
+        if now > next_slot:
             self.overruns += 1
 
+    def frame_arrived(self, read_us: int, queued_bytes: int = 0) -> None:
+        """The calling thread is about to hand the device side a frame it read off its
+        transport at ``read_us`` (device time), when ``queued_bytes`` more were waiting
+        unread; :meth:`frame_handled` when the side is done with it. A SYNC handled
+        meanwhile counts from ``read_us`` (:meth:`arrival_us`), so a SYNC that waited
+        behind a backlog overruns although its own handling was short."""
+        self._arrival.us = read_us
+        if queued_bytes > self.max_rx_queued_bytes:
+            self.max_rx_queued_bytes = queued_bytes
+
+    def arrival_us(self) -> int | None:
+        """The read time of the frame this thread is handing over (None: not told)."""
+        return getattr(self._arrival, "us", None)
+
+    def frame_handled(self) -> None:
+        """The frame of :meth:`frame_arrived` is handled: account its wait since read."""
+        read_us = self._arrival.us
+        self._arrival.us = None
+        took = self.clock.now_us - read_us
+        with self._rx_lock:
+            self.rx_frames += 1
+            if took > self.max_rx_wait_us:
+                self.max_rx_wait_us = took
+            if took > self.sync_period_us:
+                self.rx_late += 1
+
     def sync_handled(self, began_us: int, ended_us: int) -> None:
-        """A SYNC was handled from ``began_us`` to ``ended_us`` (device time): it overran
-        when that took longer than :attr:`sync_period_us` (the next SYNC was due)."""
+        """A SYNC was handled from ``began_us`` (its arrival, when the transport told it:
+        :meth:`arrival_us`) to ``ended_us`` (device time): it overran when that took
+        longer than :attr:`sync_period_us` (the next SYNC was due)."""
         took = max(ended_us - began_us, 0)
         self.syncs += 1
         if took > self.max_sync_us:
@@ -264,20 +317,38 @@ class Ticker:
             "syncs": self.syncs,
             "sync_overruns": self.sync_overruns,
             "max_sync_us": self.max_sync_us,
+            "rx_frames": self.rx_frames,
+            "rx_late": self.rx_late,
+            "max_rx_wait_us": self.max_rx_wait_us,
+            "max_rx_queued_bytes": self.max_rx_queued_bytes,
         }
 
     def overrun_warning(self) -> str | None:
-        """One line when more than 0.1 % of the ticks and SYNCs handled overran, else None."""
+        """One line when more than 0.1 % of the ticks and SYNCs handled overran, or of the
+        frames read off the bus were handled more than a cycle after they were read, else
+        None."""
         handled = self.ticks + self.syncs
         overran = self.overruns + self.sync_overruns
-        if handled == 0 or overran <= OVERRUN_WARN_FRACTION * handled:
+        parts = []
+        if handled and overran > OVERRUN_WARN_FRACTION * handled:
+            parts.append(
+                f"{overran} of {handled} real-time cycles overran "
+                f"({100 * overran / handled:.2f} % > {100 * OVERRUN_WARN_FRACTION:g} %: "
+                f"{self.overruns} ticks of {self.period_us} us, {self.sync_overruns} SYNCs "
+                f"of {self.sync_period_us} us)"
+            )
+        if self.rx_frames and self.rx_late > OVERRUN_WARN_FRACTION * self.rx_frames:
+            parts.append(
+                f"{self.rx_late} of {self.rx_frames} frames from the bus were handled more "
+                f"than a cycle after they were read (longest {self.max_rx_wait_us} us: a "
+                "backlog)"
+            )
+        if not parts:
             return None
         return (
-            f"warning: {overran} of {handled} real-time cycles overran "
-            f"({100 * overran / handled:.2f} % > {100 * OVERRUN_WARN_FRACTION:g} %: "
-            f"{self.overruns} ticks of {self.period_us} us, {self.sync_overruns} SYNCs of "
-            f"{self.sync_period_us} us); the machine is too loaded for this cell in real "
-            "time"
+            "warning: "
+            + "; ".join(parts)
+            + "; the machine is too loaded for this cell in real time"
         )
 
     def summary(self) -> str:
@@ -288,5 +359,14 @@ class Ticker:
             f"{self.skipped} skipped, {self.idle} idle, lateness max {self.max_late_us} us "
             f"(mean {mean_us:.0f} us), finished at most {self.max_finish_late_us} us late, "
             f"CPU {self.cpu_us} us (max {self.max_cpu_us} us a tick); {self.syncs} SYNCs, "
-            f"{self.sync_overruns} overruns, longest {self.max_sync_us} us"
+            f"{self.sync_overruns} overruns, longest {self.max_sync_us} us" + self._rx_summary()
+        )
+
+    def _rx_summary(self) -> str:
+        if not (self.rx_frames or self.max_rx_queued_bytes):
+            return ""
+        return (
+            f"; {self.rx_frames} frames read off the bus, {self.rx_late} handled more than "
+            f"a cycle after they were read (longest {self.max_rx_wait_us} us), at most "
+            f"{self.max_rx_queued_bytes} bytes left unread"
         )

@@ -188,6 +188,9 @@ class Daemon:
 
     def start(self) -> None:
         self.side.start()
+        if self.local_server is not None and self.side.ticker is not None:
+            # real time: the local bus tells the account when each client frame was read
+            self.local_server.account = self.side.ticker
 
     def stop(self, recording_end: str | None = "stopped") -> None:
         """Stop the devices and the services; ``recording_end`` is how the recording ends

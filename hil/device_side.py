@@ -167,8 +167,12 @@ class DeviceSide:
         if not self.clock.stepped:
             self._poked.update(range(len(self.devices)))
             self._wake.set()
-            if self.ticker is not None:  # real time: the SYNC's handling is accounted
-                self.ticker.sync_handled(began, self.clock.now_us)
+            ticker = self.ticker
+            if ticker is not None:  # real time: the SYNC's handling is accounted,
+                arrived = ticker.arrival_us()  # from when it was read, if the bus says
+                if arrived is not None and arrived < began:
+                    began = arrived
+                ticker.sync_handled(began, self.clock.now_us)
 
     def _poke(self, device: VirtualDevice) -> None:
         """Real time: ``device`` handled a frame; tick it at the next slot."""
@@ -241,10 +245,11 @@ class DeviceSide:
 
     def _tick(self) -> None:
         self._wake.clear()  # under the lock: a frame handled after this sets it again
-        self.ticker.begin()
+        now = self.ticker.begin()
         due = self._advance()
         self._next_due_us = NEVER_US if due is None else due
-        self.ticker.end()
+        # a device poked during the tick (a frame another device sent it) is due at once
+        self.ticker.end(now if self._poked else self._next_due_us)
 
     def stop(self) -> None:
         self._stop.set()

@@ -39,6 +39,7 @@ import collections
 import logging
 import select
 import socket
+import struct
 import threading
 import time
 
@@ -133,6 +134,19 @@ class ElementReader:
 
 
 # --- server ------------------------------------------------------------------------------
+def _unread_bytes(sock: socket.socket) -> int:
+    """Bytes waiting in the socket's receive queue (SIOCINQ/FIONREAD; 0 where unsupported)."""
+    try:
+        import fcntl
+        import termios
+    except ImportError:  # not POSIX
+        return 0
+    try:
+        return struct.unpack("i", fcntl.ioctl(sock.fileno(), termios.FIONREAD, b"\0\0\0\0"))[0]
+    except OSError:
+        return 0
+
+
 class _Client:
     def __init__(self, server: "LocalBusServer", sock: socket.socket, address):
         self.server, self.sock, self.address = server, sock, address
@@ -142,6 +156,8 @@ class _Client:
         self.hold_until = 0.0
         self.opened = False
         self.closed = False
+        self.read_us = 0  # real time: device time the latest chunk was read off the socket
+        self.queued_bytes = 0  # and the bytes the socket still held then
 
     def push(self, element: bytes) -> None:
         with self.ready:
@@ -195,6 +211,10 @@ class _Client:
                 chunk = self.sock.recv(65536)
                 if not chunk:
                     break
+                account = self.server.account
+                if account is not None:  # real time: when read, and what is still queued
+                    self.read_us = account.clock.now_us
+                    self.queued_bytes = _unread_bytes(self.sock)
                 for element in elements.feed(chunk):
                     if self.closed:  # the server is closing: a queued backlog goes no further
                         break
@@ -247,6 +267,10 @@ class LocalBusServer:
     def __init__(self, channel: str, port: int = DEFAULT_PORT, host: str = LOOPBACK):
         self.channel = channel
         self.bus = InprocBus(f"local:{channel}")  # the server's own member of the channel
+        #: real time: the device side's :class:`hil.clock.Ticker`, told when each client
+        #: frame was read and how much was still queued (the daemon sets it), so a backlog
+        #: in the connection shows in the real-time account; None: not accounted
+        self.account = None
         self.bus.on_frame = self._from_devices
         #: the clients joined, as a tuple replaced under the lock on join and drop (the
         #: per-frame path reads it without taking the lock)
@@ -321,7 +345,15 @@ class LocalBusServer:
             element = frame_element(msg)
             for member in others:
                 member.push(element)
-        self.bus.send(msg)
+        account = self.account
+        if account is None:
+            self.bus.send(msg)
+            return
+        account.frame_arrived(sender.read_us, sender.queued_bytes)
+        try:
+            self.bus.send(msg)
+        finally:
+            account.frame_handled()
 
     def close(self) -> None:
         self._stop.set()

@@ -34,6 +34,10 @@ COUNTS = {
     "syncs",
     "sync_overruns",
     "max_sync_us",
+    "rx_frames",
+    "rx_late",
+    "max_rx_wait_us",
+    "max_rx_queued_bytes",
 }
 
 
@@ -91,6 +95,70 @@ def test_the_overrun_warning_starts_above_a_tenth_of_a_percent_of_ticks_and_sync
     warning = ticker.overrun_warning()
     assert warning.startswith("warning: 3 of 2000 real-time cycles overran (0.15 % > 0.1 %")
     assert "\n" not in warning
+
+
+def test_frames_read_off_the_bus_count_from_when_they_were_read():
+    """A backlog in the bus connection (the local bus server reads a client's frames and
+    hands them over one by one): a frame handled more than a cycle after it was read is
+    late, and a SYNC counts from its read time, so one that waited behind others overruns
+    although its own handling took 100 us."""
+    clock = ReplayClock(1000)
+    ticker = Ticker(clock, 1000, cpu_ns=lambda: 0)
+    ticker.sync_period_us = 1000
+    clock.set(10_000)
+    assert ticker.arrival_us() is None
+    ticker.frame_arrived(10_000, queued_bytes=300)
+    assert ticker.arrival_us() == 10_000
+    clock.set(10_400)
+    ticker.frame_handled()  # on time
+    ticker.frame_arrived(10_000, queued_bytes=0)  # read in the same chunk, handled later
+    clock.set(12_500)
+    began = clock.now_us
+    clock.set(12_600)
+    ticker.sync_handled(min(began, ticker.arrival_us()), clock.now_us)
+    ticker.frame_handled()
+    assert ticker.arrival_us() is None
+    counts = ticker.counts()
+    assert (counts["rx_frames"], counts["rx_late"], counts["max_rx_wait_us"]) == (2, 1, 2600)
+    assert counts["max_rx_queued_bytes"] == 300
+    assert (counts["syncs"], counts["sync_overruns"], counts["max_sync_us"]) == (1, 1, 2600)
+    assert "2 frames read off the bus, 1 handled more than a cycle after" in ticker.summary()
+    warning = ticker.overrun_warning()
+    assert "1 of 2 frames from the bus were handled more than a cycle after" in warning
+
+
+def test_the_local_bus_tells_a_real_time_daemon_when_each_client_frame_was_read():
+    """The real-time default cell on a local bus: every SYNC a client sends is accounted
+    from its read time (the counts agree; nothing about how late is asserted)."""
+    import can
+
+    from hil.bus import BusSpec
+    from hil.cell import default_cell
+    from hil.daemon import Daemon
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    daemon = Daemon(BusSpec("local", "acct", port), default_cell(), stepped=False)
+    daemon.start()
+    try:
+        bus = can.Bus(interface="hil_local", channel="acct", port=port)
+        try:
+            for _ in range(20):
+                bus.send(can.Message(arbitration_id=0x080, data=b"", is_extended_id=False))
+            deadline = threading.Event()
+            for _ in range(100):
+                if daemon.side.sync_count == 20:
+                    break
+                deadline.wait(0.05)
+        finally:
+            bus.shutdown()
+    finally:
+        daemon.stop()
+    counts = daemon.side.ticker.counts()
+    assert daemon.side.sync_count == counts["syncs"] == 20
+    assert counts["rx_frames"] == 20 and counts["rx_late"] <= 20
+    assert counts["max_sync_us"] <= counts["max_rx_wait_us"]
 
 
 @pytest.fixture(scope="module")

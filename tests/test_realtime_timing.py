@@ -30,20 +30,46 @@ def test_ticker_measures_lateness_and_counts_overruns_and_skipped_slots():
         clock.set(end)
         ticker.end()
     # due 1000 on time; due 2000 400 us late; due 3000 begins 1500 us late, when 4000 is due
-    # too: 3000 is skipped, the tick runs as 4000's and ends 1200 us after it (an overrun);
-    # due 5000 200 us late
+    # too: 3000 is skipped, the tick runs as 4000's and ends 200 us after 5000 was due (an
+    # overrun), 2200 us after 3000's work was due; due 5000 200 us late
     assert (ticker.ticks, ticker.skipped, ticker.overruns) == (4, 1, 1)
     assert ticker.max_late_us == 1500 and ticker.total_late_us == 2100
-    assert ticker.max_finish_late_us == 1200
+    assert ticker.max_finish_late_us == 2200
     assert ticker.summary() == (
         "4 ticks of 1000 us, 1 overruns, 1 skipped, 0 idle, "
-        "lateness max 1500 us (mean 525 us), finished at most 1200 us "
+        "lateness max 1500 us (mean 525 us), finished at most 2200 us "
         "late, CPU 0 us (max 0 us a tick); 0 SYNCs, 0 overruns, "
         "longest 0 us"
     )
     stop = threading.Event()
     stop.set()
     assert ticker.wait(stop) is False
+
+
+def test_a_tick_overruns_only_when_it_ends_after_the_next_work_is_due():
+    """Issue 14's definition, "a tick handled after its period": an idle cell's heartbeat
+    tick that takes 1.3 ms has not overrun when the next work is 10 ms away, and has when
+    the next work was due at the next slot (or a device asks for every slot: None)."""
+    clock = ReplayClock(1000)
+    ticker = Ticker(clock, 1000, cpu_ns=lambda: 0)
+    stop = threading.Event()
+    clock.set(500)
+    ticker.wait(stop, until_us=10_000)  # idle to the 10 ms slot (ReplayClock: no sleep)
+    for due, next_due in [(10_000, 20_000), (20_000, 21_000), (30_000, None)]:
+        if due > 10_000:
+            ticker.wait(stop, until_us=due)
+        clock.set(due + 100)
+        ticker.begin()
+        clock.set(due + 1400)  # the work took 1.3 ms
+        ticker.end(next_due)
+    assert ticker.overruns == 2  # the 20 ms tick (21 ms was due) and the 30 ms one
+    assert ticker.max_finish_late_us == 1400 and ticker.skipped == 0
+    # ended after the next work was due, but before its grid slot: not an overrun
+    clock.set(40_000)
+    ticker.begin()
+    clock.set(40_900 + 1000)
+    ticker.end(41_500)  # due 41.5 ms: its slot is 42 ms
+    assert ticker.overruns == 2
 
 
 class Port:
