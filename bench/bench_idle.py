@@ -2,7 +2,7 @@
 time from process start to the "ready" line, each against a baseline run in the same
 invocation.
 
-    python bench/bench_idle.py [--seconds S] [--simulated]
+    python bench/bench_idle.py [--seconds S] [--simulated] [--baseline REV [--repeat N]]
 
 Runs ``hil up --realtime`` in a subprocess on a private local bus port and reads the
 process's CPU from /proc/<pid>/stat over S seconds after "ready". Three runs:
@@ -12,6 +12,13 @@ process's CPU from /proc/<pid>/stat over S seconds after "ready". Three runs:
                   default pool: its idle workers spin after each call);
     every tick    HIL_IDLE_TICK_ALL=1: the device side advances every device every 1 ms
                   (the behaviour before idle devices), the baseline.
+
+With ``--baseline REV`` (e.g. ``main``): the tree at that git revision is exported to a
+temporary directory and its ``hil up`` runs interleaved with this tree's, ``--repeat``
+times each (default 5), printing each one's median CPU share, ready time and wake-ups a
+second (voluntary context switches of all the daemon's threads), their ratios, and the
+load average before and after: the comparison for a change to the idle path measured in
+the same run.
 
 With ``--simulated``: the same idle cell in-process on a clock that jumps from tick to
 tick (the ticker's grid and due times, no sleeping, no process around it), so the CPU
@@ -33,15 +40,32 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run(seconds: float, env_extra: dict, port: int) -> tuple[float, float, str]:
+def _wakeups(pid: int) -> int:
+    """Voluntary context switches of all the process's threads so far (one per sleep)."""
+    total = 0
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            status = (task / "status").read_text()
+        except OSError:
+            continue  # a thread that ended meanwhile
+        total += int(status.split("\nvoluntary_ctxt_switches:")[1].split()[0])
+    return total
+
+
+def run(
+    seconds: float, env_extra: dict, port: int, tree: Path = ROOT, counts: dict | None = None
+) -> tuple[float, float, str]:
+    """``hil up`` of the code in ``tree``: (% of a core after ready, ready s, ticker line);
+    ``counts`` gets ``wakeups_per_s``."""
     env = dict(os.environ, **env_extra)
+    env["PYTHONPATH"] = str(tree)
     t0 = time.monotonic()
     proc = subprocess.Popen(
         [sys.executable, "-m", "hil.cli", "up", "--bus", f"local:idlebench@{port}"],
         stdout=subprocess.PIPE,
         text=True,
         env=env,
-        cwd=ROOT,
+        cwd=tree,
     )
     for line in proc.stdout:
         if line.startswith("ready"):
@@ -53,9 +77,11 @@ def run(seconds: float, env_extra: dict, port: int) -> tuple[float, float, str]:
         fields = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
         return (int(fields[11]) + int(fields[12])) / tck
 
-    c0, w0 = cpu(), time.monotonic()
+    c0, w0, s0 = cpu(), time.monotonic(), _wakeups(proc.pid)
     time.sleep(seconds)
-    c1, w1 = cpu(), time.monotonic()
+    c1, w1, s1 = cpu(), time.monotonic(), _wakeups(proc.pid)
+    if counts is not None:
+        counts["wakeups_per_s"] = (s1 - s0) / (w1 - w0)
     proc.terminate()
     out = proc.communicate(timeout=30)[0]
     ticker = next((line for line in out.splitlines() if "real-time ticker" in line), "")
@@ -144,13 +170,61 @@ def main_simulated(seconds: float) -> None:
     print(f"  every tick / idle devices CPU: {base / max(idle, 0.01):.1f}x")
 
 
+def main_baseline(seconds: float, rev: str, repeat: int) -> None:
+    """This tree's ``hil up`` against the tree at ``rev``, interleaved, medians."""
+    import statistics
+    import tarfile
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="bench-idle-") as tmp:
+        archive = subprocess.run(
+            ["git", "archive", "--format=tar", rev], cwd=ROOT, capture_output=True, check=True
+        ).stdout
+        base = Path(tmp) / "baseline"
+        with tarfile.open(fileobj=__import__("io").BytesIO(archive)) as tar:
+            tar.extractall(base, filter="data")
+        trees = {"this tree": ROOT, f"baseline {rev}": base}
+        results: dict[str, list[tuple[float, float, float]]] = {label: [] for label in trees}
+        load0 = os.getloadavg()
+        for i in range(repeat):
+            for j, (label, tree) in enumerate(trees.items()):
+                counts: dict = {}
+                cpu, ready, _ = run(seconds, {}, 29880 + 2 * i + j, tree, counts)
+                results[label].append((cpu, ready, counts["wakeups_per_s"]))
+        load1 = os.getloadavg()
+    print(
+        f"idle hil up, default cell, {seconds:g} s after ready, {repeat} runs each, "
+        f"interleaved; load average {' '.join(f'{x:.2f}' for x in load0)} before, "
+        f"{' '.join(f'{x:.2f}' for x in load1)} after:"
+    )
+    medians = {}
+    for label, runs in results.items():
+        cpu, ready, wake = (statistics.median(r[k] for r in runs) for k in range(3))
+        medians[label] = (cpu, ready, wake)
+        each = " ".join(f"{r[0]:.2f}" for r in runs)
+        print(
+            f"  {label:18s} {cpu:5.2f} % of a core (runs: {each}), ready {ready:.2f} s, "
+            f"{wake:.0f} wake-ups/s"
+        )
+    (cpu, ready, wake), (bcpu, bready, bwake) = medians.values()
+    print(
+        f"  baseline / this tree: CPU {bcpu / max(cpu, 0.01):.2f}x, ready "
+        f"{bready / max(ready, 0.01):.2f}x, wake-ups {bwake / max(wake, 0.01):.2f}x"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--simulated", action="store_true", help="in-process, jumping clock")
+    parser.add_argument("--baseline", metavar="REV", help="compare with the tree at REV")
+    parser.add_argument("--repeat", type=int, default=5, help="runs of each with --baseline")
     args = parser.parse_args()
     if args.simulated:
         main_simulated(args.seconds)
+        return
+    if args.baseline:
+        main_baseline(args.seconds, args.baseline, args.repeat)
         return
     cores = str(os.cpu_count() or 2)
     runs = {

@@ -17,7 +17,8 @@ tick's lateness and counts overruns, so a loaded machine shows up as numbers
 (``hil up`` prints them when it stops) instead of silently slower devices.
 
 Decided (real-time accounting): the ticker also measures each tick's CPU (the ticker
-thread's CPU time from :meth:`Ticker.begin` to :meth:`Ticker.end`) and accounts the SYNCs
+thread's CPU time from the previous tick's :meth:`Ticker.end` to this one's: the tick's
+work and the sleep and wake-up before it) and accounts the SYNCs
 the real-time device side handles (:meth:`Ticker.sync_handled`: a SYNC whose handling,
 devices, world and observers, ends more than one cycle period after it began has overrun).
 :meth:`Ticker.counts` is the account as flat integers: ``hil up`` and ``hil run --realtime``
@@ -117,6 +118,47 @@ class RealTimeClock(DeviceClock):
         return self.now_us
 
 
+class Wake:
+    """A flag one thread sleeps on and others set: :class:`threading.Event`'s ``set``,
+    ``clear``, ``is_set`` and ``wait``, on one bare lock (held while the flag is clear).
+
+    Why not an Event: its ``wait`` builds a Condition waiter (a new lock, two acquires
+    and releases, a deque) per call; an idle real-time cell sleeps about 110 times a
+    second, and each wake-up after a 10 ms sleep runs that code with cold caches (and
+    under user-mode-linux every lock operation is a system call). Here a sleep is one
+    timed acquire. ``set`` and ``clear`` take a small mutex (setters in several
+    threads); ``wait`` is for one thread (the ticker)."""
+
+    def __init__(self):
+        self._flag = False
+        self._lock = threading.Lock()
+        self._lock.acquire()  # held while the flag is clear: a wait blocks on it
+        self._mutex = threading.Lock()
+
+    def is_set(self) -> bool:
+        return self._flag
+
+    def set(self) -> None:
+        with self._mutex:
+            if not self._flag:
+                self._flag = True
+                self._lock.release()
+
+    def clear(self) -> None:
+        with self._mutex:
+            if self._flag:
+                self._flag = False
+                self._lock.acquire(False)  # free unless a wait already took it back
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Sleep until set (True) or ``timeout`` seconds passed (False)."""
+        if self._flag:
+            return True
+        if self._lock.acquire(True, -1 if timeout is None else max(timeout, 0.0)):
+            return True  # set meanwhile: the lock is held again, the flag stays set
+        return self._flag
+
+
 class Ticker:
     """Real-time ticks on a fixed grid: tick k is due at k * ``period_us`` of device time.
 
@@ -168,7 +210,10 @@ class Ticker:
         self.max_late_us = 0  # latest begin after the due time
         self.total_late_us = 0
         self.max_finish_late_us = 0  # latest end after the due time
-        self.cpu_us = 0  # CPU of all ticks (begin to end, the ticker thread's)
+        #: CPU of all ticks: the ticker thread's, each tick's from the previous tick's end
+        #: to its own (its work, and the sleep and wake-up before it: one CPU clock read a
+        #: tick, and the ticker thread's whole cost)
+        self.cpu_us = 0
         self.max_cpu_us = 0
         #: SYNCs handled in real time (:meth:`sync_handled`), their overruns, the longest
         self.syncs = 0
@@ -188,7 +233,7 @@ class Ticker:
         self._due_us = period_us
         self._slot_due_us = 0  # the due time of the running tick's first slot
         self._running_due_us = 0  # the last slot the running tick covers
-        self._cpu0_ns = 0
+        self._cpu0_ns: int | None = None  # the ticker thread's CPU when the last tick ended
 
     def wait(
         self,
@@ -221,7 +266,10 @@ class Ticker:
         delay_s = (self._due_us - self.clock.now_us) * 1e-6
         if slept and delay_s <= 0.0:
             return True  # the idle sleep reached the slot: no second, minimum sleep
-        return not stop.wait(max(delay_s, self.MIN_IDLE_S))
+        # to the slot (at most a period or so; frames do not end it): a plain sleep, which
+        # costs less than an Event's wait, and ``stop`` is looked at when it ends
+        time.sleep(max(delay_s, self.MIN_IDLE_S))
+        return not stop.is_set()
 
     def begin(self) -> int:
         """A tick's work begins: account its lateness; returns the clock's time."""
@@ -235,14 +283,17 @@ class Ticker:
         self._slot_due_us = self._due_us
         self._running_due_us = self._due_us + missed * self.period_us
         self._due_us = self._running_due_us + self.period_us
-        self._cpu0_ns = self.cpu_ns()
+        if self._cpu0_ns is None:  # the first tick: its CPU counts from here
+            self._cpu0_ns = self.cpu_ns()
         return now
 
     def end(self, next_due_us: int | None = None) -> None:
         """The tick's work is done (its frames are sent). ``next_due_us``: the earliest
         time any device has work now (None: every slot); the tick overran when it ended
         after the tick that work is due at (see the class)."""
-        cpu = max(self.cpu_ns() - self._cpu0_ns, 0) // 1000
+        cpu_ns = self.cpu_ns()
+        cpu = max(cpu_ns - self._cpu0_ns, 0) // 1000
+        self._cpu0_ns = cpu_ns
         self.cpu_us += cpu
         if cpu > self.max_cpu_us:
             self.max_cpu_us = cpu

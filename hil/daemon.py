@@ -232,7 +232,8 @@ class Daemon:
         try:
             if on_ready is not None:
                 on_ready()
-            while not stop.wait(0.2):
-                pass
+            # no polling (an idle daemon wakes only for its devices): a signal handler that
+            # sets ``stop`` ends the wait (lock waits are interruptible on POSIX)
+            stop.wait()
         finally:
             self.stop()

@@ -39,7 +39,7 @@ from typing import Callable
 import can
 
 from devices.base import VirtualDevice
-from hil.clock import DeviceClock, Ticker
+from hil.clock import DeviceClock, Ticker, Wake
 from hil.dispatch import Dispatcher
 from hil.protocols import cia301 as c
 
@@ -125,7 +125,7 @@ class DeviceSide:
         self._due: list[int | None] = [0] * len(self.devices)
         self._poked: set[int] = set(range(len(self.devices)))  # ticked at the next slot
         self._index = {id(d): i for i, d in enumerate(self.devices)}
-        self._wake = threading.Event()  # a frame arrived (or stop): the ticker looks again
+        self._wake = Wake()  # a frame arrived (or stop): the ticker looks again
         poke = None if clock.stepped else self._poke
         #: HIL_IDLE_TICK_ALL=1: every device every tick (the behaviour before idle
         #: devices; bench/bench_idle.py's baseline)
@@ -180,25 +180,33 @@ class DeviceSide:
         if not self._wake.is_set():
             self._wake.set()
 
-    def _advance(self) -> int | None:
-        """Advance every device that has work now (all, without a ticker's due times);
-        returns the earliest due time of any device (None: none until a frame)."""
-        now = self.clock.now_us
-        due, poked = self._due, self._poked
+    def _advance(self, now: int | None = None) -> int | None:
+        """Advance every device that has work at ``now`` (default: the clock's time; all,
+        without a ticker's due times); returns the earliest due time of any device (None:
+        none until a frame)."""
+        if now is None:
+            now = self.clock.now_us
+        due, poked, tick_all = self._due, self._poked, self.tick_all
         self._poked = set()
+        earliest = None
         for i, device in enumerate(self.devices):
             when = due[i]
-            if i in poked or (when is not None and when <= now) or self.tick_all:
-                self._guarded(device, device.advance_to, "tick", now)
+            if i in poked or (when is not None and when <= now) or tick_all:
                 try:
-                    due[i] = device.next_due_us(now)
+                    device.advance_to(now)
+                except Exception as err:  # noqa: BLE001 - one device's bug stays its own
+                    device.fault(err, "tick")
+                try:
+                    due[i] = when = device.next_due_us(now)
                 except Exception as err:  # noqa: BLE001 - one device's bug stays its own
                     device.fault(err, "next due time")
-                    due[i] = now
+                    due[i] = when = now
+            if when is not None and (earliest is None or when < earliest):
+                earliest = when
         self._world_and_observers(now)
-        if self.world_step is not None or self.observers or self.tick_all:
+        if self.world_step is not None or self.observers or tick_all:
             return now  # they run on every slot
-        return min((t for t in due if t is not None), default=None)
+        return earliest
 
     def world_truth(self, now_us: int) -> dict[str, float]:
         """The world's ``truth(now_us)`` after the latest step, evaluated once however many
@@ -246,7 +254,7 @@ class DeviceSide:
     def _tick(self) -> None:
         self._wake.clear()  # under the lock: a frame handled after this sets it again
         now = self.ticker.begin()
-        due = self._advance()
+        due = self._advance(now)
         self._next_due_us = NEVER_US if due is None else due
         # a device poked during the tick (a frame another device sent it) is due at once
         self.ticker.end(now if self._poked else self._next_due_us)

@@ -272,6 +272,7 @@ class LocalBusServer:
         #: in the connection shows in the real-time account; None: not accounted
         self.account = None
         self.bus.on_frame = self._from_devices
+        self.bus.on_data = self._data_from_devices  # device data frames: no can.Message
         #: the clients joined, as a tuple replaced under the lock on join and drop (the
         #: per-frame path reads it without taking the lock)
         self.members: tuple[_Client, ...] = ()
@@ -291,6 +292,8 @@ class LocalBusServer:
         self._listener.listen(16)
         self.address = self._listener.getsockname()
         self._stop = threading.Event()
+        # the accept loop sleeps until a connection or close() writes here (no polling)
+        self._wake_r, self._wake_w = socket.socketpair()
         self._thread = threading.Thread(target=self._accept_loop, name="hil-localbus", daemon=True)
         self._thread.start()
 
@@ -300,8 +303,8 @@ class LocalBusServer:
 
     def _accept_loop(self) -> None:
         while not self._stop.is_set():
-            ready, _, _ = select.select([self._listener], [], [], 0.1)
-            if not ready:
+            ready, _, _ = select.select([self._listener, self._wake_r], [], [])
+            if self._listener not in ready:
                 continue
             try:
                 sock, address = self._listener.accept()
@@ -337,6 +340,17 @@ class LocalBusServer:
         for member in members:
             member.push(element)
 
+    def _data_from_devices(self, can_id: int, data: bytes) -> bool:
+        """A device's classic data frame (``InprocBus.send_frame``): the element of
+        :func:`frame_element` formatted from the ID and data, stamped now as the bus
+        stamps a message, with no ``can.Message`` built (none at all with no client)."""
+        members = self.members
+        if members:
+            element = f"< frame {can_id:03X} {time.time():.6f} {data.hex().upper()} >".encode()
+            for member in members:
+                member.push(element)
+        return True
+
     def from_client(self, sender: _Client, msg: can.Message) -> None:
         """A client's frame: to the devices (synchronously) and every other client."""
         msg.timestamp = time.time()
@@ -357,8 +371,14 @@ class LocalBusServer:
 
     def close(self) -> None:
         self._stop.set()
+        try:
+            self._wake_w.send(b"x")
+        except OSError:
+            pass
         self._thread.join(timeout=2)
         self._listener.close()
+        self._wake_r.close()
+        self._wake_w.close()
         with self._lock:
             members, self.members = list(self.members), ()
         for member in members:

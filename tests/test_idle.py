@@ -94,3 +94,25 @@ def test_ticker_counts_idle_slots_apart_from_skipped_and_overruns():
     clock.set(1200)
     assert ticker.wait(stop, until_us=5000, wake=wake)
     assert (ticker.skipped, ticker.overruns) == (0, 0)
+
+
+def test_wake_behaves_as_an_event_for_the_ticker():
+    """hil.clock.Wake, the ticker's idle sleep (one timed lock acquire instead of an Event's
+    Condition): set before or during a wait ends it, the flag stays set until cleared,
+    and a cleared wake times out."""
+    from hil.clock import Wake
+
+    wake = Wake()
+    assert not wake.is_set() and wake.wait(0.001) is False
+    wake.set()
+    wake.set()  # twice: still one flag
+    assert wake.is_set() and wake.wait(5.0) is True and wake.wait(5.0) is True
+    wake.clear()
+    wake.clear()
+    assert not wake.is_set() and wake.wait(0.001) is False
+    setter = threading.Timer(0.02, wake.set)
+    setter.start()
+    assert wake.wait(5.0) is True and wake.is_set()  # woken by another thread
+    setter.join()
+    wake.clear()
+    assert wake.wait(0.0) is False

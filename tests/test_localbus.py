@@ -126,6 +126,29 @@ def test_junk_from_one_client_changes_nothing_for_the_others(daemon):
         bus.shutdown()
 
 
+def test_the_servers_element_of_a_device_data_frame_is_frame_elements():
+    """Device frames reach the server as (ID, data) without a can.Message: the element it
+    formats is frame_element's for the same frame and time stamp."""
+    server = localbus.LocalBusServer("codec", free_port())
+    try:
+        client = localbus._Client(server, None, "test")
+        server.members = (client,)
+        before = time.time()
+        assert server._data_from_devices(0x1A5, bytes([0, 0xAB, 0x7F])) is True
+        element = client.queue.popleft()
+        stamp = float(element.split()[3])
+        assert before - 1e-6 <= stamp <= time.time() + 1e-6
+        msg = can.Message(
+            arbitration_id=0x1A5, data=bytes([0, 0xAB, 0x7F]), timestamp=stamp, is_extended_id=False
+        )
+        assert element == localbus.frame_element(msg)
+        server.members = ()
+        assert server._data_from_devices(0x080, b"") is True and not client.queue
+    finally:
+        server.members = ()
+        server.close()
+
+
 def test_codec_round_trip_and_rejections():
     msg = can.Message(arbitration_id=0x581, data=bytes(range(8)), is_extended_id=False)
     words = localbus.send_element(msg).decode()[2:-2].split()
