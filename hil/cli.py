@@ -104,9 +104,9 @@ def _scenario_seed(path: str | None) -> int:
 def _check_flags(args) -> None:
     """The flags every command shares, checked before anything starts: numbers in range,
     output paths writable (nothing is created here)."""
-    from hil.scenario import DURATION
-
     if getattr(args, "duration", None) is not None:
+        from hil.scenario import DURATION  # here: hil up has no --duration (start-up time)
+
         check_value(None, "--duration", args.duration, DURATION)
     if getattr(args, "seed", None) is not None:
         check_value(None, "--seed", args.seed, SEED)
@@ -644,11 +644,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
+def _usage_errors() -> tuple[type[Exception], ...]:
+    """The errors that are a usage error (exit 2). Imported only when an exception reaches
+    ``main`` (an except clause's tuple is evaluated then): ``hil up`` does not load the
+    recording modules to start."""
     from hil.recording.mcap_reader import RecordingFormatError
     from hil.recording.recorder import RecordError
     from hil.recording.sources import ReplayUsageError
 
+    return (ConfigError, BusSpecError, ReplayUsageError, RecordError, RecordingFormatError)
+
+
+def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     args.command_line = ["hil", *(sys.argv[1:] if argv is None else argv)]
     from hil.console import end_bars, force_progress
@@ -656,7 +663,7 @@ def main(argv: list[str] | None = None) -> int:
     force_progress(getattr(args, "progress", None))
     try:
         return args.func(args)
-    except (ConfigError, BusSpecError, ReplayUsageError, RecordError, RecordingFormatError) as err:
+    except _usage_errors() as err:
         print(f"hil: error: {err}", file=sys.stderr)
         return EXIT_USAGE
     except TelemetryError as err:  # e.g. a telemetry or control endpoint already in use
