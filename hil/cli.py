@@ -74,7 +74,6 @@ from hil.params import SEED
 from hil.services import add_pause_flag, add_telemetry_flags, telemetry_config
 from hil.sweep.command import add_cli as add_sweep_cli
 from hil.telemetry.cli import add_cli as add_telemetry_cli
-from hil.telemetry.session import TelemetryError
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
@@ -655,6 +654,12 @@ def _usage_errors() -> tuple[type[Exception], ...]:
     return (ConfigError, BusSpecError, ReplayUsageError, RecordError, RecordingFormatError)
 
 
+def _telemetry_errors() -> tuple[type[Exception], ...]:
+    """TelemetryError, if telemetry was loaded (else none can have been raised)."""
+    session = sys.modules.get("hil.telemetry.session")
+    return () if session is None else (session.TelemetryError,)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     args.command_line = ["hil", *(sys.argv[1:] if argv is None else argv)]
@@ -666,7 +671,7 @@ def main(argv: list[str] | None = None) -> int:
     except _usage_errors() as err:
         print(f"hil: error: {err}", file=sys.stderr)
         return EXIT_USAGE
-    except TelemetryError as err:  # e.g. a telemetry or control endpoint already in use
+    except _telemetry_errors() as err:  # e.g. a telemetry or control endpoint already in use
         print(f"hil: error: {err}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -98,29 +98,51 @@ API (what the daemon, ``hil run`` and the CLI call)::
     add_cli(subparsers)                           # hil watch, hil status
 """
 
-from hil.telemetry.busload import BusLoadMeter, frame_bits
-from hil.telemetry.cli import add_cli
-from hil.telemetry.client import control, key_pattern, status, statuses, watch
-from hil.telemetry.codec import F64_ENCODING, JSON_ENCODING, decode, decode_f64, encode_f64
-from hil.telemetry.config import (
-    DEFAULT_CONTROL_ENDPOINT,
-    DEFAULT_ENDPOINT,
-    SignalRule,
-    TelemetryConfig,
-    acl_config,
-    control_zenoh_config_dict,
-    make_zenoh_config,
-    zenoh_config_dict,
-)
-from hil.telemetry.credentials import load_credentials
-from hil.telemetry.requests import LIVE_FAULTS, check_fault
-from hil.telemetry.session import (
-    ControlError,
-    Telemetry,
-    TelemetryError,
-    device_injector,
-    device_status,
-)
+from importlib import import_module
+
+#: where each public name lives: imported on first use (PEP 562), so ``hil up`` without
+#: telemetry, which imports ``hil.telemetry.cli`` for its sub-commands, loads no Zenoh
+_WHERE = {
+    "BusLoadMeter": "busload",
+    "frame_bits": "busload",
+    "add_cli": "cli",
+    "control": "client",
+    "key_pattern": "client",
+    "status": "client",
+    "statuses": "client",
+    "watch": "client",
+    "F64_ENCODING": "codec",
+    "JSON_ENCODING": "codec",
+    "decode": "codec",
+    "decode_f64": "codec",
+    "encode_f64": "codec",
+    "DEFAULT_CONTROL_ENDPOINT": "config",
+    "DEFAULT_ENDPOINT": "config",
+    "SignalRule": "config",
+    "TelemetryConfig": "config",
+    "acl_config": "config",
+    "control_zenoh_config_dict": "config",
+    "make_zenoh_config": "config",
+    "zenoh_config_dict": "config",
+    "load_credentials": "credentials",
+    "LIVE_FAULTS": "requests",
+    "check_fault": "requests",
+    "ControlError": "session",
+    "Telemetry": "session",
+    "TelemetryError": "session",
+    "device_injector": "session",
+    "device_status": "session",
+}
+
+
+def __getattr__(name: str):
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "BusLoadMeter",

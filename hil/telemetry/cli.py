@@ -16,9 +16,10 @@ import os
 import sys
 
 from hil.config import ConfigError
-from hil.telemetry.client import DEFAULT_PATTERN, key_pattern, statuses, watch
-from hil.telemetry.config import DEFAULT_ENDPOINT, TelemetryConfig, check_endpoint
-from hil.telemetry.session import TelemetryError
+from hil.telemetry.config import DEFAULT_ENDPOINT, DEFAULT_PATTERN, TelemetryConfig, check_endpoint
+
+# hil.telemetry.client and .session (Zenoh) are imported by the commands that use them:
+# every ``hil`` command registers these sub-commands, ``hil up`` included
 
 EXIT_NO_REPLY = 1
 EXIT_USAGE = 2
@@ -35,6 +36,9 @@ def _client_config(args) -> TelemetryConfig:
 
 
 def cmd_watch(args) -> int:
+    from hil.telemetry.client import key_pattern, watch
+    from hil.telemetry.session import TelemetryError
+
     try:
         config = _client_config(args)
         pattern = key_pattern(args.pattern)
@@ -94,6 +98,9 @@ def _print_status(s: dict) -> None:
 
 
 def cmd_status(args) -> int:
+    from hil.telemetry.client import statuses
+    from hil.telemetry.session import TelemetryError
+
     try:
         config = _client_config(args)
         if args.timeout <= 0:

@@ -18,10 +18,9 @@ import zenoh
 
 from hil.config import ConfigError
 from hil.telemetry.codec import decode
-from hil.telemetry.config import TelemetryConfig, make_zenoh_config
+from hil.telemetry.config import DEFAULT_PATTERN, TelemetryConfig, make_zenoh_config
 from hil.telemetry.session import ControlError, TelemetryError, _matching
 
-DEFAULT_PATTERN = "hil/**"
 _CLEAR = "\x1b[H\x1b[2J"
 
 

@@ -75,6 +75,7 @@ from hil.config import ConfigError
 from hil.telemetry.credentials import load_credentials
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_PATTERN = "hil/**"  # what ``hil watch`` subscribes to by default
 DEFAULT_CONTROL_ENDPOINT = "tcp/127.0.0.1:7448"
 ENCODINGS = ("json", "f64")
 ALLOW_KINDS = {
