@@ -180,21 +180,19 @@ def _timing_counts(daemon_out: str, node: int) -> dict[str, int]:
     return {k: int(v) for k, v in (item.split("=") for item in match[1].split())}
 
 
-def test_jr3_bridge_readme_example_streams_async_over_vcan(
-    vcan_iface, tmp_path, open_socketcan_bus
-):
-    """The bridge README's own example against the daemon's JR3 (node 0x20): cansend starts
-    async streaming (10 ms, 2 Hz cut-off) once the bridge's bootup is on the bus, and stops it
-    a second later. Judged against the bridge's own account (``hil up`` prints it when it
-    stops), not against spare CPU: every 10 ms slot from the start to the stop is either a
-    force/moment pair on the bus (one counter value each, none lost) or reported skipped."""
+def _stream_async(vcan_iface, tmp_path, open_socketcan_bus, seconds: float, *daemon_args):
+    """The bridge README's example: cansend starts async streaming (10 ms, 2 Hz cut-off)
+    once the bridge's bootup is on the bus and stops it ``seconds`` later. Checks the
+    bridge's own account (``hil up`` prints it when it stops): every 10 ms slot from the
+    start to the stop is either a force/moment pair on the bus (one counter value each,
+    none lost) or reported skipped. Returns (acknowledges, forces, the account)."""
     reader = BusReader(open_socketcan_bus())
     up_out = tmp_path / "up.out"
-    daemon = start_daemon(log=up_out)
+    daemon = start_daemon(*daemon_args, log=up_out)
     try:
         reader.wait_until(lambda fs: any(m.arbitration_id == 0x720 for m in fs))
         subprocess.run(["cansend", vcan_iface, "220#C80010270000"], check=True)
-        time.sleep(1.0)
+        time.sleep(seconds)
         subprocess.run(["cansend", vcan_iface, "2A0#"], check=True)  # stop
         reader.wait_until(lambda fs: sum(m.arbitration_id == 0x120 for m in fs) >= 2)
     finally:
@@ -214,6 +212,15 @@ def test_jr3_bridge_readme_example_streams_async_over_vcan(
     assert len(forces) + counts["async_skipped"] == counts["async_slots"], (counts, report)
     counters = [int.from_bytes(m.data[6:8], "little") for m in forces]
     assert all((b - a) % 65536 == 1 for a, b in zip(counters, counters[1:]))
+    return acks, forces, counts
+
+
+def test_jr3_bridge_readme_example_streams_async_over_vcan(
+    vcan_iface, tmp_path, open_socketcan_bus
+):
+    """The README example against the default cell's JR3 (node 0x20), streaming a second;
+    judged against the bridge's own account, not against spare CPU."""
+    acks, forces, counts = _stream_async(vcan_iface, tmp_path, open_socketcan_bus, 1.0)
     # loose sanity: the slots due are about what the window between the acknowledges holds
     # (the first pair at the start, then one per 10 ms of the daemon's monotonic clock; the
     # frames' kernel time stamps are wall time; on a loaded host, inside user-mode-linux, the
@@ -224,6 +231,24 @@ def test_jr3_bridge_readme_example_streams_async_over_vcan(
         window_slots,
     )
     assert forces and counts["async_slots"] >= 50
+
+
+def test_jr3_alone_streams_async_at_100_pairs_a_second_over_vcan(
+    vcan_iface, tmp_path, open_socketcan_bus
+):
+    """Issue 14's real-kernel target: with the JR3 alone in the cell, an async stream at
+    10 ms gives 100 +- 5 pairs a second (pairs on the bus between the start and stop
+    acknowledges, 3 s, by the frames' kernel time stamps). A pair the device side could
+    not send within 20 ms of its slot is skipped (and counted): a daemon too slow for
+    real time fails here rather than in a user's driver."""
+    cell = Path(__file__).with_name("jr3_alone.toml")
+    acks, forces, counts = _stream_async(
+        vcan_iface, tmp_path, open_socketcan_bus, 3.0, "--cell", str(cell)
+    )
+    window_s = acks[1].timestamp - acks[0].timestamp
+    rate = len(forces) / window_s
+    print(f"JR3 alone, async 10 ms: {rate:.1f} pairs/s over {window_s:.2f} s; {counts}")
+    assert 95.0 <= rate <= 105.0, (rate, window_s, counts)
 
 
 def test_safety_cell_over_vcan_gives_the_in_process_frames_and_a_gfc_from_cansend(
