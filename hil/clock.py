@@ -145,6 +145,8 @@ class Wake:
                 self._lock.release()
 
     def clear(self) -> None:
+        if not self._flag:  # the ticker clears every tick; mostly nothing was set
+            return
         with self._mutex:
             if self._flag:
                 self._flag = False
