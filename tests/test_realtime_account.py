@@ -146,11 +146,11 @@ def test_the_local_bus_tells_a_real_time_daemon_when_each_client_frame_was_read(
         try:
             for _ in range(20):
                 bus.send(can.Message(arbitration_id=0x080, data=b"", is_extended_id=False))
-            deadline = threading.Event()
-            for _ in range(100):
+            pause = threading.Event()
+            for _ in range(1200):  # up to a minute on a loaded machine; nothing timed
                 if daemon.side.sync_count == 20:
                     break
-                deadline.wait(0.05)
+                pause.wait(0.05)
         finally:
             bus.shutdown()
     finally:
