@@ -1,23 +1,33 @@
-"""The drive's exact held-interval stepping against the sample-by-sample reference.
+"""The drive's fast paths against their references.
 
-`BldcDrive` steps the PWM periods after the first of each velocity-loop interval by
-precomputed matrix powers (duty held in voltage mode; the closed current loop with
-its reference held otherwise, without A/D and duty quantisation inside the interval);
-`ReferenceBldcDrive` steps every period through the per-step methods. On the same
-inputs (a step and a sine, in every mode) the current and position stay within the
-bounds below; the bounds are a few A/D and duty quantisation steps' worth.
+1. Within bounds: `BldcDrive` steps the PWM periods after the first of each velocity-loop
+   interval by precomputed matrix powers (duty held in voltage mode; the closed current
+   loop with its reference held otherwise, without A/D and duty quantisation inside the
+   interval); `ReferenceBldcDrive` steps every period through the per-step methods. On
+   the same inputs (a step and a sine, in every mode) the current and position stay
+   within the bounds below; the bounds are a few A/D and duty quantisation steps' worth.
+2. Bit for bit: `HeldReferenceBldcDrive` is the same model as `BldcDrive` (held stretches
+   where `BldcDrive` takes them) stepped by the per-step methods, with every check row of
+   a held stretch evaluated; `BldcDrive` runs the periods between on local variables and
+   checks a held stretch by a bound first. Every state float and dictionary value agree
+   after every cycle, in every mode, through trips, end stops and ramps.
 """
 
 from __future__ import annotations
 
+import collections
 import math
+import struct
 
 import pytest
 
-from devices.bldc.drive import BldcDrive, ReferenceBldcDrive
+from devices.bldc.drive import BldcDrive, HeldReferenceBldcDrive, ReferenceBldcDrive
+from devices.plants.linear_motor import LinearMotorParameters
+from devices.plants.operator_hand import Grab, OperatorHand
 from hil.clock import SteppedClock
 from hil.protocols import bldc_drive_od as od
 from hil.protocols import cia402 as p
+from hil.protocols.cia402 import State
 
 CYCLE_US = 1000
 CYCLES = 400
@@ -92,3 +102,183 @@ def test_exact_held_steps_stay_within_bounds_of_the_sample_by_sample_reference(
     print(f"{name}: current {current_error:.3g} A, position {position_error:.3g} m")
     assert current_error <= current_bound_a
     assert position_error <= position_bound_m
+
+
+# --- the fast paths against their per-step form, bit for bit ----------------------------
+#
+# `HeldReferenceBldcDrive` is `BldcDrive`'s model stepped by the per-step methods with every
+# held-stretch check row evaluated; `BldcDrive` runs the plain periods on local variables
+# (`_run_periods`) and takes the held stretches' checks from a bound. Every float of the
+# state and every dictionary value must be the same bits after every cycle (the goldens in
+# tests/replay depend on it).
+
+MODES = {
+    "voltage": od.VOLTAGE_MODE,
+    "cst": int(p.Mode.CYCLIC_SYNC_TORQUE),
+    "csv": int(p.Mode.CYCLIC_SYNC_VELOCITY),
+    "csp": int(p.Mode.CYCLIC_SYNC_POSITION),
+}
+
+
+def _bits(value):
+    return struct.pack("<d", value) if isinstance(value, float) else value
+
+
+def _snapshot(drive) -> tuple:
+    m, s = drive.motor, drive.stage
+    state = (
+        m.current_a,
+        m.position_m,
+        m.velocity_m_s,
+        m.force_n,
+        m.applied_voltage_v,
+        s.applied_v,
+        s._commanded_v,
+        drive._current_integral_v,
+        drive._current_sample_a,
+        drive.current_reference_a,
+        drive._velocity_integral_a,
+        drive.loop_velocity_m_s,
+        drive.limit_active,
+        drive.power_on,
+        drive._plant_us,
+        drive._ramp,
+        drive._sls_override,
+        drive.drive.state,
+    )
+    return tuple(_bits(v) for v in state) + tuple(sorted(drive.store.values.items()))
+
+
+def _hand():
+    return OperatorHand([Grab(0.0, 0.0, 1000.0, 0.0)]).force_n  # held still: stiff load
+
+
+def _hand_release():
+    return OperatorHand([Grab(0.0, 0.08, 0.15, 0.05)]).force_n  # pull out, let go
+
+
+def _rod():
+    return lambda t_s, x_m, v_m_s: -20.0 * x_m + 2.0 * math.sin(3.0 * t_s)
+
+
+def _volts(k, cycle_us):
+    return [(od.TARGET_VOLTAGE, 0, round(4000 * math.sin(2 * math.pi * 5 * k * cycle_us * 1e-6)))]
+
+
+def _volt_step(k, cycle_us):
+    return [(od.TARGET_VOLTAGE, 0, 0 if k < 20 else 9000)]
+
+
+def _into_stop(k, cycle_us):
+    return [(od.TARGET_VOLTAGE, 0, 8000 if k < 300 else -2000)]
+
+
+def _torque(k, cycle_us):
+    return [(p.TARGET_TORQUE, 0, round(600 * math.sin(2 * math.pi * 5 * k * cycle_us * 1e-6)))]
+
+
+def _torque_big(k, cycle_us):
+    return [(p.TARGET_TORQUE, 0, 0 if k < 10 else 3000)]
+
+
+def _velocity_with_quick_stop(k, cycle_us):
+    out = [(p.TARGET_VELOCITY, 0, 0 if k < 5 else 100_000 if k < 120 else -50_000)]
+    if k == 150:
+        out.append((p.CONTROLWORD, 0, 0x0B))  # quick stop: the ramp, then disabled
+    if k == 200:
+        out.append((p.CONTROLWORD, 0, 0x0F))
+    return out
+
+
+def _positions(k, cycle_us):
+    return [(p.TARGET_POSITION, 0, round(40_000 * math.sin(2 * math.pi * 2 * k * cycle_us * 1e-6)))]
+
+
+TRIP_LOW = [(od.CURRENT_SENSE, 5, 1000)]  # trip at the rated current
+BIT_CASES = {
+    # name: (cycle_us, mode, load, commands, cycles, drive params, writes before enabling)
+    "voltage 400 hand": (400, "voltage", _hand, _volts, 300, {}, []),
+    "voltage 400 release": (400, "voltage", _hand_release, _volts, 500, {}, []),
+    "voltage trip": (400, "voltage", None, _volt_step, 120, {}, TRIP_LOW),
+    "voltage into stop": (1000, "voltage", None, _into_stop, 500, {}, []),
+    "voltage no lag": (1000, "voltage", _rod, _volts, 100, {"bandwidth_hz": 1e9}, []),
+    "cst 1000 rod": (1000, "cst", _rod, _torque, 200, {}, []),
+    "cst limited, stop, trip": (1000, "cst", _rod, _torque_big, 300, {}, []),
+    "cst 1230": (1230, "cst", _rod, _torque, 150, {}, []),
+    "csv 4000 quick stop": (4000, "csv", _rod, _velocity_with_quick_stop, 250, {}, []),
+    "csv 1000 quick stop": (1000, "csv", None, _velocity_with_quick_stop, 250, {}, []),
+    "csp 1000": (1000, "csp", _rod, _positions, 300, {}, []),
+    "csp 730": (730, "csp", _rod, _positions, 300, {}, []),
+}
+
+
+def run_bits(factory, case) -> list[tuple]:
+    cycle_us, mode, load, commands, cycles, params, writes = case
+    clock = SteppedClock(cycle_us)
+    drive = factory(2, clock, moving_mass_kg=5.8, **params)
+    drive.load = load() if load else None
+    store = drive.store
+    for index, sub, value in writes:
+        store.write_value(index, sub, value)
+    store.write_value(p.MODES_OF_OPERATION, 0, MODES[mode])
+    for cw in (0x06, 0x07, 0x0F):
+        store.write_value(p.CONTROLWORD, 0, cw)
+    trace = []
+    for k in range(cycles):
+        clock.step()
+        drive.on_sync_latched()
+        for index, sub, value in commands(k, cycle_us):
+            store.write_value(index, sub, value)
+        drive.step(clock.now_us)
+        trace.append(_snapshot(drive))
+    return trace
+
+
+@pytest.mark.parametrize("name", list(BIT_CASES))
+def test_fast_paths_are_bit_identical_to_the_per_step_form(name):
+    case = BIT_CASES[name]
+    reference = run_bits(HeldReferenceBldcDrive, case)
+    fast = run_bits(BldcDrive, case)
+    first = next((k for k, (a, b) in enumerate(zip(reference, fast)) if a != b), None)
+    assert first is None, f"{name}: the state differs from cycle {first} on"
+
+
+def test_the_bit_cases_reach_every_fast_path(monkeypatch):
+    """The cases above run plain periods, accept held stretches from the bound and after
+    an exact evaluation, refuse some, trip, hit an end stop and ramp."""
+    seen = collections.Counter()
+    run_periods, held, exceed = (
+        BldcDrive._run_periods,
+        BldcDrive._held_steps,
+        BldcDrive._held_rows_exceed,
+    )
+
+    def count_run(self, t, t_us):
+        reached = run_periods(self, t, t_us)
+        seen["run"] += reached != t
+        return reached
+
+    def count_held(self, periods, t_us):
+        taken = held(self, periods, t_us)
+        seen["held taken" if taken else "held refused"] += 1
+        return taken
+
+    def count_exceed(maps, w, group, level):
+        over = exceed(maps, w, group, level)
+        seen[f"exact check {group} {'over' if over else 'under'}"] += 1
+        return over
+
+    monkeypatch.setattr(BldcDrive, "_run_periods", count_run)
+    monkeypatch.setattr(BldcDrive, "_held_steps", count_held)
+    monkeypatch.setattr(BldcDrive, "_held_rows_exceed", staticmethod(count_exceed))
+    states, positions, ramps = set(), set(), 0
+    for case in BIT_CASES.values():
+        for snapshot in run_bits(BldcDrive, case):
+            states.add(snapshot[17])
+            positions.add(struct.unpack("<d", snapshot[1])[0])
+            ramps += snapshot[15] is not None
+    for what in ("run", "held taken", "held refused", "exact check 1 under", "exact check 1 over"):
+        assert seen[what] > 0, what
+    assert State.FAULT in states and State.QUICK_STOP_ACTIVE in states
+    assert LinearMotorParameters().travel_m[1] in positions  # the mover reached a stop
+    assert ramps > 0

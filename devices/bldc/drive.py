@@ -427,9 +427,22 @@ class BldcDrive(SafeMotionDrive, Cia402Axis, DriveLoops, CanopenDevice):
 
 class ReferenceBldcDrive(BldcDrive):
     """The drive integrated sample by sample through the per-step methods (the model the
-    fast paths of :class:`BldcDrive` are checked against; see tests and bench)."""
+    held steps of :class:`BldcDrive` are checked against within bounds; see tests and
+    bench)."""
 
     exact_held_steps = False
 
     def _integrate_to(self, t_us: int) -> None:
         self._integrate_per_call(t_us)
+
+
+class HeldReferenceBldcDrive(BldcDrive):
+    """:class:`BldcDrive`'s model by the per-step methods, its held steps with every check
+    row evaluated: the form the fast paths (``_run_periods``, the held steps' bound) must
+    match bit for bit (tests/test_bldc_fast_vs_reference.py, bench/bench_bldc.py)."""
+
+    def _integrate_to(self, t_us: int) -> None:
+        self._integrate_per_call(t_us)
+
+    def _held_steps(self, periods: int, t_us: int) -> bool:
+        return self._held_steps_exact(periods, t_us)

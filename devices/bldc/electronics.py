@@ -48,10 +48,14 @@ class PowerStage:
 
     def command(self, motor_v: float) -> float:
         """New duty for the coming PWM periods; returns the quantised voltage it stands for."""
+        self._commanded_v = self.duty_volts(motor_v)
+        return self._commanded_v
+
+    def duty_volts(self, motor_v: float) -> float:
+        """The voltage of the duty that ``command(motor_v)`` sets (limited, quantised)."""
         limit = self.dc_link_v
         motor_v = -limit if motor_v < -limit else limit if motor_v > limit else motor_v
-        self._commanded_v = round(motor_v / limit * DUTY_STEPS) * limit / DUTY_STEPS
-        return self._commanded_v
+        return round(motor_v / limit * DUTY_STEPS) * limit / DUTY_STEPS
 
     def off(self) -> None:
         self.applied_v = self._commanded_v = 0.0

@@ -20,6 +20,7 @@ fast path ``_integrate_to`` and the method-per-step reference
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -58,6 +59,9 @@ _VOLTAGE, _CSP, _CSV, _CST = (
 )
 SLS_RELEASE = 0.9  # torque/voltage modes: the speed-limit override ends below 90 % of the limit
 SLS_MARGIN = 0.97  # velocity references are clamped to 97 % of the limit: loop overshoot room
+#: a held stretch's check bound times this must stay under the level: far above the
+#: rounding of the rows it bounds (a few 1e-16 relative)
+_BOUND_MARGIN = 1.0 + 1e-9
 
 
 def pi_step(
@@ -69,6 +73,16 @@ def pi_step(
     if -limit < command < limit or command * error < 0:
         integral += ki * error * dt_s
     return max(-limit, min(limit, command)), integral
+
+
+class HeldMaps(NamedTuple):
+    """A held stretch's precomputed rows (``DriveLoops._build_held_maps``): for the checks
+    at every boundary, the current rows (group 0) and the PI command rows (group 1)."""
+
+    bounds: tuple  # per group, per column of the deviation basis: the largest magnitude
+    slack: tuple  # per group: the rounding slack per unit of the state's magnitude
+    columns: tuple  # per group, per column of the state vector: numpy, one row a boundary
+    final: list  # the rows of i, x, v, stage[, integral, sample, command] at the end
 
 
 class DriveLoops:
@@ -148,135 +162,232 @@ class DriveLoops:
         return False
 
     # --- plant and PWM ------------------------------------------------------------
+    #: step the periods after a velocity-loop interval's first one exactly by precomputed
+    #: matrices instead of one at a time (``_held_steps``; ReferenceBldcDrive: False)
+    exact_held_steps = True
+
     def _integrate_to(self, t_us: int) -> None:
         """Run PWM periods (and the loops due in them) from the plant's time up to ``t_us``.
 
-        The same float operations in the same order as :meth:`_integrate_per_call`
-        (the method-per-step reference kept in :class:`ReferenceBldcDrive`), with the
-        dictionary read once per call (nothing writes it inside) and the A/D sample,
-        current PI, PWM duty, power-stage lag and motor step of a full period inlined."""
+        The same float operations in the same order as :meth:`_integrate_per_call` (kept in
+        :class:`HeldReferenceBldcDrive`): whole periods with the power stage on run in
+        ``_run_periods`` on local variables; a partial period, a period that may trip, one
+        at an end stop and the power stage off go through the per-step methods
+        (``_period``)."""
         t = self._plant_us
         if t >= t_us or self._coast_at_rest(t, t_us):
             return
+        motor, stage = self.motor, self.stage
+        pwm_s = PWM_US * 1e-6
+        stops = (motor._low_m, motor._high_m)
+        while t < t_us:
+            if (
+                t % PWM_US == 0
+                and t_us - t >= PWM_US
+                and self.power_on
+                and motor._dt_s == pwm_s
+                and stage.bandwidth_hz > 0
+                and not (motor.velocity_m_s == 0.0 and motor.position_m in stops)
+            ):
+                reached = self._run_periods(t, t_us)
+                if reached != t:
+                    t = reached
+                    continue
+            t = self._period(t, t_us)
+        self._plant_us = t
+
+    def _integrate_per_call(self, t_us: int) -> None:
+        """The reference: one method call per PWM boundary, stage and motor step (and,
+        unless ``exact_held_steps`` is off, the held steps where ``_period`` takes them)."""
+        t = self._plant_us
+        while t < t_us:
+            t = self._period(t, t_us)
+        self._plant_us = t
+
+    def _period(self, t: int, t_us: int) -> int:
+        """From ``t`` to the next PWM boundary (or ``t_us``) by the per-step methods; after
+        the first period of a velocity-loop interval, the rest of the interval (up to
+        ``t_us``) by ``_held_steps`` if they apply. Returns the plant's new time."""
+        motor, stage = self.motor, self.stage
+        if t % PWM_US == 0:
+            self._pwm_boundary(t)
+        end = min((t // PWM_US + 1) * PWM_US, t_us)
+        dt_s = (end - t) * 1e-6
+        load = self.load
+        force = load(t * 1e-6, motor.position_m, motor.velocity_m_s) if load else 0.0
+        if not self.power_on:
+            motor.advance_mechanics(0.0, force, dt_s)
+            return end
+        held = (
+            self.exact_held_steps
+            and t % VELOCITY_LOOP_US == 0
+            and end - t == PWM_US
+            and stage.bandwidth_hz > 0
+            and dt_s == motor._dt_s
+            and not (
+                motor.velocity_m_s == 0.0 and motor.position_m in (motor._low_m, motor._high_m)
+            )
+            and self._ramp is None
+            and not self._sls_override
+        )
+        motor.advance(stage.mean_over(dt_s), force, dt_s)
+        if held:
+            periods = (min(t_us, t + VELOCITY_LOOP_US) - end) // PWM_US
+            if periods >= 1 and self._held_steps(periods, end):
+                end += periods * PWM_US
+        return end
+
+    def _run_periods(self, t: int, t_us: int) -> int:
+        """Whole PWM periods from ``t`` (a PWM boundary, power stage on, the motor's step
+        map the period's) to the end of the velocity-loop interval or ``t_us``: what
+        ``_period`` does, with the A/D sample, current PI or held duty, stage lag and motor
+        step of ``_pwm_boundary``, ``PowerStage.mean_over`` and ``LinearMotorAxis.advance``
+        written out on local variables. At a velocity-loop boundary it runs the velocity
+        loop and, after the first period, tries the held steps. It stops before a period
+        whose sample may trip (``_period`` takes that one) and after a period that ends at
+        or beyond an end stop. Returns where it stopped (``t`` if it did nothing)."""
         motor, stage = self.motor, self.stage
         values = self.store.values
         sensor = values[(od.CURRENT_SENSE, 1)]
         rated = values[(p.MOTOR_RATED_CURRENT, 0)] * 1e-3
         trip_a = values[(od.CURRENT_SENSE, 5)] * 1e-3 * rated
         mode = values[(p.MODES_OF_OPERATION, 0)]
+        boundary = t % VELOCITY_LOOP_US == 0
+        if boundary:  # from here on the interval's first period is done in this call
+            code = round(motor.current_a * sensor / LSB_V)
+            code = CODE_MIN if code < CODE_MIN else CODE_MAX if code > CODE_MAX else code
+            if abs(code * LSB_V / sensor) > trip_a:
+                return t
+            self._velocity_loop(control=self._ramp is not None or mode in (_CSV, _CSP))
+            if not self.power_on:  # a ramp ended at standstill: the period coasts
+                load = self.load
+                force = load(t * 1e-6, motor.position_m, motor.velocity_m_s) if load else 0.0
+                motor.advance_mechanics(0.0, force, PWM_US * 1e-6)
+                return t + PWM_US
+        stop = min(t_us, (t // VELOCITY_LOOP_US + 1) * VELOCITY_LOOP_US)
+        stop -= (stop - t) % PWM_US
+        ramping = self._ramp is not None or self._sls_override
+        held = boundary and self.exact_held_steps and not ramping
+        decay, mean_factor = stage.factors(PWM_US * 1e-6)
+        (p00, p01, p02, g00, g01, p10, p11, p12, g10, g11, p20, p21, p22, g20, g21) = motor._coeffs
+        low_m, high_m = motor._low_m, motor._high_m
+        load = self.load
+        i, x, v = motor.current_a, motor.position_m, motor.velocity_m_s
+        a, u = stage.applied_v, motor.applied_voltage_v
+        start = t
+        if mode == _VOLTAGE and not ramping:
+            # the duty is held; only the trip needs the sample, and it cannot trip while
+            # |i| is two A/D steps under the trip level (a boundary's was checked above)
+            c = stage.duty_volts(self.drive_gain * code_volts(self.dac_code))
+            safe_a = trip_a - 2 * LSB_V / sensor
+            checked = boundary
+            while t < stop:
+                if not checked and not -safe_a < i < safe_a:
+                    break
+                checked = False
+                force = load(t * 1e-6, x, v) if load else 0.0
+                gap = a - c
+                a = c + gap * decay
+                u = c + gap * mean_factor
+                i, x, v = (
+                    p00 * i + p01 * x + p02 * v + g00 * u + g01 * force,
+                    p10 * i + p11 * x + p12 * v + g10 * u + g11 * force,
+                    p20 * i + p21 * x + p22 * v + g20 * u + g21 * force,
+                )
+                t += PWM_US
+                if not low_m < x < high_m:
+                    break
+                if held:
+                    held = False
+                    self.limit_active = self.dac_code in (-2048, 2047)
+                    self._keep_run(i, x, v, u, a, c)
+                    periods = (stop - t) // PWM_US
+                    if periods >= 1 and self._held_steps(periods, t):
+                        return t + periods * PWM_US
+            if t != start:
+                self.limit_active = self.dac_code in (-2048, 2047)
+                self._keep_run(i, x, v, u, a, c)
+            return t
+        if mode == _CST and not ramping:
+            torque_limit = min(
+                values[(p.MAX_CURRENT, 0)] * 1e-3 * rated,
+                values[(p.MAX_TORQUE, 0)] * 1e-3 * rated,
+            )
+            reference = values[(p.TARGET_TORQUE, 0)] * 1e-3 * rated
+            torque_limited = abs(reference) > torque_limit
+            reference = max(-torque_limit, min(torque_limit, reference))
+        elif mode not in (_CSV, _CSP) and not ramping:
+            reference = 0.0  # no mode: hold zero current
+        else:
+            reference = self.current_reference_a
+        own_reference = not ramping and mode not in (_CSV, _CSP)
         kp, ki = values[(od.CURRENT_LOOP, 1)], values[(od.CURRENT_LOOP, 2)]
         limit = stage.dc_link_v
-        if mode == _CST:
-            torque_limit = min(
-                values[(p.MAX_CURRENT, 0)] * 1e-3 * rated, values[(p.MAX_TORQUE, 0)] * 1e-3 * rated
-            )
-            torque = values[(p.TARGET_TORQUE, 0)] * 1e-3 * rated
-            torque_limited = abs(torque) > torque_limit
-            torque = max(-torque_limit, min(torque_limit, torque))
-        dac_volts = code_volts(self.dac_code)
-        dac_limited = self.dac_code in (-2048, 2047)
         pwm_s = PWM_US * 1e-6
-        if stage.bandwidth_hz > 0:
-            stage.factors(pwm_s)  # cached for the inlined full periods
-        load = self.load
-        low_m, high_m = motor._low_m, motor._high_m
-        k_f = motor._force_constant
-        while t < t_us:
-            if t % PWM_US == 0 and self.power_on:
-                i = motor.current_a
-                code = round(i * sensor / LSB_V)
-                code = CODE_MIN if code < CODE_MIN else CODE_MAX if code > CODE_MAX else code
-                sample_a = code * LSB_V / sensor
-                if abs(sample_a) > trip_a:
-                    self._trip(EmcyCode.CONTINUOUS_OVER_CURRENT)
-                else:
-                    if t % VELOCITY_LOOP_US == 0:
-                        self._velocity_loop(control=self._ramp is not None or mode in (_CSV, _CSP))
-                    if self.power_on:
-                        ramping = self._ramp is not None or self._sls_override
-                        if mode == _VOLTAGE and not ramping:
-                            self.limit_active = dac_limited
-                            stage.command(self.drive_gain * dac_volts)
-                        else:
-                            if mode == _CST and not ramping:
-                                self.limit_active = torque_limited
-                                self.current_reference_a = torque
-                            elif mode not in (_CSV, _CSP) and not ramping:
-                                self.current_reference_a = 0.0  # no mode: hold zero current
-                            error = self.current_reference_a - self._current_sample_a
-                            self._current_sample_a = sample_a
-                            integral = self._current_integral_v
-                            command = kp * error + integral
-                            if -limit < command < limit or command * error < 0:
-                                self._current_integral_v = integral + ki * error * pwm_s
-                            command = (
-                                -limit
-                                if command < -limit
-                                else (limit if command > limit else command)
-                            )
-                            stage._commanded_v = (
-                                round(command / limit * DUTY_STEPS) * limit / DUTY_STEPS
-                            )
-            end = (t // PWM_US + 1) * PWM_US
-            if end > t_us:
-                end = t_us
-            dt_s = (end - t) * 1e-6
-            force = load(t * 1e-6, motor.position_m, motor.velocity_m_s) if load else 0.0
-            if not self.power_on:
-                motor.advance_mechanics(0.0, force, dt_s)
-            elif (
-                end - t != PWM_US
-                or stage.bandwidth_hz <= 0
-                or dt_s != motor._dt_s
-                or (motor.velocity_m_s == 0.0 and motor.position_m in (low_m, high_m))
-            ):
-                motor.advance(stage.mean_over(dt_s), force, dt_s)
-            else:  # a full period of the free mover: PowerStage.mean_over, LinearMotorAxis.advance
-                decay, mean_factor = stage._decay[dt_s]
-                target = stage._commanded_v
-                gap = stage.applied_v - target
-                stage.applied_v = target + gap * decay
-                u = target + gap * mean_factor
-                i, x, v = motor.current_a, motor.position_m, motor.velocity_m_s
-                (p00, p01, p02, g00, g01, p10, p11, p12, g10, g11, p20, p21, p22, g20, g21) = (
-                    motor._coeffs
-                )
-                i_next = p00 * i + p01 * x + p02 * v + g00 * u + g01 * force
-                x_next = p10 * i + p11 * x + p12 * v + g10 * u + g11 * force
-                v_next = p20 * i + p21 * x + p22 * v + g20 * u + g21 * force
-                if x_next < low_m:
-                    x_next, v_next = low_m, 0.0
-                elif x_next > high_m:
-                    x_next, v_next = high_m, 0.0
-                motor.current_a, motor.position_m, motor.velocity_m_s = i_next, x_next, v_next
-                motor.force_n = k_f * i_next
-                motor.applied_voltage_v = u
-                if self.exact_held_steps and t % VELOCITY_LOOP_US < PWM_US:
-                    ramping = self._ramp is not None or self._sls_override
-                    if self.power_on and not ramping:
-                        segment_end = min(t_us, (t // VELOCITY_LOOP_US + 1) * VELOCITY_LOOP_US)
-                        periods = (segment_end - end) // PWM_US
-                        if periods >= 1 and self._held_steps(
-                            periods, mode == _VOLTAGE, end, kp, ki, trip_a, sensor
-                        ):
-                            end += periods * PWM_US
-            t = end
-        self._plant_us = t
+        integral, sample = self._current_integral_v, self._current_sample_a
+        c = stage._commanded_v
+        while t < stop:
+            code = round(i * sensor / LSB_V)
+            code = CODE_MIN if code < CODE_MIN else CODE_MAX if code > CODE_MAX else code
+            sample_a = code * LSB_V / sensor
+            if abs(sample_a) > trip_a:
+                break
+            error = reference - sample
+            sample = sample_a
+            command = kp * error + integral
+            if -limit < command < limit:
+                integral = integral + ki * error * pwm_s
+            else:
+                if command * error < 0:
+                    integral = integral + ki * error * pwm_s
+                command = -limit if command < -limit else (limit if command > limit else command)
+            c = round(command / limit * DUTY_STEPS) * limit / DUTY_STEPS
+            force = load(t * 1e-6, x, v) if load else 0.0
+            gap = a - c
+            a = c + gap * decay
+            u = c + gap * mean_factor
+            i, x, v = (
+                p00 * i + p01 * x + p02 * v + g00 * u + g01 * force,
+                p10 * i + p11 * x + p12 * v + g10 * u + g11 * force,
+                p20 * i + p21 * x + p22 * v + g20 * u + g21 * force,
+            )
+            t += PWM_US
+            if not low_m < x < high_m:
+                break
+            if held:
+                held = False
+                self._current_integral_v, self._current_sample_a = integral, sample
+                if own_reference:
+                    self.current_reference_a = reference
+                    if mode == _CST:
+                        self.limit_active = torque_limited
+                self._keep_run(i, x, v, u, a, c)
+                periods = (stop - t) // PWM_US
+                if periods >= 1 and self._held_steps(periods, t):
+                    return t + periods * PWM_US
+        if t != start:
+            self._current_integral_v, self._current_sample_a = integral, sample
+            if own_reference:
+                self.current_reference_a = reference
+                if mode == _CST:
+                    self.limit_active = torque_limited
+            self._keep_run(i, x, v, u, a, c)
+        return t
 
-    #: step the periods after a segment's first one (to the next velocity-loop boundary)
-    #: exactly by precomputed matrices instead of one at a time (ReferenceBldcDrive: False)
-    exact_held_steps = True
+    def _keep_run(self, i: float, x: float, v: float, u: float, a: float, c: float) -> None:
+        """A run's state into the motor and the stage (what ``advance`` leaves: an end stop
+        crossed puts the mover on the stop at rest)."""
+        motor = self.motor
+        if x < motor._low_m:
+            x, v = motor._low_m, 0.0
+        elif x > motor._high_m:
+            x, v = motor._high_m, 0.0
+        motor.current_a, motor.position_m, motor.velocity_m_s = i, x, v
+        motor.force_n = motor._force_constant * i
+        motor.applied_voltage_v = u
+        self.stage.applied_v, self.stage._commanded_v = a, c
 
-    def _held_steps(
-        self,
-        periods: int,
-        voltage: bool,
-        t_us: int,
-        kp: float,
-        ki: float,
-        trip_a: float,
-        sensor: float,
-    ) -> bool:
+    def _held_steps(self, periods: int, t_us: int) -> bool:
         """Advance ``periods`` whole PWM periods from ``t_us`` at once, if no clamp can act.
 
         Voltage mode: the duty is held, the state [i, x, v, stage] goes by the period map's
@@ -284,14 +395,102 @@ class DriveLoops:
         target change only at velocity-loop boundaries and writes), the closed loop
         [i, x, v, stage, PI integral, previous A/D sample] goes by the power of its period
         map, without the A/D and duty quantisation. The load force is sampled at ``t_us``
-        and held. Checked at every boundary from precomputed rows: the PI command inside
-        the DC link (no anti-windup, no duty clamp) and the current below the trip level;
-        end stops: the mover must start 1 mm off them at under 0.5 m/s (it cannot cover
-        1 mm in 1 ms then) and end inside. Returns False (nothing changed) otherwise."""
+        and held. Checked at every boundary: the PI command inside the DC link (no
+        anti-windup, no duty clamp) and the current below the trip level; end stops: the
+        mover must start 1 mm off them at under 0.5 m/s (it cannot cover 1 mm in 1 ms then)
+        and end inside. Returns False (nothing changed) otherwise.
+
+        The checks take a bound first (``_held_bound``): under it every boundary passes;
+        otherwise every boundary's row is evaluated as ``_held_steps_exact`` does, so the
+        answer and the state are the same bits."""
+        inputs = self._held_inputs(periods, t_us)
+        if inputs is None:
+            return False
+        maps, w, trip, voltage = inputs
+        deviations = self._held_deviations(w, voltage)
+        if not self._held_bound(maps, 0, deviations, w) < trip and self._held_rows_exceed(
+            maps, w, 0, trip
+        ):
+            return False
+        if not voltage:
+            limit = self.stage.dc_link_v
+            if not self._held_bound(maps, 1, deviations, w) < limit and self._held_rows_exceed(
+                maps, w, 1, limit
+            ):
+                return False
+        state = []
+        for row in maps.final:
+            total = row[0] * w[0]  # left to right: the bits of the numpy rows
+            for k in range(1, len(w)):
+                total = total + row[k] * w[k]
+            state.append(total)
+        return self._take_held_state(state, voltage)
+
+    def _held_deviations(self, w: tuple, voltage: bool) -> tuple:
+        """The held stretch's state in the basis of ``HeldMaps.bounds``: current, position,
+        velocity, then how far the stage (and the duty or the PI integral) is from
+        R i + K_E v, the sample and the reference from i, and the force."""
+        params = self.motor.params
+        i0, v0 = w[0], w[2]
+        base = params.resistance_ohm * i0 + params.back_emf_v_s_m * v0
+        if voltage:
+            return (i0, w[1], v0, w[3] - base, w[4] - base, w[5])
+        return (i0, w[1], v0, w[3] - base, w[4] - base, w[5] - i0, w[6] - i0, w[7])
+
+    @staticmethod
+    def _held_bound(maps, group: int, deviations: tuple, w: tuple) -> float:
+        """An upper bound of the magnitude of every boundary's row of check ``group``
+        (0 current, 1 PI command), as computed in floats: the triangle inequality in the
+        deviation basis, plus a slack for the rounding of the basis change and of the
+        rows (the slack is 1e-9 of a bound on the terms, about 1e6 times the rounding)."""
+        total = 0.0
+        for m, value in zip(maps.bounds[group], deviations):
+            total += m * abs(value)
+        size = 0.0
+        for value in w:
+            size += abs(value)
+        return total * _BOUND_MARGIN + maps.slack[group] * size
+
+    @staticmethod
+    def _held_rows_exceed(maps, w, group: int, level: float) -> bool:
+        """Does any boundary's row of check ``group`` (0 current, 1 PI command) reach
+        ``level`` in magnitude? (numpy, elementwise in the fixed order of the terms)"""
+        columns = maps.columns[group]
+        rows = columns[0] * w[0]
+        for column, value in zip(columns[1:], w[1:]):
+            rows = rows + column * value
+        return bool(abs(rows).max() >= level)
+
+    def _held_steps_exact(self, periods: int, t_us: int) -> bool:
+        """``_held_steps`` with every row evaluated (numpy, elementwise, fixed order): the
+        form before the bound (HeldReferenceBldcDrive; tests compare the two)."""
+        inputs = self._held_inputs(periods, t_us)
+        if inputs is None:
+            return False
+        maps, w, trip, voltage = inputs
+        if self._held_rows_exceed(maps, w, 0, trip):
+            return False
+        if not voltage and self._held_rows_exceed(maps, w, 1, self.stage.dc_link_v):
+            return False
+        final = maps.final
+        columns = [np.array([row[k] for row in final]) for k in range(len(w))]
+        rows = columns[0] * w[0]
+        for column, value in zip(columns[1:], w[1:]):
+            rows = rows + column * value
+        return self._take_held_state(rows.tolist(), voltage)
+
+    def _held_inputs(self, periods: int, t_us: int):
+        """(maps, state vector, trip level, voltage mode) of a held stretch, or None if the
+        mover is near an end stop or fast. Samples the load at ``t_us``."""
         motor, stage = self.motor, self.stage
         x0, v0 = motor.position_m, motor.velocity_m_s
         if not (motor._low_m + 1e-3 < x0 < motor._high_m - 1e-3 and -0.5 < v0 < 0.5):
-            return False
+            return None
+        values = self.store.values
+        voltage = values[(p.MODES_OF_OPERATION, 0)] == _VOLTAGE
+        kp, ki = values[(od.CURRENT_LOOP, 1)], values[(od.CURRENT_LOOP, 2)]
+        sensor = values[(od.CURRENT_SENSE, 1)]
+        trip_a = values[(od.CURRENT_SENSE, 5)] * 1e-3 * (values[(p.MOTOR_RATED_CURRENT, 0)] * 1e-3)
         key = (voltage, periods, kp, ki, motor._dt_s)
         maps = self._held_maps.get(key)
         if maps is None:
@@ -312,16 +511,12 @@ class DriveLoops:
                 self.current_reference_a,
                 force,
             )
-        columns, n_checks = maps
-        rows = columns[0] * w[0]  # every row at once: elementwise numpy, fixed order
-        for column, value in zip(columns[1:], w[1:]):
-            rows = rows + column * value
-        trip = trip_a * 0.999 - LSB_V / sensor
-        if abs(rows[:n_checks]).max() >= trip:
-            return False
-        if not voltage and abs(rows[n_checks : 2 * n_checks]).max() >= stage.dc_link_v:
-            return False
-        state = rows[-7:].tolist()
+        return maps, w, trip_a * 0.999 - LSB_V / sensor, voltage
+
+    def _take_held_state(self, state: list[float], voltage: bool) -> bool:
+        """The end of a held stretch (i, x, v, stage[, integral, sample, command]) if it
+        ends inside the travel."""
+        motor, stage = self.motor, self.stage
         if not motor._low_m < state[1] < motor._high_m:
             return False
         motor.current_a, motor.position_m, motor.velocity_m_s = state[0], state[1], state[2]
@@ -336,7 +531,7 @@ class DriveLoops:
         """The rows of the period map's powers (pure Python products, fixed order).
 
         Vector voltage: [i, x, v, stage, duty, F]; current loop: [i, x, v, stage,
-        integral, sample, reference, F] (plus, in the result, the last PI command)."""
+        integral, sample, reference, F]."""
         motor, stage = self.motor, self.stage
         (p00, p01, p02, g00, g01, p10, p11, p12, g10, g11, p20, p21, p22, g20, g21) = motor._coeffs
         decay, mean_factor = stage.factors(PWM_US * 1e-6)
@@ -379,39 +574,53 @@ class DriveLoops:
             ]
 
         power = [[float(r == col) for col in range(n)] for r in range(n)]
-        checks = []
+        i_rows, c_rows = [], []
         for _ in range(periods):
             c_at = [sum_fixed(c_row[k] * power[k][col] for k in range(n)) for col in range(n)]
-            checks.append((tuple(power[0]), None if voltage else tuple(c_at)))
-            last_c = c_at
+            i_rows.append(tuple(power[0]))
+            c_rows.append(tuple(c_at))
             power = times(step, power)
-        final = [power[r] for r in range(4 if voltage else 6)]
-        final.append(last_c)
-        final.extend([0.0] * n for _ in range(7 - len(final)))
-        rows = [i_row for i_row, _ in checks]
+        final = [tuple(power[r]) for r in range(4 if voltage else 6)]
         if not voltage:
-            rows += [c_row for _, c_row in checks]
-        rows += final  # the last 7: i, x, v, stage, integral, sample, command
-        columns = tuple(np.array([row[col] for row in rows]) for col in range(n))
-        return columns, len(checks)
+            final.append(c_rows[-1])  # the last boundary's command is the held duty
 
-    def _integrate_per_call(self, t_us: int) -> None:
-        """The reference: one method call per PWM boundary, stage and motor step."""
-        t = self._plant_us
-        motor, stage = self.motor, self.stage
-        while t < t_us:
-            if t % PWM_US == 0:
-                self._pwm_boundary(t)
-            end = min((t // PWM_US + 1) * PWM_US, t_us)
-            dt_s = (end - t) * 1e-6
-            load = self.load
-            force = load(t * 1e-6, motor.position_m, motor.velocity_m_s) if load else 0.0
-            if self.power_on:
-                motor.advance(stage.mean_over(dt_s), force, dt_s)
-            else:
-                motor.advance_mechanics(0.0, force, dt_s)
-            t = end
-        self._plant_us = t
+        params = motor.params
+        r_ohm, k_e = params.resistance_ohm, params.back_emf_v_s_m
+
+        def deviation_bounds(rows):
+            """Per column of the deviation basis (``_held_deviations``), the largest
+            magnitude over the boundaries: a, the duty or integral move with R i + K_E v,
+            the sample and the reference with i."""
+            tied = (3, 4)
+            with_i = () if voltage else (5, 6)
+            out = []
+            for col in range(n):
+                values = []
+                for row in rows:
+                    if col == 0:
+                        value = row[0] + sum(r_ohm * row[j] for j in tied)
+                        value += sum(row[j] for j in with_i)
+                    elif col == 2:
+                        value = row[2] + sum(k_e * row[j] for j in tied)
+                    else:
+                        value = row[col]
+                    values.append(abs(value))
+                out.append(max(values))
+            return tuple(out)
+
+        def slack(rows):
+            largest = max(abs(value) for row in rows for value in row)
+            return 1e-9 * largest * (1.0 + r_ohm + k_e) ** 2
+
+        return HeldMaps(
+            (deviation_bounds(i_rows), deviation_bounds(c_rows)),
+            (slack(i_rows), slack(c_rows)),
+            tuple(
+                tuple(np.array([row[col] for row in rows]) for col in range(n))
+                for rows in (i_rows, c_rows)
+            ),
+            final,
+        )
 
     def _pwm_boundary(self, t_us: int) -> None:
         """Start of a PWM period: protection sample, loops, new duty."""
