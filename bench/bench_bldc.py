@@ -9,19 +9,30 @@
    source's loop rate): simulated seconds per wall second on the lean
    in-process bus, next to the same run on python-can's ``virtual`` interface.
 
-3. The drive's own cost per 1 ms cycle (process CPU, one drive in cst with a rod
-   load, no bus): the sample-by-sample reference (`ReferenceBldcDrive`) against
-   the drive as it runs (inlined period loop plus exact held-interval steps),
-   and the XY rod scenario's real-time factor with each.
+3. The drive's own cost per 1 ms of device time (process CPU, one drive, no bus)
+   in the four ways the scenarios drive it (voltage mode at 400 us with the hand,
+   cst with the rod, csv at 4 ms, csp), interleaved, medians: the sample-by-sample
+   reference (`ReferenceBldcDrive`), the per-step form of the drive's own model
+   (`HeldReferenceBldcDrive`, the same bits as the fast drive) and the drive as it
+   runs; then the XY rod scenario's real-time factor with the per-step form and
+   with the fast drive. ``--baseline REV`` also runs the same drive cases under the
+   tree of a git revision (git archive), alternating subprocesses: old form against
+   new form.
 
-    python bench/bench_bldc.py [--duration S] [--calls N]
+    python bench/bench_bldc.py [--duration S] [--calls N] [--reps N] [--baseline REV]
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -89,25 +100,55 @@ def xy_speed(duration_s: float) -> None:
     )
 
 
-def drive_cycle_cpu_us(factory, cycles: int) -> float:
-    """Process CPU per 1 ms cycle of one drive in cst, sine target torque, rod load."""
-    from devices.bldc.drive import BldcDrive  # noqa: F401  (import cost outside the timing)
+#: one drive, no bus, the way the scenarios drive it: (cycle µs, mode, load, target object,
+#: target per cycle k); the loads are those of the linear_axis and xy_rod worlds
+DRIVE_CASES = {
+    "voltage, 400 us, hand (current_step)": (
+        400,
+        -1,
+        "hand",
+        0x2010,
+        lambda k: _sine(k, 4000, 2e-3),
+    ),
+    "cst, 1 ms, rod (xy_rod)": (1000, 10, "rod", 0x6071, lambda k: _sine(k, 300, 0.5e-3)),
+    "csv, 4 ms, rod (cell_safety)": (4000, 9, "rod", 0x60FF, lambda k: _sine(k, 40_000, 2e-3)),
+    "csp, 1 ms (impact_study)": (1000, 8, None, 0x607A, lambda k: _sine(k, 20_000, 1e-3)),
+}
+
+
+def _sine(k: int, amplitude: float, cycles_per_step: float) -> int:
+    return round(amplitude * math.sin(2 * math.pi * cycles_per_step * k))
+
+
+def drive_cycle_cpu_us(factory, case, cycles: int) -> float:
+    """Process CPU per 1 ms of device time of one drive stepped as a stepped run does
+    (SYNC: encoder latch and A/D, the target written, the firmware step), after 50 cycles
+    of warm-up (the held-step maps are built once per drive)."""
+    from devices.plants.linear_motor import FlexibleRod
+    from devices.plants.operator_hand import Grab, OperatorHand
     from hil.clock import SteppedClock
     from hil.protocols import cia402 as p
 
-    clock = SteppedClock(1000)
+    cycle_us, mode, load, target, command = case
+    clock = SteppedClock(cycle_us)
     drive = factory(2, clock, moving_mass_kg=5.8)
-    drive.load = lambda t_s, x_m, v_m_s: -200.0 * x_m  # stiff enough to stay off the stops
+    if load == "hand":  # held still: the stiff hand of current_step
+        drive.load = OperatorHand([Grab(0.0, 0.0, 1000.0, 0.0)]).force_n
+    elif load == "rod":
+        drive.load = FlexibleRod().force_y_n
     store = drive.store
-    store.write_value(p.MODES_OF_OPERATION, 0, int(p.Mode.CYCLIC_SYNC_TORQUE))
+    store.write_value(p.MODES_OF_OPERATION, 0, mode)
     for cw in (0x06, 0x07, 0x0F):
         store.write_value(p.CONTROLWORD, 0, cw)
-    start = time.process_time()
-    for k in range(cycles):
+    start = None
+    for k in range(50 + cycles):
+        if k == 50:
+            start = time.process_time()
         clock.step()
         drive.on_sync_latched()
-        store.write_value(p.TARGET_TORQUE, 0, round(300 * math.sin(2 * math.pi * 0.5e-3 * k)))
-    return (time.process_time() - start) / cycles * 1e6
+        store.write_value(target, 0, command(k))
+        drive.step(clock.now_us)
+    return (time.process_time() - start) / (cycles * cycle_us) * 1e9
 
 
 def xy_real_time_factor(duration_s: float) -> float:
@@ -116,15 +157,43 @@ def xy_real_time_factor(duration_s: float) -> float:
     return result.simulated_s / (time.process_time() - start)
 
 
-def drive_costs(duration_s: float) -> None:
-    from devices.bldc.drive import BldcDrive, ReferenceBldcDrive
+def drive_costs_json(cycles: int) -> None:
+    """``--drive-json``: this tree's BldcDrive per case, as JSON (run under a baseline's
+    PYTHONPATH by ``--baseline``)."""
+    from devices.bldc.drive import BldcDrive
 
-    cycles = max(200, int(duration_s * 500))
-    reference = drive_cycle_cpu_us(ReferenceBldcDrive, cycles)
-    fast = drive_cycle_cpu_us(BldcDrive, cycles)
-    print(f"BLDC drive CPU per 1 ms cycle (cst, {cycles} cycles, process time):")
-    print(f"  {'reference, per period':28s} {reference:7.1f} us")
-    print(f"  {'fast (as it runs)':28s} {fast:7.1f} us   ({reference / fast:.1f}x faster)")
+    print(
+        json.dumps(
+            {
+                name: drive_cycle_cpu_us(BldcDrive, case, cycles)
+                for name, case in DRIVE_CASES.items()
+            }
+        )
+    )
+
+
+def drive_costs(duration_s: float, reps: int) -> None:
+    from devices.bldc.drive import BldcDrive, HeldReferenceBldcDrive, ReferenceBldcDrive
+
+    cycles = max(200, int(duration_s * 250))
+    forms = {
+        "sample by sample": ReferenceBldcDrive,
+        "per-step form": HeldReferenceBldcDrive,
+        "fast (as it runs)": BldcDrive,
+    }
+    figures = {name: {form: [] for form in forms} for name in DRIVE_CASES}
+    for _ in range(reps):  # interleaved: a load change hits every form alike
+        for name, case in DRIVE_CASES.items():
+            for form, factory in forms.items():
+                figures[name][form].append(drive_cycle_cpu_us(factory, case, cycles))
+    print(f"BLDC drive CPU per 1 ms of device time (one drive, no bus, median of {reps}):")
+    for name, by_form in figures.items():
+        fast = statistics.median(by_form["fast (as it runs)"])
+        print(f"  {name}")
+        for form, values in by_form.items():
+            us = statistics.median(values)
+            ratio = "" if form.startswith("fast") else f"   (fast is {us / fast:.1f}x faster)"
+            print(f"    {form:26s} {us:7.1f} us{ratio}")
     fast_rtf = xy_real_time_factor(duration_s)
     fast_integrate = BldcDrive._integrate_to
     BldcDrive._integrate_to = BldcDrive._integrate_per_call
@@ -135,18 +204,62 @@ def drive_costs(duration_s: float) -> None:
     print(
         f"XY rod scenario (1 ms cycle, 2 drives), {duration_s:g} s simulated, CPU real-time factor:"
     )
-    print(f"  {'reference drives':28s} {reference_rtf:6.2f}x")
+    print(f"  {'per-step form drives':28s} {reference_rtf:6.2f}x")
     print(f"  {'fast drives':28s} {fast_rtf:6.2f}x   ({fast_rtf / reference_rtf:.2f}x)")
+
+
+def baseline_costs(revision: str, duration_s: float, reps: int) -> None:
+    """This tree's drive against the drive of ``revision`` (git archive into a temporary
+    directory), the same cases, subprocesses alternating between the two trees."""
+    root = Path(__file__).resolve().parents[1]
+    cycles = max(200, int(duration_s * 250))
+    with tempfile.TemporaryDirectory(prefix="bench_bldc_") as baseline:
+        archive = subprocess.run(
+            ["git", "-C", str(root), "archive", revision], check=True, capture_output=True
+        ).stdout
+        subprocess.run(["tar", "-x", "-C", baseline], input=archive, check=True)
+        trees = {revision: baseline, "this tree": str(root)}
+        figures = {tree: [] for tree in trees}
+        for _ in range(reps):
+            for tree, path in trees.items():
+                env = dict(os.environ, PYTHONPATH=path)
+                out = subprocess.run(
+                    [sys.executable, __file__, "--drive-json", "--cycles", str(cycles)],
+                    env=env,
+                    cwd=path,
+                    check=True,
+                    capture_output=True,
+                    text=True,
+                ).stdout
+                figures[tree].append(json.loads(out.splitlines()[-1]))
+    print(
+        f"BLDC drive CPU per 1 ms of device time, {revision} against this tree (median of {reps}):"
+    )
+    for name in DRIVE_CASES:
+        old = statistics.median(run[name] for run in figures[revision])
+        new = statistics.median(run[name] for run in figures["this tree"])
+        print(f"  {name:40s} {old:7.1f} -> {new:7.1f} us   ({old / new:.2f}x)")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=2.0)
     parser.add_argument("--calls", type=int, default=20000)
+    parser.add_argument("--reps", type=int, default=3, help="interleaved repeats (medians)")
+    parser.add_argument(
+        "--baseline", metavar="REV", help="also: this tree's drive against REV's (git)"
+    )
+    parser.add_argument("--drive-json", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--cycles", type=int, default=500, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.drive_json:
+        drive_costs_json(args.cycles)
+        return
     t0 = time.perf_counter()
     controller_costs(args.calls)
-    drive_costs(args.duration)
+    drive_costs(args.duration, args.reps)
+    if args.baseline:
+        baseline_costs(args.baseline, args.duration, args.reps)
     xy_speed(args.duration)
     print(f"(bench took {time.perf_counter() - t0:.1f} s)")
 

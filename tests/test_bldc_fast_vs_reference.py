@@ -10,13 +10,15 @@
    where `BldcDrive` takes them) stepped by the per-step methods, with every check row of
    a held stretch evaluated; `BldcDrive` runs the periods between on local variables and
    checks a held stretch by a bound first. Every state float and dictionary value agree
-   after every cycle, in every mode, through trips, end stops and ramps.
+   after every cycle, in every mode, through trips, end stops and ramps. The operator
+   hand's force (the linear_axis world's load) against its written-out form, bit for bit.
 """
 
 from __future__ import annotations
 
 import collections
 import math
+import random
 import struct
 
 import pytest
@@ -282,3 +284,25 @@ def test_the_bit_cases_reach_every_fast_path(monkeypatch):
     assert State.FAULT in states and State.QUICK_STOP_ACTIVE in states
     assert LinearMotorParameters().travel_m[1] in positions  # the mover reached a stop
     assert ramps > 0
+
+
+@pytest.mark.parametrize("monotonic", [True, False], ids=["forward in time", "any order"])
+def test_operator_hand_force_is_the_reference_force_bit_for_bit(monotonic):
+    """The drive's load in the linear_axis world (called every PWM period): the cached
+    hold point gives the bits of the force written out from the grabs."""
+    rng = random.Random(14)
+    grabs = [
+        Grab(0.0, 0.0, 0.4, 0.0),  # held at once
+        Grab(0.3, 0.08, 0.9, 0.25),  # overlaps the first: the first still wins until 0.4
+        Grab(1.0, -0.05, 1.6, 0.5, stiffness_n_m=5000.0, damping_ns_m=50.0),
+    ]
+    pushes = [(0.2, 0.0), (0.5, 30.0), (0.5, -10.0), (1.2, 0.0)]
+    times = [k * 5e-5 for k in range(34_000)]  # PWM instants over 1.7 s
+    if not monotonic:
+        rng.shuffle(times)
+    for pushes_used in ((), pushes):
+        fast, reference = OperatorHand(grabs, pushes_used), OperatorHand(grabs, pushes_used)
+        for t in times:
+            x, v = rng.uniform(-0.1, 0.1), rng.uniform(-0.5, 0.5)
+            a, b = fast.force_n(t, x, v), reference.reference_force_n(t, x, v)
+            assert struct.pack("<d", a) == struct.pack("<d", b), (t, x, v)

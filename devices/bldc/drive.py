@@ -38,7 +38,17 @@ import math
 from typing import Callable
 
 from devices.bldc.electronics import LSB_V, PowerStage, converter_code
-from devices.bldc.loops import _CSP, _CSV, _CST, PWM_US, DriveLoops
+from devices.bldc.loops import (
+    _CSP,
+    _CST,
+    _CSV,
+    _MODE,
+    _POSITION_DEMAND,
+    _RATED_CURRENT,
+    _SENSOR_SCALE,
+    PWM_US,
+    DriveLoops,
+)
 from devices.canopen.node import CanopenDevice
 from devices.canopen.objects import one_of
 from devices.cia402 import Cia402Axis, Reaction
@@ -66,6 +76,15 @@ _FOLLOWS, _LIMIT, _FOLLOWING_ERROR = (
     int(SW.FOLLOWING_ERROR),
 )
 _RAMP_STATES = (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE)
+_CYCLIC_MODES = (_CSP, _CSV, _CST)
+# the per-SYNC dictionary keys (built once: a values lookup per SYNC, no tuple each time)
+_STATUSWORD = (p.STATUSWORD, 0)
+_POSITION_ACTUAL, _VELOCITY_ACTUAL = (p.POSITION_ACTUAL, 0), (p.VELOCITY_ACTUAL, 0)
+_FOLLOWING_ERROR_ACTUAL = (p.FOLLOWING_ERROR_ACTUAL, 0)
+_DIGITAL_INPUTS = (p.DIGITAL_INPUTS, 0)
+_AD_CODE = (od.CURRENT_SENSE, 2)
+_CURRENT_ACTUAL, _TORQUE_ACTUAL = (p.CURRENT_ACTUAL, 0), (p.TORQUE_ACTUAL, 0)
+_VOLTAGE_ACTUAL = (od.VOLTAGE_ACTUAL, 0)
 
 #: external force on the mover, N: f(t_s, position_m, velocity_m_s)
 LoadForce = Callable[[float, float, float], float]
@@ -134,6 +153,9 @@ class BldcDrive(SafeMotionDrive, Cia402Axis, DriveLoops, CanopenDevice):
         self.drive_gain = params["drive_gain"]
         self.bandwidth_hz = params["bandwidth_hz"]
         self.motor = LinearMotorAxis(self.params, params["start_position_m"])
+        low_m, high_m = self.params.travel_m
+        #: where the limit switches close (digital inputs 0x60FD bits 0, 1)
+        self._limit_switches_m = (low_m + LIMIT_SWITCH_M, high_m - LIMIT_SWITCH_M)
         self.load: LoadForce | None = None  # the world's force on the mover
         self._held_maps: dict = {}
         self._plant_us = clock.now_us
@@ -185,16 +207,19 @@ class BldcDrive(SafeMotionDrive, Cia402Axis, DriveLoops, CanopenDevice):
         now = self.clock.now_us
         self._integrate_to(now)
         counts = self.motor.encoder_counts(od.COUNTS_PER_M)
-        if self._last_sync_us is None or now <= self._last_sync_us:
+        last_us = self._last_sync_us
+        if last_us is None or now <= last_us:
             velocity = 0
         else:
-            velocity = round((counts - self._last_sync_counts) * 1e6 / (now - self._last_sync_us))
+            velocity = round((counts - self._last_sync_counts) * 1e6 / (now - last_us))
         self._last_sync_us, self._last_sync_counts = now, counts
         self._sample_encoder(counts, velocity)
         self.safety.report(velocity / od.COUNTS_PER_M * 1000)
         self._publish_current(self.adc_pending_code)
-        self.adc_pending_code = converter_code(self.motor.current_a * self._sensor_v_per_a())
-        if self.power_on and self.mode == _CSP:
+        self.adc_pending_code = converter_code(
+            self.motor.current_a * self.store.values[_SENSOR_SCALE]
+        )
+        if self.power_on and self.store.values[_MODE] == _CSP:
             self._check_following_error(now)
 
     def world_state(self) -> dict[str, float]:
@@ -216,39 +241,38 @@ class BldcDrive(SafeMotionDrive, Cia402Axis, DriveLoops, CanopenDevice):
     # --- measurements -----------------------------------------------------------------
     def _sample_encoder(self, counts: int, velocity: int) -> None:
         values = self.store.values  # per SYNC: the per-cycle form of store.set
-        values[(p.POSITION_ACTUAL, 0)] = counts
-        values[(p.VELOCITY_ACTUAL, 0)] = velocity
-        if self.mode != _CSP or not self.power_on:
-            values[(p.POSITION_DEMAND, 0)] = counts
-        values[(p.FOLLOWING_ERROR_ACTUAL, 0)] = values[(p.POSITION_DEMAND, 0)] - counts
-        low, high = self.params.travel_m
+        values[_POSITION_ACTUAL] = counts
+        values[_VELOCITY_ACTUAL] = velocity
+        if values[_MODE] != _CSP or not self.power_on:
+            values[_POSITION_DEMAND] = counts
+        values[_FOLLOWING_ERROR_ACTUAL] = values[_POSITION_DEMAND] - counts
+        low, high = self._limit_switches_m
         x = self.motor.position_m
-        values[(p.DIGITAL_INPUTS, 0)] = (
-            int(x <= low + LIMIT_SWITCH_M) | int(x >= high - LIMIT_SWITCH_M) << 1
-        )
+        values[_DIGITAL_INPUTS] = int(x <= low) | int(x >= high) << 1
 
     def _publish_current(self, code: int) -> None:
         values = self.store.values  # per SYNC: the per-cycle form of store.set
-        values[(od.CURRENT_SENSE, 2)] = code
-        current_a = code * LSB_V / self._sensor_v_per_a()
-        per_mille = round(current_a / self.rated_current_a * 1000)
-        values[(p.CURRENT_ACTUAL, 0)] = per_mille
-        values[(p.TORQUE_ACTUAL, 0)] = per_mille  # force = K_F i: the same fraction of rated
-        values[(od.VOLTAGE_ACTUAL, 0)] = (
+        values[_AD_CODE] = code
+        current_a = code * LSB_V / values[_SENSOR_SCALE]
+        per_mille = round(current_a / (values[_RATED_CURRENT] * 1e-3) * 1000)
+        values[_CURRENT_ACTUAL] = per_mille
+        values[_TORQUE_ACTUAL] = per_mille  # force = K_F i: the same fraction of rated
+        values[_VOLTAGE_ACTUAL] = (
             round(self.stage.applied_v / self.drive_gain * 1000) if self.power_on else 0
         )
 
     def _refresh_status(self) -> None:
+        values = self.store.values
         sw = self.base_statusword(power_alarm=False, safety_stop=self.safety.stop != Stop.NONE)
         if self.drive.state is State.OPERATION_ENABLED:
-            mode = self.mode
-            if mode in (_CSP, _CSV, _CST):
+            mode = values[_MODE]
+            if mode in _CYCLIC_MODES:
                 sw |= _FOLLOWS
-            if mode == _CSP and self.following_error:
-                sw |= _FOLLOWING_ERROR
+                if mode == _CSP and self.following_error:
+                    sw |= _FOLLOWING_ERROR
             if self.limit_active or self.safety.clamping:
                 sw |= _LIMIT
-        self.store.values[(p.STATUSWORD, 0)] = sw
+        values[_STATUSWORD] = sw
 
     # --- state machine and faults -------------------------------------------------------
     def _on_controlword(self, cw: int) -> None:

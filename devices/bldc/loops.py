@@ -57,6 +57,13 @@ _VOLTAGE, _CSP, _CSV, _CST = (
     int(Mode.CYCLIC_SYNC_VELOCITY),
     int(Mode.CYCLIC_SYNC_TORQUE),
 )
+# the dictionary keys the loops read (built once: a values lookup, no tuple each time)
+_MODE = (p.MODES_OF_OPERATION, 0)
+_RATED_CURRENT, _MAX_CURRENT = (p.MOTOR_RATED_CURRENT, 0), (p.MAX_CURRENT, 0)
+_SENSOR_SCALE = (od.CURRENT_SENSE, 1)
+_POSITION_DEMAND, _TARGET_VELOCITY = (p.POSITION_DEMAND, 0), (p.TARGET_VELOCITY, 0)
+_POSITION_GAIN = (od.POSITION_LOOP, 1)
+_VELOCITY_KP, _VELOCITY_KI = (od.VELOCITY_LOOP, 1), (od.VELOCITY_LOOP, 2)
 SLS_RELEASE = 0.9  # torque/voltage modes: the speed-limit override ends below 90 % of the limit
 SLS_MARGIN = 0.97  # velocity references are clamped to 97 % of the limit: loop overshoot room
 #: a held stretch's check bound times this must stay under the level: far above the
@@ -77,12 +84,19 @@ def pi_step(
 
 class HeldMaps(NamedTuple):
     """A held stretch's precomputed rows (``DriveLoops._build_held_maps``): for the checks
-    at every boundary, the current rows (group 0) and the PI command rows (group 1)."""
+    at every boundary, the current rows (group 0) and the PI command rows (group 1).
+
+    The deviation basis of ``bounds``: i, x, v, then the stage and the duty (voltage
+    mode) or the PI integral less R i + K_E v, the sample and the reference less i
+    (current loop), then the force: near a steady state these are small, so the bound
+    is close to the rows' real largest magnitude."""
 
     bounds: tuple  # per group, per column of the deviation basis: the largest magnitude
     slack: tuple  # per group: the rounding slack per unit of the state's magnitude
     columns: tuple  # per group, per column of the state vector: numpy, one row a boundary
     final: list  # the rows of i, x, v, stage[, integral, sample, command] at the end
+    resistance_ohm: float  # R and K_E of the deviation basis
+    back_emf_v_s_m: float
 
 
 class DriveLoops:
@@ -175,7 +189,7 @@ class DriveLoops:
         at an end stop and the power stage off go through the per-step methods
         (``_period``)."""
         t = self._plant_us
-        if t >= t_us or self._coast_at_rest(t, t_us):
+        if t >= t_us or (not self.power_on and self._coast_at_rest(t, t_us)):
             return
         motor, stage = self.motor, self.stage
         pwm_s = PWM_US * 1e-6
@@ -400,56 +414,68 @@ class DriveLoops:
         mover must start 1 mm off them at under 0.5 m/s (it cannot cover 1 mm in 1 ms then)
         and end inside. Returns False (nothing changed) otherwise.
 
-        The checks take a bound first (``_held_bound``): under it every boundary passes;
-        otherwise every boundary's row is evaluated as ``_held_steps_exact`` does, so the
-        answer and the state are the same bits."""
+        The checks take a bound first: the triangle inequality over the boundaries' rows
+        in the deviation basis of ``HeldMaps.bounds`` (stage, duty or integral from
+        R i + K_E v, sample and reference from i), plus a slack for the rounding of the
+        basis change and of the rows (1e-9 of a bound on the terms, about 1e6 times that
+        rounding). Under it every boundary passes; otherwise every boundary's row is
+        evaluated as ``_held_steps_exact`` does, so the answer and the state are the same
+        bits. The end state is summed left to right, the numpy rows' order."""
         inputs = self._held_inputs(periods, t_us)
         if inputs is None:
             return False
         maps, w, trip, voltage = inputs
-        deviations = self._held_deviations(w, voltage)
-        if not self._held_bound(maps, 0, deviations, w) < trip and self._held_rows_exceed(
-            maps, w, 0, trip
-        ):
-            return False
-        if not voltage:
-            limit = self.stage.dc_link_v
-            if not self._held_bound(maps, 1, deviations, w) < limit and self._held_rows_exceed(
-                maps, w, 1, limit
+        bounds, slack = maps.bounds, maps.slack
+        if voltage:
+            i0, x0, v0, a0, c0, f0 = w
+            base = maps.resistance_ohm * i0 + maps.back_emf_v_s_m * v0
+            d = (abs(i0), abs(x0), abs(v0), abs(a0 - base), abs(c0 - base), abs(f0))
+            size = abs(i0) + abs(x0) + abs(v0) + abs(a0) + abs(c0) + abs(f0)
+            m0, m1, m2, m3, m4, m5 = bounds[0]
+            bound = m0 * d[0] + m1 * d[1] + m2 * d[2] + m3 * d[3] + m4 * d[4] + m5 * d[5]
+            if not bound * _BOUND_MARGIN + slack[0] * size < trip and self._held_rows_exceed(
+                maps, w, 0, trip
             ):
                 return False
-        state = []
-        for row in maps.final:
-            total = row[0] * w[0]  # left to right: the bits of the numpy rows
-            for k in range(1, len(w)):
-                total = total + row[k] * w[k]
-            state.append(total)
+            state = [
+                r0 * i0 + r1 * x0 + r2 * v0 + r3 * a0 + r4 * c0 + r5 * f0
+                for r0, r1, r2, r3, r4, r5 in maps.final
+            ]
+            return self._take_held_state(state, voltage)
+        i0, x0, v0, a0, n0, s0, q0, f0 = w  # n integral, s sample, q reference
+        base = maps.resistance_ohm * i0 + maps.back_emf_v_s_m * v0
+        d = (
+            abs(i0),
+            abs(x0),
+            abs(v0),
+            abs(a0 - base),
+            abs(n0 - base),
+            abs(s0 - i0),
+            abs(q0 - i0),
+            abs(f0),
+        )
+        size = abs(i0) + abs(x0) + abs(v0) + abs(a0) + abs(n0) + abs(s0) + abs(q0) + abs(f0)
+        for group, level in ((0, trip), (1, self.stage.dc_link_v)):
+            m0, m1, m2, m3, m4, m5, m6, m7 = bounds[group]
+            bound = (
+                m0 * d[0]
+                + m1 * d[1]
+                + m2 * d[2]
+                + m3 * d[3]
+                + m4 * d[4]
+                + m5 * d[5]
+                + m6 * d[6]
+                + m7 * d[7]
+            )
+            if not bound * _BOUND_MARGIN + slack[group] * size < level and (
+                self._held_rows_exceed(maps, w, group, level)
+            ):
+                return False
+        state = [
+            r0 * i0 + r1 * x0 + r2 * v0 + r3 * a0 + r4 * n0 + r5 * s0 + r6 * q0 + r7 * f0
+            for r0, r1, r2, r3, r4, r5, r6, r7 in maps.final
+        ]
         return self._take_held_state(state, voltage)
-
-    def _held_deviations(self, w: tuple, voltage: bool) -> tuple:
-        """The held stretch's state in the basis of ``HeldMaps.bounds``: current, position,
-        velocity, then how far the stage (and the duty or the PI integral) is from
-        R i + K_E v, the sample and the reference from i, and the force."""
-        params = self.motor.params
-        i0, v0 = w[0], w[2]
-        base = params.resistance_ohm * i0 + params.back_emf_v_s_m * v0
-        if voltage:
-            return (i0, w[1], v0, w[3] - base, w[4] - base, w[5])
-        return (i0, w[1], v0, w[3] - base, w[4] - base, w[5] - i0, w[6] - i0, w[7])
-
-    @staticmethod
-    def _held_bound(maps, group: int, deviations: tuple, w: tuple) -> float:
-        """An upper bound of the magnitude of every boundary's row of check ``group``
-        (0 current, 1 PI command), as computed in floats: the triangle inequality in the
-        deviation basis, plus a slack for the rounding of the basis change and of the
-        rows (the slack is 1e-9 of a bound on the terms, about 1e6 times the rounding)."""
-        total = 0.0
-        for m, value in zip(maps.bounds[group], deviations):
-            total += m * abs(value)
-        size = 0.0
-        for value in w:
-            size += abs(value)
-        return total * _BOUND_MARGIN + maps.slack[group] * size
 
     @staticmethod
     def _held_rows_exceed(maps, w, group: int, level: float) -> bool:
@@ -588,7 +614,7 @@ class DriveLoops:
         r_ohm, k_e = params.resistance_ohm, params.back_emf_v_s_m
 
         def deviation_bounds(rows):
-            """Per column of the deviation basis (``_held_deviations``), the largest
+            """Per column of the deviation basis (``HeldMaps``), the largest
             magnitude over the boundaries: a, the duty or integral move with R i + K_E v,
             the sample and the reference with i."""
             tied = (3, 4)
@@ -620,6 +646,8 @@ class DriveLoops:
                 for rows in (i_rows, c_rows)
             ),
             final,
+            r_ohm,
+            k_e,
         )
 
     def _pwm_boundary(self, t_us: int) -> None:
@@ -679,8 +707,15 @@ class DriveLoops:
         dt_s = VELOCITY_LOOP_US * 1e-6
         velocity = moved / od.COUNTS_PER_M / dt_s
         self.loop_velocity_m_s = velocity
-        limit = self.safety.limit_mm_s
-        if self.mode in (_CST, _VOLTAGE) and self._ramp is None:
+        safety = self.safety
+        limit = safety.limit_mm_s
+        values = self.store.values
+        mode = values[_MODE]
+        if (
+            mode in (_CST, _VOLTAGE)
+            and self._ramp is None
+            and (limit is not None or self._sls_override)
+        ):
             self._speed_limit_override(velocity, limit)
         if not control and not self._sls_override:
             return
@@ -697,19 +732,19 @@ class DriveLoops:
                 self._ramp_ended()
                 if not self.power_on:
                     return
-        elif self.mode == _CSP:
-            target = self.store.values[(p.POSITION_DEMAND, 0)]
+        elif mode == _CSP:
+            target = values[_POSITION_DEMAND]
             reference = (
-                self.store.get(od.POSITION_LOOP, 1) * (target - counts) / od.COUNTS_PER_M
+                values[_POSITION_GAIN] * (target - counts) / od.COUNTS_PER_M
                 + self._csp_feedforward_m_s
             )
-            if limit is not None or self.safety.clamping:
-                self.safety.clamp(self._csp_feedforward_m_s * 1e3)  # does the host ask more?
+            if limit is not None or safety.clamping:
+                safety.clamp(self._csp_feedforward_m_s * 1e3)  # does the host ask more?
                 reference = self._limited(reference, limit)
         else:
-            reference = self.store.values[(p.TARGET_VELOCITY, 0)] / od.COUNTS_PER_M
-            if limit is not None or self.safety.clamping:
-                self.safety.clamp(reference * 1e3)  # does the host ask more?
+            reference = values[_TARGET_VELOCITY] / od.COUNTS_PER_M
+            if limit is not None or safety.clamping:
+                safety.clamp(reference * 1e3)  # does the host ask more?
                 reference = self._limited(reference, limit)
         if (
             limit is not None
@@ -718,12 +753,12 @@ class DriveLoops:
         ):
             self._velocity_integral_a = 0.0  # at the safety clamp: brake, do not push on
         error = reference - velocity
-        current_limit = self._per_mille_a(p.MAX_CURRENT)
+        current_limit = values[_MAX_CURRENT] * 1e-3 * (values[_RATED_CURRENT] * 1e-3)
         command, self._velocity_integral_a = pi_step(
             error,
             self._velocity_integral_a,
-            self.store.get(od.VELOCITY_LOOP, 1),
-            self.store.get(od.VELOCITY_LOOP, 2),
+            values[_VELOCITY_KP],
+            values[_VELOCITY_KI],
             current_limit,
             dt_s,
         )

@@ -30,14 +30,50 @@ class Grab:
 
 
 class OperatorHand:
-    """The hand's force on the lever at time t (see module docstring)."""
+    """The hand's force on the lever at time t (see module docstring).
+
+    ``force_n`` is the drive's load input, called at every PWM period: it reads the
+    grabs from plain tuples and keeps each grab's hold point once the approach is over;
+    ``reference_force_n`` is the same force written out from the grabs (the tests
+    compare the two bit for bit)."""
 
     def __init__(self, grabs: list[Grab] = (), pushes: list[tuple[float, float]] = ()):
         self.grabs = sorted(grabs, key=lambda g: g.t_s)
         self.pushes = sorted(pushes)
         self._start_m: dict[int, float] = {}  # where the lever was when grab i began
+        #: grab i's hand position once it holds, and the first time it was asked for (the
+        #: approach's progress is 1 from there on: it does not decrease with time)
+        self._hold: dict[int, tuple[float, float]] = {}
+        #: per grab: (t_s, release_s, position_m, approach_s, -stiffness, damping)
+        self._rows = tuple(
+            (g.t_s, g.release_s, g.position_m, g.approach_s, -g.stiffness_n_m, g.damping_ns_m)
+            for g in self.grabs
+        )
+        self._held_blend = 0.5 - 0.5 * math.cos(math.pi * 1.0)  # the blend at progress 1
 
     def force_n(self, t_s: float, position_m: float, velocity_m_s: float) -> float:
+        force = self._push_n(t_s) if self.pushes else 0.0
+        for i, (t0, t1, hold_m, approach_s, minus_k, c) in enumerate(self._rows):
+            if t0 <= t_s < t1:
+                hold = self._hold.get(i)
+                if hold is not None and t_s >= hold[0]:
+                    hand_m = hold[1]
+                else:
+                    start = self._start_m.setdefault(i, position_m)
+                    progress = min(1.0, (t_s - t0) / approach_s) if approach_s else 1.0
+                    if progress == 1.0:
+                        hand_m = start + (hold_m - start) * self._held_blend
+                        if hold is None:
+                            self._hold[i] = (t_s, hand_m)
+                    else:
+                        blend = 0.5 - 0.5 * math.cos(math.pi * progress)
+                        hand_m = start + (hold_m - start) * blend
+                force += minus_k * (position_m - hand_m) - (c * velocity_m_s)
+                break
+        return force
+
+    def reference_force_n(self, t_s: float, position_m: float, velocity_m_s: float) -> float:
+        """``force_n`` from the grabs as the module docstring says it."""
         force = self._push_n(t_s)
         for i, grab in enumerate(self.grabs):
             if grab.t_s <= t_s < grab.release_s:
