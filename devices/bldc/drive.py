@@ -85,6 +85,11 @@ _DIGITAL_INPUTS = (p.DIGITAL_INPUTS, 0)
 _AD_CODE = (od.CURRENT_SENSE, 2)
 _CURRENT_ACTUAL, _TORQUE_ACTUAL = (p.CURRENT_ACTUAL, 0), (p.TORQUE_ACTUAL, 0)
 _VOLTAGE_ACTUAL = (od.VOLTAGE_ACTUAL, 0)
+_FOLLOWING_ERROR_WINDOW = (p.FOLLOWING_ERROR_WINDOW, 0)
+_FOLLOWING_ERROR_TIMEOUT = (p.FOLLOWING_ERROR_TIMEOUT, 0)
+_POSITION_LIMIT_LOW = (p.SOFTWARE_POSITION_LIMIT, 1)
+_POSITION_LIMIT_HIGH = (p.SOFTWARE_POSITION_LIMIT, 2)
+_CYCLE_PERIOD = (COMMUNICATION_CYCLE_PERIOD, 0)
 
 #: external force on the mover, N: f(t_s, position_m, velocity_m_s)
 LoadForce = Callable[[float, float, float], float]
@@ -358,15 +363,15 @@ class BldcDrive(SafeMotionDrive, Cia402Axis, DriveLoops, CanopenDevice):
         self._refresh_status()
 
     def _check_following_error(self, now_us: int) -> None:
-        error = abs(self.store.get(p.FOLLOWING_ERROR_ACTUAL))
-        window = self.store.get(p.FOLLOWING_ERROR_WINDOW, 0)
-        self.following_error = error > window
+        values = self.store.values  # per SYNC in csp
+        error = abs(values[_FOLLOWING_ERROR_ACTUAL])
+        self.following_error = error > values[_FOLLOWING_ERROR_WINDOW]
         if not self.following_error:
             self._following_since_us = None
             return
         if self._following_since_us is None:
             self._following_since_us = now_us
-        timeout_us = self.store.get(p.FOLLOWING_ERROR_TIMEOUT, 0) * 1000
+        timeout_us = values[_FOLLOWING_ERROR_TIMEOUT] * 1000
         if now_us - self._following_since_us >= timeout_us:
             self.drive.fault_reaction_option = self.store.get(p.FAULT_REACTION_OPTION, 0)
             self._fault(EmcyCode.FOLLOWING_ERROR, ErrorRegisterBit.DEVICE_PROFILE)
@@ -377,18 +382,17 @@ class BldcDrive(SafeMotionDrive, Cia402Axis, DriveLoops, CanopenDevice):
         self.dac_code = converter_code(millivolts * 1e-3)
 
     def _on_target_position(self, counts: int) -> None:
-        low = self.store.get(p.SOFTWARE_POSITION_LIMIT, 1)
-        high = self.store.get(p.SOFTWARE_POSITION_LIMIT, 2)
-        demand = min(max(counts, low), high)
+        values = self.store.values  # per SYNC in csp (the RPDO)
+        demand = min(max(counts, values[_POSITION_LIMIT_LOW]), values[_POSITION_LIMIT_HIGH])
         previous = self._csp_previous_target
-        period_us = self.store.get(COMMUNICATION_CYCLE_PERIOD)
+        period_us = values[_CYCLE_PERIOD]
         if previous is not None and period_us:
             self._csp_feedforward_m_s = (demand - previous) / od.COUNTS_PER_M / (period_us * 1e-6)
         else:  # the first target, or no cycle configured: the position loop alone
             self._csp_feedforward_m_s = 0.0
         self._csp_previous_target = demand
-        if self.mode == _CSP and self.power_on:
-            self.store.set(p.POSITION_DEMAND, 0, demand)
+        if self.power_on and values[_MODE] == _CSP:
+            values[_POSITION_DEMAND] = demand
 
     def _on_mode(self, mode: int) -> None:
         self._integrate_to(self.clock.now_us)
