@@ -14,8 +14,8 @@
    cst with the rod, csv at 4 ms, csp), interleaved, medians: the sample-by-sample
    reference (`ReferenceBldcDrive`), the per-step form of the drive's own model
    (`HeldReferenceBldcDrive`, the same bits as the fast drive) and the drive as it
-   runs; then the XY rod scenario's real-time factor with the per-step form and
-   with the fast drive. ``--baseline REV`` also runs the same drive cases under the
+   runs; then the XY rod scenario's real-time factor with sample-by-sample drives
+   and with the fast ones. ``--baseline REV`` also runs the same drive cases under the
    tree of a git revision (git archive), alternating subprocesses: old form against
    new form.
 
@@ -197,14 +197,16 @@ def drive_costs(duration_s: float, reps: int) -> None:
     fast_rtf = xy_real_time_factor(duration_s)
     fast_integrate = BldcDrive._integrate_to
     BldcDrive._integrate_to = BldcDrive._integrate_per_call
+    BldcDrive.exact_held_steps = False  # the scenario's drives as ReferenceBldcDrive
     try:
         reference_rtf = xy_real_time_factor(duration_s)
     finally:
         BldcDrive._integrate_to = fast_integrate
+        BldcDrive.exact_held_steps = True
     print(
         f"XY rod scenario (1 ms cycle, 2 drives), {duration_s:g} s simulated, CPU real-time factor:"
     )
-    print(f"  {'per-step form drives':28s} {reference_rtf:6.2f}x")
+    print(f"  {'sample-by-sample drives':28s} {reference_rtf:6.2f}x")
     print(f"  {'fast drives':28s} {fast_rtf:6.2f}x   ({fast_rtf / reference_rtf:.2f}x)")
 
 

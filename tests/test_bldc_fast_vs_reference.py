@@ -24,7 +24,7 @@ import struct
 import pytest
 
 from devices.bldc.drive import BldcDrive, HeldReferenceBldcDrive, ReferenceBldcDrive
-from devices.plants.linear_motor import LinearMotorParameters
+from devices.plants.linear_motor import LinearMotorAxis, LinearMotorParameters
 from devices.plants.operator_hand import Grab, OperatorHand
 from hil.clock import SteppedClock
 from hil.protocols import bldc_drive_od as od
@@ -306,3 +306,31 @@ def test_operator_hand_force_is_the_reference_force_bit_for_bit(monotonic):
             x, v = rng.uniform(-0.1, 0.1), rng.uniform(-0.5, 0.5)
             a, b = fast.force_n(t, x, v), reference.reference_force_n(t, x, v)
             assert struct.pack("<d", a) == struct.pack("<d", b), (t, x, v)
+
+
+def test_coasting_under_a_load_is_the_per_step_mechanics_bit_for_bit():
+    """LinearMotorAxis.coast (the drive's stage off, a world pushing): the floats of
+    advance_mechanics called once per period, through an end stop and back."""
+    params = LinearMotorParameters(moving_mass_kg=5.8)
+
+    def push(t_s, x_m, v_m_s):  # into the upper stop, then back
+        return 100.0 if t_s < 0.03 else -300.0 - 10.0 * x_m
+
+    runs, steps = [], 1200
+    for whole in (True, False):
+        motor = LinearMotorAxis(params, 0.14)
+        motor.velocity_m_s = 0.5
+        trace = []
+        for start in range(0, steps * 50, 100 * 50):
+            if whole:
+                motor.coast(push, start, 100, 50)
+            else:
+                for t in range(start, start + 100 * 50, 50):
+                    force = push(t * 1e-6, motor.position_m, motor.velocity_m_s)
+                    motor.advance_mechanics(0.0, force, 50 * 1e-6)
+            state = (motor.position_m, motor.velocity_m_s, motor.current_a)
+            trace.append(state + (motor.force_n, motor.applied_voltage_v))
+        runs.append([struct.pack("<5d", *s) for s in trace])
+    assert runs[0] == runs[1]
+    positions = [struct.unpack("<5d", s)[0] for s in runs[0]]
+    assert params.travel_m[1] in positions and positions[-1] < params.travel_m[1]

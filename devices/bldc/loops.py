@@ -186,8 +186,8 @@ class DriveLoops:
         The same float operations in the same order as :meth:`_integrate_per_call` (kept in
         :class:`HeldReferenceBldcDrive`): whole periods with the power stage on run in
         ``_run_periods`` on local variables; a partial period, a period that may trip, one
-        at an end stop and the power stage off go through the per-step methods
-        (``_period``)."""
+        at an end stop go through the per-step methods (``_period``); with the power stage
+        off the mover coasts under the load (``LinearMotorAxis.coast``)."""
         t = self._plant_us
         if t >= t_us or (not self.power_on and self._coast_at_rest(t, t_us)):
             return
@@ -207,6 +207,11 @@ class DriveLoops:
                 if reached != t:
                     t = reached
                     continue
+            elif not self.power_on and t % PWM_US == 0 and t_us - t >= PWM_US:
+                periods = (t_us - t) // PWM_US  # stage off: the mover coasts under the load
+                motor.coast(self.load, t, periods, PWM_US)
+                t += periods * PWM_US
+                continue
             t = self._period(t, t_us)
         self._plant_us = t
 

@@ -250,6 +250,31 @@ class LinearMotorAxis:
             self.params.resistance_ohm * i + self.params.back_emf_v_s_m * v_next
         )
 
+    def coast(self, load, start_us: int, steps: int, step_us: int) -> None:
+        """``steps`` steps of ``advance_mechanics(0.0, load(t_s, x, v), step_us * 1e-6)``
+        from ``start_us`` (µs), the external force sampled at each step's start (``load``
+        None: no force): the same floats as those calls one by one, on local variables
+        (a drive with its power stage off and a world pushing the mover)."""
+        dt_s = step_us * 1e-6
+        self.advance_mechanics(
+            0.0, load(start_us * 1e-6, self.position_m, self.velocity_m_s) if load else 0.0, dt_s
+        )
+        p00, p01, g0, p10, p11, g1 = self._mech_coeffs
+        low_m, high_m = self._low_m, self._high_m
+        x, v = self.position_m, self.velocity_m_s
+        t = start_us
+        for _ in range(steps - 1):
+            t += step_us
+            f = 0.0 + (load(t * 1e-6, x, v) if load else 0.0)
+            x, v = p00 * x + p01 * v + g0 * f, p10 * x + p11 * v + g1 * f
+            if x < low_m:
+                x, v = low_m, 0.0
+            elif x > high_m:
+                x, v = high_m, 0.0
+        self.position_m, self.velocity_m_s = x, v
+        i = self.current_a  # 0.0 / K_F, as the first step left it
+        self.applied_voltage_v = self.params.resistance_ohm * i + self.params.back_emf_v_s_m * v
+
     def encoder_counts(self, counts_per_m: float = 2e6) -> int:
         """Quadrature count of the real position, floor(x * counts_per_m) (0.5 um/count by default).
 
