@@ -11,10 +11,12 @@
 :class:`DriveLoops` is a mixin of ``devices.bldc.drive.BldcDrive``: the loops
 read the drive's dictionary (``store``), motor, power stage and safety state,
 and call back ``_trip`` (over-current) and ``_ramp_ended`` (standstill). The
-fast path ``_integrate_to`` and the method-per-step reference
-``_integrate_per_call`` must give the same floats in the same order
-(tests/test_bldc_fast_vs_reference.py); the per-period code reads
-``store.values`` with its keys directly (the per-cycle form of ``store.get``).
+fast path ``_integrate_to`` (plain periods in ``_run_periods``, held stretches checked
+by a bound) and the method-per-step reference ``_integrate_per_call`` must give the
+same floats in the same order (tests/test_bldc_fast_vs_reference.py; the goldens of
+the BLDC scenarios depend on it); the per-period and per-SYNC code reads
+``store.values`` with keys built once (the per-cycle form of ``store.get``).
+docs/bldc_drive_cost.md says what each form costs.
 """
 
 from __future__ import annotations
