@@ -11,14 +11,19 @@ table by COB-ID, not by canopen's per-frame notify chain (see its docstring).
 
 from __future__ import annotations
 
+import logging
 import threading
+import time
 
 import can
 import canopen
+from canopen.network import MessageListener
 
 from hil.protocols import cia301 as c
 
 COMMUNICATION_CYCLE_PERIOD = 0x1006
+
+log = logging.getLogger(__name__)
 
 
 def set_cycle_period(node: canopen.RemoteNode, cycle_us: int) -> None:
@@ -42,6 +47,36 @@ def map_pdo(pdo, indices: list[int], transmission_type: int = 1) -> None:
     pdo.save()
 
 
+class _Barrier(threading.Condition):
+    """The barrier's condition, counting the threads inside ``with`` it (``inside``).
+
+    A thread waiting for the barrier enters ``with`` before it looks at ``waiting``; the
+    receiving side empties ``waiting`` before it looks at ``inside``. So when the receiver
+    sees nobody inside, any waiter still to come sees ``waiting`` empty and does not wait,
+    and the receiver may skip taking the lock to notify (a stepped in-process run receives
+    each SYNC's TPDOs inside the SYNC's send, before the loop looks: no lock per cycle).
+    """
+
+    def __init__(self):
+        super().__init__()
+        self.inside = 0  # changed only under the lock
+
+    def __enter__(self):
+        entered = super().__enter__()
+        self.inside += 1
+        return entered
+
+    def __exit__(self, *exc):
+        self.inside -= 1
+        return super().__exit__(*exc)
+
+    def notify_waiters(self) -> None:
+        """Wake every thread waiting for the barrier (a no-op if none is inside)."""
+        if self.inside:
+            with self:
+                self.notify_all()
+
+
 class CyclicPdos(can.Listener):
     """The cyclic TPDOs the drivers decode, and the host loop's SYNC barrier, off the bus.
 
@@ -59,7 +94,8 @@ class CyclicPdos(can.Listener):
         self.expected: set[int] = set()
         #: expected COB-IDs not yet received since the last ``arm`` (the barrier)
         self.waiting: set[int] = set()
-        self.arrived = threading.Condition()
+        #: notified when ``waiting`` became empty (wait on it inside ``with``)
+        self.arrived = _Barrier()
 
     def claim(self, network: canopen.Network, pdo_map) -> int:
         """Take a configured TPDO's reception over from canopen; returns its COB-ID.
@@ -87,8 +123,7 @@ class CyclicPdos(can.Listener):
         if can_id in waiting:
             waiting.discard(can_id)
             if not waiting:
-                with self.arrived:
-                    self.arrived.notify_all()
+                self.arrived.notify_waiters()
         latest = self.latest
         if can_id in latest:
             latest[can_id] = data
@@ -108,6 +143,61 @@ def send_cyclic(network: canopen.Network, can_id: int, data: bytes) -> None:
         network.send_message(can_id, data)
     else:
         send_frame(can_id, bytes(data))
+
+
+def feed_synchronously(network: canopen.Network, bus) -> CyclicPdos:
+    """Feed ``network`` from an in-process bus that delivers frames in the sender's thread
+    (``hil.inproc``: ``bus.on_frame`` takes a ``can.Message``, ``bus.on_data`` a classic
+    data frame before any message is built), with no Notifier thread.
+
+    Every frame reaches the network's :class:`CyclicPdos` first (the barrier, the latest
+    data of the claimed TPDOs); a claimed TPDO that nothing in canopen subscribes to stops
+    there. Any other data frame goes to canopen's subscribers (SDO, EMCY, heartbeats, the
+    JR3 dialect's frames) through ``network.notify`` as canopen's own ``MessageListener``
+    hands it over (a ``bytearray``, the receive time as the timestamp, a callback's
+    exception logged), without a ``can.Message``, as long as that listener is the
+    network's only one; once another listener is added (a logger, a tool), frames are
+    delivered to the listeners as ``can.Message`` again.
+    """
+    listeners = network.listeners
+    subscribers = network.subscribers
+    canopen_listener = listeners[0] if listeners else None
+    if type(canopen_listener) is not MessageListener:
+        canopen_listener = None
+    cyclic = network.cyclic_pdos = CyclicPdos()  # fed here, not as a listener
+    latest = cyclic.latest
+    take = cyclic.take
+
+    def deliver(msg: can.Message) -> None:
+        can_id = msg.arbitration_id
+        if not (msg.is_remote_frame or msg.is_error_frame or msg.is_extended_id):
+            if take(can_id, msg.data) and can_id not in subscribers:
+                return
+        for listener in listeners:
+            listener.on_message_received(msg)
+
+    def deliver_data(can_id: int, data: bytes) -> bool:
+        # CyclicPdos.take, written out: the per-frame path
+        waiting = cyclic.waiting
+        if can_id in waiting:
+            waiting.discard(can_id)
+            if not waiting:
+                cyclic.arrived.notify_waiters()
+        if can_id in latest:
+            latest[can_id] = data
+            if can_id not in subscribers:
+                return True
+        if canopen_listener is None or len(listeners) != 1 or listeners[0] is not canopen_listener:
+            return False  # a can.Message for the listeners (take runs again: same result)
+        try:
+            network.notify(can_id, bytearray(data), time.time())
+        except Exception as err:  # noqa: BLE001 - as canopen's MessageListener: logged
+            log.error("%s", err)
+        return True
+
+    bus.on_frame = deliver
+    bus.on_data = deliver_data
+    return cyclic
 
 
 def cyclic_pdos(network: canopen.Network) -> CyclicPdos:

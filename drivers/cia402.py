@@ -15,6 +15,7 @@ State interfaces per axis after each :meth:`Cia402Node.read`: ``statusword``,
 from __future__ import annotations
 
 import struct
+from typing import Callable
 
 import canopen
 
@@ -178,6 +179,8 @@ class Cia402Node:
         self.axes = [Cia402Axis(self.node, n) for n in range(n_axes)]
         #: (COB-ID, codec, [(axis, attribute name)]) of each claimed state TPDO
         self._tpdo_layout: list[tuple[int, struct.Struct, list]] = []
+        #: per claimed TPDO: (COB-ID, its length, its unpack_from, the setter of its fields)
+        self._decoders: list[tuple[int, int, Callable, Callable]] = []
         self._cyclic = cyclic_pdos(network)
 
     def configure_cyclic_state(self, *, cycle_us: int) -> list[int]:
@@ -210,9 +213,12 @@ class Cia402Node:
                 "<" + "".join("H" if bits == 16 else "i" for _i, bits, _n, _a in group)
             )
             cob_id = self._cyclic.claim(self.node.network, tpdo)
-            self._tpdo_layout.append(
-                (cob_id, codec, [(self.axes[axis], name) for _i, _b, name, axis in group])
-            )
+            fields = [(self.axes[axis], name) for _i, _b, name, axis in group]
+            self._tpdo_layout.append((cob_id, codec, fields))
+        self._decoders = [
+            (cob_id, codec.size, codec.unpack_from, field_setter(fields))
+            for cob_id, codec, fields in self._tpdo_layout
+        ]
         return [cob_id for cob_id, _c, _f in self._tpdo_layout]
 
     def start(self) -> None:
@@ -225,9 +231,22 @@ class Cia402Node:
     def read(self) -> None:
         """Decode the latest TPDOs into the axes' state interfaces."""
         latest = self._cyclic.latest
-        for cob_id, codec, fields in self._tpdo_layout:
+        for cob_id, size, unpack_from, set_fields in self._decoders:
             data = latest.get(cob_id)
-            if data is None or len(data) < codec.size:
+            if data is None or len(data) < size:
                 continue
-            for (axis, name), value in zip(fields, codec.unpack_from(data)):
-                setattr(axis, name, value)
+            set_fields(*unpack_from(data))
+
+
+def field_setter(fields: list[tuple[object, str]]) -> Callable:
+    """``set(v0, v1, ...)`` doing ``fields[i][0].<fields[i][1]> = vi`` in order: one
+    TPDO's decoded values into their state interfaces, compiled once per mapping (as
+    ``dataclasses`` compiles its ``__init__``) instead of a ``setattr`` per value per cycle."""
+    for _target, name in fields:
+        if not name.isidentifier():
+            raise ValueError(f"not an attribute name: {name!r}")
+    namespace = {f"t{i}": target for i, (target, _name) in enumerate(fields)}
+    args = ", ".join(f"v{i}" for i in range(len(fields)))
+    body = "".join(f"    t{i}.{name} = v{i}\n" for i, (_t, name) in enumerate(fields))
+    exec(f"def set_fields({args}):\n{body or '    pass'}\n", namespace)  # noqa: S102
+    return namespace["set_fields"]

@@ -110,37 +110,17 @@ def open_network(spec: BusSpec | str):
     (no Notifier thread); elsewhere canopen's own Notifier reads the bus. Either
     way the network's :class:`drivers.canopen_master.CyclicPdos` sees every frame
     first; on the in-process bus a cyclic TPDO it claimed that nothing in canopen
-    subscribes to stops there (no ``can.Message`` is built for it either).
+    subscribes to stops there, and other data frames reach canopen's subscribers
+    without a ``can.Message`` (``drivers.canopen_master.feed_synchronously``).
     """
     import canopen
 
-    from drivers.canopen_master import CyclicPdos
+    from drivers.canopen_master import feed_synchronously
 
     bus = open_bus(spec)
     network = canopen.Network(bus)
     if isinstance(bus, InprocBus):
-        listeners = network.listeners
-        subscribers = network.subscribers
-        cyclic = network.cyclic_pdos = CyclicPdos()  # fed here, not as a listener
-        claimed = cyclic.latest
-        take = cyclic.take
-
-        def deliver(msg: can.Message) -> None:
-            can_id = msg.arbitration_id
-            if not (msg.is_remote_frame or msg.is_error_frame or msg.is_extended_id):
-                if take(can_id, msg.data) and can_id not in subscribers:
-                    return
-            for listener in listeners:
-                listener.on_message_received(msg)
-
-        def deliver_data(can_id: int, data: bytes) -> bool:
-            if can_id in claimed and can_id not in subscribers:
-                take(can_id, data)
-                return True
-            return False
-
-        bus.on_frame = deliver
-        bus.on_data = deliver_data
+        feed_synchronously(network, bus)
     else:
         network.connect()
     return network

@@ -162,8 +162,10 @@ class DeviceSide:
                 device.on_sync(counter)
             except Exception as err:  # noqa: BLE001 - one device's bug stays its own
                 device.fault(err, "SYNC")
-        self._world_and_observers(self.clock.now_us)
-        self._notify(self.cycle_observers, self.clock.now_us)
+        now = self.clock.now_us
+        self._world_and_observers(now)
+        if self.cycle_observers:
+            self._notify(self.cycle_observers, now)
         if not self.clock.stepped:
             self._poked.update(range(len(self.devices)))
             self._wake.set()
@@ -214,7 +216,8 @@ class DeviceSide:
                 self.world_step(now_us)
             except Exception as err:  # noqa: BLE001 - the devices go on
                 self.dispatcher.record_error(None, "world step", err)
-        self._notify(self.observers, now_us)
+        if self.observers:
+            self._notify(self.observers, now_us)
 
     def _notify(self, observers: list[Callable[[int], None]], now_us: int) -> None:
         for observer in observers:

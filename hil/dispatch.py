@@ -140,9 +140,13 @@ class Dispatcher:
     def __init__(self, bus: can.BusABC, clock: DeviceClock):
         self.bus = bus
         self.clock = clock
-        self.handlers: dict[int, list[FrameHandler]] = collections.defaultdict(list)
+        #: CAN-ID -> its handlers, a tuple replaced on (un)subscribe: the drain iterates it
+        #: without a copy, and a handler that (un)subscribes does not change the frame's list
+        self.handlers: dict[int, tuple[FrameHandler, ...]] = collections.defaultdict(tuple)
         self.taps: list[FrameTap] = []
         self.lock = threading.RLock()
+        #: True when the calling thread holds ``lock`` (with ``_busy``: it is handling a cascade)
+        self._lock_is_mine = self.lock._is_owned
         self.errors = HandlerErrors()
         self._pending: collections.deque[tuple[int, bytes]] = collections.deque()
         self._busy = False
@@ -168,15 +172,42 @@ class Dispatcher:
 
     # --- BusPort ------------------------------------------------------------------
     def subscribe(self, can_id: int, handler: FrameHandler) -> None:
-        self.handlers[can_id].append(handler)
+        handlers = self.handlers
+        handlers[can_id] = dict.get(handlers, can_id, ()) + (handler,)
 
     def unsubscribe(self, can_id: int, handler: FrameHandler) -> None:
-        handlers = self.handlers.get(can_id)
-        if handlers and handler in handlers:
-            handlers.remove(handler)
+        handlers = self.handlers
+        current = dict.get(handlers, can_id, ())
+        if handler in current:
+            i = current.index(handler)
+            rest = current[:i] + current[i + 1 :]
+            if rest:
+                handlers[can_id] = rest
+            else:
+                del handlers[can_id]
 
     def send(self, can_id: int, data: bytes) -> None:
         """Send a device frame to the wire and to the other devices of this side."""
+        if self._busy and self._lock_is_mine():
+            # a device's frame while this thread handles a cascade (the per-frame path: a
+            # SYNC's TPDOs, answers): the lock is held already and the drain that runs
+            # will deliver it, so the frame is only counted, sent and queued
+            self.frames_tx += 1
+            if self.taps:
+                self._tap("tx", can_id, data)
+            if self._inproc:
+                self.bus.send_frame(can_id, data)
+            else:
+                self.bus.send(
+                    can.Message(arbitration_id=can_id, data=data, is_extended_id=False),
+                    timeout=TX_QUEUE_WAIT_S,
+                )
+            if self._cascade < MAX_PENDING:  # _enqueue, inline
+                self._cascade += 1
+                self._pending.append((can_id, data))
+            else:
+                self._enqueue(can_id, data)
+            return
         with self.lock:
             if not self._busy:
                 self._cascade = 0  # a device sends outside any handling: a new cascade
@@ -222,12 +253,13 @@ class Dispatcher:
         """A classic 11-bit data frame from the wire without a can.Message (``hil.inproc``'s
         ``on_data``); the taps see it as such (``current_rx`` None)."""
         with self.lock:
-            self._cascade = 0
+            self._cascade = 1  # a new cascade, this frame its first (_enqueue, inline)
             self.frames_rx += 1
             if self.taps:
                 self._tap("rx", can_id, data)
-            self._enqueue(can_id, data)
-            self._drain()
+            self._pending.append((can_id, data))
+            if not self._busy:
+                self._drain()
         return True
 
     def _enqueue(self, can_id: int, data: bytes) -> None:
@@ -263,7 +295,7 @@ class Dispatcher:
             pending = self._pending
             while pending:
                 can_id, data = pending.popleft()
-                for handler in tuple(self.handlers.get(can_id, ())):
+                for handler in self.handlers.get(can_id, ()):
                     try:
                         handler(can_id, data)
                     except Exception as err:  # noqa: BLE001 - a device bug must not stop the bus

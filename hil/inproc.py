@@ -31,11 +31,16 @@ import can
 
 
 class _Channel:
-    """The buses attached to one channel: a tuple replaced (under the lock) on attach and
-    shutdown, so ``send`` iterates it without a copy."""
+    """The buses attached to one channel: tuples replaced (under the lock) on attach and
+    shutdown, so ``send`` iterates its bus's peers without a copy."""
 
     def __init__(self):
         self.buses: tuple[InprocBus, ...] = ()
+
+    def set_buses(self, buses: tuple[InprocBus, ...]) -> None:
+        self.buses = buses
+        for bus in buses:
+            bus._peers = tuple(other for other in buses if other is not bus)
 
 
 _channels: dict[str, _Channel] = {}
@@ -54,9 +59,11 @@ class InprocBus(can.BusABC):
         self.on_data: Callable[[int, bytes], bool] | None = None
         self._queue: collections.deque[can.Message] = collections.deque()
         self._ready = threading.Condition()
+        #: the other buses of the channel (set by the channel)
+        self._peers: tuple[InprocBus, ...] = ()
         with _channels_lock:
             self._link = _channels.setdefault(self.channel, _Channel())
-            self._link.buses += (self,)
+            self._link.set_buses(self._link.buses + (self,))
         self._open = True
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -64,9 +71,8 @@ class InprocBus(can.BusABC):
             raise can.CanOperationError("bus is shut down")
         msg.timestamp = time.time()
         msg.channel = self.channel
-        for peer in self._link.buses:
-            if peer is not self:
-                peer._deliver(msg)
+        for peer in self._peers:
+            peer._deliver(msg)
 
     def send_frame(self, can_id: int, data: bytes) -> None:
         """``send`` of a classic 11-bit data frame; a ``can.Message`` only if a receiver
@@ -74,9 +80,7 @@ class InprocBus(can.BusABC):
         if not self._open:
             raise can.CanOperationError("bus is shut down")
         msg = None
-        for peer in self._link.buses:
-            if peer is self:
-                continue
+        for peer in self._peers:
             take = peer.on_data
             if take is not None and take(can_id, data):
                 continue
@@ -112,7 +116,8 @@ class InprocBus(can.BusABC):
             self._open = False
             with _channels_lock:
                 link = self._link
-                link.buses = tuple(bus for bus in link.buses if bus is not self)
+                link.set_buses(tuple(bus for bus in link.buses if bus is not self))
+                self._peers = ()
                 if not link.buses and _channels.get(self.channel) is link:
                     del _channels[self.channel]
         super().shutdown()

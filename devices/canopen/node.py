@@ -100,19 +100,22 @@ class CanopenDevice(VirtualDevice):
             info.nr_of_TXPDO or 0,
             self._send,
             self._pdo_emcy,
-            lambda: self.nmt_state == OPERATIONAL,
             lambda: self.clock.now_us,
             lambda code: self._drop_errors(lambda active: active == code),
         )
         self._rpdo_handlers: dict[int, object] = {}
         self._heartbeat_due_us: int | None = None
         self._consumed: dict[int, int] = {}  # node -> last heartbeat time (us)
+        #: node -> its consumer heartbeat time (ms) from 0x1016, read again whenever the
+        #: subscriptions are (0x1016 writes, resets)
+        self._consumer_ms: dict[int, int] = {}
         self._lost: set[int] = set()
         self.errors: list[int] = []  # active errors (EMCY codes), oldest first
         self._error_bits: list[int] = []  # the 0x1001 bits of each active error
         self._install_communication_rules()
         #: CANopen Safety SRDOs (devices whose EDS has 0x13FE), see devices.canopen.srdo
         self.srdo = SrdoEngine(self) if (CONFIG_VALID_INDEX, 0) in self.store.entries else None
+        self._load_consumers()
 
     # --- hooks for device kinds ------------------------------------------------------
     def firmware_reset(self) -> None:
@@ -148,6 +151,7 @@ class CanopenDevice(VirtualDevice):
 
     def attach(self, port: BusPort) -> None:
         super().attach(port)
+        self.pdo.send = port.send  # PDOs straight to the port (the per-frame path)
         port.subscribe(c.NMT_ID, self._on_nmt)
         port.subscribe(c.SDO_RX_BASE + self.node_id, self._on_sdo)
         self._refresh_subscriptions()
@@ -160,10 +164,11 @@ class CanopenDevice(VirtualDevice):
     def on_sync(self, counter: int | None) -> None:
         now = self.clock.now_us
         pdo = self.pdo
-        try:
-            pdo.on_sync(now)
-        except Exception as err:  # noqa: BLE001 - the communication stack goes on
-            self.fault(err, "SYNC: RPDO data")
+        if pdo.latched:  # synchronous RPDO data to take effect
+            try:
+                pdo.on_sync(now)
+            except Exception as err:  # noqa: BLE001 - the communication stack goes on
+                self.fault(err, "SYNC: RPDO data")
         try:
             self.on_sync_latched()
         except Exception as err:  # noqa: BLE001
@@ -185,10 +190,12 @@ class CanopenDevice(VirtualDevice):
                 self.srdo.poll(now_us)
             except Exception as err:  # noqa: BLE001
                 self.fault(err, "SRDO")
-        try:
-            self.pdo.poll_events(now_us)
-        except Exception as err:  # noqa: BLE001
-            self.fault(err, "event PDOs")
+        pdo = self.pdo
+        if pdo.polls and pdo.operational:  # event TPDOs, RPDO deadlines
+            try:
+                pdo.poll_events(now_us)
+            except Exception as err:  # noqa: BLE001
+                self.fault(err, "event PDOs")
 
     def next_due_us(self, now_us: int) -> int | None:
         """The firmware's due time (``firmware_due_us``) and the communication stack's:
@@ -199,8 +206,9 @@ class CanopenDevice(VirtualDevice):
         if due is not None and due <= now_us:
             return now_us
         candidates = [due, self._heartbeat_due_us]
+        consumer_ms = self._consumer_ms
         for node, last_us in self._consumed.items():
-            limit_us = self._consumer_time_ms(node) * 1000
+            limit_us = consumer_ms.get(node, 0) * 1000
             if limit_us and node not in self._lost:
                 candidates.append(last_us + limit_us + 1)
         transfer = self.sdo.transfer
@@ -342,6 +350,7 @@ class CanopenDevice(VirtualDevice):
     def _boot(self) -> None:
         old = self.nmt_state
         self.nmt_state = NmtState.BOOTUP
+        self.pdo.operational = False
         self._send(c.HEARTBEAT_BASE + self.node_id, c.heartbeat_frame(NmtState.BOOTUP))
         self._set_state(NmtState.PRE_OPERATIONAL, old)
         self._restart_heartbeat()
@@ -349,9 +358,9 @@ class CanopenDevice(VirtualDevice):
     def _set_state(self, new: NmtState, old: NmtState | None = None) -> None:
         old = self.nmt_state if old is None else old
         self.nmt_state = new
+        self.pdo.operational = new == OPERATIONAL
         if new != NmtState.OPERATIONAL:
-            for channel in self.pdo.rpdos:
-                channel.pending = None  # synchronous RPDO data never acts outside operational
+            self.pdo.discard_latched()  # synchronous RPDO data never acts outside operational
         if new == NmtState.STOPPED:
             self.sdo.reset()  # no SDO in stopped: an open transfer ends without a frame
         if self.srdo is not None and new != old:
@@ -430,21 +439,28 @@ class CanopenDevice(VirtualDevice):
             self._heartbeat_due_us = (
                 due + period_us if now_us - due < period_us else (now_us + period_us)
             )
+        consumer_ms = self._consumer_ms
         for node, last_us in self._consumed.items():
-            limit_us = self._consumer_time_ms(node) * 1000
+            limit_us = consumer_ms.get(node, 0) * 1000
             if limit_us and node not in self._lost and now_us - last_us > limit_us:
                 self._lost.add(node)
                 self.emcy(EmcyCode.HEARTBEAT_ERROR, ErrorRegisterBit.COMMUNICATION, bytes((node,)))
                 self._error_behaviour(COMMUNICATION_ERROR)
                 self.on_heartbeat_lost(node)
-        self.sdo.check_timeout(now_us)
+        sdo = self.sdo
+        if sdo.transfer is not None:  # an open SDO transfer's timeout
+            sdo.check_timeout(now_us)
 
-    def _consumer_time_ms(self, node: int) -> int:
+    def _load_consumers(self) -> None:
+        """The consumer heartbeat times of 0x1016 by node (the first entry of a node with a
+        time counts, as the monitoring always read them)."""
+        consumer_ms: dict[int, int] = {}
         for sub in range(1, self._consumer_slots() + 1):
             word = self.store.get(0x1016, sub)
-            if (word >> 16) & 0x7F == node and word & 0xFFFF:
-                return word & 0xFFFF
-        return 0
+            node = (word >> 16) & 0x7F
+            if node and word & 0xFFFF:
+                consumer_ms.setdefault(node, word & 0xFFFF)
+        self._consumer_ms = consumer_ms
 
     def _consumer_slots(self) -> int:
         return self.store.get(0x1016, 0) if (0x1016, 0) in self.store.entries else 0
@@ -459,6 +475,7 @@ class CanopenDevice(VirtualDevice):
 
     def _refresh_subscriptions(self) -> None:
         """(Re)subscribe RPDO and consumed-heartbeat CAN-IDs after a configuration change."""
+        self._load_consumers()
         port = self.port
         if port is None:
             return

@@ -221,16 +221,23 @@ class PdoEngine:
         n_tpdo: int,
         send: Callable[[int, bytes], None],
         emcy: Callable[..., None],
-        operational: Callable[[], bool],
         now_us: Callable[[], int] = lambda: 0,
         error_gone: Callable[[int], None] = lambda code: None,
     ):
         self.store = store
         self.rpdos = [PdoChannel(store, n, False) for n in range(n_rpdo)]
         self.tpdos = [PdoChannel(store, n, True) for n in range(n_tpdo)]
-        self._send = send
+        #: where frames go (the device's port once attached, see ``CanopenDevice.attach``)
+        self.send = send
         self._emcy = emcy
-        self._operational = operational
+        #: the node is in NMT operational (the node sets it on every state change): PDOs
+        #: move only then
+        self.operational = False
+        #: synchronous RPDO data awaits the next SYNC (``on_sync`` has work)
+        self.latched = False
+        #: event TPDOs or RPDO deadlines to watch, or a configuration not compiled yet
+        #: (``poll_events`` has work; the node skips the call otherwise)
+        self.polls = True
         self._now_us = now_us
         self._error_gone = error_gone
         for channel in self.rpdos + self.tpdos:
@@ -251,6 +258,7 @@ class PdoEngine:
 
     def _configuration_changed(self, value=None) -> None:
         self._stale = True
+        self.polls = True  # poll_events compiles the plan and says again
 
     def _sort_tpdos(self) -> None:
         """Compile the per-cycle plan: each active TPDO with its CAN-ID, transmission type,
@@ -270,19 +278,27 @@ class PdoEngine:
         self._event_plan = [
             (ch, ch.can_id, ch.inhibit_us, ch.event_timer_us) for ch in self._event_tpdos
         ]
+        self.polls = bool(self._event_plan or self._rpdo_deadlines)
         self._stale = False
 
     def reset(self) -> None:
         for channel in self.rpdos + self.tpdos:
             channel.compile()
             channel._reset_timing()
-        self._stale = True
+        self.latched = False
+        self._configuration_changed()
+
+    def discard_latched(self) -> None:
+        """Leaving operational: synchronous RPDO data not yet latched never acts."""
+        for channel in self.rpdos:
+            channel.pending = None
+        self.latched = False
 
     def on_rpdo(self, channel: PdoChannel, data: bytes) -> None:
         if self._stale:
             self._sort_tpdos()
         active, synchronous = self._rpdo_modes[channel.number]
-        if not (active and self._operational()):
+        if not (active and self.operational):
             return
         if len(data) < channel.codec.size:
             self._emcy(c.EmcyCode.PDO_LENGTH_ERROR)
@@ -294,25 +310,28 @@ class PdoEngine:
                 self._error_gone(c.EmcyCode.RPDO_TIMEOUT)
         if synchronous:
             channel.pending = bytes(data)
+            self.latched = True
         else:
             channel.apply(data)
 
     def on_sync(self, now_us: int) -> None:
-        """Latch synchronous RPDOs. Call before the device samples."""
-        if not self._operational():
-            return
-        for channel in self.rpdos:
-            if channel.pending is not None:
-                data, channel.pending = channel.pending, None
-                channel.apply(data)
+        """Latch synchronous RPDOs (in RPDO order). Call before the device samples; the
+        node calls it only while ``latched`` (still set if taking effect raised: the
+        data not yet applied acts at the next SYNC)."""
+        if self.operational:
+            for channel in self.rpdos:
+                if channel.pending is not None:
+                    data, channel.pending = channel.pending, None
+                    channel.apply(data)
+        self.latched = False
 
     def send_sync_tpdos(self, now_us: int) -> None:
         """Send the synchronous TPDOs due at this SYNC. Call after the device sampled."""
-        if not self._operational():
+        if not self.operational:
             return
         if self._stale:
             self._sort_tpdos()
-        send = self._send
+        send = self.send
         values = self.store.values
         for channel, can_id, ttype, pack, getter in self._sync_plan:
             if ttype == 0:
@@ -333,8 +352,9 @@ class PdoEngine:
     def poll_events(self, now_us: int) -> None:
         """Send event-driven TPDOs whose data changed or whose event timer expired;
         watch RPDO deadlines (sub 5 of 0x1400+: from the first reception on, a
-        gap longer than the event timer sends EMCY 0x8250 once per gap)."""
-        if not self._operational():
+        gap longer than the event timer sends EMCY 0x8250 once per gap). The node calls
+        it only while ``polls``."""
+        if not self.operational:
             return
         if self._stale:
             self._sort_tpdos()
@@ -349,7 +369,7 @@ class PdoEngine:
                     c.ErrorRegisterBit.COMMUNICATION,
                     bytes((channel.number + 1,)),
                 )
-        if not self._operational():  # the error behaviour (0x1029:1) left operational
+        if not self.operational:  # the error behaviour (0x1029:1) left operational
             return
         for channel, can_id, inhibit_us, timer in self._event_plan:
             last_us = channel.last_sent_us
@@ -360,4 +380,4 @@ class PdoEngine:
             if data != channel.last_sent or expired:
                 channel.last_sent = data
                 channel.last_sent_us = now_us
-                self._send(can_id, data)
+                self.send(can_id, data)
