@@ -248,5 +248,7 @@ def field_setter(fields: list[tuple[object, str]]) -> Callable:
     namespace = {f"t{i}": target for i, (target, _name) in enumerate(fields)}
     args = ", ".join(f"v{i}" for i in range(len(fields)))
     body = "".join(f"    t{i}.{name} = v{i}\n" for i, (_t, name) in enumerate(fields))
-    exec(f"def set_fields({args}):\n{body or '    pass'}\n", namespace)  # noqa: S102
+    source = f"def set_fields({args}):\n{body or '    pass'}\n"
+    where = ", ".join(name for _t, name in fields)
+    exec(compile(source, f"<field setter: {where}>", "exec"), namespace)  # noqa: S102
     return namespace["set_fields"]

@@ -184,7 +184,9 @@ class CanopenDevice(VirtualDevice):
             self.step(now_us)
         except Exception as err:  # noqa: BLE001 - the communication stack goes on
             self.fault(err, "firmware step")
-        self._run_timers(now_us)
+        due = self._heartbeat_due_us
+        if (due is not None and now_us >= due) or self._consumed or self.sdo.transfer is not None:
+            self._run_timers(now_us)  # a timer may be due
         if self.srdo is not None:
             try:
                 self.srdo.poll(now_us)

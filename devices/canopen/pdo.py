@@ -334,7 +334,9 @@ class PdoEngine:
         send = self.send
         values = self.store.values
         for channel, can_id, ttype, pack, getter in self._sync_plan:
-            if ttype == 0:
+            if ttype == 1:  # every SYNC (the common case)
+                data = pack(*getter(values))
+            elif ttype == 0:
                 data = pack(*getter(values))
                 if data == channel.last_sent:
                     continue
