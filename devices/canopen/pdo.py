@@ -121,6 +121,9 @@ class PdoChannel:
             self._getter = itemgetter(*self.keys)
         else:
             self._getter = lambda values: ()
+        entries = self.store.entries
+        #: per mapped object: its key and EDS limits (RPDO data is checked against them)
+        self._targets = tuple((key, entries[key].min, entries[key].max) for key in self.keys)
         self.last_sent = None
 
     def install_validators(self) -> None:
@@ -200,15 +203,25 @@ class PdoChannel:
         return self.codec.pack(*self._getter(self.store.values))
 
     def apply(self, data: bytes) -> None:
-        """Write received RPDO data into the dictionary (validators and hooks run)."""
-        values = self.codec.unpack_from(data)
+        """Write received RPDO data into the dictionary, object by object: the EDS limits
+        (which hold for PDOs too), the device's validator, the value, its write hooks;
+        ``ObjectStore.check_range`` and ``write_value`` written out (the per-frame path).
+        A value refused (``SdoAbortError``) is not applied, as an SDO write of it would be
+        refused; the other objects are."""
         store = self.store
-        for key, value in zip(self.keys, values):
+        values, validators, hooks = store.values, store.validators, store.write_hooks
+        for (key, low, high), value in zip(self._targets, self.codec.unpack_from(data)):
+            if (low is not None and value < low) or (high is not None and value > high):
+                continue
             try:
-                store.check_range(key[0], key[1], value)  # EDS limits hold for PDOs too
-                store.write_value(key[0], key[1], value)
+                validator = validators.get(key)
+                if validator is not None:
+                    validator(value)
+                values[key] = value
+                for hook in hooks.get(key, ()):
+                    hook(value)
             except SdoAbortError:
-                pass  # the device refuses this value, as an SDO write would be refused
+                pass
 
 
 class PdoEngine:
