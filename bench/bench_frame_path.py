@@ -28,7 +28,10 @@ compared; ``--scenarios NAME ...`` adds those scenarios stepped (process CPU per
 of a plain run, and the frame-path layers of a ``--profile`` run, ``hil.profile``):
 
     python bench/bench_frame_path.py --baseline f8d5d16 --rounds 5 \\
-        --scenarios tentacle current_step --duration 1
+        --scenarios tentacle current_step --duration 1 [--calls]
+
+``--calls`` counts the function calls per cycle of each scenario as well (cProfile, in
+the first round): deterministic, so a comparison that CPU time on a loaded machine blurs.
 """
 
 from __future__ import annotations
@@ -155,6 +158,59 @@ def measure_scenario(name: str, duration_s: float) -> dict[str, float]:
     return out
 
 
+#: where a call is counted as the frame path's (our modules), by path suffix
+FRAME_PATH_FILES = (
+    "devices/canopen/pdo.py",
+    "devices/canopen/node.py",
+    "devices/canopen/objects.py",
+    "devices/canopen/srdo.py",
+    "devices/base.py",
+    "devices/cia402.py",
+    "hil/dispatch.py",
+    "hil/inproc.py",
+    "hil/device_side.py",
+    "hil/bus.py",
+    "drivers/canopen_master.py",
+    "drivers/cia402.py",
+    "<field setter",
+)
+LIBRARY_PARTS = ("/canopen/", "/can/", "threading.py")
+
+
+def count_calls(name: str, duration_s: float) -> dict[str, float]:
+    """Function calls per cycle of a scenario stepped (deterministic, unlike CPU time on a
+    shared machine): cProfile's call counts of a run of ``duration_s`` less those of a run
+    of half of it (set-up cancels), by where the called function lives: the frame path's
+    modules, canopen + python-can + threading, everything."""
+    import cProfile
+
+    from hil.scenario import load_scenario, run_scenario
+
+    scenario = load_scenario(Path("scenarios") / f"{name}.toml")
+    duration = min(duration_s, scenario.duration_s)
+    run_scenario(scenario, duration_s=duration / 2)  # warm: EDS cache, imports, designs
+
+    def counted(d: float) -> tuple[int, dict[str, int]]:
+        profile = cProfile.Profile()
+        profile.enable()
+        result = run_scenario(scenario, duration_s=d)
+        profile.disable()
+        counts = {"frame path": 0, "canopen, python-can, threading": 0, "all": 0}
+        for entry in profile.getstats():
+            where = getattr(entry.code, "co_filename", "")
+            counts["all"] += entry.callcount
+            if any(part in where for part in FRAME_PATH_FILES):
+                counts["frame path"] += entry.callcount
+            elif any(part in where for part in LIBRARY_PARTS):
+                counts["canopen, python-can, threading"] += entry.callcount
+        return result.cycles, counts
+
+    cycles_full, full = counted(duration)
+    cycles_half, half = counted(duration / 2)
+    cycles = max(1, cycles_full - cycles_half)
+    return {key: (full[key] - half[key]) / cycles for key in full}
+
+
 def print_stack(r: dict[str, float], cycles: int) -> None:
     floor = r["floor_us"]
     print(f"frame path, 3 stepper cards without firmware, {cycles} cycles (process CPU)")
@@ -190,12 +246,14 @@ def baseline_tree(spec: str, workdir: Path) -> Path:
     return target
 
 
-def run_worker(tree: Path, args) -> dict:
+def run_worker(tree: Path, args, calls: bool) -> dict:
     """This bench in a fresh process on ``tree``'s sources; its figures as a dict."""
     command = [sys.executable, str(Path(__file__).resolve()), "--worker", "--cycles"]
     command += [str(args.cycles), "--duration", str(args.duration)]
     if args.scenarios:
         command += ["--scenarios", *args.scenarios]
+    if calls:
+        command += ["--calls"]
     env = dict(os.environ, PYTHONPATH=str(tree))
     done = subprocess.run(command, cwd=tree, env=env, check=True, capture_output=True, text=True)
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -210,7 +268,7 @@ def compare(args) -> None:
         for k in range(args.rounds):
             order = list(trees) if k % 2 == 0 else list(trees)[::-1]
             for label in order:
-                runs[label].append(run_worker(trees[label], args))
+                runs[label].append(run_worker(trees[label], args, calls=args.calls and k == 0))
             print(f"  round {k + 1}/{args.rounds} done", file=sys.stderr, flush=True)
         load1 = os.getloadavg()
 
@@ -265,6 +323,20 @@ def compare(args) -> None:
             f"| {name} ({cycle} us) | {old:.0f} | {new:.0f} | {old / new:.2f}x "
             f"| {layers[0]} | {layers[1]} |"
         )
+    if not args.calls:
+        return
+    print()
+    print(
+        "| scenario | calls per cycle, frame path: baseline | this tree "
+        "| canopen, python-can, threading: baseline | this tree | all: baseline | this tree |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for name in args.scenarios:
+        cells = []
+        for key in ("frame path", "canopen, python-can, threading", "all"):
+            for label in trees:
+                cells.append(f"{runs[label][0]['calls'][name][key]:.0f}")
+        print(f"| {name} | " + " | ".join(cells) + " |")
 
 
 def main() -> None:
@@ -274,6 +346,11 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="rounds per tree (--baseline)")
     parser.add_argument("--scenarios", nargs="*", default=[], help="scenario names (--baseline)")
     parser.add_argument("--duration", type=float, default=1.0, help="simulated s per scenario")
+    parser.add_argument(
+        "--calls",
+        action="store_true",
+        help="also count function calls per cycle of each scenario (deterministic; cProfile)",
+    )
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.baseline:
@@ -282,7 +359,10 @@ def main() -> None:
     stack = measure_stack(args.cycles)
     if args.worker:
         scenarios = {name: measure_scenario(name, args.duration) for name in args.scenarios}
-        print(json.dumps({"stack": stack, "scenarios": scenarios}))
+        calls = {}
+        if args.calls:
+            calls = {name: count_calls(name, args.duration) for name in args.scenarios}
+        print(json.dumps({"stack": stack, "scenarios": scenarios, "calls": calls}))
         return
     print_stack(stack, args.cycles)
 
