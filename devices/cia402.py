@@ -191,11 +191,12 @@ class Cia402Axis:
         self.drive = DriveStateMachine()
         self.fault_code = 0  # the error code 0x603F holds
 
+    # the store's get/set at this axis's offset, on its values written out (per-cycle path)
     def get(self, index: int, sub: int = 0):
-        return self.store.get(index + self.axis_offset, sub)
+        return self.store.values[(index + self.axis_offset, sub)]
 
     def set(self, index: int, sub: int, value) -> None:
-        self.store.set(index + self.axis_offset, sub, value)
+        self.store.values[(index + self.axis_offset, sub)] = value
 
     def install_option_rules(self, halt: bool = False) -> None:
         """Refuse option codes the state machine does not implement (0x06090030)."""

@@ -187,9 +187,10 @@ class CanopenDevice(VirtualDevice):
         due = self._heartbeat_due_us
         if (due is not None and now_us >= due) or self._consumed or self.sdo.transfer is not None:
             self._run_timers(now_us)  # a timer may be due
-        if self.srdo is not None:
-            try:
-                self.srdo.poll(now_us)
+        srdo = self.srdo
+        if srdo is not None and (srdo.channels or srdo.producer_guard is not None):
+            try:  # SRDOs running, or a producer guard to ask (it may trip a watchdog)
+                srdo.poll(now_us)
             except Exception as err:  # noqa: BLE001
                 self.fault(err, "SRDO")
         pdo = self.pdo
