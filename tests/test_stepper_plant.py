@@ -149,9 +149,33 @@ def test_flat_solve_is_update_in_plain_floats():
 def test_repeated_angles_with_other_zero_signs_are_solved_again():
     plant = TentaclePlant()
     plant.solve([0.0] * 9)
-    plant._torques_nm = ()  # a stale answer would show
+    plant._last.torques_nm = ()  # a stale answer would show
     assert plant.solve([0.0] * 9) == ()
     assert len(plant.solve([-0.0] * 9)) == 9
+    # the equilibrium before the last one too
+    plant.solve([0.1] * 9)
+    plant._before.torques_nm = ()
+    assert len(plant.solve([-0.0] * 9)) == 9
+
+
+def test_two_alternating_equilibria_are_answered_as_solved():
+    """At rest the motors' load angles and the cable tensions can flip between two inputs a bit
+    apart every cycle: the plant answers the one before the last from memory. Every answer
+    (torques, tensions, bends) has the bits of a plant that solves each call afresh from the
+    same active set (the reference: its memory of the one before cleared before each call)."""
+    plant, reference = TentaclePlant(), TentaclePlant()
+    rng = np.random.default_rng(7)
+    a = rng.normal(0.0, 0.3, 9).tolist()
+    b = [x + 1e-16 * (i % 2) for i, x in enumerate(a)]
+    c = rng.normal(0.0, 0.6, 9).tolist()
+    slack = [1.0] * 9  # another active set: an input remembered from it is solved again
+    for angles in (a, b, a, b, a, c, b, c, b, slack, b, slack, c, a, c):
+        reference._before = None
+        torques = plant.solve(angles)
+        assert torques == reference.solve(angles)
+        assert plant.bends_flat == reference.bends_flat
+        np.testing.assert_array_equal(plant.cable_tensions_n, reference.cable_tensions_n)
+        np.testing.assert_array_equal(plant.cable_path_change_m, reference.cable_path_change_m)
 
 
 @pytest.mark.parametrize("coupled", [False, True])

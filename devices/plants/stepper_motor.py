@@ -47,6 +47,8 @@ class StepperShaft:
         "nominal_torque_nm",
         "_corner_rate_hz",
         "_load_angle_steps",
+        "_rad_per_step",
+        "_held_pull_out_nm",
         "_commanded_steps",
         "_real_steps",
         "_lost_steps",
@@ -70,6 +72,8 @@ class StepperShaft:
         self.nominal_torque_nm = pull_out_torque_nm
         self._corner_rate_hz = corner_speed_rev_s * steps_per_rev
         self._load_angle_steps = self.steps_per_period / (2.0 * math.pi)
+        self._rad_per_step = 2.0 * math.pi / steps_per_rev
+        self._held_pull_out_nm = self.pull_out_torque_nm(0.0)
         self._commanded_steps = float(initial_steps)
         self._real_steps = float(initial_steps)
         self._lost_steps = 0
@@ -97,6 +101,19 @@ class StepperShaft:
         )
         return self._real_steps
 
+    def hold(self, load_torque_nm: float) -> bool:
+        """``update`` at standstill (the issued position as in the last update, so a zero
+        pulse rate), worked out the same way, if the rotor holds the load; a slip is left to
+        ``update``: returns False and changes nothing."""
+        pull_out = self._held_pull_out_nm
+        if not -pull_out <= load_torque_nm <= pull_out:
+            return False
+        ratio = max(-1.0, min(1.0, load_torque_nm / self.nominal_torque_nm))
+        self._real_steps = (
+            self._commanded_steps - self._lost_steps + self._load_angle_steps * math.asin(ratio)
+        )
+        return True
+
     @property
     def commanded_steps(self) -> float:
         """Issued pulse position [steps] (what the controller knows)."""
@@ -110,7 +127,7 @@ class StepperShaft:
     @property
     def real_angle_rad(self) -> float:
         """Real shaft angle [rad]."""
-        return self._real_steps * (2.0 * math.pi / self.steps_per_rev)
+        return self._real_steps * self._rad_per_step
 
     @property
     def lost_steps(self) -> int:

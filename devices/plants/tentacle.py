@@ -50,6 +50,47 @@ from devices.plants._fixed_order import dot, inverse, matvec
 GRAVITY_M_S2 = 9.81
 
 
+def _same_zero_signs(angles: tuple[float, ...], other: tuple[float, ...]) -> bool:
+    """Whether the zero angles have the other call's signs (``-0.0 == 0.0``, but the sign of
+    a zero can reach a result's last bit)."""
+    return all(math.copysign(1.0, a) == math.copysign(1.0, b) for a, b in zip(angles, other))
+
+
+class _Equilibrium:
+    """One solve: its input (angles, the active set it started from) and its results."""
+
+    __slots__ = (
+        "angles",
+        "start_active",
+        "active",
+        "bend_vectors",
+        "path_change_m",
+        "payouts_m",
+        "tensions_n",
+        "torques_nm",
+        "_bends_flat",
+    )
+
+    def __init__(self, angles, start_active, active, u, paths, payouts, tensions, torques):
+        self.angles, self.start_active, self.active = angles, start_active, active
+        self.bend_vectors, self.path_change_m, self.payouts_m = u, paths, payouts
+        self.tensions_n, self.torques_nm = tensions, torques
+        self._bends_flat: tuple[float, ...] | None = None
+
+    def bends_flat(self) -> tuple[float, ...]:
+        """(theta_0, phi_0, theta_1, ...), worked out once (libm per segment, not numpy's SIMD
+        hypot/arctan2)."""
+        if self._bends_flat is None:
+            u = self.bend_vectors
+            out = []
+            for x, y in zip(u[0::2], u[1::2]):
+                theta = math.hypot(x, y)
+                phi = math.atan2(y, x) if theta > 1e-12 else 0.0
+                out += (theta, math.pi if phi <= -math.pi else phi)
+            self._bends_flat = tuple(out)
+        return self._bends_flat
+
+
 @dataclass(frozen=True)
 class TentacleArmParameters:
     """Physical arm: geometry [m], cable stiffness [N/m] and preload [N],
@@ -102,8 +143,10 @@ class TentaclePlant:
         self._path_rows = self._path_matrix.tolist()
         self._paths = matvec(self._path_matrix)
         self._affine_by_active_set: dict[tuple[bool, ...], tuple] = {}
-        self._active = (True,) * (n_seg * n_cab)
-        self._angles: tuple[float, ...] = ()  # the last solve's input (none yet)
+        # the last equilibrium and the one before it (none yet: an input no solve has)
+        all_taut = (True,) * (n_seg * n_cab)
+        self._last = _Equilibrium((), all_taut, all_taut, [], [], [], [], ())
+        self._before: _Equilibrium | None = None
         self.solve([0.0] * (n_seg * n_cab))
 
     def _affine(self, active: tuple[bool, ...]) -> tuple:
@@ -147,16 +190,32 @@ class TentaclePlant:
         """:meth:`update` for per-cycle callers: the real shaft angles [rad] as plain floats in
         motor order (s*n + i) in, the shaft load torques [N*m] in the same order out. Plain
         Python floats, no arrays (a handful of values: numpy's per-call cost would dominate);
-        the same bits as numpy's elementwise arithmetic. Angles equal to the last call's (a
-        motor at rest) return the last equilibrium without solving again."""
+        the same bits as numpy's elementwise arithmetic.
+
+        Angles equal to the last call's (the motors at rest) return the last equilibrium
+        without solving again, and so do angles equal to the call's before it, when that
+        solve started from the active set the last one ended in: at rest the motors' load
+        angle and the cables' tension settle into a loop of two equilibria a bit apart
+        (each solve's torques lean the rotors by a last bit, which flips the next), and a
+        solve is a function of its angles and its starting active set."""
         angles = tuple(shaft_angles_rad)
-        if angles == self._angles and (0.0 not in angles or self._same_zero_signs(angles)):
-            return self._torques_nm
+        last = self._last
+        if angles == last.angles and (0.0 not in angles or _same_zero_signs(angles, last.angles)):
+            return last.torques_nm
+        before = self._before
+        if (
+            before is not None
+            and angles == before.angles
+            and before.start_active == last.active
+            and (0.0 not in angles or _same_zero_signs(angles, before.angles))
+        ):
+            self._last, self._before = before, last
+            return before.torques_nm
         p = self.params
         spool = p.spool_radius_m
         payouts = [spool * angle for angle in angles]
         preload, k = p.cable_preload_n, p.cable_stiffness_n_per_m
-        active = self._active
+        start = active = last.active
         for _ in range(4 * len(active)):
             offset, gain = self._affine(active)
             u = [o + v for o, v in zip(offset, gain(payouts))]
@@ -169,22 +228,11 @@ class TentaclePlant:
             active = taut
         else:
             raise RuntimeError("cable active set did not converge")
-        self._angles = angles
-        self._active = active
-        self._bend_vectors = u
-        self._bends_flat = None  # derived on demand (libm per segment), once per equilibrium
-        self._path_change = paths
-        self._payouts = payouts
-        self._tensions = tensions = [pull if pull > 0.0 else 0.0 for pull in pulls]  # = taut
-        self._torques_nm = tuple([tension * spool for tension in tensions])
-        return self._torques_nm
-
-    def _same_zero_signs(self, angles: tuple[float, ...]) -> bool:
-        """Whether the zero angles have the last call's signs (``-0.0 == 0.0``, but the
-        sign of a zero can reach a result's last bit)."""
-        return all(
-            math.copysign(1.0, a) == math.copysign(1.0, b) for a, b in zip(angles, self._angles)
-        )
+        tensions = [pull if pull > 0.0 else 0.0 for pull in pulls]  # = taut
+        torques = tuple([tension * spool for tension in tensions])
+        self._before = last
+        self._last = _Equilibrium(angles, start, active, u, paths, payouts, tensions, torques)
+        return torques
 
     def _grid(self, values) -> np.ndarray:
         return np.array(values, dtype=float).reshape(self._shape)
@@ -193,27 +241,27 @@ class TentaclePlant:
     def load_torques_nm(self) -> np.ndarray:
         """Torque of each cable on its shaft [N*m], shape (S, n), >= 0, in the +angle (pay-out)
         direction."""
-        return self._grid(self._torques_nm)
+        return self._grid(self._last.torques_nm)
 
     @property
     def load_torques_flat(self) -> tuple[float, ...]:
         """:attr:`load_torques_nm` as plain floats in motor order (for per-cycle callers)."""
-        return self._torques_nm
+        return self._last.torques_nm
 
     @property
     def cable_tensions_n(self) -> np.ndarray:
         """Cable tensions [N], shape (S, n), 0 for slack cables."""
-        return self._grid(self._tensions)
+        return self._grid(self._last.tensions_n)
 
     @property
     def cable_payout_m(self) -> np.ndarray:
         """Cable paid out by each spool [m] (= spool_radius * real shaft angle), shape (S, n)."""
-        return self._grid(self._payouts)
+        return self._grid(self._last.payouts_m)
 
     @property
     def cable_path_change_m(self) -> np.ndarray:
         """Geometric length change of each cable path for the real shape [m], shape (S, n)."""
-        return self._grid(self._path_change)
+        return self._grid(self._last.path_change_m)
 
     @property
     def bends(self) -> np.ndarray:
@@ -225,12 +273,4 @@ class TentaclePlant:
     def bends_flat(self) -> tuple[float, ...]:
         """:attr:`bends` as plain floats (theta_0, phi_0, theta_1, ...), for per-cycle callers;
         worked out once per equilibrium."""
-        if self._bends_flat is None:
-            u = self._bend_vectors  # libm per segment, not numpy's SIMD hypot/arctan2
-            out = []
-            for x, y in zip(u[0::2], u[1::2]):
-                theta = math.hypot(x, y)
-                phi = math.atan2(y, x) if theta > 1e-12 else 0.0
-                out += (theta, math.pi if phi <= -math.pi else phi)
-            self._bends_flat = tuple(out)
-        return self._bends_flat
+        return self._last.bends_flat()

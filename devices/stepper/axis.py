@@ -112,6 +112,7 @@ class StepperAxis(Cia402Axis):
         self.move_target: float | None = None
         self.last_target = 0
         self.csp_target = 0.0
+        self.resting = False  # see ``settle``
 
     def mode(self) -> int:
         return self.get(p.MODES_OF_OPERATION)
@@ -298,6 +299,9 @@ class StepperAxis(Cia402Axis):
             self.profile.move_to(target, limits)
 
     def release_on_sync(self) -> None:
+        if self.pending_move is None and not self.card.stop_on_sync_pending:
+            return
+        self.wake()
         if self.pending_move is not None and self.drive.enabled:
             (move, immediate), self.pending_move = self.pending_move, None
             self._take_set_point(move, immediate)  # bit 5 still decides: replace or buffer
@@ -342,6 +346,7 @@ class StepperAxis(Cia402Axis):
 
     def reset_motor(self) -> None:
         """New motor model (reset, new steps per revolution): the shaft keeps its real angle."""
+        self.wake()
         steps_per_rev = self._steps_per_rev()
         real_steps = self.motor.real_angle_rad / (2 * math.pi) * steps_per_rev
         self.motor = StepperShaft(
@@ -373,6 +378,33 @@ class StepperAxis(Cia402Axis):
             motor.commanded_steps == issued
             and motor.real_steps == real
             and math.copysign(1.0, motor.real_steps) == math.copysign(1.0, real)
+        )
+
+    def wake(self) -> None:
+        """The next step runs in full (after a change that ``sample`` does not follow)."""
+        self.resting = False
+
+    def step(self, dt_s: float) -> None:
+        """One firmware step: advance, sample, and note whether the axis has come to rest."""
+        self.advance(dt_s)
+        self.sample()
+        self.settle()
+
+    def settle(self) -> None:
+        """After a step: is the axis at rest (no motion planned or running, no set-point
+        buffered, no stop ramp to report, not following csp targets)? Then a further step
+        leaves the profile where it is, gives the motor the same issued position (a zero
+        pulse rate) and writes the values ``sample`` wrote: the card only holds the motor
+        under its new load (``StepperShaft.hold``, the same bits as ``update``) until
+        something changes. Whatever changes the axis's state otherwise calls ``sample``
+        (every dictionary hook, the safety function, faults, resets), which clears the
+        mark, or clears it itself (``wake``: the SYNC release, 0x607F writes, a new motor
+        model)."""
+        self.resting = (
+            self.profile._idle
+            and self.buffered_move is None
+            and not self.ramping_to_stop
+            and not (self.store.values[self.keys.mode] == _CSP and self.drive.enabled)
         )
 
     def advance(self, dt_s: float) -> None:
@@ -408,6 +440,7 @@ class StepperAxis(Cia402Axis):
 
     def sample(self) -> None:
         """Refresh the axis's readable objects from the firmware state (per cycle: lean)."""
+        self.resting = False  # called after any change of state: the next step runs in full
         values, keys = self.store.values, self.keys
         position = round(self.profile.position)
         values[keys.position_actual] = position

@@ -129,8 +129,8 @@ class StepperCard(SafeMotionDrive, CanopenDevice):
         self._last_step_us = now_us
         dt_s = dt_us * 1e-6
         for axis in self.axes:
-            axis.advance(dt_s)
-            axis.sample()
+            if not (axis.resting and axis.motor.hold(axis.load_torque_nm)):
+                axis.step(dt_s)
         safety = self.safety
         if safety.commissioned:
             safety.set_clamping(any(axis.requests_more() for axis in self.axes))
@@ -187,6 +187,9 @@ class StepperCard(SafeMotionDrive, CanopenDevice):
             )
             store.on_write(p.MODES_OF_OPERATION + offset, 0, after(axis.on_mode))
             store.on_write(p.TARGET_VELOCITY + offset, 0, after(axis.on_target_velocity))
+            store.on_write(  # pv's statusword reads it at the next step
+                p.MAX_PROFILE_VELOCITY + offset, 0, lambda v, axis=axis: axis.wake()
+            )
             store.on_write(
                 p.TARGET_POSITION + offset,
                 0,
