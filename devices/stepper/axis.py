@@ -299,8 +299,6 @@ class StepperAxis(Cia402Axis):
             self.profile.move_to(target, limits)
 
     def release_on_sync(self) -> None:
-        if self.pending_move is None and not self.card.stop_on_sync_pending:
-            return
         self.wake()
         if self.pending_move is not None and self.drive.enabled:
             (move, immediate), self.pending_move = self.pending_move, None

@@ -107,8 +107,10 @@ class StepperCard(SafeMotionDrive, CanopenDevice):
             axis.sample()
 
     def on_sync_latched(self) -> None:
+        stopping = self.stop_on_sync_pending
         for axis in self.axes:
-            axis.release_on_sync()
+            if stopping or axis.pending_move is not None:  # else nothing to release
+                axis.release_on_sync()
         if self.stop_on_sync_pending:
             self.stop_on_sync_pending = 0
             self.store.set(card_od.SYNC_MOTION, 2, 0)
@@ -127,14 +129,18 @@ class StepperCard(SafeMotionDrive, CanopenDevice):
         if dt_us <= 0:
             return
         self._last_step_us = now_us
-        dt_s = dt_us * 1e-6
-        for axis in self.axes:
-            if not (axis.resting and axis.motor.hold(axis.load_torque_nm)):
-                axis.step(dt_s)
+        self._step_axes(dt_us * 1e-6)
         safety = self.safety
         if safety.commissioned:
             safety.set_clamping(any(axis.requests_more() for axis in self.axes))
             safety.report(max(axis.speed_mm_s() for axis in self.axes))
+
+    def _step_axes(self, dt_s: float) -> None:
+        """Each axis's firmware step; an axis at rest only holds its motor under the new load
+        (``StepperAxis.settle``)."""
+        for axis in self.axes:
+            if not (axis.resting and axis.motor.hold(axis.load_torque_nm)):
+                axis.step(dt_s)
 
     # --- faults -------------------------------------------------------------------
     def inject(self, fault: str, axis: int = 0, **params) -> None:
@@ -234,3 +240,23 @@ class StepperCard(SafeMotionDrive, CanopenDevice):
 
     def _set_stop_mask(self, value: int) -> None:
         self.stop_on_sync_pending |= value
+
+
+class ReferenceStepperCard(StepperCard):
+    """The card as it stepped before axes at rest were skipped: every axis advanced and
+    sampled in full every step, every axis asked at SYNC. Not a device kind: the reference
+    ``tests/test_stepper_card_fast_vs_reference.py`` holds :class:`StepperCard` to (the
+    same dictionary, motor and profile bits on the same inputs) and the baseline of
+    ``bench/bench_stepped.py``."""
+
+    def _step_axes(self, dt_s: float) -> None:
+        for axis in self.axes:
+            axis.advance(dt_s)
+            axis.sample()
+
+    def on_sync_latched(self) -> None:
+        for axis in self.axes:
+            axis.release_on_sync()
+        if self.stop_on_sync_pending:
+            self.stop_on_sync_pending = 0
+            self.store.set(card_od.SYNC_MOTION, 2, 0)

@@ -105,6 +105,7 @@ BENDS, LOST_STEPS, LOAD_TORQUE = (
 )
 AXES = 9
 WAITING_FOR_SYNC = 1 << 14  # the card's statusword bit 14 (see its EDS)
+TARGET_REACHED = 1 << 10  # statusword bit 10 (a plain int: the per-cycle path)
 
 
 class TentacleProgram(HostProgram):
@@ -143,8 +144,12 @@ class TentacleProgram(HostProgram):
         self.next_shape = 0
         self.targets = np.zeros(9)
         self.moves: list[dict] = []
+        self._tracking: dict | None = None  # the last move while an axis has not arrived
+        self._pending: list[int] = []  # its moving axes that have not arrived
+        self._moving_count = 0
         self.t: list[float] = []
-        self.positions: list[np.ndarray] = []
+        #: per cycle the nine positions (0x6064) the host read, as ints
+        self.positions: list[list[int]] = []
         self._tpdo_ids: dict[int, list[int]] = {}
         self.budget = None  # the cyclic traffic on the bus, once set up
         axes = [f"node{node}.axis{i}" for node in config["nodes"] for i in range(3)]
@@ -152,10 +157,12 @@ class TentacleProgram(HostProgram):
             [f"{a}.position_steps" for a in axes],
             [f"{a}.target_steps" for a in axes],
         )
+        self._axes = [axis for driver in self.drivers for axis in driver.axes]
 
     @property
     def axes(self):
-        return [axis for driver in self.drivers for axis in driver.axes]
+        """The nine axes, card by card (the same list every time)."""
+        return self._axes
 
     def setup(self) -> None:
         for driver in self.drivers:
@@ -248,24 +255,27 @@ class TentacleProgram(HostProgram):
         for axis, target in zip(self.axes, steps):
             axis.move_to(int(target))
         self.targets = steps
-        self.moves.append(
-            {
-                "cycle": self.loop.cycle,
-                "bends": bends,
-                "start": now,
-                "targets": steps,
-                "moving": distance > 0,
-                "left": {},
-                "arrived": {},
-            }
-        )
+        move = {
+            "cycle": self.loop.cycle,
+            "bends": bends,
+            "start": now,
+            "targets": steps,
+            "moving": distance > 0,
+            "left": {},
+            "arrived": {},
+        }
+        self.moves.append(move)
+        moving = [i for i, m in enumerate(move["moving"].tolist()) if m]
+        self._tracking = move if moving else None
+        self._pending = moving  # the moving axes that have not arrived yet
+        self._moving_count = len(moving)
 
     def update(self, t_s: float) -> None:
-        positions = np.array([axis.position for axis in self.axes], dtype=float)
+        positions = [axis.position for axis in self._axes]
         self.t.append(t_s)
         self.positions.append(positions)
-        if self.moves:
-            self._track(self.moves[-1], positions)
+        if self._tracking is not None:
+            self._track(self._tracking, positions)
         if self.next_shape < len(self.shapes) and t_s >= self.shapes[self.next_shape]["t_s"]:
             if self.moves:
                 self.moves[-1]["hold_end_s"] = t_s
@@ -280,23 +290,24 @@ class TentacleProgram(HostProgram):
         values.update(zip(names[1], self.targets.tolist()))
         return values
 
-    def _track(self, move: dict, positions: np.ndarray) -> None:
+    def _track(self, move: dict, positions: list[int]) -> None:
         """Release cycle (statusword: no longer waiting for SYNC, target not reached) and
-        arrival cycle (target reached at the commanded position) of each moving axis."""
+        arrival cycle (target reached at the commanded position) of each moving axis; the
+        move is followed until every moving axis has arrived."""
         cycle = self.loop.cycle
-        for i, axis in enumerate(self.axes):
-            if not move["moving"][i]:
-                continue
-            released = not axis.statusword & WAITING_FOR_SYNC and not axis.target_reached
-            if i not in move["left"] and released:
-                move["left"][i] = cycle
-            if (
-                i in move["left"]
-                and i not in move["arrived"]
-                and axis.target_reached
-                and (positions[i] == move["targets"][i])
-            ):
-                move["arrived"][i] = cycle
+        left, arrived, targets, axes = move["left"], move["arrived"], move["targets"], self._axes
+        pending = self._pending
+        for i in pending:
+            statusword = axes[i].statusword
+            reached = statusword & TARGET_REACHED
+            if i not in left and not statusword & WAITING_FOR_SYNC and not reached:
+                left[i] = cycle
+            if i in left and reached and positions[i] == targets[i]:
+                arrived[i] = cycle
+        if len(arrived) + len(pending) > self._moving_count:  # some arrived now
+            self._pending = [i for i in pending if i not in arrived]
+            if not self._pending:
+                self._tracking = None
 
     def _tip_error_mm(self, move: dict, truth: TruthLog) -> float:
         """At the end of a shape's hold (the last one's: the run's end), the real tip
@@ -321,7 +332,7 @@ class TentacleProgram(HostProgram):
             for m in self.moves
             if m["arrived"] and len(m["arrived"]) == int(m["moving"].sum())
         ]
-        final = self.positions[-1] if self.positions else np.zeros(9)
+        final = np.asarray(self.positions[-1], dtype=float) if self.positions else np.zeros(9)
         metrics = {
             "shapes": len(self.moves),
             "start_skew_max_cycles": int(max(start_skew, default=0)),

@@ -25,7 +25,7 @@ def plots(program: TentacleProgram, report_dir: Path, truth: TruthLog) -> list[P
     import matplotlib.pyplot as plt
 
     t = np.asarray(program.t)
-    pos = np.asarray(program.positions)
+    pos = np.asarray(program.positions, dtype=float)
     files = []
     fig, (ax_p, ax_v) = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
     window = max(1, round(0.01 / (program.loop.period_us * 1e-6)))  # 10 ms

@@ -46,6 +46,7 @@ from hil.host.programs.tentacle import (
     BENDS,
     LOST_STEPS,
     PROGRAM_SCHEMA as TENTACLE_SCHEMA,
+    TARGET_REACHED,
     TentacleProgram,
 )
 from hil.host.truth import TruthLog
@@ -176,8 +177,8 @@ class TentacleVisualServoProgram(TentacleProgram):
 
     def _arrived(self) -> bool:
         return all(
-            axis.target_reached and axis.position == target
-            for axis, target in zip(self.axes, self.targets)
+            axis.statusword & TARGET_REACHED and axis.position == target
+            for axis, target in zip(self._axes, self.targets)
         )
 
     def update(self, t_s: float) -> None:
