@@ -88,7 +88,8 @@ class StepperShaft:
         [steps]."""
         rate_hz = (commanded_steps - self._commanded_steps) / dt_s
         self._commanded_steps = commanded_steps
-        pull_out = self.pull_out_torque_nm(rate_hz)
+        # pull_out_torque_nm(rate_hz), written out (per axis per cycle)
+        pull_out = self.nominal_torque_nm / (1.0 + abs(rate_hz) / self._corner_rate_hz)
         if load_torque_nm > pull_out:
             self._lost_steps -= self.steps_per_period
             self._slip_events += 1

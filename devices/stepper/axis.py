@@ -34,6 +34,8 @@ VELOCITY_UNIT = 0.1  # step/s per velocity count (0x608B = -1)
 _TARGET_REACHED, _SET_POINT_ACK = int(SW.TARGET_REACHED), int(SW.SET_POINT_ACKNOWLEDGE)
 _FOLLOWING_ERROR, _INTERNAL_LIMIT = int(SW.FOLLOWING_ERROR), int(SW.INTERNAL_LIMIT_ACTIVE)
 _READY_RELAY = int(DigitalInput.READY_RELAY)
+_ENABLED = State.OPERATION_ENABLED
+_NEW_SET_POINT = int(CW.NEW_SET_POINT)
 _DRIVER_ALARM = int(DigitalInput.DRIVER_ALARM)
 _PP, _PV, _HOMING, _CSP = (
     int(m)
@@ -113,6 +115,8 @@ class StepperAxis(Cia402Axis):
         self.last_target = 0
         self.csp_target = 0.0
         self.resting = False  # see ``settle``
+        self._base_state = self._base_alarm = self._base_stop = None  # see ``_base_bits``
+        self._base = 0
 
     def mode(self) -> int:
         return self.get(p.MODES_OF_OPERATION)
@@ -402,24 +406,24 @@ class StepperAxis(Cia402Axis):
             self.profile._idle
             and self.buffered_move is None
             and not self.ramping_to_stop
-            and not (self.store.values[self.keys.mode] == _CSP and self.drive.enabled)
+            and not (self.store.values[self.keys.mode] == _CSP and self.drive.state is _ENABLED)
         )
 
     def advance(self, dt_s: float) -> None:
-        if self.store.values[self.keys.mode] == _CSP and self.drive.enabled:
+        profile = self.profile
+        if self.store.values[self.keys.mode] == _CSP and self.drive.state is _ENABLED:
             self._advance_csp(dt_s)
         else:
-            self.profile.advance(dt_s)
-        if self.buffered_move is not None and self.profile.target_reached:
+            profile.advance(dt_s)
+        if self.buffered_move is not None and profile.target_reached:
             move, self.buffered_move = self.buffered_move, None
             self._start_move(move)
-            if not self.drive.controlword & CW.NEW_SET_POINT:
+            if not self.drive.controlword & _NEW_SET_POINT:
                 self.set_point_ack = False  # buffer free again (CiA 402-2 set-point handling)
-        if self.ramping_to_stop and self.profile.at_rest:
+        if self.ramping_to_stop and profile._idle:
             self.ramping_to_stop = False
             self.drive.motion_stopped()
-        issued = self.profile.position + self.motor_shift
-        self.motor.update(issued, self.load_torque_nm, dt_s)
+        self.motor.update(profile.position + self.motor_shift, self.load_torque_nm, dt_s)
 
     def _advance_csp(self, dt_s: float) -> None:
         """Cyclic synchronous position: reach each SYNC's target within one cycle."""
@@ -439,25 +443,39 @@ class StepperAxis(Cia402Axis):
     def sample(self) -> None:
         """Refresh the axis's readable objects from the firmware state (per cycle: lean)."""
         self.resting = False  # called after any change of state: the next step runs in full
-        values, keys = self.store.values, self.keys
-        position = round(self.profile.position)
+        values, keys, profile = self.store.values, self.keys, self.profile
+        position = round(profile.position)
         values[keys.position_actual] = position
         values[keys.position_demand] = position
-        csp = values[keys.mode] == _CSP and self.drive.enabled
-        velocity = self.csp_velocity if csp else self.profile.velocity
+        csp = values[keys.mode] == _CSP and self.drive.state is _ENABLED
+        velocity = self.csp_velocity if csp else profile.velocity
         values[keys.velocity_actual] = round(velocity * 10)  # 0.1 step/s units
         values[keys.statusword] = self.statusword()
         alarm = self.card.alarm_axes >> self.n & 1
         values[keys.digital_inputs] = _DRIVER_ALARM if alarm else _READY_RELAY
 
+    def _base_bits(self, state: State) -> int:
+        """``base_statusword`` for the state, the power alarm and the safety stop now; kept
+        while the three are the same objects (the per-cycle path: the enum-keyed table
+        lookup hashes in Python)."""
+        alarm = self.card.alarm_axes >> self.n & 1
+        stop = self.card.safety.stop
+        if (
+            state is not self._base_state
+            or alarm != self._base_alarm
+            or stop is not self._base_stop
+        ):
+            self._base_state, self._base_alarm, self._base_stop = state, alarm, stop
+            self._base = self.base_statusword(
+                power_alarm=bool(alarm), safety_stop=stop != Stop.NONE
+            )
+        return self._base
+
     def statusword(self) -> int:
         state = self.drive.state
-        sw = self.base_statusword(
-            power_alarm=bool(self.card.alarm_axes >> self.n & 1),
-            safety_stop=self.card.safety.stop != Stop.NONE,
-        )
+        sw = self._base_bits(state)
         profile = self.profile
-        if state is State.OPERATION_ENABLED:
+        if state is _ENABLED:
             mode = self.store.values[self.keys.mode]
             if mode == _PP:
                 if (

@@ -79,7 +79,7 @@ class TentacleWorld(World):
         """The real bends (3 segments x theta, phi, rad: what a camera would see) and per
         axis the steps its motor lost and its cable's load torque."""
         plant = self.plant
-        values = [*plant.bends_flat, *(float(axis.motor.lost_steps) for axis in self.axes)]
+        values = [*plant.bends_flat, *[float(axis.motor.lost_steps) for axis in self.axes]]
         values += plant.load_torques_flat
         return dict(zip(self.truth_keys, values))
 
