@@ -366,6 +366,14 @@ class JointServo:
         self.last_error = e
         return u
 
+    def advance_reference(self, reference: float) -> None:
+        """The reference model's step alone (what ``update`` does to theta_d, omega_d,
+        the same floats): a host that only needs theta_d steps it so, without the servo."""
+        p00, p01, p10, p11 = self._phi
+        xd, wd = self.theta_d, self.omega_d
+        self.theta_d = p00 * xd + p01 * wd + self._gam[0] * reference
+        self.omega_d = p10 * xd + p11 * wd + self._gam[1] * reference
+
 
 class ManipulatorController:
     """Non-interacting control with the nominal no-load model, with (or without, servo

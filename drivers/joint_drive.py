@@ -42,6 +42,7 @@ class JointDriveDriver:
         self.node = self._cia402.node
         self.axis = self._cia402.axes[0]
         self.statusword = 0
+        self._decoded: tuple[int, p.State] | None = None  # (statusword, its state)
         self.torque_per_mille = 0
         self.position_counts = 0
         self.velocity_counts_s = 0
@@ -130,7 +131,13 @@ class JointDriveDriver:
 
     @property
     def state(self) -> p.State:
-        return p.State.from_statusword(self.statusword)
+        """The CiA 402 state of this cycle's statusword (decoded once per new statusword:
+        the host asks every cycle, the statusword changes a few times a run)."""
+        decoded = self._decoded
+        statusword = self.statusword
+        if decoded is None or decoded[0] != statusword:
+            decoded = self._decoded = (statusword, p.State.from_statusword(statusword))
+        return decoded[1]
 
     @property
     def fault(self) -> bool:

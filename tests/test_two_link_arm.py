@@ -125,3 +125,34 @@ def test_bad_parameters_and_inputs():
         arm.step(0.0, (0.0, 0.0))
     assert arm.theta == (0.0, 0.0) and arm.time_s == 0.0
     assert energy(NOMINAL, (0.0, 0.0), (0.0, 0.0)) == 0.0
+
+
+def test_fast_step_is_bit_equal_to_the_reference_form():
+    """TwoLinkArm.step writes the RK4 stages out; rk4_reference calls _acceleration per
+    stage. Same floats in the same order: equal to the bit, friction and payload or not,
+    on several step lengths (1 to 14 sub-steps), and alpha as the old step left it."""
+    import random
+
+    from devices.plants.two_link_arm import _acceleration, _lumped, rk4_reference
+
+    rng = random.Random(14)
+    for _ in range(400):
+        params = TwoLinkArmParameters(
+            payload_kg=rng.choice([0.0, 1.0, 7.0]),
+            friction_nms=rng.choice([(0.0, 0.0), (0.5, 0.2)]),
+            m_c1=rng.uniform(4.0, 6.0),
+            l_c2=rng.uniform(0.3, 0.7),
+        )
+        theta = (rng.uniform(-3.0, 3.0), rng.uniform(-3.0, 3.0))
+        omega = (rng.uniform(-5.0, 5.0), rng.uniform(-5.0, 5.0))
+        arm = TwoLinkArm(params, theta=theta, omega=omega)
+        lumped = _lumped(params)
+        for _ in range(3):  # consecutive steps, the sub-step split kept or new
+            tau = (rng.uniform(-300.0, 300.0), rng.uniform(-300.0, 300.0))
+            dt = rng.choice([1e-3, 1e-3, 2.5e-4, 7e-4, 3.3e-3])
+            n = max(1, math.ceil(dt / arm.max_substep_s - 1e-9))
+            expected = rk4_reference(lumped, params.friction_nms, theta, omega, tau, n, dt / n)
+            arm.step(dt, tau)
+            assert (arm.theta, arm.omega) == expected
+            theta, omega = expected
+            assert arm.alpha == _acceleration(lumped, params.friction_nms, *theta, *omega, *tau)

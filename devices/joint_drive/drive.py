@@ -52,6 +52,17 @@ from hil.protocols.cia402 import Statusword as SW
 _CST = int(p.Mode.CYCLIC_SYNC_TORQUE)
 _FOLLOWS, _LIMIT = int(SW.SET_POINT_ACKNOWLEDGE), int(SW.INTERNAL_LIMIT_ACTIVE)
 _TWO_PI = 2.0 * math.pi
+_COUNTS_PER_REV = od.COUNTS_PER_REV
+_OPERATION_ENABLED = State.OPERATION_ENABLED
+# the dictionary keys of the per-SYNC work, built once
+_POSITION = (p.POSITION_ACTUAL, 0)
+_VELOCITY = (p.VELOCITY_ACTUAL, 0)
+_TARGET = (p.TARGET_TORQUE, 0)
+_MAX = (p.MAX_TORQUE, 0)
+_ACTUAL = (p.TORQUE_ACTUAL, 0)
+_MODE = (p.MODES_OF_OPERATION, 0)
+_STATUSWORD = (p.STATUSWORD, 0)
+_TOOL_RADIUS = (od.SAFE_MOTION_CONFIG, 1)
 
 
 class Mechanics:
@@ -219,15 +230,20 @@ class JointDrive(SafeMotionDrive, Cia402Axis, CanopenDevice):
 
     def on_sync_latched(self) -> None:
         now = self.clock.now_us
-        self.mechanics.advance_to(now)  # with the torque of the cycle that ends now
-        counts = self._counts()
-        if self._last_sync_us is None or now <= self._last_sync_us:
+        mechanics = self.mechanics
+        mechanics.advance_to(now)  # with the torque of the cycle that ends now
+        angle, _ = mechanics.joint_state(self.joint)
+        counts = math.floor(angle / _TWO_PI * _COUNTS_PER_REV + 0.5)  # as _counts
+        last_us = self._last_sync_us
+        if last_us is None or now <= last_us:
             velocity = 0
         else:
-            velocity = round((counts - self._last_sync_counts) * 1e6 / (now - self._last_sync_us))
+            velocity = round((counts - self._last_sync_counts) * 1e6 / (now - last_us))
         self._last_sync_us, self._last_sync_counts = now, counts
-        self._sample(counts, velocity)
-        self.safety.report(abs(velocity) / od.COUNTS_PER_REV * _TWO_PI * self._tool_radius())
+        values = self.store.values  # _sample, written out
+        values[_POSITION] = counts
+        values[_VELOCITY] = velocity
+        self.safety.report(abs(velocity) / _COUNTS_PER_REV * _TWO_PI * values[_TOOL_RADIUS])
         self._apply_torque()  # the target latched at this SYNC acts until the next one
 
     def world_state(self) -> dict[str, float]:
@@ -252,10 +268,11 @@ class JointDrive(SafeMotionDrive, Cia402Axis, CanopenDevice):
         """The clamped target torque (0 with the power stage off, in no mode or held)."""
         values = self.store.values
         safety_clamps = False
-        if self.power_on and self.mode == _CST and not self.safety_hold:
-            target = values[(p.TARGET_TORQUE, 0)]
-            limit = values[(p.MAX_TORQUE, 0)]
-            safe = self.safe_torque_limit()
+        cst = values[_MODE] == _CST
+        if self.power_on and cst and not self.safety_hold:
+            target = values[_TARGET]
+            limit = values[_MAX]
+            safe = self.safe_torque_limit() if self.safety.commissioned else None
             if safe is not None and safe < limit:
                 limit = safe
                 safety_clamps = abs(target) > safe
@@ -264,11 +281,12 @@ class JointDrive(SafeMotionDrive, Cia402Axis, CanopenDevice):
         else:
             self.limit_active = False
             per_mille = 0
-        self._set_safety_clamping(safety_clamps)
+        if safety_clamps != self.safety_clamping:
+            self._set_safety_clamping(safety_clamps)
         self.applied_per_mille = per_mille
         self.applied_torque_nm = per_mille * self.rated_torque_mnm * 1e-6
-        values[(p.TORQUE_ACTUAL, 0)] = per_mille
-        self._refresh_status()
+        values[_ACTUAL] = per_mille
+        self._refresh_status(cst)
 
     # --- safety (devices.safe_motion) -----------------------------------------------
     def safe_torque_limit(self) -> int | None:
@@ -317,13 +335,17 @@ class JointDrive(SafeMotionDrive, Cia402Axis, CanopenDevice):
     def _tool_radius(self) -> float:
         return self.store.get(od.SAFE_MOTION_CONFIG, 1)
 
-    def _refresh_status(self) -> None:
+    def _refresh_status(self, cst: bool | None = None) -> None:
+        """The statusword; ``cst``: the mode test already made by the caller."""
+        values = self.store.values
         sw = self.base_statusword(power_alarm=False, safety_stop=self.safety.stop != Stop.NONE)
-        if self.drive.state is State.OPERATION_ENABLED and self.mode == _CST:
+        if cst is None:
+            cst = values[_MODE] == _CST
+        if cst and self.drive.state is _OPERATION_ENABLED:
             sw |= _FOLLOWS
             if self.limit_active:
                 sw |= _LIMIT
-        self.store.values[(p.STATUSWORD, 0)] = sw
+        values[_STATUSWORD] = sw
 
     # --- state machine ----------------------------------------------------------------
     def _on_controlword(self, cw: int) -> None:

@@ -175,10 +175,69 @@ def _acceleration(lumped, friction, th1, th2, w1, w2, tau1, tau2) -> tuple[float
     return ((c2 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det)
 
 
-class TwoLinkArm:
-    """The arm's state and its fixed-order RK4 integrator (see module docstring)."""
+def rk4_reference(lumped, friction, theta, omega, tau, n: int, h: float):
+    """The reference form of :meth:`TwoLinkArm.step`'s integration: ``n`` classical RK4
+    sub-steps of ``h`` with tau held, one :func:`_acceleration` call per stage (the fast
+    form writes the stages out; ``tests/test_two_link_arm.py`` holds them bit-equal).
+    Returns ((theta1, theta2), (omega1, omega2))."""
+    half = 0.5 * h
+    sixth = h / 6.0
+    t1, t2 = tau
+    x1, x2 = theta
+    v1, v2 = omega
+    for _ in range(n):
+        a1, a2 = _acceleration(lumped, friction, x1, x2, v1, v2, t1, t2)
+        b1, b2 = _acceleration(
+            lumped,
+            friction,
+            x1 + half * v1,
+            x2 + half * v2,
+            v1 + half * a1,
+            v2 + half * a2,
+            t1,
+            t2,
+        )
+        kv1, kv2 = v1 + half * a1, v2 + half * a2
+        c1, c2 = _acceleration(
+            lumped,
+            friction,
+            x1 + half * kv1,
+            x2 + half * kv2,
+            v1 + half * b1,
+            v2 + half * b2,
+            t1,
+            t2,
+        )
+        lv1, lv2 = v1 + half * b1, v2 + half * b2
+        d1, d2 = _acceleration(
+            lumped, friction, x1 + h * lv1, x2 + h * lv2, v1 + h * c1, v2 + h * c2, t1, t2
+        )
+        mv1, mv2 = v1 + h * c1, v2 + h * c2
+        x1 = x1 + sixth * (v1 + 2.0 * kv1 + 2.0 * lv1 + mv1)
+        x2 = x2 + sixth * (v2 + 2.0 * kv2 + 2.0 * lv2 + mv2)
+        v1 = v1 + sixth * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
+        v2 = v2 + sixth * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
+    return (x1, x2), (v1, v2)
 
-    __slots__ = ("params", "max_substep_s", "_lumped", "_theta", "_omega", "_alpha", "_time_s")
+
+class TwoLinkArm:
+    """The arm's state and its fixed-order RK4 integrator (see module docstring).
+
+    :meth:`step` is the per-cycle call: the four stages of each sub-step written out
+    (no call, no tuple per stage; the same float operations in the same order as
+    :func:`rk4_reference`, so bit for bit the same state), the sub-step count of the
+    last ``dt`` kept, and ``alpha`` evaluated only when asked."""
+
+    __slots__ = (
+        "params",
+        "max_substep_s",
+        "_lumped",
+        "_theta",
+        "_omega",
+        "_tau",
+        "_time_s",
+        "_split",
+    )
 
     def __init__(
         self,
@@ -194,8 +253,9 @@ class TwoLinkArm:
         self._lumped = _lumped(self.params)
         self._theta = (float(theta[0]), float(theta[1]))
         self._omega = (float(omega[0]), float(omega[1]))
-        self._alpha = self._accel(self._theta, self._omega, (0.0, 0.0))
+        self._tau = (0.0, 0.0)
         self._time_s = 0.0
+        self._split = (None, None, 1, 0.0)  # (dt, max_substep_s, n, h) of the last step
 
     def _accel(self, theta, omega, tau):
         return _acceleration(
@@ -209,6 +269,11 @@ class TwoLinkArm:
             tau[1],
         )
 
+    def substeps(self, dt: float) -> tuple[int, float]:
+        """(n, h): the equal RK4 sub-steps of a step of dt (h <= ``max_substep_s``)."""
+        n = max(1, math.ceil(dt / self.max_substep_s - 1e-9))
+        return n, dt / n
+
     def step(self, dt: float, tau) -> tuple[float, float]:
         """Advance by dt [s] with the joint torques tau [N*m] held; returns theta."""
         if not dt > 0.0:
@@ -216,48 +281,79 @@ class TwoLinkArm:
         t1, t2 = float(tau[0]), float(tau[1])
         if not (math.isfinite(t1) and math.isfinite(t2)):
             raise ValueError(f"joint torques must be finite (got {tau!r})")
-        n = max(1, math.ceil(dt / self.max_substep_s - 1e-9))
-        h = dt / n
+        last_dt, last_max, n, h = self._split
+        if dt != last_dt or self.max_substep_s != last_max:
+            n, h = self.substeps(dt)
+            self._split = (dt, self.max_substep_s, n, h)
         half = 0.5 * h
         sixth = h / 6.0
-        lumped, friction = self._lumped, self.params.friction_nms
+        a, b, c2, g1, g2 = self._lumped
+        ac2 = a + c2  # m11 = a + c2 + 2 bc is (a + c2) + 2 bc: the same float
+        f1, f2 = self.params.friction_nms
+        cos, sin = math.cos, math.sin
         x1, x2 = self._theta
         v1, v2 = self._omega
         for _ in range(n):
-            a1, a2 = _acceleration(lumped, friction, x1, x2, v1, v2, t1, t2)
-            b1, b2 = _acceleration(
-                lumped,
-                friction,
-                x1 + half * v1,
-                x2 + half * v2,
-                v1 + half * a1,
-                v2 + half * a2,
-                t1,
-                t2,
-            )
-            kv1, kv2 = v1 + half * a1, v2 + half * a2
-            c1, c2 = _acceleration(
-                lumped,
-                friction,
-                x1 + half * kv1,
-                x2 + half * kv2,
-                v1 + half * b1,
-                v2 + half * b2,
-                t1,
-                t2,
-            )
-            lv1, lv2 = v1 + half * b1, v2 + half * b2
-            d1, d2 = _acceleration(
-                lumped, friction, x1 + h * lv1, x2 + h * lv2, v1 + h * c1, v2 + h * c2, t1, t2
-            )
-            mv1, mv2 = v1 + h * c1, v2 + h * c2
+            # each stage: _acceleration(lumped, friction, y1, y2, w1, w2, t1, t2) written out
+            bc = b * cos(x2)
+            hs = b * sin(x2)
+            m11 = ac2 + 2.0 * bc
+            m12 = c2 + bc
+            c12 = g2 * cos(x1 + x2)
+            r1 = t1 - f1 * v1 + hs * (2.0 * v1 + v2) * v2 - (g1 * cos(x1) + c12)
+            r2 = t2 - f2 * v2 - hs * v1 * v1 - c12
+            det = m11 * c2 - m12 * m12
+            a1 = (c2 * r1 - m12 * r2) / det
+            a2 = (m11 * r2 - m12 * r1) / det
+            kv1 = v1 + half * a1
+            kv2 = v2 + half * a2
+            y1 = x1 + half * v1
+            y2 = x2 + half * v2
+            bc = b * cos(y2)
+            hs = b * sin(y2)
+            m11 = ac2 + 2.0 * bc
+            m12 = c2 + bc
+            c12 = g2 * cos(y1 + y2)
+            r1 = t1 - f1 * kv1 + hs * (2.0 * kv1 + kv2) * kv2 - (g1 * cos(y1) + c12)
+            r2 = t2 - f2 * kv2 - hs * kv1 * kv1 - c12
+            det = m11 * c2 - m12 * m12
+            b1 = (c2 * r1 - m12 * r2) / det
+            b2 = (m11 * r2 - m12 * r1) / det
+            lv1 = v1 + half * b1
+            lv2 = v2 + half * b2
+            y1 = x1 + half * kv1
+            y2 = x2 + half * kv2
+            bc = b * cos(y2)
+            hs = b * sin(y2)
+            m11 = ac2 + 2.0 * bc
+            m12 = c2 + bc
+            c12 = g2 * cos(y1 + y2)
+            r1 = t1 - f1 * lv1 + hs * (2.0 * lv1 + lv2) * lv2 - (g1 * cos(y1) + c12)
+            r2 = t2 - f2 * lv2 - hs * lv1 * lv1 - c12
+            det = m11 * c2 - m12 * m12
+            e1 = (c2 * r1 - m12 * r2) / det
+            e2 = (m11 * r2 - m12 * r1) / det
+            mv1 = v1 + h * e1
+            mv2 = v2 + h * e2
+            y1 = x1 + h * lv1
+            y2 = x2 + h * lv2
+            bc = b * cos(y2)
+            hs = b * sin(y2)
+            m11 = ac2 + 2.0 * bc
+            m12 = c2 + bc
+            c12 = g2 * cos(y1 + y2)
+            r1 = t1 - f1 * mv1 + hs * (2.0 * mv1 + mv2) * mv2 - (g1 * cos(y1) + c12)
+            r2 = t2 - f2 * mv2 - hs * mv1 * mv1 - c12
+            det = m11 * c2 - m12 * m12
+            d1 = (c2 * r1 - m12 * r2) / det
+            d2 = (m11 * r2 - m12 * r1) / det
             x1 = x1 + sixth * (v1 + 2.0 * kv1 + 2.0 * lv1 + mv1)
             x2 = x2 + sixth * (v2 + 2.0 * kv2 + 2.0 * lv2 + mv2)
-            v1 = v1 + sixth * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
-            v2 = v2 + sixth * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
+            v1 = v1 + sixth * (a1 + 2.0 * b1 + 2.0 * e1 + d1)
+            v2 = v2 + sixth * (a2 + 2.0 * b2 + 2.0 * e2 + d2)
         self._theta = (x1, x2)
         self._omega = (v1, v2)
-        self._alpha = _acceleration(lumped, friction, x1, x2, v1, v2, t1, t2)
+        self._tau = (t1, t2)
         self._time_s += dt
         return self._theta
 
@@ -274,7 +370,7 @@ class TwoLinkArm:
     @property
     def alpha(self) -> tuple[float, float]:
         """Joint accelerations [rad/s^2] at the current state under the last torque."""
-        return self._alpha
+        return self._accel(self._theta, self._omega, self._tau)
 
     @property
     def time_s(self) -> float:

@@ -157,7 +157,10 @@ class ManipulatorProgram(HostProgram):
         super().__init__(config, network, loop)
         self.nodes = list(config["nodes"])
         self.drivers = [JointDriveDriver(network, node) for node in self.nodes]
-        self.samples: list[Sample] = []
+        #: one plain tuple per cycle, Sample's fields in order (``samples`` names them)
+        self._rows: list[tuple] = []
+        self._samples: list[Sample] = []
+        self._ramps: tuple = ()
         self.controller = None
         self.reference_models = None
         self.start_rad = (0.0, 0.0)
@@ -196,24 +199,32 @@ class ManipulatorProgram(HostProgram):
         self.reference_models = [m.JointServo(design, period_s) for _ in range(2)]
         for model, start in zip(self.reference_models, self.start_rad):
             model.reset(start)
+        # per joint: (start, target, slope, span) for reference()
+        self._ramps = tuple(
+            (start, target, slope, target - start)
+            for start, target, slope in zip(self.start_rad, c["target_rad"], c["slope_rad_s"])
+        )
         self.budget = bus_budget.cycle_budget(self.drivers, self.loop.period_us)
         bus_budget.warn_if_over_budget(self.budget, "manipulator", "Use a longer cycle_us")
 
     # --- reference ---------------------------------------------------------------------
     def reference(self, t_s: float) -> tuple[float, float]:
         c = self.config
+        start_s = c["start_s"]
+        ramps = self._ramps or tuple(
+            (start, target, slope, target - start)
+            for start, target, slope in zip(self.start_rad, c["target_rad"], c["slope_rad_s"])
+        )
+        if t_s < start_s:
+            return ramps[0][0], ramps[1][0]
+        if c["reference"] == "step":
+            return ramps[0][1], ramps[1][1]
         values = []
-        for start, target, slope in zip(self.start_rad, c["target_rad"], c["slope_rad_s"]):
-            if t_s < c["start_s"]:
-                values.append(start)
-            elif c["reference"] == "step":
-                values.append(target)
-            else:
-                span = target - start
-                travelled = slope * (t_s - c["start_s"])
-                values.append(
-                    target if travelled >= abs(span) else start + math.copysign(travelled, span)
-                )
+        for start, target, slope, span in ramps:
+            travelled = slope * (t_s - start_s)
+            values.append(
+                target if travelled >= abs(span) else start + math.copysign(travelled, span)
+            )
         return values[0], values[1]
 
     def arrival_s(self, joint: int) -> float:
@@ -230,24 +241,37 @@ class ManipulatorProgram(HostProgram):
         theta = (d1.angle_rad, d2.angle_rad)
         omega = (d1.velocity_rad_s, d2.velocity_rad_s)
         limit = (d1.limit_active, d2.limit_active)
-        hold = limit if self.config["anti_windup"] else (False, False)
+        controller = self.controller
+        if self.config["anti_windup"]:
+            hold = limit
+            held = (limit[0] and controller.servo_on, limit[1] and controller.servo_on)
+        else:
+            hold = held = (False, False)
         r = self.reference(t_s)
-        theta_d = tuple(model.theta_d for model in self.reference_models)
-        for model, reference in zip(self.reference_models, r):
-            model.update(0.0, 0.0, reference, True)
-        held = tuple(bool(h) and self.controller.servo_on for h in hold)
-        tau = self.controller.update(theta, omega, r, hold)
+        m1, m2 = self.reference_models
+        theta_d = (m1.theta_d, m2.theta_d)
+        m1.advance_reference(r[0])
+        m2.advance_reference(r[1])
+        tau = controller.update(theta, omega, r, hold)
         if not (d1.fault or d2.fault):
             d1.command_torque(tau[0])
             d2.command_torque(tau[1])
-        self.samples.append(
-            Sample(t_s, r, theta_d, theta, omega, tau, (d1.torque_nm, d2.torque_nm), limit, held)
+        self._rows.append(
+            (t_s, r, theta_d, theta, omega, tau, (d1.torque_nm, d2.torque_nm), limit, held)
         )
 
+    @property
+    def samples(self) -> list[Sample]:
+        """Every cycle's :class:`Sample` (named from the rows ``update`` keeps)."""
+        rows, samples = self._rows, self._samples
+        if len(samples) != len(rows):
+            samples.extend(Sample._make(row) for row in rows[len(samples) :])
+        return samples
+
     def host_values(self) -> dict[str, float]:
-        if not self.samples:
+        if not self._rows:
             return {}
-        s = self.samples[-1]
+        s = Sample._make(self._rows[-1])
         values = {}
         for j, node in enumerate(self.nodes):
             values[f"node{node}.theta_rad"] = s.theta[j]
