@@ -276,8 +276,9 @@ class JointDrive(SafeMotionDrive, Cia402Axis, CanopenDevice):
             if safe is not None and safe < limit:
                 limit = safe
                 safety_clamps = abs(target) > safe
-            self.limit_active = abs(target) > limit
-            per_mille = max(-limit, min(limit, target))
+            clamps = self.limit_active = abs(target) > limit
+            # clamp(target, +-limit) on integers, limit >= 0
+            per_mille = (limit if target > 0 else -limit) if clamps else target
         else:
             self.limit_active = False
             per_mille = 0
@@ -338,7 +339,7 @@ class JointDrive(SafeMotionDrive, Cia402Axis, CanopenDevice):
     def _refresh_status(self, cst: bool | None = None) -> None:
         """The statusword; ``cst``: the mode test already made by the caller."""
         values = self.store.values
-        sw = self.base_statusword(power_alarm=False, safety_stop=self.safety.stop != Stop.NONE)
+        sw = self.base_statusword(False, self.safety.stop != Stop.NONE)  # no power alarm
         if cst is None:
             cst = values[_MODE] == _CST
         if cst and self.drive.state is _OPERATION_ENABLED:
