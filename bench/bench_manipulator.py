@@ -12,8 +12,15 @@ Two measurements, each printed as a ratio against a baseline measured in the sam
    50-cycle chunk (thread CPU between two progress calls: the least a cycle costs, far
    less disturbed by other processes on a shared machine than the whole run's CPU).
 
+3. With ``--instructions``: the CPU instructions per cycle of each tree, counted by
+   valgrind (``cachegrind --cache-sim=no``) as the difference between a run of
+   ``--duration`` and one of 0.1 s (both without the program's metrics, so only the
+   cycles differ), divided by the cycles between them. A count does
+   not depend on what else the machine runs (it leaves out cache misses and branch
+   mispredictions, which it does not see); each run takes one to three minutes.
+
     python bench/bench_manipulator.py [--baseline REV] [--rounds N] [--duration S]
-                                      [--only NAME ...]
+                                      [--only NAME ...] [--instructions]
 
 ``--baseline``: a git revision of this repository (default: where this branch left
 ``main``, ``git merge-base HEAD main``); ``--rounds``:
@@ -42,6 +49,10 @@ for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 from hil.host.runner import PROGRESS_EVERY
 from hil.scenario import load_scenario, run_scenario
 path, duration = sys.argv[1], float(sys.argv[2])
+if os.environ.get("BENCH_CYCLES_ONLY"):  # counting instructions: no metrics after the cycles
+    from hil.host.programs import PROGRAMS
+    for program in PROGRAMS.values():
+        program.metrics = lambda self, truth=None: {}
 marks = []
 def progress(done, total):
     marks.append((done, time.thread_time_ns()))
@@ -54,6 +65,8 @@ chunks = [
 print(json.dumps({
     "cpu_us": result.cpu_s * 1e6 / result.cycles,
     "chunk_us": min(chunks) if chunks else None,
+    "rtf_cpu": result.simulated_s / result.cpu_s,
+    "cycles": result.cycles,
 }))
 """
 
@@ -70,6 +83,38 @@ def run_once(tree: Path, scenario: Path, duration_s: float) -> dict:
         timeout=600,
     )
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def instructions(tree: Path, scenario: Path, duration_s: float) -> dict:
+    """valgrind's instruction count of a run of ``duration_s`` and of 0.1 s: per cycle."""
+    counts = []
+    for duration in (0.1, duration_s):
+        out = subprocess.run(
+            [
+                "valgrind",
+                "--tool=cachegrind",
+                "--cache-sim=no",
+                "--cachegrind-out-file=/dev/null",
+                sys.executable,
+                "-c",
+                WORKER,
+                str(scenario),
+                str(duration),
+            ],
+            cwd=tree,
+            env=dict(os.environ, PYTHONPATH=str(tree), BENCH_CYCLES_ONLY="1"),
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=3600,
+        )
+        refs = [
+            line for line in out.stderr.splitlines() if "I   refs:" in line or "I refs:" in line
+        ]
+        cycles = json.loads(out.stdout.strip().splitlines()[-1])["cycles"]
+        counts.append((cycles, int(refs[-1].split(":")[1].replace(",", ""))))
+    (c0, i0), (c1, i1) = counts
+    return {"ir_per_cycle": (i1 - i0) / (c1 - c0)}
 
 
 def export_revision(revision: str, into: Path) -> None:
@@ -112,6 +157,9 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="runs per tree (default 3)")
     parser.add_argument("--duration", type=float, default=1.0, help="simulated s (default 1)")
     parser.add_argument("--only", nargs="*", help="scenario names (file stems)")
+    parser.add_argument(
+        "--instructions", action="store_true", help="also count instructions per cycle (valgrind)"
+    )
     args = parser.parse_args()
     if args.baseline is None:
         args.baseline = subprocess.run(
@@ -128,13 +176,21 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench_manipulator_") as tmp:
         base = Path(tmp)
         export_revision(args.baseline, base)
+        trees = (("base", base), ("new", ROOT))
         results = {s.stem: {"base": [], "new": []} for s in scenarios}
         for _ in range(args.rounds):
             for scenario in scenarios:
-                for label, tree in (("base", base), ("new", ROOT)):
+                for label, tree in trees:
                     results[scenario.stem][label].append(
                         run_once(tree, tree / "scenarios" / scenario.name, args.duration)
                     )
+        counted = {}
+        if args.instructions:
+            for scenario in scenarios:
+                counted[scenario.stem] = {
+                    label: instructions(tree, tree / "scenarios" / scenario.name, args.duration)
+                    for label, tree in trees
+                }
     print()
     print(
         f"manipulator scenarios, {args.duration:g} s stepped, {args.rounds} interleaved runs "
@@ -152,8 +208,16 @@ def main() -> None:
         nc = statistics.median(r["chunk_us"] for r in runs["new"])
         print(
             f"| {name} | {b:.0f} | {n:.0f} | {b / n:.2f}x | {bc:.0f} | {nc:.0f} | "
-            f"{bc / nc:.2f}x | {1000.0 / n:.1f}x |"
+            f"{bc / nc:.2f}x | {statistics.median(r['rtf_cpu'] for r in runs['new']):.1f}x |"
         )
+    if counted:
+        print()
+        print("instructions per cycle (valgrind), baseline and this tree:")
+        print("| scenario | baseline | this tree | ratio |")
+        print("|---|---|---|---|")
+        for name, trees_ir in counted.items():
+            b, n = trees_ir["base"]["ir_per_cycle"], trees_ir["new"]["ir_per_cycle"]
+            print(f"| {name} | {b / 1e6:.3f} M | {n / 1e6:.3f} M | {b / n:.2f}x |")
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 

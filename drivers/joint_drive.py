@@ -42,7 +42,7 @@ class JointDriveDriver:
         self.node = self._cia402.node
         self.axis = self._cia402.axes[0]
         self.statusword = 0
-        self._decoded: tuple[int, p.State] | None = None  # (statusword, its state)
+        self._decoded: tuple[int, p.State, bool] | None = None  # (statusword, state, fault)
         self.torque_per_mille = 0
         self.position_counts = 0
         self.velocity_counts_s = 0
@@ -129,19 +129,23 @@ class JointDriveDriver:
         """Statusword bit 11: the drive clamped the target torque this cycle."""
         return bool(self.statusword & _LIMIT)
 
-    @property
-    def state(self) -> p.State:
-        """The CiA 402 state of this cycle's statusword (decoded once per new statusword:
-        the host asks every cycle, the statusword changes a few times a run)."""
+    def _decode(self) -> tuple[int, p.State, bool]:
+        """(statusword, its CiA 402 state, fault), decoded once per new statusword: the
+        host asks every cycle, the statusword changes a few times a run."""
         decoded = self._decoded
         statusword = self.statusword
         if decoded is None or decoded[0] != statusword:
-            decoded = self._decoded = (statusword, p.State.from_statusword(statusword))
-        return decoded[1]
+            state = p.State.from_statusword(statusword)
+            decoded = self._decoded = (statusword, state, state.is_fault)
+        return decoded
+
+    @property
+    def state(self) -> p.State:
+        return self._decode()[1]
 
     @property
     def fault(self) -> bool:
-        return self.state.is_fault
+        return self._decode()[2]
 
     # --- command interfaces ---------------------------------------------------------------
     def command_torque(self, torque_nm: float) -> None:

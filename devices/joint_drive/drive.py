@@ -53,7 +53,8 @@ _CST = int(p.Mode.CYCLIC_SYNC_TORQUE)
 _FOLLOWS, _LIMIT = int(SW.SET_POINT_ACKNOWLEDGE), int(SW.INTERNAL_LIMIT_ACTIVE)
 _TWO_PI = 2.0 * math.pi
 _COUNTS_PER_REV = od.COUNTS_PER_REV
-_OPERATION_ENABLED = State.OPERATION_ENABLED
+# enum members read once: a class attribute read of an Enum member costs about 0.4 us
+_OPERATION_ENABLED, _NO_STOP = State.OPERATION_ENABLED, Stop.NONE
 # the dictionary keys of the per-SYNC work, built once
 _POSITION = (p.POSITION_ACTUAL, 0)
 _VELOCITY = (p.VELOCITY_ACTUAL, 0)
@@ -339,7 +340,7 @@ class JointDrive(SafeMotionDrive, Cia402Axis, CanopenDevice):
     def _refresh_status(self, cst: bool | None = None) -> None:
         """The statusword; ``cst``: the mode test already made by the caller."""
         values = self.store.values
-        sw = self.base_statusword(False, self.safety.stop != Stop.NONE)  # no power alarm
+        sw = self.base_statusword(False, self.safety.stop != _NO_STOP)  # no power alarm
         if cst is None:
             cst = values[_MODE] == _CST
         if cst and self.drive.state is _OPERATION_ENABLED:
