@@ -179,28 +179,41 @@ class SafeMotion:
         self._write_status()
 
     def _write_status(self) -> None:
+        """0x2313 (safe speed's limit and state bits) and 0x2314 (the stop, its cause and
+        the consumer's state): every SYNC, so plain ints and keys built once."""
         values = self.device.store.values
-        limit = sm.NO_LIMIT if self.limit_mm_s is None else sm.speed_field(self.limit_mm_s)
-        state = self.device.srdo.consumer_state(sm.COMMAND_SRDO)
-        bits = (StateBit.COMMAND_VALID if state == 2 else 0) | (
-            StateBit.SAFE_STATE if state == 3 else 0
-        )
-        bits |= {Stop.OS: StateBit.OS_HALT, Stop.ES: StateBit.ES_QUICK_STOP}.get(self.stop, 0)
+        limit = NO_LIMIT if self.limit_mm_s is None else speed_field(self.limit_mm_s)
+        srdo = self.device.srdo
+        state = srdo.consumer_state(COMMAND_SRDO)
+        stop = int(self.stop)
+        bits = _CONSUMER_BITS.get(state, 0) | _STOP_BITS[stop]
         if self.clamping:
-            bits |= StateBit.CLAMPING
-        values[(sm.SAFE_SPEED, 2)] = limit
-        values[(sm.SAFE_SPEED, 3)] = int(bits)
-        values[(sm.SAFE_MOTION_STATUS, 1)] = int(self.stop)
-        values[(sm.SAFE_MOTION_STATUS, 2)] = limit
-        values[(sm.SAFE_MOTION_STATUS, 3)] = state if self.commissioned else 0
-        values[(sm.SAFE_MOTION_STATUS, 4)] = int(self.cause)
-        monitor = self.device.srdo.consumer(sm.COMMAND_SRDO)
+            bits |= _CLAMPING_BIT
+        values[_LIMIT_KEY] = limit
+        values[_BITS_KEY] = bits
+        values[_STOP_KEY] = stop
+        values[_STATUS_LIMIT_KEY] = limit
+        values[_CONSUMER_KEY] = state if self.commissioned else 0
+        values[_CAUSE_KEY] = int(self.cause)
+        monitor = srdo.consumer(COMMAND_SRDO)
         reason = 0
         if monitor is not None and monitor.safe_state:
             reason = int(s.SAFE_STATE_EMCY[monitor.reason])
         elif self.heartbeat_lost:
-            reason = int(EmcyCode.HEARTBEAT_ERROR)
-        values[(sm.SAFE_MOTION_STATUS, 5)] = reason
+            reason = _HEARTBEAT_ERROR
+        values[_REASON_KEY] = reason
+
+
+# _write_status's constants, bound once: enum members and their hashes cost a Python call
+NO_LIMIT, speed_field, COMMAND_SRDO = sm.NO_LIMIT, sm.speed_field, sm.COMMAND_SRDO
+_CONSUMER_BITS = {2: int(StateBit.COMMAND_VALID), 3: int(StateBit.SAFE_STATE)}
+_STOP_BITS = (0, int(StateBit.OS_HALT), int(StateBit.ES_QUICK_STOP))  # by Stop's value
+_CLAMPING_BIT = int(StateBit.CLAMPING)
+_HEARTBEAT_ERROR = int(EmcyCode.HEARTBEAT_ERROR)
+_LIMIT_KEY, _BITS_KEY = (sm.SAFE_SPEED, 2), (sm.SAFE_SPEED, 3)
+_STOP_KEY, _STATUS_LIMIT_KEY, _CONSUMER_KEY, _CAUSE_KEY, _REASON_KEY = (
+    (sm.SAFE_MOTION_STATUS, sub) for sub in range(1, 6)
+)
 
 
 class NotCommissioned:

@@ -5,10 +5,17 @@ device side of ``hil run``, or a daemon elsewhere for ``hil host``); the
 metrics that need the physical truth read the ``truth`` log, left empty when
 the world is not in this process. ``scenario`` is a loaded :class:`hil.scenario.Scenario`
 (its cell's cycle, its program and the program's config).
+
+The cycles run with the heap as set-up left it frozen (``gc.freeze``): a full collection
+in the middle of the run then walks only what the cycles allocated, not the libraries,
+designs and dictionaries of set-up (a full collection of everything took 60-140 ms in a
+process that had run other scenarios before: a sweep worker, bench_scenarios). The heap
+is unfrozen when the cycles end, so a reused process collects what a point left behind.
 """
 
 from __future__ import annotations
 
+import gc
 import json
 import time
 from dataclasses import dataclass, field
@@ -126,6 +133,7 @@ def run_host(
             profiler.begin()
         t0 = time.perf_counter()
         cpu0 = time.process_time()
+        gc.freeze()  # set-up's objects out of the collector's way for the cycles (see below)
         try:
             for k in range(n_cycles):
                 if control is not None:
@@ -136,6 +144,7 @@ def run_host(
             wall = time.perf_counter() - t0
             cpu = time.process_time() - cpu0
         finally:
+            gc.unfreeze()
             if profiler is not None:
                 report = profiler.end(n_cycles)
                 profiler.restore()
