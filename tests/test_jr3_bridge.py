@@ -544,8 +544,8 @@ def test_other_node_ids_and_unsupported_op_codes_have_no_side_effects(cell):
             bridge.initialised,
             bridge.frame_counter,
             bridge._zero_pending,
-            bridge.offset.tobytes(),
-            bridge.filtered.tobytes(),
+            np.asarray(bridge.offset).tobytes(),
+            np.asarray(bridge.filtered).tobytes(),
         )
 
     before = snapshot()

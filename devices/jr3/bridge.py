@@ -106,6 +106,7 @@ updating, streaming goes on with the last values and a running counter
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -116,7 +117,7 @@ from devices.plants.jr3_sensor import Jr3Sensor, _Jr3SensorReference
 from hil.clock import DeviceClock
 from hil.params import REQUIRED, SEED, Param, check_params
 from hil.protocols import jr3_can as jr3
-from hil.protocols.jr3_can import Op, State
+from hil.protocols.jr3_can import Op, State, saturate
 
 SAMPLE_US = jr3.SAMPLE_PERIOD_US
 SAMPLE_S = SAMPLE_US * 1e-6
@@ -136,6 +137,8 @@ DEFAULT_OFFSET_WRENCH = (2.0, -1.5, 4.0, 0.10, -0.05, 0.02)
 WrenchSource = Callable[[float], Sequence[float]]
 
 _NEVER = 1 << 62
+_ZERO6 = (0.0,) * 6
+_PACK_DATA = struct.Struct("<3hH").pack  # jr3_can.encode_data's layout
 
 
 def _eeprom_integers(values: Sequence[float], unit: float, what: str) -> tuple[int, int, int]:
@@ -204,6 +207,8 @@ class Jr3Bridge(VirtualDevice):
         """``params``: :attr:`PARAMS` (a bad one raises a ValueError naming it)."""
         params = check_params(self.PARAMS, params)
         super().__init__(jr3.check_node_id(node_id), clock)
+        self._forces_id = jr3.cob_id(Op.FORCES, self.node_id)
+        self._moments_id = jr3.cob_id(Op.MOMENTS, self.node_id)
         self.full_scales_n = _eeprom_integers(params["full_scales_n"], 1.0, "force")
         self.full_scales_dnm = _eeprom_integers(
             params["full_scales_nm"], jr3.MOMENT_FS_UNIT_NM, "moment"
@@ -249,9 +254,10 @@ class Jr3Bridge(VirtualDevice):
         self.cutoff_raw = 0
         self.alpha = 1.0
         self.period_us = 0
-        self.offset = np.zeros(6)
-        self.filtered = np.zeros(6)
-        self.shared = np.zeros(6)  # the filter output the next pair carries
+        # the filter (6 floats each): offsets, state, and the output the next pair carries
+        self.offset = _ZERO6
+        self.filtered = _ZERO6
+        self.shared = _ZERO6
         self._zero_pending = False
         self.frame_counter = 0
         self.async_slots = 0  # async pairs due since power-on (the first one at the start)
@@ -372,103 +378,130 @@ class Jr3Bridge(VirtualDevice):
         return self.sensor.si_of(self.shared)
 
     # --- time ---------------------------------------------------------------------------------
+    def _catch_up_bounds(self, now_us: int) -> bool:
+        """Real time: skip what is more than the catch-up bound overdue (head samples, async
+        slots; counted). Returns whether the head is idle (not streaming, no world)."""
+        idle = self.mode is None and self.wrench_source is None
+        bound = self.IDLE_CATCH_UP_US if idle else MAX_CATCH_UP_US
+        lag = now_us - self._next_sample_us
+        if lag > bound:
+            skipped = (lag - bound) // SAMPLE_US
+            self._next_sample_us += skipped * SAMPLE_US
+            self.samples_skipped += skipped
+        if self._next_due_us != _NEVER and now_us - self._next_due_us > MAX_CATCH_UP_US:
+            period = self.effective_period_us
+            skipped = (now_us - self._next_due_us) // period
+            self._next_due_us += skipped * period
+            self.async_slots += skipped
+            self.async_skipped += skipped
+        return idle
+
     def _run_until(self, now_us: int) -> None:
-        """Run samples, the initialisation and async due times in time order up to now_us."""
+        """The head samples, the end of an initialisation and the async due times up to
+        ``now_us``, in time order. Nothing between them changes the head's sampling or the
+        bridge's filter (commands and faults first run the bridge up to their time), so
+        the samples go as one block (:meth:`_run_samples`), then the events in time order,
+        each after the samples at or before its time: a pair carries the filter's state
+        after the last of them."""
         if not self._started:
             return
-        idle = False
-        if not self.clock.stepped:
-            idle = self.mode is None and self.wrench_source is None
-            bound = self.IDLE_CATCH_UP_US if idle else MAX_CATCH_UP_US
-            lag = now_us - self._next_sample_us
-            if lag > bound:
-                skipped = (lag - bound) // SAMPLE_US
-                self._next_sample_us += skipped * SAMPLE_US
-                self.samples_skipped += skipped
-            if self._next_due_us != _NEVER and now_us - self._next_due_us > MAX_CATCH_UP_US:
-                period = self.effective_period_us
-                skipped = (now_us - self._next_due_us) // period
-                self._next_due_us += skipped * period
-                self.async_slots += skipped
-                self.async_skipped += skipped
+        idle = False if self.clock.stepped else self._catch_up_bounds(now_us)
+        first = self._next_sample_us
+        states = None
+        error: Exception | None = None
+        if first <= now_us:
+            n = (now_us - first) // SAMPLE_US + 1
+            if idle:
+                self._run_idle_samples(n)
+            else:
+                states, error = self._run_samples(first, n)
+        taken_until = self._next_sample_us  # samples before it are taken
         while True:
-            t_sample = self._next_sample_us
             t_init = (
                 self._init_since_us + self.init_time_us
                 if self._init_since_us is not None and self.connected
                 else _NEVER
             )
-            t_due = self._next_due_us
-            t = min(t_sample, t_init, t_due)
-            if t > now_us:
-                return
-            if t == t_sample:  # every sample up to the next other event, in one block
-                n = (min(t_init, t_due, now_us) - t) // SAMPLE_US + 1
-                if idle:
-                    self._run_idle_samples(n)
-                elif n > 8 and not self.clock.stepped:
-                    self._run_sample_chunks(t, n)
-                else:
-                    self._run_samples(t, n)
-            elif t == t_init:
+            t = min(t_init, self._next_due_us)
+            if t > now_us or (error is not None and t >= taken_until):
+                break
+            if t == t_init:
                 self._complete_init()
             else:
+                if states is not None:  # the state after the samples up to t
+                    self.shared = states[min(len(states) - 1, max(0, (t - first) // SAMPLE_US + 1))]
                 self._send_async_pair(t, now_us)
                 self._next_due_us = t + self.effective_period_us
-
-    #: real time: the largest block of head samples (a power of two); see _run_sample_chunks
-    MAX_BLOCK = 64
-
-    def _run_sample_chunks(self, t_us: int, n: int) -> None:
-        """Real time, more than 8 samples due (an idle or late bridge): in blocks of powers
-        of two up to :attr:`MAX_BLOCK`, largest first, so that the head's block plans
-        (built once per block length, in O(length^2)) are a handful, not one per lag.
-        The raw words are the same bits whatever the blocks; the filters agree within
-        1e-9 counts (as any real-time block partition)."""
-        while n:
-            k = min(self.MAX_BLOCK, 1 << (n.bit_length() - 1))
-            self._run_samples(t_us, k)
-            t_us += k * SAMPLE_US
-            n -= k
+        if states is not None:
+            self.shared = states[-1]
+        if error is not None:
+            raise error
 
     def _run_idle_samples(self, n: int) -> None:
         """Real time, idle (not streaming, no world): ``n`` head samples of the zero wrench
         in one run (``Jr3Sensor.sample_run``: the raw words and noise stream of one by
-        one; the cascade within rounding); disconnected or frozen, none are taken."""
+        one); disconnected or frozen, none are taken."""
         self.true_wrench = np.zeros(6)
         if self.connected and not self.frozen:
             self.sensor.sample_run(n, SAMPLE_S)
         self._next_sample_us += n * SAMPLE_US
 
-    def _run_samples(self, t_us: int, n: int) -> None:
-        """The head samples at ``t_us`` + k 125 us, k < n (no other event between them):
-        the world's wrench at each, then the head and the bridge's filter over the block
-        as one step (``Jr3Sensor.sample_block``). A source with a ``block(times_s) ->
-        (n, 6)`` method (``hil.worlds.jr3_payload.PayloadSchedule``) is asked for the
-        block's rows at once; they must equal its one-by-one values. A source that raises stops the
-        block at that sample: the samples before it are taken, as one by one (a block
-        that raises or is not (n, 6) is retried one by one, which finds that sample)."""
+    def _run_samples(self, t_us: int, n: int) -> tuple[list | None, Exception | None]:
+        """The head samples at ``t_us`` + k 125 us, k < n: the world's wrench at each
+        (:meth:`_wrenches`), the head over the block (``Jr3Sensor.head_block``) and, while
+        streaming, the decoupling and the bridge's filter sample by sample
+        (``Jr3Sensor.decouple_filter``). Returns (the filter's states: before the block,
+        then after each sample; None when it did not run) and the source's error (the
+        samples before the failing one are taken, as one by one)."""
+        wrenches, error = self._wrenches(t_us, n)
+        taken = len(wrenches)
+        self._next_sample_us = t_us + taken * SAMPLE_US
+        if not taken:
+            return None, error
+        self.true_wrench = wrenches[-1].copy()
+        if not self.connected or self.frozen:
+            return None, error
+        sensor = self.sensor
+        raw = sensor.head_block(wrenches, SAMPLE_S)
+        if self.mode is None:  # the bridge's sensor thread is not running
+            return None, error
+        states = [self.shared]
+        if self._zero_pending:  # one sample, then the zero takes that sample's counts
+            states += sensor.decouple_filter(raw[:1], self.alpha, self.filtered, self.offset)
+            self.filtered = states[-1]
+            self.offset = tuple(sensor.decoupled.tolist())
+            self._zero_pending = False
+            raw = raw[1:]
+        if len(raw):
+            states += sensor.decouple_filter(raw, self.alpha, self.filtered, self.offset)
+            self.filtered = states[-1]
+        return states, error
+
+    def _wrenches(self, t_us: int, n: int) -> tuple[np.ndarray, Exception | None]:
+        """The world's wrenches ``(m, 6)`` at ``t_us`` + k 125 us, k < n, and the error
+        that stopped them at sample m < n (None: m = n). A source with a
+        ``block(times_s) -> (n, 6)`` method (e.g. ``hil.worlds.jr3_payload.PayloadSchedule``)
+        is asked for the block's rows at once; they must equal its one-by-one values (a
+        block that raises or is not (n, 6) is retried one by one, which finds the failing
+        sample). No source: zero."""
         source = self.wrench_source
         if source is None:
-            self._take_samples(np.zeros((n, 6)))
-            self._next_sample_us = t_us + n * SAMPLE_US
-            return
+            return np.zeros((n, 6)), None
+        times = [(t_us + k * SAMPLE_US) * 1e-6 for k in range(n)]
         block = getattr(source, "block", None)
         if block is not None:  # the world offers the block at once (same rows as one by one)
             try:
-                wrenches = np.asarray(block((t_us + np.arange(n) * SAMPLE_US) * 1e-6), dtype=float)
+                wrenches = np.asarray(block(times), dtype=float)
             except Exception:  # noqa: BLE001 - one by one below finds the failing sample
                 wrenches = None
             if wrenches is not None and wrenches.shape == (n, 6):
-                self._take_samples(wrenches)
-                self._next_sample_us = t_us + n * SAMPLE_US
-                return
+                return wrenches, None
         rows: list = []
         error: Exception | None = None
         try:
-            for k in range(n):
-                rows.append(source((t_us + k * SAMPLE_US) * 1e-6))
-        except Exception as exc:  # noqa: BLE001 - re-raised below, after the good samples
+            for t_s in times:
+                rows.append(source(t_s))
+        except Exception as exc:  # noqa: BLE001 - re-raised by the caller, after the samples
             error = exc
         try:
             wrenches = np.array(rows, dtype=float).reshape(len(rows), 6)
@@ -481,31 +514,7 @@ class Jr3Bridge(VirtualDevice):
                     error = exc
                     break
             wrenches = np.array(good).reshape(len(good), 6)
-        if len(wrenches):
-            self._take_samples(wrenches)
-        self._next_sample_us = t_us + len(wrenches) * SAMPLE_US
-        if error is not None:
-            raise error
-
-    def _take_samples(self, wrenches: np.ndarray) -> None:
-        self.true_wrench = wrenches[-1].copy()
-        if not self.connected or self.frozen:
-            return
-        if self.mode is None:  # the bridge's sensor thread is not running
-            self.sensor.sample_block(wrenches, SAMPLE_S)
-            return
-        if self._zero_pending:  # one sample, then the zero takes that sample's counts
-            self.filtered = self.sensor.sample_block(
-                wrenches[:1], SAMPLE_S, (self.alpha, self.filtered, self.offset)
-            )
-            self.offset = self.sensor.decoupled.copy()
-            self._zero_pending = False
-            wrenches = wrenches[1:]
-        if len(wrenches):
-            self.filtered = self.sensor.sample_block(
-                wrenches, SAMPLE_S, (self.alpha, self.filtered, self.offset)
-            )
-        self.shared = self.filtered.copy()
+        return wrenches, error
 
     def _begin_init(self, now_us: int, power_on: bool) -> None:
         self.initialised = False
@@ -533,9 +542,14 @@ class Jr3Bridge(VirtualDevice):
         self._send(Op.ACK, jr3.encode_ack(self.state, full_scales))
 
     def _send_pair(self) -> None:
+        """The force and moment frames of the filter output (``jr3_can.encode_data``'s
+        bytes: counts rounded and saturated, the counter)."""
         counter = self.frame_counter
-        self._send(Op.FORCES, jr3.encode_data(self.shared[:3], counter))
-        self._send(Op.MOMENTS, jr3.encode_data(self.shared[3:], counter))
+        fx, fy, fz, mx, my, mz = map(saturate, self.shared)
+        if self.port is not None:
+            send = self.port.send
+            send(self._forces_id, _PACK_DATA(fx, fy, fz, counter))
+            send(self._moments_id, _PACK_DATA(mx, my, mz, counter))
         self.frame_counter = (counter + 1) & 0xFFFF
 
     def _send_async_pair(self, due_us: int, now_us: int) -> None:
@@ -577,8 +591,8 @@ class Jr3Bridge(VirtualDevice):
     def _start_filter(self, data: bytes) -> None:
         """startSensorThread: calibrate(); a stopped filter starts afresh; the cut-off."""
         if self.mode is None:
-            self.offset = np.zeros(6)
-            self.filtered = np.zeros(6)
+            self.offset = _ZERO6
+            self.filtered = _ZERO6
         self._zero_pending = True
         self._set_cutoff(jr3.parse_cutoff(data))
 
@@ -660,11 +674,31 @@ class _Jr3BridgeReference(Jr3Bridge):
             coupling=head.coupling,
         )
 
-    def _run_samples(self, t_us: int, n: int) -> None:
-        for k in range(n):
-            t = t_us + k * SAMPLE_US
-            self._sample(t)
-            self._next_sample_us = t + SAMPLE_US
+    def _run_until(self, now_us: int) -> None:
+        """Every head sample one by one, each event after the samples at or before it."""
+        if not self._started:
+            return
+        if not self.clock.stepped:
+            self._catch_up_bounds(now_us)
+        while True:
+            t_sample = self._next_sample_us
+            t_init = (
+                self._init_since_us + self.init_time_us
+                if self._init_since_us is not None and self.connected
+                else _NEVER
+            )
+            t_due = self._next_due_us
+            t = min(t_sample, t_init, t_due)
+            if t > now_us:
+                return
+            if t == t_sample:
+                self._sample(t)
+                self._next_sample_us = t + SAMPLE_US
+            elif t == t_init:
+                self._complete_init()
+            else:
+                self._send_async_pair(t, now_us)
+                self._next_due_us = t + self.effective_period_us
 
     def _sample(self, t_us: int) -> None:
         source = self.wrench_source
@@ -677,7 +711,9 @@ class _Jr3BridgeReference(Jr3Bridge):
         decoupled = self.sensor.sample(self.true_wrench, SAMPLE_S)
         if self.mode is None:
             return
-        self.filtered += self.alpha * (decoupled - self.offset - self.filtered)
+        filtered = np.array(self.filtered, dtype=float)
+        filtered += self.alpha * (decoupled - np.asarray(self.offset) - filtered)
+        self.filtered = filtered
         if self._zero_pending:
             self.offset = decoupled.copy()
             self._zero_pending = False

@@ -2,7 +2,7 @@
 
 What one sample does (the head samples every 125 us, its 8 kHz rate, on the
 device clock's grid; the bridge hands them over a block at a time,
-:meth:`Jr3Sensor.sample_block`, see below; :meth:`Jr3Sensor.sample` is one):
+:meth:`Jr3Sensor.head_block`, see below; :meth:`Jr3Sensor.sample` is one):
 
   1. mounting offset: the head reads the true wrench plus a constant
      ``offset_wrench`` (tool weight, preload; what zeroing the offsets removes);
@@ -35,32 +35,37 @@ updates its slower filters at decimated rates; the cut-offs are the same).
 The Mbed bridge never streams these: it streams its own EMA of the decoupled
 data minus its offsets (``devices.jr3.bridge``).
 
-How it is computed (:meth:`Jr3Sensor.sample_block`): the device hands over all
-the head samples between two of its events at once (8 per 1 ms cycle), as an
-(n, 6) array of wrenches, and steps 1..5 run on the whole block in one pass of
-elementwise numpy: one ``standard_normal((n, 6))`` draw (the same stream as n
-draws of 6), the products with H and D summed per row in the same left-to-right
-order as :func:`devices.plants._fixed_order.matvec` with its zero entries left
-out (as an additive identity -0.0), then the same rounding and saturation: the
-decoupled counts are bit for bit those of n single samples. The filter cascade
-is linear: over n samples its state advances as ``x_n = A^n x_0 + sum_k
-A^(n-k) B u_k``, a (6 x 6+n) matrix per block length (computed once, by the
-section recursion on unit inputs in plain floats) applied to the state and the
-n decoupled samples, its 6+n terms summed by halving (elementwise adds in a
-fixed order, no BLAS, no numpy reduction). It differs from the section-by-section
-recursion by rounding only (about 1e-12 counts; the tests bound it); the
-cascade is telemetry and never reaches a frame. :class:`_Jr3SensorReference`
-is the sample-by-sample model the tests compare with.
+How it is computed. The device hands over all the head samples up to one of its
+events at once (8 per 1 ms cycle) as an (n, 6) array of wrenches:
 
-A long run of one held wrench with no bridge filter (:meth:`Jr3Sensor.sample_run`:
-the idle head in real time, hundreds of samples between two reads) takes the same noise
-draws and gives the same raw words bit for bit (H . counts once, then per sample the
-noise, rounding and saturation), and runs the cascade on the raw words: it is linear
-and acts on every axis alike, so it commutes with the decoupling, which is applied
-once to the (sections x 6) weighted sums instead of to every sample. The weights are
-the recursion's impulse response (one run of n samples per block length), summed by
-halving; per sample about 60 elementwise operations instead of the block plan's few
-hundred. The cascade differs from the recursion by rounding only, as above.
+- :meth:`Jr3Sensor.head_block`, steps 1..4 on the whole block in elementwise numpy:
+  one ``standard_normal((n, 6))`` draw (the same stream as n draws of 6), the products
+  with H summed per row left to right with its zero entries left out (the order and
+  bits of :func:`devices.plants._fixed_order.matvec`; a shorter row adds -0.0, the
+  additive identity), then the rounding and saturation: the raw words are bit for bit
+  those of n single samples.
+- :meth:`Jr3Sensor.decouple_filter`, step 5 and the bridge's EMA on plain floats, sample
+  by sample, in one generated function with D's entries compiled in (matvec's
+  expression, then the EMA's update as the bridge writes it): the decoupled counts and
+  the EMA's states are bit for bit those of sample-by-sample code. Without a bridge
+  filter (not streaming) only the last sample is decoupled, when it is read.
+- The DSP cascade (telemetry, it never reaches a frame) is deferred: it is linear and
+  acts on every axis alike, so it commutes with the decoupling and runs on the raw
+  words. They wait in a buffer; every whole :data:`CASCADE_CHUNK` (512) samples, counted
+  from the first, go through it at once as ``x_n = A^n x_0 + D (sum_k w_k raw_k)``: the
+  weights are the section recursion's impulse response (one run of n samples per
+  length, in plain floats), the sums over the samples by halving (elementwise adds in a
+  fixed order, no BLAS, no numpy reduction), D applied once to the (sections x 6)
+  sums. Reading ``filters`` runs the samples still waiting on a copy of the state (in
+  runs of powers of two, largest first), so the values do not depend on who reads them
+  or when, nor on how the samples were blocked. The cascade differs from the
+  section-by-section recursion by rounding only (about 1e-12 counts; the tests bound
+  it).
+
+:meth:`Jr3Sensor.sample_run` (the idle head in real time: one held wrench, hundreds of
+samples between two reads, no bridge filter) takes the same noise draws and gives the
+same raw words bit for bit with H . counts once, and feeds the same deferred cascade.
+:class:`_Jr3SensorReference` is the sample-by-sample model the tests compare with.
 
 Units: N, N.m, s, JR3 counts (16384 = one full scale). numpy only.
 """
@@ -85,6 +90,10 @@ DEFAULT_FULL_SCALES = (200.0, 200.0, 400.0, 20.0, 20.0, 20.0)
 DEFAULT_NOISE_COUNTS = 2.0
 """White noise per raw channel, counts RMS (about 0.01 % of full scale)."""
 
+CASCADE_CHUNK = 512
+"""The deferred DSP cascade runs every whole this many head samples (64 ms at 8 kHz; a
+power of two; see the module docstring)."""
+
 
 def _default_coupling() -> np.ndarray:
     h = np.eye(6)
@@ -99,23 +108,6 @@ DEFAULT_COUPLING = _default_coupling()
 """raw = H . counts: the head's cross-coupling (well conditioned, a few per cent)."""
 
 
-def _recursion_weights(step, n_state: int, n: int) -> tuple[list, list]:
-    """A linear recursion over ``n`` samples as weights: ``step(state, u)`` advances a
-    list of floats by one sample of input u; returns (columns for each unit initial
-    state, columns for each unit input u_k), each a list of the final states."""
-
-    def run(state, inputs):
-        for u in inputs:
-            state = step(state, u)
-        return state
-
-    states = [
-        run([1.0 if i == m else 0.0 for i in range(n_state)], [0.0] * n) for m in range(n_state)
-    ]
-    inputs = [run([0.0] * n_state, [1.0 if i == k else 0.0 for i in range(n)]) for k in range(n)]
-    return states, inputs
-
-
 def _cascade_step(gains):
     def step(state, u):
         out = []
@@ -127,94 +119,40 @@ def _cascade_step(gains):
     return step
 
 
-class _BlockPlan:
-    """What :meth:`Jr3Sensor.sample_block` needs for a block of ``n`` samples (and a
-    bridge EMA gain, or none), computed once.
-
-    The source buffer is ``[cascade (36), ema state (6), ema offset (6), 0.0, -0.0,
-    counts (6 n), raw (6 n)]``: the steps write into it (numpy ``out=``) and each
-    product of a fixed-order sum is gathered from it by index, so every sum is a
-    few elementwise adds of whole rows:
-
-    - H . counts: per row of H its nonzero products, left to right (the order and
-      bits of ``matvec``); a row with fewer reads the -0.0 slot, the additive
-      identity (x + -0.0 == x for every x, +0.0 included);
-    - the linear rest as one map of ``[state, raw]`` to 48 lanes ``[cascade (36),
-      ema (6), decoupled of the last sample (6)]``, each lane's terms padded (0.0
-      slot, weight 0) to a power of two and summed by halving."""
-
-    STATE = 48  # cascade 36 + ema 6 + offset 6
-    ZERO, NEG_ZERO = 48, 49
-    COUNTS = 50
-
-    def __init__(
-        self, coupling: np.ndarray, decoupling: np.ndarray, gains, alpha: float | None, n: int
-    ):
-        self.n = n
-        width = n * 6
-        self.raw_at = self.COUNTS + width
-        self.size = self.raw_at + width
-        # H . counts: packed nonzero terms per row
-        nonzero = [[j for j in range(6) if coupling[i, j] != 0.0] for i in range(6)]
-        terms = max(1, max(len(row) for row in nonzero))
-        index = np.full((terms, n, 6), self.NEG_ZERO, dtype=np.intp)
-        factor = np.ones((terms, n, 6))
-        for i, row in enumerate(nonzero):
-            for t, j in enumerate(row):
-                index[t, :, i] = self.COUNTS + np.arange(n) * 6 + j
-                factor[t, :, i] = coupling[i, j]
-        self.couple_index = index.reshape(-1)
-        self.couple_factor = factor.reshape(terms, width)
-        self.couple_zero_rows = [i for i, row in enumerate(nonzero) if not row]
-        # the linear rest: lane -> [(source index, weight)]
-        sections = len(gains)
-        cascade_states, cascade_inputs = _recursion_weights(_cascade_step(gains), sections, n)
-        lanes: list[list[tuple[int, float]]] = []
-        for s in range(sections):
-            for ax in range(6):
-                lane = [(m * 6 + ax, cascade_states[m][s]) for m in range(sections)]
-                lane += [
-                    (self.raw_at + k * 6 + j, cascade_inputs[k][s] * decoupling[ax, j])
-                    for k in range(n)
-                    for j in range(6)
-                ]
-                lanes.append(lane)
-        if alpha is not None:
-
-            def ema(state, u):
-                return [state[0] + alpha * (u - state[1] - state[0]), state[1]]
-
-            (from_state, from_offset), from_inputs = _recursion_weights(ema, 2, n)
-        for ax in range(6):
-            if alpha is None:
-                lanes.append([(36 + ax, 1.0)])
-                continue
-            lane = [(36 + ax, from_state[0]), (42 + ax, from_offset[0])]
-            lane += [
-                (self.raw_at + k * 6 + j, from_inputs[k][0] * decoupling[ax, j])
-                for k in range(n)
-                for j in range(6)
-            ]
-            lanes.append(lane)
-        for ax in range(6):
-            lanes.append([(self.raw_at + (n - 1) * 6 + j, decoupling[ax, j]) for j in range(6)])
-        lanes = [[(i, w) for i, w in lane if w != 0.0] for lane in lanes]
-        terms = 1
-        while terms < max(len(lane) for lane in lanes):
-            terms *= 2
-        self.terms = terms
-        index = np.full((terms, len(lanes)), self.ZERO, dtype=np.intp)
-        weights = np.zeros((terms, len(lanes)))
-        for c, lane in enumerate(lanes):
-            for t, (i, w) in enumerate(lane):
-                index[t, c], weights[t, c] = i, w
-        self.map_index = index.reshape(-1)
-        self.map_weights = weights
+def _row_sums(matrix) -> list[str]:
+    """matvec's expression of each row (x0..x5), zero entries left out."""
+    return [
+        " + ".join(f"{float(a)!r} * x{j}" for j, a in enumerate(row) if float(a) != 0.0) or "0.0"
+        for row in matrix
+    ]
 
 
-def filter_cutoffs_hz(sample_rate_hz: float = SAMPLE_RATE_HZ) -> tuple[float, ...]:
-    """Cut-offs of the JR3 DSP filters 1..6: fs/16, then each a quarter of the previous."""
-    return tuple(sample_rate_hz / 16.0 / 4.0**k for k in range(N_FILTERS - 1))
+def _decouple_filter_kernel(decoupling: np.ndarray):
+    """``kernel(rows, alpha, filtered, offset) -> (states, decoupled)``: per row of raw
+    words, ``d = D . raw`` (matvec's expression) and the bridge's EMA ``f = f + alpha *
+    ((d - offset) - f)`` (the update ``filtered += alpha * (decoupled - offset -
+    filtered)`` written out per axis); ``states`` the EMA after each row, ``decoupled``
+    the last row's. Plain floats: the bits of the sample-by-sample model."""
+    sums = _row_sums(decoupling)
+    lines = [
+        "def kernel(rows, a, f, o):",
+        "    f0, f1, f2, f3, f4, f5 = f",
+        "    o0, o1, o2, o3, o4, o5 = o",
+        "    states = []",
+        "    append = states.append",
+        "    for x0, x1, x2, x3, x4, x5 in rows:",
+    ]
+    for i, expr in enumerate(sums):
+        lines.append(f"        d{i} = {expr}")
+    for i in range(6):
+        lines.append(f"        f{i} = f{i} + a * ((d{i} - o{i}) - f{i})")
+    lines += [
+        "        append((f0, f1, f2, f3, f4, f5))",
+        "    return states, (d0, d1, d2, d3, d4, d5)",
+    ]
+    scope: dict = {}
+    exec(compile("\n".join(lines) + "\n", "<jr3 decouple and filter>", "exec"), scope)
+    return scope["kernel"]
 
 
 class Jr3Sensor:
@@ -257,20 +195,34 @@ class Jr3Sensor:
         # taken here, at construction
         self._couple = matvec(self.coupling)
         self._decouple = matvec(self.decoupling)
-        self._matrices = (self.coupling.copy(), self.decoupling.copy())
+        self._decouple_filter = _decouple_filter_kernel(self.decoupling)
         self._counts_per_si = FULL_SCALE_COUNTS / self.full_scales
+        # H . counts on a block: column 6 of the counts buffer holds -0.0; term t of row i
+        # is column _couple_columns[t][i] times _couple_factors[t][i] (a missing term: -0.0 * 1)
+        nonzero = [[j for j in range(6) if self.coupling[i, j] != 0.0] for i in range(6)]
+        terms = max(1, max(len(row) for row in nonzero))
+        columns = np.full((terms, 6), 6, dtype=np.intp)
+        factors = np.ones((terms, 6))
+        for i, row in enumerate(nonzero):
+            for t, j in enumerate(row):
+                columns[t, i], factors[t, i] = j, self.coupling[i, j]
+        self._couple_columns = columns.reshape(-1)
+        self._couple_factors = factors.reshape(-1)
+        self._couple_terms = terms
+        self._couple_zero_rows = [i for i, row in enumerate(nonzero) if not row]
+        self._counts_buffers: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.raw = np.zeros(6)
-        self.decoupled = np.zeros(6)
+        self._decoupled: np.ndarray | None = np.zeros(6)
         self.cutoffs_hz = filter_cutoffs_hz()
         self._dt_s = -1.0
         self._gains: list[float] = []
-        self._plans: dict[tuple, _BlockPlan] = {}
-        #: see :class:`_BlockPlan`: the cascade (filters 1..6) lives in [0:36]
-        self._source = np.zeros(_BlockPlan.COUNTS + 2 * 8 * 6)
-        self._source[_BlockPlan.NEG_ZERO] = -0.0
-        self._noise = np.empty(8 * 6)
-        self._counts_per_si_block = np.tile(self._counts_per_si, 8)
-        self._run_weights: dict[int, np.ndarray] = {}
+        # the deferred cascade: its state after the samples it has run, the raw words
+        # waiting, the weights per run length, and the last read's value
+        self._cascade = np.zeros((N_FILTERS - 1, 6))
+        self._waiting: list[np.ndarray] = []
+        self._waiting_n = 0
+        self._weights: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._read: np.ndarray | None = None
 
     def counts_of(self, wrench: Sequence[float]) -> np.ndarray:
         """Ideal decoupled counts of a wrench (N, N.m), unsaturated."""
@@ -279,6 +231,17 @@ class Jr3Sensor:
     def si_of(self, counts: Sequence[float]) -> np.ndarray:
         """N and N.m of six counts."""
         return np.asarray(counts, dtype=float) / self._counts_per_si
+
+    @property
+    def decoupled(self) -> np.ndarray:
+        """The last sample's decoupled counts (6,) (D . raw, computed when first read)."""
+        if self._decoupled is None:
+            self._decoupled = np.array(self._decouple(self.raw.tolist()))
+        return self._decoupled
+
+    @decoupled.setter
+    def decoupled(self, value) -> None:
+        self._decoupled = np.asarray(value, dtype=float)
 
     def sample(self, wrench: Sequence[float] | None, dt_s: float) -> np.ndarray:
         """One head sample of the wrench (None: zero), ``dt_s`` after the previous one;
@@ -291,7 +254,7 @@ class Jr3Sensor:
         self,
         wrenches: np.ndarray,
         dt_s: float,
-        ema: tuple[float, np.ndarray, np.ndarray] | None = None,
+        ema: tuple[float, Sequence[float], Sequence[float]] | None = None,
     ):
         """``n`` head samples, ``dt_s`` apart (the first ``dt_s`` after the previous
         one), of the wrenches ``(n, 6)`` [N, N.m]; leaves ``raw``, ``decoupled`` and
@@ -299,110 +262,159 @@ class Jr3Sensor:
         first-order low-pass ``filtered += alpha (decoupled - offset - filtered)``
         run on every sample of the block (the bridge's); returns its state after the
         block (6,), or None without one."""
+        raw = self.head_block(wrenches, dt_s)
+        if ema is None:
+            return None
+        alpha, filtered, offset = ema
+        states = self.decouple_filter(raw, float(alpha), filtered, offset)
+        return np.array(states[-1])
+
+    def head_block(self, wrenches, dt_s: float) -> np.ndarray:
+        """Steps 1..4 of ``n`` head samples ``dt_s`` apart (the first ``dt_s`` after the
+        previous one) of the wrenches ``(n, 6)`` [N, N.m]: the raw words ``(n, 6)``
+        (a new array). Leaves ``raw`` at the last sample's (``decoupled`` follows it
+        when read) and hands the words to the DSP cascade."""
         wrenches = np.asarray(wrenches, dtype=float)
         n = len(wrenches)
         if wrenches.shape != (n, 6) or n == 0:
-            raise ValueError(f"sample_block needs (n >= 1, 6) wrenches, got {wrenches.shape}")
-        alpha = None if ema is None else float(ema[0])
-        plan = self._plans.get((n, alpha)) if dt_s == self._dt_s else None
-        if plan is None:
-            plan = self._plan(n, alpha, dt_s)
-        source = self._source
-        width = n * 6
-        counts = source[plan.COUNTS : plan.raw_at]
-        np.add(wrenches, self.offset_wrench, out=counts.reshape(n, 6))
-        counts *= self._counts_per_si_block[:width]
-        noise = self.rng.standard_normal(width, out=self._noise[:width])  # = n draws of 6
-        noise *= self.noise_counts
-        products = source.take(plan.couple_index).reshape(plan.couple_factor.shape)
-        products *= plan.couple_factor
-        coupled = products[0]
-        for t in range(1, products.shape[0]):
-            coupled += products[t]
-        for i in plan.couple_zero_rows:
-            coupled.reshape(n, 6)[:, i] = 0.0
-        coupled += noise
-        coupled += 0.5
-        np.floor(coupled, out=coupled)
-        np.maximum(coupled, COUNTS_MIN, out=coupled)
-        raw = source[plan.raw_at : plan.size]
-        np.minimum(coupled, COUNTS_MAX, out=raw)
-        if ema is not None:
-            source[36:42] = ema[1]
-            source[42:48] = ema[2]
-        products = source.take(plan.map_index).reshape(plan.map_weights.shape)
-        products *= plan.map_weights
-        terms = plan.terms
-        while terms > 1:  # halving: elementwise adds, the same order on every CPU
-            terms //= 2
-            products = products[:terms] + products[terms:]
-        lanes = products[0]
-        source[:36] = lanes[:36]
-        self.raw = raw[width - 6 :].copy()
-        self.decoupled = lanes[42:48]
-        return None if ema is None else lanes[36:42]
+            raise ValueError(f"head samples need (n >= 1, 6) wrenches, got {wrenches.shape}")
+        buffers = self._counts_buffers.get(n)
+        if buffers is None:
+            buffers = self._counts_buffer(n)
+        source, counts = buffers
+        np.add(wrenches, self.offset_wrench, out=counts)
+        counts *= self._counts_per_si
+        # = n draws of 6 standard normals, times noise_counts (0.0 + that: only the sign of
+        # a zero noise can differ, and coupled + noise + 0.5 is the same for either)
+        noise = self.rng.normal(0.0, self.noise_counts, (n, 6))
+        products = source.take(self._couple_columns, axis=1)
+        products *= self._couple_factors
+        terms = self._couple_terms
+        if terms == 1:
+            raw = products
+        else:
+            raw = products[:, 0:6] + products[:, 6:12]
+            for t in range(2, terms):
+                raw += products[:, 6 * t : 6 * t + 6]
+        for i in self._couple_zero_rows:
+            raw[:, i] = 0.0
+        raw += noise
+        raw += 0.5
+        np.floor(raw, out=raw)
+        np.maximum(raw, COUNTS_MIN, out=raw)
+        np.minimum(raw, COUNTS_MAX, out=raw)
+        self.raw = raw[-1]
+        self._decoupled = None
+        self._feed_cascade(raw, dt_s)
+        return raw
 
-    #: sample_run: the longest block of one weight set (a power of two)
+    def decouple_filter(self, raw, alpha: float, filtered, offset) -> list[tuple]:
+        """Step 5 and the bridge's EMA on raw words ``(n, 6)`` (see the module
+        docstring): the EMA's state after each sample, a list of n 6-tuples; leaves
+        ``decoupled`` at the last sample's."""
+        rows = raw.tolist() if isinstance(raw, np.ndarray) else raw
+        states, last = self._decouple_filter(rows, alpha, filtered, offset)
+        self._decoupled = np.array(last)
+        return states
+
+    def _counts_buffer(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        source = np.zeros((n, 7))
+        source[:, 6] = -0.0
+        buffers = self._counts_buffers[n] = (source, source[:, :6])
+        return buffers
+
+    #: sample_run: the longest noise draw (samples)
     RUN_BLOCK = 512
 
     def sample_run(self, n: int, dt_s: float, wrench: Sequence[float] | None = None) -> None:
         """``n`` head samples of one held wrench (None: zero) with no bridge filter (the
         idle head; see the module docstring): the raw words and the noise stream as
-        ``sample_block``'s on ``n`` equal rows, bit for bit; ``decoupled`` and
-        ``filters`` within rounding. Runs go in blocks of powers of two up to
-        :attr:`RUN_BLOCK` samples, largest first (one weight set per length, built once
-        in O(length))."""
+        ``head_block``'s on ``n`` equal rows, bit for bit, with H . counts once; the
+        cascade as for any block."""
         if n < 1:
             raise ValueError(f"sample_run needs n >= 1 samples, got {n}")
-        if dt_s != self._dt_s:
-            self._plan(1, None, dt_s)  # the gains for dt_s (and a fresh plan cache)
-            self._run_weights = {}
         true = np.zeros(6) if wrench is None else np.asarray(wrench, dtype=float).reshape(6)
         counts = (true + self.offset_wrench) * self._counts_per_si
         coupled = np.array(self._couple(counts.tolist()))  # H . counts, as one sample's
         while n:
-            k = min(self.RUN_BLOCK, 1 << (n.bit_length() - 1))
-            self._run_block(coupled, k)
+            k = min(self.RUN_BLOCK, n)
+            raw = self.rng.standard_normal((k, 6))  # = k draws of 6
+            raw *= self.noise_counts
+            np.add(coupled, raw, out=raw)  # as head_block: coupled + noise, then + 0.5
+            raw += 0.5
+            np.floor(raw, out=raw)
+            np.maximum(raw, COUNTS_MIN, out=raw)
+            np.minimum(raw, COUNTS_MAX, out=raw)
+            self.raw = raw[-1]
+            self._feed_cascade(raw, dt_s)
             n -= k
+        self._decoupled = None
 
-    def _run_block(self, coupled: np.ndarray, n: int) -> None:
-        """``n`` samples (a power of two) of the coupled counts ``coupled`` (6,): the
-        raw words as ``sample_block``'s; the cascade is linear and acts on each axis
-        alike, so it runs on the raw words (their weighted sums by halving) and the
-        decoupling D is applied once to those sums, not to every sample."""
-        raw = self.rng.standard_normal(n * 6).reshape(n, 6)  # = n draws of 6
-        raw *= self.noise_counts
-        np.add(coupled, raw, out=raw)  # as sample_block: coupled + noise, then + 0.5
-        raw += 0.5
-        np.floor(raw, out=raw)
-        np.maximum(raw, COUNTS_MIN, out=raw)
-        np.minimum(raw, COUNTS_MAX, out=raw)
-        weights = self._run_weights.get(n)
+    # --- the deferred DSP cascade -------------------------------------------------------------
+    def _feed_cascade(self, raw: np.ndarray, dt_s: float) -> None:
+        """Raw words ``(n, 6)`` for the cascade: every whole :data:`CASCADE_CHUNK` samples
+        waiting run now (a new ``dt_s`` first runs all that wait, at the old one)."""
+        if dt_s != self._dt_s:
+            self._set_dt(dt_s)
+        self._waiting.append(raw)
+        self._waiting_n += len(raw)
+        self._read = None
+        if self._waiting_n >= CASCADE_CHUNK:
+            waiting = np.concatenate(self._waiting)
+            whole = self._waiting_n - self._waiting_n % CASCADE_CHUNK
+            self._cascade = self._run_cascade(self._cascade, waiting[:whole])
+            rest = waiting[whole:]
+            self._waiting = [rest] if len(rest) else []
+            self._waiting_n = len(rest)
+
+    def _set_dt(self, dt_s: float) -> None:
+        if not dt_s >= 0.0:
+            raise ValueError("dt_s must be >= 0")
+        if self._waiting:  # the samples taken at the old sample period run at it
+            self._cascade = self._run_cascade(self._cascade, np.concatenate(self._waiting))
+            self._waiting, self._waiting_n = [], 0
+        self._dt_s = dt_s
+        self._gains = [-math.expm1(-2.0 * math.pi * fc * dt_s) for fc in self.cutoffs_hz]
+        self._weights = {}
+        self._read = None
+
+    def _run_cascade(self, state: np.ndarray, raw: np.ndarray) -> np.ndarray:
+        """The cascade's state (sections, 6) after the raw words ``(n, 6)``, in runs of
+        powers of two up to :data:`CASCADE_CHUNK` samples, largest first (one weight set
+        per length, :meth:`_cascade_run`)."""
+        start, n = 0, len(raw)
+        while start < n:
+            k = min(CASCADE_CHUNK, 1 << ((n - start).bit_length() - 1))
+            state = self._cascade_run(state, raw[start : start + k])
+            start += k
+        return state
+
+    def _cascade_run(self, state: np.ndarray, raw: np.ndarray) -> np.ndarray:
+        """One run of ``n`` samples (a power of two): ``A^n state`` (left to right over
+        the sections) plus D applied to each section's weighted sum of the raw words (by
+        halving over the samples)."""
+        size = len(raw)
+        weights = self._weights.get(size)
         if weights is None:
-            weights = self._run_weights[n] = self._cascade_weights(n)
+            weights = self._weights[size] = self._cascade_weights(size)
         from_state, from_inputs = weights
         products = from_inputs[:, :, None] * raw[:, None, :]  # (sample, section, raw axis)
-        terms = n
-        while terms > 1:  # halving: elementwise adds, the same order on every CPU
-            terms //= 2
-            products = products[:terms] + products[terms:]
-        sections = len(self._gains)
-        state = self._source[: sections * 6].reshape(sections, 6)
+        while size > 1:  # halving: elementwise adds, the same order on every CPU
+            size //= 2
+            products = products[:size] + products[size:]
         carried = from_state[:, :, None] * state[None, :, :]  # (section, state section, axis)
         total = carried[:, 0]
-        for m in range(1, sections):  # A^n x0, left to right
+        for m in range(1, len(self._gains)):  # A^n x0, left to right
             total = total + carried[:, m]
         decouple = self._decouple
-        state[:] = total + np.array([decouple(row) for row in products[0].tolist()])
-        self.raw = raw[-1].copy()
-        self.decoupled = np.array(decouple(self.raw.tolist()))
+        return total + np.array([decouple(row) for row in products[0].tolist()])
 
     def _cascade_weights(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """The cascade's state after ``n`` samples as weights: of its state before
         ((sections, sections): [s, m] the weight of section m's state in section s, A^n;
-        column m is the unit state m run n samples) and of the n
-        inputs ((n, sections): input k acts as an impulse n - 1 - k samples before the
-        end), from the section recursion in plain floats (7 runs of n samples)."""
+        column m is the unit state m run n samples) and of the n inputs ((n, sections):
+        input k acts as an impulse n - 1 - k samples before the end), from the section
+        recursion in plain floats (7 runs of n samples)."""
         sections = len(self._gains)
         step = _cascade_step(self._gains)
         from_state = []
@@ -418,30 +430,25 @@ class Jr3Sensor:
             state = step(state, 0.0)
         return np.array(from_state).T.copy(), np.array(impulse[::-1])
 
-    def _plan(self, n: int, alpha: float | None, dt_s: float) -> _BlockPlan:
-        if dt_s != self._dt_s:
-            if not dt_s >= 0.0:
-                raise ValueError("dt_s must be >= 0")
-            self._dt_s = dt_s
-            self._gains = [-math.expm1(-2.0 * math.pi * fc * dt_s) for fc in self.cutoffs_hz]
-            self._plans = {}
-        plan = self._plans[(n, alpha)] = _BlockPlan(*self._matrices, self._gains, alpha, n)
-        if self._source.size < plan.size:
-            grown = np.zeros(plan.size)
-            grown[: _BlockPlan.COUNTS] = self._source[: _BlockPlan.COUNTS]
-            self._source = grown
-            self._noise = np.empty(n * 6)
-            self._counts_per_si_block = np.tile(self._counts_per_si, n)
-        return plan
-
     @property
     def filters(self) -> list:
         """Filter 0 (the decoupled counts) and filters 1..6, six counts each."""
-        return [self.decoupled] + list(self._source[:36].reshape(6, 6))
+        cascade = self._read
+        if cascade is None:
+            cascade = self._cascade
+            if self._waiting:  # the samples still waiting, on a copy of the state
+                cascade = self._run_cascade(cascade, np.concatenate(self._waiting))
+            self._read = cascade
+        return [self.decoupled] + list(cascade)
 
     def filter_si(self, n: int) -> np.ndarray:
         """DSP filter ``n`` (0..6) in N and N.m."""
         return self.si_of(self.filters[n])
+
+
+def filter_cutoffs_hz(sample_rate_hz: float = SAMPLE_RATE_HZ) -> tuple[float, ...]:
+    """Cut-offs of the JR3 DSP filters 1..6: fs/16, then each a quarter of the previous."""
+    return tuple(sample_rate_hz / 16.0 / 4.0**k for k in range(N_FILTERS - 1))
 
 
 class _Jr3SensorReference(Jr3Sensor):

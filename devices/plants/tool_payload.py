@@ -54,6 +54,8 @@ class PayloadMotion:
         self.tip = np.asarray(payload.tip_m, dtype=float)
         #: (t_start_s, t_end_s, force_n (3,)): half-sine force pulses on the tip
         self.pushes = [(float(a), float(b), np.asarray(f, dtype=float)) for a, b, f in pushes]
+        self._constants: tuple | None = None  # wrench_block's, at the first block
+        self._block_pushes: list[tuple] = []
 
     def angle(self, t_s: float) -> tuple[float, float, float]:
         """θ, θ̇, θ̈ of the swing."""
@@ -97,9 +99,15 @@ class PayloadMotion:
         floats, with the vector components that are 0 by construction (ω and α lie
         on x) left in as the scalar path has them (so signed zeros and non-finite
         values come out the same too), the subexpressions of constants alone
-        evaluated once in ``__init__`` order, ``math.sin``/``math.cos`` as in
-        :meth:`angle`, and one array built at the end."""
-        times = np.asarray(times_s, dtype=float).reshape(-1).tolist()
+        evaluated once (:meth:`_block_constants`), ``math.sin``/``math.cos`` as in
+        :meth:`angle` (``sin(w x)`` once for θ and θ̈: the same argument), the pushes
+        looked at only when one overlaps the block, the row at rest without a push
+        computed once, and one array built at the end."""
+        times = (
+            times_s
+            if type(times_s) is list
+            else np.asarray(times_s, dtype=float).reshape(-1).tolist()
+        )
         n = len(times)
         if swing_s is None:
             swings = [None] * n
@@ -107,29 +115,36 @@ class PayloadMotion:
             swings = list(swing_s)
             if len(swings) != n:
                 raise ValueError(f"{n} times and {len(swings)} swing times")
-        p = self.payload
-        w = 2 * math.pi * p.swing_frequency_hz
-        amp = p.swing_amplitude_rad
-        amp_w, accel_k = amp * w, -amp * w * w  # angle()'s a * w and -a * w * w
-        c0, c1, c2 = (float(v) for v in self.c)
-        i0, i1, i2 = (float(v) for v in self.inertia)
-        p0, p1, p2 = (float(v) for v in self.tip)
-        m = p.mass_kg
-        neg_g = -GRAVITY_M_S2
-        # constant subexpressions of the scalar path (ω = (r, 0, 0), α = (α, 0, 0)):
-        x0 = 0.0 * c2 - 0.0 * c1  # (α × c)_x, also (ω × c)_x
-        z0 = 0.0 * c0
-        zu0 = 0.0 * x0  # 0 * (ω × c)_x
-        l1, l2 = i1 * 0.0, i2 * 0.0  # (I α)_y,z and (I ω)_y,z
-        cw0 = 0.0 * l2 - 0.0 * l1  # (ω × I ω)_x
-        pushes = [(a, b, b - a, float(f[0]), float(f[1]), float(f[2])) for a, b, f in self.pushes]
+        if not n:
+            return np.zeros((0, 6))
+        (w, amp, amp_w, accel_k, c0, c1, c2, i0, m, neg_g, x0, z0, zu0, l1, l2, cw0, p0, p1, p2) = (
+            self._block_constants()
+        )
+        pushes = self._block_pushes
+        if pushes:  # only those that overlap the block's span
+            early, late = min(times), max(times)
+            pushes = [p for p in pushes if p[0] <= late and early < p[1]]
         sin, cos, pi = math.sin, math.cos, math.pi
+        rest = None
         rows = []
+        append = rows.append
         for t, x in zip(times, swings):
-            if x is None or x != x:
+            q0 = q1 = q2 = 0.0  # push_n(t)
+            pushed = False
+            for start, end, span, k0, k1, k2 in pushes:
+                if start <= t < end:
+                    s = sin(pi * (t - start) / span)
+                    q0, q1, q2 = q0 + k0 * s, q1 + k1 * s, q2 + k2 * s
+                    pushed = True
+            resting = x is None or x != x
+            if resting:
+                if not pushed and rest is not None:
+                    append(rest)
+                    continue
                 th = r = al = 0.0
             else:
-                th, r, al = amp * sin(w * x), amp_w * cos(w * x), accel_k * sin(w * x)
+                s = sin(w * x)
+                th, r, al = amp * s, amp_w * cos(w * x), accel_k * s
             cs, sn = cos(th), sin(th)
             # a_com = α × c + ω × (ω × c)
             u1, u2 = z0 - r * c2, r * c1 - z0
@@ -140,19 +155,53 @@ class PayloadMotion:
             # I α + ω × I ω
             zv0 = 0.0 * (i0 * r)
             b0, b1, b2 = i0 * al + cw0, l1 + (zv0 - r * l2), l2 + (r * l1 - zv0)
-            q0 = q1 = q2 = 0.0  # push_n(t)
-            for start, end, span, k0, k1, k2 in pushes:
-                if start <= t < end:
-                    s = sin(pi * (t - start) / span)
-                    q0, q1, q2 = q0 + k0 * s, q1 + k1 * s, q2 + k2 * s
-            rows.append(
-                (
-                    f0 + q0,
-                    f1 + q1,
-                    f2 + q2,
-                    ((c1 * f2 - c2 * f1) - b0) + (p1 * q2 - p2 * q1),
-                    ((c2 * f0 - c0 * f2) - b1) + (p2 * q0 - p0 * q2),
-                    ((c0 * f1 - c1 * f0) - b2) + (p0 * q1 - p1 * q0),
-                )
+            row = (
+                f0 + q0,
+                f1 + q1,
+                f2 + q2,
+                ((c1 * f2 - c2 * f1) - b0) + (p1 * q2 - p2 * q1),
+                ((c2 * f0 - c0 * f2) - b1) + (p2 * q0 - p0 * q2),
+                ((c0 * f1 - c1 * f0) - b2) + (p0 * q1 - p1 * q0),
             )
-        return np.array(rows, dtype=float).reshape(n, 6)
+            if resting and not pushed:
+                rest = row  # at rest without a push: every such row is this one
+            append(row)
+        return np.array(rows, dtype=float)
+
+    def _block_constants(self) -> tuple:
+        """:meth:`wrench_block`'s constants: the swing's, the payload's as floats, and the
+        scalar path's subexpressions of constants alone (ω = (r, 0, 0), α = (α, 0, 0)),
+        in the order the scalar path evaluates them (computed at the first block)."""
+        constants = self._constants
+        if constants is None:
+            p = self.payload
+            w = 2 * math.pi * p.swing_frequency_hz
+            amp = p.swing_amplitude_rad
+            c0, c1, c2 = (float(v) for v in self.c)
+            i0, i1, i2 = (float(v) for v in self.inertia)
+            x0 = 0.0 * c2 - 0.0 * c1  # (α × c)_x, also (ω × c)_x
+            l1, l2 = i1 * 0.0, i2 * 0.0  # (I α)_y,z and (I ω)_y,z
+            constants = (
+                w,
+                amp,
+                amp * w,  # angle()'s a * w
+                -amp * w * w,  # and -a * w * w
+                c0,
+                c1,
+                c2,
+                i0,
+                p.mass_kg,
+                -GRAVITY_M_S2,
+                x0,
+                0.0 * c0,  # z0
+                0.0 * x0,  # zu0: 0 * (ω × c)_x
+                l1,
+                l2,
+                0.0 * l2 - 0.0 * l1,  # cw0: (ω × I ω)_x
+                *(float(v) for v in self.tip),
+            )
+            self._constants = constants
+            self._block_pushes = [
+                (a, b, b - a, float(f[0]), float(f[1]), float(f[2])) for a, b, f in self.pushes
+            ]
+        return constants

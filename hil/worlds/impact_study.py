@@ -31,6 +31,8 @@ mover, not the encoder) and ``link.velocity_mm_s``.
 
 from __future__ import annotations
 
+import math
+
 from devices.bldc.drive import BldcDrive
 from devices.jr3.bridge import Jr3Bridge
 from devices.plants.impact_dummy import DEFAULTS, DummyParameters, ImpactDummy
@@ -108,6 +110,43 @@ class ImpactStudyWorld(World):
             ahead = dummy.link_m + dummy.link_m_s * (t_s - dummy.t_s)
             dummy.advance(t_s, ahead, dummy.link_m_s)
         return (0.0, 0.0, dummy.force_at(t_s), 0.0, 0.0, 0.0)
+
+    def block(self, times_s) -> list[tuple[float, ...]]:
+        """:meth:`__call__` at each of ``times_s`` in order (the JR3's samples of a cycle),
+        the same bits and the same dummy afterwards: a sample ahead of a dummy at rest out
+        of contact, with the extrapolated link still short of the skin, takes
+        ``ImpactDummy.advance``'s quiet branch written out here (no sub-steps, one history
+        entry, the force of ``contact_force``); any other sample goes through
+        ``advance`` and ``force_at`` as one by one."""
+        dummy = self.dummy
+        surface = dummy.p.surface_m
+        history = dummy.history
+        contact_force = dummy.contact_force
+        rows = []
+        append = rows.append
+        for t_s in times_s if type(times_s) is list else list(times_s):
+            t0 = dummy.t_s
+            if t_s > t0:
+                x0, v = dummy.link_m, dummy.link_m_s
+                ahead = x0 + v * (t_s - t0)
+                if (
+                    x0 != -math.inf
+                    and dummy.arm_m == 0.0
+                    and dummy.arm_m_s == 0.0
+                    and dummy.compression_m <= 0.0
+                    and x0 <= surface
+                    and ahead <= surface
+                ):  # advance(t_s, ahead, v), out of contact at rest: nothing moves
+                    dummy.peak_force_n = 0.0
+                    dummy.t_s, dummy.link_m = t_s, ahead
+                    compression = dummy.compression_m = ahead - surface - dummy.arm_m
+                    force = dummy.force_n = contact_force(compression, v - dummy.arm_m_s)
+                    history.append((t_s, force))
+                    append((0.0, 0.0, force, 0.0, 0.0, 0.0))
+                    continue
+                dummy.advance(t_s, ahead, v)
+            append((0.0, 0.0, dummy.force_at(t_s), 0.0, 0.0, 0.0))
+        return rows
 
     def step(self, now_us: int) -> None:
         pass  # the drive's PWM steps and the head's samples advance the dummy

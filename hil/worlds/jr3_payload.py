@@ -53,11 +53,16 @@ class PayloadSchedule:
         """:meth:`wrench` at each of ``times_s`` at once, ``(n, 6)``: row k is bit for bit
         ``wrench(times_s[k])`` (``PayloadMotion.wrench_block``); the JR3 bridge asks for
         a cycle's head samples this way."""
-        times = np.asarray(times_s, dtype=float).reshape(-1).tolist()
+        times = (
+            times_s
+            if type(times_s) is list
+            else np.asarray(times_s, dtype=float).reshape(-1).tolist()
+        )
+        windows = self.windows
         swings = []
         for t_s in times:
             swing = None
-            for start, end in self.windows:
+            for start, end in windows:
                 if start <= t_s < end:
                     swing = t_s - start
                     break
