@@ -1,6 +1,7 @@
 """The JR3 head and bridge stepped a block of samples at a time, against the sample-by-sample
-reference on the same inputs: the head's raw words bit for bit, the decoupled counts, the DSP
-cascade and the bridge's filter within rounding, and every frame of a scripted session equal."""
+reference on the same inputs: the head's raw words, the decoupled counts and the bridge's
+filter bit for bit, the DSP cascade within rounding (and independent of how the samples were
+blocked and of when it is read), and every frame of a scripted session equal."""
 
 import math
 
@@ -16,7 +17,8 @@ FS = [200.0, 200.0, 400.0, 20.0, 20.0, 20.0]
 OFFSET = [2.0, -1.5, 4.0, 0.10, -0.05, 0.02]
 NODE = 0x20
 BOUND_COUNTS = 1e-9
-"""Block model against sample by sample: rounding only (seen: 3e-11 counts at 3e4 counts)."""
+"""The deferred cascade against section by section: rounding only (seen: 3e-11 counts at 3e4
+counts)."""
 
 
 def pair_of_heads(**kwargs):
@@ -46,15 +48,40 @@ def test_a_block_of_samples_gives_the_references_raw_words_and_counts_within_rou
         else:
             filtered_fast = fast.sample_block(wrenches, 125e-6, (alpha, filtered_fast, offset))
             filtered_ref = reference.sample_block(wrenches, 125e-6, (alpha, filtered_ref, offset))
-            np.testing.assert_allclose(filtered_fast, filtered_ref, rtol=0, atol=BOUND_COUNTS)
+            assert np.array_equal(filtered_fast, filtered_ref)
         assert np.array_equal(fast.raw, reference.raw)
-        np.testing.assert_allclose(fast.decoupled, reference.decoupled, rtol=0, atol=BOUND_COUNTS)
+        assert np.array_equal(fast.decoupled, reference.decoupled)
         for k in range(7):
             np.testing.assert_allclose(
                 fast.filters[k], reference.filters[k], rtol=0, atol=BOUND_COUNTS
             )
         clipped += np.abs(reference.raw).max() >= 32767
     assert clipped > 10  # the saturation was exercised
+
+
+def test_the_cascade_does_not_depend_on_the_blocks_nor_on_reading_it():
+    """The same 3000 samples in blocks of 8, in uneven blocks read after each, and in one
+    block: the same cascade bits (it runs every whole 512 samples, a read runs the rest on a
+    copy), within rounding of the reference."""
+    wrenches = np.random.default_rng(5).standard_normal((3000, 6)) * np.array(FS) * 0.5
+    heads = [pair_of_heads()[0] for _ in range(3)]
+    reference = pair_of_heads()[1]
+    for start in range(0, 3000, 8):
+        heads[0].sample_block(wrenches[start : start + 8], 125e-6)
+    start, sizes = 0, iter(np.random.default_rng(6).integers(1, 90, 200))
+    while start < 3000:
+        size = int(next(sizes))
+        heads[1].sample_block(wrenches[start : start + size], 125e-6)
+        heads[1].filters  # read between blocks
+        start += size
+    heads[2].sample_block(wrenches, 125e-6)
+    reference.sample_block(wrenches, 125e-6)
+    for k in range(7):
+        assert np.array_equal(heads[0].filters[k], heads[1].filters[k])
+        assert np.array_equal(heads[0].filters[k], heads[2].filters[k])
+        np.testing.assert_allclose(
+            heads[0].filters[k], reference.filters[k], rtol=0, atol=BOUND_COUNTS
+        )
 
 
 def test_one_noise_draw_per_block_is_the_stream_of_one_draw_per_sample():

@@ -119,40 +119,95 @@ def _cascade_step(gains):
     return step
 
 
-def _row_sums(matrix) -> list[str]:
-    """matvec's expression of each row (x0..x5), zero entries left out."""
-    return [
-        " + ".join(f"{float(a)!r} * x{j}" for j, a in enumerate(row) if float(a) != 0.0) or "0.0"
-        for row in matrix
-    ]
+def _gather(matrix: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, int, list[int]]:
+    """``M . x`` on a block of n samples in matvec's order, as indices into ``[x (6 n),
+    -0.0]`` and factors: term t of output k*6+i is ``source[index[t, k*6+i]] *
+    factor[t, k*6+i]``, the terms of a row its nonzero entries left to right, a shorter
+    row padded with ``-0.0 * 1.0`` (the additive identity: x + -0.0 == x for every x).
+    Returns (index (terms*6n,), factor (terms*6n,), terms, rows with no entry)."""
+    nonzero = [[j for j in range(6) if matrix[i, j] != 0.0] for i in range(6)]
+    terms = max(1, max(len(row) for row in nonzero))
+    width = 6 * n
+    index = np.full((terms, n, 6), width, dtype=np.intp)
+    factor = np.ones((terms, n, 6))
+    for i, row in enumerate(nonzero):
+        for t, j in enumerate(row):
+            index[t, :, i] = np.arange(n) * 6 + j
+            factor[t, :, i] = matrix[i, j]
+    return (
+        index.reshape(-1),
+        factor.reshape(-1),
+        terms,
+        [i for i, row in enumerate(nonzero) if not row],
+    )
 
 
-def _decouple_filter_kernel(decoupling: np.ndarray):
-    """``kernel(rows, alpha, filtered, offset) -> (states, decoupled)``: per row of raw
-    words, ``d = D . raw`` (matvec's expression) and the bridge's EMA ``f = f + alpha *
-    ((d - offset) - f)`` (the update ``filtered += alpha * (decoupled - offset -
-    filtered)`` written out per axis); ``states`` the EMA after each row, ``decoupled``
-    the last row's. Plain floats: the bits of the sample-by-sample model."""
-    sums = _row_sums(decoupling)
-    lines = [
-        "def kernel(rows, a, f, o):",
-        "    f0, f1, f2, f3, f4, f5 = f",
-        "    o0, o1, o2, o3, o4, o5 = o",
-        "    states = []",
-        "    append = states.append",
-        "    for x0, x1, x2, x3, x4, x5 in rows:",
-    ]
-    for i, expr in enumerate(sums):
-        lines.append(f"        d{i} = {expr}")
-    for i in range(6):
-        lines.append(f"        f{i} = f{i} + a * ((d{i} - o{i}) - f{i})")
-    lines += [
-        "        append((f0, f1, f2, f3, f4, f5))",
-        "    return states, (d0, d1, d2, d3, d4, d5)",
-    ]
-    scope: dict = {}
-    exec(compile("\n".join(lines) + "\n", "<jr3 decouple and filter>", "exec"), scope)
-    return scope["kernel"]
+class _HeadPlan:
+    """The flat buffers and tiled constants of a block of ``n`` samples (built once per
+    block length): contiguous 1-D arrays, where numpy's per-call cost is least."""
+
+    __slots__ = (
+        "width",
+        "work",
+        "values",
+        "offset",
+        "scale",
+        "couple",
+        "decouple",
+        "half",
+        "low",
+        "high",
+    )
+
+    def __init__(self, sensor: Jr3Sensor, n: int):
+        width = self.width = 6 * n
+        #: [counts or raw words (6 n), -0.0]: the source of the H and D products
+        self.work = np.zeros(width + 1)
+        self.work[width] = -0.0
+        self.values = self.work[:width]
+        self.offset = np.tile(sensor.offset_wrench, n)
+        self.scale = np.tile(sensor._counts_per_si, n)
+        self.couple = _gather(sensor.coupling, n)
+        self.decouple = _gather(sensor.decoupling, n)
+        self.half = np.full(width, 0.5)
+        self.low = np.full(width, COUNTS_MIN)
+        self.high = np.full(width, COUNTS_MAX)
+
+
+def _products(source: np.ndarray, gathered, width: int) -> np.ndarray:
+    """``M . x`` per sample (flat, a new array): the gathered terms summed left to right."""
+    index, factor, terms, empty = gathered
+    products = source.take(index)
+    products *= factor
+    if terms == 1:
+        out = products
+    else:
+        out = products[:width] + products[width : 2 * width]
+        for t in range(2, terms):
+            out += products[t * width : (t + 1) * width]
+    for i in empty:  # matvec's 0.0 for a row with no entry
+        out[i:width:6] = 0.0
+    return out
+
+
+def _ema_states(values: list, a: float, f, o) -> list[tuple]:
+    """The bridge's EMA on decoupled counts (a flat list, 6 per sample): per sample and
+    axis ``f = f + a * ((d - o) - f)`` (the update ``filtered += alpha * (decoupled -
+    offset - filtered)`` on plain floats); the state after each sample."""
+    f0, f1, f2, f3, f4, f5 = f
+    o0, o1, o2, o3, o4, o5 = o
+    states = []
+    append = states.append
+    it = iter(values)
+    for d0, d1, d2, d3, d4, d5 in zip(it, it, it, it, it, it):
+        f0 = f0 + a * ((d0 - o0) - f0)
+        f1 = f1 + a * ((d1 - o1) - f1)
+        f2 = f2 + a * ((d2 - o2) - f2)
+        f3 = f3 + a * ((d3 - o3) - f3)
+        f4 = f4 + a * ((d4 - o4) - f4)
+        f5 = f5 + a * ((d5 - o5) - f5)
+        append((f0, f1, f2, f3, f4, f5))
+    return states
 
 
 class Jr3Sensor:
@@ -195,22 +250,8 @@ class Jr3Sensor:
         # taken here, at construction
         self._couple = matvec(self.coupling)
         self._decouple = matvec(self.decoupling)
-        self._decouple_filter = _decouple_filter_kernel(self.decoupling)
         self._counts_per_si = FULL_SCALE_COUNTS / self.full_scales
-        # H . counts on a block: column 6 of the counts buffer holds -0.0; term t of row i
-        # is column _couple_columns[t][i] times _couple_factors[t][i] (a missing term: -0.0 * 1)
-        nonzero = [[j for j in range(6) if self.coupling[i, j] != 0.0] for i in range(6)]
-        terms = max(1, max(len(row) for row in nonzero))
-        columns = np.full((terms, 6), 6, dtype=np.intp)
-        factors = np.ones((terms, 6))
-        for i, row in enumerate(nonzero):
-            for t, j in enumerate(row):
-                columns[t, i], factors[t, i] = j, self.coupling[i, j]
-        self._couple_columns = columns.reshape(-1)
-        self._couple_factors = factors.reshape(-1)
-        self._couple_terms = terms
-        self._couple_zero_rows = [i for i, row in enumerate(nonzero) if not row]
-        self._counts_buffers: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._plans: dict[int, _HeadPlan] = {}
         self.raw = np.zeros(6)
         self._decoupled: np.ndarray | None = np.zeros(6)
         self.cutoffs_hz = filter_cutoffs_hz()
@@ -221,7 +262,6 @@ class Jr3Sensor:
         self._cascade = np.zeros((N_FILTERS - 1, 6))
         self._waiting: list[np.ndarray] = []
         self._waiting_n = 0
-        self._weights: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._read: np.ndarray | None = None
 
     def counts_of(self, wrench: Sequence[float]) -> np.ndarray:
@@ -278,50 +318,41 @@ class Jr3Sensor:
         n = len(wrenches)
         if wrenches.shape != (n, 6) or n == 0:
             raise ValueError(f"head samples need (n >= 1, 6) wrenches, got {wrenches.shape}")
-        buffers = self._counts_buffers.get(n)
-        if buffers is None:
-            buffers = self._counts_buffer(n)
-        source, counts = buffers
-        np.add(wrenches, self.offset_wrench, out=counts)
-        counts *= self._counts_per_si
+        plan = self._plans.get(n)
+        if plan is None:
+            plan = self._plans[n] = _HeadPlan(self, n)
+        width = plan.width
+        counts = plan.values
+        np.add(wrenches.reshape(width), plan.offset, out=counts)
+        counts *= plan.scale
         # = n draws of 6 standard normals, times noise_counts (0.0 + that: only the sign of
         # a zero noise can differ, and coupled + noise + 0.5 is the same for either)
-        noise = self.rng.normal(0.0, self.noise_counts, (n, 6))
-        products = source.take(self._couple_columns, axis=1)
-        products *= self._couple_factors
-        terms = self._couple_terms
-        if terms == 1:
-            raw = products
-        else:
-            raw = products[:, 0:6] + products[:, 6:12]
-            for t in range(2, terms):
-                raw += products[:, 6 * t : 6 * t + 6]
-        for i in self._couple_zero_rows:
-            raw[:, i] = 0.0
+        noise = self.rng.normal(0.0, self.noise_counts, width)
+        raw = _products(plan.work, plan.couple, width)
         raw += noise
-        raw += 0.5
+        raw += plan.half
         np.floor(raw, out=raw)
-        np.maximum(raw, COUNTS_MIN, out=raw)
-        np.minimum(raw, COUNTS_MAX, out=raw)
-        self.raw = raw[-1]
+        np.maximum(raw, plan.low, out=raw)
+        np.minimum(raw, plan.high, out=raw)
+        self.raw = raw[width - 6 :]
         self._decoupled = None
         self._feed_cascade(raw, dt_s)
-        return raw
+        return raw.reshape(n, 6)
 
     def decouple_filter(self, raw, alpha: float, filtered, offset) -> list[tuple]:
         """Step 5 and the bridge's EMA on raw words ``(n, 6)`` (see the module
         docstring): the EMA's state after each sample, a list of n 6-tuples; leaves
         ``decoupled`` at the last sample's."""
-        rows = raw.tolist() if isinstance(raw, np.ndarray) else raw
-        states, last = self._decouple_filter(rows, alpha, filtered, offset)
-        self._decoupled = np.array(last)
-        return states
-
-    def _counts_buffer(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        source = np.zeros((n, 7))
-        source[:, 6] = -0.0
-        buffers = self._counts_buffers[n] = (source, source[:, :6])
-        return buffers
+        raw = np.asarray(raw, dtype=float)
+        n = len(raw)
+        plan = self._plans.get(n)
+        if plan is None:
+            plan = self._plans[n] = _HeadPlan(self, n)
+        width = plan.width
+        plan.values[:] = raw.reshape(width)
+        decoupled = _products(plan.work, plan.decouple, width)
+        self._decoupled = decoupled[width - 6 :]
+        return _ema_states(decoupled.tolist(), alpha, filtered, offset)
 
     #: sample_run: the longest noise draw (samples)
     RUN_BLOCK = 512
@@ -346,22 +377,23 @@ class Jr3Sensor:
             np.maximum(raw, COUNTS_MIN, out=raw)
             np.minimum(raw, COUNTS_MAX, out=raw)
             self.raw = raw[-1]
-            self._feed_cascade(raw, dt_s)
+            self._feed_cascade(raw.reshape(-1), dt_s)
             n -= k
         self._decoupled = None
 
     # --- the deferred DSP cascade -------------------------------------------------------------
     def _feed_cascade(self, raw: np.ndarray, dt_s: float) -> None:
-        """Raw words ``(n, 6)`` for the cascade: every whole :data:`CASCADE_CHUNK` samples
-        waiting run now (a new ``dt_s`` first runs all that wait, at the old one)."""
+        """Raw words (flat, 6 per sample) for the cascade: every whole
+        :data:`CASCADE_CHUNK` samples waiting run now (a new ``dt_s`` first runs all that
+        wait, at the old one)."""
         if dt_s != self._dt_s:
             self._set_dt(dt_s)
         self._waiting.append(raw)
         self._waiting_n += len(raw)
         self._read = None
-        if self._waiting_n >= CASCADE_CHUNK:
+        if self._waiting_n >= 6 * CASCADE_CHUNK:
             waiting = np.concatenate(self._waiting)
-            whole = self._waiting_n - self._waiting_n % CASCADE_CHUNK
+            whole = self._waiting_n - self._waiting_n % (6 * CASCADE_CHUNK)
             self._cascade = self._run_cascade(self._cascade, waiting[:whole])
             rest = waiting[whole:]
             self._waiting = [rest] if len(rest) else []
@@ -374,61 +406,32 @@ class Jr3Sensor:
             self._cascade = self._run_cascade(self._cascade, np.concatenate(self._waiting))
             self._waiting, self._waiting_n = [], 0
         self._dt_s = dt_s
-        self._gains = [-math.expm1(-2.0 * math.pi * fc * dt_s) for fc in self.cutoffs_hz]
-        self._weights = {}
+        self._gains = tuple(-math.expm1(-2.0 * math.pi * fc * dt_s) for fc in self.cutoffs_hz)
         self._read = None
 
     def _run_cascade(self, state: np.ndarray, raw: np.ndarray) -> np.ndarray:
-        """The cascade's state (sections, 6) after the raw words ``(n, 6)``, in runs of
-        powers of two up to :data:`CASCADE_CHUNK` samples, largest first (one weight set
-        per length, :meth:`_cascade_run`)."""
-        start, n = 0, len(raw)
+        """The cascade's state (sections, 6) after the raw words (flat, 6 per sample), in
+        runs of powers of two up to :data:`CASCADE_CHUNK` samples, largest first (one
+        weight set per length): each ``A^n state`` (left to right over the sections)
+        plus D applied to each section's weighted sum of the words (by halving over the
+        samples: elementwise adds in a fixed order)."""
+        start, n = 0, len(raw) // 6
+        decouple = self._decouple
         while start < n:
             k = min(CASCADE_CHUNK, 1 << ((n - start).bit_length() - 1))
-            state = self._cascade_run(state, raw[start : start + k])
+            from_state, from_inputs = _cascade_weights(self._gains, k)
+            products = from_inputs * raw[6 * start : 6 * (start + k)]  # (section, 6 k)
+            size = 6 * k
+            while size > 6:  # halving over the samples
+                size //= 2
+                products = products[:, :size] + products[:, size:]
+            carried = from_state[:, :, None] * state[None, :, :]  # (section, from, axis)
+            total = carried[:, 0]
+            for m in range(1, len(self._gains)):  # A^n x0, left to right
+                total = total + carried[:, m]
+            state = total + np.array([decouple(row) for row in products.tolist()])
             start += k
         return state
-
-    def _cascade_run(self, state: np.ndarray, raw: np.ndarray) -> np.ndarray:
-        """One run of ``n`` samples (a power of two): ``A^n state`` (left to right over
-        the sections) plus D applied to each section's weighted sum of the raw words (by
-        halving over the samples)."""
-        size = len(raw)
-        weights = self._weights.get(size)
-        if weights is None:
-            weights = self._weights[size] = self._cascade_weights(size)
-        from_state, from_inputs = weights
-        products = from_inputs[:, :, None] * raw[:, None, :]  # (sample, section, raw axis)
-        while size > 1:  # halving: elementwise adds, the same order on every CPU
-            size //= 2
-            products = products[:size] + products[size:]
-        carried = from_state[:, :, None] * state[None, :, :]  # (section, state section, axis)
-        total = carried[:, 0]
-        for m in range(1, len(self._gains)):  # A^n x0, left to right
-            total = total + carried[:, m]
-        decouple = self._decouple
-        return total + np.array([decouple(row) for row in products[0].tolist()])
-
-    def _cascade_weights(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """The cascade's state after ``n`` samples as weights: of its state before
-        ((sections, sections): [s, m] the weight of section m's state in section s, A^n;
-        column m is the unit state m run n samples) and of the n inputs ((n, sections):
-        input k acts as an impulse n - 1 - k samples before the end), from the section
-        recursion in plain floats (7 runs of n samples)."""
-        sections = len(self._gains)
-        step = _cascade_step(self._gains)
-        from_state = []
-        for m in range(sections):
-            state = [1.0 if i == m else 0.0 for i in range(sections)]
-            for _ in range(n):
-                state = step(state, 0.0)
-            from_state.append(state)
-        impulse = []
-        state = step([0.0] * sections, 1.0)
-        for _ in range(n):
-            impulse.append(state)
-            state = step(state, 0.0)
-        return np.array(from_state).T.copy(), np.array(impulse[::-1])
 
     @property
     def filters(self) -> list:
@@ -444,6 +447,41 @@ class Jr3Sensor:
     def filter_si(self, n: int) -> np.ndarray:
         """DSP filter ``n`` (0..6) in N and N.m."""
         return self.si_of(self.filters[n])
+
+
+_WEIGHTS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _cascade_weights(gains: tuple[float, ...], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The cascade's state after ``n`` samples as weights (computed once per process for
+    each gain set and length; read-only): of its state before ((sections, sections):
+    [s, m] the weight of section m's state in section s, A^n; column m is the unit
+    state m run n samples) and of the n inputs ((sections, 6 n): input k, the raw words
+    at 6k..6k+5, acts as an impulse n - 1 - k samples before the end, each weight
+    repeated for the six axes), from the section recursion in plain floats (7 runs of
+    n samples)."""
+    weights = _WEIGHTS.get((gains, n))
+    if weights is not None:
+        return weights
+    sections = len(gains)
+    step = _cascade_step(gains)
+    from_state = []
+    for m in range(sections):
+        state = [1.0 if i == m else 0.0 for i in range(sections)]
+        for _ in range(n):
+            state = step(state, 0.0)
+        from_state.append(state)
+    impulse = []
+    state = step([0.0] * sections, 1.0)
+    for _ in range(n):
+        impulse.append(state)
+        state = step(state, 0.0)
+    from_state_array = np.array(from_state).T.copy()
+    from_inputs = np.repeat(np.array(impulse[::-1]).T, 6, axis=1)
+    for array in (from_state_array, from_inputs):
+        array.flags.writeable = False
+    weights = _WEIGHTS[(gains, n)] = (from_state_array, from_inputs)
+    return weights
 
 
 def filter_cutoffs_hz(sample_rate_hz: float = SAMPLE_RATE_HZ) -> tuple[float, ...]:

@@ -56,6 +56,7 @@ class PayloadMotion:
         self.pushes = [(float(a), float(b), np.asarray(f, dtype=float)) for a, b, f in pushes]
         self._constants: tuple | None = None  # wrench_block's, at the first block
         self._block_pushes: list[tuple] = []
+        self._no_push_moments = (0.0, 0.0, 0.0)
 
     def angle(self, t_s: float) -> tuple[float, float, float]:
         """θ, θ̇, θ̈ of the swing."""
@@ -120,26 +121,29 @@ class PayloadMotion:
         (w, amp, amp_w, accel_k, c0, c1, c2, i0, m, neg_g, x0, z0, zu0, l1, l2, cw0, p0, p1, p2) = (
             self._block_constants()
         )
+        nm0, nm1, nm2 = self._no_push_moments
         pushes = self._block_pushes
         if pushes:  # only those that overlap the block's span
             early, late = min(times), max(times)
             pushes = [p for p in pushes if p[0] <= late and early < p[1]]
         sin, cos, pi = math.sin, math.cos, math.pi
         rest = None
-        rows = []
-        append = rows.append
+        values: list[float] = []  # the rows, flat
+        extend = values.extend
+        pushed = False
         for t, x in zip(times, swings):
-            q0 = q1 = q2 = 0.0  # push_n(t)
-            pushed = False
-            for start, end, span, k0, k1, k2 in pushes:
-                if start <= t < end:
-                    s = sin(pi * (t - start) / span)
-                    q0, q1, q2 = q0 + k0 * s, q1 + k1 * s, q2 + k2 * s
-                    pushed = True
+            if pushes:
+                q0 = q1 = q2 = 0.0  # push_n(t)
+                pushed = False
+                for start, end, span, k0, k1, k2 in pushes:
+                    if start <= t < end:
+                        s = sin(pi * (t - start) / span)
+                        q0, q1, q2 = q0 + k0 * s, q1 + k1 * s, q2 + k2 * s
+                        pushed = True
             resting = x is None or x != x
             if resting:
                 if not pushed and rest is not None:
-                    append(rest)
+                    extend(rest)
                     continue
                 th = r = al = 0.0
             else:
@@ -155,18 +159,28 @@ class PayloadMotion:
             # I α + ω × I ω
             zv0 = 0.0 * (i0 * r)
             b0, b1, b2 = i0 * al + cw0, l1 + (zv0 - r * l2), l2 + (r * l1 - zv0)
-            row = (
-                f0 + q0,
-                f1 + q1,
-                f2 + q2,
-                ((c1 * f2 - c2 * f1) - b0) + (p1 * q2 - p2 * q1),
-                ((c2 * f0 - c0 * f2) - b1) + (p2 * q0 - p0 * q2),
-                ((c0 * f1 - c1 * f0) - b2) + (p0 * q1 - p1 * q0),
-            )
-            if resting and not pushed:
-                rest = row  # at rest without a push: every such row is this one
-            append(row)
-        return np.array(rows, dtype=float)
+            if pushed:
+                row = (
+                    f0 + q0,
+                    f1 + q1,
+                    f2 + q2,
+                    ((c1 * f2 - c2 * f1) - b0) + (p1 * q2 - p2 * q1),
+                    ((c2 * f0 - c0 * f2) - b1) + (p2 * q0 - p0 * q2),
+                    ((c0 * f1 - c1 * f0) - b2) + (p0 * q1 - p1 * q0),
+                )
+            else:  # q = 0: the tip's moment terms are constants
+                row = (
+                    f0 + 0.0,
+                    f1 + 0.0,
+                    f2 + 0.0,
+                    ((c1 * f2 - c2 * f1) - b0) + nm0,
+                    ((c2 * f0 - c0 * f2) - b1) + nm1,
+                    ((c0 * f1 - c1 * f0) - b2) + nm2,
+                )
+                if resting:
+                    rest = row  # at rest without a push: every such row is this one
+            extend(row)
+        return np.array(values).reshape(n, 6)
 
     def _block_constants(self) -> tuple:
         """:meth:`wrench_block`'s constants: the swing's, the payload's as floats, and the
@@ -201,6 +215,9 @@ class PayloadMotion:
                 *(float(v) for v in self.tip),
             )
             self._constants = constants
+            p0, p1, p2 = constants[-3:]
+            #: p x F_push with F_push = 0 (push_n's zeros): the scalar path's products
+            self._no_push_moments = (p1 * 0.0 - p2 * 0.0, p2 * 0.0 - p0 * 0.0, p0 * 0.0 - p1 * 0.0)
             self._block_pushes = [
                 (a, b, b - a, float(f[0]), float(f[1]), float(f[2])) for a, b, f in self.pushes
             ]

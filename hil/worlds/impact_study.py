@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from devices.bldc.drive import BldcDrive
 from devices.jr3.bridge import Jr3Bridge
 from devices.plants.impact_dummy import DEFAULTS, DummyParameters, ImpactDummy
@@ -111,7 +113,7 @@ class ImpactStudyWorld(World):
             dummy.advance(t_s, ahead, dummy.link_m_s)
         return (0.0, 0.0, dummy.force_at(t_s), 0.0, 0.0, 0.0)
 
-    def block(self, times_s) -> list[tuple[float, ...]]:
+    def block(self, times_s) -> np.ndarray:
         """:meth:`__call__` at each of ``times_s`` in order (the JR3's samples of a cycle),
         the same bits and the same dummy afterwards: a sample ahead of a dummy at rest out
         of contact, with the extrapolated link still short of the skin, takes
@@ -122,9 +124,10 @@ class ImpactStudyWorld(World):
         surface = dummy.p.surface_m
         history = dummy.history
         contact_force = dummy.contact_force
-        rows = []
-        append = rows.append
-        for t_s in times_s if type(times_s) is list else list(times_s):
+        times = times_s if type(times_s) is list else np.asarray(times_s, dtype=float).tolist()
+        values: list[float] = []  # the rows, flat
+        extend = values.extend
+        for t_s in times:
             t0 = dummy.t_s
             if t_s > t0:
                 x0, v = dummy.link_m, dummy.link_m_s
@@ -142,11 +145,11 @@ class ImpactStudyWorld(World):
                     compression = dummy.compression_m = ahead - surface - dummy.arm_m
                     force = dummy.force_n = contact_force(compression, v - dummy.arm_m_s)
                     history.append((t_s, force))
-                    append((0.0, 0.0, force, 0.0, 0.0, 0.0))
+                    extend((0.0, 0.0, force, 0.0, 0.0, 0.0))
                     continue
                 dummy.advance(t_s, ahead, v)
-            append((0.0, 0.0, dummy.force_at(t_s), 0.0, 0.0, 0.0))
-        return rows
+            extend((0.0, 0.0, dummy.force_at(t_s), 0.0, 0.0, 0.0))
+        return np.array(values).reshape(len(times), 6)
 
     def step(self, now_us: int) -> None:
         pass  # the drive's PWM steps and the head's samples advance the dummy

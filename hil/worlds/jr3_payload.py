@@ -40,6 +40,7 @@ class PayloadSchedule:
         self._block_times: list[float] = []
         self._block_rows: np.ndarray | None = None
         self._at_rest: np.ndarray | None = None
+        self._rest_rows: dict[int, np.ndarray] = {}  # at rest, per block length (read-only)
 
     def wrench(self, t_s: float) -> np.ndarray:
         for start, end in self.windows:
@@ -59,17 +60,38 @@ class PayloadSchedule:
             else np.asarray(times_s, dtype=float).reshape(-1).tolist()
         )
         windows = self.windows
-        swings = []
-        for t_s in times:
-            swing = None
-            for start, end in windows:
-                if start <= t_s < end:
-                    swing = t_s - start
-                    break
-            swings.append(swing)
-        rows = self.motion.wrench_block(times, swings)
+        if times and self._quiet(times):  # at rest, nothing pushing: the one rest row
+            rows = self._rest_rows.get(len(times))
+            if rows is None:
+                row = self.motion.wrench_block(times[:1])[0]
+                rows = self._rest_rows[len(times)] = np.tile(row, (len(times), 1))
+        else:
+            swings = []
+            for t_s in times:
+                swing = None
+                for start, end in windows:
+                    if start <= t_s < end:
+                        swing = t_s - start
+                        break
+                swings.append(swing)
+            rows = self.motion.wrench_block(times, swings)
         self._block_times, self._block_rows = times, rows
         return rows.copy()
+
+    def _quiet(self, times: list[float]) -> bool:
+        """No swing window and no push holds any of ``times`` (all numbers): every row is
+        the payload at rest (``wrench(t)`` is then the same for every t)."""
+        early, late = min(times), max(times)
+        total = sum(times)
+        if total != total:  # a NaN (min and max would not see every one)
+            return False
+        for start, end in self.windows:
+            if start <= late and early < end:
+                return False
+        for start, end, _ in self.motion.pushes:
+            if start <= late and early < end:
+                return False
+        return True
 
     def wrench_now(self, t_s: float) -> list[float]:
         """:meth:`wrench` at ``t_s`` as floats: the last block's row when the block had

@@ -176,21 +176,21 @@ class MachiningWorld(World):
         arm = self.length_m
         return np.array((f, fn, 0.0, -arm * fn, arm * f, 0.0))
 
-    def block(self, times_s) -> list[tuple[float, ...]]:
+    def block(self, times_s) -> np.ndarray:
         """:meth:`__call__` at each of ``times_s`` in order, ``(n, 6)`` rows: the same
         operations per sample (the plants brought up to it, then the forces), written out
-        in one loop with one array built by the caller instead of one per sample."""
+        in one loop, one array built at the end instead of one per sample."""
         tcp, mill, arm, ratio = self.tcp, self.mill, self.length_m, self.ratio
         advance_to, block_force_n = tcp.advance_to, self.block_force_n
         times = times_s if type(times_s) is list else np.asarray(times_s, dtype=float).tolist()
-        rows = []
-        append = rows.append
+        values: list[float] = []  # the rows, flat
+        extend = values.extend
         for t_s in times:
             advance_to(round(t_s * 1e6))
             f = mill.force_n
             fn = ratio * mill.force_n + block_force_n(t_s)  # normal_force_n(t_s)
-            append((f, fn, 0.0, -arm * fn, arm * f, 0.0))
-        return rows
+            extend((f, fn, 0.0, -arm * fn, arm * f, 0.0))
+        return np.array(values).reshape(len(times), 6)
 
     def step(self, now_us: int) -> None:
         self.tcp.advance_to(now_us)
