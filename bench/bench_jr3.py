@@ -2,10 +2,12 @@
 
 1. The JR3 model alone (``Jr3Bridge`` streaming async with a 50 Hz cut-off, no
    bus attached): process CPU per 1 ms cycle (8 head samples at 8 kHz, the DSP
-   cascade, the bridge's filter; with a pair every 60 ms, then every 1 ms) over many cycles,
-   for the sample-by-sample reference (``_Jr3BridgeReference``: every sample one
-   by one, as the model was first written) and the block model, and their ratio.
-   The wrench source is a table look-up, so the world's cost is left out.
+   cascade, the bridge's filter; with a pair every 60 ms, every 1 ms, every 250 us)
+   over many cycles, for the sample-by-sample reference (``_Jr3BridgeReference``:
+   every sample one by one, as the model was first written) and the block model, and
+   their ratio. The wrench source is a table look-up, so the world's cost is left
+   out: asked sample by sample (a plain callable), and as a block (a source with
+   ``block(times_s)``, as every shipped JR3 world offers).
 2. The jr3_payload world's own wrench per 1 ms cycle: 8 scalar calls
    (``PayloadSchedule.wrench``, before) against one block of 8 instants
    (``PayloadSchedule.block``, after: the same bits), best of 3.
@@ -35,15 +37,32 @@ SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "jr3_payload.toml
 NODE = 0x20
 
 
-def model_cpu_per_cycle_us(cls, cycles: int, period_us: int = 1000) -> float:
-    """Process CPU per 1 ms cycle of a bridge streaming async every ``period_us`` (best of 3)."""
-    table = np.random.default_rng(1).standard_normal((64, 6)) * [40, 40, 80, 4, 4, 4]
-    rows = [row for row in table]
+class TableSource:
+    """A wrench table indexed by the sample (64 rows, repeating): ``__call__`` per
+    sample, ``block`` for a block of instants (the same rows)."""
+
+    def __init__(self):
+        table = np.random.default_rng(1).standard_normal((64, 6)) * [40, 40, 80, 4, 4, 4]
+        self.rows = [row for row in table]
+        self.table = np.concatenate([table, table])
+
+    def __call__(self, t_s: float) -> np.ndarray:
+        return self.rows[int(t_s * 8000.0 + 0.5) & 63]
+
+    def block(self, times_s) -> np.ndarray:
+        first = int(times_s[0] * 8000.0 + 0.5) & 63
+        return self.table[first : first + len(times_s)]
+
+
+def model_cpu_per_cycle_us(cls, cycles: int, period_us: int = 1000, block: bool = False) -> float:
+    """Process CPU per 1 ms cycle of a bridge streaming async every ``period_us`` (best of
+    3); ``block``: the source offers its block."""
+    source = TableSource()
     best = float("inf")
     for _ in range(3):
         clock = SteppedClock(1000)
         bridge = cls(NODE, clock)
-        bridge.wrench_source = lambda t_s: rows[int(t_s * 8000.0 + 0.5) & 63]
+        bridge.wrench_source = source if block else source.__call__
         bridge.start()
         for _ in range(110):  # past the 100 ms initialisation
             clock.step()
@@ -129,13 +148,15 @@ def main() -> None:
     for label, period in (
         ("head 8 kHz + DSP cascade + bridge filter", 60_000),
         ("the same + a pair every 1 ms (async 1 kHz)", 1000),
+        ("the same + a pair every 250 us (async 4 kHz)", 250),
     ):
         reference = model_cpu_per_cycle_us(_Jr3BridgeReference, args.cycles, period)
         block = model_cpu_per_cycle_us(Jr3Bridge, args.cycles, period)
+        blocked = model_cpu_per_cycle_us(Jr3Bridge, args.cycles, period, block=True)
         print(f"  {label}:")
         print(
             f"    reference {reference:7.1f} us, block model {block:6.1f} us "
-            f"({reference / block:.1f}x less)"
+            f"({reference / block:.1f}x less); source as a block {blocked:6.1f} us"
         )
     scalar = world_wrench_cpu_per_cycle_us(args.cycles, block=False)
     block = world_wrench_cpu_per_cycle_us(args.cycles, block=True)
