@@ -38,17 +38,19 @@ data minus its offsets (``devices.jr3.bridge``).
 How it is computed. The device hands over all the head samples up to one of its
 events at once (8 per 1 ms cycle) as an (n, 6) array of wrenches:
 
-- :meth:`Jr3Sensor.head_block`, steps 1..4 on the whole block in elementwise numpy:
-  one ``standard_normal((n, 6))`` draw (the same stream as n draws of 6), the products
-  with H summed per row left to right with its zero entries left out (the order and
-  bits of :func:`devices.plants._fixed_order.matvec`; a shorter row adds -0.0, the
-  additive identity), then the rounding and saturation: the raw words are bit for bit
-  those of n single samples.
-- :meth:`Jr3Sensor.decouple_filter`, step 5 and the bridge's EMA on plain floats, sample
-  by sample, in one generated function with D's entries compiled in (matvec's
-  expression, then the EMA's update as the bridge writes it): the decoupled counts and
-  the EMA's states are bit for bit those of sample-by-sample code. Without a bridge
-  filter (not streaming) only the last sample is decoupled, when it is read.
+- :meth:`Jr3Sensor.head_block`, steps 1..4 on the whole block in elementwise numpy on
+  flat contiguous arrays (the constants tiled once per block length: numpy's cost per
+  call is its overhead, two to three times as much on strided views): one draw of 6 n
+  normals (the same stream as n draws of 6), the products with H summed per row left
+  to right with its zero entries left out (the order and bits of
+  :func:`devices.plants._fixed_order.matvec`; a shorter row adds -0.0, the additive
+  identity), then the rounding and saturation: the raw words are bit for bit those of
+  n single samples.
+- :meth:`Jr3Sensor.decouple_filter`, step 5 the same way (D's products in matvec's
+  order), then the bridge's EMA on plain floats, sample by sample, the update as the
+  bridge writes it: the decoupled counts and the EMA's states are bit for bit those of
+  sample-by-sample code. Without a bridge filter (not streaming) only the last sample
+  is decoupled, when it is read.
 - The DSP cascade (telemetry, it never reaches a frame) is deferred: it is linear and
   acts on every axis alike, so it commutes with the decoupling and runs on the raw
   words. They wait in a buffer; every whole :data:`CASCADE_CHUNK` (512) samples, counted
