@@ -116,9 +116,11 @@ def test_late_async_pairs_go_out_late_or_are_skipped_and_every_slot_is_counted()
 
 
 def test_head_samples_more_than_20_ms_overdue_are_counted_as_skipped():
-    """A streaming bridge (its sensor thread runs); an idle one waits longer (below)."""
+    """A streaming bridge fed by a world (its sensor thread runs on a moving input); one
+    without a world waits for its next event (below)."""
     clock = ReplayClock(1000)
     bridge = Jr3Bridge(NODE, clock, init_time_us=0)
+    bridge.wrench_source = lambda t_s: (0.0,) * 6
     bridge.attach(Port(clock))
     bridge.start()  # the sample at 0 runs; the next is due at 125 us
     bridge._on_frame(0x180 | NODE, b"")  # start sync
@@ -127,6 +129,31 @@ def test_head_samples_more_than_20_ms_overdue_are_counted_as_skipped():
     bridge.advance_to(50_000)
     # 49 875 us overdue: all but the last 20 ms (160 samples, up to 50 000 included) skipped
     assert bridge.timing_counts()["samples_skipped"] == (50_000 - 125 - 20_000) // 125
+
+
+def test_a_streaming_head_without_a_world_is_due_only_at_its_async_slots():
+    """No world: the head's input cannot change between events, so the real-time ticker
+    need not wake it every tick: due at the next async slot, its samples taken in one run
+    then (none skipped), and each pair still on time."""
+    clock = ReplayClock(1000)
+    bridge = Jr3Bridge(NODE, clock, init_time_us=0)
+    port = Port(clock)
+    bridge.attach(port)
+    bridge.start()
+    bridge._on_frame(0x200 | NODE, START_ASYNC_10MS)  # the first pair at 0, then 10 000...
+    assert bridge.next_due_us(2000) == 10_000
+    for due in range(10_000, 60_000, PERIOD_US):
+        clock.set(due)
+        bridge.advance_to(due)
+        assert bridge.next_due_us(due) == due + PERIOD_US
+    counts = bridge.timing_counts()
+    assert counts["samples_skipped"] == 0 and counts["async_late"] == 0
+    assert counts["async_sent"] == counts["async_slots"] == 6
+    assert [t for t, can_id, _ in port.sent if can_id == 0x600 | NODE] == list(
+        range(0, 60_000, PERIOD_US)
+    )
+    bridge.wrench_source = lambda t_s: (0.0,) * 6  # with a world: every tick
+    assert bridge.next_due_us(52_000) == 52_000
 
 
 def test_an_idle_head_is_not_late_before_its_catch_up_bound_of_one_second():

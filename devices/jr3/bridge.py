@@ -303,25 +303,31 @@ class Jr3Bridge(VirtualDevice):
     def advance_to(self, now_us: int) -> None:
         self._run_until(now_us)
 
-    #: real time, idle (not streaming, no world): the head's samples are taken in runs
-    #: this long (64 ms: 512 samples, ``Jr3Sensor.sample_run``'s block)
+    #: real time, no world: the head's samples are taken in runs at most this long (64 ms:
+    #: 512 samples, ``Jr3Sensor.sample_run``'s block) when nothing else is due sooner
     IDLE_BLOCK_US = 64_000
-    #: real time, idle: the catch-up bound of the head's samples (an idle head is not
-    #: late when its run waits for the next one; see ``_run_until``)
+    #: real time, no world: the catch-up bound of the head's samples (a head whose run
+    #: waits for the next event is not late; see ``_catch_up_bounds``)
     IDLE_CATCH_UP_US = 1_000_000
 
     def next_due_us(self, now_us: int) -> int | None:
-        """Real time: every tick while streaming or fed by a world (``wrench_source``);
-        before streaming the head still samples at 8 kHz (its noise stream and filter
-        cascade are what a later reading carries, so no sample is left out), but only
-        when a value is read (a frame) or every :attr:`IDLE_BLOCK_US` (64 ms), in one run
-        (``Jr3Sensor.sample_run``; the idle head's catch-up bound is
-        :attr:`IDLE_CATCH_UP_US`, so no sample is skipped for it); the end of an
-        initialisation (the bootup, reset acknowledges) is due on time. Disconnected or
-        frozen, samples only keep the true wrench: the same rule."""
-        if self.mode is not None or self.wrench_source is not None or not self._started:
+        """Real time: every tick when fed by a world (``wrench_source``: its wrench moves
+        with the world's time). Without one the head's input cannot change between events,
+        so the head still samples at 8 kHz (its noise stream and filters are what a later
+        reading carries; no sample is left out) but in one run per event: a frame (a SYNC
+        for a synchronous pair, a command, a read), the next async slot, the end of an
+        initialisation (the bootup, reset acknowledges), or at the latest every
+        :attr:`IDLE_BLOCK_US`. A streaming bridge's run is :meth:`_run_samples` (the
+        filter state at each pair's time), an idle one's ``Jr3Sensor.sample_run``; the
+        catch-up bound of such a head is :attr:`IDLE_CATCH_UP_US`, so waiting for the next
+        event skips no sample, while an async pair still counts as late or skipped against
+        its own slot. Disconnected or frozen, samples only keep the true wrench: the same
+        rule."""
+        if self.wrench_source is not None or not self._started:
             return now_us
         due = self._next_sample_us + self.IDLE_BLOCK_US - SAMPLE_US
+        if self.mode is not None:
+            due = min(due, self._next_due_us)  # _NEVER unless streaming async
         if self._init_since_us is not None and self.connected:
             due = min(due, self._init_since_us + self.init_time_us)
         return due
@@ -380,9 +386,12 @@ class Jr3Bridge(VirtualDevice):
     # --- time ---------------------------------------------------------------------------------
     def _catch_up_bounds(self, now_us: int) -> bool:
         """Real time: skip what is more than the catch-up bound overdue (head samples, async
-        slots; counted). Returns whether the head is idle (not streaming, no world)."""
+        slots; counted). A head without a world waits for the next event (see
+        :meth:`next_due_us`), so its samples' bound is :attr:`IDLE_CATCH_UP_US`; with a world
+        and for async slots it is ``MAX_CATCH_UP_US``. Returns whether the head is idle (not
+        streaming, no world)."""
         idle = self.mode is None and self.wrench_source is None
-        bound = self.IDLE_CATCH_UP_US if idle else MAX_CATCH_UP_US
+        bound = self.IDLE_CATCH_UP_US if self.wrench_source is None else MAX_CATCH_UP_US
         lag = now_us - self._next_sample_us
         if lag > bound:
             skipped = (lag - bound) // SAMPLE_US
