@@ -80,6 +80,7 @@ products per sample.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from itertools import combinations
 
@@ -92,6 +93,7 @@ __all__ = [
     "Calibration",
     "Estimate",
     "FaultTolerantEstimator",
+    "ReferenceFaultTolerantEstimator",
     "calibrate",
     "calibration_from_t_inv",
     "channel_matrix",
@@ -461,6 +463,165 @@ class FaultTolerantEstimator:
             grams = gram[idx[:, :, None], idx[:, None, :]]
             pinvs = np.linalg.pinv(grams, rcond=1e-10, hermitian=True)
             self._sets.append((idx, np.ascontiguousarray(pinvs)))
+        # the same numbers as plain floats, for the per-sample form of step()
+        self._qnorm_inv_list = self._qnorm_inv.tolist()
+        self._size_list = (self._qq_inv if normalisation == "exact" else self._qnorm_inv).tolist()
+        self._size_in_form_lists = {form: v.tolist() for form, v in self._size_in_form.items()}
+        self._columns = self._qt.tolist()  # q_j, j = 0..n-1
+        self._set_lists = [
+            [
+                (tuple(cols), [tuple(row) for row in pinv])
+                for cols, pinv in zip(idx.tolist(), pinvs.tolist())
+            ]
+            for idx, pinvs in self._sets
+        ]
+
+    def _channel_list(self, channel_forces) -> list[float]:
+        """The sample as a list of floats, its length checked."""
+        if type(channel_forces) is list and len(channel_forces) == self._n:
+            return channel_forces
+        fd = np.asarray(channel_forces, dtype=float)
+        if fd.shape != (self._n,):
+            raise ValueError(f"channel_forces must have shape ({self._n},), got {fd.shape}")
+        return fd.tolist()
+
+    def _fit_sets(self, k: int, g, e0: float):
+        """Least-squares fit of every k-set (k >= 2), in plain floats: (index sets, sizes,
+        remaining energies, best, runner-up), lists (``ReferenceFaultTolerantEstimator._level``
+        does the same sums in the same order on arrays). Only the energies are computed
+        for every set; the sizes for the best one and the runner-up."""
+        sets = self._set_lists[k - 2]
+        if k == 2:  # the pairs, written out
+            remaining = [
+                e0 - (g[a] * (p00 * g[a] + p01 * g[b]) + g[b] * (p10 * g[a] + p11 * g[b]))
+                for (a, b), ((p00, p01), (p10, p11)) in sets
+            ]
+        else:
+            remaining = [e0 - self._fitted(cols, pinv, g)[1] for cols, pinv in sets]
+        best_left = min(remaining)
+        best = remaining.index(best_left)
+        runner, runner_left = best, math.inf  # the first smallest of the others
+        for i, left in enumerate(remaining):
+            if left < runner_left and i != best:
+                runner, runner_left = i, left
+        sizes = {i: self._fitted(*sets[i], g)[0] for i in (best, runner)}
+        return [cols for cols, _ in sets], sizes, remaining, best, runner
+
+    @staticmethod
+    def _fitted(cols, pinv, g) -> tuple[list[float], float]:
+        """One set's least-squares sizes pinv (g_S) and the energy they explain, g_S . sizes,
+        each sum from its first term on."""
+        gs = [g[c] for c in cols]
+        g0, rest = gs[0], gs[1:]
+        sizes = []
+        for row in pinv:
+            acc = row[0] * g0
+            for p_ij, g_j in zip(row[1:], rest):
+                acc += p_ij * g_j
+            sizes.append(acc)
+        fitted = g0 * sizes[0]
+        for g_j, f_j in zip(rest, sizes[1:]):
+            fitted += g_j * f_j
+        return sizes, fitted
+
+    def wrench_in_form(self, channel_forces, estimate: Estimate, normalisation: str) -> np.ndarray:
+        """The wrench ``estimate`` (this estimator's result for ``channel_forces``) would have
+        had with the other eq. (12) form: what an estimator built with ``normalisation``
+        returns for the same sample, to rounding (the detection and the choice of channels
+        do not depend on the form; only a single channel's size does, by |q_j|).
+
+        For reports that set the two forms side by side on one run: a 6 x n product
+        instead of a second ``step``.
+        """
+        if normalisation not in NORMALISATIONS:
+            raise ValueError(
+                f"normalisation must be one of {NORMALISATIONS}, got {normalisation!r}"
+            )
+        if len(estimate.faulty) != 1 or normalisation == self.normalisation:
+            return estimate.wrench  # none, or a least-squares set: the same in both forms
+        j = estimate.faulty[0]
+        fc = list(self._channel_list(channel_forces))
+        fc[j] -= estimate.fault_sizes[0] * self._size_in_form_lists[normalisation][j]
+        return np.array(self._wrench(fc))
+
+    def step(self, channel_forces) -> Estimate:
+        """Estimate the wrench from one sample of the n channel forces (N).
+
+        In plain floats with the fixed-order products (no arrays until the Estimate):
+        :class:`ReferenceFaultTolerantEstimator` is the same method on numpy arrays, and
+        the two agree bit for bit (``tests/test_ft_redundancy.py``)."""
+        fd = self._channel_list(channel_forces)
+        ff = self._project(fd)
+        g = self._project_t(ff)  # F^f . q_j for every j
+        stat_all = [abs(v) * s for v, s in zip(g, self._qnorm_inv_list)]
+        statistic = max(stat_all)
+        j = stat_all.index(statistic)
+        e0 = dot(ff, ff)
+        raw = np.array(self._wrench(fd))
+        ethr = self.energy_threshold
+        if statistic <= self.threshold and (self.max_faults == 1 or e0 <= ethr):
+            return Estimate(raw, raw, (), (), statistic, e0, False)
+
+        # Smallest set size whose best set leaves noise-sized energy and that one
+        # more channel would not explain significantly better (nested GLR test;
+        # for size 0 that test is statistic <= threshold).  The best single
+        # channel is j: it explains statistic^2.
+        left = e0 - statistic * statistic
+        k, level = 1, None
+        while k < self.max_faults:
+            larger = self._fit_sets(k + 1, g, e0)
+            larger_left = larger[2][larger[3]]
+            if left <= ethr and left - larger_left <= self.ambiguity_energy:
+                break
+            k, level, left = k + 1, larger, larger_left
+
+        fc = list(fd)
+        if level is None:  # one channel
+            explained = [v * v for v in stat_all]
+            explained[j] = -1.0
+            runner = explained.index(max(explained))
+            size = g[j] * self._size_list[j]
+            fc[j] -= size
+            r = [a - size * b for a, b in zip(ff, self._columns[j])]
+            energy = dot(r, r)
+            return Estimate(
+                np.array(self._wrench(fc)),
+                raw,
+                (j,),
+                (size,),
+                statistic,
+                energy,
+                statistic * statistic - explained[runner] <= self.ambiguity_energy,
+                (runner,),
+                ethr is not None and energy > ethr,
+            )
+
+        sets, sizes, remaining, best, runner = level
+        chosen, f_s = sets[best], sizes[best]
+        for c, size in zip(chosen, f_s):
+            fc[c] -= size
+        columns = self._columns
+        explained = [v * f_s[0] for v in columns[chosen[0]]]
+        for c, size in zip(chosen[1:], f_s[1:]):
+            explained = [e + v * size for e, v in zip(explained, columns[c])]
+        r = [a - e for a, e in zip(ff, explained)]
+        energy = dot(r, r)
+        return Estimate(
+            np.array(self._wrench(fc)),
+            raw,
+            chosen,
+            tuple(f_s),
+            statistic,
+            energy,
+            remaining[runner] - remaining[best] <= self.ambiguity_energy,
+            sets[runner],
+            energy > ethr,
+        )
+
+
+class ReferenceFaultTolerantEstimator(FaultTolerantEstimator):
+    """:meth:`FaultTolerantEstimator.step` on numpy arrays (the form before the plain-float
+    one): the reference the fast step is compared with, bit for bit."""
 
     def _level(self, k: int, g: np.ndarray, e0: float):
         """Least-squares fit of every k-set (k >= 2): (index sets, sizes, remaining energies, best,
@@ -486,14 +647,6 @@ class FaultTolerantEstimator:
         return idx, sizes, remaining, best, runner
 
     def wrench_in_form(self, channel_forces, estimate: Estimate, normalisation: str) -> np.ndarray:
-        """The wrench ``estimate`` (this estimator's result for ``channel_forces``) would have
-        had with the other eq. (12) form: what an estimator built with ``normalisation``
-        returns for the same sample, to rounding (the detection and the choice of channels
-        do not depend on the form; only a single channel's size does, by |q_j|).
-
-        For reports that set the two forms side by side on one run: a 6 x n product
-        instead of a second ``step``.
-        """
         if normalisation not in NORMALISATIONS:
             raise ValueError(
                 f"normalisation must be one of {NORMALISATIONS}, got {normalisation!r}"
@@ -506,7 +659,6 @@ class FaultTolerantEstimator:
         return np.array(self._wrench(fc.tolist()))
 
     def step(self, channel_forces) -> Estimate:
-        """Estimate the wrench from one sample of the n channel forces (N)."""
         fd = np.asarray(channel_forces, dtype=float)
         if fd.shape != (self._n,):
             raise ValueError(f"channel_forces must have shape ({self._n},), got {fd.shape}")

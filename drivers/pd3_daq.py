@@ -30,8 +30,8 @@ class Pd3DaqDriver:
     def __init__(self, network: canopen.Network, node_id: int = 16):
         self.node = network.add_node(node_id, load_od("pd3_daq", node_id))
         self.node_id = node_id
-        self.raw = np.zeros(N, dtype=int)
-        self.scale = np.full(N, 1e-3)
+        self._raw = [0] * N  # the 16-bit process values of the last TPDOs
+        self._scale = [1e-3] * N  # N per unit of them (10^-decimal digits)
         self.status_summary = 0
         self._tpdos: list[int] = []  # COB-IDs of the claimed TPDOs
         self._cyclic = cyclic_pdos(network)
@@ -42,9 +42,7 @@ class Pd3DaqDriver:
         self.node.nmt.state = "PRE-OPERATIONAL"
         set_cycle_period(self.node, cycle_us)
         sdo = self.node.sdo
-        self.scale = np.array(
-            [10.0 ** -sdo[od.AI_DECIMAL_DIGITS_PV][n].raw for n in range(1, N + 1)]
-        )
+        self._scale = [10.0 ** -sdo[od.AI_DECIMAL_DIGITS_PV][n].raw for n in range(1, N + 1)]
         self.node.tpdo.read()
         groups = [
             [(od.AI_INPUT_PV_INT16, n) for n in range(1, 5)],
@@ -76,17 +74,33 @@ class Pd3DaqDriver:
 
     def read(self) -> None:
         latest = self._cyclic.latest
-        first, second, third = (latest.get(cob_id) for cob_id in self._tpdos)
+        cob_first, cob_second, cob_third = self._tpdos
+        raw = self._raw
+        first, second, third = latest.get(cob_first), latest.get(cob_second), latest.get(cob_third)
         if first is not None and len(first) >= 8:
-            self.raw[0:4] = _FOUR.unpack_from(first)
+            raw[0:4] = _FOUR.unpack_from(first)
         if second is not None and len(second) >= 8:
-            self.raw[4:8] = _FOUR.unpack_from(second)
+            raw[4:8] = _FOUR.unpack_from(second)
         if third is not None and len(third) >= 6:
-            self.raw[8], self.status_summary = _LAST.unpack_from(third)
+            raw[8], self.status_summary = _LAST.unpack_from(third)
+
+    @property
+    def raw(self) -> np.ndarray:
+        """The nine 16-bit process values (0x7130) of the last TPDOs."""
+        return np.array(self._raw)
+
+    @property
+    def scale(self) -> np.ndarray:
+        """N per unit of :attr:`raw`, per channel (10^-decimal digits, 0x6132)."""
+        return np.array(self._scale)
 
     @property
     def forces_n(self) -> np.ndarray:
-        return self.raw * self.scale
+        return np.array(self.forces_list())
+
+    def forces_list(self) -> list[float]:
+        """:attr:`forces_n` as a list of floats (per cycle: no array)."""
+        return [value * scale for value, scale in zip(self._raw, self._scale)]
 
     @property
     def not_valid(self) -> np.ndarray:

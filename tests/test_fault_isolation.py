@@ -123,7 +123,13 @@ def test_a_pd3_whose_tpdo_cannot_be_packed_costs_only_the_pd3(cell):
     REAL32 cannot carry), as it did before the PV saturated."""
     remap_tpdo1_to_pv1(cell)
     pd3 = cell.cards[PD3]
-    pd3._set_process_value = lambda n, field_mv: pd3.store.values.__setitem__((0x6130, n), 6e38)
+    sample = pd3._sample
+
+    def sample_storing_a_pv_real32_cannot_carry(t_us, publish_emcy=True):
+        sample(t_us, publish_emcy)
+        pd3.store.values[(0x6130, 1)] = 6e38
+
+    pd3._sample = sample_storing_a_pv_real32_cannot_carry
     before = cell.mark()
     cell.sync(5)
     assert len(cell.sent(FORCES, before)) == 5

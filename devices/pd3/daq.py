@@ -42,15 +42,18 @@ def _real32(value: float) -> float:
     return math.copysign(math.inf, value) if abs(value) > REAL32_MAX else value
 
 
-#: per channel 1..9 the dictionary keys one sample touches (``Pd3Daq._sample``) and its
-#: process value's (``Pd3Daq._set_process_value``)
-_CHANNEL_KEYS = tuple(
-    tuple(
-        (index, n)
-        for index in (od.AI_OPERATING_MODE, od.AI_STATUS, od.AI_INPUT_FV, od.AI_INPUT_FV_INT16)
-    )
-    for n in range(1, N + 1)
-)
+def _per_channel(index: int) -> tuple[tuple[int, int], ...]:
+    return tuple((index, n) for n in range(1, N + 1))
+
+
+#: the registers one sample writes, per channel 1..9 (``Pd3Daq._sample``)
+_STATUS_KEYS = _per_channel(od.AI_STATUS)
+_FV_KEYS = _per_channel(od.AI_INPUT_FV)
+_FV16_KEYS = _per_channel(od.AI_INPUT_FV_INT16)
+_PV_VALUE_KEYS = _per_channel(od.AI_INPUT_PV)
+_PV16_KEYS = _per_channel(od.AI_INPUT_PV_INT16)
+_SAMPLE_KEYS = _FV_KEYS + _FV16_KEYS + _PV_VALUE_KEYS + _PV16_KEYS  # a sample's values, in order
+#: per channel 1..9 the keys of its process value's scaling (``Pd3Daq._set_process_value``)
 _PV_KEYS = tuple(
     tuple(
         (index, n)
@@ -78,6 +81,10 @@ class Pd3Daq(CanopenDevice):
 
     def __init__(self, node_id: int, clock: DeviceClock, *, serial_number: int | None = None):
         super().__init__(node_id, clock, serial_number)
+        key = self.store.key  # the dictionary's own key objects: lookups match by identity
+        self._sample_keys = tuple(key(*k) for k in _SAMPLE_KEYS)
+        self._status_keys = tuple(key(*k) for k in _STATUS_KEYS)
+        self._summary_key = key(od.AI_STATUS_SUMMARY, 0)
         self.analog_input: AnalogInput | None = None
         #: the world's live sensor-fault hook: (fault, channel 1..9, params) -> None
         self.sensor_faults: Callable[[str, int, dict], None] | None = None
@@ -86,10 +93,12 @@ class Pd3Daq(CanopenDevice):
         self._install_profile_rules()
 
     def firmware_reset(self) -> None:
-        self.open_circuit = np.zeros(N, dtype=bool)
-        self._reported_open = np.zeros(N, dtype=bool)
-        self._reported_any = False  # _reported_open.any()
-        self.codes = np.zeros(N, dtype=int)
+        #: per channel at the last sample: no excitation current; the ADC code
+        self.open_circuit: list[bool] = [False] * N
+        self.codes: list[int] = [0] * N
+        self._reported_open = [False] * N
+        self._reported_any = False  # any(_reported_open)
+        self._registers_changed()
         self._sample(self.clock.now_us, publish_emcy=False)
 
     # --- sampling ------------------------------------------------------------------------
@@ -115,50 +124,150 @@ class Pd3Daq(CanopenDevice):
     def _sample(self, t_us: int, publish_emcy: bool = True) -> None:
         """One ADC sample of all channels: codes, then per channel status, FV and PV.
 
-        Per sample (every ms with a world), so the channel loop reads and writes
-        ``store.values`` with precomputed keys (the per-cycle form of ``store.get``)."""
-        if self.analog_input is not None:
-            millivolts, open_circuit = self.analog_input(t_us * 1e-6)
-        else:
-            millivolts, open_circuit = np.zeros(N), np.zeros(N, dtype=bool)
-        rounded = np.rint(np.asarray(millivolts, dtype=float) / od.ADC_LSB_MV)
-        np.maximum(rounded, CODE_MIN, out=rounded)  # np.clip's bits, without its wrapper
-        np.minimum(rounded, CODE_MAX, out=rounded)
-        codes = rounded.astype(int)
-        self.codes = codes
-        self.open_circuit = np.asarray(open_circuit, dtype=bool)
-        open_list = self.open_circuit.tolist()
-        values = self.store.values
-        summary = 0
+        Per sample (every ms with a world), so this is the fast form in plain floats: the
+        channels' scaling constants are read from the dictionary once
+        (:meth:`_channel_constants`), and while every channel is on, none open and no code
+        at a rail (every status 0) each register is one list and one ``dict.update``;
+        otherwise :meth:`_sample_channels` goes channel by channel. :class:`ReferencePd3Daq`
+        keeps the per-channel form of before; all write the same values, bit for bit
+        (``tests/test_ft_fast_vs_reference.py``)."""
+        millivolts, open_circuit = self._inputs(t_us)
+        if self._constants is None:
+            self._channel_constants()
         lsb = od.ADC_LSB_MV
-        set_pv = self._set_process_value
+        try:
+            codes = [round(mv / lsb) for mv in millivolts]  # rint: round half to even
+        except (ValueError, OverflowError):  # NaN or inf
+            codes = None
+        if (
+            codes is None
+            or not self._all_on
+            or True in open_circuit
+            or min(codes) <= CODE_MIN
+            or max(codes) >= CODE_MAX
+        ):
+            self._sample_channels(millivolts, open_circuit, publish_emcy)
+            return
+        field_mv = [code * lsb for code in codes]
+        low_fv, low_pv, d_pv, d_fv, offset, scale = self._scaling
+        pv = [  # _set_process_value's two-point scaling, in its order
+            lp + (f - lf) * dp / df - o
+            for f, lf, lp, dp, df, o in zip(field_mv, low_fv, low_pv, d_pv, d_fv, offset)
+        ]
+        if not (max(pv) <= REAL32_MAX and min(pv) >= -REAL32_MAX):  # (a NaN first: here too)
+            pv = [_real32(v) for v in pv]
+        scaled = [v * sc for v, sc in zip(pv, scale)]
+        pv16 = [
+            -32768 if v <= -32768 else 32767 if v >= 32767 else round(v) if v == v else 0
+            for v in scaled
+        ]
+        self.codes = codes
+        self.open_circuit = open_circuit
+        values = self.store.values
+        values.update(zip(self._sample_keys, field_mv + codes + pv + pv16))
+        if not self._statuses_clear:  # every status 0 (ro: only this firmware writes them)
+            values.update(zip(self._status_keys, [0] * N))
+            values[self._summary_key] = 0
+            self._statuses_clear = True
+        if publish_emcy and self._reported_any:
+            self._report_open_circuits()  # every channel valid again
+
+    def _sample_channels(self, millivolts, open_circuit, publish_emcy: bool) -> None:
+        """:meth:`_sample` channel by channel: a channel off (FV and PV held, not valid),
+        open circuit (not valid) or at an ADC rail (overload)."""
+        constants = self._constants
+        lsb = od.ADC_LSB_MV
         not_valid, positive, negative = (
             od.STATUS_NOT_VALID,
             od.STATUS_POSITIVE_OVERLOAD,
             od.STATUS_NEGATIVE_OVERLOAD,
         )
-        for n, code, open_n, keys in zip(range(1, N + 1), codes.tolist(), open_list, _CHANNEL_KEYS):
-            mode, status_key, fv, fv16 = keys
-            on = values[mode] == 1
-            status = not_valid if open_n or not on else 0
-            if code >= CODE_MAX:
-                status |= positive
-            elif code <= CODE_MIN:
-                status |= negative
-            values[status_key] = status
-            if status & not_valid:
-                summary |= 1 << (n - 1)
-            if status & (positive | negative):
-                summary |= 1 << (15 + n)
+        values = self.store.values
+        codes, statuses = [], []
+        summary = 0
+        for n, (mv, open_n, constant) in enumerate(zip(millivolts, open_circuit, constants)):
+            on, low_fv, low_pv, d_pv, d_fv, offset, scale = constant
+            x = mv / lsb  # the code: rint (round half to even), then the ADC's range
+            if x >= CODE_MAX:
+                code = CODE_MAX
+            elif x <= CODE_MIN:
+                code = CODE_MIN
+            else:
+                code = round(x) if x == x else 0
+            status = positive if code == CODE_MAX else negative if code == CODE_MIN else 0
+            if status:
+                summary |= 1 << (16 + n)
+            if open_n or not on:
+                status |= not_valid
+                summary |= 1 << n
+            codes.append(code)
+            statuses.append(status)
             if not on:
                 continue
             field_mv = code * lsb
-            values[fv] = field_mv
-            values[fv16] = code
-            set_pv(n, field_mv)
-        values[(od.AI_STATUS_SUMMARY, 0)] = summary
-        if publish_emcy and (self._reported_any or any(open_list)):
-            self._report_open_circuits()  # (nothing open, nothing reported: nothing to do)
+            pv = _real32(low_pv + (field_mv - low_fv) * d_pv / d_fv - offset)
+            scaled = pv * scale
+            values[_FV_KEYS[n]] = field_mv
+            values[_FV16_KEYS[n]] = code
+            values[_PV_VALUE_KEYS[n]] = pv
+            values[_PV16_KEYS[n]] = (
+                -32768
+                if scaled <= -32768
+                else 32767
+                if scaled >= 32767
+                else round(scaled)
+                if scaled == scaled
+                else 0
+            )
+        self.codes = codes
+        self.open_circuit = open_circuit
+        values.update(zip(self._status_keys, statuses))
+        values[self._summary_key] = summary
+        self._statuses_clear = summary == 0
+        if publish_emcy and (self._reported_any or True in open_circuit):
+            self._report_open_circuits()
+
+    def _inputs(self, t_us: int) -> tuple[list[float], list[bool]]:
+        """The world's bridge outputs at ``t_us`` as plain lists (0 mV without a world)."""
+        if self.analog_input is None:
+            return [0.0] * N, [False] * N
+        millivolts, open_circuit = self.analog_input(t_us * 1e-6)
+        if type(millivolts) is not list:
+            millivolts = np.asarray(millivolts, dtype=float).tolist()
+        if type(open_circuit) is not list:
+            open_circuit = np.asarray(open_circuit, dtype=bool).tolist()
+        return millivolts, open_circuit
+
+    def _channel_constants(self) -> list[tuple]:
+        """Per channel what a sample's scaling needs, read from the dictionary once and kept
+        until one of its entries is written (:meth:`_registers_changed`): operating mode on,
+        scaling 1 FV and PV, PV2 - PV1, FV2 - FV1, offset, 10^decimal digits."""
+        values = self.store.values
+        constants = []
+        for fv1, pv1, fv2, pv2, offset, _pv, _pv16, digits in _PV_KEYS:
+            low_fv, low_pv = values[fv1], values[pv1]
+            constants.append(
+                (
+                    values[(od.AI_OPERATING_MODE, fv1[1])] == 1,
+                    low_fv,
+                    low_pv,
+                    values[pv2] - low_pv,
+                    values[fv2] - low_fv,
+                    values[offset],
+                    10 ** values[digits],
+                )
+            )
+        self._all_on = all(c[0] for c in constants)
+        self._scaling = [list(column) for column in zip(*constants)][1:]
+        self._constants = constants
+        return constants
+
+    def _registers_changed(self, _value=None) -> None:
+        """A scaling entry, the offset, the decimal digits or an operating mode was written
+        (or the dictionary was reset): the next sample reads the channels' constants again
+        and writes every status."""
+        self._constants = None
+        self._statuses_clear = False
 
     def _set_process_value(self, n: int, field_mv: float) -> None:
         """PV (REAL32, N) and its 16-bit form (N × 10^decimal digits, saturated): the CiA
@@ -188,15 +297,16 @@ class Pd3Daq(CanopenDevice):
         return pv1 + (field_mv - fv1) * (pv2 - pv1) / (fv2 - fv1)
 
     def _report_open_circuits(self) -> None:
-        new = self.open_circuit & ~self._reported_open
-        for index in np.nonzero(new)[0]:
-            self.emcy(
-                od.EMCY_OPEN_CIRCUIT, ErrorRegisterBit.MANUFACTURER, bytes((int(index) + 1, 0x01))
-            )
-        if self._reported_open.any() and not self.open_circuit.any():
+        for index, (now, before) in enumerate(zip(self.open_circuit, self._reported_open)):
+            if now and not before:
+                self.emcy(
+                    od.EMCY_OPEN_CIRCUIT, ErrorRegisterBit.MANUFACTURER, bytes((index + 1, 1))
+                )
+        any_open = any(self.open_circuit)
+        if self._reported_any and not any_open:
             self.emcy_reset()
-        self._reported_open = self.open_circuit.copy()
-        self._reported_any = bool(self._reported_open.any())
+        self._reported_open = list(self.open_circuit)
+        self._reported_any = any_open
 
     def inject(self, fault: str, channel: int = 0, **params) -> None:
         """Live fault on a sensor channel (``clear`` ends it): the sensors are the world's,
@@ -257,6 +367,7 @@ class Pd3Daq(CanopenDevice):
                 store.validate(index, n, scaling_rule(n, index))
                 store.on_write(index, n, lambda v: self._sample_registers_again())
             store.on_write(od.AI_DECIMAL_DIGITS_PV, n, lambda v: self._sample_registers_again())
+            store.on_write(od.AI_OPERATING_MODE, n, self._registers_changed)
         store.on_write(od.AI_ADC_SAMPLE_RATE, 0, self._on_rate)
 
     def _on_rate(self, rate_us: int) -> None:
@@ -264,7 +375,49 @@ class Pd3Daq(CanopenDevice):
 
     def _sample_registers_again(self) -> None:
         """A scaling change acts on the registers at once (from the last codes, no new sample)."""
+        self._registers_changed()
         for n in range(1, N + 1):
             if self.store.get(od.AI_OPERATING_MODE, n) != 1:
                 continue
             self._set_process_value(n, int(self.codes[n - 1]) * od.ADC_LSB_MV)
+
+
+class ReferencePd3Daq(Pd3Daq):
+    """The DAQ with the per-channel sample (numpy codes, :meth:`_set_process_value` per
+    channel): the reference :class:`Pd3Daq`'s fast sample is compared with, bit for bit
+    (``tests/test_pd3_fast_vs_reference.py``)."""
+
+    def _sample(self, t_us: int, publish_emcy: bool = True) -> None:
+        if self.analog_input is not None:
+            millivolts, open_circuit = self.analog_input(t_us * 1e-6)
+        else:
+            millivolts, open_circuit = np.zeros(N), np.zeros(N, dtype=bool)
+        rounded = np.rint(np.asarray(millivolts, dtype=float) / od.ADC_LSB_MV)
+        np.maximum(rounded, CODE_MIN, out=rounded)
+        np.minimum(rounded, CODE_MAX, out=rounded)
+        codes = rounded.astype(int).tolist()
+        open_list = np.asarray(open_circuit, dtype=bool).tolist()
+        self.codes, self.open_circuit = codes, open_list
+        store = self.store
+        summary = 0
+        for n, code, open_n in zip(range(1, N + 1), codes, open_list):
+            on = store.get(od.AI_OPERATING_MODE, n) == 1
+            status = od.STATUS_NOT_VALID if open_n or not on else 0
+            if code >= CODE_MAX:
+                status |= od.STATUS_POSITIVE_OVERLOAD
+            elif code <= CODE_MIN:
+                status |= od.STATUS_NEGATIVE_OVERLOAD
+            store.set(od.AI_STATUS, n, status)
+            if status & od.STATUS_NOT_VALID:
+                summary |= 1 << (n - 1)
+            if status & (od.STATUS_POSITIVE_OVERLOAD | od.STATUS_NEGATIVE_OVERLOAD):
+                summary |= 1 << (15 + n)
+            if not on:
+                continue
+            field_mv = code * od.ADC_LSB_MV
+            store.set(od.AI_INPUT_FV, n, field_mv)
+            store.set(od.AI_INPUT_FV_INT16, n, code)
+            self._set_process_value(n, field_mv)
+        store.set(od.AI_STATUS_SUMMARY, 0, summary)
+        if publish_emcy:
+            self._report_open_circuits()

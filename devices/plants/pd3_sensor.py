@@ -258,6 +258,10 @@ class Pd3Channel:
         self.open_circuit = False
 
 
+NORMALS_AHEAD = 64
+"""Samples of noise an array draws from its generator at once (``Pd3Array._normals``)."""
+
+
 class Pd3Array:
     """n_sensors PD3 sensors x `axes` axes; channel 3*s + a is sensor s, axis a (x, y, z)."""
 
@@ -277,6 +281,9 @@ class Pd3Array:
             raise ValueError(f"sensitivities must have {n} entries (one per channel)")
         self.n_sensors, self.axes, self.spec = n_sensors, axes, spec
         self._rng = rng
+        self._gains: dict[float, float] = {}  # step length -> the low-pass's 1 - a
+        self._ahead: list[float] = []  # standard normals drawn; used up to _ahead_at
+        self._ahead_at = 0
         self.channels = [
             Pd3Channel(
                 spec,
@@ -291,14 +298,67 @@ class Pd3Array:
 
     def step(self, forces_n, dt_s: float, t_s: float) -> np.ndarray:
         """Advance all channels (true forces [N], shape (n,)); bridge outputs [mV], shape (n,)."""
+        return np.array(self.step_list(forces_n, dt_s, t_s))
+
+    def step_list(self, forces_n, dt_s: float, t_s: float) -> list[float]:
+        """:meth:`step` as a list of floats: the per-sample form (the world calls it every
+        ADC sample). Each channel's ``Pd3Channel._advance`` written out in one loop, the
+        same operations in the same order (``ReferencePd3Array`` calls the method; the
+        two agree bit for bit, ``tests/test_pd3_fast_vs_reference.py``)."""
         forces = forces_n.tolist() if isinstance(forces_n, np.ndarray) else list(forces_n)
         channels = self.channels
         if len(forces) != len(channels):
             raise ValueError(f"forces_n must have {len(channels)} entries, got {len(forces)}")
-        normals = self._rng.standard_normal(len(channels)).tolist()
-        return np.array(
-            [ch._advance(f, dt_s, t_s, z) for ch, f, z in zip(channels, forces, normals)]
-        )
+        normals = self._normals(len(channels))
+        gain = self._gains.get(dt_s)
+        if gain is None:
+            if not dt_s >= 0.0:
+                raise ValueError("dt_s must be >= 0 (0: sample without advancing the filter)")
+            gain = self._gains[dt_s] = -math.expm1(-dt_s / self.spec.time_constant_s)
+        rail_fs = self.spec.rail_fs
+        out = []
+        for ch, force_n, unit_normal in zip(channels, forces, normals):
+            y = ch.filtered_n
+            y = ch.filtered_n = y + gain * (force_n - y)
+            x = y * ch._inv_fs
+            x = rail_fs if x > rail_fs else -rail_fs if x < -rail_fs else x
+            g = x + ch._cubic * (x - x * x * x)
+            p, h = ch._play_fs, ch._half_play_fs
+            if g - h > p:
+                p = ch._play_fs = g - h
+            elif g + h < p:
+                p = ch._play_fs = g + h
+            fault = ch.fault
+            if fault is None:
+                mv = ch.sensitivity_mv_per_fs * (p + ch._noise_fs * unit_normal)
+            else:
+                mv = ch._faulted_mv(fault, p, ch._noise_fs * unit_normal, unit_normal, t_s)
+            rail = ch.rail_mv
+            if mv >= rail:
+                mv, ch.over_range = rail, True
+            elif mv <= -rail:
+                mv, ch.over_range = -rail, True
+            else:
+                ch.over_range = False
+            ch._last_mv = mv
+            out.append(mv)
+        return out
+
+    def _normals(self, n: int) -> list[float]:
+        """The next n standard normals of the generator, drawn ``NORMALS_AHEAD`` samples at a
+        time: numpy's Generator gives the same stream however it is split into calls, so
+        these are the values n at a time would give (the array owns the generator's stream
+        from its construction on: its channels are stepped only through it)."""
+        block, at = self._ahead, self._ahead_at
+        if at + n > len(block):
+            block = self._ahead = block[at:] + self._rng.standard_normal(n * NORMALS_AHEAD).tolist()
+            at = 0
+        self._ahead_at = at + n
+        return block[at : at + n]
+
+    def open_circuit_list(self) -> list[bool]:
+        """:attr:`open_circuit` as a list (per sample)."""
+        return [ch.open_circuit for ch in self.channels]
 
     @property
     def open_circuit(self) -> np.ndarray:
@@ -313,3 +373,16 @@ class Pd3Array:
     @property
     def sensitivities_mv_per_fs(self) -> np.ndarray:
         return np.array([ch.sensitivity_mv_per_fs for ch in self.channels])
+
+
+class ReferencePd3Array(Pd3Array):
+    """The array stepped channel by channel through ``Pd3Channel._advance``: the form
+    :meth:`Pd3Array.step_list` is checked against (bit for bit)."""
+
+    def step_list(self, forces_n, dt_s: float, t_s: float) -> list[float]:
+        forces = forces_n.tolist() if isinstance(forces_n, np.ndarray) else list(forces_n)
+        channels = self.channels
+        if len(forces) != len(channels):
+            raise ValueError(f"forces_n must have {len(channels)} entries, got {len(forces)}")
+        normals = self._rng.standard_normal(len(channels)).tolist()
+        return [ch._advance(f, dt_s, t_s, z) for ch, f, z in zip(channels, forces, normals)]

@@ -95,7 +95,6 @@ FAULT_PARAM_SCHEMAS = {
     "reads_n": {"value_n": Param(float, 0.0, unit="N")},
 }
 PLANAR_CHANNELS = (0, 1, 3, 4, 6, 7)  # sensor s: x = 3s, y = 3s + 1 (0-based)
-PLANAR_INDEX = np.array(PLANAR_CHANNELS)
 
 
 def tilt_rad(params: dict, t_s: float) -> float:
@@ -193,8 +192,12 @@ class _FtWorld(World):
         )
         self.faults = params["fault"]
         self._active: set[int] = set()
+        self._fault_edges_s = sorted({f[k] for f in self.faults for k in ("t_s", "until_s")})
+        self._faults_checked_s = math.inf  # the schedule was last applied at (none yet)
+        self._next_fault_edge_s = -math.inf  # and holds until
+        self._forced_readings: list[tuple[int, float]] = []  # active reads_n: (channel, mV)
         self._last_t: float | None = None
-        self.true_forces_n = np.zeros(9)
+        self.true_forces_n = [0.0] * 9
         self._applied_at: tuple[float, list[float]] | None = None  # (t_s, applied_wrench)
         #: the keys of :meth:`truth`, in their order (built once, not per cycle)
         self.truth_keys = (
@@ -204,21 +207,19 @@ class _FtWorld(World):
         self.daq.analog_input = self.sample
         self.daq.sensor_faults = self.inject_live
 
-    def sample(self, t_s: float):
+    def sample(self, t_s: float) -> tuple[list[float], list[bool]]:
+        """The DAQ's analogue input at ``t_s``: the nine bridge outputs (mV) and open-circuit
+        flags, as lists (per ADC sample: no arrays built)."""
         dt = 0.0 if self._last_t is None else t_s - self._last_t
         self._last_t = t_s
         forces = self.true_forces(t_s, dt)
         self.true_forces_n = forces
-        self._schedule_faults(t_s)
-        millivolts = self.sensors.step(forces, dt, t_s)
-        for i, fault in enumerate(self.faults):
-            if i in self._active and fault["fault"] == "reads_n":
-                channel = self.sensors.channels[fault["channel"] - 1]
-                millivolts[fault["channel"] - 1] = (
-                    fault["params"].get("value_n", 0.0) / 15.0 * channel.sensitivity_mv_per_fs
-                )
-        open_circuit = np.array([ch.open_circuit for ch in self.sensors.channels])
-        return millivolts, open_circuit
+        if not self._faults_checked_s <= t_s < self._next_fault_edge_s:
+            self._schedule_faults(t_s)
+        millivolts = self.sensors.step_list(forces, dt, t_s)
+        for channel, mv in self._forced_readings:  # reads_n: a constant force, in order
+            millivolts[channel] = mv
+        return millivolts, self.sensors.open_circuit_list()
 
     def inject_live(self, fault: str, channel: int, params: dict) -> None:
         """A fault injected while running (telemetry ``@control/inject`` to node 16):
@@ -230,6 +231,9 @@ class _FtWorld(World):
             sensor.inject(fault, self.daq.clock.now_s, **params)
 
     def _schedule_faults(self, t_s: float) -> None:
+        """Start and end the scheduled faults whose window ``t_s`` entered or left. The
+        schedule changes only at a fault's ``t_s`` or ``until_s``: :meth:`sample` calls
+        this again only at or after the next of them."""
         for i, fault in enumerate(self.faults):
             active = fault["t_s"] <= t_s < fault["until_s"]
             if active and i not in self._active:
@@ -242,6 +246,18 @@ class _FtWorld(World):
                 self._active.discard(i)
                 if fault["fault"] != "reads_n":
                     self.sensors.channels[fault["channel"] - 1].clear_fault()
+        self._forced_readings = [
+            (
+                fault["channel"] - 1,
+                fault["params"].get("value_n", 0.0)
+                / 15.0
+                * self.sensors.channels[fault["channel"] - 1].sensitivity_mv_per_fs,
+            )
+            for i, fault in enumerate(self.faults)
+            if i in self._active and fault["fault"] == "reads_n"
+        ]
+        self._faults_checked_s = t_s
+        self._next_fault_edge_s = min((e for e in self._fault_edges_s if e > t_s), default=math.inf)
 
     def true_forces(self, t_s: float, dt_s: float) -> np.ndarray:
         raise NotImplementedError
@@ -262,7 +278,7 @@ class _FtWorld(World):
         t_s, applied = now_us * 1e-6, self._applied_at
         if applied is None or applied[0] != t_s:
             applied = (t_s, applied_wrench(self.params, t_s).tolist())
-        values = applied[1] + self.true_forces_n.tolist()
+        values = applied[1] + self.true_forces_n
         return dict(zip(self.truth_keys, values))
 
 
@@ -302,13 +318,29 @@ class FtShellWorld(_FtWorld):
                 sensor_twist_rad=math.radians(params["sensor_twist_deg"]),
             )
         )
-
-    def true_forces(self, t_s: float, dt_s: float) -> np.ndarray:
-        wrench = self._applied(t_s)
-        return np.asarray(
-            self.plant.support_forces(wrench, gravity_tilt_rad=tilt_rad(self.params, t_s)),
-            dtype=float,
+        #: the instants at which the applied wrench or the tilt steps
+        self._schedule_edges_s = sorted(
+            {load[k] for load in params["load"] for k in ("t_s", "until_s")}
+            | {t0 for t0, _degrees in params["tilt"]}
         )
+        self._segment: tuple = (math.inf, -math.inf, None, None)  # (from, until, wrench, forces)
+
+    def true_forces(self, t_s: float, dt_s: float) -> list[float]:
+        """The nine support forces at ``t_s``. The loads and the tilt are step-wise in time, so
+        the (quasi-static) forces are too: computed again only when ``t_s`` leaves the span
+        between two of the schedule's instants."""
+        start, end, wrench, forces = self._segment
+        if not start <= t_s < end:
+            wrench = applied_wrench(self.params, t_s).tolist()
+            forces = self.plant.support_forces(
+                wrench, gravity_tilt_rad=tilt_rad(self.params, t_s)
+            ).tolist()
+            edges = self._schedule_edges_s
+            start = max((e for e in edges if e <= t_s), default=-math.inf)
+            end = min((e for e in edges if e > t_s), default=math.inf)
+            self._segment = (start, end, wrench, forces)
+        self._applied_at = (t_s, wrench)
+        return list(forces)
 
 
 class FtPlanarWorld(_FtWorld):
@@ -327,13 +359,14 @@ class FtPlanarWorld(_FtWorld):
     def __init__(self, devices, params: dict, seed: int = 0):
         super().__init__(devices, params, seed)
         self.plant = PlanarEndEffector()
-        self._forces = np.zeros(9)
 
-    def true_forces(self, t_s: float, dt_s: float) -> np.ndarray:
+    def true_forces(self, t_s: float, dt_s: float) -> list[float]:
         if dt_s > 0:
             self.plant.step(self._applied(t_s), dt_s)
-        self._forces[PLANAR_INDEX] = self.plant.channel_forces()
-        return self._forces.copy()
+        forces = [0.0] * 9
+        for channel, force in zip(PLANAR_CHANNELS, self.plant.channel_forces().tolist()):
+            forces[channel] = force
+        return forces
 
 
 #: the F/T worlds' kinds (what a host program that reads the PD3 array accepts)

@@ -200,10 +200,14 @@ class FtRedundancyProgram(HostProgram):
         self.estimator = None
         self.calibration_error = ""
         self.threshold = config["threshold"]
+        self._some_channels = self.index != list(range(9))  # else the DAQ's order as it is
+        #: per cycle (arrays made from them at the end): time, the channel forces, the raw
+        #: and estimated wrenches (NaN until armed), the flagged channels, doubtful or not
         self.t: list[float] = []
-        self.channels: list[np.ndarray] = []
+        self.channels: list[list[float]] = []
         self.raw: list[np.ndarray] = []
         self.estimates: list[np.ndarray] = []
+        self._unarmed = np.full(self.wrench_size, np.nan)  # one array, never written
         # the other eq. (12) form on the same samples, host-side for the report only
         self.other_form = "source" if config["normalisation"] == "exact" else "exact"
         self.other_estimates: list[np.ndarray] = []
@@ -233,35 +237,38 @@ class FtRedundancyProgram(HostProgram):
         while self._zeros and t_s >= self._zeros[0]:
             self._zeros.pop(0)
             self.driver.autozero()
-        forces = self.driver.forces_n[self.index]
+        forces = self.driver.forces_list()
+        if self._some_channels:
+            forces = [forces[i] for i in self.index]
         self.t.append(t_s)
-        self.channels.append(forces.copy())
-        if self.calibration is None and not self.calibration_error:
-            self._maybe_calibrate(t_s)
-        if self.calibration is not None and self.estimator is None:
-            self._maybe_arm(t_s)
+        self.channels.append(forces)
         if self.estimator is None:
-            self.raw.append(np.full(self.wrench_size, np.nan))
-            self.estimates.append(self.raw[-1])
-            self.other_estimates.append(self.raw[-1])
+            if self.calibration is None and not self.calibration_error:
+                self._maybe_calibrate(t_s)
+            if self.calibration is not None:
+                self._maybe_arm(t_s)
+        if self.estimator is None:
+            self.raw.append(self._unarmed)
+            self.estimates.append(self._unarmed)
+            self.other_estimates.append(self._unarmed)
             self.flags.append(())
             self.doubtful.append(False)
             return
         estimate = self.estimator.step(forces)
         self._persisted = self._persisted + 1 if estimate.faulty else 0
         recognised = self._persisted > self.config["recognition_delay_samples"]
-        self.raw.append(np.asarray(estimate.raw_wrench))
+        self.raw.append(estimate.raw_wrench)
         if estimate.faulty and not recognised:  # a delayed recogniser still trusts the raw sum
-            self.estimates.append(np.asarray(estimate.raw_wrench))
-            self.other_estimates.append(self.estimates[-1])
+            self.estimates.append(estimate.raw_wrench)
+            self.other_estimates.append(estimate.raw_wrench)
             self.flags.append(())
             self.doubtful.append(False)
             return
-        self.estimates.append(np.asarray(estimate.wrench))
+        self.estimates.append(estimate.wrench)
         self.other_estimates.append(
             self.estimator.wrench_in_form(forces, estimate, self.other_form)
         )
-        self.flags.append(tuple(estimate.faulty))
+        self.flags.append(estimate.faulty)
         self.doubtful.append(bool(estimate.ambiguous or estimate.unexplained))
 
     def _maybe_calibrate(self, t_s: float) -> None:
