@@ -166,7 +166,7 @@ def test_the_array_step_is_the_channel_by_channel_step():
         260: (3, "clear", {}),
     }
     assert {f for _, f, _ in faults.values()} - {"clear"} == set(FAULT_PARAMS)
-    t_s = 0.0
+    t_s, railed = 0.0, set()
     for k in range(400):
         if k in faults:
             channel, fault, params = faults[k]
@@ -185,7 +185,8 @@ def test_the_array_step_is_the_channel_by_channel_step():
                 [a.filtered_n, a._play_fs, a._last_mv], [b.filtered_n, b._play_fs, b._last_mv]
             )
             assert (a.over_range, a.open_circuit) == (b.over_range, b.open_circuit)
-    assert fast.over_range.any() or ref.over_range.any() or True
+        railed |= {i for i, ch in enumerate(fast.channels) if ch.over_range and ch.fault is None}
+    assert railed, "a healthy channel reached the amplifier's rail"
 
 
 def test_the_array_draws_the_normals_nine_at_a_time_would_give():
@@ -289,6 +290,7 @@ def test_the_shell_world_evaluates_its_schedule_as_at_every_sample():
             "load": [
                 {"t_s": 0.010, "until_s": 0.030, "force_n": [0.0, 0.0, -9.8], "frame": "world"},
                 {"t_s": 0.020, "until_s": 0.050, "moment_nm": [0.1, 0.0, 0.2]},
+                {"t_s": 0.031, "until_s": 0.032, "force_n": [1.0, 2.0, 0.0]},  # one sample
             ],
             "tilt": [[0.0, 0.0], [0.025, 20.0]],
             "fault": [
@@ -309,6 +311,7 @@ def test_the_shell_world_evaluates_its_schedule_as_at_every_sample():
                     "params": {"value_n": 2.0},
                 },
                 {"name": "c", "channel": 2, "fault": "stuck", "t_s": 0.030, "until_s": 0.035},
+                {"name": "d", "channel": 2, "fault": "saturated", "t_s": 0.036, "until_s": 0.037},
             ],
         },
     )
@@ -322,7 +325,15 @@ def test_the_shell_world_evaluates_its_schedule_as_at_every_sample():
         assert same_bits(world.true_forces_n, expected.tolist()), f"t = {t_s}"
         active = {f["name"] for f in params["fault"] if f["t_s"] <= t_s < f["until_s"]}
         channel2 = world.sensors.channels[1].fault
-        assert channel2 == ("offset" if "a" in active else "stuck" if "c" in active else None)
+        assert channel2 == (
+            "offset"
+            if "a" in active
+            else "stuck"
+            if "c" in active
+            else "saturated"
+            if "d" in active
+            else None
+        )
         if "b" in active:
             sensitivity = world.sensors.channels[4].sensitivity_mv_per_fs
             assert millivolts[4] == 2.0 / 15.0 * sensitivity
