@@ -126,9 +126,10 @@ class Pd3Daq(CanopenDevice):
 
         Per sample (every ms with a world), so this is the fast form in plain floats: the
         channels' scaling constants are read from the dictionary once
-        (:meth:`_channel_constants`), and while every channel is on, none open and no code
-        at a rail (every status 0) each register is one list and one ``dict.update``;
-        otherwise :meth:`_sample_channels` goes channel by channel. :class:`ReferencePd3Daq`
+        (:meth:`_channel_constants`), and while every channel is on and no code at a rail
+        (every status 0 or, open circuit, not valid) each register is one list and one
+        ``dict.update``; otherwise :meth:`_sample_channels` goes channel by channel. EMCY
+        only when the set of open channels changed. :class:`ReferencePd3Daq`
         keeps the per-channel form of before; all write the same values, bit for bit
         (``tests/test_ft_fast_vs_reference.py``)."""
         millivolts, open_circuit = self._inputs(t_us)
@@ -139,13 +140,7 @@ class Pd3Daq(CanopenDevice):
             codes = [round(mv / lsb) for mv in millivolts]  # rint: round half to even
         except (ValueError, OverflowError):  # NaN or inf
             codes = None
-        if (
-            codes is None
-            or not self._all_on
-            or True in open_circuit
-            or min(codes) <= CODE_MIN
-            or max(codes) >= CODE_MAX
-        ):
+        if codes is None or not self._all_on or min(codes) <= CODE_MIN or max(codes) >= CODE_MAX:
             self._sample_channels(millivolts, open_circuit, publish_emcy)
             return
         field_mv = [code * lsb for code in codes]
@@ -165,12 +160,21 @@ class Pd3Daq(CanopenDevice):
         self.open_circuit = open_circuit
         values = self.store.values
         values.update(zip(self._sample_keys, field_mv + codes + pv + pv16))
-        if not self._statuses_clear:  # every status 0 (ro: only this firmware writes them)
+        if True in open_circuit:  # those not valid, the others 0
+            not_valid = od.STATUS_NOT_VALID
+            values.update(zip(self._status_keys, [not_valid if o else 0 for o in open_circuit]))
+            summary = 0
+            for n, open_n in enumerate(open_circuit):
+                if open_n:
+                    summary |= 1 << n
+            values[self._summary_key] = summary
+            self._statuses_clear = False
+        elif not self._statuses_clear:  # every status 0 (ro: only this firmware writes them)
             values.update(zip(self._status_keys, [0] * N))
             values[self._summary_key] = 0
             self._statuses_clear = True
-        if publish_emcy and self._reported_any:
-            self._report_open_circuits()  # every channel valid again
+        if publish_emcy and open_circuit != self._reported_open:
+            self._report_open_circuits()
 
     def _sample_channels(self, millivolts, open_circuit, publish_emcy: bool) -> None:
         """:meth:`_sample` channel by channel: a channel off (FV and PV held, not valid),
@@ -224,7 +228,7 @@ class Pd3Daq(CanopenDevice):
         values.update(zip(self._status_keys, statuses))
         values[self._summary_key] = summary
         self._statuses_clear = summary == 0
-        if publish_emcy and (self._reported_any or True in open_circuit):
+        if publish_emcy and open_circuit != self._reported_open:
             self._report_open_circuits()
 
     def _inputs(self, t_us: int) -> tuple[list[float], list[bool]]:

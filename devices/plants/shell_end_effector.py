@@ -331,7 +331,7 @@ class PlanarEndEffector:
         self._force_map = np.hstack([stiffness_n_m * a, damping_ns_m * a])  # (6, 6)
         self._forces = matvec(self._force_map)  # per step in a fixed order (no BLAS)
         self._zoh: dict[float, tuple] = {}  # dt -> fixed-order Phi, Gamma
-        self.state = np.zeros(6)
+        self._state = [0.0] * 6  # [x, y, theta, vx, vy, omega], plain floats (per step)
 
     @property
     def translation_stiffness_n_m(self) -> float:
@@ -342,9 +342,18 @@ class PlanarEndEffector:
     def rotation_stiffness_n_m_rad(self) -> float:
         return float(self.stiffness_3x3[2, 2])
 
+    @property
+    def state(self) -> np.ndarray:
+        """[x, y, theta, vx, vy, omega] (m, rad, m/s, rad/s)."""
+        return np.array(self._state)
+
+    @state.setter
+    def state(self, value) -> None:
+        self._state = np.array(value, dtype=float).reshape(6).tolist()
+
     def reset(self, state=None) -> None:
         """Set [x, y, theta, vx, vy, omega] (default: at rest, springs relaxed)."""
-        self.state = np.zeros(6) if state is None else np.array(state, dtype=float).reshape(6)
+        self.state = np.zeros(6) if state is None else state
 
     def step(self, wrench_xy_m, dt_s: float) -> None:
         """Advance by dt_s with the wrench (F_x, F_y [N], M [N*m]) at the centre held (exact)."""
@@ -357,13 +366,17 @@ class PlanarEndEffector:
             phi = expm(augmented * dt_s)
             zoh = self._zoh[dt_s] = (matvec(phi[:6, :6]), matvec(phi[:6, 6:]))
         phi, gamma = zoh
-        free = phi(self.state.tolist())
-        forced = gamma(np.asarray(wrench_xy_m, dtype=float).reshape(3).tolist())
-        self.state = np.array([a + b for a, b in zip(free, forced)])
+        if type(wrench_xy_m) is not list or len(wrench_xy_m) != 3:
+            wrench_xy_m = np.asarray(wrench_xy_m, dtype=float).reshape(3).tolist()
+        self._state = [a + b for a, b in zip(phi(self._state), gamma(wrench_xy_m))]
 
     def channel_forces(self) -> np.ndarray:
         """Spring + damper force (6) on each sensor: sensor 0 x, y, sensor 1 x, y, ..."""
-        return np.array(self._forces(self.state.tolist()))
+        return np.array(self._forces(self._state))
+
+    def channel_forces_list(self) -> list[float]:
+        """:meth:`channel_forces` as a list of floats (per step)."""
+        return list(self._forces(self._state))
 
     def static_t(self) -> np.ndarray:
         """T (3x6): the wrench (F_x, F_y, M) at the centre of the channel forces."""

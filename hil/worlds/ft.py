@@ -69,8 +69,9 @@ LOAD_SCHEMA = {
     "frame": Param(str, "sensor", choices=("sensor", "world")),
     "calibration": (bool, False),
 }
+WAVE_COMPONENTS = ("fx", "fy", "mz")
 WAVE_SCHEMA = {
-    "component": Param(str, REQUIRED, choices=("fx", "fy", "mz")),
+    "component": Param(str, REQUIRED, choices=WAVE_COMPONENTS),
     "amplitude": Param(float, REQUIRED, doc="N or N*m"),
     "omega_rad_s": Param(float, REQUIRED, 0.0, unit="rad/s"),
     "shape": Param(str, "sin", choices=("sin", "cos")),
@@ -110,12 +111,7 @@ def applied_wrench(params: dict, t_s: float) -> np.ndarray:
 
     What the experimenter applied: the truth the scenario's metrics compare with."""
     if "wave" in params:
-        wrench = np.zeros(3)
-        for wave in params["wave"]:
-            arg = wave["omega_rad_s"] * t_s
-            value = wave["amplitude"] * (math.sin(arg) if wave["shape"] == "sin" else math.cos(arg))
-            wrench["fx fy mz".split().index(wave["component"])] += value
-        return wrench
+        return np.array(wave_wrench(params["wave"], t_s))
     wrench = np.zeros(6)
     tilt = tilt_rad(params, t_s)
     for load in params["load"]:
@@ -124,6 +120,16 @@ def applied_wrench(params: dict, t_s: float) -> np.ndarray:
             if load["frame"] == "world":
                 force, moment = world_to_sensor(force, tilt), world_to_sensor(moment, tilt)
             wrench += np.concatenate([force, moment])
+    return wrench
+
+
+def wave_wrench(waves: list[dict], t_s: float) -> list[float]:
+    """[F_x, F_y, M_θ] of the planar disc's waves at t (plain floats: per sample)."""
+    wrench = [0.0, 0.0, 0.0]
+    for wave in waves:
+        arg = wave["omega_rad_s"] * t_s
+        value = wave["amplitude"] * (math.sin(arg) if wave["shape"] == "sin" else math.cos(arg))
+        wrench[WAVE_COMPONENTS.index(wave["component"])] += value
     return wrench
 
 
@@ -199,6 +205,8 @@ class _FtWorld(World):
         self._last_t: float | None = None
         self.true_forces_n = [0.0] * 9
         self._applied_at: tuple[float, list[float]] | None = None  # (t_s, applied_wrench)
+        #: the last truth row and the two lists it was made of (the callers do not mutate it)
+        self._truth_row: tuple = (None, None, {})
         #: the keys of :meth:`truth`, in their order (built once, not per cycle)
         self.truth_keys = (
             *(f"applied_wrench.{i}" for i in range(len(applied_wrench(params, 0.0)))),
@@ -262,13 +270,6 @@ class _FtWorld(World):
     def true_forces(self, t_s: float, dt_s: float) -> np.ndarray:
         raise NotImplementedError
 
-    def _applied(self, t_s: float) -> np.ndarray:
-        """:func:`applied_wrench` at ``t_s``, its values kept: the DAQ samples at the cycle's
-        end and :meth:`truth` asks for the same instant right after."""
-        wrench = applied_wrench(self.params, t_s)
-        self._applied_at = (t_s, wrench.tolist())
-        return wrench
-
     def step(self, now_us: int) -> None:
         pass  # the DAQ's ADC pulls the bridges at its own instants
 
@@ -278,8 +279,13 @@ class _FtWorld(World):
         t_s, applied = now_us * 1e-6, self._applied_at
         if applied is None or applied[0] != t_s:
             applied = (t_s, applied_wrench(self.params, t_s).tolist())
-        values = applied[1] + self.true_forces_n
-        return dict(zip(self.truth_keys, values))
+        wrench, forces = applied[1], self.true_forces_n
+        row = self._truth_row
+        if row[0] is wrench and row[1] is forces:  # the shell between two schedule instants
+            return row[2]
+        values = dict(zip(self.truth_keys, wrench + forces))
+        self._truth_row = (wrench, forces, values)
+        return values
 
 
 class FtShellWorld(_FtWorld):
@@ -340,7 +346,7 @@ class FtShellWorld(_FtWorld):
             end = min((e for e in edges if e > t_s), default=math.inf)
             self._segment = (start, end, wrench, forces)
         self._applied_at = (t_s, wrench)
-        return list(forces)
+        return forces  # the span's own list: nobody writes it
 
 
 class FtPlanarWorld(_FtWorld):
@@ -362,9 +368,11 @@ class FtPlanarWorld(_FtWorld):
 
     def true_forces(self, t_s: float, dt_s: float) -> list[float]:
         if dt_s > 0:
-            self.plant.step(self._applied(t_s), dt_s)
+            wrench = wave_wrench(self.params["wave"], t_s)
+            self._applied_at = (t_s, wrench)
+            self.plant.step(wrench, dt_s)
         forces = [0.0] * 9
-        for channel, force in zip(PLANAR_CHANNELS, self.plant.channel_forces().tolist()):
+        for channel, force in zip(PLANAR_CHANNELS, self.plant.channel_forces_list()):
             forces[channel] = force
         return forces
 
