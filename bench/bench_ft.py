@@ -11,12 +11,30 @@
    1 kHz, the DAQ's ADC, the sensor and plant models, the host estimator) on
    the lean in-process bus and on python-can's ``virtual`` interface.
 
-    python bench/bench_ft.py [--duration S] [--calls N]
+3. Old form against new form of the per-sample F/T chain (issue 14), interleaved
+   rounds in one process, medians, the load average printed: the DAQ's ADC sample with
+   the ``ft_shell`` world's sensors (``ReferencePd3Daq`` + ``ReferencePd3Array`` against
+   ``Pd3Daq`` + ``Pd3Array``), the estimator on the scenario's own samples
+   (``ReferenceFaultTolerantEstimator`` against ``FaultTolerantEstimator``), and the four
+   ft scenarios' CPU per cycle with the reference forms swapped in against as they run.
+4. ``--against REV``: the four ft scenarios' CPU per cycle in the tree of git revision
+   REV (exported with ``git archive``) against this tree, each in its own process,
+   interleaved (what every change of the branch together bought, world, driver and host
+   program included).
+
+    python bench/bench_ft.py [--duration S] [--calls N] [--rounds R] [--against REV]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -24,9 +42,11 @@ import numpy as np
 from controllers import ft_redundancy as ftr
 from devices.plants.shell_end_effector import ShellEndEffector, ShellGeometry
 from benchlib import per_call_us, stepped_speed_vs_virtual
-from hil.scenario import load_scenario
+from hil.scenario import load_scenario, run_scenario
 
-SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "ft_wire_disconnection.toml"
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = ROOT / "scenarios" / "ft_wire_disconnection.toml"
+FT_SCENARIOS = ("ft_planar", "ft_recognition_delay", "ft_two_faults", "ft_wire_disconnection")
 
 
 def estimator_costs(calls: int) -> None:
@@ -86,13 +106,210 @@ def scenario_speed(duration_s: float) -> None:
     )
 
 
+def _median_us(samples: list[float]) -> float:
+    return statistics.median(samples)
+
+
+def _load() -> str:
+    return " ".join(f"{v:.2f}" for v in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
+
+
+def _cpu_per_call_us(step, calls: int) -> float:
+    start = time.process_time()
+    for _ in range(calls):
+        step()
+    return (time.process_time() - start) / calls * 1e6
+
+
+def _shell_world(daq_class, array_class):
+    """The ``ft_wire_disconnection`` world's sensors on a DAQ of ``daq_class``, their array
+    of ``array_class`` (drawn from the same seed: the same sensors)."""
+    import hil.worlds.ft as ft
+    from hil.clock import SteppedClock
+
+    clock = SteppedClock(1000)
+    daq = daq_class(16, clock)
+    saved = ft.Pd3Array
+    ft.Pd3Array = array_class
+    try:
+        ft.FtShellWorld([daq], load_scenario(SCENARIO).cell.world_params, seed=1)
+    finally:
+        ft.Pd3Array = saved
+    return daq, clock
+
+
+def chain_costs(calls: int, rounds: int) -> None:
+    """The DAQ sample with its sensors and the estimator step: reference against fast,
+    interleaved rounds of ``calls`` samples each, process CPU."""
+    from devices.pd3.daq import Pd3Daq, ReferencePd3Daq
+    from devices.plants.pd3_sensor import Pd3Array, ReferencePd3Array
+
+    daqs = {
+        "reference": _shell_world(ReferencePd3Daq, ReferencePd3Array),
+        "fast": _shell_world(Pd3Daq, Pd3Array),
+    }
+
+    def sampler(daq, clock):
+        def sample():
+            clock.step()
+            daq.step(clock.now_us)  # one ADC sample: the world's sensors, then the registers
+
+        return sample
+
+    calibration = ftr.calibration_from_t_inv(
+        ShellEndEffector(
+            ShellGeometry(sensor_incline_rad=np.radians(60), sensor_twist_rad=np.radians(30))
+        ).true_t_inv()
+    )
+    rng = np.random.default_rng(0)
+    samples = []
+    for k in range(256):  # fault-free, one fault, two faults, as the scenarios have them
+        sample = calibration.t_inv @ rng.normal(0.0, 5.0, 6) + rng.normal(0.0, 0.01, 9)
+        if k % 4 >= 2:
+            sample[k % 9] += 2.0
+        if k % 4 == 3:
+            sample[(k + 4) % 9] -= 1.5
+        samples.append(sample.tolist())
+    options = dict(threshold=0.05, max_faults=2, energy_threshold=0.004)
+    estimators = {
+        "reference": ftr.ReferenceFaultTolerantEstimator(calibration, **options),
+        "fast": ftr.FaultTolerantEstimator(calibration, **options),
+    }
+
+    def stepper(estimator):
+        feed = iter(range(10**12))
+
+        def step():
+            estimator.step(samples[next(feed) % 256])
+
+        return step
+
+    rows = {
+        "DAQ sample + sensors (9 ch)": {k: sampler(*v) for k, v in daqs.items()},
+        "estimator step (max_faults 2)": {k: stepper(v) for k, v in estimators.items()},
+    }
+    results = {name: {k: [] for k in forms} for name, forms in rows.items()}
+    for _ in range(rounds):  # interleaved: a busy neighbour slows both forms alike
+        for name, forms in rows.items():
+            for form, step in forms.items():
+                results[name][form].append(_cpu_per_call_us(step, calls))
+    print(
+        f"old form against new form, per sample ({calls} samples x {rounds} interleaved rounds, "
+        f"median, process CPU; load {_load()}):"
+    )
+    for name, forms in results.items():
+        ref, fast = _median_us(forms["reference"]), _median_us(forms["fast"])
+        print(f"  {name:30s} reference {ref:7.1f} us   fast {fast:7.1f} us   ({ref / fast:.2f}x)")
+
+
+@contextmanager
+def reference_forms():
+    """The reference forms swapped in for the fast ones: the DAQ's sample, the sensor
+    array's step, the estimator."""
+    import controllers.ft_redundancy as module
+    from devices.pd3.daq import Pd3Daq, ReferencePd3Daq
+    from devices.plants.pd3_sensor import Pd3Array, ReferencePd3Array
+
+    saved = (Pd3Daq._sample, Pd3Array.step_list, module.FaultTolerantEstimator)
+    Pd3Daq._sample = ReferencePd3Daq._sample
+    Pd3Array.step_list = ReferencePd3Array.step_list
+    module.FaultTolerantEstimator = module.ReferenceFaultTolerantEstimator
+    try:
+        yield
+    finally:
+        Pd3Daq._sample, Pd3Array.step_list, module.FaultTolerantEstimator = saved
+
+
+def _cycle_us(name: str, duration_s: float) -> float:
+    scenario = load_scenario(ROOT / "scenarios" / f"{name}.toml")
+    result = run_scenario(scenario, duration_s=duration_s)
+    return result.cpu_s * 1e6 / result.cycles
+
+
+def scenario_forms(duration_s: float, rounds: int) -> None:
+    """Each ft scenario's CPU per cycle with the reference forms and with the fast ones."""
+    print(
+        f"ft scenarios, first {duration_s:g} s, CPU per cycle: reference forms against fast "
+        f"({rounds} interleaved rounds, median):"
+    )
+    for name in FT_SCENARIOS:
+        runs = {"reference": [], "fast": []}
+        for _ in range(rounds):
+            with reference_forms():
+                runs["reference"].append(_cycle_us(name, duration_s))
+            runs["fast"].append(_cycle_us(name, duration_s))
+        ref, fast = _median_us(runs["reference"]), _median_us(runs["fast"])
+        print(
+            f"  {name:24s} reference {ref:6.0f} us ({1e3 / ref:5.2f}x real time)   "
+            f"fast {fast:6.0f} us ({1e3 / fast:5.2f}x)   {ref / fast:.2f}x"
+        )
+    print(f"  (load {_load()})")
+
+
+_CYCLE_CODE = """
+import os, sys
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+from hil.scenario import load_scenario, run_scenario
+scenario = load_scenario("scenarios/" + sys.argv[1] + ".toml")
+result = run_scenario(scenario, duration_s=float(sys.argv[2]))
+print(result.cpu_s * 1e6 / result.cycles)
+"""
+
+
+def _tree_cycle_us(tree: Path, name: str, duration_s: float) -> float:
+    env = {**os.environ, "PYTHONPATH": str(tree), "OPENBLAS_NUM_THREADS": "1"}
+    out = subprocess.run(
+        [sys.executable, "-c", _CYCLE_CODE, name, str(duration_s)],
+        cwd=tree,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return float(out.stdout.split()[-1])
+
+
+def against_revision(revision: str, duration_s: float, rounds: int) -> None:
+    """The ft scenarios in the tree of ``revision`` against this tree, interleaved."""
+    with tempfile.TemporaryDirectory(prefix="bench_ft_") as tmp:
+        old = Path(tmp)
+        archive = subprocess.run(
+            ["git", "-C", str(ROOT), "archive", revision], capture_output=True, check=True
+        ).stdout
+        subprocess.run(["tar", "-x", "-C", str(old)], input=archive, check=True)
+        print(
+            f"ft scenarios, {duration_s:g} s (a scenario's whole run if shorter), CPU per cycle: "
+            f"the tree of {revision} against this one ({rounds} interleaved rounds, median, "
+            "one process per run):"
+        )
+        for name in FT_SCENARIOS:
+            runs = {"old": [], "new": []}
+            for _ in range(rounds):
+                runs["old"].append(_tree_cycle_us(old, name, duration_s))
+                runs["new"].append(_tree_cycle_us(ROOT, name, duration_s))
+            before, after = _median_us(runs["old"]), _median_us(runs["new"])
+            print(
+                f"  {name:24s} {revision} {before:6.0f} us ({1e3 / before:5.2f}x real time)   "
+                f"this tree {after:6.0f} us ({1e3 / after:5.2f}x)   {before / after:.2f}x"
+            )
+        print(f"  (load {_load()})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=12.0)
     parser.add_argument("--calls", type=int, default=20000)
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (default 3)")
+    parser.add_argument(
+        "--against", metavar="REV", help="also time the ft scenarios in git revision REV's tree"
+    )
     args = parser.parse_args()
     estimator_costs(args.calls)
     scenario_speed(args.duration)
+    chain_costs(max(1, args.calls // 10), args.rounds)
+    scenario_forms(args.duration, args.rounds)
+    if args.against:
+        against_revision(args.against, args.duration, args.rounds)
 
 
 if __name__ == "__main__":

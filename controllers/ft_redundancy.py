@@ -549,7 +549,7 @@ class FaultTolerantEstimator:
 
         In plain floats with the fixed-order products (no arrays until the Estimate):
         :class:`ReferenceFaultTolerantEstimator` is the same method on numpy arrays, and
-        the two agree bit for bit (``tests/test_ft_redundancy.py``)."""
+        the two agree bit for bit (``tests/test_ft_fast_vs_reference.py``)."""
         fd = self._channel_list(channel_forces)
         ff = self._project(fd)
         g = self._project_t(ff)  # F^f . q_j for every j

@@ -32,8 +32,9 @@ N = od.N_CHANNELS
 REAL32_MAX = 3.4028234663852886e38  # the largest finite IEEE 754 single
 CODE_MIN, CODE_MAX = -(1 << (od.ADC_BITS - 1)), (1 << (od.ADC_BITS - 1)) - 1
 
-#: the world's bridge outputs at a time: (mV per channel, open circuit per channel)
-AnalogInput = Callable[[float], tuple[np.ndarray, np.ndarray]]
+#: the world's bridge outputs at a time: (mV per channel, open circuit per channel), as
+#: lists of floats and bools (what the per-sample code takes as it is; arrays are converted)
+AnalogInput = Callable[[float], tuple[list[float], list[bool]]]
 
 
 def _real32(value: float) -> float:
@@ -129,9 +130,9 @@ class Pd3Daq(CanopenDevice):
         (:meth:`_channel_constants`), and while every channel is on and no code at a rail
         (every status 0 or, open circuit, not valid) each register is one list and one
         ``dict.update``; otherwise :meth:`_sample_channels` goes channel by channel. EMCY
-        only when the set of open channels changed. :class:`ReferencePd3Daq`
-        keeps the per-channel form of before; all write the same values, bit for bit
-        (``tests/test_ft_fast_vs_reference.py``)."""
+        only when the set of open channels changed; a NaN voltage (no real bridge gives
+        one) reads code 0. :class:`ReferencePd3Daq` keeps the per-channel form of before;
+        all write the same values, bit for bit (``tests/test_ft_fast_vs_reference.py``)."""
         millivolts, open_circuit = self._inputs(t_us)
         if self._constants is None:
             self._channel_constants()
@@ -389,7 +390,7 @@ class Pd3Daq(CanopenDevice):
 class ReferencePd3Daq(Pd3Daq):
     """The DAQ with the per-channel sample (numpy codes, :meth:`_set_process_value` per
     channel): the reference :class:`Pd3Daq`'s fast sample is compared with, bit for bit
-    (``tests/test_pd3_fast_vs_reference.py``)."""
+    (``tests/test_ft_fast_vs_reference.py``)."""
 
     def _sample(self, t_us: int, publish_emcy: bool = True) -> None:
         if self.analog_input is not None:

@@ -304,7 +304,7 @@ class Pd3Array:
         """:meth:`step` as a list of floats: the per-sample form (the world calls it every
         ADC sample). Each channel's ``Pd3Channel._advance`` written out in one loop, the
         same operations in the same order (``ReferencePd3Array`` calls the method; the
-        two agree bit for bit, ``tests/test_pd3_fast_vs_reference.py``)."""
+        two agree bit for bit, ``tests/test_ft_fast_vs_reference.py``)."""
         forces = forces_n.tolist() if isinstance(forces_n, np.ndarray) else list(forces_n)
         channels = self.channels
         if len(forces) != len(channels):
