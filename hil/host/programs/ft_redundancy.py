@@ -204,7 +204,7 @@ class FtRedundancyProgram(HostProgram):
         #: per cycle (arrays made from them at the end): time, the channel forces, the raw
         #: and estimated wrenches (NaN until armed), the flagged channels, doubtful or not
         self.t: list[float] = []
-        self.channels: list[list[float]] = []
+        self.channels: list[tuple[float, ...]] = []
         self.raw: list[np.ndarray] = []
         self.estimates: list[np.ndarray] = []
         self._unarmed = np.full(self.wrench_size, np.nan)  # one array, never written
@@ -241,7 +241,7 @@ class FtRedundancyProgram(HostProgram):
         if self._some_channels:
             forces = [forces[i] for i in self.index]
         self.t.append(t_s)
-        self.channels.append(forces)
+        self.channels.append(tuple(forces))  # floats only: the collector untracks it
         if self.estimator is None:
             if self.calibration is None and not self.calibration_error:
                 self._maybe_calibrate(t_s)
