@@ -222,14 +222,15 @@ def reference_forms():
 
 def _cycle_us(name: str, duration_s: float) -> float:
     scenario = load_scenario(ROOT / "scenarios" / f"{name}.toml")
-    result = run_scenario(scenario, duration_s=duration_s)
+    result = run_scenario(scenario, duration_s=min(duration_s, scenario.duration_s))
     return result.cpu_s * 1e6 / result.cycles
 
 
 def scenario_forms(duration_s: float, rounds: int) -> None:
     """Each ft scenario's CPU per cycle with the reference forms and with the fast ones."""
     print(
-        f"ft scenarios, first {duration_s:g} s, CPU per cycle: reference forms against fast "
+        f"ft scenarios, first {duration_s:g} s (the whole run if shorter), CPU per cycle: "
+        "reference forms against fast "
         f"({rounds} interleaved rounds, median):"
     )
     for name in FT_SCENARIOS:
@@ -251,7 +252,7 @@ import os, sys
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 from hil.scenario import load_scenario, run_scenario
 scenario = load_scenario("scenarios/" + sys.argv[1] + ".toml")
-result = run_scenario(scenario, duration_s=float(sys.argv[2]))
+result = run_scenario(scenario, duration_s=min(float(sys.argv[2]), scenario.duration_s))
 print(result.cpu_s * 1e6 / result.cycles)
 """
 
