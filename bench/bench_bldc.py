@@ -41,7 +41,7 @@ import numpy as np
 from controllers.current_control import ElectricalModel, PiCurrentController
 from controllers.impedance import ActiveImpedance
 from controllers.two_dof_current import TwoDofCurrentController, design_two_dof
-from benchlib import per_call_us, stepped_speed_vs_virtual
+from benchlib import export_revision, per_call_us, stepped_speed_vs_virtual
 from hil.scenario import load_scenario, run_scenario
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "xy_rod.toml"
@@ -216,10 +216,7 @@ def baseline_costs(revision: str, duration_s: float, reps: int) -> None:
     root = Path(__file__).resolve().parents[1]
     cycles = max(200, int(duration_s * 250))
     with tempfile.TemporaryDirectory(prefix="bench_bldc_") as baseline:
-        archive = subprocess.run(
-            ["git", "-C", str(root), "archive", revision], check=True, capture_output=True
-        ).stdout
-        subprocess.run(["tar", "-x", "-C", baseline], input=archive, check=True)
+        export_revision(revision, baseline)
         trees = {revision: baseline, "this tree": str(root)}
         figures = {tree: [] for tree in trees}
         for _ in range(reps):

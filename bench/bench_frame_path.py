@@ -46,6 +46,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from benchlib import export_revision
 
 # As the `hil` command does, before numpy loads: single-threaded BLAS (process CPU would
 # count OpenBLAS's idle workers otherwise).
@@ -239,11 +240,7 @@ def baseline_tree(spec: str, workdir: Path) -> Path:
         return path.resolve()
     target = workdir / "baseline"
     target.mkdir()
-    archive = subprocess.run(
-        ["git", "-C", str(ROOT), "archive", spec], check=True, capture_output=True
-    ).stdout
-    subprocess.run(["tar", "-x", "-C", str(target)], input=archive, check=True)
-    return target
+    return export_revision(spec, target)
 
 
 def run_worker(tree: Path, args, calls: bool) -> dict:

@@ -41,7 +41,7 @@ import numpy as np
 
 from controllers import ft_redundancy as ftr
 from devices.plants.shell_end_effector import ShellEndEffector, ShellGeometry
-from benchlib import per_call_us, stepped_speed_vs_virtual
+from benchlib import export_revision, per_call_us, stepped_speed_vs_virtual
 from hil.scenario import load_scenario, run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -273,11 +273,7 @@ def _tree_cycle_us(tree: Path, name: str, duration_s: float) -> float:
 def against_revision(revision: str, duration_s: float, rounds: int) -> None:
     """The ft scenarios in the tree of ``revision`` against this tree, interleaved."""
     with tempfile.TemporaryDirectory(prefix="bench_ft_") as tmp:
-        old = Path(tmp)
-        archive = subprocess.run(
-            ["git", "-C", str(ROOT), "archive", revision], capture_output=True, check=True
-        ).stdout
-        subprocess.run(["tar", "-x", "-C", str(old)], input=archive, check=True)
+        old = export_revision(revision, tmp)
         print(
             f"ft scenarios, {duration_s:g} s (a scenario's whole run if shorter), CPU per cycle: "
             f"the tree of {revision} against this one ({rounds} interleaved rounds, median, "

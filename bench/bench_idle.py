@@ -173,16 +173,14 @@ def main_simulated(seconds: float) -> None:
 def main_baseline(seconds: float, rev: str, repeat: int) -> None:
     """This tree's ``hil up`` against the tree at ``rev``, interleaved, medians."""
     import statistics
-    import tarfile
     import tempfile
 
+    from benchlib import export_revision
+
     with tempfile.TemporaryDirectory(prefix="bench-idle-") as tmp:
-        archive = subprocess.run(
-            ["git", "archive", "--format=tar", rev], cwd=ROOT, capture_output=True, check=True
-        ).stdout
         base = Path(tmp) / "baseline"
-        with tarfile.open(fileobj=__import__("io").BytesIO(archive)) as tar:
-            tar.extractall(base, filter="data")
+        base.mkdir()
+        export_revision(rev, base)
         trees = {"this tree": ROOT, f"baseline {rev}": base}
         results: dict[str, list[tuple[float, float, float]]] = {label: [] for label in trees}
         load0 = os.getloadavg()

@@ -38,6 +38,7 @@ import sys
 import tempfile
 import timeit
 from pathlib import Path
+from benchlib import export_revision
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -115,13 +116,6 @@ def instructions(tree: Path, scenario: Path, duration_s: float) -> dict:
         counts.append((cycles, int(refs[-1].split(":")[1].replace(",", ""))))
     (c0, i0), (c1, i1) = counts
     return {"ir_per_cycle": (i1 - i0) / (c1 - c0)}
-
-
-def export_revision(revision: str, into: Path) -> None:
-    archive = subprocess.run(
-        ["git", "-C", str(ROOT), "archive", revision], capture_output=True, check=True
-    )
-    subprocess.run(["tar", "-x", "-C", str(into)], input=archive.stdout, check=True)
 
 
 def bench_arm(rounds: int) -> None:

@@ -36,6 +36,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from benchlib import export_revision
 
 # As the `hil` command does (hil/cli.py), before numpy loads: single-threaded BLAS.
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -162,11 +163,7 @@ def tree_run(root: Path, name: str, duration_s: float) -> dict:
 
 def against(revision: str, duration_s: float, repeats: int) -> None:
     with tempfile.TemporaryDirectory(prefix="bench_stepped_") as tmp:
-        old_root = Path(tmp)
-        archive = subprocess.run(
-            ["git", "-C", str(ROOT), "archive", revision], capture_output=True, check=True
-        ).stdout
-        subprocess.run(["tar", "-x", "-C", str(old_root)], input=archive, check=True)
+        old_root = export_revision(revision, tmp)
         print(
             f"the tree at {revision} (old) against this tree (new), {duration_s:g} s simulated "
             f"per run, each run its own process, load {load()}"

@@ -1,4 +1,5 @@
-"""What the benchmarks share: timing a call, and a scenario's stepped speed on two buses.
+"""What the benchmarks share: timing a call, a scenario's stepped speed on two buses, and
+the sources of an older revision to measure against.
 
 Benchmarks print ratios against a baseline measured in the same run, never
 absolute pass/fail: these machines are shared and noisy.
@@ -6,9 +7,22 @@ absolute pass/fail: these machines are shared and noisy.
 
 from __future__ import annotations
 
+import subprocess
 import timeit
+from pathlib import Path
 
-from hil.scenario import run_scenario
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def export_revision(revision: str, into: Path | str) -> Path:
+    """The tree of git ``revision`` of this repository (``git archive``) extracted into the
+    existing directory ``into``: the baseline a ``--baseline``/``--against`` bench runs in
+    its own processes (``PYTHONPATH=into``)."""
+    archive = subprocess.run(
+        ["git", "-C", str(ROOT), "archive", revision], capture_output=True, check=True
+    ).stdout
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
+    return Path(into)
 
 
 def per_call_us(step, calls: int) -> float:
@@ -19,6 +33,8 @@ def per_call_us(step, calls: int) -> float:
 def stepped_speed_vs_virtual(scenario, duration_s: float, title: str) -> None:
     """Simulated seconds per wall second on the lean in-process bus and on python-can's
     ``virtual`` interface (the baseline), printed with their ratio."""
+    from hil.scenario import run_scenario
+
     results = {}
     for label, bus in (("inproc (lean)", None), ("python-can virtual", "virtual:bench")):
         result = run_scenario(scenario, duration_s=duration_s, bus=bus)
