@@ -116,3 +116,29 @@ def test_wake_behaves_as_an_event_for_the_ticker():
     setter.join()
     wake.clear()
     assert wake.wait(0.0) is False
+
+
+def test_an_operational_card_not_commissioned_into_safety_is_not_due_every_tick():
+    """Its SRDO engine has no channel (no PLC), so operational adds no per-tick work: the
+    next due time is its heartbeat, as pre-operational. With a producer guard to ask it is
+    due every tick (the device step polls the engine then)."""
+
+    class Port:
+        def send(self, can_id, data):
+            pass
+
+        def subscribe(self, can_id, handler):
+            pass
+
+    clock = ReplayClock(1000)
+    card = StepperCard(4, clock)
+    card.attach(Port())
+    card.start()
+    card._on_nmt(0x000, bytes((0x01, 4)))  # NMT start node 4
+    card.step(1000)
+    assert card.nmt_state.name == "OPERATIONAL"
+    assert card.srdo is not None and not card.srdo.channels
+    due = card.next_due_us(2000)
+    assert due is not None and due > 2000
+    card.srdo.producer_guard = lambda now_us: True
+    assert card.next_due_us(2000) == 2000

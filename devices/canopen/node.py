@@ -203,8 +203,10 @@ class CanopenDevice(VirtualDevice):
     def next_due_us(self, now_us: int) -> int | None:
         """The firmware's due time (``firmware_due_us``) and the communication stack's:
         heartbeat production, consumed-heartbeat deadlines, an open SDO transfer's
-        timeout; in operational every tick while SRDOs or event-driven TPDOs run
-        (their data is polled), else the RPDO deadlines."""
+        timeout; in operational every tick while SRDOs run (or a producer guard is to be
+        asked) or event-driven TPDOs run (their data is polled), else the RPDO deadlines.
+        An SRDO engine with no channel configured (a drive not commissioned) asks for
+        nothing."""
         due = self.firmware_due_us(now_us)
         if due is not None and due <= now_us:
             return now_us
@@ -219,8 +221,9 @@ class CanopenDevice(VirtualDevice):
             candidates.append(transfer.last_us + SDO_TIMEOUT_US + 1)
         if self.nmt_state == NmtState.OPERATIONAL:
             pdo = self.pdo
-            if self.srdo is not None:
-                return now_us
+            srdo = self.srdo
+            if srdo is not None and (srdo.channels or srdo.producer_guard is not None):
+                return now_us  # what advance_to polls: running SRDOs or a guard to ask
             if pdo._stale:
                 pdo._sort_tpdos()
             if pdo._event_tpdos:
