@@ -26,6 +26,8 @@ from hil.protocols.cia402 import Controlword as CW
 from hil.protocols.cia402 import Mode, State
 from hil.protocols.cia402 import Statusword as SW
 
+_TARGET_REACHED = int(SW.TARGET_REACHED)  # a plain int: `int & IntFlag` runs Python code
+
 ENABLE_SEQUENCE = {
     State.SWITCH_ON_DISABLED: p.Command.SHUTDOWN,
     State.READY_TO_SWITCH_ON: p.Command.SWITCH_ON,
@@ -58,7 +60,7 @@ class Cia402Axis:
 
     @property
     def target_reached(self) -> bool:
-        return bool(self.statusword & SW.TARGET_REACHED)
+        return bool(self.statusword & _TARGET_REACHED)
 
     @property
     def fault(self) -> bool:
