@@ -46,6 +46,11 @@ from tools.fuzz import SDO_COMMANDS, fuzz_kind
 
 FRAMES_PER_KIND = 21_000  # the first 1,000 warm up (tracemalloc starts after them)
 PEAK_BOUND_BYTES = 256 << 10  # measured peaks: 3-50 KiB (tools/fuzz.py); a gross leak is more
+#: the JR3 head's block plans are sized by block length (up to Jr3Sensor.MAX_PLANS of them,
+#: at most RUN_BLOCK samples each: about 0.45 MB for a 512-sample catch-up), so a fuzz
+#: whose frames step it by varied gaps fills them: bounded by construction (test below),
+#: measured 271 KiB here
+PEAK_BOUND_BYTES_BY_KIND = {"jr3_bridge": 4 << 20}
 
 EMPHASIS_IDS = (0, 4, 5, 6, 127)
 KEYS = sorted(ObjectStore(cached_od("stepper_card", 4)).entries)
@@ -333,6 +338,23 @@ def test_every_device_kind_survives_random_frames_in_bounded_memory(kind):
     result = fuzz_kind(kind, FRAMES_PER_KIND, seed=12)
     assert result.frames >= 20_000
     assert result.errors == {}, f"{kind} raised: {result.errors}"
-    assert result.peak_bytes < PEAK_BOUND_BYTES, f"{kind}: peak {result.peak_bytes} bytes"
+    bound = PEAK_BOUND_BYTES_BY_KIND.get(kind, PEAK_BOUND_BYTES)
+    assert result.peak_bytes < bound, f"{kind}: peak {result.peak_bytes} bytes"
     assert result.sent > 0, f"{kind} never answered a frame"
     assert result.answers, f"{kind} no longer answers after the fuzz"
+
+
+def test_the_jr3_head_keeps_a_bounded_number_of_block_plans():
+    """Block lengths follow the timing (a late tick, a catch-up), which the bus decides: the
+    head keeps at most MAX_PLANS plans, the oldest dropped first, and none for a block
+    longer than RUN_BLOCK (the bridge runs a longer catch-up in such chunks)."""
+    import numpy as np
+
+    from devices.plants.jr3_sensor import Jr3Sensor
+
+    sensor = Jr3Sensor()
+    for n in range(1, 3 * Jr3Sensor.MAX_PLANS):
+        sensor.head_block(np.zeros((n, 6)), 125e-6)
+    assert len(sensor._plans) == Jr3Sensor.MAX_PLANS
+    sensor.head_block(np.zeros((Jr3Sensor.RUN_BLOCK + 1, 6)), 125e-6)
+    assert Jr3Sensor.RUN_BLOCK + 1 not in sensor._plans

@@ -169,3 +169,24 @@ def test_an_idle_head_is_not_late_before_its_catch_up_bound_of_one_second():
     clock.set(3_000_000)
     bridge.advance_to(3_000_000)
     assert bridge.timing_counts()["samples_skipped"] == (3_000_000 - 900_125 - 1_000_000) // 125
+
+
+def test_a_long_catch_up_runs_in_chunks_with_the_bits_of_tick_by_tick():
+    """No world, streaming async: one advance over 300 ms (2400 samples, in chunks of
+    Jr3Sensor.RUN_BLOCK) leaves the head's raw words and the bridge's filter as 300 ticks
+    of 1 ms do, bit for bit (the pairs differ: slots over 20 ms overdue are skipped)."""
+
+    def run(step_us):
+        clock = ReplayClock(1000)
+        bridge = Jr3Bridge(NODE, clock, init_time_us=0)
+        port = Port(clock)
+        bridge.attach(port)
+        bridge.start()
+        bridge._on_frame(0x200 | NODE, START_ASYNC_10MS)
+        for t in range(step_us, 300_001, step_us):
+            clock.set(t)
+            bridge.advance_to(t)
+        return bridge.filtered, bridge.shared, bridge.sensor.raw.tolist()
+
+    assert 300_000 // 125 > 4 * Jr3Bridge(NODE, ReplayClock(1000)).sensor.RUN_BLOCK
+    assert run(300_000) == run(1000)

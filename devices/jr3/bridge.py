@@ -423,7 +423,7 @@ class Jr3Bridge(VirtualDevice):
             if idle:
                 self._run_idle_samples(n)
             else:
-                states, error = self._run_samples(first, n)
+                states, error = self._run_sample_chunks(first, n)
         taken_until = self._next_sample_us  # samples before it are taken
         while True:
             t_init = (
@@ -454,6 +454,24 @@ class Jr3Bridge(VirtualDevice):
         if self.connected and not self.frozen:
             self.sensor.sample_run(n, SAMPLE_S)
         self._next_sample_us += n * SAMPLE_US
+
+    def _run_sample_chunks(self, t_us: int, n: int) -> tuple[list | None, Exception | None]:
+        """:meth:`_run_samples` in blocks of at most ``Jr3Sensor.RUN_BLOCK`` samples (a
+        long catch-up: the same samples, noise stream and filter states as one block, in
+        bounded memory); the states of the blocks joined, as one block's."""
+        limit = self.sensor.RUN_BLOCK
+        if n <= limit:
+            return self._run_samples(t_us, n)
+        joined: list | None = None
+        while n > 0:
+            k = min(n, limit)
+            states, error = self._run_samples(t_us, k)
+            if states is not None:
+                joined = states if joined is None else joined + states[1:]
+            if error is not None:
+                return joined, error
+            t_us, n = t_us + k * SAMPLE_US, n - k
+        return joined, None
 
     def _run_samples(self, t_us: int, n: int) -> tuple[list | None, Exception | None]:
         """The head samples at ``t_us`` + k 125 us, k < n: the world's wrench at each

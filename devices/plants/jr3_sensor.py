@@ -258,6 +258,7 @@ class Jr3Sensor:
         self._decoupled: np.ndarray | None = np.zeros(6)
         self.cutoffs_hz = filter_cutoffs_hz()
         self._dt_s = -1.0
+        self._products_buffer: np.ndarray | None = None  # _run_cascade's, see _set_dt
         self._gains: list[float] = []
         # the deferred cascade: its state after the samples it has run, the raw words
         # waiting, the weights per run length, and the last read's value
@@ -320,9 +321,7 @@ class Jr3Sensor:
         n = len(wrenches)
         if wrenches.shape != (n, 6) or n == 0:
             raise ValueError(f"head samples need (n >= 1, 6) wrenches, got {wrenches.shape}")
-        plan = self._plans.get(n)
-        if plan is None:
-            plan = self._plans[n] = _HeadPlan(self, n)
+        plan = self._plans.get(n) or self._new_plan(n)
         width = plan.width
         counts = plan.values
         np.add(wrenches.reshape(width), plan.offset, out=counts)
@@ -347,17 +346,28 @@ class Jr3Sensor:
         ``decoupled`` at the last sample's."""
         raw = np.asarray(raw, dtype=float)
         n = len(raw)
-        plan = self._plans.get(n)
-        if plan is None:
-            plan = self._plans[n] = _HeadPlan(self, n)
+        plan = self._plans.get(n) or self._new_plan(n)
         width = plan.width
         plan.values[:] = raw.reshape(width)
         decoupled = _products(plan.work, plan.decouple, width)
         self._decoupled = decoupled[width - 6 :]
         return _ema_states(decoupled.tolist(), alpha, filtered, offset)
 
-    #: sample_run: the longest noise draw (samples)
+    #: sample_run: the longest noise draw (samples); head_block and decouple_filter keep
+    #: plans for blocks up to this long (the bridge runs a longer catch-up in such chunks)
     RUN_BLOCK = 512
+    #: block plans kept per sensor (a cycle's lengths repeat: 8 a ms, 80 a 10 ms slot);
+    #: the oldest goes first, so untrusted timing cannot grow the memory without bound
+    MAX_PLANS = 8
+
+    def _new_plan(self, n: int) -> _HeadPlan:
+        if n > self.RUN_BLOCK:  # a long block (a caller's own): built for it, not kept
+            return _HeadPlan(self, n)
+        plans = self._plans
+        if len(plans) >= self.MAX_PLANS:
+            del plans[next(iter(plans))]
+        plan = plans[n] = _HeadPlan(self, n)
+        return plan
 
     def sample_run(self, n: int, dt_s: float, wrench: Sequence[float] | None = None) -> None:
         """``n`` head samples of one held wrench (None: zero) with no bridge filter (the
@@ -410,6 +420,10 @@ class Jr3Sensor:
         self._dt_s = dt_s
         self._gains = tuple(-math.expm1(-2.0 * math.pi * fc * dt_s) for fc in self.cutoffs_hz)
         self._read = None
+        for j in range(CASCADE_CHUNK.bit_length()):  # every run length, once per process:
+            _cascade_weights(self._gains, 1 << j)  # set-up's memory, not the first read's
+        if self._products_buffer is None:  # the cascade's working set, allocated once
+            self._products_buffer = np.empty((len(self._gains), 6 * CASCADE_CHUNK))
 
     def _run_cascade(self, state: np.ndarray, raw: np.ndarray) -> np.ndarray:
         """The cascade's state (sections, 6) after the raw words (flat, 6 per sample), in
@@ -422,11 +436,13 @@ class Jr3Sensor:
         while start < n:
             k = min(CASCADE_CHUNK, 1 << ((n - start).bit_length() - 1))
             from_state, from_inputs = _cascade_weights(self._gains, k)
-            products = from_inputs * raw[6 * start : 6 * (start + k)]  # (section, 6 k)
             size = 6 * k
-            while size > 6:  # halving over the samples
+            products = self._products_buffer[:, :size]  # (section, 6 k), reused
+            np.multiply(from_inputs, raw[6 * start : 6 * (start + k)], out=products)
+            while size > 6:  # halving over the samples, in place (the same adds)
                 size //= 2
-                products = products[:, :size] + products[:, size:]
+                np.add(products[:, :size], products[:, size:], out=products[:, :size])
+                products = products[:, :size]
             carried = from_state[:, :, None] * state[None, :, :]  # (section, from, axis)
             total = carried[:, 0]
             for m in range(1, len(self._gains)):  # A^n x0, left to right
@@ -452,6 +468,8 @@ class Jr3Sensor:
 
 
 _WEIGHTS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+#: cascade weights kept per process (the oldest goes first: read lengths vary with timing)
+MAX_WEIGHTS = 32  # lengths are powers of two up to CASCADE_CHUNK: 10 per sample period
 
 
 def _cascade_weights(gains: tuple[float, ...], n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -482,6 +500,8 @@ def _cascade_weights(gains: tuple[float, ...], n: int) -> tuple[np.ndarray, np.n
     from_inputs = np.repeat(np.array(impulse[::-1]).T, 6, axis=1)
     for array in (from_state_array, from_inputs):
         array.flags.writeable = False
+    if len(_WEIGHTS) >= MAX_WEIGHTS:
+        del _WEIGHTS[next(iter(_WEIGHTS))]
     weights = _WEIGHTS[(gains, n)] = (from_state_array, from_inputs)
     return weights
 
