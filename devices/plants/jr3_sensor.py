@@ -266,6 +266,9 @@ class Jr3Sensor:
         self._waiting: list[np.ndarray] = []
         self._waiting_n = 0
         self._read: np.ndarray | None = None
+        # the head's own rate prepared here, at set-up: its weights take ~15 ms once per
+        # process, which in the first real-time tick would be an overrun
+        self._set_dt(1.0 / SAMPLE_RATE_HZ)
 
     def counts_of(self, wrench: Sequence[float]) -> np.ndarray:
         """Ideal decoupled counts of a wrench (N, N.m), unsaturated."""
