@@ -182,9 +182,9 @@ class SafeMotion:
         """0x2313 (safe speed's limit and state bits) and 0x2314 (the stop, its cause and
         the consumer's state): every SYNC, so plain ints and keys built once."""
         values = self.device.store.values
-        limit = NO_LIMIT if self.limit_mm_s is None else speed_field(self.limit_mm_s)
+        limit = _NO_LIMIT if self.limit_mm_s is None else _speed_field(self.limit_mm_s)
         srdo = self.device.srdo
-        state = srdo.consumer_state(COMMAND_SRDO)
+        state = srdo.consumer_state(_COMMAND_SRDO)
         stop = int(self.stop)
         bits = _CONSUMER_BITS.get(state, 0) | _STOP_BITS[stop]
         if self.clamping:
@@ -195,7 +195,7 @@ class SafeMotion:
         values[_STATUS_LIMIT_KEY] = limit
         values[_CONSUMER_KEY] = state if self.commissioned else 0
         values[_CAUSE_KEY] = int(self.cause)
-        monitor = srdo.consumer(COMMAND_SRDO)
+        monitor = srdo.consumer(_COMMAND_SRDO)
         reason = 0
         if monitor is not None and monitor.safe_state:
             reason = int(s.SAFE_STATE_EMCY[monitor.reason])
@@ -205,7 +205,7 @@ class SafeMotion:
 
 
 # _write_status's constants, bound once: enum members and their hashes cost a Python call
-NO_LIMIT, speed_field, COMMAND_SRDO = sm.NO_LIMIT, sm.speed_field, sm.COMMAND_SRDO
+_NO_LIMIT, _speed_field, _COMMAND_SRDO = sm.NO_LIMIT, sm.speed_field, sm.COMMAND_SRDO
 _CONSUMER_BITS = {2: int(StateBit.COMMAND_VALID), 3: int(StateBit.SAFE_STATE)}
 _STOP_BITS = (0, int(StateBit.OS_HALT), int(StateBit.ES_QUICK_STOP))  # by Stop's value
 _CLAMPING_BIT = int(StateBit.CLAMPING)

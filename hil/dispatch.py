@@ -191,48 +191,38 @@ class Dispatcher:
         if self._busy and self._lock_is_mine():
             # a device's frame while this thread handles a cascade (the per-frame path: a
             # SYNC's TPDOs, answers): the lock is held already and the drain that runs
-            # will deliver it, so the frame is only counted, sent and queued
-            self.frames_tx += 1
-            if self.taps:
-                self._tap("tx", can_id, data)
-            if self._inproc:
-                self.bus.send_frame(can_id, data)
-            else:
-                self.bus.send(
-                    can.Message(arbitration_id=can_id, data=data, is_extended_id=False),
-                    timeout=TX_QUEUE_WAIT_S,
-                )
-            if self._cascade < MAX_PENDING:  # _enqueue, inline
-                self._cascade += 1
-                self._pending.append((can_id, data))
-            else:
-                self._enqueue(can_id, data)
+            # will deliver it
+            self._transmit(can_id, data)
             return
         with self.lock:
             if not self._busy:
                 self._cascade = 0  # a device sends outside any handling: a new cascade
-            self.frames_tx += 1
-            if self.taps:
-                self._tap("tx", can_id, data)
-            if self._inproc:  # no can.Message for receivers that take raw data frames
-                self.bus.send_frame(can_id, data)
-            else:
-                # a transmit queue that is full for a moment (a loaded SocketCAN host) is
-                # waited out, as a controller's firmware retries, instead of failing the send
-                self.bus.send(
-                    can.Message(arbitration_id=can_id, data=data, is_extended_id=False),
-                    timeout=TX_QUEUE_WAIT_S,
-                )
-            # subscribers are looked up when the frame is handled, not now: a device that
-            # subscribes while the current frame is being handled (an NMT start entering
-            # operational) sees the frames sent meanwhile, as on the wire
-            if self._cascade < MAX_PENDING:  # _enqueue, inline: the per-frame path
-                self._cascade += 1
-                self._pending.append((can_id, data))
-            else:
-                self._enqueue(can_id, data)
+            self._transmit(can_id, data)
             if not self._busy:
                 self._drain()
+
+    def _transmit(self, can_id: int, data: bytes) -> None:
+        """Count, tap, send to the wire and queue for this side's devices (lock held)."""
+        self.frames_tx += 1
+        if self.taps:
+            self._tap("tx", can_id, data)
+        if self._inproc:  # no can.Message for receivers that take raw data frames
+            self.bus.send_frame(can_id, data)
+        else:
+            # a transmit queue that is full for a moment (a loaded SocketCAN host) is
+            # waited out, as a controller's firmware retries, instead of failing the send
+            self.bus.send(
+                can.Message(arbitration_id=can_id, data=data, is_extended_id=False),
+                timeout=TX_QUEUE_WAIT_S,
+            )
+        # subscribers are looked up when the frame is handled, not now: a device that
+        # subscribes while the current frame is being handled (an NMT start entering
+        # operational) sees the frames sent meanwhile, as on the wire
+        if self._cascade < MAX_PENDING:  # _enqueue, inline: the per-frame path
+            self._cascade += 1
+            self._pending.append((can_id, data))
+        else:
+            self._enqueue(can_id, data)
 
     # --- input --------------------------------------------------------------------
     def feed(self, msg: can.Message) -> None:
