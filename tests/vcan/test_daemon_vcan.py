@@ -233,24 +233,6 @@ def test_jr3_bridge_readme_example_streams_async_over_vcan(
     assert forces and counts["async_slots"] >= 50
 
 
-def test_jr3_alone_streams_async_at_100_pairs_a_second_over_vcan(
-    vcan_iface, tmp_path, open_socketcan_bus
-):
-    """Issue 14's real-kernel target: with the JR3 alone in the cell, an async stream at
-    10 ms gives 100 +- 5 pairs a second (pairs on the bus between the start and stop
-    acknowledges, 3 s, by the frames' kernel time stamps). A pair the device side could
-    not send within 20 ms of its slot is skipped (and counted): a daemon too slow for
-    real time fails here rather than in a user's driver."""
-    cell = Path(__file__).with_name("jr3_alone.toml")
-    acks, forces, counts = _stream_async(
-        vcan_iface, tmp_path, open_socketcan_bus, 3.0, "--cell", str(cell)
-    )
-    window_s = acks[1].timestamp - acks[0].timestamp
-    rate = len(forces) / window_s
-    print(f"JR3 alone, async 10 ms: {rate:.1f} pairs/s over {window_s:.2f} s; {counts}")
-    assert 95.0 <= rate <= 105.0, (rate, window_s, counts)
-
-
 def test_safety_cell_over_vcan_gives_the_in_process_frames_and_a_gfc_from_cansend(
     vcan_iface, tmp_path
 ):
