@@ -51,6 +51,7 @@ def plots(program: TentacleProgram, report_dir: Path, truth: TruthLog) -> list[P
         fig, axes = plt.subplots(1, 2, figsize=(11, 5))
         for ax, (a, b, na, nb) in zip(axes, [(0, 2, "x", "z"), (0, 1, "x", "y")]):
             ax.plot(tips[:, a], tips[:, b], lw=1, label="real tip (world)")
+            ax.plot(tips[0, a], tips[0, b], "o", ms=4, color="C0", label="start")
             for k, m in enumerate(program.moves):
                 target = tk.tip_pose(program.geometry, m["bends"])[:3, 3] * 1000
                 ax.plot(
@@ -64,6 +65,7 @@ def plots(program: TentacleProgram, report_dir: Path, truth: TruthLog) -> list[P
                 ax.plot(backbone[:, a], backbone[:, b], color="C3", lw=0.4, alpha=0.5)
             ax.set_xlabel(f"{na} [mm]")
             ax.set_ylabel(f"{nb} [mm]")
+            _widen_flat_limits(ax)
             ax.set_aspect("equal", adjustable="datalim")
             ax.grid(alpha=0.3)
         axes[0].legend(fontsize=8)
@@ -73,3 +75,13 @@ def plots(program: TentacleProgram, report_dir: Path, truth: TruthLog) -> list[P
         fig.savefig(files[-1], dpi=110)
         plt.close(fig)
     return files
+
+
+def _widen_flat_limits(ax, half_width_mm: float = 1.0) -> None:
+    """A run too short for the tip to move draws a single point: give each flat axis a
+    +-1 mm span, which matplotlib would otherwise widen with a singular-limits warning."""
+    (x0, y0), (x1, y1) = ax.dataLim.get_points()
+    if x1 - x0 <= 0.0:
+        ax.set_xlim(x0 - half_width_mm, x0 + half_width_mm)
+    if y1 - y0 <= 0.0:
+        ax.set_ylim(y0 - half_width_mm, y0 + half_width_mm)
