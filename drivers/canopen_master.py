@@ -118,17 +118,21 @@ class CyclicPdos(can.Listener):
         self.waiting = set(self.expected)
 
     def take(self, can_id: int, data) -> bool:
-        """One data frame; True if it is a claimed COB-ID (no other decoder needs it)."""
+        """One data frame; True if it is a claimed COB-ID (no other decoder needs it).
+
+        The data is stored before the barrier counts the frame down: on a bus read in
+        another thread (SocketCAN, the local bus) the host loop may run as soon as
+        ``waiting`` is empty, and it must then find this cycle's data."""
+        latest = self.latest
+        claimed = can_id in latest
+        if claimed:
+            latest[can_id] = data
         waiting = self.waiting
         if can_id in waiting:
             waiting.discard(can_id)
             if not waiting:
                 self.arrived.notify_waiters()
-        latest = self.latest
-        if can_id in latest:
-            latest[can_id] = data
-            return True
-        return False
+        return claimed
 
     def on_message_received(self, msg: can.Message) -> None:
         if not (msg.is_remote_frame or msg.is_error_frame or msg.is_extended_id):
@@ -178,15 +182,16 @@ def feed_synchronously(network: canopen.Network, bus) -> CyclicPdos:
 
     def deliver_data(can_id: int, data: bytes) -> bool:
         # CyclicPdos.take, written out: the per-frame path
+        claimed = can_id in latest
+        if claimed:
+            latest[can_id] = data
         waiting = cyclic.waiting
         if can_id in waiting:
             waiting.discard(can_id)
             if not waiting:
                 cyclic.arrived.notify_waiters()
-        if can_id in latest:
-            latest[can_id] = data
-            if can_id not in subscribers:
-                return True
+        if claimed and can_id not in subscribers:
+            return True
         if canopen_listener is None or len(listeners) != 1 or listeners[0] is not canopen_listener:
             return False  # a can.Message for the listeners (take runs again: same result)
         try:

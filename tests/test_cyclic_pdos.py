@@ -78,3 +78,35 @@ def test_in_process_claimed_tpdos_skip_canopens_notify_but_others_reach_it():
         network.disconnect()
     assert heard == [b"\x01\x02"]  # an expected COB-ID canopen subscribes to still reaches it
     assert unclaimed in notified and not set(ids) & set(notified)
+
+
+class _WatchedWaiting(set):
+    """The barrier's ``waiting`` set, noting what ``latest`` holds when it empties (the
+    moment a host loop in another thread may go on and read it)."""
+
+    def __init__(self, ids, cyclic, seen):
+        super().__init__(ids)
+        self.cyclic, self.seen = cyclic, seen
+
+    def discard(self, can_id):
+        super().discard(can_id)
+        if not self:
+            self.seen.append(self.cyclic.latest[can_id])
+
+
+def test_a_frame_is_stored_before_the_barrier_lets_the_host_loop_read_it():
+    """On a bus read in another thread the loop runs as soon as ``waiting`` is empty, so
+    the last expected TPDO's data must be in ``latest`` by then (it was stored after the
+    count-down: under load the host read a cycle-old value and its RPDO differed)."""
+    from drivers.canopen_master import CyclicPdos
+
+    cyclic = CyclicPdos()
+    cyclic.latest.update({0x181: None, 0x182: None})
+    cyclic.expect([0x181, 0x182])
+    seen: list = []
+    for data in (b"\x01", b"\x02"):
+        cyclic.arm()
+        cyclic.waiting = _WatchedWaiting(cyclic.waiting, cyclic, seen)
+        cyclic.take(0x181, b"old")
+        cyclic.take(0x182, data)
+    assert seen == [b"\x01", b"\x02"]
