@@ -66,6 +66,8 @@ import re
 import time
 from dataclasses import dataclass, field
 
+from hil import native
+
 OUTSIDE = "(outside)"
 BASE_LAYERS = (
     "bus",
@@ -139,6 +141,7 @@ class ProfileReport:
             f"{self.cycles} cycles; {self.calls_per_cycle:.0f} wrapped calls per "
             f"cycle at {self.wrapper_ns:.0f} ns each, removed)"
         )
+        lines.append(f"(compiled kernels, hil.native: {native.summary() or 'none loaded'})")
         return "\n".join(lines)
 
 

@@ -29,11 +29,11 @@ import numpy as np
 from devices.bldc.electronics import (
     CODE_MAX,
     CODE_MIN,
-    DUTY_STEPS,
     LSB_V,
     code_volts,
     converter_code,
 )
+from devices.bldc.pwm import KERNEL
 from hil.protocols import bldc_drive_od as od
 from hil.protocols import cia402 as p
 from hil.protocols.cia301 import EmcyCode
@@ -68,9 +68,6 @@ _POSITION_GAIN = (od.POSITION_LOOP, 1)
 _VELOCITY_KP, _VELOCITY_KI = (od.VELOCITY_LOOP, 1), (od.VELOCITY_LOOP, 2)
 SLS_RELEASE = 0.9  # torque/voltage modes: the speed-limit override ends below 90 % of the limit
 SLS_MARGIN = 0.97  # velocity references are clamped to 97 % of the limit: loop overshoot room
-#: a held stretch's check bound times this must stay under the level: far above the
-#: rounding of the rows it bounds (a few 1e-16 relative)
-_BOUND_MARGIN = 1.0 + 1e-9
 
 
 def pi_step(
@@ -181,6 +178,9 @@ class DriveLoops:
     #: step the periods after a velocity-loop interval's first one exactly by precomputed
     #: matrices instead of one at a time (``_held_steps``; ReferenceBldcDrive: False)
     exact_held_steps = True
+    #: the PWM kernel (``devices.bldc.pwm``): whole periods and held-stretch bounds, compiled
+    #: or its pure-Python twin (the same bits)
+    pwm_kernel = KERNEL
 
     def _integrate_to(self, t_us: int) -> None:
         """Run PWM periods (and the loops due in them) from the plant's time up to ``t_us``.
@@ -290,41 +290,37 @@ class DriveLoops:
         ramping = self._ramp is not None or self._sls_override
         held = boundary and self.exact_held_steps and not ramping
         decay, mean_factor = stage.factors(PWM_US * 1e-6)
-        (p00, p01, p02, g00, g01, p10, p11, p12, g10, g11, p20, p21, p22, g20, g21) = motor._coeffs
         low_m, high_m = motor._low_m, motor._high_m
         load = self.load
         i, x, v = motor.current_a, motor.position_m, motor.velocity_m_s
         a, u = stage.applied_v, motor.applied_voltage_v
         start = t
+        kernel = self.pwm_kernel
         if mode == _VOLTAGE and not ramping:
             # the duty is held; only the trip needs the sample, and it cannot trip while
             # |i| is two A/D steps under the trip level (a boundary's was checked above)
             c = stage.duty_volts(self.drive_gain * code_volts(self.dac_code))
             safe_a = trip_a - 2 * LSB_V / sensor
-            checked = boundary
-            while t < stop:
-                if not checked and not -safe_a < i < safe_a:
-                    break
-                checked = False
-                force = load(t * 1e-6, x, v) if load else 0.0
-                gap = a - c
-                a = c + gap * decay
-                u = c + gap * mean_factor
-                i, x, v = (
-                    p00 * i + p01 * x + p02 * v + g00 * u + g01 * force,
-                    p10 * i + p11 * x + p12 * v + g10 * u + g11 * force,
-                    p20 * i + p21 * x + p22 * v + g20 * u + g21 * force,
-                )
-                t += PWM_US
-                if not low_m < x < high_m:
-                    break
-                if held:
-                    held = False
+            if held:  # the interval's first period, then the held steps
+                t, i, x, v, a, u, broke = kernel.voltage_periods(
+                    t, stop, True, 1, i, x, v, a, u, c, safe_a, decay, mean_factor,
+                    motor._coeffs, low_m, high_m, load,
+                )  # fmt: skip
+                if t != start and not broke:
                     self.limit_active = self.dac_code in (-2048, 2047)
                     self._keep_run(i, x, v, u, a, c)
                     periods = (stop - t) // PWM_US
                     if periods >= 1 and self._held_steps(periods, t):
                         return t + periods * PWM_US
+                    t, i, x, v, a, u, broke = kernel.voltage_periods(
+                        t, stop, False, -1, i, x, v, a, u, c, safe_a, decay, mean_factor,
+                        motor._coeffs, low_m, high_m, load,
+                    )  # fmt: skip
+            else:
+                t, i, x, v, a, u, broke = kernel.voltage_periods(
+                    t, stop, boundary, -1, i, x, v, a, u, c, safe_a, decay, mean_factor,
+                    motor._coeffs, low_m, high_m, load,
+                )  # fmt: skip
             if t != start:
                 self.limit_active = self.dac_code in (-2048, 2047)
                 self._keep_run(i, x, v, u, a, c)
@@ -347,45 +343,25 @@ class DriveLoops:
         pwm_s = PWM_US * 1e-6
         integral, sample = self._current_integral_v, self._current_sample_a
         c = stage._commanded_v
-        while t < stop:
-            code = round(i * sensor / LSB_V)
-            code = CODE_MIN if code < CODE_MIN else CODE_MAX if code > CODE_MAX else code
-            sample_a = code * LSB_V / sensor
-            if abs(sample_a) > trip_a:
-                break
-            error = reference - sample
-            sample = sample_a
-            command = kp * error + integral
-            if -limit < command < limit:
-                integral = integral + ki * error * pwm_s
-            else:
-                if command * error < 0:
-                    integral = integral + ki * error * pwm_s
-                command = -limit if command < -limit else (limit if command > limit else command)
-            c = round(command / limit * DUTY_STEPS) * limit / DUTY_STEPS
-            force = load(t * 1e-6, x, v) if load else 0.0
-            gap = a - c
-            a = c + gap * decay
-            u = c + gap * mean_factor
-            i, x, v = (
-                p00 * i + p01 * x + p02 * v + g00 * u + g01 * force,
-                p10 * i + p11 * x + p12 * v + g10 * u + g11 * force,
-                p20 * i + p21 * x + p22 * v + g20 * u + g21 * force,
-            )
-            t += PWM_US
-            if not low_m < x < high_m:
-                break
-            if held:
-                held = False
-                self._current_integral_v, self._current_sample_a = integral, sample
-                if own_reference:
-                    self.current_reference_a = reference
-                    if mode == _CST:
-                        self.limit_active = torque_limited
-                self._keep_run(i, x, v, u, a, c)
-                periods = (stop - t) // PWM_US
-                if periods >= 1 and self._held_steps(periods, t):
-                    return t + periods * PWM_US
+        t, i, x, v, a, u, c, integral, sample, broke = kernel.current_periods(
+            t, stop, 1 if held else -1, i, x, v, a, u, c, integral, sample, reference, sensor,
+            trip_a, kp, ki, limit, pwm_s, decay, mean_factor, motor._coeffs, low_m, high_m,
+            load,
+        )  # fmt: skip
+        if held and t != start and not broke:  # the first period, then the held steps
+            self._current_integral_v, self._current_sample_a = integral, sample
+            if own_reference:
+                self.current_reference_a = reference
+                if mode == _CST:
+                    self.limit_active = torque_limited
+            self._keep_run(i, x, v, u, a, c)
+            periods = (stop - t) // PWM_US
+            if periods >= 1 and self._held_steps(periods, t):
+                return t + periods * PWM_US
+            t, i, x, v, a, u, c, integral, sample, broke = kernel.current_periods(
+                t, stop, -1, i, x, v, a, u, c, integral, sample, reference, sensor, trip_a,
+                kp, ki, limit, pwm_s, decay, mean_factor, motor._coeffs, low_m, high_m, load,
+            )  # fmt: skip
         if t != start:
             self._current_integral_v, self._current_sample_a = integral, sample
             if own_reference:
@@ -432,56 +408,15 @@ class DriveLoops:
         if inputs is None:
             return False
         maps, w, trip, voltage = inputs
-        bounds, slack = maps.bounds, maps.slack
-        if voltage:
-            i0, x0, v0, a0, c0, f0 = w
-            base = maps.resistance_ohm * i0 + maps.back_emf_v_s_m * v0
-            d = (abs(i0), abs(x0), abs(v0), abs(a0 - base), abs(c0 - base), abs(f0))
-            size = abs(i0) + abs(x0) + abs(v0) + abs(a0) + abs(c0) + abs(f0)
-            m0, m1, m2, m3, m4, m5 = bounds[0]
-            bound = m0 * d[0] + m1 * d[1] + m2 * d[2] + m3 * d[3] + m4 * d[4] + m5 * d[5]
-            if not bound * _BOUND_MARGIN + slack[0] * size < trip and self._held_rows_exceed(
-                maps, w, 0, trip
-            ):
-                return False
-            state = [
-                r0 * i0 + r1 * x0 + r2 * v0 + r3 * a0 + r4 * c0 + r5 * f0
-                for r0, r1, r2, r3, r4, r5 in maps.final
-            ]
-            return self._take_held_state(state, voltage)
-        i0, x0, v0, a0, n0, s0, q0, f0 = w  # n integral, s sample, q reference
-        base = maps.resistance_ohm * i0 + maps.back_emf_v_s_m * v0
-        d = (
-            abs(i0),
-            abs(x0),
-            abs(v0),
-            abs(a0 - base),
-            abs(n0 - base),
-            abs(s0 - i0),
-            abs(q0 - i0),
-            abs(f0),
-        )
-        size = abs(i0) + abs(x0) + abs(v0) + abs(a0) + abs(n0) + abs(s0) + abs(q0) + abs(f0)
-        for group, level in ((0, trip), (1, self.stage.dc_link_v)):
-            m0, m1, m2, m3, m4, m5, m6, m7 = bounds[group]
-            bound = (
-                m0 * d[0]
-                + m1 * d[1]
-                + m2 * d[2]
-                + m3 * d[3]
-                + m4 * d[4]
-                + m5 * d[5]
-                + m6 * d[6]
-                + m7 * d[7]
-            )
-            if not bound * _BOUND_MARGIN + slack[group] * size < level and (
-                self._held_rows_exceed(maps, w, group, level)
-            ):
-                return False
-        state = [
-            r0 * i0 + r1 * x0 + r2 * v0 + r3 * a0 + r4 * n0 + r5 * s0 + r6 * q0 + r7 * f0
-            for r0, r1, r2, r3, r4, r5, r6, r7 in maps.final
-        ]
+        dc_link_v = self.stage.dc_link_v
+        state, over_trip, over_dc_link = self.pwm_kernel.held_bound(
+            w, maps.bounds, maps.slack, maps.final, maps.resistance_ohm, maps.back_emf_v_s_m,
+            trip, dc_link_v,
+        )  # fmt: skip
+        if over_trip and self._held_rows_exceed(maps, w, 0, trip):
+            return False
+        if over_dc_link and self._held_rows_exceed(maps, w, 1, dc_link_v):
+            return False
         return self._take_held_state(state, voltage)
 
     @staticmethod
