@@ -21,7 +21,7 @@ def pure_python() -> bool:
     return os.environ.get("HIL_PURE_PYTHON", "") not in ("", "0")
 
 
-def load(name: str):
+def load_kernel(name: str):
     """The compiled module ``name``, or None (the caller runs its Python form)."""
     if pure_python():
         FORMS[name] = "pure Python (HIL_PURE_PYTHON is set)"

@@ -12,6 +12,10 @@
    checks a held stretch by a bound first. Every state float and dictionary value agree
    after every cycle, in every mode, through trips, end stops and ramps. The operator
    hand's force (the linear_axis world's load) against its written-out form, bit for bit.
+
+Every test of `BldcDrive` runs with both forms of its PWM kernel (the `kernel` fixture:
+devices/bldc/pwm.py and its compiled twin devices/bldc/_pwm.c; the compiled one is skipped,
+with the reason, when the extension is not built).
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import struct
 
 import pytest
 
+from devices.bldc import pwm
 from devices.bldc.drive import BldcDrive, HeldReferenceBldcDrive, ReferenceBldcDrive
 from devices.plants.linear_motor import LinearMotorAxis, LinearMotorParameters
 from devices.plants.operator_hand import Grab, OperatorHand
@@ -33,6 +38,26 @@ from hil.protocols.cia402 import State
 
 CYCLE_US = 1000
 CYCLES = 400
+
+try:
+    from devices.bldc import _pwm as native_pwm
+
+    NOT_BUILT = ""
+except ImportError as error:  # no compiler at install: the pure-Python form only
+    native_pwm, NOT_BUILT = None, str(error)
+
+#: the PWM kernel's two forms (``BldcDrive.pwm_kernel``)
+KERNELS = {"python": pwm, "native": native_pwm}
+
+
+@pytest.fixture(params=list(KERNELS))
+def kernel(request, monkeypatch):
+    """``BldcDrive`` with the PWM kernel's pure-Python form, then with the compiled one."""
+    module = KERNELS[request.param]
+    if module is None:
+        pytest.skip(f"the C kernel devices.bldc._pwm is not built: {NOT_BUILT}")
+    monkeypatch.setattr(BldcDrive, "pwm_kernel", module)
+    return module
 
 
 def run(factory, mode: int, command, rod_n_m: float = 20.0):
@@ -94,7 +119,7 @@ CASES = [
     "name, mode, command, current_bound_a, position_bound_m", CASES, ids=[case[0] for case in CASES]
 )
 def test_exact_held_steps_stay_within_bounds_of_the_sample_by_sample_reference(
-    name, mode, command, current_bound_a, position_bound_m
+    name, mode, command, current_bound_a, position_bound_m, kernel
 ):
     fast_i, fast_x = run(BldcDrive, mode, command)
     ref_i, ref_x = run(ReferenceBldcDrive, mode, command)
@@ -237,7 +262,7 @@ def run_bits(factory, case) -> list[tuple]:
 
 
 @pytest.mark.parametrize("name", list(BIT_CASES))
-def test_fast_paths_are_bit_identical_to_the_per_step_form(name):
+def test_fast_paths_are_bit_identical_to_the_per_step_form(name, kernel):
     case = BIT_CASES[name]
     reference = run_bits(HeldReferenceBldcDrive, case)
     fast = run_bits(BldcDrive, case)
@@ -245,7 +270,7 @@ def test_fast_paths_are_bit_identical_to_the_per_step_form(name):
     assert first is None, f"{name}: the state differs from cycle {first} on"
 
 
-def test_the_bit_cases_reach_every_fast_path(monkeypatch):
+def test_the_bit_cases_reach_every_fast_path(monkeypatch, kernel):
     """The cases above run plain periods, accept held stretches from the bound and after
     an exact evaluation, refuse some, trip, hit an end stop and ramp."""
     seen = collections.Counter()

@@ -3,7 +3,8 @@
 - controllers/ and safety/ import no other package of ours;
 - drivers/ may import hil.protocols and hil.bus, never devices/;
 - devices/ may import hil.protocols, hil.clock, hil.params (the parameter schema type,
-  pure) and devices.* (plants included),
+  pure), hil.native (which form of a compiled kernel runs, pure) and devices.* (plants
+  included),
   and safety/ (the pure safety logic is the safety PLC's firmware: the issue
   that built it says "used by the PLC"), never drivers/ or controllers/;
 - hil/host (host loop, host programs) sees the bus only through drivers: it may import
@@ -34,7 +35,7 @@ RULES = {
     "controllers": ("controllers",),
     "safety": ("safety",),
     "drivers": ("drivers", "hil.protocols", "hil.bus"),
-    "devices": ("devices", "hil.protocols", "hil.clock", "hil.params", "safety"),
+    "devices": ("devices", "hil.protocols", "hil.clock", "hil.params", "hil.native", "safety"),
     "hil/protocols": ("hil.protocols",),
     "hil/host": (
         "hil.host",

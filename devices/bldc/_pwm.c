@@ -149,7 +149,7 @@ voltage_periods(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
             break;
         }
     }
-    return Py_BuildValue("(Ldddddi)", t, i, x, v, a, u, broke);
+    return Py_BuildValue("(LdddddN)", t, i, x, v, a, u, PyBool_FromLong(broke));
 }
 
 /* pwm.current_periods(t, stop, periods, i, x, v, a, u, c, integral, sample, reference,
@@ -220,7 +220,8 @@ current_periods(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
             break;
         }
     }
-    return Py_BuildValue("(Lddddddddi)", t, i, x, v, a, u, c, integral, sample, broke);
+    return Py_BuildValue("(LddddddddN)", t, i, x, v, a, u, c, integral, sample,
+                         PyBool_FromLong(broke));
 }
 
 /* pwm.held_bound(w, bounds, slack, final, r_ohm, k_e, trip, dc_link_v)
@@ -297,7 +298,7 @@ held_bound(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
         }
         PyTuple_SET_ITEM(state, r, item);
     }
-    return Py_BuildValue("(Nii)", state, over[0], over[1]);
+    return Py_BuildValue("(NNN)", state, PyBool_FromLong(over[0]), PyBool_FromLong(over[1]));
 }
 
 static PyMethodDef methods[] = {

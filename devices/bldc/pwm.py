@@ -13,7 +13,7 @@ from __future__ import annotations
 import sys
 
 from devices.bldc.electronics import CODE_MAX, CODE_MIN, DUTY_STEPS, LSB_V
-from hil import native
+from hil.native import load_kernel
 
 PWM_US = 50  # loops.PWM_US (1 / od.PWM_FREQUENCY_HZ); the C kernel has it as a constant
 #: a held stretch's check bound times this must stay under the level: far above the
@@ -189,4 +189,4 @@ def held_bound(w, bounds, slack, final, r_ohm, k_e, trip, dc_link_v):
 
 
 #: the form the drive runs: the compiled kernel, or this module
-KERNEL = native.load("devices.bldc._pwm") or sys.modules[__name__]
+KERNEL = load_kernel("devices.bldc._pwm") or sys.modules[__name__]
