@@ -62,7 +62,9 @@ _VOLTAGE, _CSP, _CSV, _CST = (
 # the dictionary keys the loops read (built once: a values lookup, no tuple each time)
 _MODE = (p.MODES_OF_OPERATION, 0)
 _RATED_CURRENT, _MAX_CURRENT = (p.MOTOR_RATED_CURRENT, 0), (p.MAX_CURRENT, 0)
-_SENSOR_SCALE = (od.CURRENT_SENSE, 1)
+_SENSOR_SCALE, _TRIP_LEVEL = (od.CURRENT_SENSE, 1), (od.CURRENT_SENSE, 5)
+_CURRENT_KP, _CURRENT_KI = (od.CURRENT_LOOP, 1), (od.CURRENT_LOOP, 2)
+_MAX_TORQUE, _TARGET_TORQUE = (p.MAX_TORQUE, 0), (p.TARGET_TORQUE, 0)
 _POSITION_DEMAND, _TARGET_VELOCITY = (p.POSITION_DEMAND, 0), (p.TARGET_VELOCITY, 0)
 _POSITION_GAIN = (od.POSITION_LOOP, 1)
 _VELOCITY_KP, _VELOCITY_KI = (od.VELOCITY_LOOP, 1), (od.VELOCITY_LOOP, 2)
@@ -114,11 +116,11 @@ class DriveLoops:
 
     @property
     def mode(self) -> int:
-        return self.store.values[(p.MODES_OF_OPERATION, 0)]
+        return self.store.values[_MODE]
 
     @property
     def rated_current_a(self) -> float:
-        return self.store.values[(p.MOTOR_RATED_CURRENT, 0)] * 1e-3
+        return self.store.values[_RATED_CURRENT] * 1e-3
 
     def _per_mille_a(self, index: int, sub: int = 0) -> float:
         return self.store.values[(index, sub)] * 1e-3 * self.rated_current_a
@@ -269,10 +271,10 @@ class DriveLoops:
         or beyond an end stop. Returns where it stopped (``t`` if it did nothing)."""
         motor, stage = self.motor, self.stage
         values = self.store.values
-        sensor = values[(od.CURRENT_SENSE, 1)]
-        rated = values[(p.MOTOR_RATED_CURRENT, 0)] * 1e-3
-        trip_a = values[(od.CURRENT_SENSE, 5)] * 1e-3 * rated
-        mode = values[(p.MODES_OF_OPERATION, 0)]
+        sensor = values[_SENSOR_SCALE]
+        rated = values[_RATED_CURRENT] * 1e-3
+        trip_a = values[_TRIP_LEVEL] * 1e-3 * rated
+        mode = values[_MODE]
         boundary = t % VELOCITY_LOOP_US == 0
         if boundary:  # from here on the interval's first period is done in this call
             code = round(motor.current_a * sensor / LSB_V)
@@ -327,10 +329,10 @@ class DriveLoops:
             return t
         if mode == _CST and not ramping:
             torque_limit = min(
-                values[(p.MAX_CURRENT, 0)] * 1e-3 * rated,
-                values[(p.MAX_TORQUE, 0)] * 1e-3 * rated,
+                values[_MAX_CURRENT] * 1e-3 * rated,
+                values[_MAX_TORQUE] * 1e-3 * rated,
             )
-            reference = values[(p.TARGET_TORQUE, 0)] * 1e-3 * rated
+            reference = values[_TARGET_TORQUE] * 1e-3 * rated
             torque_limited = abs(reference) > torque_limit
             reference = max(-torque_limit, min(torque_limit, reference))
         elif mode not in (_CSV, _CSP) and not ramping:
@@ -338,7 +340,7 @@ class DriveLoops:
         else:
             reference = self.current_reference_a
         own_reference = not ramping and mode not in (_CSV, _CSP)
-        kp, ki = values[(od.CURRENT_LOOP, 1)], values[(od.CURRENT_LOOP, 2)]
+        kp, ki = values[_CURRENT_KP], values[_CURRENT_KI]
         limit = stage.dc_link_v
         pwm_s = PWM_US * 1e-6
         integral, sample = self._current_integral_v, self._current_sample_a
@@ -455,10 +457,10 @@ class DriveLoops:
         if not (motor._low_m + 1e-3 < x0 < motor._high_m - 1e-3 and -0.5 < v0 < 0.5):
             return None
         values = self.store.values
-        voltage = values[(p.MODES_OF_OPERATION, 0)] == _VOLTAGE
-        kp, ki = values[(od.CURRENT_LOOP, 1)], values[(od.CURRENT_LOOP, 2)]
-        sensor = values[(od.CURRENT_SENSE, 1)]
-        trip_a = values[(od.CURRENT_SENSE, 5)] * 1e-3 * (values[(p.MOTOR_RATED_CURRENT, 0)] * 1e-3)
+        voltage = values[_MODE] == _VOLTAGE
+        kp, ki = values[_CURRENT_KP], values[_CURRENT_KI]
+        sensor = values[_SENSOR_SCALE]
+        trip_a = values[_TRIP_LEVEL] * 1e-3 * (values[_RATED_CURRENT] * 1e-3)
         key = (voltage, periods, kp, ki, motor._dt_s)
         maps = self._held_maps.get(key)
         if maps is None:
@@ -731,7 +733,7 @@ class DriveLoops:
             self.safety.set_clamping(override)
 
     def _sensor_v_per_a(self) -> float:
-        return self.store.values[(od.CURRENT_SENSE, 1)]
+        return self.store.values[_SENSOR_SCALE]
 
     def _start_ramp(self, deceleration_index: int) -> None:
         decel = self.store.get(deceleration_index, 0) / od.COUNTS_PER_M
