@@ -13,13 +13,16 @@
    in the four ways the scenarios drive it (voltage mode at 400 us with the hand,
    cst with the rod, csv at 4 ms, csp), interleaved, medians: the sample-by-sample
    reference (`ReferenceBldcDrive`), the per-step form of the drive's own model
-   (`HeldReferenceBldcDrive`, the same bits as the fast drive) and the drive as it
-   runs; then the XY rod scenario's real-time factor with sample-by-sample drives
-   and with the fast ones. ``--baseline REV`` also runs the same drive cases under the
-   tree of a git revision (git archive), alternating subprocesses: old form against
-   new form.
+   (`HeldReferenceBldcDrive`, the same bits as the fast drive) and the fast drive with
+   each form of its PWM kernel (`devices/bldc/pwm.py`, pure Python, and its compiled
+   twin `devices/bldc/_pwm.c`, when built); then the XY rod scenario's real-time factor
+   with sample-by-sample drives and with the fast ones. ``--baseline REV`` also runs the
+   same drive cases under the tree of a git revision (git archive), alternating
+   subprocesses: old form against new form (this tree's drive as it runs: see
+   ``hil.native``). ``--drive-only``: part 3 (and ``--baseline``) only.
 
     python bench/bench_bldc.py [--duration S] [--calls N] [--reps N] [--baseline REV]
+                               [--drive-only]
 """
 
 from __future__ import annotations
@@ -172,28 +175,52 @@ def drive_costs_json(cycles: int) -> None:
     )
 
 
-def drive_costs(duration_s: float, reps: int) -> None:
+def kernel_forms() -> dict:
+    """The fast drive with each form of its PWM kernel (the compiled one if built)."""
+    from devices.bldc import pwm
+    from devices.bldc.drive import BldcDrive
+
+    forms = {"fast, Python kernel": type("PythonKernelDrive", (BldcDrive,), {"pwm_kernel": pwm})}
+    try:
+        from devices.bldc import _pwm
+    except ImportError as error:
+        print(f"(the compiled kernel is not built: {error})")
+    else:
+        forms["fast, compiled kernel"] = type(
+            "CompiledKernelDrive", (BldcDrive,), {"pwm_kernel": _pwm}
+        )
+    return forms
+
+
+def drive_costs(duration_s: float, reps: int, scenario: bool = True) -> None:
     from devices.bldc.drive import BldcDrive, HeldReferenceBldcDrive, ReferenceBldcDrive
+    from hil import native
 
     cycles = max(200, int(duration_s * 250))
     forms = {
         "sample by sample": ReferenceBldcDrive,
         "per-step form": HeldReferenceBldcDrive,
-        "fast (as it runs)": BldcDrive,
+        **kernel_forms(),
     }
+    fastest = list(forms)[-1]
     figures = {name: {form: [] for form in forms} for name in DRIVE_CASES}
     for _ in range(reps):  # interleaved: a load change hits every form alike
         for name, case in DRIVE_CASES.items():
             for form, factory in forms.items():
                 figures[name][form].append(drive_cycle_cpu_us(factory, case, cycles))
-    print(f"BLDC drive CPU per 1 ms of device time (one drive, no bus, median of {reps}):")
+    print(
+        f"BLDC drive CPU per 1 ms of device time (one drive, no bus, median of {reps}; "
+        f"load average {os.getloadavg()[0]:.1f}; as it runs: {native.summary()}):"
+    )
     for name, by_form in figures.items():
-        fast = statistics.median(by_form["fast (as it runs)"])
+        fast = statistics.median(by_form[fastest])
         print(f"  {name}")
         for form, values in by_form.items():
             us = statistics.median(values)
-            ratio = "" if form.startswith("fast") else f"   (fast is {us / fast:.1f}x faster)"
+            ratio = "" if form == fastest else f"   ({fastest} is {us / fast:.2f}x faster)"
             print(f"    {form:26s} {us:7.1f} us{ratio}")
+    if not scenario:
+        return
     fast_rtf = xy_real_time_factor(duration_s)
     fast_integrate = BldcDrive._integrate_to
     BldcDrive._integrate_to = BldcDrive._integrate_per_call
@@ -248,6 +275,9 @@ def main() -> None:
     parser.add_argument(
         "--baseline", metavar="REV", help="also: this tree's drive against REV's (git)"
     )
+    parser.add_argument(
+        "--drive-only", action="store_true", help="only the drive's own cost (and --baseline)"
+    )
     parser.add_argument("--drive-json", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--cycles", type=int, default=500, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -255,11 +285,13 @@ def main() -> None:
         drive_costs_json(args.cycles)
         return
     t0 = time.perf_counter()
-    controller_costs(args.calls)
-    drive_costs(args.duration, args.reps)
+    if not args.drive_only:
+        controller_costs(args.calls)
+    drive_costs(args.duration, args.reps, scenario=not args.drive_only)
     if args.baseline:
         baseline_costs(args.baseline, args.duration, args.reps)
-    xy_speed(args.duration)
+    if not args.drive_only:
+        xy_speed(args.duration)
     print(f"(bench took {time.perf_counter() - t0:.1f} s)")
 
 

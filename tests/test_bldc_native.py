@@ -250,3 +250,21 @@ def test_without_hil_pure_python_the_built_kernel_runs():
     for pure in (None, "0", ""):
         out = _form_in_subprocess(pure)
         assert out.splitlines() == ["devices.bldc._pwm", "devices.bldc._pwm: native"]
+
+
+def test_the_profile_table_names_the_kernel_forms():
+    """``hil run --profile`` prints ``ProfileReport.table()``: its last line says which form
+    of each compiled kernel ran."""
+    from hil.profile import ProfileReport
+
+    table = ProfileReport(
+        cycles=10,
+        layers={"bldc_drive firmware": 5.0},
+        total_us=6.0,
+        unattributed_us=1.0,
+        calls_per_cycle=3.0,
+        wrapper_ns=50.0,
+    ).table()
+    last = table.splitlines()[-1]
+    assert last.startswith("(compiled kernels, hil.native: ")
+    assert "devices.bldc._pwm: " in last  # loaded with the drive (devices.bldc.pwm)
