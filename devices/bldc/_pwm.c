@@ -119,7 +119,7 @@ voltage_periods(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
     long long stop = PyLong_AsLongLong(args[1]);
     int checked = PyObject_IsTrue(args[2]);
     long long periods = PyLong_AsLongLong(args[3]);
-    if (PyErr_Occurred() || get_double(args[4], &i) || get_double(args[5], &x) ||
+    if (checked < 0 || PyErr_Occurred() || get_double(args[4], &i) || get_double(args[5], &x) ||
         get_double(args[6], &v) || get_double(args[7], &a) || get_double(args[8], &u) ||
         get_double(args[9], &c) || get_double(args[10], &safe_a) ||
         get_double(args[11], &decay) || get_double(args[12], &mean_factor) ||
