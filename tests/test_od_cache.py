@@ -6,10 +6,17 @@ defaults included) and for a DCF with its own node ID;
 (b) every call gets an independent dictionary: changing one changes neither another
 node's nor what later callers get;
 (c) the cache is used: one parse per file, however many devices, drivers and
-decoders ask, and a changed file is parsed again.
+decoders ask, and a changed file is parsed again;
+(d) the disk cache across processes: a dictionary loaded from it is canopen's parse for
+every shipped EDS and node ID; a corrupt, truncated, stale or foreign file, or an
+unwritable directory, costs a parse and nothing else.
 """
 
 from __future__ import annotations
+
+import os
+import subprocess
+import sys
 
 import canopen
 import pytest
@@ -45,10 +52,18 @@ def state(x):
 
 
 @pytest.fixture
-def empty_cache(monkeypatch):
-    """A cache of its own for the test (nothing parsed yet, count from 0)."""
+def empty_cache(monkeypatch, tmp_path):
+    """A cache of its own for the test (nothing parsed yet, count from 0; an empty disk
+    cache in the test's directory)."""
     monkeypatch.setattr(od_cache, "_templates", {})
     monkeypatch.setattr(od_cache, "parse_count", 0)
+    monkeypatch.setattr(od_cache, "disk_hits", 0)
+    monkeypatch.setenv("HIL_CACHE_DIR", str(tmp_path / "cache"))
+
+
+def forget_memory(monkeypatch):
+    """As a new process: nothing parsed in memory (the disk cache stays)."""
+    monkeypatch.setattr(od_cache, "_templates", {})
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -144,7 +159,8 @@ def test_a_changed_file_is_parsed_again(tmp_path, empty_cache):
         )
     )
     assert od_cache.import_eds(path, 4)[0x1000].name == "Edited"
-    assert od_cache.parse_count == 3  # the copy, the original, the edited copy
+    # the copy, the original (same content: the copy's template, from disk), the edited copy
+    assert (od_cache.parse_count, od_cache.disk_hits) == (2, 1)
 
 
 def test_devices_and_host_nodes_share_one_parse_but_no_dictionary(empty_cache):
@@ -166,3 +182,129 @@ def test_other_sources_go_to_canopen(tmp_path, empty_cache):
         od = od_cache.import_od(source, 4)
     assert state(od) == state(load_od("stepper_card", 4))
     assert od_cache.parse_count == 1  # load_od's; the file object was canopen's own parse
+
+
+# --- (d) the disk cache -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_the_disk_cache_gives_canopens_dictionary(kind, empty_cache, monkeypatch):
+    for node_id in (None, 1, 4, 127):
+        load_od(kind, node_id)  # parsed and written
+    assert (od_cache.parse_count, od_cache.disk_hits) == (2, 0)
+    forget_memory(monkeypatch)
+    for node_id in (None, 1, 4, 5, 127):
+        fresh = canopen.import_od(str(eds_path(kind)), node_id)
+        assert state(load_od(kind, node_id)) == state(fresh)
+    assert (od_cache.parse_count, od_cache.disk_hits) == (2, 2)  # both templates from disk
+
+
+def _cache_files():
+    return sorted(od_cache.cache_dir().glob("*.pickle"))
+
+
+@pytest.mark.parametrize(
+    "damage",
+    [
+        lambda blob: blob[: len(blob) // 2],  # truncated
+        lambda blob: blob[:-1] + bytes([blob[-1] ^ 1]),  # one bit of the payload
+        lambda blob: b"",
+        lambda blob: b"not a cache file at all",
+        lambda blob: blob.replace(od_cache._MAGIC, b"x" * len(od_cache._MAGIC)),
+    ],
+    ids=["truncated", "bit-flip", "empty", "garbage", "bad-magic"],
+)
+def test_a_damaged_cache_file_is_parsed_again_and_rewritten(empty_cache, monkeypatch, damage):
+    load_od("stepper_card", 4)
+    [file] = _cache_files()
+    good = file.read_bytes()
+    file.write_bytes(damage(good))
+    forget_memory(monkeypatch)
+    assert state(load_od("stepper_card", 4)) == state(
+        canopen.import_od(str(eds_path("stepper_card")), 4)
+    )
+    assert (od_cache.parse_count, od_cache.disk_hits) == (2, 0)
+    assert file.read_bytes() == good  # written again, whole
+
+
+def test_a_cache_file_for_another_key_is_not_used(empty_cache, monkeypatch):
+    """A sound file whose key is not this one's (another canopen, file or format that
+    happens to sit under this name) is a miss."""
+    load_od("stepper_card", 4)
+    load_od("bldc_drive", 4)
+    stepper, bldc = (
+        od_cache._disk_path(
+            od_cache.cache_dir(),
+            od_cache._disk_key(
+                __import__("hashlib").sha256(eds_path(k).read_text().encode()).digest(), False
+            ),
+        )
+        for k in ("stepper_card", "bldc_drive")
+    )
+    stepper.write_bytes(bldc.read_bytes())  # the BLDC template under the stepper's name
+    forget_memory(monkeypatch)
+    assert (
+        load_od("stepper_card", 4)[0x1000].default
+        == canopen.import_od(str(eds_path("stepper_card")), 4)[0x1000].default
+    )
+    assert od_cache.parse_count == 3
+
+
+def test_the_key_names_canopen_python_and_the_file(monkeypatch):
+    digest = bytes(32)
+    key = od_cache._disk_key(digest, False)
+    assert canopen.__version__.encode() in key and digest.hex().encode() in key
+    assert sys.version.encode() in key
+    assert od_cache._disk_key(digest, True) != key
+    monkeypatch.setattr(od_cache, "DISK_FORMAT", od_cache.DISK_FORMAT + 1)
+    assert od_cache._disk_key(digest, False) != key
+    monkeypatch.setattr(canopen, "__version__", "0.0.0")
+    assert od_cache._disk_key(digest, False) != key
+
+
+def test_a_changed_eds_misses_the_disk_cache(tmp_path, empty_cache, monkeypatch):
+    path = tmp_path / "card.eds"
+    text = eds_path("stepper_card").read_text()
+    path.write_text(text)
+    od_cache.import_eds(path, 4)
+    path.write_text(text.replace("ParameterName=Device type", "ParameterName=Edited"))
+    forget_memory(monkeypatch)
+    assert od_cache.import_eds(path, 4)[0x1000].name == "Edited"
+    assert (od_cache.parse_count, od_cache.disk_hits) == (2, 0)
+    assert len(_cache_files()) == 2  # one template per content
+
+
+def test_an_unwritable_cache_only_costs_the_parse(tmp_path, empty_cache, monkeypatch):
+    blocked = tmp_path / "a-file"
+    blocked.write_text("")  # the cache directory would be below a file: mkdir fails
+    monkeypatch.setenv("HIL_CACHE_DIR", str(blocked))
+    assert state(load_od("pd3_daq", 9)) == state(canopen.import_od(str(eds_path("pd3_daq")), 9))
+    forget_memory(monkeypatch)
+    load_od("pd3_daq", 9)
+    assert (od_cache.parse_count, od_cache.disk_hits) == (2, 0)
+
+
+def test_the_disk_cache_can_be_turned_off(empty_cache, monkeypatch):
+    monkeypatch.setenv("HIL_CACHE_DIR", od_cache.CACHE_OFF)
+    assert od_cache.cache_dir() is None
+    load_od("robot_axes", 3)
+    forget_memory(monkeypatch)
+    load_od("robot_axes", 3)
+    assert (od_cache.parse_count, od_cache.disk_hits) == (2, 0)
+
+
+def test_a_new_process_reads_the_templates_another_wrote(tmp_path):
+    """Across processes, as ``hil up`` uses it: the second process parses nothing."""
+    env = dict(os.environ, HIL_CACHE_DIR=str(tmp_path))
+    code = (
+        "from hil.protocols import od_cache; from hil.protocols.eds import load_od; "
+        "[load_od(k, 5) for k in ('stepper_card', 'safety_plc')]; "
+        "print(od_cache.parse_count, od_cache.disk_hits)"
+    )
+    runs = [
+        subprocess.run(
+            [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+        ).stdout.split()
+        for _ in range(2)
+    ]
+    assert runs == [["2", "0"], ["0", "2"]]
