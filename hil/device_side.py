@@ -13,7 +13,9 @@ in real time (lateness, CPU, overruns: :class:`hil.clock.Ticker`).
 Idle devices in real time: after each tick the side asks every device it advanced
 when it next has work (``VirtualDevice.next_due_us``); a device is advanced again
 at the first tick at or after that time, or at the first tick after it handled a
-frame (its port marks it) or after a SYNC (all devices). The ticker sleeps until
+frame (its port marks it) or after a SYNC (all devices); a due device that only has
+its heartbeat to send sends just that (``heartbeat_tick``, CANopen nodes: no firmware
+step, the same frames at the same times). The ticker sleeps until
 the earliest due time (``Ticker.wait``: at most 100 ms, woken early by any frame a
 device handles, for the next grid slot), so an idle cell with no host costs
 nothing per millisecond. A cell with a world step or an observer (telemetry,
@@ -130,6 +132,10 @@ class DeviceSide:
         #: HIL_IDLE_TICK_ALL=1: every device every tick (the behaviour before idle
         #: devices; bench/bench_idle.py's baseline)
         self.tick_all = os.environ.get("HIL_IDLE_TICK_ALL") == "1"
+        #: a due device whose heartbeat is all its work sends only that (False: the full
+        #: advance; tests and bench/bench_idle.py compare the two)
+        self.heartbeat_fast = True
+        self._heartbeat_tick = [getattr(d, "heartbeat_tick", None) for d in self.devices]
         for device in self.devices:
             device.fault_sink = self._device_fault
             device.attach(DevicePort(self.dispatcher, device, poke))
@@ -190,10 +196,22 @@ class DeviceSide:
             now = self.clock.now_us
         due, poked, tick_all = self._due, self._poked, self.tick_all
         self._poked = set()
+        heartbeat_tick = self._heartbeat_tick if self.heartbeat_fast and not tick_all else ()
         earliest = None
         for i, device in enumerate(self.devices):
             when = due[i]
             if i in poked or (when is not None and when <= now) or tick_all:
+                if heartbeat_tick and i not in poked and heartbeat_tick[i] is not None:
+                    try:
+                        sent = heartbeat_tick[i](now)
+                    except Exception as err:  # noqa: BLE001 - one device's bug stays its own
+                        device.fault(err, "tick")
+                        sent = None
+                    if sent is not None:  # only its heartbeat was due, and it is sent
+                        due[i] = when = sent
+                        if earliest is None or when < earliest:
+                            earliest = when
+                        continue
                 try:
                     device.advance_to(now)
                 except Exception as err:  # noqa: BLE001 - one device's bug stays its own

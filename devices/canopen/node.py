@@ -436,6 +436,32 @@ class CanopenDevice(VirtualDevice):
         period_ms = self.store.get(0x1017, 0)
         self._heartbeat_due_us = self.clock.now_us + period_ms * 1000 if period_ms else None
 
+    def heartbeat_tick(self, now_us: int) -> int | None:
+        """Real time, a tick at which this node is due and no frame reached it since its last
+        advance: when its heartbeat is all it has to do, send it and return the next due
+        time (what ``advance_to`` then ``next_due_us`` would do and return); else None,
+        and nothing was done (the side advances it as usual).
+
+        "All it has to do": the heartbeat is due; outside operational (no SRDO channel,
+        no PDO polled; the PLC's producer guard only clears its scan time there); no
+        consumed heartbeat and no SDO transfer; the firmware has nothing due
+        (``firmware_due_us`` None: by its contract ``step`` over the gap is exact and its
+        outputs cannot change, so the step is left to the next advance). An idle cell's
+        real-time wake-ups are almost all this: the safety PLC's 10 ms heartbeat, every
+        node's 100 ms one (docs/realtime_idle.md)."""
+        due = self._heartbeat_due_us
+        if (
+            due is None
+            or now_us < due
+            or self.nmt_state == OPERATIONAL
+            or self._consumed
+            or self.sdo.transfer is not None
+            or self.firmware_due_us(now_us) is not None
+        ):
+            return None
+        self._run_timers(now_us)  # the heartbeat only: nothing else of it can be due
+        return self._heartbeat_due_us
+
     def _run_timers(self, now_us: int) -> None:
         due = self._heartbeat_due_us
         if due is not None and now_us >= due:
