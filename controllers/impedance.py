@@ -34,8 +34,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import minimize_scalar
-from scipy.signal import find_peaks
+
+# scipy.signal and scipy.optimize are imported where the analysis uses them: importing
+# scipy.signal pulls scipy.stats, whose distributions build their docstrings at import
+# (about 1.8 s of CPU), and the host program imports this module at set-up for the
+# control law alone.
 
 
 class ActiveImpedance:
@@ -295,6 +298,8 @@ def measured_oscillation(
         return _no_oscillation(dt, equilibrium, y[-1])
     threshold = max(noise_factor * _noise_sigma(y), 1e-9 * span)
 
+    from scipy.signal import find_peaks
+
     coarse, _ = find_peaks(y, prominence=threshold)
     if len(coarse) < 2:
         return _no_oscillation(dt, equilibrium, y[-1])
@@ -377,6 +382,8 @@ def _common_decay_equilibrium(t_max, v_max, t_min, v_min) -> float:
         weights = amplitude  # log error ~ noise / amplitude
         coef, *_ = np.linalg.lstsq(design * weights[:, None], log_amplitude * weights, rcond=None)
         return float(np.sum((weights * (design @ coef - log_amplitude)) ** 2))
+
+    from scipy.optimize import minimize_scalar
 
     margin = 1e-9 * (high - low)
     result = minimize_scalar(

@@ -54,13 +54,18 @@ import functools
 import math
 import warnings
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 import scipy.linalg
-from scipy.signal import cont2discrete
 
 from controllers.current_control import ElectricalModel
+
+# python-control (and scipy.signal, which it and cont2discrete pull, with scipy.stats:
+# about 2 s of CPU) are imported by the design-time functions that use them: a host
+# program that runs a stored design (hil.host.design_store) needs only the controller.
+if TYPE_CHECKING:
+    import control
 
 # Exceptions python-control/slycot raise when a gamma level is infeasible.
 _SYNTHESIS_FAILURES = (ArithmeticError, ValueError, np.linalg.LinAlgError)
@@ -77,12 +82,16 @@ def sensitivity_weight(
     p = 1 is the weight as the source prints it; it is tiny at every frequency
     (|W_S(j w_b)| = 1 / (sqrt(2) w_b)). p = 2 (|W_S| = 1 / sqrt(2) at w_b) is what the
     source likely meant: see `docs/current_control.md` for the check."""
+    import control
+
     w_b = 2.0 * math.pi * corner_hz
     return control.tf([w_b**numerator_power], np.polymul([1.0, shift_rad_s], [1.0, w_b]))
 
 
 def complementary_weight(sample_s: float, gain: float = 2.2) -> control.TransferFunction:
     """W_T(s) = gain T_s s / (T_s s + 1): covers |e^(-j w T_s) - 1| of a one-sample delay."""
+    import control
+
     return control.tf([gain * sample_s, 0.0], [sample_s, 1.0])
 
 
@@ -93,6 +102,8 @@ def delay_multiplicative_error(omega_rad_s, sample_s: float) -> np.ndarray:
 
 def plant_tf(model: ElectricalModel) -> control.TransferFunction:
     """G(s) = g / (L s + R): D/A volts in, motor amperes out (back-EMF left out)."""
+    import control
+
     return control.tf([model.drive_gain], [model.inductance_h, model.resistance_ohm])
 
 
@@ -153,10 +164,14 @@ class TwoDofDesign:
 
     def hinf_continuous(self) -> control.StateSpace:
         """The continuous H-infinity compensator K(s) (amperes of error -> D/A volts)."""
+        import control
+
         return control.ss(self.hinf_cont_a, self.hinf_cont_b, self.hinf_cont_c, self.hinf_cont_d)
 
     def hinf_discrete(self) -> control.StateSpace:
         """K(z), Tustin at sample_s."""
+        import control
+
         return control.ss(self.hinf_a, self.hinf_b, self.hinf_c, self.hinf_d, self.sample_s)
 
 
@@ -271,6 +286,8 @@ def hinf_synthesis(
     None when slycot reports the level as infeasible.  The norm is mixsyn's
     own ||[W1 S; W2 K S; W3 T]||_inf; the level gamma is feasible when it is < 1.
     """
+    import control
+
     epsilon = integrator_shift * 2.0 * math.pi * sensitivity_corner_hz
     plant = control.ss(plant_tf(model))
     w_s = control.ss(
@@ -331,6 +348,9 @@ def design_two_dof(
     likely meant (`sensitivity_weight`). The bisection on gamma absorbs the weight's
     scale, so both give the same K; gamma differs by the factor w_b.
     """
+    import control
+    from scipy.signal import cont2discrete
+
     if not 0.0 < feedforward_peak_fraction <= 1.0:
         raise ValueError("feedforward_peak_fraction must be in (0, 1]")
     sample_s = model.sample_s
@@ -484,6 +504,8 @@ def weighted_norms(design: TwoDofDesign, omega=None) -> dict:
 
 def closed_loop_hinf_norm(design: TwoDofDesign) -> float:
     """|| [W_S S / gamma; W_U K S; W_T T] ||_inf of the implemented K, by python-control's norm."""
+    import control
+
     plant = control.ss(plant_tf(design.model))
     k = design.hinf_continuous()
     sens = control.feedback(control.ss([], [], [], [[1.0]]), plant * k)
