@@ -23,7 +23,10 @@ the same run.
 With ``--simulated``: the same idle cell in-process on a clock that jumps from tick to
 tick (the ticker's grid and due times, no sleeping, no process around it), so the CPU
 per simulated second is split by device and does not depend on how loaded the machine
-is while it sleeps; baseline: every device every tick (HIL_IDLE_TICK_ALL's behaviour).
+is while it sleeps; baselines: heartbeats sent by the device's full advance
+(``heartbeat_fast`` off), and every device every tick (HIL_IDLE_TICK_ALL's behaviour).
+The ready line of ``--baseline`` also gives the process's CPU seconds at "ready": on a
+loaded machine the wall time to ready mostly measures the load.
 
 Target (issue items 2 and 6): idle default cell <= 2 % of a core; ready <= 1 s.
 """
@@ -56,7 +59,7 @@ def run(
     seconds: float, env_extra: dict, port: int, tree: Path = ROOT, counts: dict | None = None
 ) -> tuple[float, float, str]:
     """``hil up`` of the code in ``tree``: (% of a core after ready, ready s, ticker line);
-    ``counts`` gets ``wakeups_per_s``."""
+    ``counts`` gets ``wakeups_per_s`` and ``ready_cpu_s`` (the process's CPU at "ready")."""
     env = dict(os.environ, **env_extra)
     env["PYTHONPATH"] = str(tree)
     t0 = time.monotonic()
@@ -67,30 +70,35 @@ def run(
         env=env,
         cwd=tree,
     )
-    for line in proc.stdout:
-        if line.startswith("ready"):
-            break
-    ready_s = time.monotonic() - t0
     tck = os.sysconf("SC_CLK_TCK")
 
     def cpu() -> float:
         fields = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
         return (int(fields[11]) + int(fields[12])) / tck
 
-    c0, w0, s0 = cpu(), time.monotonic(), _wakeups(proc.pid)
+    for line in proc.stdout:
+        if line.startswith("ready"):
+            break
+    ready_s = time.monotonic() - t0
+    ready_cpu_s = cpu()  # what start-up cost, less dependent on the machine's load
+    c0, w0, s0 = ready_cpu_s, time.monotonic(), _wakeups(proc.pid)
     time.sleep(seconds)
     c1, w1, s1 = cpu(), time.monotonic(), _wakeups(proc.pid)
     if counts is not None:
         counts["wakeups_per_s"] = (s1 - s0) / (w1 - w0)
+        counts["ready_cpu_s"] = ready_cpu_s
     proc.terminate()
     out = proc.communicate(timeout=30)[0]
     ticker = next((line for line in out.splitlines() if "real-time ticker" in line), "")
     return 100 * (c1 - c0) / (w1 - w0), ready_s, ticker
 
 
-def simulated(seconds: float, tick_all: bool) -> tuple[float, float, dict]:
+def simulated(
+    seconds: float, tick_all: bool, heartbeat_fast: bool = True
+) -> tuple[float, float, dict]:
     """The idle default cell on a jumping clock: (% of a core, ticks/s, {(node, kind):
-    (advances/s, ms/s)}) over ``seconds`` of device time after 10 s of warm-up."""
+    (advances/s, heartbeat-only ticks/s, ms/s)}) over ``seconds`` of device time after 10 s
+    of warm-up."""
     import random
     import time as clock_time
 
@@ -117,8 +125,10 @@ def simulated(seconds: float, tick_all: bool) -> tuple[float, float, dict]:
     host = InprocBus(channel=channel)  # the frames' other end (queued, never read)
     side = default_cell().build_side(InprocBus(channel=channel), clock)
     side.tick_all = tick_all
+    side.heartbeat_fast = heartbeat_fast
     cost: dict[int, int] = dict.fromkeys(range(len(side.devices)), 0)
     calls = dict(cost)
+    beats = dict(cost)  # heartbeat-only ticks (CanopenDevice.heartbeat_tick that sent)
     for i, device in enumerate(side.devices):
 
         def timed(now_us, i=i, advance=device.advance_to):
@@ -128,6 +138,16 @@ def simulated(seconds: float, tick_all: bool) -> tuple[float, float, dict]:
             calls[i] += 1
 
         device.advance_to = timed
+        if side._heartbeat_tick[i] is not None:
+
+            def timed_beat(now_us, i=i, beat=side._heartbeat_tick[i]):
+                began = clock_time.thread_time_ns()
+                sent = beat(now_us)
+                cost[i] += clock_time.thread_time_ns() - began
+                beats[i] += sent is not None
+                return sent
+
+            side._heartbeat_tick[i] = timed_beat
     side.dispatcher.run_locked(lambda: [d.start() for d in side.devices])
     side.ticker = ticker = Ticker(clock, TICK_US)
     side.dispatcher.start()
@@ -146,14 +166,14 @@ def simulated(seconds: float, tick_all: bool) -> tuple[float, float, dict]:
 
     run(10_000_000)  # warm-up: the drives' coast steps of new lengths (ZOH maps, once each)
     for i in cost:
-        cost[i] = calls[i] = 0
+        cost[i] = calls[i] = beats[i] = 0
     cpu0, t0, ticks0 = clock_time.process_time(), clock.t, ticker.ticks
     run(t0 + int(seconds * 1e6))
     cpu = clock_time.process_time() - cpu0
     side.bus.shutdown()
     host.shutdown()
     by_device = {
-        (d.node_id, d.kind): (calls[i] / seconds, cost[i] / 1e6 / seconds)
+        (d.node_id, d.kind): (calls[i] / seconds, beats[i] / seconds, cost[i] / 1e6 / seconds)
         for i, d in enumerate(side.devices)
     }
     return 100 * cpu / seconds, (ticker.ticks - ticks0) / seconds, by_device
@@ -161,11 +181,16 @@ def simulated(seconds: float, tick_all: bool) -> tuple[float, float, dict]:
 
 def main_simulated(seconds: float) -> None:
     idle, ticks, by_device = simulated(seconds, tick_all=False)
+    full, _, _ = simulated(seconds, tick_all=False, heartbeat_fast=False)
     base, base_ticks, _ = simulated(min(seconds, 5.0), tick_all=True)
     print(f"idle default cell in-process, jumping clock, {seconds:g} s of device time:")
     print(f"  idle devices  {idle:5.2f} % of a core, {ticks:.0f} ticks/s")
-    for (node, kind), (advances, ms) in by_device.items():
-        print(f"    node {node:3d} {kind:13s} {advances:6.1f} advances/s {ms:6.2f} ms/s")
+    for (node, kind), (advances, beats, ms) in by_device.items():
+        print(
+            f"    node {node:3d} {kind:13s} {advances:6.1f} advances/s {beats:6.1f} "
+            f"heartbeat-only/s {ms:6.2f} ms/s"
+        )
+    print(f"  heartbeats by full advance {full:5.2f} % of a core (heartbeat_fast off)")
     print(f"  every tick    {base:5.2f} % of a core, {base_ticks:.0f} ticks/s")
     print(f"  every tick / idle devices CPU: {base / max(idle, 0.01):.1f}x")
 
@@ -188,7 +213,7 @@ def main_baseline(seconds: float, rev: str, repeat: int) -> None:
             for j, (label, tree) in enumerate(trees.items()):
                 counts: dict = {}
                 cpu, ready, _ = run(seconds, {}, 29880 + 2 * i + j, tree, counts)
-                results[label].append((cpu, ready, counts["wakeups_per_s"]))
+                results[label].append((cpu, ready, counts["wakeups_per_s"], counts["ready_cpu_s"]))
         load1 = os.getloadavg()
     print(
         f"idle hil up, default cell, {seconds:g} s after ready, {repeat} runs each, "
@@ -197,17 +222,19 @@ def main_baseline(seconds: float, rev: str, repeat: int) -> None:
     )
     medians = {}
     for label, runs in results.items():
-        cpu, ready, wake = (statistics.median(r[k] for r in runs) for k in range(3))
-        medians[label] = (cpu, ready, wake)
+        cpu, ready, wake, ready_cpu = (statistics.median(r[k] for r in runs) for k in range(4))
+        medians[label] = (cpu, ready, wake, ready_cpu)
         each = " ".join(f"{r[0]:.2f}" for r in runs)
         print(
-            f"  {label:18s} {cpu:5.2f} % of a core (runs: {each}), ready {ready:.2f} s, "
-            f"{wake:.0f} wake-ups/s"
+            f"  {label:18s} {cpu:5.2f} % of a core (runs: {each}), ready {ready:.2f} s "
+            f"({ready_cpu:.2f} s CPU), {wake:.0f} wake-ups/s"
         )
-    (cpu, ready, wake), (bcpu, bready, bwake) = medians.values()
+    (cpu, ready, wake, ready_cpu), (bcpu, bready, bwake, bready_cpu) = medians.values()
     print(
         f"  baseline / this tree: CPU {bcpu / max(cpu, 0.01):.2f}x, ready "
-        f"{bready / max(ready, 0.01):.2f}x, wake-ups {bwake / max(wake, 0.01):.2f}x"
+        f"{bready / max(ready, 0.01):.2f}x (CPU to ready "
+        f"{bready_cpu / max(ready_cpu, 0.01):.2f}x), "
+        f"wake-ups {bwake / max(wake, 0.01):.2f}x"
     )
 
 
