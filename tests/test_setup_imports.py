@@ -75,3 +75,35 @@ def test_no_scenario_set_up_loads_analysis_synthesis_or_plotting():
 
 def test_hil_up_of_the_default_cell_loads_none_of_them():
     assert _run(HIL_UP).splitlines()[-1] == "[]"
+
+
+def test_a_scenario_loads_only_its_own_host_program():
+    code = (
+        "import sys; from hil.scenario import load_scenario; "
+        "load_scenario('scenarios/jr3_payload.toml'); "
+        "print(sorted(m for m in sys.modules if m.startswith('hil.host.programs.')))"
+    )
+    loaded = _run(code).splitlines()[-1]
+    assert "hil.host.programs.jr3_payload" in loaded
+    for other in ("cell_safety", "current_loop", "impedance", "manipulator", "tentacle"):
+        assert f"hil.host.programs.{other}'" not in loaded
+
+
+def test_the_program_registry_lists_every_program_module_by_its_kind():
+    """Every module in hil/host/programs that defines a HostProgram is listed, under the
+    kind its class names (the registry checks the kind when it loads the class)."""
+    import importlib
+    import inspect
+    import pkgutil
+
+    import hil.host.programs as package
+    from hil.host.program import HostProgram
+    from hil.host.programs import PROGRAMS
+
+    defined = {}
+    for info in pkgutil.iter_modules(package.__path__):
+        module = importlib.import_module(f"{package.__name__}.{info.name}")
+        for _, cls in inspect.getmembers(module, inspect.isclass):
+            if issubclass(cls, HostProgram) and cls.__module__ == module.__name__:
+                defined[cls.kind] = cls
+    assert {kind: PROGRAMS[kind] for kind in PROGRAMS} == defined

@@ -1,33 +1,28 @@
 """Host programs of the scenarios, by kind (they use drivers and controllers only).
 
 Each is a :class:`hil.host.program.HostProgram`; a scenario names one in ``[scenario]
-program``. Importing this registry stays cheap: a program imports heavy synthesis
-(python-control, scipy.signal) only where it uses it.
+program``. :data:`PROGRAMS` imports a program's module the first time its kind is looked
+up (a scenario runs one; each program pulls its drivers and controllers), and a program
+imports heavy synthesis (python-control, scipy.signal) only where it uses it.
 """
 
-from hil.host.programs.cell_safety import CellSafetyProgram
-from hil.host.programs.current_loop import CurrentLoopProgram
-from hil.host.programs.ft_redundancy import FtRedundancyProgram
-from hil.host.programs.impact_study import ImpactStudyProgram
-from hil.host.programs.impedance import ImpedanceProgram
-from hil.host.programs.jr3_payload import Jr3PayloadProgram
-from hil.host.programs.machining import MachiningProgram
-from hil.host.programs.machining_stiffness import StiffnessCompensationProgram
-from hil.host.programs.manipulator import ManipulatorProgram
-from hil.host.programs.tentacle import TentacleProgram
-from hil.host.programs.tentacle_visual_servo import TentacleVisualServoProgram
-from hil.params import registry
+from hil.params import LazyRegistry
 
-PROGRAMS = registry(
-    CellSafetyProgram,
-    CurrentLoopProgram,
-    FtRedundancyProgram,
-    ImpactStudyProgram,
-    ImpedanceProgram,
-    Jr3PayloadProgram,
-    MachiningProgram,
-    ManipulatorProgram,
-    StiffnessCompensationProgram,
-    TentacleProgram,
-    TentacleVisualServoProgram,
+#: program kind -> its class (imported when first looked up)
+PROGRAMS = LazyRegistry(
+    {
+        "cell_safety": "hil.host.programs.cell_safety:CellSafetyProgram",
+        "current_loop": "hil.host.programs.current_loop:CurrentLoopProgram",
+        "ft_redundancy": "hil.host.programs.ft_redundancy:FtRedundancyProgram",
+        "impact_study": "hil.host.programs.impact_study:ImpactStudyProgram",
+        "impedance": "hil.host.programs.impedance:ImpedanceProgram",
+        "jr3_payload": "hil.host.programs.jr3_payload:Jr3PayloadProgram",
+        "machining": "hil.host.programs.machining:MachiningProgram",
+        "machining_stiffness": "hil.host.programs.machining_stiffness:StiffnessCompensationProgram",
+        "manipulator": "hil.host.programs.manipulator:ManipulatorProgram",
+        "tentacle": "hil.host.programs.tentacle:TentacleProgram",
+        "tentacle_visual_servo": (
+            "hil.host.programs.tentacle_visual_servo:TentacleVisualServoProgram"
+        ),
+    }
 )
