@@ -8,7 +8,8 @@ imports heavy synthesis (python-control, scipy.signal) only where it uses it.
 
 from hil.params import LazyRegistry
 
-#: program kind -> its class (imported when first looked up)
+#: program kind -> its class (imported when first looked up); in this order in
+#: docs/PARAMETERS.md
 PROGRAMS = LazyRegistry(
     {
         "cell_safety": "hil.host.programs.cell_safety:CellSafetyProgram",
@@ -18,8 +19,8 @@ PROGRAMS = LazyRegistry(
         "impedance": "hil.host.programs.impedance:ImpedanceProgram",
         "jr3_payload": "hil.host.programs.jr3_payload:Jr3PayloadProgram",
         "machining": "hil.host.programs.machining:MachiningProgram",
-        "machining_stiffness": "hil.host.programs.machining_stiffness:StiffnessCompensationProgram",
         "manipulator": "hil.host.programs.manipulator:ManipulatorProgram",
+        "machining_stiffness": "hil.host.programs.machining_stiffness:StiffnessCompensationProgram",
         "tentacle": "hil.host.programs.tentacle:TentacleProgram",
         "tentacle_visual_servo": (
             "hil.host.programs.tentacle_visual_servo:TentacleVisualServoProgram"
