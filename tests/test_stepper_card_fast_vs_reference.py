@@ -24,7 +24,7 @@ from hil.clock import SteppedClock
 from hil.protocols import cia402 as p
 from hil.protocols import stepper_card_od as card_od
 from hil.protocols.cia301 import SdoAbortError
-from hil.protocols.safe_motion import Stop
+from hil.protocols.safe_motion import SAFE_MOTION_CONFIG, Stop
 
 CYCLE_US = 1000
 CYCLES = 2500
@@ -169,3 +169,47 @@ def test_fast_card_gives_the_reference_bits(seed):
         assert state(fast) == state(reference), f"cycle {k} after {stream}"
     assert rested > CYCLES  # the rest path ran (else this test would prove nothing)
     assert slipped_at_rest > 0  # and a motor that was resting slipped
+
+
+LIMITS_MM_S = (None, 0.0, 0.3, 5.0, 20.0, 80.0, 1e9)
+
+
+@pytest.mark.parametrize("seed", [5, 6])
+def test_safety_demand_is_the_axis_methods(seed):
+    """A commissioned card's per-step safety report (``StepperCard._safety_demand``: does
+    any axis ask for more than the limit, the fastest axis's speed) against the axis
+    methods it writes out (``requests_more``, ``speed_mm_s``, as ``ReferenceStepperCard``
+    asks them), on the same card after every step of the random command stream (every
+    mode, halts, stops, csp targets beyond the limit), for limits from none to far above
+    any speed and for travels of zero, small and large."""
+    clock = SteppedClock(CYCLE_US)
+    card = StepperCard(4, clock)
+    for n in range(4):
+        card.store.write_value(p.MODES_OF_OPERATION + 0x800 * n, 0, 1)
+        for cw in (0x06, 0x07, 0x0F):
+            card.store.write_value(p.CONTROLWORD + 0x800 * n, 0, cw)
+    travels = (40.0, 0.0, 1e-3, 62.832, 5000.0)
+    command_rng, load_rng = random.Random(seed), random.Random(seed + 100)
+    outcomes = set()
+    for k in range(CYCLES):
+        for c in commands(command_rng):
+            apply(card, c)
+        for axis in card.axes:
+            axis.load_torque_nm = load_of(axis, k, load_rng)
+        clock.step()
+        card.on_sync_latched()
+        card.step(clock.now_us)
+        if k % 7 == 0:
+            n = command_rng.randrange(4)
+            card.store.set(SAFE_MOTION_CONFIG, n + 1, command_rng.choice(travels))
+        in_force = card.safety.limit_mm_s
+        for limit in LIMITS_MM_S:
+            card.safety.limit_mm_s = limit  # what the axis methods read
+            fast = card._safety_demand(limit)
+            reference = ReferenceStepperCard._safety_demand(card, limit)
+            card.safety.limit_mm_s = in_force
+            assert (fast[0], fast[1].hex()) == (reference[0], reference[1].hex()), (k, limit)
+            outcomes.add((limit, fast[0], fast[1] > 0.0))
+    # both answers and moving axes were seen (else the comparison proves little)
+    assert {o[1] for o in outcomes} == {True, False}
+    assert any(o[2] for o in outcomes)

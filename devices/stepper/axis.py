@@ -75,6 +75,9 @@ class _AxisKeys:
         self.statusword = key(p.STATUSWORD)
         self.digital_inputs = key(p.DIGITAL_INPUTS)
         self.mode = key(p.MODES_OF_OPERATION)
+        self.target_velocity = key(p.TARGET_VELOCITY)
+        self.travel = (SAFE_MOTION_CONFIG, n + 1)  # mm per revolution (the safety's unit)
+        self.steps_per_rev = (card_od.steps_per_rev_index(n), 1)
 
 
 class StepperAxis(Cia402Axis):

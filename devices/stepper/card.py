@@ -17,11 +17,21 @@ pitch of the 50-tooth motor (a multiple of 50), else 0x06090030.
 
 from __future__ import annotations
 
+import math
+
 from devices.canopen.node import CanopenDevice
 from devices.canopen.objects import one_of
 from devices.plants.stepper_motor import StepperShaft
 from devices.safe_motion import SAFETY_PLC_NODE_PARAM, NotCommissioned, SafeMotion, SafeMotionDrive
-from devices.stepper.axis import StepperAxis
+from devices.stepper.axis import (
+    _CSP,
+    _ENABLED,
+    _PP,
+    _PV,
+    SPEED_QUANTUM_MIN,
+    VELOCITY_UNIT,
+    StepperAxis,
+)
 from devices.stepper.profile import RampShape
 from hil.clock import DeviceClock
 from hil.params import Param, check_params
@@ -132,8 +142,45 @@ class StepperCard(SafeMotionDrive, CanopenDevice):
         self._step_axes(dt_us * 1e-6)
         safety = self.safety
         if safety.commissioned:
-            safety.set_clamping(any(axis.requests_more() for axis in self.axes))
-            safety.report(max(axis.speed_mm_s() for axis in self.axes))
+            clamping, speed_mm_s = self._safety_demand(safety.limit_mm_s)
+            safety.set_clamping(clamping)
+            safety.report(speed_mm_s)
+
+    def _safety_demand(self, limit_mm_s: float | None) -> tuple[bool, float]:
+        """(does any axis command more than the safety limit, the fastest axis's issued
+        speed in mm/s): ``any(axis.requests_more())`` and ``max(axis.speed_mm_s())`` in one
+        pass on ``store.values`` with keys built once (per step of a commissioned card: the
+        axis methods' calls and dictionary reads were most of its firmware's cost), the same
+        float operations in the same order (``ReferenceStepperCard`` keeps the axis methods;
+        ``tests/test_stepper_card_fast_vs_reference.py`` holds the two to the same bits)."""
+        values = self.store.values
+        clamping = False
+        fastest = None
+        for axis in self.axes:
+            keys = axis.keys
+            travel_mm = values[keys.travel]
+            steps_per_rev = values[keys.steps_per_rev]
+            mode = values[keys.mode]
+            enabled = axis.drive.state is _ENABLED
+            if not clamping and limit_mm_s is not None and enabled and not axis.halted:
+                # safe_limit_sps, written out
+                sps = limit_mm_s / travel_mm * steps_per_rev if travel_mm > 0 else 0.0
+                limit = math.floor(sps / SPEED_QUANTUM_MIN) * SPEED_QUANTUM_MIN
+                if mode == _PP:
+                    clamping = (
+                        axis.move_target is not None
+                        and not axis.profile.target_reached
+                        and axis._requested_sps() > limit
+                    )
+                elif mode == _PV:
+                    clamping = abs(values[keys.target_velocity] * VELOCITY_UNIT) > limit
+                else:
+                    clamping = mode == _CSP and axis.asks_more
+            velocity = axis.csp_velocity if (mode == _CSP and enabled) else axis.profile.velocity
+            speed = abs(velocity) * travel_mm / steps_per_rev
+            if fastest is None or speed > fastest:  # max(): the first of equal speeds
+                fastest = speed
+        return clamping, fastest
 
     def _step_axes(self, dt_s: float) -> None:
         """Each axis's firmware step; an axis at rest only holds its motor under the new load
@@ -253,6 +300,12 @@ class ReferenceStepperCard(StepperCard):
         for axis in self.axes:
             axis.advance(dt_s)
             axis.sample()
+
+    def _safety_demand(self, limit_mm_s: float | None) -> tuple[bool, float]:
+        return (
+            any(axis.requests_more() for axis in self.axes),
+            max(axis.speed_mm_s() for axis in self.axes),
+        )
 
     def on_sync_latched(self) -> None:
         for axis in self.axes:
