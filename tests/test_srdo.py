@@ -2,6 +2,8 @@
 
 import pytest
 
+from hil.protocols import srdo
+
 from hil.protocols.crc import crc16_ccitt
 from hil.protocols.srdo import (
     GFC_ID,
@@ -403,3 +405,32 @@ def test_transmission_type_is_not_hashed_but_must_be_254():
 def test_signature_rejects_malformed_configuration(comm, mapping):
     with pytest.raises(ValueError):
         srdo_signature(comm, mapping)
+
+
+def test_pair_encoding_and_check_are_the_byte_by_byte_forms():
+    """``encode_pair``/``check_pair`` (one ``bytes.translate``) give what the byte-by-byte
+    reference forms give: every byte value, every classic length, pairs that differ in one
+    bit or in length, bytearray and memoryview inputs."""
+    import random
+
+    rng = random.Random(7)
+    payloads = [bytes(range(k, k + 8)) for k in range(0, 256, 8)] + [b""]
+    payloads += [bytes(rng.randrange(256) for _ in range(rng.randrange(9))) for _ in range(400)]
+    for normal in payloads:
+        pair = srdo.encode_pair(normal)
+        assert pair == srdo.encode_pair_reference(normal)
+        assert srdo.encode_pair(bytearray(normal)) == pair
+        inverted = pair[1]
+        candidates = [inverted, bytearray(inverted), memoryview(inverted), inverted[:-1], normal]
+        candidates += [inverted + b"\xff", b"\x00" + inverted]
+        if inverted:
+            k = rng.randrange(len(inverted))
+            flipped = bytearray(inverted)
+            flipped[k] ^= 1 << rng.randrange(8)
+            candidates.append(bytes(flipped))
+        for other in candidates:
+            assert srdo.check_pair(normal, other) == srdo.check_pair_reference(normal, other)
+            assert srdo.check_pair(bytearray(normal), other) == srdo.check_pair_reference(
+                normal, other
+            )
+        assert srdo.check_pair(normal, inverted)

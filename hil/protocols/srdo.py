@@ -128,14 +128,30 @@ def is_gfc(can_id: int, data: bytes) -> bool:
     return can_id == GFC_ID and len(data) == 0
 
 
+#: byte -> its bitwise NOT, for ``bytes.translate`` (one C call per payload; a payload is
+#: inverted by every producer and checked by every consumer on each refresh)
+_NOT = bytes(b ^ 0xFF for b in range(256))
+
+
 def encode_pair(data: bytes) -> tuple[bytes, bytes]:
     """(normal, inverted) payloads: the inverted copy is the bitwise NOT of every byte."""
     normal = bytes(data)
-    return normal, bytes(b ^ 0xFF for b in normal)
+    return normal, normal.translate(_NOT)
 
 
 def check_pair(normal: bytes, inverted: bytes) -> bool:
     """True if `inverted` is exactly the bitwise NOT of `normal`, same length."""
+    return len(normal) == len(inverted) and bytes(normal).translate(_NOT) == inverted
+
+
+def encode_pair_reference(data: bytes) -> tuple[bytes, bytes]:
+    """:func:`encode_pair` byte by byte (the form before ``translate``; tests compare)."""
+    normal = bytes(data)
+    return normal, bytes(b ^ 0xFF for b in normal)
+
+
+def check_pair_reference(normal: bytes, inverted: bytes) -> bool:
+    """:func:`check_pair` byte by byte (the form before ``translate``; tests compare)."""
     return len(normal) == len(inverted) and all((a ^ b) == 0xFF for a, b in zip(normal, inverted))
 
 

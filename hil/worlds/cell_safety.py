@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from devices.bldc.drive import BldcDrive
 from devices.jr3.bridge import Jr3Bridge
 from devices.plants.human import Contact, HumanInCell
@@ -77,6 +79,31 @@ def _pick(devices, kind, node: int, what: str, rank: int = 0):
             f"cell_safety world: no {what} {'at node ' + str(node) if node else 'in the cell'}"
         )
     return found[rank]
+
+
+class PushWrench:
+    """The person's push as the JR3 at the tip measures it: ``(t_s) -> [Fx, Fy, 0, 0, 0, 0]``
+    along the push direction. ``block(times_s)`` gives a cycle's head samples at once (the
+    bridge asks so, ``devices.jr3.bridge``): outside every contact window the rows are the
+    zero push's row, built once; a block that meets a window is asked sample by sample.
+    Row k is bit for bit ``self(times_s[k])`` either way."""
+
+    def __init__(self, push_n, windows: tuple[tuple[float, float], ...], cx: float, cy: float):
+        self.push_n, self.windows, self.cx, self.cy = push_n, windows, cx, cy
+        self._rest = np.array([(cx * 0.0, cy * 0.0, 0.0, 0.0, 0.0, 0.0)] * 64, dtype=float)
+
+    def __call__(self, t: float) -> tuple[float, ...]:
+        f = self.push_n(t)
+        return (self.cx * f, self.cy * f, 0.0, 0.0, 0.0, 0.0)
+
+    def block(self, times_s) -> np.ndarray:
+        times = times_s if type(times_s) is list else np.asarray(times_s).reshape(-1).tolist()
+        n = len(times)
+        if n and n <= len(self._rest):
+            first, last = min(times), max(times)
+            if all(last < start or end <= first for start, end in self.windows):
+                return self._rest[:n].copy()  # no time in a window: push_n is 0.0 at each
+        return np.array([self(t) for t in times], dtype=float).reshape(n, 6)
 
 
 class CellSafetyWorld(World):
@@ -139,12 +166,7 @@ class CellSafetyWorld(World):
         self.x.load = lambda t, x, v: cx * push_n(t)
         self.y.load = lambda t, y, v: cy * push_n(t)
         if self.jr3 is not None:
-
-            def wrench(t: float) -> tuple[float, ...]:
-                f = push_n(t)
-                return (cx * f, cy * f, 0.0, 0.0, 0.0, 0.0)
-
-            self.jr3.wrench_source = wrench
+            self.jr3.wrench_source = PushWrench(self._push_n, self._contact_windows, cx, cy)
         self._wire_inputs(0.0)  # the PLC's terminals carry the world from power-on
 
     def _push_n(self, t: float) -> float:
