@@ -145,6 +145,8 @@ _PRESENCE_OF_CODE = {code: name for name, code in PRESENCE_STOP_CODES.items()}
 
 
 def _unknown_presence(names_: frozenset[str]) -> str | None:
+    if names_ <= PRESENCE_INPUTS:  # the common case (every scan): all known
+        return None
     unknown = sorted(map(repr, names_ - PRESENCE_INPUTS))
     if unknown:
         accepted = ", ".join(sorted(PRESENCE_INPUTS))

@@ -319,6 +319,8 @@ class CanopenDevice(VirtualDevice):
 
     def clear_errors(self, codes) -> None:
         """These errors are gone (if active): EMCY 0x0000 once no error is left."""
+        if not self.errors:  # the common case: nothing active (no set built)
+            return
         codes = {int(code) for code in codes}
         if any(code in codes for code in self.errors):
             self._drop_errors(lambda code: code in codes)

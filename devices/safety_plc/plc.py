@@ -70,6 +70,13 @@ from safety.modes import EventCode, Mode, MonitorInputs, SafetyMonitor, StopRequ
 from safety.safeguards import Safeguard
 
 _STOP_CAUSES = {code for code in EventCode if code >= 0xFF20}
+# the scan's keys and masks, bound once (the per-scan path)
+_INPUT_KEYS = tuple((od.INPUTS, sub) for sub in range(1, 9))
+_STATUS_KEYS = tuple((od.STATUS, sub) for sub in range(1, 13))
+_COMMAND_SPEED, _COMMAND_FORCE = (sm.SAFETY_COMMAND, 3), (sm.SAFETY_COMMAND, 4)
+_SAFEGUARDS_INSTALLED = (od.SAFEGUARDS_INSTALLED, 0)
+_NO_SPEED_MONITORING = ~int(Safeguard.SPEED_MONITORING)
+_NO_FORCE_TORQUE_SENSOR = ~int(Safeguard.FORCE_TORQUE_SENSOR)
 _REJECTIONS = {code for code in EventCode if code.name.startswith("REJECT_")}
 DEFAULT_SAFEGUARDS = od.DEFAULT_SAFEGUARDS  # everything M1..M3 require
 SAFEGUARDS_MAX = (1 << 20) - 1  # five categories of four bits (safety.safeguards)
@@ -127,6 +134,8 @@ class SafetyPlc(CanopenDevice):
             )
         super().__init__(node_id, clock, serial_number)
         self.monitored_nodes = nodes
+        #: (consumer SRDO number, the drive's safe-speed key) of each monitored node, by k
+        self._speed_keys = tuple((k + 2, (od.drive_speed_index(k), 1)) for k in range(len(nodes)))
         self.force_sensor_node = params["force_sensor_node"]
         self.safeguards = params["safeguards"]
         self.inputs = PlcInputs()
@@ -281,16 +290,31 @@ class SafetyPlc(CanopenDevice):
             speeds[node] = self.store.get(od.drive_speed_index(k), 1) if state == 2 else None
         return speeds
 
+    def _arm_speed(self) -> tuple[int, bool]:
+        """(the fastest valid safe speed of the monitored drives, 0 if none; are all of them
+        valid): what ``drive_speeds_mm_s`` gives the scan, without its dictionary (the
+        per-scan path; ``ReferenceSafetyPlc`` asks ``drive_speeds_mm_s``)."""
+        consumer_state, values = self.srdo.consumer_state, self.store.values
+        fastest = None
+        all_valid = True
+        for number, key in self._speed_keys:
+            if consumer_state(number) == 2:
+                speed = values[key]
+                if fastest is None or speed > fastest:  # max(): the first of equal speeds
+                    fastest = speed
+            else:
+                all_valid = False
+        return (0 if fastest is None else fastest), all_valid
+
     def _scan(self, now_us: int) -> None:
         inputs, store = self.inputs, self.store
-        speeds = self.drive_speeds_mm_s()
-        arm_speed = max((v for v in speeds.values() if v is not None), default=0)
-        effective = store.get(od.SAFEGUARDS_INSTALLED, 0)
-        if any(v is None for v in speeds.values()):
-            effective &= ~int(Safeguard.SPEED_MONITORING)
+        arm_speed, all_valid = self._arm_speed()
+        effective = store.values[_SAFEGUARDS_INSTALLED]
+        if not all_valid:
+            effective &= _NO_SPEED_MONITORING
         force_valid = self._force_valid(now_us)
         if not force_valid:
-            effective &= ~int(Safeguard.FORCE_TORQUE_SENSOR)
+            effective &= _NO_FORCE_TORQUE_SENSOR
         allowance_m = (store.get(od.SEPARATION, 1) * 1e-3) * (store.get(od.SEPARATION, 2) * 1e-3)
         distance_m = inputs.scanner_distance_m
         request = self._request
@@ -367,37 +391,35 @@ class SafetyPlc(CanopenDevice):
         )
 
     def _write_inputs(self, distance_m: float, force_valid: bool) -> None:
+        """0x2201 (the inputs as read this scan), every scan: keys built once."""
         values, i = self.store.values, self.inputs
-        for sub, value in (
-            (1, i.estop_pressed),
-            (2, i.enabling_held),
-            (3, i.mode_selector),
-            (4, i.light_curtain_interrupted),
-            (5, i.safety_mat_occupied),
-            (6, min(0xFFFF, max(0, round(distance_m * 1000)))),
-            (7, min(0xFFFF, round(self._force_n * 10))),
-            (8, force_valid),
-        ):
-            values[(od.INPUTS, sub)] = int(value)
+        k1, k2, k3, k4, k5, k6, k7, k8 = _INPUT_KEYS
+        values[k1] = int(i.estop_pressed)
+        values[k2] = int(i.enabling_held)
+        values[k3] = int(i.mode_selector)
+        values[k4] = int(i.light_curtain_interrupted)
+        values[k5] = int(i.safety_mat_occupied)
+        values[k6] = int(min(0xFFFF, max(0, round(distance_m * 1000))))
+        values[k7] = int(min(0xFFFF, round(self._force_n * 10)))
+        values[k8] = int(force_valid)
 
     def _write_status(self, out, distance_m: float, arm_speed: int) -> None:
+        """0x2202 (mode, stop, level, command, counters), every scan: keys built once."""
         values = self.store.values
-        speed = self.store.get(sm.SAFETY_COMMAND, 3)
-        for sub, value in (
-            (1, int(out.active_mode)),
-            (2, int(out.stop_request)),
-            (3, out.interaction_level),
-            (4, 0 if out.pending_mode is None else int(out.pending_mode)),
-            (5, speed),
-            (6, self.store.get(sm.SAFETY_COMMAND, 4)),
-            (7, min(0xFFFF, max(0, round(distance_m * 1000)))),
-            (8, arm_speed),
-            (9, self._last_event),
-            (10, min(0xFFFF, self.rejected_requests)),
-            (11, min(0xFFFF, self.stops)),
-            (12, min(0xFFFF, round(self._force_n * 10))),
-        ):
-            values[(od.STATUS, sub)] = value
+        pending = out.pending_mode
+        k = _STATUS_KEYS
+        values[k[0]] = int(out.active_mode)
+        values[k[1]] = int(out.stop_request)
+        values[k[2]] = out.interaction_level
+        values[k[3]] = 0 if pending is None else int(pending)
+        values[k[4]] = values[_COMMAND_SPEED]
+        values[k[5]] = values[_COMMAND_FORCE]
+        values[k[6]] = min(0xFFFF, max(0, round(distance_m * 1000)))
+        values[k[7]] = arm_speed
+        values[k[8]] = self._last_event
+        values[k[9]] = min(0xFFFF, self.rejected_requests)
+        values[k[10]] = min(0xFFFF, self.stops)
+        values[k[11]] = min(0xFFFF, round(self._force_n * 10))
 
     # --- faults and truth ------------------------------------------------------------
     def inject(self, fault: str, **params) -> None:
@@ -438,6 +460,52 @@ class SafetyPlc(CanopenDevice):
             "stop": float(self.monitor.stop),
             "force_n": self._force_n,
         }
+
+
+class ReferenceSafetyPlc(SafetyPlc):
+    """The PLC's scan I/O as it was before its keys were built once: the monitored speeds
+    as ``drive_speeds_mm_s``'s dictionary, 0x2201 and 0x2202 written from (sub, value)
+    tables. Not a device kind: the reference ``tests/test_plc_fast_vs_reference.py``
+    holds :class:`SafetyPlc` to (the same dictionary, frames and monitor state on the same
+    inputs and SRDO stream)."""
+
+    def _arm_speed(self) -> tuple[int, bool]:
+        speeds = self.drive_speeds_mm_s()
+        arm_speed = max((v for v in speeds.values() if v is not None), default=0)
+        return arm_speed, not any(v is None for v in speeds.values())
+
+    def _write_inputs(self, distance_m: float, force_valid: bool) -> None:
+        values, i = self.store.values, self.inputs
+        for sub, value in (
+            (1, i.estop_pressed),
+            (2, i.enabling_held),
+            (3, i.mode_selector),
+            (4, i.light_curtain_interrupted),
+            (5, i.safety_mat_occupied),
+            (6, min(0xFFFF, max(0, round(distance_m * 1000)))),
+            (7, min(0xFFFF, round(self._force_n * 10))),
+            (8, force_valid),
+        ):
+            values[(od.INPUTS, sub)] = int(value)
+
+    def _write_status(self, out, distance_m: float, arm_speed: int) -> None:
+        values = self.store.values
+        speed = self.store.get(sm.SAFETY_COMMAND, 3)
+        for sub, value in (
+            (1, int(out.active_mode)),
+            (2, int(out.stop_request)),
+            (3, out.interaction_level),
+            (4, 0 if out.pending_mode is None else int(out.pending_mode)),
+            (5, speed),
+            (6, self.store.get(sm.SAFETY_COMMAND, 4)),
+            (7, min(0xFFFF, max(0, round(distance_m * 1000)))),
+            (8, arm_speed),
+            (9, self._last_event),
+            (10, min(0xFFFF, self.rejected_requests)),
+            (11, min(0xFFFF, self.stops)),
+            (12, min(0xFFFF, round(self._force_n * 10))),
+        ):
+            values[(od.STATUS, sub)] = value
 
 
 class _Silenced:
