@@ -1,6 +1,7 @@
-"""The cell_safety world's push at the JR3 (``hil.worlds.cell_safety.PushWrench``): its
+"""The cell_safety world's push at the drives and the JR3 (``hil.worlds.cell_safety``):
+each drive's load is its axis's component of ``_push_n(t)``, and the JR3 source's
 ``block(times_s)`` (a cycle's head samples at once, the zero push's row outside every
-contact) gives, bit for bit, the rows of asking it sample by sample."""
+contact) gives the rows of asking it sample by sample; bit for bit."""
 
 from __future__ import annotations
 
@@ -54,3 +55,19 @@ def test_the_push_block_is_the_sample_by_sample_wrench():
             assert np.array_equal(bits(block), bits(rows)), (direction, flat[:2])
             met += bool(np.any(rows[:, :2] != 0.0))
         assert met > 50  # blocks in contact were compared too
+
+
+def test_the_drive_loads_are_the_push_along_each_axis():
+    """Each drive's load is, bit for bit, its axis's component of ``_push_n(t)``."""
+    rng = random.Random(4)
+    for direction in (180.0, 0.0, 37.0, -90.0):
+        w = world(direction)
+        cx, cy = w.push_direction
+        times = [k * 125e-6 for k in range(16000)] + [rng.uniform(0.0, 2.0) for _ in range(2000)]
+        pushed = 0
+        for t in times:
+            push = w._push_n(t)
+            assert w.x.load(t, 0.0, 0.0).hex() == (cx * push).hex()
+            assert w.y.load(t, 0.0, 0.0).hex() == (cy * push).hex()
+            pushed += push != 0.0
+        assert pushed > 1000

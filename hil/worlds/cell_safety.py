@@ -162,9 +162,8 @@ class CellSafetyWorld(World):
         angle = math.radians(params["contact_direction_deg"])
         self.push_direction = (math.cos(angle), math.sin(angle))
         cx, cy = self.push_direction
-        push_n = self._push_n
-        self.x.load = lambda t, x, v: cx * push_n(t)
-        self.y.load = lambda t, y, v: cy * push_n(t)
+        self.x.load = self._drive_load(cx)
+        self.y.load = self._drive_load(cy)
         if self.jr3 is not None:
             self.jr3.wrench_source = PushWrench(self._push_n, self._contact_windows, cx, cy)
         self._wire_inputs(0.0)  # the PLC's terminals carry the world from power-on
@@ -177,6 +176,20 @@ class CellSafetyWorld(World):
             if start <= t < end:
                 return self.human.contact_force_n(t)
         return 0.0
+
+    def _drive_load(self, component: float):
+        """A drive's load input ``(t, x, v) -> N``: the push's component along its axis,
+        ``component * _push_n(t)`` with ``_push_n``'s window test written out (the drives
+        ask at their PWM rate, about 16 times per 4 ms cycle)."""
+        windows, contact_force_n = self._contact_windows, self.human.contact_force_n
+
+        def load(t: float, x: float, v: float) -> float:
+            for start, end in windows:
+                if start <= t < end:
+                    return component * contact_force_n(t)
+            return component * 0.0
+
+        return load
 
     def step(self, now_us: int) -> None:
         if self.tentacle is not None:
