@@ -318,7 +318,9 @@ class SrdoConsumerMonitor:
         which only faults after the deadline), so a pair completing exactly at the
         deadline is in time if it is handled before the timer.
         """
-        self._advance(t_us)
+        if t_us < self._now_us:  # _advance, written out: every drive polls at every step
+            self._advance(t_us)  # raises
+        self._now_us = t_us
         if self.safe_state:
             return
         missed = []
