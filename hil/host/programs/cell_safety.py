@@ -126,6 +126,7 @@ TENTACLE_METRICS = (
     "lost_steps_total",
     "peak_load_torque_nm",
 )  # moves slowed or stopped by the PLC do not end
+_ENABLED_MASK, _ENABLED_BITS = State.OPERATION_ENABLED.value  # the statusword decoding
 STOP_CAUSE_MIN = 0xFF30  # EMCY codes of emergency-stop causes (safety.modes.EventCode)
 #: the truth this program reads (``hil.worlds.cell_safety.CellSafetyWorld.truth``)
 DISTANCE = "human.distance_m"
@@ -288,7 +289,12 @@ class CellSafetyProgram(HostProgram):
         reference = (r * math.cos(self._phase) - r, r * math.sin(self._phase))
         feedforward = (-r * w * math.sin(self._phase), r * w * math.cos(self._phase))
         for drive, p_ref, v_ff in zip(self.xy, reference, feedforward):
-            if drive.state is not State.OPERATION_ENABLED:
+            # operation enabled, decoded from the statusword's bits (State.from_statusword
+            # walks the enum's members in Python; the drives ask every cycle)
+            if (
+                drive.statusword & _ENABLED_MASK != _ENABLED_BITS
+                and drive.state is not State.OPERATION_ENABLED  # (raises on a bad word)
+            ):
                 continue
             correction = self.config["xy_gain_1_s"] * (p_ref - drive.position_m)
             drive.command_velocity((v_ff if moving else 0.0) + correction)
