@@ -44,3 +44,19 @@ def test_stepper_halt_option_is_checked_on_every_axis():
             assert write(cell, p.axis_index(p.HALT_OPTION, n), 2) is None
     finally:
         cell.close()
+
+
+def test_the_statusword_table_decodes_every_word_as_the_cia402_masks_do():
+    """``State.from_statusword`` looks bits 0-6 up in a table: for all 65536 statuswords it
+    gives the state (or the ValueError) of matching each state's (mask, value) in turn."""
+    from hil.protocols.cia402 import State
+
+    assert all(mask <= 0x7F for mask, _ in (state.value for state in State))
+    for word in range(0x10000):
+        try:
+            expected = State.from_statusword_reference(word)
+        except ValueError as err:
+            with pytest.raises(ValueError, match=str(err)):
+                State.from_statusword(word)
+        else:
+            assert State.from_statusword(word) is expected

@@ -123,6 +123,16 @@ class State(enum.Enum):
 
     @classmethod
     def from_statusword(cls, statusword: int) -> "State":
+        """The state a statusword encodes: a lookup of its bits 0-6 (drivers and programs
+        decode it every cycle), built from :meth:`from_statusword_reference`."""
+        state = _STATE_BY_BITS_0_TO_6[statusword & 0x7F]
+        if state is None:
+            raise ValueError(f"statusword 0x{statusword:04X} encodes no CiA 402 state")
+        return state
+
+    @classmethod
+    def from_statusword_reference(cls, statusword: int) -> "State":
+        """The decoding as CiA 402 tables it: the first state whose (mask, value) matches."""
         for state in cls:
             mask, value = state.value
             if statusword & mask == value:
@@ -130,6 +140,15 @@ class State(enum.Enum):
         raise ValueError(f"statusword 0x{statusword:04X} encodes no CiA 402 state")
 
 
+def _state_or_none(bits: int) -> State | None:
+    try:
+        return State.from_statusword_reference(bits)
+    except ValueError:
+        return None
+
+
+#: every state mask lies in bits 0-6, so those bits decide the state (None: no state)
+_STATE_BY_BITS_0_TO_6 = tuple(_state_or_none(bits) for bits in range(0x80))
 _FAULT_STATES = frozenset((State.FAULT, State.FAULT_REACTION_ACTIVE))
 
 
