@@ -96,6 +96,9 @@ class CyclicPdos(can.Listener):
         self.waiting: set[int] = set()
         #: notified when ``waiting`` became empty (wait on it inside ``with``)
         self.arrived = _Barrier()
+        #: COB-ID -> the callbacks ``callback(can_id, data)`` of a driver that decodes
+        #: that COB-ID's frames itself (``subscribe``); changed in place, never replaced
+        self.handlers: dict[int, tuple] = {}
 
     def claim(self, network: canopen.Network, pdo_map) -> int:
         """Take a configured TPDO's reception over from canopen; returns its COB-ID.
@@ -105,6 +108,22 @@ class CyclicPdos(can.Listener):
         if pdo_map.on_message in network.subscribers.get(cob_id, ()):
             network.unsubscribe(cob_id, pdo_map.on_message)
         return cob_id
+
+    def subscribe(self, can_id: int, callback) -> None:
+        """Hand every data frame of ``can_id`` to ``callback(can_id, data)`` here, on the bus
+        listener, not through canopen's notify chain (no timestamp, no node scanner): for
+        a driver that only needs the raw frames of a dialect's cyclic data (the JR3
+        bridge's force and moment frames). ``data`` is the frame's buffer (bytes or a
+        python-can message's bytearray): read it during the call, copy it to keep it. A
+        callback's exception is logged, as canopen's listener does."""
+        self.handlers[can_id] = self.handlers.get(can_id, ()) + (callback,)
+
+    def unsubscribe(self, can_id: int, callback) -> None:
+        callbacks = tuple(c for c in self.handlers.get(can_id, ()) if c != callback)
+        if callbacks:
+            self.handlers[can_id] = callbacks
+        else:
+            self.handlers.pop(can_id, None)
 
     def expect(self, cob_ids) -> None:
         self.expected.update(cob_ids)
@@ -128,11 +147,23 @@ class CyclicPdos(can.Listener):
         if can_id in latest:
             latest[can_id] = data
             return True
+        callbacks = self.handlers.get(can_id)
+        if callbacks is not None:
+            _call_handlers(callbacks, can_id, data)
+            return True
         return False
 
     def on_message_received(self, msg: can.Message) -> None:
         if not (msg.is_remote_frame or msg.is_error_frame or msg.is_extended_id):
             self.take(msg.arbitration_id, msg.data)
+
+
+def _call_handlers(callbacks: tuple, can_id: int, data) -> None:
+    for callback in callbacks:
+        try:
+            callback(can_id, data)
+        except Exception as err:  # noqa: BLE001 - as canopen's MessageListener: logged
+            log.error("%s", err)
 
 
 def send_cyclic(network: canopen.Network, can_id: int, data: bytes) -> None:
@@ -151,9 +182,10 @@ def feed_synchronously(network: canopen.Network, bus) -> CyclicPdos:
     data frame before any message is built), with no Notifier thread.
 
     Every frame reaches the network's :class:`CyclicPdos` first (the barrier, the latest
-    data of the claimed TPDOs); a claimed TPDO that nothing in canopen subscribes to stops
-    there. Any other data frame goes to canopen's subscribers (SDO, EMCY, heartbeats, the
-    JR3 dialect's frames) through ``network.notify`` as canopen's own ``MessageListener``
+    data of the claimed TPDOs, the drivers' own decoders of ``CyclicPdos.subscribe``); a
+    claimed or subscribed COB-ID that nothing in canopen subscribes to stops there. Any
+    other data frame goes to canopen's subscribers (SDO, EMCY, heartbeats, the JR3
+    dialect's acknowledges) through ``network.notify`` as canopen's own ``MessageListener``
     hands it over (a ``bytearray``, the receive time as the timestamp, a callback's
     exception logged), without a ``can.Message``, as long as that listener is the
     network's only one; once another listener is added (a logger, a tool), frames are
@@ -166,6 +198,7 @@ def feed_synchronously(network: canopen.Network, bus) -> CyclicPdos:
         canopen_listener = None
     cyclic = network.cyclic_pdos = CyclicPdos()  # fed here, not as a listener
     latest = cyclic.latest
+    handlers = cyclic.handlers
     take = cyclic.take
 
     def deliver(msg: can.Message) -> None:
@@ -175,6 +208,14 @@ def feed_synchronously(network: canopen.Network, bus) -> CyclicPdos:
                 return
         for listener in listeners:
             listener.on_message_received(msg)
+
+    def only_canopen() -> bool:
+        """canopen's own listener is the network's only one (notify without a message)."""
+        return (
+            canopen_listener is not None
+            and len(listeners) == 1
+            and (listeners[0] is canopen_listener)
+        )
 
     def deliver_data(can_id: int, data: bytes) -> bool:
         # CyclicPdos.take, written out: the per-frame path
@@ -187,7 +228,19 @@ def feed_synchronously(network: canopen.Network, bus) -> CyclicPdos:
             latest[can_id] = data
             if can_id not in subscribers:
                 return True
-        if canopen_listener is None or len(listeners) != 1 or listeners[0] is not canopen_listener:
+        else:
+            callbacks = handlers.get(can_id)
+            if callbacks is not None:  # a driver's own decoder (CyclicPdos.subscribe)
+                if can_id in subscribers and not only_canopen():
+                    return False  # a can.Message: take runs the callbacks, once
+                for callback in callbacks:
+                    try:
+                        callback(can_id, data)
+                    except Exception as err:  # noqa: BLE001 - as canopen's listener: logged
+                        log.error("%s", err)
+                if can_id not in subscribers:
+                    return True
+        if not only_canopen():
             return False  # a can.Message for the listeners (take runs again: same result)
         try:
             network.notify(can_id, bytearray(data), time.time())

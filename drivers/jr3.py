@@ -15,10 +15,24 @@ N·m (full scale × counts / 16384, with the full scales read from the
 bridge: forces in N, moments in 0.1 N·m on the wire). A jump in the counter is counted in
 ``lost_frames``. The driver is
 a :class:`drivers.force_torque.ForceTorqueSensor`.
+
+Receiving: the data frames are taken on the network's bus listener
+(``drivers.canopen_master.CyclicPdos.subscribe``: on a python-can bus a listener of
+canopen's Notifier, on the in-process bus fed synchronously), not through canopen's
+per-frame notify chain; a moment frame whose force frame came keeps the two frames
+(bytes) and the pair's receive time and state. They are decoded together, with one
+precompiled struct and one numpy product per batch, when the host takes them:
+``read()`` (the host loop, every cycle), ``take_samples``, ``reading``,
+``lost_frames``, ``first_counter`` and before anything that changes the decoding (a
+start, the full scales). The values are those of decoding each pair as it arrives
+(:class:`_Jr3DriverReference`, ``tests/test_jr3_driver_fast_vs_reference.py``).
+Acknowledges and the bootup stay canopen subscriptions (a few frames a run).
 """
 
 from __future__ import annotations
 
+import collections
+import struct
 import threading
 import time
 from typing import Callable
@@ -26,8 +40,13 @@ from typing import Callable
 import canopen
 import numpy as np
 
+from drivers.canopen_master import cyclic_pdos
 from drivers.force_torque import WrenchReading
 from hil.protocols import jr3_can as jr3
+
+
+_DATA = struct.Struct("<3hH")  # jr3_can.decode_data's layout: three int16 counts, the counter
+_READY = int(jr3.State.READY)
 
 
 class Jr3Error(RuntimeError):
@@ -50,18 +69,28 @@ class Jr3Driver:
         self.state: int | None = None
         self.booted = False
         self.full_scale = np.ones(6)  # N, N·m per 16384 counts, until read from the bridge
-        self.lost_frames = 0
-        self.first_counter: int | None = None
+        self._lost_frames = 0
+        self._first_counter: int | None = None
         self._acks: list[bytes] = []
         self._ack_event = threading.Condition()
         self._forces: dict[int, bytes] = {}
+        #: received pairs not yet decoded: (force frame, moment frame, receive time, state)
+        #: (a deque: appended in the receiving thread, taken in the host's)
+        self._received: collections.deque[tuple[bytes, bytes, float, int | None]] = (
+            collections.deque()
+        )
         self._pending: list[tuple[int, np.ndarray]] = []
         self._last_counter: int | None = None
         self._reading = WrenchReading(source="jr3")
         network.subscribe(jr3.cob_id(jr3.Op.ACK, node_id), self._on_ack)
-        network.subscribe(jr3.cob_id(jr3.Op.FORCES, node_id), self._on_forces)
-        network.subscribe(jr3.cob_id(jr3.Op.MOMENTS, node_id), self._on_moments)
         network.subscribe(jr3.cob_id(jr3.Op.BOOTUP, node_id), self._on_bootup)
+        self._subscribe_data(network)
+
+    def _subscribe_data(self, network: canopen.Network) -> None:
+        """The force and moment frames, on the network's bus listener (raw frames)."""
+        receiver = cyclic_pdos(network)
+        receiver.subscribe(jr3.cob_id(jr3.Op.FORCES, self.node_id), self._on_forces)
+        receiver.subscribe(jr3.cob_id(jr3.Op.MOMENTS, self.node_id), self._on_moments)
 
     # --- commands ------------------------------------------------------------------------
     def _command(self, op: int, payload: bytes = b"", wait: bool = True) -> bytes | None:
@@ -117,6 +146,7 @@ class Jr3Driver:
             raise Jr3Error(f"JR3 node 0x{self.node_id:02X}: full-scale reply without scales")
         forces = tuple(float(v) for v in forces_n)
         moments = tuple(v * jr3.MOMENT_FS_UNIT_NM for v in moments_dnm)
+        self._decode()  # the pairs received so far, at the scales they came with
         self.full_scale = np.array(forces + moments, dtype=float)
         return forces, moments
 
@@ -130,10 +160,33 @@ class Jr3Driver:
         return self.state == jr3.State.READY
 
     # --- data ------------------------------------------------------------------------------
+    @property
+    def lost_frames(self) -> int:
+        """Pairs missing from the counter's sequence since the driver was made."""
+        self._decode()
+        return self._lost_frames
+
+    @lost_frames.setter
+    def lost_frames(self, value: int) -> None:
+        self._decode()
+        self._lost_frames = value
+
+    @property
+    def first_counter(self) -> int | None:
+        """The counter of the first pair since the last start (None: none yet)."""
+        self._decode()
+        return self._first_counter
+
+    @first_counter.setter
+    def first_counter(self, value: int | None) -> None:
+        self._decode()
+        self._first_counter = value
+
     def _restart(self) -> None:
+        self._decode()  # the pairs before the start, against the counter before it
         self._forces.clear()
         self._last_counter = None
-        self.first_counter = None
+        self._first_counter = None
 
     def _on_ack(self, can_id: int, data: bytes, timestamp: float) -> None:
         with self._ack_event:
@@ -145,11 +198,88 @@ class Jr3Driver:
     def _on_bootup(self, can_id: int, data: bytes, timestamp: float) -> None:
         self.booted = True
 
-    def _on_forces(self, can_id: int, data: bytes, timestamp: float) -> None:
+    def _on_forces(self, can_id: int, data) -> None:
+        if len(data) >= 8:
+            self._forces[data[6] | data[7] << 8] = bytes(data)
+
+    def _on_moments(self, can_id: int, data) -> None:
+        if len(data) < 8:
+            return
+        forces = self._forces.pop(data[6] | data[7] << 8, None)
+        if forces is not None:
+            self._received.append((forces, bytes(data), self.clock(), self.state))
+
+    def _decode(self) -> None:
+        """The pairs received since the last call, decoded as one batch (see the module
+        docstring): counts, the wrench ``counts * full_scale / 16384`` (elementwise: the
+        bits of one pair's product), the counter's gaps, the reading of the last pair."""
+        received = self._received
+        n = len(received)
+        if not n:
+            return
+        unpack = _DATA.unpack_from
+        popleft = received.popleft
+        counts: list[int] = []
+        extend = counts.extend
+        counters: list[int] = []
+        item = None
+        for _ in range(n):
+            item = popleft()
+            f0, f1, f2, counter = unpack(item[0])
+            m0, m1, m2, _ = unpack(item[1])
+            extend((f0, f1, f2, m0, m1, m2))
+            counters.append(counter)
+        wrenches = np.array(counts, dtype=float).reshape(n, 6) * self.full_scale
+        wrenches /= jr3.FULL_SCALE_COUNTS
+        last = self._last_counter
+        lost = 0
+        for counter in counters:
+            if last is not None:
+                lost += (counter - last - 1) % 65536
+            last = counter
+        self._lost_frames += lost
+        if self._first_counter is None:
+            self._first_counter = counters[0]
+        self._last_counter = last
+        self._pending.extend(zip(counters, wrenches))
+        _forces, _moments, t_s, state = item
+        self._reading = WrenchReading(wrenches[-1], t_s, state == _READY, "jr3")
+
+    def read(self) -> None:
+        """Decode the pairs received since the last call (``take_samples``, ``reading``)."""
+        self._decode()
+
+    def take_samples(self) -> list[tuple[int, np.ndarray]]:
+        """The (counter, wrench) samples received since the last call, oldest first."""
+        self._decode()
+        samples, self._pending = self._pending, []
+        return samples
+
+    def clear_samples(self) -> None:
+        self._decode()
+        self._pending = []
+
+    @property
+    def reading(self) -> WrenchReading:
+        self._decode()
+        return self._reading
+
+
+class _Jr3DriverReference(Jr3Driver):
+    """The driver as first written: the force and moment frames through canopen's
+    subscriptions (``network.notify``), each pair decoded as its moment frame arrives,
+    one numpy product per pair. ``tests/test_jr3_driver_fast_vs_reference.py``
+    compares :class:`Jr3Driver` with it on the same frames."""
+
+    def _subscribe_data(self, network: canopen.Network) -> None:
+        network.subscribe(jr3.cob_id(jr3.Op.FORCES, self.node_id), self._on_forces_frame)
+        network.subscribe(jr3.cob_id(jr3.Op.MOMENTS, self.node_id), self._on_moments_frame)
+
+    def _on_forces_frame(self, can_id: int, data: bytes, timestamp: float) -> None:
         if len(data) >= 8:
             self._forces[jr3.decode_data(data)[1]] = bytes(data)
 
-    def _on_moments(self, can_id: int, data: bytes, timestamp: float) -> None:
+    def _on_moments_frame(self, can_id: int, data: bytes, timestamp: float) -> None:
         if len(data) < 8:
             return
         moment_counts, counter = jr3.decode_data(data[:8])
@@ -160,24 +290,9 @@ class Jr3Driver:
         wrench = counts * self.full_scale / jr3.FULL_SCALE_COUNTS
         if self._last_counter is not None:
             gap = (counter - self._last_counter - 1) % 65536
-            self.lost_frames += gap
-        if self.first_counter is None:
-            self.first_counter = counter
+            self._lost_frames += gap
+        if self._first_counter is None:
+            self._first_counter = counter
         self._last_counter = counter
         self._pending.append((counter, wrench))
         self._reading = WrenchReading(wrench, self.clock(), self.ready, "jr3")
-
-    def read(self) -> None:
-        """Nothing to decode: frames are decoded as they arrive (``take_samples``)."""
-
-    def take_samples(self) -> list[tuple[int, np.ndarray]]:
-        """The (counter, wrench) samples received since the last call, oldest first."""
-        samples, self._pending = self._pending, []
-        return samples
-
-    def clear_samples(self) -> None:
-        self._pending = []
-
-    @property
-    def reading(self) -> WrenchReading:
-        return self._reading
