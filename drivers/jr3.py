@@ -242,8 +242,8 @@ class Jr3Driver:
             self._first_counter = counters[0]
         self._last_counter = last
         self._pending.extend(zip(counters, wrenches))
-        _forces, _moments, t_s, state = item
-        self._reading = WrenchReading(wrenches[-1], t_s, state == _READY, "jr3")
+        self._last_pair = (wrenches[-1], item[2], item[3])
+        self._reading = None  # made from _last_pair when asked for
 
     def read(self) -> None:
         """Decode the pairs received since the last call (``take_samples``, ``reading``)."""
@@ -262,7 +262,11 @@ class Jr3Driver:
     @property
     def reading(self) -> WrenchReading:
         self._decode()
-        return self._reading
+        reading = self._reading
+        if reading is None:
+            wrench, t_s, state = self._last_pair
+            reading = self._reading = WrenchReading(wrench, t_s, state == _READY, "jr3")
+        return reading
 
 
 class _Jr3DriverReference(Jr3Driver):

@@ -106,6 +106,7 @@ updating, streaming goes on with the last values and a running counter
 
 from __future__ import annotations
 
+import math
 import struct
 from pathlib import Path
 from typing import Callable, Sequence
@@ -139,6 +140,7 @@ WrenchSource = Callable[[float], Sequence[float]]
 _NEVER = 1 << 62
 _ZERO6 = (0.0,) * 6
 _PACK_DATA = struct.Struct("<3hH").pack  # jr3_can.encode_data's layout
+_floor = math.floor
 
 
 def _eeprom_integers(values: Sequence[float], unit: float, what: str) -> tuple[int, int, int]:
@@ -425,26 +427,36 @@ class Jr3Bridge(VirtualDevice):
             else:
                 states, error = self._run_sample_chunks(first, n)
         taken_until = self._next_sample_us  # samples before it are taken
+        t_init = self._init_end_us()  # changes only when the initialisation completes
         while True:
-            t_init = (
-                self._init_since_us + self.init_time_us
-                if self._init_since_us is not None and self.connected
-                else _NEVER
-            )
-            t = min(t_init, self._next_due_us)
+            t = self._next_due_us
+            if t_init <= t:
+                t = t_init
             if t > now_us or (error is not None and t >= taken_until):
                 break
             if t == t_init:
                 self._complete_init()
+                t_init = self._init_end_us()
             else:
                 if states is not None:  # the state after the samples up to t
-                    self.shared = states[min(len(states) - 1, max(0, (t - first) // SAMPLE_US + 1))]
+                    k = (t - first) // SAMPLE_US + 1
+                    last = len(states) - 1
+                    self.shared = states[k if 0 <= k <= last else (0 if k < 0 else last)]
                 self._send_async_pair(t, now_us)
-                self._next_due_us = t + self.effective_period_us
+                period = self.period_us
+                self._next_due_us = t + (
+                    period if period > MIN_ASYNC_PERIOD_US else MIN_ASYNC_PERIOD_US
+                )
         if states is not None:
             self.shared = states[-1]
         if error is not None:
             raise error
+
+    def _init_end_us(self) -> int:
+        """When the initialisation under way completes (``_NEVER``: none, or held)."""
+        if self._init_since_us is not None and self.connected:
+            return self._init_since_us + self.init_time_us
+        return _NEVER
 
     def _run_idle_samples(self, n: int) -> None:
         """Real time, idle (not streaming, no world): ``n`` head samples of the zero wrench
@@ -570,13 +582,23 @@ class Jr3Bridge(VirtualDevice):
 
     def _send_pair(self) -> None:
         """The force and moment frames of the filter output (``jr3_can.encode_data``'s
-        bytes: counts rounded and saturated, the counter)."""
+        bytes: counts rounded and saturated, the counter). The rounding is ``saturate``'s
+        ``floor(x + 0.5)``; a word beyond int16 makes the pack fail, and only then are the
+        six saturated (the same bytes as saturating each first)."""
         counter = self.frame_counter
-        fx, fy, fz, mx, my, mz = map(saturate, self.shared)
-        if self.port is not None:
-            send = self.port.send
-            send(self._forces_id, _PACK_DATA(fx, fy, fz, counter))
-            send(self._moments_id, _PACK_DATA(mx, my, mz, counter))
+        fx, fy, fz, mx, my, mz = self.shared
+        try:
+            forces = _PACK_DATA(_floor(fx + 0.5), _floor(fy + 0.5), _floor(fz + 0.5), counter)
+            moments = _PACK_DATA(_floor(mx + 0.5), _floor(my + 0.5), _floor(mz + 0.5), counter)
+        except struct.error:  # a word beyond int16: saturated
+            fx, fy, fz, mx, my, mz = map(saturate, self.shared)
+            forces = _PACK_DATA(fx, fy, fz, counter)
+            moments = _PACK_DATA(mx, my, mz, counter)
+        port = self.port
+        if port is not None:
+            send = port.send
+            send(self._forces_id, forces)
+            send(self._moments_id, moments)
         self.frame_counter = (counter + 1) & 0xFFFF
 
     def _send_async_pair(self, due_us: int, now_us: int) -> None:

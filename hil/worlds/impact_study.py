@@ -125,9 +125,10 @@ class ImpactStudyWorld(World):
         history = dummy.history
         contact_force = dummy.contact_force
         times = times_s if type(times_s) is list else np.asarray(times_s, dtype=float).tolist()
-        values: list[float] = []  # the rows, flat
+        quiet = self._quiet_run(times)
+        values: list[float] = [0.0] * (6 * quiet)  # the rows, flat
         extend = values.extend
-        for t_s in times:
+        for t_s in times[quiet:] if quiet else times:
             t0 = dummy.t_s
             if t_s > t0:
                 x0, v = dummy.link_m, dummy.link_m_s
@@ -150,6 +151,43 @@ class ImpactStudyWorld(World):
                 dummy.advance(t_s, ahead, v)
             extend((0.0, 0.0, dummy.force_at(t_s), 0.0, 0.0, 0.0))
         return np.array(values).reshape(len(times), 6)
+
+    def _quiet_run(self, times: list[float]) -> int:
+        """The leading samples of ``times`` that take :meth:`block`'s quiet branch, taken
+        at once; returns how many. A dummy at rest, out of contact, stays so while the
+        extrapolated link is short of the skin: each sample only moves the link
+        (``ahead``, from the previous one's, as one by one), with compression <= 0
+        (``ahead - surface - 0.0``) and so the force 0.0; the dummy's state is set
+        once, to the last sample's, and each sample's history entry is (t, 0.0)."""
+        dummy = self.dummy
+        x, v = dummy.link_m, dummy.link_m_s
+        surface = dummy.p.surface_m
+        if not (
+            x != -math.inf
+            and dummy.arm_m == 0.0
+            and dummy.arm_m_s == 0.0
+            and dummy.compression_m <= 0.0
+            and x <= surface
+        ):
+            return 0
+        t0 = dummy.t_s
+        append = dummy.history.append
+        k = 0
+        for t_s in times:
+            if not t_s > t0:
+                break
+            ahead = x + v * (t_s - t0)
+            if ahead > surface:
+                break
+            append((t_s, 0.0))
+            t0, x = t_s, ahead
+            k += 1
+        if k:
+            dummy.peak_force_n = 0.0
+            dummy.t_s, dummy.link_m = t0, x
+            dummy.compression_m = x - surface - dummy.arm_m
+            dummy.force_n = 0.0
+        return k
 
     def step(self, now_us: int) -> None:
         pass  # the drive's PWM steps and the head's samples advance the dummy

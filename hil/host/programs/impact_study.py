@@ -105,6 +105,9 @@ PROGRAM_SCHEMA = {
 TRUE_WORK, TRUE_PEAK = "dummy.work_mj", "dummy.peak_force_n"
 #: the force before a strike's nominal contact, less this, is its baseline (nothing touches)
 BASELINE_MARGIN_S = 0.01
+#: operation enabled in the statusword (no other state's bits match: State's decoding,
+#: without its walk over the enum every cycle)
+_ENABLED_MASK, _ENABLED_BITS = State.OPERATION_ENABLED.value
 
 
 class Segment:
@@ -275,7 +278,7 @@ class ImpactStudyProgram(HostProgram):
             self.jr3.start_async(config["jr3_cutoff_hz"], config["jr3_period_us"])  # zeroes the
             self._stream_start_s = t_s  # offsets: no contact yet
             self._streaming = True
-        if link.state is State.OPERATION_ENABLED:
+        if link.statusword & _ENABLED_MASK == _ENABLED_BITS:  # operation enabled
             period = self.loop.period_us * 1e-6
             if t_s < config["first_strike_s"]:  # from where it stands to home, linearly
                 share = min(1.0, t_s / config["first_strike_s"])
@@ -285,12 +288,23 @@ class ImpactStudyProgram(HostProgram):
             link.command_position(target)
         self.rows.append((t_s, self.reference_m(t_s), link.position_m))
         if self._streaming:
-            period = self.config["jr3_period_us"] * 1e-6
-            for counter, wrench in self.jr3.take_samples():  # timed by the bridge's counter,
-                if self._counter is not None:  # unwrapped (uint16: 16.4 s at 250 us)
-                    self._pairs += (counter - self._counter) % 65536
-                self._counter = counter
-                self.forces.append((self._stream_start_s + self._pairs * period, float(wrench[2])))
+            samples = self.jr3.take_samples()
+            if samples:
+                self._take_forces(samples)
+
+    def _take_forces(self, samples) -> None:
+        """Each pair's F_z at its time, from the bridge's counter (unwrapped: uint16 is
+        16.4 s at 250 us) since the stream's start."""
+        period = self.config["jr3_period_us"] * 1e-6
+        start = self._stream_start_s
+        last, pairs = self._counter, self._pairs
+        append = self.forces.append
+        for counter, wrench in samples:
+            if last is not None:
+                pairs += (counter - last) % 65536
+            last = counter
+            append((start + pairs * period, float(wrench[2])))
+        self._counter, self._pairs = last, pairs
 
     def host_values(self) -> dict[str, float]:
         if not self.rows:
