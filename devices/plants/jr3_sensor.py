@@ -201,6 +201,16 @@ def _ema_states(values: list, a: float, f, o) -> list[tuple]:
     states = []
     append = states.append
     it = iter(values)
+    if a == 1.0:  # the filter off (cut-off 0): 1.0 * x is x for every float, so left out
+        for d0, d1, d2, d3, d4, d5 in zip(it, it, it, it, it, it):
+            f0 = f0 + ((d0 - o0) - f0)
+            f1 = f1 + ((d1 - o1) - f1)
+            f2 = f2 + ((d2 - o2) - f2)
+            f3 = f3 + ((d3 - o3) - f3)
+            f4 = f4 + ((d4 - o4) - f4)
+            f5 = f5 + ((d5 - o5) - f5)
+            append((f0, f1, f2, f3, f4, f5))
+        return states
     for d0, d1, d2, d3, d4, d5 in zip(it, it, it, it, it, it):
         f0 = f0 + a * ((d0 - o0) - f0)
         f1 = f1 + a * ((d1 - o1) - f1)
