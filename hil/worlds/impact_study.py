@@ -174,7 +174,7 @@ class ImpactStudyWorld(World):
         append = dummy.history.append
         k = 0
         for t_s in times:
-            if not t_s > t0:
+            if not t_s > t0 or x == -math.inf:  # (a link at -inf goes through advance)
                 break
             ahead = x + v * (t_s - t0)
             if ahead > surface:
