@@ -46,13 +46,15 @@ def test_stepper_halt_option_is_checked_on_every_axis():
         cell.close()
 
 
-def test_the_statusword_table_decodes_every_word_as_the_cia402_masks_do():
-    """``State.from_statusword`` looks bits 0-6 up in a table: for all 65536 statuswords it
-    gives the state (or the ValueError) of matching each state's (mask, value) in turn."""
+def test_the_statusword_table_decodes_as_the_cia402_masks_do():
+    """``State.from_statusword`` looks bits 0-6 up in a table: for every pattern of bits 0-6
+    under several patterns of bits 7-15 it gives the state (or the ValueError) of matching
+    each state's (mask, value) in turn (no mask reaches beyond bit 6)."""
     from hil.protocols.cia402 import State
 
     assert all(mask <= 0x7F for mask, _ in (state.value for state in State))
-    for word in range(0x10000):
+    high_bits = (0x0000, 0x0080, 0x0200, 0x0400, 0x5500, 0xAA80, 0xFF80)
+    for word in (high | low for high in high_bits for low in range(0x80)):
         try:
             expected = State.from_statusword_reference(word)
         except ValueError as err:
