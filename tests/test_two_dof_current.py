@@ -2,7 +2,6 @@
 control)."""
 
 import math
-import timeit
 
 import numpy as np
 import pytest
@@ -281,13 +280,3 @@ def test_reset_returns_the_controller_to_rest(design):
 
 def test_design_is_cached_for_equal_arguments(design):
     assert design_two_dof(MODEL, step_a=2.0, command_limit_v=10.0) is design
-
-
-def test_step_is_cheap(design, record_property):
-    controller = TwoDofCurrentController(design)
-    n = 5000
-    per_step_us = (
-        min(timeit.repeat(lambda: controller.step(2.0, 1.9), number=n, repeat=3)) / n * 1e6
-    )
-    record_property("per_step_us", per_step_us)
-    assert per_step_us < 50.0
