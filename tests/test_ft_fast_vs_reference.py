@@ -26,7 +26,13 @@ import pytest
 
 from controllers import ft_redundancy as ftr
 from devices.pd3.daq import Pd3Daq, ReferencePd3Daq
-from devices.plants.pd3_sensor import FAULT_PARAMS, Pd3Array, Pd3Spec, ReferencePd3Array
+from devices.plants.pd3_sensor import (
+    FAULT_PARAMS,
+    Pd3Array,
+    Pd3Channel,
+    Pd3Spec,
+    ReferencePd3Array,
+)
 from devices.plants.shell_end_effector import ShellEndEffector, ShellGeometry
 from hil.clock import SteppedClock
 from hil.protocols import pd3_daq_od as od
@@ -197,6 +203,26 @@ def test_the_array_draws_the_normals_nine_at_a_time_would_give():
         twin.uniform(500.0, 900.0), twin.uniform(-0.02, 0.02), twin.uniform(0.0, 0.02)
     drawn = [array._normals(9) for _ in range(300)]
     assert drawn == [twin.standard_normal(9).tolist() for _ in range(300)]
+
+
+def test_the_arrays_open_circuit_list_is_replaced_not_written_when_a_fault_changes():
+    """The world hands the DAQ the array's own open-circuit list every sample: a list it was
+    given keeps its values, and a fault that starts or ends gives a new list."""
+    array = Pd3Array(rng=np.random.default_rng(3))
+    given = array.open_circuit_list()
+    array.step_list([1.0] * 9, 1e-3, 1e-3)
+    assert array.open_circuit_list() is given
+    array.channels[4].inject("disconnected", 0.0)
+    now = array.open_circuit_list()
+    assert given == [False] * 9 and now == [i == 4 for i in range(9)]
+    assert array.channels[4].open_circuit and array.open_circuit.tolist() == now
+    array.channels[2].inject("stuck", 0.0)  # not an open circuit: the same list
+    assert array.open_circuit_list() is now
+    array.channels[4].clear_fault()
+    assert now == [i == 4 for i in range(9)] and array.open_circuit_list() == [False] * 9
+    lone = Pd3Channel(rng=np.random.default_rng(3))  # a channel outside an array: its own slot
+    lone.inject("disconnected", 0.0)
+    assert lone.open_circuit and lone.step(1.0, 1e-3, 1e-3) == 0.0 and not array.channels[0].fault
 
 
 # --- the estimator ------------------------------------------------------------------

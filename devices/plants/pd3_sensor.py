@@ -107,6 +107,25 @@ class Pd3Spec:
         return 1.0 / (2.0 * math.pi * self.bandwidth_hz)
 
 
+class _ChannelBank:
+    """The per-sample state of n channels as parallel lists (struct of arrays): what
+    :meth:`Pd3Array.step_list` reads and writes in one loop over lists, not nine objects'
+    attributes. A channel reads and writes its own slot through properties; a lone
+    channel has a bank of one. The step replaces the state lists whole (nothing keeps
+    one across a step), and :attr:`open_circuit` is replaced, never changed in place, when
+    a fault starts or ends: a caller may keep the list it was given."""
+
+    __slots__ = ("filtered_n", "play_fs", "last_mv", "over_range", "fault", "open_circuit")
+
+    def __init__(self, n: int):
+        self.filtered_n = [0.0] * n  # low-pass state: the force the sensing element reports
+        self.play_fs = [0.0] * n  # play-operator output
+        self.last_mv = [0.0] * n
+        self.over_range = [False] * n
+        self.fault: list[str | None] = [None] * n
+        self.open_circuit = [False] * n
+
+
 class Pd3Channel:
     """One axis of a PD3: `step` turns the true force [N] into the bridge mV."""
 
@@ -123,7 +142,7 @@ class Pd3Channel:
         drawn_n = float(rng.uniform(-spec.linearity_fs, spec.linearity_fs))
         drawn_h = float(rng.uniform(0.0, spec.hysteresis_fs))
         self.spec = spec
-        self.sensitivity_mv_per_fs = (
+        self._sensitivity_mv_per_fs = (
             drawn_mv if sensitivity_mv_per_fs is None else float(sensitivity_mv_per_fs)
         )
         if self.sensitivity_mv_per_fs <= 0.0:
@@ -146,15 +165,68 @@ class Pd3Channel:
         self._noise_fs = spec.noise_n * self._inv_fs
         self._dt_s = -1.0
         self._gain = 0.0
-        self.filtered_n = 0.0  # low-pass state: the force the sensing element reports
-        self._play_fs = 0.0  # play-operator output
-        self._last_mv = 0.0
-        self.open_circuit = False
-        self.over_range = False
-        self.fault: str | None = None
+        self._bank, self._slot = _ChannelBank(1), 0  # the state (Pd3Array gives its own bank)
         self.fault_params: dict[str, object] = {}
         self._fault_t_s = 0.0
         self._held_mv = 0.0
+
+    @property
+    def sensitivity_mv_per_fs(self) -> float:
+        """Bridge output per full scale [mV/FS] (fixed at construction: an array reads it once)."""
+        return self._sensitivity_mv_per_fs
+
+    # the state, in the bank's slot of this channel
+    @property
+    def filtered_n(self) -> float:
+        """The low-pass state: the force the sensing element reports [N]."""
+        return self._bank.filtered_n[self._slot]
+
+    @filtered_n.setter
+    def filtered_n(self, value: float) -> None:
+        self._bank.filtered_n[self._slot] = value
+
+    @property
+    def _play_fs(self) -> float:
+        return self._bank.play_fs[self._slot]
+
+    @_play_fs.setter
+    def _play_fs(self, value: float) -> None:
+        self._bank.play_fs[self._slot] = value
+
+    @property
+    def _last_mv(self) -> float:
+        return self._bank.last_mv[self._slot]
+
+    @_last_mv.setter
+    def _last_mv(self, value: float) -> None:
+        self._bank.last_mv[self._slot] = value
+
+    @property
+    def over_range(self) -> bool:
+        """The last output was at the amplifier rail."""
+        return self._bank.over_range[self._slot]
+
+    @over_range.setter
+    def over_range(self, value: bool) -> None:
+        self._bank.over_range[self._slot] = value
+
+    @property
+    def fault(self) -> str | None:
+        """The present fault's name (None: healthy); set by :meth:`inject`, :meth:`clear_fault`."""
+        return self._bank.fault[self._slot]
+
+    @property
+    def open_circuit(self) -> bool:
+        """The DAQ sees no bridge excitation current (wire cut)."""
+        return self._bank.open_circuit[self._slot]
+
+    def _set_fault(self, fault: str | None) -> None:
+        bank, slot = self._bank, self._slot
+        bank.fault[slot] = fault
+        open_circuit = fault == "disconnected"
+        if bank.open_circuit[slot] != open_circuit:
+            bank.open_circuit = bank.open_circuit.copy()  # a new list: see _ChannelBank
+            bank.open_circuit[slot] = open_circuit
 
     def to_newtons(self, mv: float) -> float:
         """The ideal-line force of a reading [mV -> N] (nominal sensitivity, no error model)."""
@@ -248,14 +320,14 @@ class Pd3Channel:
             )
         if fault == "noise_burst" and not merged["rms_n"] >= 0.0:
             raise ValueError(f"noise_burst rms_n must be >= 0, got {merged['rms_n']!r}")
-        self.fault, self.fault_params, self._fault_t_s = fault, merged, float(t_s)
+        self.fault_params, self._fault_t_s = merged, float(t_s)
+        self._set_fault(fault)
         self._held_mv = self._last_mv
-        self.open_circuit = fault == "disconnected"
 
     def clear_fault(self) -> None:
         """Back to the healthy channel (the sensing element's state was kept)."""
-        self.fault, self.fault_params = None, {}
-        self.open_circuit = False
+        self.fault_params = {}
+        self._set_fault(None)
 
 
 NORMALS_AHEAD = 64
@@ -292,6 +364,23 @@ class Pd3Array:
             )
             for i in range(n)
         ]
+        self._n = n
+        self._bank = _ChannelBank(n)  # the channels' state, in parallel lists
+        for slot, ch in enumerate(self.channels):
+            ch._bank, ch._slot = self._bank, slot  # (new channels: the same zero state)
+        #: per channel what a sample reads of it (fixed at construction): 1/FS, the cubic's
+        #: coefficient, the half play, the sensitivity, the noise in FS, the rail in mV
+        self._constants = [
+            (
+                ch._inv_fs,
+                ch._cubic,
+                ch._half_play_fs,
+                ch.sensitivity_mv_per_fs,
+                ch._noise_fs,
+                ch.rail_mv,
+            )
+            for ch in self.channels
+        ]
 
     def channel(self, sensor: int, axis: int) -> Pd3Channel:
         return self.channels[sensor * self.axes + axis]
@@ -302,46 +391,52 @@ class Pd3Array:
 
     def step_list(self, forces_n, dt_s: float, t_s: float) -> list[float]:
         """:meth:`step` as a list of floats: the per-sample form (the world calls it every
-        ADC sample). Each channel's ``Pd3Channel._advance`` written out in one loop, the
-        same operations in the same order (``ReferencePd3Array`` calls the method; the
-        two agree bit for bit, ``tests/test_ft_fast_vs_reference.py``)."""
+        ADC sample). Each channel's ``Pd3Channel._advance`` written out in one loop over the
+        bank's parallel lists (state) and the constants' tuples, the same operations in the
+        same order (``ReferencePd3Array`` calls the method; the two agree bit for bit,
+        ``tests/test_ft_fast_vs_reference.py``)."""
         forces = forces_n.tolist() if isinstance(forces_n, np.ndarray) else list(forces_n)
-        channels = self.channels
-        if len(forces) != len(channels):
-            raise ValueError(f"forces_n must have {len(channels)} entries, got {len(forces)}")
-        normals = self._normals(len(channels))
+        if len(forces) != self._n:
+            raise ValueError(f"forces_n must have {self._n} entries, got {len(forces)}")
+        normals = self._normals(self._n)
         gain = self._gains.get(dt_s)
         if gain is None:
             if not dt_s >= 0.0:
                 raise ValueError("dt_s must be >= 0 (0: sample without advancing the filter)")
             gain = self._gains[dt_s] = -math.expm1(-dt_s / self.spec.time_constant_s)
         rail_fs = self.spec.rail_fs
-        out = []
-        for ch, force_n, unit_normal in zip(channels, forces, normals):
-            y = ch.filtered_n
-            y = ch.filtered_n = y + gain * (force_n - y)
-            x = y * ch._inv_fs
+        bank = self._bank
+        filtered, play, out, over = [], [], [], []
+        for force_n, y, p, unit_normal, (inv_fs, cubic, h, sens, noise_fs, rail), fault in zip(
+            forces, bank.filtered_n, bank.play_fs, normals, self._constants, bank.fault
+        ):
+            y += gain * (force_n - y)
+            filtered.append(y)
+            x = y * inv_fs
             x = rail_fs if x > rail_fs else -rail_fs if x < -rail_fs else x
-            g = x + ch._cubic * (x - x * x * x)
-            p, h = ch._play_fs, ch._half_play_fs
+            g = x + cubic * (x - x * x * x)
             if g - h > p:
-                p = ch._play_fs = g - h
+                p = g - h
             elif g + h < p:
-                p = ch._play_fs = g + h
-            fault = ch.fault
+                p = g + h
+            play.append(p)
             if fault is None:
-                mv = ch.sensitivity_mv_per_fs * (p + ch._noise_fs * unit_normal)
+                mv = sens * (p + noise_fs * unit_normal)
             else:
-                mv = ch._faulted_mv(fault, p, ch._noise_fs * unit_normal, unit_normal, t_s)
-            rail = ch.rail_mv
+                mv = self.channels[len(out)]._faulted_mv(
+                    fault, p, noise_fs * unit_normal, unit_normal, t_s
+                )
             if mv >= rail:
-                mv, ch.over_range = rail, True
+                mv = rail
+                over.append(True)
             elif mv <= -rail:
-                mv, ch.over_range = -rail, True
+                mv = -rail
+                over.append(True)
             else:
-                ch.over_range = False
-            ch._last_mv = mv
+                over.append(False)
             out.append(mv)
+        bank.filtered_n, bank.play_fs, bank.over_range = filtered, play, over
+        bank.last_mv = out.copy()  # the caller may write its list (the world's reads_n)
         return out
 
     def _normals(self, n: int) -> list[float]:
@@ -357,8 +452,9 @@ class Pd3Array:
         return block[at : at + n]
 
     def open_circuit_list(self) -> list[bool]:
-        """:attr:`open_circuit` as a list (per sample)."""
-        return [ch.open_circuit for ch in self.channels]
+        """:attr:`open_circuit` as a list (per sample): the bank's own list, replaced when a
+        fault starts or ends, so the same object while none does (do not write to it)."""
+        return self._bank.open_circuit
 
     @property
     def open_circuit(self) -> np.ndarray:
