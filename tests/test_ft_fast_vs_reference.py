@@ -33,10 +33,23 @@ from devices.plants.pd3_sensor import (
     Pd3Spec,
     ReferencePd3Array,
 )
-from devices.plants.shell_end_effector import ShellEndEffector, ShellGeometry
+from devices.plants.shell_end_effector import (
+    PlanarEndEffector,
+    ReferencePlanarEndEffector,
+    ShellEndEffector,
+    ShellGeometry,
+)
 from hil.clock import SteppedClock
 from hil.protocols import pd3_daq_od as od
-from hil.worlds.ft import FtShellWorld, applied_wrench, tilt_rad
+from hil.worlds.ft import (
+    PLANAR_CHANNELS,
+    FtShellWorld,
+    applied_wrench,
+    tilt_rad,
+    wave_terms,
+    wave_wrench,
+    wave_wrench_of,
+)
 
 N = od.N_CHANNELS
 
@@ -364,3 +377,38 @@ def test_the_shell_world_evaluates_its_schedule_as_at_every_sample():
             sensitivity = world.sensors.channels[4].sensitivity_mv_per_fs
             assert millivolts[4] == 2.0 / 15.0 * sensitivity
         assert open_circuit == [False] * N
+
+
+# --- the planar world ----------------------------------------------------------------
+
+
+def test_the_planar_disc_step_is_the_two_products_and_their_sum():
+    """``affine_step`` against the fixed-order products Phi x and Gamma u summed after:
+    the disc's state over changing step lengths and wrenches, bit for bit."""
+    fast, ref = PlanarEndEffector(), ReferencePlanarEndEffector()
+    rng = np.random.default_rng(11)
+    for k in range(600):
+        dt_s = (1e-3, 0.999e-3, 2.5e-3, 0.0, 1e-3 / 3)[k % 5] if k % 11 else 1e-3
+        wrench = (rng.normal(0.0, 2.0, 3) * (0.0 if k % 97 == 5 else 1.0)).tolist()
+        fast.step(wrench, dt_s)
+        ref.step(wrench, dt_s)
+        assert same_bits(fast._state, ref._state), f"step {k}"
+        forces = [0.0] * 9
+        for channel, force in zip(PLANAR_CHANNELS, ref.channel_forces_list()):
+            forces[channel] = force
+        assert same_bits(fast.channel_forces_xy0(), forces)
+    with pytest.raises(ValueError, match="dt_s"):
+        fast.step([0.0, 0.0, 0.0], -1e-3)
+
+
+def test_the_planar_worlds_waves_are_wave_wrench():
+    waves = [
+        {"component": "fx", "amplitude": 1.0, "omega_rad_s": 1.0, "shape": "sin"},
+        {"component": "fy", "amplitude": 1.0, "omega_rad_s": 1.3, "shape": "cos"},
+        {"component": "mz", "amplitude": 0.1, "omega_rad_s": 0.1, "shape": "sin"},
+        {"component": "fx", "amplitude": -0.3, "omega_rad_s": 7.0, "shape": "cos"},
+    ]
+    terms = wave_terms(waves)
+    for k in range(2000):
+        t_s = k * 1.7e-3
+        assert same_bits(wave_wrench_of(terms, t_s), wave_wrench(waves, t_s)), f"t = {t_s}"

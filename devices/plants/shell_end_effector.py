@@ -92,6 +92,37 @@ from devices.plants._fixed_order import matvec
 GRAVITY_M_S2 = 9.81
 
 
+def _row_sums(matrix, names: list[str]) -> list[str]:
+    """Each row of ``matrix`` as the expression ``matvec`` compiles for it: ``a * x`` terms of
+    the non-zero entries (repr: exact), summed left to right; ``0.0`` for a row of zeros."""
+    return [
+        " + ".join(f"{float(a)!r} * {x}" for a, x in zip(row, names) if float(a) != 0.0) or "0.0"
+        for row in np.asarray(matrix, dtype=float).tolist()
+    ]
+
+
+def affine_step(phi, gamma):
+    """``x' = Phi x + Gamma u`` in one compiled function of (x, u) returning a list: row i is
+    ``(Phi_i x) + (Gamma_i u)``, each product the expression of ``matvec`` (the same terms in
+    the same order), so the result is, bit for bit, ``[a + b for a, b in zip(matvec(Phi)(x),
+    matvec(Gamma)(u))]`` (``ReferencePlanarEndEffector.step``) without the two tuples."""
+    phi, gamma = np.asarray(phi, dtype=float), np.asarray(gamma, dtype=float)
+    if phi.ndim != 2 or gamma.ndim != 2 or phi.shape[0] != gamma.shape[0]:
+        raise ValueError("affine_step needs Phi (n x n) and Gamma (n x m) with n rows each")
+    if not (np.isfinite(phi).all() and np.isfinite(gamma).all()):
+        raise ValueError("affine_step needs finite entries")
+    xs = [f"x{j}" for j in range(phi.shape[1])]
+    us = [f"u{j}" for j in range(gamma.shape[1])]
+    rows = [f"({a}) + ({b})" for a, b in zip(_row_sums(phi, xs), _row_sums(gamma, us))]
+    source = (
+        f"def step(x, u):\n    {', '.join(xs)}, = x\n    {', '.join(us)}, = u\n"
+        f"    return [{', '.join(rows)}]\n"
+    )
+    scope: dict = {}
+    exec(compile(source, "<fixed-order affine step>", "exec"), scope)
+    return scope["step"]
+
+
 def _skew(v) -> np.ndarray:
     """[v]x: the matrix with [v]x w = v x w."""
     x, y, z = v
@@ -331,6 +362,7 @@ class PlanarEndEffector:
         self._force_map = np.hstack([stiffness_n_m * a, damping_ns_m * a])  # (6, 6)
         self._forces = matvec(self._force_map)  # per step in a fixed order (no BLAS)
         self._zoh: dict[float, tuple] = {}  # dt -> fixed-order Phi, Gamma
+        self._steps: dict[float, object] = {}  # dt -> the compiled x' = Phi x + Gamma u
         self._state = [0.0] * 6  # [x, y, theta, vx, vy, omega], plain floats (per step)
 
     @property
@@ -355,20 +387,26 @@ class PlanarEndEffector:
         """Set [x, y, theta, vx, vy, omega] (default: at rest, springs relaxed)."""
         self.state = np.zeros(6) if state is None else state
 
+    def _discretised(self, dt_s: float) -> np.ndarray:
+        """The zero-order-hold [Phi Gamma] (6 x 9) over dt_s: expm of the augmented system."""
+        if not dt_s >= 0.0:
+            raise ValueError("dt_s must be >= 0")
+        augmented = np.zeros((9, 9))
+        augmented[:6, :6], augmented[:6, 6:] = self._a_c, self._b_c
+        return expm(augmented * dt_s)[:6]
+
     def step(self, wrench_xy_m, dt_s: float) -> None:
-        """Advance by dt_s with the wrench (F_x, F_y [N], M [N*m]) at the centre held (exact)."""
-        zoh = self._zoh.get(dt_s)
-        if zoh is None:
-            if not dt_s >= 0.0:
-                raise ValueError("dt_s must be >= 0")
-            augmented = np.zeros((9, 9))
-            augmented[:6, :6], augmented[:6, 6:] = self._a_c, self._b_c
-            phi = expm(augmented * dt_s)
-            zoh = self._zoh[dt_s] = (matvec(phi[:6, :6]), matvec(phi[:6, 6:]))
-        phi, gamma = zoh
+        """Advance by dt_s with the wrench (F_x, F_y [N], M [N*m]) at the centre held (exact).
+
+        Per sample: one compiled affine step (``affine_step``); ``ReferencePlanarEndEffector``
+        keeps the two products and their sum, the same bits."""
+        step = self._steps.get(dt_s)
+        if step is None:
+            zoh = self._discretised(dt_s)
+            step = self._steps[dt_s] = affine_step(zoh[:, :6], zoh[:, 6:])
         if type(wrench_xy_m) is not list or len(wrench_xy_m) != 3:
             wrench_xy_m = np.asarray(wrench_xy_m, dtype=float).reshape(3).tolist()
-        self._state = [a + b for a, b in zip(phi(self._state), gamma(wrench_xy_m))]
+        self._state = step(self._state, wrench_xy_m)
 
     def channel_forces(self) -> np.ndarray:
         """Spring + damper force (6) on each sensor: sensor 0 x, y, sensor 1 x, y, ..."""
@@ -377,6 +415,12 @@ class PlanarEndEffector:
     def channel_forces_list(self) -> list[float]:
         """:meth:`channel_forces` as a list of floats (per step)."""
         return list(self._forces(self._state))
+
+    def channel_forces_xy0(self) -> list[float]:
+        """:meth:`channel_forces` as nine floats, sensor s's x and y at 3s and 3s + 1 and
+        0.0 at 3s + 2 (the layout of a 3-axis array whose z axes carry nothing; per step)."""
+        x0, y0, x1, y1, x2, y2 = self._forces(self._state)
+        return [x0, y0, 0.0, x1, y1, 0.0, x2, y2, 0.0]
 
     def static_t(self) -> np.ndarray:
         """T (3x6): the wrench (F_x, F_y, M) at the centre of the channel forces."""
@@ -388,3 +432,19 @@ class PlanarEndEffector:
             math.sqrt(self.translation_stiffness_n_m / self.mass_kg),
             math.sqrt(self.rotation_stiffness_n_m_rad / self.inertia_kg_m2),
         )
+
+
+class ReferencePlanarEndEffector(PlanarEndEffector):
+    """The disc stepped by the two fixed-order products and their sum (the form before
+    ``affine_step``): what :meth:`PlanarEndEffector.step` is compared with, bit for bit
+    (``tests/test_ft_fast_vs_reference.py``)."""
+
+    def step(self, wrench_xy_m, dt_s: float) -> None:
+        zoh = self._zoh.get(dt_s)
+        if zoh is None:
+            phi = self._discretised(dt_s)
+            zoh = self._zoh[dt_s] = (matvec(phi[:, :6]), matvec(phi[:, 6:]))
+        phi, gamma = zoh
+        if type(wrench_xy_m) is not list or len(wrench_xy_m) != 3:
+            wrench_xy_m = np.asarray(wrench_xy_m, dtype=float).reshape(3).tolist()
+        self._state = [a + b for a, b in zip(phi(self._state), gamma(wrench_xy_m))]

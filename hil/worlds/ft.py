@@ -96,6 +96,7 @@ FAULT_PARAM_SCHEMAS = {
     "reads_n": {"value_n": Param(float, 0.0, unit="N")},
 }
 PLANAR_CHANNELS = (0, 1, 3, 4, 6, 7)  # sensor s: x = 3s, y = 3s + 1 (0-based)
+#: (``PlanarEndEffector.channel_forces_xy0`` puts the disc's six forces there)
 
 
 def tilt_rad(params: dict, t_s: float) -> float:
@@ -130,6 +131,30 @@ def wave_wrench(waves: list[dict], t_s: float) -> list[float]:
         arg = wave["omega_rad_s"] * t_s
         value = wave["amplitude"] * (math.sin(arg) if wave["shape"] == "sin" else math.cos(arg))
         wrench[WAVE_COMPONENTS.index(wave["component"])] += value
+    return wrench
+
+
+def wave_terms(waves: list[dict]) -> list[tuple[int, float, float, bool]]:
+    """The waves as :func:`wave_wrench_of` takes them, read once: (component's slot,
+    amplitude, omega, sine or not) per wave, in the schedule's order."""
+    return [
+        (
+            WAVE_COMPONENTS.index(wave["component"]),
+            wave["amplitude"],
+            wave["omega_rad_s"],
+            wave["shape"] == "sin",
+        )
+        for wave in waves
+    ]
+
+
+def wave_wrench_of(terms: list[tuple[int, float, float, bool]], t_s: float) -> list[float]:
+    """:func:`wave_wrench` of the waves' :func:`wave_terms` (per sample: no dictionary
+    reads), the same operations in the same order."""
+    wrench = [0.0, 0.0, 0.0]
+    for slot, amplitude, omega, sine in terms:
+        arg = omega * t_s
+        wrench[slot] += amplitude * (math.sin(arg) if sine else math.cos(arg))
     return wrench
 
 
@@ -365,16 +390,16 @@ class FtPlanarWorld(_FtWorld):
     def __init__(self, devices, params: dict, seed: int = 0):
         super().__init__(devices, params, seed)
         self.plant = PlanarEndEffector()
+        self._waves = wave_terms(params["wave"])
 
     def true_forces(self, t_s: float, dt_s: float) -> list[float]:
+        """The disc stepped to ``t_s`` under the waves; its six contact forces in the x and
+        y channels of the nine (``PLANAR_CHANNELS``), 0 N in the z channels."""
         if dt_s > 0:
-            wrench = wave_wrench(self.params["wave"], t_s)
+            wrench = wave_wrench_of(self._waves, t_s)
             self._applied_at = (t_s, wrench)
             self.plant.step(wrench, dt_s)
-        forces = [0.0] * 9
-        for channel, force in zip(PLANAR_CHANNELS, self.plant.channel_forces_list()):
-            forces[channel] = force
-        return forces
+        return self.plant.channel_forces_xy0()  # the layout of PLANAR_CHANNELS
 
 
 #: the F/T worlds' kinds (what a host program that reads the PD3 array accepts)
