@@ -22,7 +22,11 @@
    interleaved (what every change of the branch together bought, world, driver and host
    program included).
 
+5. The ``ft_planar`` world's analogue input per ADC sample: the reference forms of the
+   disc, the waves and the sensor array against the world as it runs, interleaved.
+
     python bench/bench_ft.py [--duration S] [--calls N] [--rounds R] [--against REV]
+        [--scenarios NAME ...] [--only-against]
 """
 
 from __future__ import annotations
@@ -202,6 +206,66 @@ def chain_costs(calls: int, rounds: int) -> None:
         print(f"  {name:30s} reference {ref:7.1f} us   fast {fast:7.1f} us   ({ref / fast:.2f}x)")
 
 
+def world_costs(calls: int, rounds: int) -> None:
+    """The ``ft_planar`` world's analogue input per ADC sample (the disc, the waves, the nine
+    sensor channels): its reference forms (``ReferencePd3Array``, ``ReferencePlanarEndEffector``,
+    ``wave_wrench`` on the schedule's dictionaries, the forces placed one by one) against the
+    world as it runs, interleaved rounds, process CPU."""
+    import hil.worlds.ft as ft
+    from devices.pd3.daq import Pd3Daq
+    from devices.plants.pd3_sensor import ReferencePd3Array
+    from devices.plants.shell_end_effector import ReferencePlanarEndEffector
+    from hil.clock import SteppedClock
+
+    params = load_scenario(ROOT / "scenarios" / "ft_planar.toml").cell.world_params
+
+    class ReferencePlanarWorld(ft.FtPlanarWorld):
+        def __init__(self, devices, params, seed=0):
+            super().__init__(devices, params, seed)
+            self.plant = ReferencePlanarEndEffector()
+
+        def true_forces(self, t_s, dt_s):
+            if dt_s > 0:
+                wrench = ft.wave_wrench(self.params["wave"], t_s)
+                self._applied_at = (t_s, wrench)
+                self.plant.step(wrench, dt_s)
+            forces = [0.0] * 9
+            for channel, force in zip(ft.PLANAR_CHANNELS, self.plant.channel_forces_list()):
+                forces[channel] = force
+            return forces
+
+    saved = ft.Pd3Array
+    ft.Pd3Array = ReferencePd3Array
+    try:
+        reference = ReferencePlanarWorld([Pd3Daq(16, SteppedClock(1000))], params, seed=1)
+    finally:
+        ft.Pd3Array = saved
+    worlds = {
+        "reference": reference,
+        "fast": ft.FtPlanarWorld([Pd3Daq(16, SteppedClock(1000))], params, seed=1),
+    }
+
+    def sampler(world):
+        feed = iter(range(1, 10**12))
+
+        def sample():
+            world.sample(next(feed) * 1e-3)
+
+        return sample
+
+    samplers = {form: sampler(world) for form, world in worlds.items()}
+    runs = {form: [] for form in worlds}
+    for _ in range(rounds):
+        for form, sample in samplers.items():
+            runs[form].append(_cpu_per_call_us(sample, calls))
+    ref, fast = _median_us(runs["reference"]), _median_us(runs["fast"])
+    print(
+        f"ft_planar world, analogue input per ADC sample ({calls} samples x {rounds} "
+        f"interleaved rounds, median, process CPU; load {_load()}):\n"
+        f"  reference {ref:6.1f} us   fast {fast:6.1f} us   ({ref / fast:.2f}x)"
+    )
+
+
 @contextmanager
 def reference_forms():
     """The reference forms swapped in for the fast ones: the DAQ's sample, the sensor
@@ -270,8 +334,9 @@ def _tree_cycle_us(tree: Path, name: str, duration_s: float) -> float:
     return float(out.stdout.split()[-1])
 
 
-def against_revision(revision: str, duration_s: float, rounds: int) -> None:
-    """The ft scenarios in the tree of ``revision`` against this tree, interleaved."""
+def against_revision(revision: str, duration_s: float, rounds: int, names=FT_SCENARIOS) -> None:
+    """The ft scenarios (``names``) in the tree of ``revision`` against this tree,
+    interleaved."""
     with tempfile.TemporaryDirectory(prefix="bench_ft_") as tmp:
         old = export_revision(revision, tmp)
         print(
@@ -279,7 +344,7 @@ def against_revision(revision: str, duration_s: float, rounds: int) -> None:
             f"the tree of {revision} against this one ({rounds} interleaved rounds, median, "
             "one process per run):"
         )
-        for name in FT_SCENARIOS:
+        for name in names:
             runs = {"old": [], "new": []}
             for _ in range(rounds):
                 runs["old"].append(_tree_cycle_us(old, name, duration_s))
@@ -300,13 +365,30 @@ def main() -> None:
     parser.add_argument(
         "--against", metavar="REV", help="also time the ft scenarios in git revision REV's tree"
     )
+    parser.add_argument(
+        "--scenarios",
+        nargs="*",
+        default=list(FT_SCENARIOS),
+        metavar="NAME",
+        help="the ft scenarios --against times (default: all four)",
+    )
+    parser.add_argument(
+        "--only-against",
+        action="store_true",
+        help="with --against: only the revision's tree against this one (and the world rows)",
+    )
     args = parser.parse_args()
+    if args.only_against and args.against:
+        world_costs(max(1, args.calls // 10), args.rounds)
+        against_revision(args.against, args.duration, args.rounds, args.scenarios)
+        return
     estimator_costs(args.calls)
     scenario_speed(args.duration)
     chain_costs(max(1, args.calls // 10), args.rounds)
+    world_costs(max(1, args.calls // 10), args.rounds)
     scenario_forms(args.duration, args.rounds)
     if args.against:
-        against_revision(args.against, args.duration, args.rounds)
+        against_revision(args.against, args.duration, args.rounds, args.scenarios)
 
 
 if __name__ == "__main__":
