@@ -26,11 +26,30 @@ import pytest
 
 from controllers import ft_redundancy as ftr
 from devices.pd3.daq import Pd3Daq, ReferencePd3Daq
-from devices.plants.pd3_sensor import FAULT_PARAMS, Pd3Array, Pd3Spec, ReferencePd3Array
-from devices.plants.shell_end_effector import ShellEndEffector, ShellGeometry
+from devices.plants.pd3_sensor import (
+    FAULT_PARAMS,
+    Pd3Array,
+    Pd3Channel,
+    Pd3Spec,
+    ReferencePd3Array,
+)
+from devices.plants.shell_end_effector import (
+    PlanarEndEffector,
+    ReferencePlanarEndEffector,
+    ShellEndEffector,
+    ShellGeometry,
+)
 from hil.clock import SteppedClock
 from hil.protocols import pd3_daq_od as od
-from hil.worlds.ft import FtShellWorld, applied_wrench, tilt_rad
+from hil.worlds.ft import (
+    PLANAR_CHANNELS,
+    FtShellWorld,
+    applied_wrench,
+    tilt_rad,
+    wave_terms,
+    wave_wrench,
+    wave_wrench_of,
+)
 
 N = od.N_CHANNELS
 
@@ -199,6 +218,26 @@ def test_the_array_draws_the_normals_nine_at_a_time_would_give():
     assert drawn == [twin.standard_normal(9).tolist() for _ in range(300)]
 
 
+def test_the_arrays_open_circuit_list_is_replaced_not_written_when_a_fault_changes():
+    """The world hands the DAQ the array's own open-circuit list every sample: a list it was
+    given keeps its values, and a fault that starts or ends gives a new list."""
+    array = Pd3Array(rng=np.random.default_rng(3))
+    given = array.open_circuit_list()
+    array.step_list([1.0] * 9, 1e-3, 1e-3)
+    assert array.open_circuit_list() is given
+    array.channels[4].inject("disconnected", 0.0)
+    now = array.open_circuit_list()
+    assert given == [False] * 9 and now == [i == 4 for i in range(9)]
+    assert array.channels[4].open_circuit and array.open_circuit.tolist() == now
+    array.channels[2].inject("stuck", 0.0)  # not an open circuit: the same list
+    assert array.open_circuit_list() is now
+    array.channels[4].clear_fault()
+    assert now == [i == 4 for i in range(9)] and array.open_circuit_list() == [False] * 9
+    lone = Pd3Channel(rng=np.random.default_rng(3))  # a channel outside an array: its own slot
+    lone.inject("disconnected", 0.0)
+    assert lone.open_circuit and lone.step(1.0, 1e-3, 1e-3) == 0.0 and not array.channels[0].fault
+
+
 # --- the estimator ------------------------------------------------------------------
 
 
@@ -338,3 +377,38 @@ def test_the_shell_world_evaluates_its_schedule_as_at_every_sample():
             sensitivity = world.sensors.channels[4].sensitivity_mv_per_fs
             assert millivolts[4] == 2.0 / 15.0 * sensitivity
         assert open_circuit == [False] * N
+
+
+# --- the planar world ----------------------------------------------------------------
+
+
+def test_the_planar_disc_step_is_the_two_products_and_their_sum():
+    """``affine_step`` against the fixed-order products Phi x and Gamma u summed after:
+    the disc's state over changing step lengths and wrenches, bit for bit."""
+    fast, ref = PlanarEndEffector(), ReferencePlanarEndEffector()
+    rng = np.random.default_rng(11)
+    for k in range(600):
+        dt_s = (1e-3, 0.999e-3, 2.5e-3, 0.0, 1e-3 / 3)[k % 5] if k % 11 else 1e-3
+        wrench = (rng.normal(0.0, 2.0, 3) * (0.0 if k % 97 == 5 else 1.0)).tolist()
+        fast.step(wrench, dt_s)
+        ref.step(wrench, dt_s)
+        assert same_bits(fast._state, ref._state), f"step {k}"
+        forces = [0.0] * 9
+        for channel, force in zip(PLANAR_CHANNELS, ref.channel_forces_list()):
+            forces[channel] = force
+        assert same_bits(fast.channel_forces_xy0(), forces)
+    with pytest.raises(ValueError, match="dt_s"):
+        fast.step([0.0, 0.0, 0.0], -1e-3)
+
+
+def test_the_planar_worlds_waves_are_wave_wrench():
+    waves = [
+        {"component": "fx", "amplitude": 1.0, "omega_rad_s": 1.0, "shape": "sin"},
+        {"component": "fy", "amplitude": 1.0, "omega_rad_s": 1.3, "shape": "cos"},
+        {"component": "mz", "amplitude": 0.1, "omega_rad_s": 0.1, "shape": "sin"},
+        {"component": "fx", "amplitude": -0.3, "omega_rad_s": 7.0, "shape": "cos"},
+    ]
+    terms = wave_terms(waves)
+    for k in range(2000):
+        t_s = k * 1.7e-3
+        assert same_bits(wave_wrench_of(terms, t_s), wave_wrench(waves, t_s)), f"t = {t_s}"
