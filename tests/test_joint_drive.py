@@ -197,3 +197,42 @@ def test_driver_configures_and_reads_si_units():
         assert not driver.limit_active and driver.torque_nm == pytest.approx(-20.0)
     finally:
         made.close()
+
+
+def test_statusword_from_the_kept_base_bits_equals_the_reference_form(cell, monkeypatch):
+    """_refresh_status asks base_statusword only when the state or the stop changed; after
+    every call, the reference form (asked every time) writes the same word, through
+    enable, torque and its clamp, a mode change, the safety stops, quick stop, disable."""
+    from hil.protocols.safe_motion import Stop
+
+    drive = cell.card
+    fast = JointDrive._refresh_status
+    checked, differing = [], []
+
+    def checking(self, cst=None):  # no assert here: the firmware catches what SYNC raises
+        fast(self, cst)
+        word = self.store.values[(p.STATUSWORD, 0)]
+        JointDrive._refresh_status_reference(self, cst)
+        if self.store.values[(p.STATUSWORD, 0)] != word:
+            differing.append((word, self.store.values[(p.STATUSWORD, 0)]))
+        checked.append(word)
+
+    monkeypatch.setattr(JointDrive, "_refresh_status", checking)
+    assert write(cell, p.MAX_TORQUE, 50, fmt="<H") is None
+    enable(cell)
+    for per_mille in (20, 120, -60, 10):
+        torque(cell, per_mille)
+        cell.sync(2)
+    for stop in (Stop.OS, Stop.ES, Stop.NONE):
+        drive.safety.stop = stop
+        cell.sync(2)
+    assert write(cell, p.MODES_OF_OPERATION, 0, fmt="<b") is None  # no mode
+    cell.sync(1)
+    assert write(cell, p.MODES_OF_OPERATION, 10, fmt="<b") is None
+    for cw in (0x02, 0x06, 0x07, 0x0F, 0x06, 0x00):
+        write(cell, p.CONTROLWORD, cw, fmt="<H")
+        cell.sync(2)
+    assert differing == []
+    assert drive.fault_code == 0  # nothing raised in the firmware
+    # the words seen: states, bit 11 (clamp), bit 12 (cst follows), bit 15 (safety stop)
+    assert {0x1A37, 0x9237, 0x0233}.issubset(checked)

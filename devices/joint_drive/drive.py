@@ -178,6 +178,8 @@ class JointDrive(SafeMotionDrive, Cia402Axis, CanopenDevice):
         ]
         self.tool_radius_mm = params["tool_radius_mm"]
         self.safety = NotCommissioned()  # until the SRDO engine exists
+        self._status_state = self._status_stop = None  # _refresh_status's last inputs
+        self._status_base = 0
         self.firmware_reset()
         self._install_profile_rules()
         self.safety = SafeMotion(self, params["safety_plc_node"])
@@ -338,7 +340,27 @@ class JointDrive(SafeMotionDrive, Cia402Axis, CanopenDevice):
         return self.store.get(od.SAFE_MOTION_CONFIG, 1)
 
     def _refresh_status(self, cst: bool | None = None) -> None:
-        """The statusword; ``cst``: the mode test already made by the caller."""
+        """The statusword; ``cst``: the mode test already made by the caller. Per SYNC:
+        the base bits (``base_statusword``, whose table lookup hashes the state, a Python
+        call of the enum) are asked again only when the state or the stop changed;
+        ``_refresh_status_reference`` is the form that asks every time."""
+        values = self.store.values
+        state, stop = self.drive.state, self.safety.stop
+        if state is not self._status_state or stop is not self._status_stop:
+            self._status_state, self._status_stop = state, stop
+            self._status_base = self.base_statusword(False, stop != _NO_STOP)  # no power alarm
+        sw = self._status_base
+        if cst is None:
+            cst = values[_MODE] == _CST
+        if cst and state is _OPERATION_ENABLED:
+            sw |= _FOLLOWS
+            if self.limit_active:
+                sw |= _LIMIT
+        values[_STATUSWORD] = sw
+
+    def _refresh_status_reference(self, cst: bool | None = None) -> None:
+        """The statusword as ``_refresh_status`` writes it, the base bits asked every time
+        (``tests/test_joint_drive.py`` holds the two equal)."""
         values = self.store.values
         sw = self.base_statusword(False, self.safety.stop != _NO_STOP)  # no power alarm
         if cst is None:

@@ -281,6 +281,12 @@ class TwoLinkArm:
         t1, t2 = float(tau[0]), float(tau[1])
         if not (math.isfinite(t1) and math.isfinite(t2)):
             raise ValueError(f"joint torques must be finite (got {tau!r})")
+        return self.advance(dt, t1, t2)
+
+    def advance(self, dt: float, t1: float, t2: float) -> tuple[float, float]:
+        """:meth:`step` for a caller whose inputs are checked already: ``dt > 0`` and the
+        torques finite floats (a world's drives apply per mille x rating; the
+        ``two_link_arm`` world calls this once per SYNC). Returns theta."""
         last_dt, last_max, n, h = self._split
         if dt != last_dt or self.max_substep_s != last_max:
             n, h = self.substeps(dt)

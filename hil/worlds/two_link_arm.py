@@ -43,9 +43,11 @@ class ArmMechanics(Mechanics):
         dt = (now_us - self._us) * 1e-6
         self._us = now_us
         d1, d2 = self.drives
-        if d1.brake_engaged or d2.brake_engaged:
+        # brake_engaged (not power_on or safety_hold) of both drives, read as attributes
+        if not (d1.power_on and d2.power_on) or d1.safety_hold or d2.safety_hold:
             return  # held by the brakes
-        self.arm.step(dt, (d1.applied_torque_nm, d2.applied_torque_nm))
+        # applied_torque_nm: an int per mille x rating x 1e-6, a finite float
+        self.arm.advance(dt, d1.applied_torque_nm, d2.applied_torque_nm)
 
     def joint_state(self, joint: int) -> tuple[float, float]:
         return self.arm.theta[joint], self.arm.omega[joint]
