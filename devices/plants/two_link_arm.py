@@ -46,7 +46,10 @@ Only the standard library is imported.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, replace
+
+from hil.native import load_kernel
 
 GRAVITY_M_S2 = 9.81
 
@@ -220,13 +223,85 @@ def rk4_reference(lumped, friction, theta, omega, tau, n: int, h: float):
     return (x1, x2), (v1, v2)
 
 
+def rk4_steps(a, b, c2, g1, g2, f1, f2, x1, x2, v1, v2, t1, t2, n, h):
+    """``n`` RK4 sub-steps of ``h`` with the torques (t1, t2) held: :func:`rk4_reference`
+    with each stage's ``_acceleration`` written out (no call, no tuple per stage; the same
+    float operations in the same order). ``devices/plants/_two_link_arm.c`` is its compiled
+    twin (the same floats); :data:`KERNEL` is the form :meth:`TwoLinkArm.advance` runs.
+    Returns (x1, x2, v1, v2)."""
+    half = 0.5 * h
+    sixth = h / 6.0
+    ac2 = a + c2  # m11 = a + c2 + 2 bc is (a + c2) + 2 bc: the same float
+    cos, sin = math.cos, math.sin
+    for _ in range(n):
+        # each stage: _acceleration(lumped, friction, y1, y2, w1, w2, t1, t2) written out
+        bc = b * cos(x2)
+        hs = b * sin(x2)
+        m11 = ac2 + 2.0 * bc
+        m12 = c2 + bc
+        c12 = g2 * cos(x1 + x2)
+        r1 = t1 - f1 * v1 + hs * (2.0 * v1 + v2) * v2 - (g1 * cos(x1) + c12)
+        r2 = t2 - f2 * v2 - hs * v1 * v1 - c12
+        det = m11 * c2 - m12 * m12
+        a1 = (c2 * r1 - m12 * r2) / det
+        a2 = (m11 * r2 - m12 * r1) / det
+        kv1 = v1 + half * a1
+        kv2 = v2 + half * a2
+        y1 = x1 + half * v1
+        y2 = x2 + half * v2
+        bc = b * cos(y2)
+        hs = b * sin(y2)
+        m11 = ac2 + 2.0 * bc
+        m12 = c2 + bc
+        c12 = g2 * cos(y1 + y2)
+        r1 = t1 - f1 * kv1 + hs * (2.0 * kv1 + kv2) * kv2 - (g1 * cos(y1) + c12)
+        r2 = t2 - f2 * kv2 - hs * kv1 * kv1 - c12
+        det = m11 * c2 - m12 * m12
+        b1 = (c2 * r1 - m12 * r2) / det
+        b2 = (m11 * r2 - m12 * r1) / det
+        lv1 = v1 + half * b1
+        lv2 = v2 + half * b2
+        y1 = x1 + half * kv1
+        y2 = x2 + half * kv2
+        bc = b * cos(y2)
+        hs = b * sin(y2)
+        m11 = ac2 + 2.0 * bc
+        m12 = c2 + bc
+        c12 = g2 * cos(y1 + y2)
+        r1 = t1 - f1 * lv1 + hs * (2.0 * lv1 + lv2) * lv2 - (g1 * cos(y1) + c12)
+        r2 = t2 - f2 * lv2 - hs * lv1 * lv1 - c12
+        det = m11 * c2 - m12 * m12
+        e1 = (c2 * r1 - m12 * r2) / det
+        e2 = (m11 * r2 - m12 * r1) / det
+        mv1 = v1 + h * e1
+        mv2 = v2 + h * e2
+        y1 = x1 + h * lv1
+        y2 = x2 + h * lv2
+        bc = b * cos(y2)
+        hs = b * sin(y2)
+        m11 = ac2 + 2.0 * bc
+        m12 = c2 + bc
+        c12 = g2 * cos(y1 + y2)
+        r1 = t1 - f1 * mv1 + hs * (2.0 * mv1 + mv2) * mv2 - (g1 * cos(y1) + c12)
+        r2 = t2 - f2 * mv2 - hs * mv1 * mv1 - c12
+        det = m11 * c2 - m12 * m12
+        d1 = (c2 * r1 - m12 * r2) / det
+        d2 = (m11 * r2 - m12 * r1) / det
+        x1 = x1 + sixth * (v1 + 2.0 * kv1 + 2.0 * lv1 + mv1)
+        x2 = x2 + sixth * (v2 + 2.0 * kv2 + 2.0 * lv2 + mv2)
+        v1 = v1 + sixth * (a1 + 2.0 * b1 + 2.0 * e1 + d1)
+        v2 = v2 + sixth * (a2 + 2.0 * b2 + 2.0 * e2 + d2)
+    return x1, x2, v1, v2
+
+
 class TwoLinkArm:
     """The arm's state and its fixed-order RK4 integrator (see module docstring).
 
-    :meth:`step` is the per-cycle call: the four stages of each sub-step written out
-    (no call, no tuple per stage; the same float operations in the same order as
-    :func:`rk4_reference`, so bit for bit the same state), the sub-step count of the
-    last ``dt`` kept, and ``alpha`` evaluated only when asked."""
+    :meth:`step` is the per-cycle call: :func:`rk4_steps` (the four stages of each
+    sub-step written out, the same float operations in the same order as
+    :func:`rk4_reference`, so bit for bit the same state; compiled when
+    ``devices.plants._two_link_arm`` is built), the sub-step count of the last ``dt``
+    kept, and ``alpha`` evaluated only when asked."""
 
     __slots__ = (
         "params",
@@ -291,72 +366,11 @@ class TwoLinkArm:
         if dt != last_dt or self.max_substep_s != last_max:
             n, h = self.substeps(dt)
             self._split = (dt, self.max_substep_s, n, h)
-        half = 0.5 * h
-        sixth = h / 6.0
         a, b, c2, g1, g2 = self._lumped
-        ac2 = a + c2  # m11 = a + c2 + 2 bc is (a + c2) + 2 bc: the same float
         f1, f2 = self.params.friction_nms
-        cos, sin = math.cos, math.sin
         x1, x2 = self._theta
         v1, v2 = self._omega
-        for _ in range(n):
-            # each stage: _acceleration(lumped, friction, y1, y2, w1, w2, t1, t2) written out
-            bc = b * cos(x2)
-            hs = b * sin(x2)
-            m11 = ac2 + 2.0 * bc
-            m12 = c2 + bc
-            c12 = g2 * cos(x1 + x2)
-            r1 = t1 - f1 * v1 + hs * (2.0 * v1 + v2) * v2 - (g1 * cos(x1) + c12)
-            r2 = t2 - f2 * v2 - hs * v1 * v1 - c12
-            det = m11 * c2 - m12 * m12
-            a1 = (c2 * r1 - m12 * r2) / det
-            a2 = (m11 * r2 - m12 * r1) / det
-            kv1 = v1 + half * a1
-            kv2 = v2 + half * a2
-            y1 = x1 + half * v1
-            y2 = x2 + half * v2
-            bc = b * cos(y2)
-            hs = b * sin(y2)
-            m11 = ac2 + 2.0 * bc
-            m12 = c2 + bc
-            c12 = g2 * cos(y1 + y2)
-            r1 = t1 - f1 * kv1 + hs * (2.0 * kv1 + kv2) * kv2 - (g1 * cos(y1) + c12)
-            r2 = t2 - f2 * kv2 - hs * kv1 * kv1 - c12
-            det = m11 * c2 - m12 * m12
-            b1 = (c2 * r1 - m12 * r2) / det
-            b2 = (m11 * r2 - m12 * r1) / det
-            lv1 = v1 + half * b1
-            lv2 = v2 + half * b2
-            y1 = x1 + half * kv1
-            y2 = x2 + half * kv2
-            bc = b * cos(y2)
-            hs = b * sin(y2)
-            m11 = ac2 + 2.0 * bc
-            m12 = c2 + bc
-            c12 = g2 * cos(y1 + y2)
-            r1 = t1 - f1 * lv1 + hs * (2.0 * lv1 + lv2) * lv2 - (g1 * cos(y1) + c12)
-            r2 = t2 - f2 * lv2 - hs * lv1 * lv1 - c12
-            det = m11 * c2 - m12 * m12
-            e1 = (c2 * r1 - m12 * r2) / det
-            e2 = (m11 * r2 - m12 * r1) / det
-            mv1 = v1 + h * e1
-            mv2 = v2 + h * e2
-            y1 = x1 + h * lv1
-            y2 = x2 + h * lv2
-            bc = b * cos(y2)
-            hs = b * sin(y2)
-            m11 = ac2 + 2.0 * bc
-            m12 = c2 + bc
-            c12 = g2 * cos(y1 + y2)
-            r1 = t1 - f1 * mv1 + hs * (2.0 * mv1 + mv2) * mv2 - (g1 * cos(y1) + c12)
-            r2 = t2 - f2 * mv2 - hs * mv1 * mv1 - c12
-            det = m11 * c2 - m12 * m12
-            d1 = (c2 * r1 - m12 * r2) / det
-            d2 = (m11 * r2 - m12 * r1) / det
-            x1 = x1 + sixth * (v1 + 2.0 * kv1 + 2.0 * lv1 + mv1)
-            x2 = x2 + sixth * (v2 + 2.0 * kv2 + 2.0 * lv2 + mv2)
-            v1 = v1 + sixth * (a1 + 2.0 * b1 + 2.0 * e1 + d1)
-            v2 = v2 + sixth * (a2 + 2.0 * b2 + 2.0 * e2 + d2)
+        x1, x2, v1, v2 = KERNEL.rk4_steps(a, b, c2, g1, g2, f1, f2, x1, x2, v1, v2, t1, t2, n, h)
         self._theta = (x1, x2)
         self._omega = (v1, v2)
         self._tau = (t1, t2)
@@ -393,3 +407,7 @@ class TwoLinkArm:
             p.l1 * math.cos(th1) + p.l2 * math.cos(th12),
             p.l1 * math.sin(th1) + p.l2 * math.sin(th12),
         )
+
+
+#: the form :meth:`TwoLinkArm.advance` runs: the compiled kernel, or this module's rk4_steps
+KERNEL = load_kernel("devices.plants._two_link_arm") or sys.modules[__name__]
