@@ -135,14 +135,28 @@ def bench_arm(rounds: int) -> None:
         arm._theta, arm._omega = state
         arm.step(1e-3, tau)
 
+    kernel = tla.KERNEL
+
+    def python() -> None:  # the fast form with the Python rk4_steps (no compiled kernel)
+        tla.KERNEL = tla
+        try:
+            fast()
+        finally:
+            tla.KERNEL = kernel
+
     calls = 500
-    new, old = [], []
+    new, py, old = [], [], []
     for _ in range(rounds * 5):
         new.append(min(timeit.repeat(fast, number=calls, repeat=3)) / calls * 1e6)
+        py.append(min(timeit.repeat(python, number=calls, repeat=3)) / calls * 1e6)
         old.append(min(timeit.repeat(reference, number=calls, repeat=3)) / calls * 1e6)
-    n, o = statistics.median(new), statistics.median(old)
+    n, y, o = statistics.median(new), statistics.median(py), statistics.median(old)
+    form = "compiled" if kernel is not tla else "Python (kernel not built)"
     print("two-link arm, one 1 ms step (4 RK4 sub-steps), us per call (median of best-of-3):")
-    print(f"  reference form {o:6.1f}   fast form {n:6.1f}   ratio {o / n:.2f}x")
+    print(
+        f"  reference form {o:6.1f}   fast form, Python {y:6.1f} ({o / y:.2f}x)   "
+        f"as run ({form}) {n:6.1f} ({o / n:.2f}x)"
+    )
 
 
 def main() -> None:
