@@ -90,6 +90,7 @@ COEFFS = (
     0.96, 0.0, -0.093, 0.0049, -4.0e-07, 4.0e-09, 1.0, 5.0e-05, 6.8e-12, 2.2e-10,
     1.6e-04, 0.0, 0.9998, 4.0e-07, 8.6e-06,
 )  # fmt: skip
+BLOCKED = (19.0, 0.0, 0.9608, 0.0049)  # K_F, stiffness, the blocked step's decay and gain
 
 
 def current_args(i=0.0, *, sensor=1.0, kp=40.0, ki=32000.0, limit=48.0, load=None, **over):
@@ -97,7 +98,7 @@ def current_args(i=0.0, *, sensor=1.0, kp=40.0, ki=32000.0, limit=48.0, load=Non
         t=0, stop=50, periods=-1, i=i, x=0.0, v=0.0, a=0.0, u=0.0, c=0.0, integral=0.0,
         sample=0.0, reference=0.0, sensor=sensor, trip_a=1e9, kp=kp, ki=ki, limit=limit,
         pwm_s=50 * 1e-6, decay=0.456, mean_factor=0.693, coeffs=COEFFS, low_m=-0.15,
-        high_m=0.15, load=load,
+        high_m=0.15, blocked=BLOCKED, load=load,
     )  # fmt: skip
     args.update(over)
     return tuple(args.values())
@@ -107,7 +108,7 @@ def voltage_args(i=0.0, *, load=None, **over):
     args = dict(
         t=0, stop=500, checked=True, periods=-1, i=i, x=0.0, v=0.0, a=0.0, u=0.0, c=3.0,
         safe_a=5.0, decay=0.456, mean_factor=0.693, coeffs=COEFFS, low_m=-0.15, high_m=0.15,
-        load=load,
+        blocked=BLOCKED, load=load,
     )  # fmt: skip
     args.update(over)
     return tuple(args.values())
@@ -183,6 +184,35 @@ def test_random_states_give_the_same_bits_in_both_forms():
             final = [tuple(rng.uniform(-1, 1) for _ in range(n)) for _ in range(7)]
             args = (w, bounds, (1e-12, 1e-11), final, 8.0, 19.0, rng.uniform(0, 40), 48.0)
             assert_same("held_bound", args)
+
+
+@needs_native
+def test_the_end_stops_give_the_same_bits_in_both_forms():
+    """On a stop at rest, pushed into it (the blocked step) or pulled off it, and stops
+    crossed (clamped to the stop at rest), with a spring, in both period kernels; a push
+    of exactly zero on each stop, signed zeros."""
+    rng = random.Random(15)
+    for _ in range(300):
+        stop_m = rng.choice((-0.15, 0.15))
+        state = dict(
+            i=rng.uniform(-3, 3), x=rng.choice((stop_m, stop_m * 0.9999)),
+            v=rng.choice((0.0, -0.0, rng.uniform(-2, 2))), a=rng.uniform(-40, 40),
+            u=rng.uniform(-40, 40), stop=50 * rng.randint(1, 30),
+            blocked=(19.0, rng.choice((0.0, 20.0)), 0.9608, 0.0049),
+        )  # fmt: skip
+        force = rng.uniform(-30, 30)
+        loads = (None, lambda t_s, x_m, v_m_s, f=force: f - 10.0 * v_m_s)
+        load = rng.choice(loads)
+        assert_same(
+            "current_periods",
+            current_args(**state, reference=rng.uniform(-3, 3), load=load),
+        )
+        assert_same("voltage_periods", voltage_args(**state, c=rng.uniform(-48, 48), load=load))
+    for stop_m in (-0.15, 0.15):  # K_F i - k x + F == 0 exactly: blocked on both stops
+        args = dict(i=1.0, x=stop_m, v=0.0, blocked=(19.0, 0.0, 0.9608, 0.0049))
+        zero = lambda t_s, x_m, v_m_s: -19.0  # noqa: E731
+        result = assert_same("voltage_periods", voltage_args(**args, c=0.0, stop=50, load=zero))
+        assert result[1][2] == struct.pack("<d", stop_m)  # x stays on the stop
 
 
 @needs_native

@@ -95,24 +95,42 @@ get_args(PyObject *const *args, Py_ssize_t nargs, Py_ssize_t want, const char *n
     return 0;
 }
 
-/* One ZOH step of [i, x, v] with the period's mean voltage u and force f
- * (LinearMotorAxis.advance without the end stop, written as pwm.py writes it). */
+/* One ZOH step of [i, x, v] with the period's mean voltage u and force f, with the end
+ * stops (LinearMotorAxis.advance, written as pwm.py writes it): at rest on a stop and
+ * pushed into it, the blocked mover's step (b: K_F, stiffness, decay, gain); a stop
+ * crossed puts the mover on it at rest. */
 static void
-motor_step(const double *k, double u, double f, double *i, double *x, double *v)
+motor_step(const double *k, const double *b, double low_m, double high_m, double u, double f,
+           double *i, double *x, double *v)
 {
     double i0 = *i, x0 = *x, v0 = *v;
+    if (v0 == 0.0 && (x0 == low_m || x0 == high_m)) {
+        double push = b[0] * i0 - b[1] * x0 + f;
+        if (x0 == low_m ? push <= 0.0 : push >= 0.0) {
+            *i = b[2] * i0 + b[3] * u;
+            return;
+        }
+    }
     *i = k[0] * i0 + k[1] * x0 + k[2] * v0 + k[3] * u + k[4] * f;
     *x = k[5] * i0 + k[6] * x0 + k[7] * v0 + k[8] * u + k[9] * f;
     *v = k[10] * i0 + k[11] * x0 + k[12] * v0 + k[13] * u + k[14] * f;
+    if (*x < low_m) {
+        *x = low_m;
+        *v = 0.0;
+    }
+    else if (*x > high_m) {
+        *x = high_m;
+        *v = 0.0;
+    }
 }
 
 /* pwm.voltage_periods(t, stop, checked, periods, i, x, v, a, u, c, safe_a, decay,
- * mean_factor, coeffs, low_m, high_m, load) -> (t, i, x, v, a, u, broke) */
+ * mean_factor, coeffs, low_m, high_m, blocked, load) -> (t, i, x, v, a, u, broke) */
 static PyObject *
 voltage_periods(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
 {
-    double i, x, v, a, u, c, safe_a, decay, mean_factor, low_m, high_m, k[15], force;
-    if (get_args(args, nargs, 17, "voltage_periods") < 0) {
+    double i, x, v, a, u, c, safe_a, decay, mean_factor, low_m, high_m, k[15], b[4], force;
+    if (get_args(args, nargs, 18, "voltage_periods") < 0) {
         return NULL;
     }
     long long t = PyLong_AsLongLong(args[0]);
@@ -124,10 +142,10 @@ voltage_periods(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
         get_double(args[9], &c) || get_double(args[10], &safe_a) ||
         get_double(args[11], &decay) || get_double(args[12], &mean_factor) ||
         get_doubles(args[13], k, 15, "coeffs") || get_double(args[14], &low_m) ||
-        get_double(args[15], &high_m)) {
+        get_double(args[15], &high_m) || get_doubles(args[16], b, 4, "blocked")) {
         return NULL;
     }
-    PyObject *load = args[16];
+    PyObject *load = args[17];
     int broke = 0;
     while (t < stop && periods != 0) {
         if (!checked && !(-safe_a < i && i < safe_a)) {
@@ -141,27 +159,24 @@ voltage_periods(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
         double gap = a - c;
         a = c + gap * decay;
         u = c + gap * mean_factor;
-        motor_step(k, u, force, &i, &x, &v);
+        motor_step(k, b, low_m, high_m, u, force, &i, &x, &v);
         t += PWM_US;
         periods--;
-        if (!(low_m < x && x < high_m)) {
-            broke = 1;
-            break;
-        }
     }
     return Py_BuildValue("(LdddddN)", t, i, x, v, a, u, PyBool_FromLong(broke));
 }
 
 /* pwm.current_periods(t, stop, periods, i, x, v, a, u, c, integral, sample, reference,
- * sensor, trip_a, kp, ki, limit, pwm_s, decay, mean_factor, coeffs, low_m, high_m, load)
+ * sensor, trip_a, kp, ki, limit, pwm_s, decay, mean_factor, coeffs, low_m, high_m, blocked,
+ * load)
  * -> (t, i, x, v, a, u, c, integral, sample, broke) */
 static PyObject *
 current_periods(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
 {
     double i, x, v, a, u, c, integral, sample, reference, sensor, trip_a, kp, ki, limit;
-    double pwm_s, decay, mean_factor, low_m, high_m, k[15], force, code, duty;
+    double pwm_s, decay, mean_factor, low_m, high_m, k[15], b[4], force, code, duty;
     const double lsb_v = 2 * 10.0 / 4096; /* electronics.LSB_V */
-    if (get_args(args, nargs, 24, "current_periods") < 0) {
+    if (get_args(args, nargs, 25, "current_periods") < 0) {
         return NULL;
     }
     long long t = PyLong_AsLongLong(args[0]);
@@ -175,10 +190,11 @@ current_periods(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
         get_double(args[14], &kp) || get_double(args[15], &ki) || get_double(args[16], &limit) ||
         get_double(args[17], &pwm_s) || get_double(args[18], &decay) ||
         get_double(args[19], &mean_factor) || get_doubles(args[20], k, 15, "coeffs") ||
-        get_double(args[21], &low_m) || get_double(args[22], &high_m)) {
+        get_double(args[21], &low_m) || get_double(args[22], &high_m) ||
+        get_doubles(args[23], b, 4, "blocked")) {
         return NULL;
     }
-    PyObject *load = args[23];
+    PyObject *load = args[24];
     int broke = 0;
     while (t < stop && periods != 0) {
         if (py_round(i * sensor / lsb_v, &code) < 0) {
@@ -212,13 +228,9 @@ current_periods(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
         double gap = a - c;
         a = c + gap * decay;
         u = c + gap * mean_factor;
-        motor_step(k, u, force, &i, &x, &v);
+        motor_step(k, b, low_m, high_m, u, force, &i, &x, &v);
         t += PWM_US;
         periods--;
-        if (!(low_m < x && x < high_m)) {
-            broke = 1;
-            break;
-        }
     }
     return Py_BuildValue("(LddddddddN)", t, i, x, v, a, u, c, integral, sample,
                          PyBool_FromLong(broke));

@@ -189,15 +189,14 @@ class DriveLoops:
 
         The same float operations in the same order as :meth:`_integrate_per_call` (kept in
         :class:`HeldReferenceBldcDrive`): whole periods with the power stage on run in
-        ``_run_periods`` on local variables; a partial period, a period that may trip, one
-        at an end stop go through the per-step methods (``_period``); with the power stage
+        ``_run_periods`` on local variables (end stops included); a partial period and a
+        period that may trip go through the per-step methods (``_period``); with the power stage
         off the mover coasts under the load (``LinearMotorAxis.coast``)."""
         t = self._plant_us
         if t >= t_us or (not self.power_on and self._coast_at_rest(t, t_us)):
             return
         motor, stage = self.motor, self.stage
         pwm_s = PWM_US * 1e-6
-        stops = (motor._low_m, motor._high_m)
         while t < t_us:
             if (
                 t % PWM_US == 0
@@ -205,7 +204,6 @@ class DriveLoops:
                 and self.power_on
                 and motor._dt_s == pwm_s
                 and stage.bandwidth_hz > 0
-                and not (motor.velocity_m_s == 0.0 and motor.position_m in stops)
             ):
                 reached = self._run_periods(t, t_us)
                 if reached != t:
@@ -267,8 +265,9 @@ class DriveLoops:
         step of ``_pwm_boundary``, ``PowerStage.mean_over`` and ``LinearMotorAxis.advance``
         written out on local variables. At a velocity-loop boundary it runs the velocity
         loop and, after the first period, tries the held steps. It stops before a period
-        whose sample may trip (``_period`` takes that one) and after a period that ends at
-        or beyond an end stop. Returns where it stopped (``t`` if it did nothing)."""
+        whose sample may trip (``_period`` takes that one); the end stops are the motor's
+        (a crossing clamps, at rest on a stop the blocked step). Returns where it stopped
+        (``t`` if it did nothing)."""
         motor, stage = self.motor, self.stage
         values = self.store.values
         sensor = values[_SENSOR_SCALE]
@@ -290,11 +289,18 @@ class DriveLoops:
         stop = min(t_us, (t // VELOCITY_LOOP_US + 1) * VELOCITY_LOOP_US)
         stop -= (stop - t) % PWM_US
         ramping = self._ramp is not None or self._sls_override
-        held = boundary and self.exact_held_steps and not ramping
         decay, mean_factor = stage.factors(PWM_US * 1e-6)
         low_m, high_m = motor._low_m, motor._high_m
+        blocked = (motor._force_constant, motor.params.stiffness_n_m) + motor._blocked
         load = self.load
         i, x, v = motor.current_a, motor.position_m, motor.velocity_m_s
+        # _period's held stretch: not from at rest on a stop
+        held = (
+            boundary
+            and self.exact_held_steps
+            and not ramping
+            and not (v == 0.0 and (x == low_m or x == high_m))
+        )
         a, u = stage.applied_v, motor.applied_voltage_v
         start = t
         kernel = self.pwm_kernel
@@ -306,7 +312,7 @@ class DriveLoops:
             if held:  # the interval's first period, then the held steps
                 t, i, x, v, a, u, broke = kernel.voltage_periods(
                     t, stop, True, 1, i, x, v, a, u, c, safe_a, decay, mean_factor,
-                    motor._coeffs, low_m, high_m, load,
+                    motor._coeffs, low_m, high_m, blocked, load,
                 )  # fmt: skip
                 if t != start and not broke:
                     self.limit_active = self.dac_code in (-2048, 2047)
@@ -316,12 +322,12 @@ class DriveLoops:
                         return t + periods * PWM_US
                     t, i, x, v, a, u, broke = kernel.voltage_periods(
                         t, stop, False, -1, i, x, v, a, u, c, safe_a, decay, mean_factor,
-                        motor._coeffs, low_m, high_m, load,
+                        motor._coeffs, low_m, high_m, blocked, load,
                     )  # fmt: skip
             else:
                 t, i, x, v, a, u, broke = kernel.voltage_periods(
                     t, stop, boundary, -1, i, x, v, a, u, c, safe_a, decay, mean_factor,
-                    motor._coeffs, low_m, high_m, load,
+                    motor._coeffs, low_m, high_m, blocked, load,
                 )  # fmt: skip
             if t != start:
                 self.limit_active = self.dac_code in (-2048, 2047)
@@ -348,7 +354,7 @@ class DriveLoops:
         t, i, x, v, a, u, c, integral, sample, broke = kernel.current_periods(
             t, stop, 1 if held else -1, i, x, v, a, u, c, integral, sample, reference, sensor,
             trip_a, kp, ki, limit, pwm_s, decay, mean_factor, motor._coeffs, low_m, high_m,
-            load,
+            blocked, load,
         )  # fmt: skip
         if held and t != start and not broke:  # the first period, then the held steps
             self._current_integral_v, self._current_sample_a = integral, sample
@@ -362,7 +368,8 @@ class DriveLoops:
                 return t + periods * PWM_US
             t, i, x, v, a, u, c, integral, sample, broke = kernel.current_periods(
                 t, stop, -1, i, x, v, a, u, c, integral, sample, reference, sensor, trip_a,
-                kp, ki, limit, pwm_s, decay, mean_factor, motor._coeffs, low_m, high_m, load,
+                kp, ki, limit, pwm_s, decay, mean_factor, motor._coeffs, low_m, high_m, blocked,
+                load,
             )  # fmt: skip
         if t != start:
             self._current_integral_v, self._current_sample_a = integral, sample

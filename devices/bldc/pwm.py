@@ -38,15 +38,19 @@ def voltage_periods(
     coeffs,
     low_m,
     high_m,
+    blocked,
     load,
 ):
     """Voltage mode, the duty ``c`` held: whole periods from ``t`` to ``stop`` (at most
     ``periods`` of them; -1: no limit). Stops before a period that starts with |i| not
-    under ``safe_a`` (unless ``checked``: the first one's sample was checked) and after a
-    period that ends at or beyond an end stop (``broke`` True in both cases).
-    Returns (t, i, x, v, a, u, broke)."""
+    under ``safe_a`` (unless ``checked``: the first one's sample was checked; ``broke``
+    True). The end stops as ``LinearMotorAxis.advance`` has them: a crossing puts the
+    mover on the stop at rest, and at rest on a stop pushed into it the step is the
+    blocked mover's (``blocked``: K_F, the spring's stiffness, and the blocked step's
+    decay and gain of the period). Returns (t, i, x, v, a, u, broke)."""
     (p00, p01, p02, g00, g01, p10, p11, p12, g10, g11, p20, p21, p22, g20, g21) = coeffs
     broke = False
+    force_constant, stiffness, stop_decay, stop_gain = blocked
     while t < stop and periods != 0:
         if not checked and not -safe_a < i < safe_a:
             broke = True
@@ -56,16 +60,22 @@ def voltage_periods(
         gap = a - c
         a = c + gap * decay
         u = c + gap * mean_factor
+        t += PWM_US
+        periods -= 1
+        if v == 0.0 and (x == low_m or x == high_m):  # at rest on a stop: pushed into it?
+            push = force_constant * i - stiffness * x + force
+            if (push <= 0.0) if x == low_m else (push >= 0.0):
+                i = stop_decay * i + stop_gain * u  # the blocked mover's step
+                continue
         i, x, v = (
             p00 * i + p01 * x + p02 * v + g00 * u + g01 * force,
             p10 * i + p11 * x + p12 * v + g10 * u + g11 * force,
             p20 * i + p21 * x + p22 * v + g20 * u + g21 * force,
         )
-        t += PWM_US
-        periods -= 1
-        if not low_m < x < high_m:
-            broke = True
-            break
+        if x < low_m:  # an end stop crossed: the mover on it, at rest
+            x, v = low_m, 0.0
+        elif x > high_m:
+            x, v = high_m, 0.0
     return t, i, x, v, a, u, broke
 
 
@@ -93,14 +103,16 @@ def current_periods(
     coeffs,
     low_m,
     high_m,
+    blocked,
     load,
 ):
     """The current PI on the previous period's A/D sample, the duty quantised: whole
     periods from ``t`` to ``stop`` (at most ``periods``; -1: no limit). Stops before a
-    period whose sample trips and after one that ends at or beyond an end stop (``broke``).
+    period whose sample trips (``broke``); the end stops as in :func:`voltage_periods`.
     Returns (t, i, x, v, a, u, c, integral, sample, broke)."""
     (p00, p01, p02, g00, g01, p10, p11, p12, g10, g11, p20, p21, p22, g20, g21) = coeffs
     broke = False
+    force_constant, stiffness, stop_decay, stop_gain = blocked
     while t < stop and periods != 0:
         code = round(i * sensor / LSB_V)
         code = CODE_MIN if code < CODE_MIN else CODE_MAX if code > CODE_MAX else code
@@ -122,16 +134,22 @@ def current_periods(
         gap = a - c
         a = c + gap * decay
         u = c + gap * mean_factor
+        t += PWM_US
+        periods -= 1
+        if v == 0.0 and (x == low_m or x == high_m):  # at rest on a stop: pushed into it?
+            push = force_constant * i - stiffness * x + force
+            if (push <= 0.0) if x == low_m else (push >= 0.0):
+                i = stop_decay * i + stop_gain * u  # the blocked mover's step
+                continue
         i, x, v = (
             p00 * i + p01 * x + p02 * v + g00 * u + g01 * force,
             p10 * i + p11 * x + p12 * v + g10 * u + g11 * force,
             p20 * i + p21 * x + p22 * v + g20 * u + g21 * force,
         )
-        t += PWM_US
-        periods -= 1
-        if not low_m < x < high_m:
-            broke = True
-            break
+        if x < low_m:  # an end stop crossed: the mover on it, at rest
+            x, v = low_m, 0.0
+        elif x > high_m:
+            x, v = high_m, 0.0
     return t, i, x, v, a, u, c, integral, sample, broke
 
 
