@@ -136,7 +136,11 @@ def drive_cycle_cpu_us(factory, case, cycles: int) -> float:
     clock = SteppedClock(cycle_us)
     drive = factory(2, clock, moving_mass_kg=5.8)
     if load == "hand":  # held still: the stiff hand of current_step
-        drive.load = OperatorHand([Grab(0.0, 0.0, 1000.0, 0.0)]).force_n
+        hand = OperatorHand([Grab(0.0, 0.0, 1000.0, 0.0)])
+        if hasattr(drive, "set_load"):  # as the linear_axis world sets it
+            drive.set_load(hand.force_n, hand.piece)
+        else:  # a baseline before the hand's affine laws
+            drive.load = hand.force_n
     elif load == "rod":
         drive.load = FlexibleRod().force_y_n
     store = drive.store
@@ -164,7 +168,9 @@ def drive_costs_json(cycles: int) -> None:
     """``--drive-json``: this tree's BldcDrive per case, as JSON (run under a baseline's
     PYTHONPATH by ``--baseline``)."""
     from devices.bldc.drive import BldcDrive
+    from hil import native
 
+    print(native.summary())
     print(
         json.dumps(
             {
@@ -237,6 +243,20 @@ def drive_costs(duration_s: float, reps: int, scenario: bool = True) -> None:
     print(f"  {'fast drives':28s} {fast_rtf:6.2f}x   ({fast_rtf / reference_rtf:.2f}x)")
 
 
+def build_kernel(tree: str) -> None:
+    """Build a baseline tree's compiled PWM kernel in place, if it has one (an exported
+    tree has no built module: without this the baseline would run the Python form while
+    this tree runs the compiled one). ``HIL_PURE_PYTHON=1`` still selects the Python form
+    in both trees."""
+    if (Path(tree) / "devices" / "bldc" / "_pwm.c").exists():
+        subprocess.run(
+            [sys.executable, "setup.py", "-q", "build_ext", "--inplace"],
+            cwd=tree,
+            capture_output=True,
+            check=False,
+        )
+
+
 def baseline_costs(revision: str, duration_s: float, reps: int) -> None:
     """This tree's drive against the drive of ``revision`` (git archive into a temporary
     directory), the same cases, subprocesses alternating between the two trees."""
@@ -244,8 +264,10 @@ def baseline_costs(revision: str, duration_s: float, reps: int) -> None:
     cycles = max(200, int(duration_s * 250))
     with tempfile.TemporaryDirectory(prefix="bench_bldc_") as baseline:
         export_revision(revision, baseline)
+        build_kernel(baseline)
         trees = {revision: baseline, "this tree": str(root)}
         figures = {tree: [] for tree in trees}
+        forms = {}
         for _ in range(reps):
             for tree, path in trees.items():
                 env = dict(os.environ, PYTHONPATH=path)
@@ -258,8 +280,10 @@ def baseline_costs(revision: str, duration_s: float, reps: int) -> None:
                     text=True,
                 ).stdout
                 figures[tree].append(json.loads(out.splitlines()[-1]))
+                forms[tree] = out.splitlines()[-2]
     print(
-        f"BLDC drive CPU per 1 ms of device time, {revision} against this tree (median of {reps}):"
+        f"BLDC drive CPU per 1 ms of device time, {revision} against this tree (median of {reps};"
+        f" load average {os.getloadavg()[0]:.1f}; kernels: {forms}):"
     )
     for name in DRIVE_CASES:
         old = statistics.median(run[name] for run in figures[revision])

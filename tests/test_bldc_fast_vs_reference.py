@@ -177,11 +177,20 @@ def _snapshot(drive) -> tuple:
 
 
 def _hand():
-    return OperatorHand([Grab(0.0, 0.0, 1000.0, 0.0)]).force_n  # held still: stiff load
+    return OperatorHand([Grab(0.0, 0.0, 1000.0, 0.0)])  # held still: stiff load
 
 
 def _hand_release():
-    return OperatorHand([Grab(0.0, 0.08, 0.15, 0.05)]).force_n  # pull out, let go
+    return OperatorHand([Grab(0.0, 0.08, 0.15, 0.05)])  # pull out, let go
+
+
+def _hand_regrab():
+    """Held, let go, grabbed again (the linear_axis world's laws: held, no force, held)."""
+    return OperatorHand([Grab(0.0, 0.0, 0.06, 0.0), Grab(0.1, 0.02, 1000.0, 0.02)])
+
+
+def _hand_pushed():
+    return OperatorHand([Grab(0.0, 0.0, 1000.0, 0.0)], [(0.0, 0.0), (1.0, 20.0)])  # no laws
 
 
 def _rod():
@@ -226,6 +235,9 @@ BIT_CASES = {
     # name: (cycle_us, mode, load, commands, cycles, drive params, writes before enabling)
     "voltage 400 hand": (400, "voltage", _hand, _volts, 300, {}, []),
     "voltage 400 release": (400, "voltage", _hand_release, _volts, 500, {}, []),
+    "voltage 400 regrab": (400, "voltage", _hand_regrab, _volts, 400, {}, []),
+    "cst 1000 hand regrab": (1000, "cst", _hand_regrab, _torque, 200, {}, []),
+    "voltage 400 pushed": (400, "voltage", _hand_pushed, _volts, 100, {}, []),
     "voltage trip": (400, "voltage", None, _volt_step, 120, {}, TRIP_LOW),
     "voltage into stop": (1000, "voltage", None, _into_stop, 500, {}, []),
     "voltage no lag": (1000, "voltage", _rod, _volts, 100, {"bandwidth_hz": 1e9}, []),
@@ -243,7 +255,11 @@ def run_bits(factory, case) -> list[tuple]:
     cycle_us, mode, load, commands, cycles, params, writes = case
     clock = SteppedClock(cycle_us)
     drive = factory(2, clock, moving_mass_kg=5.8, **params)
-    drive.load = load() if load else None
+    load = load() if load else None
+    if isinstance(load, OperatorHand):  # as the linear_axis world sets it
+        drive.set_load(load.force_n, load.piece)
+    else:
+        drive.load = load
     store = drive.store
     for index, sub, value in writes:
         store.write_value(index, sub, value)
@@ -295,6 +311,14 @@ def test_the_bit_cases_reach_every_fast_path(monkeypatch, kernel):
         seen[f"exact check {group} {'over' if over else 'under'}"] += 1
         return over
 
+    kernel_load = BldcDrive._kernel_load
+
+    def count_law(self, t):
+        load = kernel_load(self, t)
+        seen["load law"] += type(load) is tuple
+        return load
+
+    monkeypatch.setattr(BldcDrive, "_kernel_load", count_law)
     monkeypatch.setattr(BldcDrive, "_run_periods", count_run)
     monkeypatch.setattr(BldcDrive, "_held_steps", count_held)
     monkeypatch.setattr(BldcDrive, "_held_rows_exceed", staticmethod(count_exceed))
@@ -304,7 +328,14 @@ def test_the_bit_cases_reach_every_fast_path(monkeypatch, kernel):
             states.add(snapshot[17])
             positions.add(struct.unpack("<d", snapshot[1])[0])
             ramps += snapshot[15] is not None
-    for what in ("run", "held taken", "held refused", "exact check 1 under", "exact check 1 over"):
+    for what in (
+        "run",
+        "held taken",
+        "held refused",
+        "exact check 1 under",
+        "exact check 1 over",
+        "load law",
+    ):
         assert seen[what] > 0, what
     assert State.FAULT in states and State.QUICK_STOP_ACTIVE in states
     assert LinearMotorParameters().travel_m[1] in positions  # the mover reached a stop
@@ -331,6 +362,41 @@ def test_operator_hand_force_is_the_reference_force_bit_for_bit(monotonic):
             x, v = rng.uniform(-0.1, 0.1), rng.uniform(-0.5, 0.5)
             a, b = fast.force_n(t, x, v), reference.reference_force_n(t, x, v)
             assert struct.pack("<d", a) == struct.pack("<d", b), (t, x, v)
+
+
+def test_operator_hand_laws_give_the_force_bit_for_bit():
+    """``OperatorHand.piece``: wherever it gives a law, the law's floats are ``force_n``'s
+    at every PWM instant of its interval (held grabs, overlapping grabs, no grab between
+    them), asked in time order as the drive asks; with pushes it gives none."""
+    rng = random.Random(16)
+    grabs = [
+        Grab(0.0, 0.0, 0.4, 0.0),
+        Grab(0.3, 0.08, 0.9, 0.25),  # overlaps the first: the first wins until 0.4
+        Grab(1.0, -0.05, 1.6, 0.5, stiffness_n_m=5000.0, damping_ns_m=50.0),
+    ]
+    hand, reference = OperatorHand(grabs), OperatorHand(grabs)
+    laws = 0
+    for k in range(0, 40_000, 7):
+        t = k * 5e-5
+        x = rng.uniform(-0.1, 0.1)  # the hold points set as the drive sets them, alike
+        assert hand.force_n(t, x, 0.0) == reference.reference_force_n(t, x, 0.0)
+        law = hand.piece(t)
+        if law is None:
+            continue
+        lo, hi, kx, x0, kv = law
+        assert lo <= t < hi
+        laws += 1
+        for step in range(0, 60):
+            at = t + step * 5e-5
+            if not lo <= at < hi:
+                break
+            x, v = rng.uniform(-0.1, 0.1), rng.uniform(-0.5, 0.5)
+            expected = reference.reference_force_n(at, x, v)
+            got = 0.0 + (kx * (x - x0) - kv * v)
+            assert struct.pack("<d", got) == struct.pack("<d", expected), (at, law)
+            assert pwm.load_force((hand.force_n, *law), at, x, v) == expected
+    assert laws > 1000
+    assert OperatorHand(grabs, [(0.0, 1.0), (2.0, 0.0)]).piece(0.5) is None
 
 
 def test_coasting_under_a_load_is_the_per_step_mechanics_bit_for_bit():

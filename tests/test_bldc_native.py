@@ -216,6 +216,33 @@ def test_the_end_stops_give_the_same_bits_in_both_forms():
 
 
 @needs_native
+def test_a_load_s_affine_law_gives_the_same_bits_in_both_forms():
+    """A load given as (callable, lo, hi, kx, x0, kv) (pwm.load_force): the law inside
+    [lo, hi), the callable outside, edges on exact PWM instants; a malformed tuple raises
+    alike."""
+    rng = random.Random(17)
+
+    def load(t_s, x_m, v_m_s):
+        return -20.0 * x_m + 2.0 * math.sin(3.0 * t_s) - 5.0 * v_m_s
+
+    for _ in range(300):
+        lo = rng.choice((0.0, 50 * rng.randint(0, 10) * 1e-6, rng.uniform(0, 1e-3)))
+        hi = rng.choice((math.inf, lo + 50 * rng.randint(0, 10) * 1e-6, rng.uniform(0, 1e-3)))
+        law = (load, lo, hi, rng.uniform(-2e4, 0), rng.uniform(-0.1, 0.1), rng.uniform(0, 400))
+        state = dict(
+            i=rng.uniform(-3, 3), x=rng.uniform(-0.1, 0.1), v=rng.choice((0.0, -0.0, 0.3)),
+            a=rng.uniform(-40, 40), u=rng.uniform(-40, 40), stop=50 * rng.randint(0, 30),
+        )  # fmt: skip
+        assert_same("current_periods", current_args(**state, reference=0.5, load=law))
+        assert_same("voltage_periods", voltage_args(**state, c=rng.uniform(-48, 48), load=law))
+        x, v = state["x"], state["v"]
+        inside = 0.0 + (law[3] * (x - law[4]) - law[5] * v)
+        assert pwm.load_force(law, lo, x, v) == (inside if lo < hi else load(lo, x, v))
+    for bad in ((load, 0.0, 1.0), (load, 0.0, 1.0, "k", 0.0, 0.0)):
+        assert assert_same("voltage_periods", voltage_args(load=bad))[0] == "raised"
+
+
+@needs_native
 def test_the_held_bound_margin_decides_alike_at_its_edge():
     """A bound exactly at the level, and one ulp on each side of it."""
     w = (1.0, 0.0, 0.0, 8.0, 8.0, 0.0)  # base = R i = 8: the tied columns vanish

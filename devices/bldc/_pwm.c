@@ -37,19 +37,57 @@ py_round(double value, double *out)
     return 0;
 }
 
-/* ``load(t_us * 1e-6, x, v) if load else 0.0``: the world's force; -1 on its exception. */
+/* A kernel's load argument (pwm.load_force): None, the world's callable, or a tuple
+ * (callable, lo, hi, kx, x0, kv) whose affine law holds for lo <= t < hi. */
+typedef struct {
+    PyObject *call;
+    int piece;
+    double lo, hi, kx, x0, kv;
+} Load;
+
+static int get_double(PyObject *obj, double *out);
+
 static int
-call_load(PyObject *load, long long t_us, double x, double v, double *force)
+get_load(PyObject *obj, Load *load)
 {
-    if (load == Py_None) {
+    load->call = obj;
+    load->piece = 0;
+    if (!PyTuple_Check(obj)) {
+        return 0;
+    }
+    if (PyTuple_GET_SIZE(obj) != 6) {
+        PyErr_SetString(PyExc_ValueError, "load must be (callable, lo, hi, kx, x0, kv)");
+        return -1;
+    }
+    load->call = PyTuple_GET_ITEM(obj, 0);
+    load->piece = 1;
+    return (get_double(PyTuple_GET_ITEM(obj, 1), &load->lo) ||
+            get_double(PyTuple_GET_ITEM(obj, 2), &load->hi) ||
+            get_double(PyTuple_GET_ITEM(obj, 3), &load->kx) ||
+            get_double(PyTuple_GET_ITEM(obj, 4), &load->x0) ||
+            get_double(PyTuple_GET_ITEM(obj, 5), &load->kv))
+               ? -1
+               : 0;
+}
+
+/* The world's force at t_us as pwm.py's period kernels have it: the affine law inside
+ * its interval, else ``load(t_us * 1e-6, x, v) if load else 0.0``; -1 on its exception. */
+static int
+call_load(const Load *load, long long t_us, double x, double v, double *force)
+{
+    double t_s = (double)t_us * 1e-6;
+    if (load->piece && load->lo <= t_s && t_s < load->hi) {
+        *force = 0.0 + (load->kx * (x - load->x0) - load->kv * v);
+        return 0;
+    }
+    if (load->call == Py_None) {
         *force = 0.0;
         return 0;
     }
-    PyObject *args[3] = {PyFloat_FromDouble((double)t_us * 1e-6), PyFloat_FromDouble(x),
-                         PyFloat_FromDouble(v)};
+    PyObject *args[3] = {PyFloat_FromDouble(t_s), PyFloat_FromDouble(x), PyFloat_FromDouble(v)};
     PyObject *result = NULL;
     if (args[0] && args[1] && args[2]) {
-        result = PyObject_Vectorcall(load, args, 3, NULL);
+        result = PyObject_Vectorcall(load->call, args, 3, NULL);
     }
     Py_XDECREF(args[0]);
     Py_XDECREF(args[1]);
@@ -145,7 +183,10 @@ voltage_periods(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
         get_double(args[15], &high_m) || get_doubles(args[16], b, 4, "blocked")) {
         return NULL;
     }
-    PyObject *load = args[17];
+    Load load;
+    if (get_load(args[17], &load) < 0) {
+        return NULL;
+    }
     int broke = 0;
     while (t < stop && periods != 0) {
         if (!checked && !(-safe_a < i && i < safe_a)) {
@@ -153,7 +194,7 @@ voltage_periods(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
             break;
         }
         checked = 0;
-        if (call_load(load, t, x, v, &force) < 0) {
+        if (call_load(&load, t, x, v, &force) < 0) {
             return NULL;
         }
         double gap = a - c;
@@ -194,7 +235,10 @@ current_periods(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
         get_doubles(args[23], b, 4, "blocked")) {
         return NULL;
     }
-    PyObject *load = args[24];
+    Load load;
+    if (get_load(args[24], &load) < 0) {
+        return NULL;
+    }
     int broke = 0;
     while (t < stop && periods != 0) {
         if (py_round(i * sensor / lsb_v, &code) < 0) {
@@ -222,7 +266,7 @@ current_periods(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
             return NULL;
         }
         c = duty * limit / DUTY_STEPS;
-        if (call_load(load, t, x, v, &force) < 0) {
+        if (call_load(&load, t, x, v, &force) < 0) {
             return NULL;
         }
         double gap = a - c;

@@ -162,12 +162,25 @@ class BldcDrive(SafeMotionDrive, Cia402Axis, DriveLoops, CanopenDevice):
         #: where the limit switches close (digital inputs 0x60FD bits 0, 1)
         self._limit_switches_m = (low_m + LIMIT_SWITCH_M, high_m - LIMIT_SWITCH_M)
         self.load: LoadForce | None = None  # the world's force on the mover
+        #: (load, piece): the affine laws a world vouches for its load (``set_load``)
+        self._load_piece: tuple | None = None
+        self._load_law: tuple | None = None  # the last law the kernel got, while it lasts
         self._held_maps: dict = {}
         self._plant_us = clock.now_us
         self.safety = NotCommissioned()  # until the SRDO engine and the loops exist
         self.firmware_reset()
         self._install_profile_rules()
         self.safety = SafeMotion(self, params["safety_plc_node"])
+
+    def set_load(self, load: LoadForce | None, piece=None) -> None:
+        """The world's force on the mover, and optionally its affine laws: ``piece(t_s)``
+        gives ``(lo, hi, kx, x0, kv)`` with ``load(t, x, v) == 0.0 + (kx * (x - x0) - kv *
+        v)`` bit for bit for ``lo <= t < hi``, or None (``OperatorHand.piece``). The PWM
+        kernel then evaluates the law itself instead of calling ``load`` each period. The
+        laws count only while ``load`` is this one (assigning ``drive.load`` drops them)."""
+        self.load = load
+        self._load_piece = None if piece is None or load is None else (load, piece)
+        self._load_law = None
 
     # --- firmware state -----------------------------------------------------------
     def firmware_reset(self) -> None:

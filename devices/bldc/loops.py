@@ -292,7 +292,7 @@ class DriveLoops:
         decay, mean_factor = stage.factors(PWM_US * 1e-6)
         low_m, high_m = motor._low_m, motor._high_m
         blocked = (motor._force_constant, motor.params.stiffness_n_m) + motor._blocked
-        load = self.load
+        load = self._kernel_load(t)
         i, x, v = motor.current_a, motor.position_m, motor.velocity_m_s
         # _period's held stretch: not from at rest on a stop
         held = (
@@ -379,6 +379,21 @@ class DriveLoops:
                     self.limit_active = torque_limited
             self._keep_run(i, x, v, u, a, c)
         return t
+
+    def _kernel_load(self, t: int):
+        """The kernel's ``load`` argument from ``t`` (``pwm.load_force``): the world's
+        callable, or with the affine law around ``t`` that ``set_load`` was given (kept
+        while its interval lasts; the kernel calls the callable outside it)."""
+        load, pieces = self.load, self._load_piece
+        if pieces is None or pieces[0] is not load:
+            return load
+        law, t_s = self._load_law, t * 1e-6
+        if law is None or law[0] is not load or not law[1] <= t_s < law[2]:
+            piece = pieces[1](t_s)
+            if piece is None:
+                return load
+            law = self._load_law = (load, *piece)
+        return law
 
     def _keep_run(self, i: float, x: float, v: float, u: float, a: float, c: float) -> None:
         """A run's state into the motor and the stage (what ``advance`` leaves: an end stop

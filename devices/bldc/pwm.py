@@ -47,16 +47,24 @@ def voltage_periods(
     True). The end stops as ``LinearMotorAxis.advance`` has them: a crossing puts the
     mover on the stop at rest, and at rest on a stop pushed into it the step is the
     blocked mover's (``blocked``: K_F, the spring's stiffness, and the blocked step's
-    decay and gain of the period). Returns (t, i, x, v, a, u, broke)."""
+    decay and gain of the period). ``load``: see :func:`load_force`.
+    Returns (t, i, x, v, a, u, broke)."""
     (p00, p01, p02, g00, g01, p10, p11, p12, g10, g11, p20, p21, p22, g20, g21) = coeffs
     broke = False
     force_constant, stiffness, stop_decay, stop_gain = blocked
+    piece = type(load) is tuple
+    if piece:
+        load, lo, hi, kx, x0, kv = load
     while t < stop and periods != 0:
         if not checked and not -safe_a < i < safe_a:
             broke = True
             break
         checked = False
-        force = load(t * 1e-6, x, v) if load is not None else 0.0
+        t_s = t * 1e-6
+        if piece and lo <= t_s < hi:  # the world's affine law (load_force)
+            force = 0.0 + (kx * (x - x0) - kv * v)
+        else:
+            force = load(t_s, x, v) if load is not None else 0.0
         gap = a - c
         a = c + gap * decay
         u = c + gap * mean_factor
@@ -113,6 +121,9 @@ def current_periods(
     (p00, p01, p02, g00, g01, p10, p11, p12, g10, g11, p20, p21, p22, g20, g21) = coeffs
     broke = False
     force_constant, stiffness, stop_decay, stop_gain = blocked
+    piece = type(load) is tuple
+    if piece:
+        load, lo, hi, kx, x0, kv = load
     while t < stop and periods != 0:
         code = round(i * sensor / LSB_V)
         code = CODE_MIN if code < CODE_MIN else CODE_MAX if code > CODE_MAX else code
@@ -130,7 +141,11 @@ def current_periods(
                 integral = integral + ki * error * pwm_s
             command = -limit if command < -limit else (limit if command > limit else command)
         c = round(command / limit * DUTY_STEPS) * limit / DUTY_STEPS
-        force = load(t * 1e-6, x, v) if load is not None else 0.0
+        t_s = t * 1e-6
+        if piece and lo <= t_s < hi:  # the world's affine law (load_force)
+            force = 0.0 + (kx * (x - x0) - kv * v)
+        else:
+            force = load(t_s, x, v) if load is not None else 0.0
         gap = a - c
         a = c + gap * decay
         u = c + gap * mean_factor
@@ -204,6 +219,19 @@ def held_bound(w, bounds, slack, final, r_ohm, k_e, trip, dc_link_v):
         for r0, r1, r2, r3, r4, r5, r6, r7 in final
     )
     return state, over[0], over[1]
+
+
+def load_force(load, t_s, x, v):
+    """The force of a kernel's ``load`` argument at ``t_s``: None (no force), the world's
+    callable ``load(t_s, x, v)``, or a tuple ``(load, lo, hi, kx, x0, kv)``: for
+    ``lo <= t_s < hi`` the affine law ``0.0 + (kx * (x - x0) - kv * v)`` the world vouches
+    gives its callable's floats (``OperatorHand.piece``), the callable elsewhere. The
+    period kernels do this inline, each period."""
+    if type(load) is tuple:
+        load, lo, hi, kx, x0, kv = load
+        if lo <= t_s < hi:
+            return 0.0 + (kx * (x - x0) - kv * v)
+    return load(t_s, x, v) if load is not None else 0.0
 
 
 #: the form the drive runs: the compiled kernel, or this module

@@ -72,6 +72,27 @@ class OperatorHand:
                 break
         return force
 
+    def piece(self, t_s: float) -> tuple[float, float, float, float, float] | None:
+        """The force around ``t_s`` as an affine law the drive's PWM kernel evaluates without
+        calling ``force_n``: ``(lo, hi, kx, x0, kv)`` such that for every ``lo <= t < hi``
+        (``t_s`` among them) ``force_n(t, x, v)`` is ``0.0 + (kx * (x - x0) - kv * v)``,
+        the same floats (x and v finite). None where there is no such law: pushes, a grab
+        still approaching or not yet asked at its hold. Calling it changes nothing; the
+        laws it gives stay true (a grab's hold point is kept once set)."""
+        if self.pushes:
+            return None
+        ended = -math.inf  # the latest release of the grabs before the one that holds
+        for i, (t0, t1, _hold_m, _approach_s, minus_k, c) in enumerate(self._rows):
+            if t0 <= t_s < t1:
+                hold = self._hold.get(i)
+                if hold is None or t_s < hold[0]:
+                    return None
+                return (max(hold[0], ended), t1, minus_k, hold[1], c)
+            ended = max(ended, t1)
+        # no grab holds the lever: no force until the next grab starts
+        starts = [row[0] for row in self._rows if row[0] > t_s]
+        return (t_s, min(starts, default=math.inf), 0.0, 0.0, 0.0)
+
     def reference_force_n(self, t_s: float, position_m: float, velocity_m_s: float) -> float:
         """``force_n`` from the grabs as the module docstring says it."""
         force = self._push_n(t_s)

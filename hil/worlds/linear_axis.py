@@ -35,7 +35,8 @@ class LinearAxisWorld(World):
     ``release_s``, optional ``approach_s``, ``stiffness_n_m``,
     ``damping_ns_m``: see ``devices.plants.operator_hand``) and ``push``, a
     list of ``[t_s, force_n]`` breakpoints. The hand acts at the drive's PWM
-    rate through the drive's load input, so ``step`` has nothing left to do.
+    rate through the drive's load input (with its affine laws: ``OperatorHand.piece``),
+    so ``step`` has nothing left to do.
     """
 
     kind = "linear_axis"
@@ -48,7 +49,7 @@ class LinearAxisWorld(World):
         self.hand = OperatorHand(
             [Grab(**g) for g in params["grab"]], [tuple(p) for p in params["push"]]
         )
-        self.drive.load = self.hand.force_n
+        self.drive.set_load(self.hand.force_n, self.hand.piece)
 
     @classmethod
     def parse(cls, file, table) -> dict:
