@@ -113,6 +113,7 @@ class DriveLoops:
         self._holding = False  # a ramp ended in quick stop active (option 5/6)
         self._csp_previous_target: int | None = None
         self._csp_feedforward_m_s = 0.0
+        self._stop_args = (None, ())  # (motor._blocked, the kernel's blocked argument)
 
     @property
     def mode(self) -> int:
@@ -291,8 +292,14 @@ class DriveLoops:
         ramping = self._ramp is not None or self._sls_override
         decay, mean_factor = stage.factors(PWM_US * 1e-6)
         low_m, high_m = motor._low_m, motor._high_m
-        blocked = (motor._force_constant, motor.params.stiffness_n_m) + motor._blocked
-        load = self._kernel_load(t)
+        blocked = self._stop_args
+        if blocked[0] is not motor._blocked:  # the blocked step of the motor's step length
+            blocked = self._stop_args = (
+                motor._blocked,
+                (motor._force_constant, motor.params.stiffness_n_m) + motor._blocked,
+            )
+        blocked = blocked[1]
+        load = self.load if self._load_piece is None else self._kernel_load(t)
         i, x, v = motor.current_a, motor.position_m, motor.velocity_m_s
         # _period's held stretch: not from at rest on a stop
         held = (
