@@ -20,9 +20,12 @@
    same drive cases under the tree of a git revision (git archive), alternating
    subprocesses: old form against new form (this tree's drive as it runs: see
    ``hil.native``). ``--drive-only``: part 3 (and ``--baseline``) only.
+   ``--instructions`` (with ``--baseline``): valgrind's instruction counts per 1 ms of
+   the drive cases instead, both trees (deterministic on a loaded machine).
 
     python bench/bench_bldc.py [--duration S] [--calls N] [--reps N] [--baseline REV]
                                [--drive-only]
+    python bench/bench_bldc.py --baseline REV --instructions [CASE ...]
 """
 
 from __future__ import annotations
@@ -164,21 +167,51 @@ def xy_real_time_factor(duration_s: float) -> float:
     return result.simulated_s / (time.process_time() - start)
 
 
-def drive_costs_json(cycles: int) -> None:
-    """``--drive-json``: this tree's BldcDrive per case, as JSON (run under a baseline's
-    PYTHONPATH by ``--baseline``)."""
+def drive_costs_json(cycles: int, only: str | None = None) -> None:
+    """``--drive-json``: this tree's BldcDrive per case (or only case ``only``), as JSON
+    (run under a baseline's PYTHONPATH by ``--baseline`` and ``--instructions``)."""
     from devices.bldc.drive import BldcDrive
     from hil import native
 
+    cases = {name: case for name, case in DRIVE_CASES.items() if only in (None, name)}
+    figures = {name: drive_cycle_cpu_us(BldcDrive, case, cycles) for name, case in cases.items()}
     print(native.summary())
-    print(
-        json.dumps(
-            {
-                name: drive_cycle_cpu_us(BldcDrive, case, cycles)
-                for name, case in DRIVE_CASES.items()
-            }
-        )
-    )
+    print(json.dumps(figures))
+
+
+def instructions_costs(revision: str, cases: list[str]) -> None:
+    """Valgrind (cachegrind) instructions per 1 ms of device time of each case in
+    ``revision``'s tree and in this one: the count of a run of 100 and of 400 cycles
+    (after the same 50 warm-up cycles), subtracted, so start-up and set-up cancel.
+    Deterministic, unlike CPU time on a shared machine."""
+    root = Path(__file__).resolve().parents[1]
+    with tempfile.TemporaryDirectory(prefix="bench_bldc_") as baseline:
+        export_revision(revision, baseline)
+        build_kernel(baseline)
+        trees = {revision: baseline, "this tree": str(root)}
+        print(f"valgrind instructions per 1 ms of device time, {revision} against this tree:")
+        for name in cases:
+            cycle_us = DRIVE_CASES[name][0]
+            per_ms = {}
+            for tree, path in trees.items():
+                counts = []
+                for cycles in (100, 400):
+                    command = ["valgrind", "--tool=cachegrind", "--cache-sim=no"]
+                    command += ["--cachegrind-out-file=/dev/null", sys.executable, __file__]
+                    command += ["--drive-json", "--cycles", str(cycles), "--case", name]
+                    out = subprocess.run(
+                        command,
+                        env=dict(os.environ, PYTHONPATH=path),
+                        cwd=path,
+                        check=True,
+                        capture_output=True,
+                        text=True,
+                    )
+                    line = [x for x in out.stderr.splitlines() if "I" in x and "refs:" in x][-1]
+                    counts.append(int(line.split(":")[1].replace(",", "")))
+                per_ms[tree] = (counts[1] - counts[0]) / (300 * cycle_us / 1000)
+            old, new = per_ms[revision], per_ms["this tree"]
+            print(f"  {name:40s} {old / 1e3:8.1f} k -> {new / 1e3:8.1f} k   ({old / new:.2f}x)")
 
 
 def kernel_forms() -> dict:
@@ -302,11 +335,21 @@ def main() -> None:
     parser.add_argument(
         "--drive-only", action="store_true", help="only the drive's own cost (and --baseline)"
     )
+    parser.add_argument(
+        "--instructions",
+        nargs="*",
+        metavar="CASE",
+        help="with --baseline: valgrind instructions per 1 ms of these cases (none: all)",
+    )
     parser.add_argument("--drive-json", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--case", help=argparse.SUPPRESS)
     parser.add_argument("--cycles", type=int, default=500, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.drive_json:
-        drive_costs_json(args.cycles)
+        drive_costs_json(args.cycles, args.case)
+        return
+    if args.instructions is not None and args.baseline:
+        instructions_costs(args.baseline, args.instructions or list(DRIVE_CASES))
         return
     t0 = time.perf_counter()
     if not args.drive_only:
