@@ -20,9 +20,12 @@
    same drive cases under the tree of a git revision (git archive), alternating
    subprocesses: old form against new form (this tree's drive as it runs: see
    ``hil.native``). ``--drive-only``: part 3 (and ``--baseline``) only.
+   ``--instructions`` (with ``--baseline``): valgrind's instruction counts per 1 ms of
+   the drive cases instead, both trees (deterministic on a loaded machine).
 
     python bench/bench_bldc.py [--duration S] [--calls N] [--reps N] [--baseline REV]
                                [--drive-only]
+    python bench/bench_bldc.py --baseline REV --instructions [CASE ...]
 """
 
 from __future__ import annotations
@@ -136,7 +139,11 @@ def drive_cycle_cpu_us(factory, case, cycles: int) -> float:
     clock = SteppedClock(cycle_us)
     drive = factory(2, clock, moving_mass_kg=5.8)
     if load == "hand":  # held still: the stiff hand of current_step
-        drive.load = OperatorHand([Grab(0.0, 0.0, 1000.0, 0.0)]).force_n
+        hand = OperatorHand([Grab(0.0, 0.0, 1000.0, 0.0)])
+        if hasattr(drive, "set_load"):  # as the linear_axis world sets it
+            drive.set_load(hand.force_n, hand.piece)
+        else:  # a baseline before the hand's affine laws
+            drive.load = hand.force_n
     elif load == "rod":
         drive.load = FlexibleRod().force_y_n
     store = drive.store
@@ -160,19 +167,51 @@ def xy_real_time_factor(duration_s: float) -> float:
     return result.simulated_s / (time.process_time() - start)
 
 
-def drive_costs_json(cycles: int) -> None:
-    """``--drive-json``: this tree's BldcDrive per case, as JSON (run under a baseline's
-    PYTHONPATH by ``--baseline``)."""
+def drive_costs_json(cycles: int, only: str | None = None) -> None:
+    """``--drive-json``: this tree's BldcDrive per case (or only case ``only``), as JSON
+    (run under a baseline's PYTHONPATH by ``--baseline`` and ``--instructions``)."""
     from devices.bldc.drive import BldcDrive
+    from hil import native
 
-    print(
-        json.dumps(
-            {
-                name: drive_cycle_cpu_us(BldcDrive, case, cycles)
-                for name, case in DRIVE_CASES.items()
-            }
-        )
-    )
+    cases = {name: case for name, case in DRIVE_CASES.items() if only in (None, name)}
+    figures = {name: drive_cycle_cpu_us(BldcDrive, case, cycles) for name, case in cases.items()}
+    print(native.summary())
+    print(json.dumps(figures))
+
+
+def instructions_costs(revision: str, cases: list[str]) -> None:
+    """Valgrind (cachegrind) instructions per 1 ms of device time of each case in
+    ``revision``'s tree and in this one: the count of a run of 100 and of 400 cycles
+    (after the same 50 warm-up cycles), subtracted, so start-up and set-up cancel.
+    Deterministic, unlike CPU time on a shared machine."""
+    root = Path(__file__).resolve().parents[1]
+    with tempfile.TemporaryDirectory(prefix="bench_bldc_") as baseline:
+        export_revision(revision, baseline)
+        build_kernel(baseline)
+        trees = {revision: baseline, "this tree": str(root)}
+        print(f"valgrind instructions per 1 ms of device time, {revision} against this tree:")
+        for name in cases:
+            cycle_us = DRIVE_CASES[name][0]
+            per_ms = {}
+            for tree, path in trees.items():
+                counts = []
+                for cycles in (100, 400):
+                    command = ["valgrind", "--tool=cachegrind", "--cache-sim=no"]
+                    command += ["--cachegrind-out-file=/dev/null", sys.executable, __file__]
+                    command += ["--drive-json", "--cycles", str(cycles), "--case", name]
+                    out = subprocess.run(
+                        command,
+                        env=dict(os.environ, PYTHONPATH=path),
+                        cwd=path,
+                        check=True,
+                        capture_output=True,
+                        text=True,
+                    )
+                    line = [x for x in out.stderr.splitlines() if "I" in x and "refs:" in x][-1]
+                    counts.append(int(line.split(":")[1].replace(",", "")))
+                per_ms[tree] = (counts[1] - counts[0]) / (300 * cycle_us / 1000)
+            old, new = per_ms[revision], per_ms["this tree"]
+            print(f"  {name:40s} {old / 1e3:8.1f} k -> {new / 1e3:8.1f} k   ({old / new:.2f}x)")
 
 
 def kernel_forms() -> dict:
@@ -237,6 +276,20 @@ def drive_costs(duration_s: float, reps: int, scenario: bool = True) -> None:
     print(f"  {'fast drives':28s} {fast_rtf:6.2f}x   ({fast_rtf / reference_rtf:.2f}x)")
 
 
+def build_kernel(tree: str) -> None:
+    """Build a baseline tree's compiled PWM kernel in place, if it has one (an exported
+    tree has no built module: without this the baseline would run the Python form while
+    this tree runs the compiled one). ``HIL_PURE_PYTHON=1`` still selects the Python form
+    in both trees."""
+    if (Path(tree) / "devices" / "bldc" / "_pwm.c").exists():
+        subprocess.run(
+            [sys.executable, "setup.py", "-q", "build_ext", "--inplace"],
+            cwd=tree,
+            capture_output=True,
+            check=False,
+        )
+
+
 def baseline_costs(revision: str, duration_s: float, reps: int) -> None:
     """This tree's drive against the drive of ``revision`` (git archive into a temporary
     directory), the same cases, subprocesses alternating between the two trees."""
@@ -244,8 +297,10 @@ def baseline_costs(revision: str, duration_s: float, reps: int) -> None:
     cycles = max(200, int(duration_s * 250))
     with tempfile.TemporaryDirectory(prefix="bench_bldc_") as baseline:
         export_revision(revision, baseline)
+        build_kernel(baseline)
         trees = {revision: baseline, "this tree": str(root)}
         figures = {tree: [] for tree in trees}
+        forms = {}
         for _ in range(reps):
             for tree, path in trees.items():
                 env = dict(os.environ, PYTHONPATH=path)
@@ -258,8 +313,10 @@ def baseline_costs(revision: str, duration_s: float, reps: int) -> None:
                     text=True,
                 ).stdout
                 figures[tree].append(json.loads(out.splitlines()[-1]))
+                forms[tree] = out.splitlines()[-2]
     print(
-        f"BLDC drive CPU per 1 ms of device time, {revision} against this tree (median of {reps}):"
+        f"BLDC drive CPU per 1 ms of device time, {revision} against this tree (median of {reps};"
+        f" load average {os.getloadavg()[0]:.1f}; kernels: {forms}):"
     )
     for name in DRIVE_CASES:
         old = statistics.median(run[name] for run in figures[revision])
@@ -278,11 +335,21 @@ def main() -> None:
     parser.add_argument(
         "--drive-only", action="store_true", help="only the drive's own cost (and --baseline)"
     )
+    parser.add_argument(
+        "--instructions",
+        nargs="*",
+        metavar="CASE",
+        help="with --baseline: valgrind instructions per 1 ms of these cases (none: all)",
+    )
     parser.add_argument("--drive-json", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--case", help=argparse.SUPPRESS)
     parser.add_argument("--cycles", type=int, default=500, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.drive_json:
-        drive_costs_json(args.cycles)
+        drive_costs_json(args.cycles, args.case)
+        return
+    if args.instructions is not None and args.baseline:
+        instructions_costs(args.baseline, args.instructions or list(DRIVE_CASES))
         return
     t0 = time.perf_counter()
     if not args.drive_only:
