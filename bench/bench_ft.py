@@ -34,8 +34,6 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import subprocess
-import sys
 import tempfile
 import time
 from contextlib import contextmanager
@@ -45,7 +43,7 @@ import numpy as np
 
 from controllers import ft_redundancy as ftr
 from devices.plants.shell_end_effector import ShellEndEffector, ShellGeometry
-from benchlib import export_revision, per_call_us, stepped_speed_vs_virtual
+from benchlib import export_revision, per_call_us, stepped_speed_vs_virtual, tree_cycle_us
 from hil.scenario import load_scenario, run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -311,29 +309,6 @@ def scenario_forms(duration_s: float, rounds: int) -> None:
     print(f"  (load {_load()})")
 
 
-_CYCLE_CODE = """
-import os, sys
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-from hil.scenario import load_scenario, run_scenario
-scenario = load_scenario("scenarios/" + sys.argv[1] + ".toml")
-result = run_scenario(scenario, duration_s=min(float(sys.argv[2]), scenario.duration_s))
-print(result.cpu_s * 1e6 / result.cycles)
-"""
-
-
-def _tree_cycle_us(tree: Path, name: str, duration_s: float) -> float:
-    env = {**os.environ, "PYTHONPATH": str(tree), "OPENBLAS_NUM_THREADS": "1"}
-    out = subprocess.run(
-        [sys.executable, "-c", _CYCLE_CODE, name, str(duration_s)],
-        cwd=tree,
-        env=env,
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    return float(out.stdout.split()[-1])
-
-
 def against_revision(revision: str, duration_s: float, rounds: int, names=FT_SCENARIOS) -> None:
     """The ft scenarios (``names``) in the tree of ``revision`` against this tree,
     interleaved."""
@@ -347,8 +322,8 @@ def against_revision(revision: str, duration_s: float, rounds: int, names=FT_SCE
         for name in names:
             runs = {"old": [], "new": []}
             for _ in range(rounds):
-                runs["old"].append(_tree_cycle_us(old, name, duration_s))
-                runs["new"].append(_tree_cycle_us(ROOT, name, duration_s))
+                runs["old"].append(tree_cycle_us(old, name, duration_s))
+                runs["new"].append(tree_cycle_us(ROOT, name, duration_s))
             before, after = _median_us(runs["old"]), _median_us(runs["new"])
             print(
                 f"  {name:24s} {revision} {before:6.0f} us ({1e3 / before:5.2f}x real time)   "

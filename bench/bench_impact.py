@@ -20,13 +20,11 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-from benchlib import export_revision
+from benchlib import export_revision, tree_cycle_us
 
 from drivers.jr3 import Jr3Driver, _Jr3DriverReference
 from hil.bus import open_bus, open_network
@@ -102,29 +100,6 @@ def receive_costs(pairs: int, rounds: int) -> None:
     )
 
 
-_CYCLE_CODE = """
-import os, sys
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-from hil.scenario import load_scenario, run_scenario
-scenario = load_scenario("scenarios/" + sys.argv[1] + ".toml")
-result = run_scenario(scenario, duration_s=min(float(sys.argv[2]), scenario.duration_s))
-print(result.cpu_s * 1e6 / result.cycles)
-"""
-
-
-def _tree_cycle_us(tree: Path, name: str, duration_s: float) -> float:
-    env = {**os.environ, "PYTHONPATH": str(tree), "OPENBLAS_NUM_THREADS": "1"}
-    out = subprocess.run(
-        [sys.executable, "-c", _CYCLE_CODE, name, str(duration_s)],
-        cwd=tree,
-        env=env,
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    return float(out.stdout.split()[-1])
-
-
 def against_revision(revision: str, duration_s: float, rounds: int) -> None:
     with tempfile.TemporaryDirectory(prefix="bench_impact_") as tmp:
         old = export_revision(revision, tmp)
@@ -136,8 +111,8 @@ def against_revision(revision: str, duration_s: float, rounds: int) -> None:
         for name in SCENARIOS:
             runs = {"old": [], "new": []}
             for _ in range(rounds):
-                runs["old"].append(_tree_cycle_us(old, name, duration_s))
-                runs["new"].append(_tree_cycle_us(ROOT, name, duration_s))
+                runs["old"].append(tree_cycle_us(old, name, duration_s))
+                runs["new"].append(tree_cycle_us(ROOT, name, duration_s))
             before, after = statistics.median(runs["old"]), statistics.median(runs["new"])
             print(
                 f"  {name:18s} {revision} {before:6.0f} us ({1e3 / before:5.2f}x real time)   "

@@ -7,7 +7,9 @@ absolute pass/fail: these machines are shared and noisy.
 
 from __future__ import annotations
 
+import os
 import subprocess
+import sys
 import timeit
 from pathlib import Path
 
@@ -23,6 +25,31 @@ def export_revision(revision: str, into: Path | str) -> Path:
     ).stdout
     subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
     return Path(into)
+
+
+_CYCLE_CODE = """
+import os, sys
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+from hil.scenario import load_scenario, run_scenario
+scenario = load_scenario("scenarios/" + sys.argv[1] + ".toml")
+result = run_scenario(scenario, duration_s=min(float(sys.argv[2]), scenario.duration_s))
+print(result.cpu_s * 1e6 / result.cycles)
+"""
+
+
+def tree_cycle_us(tree: Path, name: str, duration_s: float) -> float:
+    """CPU µs per cycle of scenario ``name`` stepped for ``duration_s`` with the code of
+    ``tree`` (this tree or an :func:`export_revision`), in a fresh interpreter."""
+    env = {**os.environ, "PYTHONPATH": str(tree), "OPENBLAS_NUM_THREADS": "1"}
+    out = subprocess.run(
+        [sys.executable, "-c", _CYCLE_CODE, name, str(duration_s)],
+        cwd=tree,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return float(out.stdout.split()[-1])
 
 
 def per_call_us(step, calls: int) -> float:
