@@ -234,11 +234,7 @@ def feed_synchronously(network: canopen.Network, bus) -> CyclicPdos:
             if callbacks is not None:  # a driver's own decoder (CyclicPdos.subscribe)
                 if can_id in subscribers and not only_canopen():
                     return False  # a can.Message: take runs the callbacks, once
-                for callback in callbacks:
-                    try:
-                        callback(can_id, data)
-                    except Exception as err:  # noqa: BLE001 - as canopen's listener: logged
-                        log.error("%s", err)
+                _call_handlers(callbacks, can_id, data)
                 done = can_id not in subscribers
         waiting = cyclic.waiting
         if can_id in waiting:
